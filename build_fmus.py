@@ -1,0 +1,131 @@
+#!/usr/bin/env python3
+"""Build every FMU of the project from the current sources.
+
+    python build_fmus.py                 # into build/fmus/
+    python build_fmus.py --dest DIR      # another folder
+    python build_fmus.py --only PiezoAxis
+
+Every ``fmus/*/*_fmu.py`` script is one FMU (its file name is unique, so two of
+our FMUs can live in one process).  Each FMU carries in its resources the
+``nanopos`` package sources and the shared thin base class
+``fmus/common/nanopos_fmu_base.py``: the importer's Python needs only numpy and
+scipy.  A ``sources.sha256`` stamp in the destination records what was built,
+so that ``nanopos run`` can rebuild when the sources change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+SRC_PKG = ROOT / "src" / "nanopos"
+COMMON = ROOT / "fmus" / "common" / "nanopos_fmu_base.py"
+DEFAULT_DEST = ROOT / "build" / "fmus"
+STAMP = "sources.sha256"
+
+# FMI capability flags, stated honestly (pythonfmu option names)
+OPTIONS = dict(
+    needsExecutionTool=True,  # a Python interpreter with numpy/scipy must be present
+    canHandleVariableCommunicationStepSize=True,  # every step is exact for its size
+    canInterpolateInputs=False,
+    canBeInstantiatedOnlyOncePerProcess=False,
+    canGetAndSetFMUstate=True,
+    canSerializeFMUstate=True,
+)
+
+
+def fmu_scripts() -> list[Path]:
+    return sorted(p for p in (ROOT / "fmus").glob("*/*_fmu.py") if p.parent.name != "common")
+
+
+def _source_files() -> list[Path]:
+    files = [p for p in SRC_PKG.rglob("*.py")] + [COMMON] + fmu_scripts() + [Path(__file__).resolve()]
+    return sorted(set(files))
+
+
+def sources_digest() -> str:
+    h = hashlib.sha256()
+    import pythonfmu
+
+    h.update(pythonfmu.__version__.encode())
+    for f in _source_files():
+        h.update(str(f.relative_to(ROOT)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def model_name(script: Path) -> str:
+    """The FMU's model name = the slave class defined in the script."""
+    text = script.read_text()
+    for line in text.splitlines():
+        if line.startswith("class ") and "(NanoposSlave)" in line:
+            return line.split()[1].split("(")[0]
+    raise ValueError(f"{script}: no class deriving from NanoposSlave")
+
+
+def expected_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
+    return {model_name(s): Path(dest) / f"{model_name(s)}.fmu" for s in fmu_scripts()}
+
+
+def is_stale(dest: Path = DEFAULT_DEST) -> bool:
+    dest = Path(dest)
+    stamp = dest / STAMP
+    if not stamp.exists() or stamp.read_text().strip() != sources_digest():
+        return True
+    return any(not p.exists() for p in expected_fmus(dest).values())
+
+
+def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False) -> list[Path]:
+    from pythonfmu.builder import FmuBuilder
+
+    dest = Path(dest).resolve()
+    dest.mkdir(parents=True, exist_ok=True)
+    built = []
+    with tempfile.TemporaryDirectory(prefix="nanopos_build_") as tmp:
+        # a clean copy of the package, without caches
+        pkg = Path(tmp) / "nanopos"
+        shutil.copytree(SRC_PKG, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        sys.path.insert(0, str(COMMON.parent))
+        sys.path.insert(0, str(ROOT / "src"))
+        try:
+            for script in fmu_scripts():
+                name = model_name(script)
+                if only and name not in only:
+                    continue
+                out = FmuBuilder.build_FMU(
+                    script, dest=dest / f"{name}.fmu", project_files=[pkg, COMMON], **OPTIONS
+                )
+                built.append(Path(out))
+                if not quiet:
+                    print(f"built {out}")
+        finally:
+            sys.path.remove(str(COMMON.parent))
+            sys.path.remove(str(ROOT / "src"))
+    if not only:
+        (dest / STAMP).write_text(sources_digest() + "\n")
+    return built
+
+
+def ensure_built(dest: Path = DEFAULT_DEST, quiet: bool = True) -> dict[str, Path]:
+    """Build the FMUs if they are missing or older than the sources."""
+    if is_stale(dest):
+        build_all(dest, quiet=quiet)
+    return expected_fmus(dest)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder (default build/fmus)")
+    ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
+    args = ap.parse_args(argv)
+    build_all(args.dest, args.only)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""Shared FMI plumbing for every nanopos FMU (pythonfmu, FMI 2.0 Co-Simulation).
+
+Thin by design: a slave declares its ports and parameters with
+:meth:`NanoposSlave.port` / :meth:`NanoposSlave.param`, builds its core object
+in :meth:`build_core` when initialisation ends, and moves values in
+:meth:`step_core`.  No physics or control maths lives here.
+
+Error policy (pythonfmu can only return two error statuses from Python):
+
+* **fmi2Discard** (``do_step`` returns False): a bad *input* at a step (a
+  non-finite value) or a step size that is not positive and finite.  The
+  state is left untouched, so the importer may fix the input and retry.
+* **fmi2Fatal** (a raised exception): a bad *parameter* (non-finite, out of
+  range, breaks a constraint of the control law), a fixed parameter set after
+  initialisation, an unknown value reference, or an internal divergence guard.
+  The instance cannot go on.
+
+Either way a message at error level names the variable and the value.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real
+
+UNITS = {
+    # name: (kg, m, s, A, K, mol, cd, rad, factor)
+    "V": dict(kg=1, m=2, s=-3, A=-1),
+    "um": dict(m=1, factor=1e-6),
+    "um/s": dict(m=1, s=-1, factor=1e-6),
+    "s": dict(s=1),
+    "Hz": dict(s=-1),
+    "1/s": dict(s=-1),
+    "rad/s": dict(s=-1, rad=1),
+    "um/V": dict(kg=-1, m=-1, s=3, A=1, factor=1e-6),
+    "1/V": dict(kg=-1, m=-2, s=3, A=1),
+    "V/um": dict(kg=1, m=1, s=-3, A=-1, factor=1e6),
+    "V*s/um": dict(kg=1, m=1, s=-2, A=-1, factor=1e6),
+    "V/(um*s)": dict(kg=1, m=1, s=-4, A=-1, factor=1e6),
+    "V/V": dict(),
+    "1": dict(),
+}
+
+
+class FmuInputError(ValueError):
+    """A bad input value at a step: answered with fmi2Discard."""
+
+
+class NanoposSlave(Fmi2Slave):
+    """Base slave: declared ports/parameters, units, validation, state."""
+
+    author = "nanopos-fmu developers"
+    license = "MIT"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.1, step_size=5e-5)
+        self._units: dict[str, str] = {}
+        self._fixed: set[str] = set()
+        self._checks: dict[str, object] = {}
+        self._inputs: list[str] = []
+        self._initialised = False
+        self.core = None
+
+    # ---- declarations --------------------------------------------------------
+    def _register(self, var, unit):
+        self.register_variable(var)
+        if unit:
+            if unit not in UNITS:
+                raise KeyError(f"unit {unit!r} is not in UNITS")
+            self._units[var.name] = unit
+
+    def port(self, name, causality, start, description, unit=None, kind="real"):
+        """Declare an input or output (outputs are initial=exact: valid at t0)."""
+        setattr(self, name, start)
+        cz = Fmi2Causality.input if causality == "input" else Fmi2Causality.output
+        extra = {}
+        if cz == Fmi2Causality.output:
+            extra["initial"] = Fmi2Initial.exact
+        if kind == "real":
+            var = Real(name, causality=cz, variability=Fmi2Variability.continuous,
+                       description=description, start=start, **extra)
+        elif kind == "integer":
+            var = Integer(name, causality=cz, variability=Fmi2Variability.discrete,
+                          description=description, start=start, **extra)
+        else:
+            raise ValueError(f"port kind {kind!r}")
+        if cz == Fmi2Causality.input:
+            self._inputs.append(name)
+            var.setter = self._input_setter(name)
+        self._register(var, unit)
+
+    def _input_setter(self, name):
+        def setter(v):
+            setattr(self, name, v)  # checked at the step: a bad input gives fmi2Discard
+        return setter
+
+    def param(self, name, start, description, unit=None, check=None, kind="real"):
+        """Declare a fixed parameter with an optional check(value) -> error text."""
+        setattr(self, name, start)
+        if kind == "real":
+            var = Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                       description=description, start=start)
+        elif kind == "integer":
+            var = Integer(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          description=description, start=start)
+        elif kind == "boolean":
+            var = Boolean(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          description=description, start=start)
+        else:
+            raise ValueError(f"param kind {kind!r}")
+        self._fixed.add(name)
+        self._checks[name] = check
+        var.setter = self._param_setter(name, kind)
+        self._register(var, unit)
+
+    def _param_setter(self, name, kind):
+        def setter(v):
+            if self._initialised:
+                self.fail(f"parameter {name} is fixed: cannot set it to {v!r} after initialisation")
+            if kind == "real" and not math.isfinite(v):
+                self.fail(f"parameter {name} = {v!r} is not finite")
+            check = self._checks.get(name)
+            if check is not None:
+                msg = check(v)
+                if msg:
+                    self.fail(f"parameter {name} = {v!r}: {msg}")
+            setattr(self, name, v)
+        return setter
+
+    # ---- errors --------------------------------------------------------------
+    def fail(self, msg: str):
+        """Log at error level and raise (pythonfmu answers fmi2Fatal)."""
+        self.log(f"[{self.instance_name}] {msg}", Fmi2Status.error)
+        raise ValueError(msg)
+
+    def _vars_for(self, vrs):
+        for vr in vrs:
+            if vr not in self.vars:
+                self.fail(f"unknown value reference {vr}")
+
+    def set_real(self, vrs, values):
+        self._vars_for(vrs)
+        super().set_real(vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._vars_for(vrs)
+        super().set_integer(vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._vars_for(vrs)
+        super().set_boolean(vrs, values)
+
+    def get_real(self, vrs):
+        self._vars_for(vrs)
+        return super().get_real(vrs)
+
+    def get_integer(self, vrs):
+        self._vars_for(vrs)
+        return super().get_integer(vrs)
+
+    def get_boolean(self, vrs):
+        self._vars_for(vrs)
+        return super().get_boolean(vrs)
+
+    # ---- lifecycle -----------------------------------------------------------
+    def build_core(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step_core(self, t: float, h: float):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def exit_initialization_mode(self):
+        try:
+            self.build_core()
+        except ValueError as exc:
+            self.fail(f"invalid parameters: {exc}")
+        self._initialised = True
+
+    def do_step(self, current_time, step_size):
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            self.log(f"[{self.instance_name}] step size = {step_size!r} s must be finite and > 0",
+                     Fmi2Status.error)
+            return False
+        for name in self._inputs:
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                self.log(f"[{self.instance_name}] input {name} = {v!r} is not finite "
+                         f"(t = {current_time!r} s)", Fmi2Status.error)
+                return False
+        if self.core is None:
+            self.fail("do_step before initialisation")
+        try:
+            self.step_core(current_time, step_size)
+        except FmuInputError as exc:
+            self.log(f"[{self.instance_name}] {exc} (t = {current_time!r} s)", Fmi2Status.error)
+            return False
+        except (ValueError, ArithmeticError) as exc:
+            self.fail(f"{exc} (t = {current_time!r} s)")
+        return True
+
+    # ---- FMU state: every port/parameter plus the core's internal state ------
+    def core_state(self):
+        return self.core.get_state() if self.core is not None else None
+
+    def set_core_state(self, st):
+        if st is not None:
+            self.core.set_state(st)
+
+    def _get_fmu_state(self):
+        state = {name: getattr(self, name) for name in
+                 (v.name for v in self.vars.values())}
+        state["__core__"] = copy.deepcopy(self.core_state())
+        state["__initialised__"] = self._initialised
+        return state
+
+    def _set_fmu_state(self, state):
+        for name, value in state.items():
+            if not name.startswith("__"):
+                setattr(self, name, value)
+        self._initialised = state["__initialised__"]
+        if self._initialised and self.core is None:
+            self.build_core()
+        self.set_core_state(copy.deepcopy(state["__core__"]))
+
+    # ---- model description: units ------------------------------------------
+    def to_xml(self, model_options=None):
+        root = super().to_xml(model_options or {})
+        used = sorted(set(self._units.values()))
+        if used:
+            ud = Element("UnitDefinitions")
+            for u in used:
+                ue = SubElement(ud, "Unit", name=u)
+                base = {k: str(v) for k, v in UNITS[u].items()}
+                if base:
+                    SubElement(ue, "BaseUnit", **base)
+            idx = [i for i, c in enumerate(root) if c.tag == "CoSimulation"][0]
+            root.insert(idx + 1, ud)
+        mv = root.find("ModelVariables")
+        for sv in mv:
+            unit = self._units.get(sv.get("name"))
+            if unit:
+                sv.find("Real").set("unit", unit)
+        return root

@@ -1,0 +1,73 @@
+"""PiezoAxis.fmu: one piezo nanopositioner axis (10th order + Bouc-Wen).
+
+Thin wrapper of :class:`nanopos.plant.PiezoAxisPlant`; the equations are in
+``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
+"""
+
+from nanopos.hysteresis import BoucWenParams
+from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES, Mode
+from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos_fmu_base import NanoposSlave
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _nonneg(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+class PiezoAxis(NanoposSlave):
+    description = ("One axis of a piezo-driven flexure nanopositioner: amplifier clamp, "
+                   "Bouc-Wen hysteresis, 4 modes + 2/2 Pade delay (10th order), capacitive sensor.")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.port("u", "input", 0.0, "amplifier input voltage (held over the step)", "V")
+        self.port("disturbance", "input", 0.0, "additive output disturbance (held over the step)", "um")
+        self.port("y_s", "output", 0.0, "sensor voltage y/sensor_gain + noise", "V")
+        self.port("y", "output", 0.0, "displacement", "um")
+        self.port("H", "output", 0.0, "hysteresis output d*u - h (input of the linear part)", "um")
+        self.port("saturated", "output", 0, "number of steps whose input was clamped to +/-u_max",
+                  kind="integer")
+        self.param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)",
+                   "1", lambda v: None if v > -1 else "must be > -1")
+        self.param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean")
+        self.param("noise_std", 0.0, "white sensor noise standard deviation", "V", _nonneg)
+        self.param("noise_seed", 0, "seed of the sensor noise generator", kind="integer",
+                   check=lambda v: None if v >= 0 else "must be >= 0")
+        self.param("tau", REFERENCE_DELAY, "delay approximated by a 2/2 Pade factor (0: none)", "s",
+                   _nonneg)
+        for i, m in enumerate(REFERENCE_MODES, start=1):
+            self.param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", _positive)
+            self.param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", _positive)
+            self.param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1")
+        bw = BoucWenParams()
+        self.param("d", bw.d, "Bouc-Wen piezo constant", "um/V", _positive)
+        self.param("a1", bw.a1, "Bouc-Wen alpha_1", "um/V", _nonneg)
+        self.param("a2", bw.a2, "Bouc-Wen alpha_2", "1/V")
+        self.param("a3", bw.a3, "Bouc-Wen alpha_3", "1/V")
+        self.param("sensor_gain", 5.0, "sensor sensitivity", "um/V", _positive)
+        self.param("u_max", 10.0, "amplifier input clamp", "V", _positive)
+
+    def plant_params(self) -> PlantParams:
+        modes = tuple(Mode(getattr(self, f"f{i}"), getattr(self, f"zeta{i}"), getattr(self, f"g{i}"))
+                      for i in range(1, len(REFERENCE_MODES) + 1))
+        return PlantParams(
+            modes=modes, tau=self.tau, eps=self.eps,
+            bouc_wen=BoucWenParams(self.d, self.a1, self.a2, self.a3),
+            hysteresis=bool(self.hysteresis), sensor_gain=self.sensor_gain, u_max=self.u_max,
+            noise_std=self.noise_std, noise_seed=int(self.noise_seed))
+
+    def build_core(self):
+        self.core = PiezoAxisPlant(self.plant_params())
+        self._copy_out()
+
+    def _copy_out(self):
+        c = self.core
+        self.y_s, self.y, self.H, self.saturated = c.y_s, c.y, c.H, c.saturated
+
+    def step_core(self, t, h):
+        self.core.step(self.u, self.disturbance, h)
+        self._copy_out()

@@ -1,0 +1,168 @@
+"""Importer side: one FMU instance driven through ``fmpy.fmi2.FMU2Slave``.
+
+Used by the co-simulation master and the tests.  Value references are always
+looked up by name from the model description; each FMU archive is extracted
+once per process (``extracted``); log messages of the instance are kept in
+``logs`` as ``(status, message)`` and mirrored to a Python ``logging`` logger.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import shutil
+from pathlib import Path
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+__all__ = ["FmuInstance", "extracted", "FmiError", "STATUS_NAMES"]
+
+log = logging.getLogger("nanopos.fmi")
+
+STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+
+_EXTRACTED: dict[str, tuple[float, object, str]] = {}
+
+
+def _cleanup():
+    for _, _, d in _EXTRACTED.values():
+        shutil.rmtree(d, ignore_errors=True)
+
+
+atexit.register(_cleanup)
+
+
+def extracted(path: str | Path):
+    """(model description, unzip folder) of an FMU, extracted once per process
+    (again if the file changed)."""
+    path = str(Path(path).resolve())
+    mtime = Path(path).stat().st_mtime
+    hit = _EXTRACTED.get(path)
+    if hit is None or hit[0] != mtime:
+        md = read_model_description(path)
+        d = extract(path)
+        _EXTRACTED[path] = (mtime, md, d)
+        hit = _EXTRACTED[path]
+    return hit[1], hit[2]
+
+
+class FmiError(RuntimeError):
+    """A bad FMI status, naming the FMU instance, the call and the time."""
+
+
+class FmuInstance:
+    """One co-simulation instance: instantiate, set parameters, initialise."""
+
+    def __init__(self, path: str | Path, instance_name: str, params: dict | None = None,
+                 start_time: float = 0.0, stop_time: float | None = None, logging_on: bool = True):
+        self.path = Path(path)
+        self.name = instance_name
+        self.md, self.dir = extracted(path)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.logs: list[tuple[int, str]] = []
+        self.time = start_time
+
+        def _logger(env, name, status, category, message):
+            msg = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+            self.logs.append((int(status), msg))
+            log.log(logging.ERROR if status >= 2 else logging.INFO, "%s: %s", instance_name, msg)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._callbacks = cb  # keep the ctypes callbacks alive
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self._live = False
+        self.call("instantiate", lambda: self.fmu.instantiate(callbacks=cb, loggingOn=logging_on))
+        self._live = True
+        try:
+            self.call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time,
+                                                                          stopTime=stop_time))
+            self.call("enterInitializationMode", self.fmu.enterInitializationMode)
+            for k, v in (params or {}).items():
+                self.set(k, v)
+            self.call("exitInitializationMode", self.fmu.exitInitializationMode)
+        except BaseException:
+            self.free()
+            raise
+
+    # ---- errors ------------------------------------------------------------
+    def call(self, what: str, fn):
+        n_logs = len(self.logs)
+        try:
+            return fn()
+        except FmiError:
+            raise
+        except Exception as exc:  # fmpy raises FMICallException on a bad status
+            said = "; ".join(m.strip() for _, m in self.logs[n_logs:]) or "no log message"
+            raise FmiError(f"FMU instance {self.name!r} ({self.path.name}): {what} failed "
+                           f"at t = {self.time:.9g} s: {exc} [{said}]") from exc
+
+    # ---- values by name ------------------------------------------------------
+    def vr(self, name: str) -> int:
+        try:
+            return self.vars[name].valueReference
+        except KeyError:
+            raise KeyError(f"{self.path.name}: no variable named {name!r}; has "
+                           f"{sorted(self.vars)}") from None
+
+    def type_of(self, name: str) -> str:
+        return self.vars[name].type
+
+    def set(self, name: str, value) -> None:
+        t = self.type_of(name) if name in self.vars else None
+        vr = self.vr(name)
+        if t == "Real":
+            self.call(f"setReal({name}={value!r})", lambda: self.fmu.setReal([vr], [float(value)]))
+        elif t == "Integer":
+            self.call(f"setInteger({name}={value!r})", lambda: self.fmu.setInteger([vr], [int(value)]))
+        elif t == "Boolean":
+            self.call(f"setBoolean({name}={value!r})", lambda: self.fmu.setBoolean([vr], [bool(value)]))
+        elif t == "String":
+            self.call(f"setString({name}={value!r})", lambda: self.fmu.setString([vr], [str(value)]))
+        else:
+            raise TypeError(f"{name}: unsupported type {t}")
+
+    def get(self, name: str):
+        t = self.type_of(name) if name in self.vars else None
+        vr = self.vr(name)
+        if t == "Real":
+            return self.call(f"getReal({name})", lambda: self.fmu.getReal([vr]))[0]
+        if t == "Integer":
+            return self.call(f"getInteger({name})", lambda: self.fmu.getInteger([vr]))[0]
+        if t == "Boolean":
+            return self.call(f"getBoolean({name})", lambda: self.fmu.getBoolean([vr]))[0]
+        return self.call(f"getString({name})", lambda: self.fmu.getString([vr]))[0]
+
+    def do_step(self, t: float, h: float) -> None:
+        self.time = t
+        self.call(f"doStep(t={t!r}, h={h!r})", lambda: self.fmu.doStep(t, h))
+
+    def free(self) -> None:
+        if self._live:
+            self._live = False
+            try:
+                self.fmu.terminate()
+            except Exception:
+                pass
+            try:
+                self.fmu.freeInstance()
+            except Exception:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.free()
+        return False

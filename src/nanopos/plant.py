@@ -1,0 +1,147 @@
+"""The piezo nanopositioner axis: clamp -> Bouc-Wen -> G(s) -> sensor.
+
+Signal chain (Hammerstein form, ``shared/design/plant-model.md``)::
+
+    u [V] --clamp +/-u_max--> Bouc-Wen --H [um]--> G(s) --> y [um] (+ disturbance)
+          --> y_s = y / sensor_gain [V] (+ seeded white noise, std noise_std [V])
+
+Stepping semantics (sampled data): ``step(u, disturbance, h)`` holds ``u`` and
+``disturbance`` over ``[t, t+h]``.  The Bouc-Wen state jumps once, exactly, at
+``t`` (the held input moves once; the model is rate independent), so ``H`` is
+constant over the step and the linear part advances by its exact ZOH
+discretisation.  After the step the outputs are the values at ``t+h``:
+``y = C x + disturbance`` and ``y_s = y / sensor_gain + noise``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .hysteresis import BoucWen, BoucWenParams
+from .linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
+
+__all__ = ["PlantParams", "PiezoAxisPlant"]
+
+SENSOR_GAIN = 5.0  # um/V (the paper's "5 mm/V" can only mean 5 um/V)
+U_MAX = 10.0  # V, amplifier input range (200 V stack, amplifier gain 20)
+
+
+def _finite(name: str, v: float) -> float:
+    v = float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r} is not finite")
+    return v
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Parameters of the true axis (defaults: the reference plant)."""
+
+    modes: tuple[Mode, ...] = REFERENCE_MODES
+    tau: float = REFERENCE_DELAY  # s
+    eps: float = 0.0  # every a_k times (1 + eps), paper Section 4.3
+    bouc_wen: BoucWenParams = field(default_factory=BoucWenParams)
+    hysteresis: bool = True  # False: H = d*u (no loop)
+    sensor_gain: float = SENSOR_GAIN  # um/V
+    u_max: float = U_MAX  # V
+    noise_std: float = 0.0  # V, white sensor noise on y_s
+    noise_seed: int = 0
+
+    def __post_init__(self):
+        _finite("tau", self.tau)
+        _finite("eps", self.eps)
+        if _finite("sensor_gain", self.sensor_gain) <= 0.0:
+            raise ValueError(f"sensor_gain = {self.sensor_gain!r} um/V must be > 0")
+        if _finite("u_max", self.u_max) <= 0.0:
+            raise ValueError(f"u_max = {self.u_max!r} V must be > 0")
+        if _finite("noise_std", self.noise_std) < 0.0:
+            raise ValueError(f"noise_std = {self.noise_std!r} V must be >= 0")
+        if int(self.noise_seed) != self.noise_seed or self.noise_seed < 0:
+            raise ValueError(f"noise_seed = {self.noise_seed!r} must be an integer >= 0")
+
+    def with_first_mode(self, df_rel: float = 0.0, dzeta_rel: float = 0.0) -> "PlantParams":
+        """Copy with the first mode's frequency and damping scaled by 1 + df, 1 + dz."""
+        m0 = self.modes[0]
+        m0 = Mode(m0.f_hz * (1.0 + df_rel), m0.zeta * (1.0 + dzeta_rel), m0.gain)
+        return replace(self, modes=(m0,) + tuple(self.modes[1:]))
+
+
+class PiezoAxisPlant:
+    """Exact sampled-data simulator of one axis (no FMI)."""
+
+    def __init__(self, params: PlantParams | None = None):
+        self.params = params or PlantParams()
+        p = self.params
+        self.linear: LinearAxis = linear_axis(p.modes, p.tau, p.eps)
+        self.C = self.linear.ss()[2]
+        self.bw = BoucWen(p.bouc_wen)
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.linear.order
+        self.x = np.zeros(n)
+        self.bw.reset()
+        self.rng = np.random.default_rng(int(self.params.noise_seed))
+        self.u_applied = 0.0
+        self.H = 0.0
+        self.disturbance = 0.0
+        self.saturated = 0
+        self.y = 0.0
+        self.y_s = self._sense(0.0)
+
+    def _sense(self, y: float) -> float:
+        p = self.params
+        ys = y / p.sensor_gain
+        if p.noise_std > 0.0:
+            ys += p.noise_std * self.rng.standard_normal()
+        return ys
+
+    def step(self, u: float, disturbance: float, h: float) -> float:
+        """Advance over [t, t+h] with u [V] and disturbance [um] held; returns y_s [V]."""
+        if not math.isfinite(u):
+            raise ValueError(f"input u = {u!r} V is not finite")
+        if not math.isfinite(disturbance):
+            raise ValueError(f"input disturbance = {disturbance!r} um is not finite")
+        Phi, Gam = self.linear.discretise(h)
+        p = self.params
+        if u > p.u_max:
+            u = p.u_max
+            self.saturated += 1
+        elif u < -p.u_max:
+            u = -p.u_max
+            self.saturated += 1
+        self.u_applied = u
+        self.H = self.bw.apply(u) if p.hysteresis else p.bouc_wen.d * u
+        self.x = Phi @ self.x + Gam * self.H
+        self.disturbance = disturbance
+        self.y = float(self.C @ self.x) + disturbance
+        self.y_s = self._sense(self.y)
+        return self.y_s
+
+    # ---- state for FMU get/set state --------------------------------------
+    def get_state(self) -> dict:
+        return {
+            "x": self.x.tolist(),
+            "bw": list(self.bw.get_state()),
+            "rng": self.rng.bit_generator.state,
+            "u_applied": self.u_applied,
+            "H": self.H,
+            "disturbance": self.disturbance,
+            "saturated": self.saturated,
+            "y": self.y,
+            "y_s": self.y_s,
+        }
+
+    def set_state(self, st: dict) -> None:
+        self.x = np.array(st["x"], float)
+        self.bw.set_state(st["bw"])
+        self.rng.bit_generator.state = st["rng"]
+        self.u_applied = st["u_applied"]
+        self.H = st["H"]
+        self.disturbance = st["disturbance"]
+        self.saturated = int(st["saturated"])
+        self.y = st["y"]
+        self.y_s = st["y_s"]
