@@ -135,3 +135,31 @@ def test_reset_and_state_roll_back(plant_fmu):
             run2.append(f.get("y_s"))
         assert run1 == run2
         f.fmu.freeFMUstate(st)
+
+
+def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
+    """pythonfmu 0.7.0 over-releases objects on every fatal error; our base class
+    compensates.  Run in a subprocess so that a crash is seen as a failure."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = tmp_path / "many_fatal.py"
+    script.write_text(textwrap.dedent(f"""
+        import gc, math
+        from nanopos.fmi_host import FmiError, FmuInstance
+        for i in range(40):
+            try:
+                FmuInstance({str(plant_fmu)!r}, "x", {{"eps": math.nan if i % 2 else -0.995}})
+            except FmiError:
+                pass
+            gc.collect()
+        f = FmuInstance({str(plant_fmu)!r}, "alive")
+        f.do_step(0.0, 5e-5)
+        f.free()
+        gc.collect()
+        print("alive")
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "alive" in out.stdout

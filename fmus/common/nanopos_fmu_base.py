@@ -21,6 +21,7 @@ Either way a message at error level names the variable and the value.
 from __future__ import annotations
 
 import copy
+import ctypes
 import math
 from xml.etree.ElementTree import Element, SubElement
 
@@ -50,6 +51,10 @@ UNITS = {
 
 class FmuInputError(ValueError):
     """A bad input value at a step: answered with fmi2Discard."""
+
+
+class FmuFatal(ValueError):
+    """Raised (after logging) to make pythonfmu answer fmi2Fatal."""
 
 
 class NanoposSlave(Fmi2Slave):
@@ -139,7 +144,30 @@ class NanoposSlave(Fmi2Slave):
     def fail(self, msg: str):
         """Log at error level and raise (pythonfmu answers fmi2Fatal)."""
         self.log(f"[{self.instance_name}] {msg}", Fmi2Status.error)
-        raise ValueError(msg)
+        self._keep_alive_through_fatal()
+        raise FmuFatal(msg)
+
+    def _keep_alive_through_fatal(self):
+        """Work around a reference-count bug of pythonfmu 0.7.0's binary.
+
+        When a Python exception reaches it, the binary releases its references to
+        the slave instance, the slave class and the log queue, and releases them
+        again when the instance is freed.  Without one extra reference each, the
+        objects are freed while still in use and the host process crashes later
+        (in the garbage collector).  The cost is one leaked instance per fatal
+        error, which ends that instance anyway.
+        """
+        for obj in (self, type(self), self.log_queue):
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+
+    def _guard(self, what, fn):
+        """Run fn; any exception other than our own becomes a logged fatal error."""
+        try:
+            return fn()
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"{what}: {type(exc).__name__}: {exc}")
 
     def _vars_for(self, vrs):
         for vr in vrs:
@@ -148,27 +176,35 @@ class NanoposSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         self._vars_for(vrs)
-        super().set_real(vrs, values)
+        self._guard("fmi2SetReal", lambda: super(NanoposSlave, self).set_real(vrs, values))
 
     def set_integer(self, vrs, values):
         self._vars_for(vrs)
-        super().set_integer(vrs, values)
+        self._guard("fmi2SetInteger", lambda: super(NanoposSlave, self).set_integer(vrs, values))
 
     def set_boolean(self, vrs, values):
         self._vars_for(vrs)
-        super().set_boolean(vrs, values)
+        self._guard("fmi2SetBoolean", lambda: super(NanoposSlave, self).set_boolean(vrs, values))
+
+    def set_string(self, vrs, values):
+        self._vars_for(vrs)
+        self._guard("fmi2SetString", lambda: super(NanoposSlave, self).set_string(vrs, values))
 
     def get_real(self, vrs):
         self._vars_for(vrs)
-        return super().get_real(vrs)
+        return self._guard("fmi2GetReal", lambda: super(NanoposSlave, self).get_real(vrs))
 
     def get_integer(self, vrs):
         self._vars_for(vrs)
-        return super().get_integer(vrs)
+        return self._guard("fmi2GetInteger", lambda: super(NanoposSlave, self).get_integer(vrs))
 
     def get_boolean(self, vrs):
         self._vars_for(vrs)
-        return super().get_boolean(vrs)
+        return self._guard("fmi2GetBoolean", lambda: super(NanoposSlave, self).get_boolean(vrs))
+
+    def get_string(self, vrs):
+        self._vars_for(vrs)
+        return self._guard("fmi2GetString", lambda: super(NanoposSlave, self).get_string(vrs))
 
     # ---- lifecycle -----------------------------------------------------------
     def build_core(self):  # pragma: no cover - abstract
@@ -180,7 +216,9 @@ class NanoposSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             self.build_core()
-        except ValueError as exc:
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - every failure must go through fail()
             self.fail(f"invalid parameters: {exc}")
         self._initialised = True
 
@@ -202,8 +240,10 @@ class NanoposSlave(Fmi2Slave):
         except FmuInputError as exc:
             self.log(f"[{self.instance_name}] {exc} (t = {current_time!r} s)", Fmi2Status.error)
             return False
-        except (ValueError, ArithmeticError) as exc:
-            self.fail(f"{exc} (t = {current_time!r} s)")
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - divergence guards, internal errors
+            self.fail(f"{type(exc).__name__}: {exc} (t = {current_time!r} s)")
         return True
 
     # ---- FMU state: every port/parameter plus the core's internal state ------

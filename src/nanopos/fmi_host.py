@@ -156,7 +156,11 @@ class FmuInstance:
             except Exception:
                 pass
             try:
-                self.fmu.freeInstance()
+                # fmi2FreeInstance only: the shared library stays loaded for the life
+                # of the process.  A pythonfmu binary creates Python objects whose
+                # code lives in the library; unloading it (fmpy's freeLibrary) leaves
+                # them dangling and the garbage collector crashes on them later.
+                self.fmu.fmi2FreeInstance(self.fmu.component)
             except Exception:
                 pass
 
