@@ -16,7 +16,10 @@ so that ``nanopos run`` can rebuild when the sources change.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import hashlib
+import os
 import shutil
 import sys
 import tempfile
@@ -97,10 +100,13 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
                 name = model_name(script)
                 if only and name not in only:
                     continue
-                out = FmuBuilder.build_FMU(
-                    script, dest=dest / f"{name}.fmu", project_files=[pkg, COMMON], **OPTIONS
-                )
-                built.append(Path(out))
+                tmp_fmu = Path(tmp) / f"{name}.fmu"
+                FmuBuilder.build_FMU(script, dest=tmp_fmu, project_files=[pkg, COMMON], **OPTIONS)
+                out = dest / f"{name}.fmu"
+                part = out.with_suffix(".fmu.part")  # readers never see a half-written archive
+                shutil.copyfile(tmp_fmu, part)
+                os.replace(part, out)
+                built.append(out)
                 if not quiet:
                     print(f"built {out}")
         finally:
@@ -111,10 +117,24 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
     return built
 
 
+@contextlib.contextmanager
+def _locked(dest: Path):
+    """One builder at a time per destination (parallel test runs, workers)."""
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    with open(dest / ".build.lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def ensure_built(dest: Path = DEFAULT_DEST, quiet: bool = True) -> dict[str, Path]:
     """Build the FMUs if they are missing or older than the sources."""
-    if is_stale(dest):
-        build_all(dest, quiet=quiet)
+    with _locked(dest):
+        if is_stale(dest):
+            build_all(dest, quiet=quiet)
     return expected_fmus(dest)
 
 
@@ -123,7 +143,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder (default build/fmus)")
     ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
     args = ap.parse_args(argv)
-    build_all(args.dest, args.only)
+    with _locked(args.dest):
+        build_all(args.dest, args.only)
     return 0
 
 
