@@ -5,8 +5,8 @@ Thin wrapper of :class:`nanopos.plant.PiezoAxisPlant`; the equations are in
 """
 
 from nanopos.hysteresis import BoucWenParams
-from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES, Mode
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES
+from nanopos.plant import PiezoAxisPlant
 from nanopos_fmu_base import NanoposSlave
 
 
@@ -51,17 +51,9 @@ class PiezoAxis(NanoposSlave):
         self.param("sensor_gain", 5.0, "sensor sensitivity", "um/V", _positive)
         self.param("u_max", 10.0, "amplifier input clamp", "V", _positive)
 
-    def plant_params(self) -> PlantParams:
-        modes = tuple(Mode(getattr(self, f"f{i}"), getattr(self, f"zeta{i}"), getattr(self, f"g{i}"))
-                      for i in range(1, len(REFERENCE_MODES) + 1))
-        return PlantParams(
-            modes=modes, tau=self.tau, eps=self.eps,
-            bouc_wen=BoucWenParams(self.d, self.a1, self.a2, self.a3),
-            hysteresis=bool(self.hysteresis), sensor_gain=self.sensor_gain, u_max=self.u_max,
-            noise_std=self.noise_std, noise_seed=int(self.noise_seed))
-
     def build_core(self):
-        self.core = PiezoAxisPlant(self.plant_params())
+        self.core = PiezoAxisPlant.from_params(
+            **{k: getattr(self, k) for k in PiezoAxisPlant.PARAM_DEFAULTS})
         self._copy_out()
 
     def _copy_out(self):

@@ -72,6 +72,31 @@ class PlantParams:
 class PiezoAxisPlant:
     """Exact sampled-data simulator of one axis (no FMI)."""
 
+    #: FMU parameter names and defaults (PiezoAxis.fmu declares exactly these)
+    PARAM_DEFAULTS = {
+        "eps": 0.0, "hysteresis": True, "noise_std": 0.0, "noise_seed": 0, "tau": REFERENCE_DELAY,
+        **{f"f{i}": m.f_hz for i, m in enumerate(REFERENCE_MODES, 1)},
+        **{f"zeta{i}": m.zeta for i, m in enumerate(REFERENCE_MODES, 1)},
+        **{f"g{i}": m.gain for i, m in enumerate(REFERENCE_MODES, 1)},
+        "d": 3.2, "a1": 1.3, "a2": 0.6, "a3": 0.05, "sensor_gain": SENSOR_GAIN, "u_max": U_MAX,
+    }
+
+    @classmethod
+    def from_params(cls, **kw) -> "PiezoAxisPlant":
+        """Build from flat FMU-style parameters (names of ``PARAM_DEFAULTS``)."""
+        unknown = set(kw) - set(cls.PARAM_DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown plant parameter(s) {sorted(unknown)}; "
+                             f"allowed: {sorted(cls.PARAM_DEFAULTS)}")
+        p = {**cls.PARAM_DEFAULTS, **kw}
+        n = len(REFERENCE_MODES)
+        modes = tuple(Mode(p[f"f{i}"], p[f"zeta{i}"], p[f"g{i}"]) for i in range(1, n + 1))
+        return cls(PlantParams(
+            modes=modes, tau=p["tau"], eps=p["eps"],
+            bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
+            hysteresis=bool(p["hysteresis"]), sensor_gain=p["sensor_gain"], u_max=p["u_max"],
+            noise_std=p["noise_std"], noise_seed=int(p["noise_seed"])))
+
     def __init__(self, params: PlantParams | None = None):
         self.params = params or PlantParams()
         p = self.params
