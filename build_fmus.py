@@ -83,7 +83,9 @@ def is_stale(dest: Path = DEFAULT_DEST) -> bool:
     return any(not p.exists() for p in expected_fmus(dest).values())
 
 
-def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False) -> list[Path]:
+def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False,
+              scripts: list[Path] | None = None) -> list[Path]:
+    """Build the project's FMUs (or the given ``scripts``, e.g. benchmark FMUs) into dest."""
     from pythonfmu.builder import FmuBuilder
 
     dest = Path(dest).resolve()
@@ -96,7 +98,7 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
         sys.path.insert(0, str(COMMON.parent))
         sys.path.insert(0, str(ROOT / "src"))
         try:
-            for script in fmu_scripts():
+            for script in scripts or fmu_scripts():
                 name = model_name(script)
                 if only and name not in only:
                     continue
@@ -112,7 +114,7 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
         finally:
             sys.path.remove(str(COMMON.parent))
             sys.path.remove(str(ROOT / "src"))
-    if not only:
+    if not only and not scripts:
         (dest / STAMP).write_text(sources_digest() + "\n")
     return built
 
