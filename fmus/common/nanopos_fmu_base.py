@@ -57,6 +57,16 @@ class FmuFatal(ValueError):
     """Raised (after logging) to make pythonfmu answer fmi2Fatal."""
 
 
+class StatelessCore:
+    """Core of an FMU whose outputs depend on its inputs and time only."""
+
+    def get_state(self):
+        return None
+
+    def set_state(self, st):
+        pass
+
+
 class NanoposSlave(Fmi2Slave):
     """Base slave: declared ports/parameters, units, validation, state."""
 
