@@ -70,25 +70,42 @@ def test_scaled_coefficients_are_well_conditioned():
 
 
 def test_zoh_stepper_matches_solve_ivp():
-    """0.1 s of a random piecewise-constant H through the exact discretisation
-    vs an adaptive high-order integrator on the same state space."""
+    """0.1 s of a random piecewise-constant input through the plant's own stepper
+    (hysteresis off, d = 1, so H = u) vs an adaptive high-order integrator of the
+    real modal state space."""
+    from nanopos.hysteresis import BoucWenParams
+
     rng = np.random.default_rng(7)
     h = 5e-5
     n = 2000
-    H = rng.uniform(-10, 10, n)
-    L = LinearAxis()
-    A, B, C, _ = L.ss()
-    Phi, Gam = L.discretise(h)
-    x = np.zeros(10)
+    u = rng.uniform(-10, 10, n)
+    plant = PiezoAxisPlant(PlantParams(hysteresis=False, bouc_wen=BoucWenParams(d=1.0)))
+    A, B, C, _ = plant.linear.ss()
     xr = np.zeros(10)
     worst = 0.0
     for k in range(n):
-        x = Phi @ x + Gam * H[k]
-        sol = solve_ivp(lambda t, z, u=H[k]: A @ z + B * u, (0, h), xr, method="DOP853",
+        plant.step(u[k], 0.0, h)
+        sol = solve_ivp(lambda t, z, uk=u[k]: A @ z + B * uk, (0, h), xr, method="DOP853",
                         rtol=1e-11, atol=1e-14, max_step=h / 8)
         xr = sol.y[:, -1]
-        worst = max(worst, abs(C @ x - C @ xr))
+        worst = max(worst, abs(plant.y - C @ xr))
     assert worst < 1e-9  # um
+
+
+def test_complex_modal_step_equals_matrix_exponential():
+    """The scalar complex stepper and expm of the real modal form are one map."""
+    L = LinearAxis(eps=0.1)
+    h = 5e-5
+    Phi, Gam = L.discretise(h)
+    lam, gam, c = L.modal_step(h)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=10)
+    z = [complex(x[2 * i], x[2 * i + 1]) for i in range(5)]
+    x1 = Phi @ x + Gam * 2.5
+    z1 = [lam[i] * z[i] + gam[i] * 2.5 for i in range(5)]
+    np.testing.assert_allclose(x1, np.ravel([[zi.real, zi.imag] for zi in z1]), atol=1e-12)
+    C = L.ss()[2]
+    assert C @ x1 == pytest.approx(sum((c[i] * z1[i]).real for i in range(5)), abs=1e-12)
 
 
 def test_discretisation_any_step_size_composes():

@@ -25,6 +25,7 @@ discretised exactly for a zero-order-held input by a matrix exponential.
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -136,6 +137,7 @@ class LinearAxis:
             )
         self._A, self._B, self._C = self._modal_realisation(sig)
         self._disc_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._modal_cache: dict[float, tuple] = {}
 
     # ---- polynomial form (paper Eq. 1) -----------------------------------
     @property
@@ -171,6 +173,7 @@ class LinearAxis:
             if gaps.min() < 1e-9 * np.abs(sig).max():
                 raise ValueError("repeated poles: give distinct modes")
         blocks_A, blocks_B, blocks_C = [], [], []
+        diag = []  # (pole [1/s], output weight) of one complex mode per block
         done = np.zeros(len(sig), bool)
         order = np.argsort(np.abs(sig))
         for i in order:
@@ -182,6 +185,7 @@ class LinearAxis:
                 blocks_A.append(np.array([[p.real]]))
                 blocks_B.append(np.array([1.0]))
                 blocks_C.append(np.array([r.real]))
+                diag.append((complex(p.real / T, 0.0), complex(r.real, 0.0)))
                 done[i] = True
             else:
                 if p.imag < 0:
@@ -192,14 +196,39 @@ class LinearAxis:
                 blocks_A.append(np.array([[a_, -b_], [b_, a_]]))
                 blocks_B.append(np.array([1.0, 0.0]))
                 blocks_C.append(np.array([2.0 * r.real, -2.0 * r.imag]))
+                diag.append((complex(p) / T, 2.0 * complex(r)))
         A = scipy.linalg.block_diag(*blocks_A) / T
         B = np.concatenate(blocks_B) / T
         C = np.concatenate(blocks_C)
+        self._diag = diag
         return A, B, C
 
     def ss(self):
         """Real modal realisation in SI time: ``x' = A x + B H``, ``y = C x``."""
         return self._A.copy(), self._B.copy(), self._C.copy(), 0.0
+
+    def modal_step(self, h: float) -> tuple[tuple[complex, ...], tuple[complex, ...], tuple[complex, ...]]:
+        """Exact ZOH step of the complex diagonal form, one complex state per block.
+
+        Block i (pole p_i [1/s], scaled-time residue r_i) has
+        ``z' = p_i z + H / T`` and contributes ``Re(c_i z)`` to y (``c_i = 2 r_i``
+        for a complex pair, ``r_i`` for a real pole), so over a step h with H
+        held: ``z+ = lam_i z + gam_i H`` with ``lam_i = exp(p_i h)``,
+        ``gam_i = (lam_i - 1) / (p_i T)``.  Returns
+        ``(lam, gam, c)`` (cached per h).  It is the real modal form of ``ss()``
+        with ``x = (Re z, Im z)`` per block, stepped with scalar complex maths.
+        """
+        if not (math.isfinite(h) and h > 0.0):
+            raise ValueError(f"step size h = {h!r} s must be finite and > 0")
+        hit = self._modal_cache.get(h)
+        if hit is None:
+            lam = tuple(cmath.exp(p * h) for p, _ in self._diag)
+            gam = tuple((lk - 1.0) / (p * TIME_SCALE) for lk, (p, _) in zip(lam, self._diag, strict=True))
+            c = tuple(ck for _, ck in self._diag)
+            if len(self._modal_cache) > 64:
+                self._modal_cache.clear()
+            hit = self._modal_cache[h] = (lam, gam, c)
+        return hit
 
     def discretise(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact ZOH discretisation ``x+ = Phi x + Gamma H`` for step h [s] (cached)."""

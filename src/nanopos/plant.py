@@ -101,13 +101,11 @@ class PiezoAxisPlant:
         self.params = params or PlantParams()
         p = self.params
         self.linear: LinearAxis = linear_axis(p.modes, p.tau, p.eps)
-        self.C = self.linear.ss()[2]
         self.bw = BoucWen(p.bouc_wen)
         self.reset()
 
     def reset(self) -> None:
-        n = self.linear.order
-        self.x = np.zeros(n)
+        self.z = [0j] * len(self.linear.modal_step(5e-5)[0])  # complex modal states
         self.bw.reset()
         self.rng = np.random.default_rng(int(self.params.noise_seed))
         self.u_applied = 0.0
@@ -125,12 +123,16 @@ class PiezoAxisPlant:
         return ys
 
     def step(self, u: float, disturbance: float, h: float) -> float:
-        """Advance over [t, t+h] with u [V] and disturbance [um] held; returns y_s [V]."""
+        """Advance over [t, t+h] with u [V] and disturbance [um] held; returns y_s [V].
+
+        The linear part advances in its complex diagonal modal form
+        (:meth:`LinearAxis.modal_step`): exact for the held input and any h.
+        """
         if not math.isfinite(u):
             raise ValueError(f"input u = {u!r} V is not finite")
         if not math.isfinite(disturbance):
             raise ValueError(f"input disturbance = {disturbance!r} um is not finite")
-        Phi, Gam = self.linear.discretise(h)
+        lam, gam, c = self.linear.modal_step(h)
         p = self.params
         if u > p.u_max:
             u = p.u_max
@@ -140,16 +142,22 @@ class PiezoAxisPlant:
             self.saturated += 1
         self.u_applied = u
         self.H = self.bw.apply(u) if p.hysteresis else p.bouc_wen.d * u
-        self.x = Phi @ self.x + Gam * self.H
+        H = self.H
+        z = self.z
+        y = disturbance
+        for i in range(len(z)):
+            zi = lam[i] * z[i] + gam[i] * H
+            z[i] = zi
+            y += (c[i] * zi).real
         self.disturbance = disturbance
-        self.y = float(self.C @ self.x) + disturbance
+        self.y = y
         self.y_s = self._sense(self.y)
         return self.y_s
 
     # ---- state for FMU get/set state --------------------------------------
     def get_state(self) -> dict:
         return {
-            "x": self.x.tolist(),
+            "z": [[zi.real, zi.imag] for zi in self.z],
             "bw": list(self.bw.get_state()),
             "rng": self.rng.bit_generator.state,
             "u_applied": self.u_applied,
@@ -161,7 +169,7 @@ class PiezoAxisPlant:
         }
 
     def set_state(self, st: dict) -> None:
-        self.x = np.array(st["x"], float)
+        self.z = [complex(re, im) for re, im in st["z"]]
         self.bw.set_state(st["bw"])
         self.rng.bit_generator.state = st["rng"]
         self.u_applied = st["u_applied"]
