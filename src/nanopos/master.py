@@ -1,0 +1,357 @@
+"""Fixed-step co-simulation master for FMI 2.0 Co-Simulation FMUs (fmpy).
+
+The master drives every FMU through :class:`nanopos.fmi_host.FmuInstance`
+(``fmpy.fmi2.FMU2Slave``; each archive extracted once per process, value
+references looked up by name) at one fixed communication step ``h``
+(50 us = 20 kHz in every scenario of the project).
+
+Semantics (see :func:`cosimulate` and ``docs/master.md``)
+----------------------------------------------------------
+* Time is ``t_k = t_start + k*h``, never accumulated; ``N = (t_stop - t_start)/h``
+  must be an integer up to 1e-9 relative.
+* ``cur[c]`` are the outputs of FMU ``c`` as FMI defines them: read at ``t0``
+  after initialisation, then read again right after each ``doStep(t_k, h)``,
+  i.e. the values at ``t_{k+1}``.  Row ``k`` of the result holds ``cur`` at
+  ``t_k`` for every recorded signal (rows ``k = 0..N``, ``time`` first).
+* **Gauss-Seidel** (default): at ``t_k`` the FMUs step one after the other in
+  ``order``.  An input connected to an FMU that has *already stepped at t_k*
+  takes that FMU's new output; every other input takes the output at ``t_k``.
+  FMUs with no connected input (signal sources such as ScanReference) are
+  always read at ``t_k``: their value at ``t_k`` depends on nothing, so their
+  place in ``order`` does not matter (as if they stepped last).
+  With order ``reference -> controller -> plant`` this is the sampled-data loop
+  of a real digital controller: at ``t_k`` the controller reads ``y_ref(t_k)``
+  and ``y_s(t_k)``, computes ``u_k`` in its step, and the plant holds ``u_k``
+  over ``[t_k, t_k + h]``.  In the result, ``ctrl.u`` at row ``k`` is
+  therefore ``u_{k-1}``, the command that acted over ``[t_{k-1}, t_k]``.
+* **Jacobi**: every FMU steps on the outputs at ``t_k`` (the previous
+  communication point's results); order is irrelevant.  For the loop above the
+  plant then holds ``u_{k-1}`` over ``[t_k, t_k + h]``: one sample (50 us) of
+  extra loop delay compared with Gauss-Seidel.
+* Get/set calls are batched: one ``fmi2GetReal`` per FMU per step with every
+  value reference needed (connections and records), one ``fmi2SetReal`` per
+  FMU with all its connected inputs, plus one ``fmi2GetInteger`` /
+  ``fmi2GetBoolean`` for FMUs with recorded Integer / Boolean signals.
+* A status worse than fmi2Warning raises :class:`FmiError` naming the FMU
+  instance, the call and the simulated time, with the FMU's log messages.
+  Every instance is freed on every exit path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .fmi_host import STATUS_NAMES, FmiError, FmuInstance
+
+__all__ = ["cosimulate", "plan_connections", "split_name", "FmiError", "COUPLINGS"]
+
+COUPLINGS = ("gauss-seidel", "jacobi")
+
+_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+_DTYPES = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
+
+
+def split_name(dotted: str) -> tuple[str, str]:
+    """``"plant.y_s"`` -> ``("plant", "y_s")``."""
+    if not isinstance(dotted, str) or "." not in dotted:
+        raise ValueError(f"{dotted!r} is not a dotted name 'component.variable'")
+    comp, var = dotted.split(".", 1)
+    if not comp or not var:
+        raise ValueError(f"{dotted!r} is not a dotted name 'component.variable'")
+    return comp, var
+
+
+def steps_of(t_start: float, t_stop: float, h: float) -> int:
+    """Number of communication steps N with t_start + N*h == t_stop (to 1e-9 relative)."""
+    for name, v in (("t_start", t_start), ("t_stop", t_stop), ("h", h)):
+        if not math.isfinite(v):
+            raise ValueError(f"{name} = {v!r} is not finite")
+    if not h > 0:
+        raise ValueError(f"step h = {h!r} s must be > 0")
+    if not t_stop > t_start:
+        raise ValueError(f"t_stop = {t_stop!r} s must be > t_start = {t_start!r} s")
+    n = round((t_stop - t_start) / h)
+    if n < 1 or abs(t_start + n * h - t_stop) > 1e-9 * max(abs(t_stop), h):
+        raise ValueError(f"(t_stop - t_start) / h = {(t_stop - t_start) / h!r} is not a whole "
+                         f"number of steps (t_start {t_start!r}, t_stop {t_stop!r}, h {h!r})")
+    return n
+
+
+def plan_connections(variables: dict, connections, record, coupling="gauss-seidel", order=None):
+    """Check names and work out the data flow (shared with :mod:`nanopos.loop`).
+
+    ``variables`` maps component -> {variable name: (causality, type)}.
+    Returns ``(order, conns, record, fresh)`` with ``conns`` a list of
+    ``(src, svar, dst, dvar)``, ``record`` a list of ``(comp, var)`` and
+    ``fresh`` the set of connection indices whose destination takes the
+    source's new output (Gauss-Seidel, source stepped earlier).
+    """
+    if coupling not in COUPLINGS:
+        raise ValueError(f"coupling = {coupling!r} must be one of {list(COUPLINGS)}")
+    names = list(variables)
+    if order is None:
+        order = names
+    order = list(order)
+    if sorted(order) != sorted(names):
+        raise ValueError(f"order = {order!r} must list every component exactly once: {names}")
+
+    def lookup(dotted, causalities, role):
+        comp, var = split_name(dotted)
+        if comp not in variables:
+            raise ValueError(f"{role} {dotted!r}: no component {comp!r}; components: {names}")
+        if var not in variables[comp]:
+            raise ValueError(f"{role} {dotted!r}: component {comp!r} has no variable {var!r}; "
+                             f"has {sorted(variables[comp])}")
+        caus, typ = variables[comp][var]
+        if causalities and caus not in causalities:
+            raise ValueError(f"{role} {dotted!r}: variable {var!r} has causality {caus!r}, "
+                             f"needs {' or '.join(causalities)}")
+        return comp, var, typ
+
+    conns, seen = [], {}
+    for c in connections:
+        if not (isinstance(c, (tuple, list)) and len(c) == 2):
+            raise ValueError(f"connection {c!r} must be a pair (source, destination)")
+        s, sv, st = lookup(c[0], ("output",), "connection source")
+        d, dv, dt = lookup(c[1], ("input",), "connection destination")
+        if st != "Real" or dt != "Real":
+            raise ValueError(f"connection {c[0]} -> {c[1]}: only Real variables can be connected "
+                             f"({st} -> {dt})")
+        if (d, dv) in seen:
+            raise ValueError(f"input {c[1]!r} is connected twice ({seen[(d, dv)]} and {c[0]})")
+        if s == d:
+            raise ValueError(f"connection {c[0]} -> {c[1]} connects a component to itself")
+        seen[(d, dv)] = c[0]
+        conns.append((s, sv, d, dv))
+    rec = []
+    for r in record:
+        comp, var, _ = lookup(r, ("output", "parameter", "local", "calculatedParameter"), "record")
+        if (comp, var) in rec:
+            raise ValueError(f"record {r!r} is listed twice")
+        rec.append((comp, var))
+    has_inputs = {d for _, _, d, _ in conns}
+    pos = {c: i for i, c in enumerate(order)}
+    fresh = set()
+    if coupling == "gauss-seidel":
+        for i, (s, _, d, _) in enumerate(conns):
+            if s in has_inputs and pos[s] < pos[d]:
+                fresh.add(i)
+    return order, conns, rec, fresh
+
+
+class _Comp:
+    """Per-FMU hot-path data: raw FMI functions and preallocated ctypes arrays."""
+
+    def __init__(self, name, inst: FmuInstance):
+        self.name, self.inst = name, inst
+        fn = inst.fmu._functions
+        self.c = inst.fmu.component
+        self.getReal, self.setReal = fn["fmi2GetReal"], fn["fmi2SetReal"]
+        self.getInteger, self.getBoolean = fn["fmi2GetInteger"], fn["fmi2GetBoolean"]
+        self.doStep = fn["fmi2DoStep"]
+        self.out_names: list[str] = []  # Real variables read each step
+        self.int_names: list[str] = []
+        self.bool_names: list[str] = []
+        self.in_names: list[str] = []
+
+    def finish(self):
+        vr = self.inst.vr
+        self.n_out, self.n_in = len(self.out_names), len(self.in_names)
+        self.out_vr = (ctypes.c_uint * self.n_out)(*[vr(n) for n in self.out_names])
+        self.out_val = (ctypes.c_double * self.n_out)()
+        self.in_vr = (ctypes.c_uint * self.n_in)(*[vr(n) for n in self.in_names])
+        self.in_val = (ctypes.c_double * self.n_in)()
+        self.int_vr = (ctypes.c_uint * len(self.int_names))(*[vr(n) for n in self.int_names])
+        self.int_val = (ctypes.c_int * len(self.int_names))()
+        self.bool_vr = (ctypes.c_uint * len(self.bool_names))(*[vr(n) for n in self.bool_names])
+        self.bool_val = (ctypes.c_int * len(self.bool_names))()
+
+    def fail(self, what, status, t):
+        said = "; ".join(m.strip() for s, m in self.inst.logs[-3:]) or "no log message"
+        return FmiError(f"FMU instance {self.name!r} ({self.inst.path.name}): {what} returned "
+                        f"{STATUS_NAMES.get(status, status)} at t = {t:.9g} s [{said}]")
+
+    def read(self, t):
+        if self.n_out:
+            st = self.getReal(self.c, self.out_vr, self.n_out, self.out_val)
+            if st > 1:
+                raise self.fail(f"fmi2GetReal({', '.join(self.out_names)})", st, t)
+        return self.out_val[:]
+
+    def read_discrete(self, t):
+        ints = bools = ()
+        if self.int_names:
+            st = self.getInteger(self.c, self.int_vr, len(self.int_names), self.int_val)
+            if st > 1:
+                raise self.fail(f"fmi2GetInteger({', '.join(self.int_names)})", st, t)
+            ints = self.int_val[:]
+        if self.bool_names:
+            st = self.getBoolean(self.c, self.bool_vr, len(self.bool_names), self.bool_val)
+            if st > 1:
+                raise self.fail(f"fmi2GetBoolean({', '.join(self.bool_names)})", st, t)
+            bools = self.bool_val[:]
+        return ints, bools
+
+    def write(self, values, t):
+        if self.n_in:
+            self.in_val[:] = values
+            st = self.setReal(self.c, self.in_vr, self.n_in, self.in_val)
+            if st > 1:
+                pairs = ", ".join(f"{n}={v!r}" for n, v in zip(self.in_names, values, strict=True))
+                raise self.fail(f"fmi2SetReal({pairs})", st, t)
+
+    def step(self, t, h):
+        self.inst.time = t
+        st = self.doStep(self.c, t, h, 1)
+        if st > 1:
+            raise self.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
+
+
+def _variables(md) -> dict:
+    return {v.name: (v.causality, v.type) for v in md.modelVariables}
+
+
+def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: float, record,
+               coupling: str = "gauss-seidel", order=None, *, progress=None,
+               instance_prefix: str = "") -> np.ndarray:
+    """Co-simulate FMI 2.0 Co-Simulation FMUs at the fixed step ``h``.
+
+    Parameters
+    ----------
+    components : dict
+        ``{"plant": (fmu_path, {param: value}), ...}``: instance name -> FMU
+        file and start values set in initialisation mode (by name).
+    connections : list of (str, str)
+        ``("ctrl.u", "plant.u")``: output -> input, Real variables, by name.
+        An input connected to nothing keeps its start value.
+    t_start, t_stop, h : float
+        Start, stop [s] and communication step [s]; ``t_k = t_start + k*h``;
+        ``(t_stop - t_start) / h`` must be a whole number ``N``.
+    record : list of str
+        Dotted names (``"plant.y"``) of outputs (or parameters) to record.
+    coupling : {"gauss-seidel", "jacobi"}
+        See the module docstring.  Gauss-Seidel: an input takes the new output
+        of an FMU that stepped earlier at ``t_k`` (except FMUs without inputs,
+        read at ``t_k``); Jacobi: every input takes the output at ``t_k``
+        (one step of extra delay around every loop).
+    order : list of str, optional
+        Stepping order for Gauss-Seidel (default: the order of ``components``).
+    progress : callable, optional
+        Called as ``progress(k, N)`` every 1000 steps.
+    instance_prefix : str
+        Prefix of the FMI instance names (helps logs of parallel runs).
+
+    Returns
+    -------
+    numpy structured array of N + 1 rows (``t_0 .. t_N``): field ``time``
+    first, then one field per recorded dotted name; row k holds each output at
+    ``t_k`` (for a sampled-data controller's ``u``: the command held over
+    ``[t_{k-1}, t_k]``).  Compatible with ``fmpy.util.write_csv``.
+
+    Raises
+    ------
+    ValueError
+        Bad names, coupling, order or times (before any FMU is instantiated).
+    FmiError
+        A status worse than fmi2Warning; the message names the FMU instance,
+        the call and the simulated time.
+    """
+    from .fmi_host import extracted
+
+    n_steps = steps_of(t_start, t_stop, h)
+    paths = {}
+    variables = {}
+    for name, spec in components.items():
+        if not (isinstance(spec, (tuple, list)) and len(spec) == 2):
+            raise ValueError(f"component {name!r}: {spec!r} must be (fmu_path, params)")
+        path = Path(spec[0])
+        if not path.is_file():
+            raise ValueError(f"component {name!r}: FMU file {str(path)!r} does not exist")
+        paths[name] = path
+        variables[name] = _variables(extracted(path)[0])
+        for p in spec[1] or {}:
+            if p not in variables[name]:
+                raise ValueError(f"component {name!r} ({path.name}): no variable {p!r} to set; "
+                                 f"has {sorted(variables[name])}")
+    order, conns, rec, fresh = plan_connections(variables, connections, record, coupling, order)
+
+    insts: dict[str, FmuInstance] = {}
+    try:
+        for name in components:
+            insts[name] = FmuInstance(paths[name], instance_prefix + name, components[name][1],
+                                      start_time=t_start, stop_time=t_stop)
+        comps = {n: _Comp(n, insts[n]) for n in components}
+        # what each FMU must read (Real) each step
+        for s, sv, d, dv in conns:
+            if sv not in comps[s].out_names:
+                comps[s].out_names.append(sv)
+            comps[d].in_names.append(dv)
+        for c, v in rec:
+            typ = variables[c][v][1]
+            lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names,
+                   "Boolean": comps[c].bool_names}.get(typ)
+            if lst is None:
+                raise ValueError(f"record {c}.{v}: type {typ} cannot be recorded")
+            if v not in lst:
+                lst.append(v)
+        for cp in comps.values():
+            cp.finish()
+        # input plan: per destination, list of (source, index in source's outputs, fresh)
+        inputs = {n: [] for n in components}
+        for i, (s, sv, d, _dv) in enumerate(conns):
+            inputs[d].append((s, comps[s].out_names.index(sv), i in fresh))
+        # record plan
+        rec_plan = []
+        for c, v in rec:
+            typ = variables[c][v][1]
+            if typ == "Real":
+                rec_plan.append((c, 0, comps[c].out_names.index(v)))
+            elif typ == "Integer":
+                rec_plan.append((c, 1, comps[c].int_names.index(v)))
+            else:
+                rec_plan.append((c, 2, comps[c].bool_names.index(v)))
+        has_discrete = [n for n in components if comps[n].int_names or comps[n].bool_names]
+
+        n_rows = n_steps + 1
+        data = np.empty((n_rows, len(rec)), dtype=np.float64)
+        cur = {n: comps[n].read(t_start) for n in components}
+        disc = {n: comps[n].read_discrete(t_start) for n in has_discrete}
+        ordered = [(comps[n], inputs[n], n in has_discrete) for n in order]
+        step_names = list(order)
+
+        def record_row(k):
+            row = data[k]
+            for j, (c, kind, idx) in enumerate(rec_plan):
+                row[j] = cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
+
+        for k in range(n_steps):
+            t = t_start + k * h
+            record_row(k)
+            snap = dict(cur)
+            for (cp, ins, dsc), name in zip(ordered, step_names, strict=True):
+                if ins:
+                    cp.write([(cur if fr else snap)[s][i] for s, i, fr in ins], t)
+                cp.step(t, h)
+                cur[name] = cp.read(t + h)
+                if dsc:
+                    disc[name] = cp.read_discrete(t + h)
+            if progress is not None and (k + 1) % 1000 == 0:
+                progress(k + 1, n_steps)
+        record_row(n_steps)
+        if progress is not None:
+            progress(n_steps, n_steps)
+    finally:
+        for inst in insts.values():
+            inst.free()
+
+    dtype = [("time", np.float64)] + [
+        (f"{c}.{v}", _DTYPES[variables[c][v][1]]) for c, v in rec]
+    out = np.empty(n_rows, dtype=dtype)
+    out["time"] = t_start + np.arange(n_rows) * h
+    for j, (c, v) in enumerate(rec):
+        out[f"{c}.{v}"] = data[:, j]
+    return out

@@ -1,0 +1,154 @@
+"""Scan references: triangle, sine and raster-style staircase / ramp (no FMI).
+
+Every value is computed from the absolute time ``t`` (the master passes
+``t = t0 + k*h``), never accumulated, so triangle corners stay exact in time over
+any number of periods.  With ``x = frequency*t + phase/(2*pi)`` (cycles) and
+``c = x - floor(x)`` the position in the cycle:
+
+============  ============  ===================================================
+waveform      code          y_ref - offset  (A = amplitude)
+============  ============  ===================================================
+triangle      0             ``4Ac`` on [0, 1/4), ``A(2 - 4c)`` on [1/4, 3/4),
+                            ``A(4c - 4)`` on [3/4, 1): starts at ``offset``
+                            going up, like a sine; slope ``+/-4Af``
+sine          1             ``A sin(2 pi c)``
+staircase     2             ``A(-1 + 2*floor(c*steps)/(steps - 1))``: ``steps``
+                            flat levels from -A to +A, then back to -A
+                            (the slow axis of a raster scan); ``dy_ref = 0``
+ramp          3             ``A(2c - 1)``: sawtooth from -A to +A, slope ``2Af``
+============  ============  ===================================================
+
+Corners: a cycle position within 1e-9 cycles of a corner (a quarter cycle for
+the triangle, a level or cycle boundary for staircase / ramp) is snapped onto
+it, so a sample that lands on a corner up to rounding sees the corner value
+exactly and the slope of the segment that *starts* there (the one the
+controller's held command acts on over ``[t_k, t_k + h]``).
+
+Stepping semantics (as for every core of the project): after ``reset(t0)`` the
+outputs ``y_ref``, ``dy_ref`` hold the values at ``t0``; after ``step(t, h)``
+they hold the values at ``t + h``.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["ScanReference", "WAVEFORMS"]
+
+#: waveform name -> integer code of the FMU parameter ``waveform``
+WAVEFORMS = {"triangle": 0, "sine": 1, "staircase": 2, "ramp": 3}
+
+_SNAP = 1e-9  # cycles: far above rounding of f*t (1e-12 at 1e4 cycles), far below one sample
+
+
+def _check(name, value, ok, what):
+    v = float(value)
+    if not (math.isfinite(v) and ok(v)):
+        raise ValueError(f"{name} = {value!r} {what}")
+    return v
+
+
+class ScanReference:
+    """A periodic scan reference ``y_ref(t)`` [um] and its slope ``dy_ref(t)`` [um/s].
+
+    Parameters
+    ----------
+    waveform : int or str
+        0 / "triangle", 1 / "sine", 2 / "staircase", 3 / "ramp".
+    frequency : float
+        Fundamental frequency [Hz], > 0.
+    amplitude : float
+        Half the peak-to-peak span [um], >= 0.
+    offset : float
+        Added constant [um].
+    phase : float
+        Phase [rad]: the waveform is advanced by ``phase/(2 pi)`` cycles.
+    steps : int
+        Number of levels of the staircase (>= 2).
+    t0 : float
+        Start time [s] (the outputs after construction are the values at t0).
+    """
+
+    PARAM_DEFAULTS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0, "offset": 0.0,
+                      "phase": 0.0, "steps": 8}
+
+    @classmethod
+    def from_params(cls, **kw) -> "ScanReference":
+        unknown = set(kw) - set(cls.PARAM_DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown ScanReference parameter(s) {sorted(unknown)}; "
+                             f"allowed: {sorted(cls.PARAM_DEFAULTS)}")
+        return cls(**{**cls.PARAM_DEFAULTS, **kw})
+
+    def __init__(self, waveform=0, frequency=50.0, amplitude=10.0, offset=0.0, phase=0.0,
+                 steps=8, t0=0.0):
+        if isinstance(waveform, str):
+            if waveform not in WAVEFORMS:
+                raise ValueError(f"waveform = {waveform!r} must be one of {sorted(WAVEFORMS)}")
+            waveform = WAVEFORMS[waveform]
+        if waveform not in WAVEFORMS.values() or int(waveform) != waveform:
+            raise ValueError(f"waveform = {waveform!r} must be one of "
+                             + ", ".join(f"{v} ({k})" for k, v in WAVEFORMS.items()))
+        self.waveform = int(waveform)
+        self.frequency = _check("frequency", frequency, lambda v: v > 0, "Hz must be finite and > 0")
+        self.amplitude = _check("amplitude", amplitude, lambda v: v >= 0, "um must be finite and >= 0")
+        self.offset = _check("offset", offset, lambda v: True, "um must be finite")
+        self.phase = _check("phase", phase, lambda v: True, "rad must be finite")
+        if int(steps) != steps or steps < 2:
+            raise ValueError(f"steps = {steps!r} must be an integer >= 2")
+        self.steps = int(steps)
+        self._phase_cycles = self.phase / (2.0 * math.pi)
+        self.reset(t0)
+
+    # ---- sampled-data interface ----------------------------------------------
+    def reset(self, t0: float = 0.0) -> None:
+        self.y_ref, self.dy_ref = self.value(t0)
+
+    def step(self, t: float, h: float) -> None:
+        """Advance over [t, t+h]: the outputs become the values at ``t + h``."""
+        self.y_ref, self.dy_ref = self.value(t + h)
+
+    def get_state(self):
+        return [self.y_ref, self.dy_ref]
+
+    def set_state(self, st) -> None:
+        self.y_ref, self.dy_ref = float(st[0]), float(st[1])
+
+    # ---- the waveform ----------------------------------------------------------
+    def cycle_position(self, t: float) -> float:
+        """Position in the cycle, c in [0, 1), snapped onto corners (see module doc)."""
+        x = self.frequency * t + self._phase_cycles
+        c = x - math.floor(x)
+        if self.waveform == 0:
+            grid = 4.0
+        elif self.waveform == 2:
+            grid = float(self.steps)
+        else:
+            grid = 1.0
+        q = round(c * grid)
+        if abs(c * grid - q) < _SNAP * grid:
+            c = q / grid
+        if c >= 1.0:
+            c -= 1.0
+        return c
+
+    def value(self, t: float) -> tuple[float, float]:
+        """(y_ref [um], dy_ref [um/s]) at time t [s]."""
+        c = self.cycle_position(t)
+        A, f, w = self.amplitude, self.frequency, self.waveform
+        if w == 0:
+            if c < 0.25:
+                y, dy = 4.0 * A * c, 4.0 * A * f
+            elif c < 0.75:
+                y, dy = A * (2.0 - 4.0 * c), -4.0 * A * f
+            else:
+                y, dy = A * (4.0 * c - 4.0), 4.0 * A * f
+        elif w == 1:
+            a = 2.0 * math.pi * c
+            y, dy = A * math.sin(a), 2.0 * math.pi * f * A * math.cos(a)
+        elif w == 2:
+            level = min(math.floor(c * self.steps), self.steps - 1)
+            y, dy = A * (-1.0 + 2.0 * level / (self.steps - 1)), 0.0
+        else:
+            y, dy = A * (2.0 * c - 1.0), 2.0 * A * f
+        return self.offset + y, dy
