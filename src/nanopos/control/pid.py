@@ -1,0 +1,116 @@
+"""PID baseline of the paper (Section 4.2), literally as published.
+
+Law (continuous design)::
+
+    e   = y_ref / sensor_gain - y_s                       [V]   (sensor volts)
+    u   = KP*e + KI * int(e) dt + KD * de/dt             [V]   (amplifier input)
+    KP = 1.5, KI = 6500 1/s, KD = 0.0005 s
+
+Discretisation (step h, sampled at t_k, output held over [t_k, t_k + h]):
+backward differences for both the integral and the derivative,
+
+    I_k = I_{k-1} + h*e_k                (s -> (1 - z^-1)/h in 1/s)
+    D_k = KD*(e_k - e_{k-1})/h           (tau_d = 0, as published: unfiltered)
+    D_k = (tau_d*D_{k-1} + KD*(e_k - e_{k-1})) / (tau_d + h)   (tau_d > 0:
+          KD*s/(tau_d*s + 1) with the same backward difference)
+    u_fb,k = KP*e_k + KI*I_k + D_k
+
+At reset ``I = 0``, ``e_{-1} = 0``, ``D_{-1} = 0`` (the loop starts at rest;
+a reference that does not start at 0 gives a derivative kick KD*e_0/h).
+``dy_ref`` is not used: the D term differentiates the sampled error.
+Known discretisation error against the continuous design at x = w*h:
+``|h/(1 - e^{-jx}) - 1/(jw)| <= h*(1/2 + x/12)`` (the backward integrator is
+the trapezoidal one plus ``KI*h/2``) and ``|(1 - e^{-jx})/h - jw| <= w*x/2``.
+
+The optional inverse Bouc-Wen feedforward is described in ``_baseline.py``
+(default off: the paper's baseline).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..hysteresis import BoucWenParams
+from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
+
+__all__ = ["Pid"]
+
+
+class Pid:
+    """Discrete PID on sensor volts (see module docstring)."""
+
+    #: FMU parameter names and defaults (PidController.fmu declares exactly these)
+    PARAM_DEFAULTS = {
+        "KP": 1.5, "KI": 6500.0, "KD": 0.0005, "tau_d": 0.0,
+        "feedforward": False, "ff_scale": 1.0,
+        "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+    }
+
+    @classmethod
+    def from_params(cls, **kw) -> "Pid":
+        p = merge_params("Pid", cls.PARAM_DEFAULTS, kw)
+        return cls(KP=p["KP"], KI=p["KI"], KD=p["KD"], tau_d=p["tau_d"],
+                   feedforward=p["feedforward"], ff_scale=p["ff_scale"], sensor_gain=p["sensor_gain"],
+                   bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]), u_max=p["u_max"])
+
+    def __init__(self, KP: float = 1.5, KI: float = 6500.0, KD: float = 0.0005, tau_d: float = 0.0,
+                 feedforward: bool = False, ff_scale: float = 1.0, sensor_gain: float = 5.0,
+                 bouc_wen: BoucWenParams | None = None, u_max: float = 10.0):
+        self.KP = finite("KP", KP, 0.0)
+        self.KI = finite("KI", KI, 0.0)
+        self.KD = finite("KD", KD, 0.0)
+        self.tau_d = finite("tau_d", tau_d, 0.0)
+        self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
+        u_max = finite("u_max", u_max, 0.0, lo_strict=True)
+        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain,
+                                  bouc_wen or BoucWenParams(), u_max)
+        self.reset()
+
+    def reset(self) -> None:
+        self.I = 0.0
+        self.e_prev = 0.0
+        self.D = 0.0
+        self.ff.reset()
+
+    def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        e = y_ref / self.sensor_gain - y_s
+        self.I += h * e
+        de = e - self.e_prev
+        if self.tau_d > 0.0:
+            self.D = (self.tau_d * self.D + self.KD * de) / (self.tau_d + h)
+        else:
+            self.D = self.KD * de / h
+        self.e_prev = e
+        u_fb = self.KP * e + self.KI * self.I + self.D
+        return self.ff.output(y_ref, u_fb)
+
+    # ---- state --------------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"I": self.I, "e_prev": self.e_prev, "D": self.D, "ff": self.ff.get_state()}
+
+    def set_state(self, st: dict) -> None:
+        self.I = float(st["I"])
+        self.e_prev = float(st["e_prev"])
+        self.D = float(st["D"])
+        self.ff.set_state(st["ff"])
+
+    # ---- linear analysis ----------------------------------------------------
+    def linear_feedback_ss(self, h: float):
+        """``x+ = A x + B y_s``, ``u = C x + D y_s`` with y_ref = 0, feedforward off.
+
+        State ``x = [I_{k-1}, e_{k-1}]`` (unfiltered) or ``[I_{k-1}, e_{k-1}, D_{k-1}]``
+        (tau_d > 0); ``e = -y_s``.
+        """
+        KP, KI, KD, td = self.KP, self.KI, self.KD, self.tau_d
+        if td > 0.0:
+            g = 1.0 / (td + h)
+            A = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, -KD * g, td * g]])
+            B = np.array([[-h], [-1.0], [-KD * g]])
+            C = np.array([[KI, -KD * g, td * g]])
+            D = np.array([[-(KP + KI * h + KD * g)]])
+        else:
+            A = np.array([[1.0, 0.0], [0.0, 0.0]])
+            B = np.array([[-h], [-1.0]])
+            C = np.array([[KI, -KD / h]])
+            D = np.array([[-(KP + KI * h + KD / h)]])
+        return A, B, C, D

@@ -1,0 +1,151 @@
+"""PPF-I baseline of the paper (Section 4.2): positive position feedback
+damping plus integral tracking, on sensor volts.
+
+Block diagram (all signals in volts except y_ref [um])::
+
+                 +---------+  e    +----------+ u_I
+    y_ref/sg --->(+)------->| KI / s  |--------->(+)---> u_fb ---> [feedforward] ---> u
+                 -^         +----------+          +^
+                  |                                |  u_P (positive feedback)
+                  |         +----------------+     |
+    y_s ----------+-------->| C_PPF(s)       |-----+
+                            +----------------+
+
+    C_PPF(s) = ppf_b0 / (s^2 + ppf_a1*s + ppf_a0)   (Eq. 25: 6.320e7 / (s^2 + 11740 s + 4.855e7))
+    u_fb     = C_PPF * y_s + KI * int(y_ref/sg - y_s) dt,   KI = 1490 1/s,  sg = sensor_gain
+
+The damping loop is a *positive* feedback loop (``+C_PPF * y_s``); with the
+small-signal plant gain d/sg = 0.64 V/V it is stable because
+0.64 * C_PPF(0) = 0.64 * 1.302 = 0.833 < 1.  The reference enters only through
+the integral tracking loop (outer loop), as in Fleming/Aphale's damping +
+tracking scheme the paper cites.
+
+Discretisation: C_PPF by Tustin (``s -> (2/h)(z-1)/(z+1)``, no prewarping;
+its exact frequency warping is ``C_d(e^{jwh}) = C_PPF(j*(2/h)*tan(w*h/2))``),
+realised in direct form II transposed; the integral by a backward difference
+``I_k = I_{k-1} + h*e_k`` (error ``|h/(1-e^{-jx}) - 1/(jw)| <= h*(1/2 + x/12)``).
+
+Feedforward (optional, ``feedforward = True``; ``_baseline.py``): the
+command becomes the exact inverse Bouc-Wen of ``H* = ff_scale*y_ref + d*u_fb``
+and the PPF acts on ``y_s - ppf_ref*y_ref/sg`` instead of ``y_s``:
+
+    u_fb = C_PPF * (y_s - ppf_ref*y_ref/sg) + KI * int(y_ref/sg - y_s) dt
+
+The positive feedback loop on ``y_s`` alone already supplies
+``(d/sg)*C_PPF(0) = 83 %`` of the DC drive at y = y_ref, so adding the full
+reference feedforward on top counts it twice.  Two consistent choices:
+
+* ``ppf_ref = 1, ff_scale = 1`` (the default when feedforward is on): the PPF
+  damps the *error*, the feedforward supplies the whole drive; the only term
+  that drives the error is then the plant's own ``(G - 1)*y_ref``.
+* ``ppf_ref = 0, ff_scale = 1 - (d/sg)*ppf_b0/ppf_a0 = 0.1668``
+  (``PPF_FF_SCALE``): the PPF stays on y_s, the feedforward supplies only the
+  DC remainder; exact at DC but the PPF's lag (26 deg at 300 Hz) is left in
+  the drive.
+
+The first is about twice better on every triangle (docs/baselines.md).  With
+``feedforward = False`` both parameters are ignored: the law is the published one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..hysteresis import BoucWenParams
+from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
+
+__all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE"]
+
+PPF_B0, PPF_A1, PPF_A0 = 6.320e7, 11740.0, 4.855e7
+#: 1 - (d/sensor_gain)*C_PPF(0) for the published numbers: the DC drive the PPF loop does not supply
+PPF_FF_SCALE = 1.0 - (BW_DEFAULTS["d"] / 5.0) * PPF_B0 / PPF_A0
+
+
+def tustin_ppf(b0: float, a1: float, a0: float, h: float):
+    """Tustin image of ``b0/(s^2 + a1 s + a0)``: (num, den) in z^-1, den[0] = 1."""
+    c = 2.0 / h
+    d0 = c * c + a1 * c + a0
+    den = np.array([1.0, (2.0 * a0 - 2.0 * c * c) / d0, (c * c - a1 * c + a0) / d0])
+    num = np.array([b0, 2.0 * b0, b0]) / d0
+    return num, den
+
+
+class PpfI:
+    """Discrete PPF damping + integral tracking (see module docstring)."""
+
+    #: FMU parameter names and defaults (PpfiController.fmu declares exactly these)
+    PARAM_DEFAULTS = {
+        "ppf_b0": PPF_B0, "ppf_a1": PPF_A1, "ppf_a0": PPF_A0, "KI": 1490.0,
+        "feedforward": False, "ff_scale": 1.0, "ppf_ref": 1.0,
+        "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+    }
+
+    @classmethod
+    def from_params(cls, **kw) -> "PpfI":
+        p = merge_params("PpfI", cls.PARAM_DEFAULTS, kw)
+        return cls(ppf_b0=p["ppf_b0"], ppf_a1=p["ppf_a1"], ppf_a0=p["ppf_a0"], KI=p["KI"],
+                   feedforward=p["feedforward"], ff_scale=p["ff_scale"], ppf_ref=p["ppf_ref"],
+                   sensor_gain=p["sensor_gain"],
+                   bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]), u_max=p["u_max"])
+
+    def __init__(self, ppf_b0: float = PPF_B0, ppf_a1: float = PPF_A1, ppf_a0: float = PPF_A0,
+                 KI: float = 1490.0, feedforward: bool = False, ff_scale: float = 1.0, ppf_ref: float = 1.0,
+                 sensor_gain: float = 5.0, bouc_wen: BoucWenParams | None = None, u_max: float = 10.0):
+        self.ppf_b0 = finite("ppf_b0", ppf_b0, 0.0)
+        self.ppf_a1 = finite("ppf_a1", ppf_a1, 0.0, lo_strict=True)  # a stable filter
+        self.ppf_a0 = finite("ppf_a0", ppf_a0, 0.0, lo_strict=True)
+        self.KI = finite("KI", KI, 0.0)
+        self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
+        u_max = finite("u_max", u_max, 0.0, lo_strict=True)
+        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain,
+                                  bouc_wen or BoucWenParams(), u_max)
+        # the PPF's reference weight acts only with the feedforward on (published law otherwise)
+        self.ppf_ref = finite("ppf_ref", ppf_ref)
+        self._w_ref = self.ppf_ref if self.ff.enabled else 0.0
+        self._h = None
+        self.reset()
+
+    def _coeffs(self, h: float):
+        if h != self._h:
+            self._num, self._den = tustin_ppf(self.ppf_b0, self.ppf_a1, self.ppf_a0, h)
+            self._h = h
+        return self._num, self._den
+
+    def reset(self) -> None:
+        self.s1 = 0.0  # direct form II transposed states of C_PPF
+        self.s2 = 0.0
+        self.I = 0.0
+        self.ff.reset()
+
+    def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        (n0, n1, n2), (_, d1, d2) = self._coeffs(h)
+        x = y_s - self._w_ref * y_ref / self.sensor_gain if self._w_ref else y_s
+        v = n0 * x + self.s1  # C_PPF * y_s (positive feedback)
+        self.s1 = n1 * x - d1 * v + self.s2
+        self.s2 = n2 * x - d2 * v
+        self.I += h * (y_ref / self.sensor_gain - y_s)
+        u_fb = v + self.KI * self.I
+        return self.ff.output(y_ref, u_fb)
+
+    # ---- state --------------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"s1": self.s1, "s2": self.s2, "I": self.I, "ff": self.ff.get_state()}
+
+    def set_state(self, st: dict) -> None:
+        self.s1 = float(st["s1"])
+        self.s2 = float(st["s2"])
+        self.I = float(st["I"])
+        self.ff.set_state(st["ff"])
+
+    # ---- linear analysis ----------------------------------------------------
+    def linear_feedback_ss(self, h: float):
+        """``x+ = A x + B y_s``, ``u = C x + D y_s`` with y_ref = 0, feedforward off.
+
+        State ``x = [s1, s2, I]`` (the DF-II-T states of C_PPF, the integral).
+        """
+        (n0, n1, n2), (_, d1, d2) = tustin_ppf(self.ppf_b0, self.ppf_a1, self.ppf_a0, h)
+        A = np.array([[-d1, 1.0, 0.0], [-d2, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        B = np.array([[n1 - d1 * n0], [n2 - d2 * n0], [-h]])
+        C = np.array([[1.0, 0.0, self.KI]])
+        D = np.array([[n0 - self.KI * h]])
+        return A, B, C, D
