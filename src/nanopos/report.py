@@ -1,0 +1,454 @@
+"""``report.md`` generated from a results folder's ``metrics.json``.
+
+Everything in the report is computed from the metrics, except the paper's
+Table 1, which is *comparison data* held here (``PAPER_TABLE1``) and never
+enters a results path.  Sections (each only when the scenario has the cases
+it needs): run summary, our Table 1 beside the paper's (ratio ours/paper in
+each cell), controller ranking per frequency, the fair comparison (every
+controller with and without the inverse Bouc-Wen feedforward), robustness
+tables, control effort, links to the plots, what is inferred, and where we
+disagree with the paper (found by rules on the numbers, with the likely
+reason of each).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+__all__ = ["PAPER_TABLE1", "CONTROLLERS", "make_report", "write_report", "paper_configuration"]
+
+CONTROLLERS = ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
+LABEL = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
+         "PidController": "PID"}
+
+#: The paper's Table 1 (um): comparison data only.  {(error, f_Hz): {controller: value}}
+PAPER_TABLE1 = {
+    ("MAX", 25): dict(zip(CONTROLLERS, (1.06, 1.84, 1.94, 3.40), strict=True)),
+    ("MAX", 50): dict(zip(CONTROLLERS, (2.09, 3.26, 3.35, 6.38), strict=True)),
+    ("MAX", 100): dict(zip(CONTROLLERS, (2.47, 5.05, 5.12, 13.35), strict=True)),
+    ("MAX", 200): dict(zip(CONTROLLERS, (3.25, 9.15, 11.25, 40.05), strict=True)),
+    ("RMS", 25): dict(zip(CONTROLLERS, (0.26, 0.35, 0.37, 1.05), strict=True)),
+    ("RMS", 50): dict(zip(CONTROLLERS, (0.57, 0.60, 0.64, 2.43), strict=True)),
+    ("RMS", 100): dict(zip(CONTROLLERS, (1.14, 2.23, 2.29, 4.46), strict=True)),
+    ("RMS", 200): dict(zip(CONTROLLERS, (2.10, 4.12, 4.85, 13.04), strict=True)),
+}
+#: The paper's configuration: GFNTSMC uses the inverse Bouc-Wen feedforward (Sec. 3.1);
+#: the baselines are described without it.
+PAPER_FEEDFORWARD = {"GfntsmcController": True, "LhosmcController": False, "PpfiController": False,
+                     "PidController": False}
+PAPER_FREQS = (25, 50, 100, 200)
+#: The paper's robustness claim (Sec. 4.3): "the tracking errors remain virtually unchanged"
+#: for eps up to 20 %; we call a change of more than this factor "changed".
+UNCHANGED_FACTOR = 1.25
+#: A ratio ours/paper outside [1/2, 2] is reported as a disagreement.
+RATIO_BAND = 2.0
+
+
+# ---- helpers ------------------------------------------------------------------
+def _ctrl(case):
+    for comp, m in case["models"].items():
+        if m in CONTROLLERS:
+            return comp, m
+    return None, None
+
+
+def _ff(case):
+    comp, m = _ctrl(case)
+    if comp is None:
+        return None
+    return bool(case["params"].get(comp, {}).get("feedforward", False))
+
+
+def _freq(case):
+    if case.get("frequency"):
+        return case["frequency"]
+    for comp, m in case["models"].items():
+        if m == "ScanReference":
+            return case["params"][comp].get("frequency", 50.0)
+    return None
+
+
+def _plant(case):
+    for comp, m in case["models"].items():
+        if m == "PiezoAxis":
+            return case["params"].get(comp, {})
+    return {}
+
+
+def _ok(c):
+    return c.get("status") == "ok"
+
+
+def _num(v, nd=3):
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan"
+    return f"{v:.{nd}f}"
+
+
+def _cell(c, key):
+    if c is None:
+        return "n/a"
+    if not _ok(c):
+        return "failed"
+    return _num(c.get(key))
+
+
+def _fkey(f):
+    return int(round(f)) if f is not None and abs(f - round(f)) < 1e-9 else f
+
+
+def paper_configuration(cases, group=None):
+    """{(controller, f): case} for the paper's feedforward configuration."""
+    out = {}
+    for c in cases:
+        if group is not None and c.get("group") != group:
+            continue
+        comp, m = _ctrl(c)
+        if m is None or _ff(c) != PAPER_FEEDFORWARD[m]:
+            continue
+        out[(m, _fkey(_freq(c)))] = c
+    return out
+
+
+# ---- sections -----------------------------------------------------------------
+def _summary(meta):
+    cases = meta["cases"]
+    ok = sum(_ok(c) for c in cases)
+    wall = [c.get("wall_time_s", 0.0) for c in cases]
+    steps = sum(c.get("steps", 0) for c in cases)
+    lines = [f"# Scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
+             f"* file: `{meta['file']}`; communication step {meta['step_s'] * 1e6:g} us "
+             f"({1 / meta['step_s'] / 1e3:g} kHz), coupling **{meta['coupling']}**, "
+             f"order {' -> '.join(meta['order'])}",
+             f"* cases: {len(cases)} ({ok} ok, {len(cases) - ok} failed); "
+             f"{steps} co-simulation steps in all",
+             f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed with {meta['jobs']} "
+             f"worker(s); {sum(wall):.1f} s summed over cases"
+             + (f" ({1e6 * sum(wall) / steps:.0f} us per step of the 3-FMU loop)" if steps else ""),
+             "* errors `e = y - y_ref` [um] over the measured window (whole periods after the "
+             "transient); control `u` [V] over the same window; saturation = steps clamped at "
+             "the amplifier limit in the window.", ""]
+    failed = [c for c in cases if not _ok(c)]
+    if failed:
+        lines += ["**Failed cases** (an FMU error or a divergence guard; shown as `failed`):", ""]
+        lines += [f"* `{c['id']}`: {c.get('error', '?')[:300]}" for c in failed]
+        lines.append("")
+    return lines
+
+
+def _table1(meta, group=None):
+    cases = [c for c in meta["cases"] if group is None or c.get("group") == group]
+    pc = paper_configuration(cases)
+    if not pc:
+        return [], {}
+    lines = ["## Table 1: ours beside the paper's", "",
+             "Paper configuration: GFNTSMC with the inverse Bouc-Wen feedforward, the three "
+             "baselines without (as the paper describes them).  Each cell: **ours** / paper "
+             "(ratio ours/paper).", "",
+             "| error | f (Hz) | " + " | ".join(LABEL[m] for m in CONTROLLERS) + " |",
+             "|---|---|" + "---|" * len(CONTROLLERS)]
+    ratios = {}
+    for err, key in (("MAX", "max_error_um"), ("RMS", "rms_error_um")):
+        for f in PAPER_FREQS:
+            cells = []
+            for m in CONTROLLERS:
+                c = pc.get((m, f))
+                paper = PAPER_TABLE1[(err, f)][m]
+                if c is None:
+                    cells.append(f"n/a / {paper:.2f}")
+                elif not _ok(c):
+                    cells.append(f"failed / {paper:.2f}")
+                else:
+                    r = c[key] / paper
+                    ratios[(err, f, m)] = r
+                    cells.append(f"**{c[key]:.3f}** / {paper:.2f} ({r:.2f})")
+            lines.append(f"| {err} | {f} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return lines, ratios
+
+
+def _ranking(meta):
+    pc = paper_configuration(meta["cases"])
+    if not pc:
+        return [], []
+    lines = ["## Controller ranking per frequency (paper configuration, by RMS error)", "",
+             "| f (Hz) | ours (best first, RMS um) | paper |", "|---|---|---|"]
+    differs = []
+    for f in PAPER_FREQS:
+        have = [(pc[(m, f)]["rms_error_um"], m) for m in CONTROLLERS if (m, f) in pc and _ok(pc[(m, f)])]
+        if not have:
+            continue
+        ours = [m for _, m in sorted(have)]
+        paper = sorted((m for _, m in have), key=lambda m: PAPER_TABLE1[("RMS", f)][m])
+        lines.append(f"| {f} | " + " < ".join(f"{LABEL[m]} {v:.3f}" for v, m in sorted(have))
+                     + " | " + " < ".join(LABEL[m] for m in paper) + " |")
+        if ours != paper:
+            differs.append((f, ours, paper))
+    lines.append("")
+    return lines, differs
+
+
+def _fair(meta, group=None):
+    cases = [c for c in meta["cases"] if group is None or c.get("group") == group]
+    pairs = {}
+    for c in cases:
+        comp, m = _ctrl(c)
+        if m is None:
+            continue
+        pairs.setdefault((m, _fkey(_freq(c))), {})[_ff(c)] = c
+    if not any(len(v) == 2 for v in pairs.values()):
+        return [], {}
+    freqs = sorted({f for _, f in pairs})
+    lines = ["## Fair comparison: every controller with and without the inverse Bouc-Wen feedforward",
+             "", "MAX / RMS error [um]; `ff` = inverse Bouc-Wen feedforward on.", "",
+             "| controller | ff | " + " | ".join(f"{f:g} Hz" for f in freqs) + " |",
+             "|---|---|" + "---|" * len(freqs)]
+    gain = {}
+    for m in CONTROLLERS:
+        for ff in (True, False):
+            row = []
+            for f in freqs:
+                c = pairs.get((m, f), {}).get(ff)
+                row.append("n/a" if c is None else (
+                    "failed" if not _ok(c) else f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"))
+            if all(r == "n/a" for r in row):
+                continue
+            lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row) + " |")
+        for f in freqs:
+            p = pairs.get((m, f), {})
+            if True in p and False in p and _ok(p[True]) and _ok(p[False]):
+                gain[(m, f)] = p[False]["rms_error_um"] / max(p[True]["rms_error_um"], 1e-300)
+    lines.append("")
+    best = {}
+    for f in freqs:
+        have = [(c["rms_error_um"], m, ff) for m in CONTROLLERS
+                for ff, c in pairs.get((m, f), {}).items() if _ok(c)]
+        if have:
+            v, m, ff = min(have)
+            best[f] = (m, ff, v)
+    if best:
+        lines += ["Best of all eight configurations per frequency (RMS): "
+                  + "; ".join(f"{f:g} Hz: {LABEL[m]} ff {'on' if ff else 'off'} ({v:.3f} um)"
+                              for f, (m, ff, v) in best.items()), ""]
+    return lines, gain
+
+
+def _robustness(meta):
+    lines, findings = [], []
+    cases = meta["cases"]
+    f1_nom = meta.get("plant_defaults", {}).get("f1", 716.0)
+    for group, title, key, fmt in (
+            ("eps", "a_k x (1 + eps)", "eps", lambda v: f"{100 * v:g} %"),
+            ("mode", "first-mode frequency lowered", "f1",
+             lambda v: f"{100 * (1 - v / f1_nom):.0f} % ({v:g} Hz)")):
+        gc = [c for c in cases if c.get("group") == group]
+        if not gc:
+            continue
+        levels = sorted({_plant(c).get(key, meta["plant_defaults"].get(key)) for c in gc},
+                        reverse=(group == "mode"))
+        combos = [(m, ff) for m in CONTROLLERS for ff in (True, False)
+                  if any(_ctrl(c)[1] == m and _ff(c) == ff for c in gc)]
+        lines += [f"## Robustness: {title} (50 Hz triangle, controllers unchanged)", "",
+                  "MAX / RMS error [um]; last column: RMS at the largest change / RMS at none.", "",
+                  "| controller | ff | " + " | ".join(fmt(v) for v in levels) + " | RMS ratio |",
+                  "|---|---|" + "---|" * (len(levels) + 1)]
+        for m, ff in combos:
+            row, rms = [], []
+            for v in levels:
+                c = next((c for c in gc if _ctrl(c)[1] == m and _ff(c) == ff
+                          and _plant(c).get(key, meta["plant_defaults"].get(key)) == v), None)
+                row.append("n/a" if c is None else ("failed" if not _ok(c) else
+                           f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"))
+                rms.append(c["rms_error_um"] if c is not None and _ok(c) else None)
+            ratio = rms[-1] / rms[0] if rms[0] and rms[-1] is not None else None
+            lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row)
+                         + f" | {_num(ratio, 2)} |")
+            if ratio is None and rms[0] is not None:
+                findings.append((group, m, ff, None))
+            elif ratio is not None and (ratio > UNCHANGED_FACTOR or ratio < 1 / UNCHANGED_FACTOR):
+                findings.append((group, m, ff, ratio))
+        lines += ["", "Control action (steady state, measured window): u RMS / peak [V], "
+                  "saturated steps:", "",
+                  "| controller | ff | " + " | ".join(fmt(v) for v in levels) + " |",
+                  "|---|---|" + "---|" * len(levels)]
+        for m, ff in combos:
+            row = []
+            for v in levels:
+                c = next((c for c in gc if _ctrl(c)[1] == m and _ff(c) == ff
+                          and _plant(c).get(key, meta["plant_defaults"].get(key)) == v), None)
+                row.append("n/a" if c is None else ("failed" if not _ok(c) else
+                           f"{c['u_rms_V']:.2f} / {c['u_peak_V']:.2f} / {c.get('saturation_count', 0)}"))
+            lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row) + " |")
+        lines.append("")
+    return lines, findings
+
+
+def _effort(meta):
+    cs = [c for c in meta["cases"] if _ok(c) and c.get("group") not in ("eps", "mode")]
+    if not cs or "u_rms_V" not in cs[0]:
+        return []
+    lines = ["## Control effort", "", "u RMS / peak [V] and saturated steps in the measured window.",
+             "", "| case | u RMS | u peak | saturated | wall time (s) |", "|---|---|---|---|---|"]
+    for c in cs:
+        lines.append(f"| `{c['id']}` | {c['u_rms_V']:.3f} | {c['u_peak_V']:.3f} | "
+                     f"{c.get('saturation_count', 0)} | {c.get('wall_time_s', 0):.2f} |")
+    lines.append("")
+    return lines
+
+
+def _plots(folder):
+    pngs = sorted(Path(folder).glob("*.png"))
+    if not pngs:
+        return []
+    return ["## Plots", ""] + [f"* [{p.stem}]({p.name})" for p in pngs] + [""]
+
+
+def _inferred(meta):
+    defaults = meta.get("plant_defaults", {})
+    diffs, amps = {}, set()
+    for c in meta["cases"]:
+        for k, v in _plant(c).items():
+            if defaults.get(k) != v:
+                diffs.setdefault(k, set()).add(v)
+        for comp, m in c["models"].items():
+            if m == "ScanReference":
+                amps.add(c["params"][comp].get("amplitude", 10.0))
+    lines = ["## What is inferred", "",
+             "* **Plant** (the paper publishes no coefficients): four modes 716 / 2200 / 4500 / "
+             "8000 Hz, damping 0.02 / 0.03 / 0.04 / 0.05, DC-gain shares 0.99203 / 0.005 / "
+             "0.00203 / 0.00094, 50 us delay by a 2/2 Pade factor (10th order), unit DC gain, "
+             "sensor 5 um/V, amplifier input clamp +/-10 V; Bouc-Wen d 3.2, a1 1.3, a2 0.6, "
+             "a3 0.05 are the paper's (`shared/design/plant-model.md`).",
+             f"* **Amplitude** of the references: +/-{', '.join(f'{a:g}' for a in sorted(amps))} um "
+             "(inferred: the paper does not state it)."]
+    if diffs:
+        lines.append("* Plant parameters this scenario changes from the reference plant: "
+                     + "; ".join(f"`{k}` = {', '.join(f'{v:g}' for v in sorted(vs, key=float))} "
+                                 f"(reference {defaults.get(k)})" for k, vs in sorted(diffs.items())))
+    else:
+        lines.append("* The plant **equals the controllers' nominal model** (no mismatch, no sensor "
+                     "noise): an exact-model simulation, which favours the model-based controllers "
+                     "far more than a bench does.")
+    lines += ["* Controller parameters: the controllers' own defaults (the paper's published "
+              "numbers where it gives them; see the controllers' docs for the tuned presets).", ""]
+    return lines, diffs
+
+
+def _disagreements(meta, ratios, differs, gain, robust, diffs):
+    lines = ["## Where we disagree with the paper, and the likely reasons", ""]
+    items = []
+    exact = not diffs
+    for m in CONTROLLERS:
+        rs = {(e, f): r for (e, f, mm), r in ratios.items() if mm == m}
+        if not rs:
+            continue
+        lo = {k: r for k, r in rs.items() if r < 1 / RATIO_BAND}
+        hi = {k: r for k, r in rs.items() if r > RATIO_BAND}
+        for which, sel, word in (("lo", lo, "smaller"), ("hi", hi, "larger")):
+            if not sel:
+                continue
+            span = ", ".join(f"{e} {f} Hz x{r:.2f}" for (e, f), r in sorted(sel.items()))
+            why = []
+            if which == "lo":
+                if exact:
+                    why.append("the simulated plant equals the controller's model (no mismatch, "
+                               "no noise)")
+                if m == "PidController":
+                    why.append("with the published gains on this plant the PID is far better than "
+                               "the paper's PID column: the paper's PID was degraded by something "
+                               "it does not describe (we do not detune it to match)")
+                if m in ("GfntsmcController", "LhosmcController"):
+                    why.append("the sliding-mode controllers run our tuned reduced-order preset "
+                               "(the paper's n = 10 numbers give no feedback stiffness on this "
+                               "plant, `shared/design/gfntsmc-notes.md`)")
+            else:
+                why.append("our inferred plant (modes, delay, amplitude) differs from the paper's "
+                           "unpublished one")
+                if m in ("GfntsmcController", "LhosmcController"):
+                    why.append("the controller preset may be less aggressive than the paper's")
+            items.append(f"* **{LABEL[m]}**: ours is more than {RATIO_BAND:g}x {word} than the "
+                         f"paper's ({span}). Likely: " + "; ".join(why) + ".")
+    for f, ours, paper in differs:
+        items.append(f"* **Ranking at {f} Hz** differs: ours "
+                     + " < ".join(LABEL[m] for m in ours) + ", paper "
+                     + " < ".join(LABEL[m] for m in paper) + ".")
+    for (m, f), g in sorted(gain.items()):
+        if m != "GfntsmcController" and g > 1.5:
+            items.append(f"* The inverse Bouc-Wen feedforward improves **{LABEL[m]}** {g:.1f}x in "
+                         f"RMS at {f:g} Hz: part of the paper's margin of GFNTSMC over the "
+                         "baselines comes from the feedforward it alone receives, not from the "
+                         "sliding-mode feedback.")
+    for group, m, ff, r in robust:
+        what = "a_k x 1.2" if group == "eps" else "first mode -20 %"
+        if r is None:
+            items.append(f"* Robustness ({what}): **{LABEL[m]}** (ff {'on' if ff else 'off'}) "
+                         "fails, while the paper reports errors virtually unchanged.")
+        else:
+            items.append(f"* Robustness ({what}): **{LABEL[m]}** (ff {'on' if ff else 'off'}) RMS "
+                         f"changes x{r:.2f}, the paper reports errors virtually unchanged"
+                         + (" (a model-inversion controller with little feedback stiffness moves "
+                            "with the plant's DC gain 1/(1 + eps))." if group == "eps" else "."))
+    failed = [c["id"] for c in meta["cases"] if not _ok(c)]
+    if failed:
+        items.append(f"* {len(failed)} case(s) failed to run to the end: "
+                     + ", ".join(f"`{i}`" for i in failed) + ".")
+    if not items:
+        items.append("* No cell of this scenario falls outside the rules above.")
+    lines += items
+    lines += ["", f"Rules: a Table 1 cell disagrees when ours/paper is outside [1/{RATIO_BAND:g}, "
+              f"{RATIO_BAND:g}]; a robustness error is 'changed' beyond x{UNCHANGED_FACTOR:g}; "
+              "feedforward gains above x1.5 are listed.", ""]
+    return lines
+
+
+def _sibling_exact(folder, meta):
+    """For a mismatch scenario: the exact-model tracking results beside it, if present."""
+    sib = Path(folder).parent / "tracking" / "metrics.json"
+    if meta["scenario"] == "tracking" or not sib.is_file():
+        return []
+    other = json.loads(sib.read_text())
+    pe, pm = paper_configuration(other["cases"]), paper_configuration(meta["cases"])
+    if not pe or not pm:
+        return []
+    lines = ["## Exact model vs this scenario (paper configuration, RMS um)", "",
+             f"From `{sib}` beside this folder.", "",
+             "| f (Hz) | " + " | ".join(f"{LABEL[m]} exact / here" for m in CONTROLLERS) + " |",
+             "|---|" + "---|" * len(CONTROLLERS)]
+    for f in PAPER_FREQS:
+        lines.append(f"| {f} | " + " | ".join(
+            f"{_cell(pe.get((m, f)), 'rms_error_um')} / {_cell(pm.get((m, f)), 'rms_error_um')}"
+            for m in CONTROLLERS) + " |")
+    lines.append("")
+    return lines
+
+
+def make_report(folder) -> str:
+    folder = Path(folder)
+    meta = json.loads((folder / "metrics.json").read_text())
+    lines = _summary(meta)
+    t1, ratios = _table1(meta)
+    lines += t1
+    rk, differs = _ranking(meta)
+    lines += rk
+    fair, gain = _fair(meta)
+    lines += fair
+    lines += _sibling_exact(folder, meta)
+    rob, robust = _robustness(meta)
+    lines += rob
+    if not rob:
+        lines += _effort(meta)
+    lines += _plots(folder)
+    inf, diffs = _inferred(meta)
+    lines += inf
+    lines += _disagreements(meta, ratios, differs, gain, robust, diffs)
+    return "\n".join(lines) + "\n"
+
+
+def write_report(folder) -> Path:
+    p = Path(folder) / "report.md"
+    p.write_text(make_report(folder))
+    return p
