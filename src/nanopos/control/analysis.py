@@ -47,7 +47,7 @@ import numpy as np
 from ..linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
 
 __all__ = [
-    "PlantSS", "LoopFigures", "plant_ss", "closed_loop_matrix", "loop_response", "analyse",
+    "PlantSS", "LoopFigures", "plant_ss", "closed_loop_matrix", "loop_response", "analyse", "max_abs_pole",
     "standard_plants", "bench_modes", "format_table", "main",
 ]
 
@@ -89,21 +89,27 @@ def closed_loop_matrix(ctrl_ss, P: PlantSS, k: float = 1.0) -> np.ndarray:
     return np.vstack([top, bot])
 
 
-def _resp(A, B, C, D, z):
+def _resp_many(A, B, C, D, z):
+    """Frequency response of a single-input single-output ss model at many z (vectorised)."""
     n = A.shape[0]
-    return (C @ np.linalg.solve(z * np.eye(n) - A, B) + D)[0, 0]
+    M = z[:, None, None] * np.eye(n)[None] - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B, (len(z), n, 1)))
+    return (C[None] @ X)[:, 0, 0] + D[0, 0]
 
 
 def loop_response(ctrl_ss, P: PlantSS, f_hz) -> np.ndarray:
     """``L(e^{j 2 pi f h}) = -K * P`` at the frequencies f [Hz]."""
     f = np.atleast_1d(np.asarray(f_hz, float))
+    z = np.exp(1j * 2 * math.pi * f * P.h)
     Ac, Bc, Cc, Dc = ctrl_ss
-    zero = np.zeros((1, 1))
-    out = np.empty(f.shape, complex)
-    for i, fi in enumerate(f):
-        z = cmath.exp(1j * 2 * math.pi * fi * P.h)
-        out[i] = -_resp(Ac, Bc, Cc, Dc, z) * _resp(P.A, P.B, P.C, zero, z)
-    return out
+    return -_resp_many(Ac, Bc, Cc, Dc, z) * _resp_many(P.A, P.B, P.C, np.zeros((1, 1)), z)
+
+
+def max_abs_pole(ctrl, axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
+                 sensor_gain: float = SENSOR_GAIN) -> float:
+    """Largest closed-loop pole modulus (< 1: stable), without the margins."""
+    return float(np.max(np.abs(np.linalg.eigvals(
+        closed_loop_matrix(_ctrl(ctrl, h), plant_ss(axis, h, d, sensor_gain))))))
 
 
 def _max_abs_eig(ctrl_ss, P, k):
@@ -225,11 +231,11 @@ def _refine_phase(phase_at, a, b):
 
 def _eig_margin(K, P, up: bool, k_far: float = 1e3) -> float:
     """First plant-gain factor (scanning away from 1) where max|eig| reaches 1."""
-    ks = np.logspace(0, math.log10(k_far), 241) if up else np.logspace(0, -math.log10(k_far), 241)
+    ks = np.logspace(0, math.log10(k_far), 61) if up else np.logspace(0, -math.log10(k_far), 61)
     prev = ks[0]
     for k in ks[1:]:
         if _max_abs_eig(K, P, k) >= 1.0:
-            return _bisect(lambda x: _max_abs_eig(K, P, x) - 1.0, prev, k)
+            return _bisect(lambda x: _max_abs_eig(K, P, x) - 1.0, prev, k, n=40)
         prev = k
     return math.inf if up else 0.0
 
@@ -257,16 +263,20 @@ def _fmt(v, spec):
     return format(v, spec)
 
 
-HEADER = (f"{'controller':<22} {'plant':<9} {'stable':<6} {'max|z|':>9} {'dominant pole':>20} "
+HEADER = (f"{'controller':<22} {'plant':<9} {'stable':<6} {'max|z|':>8}  {'slowest poles Hz/zeta':<25} "
           f"{'GM up':>13} {'GM low':>7} {'PM deg':>14} {'|1+L|1Hz':>9} {'|1+L|50Hz':>9}")
 
 
 def format_row(name: str, r: LoopFigures) -> str:
-    dom = f"{r.dominant[0][0]:.1f} Hz z={r.dominant[0][1]:.3f}" if r.dominant else "-"
-    gmu = f"{_fmt(r.gm_up, '.3f')}@{_fmt(r.f_gm_up, '.0f')}Hz" if math.isfinite(r.gm_up) else "inf"
-    pm = f"{_fmt(r.pm, '.1f')}@{_fmt(r.f_pm, '.0f')}Hz"
-    return (f"{name:<22} {r.plant:<9} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>9.6f} {dom:>20} "
-            f"{gmu:>13} {_fmt(r.gm_low, '.3f'):>7} {pm:>14} {_fmt(r.stiff_1hz, '.1f'):>9} "
+    dom = " ".join(f"{f:.0f}/{z:.3f}" for f, z, _ in r.dominant) or "-"
+    if r.stable:
+        gmu = f"{r.gm_up:.3f}@{r.f_gm_up:.0f}Hz" if math.isfinite(r.gm_up) else "none"
+        gml = f"{r.gm_low:.3f}" if r.gm_low > 0 else "none"
+        pm = f"{_fmt(r.pm, '.1f')}@{_fmt(r.f_pm, '.0f')}Hz"
+    else:
+        gmu = gml = pm = "-"
+    return (f"{name:<22} {r.plant:<9} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>8.5f}  {dom:<25} "
+            f"{gmu:>13} {gml:>7} {pm:>14} {_fmt(r.stiff_1hz, '.1f'):>9} "
             f"{_fmt(r.stiff_50hz, '.2f'):>9}")
 
 

@@ -19,8 +19,10 @@ At reset ``I = 0``, ``e_{-1} = 0``, ``D_{-1} = 0`` (the loop starts at rest;
 a reference that does not start at 0 gives a derivative kick KD*e_0/h).
 ``dy_ref`` is not used: the D term differentiates the sampled error.
 Known discretisation error against the continuous design at x = w*h:
-``|h/(1 - e^{-jx}) - 1/(jw)| <= h*(1/2 + x/12)`` (the backward integrator is
-the trapezoidal one plus ``KI*h/2``) and ``|(1 - e^{-jx})/h - jw| <= w*x/2``.
+``h/(1 - e^{-jx}) - 1/(jw) = h*(1/2 - j*(cot(x/2)/2 - 1/x))``, modulus
+``h*(1/2 + x^2/144 + ...)`` (the backward integrator is the trapezoidal one
+plus ``KI*h/2``) and ``|(1 - e^{-jx})/h - jw| <= w*x/2``; both errors are
+real and positive to leading order, so they add.
 
 The optional inverse Bouc-Wen feedforward is described in ``_baseline.py``
 (default off: the paper's baseline).

@@ -23,7 +23,7 @@ tracking scheme the paper cites.
 Discretisation: C_PPF by Tustin (``s -> (2/h)(z-1)/(z+1)``, no prewarping;
 its exact frequency warping is ``C_d(e^{jwh}) = C_PPF(j*(2/h)*tan(w*h/2))``),
 realised in direct form II transposed; the integral by a backward difference
-``I_k = I_{k-1} + h*e_k`` (error ``|h/(1-e^{-jx}) - 1/(jw)| <= h*(1/2 + x/12)``).
+``I_k = I_{k-1} + h*e_k`` (error ``h/(1-e^{-jx}) - 1/(jw) = h*(1/2 - j*(cot(x/2)/2 - 1/x))``).
 
 Feedforward (optional, ``feedforward = True``; ``_baseline.py``): the
 command becomes the exact inverse Bouc-Wen of ``H* = ff_scale*y_ref + d*u_fb``
