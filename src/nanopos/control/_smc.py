@@ -1,0 +1,236 @@
+"""What the two sliding-mode controllers (GFNTSMC, LHOSMC) share: the design
+model, the phase-variable observer, the stable inversion of B, the inverse
+Bouc-Wen feedforward, the sampled-data step, state, the linear model for the
+analysis module and the divergence guard.  The sliding law itself is the
+subclass's ``_law``.
+
+One step (samples at t_k, command held over [t_k, t_k + h])::
+
+    y = sensor_gain * y_s                                   [um]
+    xi_f = xi_p + M (y - C xi_p)                            Kalman measurement update
+    z~ = xi_f[:n]                 (delay_steps = 0)         phase variables at t_k
+       = (F xi_f)[:n]             (delay_steps = 1)         one-step prediction, t_{k+1}
+    V~ = law(z~ - y_d~, z~) - w^                            Eq. 13-14 (+ disturbance estimate)
+    H* = V~ / B~  (InverseFilter)                           stable inversion, Eq. 19
+    u  = InverseBoucWen.command(H*)   (feedforward on)      solves d*u - h(u) = H*
+       = H* / d                       (feedforward off)
+    xi_p <- F xi_f + G V~_applied
+
+``H*`` is the whole drive of the linear part (the law contains
+``sum a_k y^(k)``), so the inverse Bouc-Wen only removes the hysteresis:
+``u = (H* + h)/d = u_ff + u_fb`` with ``u_ff = (y_d + h)/d`` (Eq. 4) and
+``u_fb = (H* - y_d)/d``: the drive is counted once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..hysteresis import BoucWenParams
+from .feedforward import InverseBoucWen
+from .observer import DesignModel, InverseFilter, PhaseObserver
+
+H_BOUND = 1e6  # um: |H*| beyond this (1 m; the stroke is 40 um) is divergence
+S_BOUND = 1e100  # |s_j|, |z~_k| beyond this is divergence (and would overflow the powers)
+
+BW_DEFAULTS = {"d": 3.2, "a1": 1.3, "a2": 0.6, "a3": 0.05}
+
+
+def num(name: str, v, lo: float | None = None, strict: bool = True) -> float:
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name} = {v!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"parameter {name} = {v!r} is not finite")
+    if lo is not None and (v <= lo if strict else v < lo):
+        raise ValueError(f"parameter {name} = {v!r} must be {'>' if strict else '>='} {lo!r}")
+    return v
+
+
+def integer(name: str, v) -> int:
+    if isinstance(v, bool) or not float(v).is_integer():
+        raise ValueError(f"parameter {name} = {v!r} must be an integer")
+    return int(v)
+
+
+def odd(name: str, v) -> int:
+    i = integer(name, v)
+    if i <= 0 or i % 2 == 0:
+        raise ValueError(f"parameter {name} = {v!r} must be a positive odd integer")
+    return i
+
+
+def merge(cls_name: str, defaults: dict, kw: dict) -> dict:
+    unknown = set(kw) - set(defaults)
+    if unknown:
+        raise ValueError(f"unknown {cls_name} parameter(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
+    return {**defaults, **kw}
+
+
+class SmcBase:
+    """Shared machinery; subclasses set ``self.T`` and implement ``_law``."""
+
+    def _setup(self, p: dict) -> None:
+        self.design_modes = integer("design_modes", p["design_modes"])
+        self.design_delay = integer("design_delay", p["design_delay"])
+        self.delay_steps = integer("delay_steps", p["delay_steps"])
+        self.e_scale = num("e_scale", p["e_scale"], 0.0)
+        self.kf = (num("kf_qv", p["kf_qv"], 0.0), num("kf_qw", p["kf_qw"], 0.0), num("kf_r", p["kf_r"], 0.0))
+        self.sensor_gain = num("sensor_gain", p["sensor_gain"], 0.0)
+        self.u_max = num("u_max", p["u_max"], 0.0)
+        self.feedforward = bool(p["feedforward"])
+        self.h_design = num("h", p.get("h", 5e-5), 0.0)
+        bw = BoucWenParams(*(num(k, p[k]) for k in ("d", "a1", "a2", "a3")))
+        self.model = DesignModel(self.design_modes, self.design_delay, self.T)
+        self.n = self.model.n
+        self.ibw = InverseBoucWen(bw, u_max=self.u_max)
+        self._build(self.h_design)
+        self.reset()
+
+    def _build(self, h: float) -> None:
+        self.h = h
+        self.obs = PhaseObserver(self.model, h, self.delay_steps, *self.kf)
+        self.filt = InverseFilter(self.model.btil, h / self.T)
+        self._F, self._G, self._C, self._M = self.obs.F, self.obs.G, self.obs.C, self.obs.M
+        self._Fz = self.obs.F[: self.n]  # rows giving the predicted phase variables
+        self._a = self.model.a.tolist()
+
+    # ---- interface ------------------------------------------------------------------
+    def reset(self) -> None:
+        self.xi = np.zeros(self.obs.N)
+        self.xf = np.zeros(self.filt.m)
+        self.ibw.reset()
+        self.s = [0.0] * 9
+        self.ds_last = 0.0
+        self.u = 0.0
+
+    def diagnostics(self) -> dict:
+        d = {f"s{j}": self.s[j - 1] for j in range(1, 10)}
+        d["ds_last"] = self.ds_last
+        return d
+
+    def get_state(self) -> dict:
+        return {"xi": self.xi.tolist(), "xf": self.xf.tolist(), "bw": self.ibw.get_state(),
+                "s": list(self.s), "ds_last": self.ds_last, "u": self.u, "h": self.h}
+
+    def set_state(self, st: dict) -> None:
+        if st["h"] != self.h:
+            self._build(st["h"])
+        self.xi = np.array(st["xi"], float)
+        self.xf = np.array(st["xf"], float)
+        self.ibw.set_state(st["bw"])
+        self.s = list(st["s"])
+        self.ds_last = st["ds_last"]
+        self.u = st["u"]
+
+    def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        if h != self.h:
+            if not (math.isfinite(h) and h > 0.0):
+                raise ValueError(f"step size h = {h!r} s must be finite and > 0")
+            self._build(h)  # the observer and the filter are designed for one step size
+        n = self.n
+        xi = self.xi
+        y = self.sensor_gain * y_s
+        xf_ = xi + self._M * (y - float(self._C @ xi))
+        if self.delay_steps:
+            z = (self._Fz @ xf_).tolist()
+            yd = y_ref + dy_ref * h
+        else:
+            z = xf_[:n].tolist()
+            yd = y_ref
+        w = float(xf_[n])
+        V = self._law(z, yd, dy_ref) - w
+        if not math.isfinite(V) or abs(V) > S_BOUND:
+            raise ArithmeticError(f"GFNTSMC divergence guard: V_c (scaled) = {V!r}")
+        filt = self.filt
+        H = filt.output(self.xf, V)
+        if not abs(H) <= H_BOUND:
+            raise ArithmeticError(f"divergence guard: H* = {H!r} um exceeds {H_BOUND:g} um")
+        self.xf = filt.update(self.xf, V)
+        ibw = self.ibw
+        if self.feedforward:
+            u = ibw.command(H)
+            u_app = ibw.applied(u)
+            H_app = ibw.d * u_app - ibw.h
+        else:
+            u = H / ibw.d
+            u_app = min(max(u, -self.u_max), self.u_max)
+            H_app = ibw.d * u_app
+        if filt.m == 0:
+            V_app = H_app * self.model.btil[0]  # exact: what the linear part really gets (clamp)
+        else:
+            V_app = V  # the filter's output is not invertible step by step; clamp ignored
+        self.xi = self._F @ xf_ + self._G * V_app
+        if not math.isfinite(u):
+            raise ArithmeticError(f"divergence guard: u = {u!r} V")
+        self.u = u
+        return u
+
+    # ---- linear model for the analysis module ---------------------------------------
+    def _state_vec(self) -> np.ndarray:
+        return np.concatenate([self.xi, self.xf])
+
+    def _set_state_vec(self, v) -> None:
+        N = self.obs.N
+        self.xi = np.array(v[:N], float)
+        self.xf = np.array(v[N:], float)
+
+    def _linear_copy(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def linear_feedback_ss(self, h: float):
+        """Discrete LTI model of the linear version (reference 0, feedforward off):
+        ``x+ = A x + B y_s``, ``u = C x + D y_s`` (y_s [V], u [V]).
+
+        Obtained by probing ``step`` of a linearised copy (alpha = 0, power terms
+        off or linearised) with small basis states: the linear version is exactly
+        linear as long as nothing clamps, and probes of 1e-6 never clamp.
+        """
+        lin = self._linear_copy()
+        lin._build(h)
+        lin.reset()
+        N = len(lin._state_vec())
+        amp = 1e-6
+        A = np.zeros((N, N))
+        C = np.zeros((1, N))
+        for i in range(N):
+            v = np.zeros(N)
+            v[i] = amp
+            lin._set_state_vec(v)
+            lin.ibw.reset()
+            u = lin.step(0.0, 0.0, 0.0, h)
+            A[:, i] = lin._state_vec() / amp
+            C[0, i] = u / amp
+        lin._set_state_vec(np.zeros(N))
+        lin.ibw.reset()
+        u = lin.step(0.0, 0.0, amp, h)
+        B = (lin._state_vec() / amp)[:, None]
+        D = np.array([[u / amp]])
+        return A, B, C, D
+
+
+#: (description, unit, kind) of the parameters both sliding-mode FMUs declare
+COMMON_SPECS = {
+    "design_modes": ("modes of the nominal plant in the design model (1..4, from 716 Hz up)", None,
+                     "integer"),
+    "design_delay": ("delay in the design model: 0 none, 1 first-order lag, 2 the 2/2 Pade factor "
+                     "(n = 2*design_modes + 0/1/2)", None, "integer"),
+    "delay_steps": ("1: observer models one sample of input delay and the law acts on its one-step "
+                    "prediction; 0: no prediction", None, "integer"),
+    "beta": ("manifold coefficient of ds/dt (also the law's time unit)", "s", "real"),
+    "phi1": ("linear reaching-law gain", "1/s", "real"),
+    "e_scale": ("unit of the error in the law: e = (y - y_d)/e_scale", "um", "real"),
+    "kf_qv": ("Kalman: std of the input noise per step (scaled V_c = beta^n V_c, in um)", "um", "real"),
+    "kf_qw": ("Kalman: std of the input-disturbance random-walk step (scaled, in um)", "um", "real"),
+    "kf_r": ("Kalman: measurement noise std", "um", "real"),
+    "feedforward": ("inverse Bouc-Wen: u solves d*u - h(u) = H* (false: u = H*/d)", None, "boolean"),
+    "sensor_gain": ("sensor sensitivity (y = sensor_gain * y_s)", "um/V", "real"),
+    "d": ("nominal Bouc-Wen d of the controller's hysteresis model", "um/V", "real"),
+    "a1": ("nominal Bouc-Wen alpha_1 of the controller's model", "um/V", "real"),
+    "a2": ("nominal Bouc-Wen alpha_2 of the controller's model", "1/V", "real"),
+    "a3": ("nominal Bouc-Wen alpha_3 of the controller's model", "1/V", "real"),
+    "u_max": ("amplifier clamp followed by the controller's model copy", "V", "real"),
+}

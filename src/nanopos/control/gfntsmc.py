@@ -1,0 +1,210 @@
+"""GFNTSMC: global fast non-singular terminal sliding-mode control with inverse
+Bouc-Wen feedforward (the paper's Section 3), general in the design order n.
+
+Law (scaled time tau = t/T with T = beta, so ``beta * d/dt = d/dtau``)::
+
+    s_0 = e = (y - y_d) / e_scale
+    s_j = s_{j-1} + alpha [s_{j-1}]^(p_{j-1}/q_{j-1}) + beta ds_{j-1}/dt,  j = 1..n-1   (Eq. 8)
+    ds_{n-1}/dt = -(phi1 s_{n-1} + phi2 [s_{n-1}]^(lam1/lam2) + phi3 [s_{n-1}]^(lam3/lam4))  (Eq. 15)
+
+``ds_{n-1}/dt = beta^(n-1) e^(n) + R(e, .., e^(n-1))`` (Eq. 10); every
+derivative of the manifolds is computed exactly with jets
+(:mod:`nanopos.control.jets`).  Solving for ``e^(n)`` and adding the model,
+``V_c = y_d^(n) + e_scale*e^(n) + sum a_k y^(k)`` (Eq. 13-14); then
+``H* = V_c / B~(s)`` (stable inversion, :mod:`observer`) and the inverse
+Bouc-Wen gives u (no double counting, :mod:`_smc`).  The phase variables
+``y^(k)`` come from the Kalman observer; ``y_d`` derivatives beyond the first
+are zero (exact between the corners of triangles and raster scans).
+
+Constraints enforced (precise ``ValueError`` naming the parameter):
+p_j, q_j, lam_i positive odd integers; ``n-j < p_{j-1}/q_{j-1} < n-j+1``
+(j = 1..n-1); alpha, beta, phi1..3 > 0; ``0 < lam1/lam2 < 1`` and
+``lam3/lam4 > 1``.  The paper's Section 3.2 states the opposite pair of
+exponent inequalities (``lam1/lam2 > 1``, ``lam3/lam4 < 1``), Section 4.1 the pair
+above, and the published numbers (3/5, 9/7) follow Section 4.1: that is what is
+enforced (a term with exponent < 1 near the surface, > 1 far from it).
+
+Exponent indices: ``p0..p8, q0..q8`` are the paper's (n = 10).  A design of
+order n < 10 uses the last n-1 pairs (p_{10-n} .. p_8 for s_0 .. s_{n-2}), so that
+the published exponents satisfy the constraint for every n.
+
+Divergence guard: any |s_j| or |z~_k| above 1e100, a non-finite value, or
+|H*| above 1e6 um raises ``ArithmeticError`` naming the quantity.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, integer, merge, num, odd
+from .jets import jspow, signed_pow
+
+__all__ = ["Gfntsmc", "PRESETS"]
+
+PAPER_P = (129, 115, 103, 89, 77, 63, 51, 37, 25)
+PAPER_Q = (13,) * 9
+
+_COMMON = {
+    "feedforward": True, "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+}
+
+#: tuned (preset 0): n = 2 on the 716 Hz mode, one-sample prediction; see docs/gfntsmc.md
+TUNED = {
+    "design_modes": 1, "design_delay": 0, "delay_steps": 1,
+    "alpha": 1.0, "beta": 1.0 / (2.0 * math.pi * 2000.0),
+    **{f"p{i}": v for i, v in enumerate(PAPER_P)}, **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
+    "phi1": 2.0 * math.pi * 1500.0, "phi2": 0.2 * 2.0 * math.pi * 1500.0,
+    "phi3": 0.2 * 2.0 * math.pi * 1500.0,
+    "lam1": 3, "lam2": 5, "lam3": 9, "lam4": 7,
+    "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
+}
+
+#: paper (preset 1): Section 4.1 numbers, n = 10 on the nominal 10th-order model
+PAPER = {
+    "design_modes": 4, "design_delay": 2, "delay_steps": 0,
+    "alpha": 0.005, "beta": 1e-4,
+    **{f"p{i}": v for i, v in enumerate(PAPER_P)}, **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
+    "phi1": 20.0, "phi2": 20.0, "phi3": 20.0,
+    "lam1": 3, "lam2": 5, "lam3": 9, "lam4": 7,
+    "e_scale": 1.0, "kf_qv": 0.05, "kf_qw": 0.02, "kf_r": 1e-3,
+}
+
+PRESETS = {0: TUNED, 1: PAPER}
+
+#: (description, unit, kind) of every FMU parameter of GfntsmcController.fmu
+PARAM_SPECS = {
+    "preset": ("0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
+               "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
+               None, "integer"),
+    "alpha": ("fast-terminal coefficient of the manifold (Eq. 8)", "1", "real"),
+    **{f"p{i}": (f"numerator of the exponent p{i}/q{i} (paper index, n = 10; order n uses p(10-n)..p8)",
+                 None, "integer") for i in range(9)},
+    **{f"q{i}": (f"denominator of the exponent p{i}/q{i}", None, "integer") for i in range(9)},
+    "phi2": ("reaching-law gain of [s]^(lam1/lam2)", None, "real"),
+    "phi3": ("reaching-law gain of [s]^(lam3/lam4)", None, "real"),
+    **{f"lam{i}": (f"reaching-law exponent integer lambda_{i} (odd)", None, "integer") for i in range(1, 5)},
+    **COMMON_SPECS,
+}
+LAW_KEYS = tuple(TUNED)
+
+
+class Gfntsmc(SmcBase):
+    """GFNTSMC core (registry name ``GfntsmcController``).
+
+    ``preset`` 0 ("tuned", default) uses the given law parameters (their
+    defaults are the tuned design); ``preset`` 1 ("paper") replaces every law,
+    design-model and observer parameter by the published set (Section 4.1);
+    feedforward, Bouc-Wen model, sensor gain and clamp stay as given.
+    """
+
+    PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON}
+
+    @classmethod
+    def from_params(cls, **kw) -> "Gfntsmc":
+        p = merge("Gfntsmc", cls.PARAM_DEFAULTS, kw)
+        return cls(**p)
+
+    def __init__(self, **params):
+        p = merge("Gfntsmc", self.PARAM_DEFAULTS, params)
+        preset = integer("preset", p["preset"])
+        if preset not in PRESETS:
+            raise ValueError(f"parameter preset = {p['preset']!r} must be 0 (tuned) or 1 (paper)")
+        if preset == 1:
+            p.update(PAPER)
+        self.preset = preset
+        self.params = p
+        self.alpha = num("alpha", p["alpha"], 0.0)
+        self.beta = num("beta", p["beta"], 0.0)
+        self.phi = tuple(num(f"phi{i}", p[f"phi{i}"], 0.0) for i in (1, 2, 3))
+        lam = [odd(f"lam{i}", p[f"lam{i}"]) for i in (1, 2, 3, 4)]
+        if not lam[0] / lam[1] < 1.0:
+            raise ValueError(f"parameters lam1/lam2 = {lam[0]}/{lam[1]} must be < 1 (paper Sec. 4.1)")
+        if not lam[2] / lam[3] > 1.0:
+            raise ValueError(f"parameters lam3/lam4 = {lam[2]}/{lam[3]} must be > 1 (paper Sec. 4.1)")
+        self.rho1, self.rho2 = lam[0] / lam[1], lam[2] / lam[3]
+        self.T = self.beta
+        self._linear = False
+        self._setup(p)
+        self._set_exponents(p)
+        self._alloc()
+
+    def _set_exponents(self, p: dict) -> None:
+        n = self.n
+        if not 2 <= n <= 10:
+            raise ValueError(f"design order n = {n} must be 2..10")
+        self.r = []
+        self.r_int = []
+        for j in range(1, n):
+            i = j - 1 + 10 - n  # FMU index of the exponent of s_{j-1}
+            pp, qq = odd(f"p{i}", p[f"p{i}"]), odd(f"q{i}", p[f"q{i}"])
+            r = pp / qq
+            if not (n - j < r < n - j + 1):
+                raise ValueError(
+                    f"parameters p{i}/q{i} = {pp}/{qq} = {r:.6g} (exponent of s_{j - 1}, n = {n}) must lie "
+                    f"strictly between n-j = {n - j} and n-j+1 = {n - j + 1}")
+            self.r.append(r)
+            self.r_int.append(pp if qq == 1 else 0)
+
+    def _alloc(self) -> None:
+        n = self.n
+        self._S = [0.0] * (n + 1)
+        self._P = [0.0] * (n + 1)
+        self._Sn = [0.0] * (n + 1)
+
+    def _linear_copy(self) -> "Gfntsmc":
+        lin = Gfntsmc(**{**self.params, "preset": 0, "feedforward": False})
+        lin._linear = True
+        return lin
+
+    # ---- the law -----------------------------------------------------------------
+    def _law(self, z: list, yd: float, dyd: float) -> float:
+        """Scaled V~ = T^n V_c for phase variables z~ and reference y_d, dy_d/dt."""
+        n = self.n
+        T = self.T
+        es = self.e_scale
+        S = self._S
+        P = self._P
+        Sn = self._Sn
+        # jet of s_0 = e in scaled time: c_k = e~_k / k!  (c_n = 0: e^(n) is solved for)
+        f = 1.0
+        for k in range(n):
+            if k > 1:
+                f *= k
+            ek = z[k] - (yd if k == 0 else (T * dyd if k == 1 else 0.0))
+            S[k] = ek / (es * f)
+        S[n] = 0.0
+        alpha = 0.0 if self._linear else self.alpha
+        s = self.s
+        for j in range(1, n):
+            L = n - j + 1
+            if alpha != 0.0:
+                try:
+                    jspow(S, self.r[j - 1], P, L, self.r_int[j - 1])
+                except OverflowError:
+                    raise ArithmeticError(
+                        f"divergence guard: [s_{j - 1}]^r overflows (s_{j - 1} = {S[0]!r})") from None
+                for k in range(L):
+                    Sn[k] = S[k] + alpha * P[k] + (k + 1) * S[k + 1]
+            else:
+                for k in range(L):
+                    Sn[k] = S[k] + (k + 1) * S[k + 1]
+            v = Sn[0]
+            if not abs(v) <= S_BOUND:
+                raise ArithmeticError(f"divergence guard: s_{j} = {v!r} (bound {S_BOUND:g})")
+            s[j - 1] = v
+            S, Sn = Sn, S
+        sl = S[0]
+        R = S[1]  # ds_{n-1}/dtau with e^(n) = 0
+        phi1, phi2, phi3 = self.phi
+        if self._linear:
+            reach = phi1 * sl
+        else:
+            reach = phi1 * sl + phi2 * signed_pow(sl, self.rho1) + phi3 * signed_pow(sl, self.rho2)
+        target = -T * reach  # ds_{n-1}/dtau demanded by Eq. 15
+        self.ds_last = target / T
+        en = target - R  # coefficient of e~_n in ds_{n-1}/dtau is exactly 1 (T = beta)
+        V = es * en
+        a = self._a
+        for k in range(n):
+            V += a[k] * z[k]
+        return V

@@ -1,0 +1,100 @@
+"""LHOSMC: linear high-order sliding-mode control (the paper's third benchmark).
+
+Linear high-order sliding surface, equivalent control and a continuous
+switching term (boundary-layer saturation)::
+
+    s   = sum_{k=0}^{n-1} C(n-1, k) beta^k e^(k) = (1 + beta d/dt)^(n-1) e,   e = (y - y_d)/e_scale
+    ds/dt = -phi1 s - k_sw sat(s / bl)
+
+The equivalent control solves ``ds/dt`` for ``e^(n)`` exactly as the GFNTSMC
+does (same scaled time T = beta, same design model, observer, stable inversion
+of B and inverse Bouc-Wen feedforward: :mod:`nanopos.control._smc`); the
+switching term is continuous (no chattering by construction), linear inside
+the layer ``|s| < bl``.  Its linear version (for the analysis) is the reaching
+law with slope ``phi1 + k_sw/bl``, exact while ``|s| < bl``.
+
+The paper publishes no LHOSMC numbers ("well tuned"); the defaults are tuned
+by the same method as the GFNTSMC ``tuned`` preset (docs/gfntsmc.md): same
+design order and observer, the linear part placed with the same margins,
+then a tuning run of ``k_sw`` and ``bl``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, merge, num
+
+__all__ = ["Lhosmc"]
+
+TUNED = {
+    "design_modes": 1, "design_delay": 0, "delay_steps": 1,
+    "beta": 1.0 / (2.0 * math.pi * 2000.0),
+    "phi1": 2.0 * math.pi * 1500.0, "k_sw": 0.0, "bl": 0.1,
+    "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
+}
+
+#: (description, unit, kind) of every FMU parameter of LhosmcController.fmu
+PARAM_SPECS = {
+    "k_sw": ("switching gain of k_sw*sat(s/bl) (0: linear reaching only)", "um/s", "real"),
+    "bl": ("boundary-layer width of the switching term", "um", "real"),
+    **COMMON_SPECS,
+}
+
+
+class Lhosmc(SmcBase):
+    """LHOSMC core (registry name ``LhosmcController``)."""
+
+    PARAM_DEFAULTS = {**TUNED, "feedforward": True, "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0}
+
+    @classmethod
+    def from_params(cls, **kw) -> "Lhosmc":
+        return cls(**merge("Lhosmc", cls.PARAM_DEFAULTS, kw))
+
+    def __init__(self, **params):
+        p = merge("Lhosmc", self.PARAM_DEFAULTS, params)
+        self.params = p
+        self.beta = num("beta", p["beta"], 0.0)
+        self.phi1 = num("phi1", p["phi1"], 0.0)
+        self.k_sw = num("k_sw", p["k_sw"], 0.0, strict=False)
+        self.bl = num("bl", p["bl"], 0.0)
+        self.T = self.beta
+        self._linear = False
+        self._setup(p)
+        n = self.n
+        if not 2 <= n <= 10:
+            raise ValueError(f"design order n = {n} must be 2..10")
+        self._binom = [float(math.comb(n - 1, k)) for k in range(n)]
+
+    def _linear_copy(self) -> "Lhosmc":
+        lin = Lhosmc(**{**self.params, "feedforward": False})
+        lin._linear = True
+        return lin
+
+    def _law(self, z: list, yd: float, dyd: float) -> float:
+        n = self.n
+        T = self.T
+        es = self.e_scale
+        cb = self._binom
+        s = 0.0
+        R = 0.0  # ds/dtau without the e~_n term (its coefficient C(n-1, n-1) = 1)
+        for k in range(n):
+            ek = (z[k] - (yd if k == 0 else (T * dyd if k == 1 else 0.0))) / es
+            s += cb[k] * ek
+            if k:
+                R += cb[k - 1] * ek
+        if not abs(s) <= S_BOUND:
+            raise ArithmeticError(f"divergence guard: s = {s!r} (bound {S_BOUND:g})")
+        if self._linear:
+            reach = (self.phi1 + self.k_sw / self.bl) * s
+        else:
+            x = s / self.bl
+            reach = self.phi1 * s + self.k_sw * (x if -1.0 < x < 1.0 else (1.0 if x > 0 else -1.0))
+        self.s[n - 2] = s
+        target = -T * reach
+        self.ds_last = target / T
+        V = es * (target - R)
+        a = self._a
+        for k in range(n):
+            V += a[k] * z[k]
+        return V
