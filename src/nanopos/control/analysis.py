@@ -263,7 +263,7 @@ def _fmt(v, spec):
     return format(v, spec)
 
 
-HEADER = (f"{'controller':<22} {'plant':<9} {'stable':<6} {'max|z|':>8}  {'slowest poles Hz/zeta':<25} "
+HEADER = (f"{'controller':<22} {'plant':<11} {'stable':<6} {'max|z|':>8}  {'slowest poles Hz/zeta':<25} "
           f"{'GM up':>13} {'GM low':>7} {'PM deg':>14} {'|1+L|1Hz':>9} {'|1+L|50Hz':>9}")
 
 
@@ -275,7 +275,7 @@ def format_row(name: str, r: LoopFigures) -> str:
         pm = f"{_fmt(r.pm, '.1f')}@{_fmt(r.f_pm, '.0f')}Hz"
     else:
         gmu = gml = pm = "-"
-    return (f"{name:<22} {r.plant:<9} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>8.5f}  {dom:<25} "
+    return (f"{name:<22} {r.plant:<11} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>8.5f}  {dom:<25} "
             f"{gmu:>13} {gml:>7} {pm:>14} {_fmt(r.stiff_1hz, '.1f'):>9} "
             f"{_fmt(r.stiff_50hz, '.2f'):>9}")
 
@@ -311,12 +311,15 @@ def main(argv=None) -> int:
             continue
         for name, r in controller_table(ctrl, model):
             print(format_row(name, r))
+        # the bench's Bouc-Wen d is 10 % high: with an exact-inverse feedforward built on the
+        # nominal d, the loop sees that gain
+        print(format_row(model, analyse(ctrl, standard_plants()["bench"], "bench d+10%", d=D_SLOPE * 1.1)))
     # the facts plant-model.md records about the PID's derivative filter
     try:
         from .pid import Pid
 
         print("\nPID variants (derivative filter tau_d), nominal plant:")
-        for tau_d in (1e-5, 5e-5, 2e-4, 1e-3, 1e-2):
+        for tau_d in (1e-5, 4e-5, 4.5e-5, 2e-4, 1e-3, 1e-2):
             r = analyse(Pid(tau_d=tau_d), linear_axis(), "nominal")
             print(format_row(f"Pid tau_d={tau_d:g}s", r))
     except ImportError:
