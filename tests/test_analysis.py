@@ -142,3 +142,25 @@ def test_nonlinear_core_loop_settles_to_a_periodic_orbit(name, ff, eps):
     e = r["e"]
     assert np.max(np.abs(e[400:] - e[:400])) < 1e-6  # um: 10 um transient x 2e-9, plus rounding
     assert r["max"] < 10.0 and r["saturated"] == 0
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_margins_agree_with_python_control(name):
+    """An independent implementation: python-control's stability_margins on the same
+    discrete loop (it warns that it falls back to its frequency-response method)."""
+    import warnings
+
+    import control
+
+    ctrl = CONTROLLERS[name]()
+    K, P = ctrl_model(ctrl, H), plant_ss(linear_axis())
+    L = control.series(control.ss(*K, H), control.ss(P.A, P.B, P.C, 0.0, H)) * (-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(L)
+    r = analyse(ctrl, linear_axis())
+    # both refine the crossings to well below 1e-6 relative (agreement seen: 1e-11)
+    assert r.gm_up == pytest.approx(gm, rel=1e-6)
+    assert r.pm == pytest.approx(pm, rel=1e-6)
+    assert r.f_gm_up == pytest.approx(wpc / (2 * math.pi), rel=1e-6)
+    assert r.f_pm == pytest.approx(wgc / (2 * math.pi), rel=1e-6)
