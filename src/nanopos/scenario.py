@@ -45,10 +45,14 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same API from the tomli backport
+    import tomli as tomllib
 
 from .master import COUPLINGS
 from .registry import COMPONENTS, core_class
@@ -404,10 +408,15 @@ def _check_params(f, comp, model, params, vars_):
     except ImportError as exc:
         raise ScenarioError(f, f"components.{comp}.model", model,
                             f"its core is not available in this installation ({exc})") from None
+    allowed = getattr(cls, "PARAM_DEFAULTS", None)
+    for p, v in params.items():
+        if allowed is not None and p not in allowed:
+            raise ScenarioError(f, f"components.{comp}.params.{p}{where}", v,
+                                f"{model} has no parameter {p!r}; parameters: {sorted(allowed)}")
     try:
         cls.from_params(**params)
     except (ValueError, TypeError) as exc:
-        bad = [p for p in params if p in str(exc)]
+        bad = [p for p in params if re.search(rf"(^|[^\w.]){re.escape(p)}\s*=", str(exc))]
         key = f"components.{comp}.params" + (f".{bad[0]}" if bad else "")
         val = params[bad[0]] if bad else params
         raise ScenarioError(f, key + where, val, f"rejected by {model}: {exc}") from None
