@@ -46,6 +46,7 @@ class _Node:
         self.core = make_core(model, **(params or {}))
         self.inputs, outs = PORTS[model]
         self.outputs = tuple(outs) + tuple(o for o in extra_outputs if o not in outs)
+        self.extra = len(self.outputs) > len(outs)
         self.vals = {n: 0.0 for n in self.inputs}
         if model == "ScanReference":
             self.core.reset(t0)
@@ -56,13 +57,17 @@ class _Node:
             self.kind = "ctrl"
             self.u = 0.0
 
-    def out(self, name):
-        if self.kind == "ctrl" and name == "u":
-            return self.u
-        return getattr(self.core, name)
-
     def read(self):
-        return [self.out(n) for n in self.outputs]
+        diag = self.core.diagnostics() if self.extra and hasattr(self.core, "diagnostics") else {}
+        out = []
+        for n in self.outputs:
+            if self.kind == "ctrl" and n == "u":
+                out.append(self.u)
+            elif n in diag:
+                out.append(diag[n])
+            else:
+                out.append(getattr(self.core, n))
+        return out
 
     def step(self, t, h):
         v, c = self.vals, self.core

@@ -225,9 +225,9 @@ def fig6_7(folder, meta):
     ax.plot(r[last][sel], r["ctrl.ds_last"][sel], lw=0.8, color="tab:red")
     ax.plot([0], [0], "ko", ms=4)
     ax.set_xlabel(f"s_{n - 1}")
-    ax.set_ylabel(f"ds_{n - 1}/dt  (1/s x unit of s_{n - 1})")
-    ax.set_title(f"Fig. 6: phase portrait of s_{n - 1} (design order n = {n}; the paper's n = 10 "
-                 f"shows s_9)\nGFNTSMC + ff, {f:g} Hz triangle, last two periods", fontsize=9)
+    ax.set_ylabel(f"ds_{n - 1}/dt demanded by the reaching law (Eq. 15)")
+    ax.set_title(f"Fig. 6: phase portrait of s_{n - 1}, design order n = {n}\n(the paper's n = 10 "
+                 f"shows s_9); GFNTSMC + ff, {f:g} Hz, last two periods", fontsize=9)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     _save(fig, folder, "fig6_phase.png")
@@ -239,7 +239,8 @@ def fig6_7(folder, meta):
     a1.set_ylabel("sliding variables")
     a1.legend(fontsize=7)
     a1.grid(True, alpha=0.3)
-    a1.set_title(f"Fig. 7: sliding variables s_1..s_{n - 1} (n = {n}), GFNTSMC + ff, {f:g} Hz")
+    which = "sliding variable s_1" if n == 2 else f"sliding variables s_1..s_{n - 1}"
+    a1.set_title(f"Fig. 7: {which} (design order n = {n}), GFNTSMC + ff, {f:g} Hz", fontsize=10)
     a2.plot(t, r["ctrl.ds_last"][sel], color="tab:red", lw=0.9)
     a2.set_ylabel(f"ds_{n - 1}/dt")
     a2.set_xlabel("time in the last two periods (ms)")
