@@ -51,10 +51,10 @@ _COMMON = {
 #: tuned (preset 0): n = 2 on the 716 Hz mode, one-sample prediction; see docs/gfntsmc.md
 TUNED = {
     "design_modes": 1, "design_delay": 0, "delay_steps": 1,
-    "alpha": 1.0, "beta": 1.0 / (2.0 * math.pi * 2000.0),
+    "alpha": 0.2, "beta": 1.0 / (2.0 * math.pi * 2000.0),
     **{f"p{i}": v for i, v in enumerate(PAPER_P)}, **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
-    "phi1": 2.0 * math.pi * 1500.0, "phi2": 0.2 * 2.0 * math.pi * 1500.0,
-    "phi3": 0.2 * 2.0 * math.pi * 1500.0,
+    "phi1": 2.0 * math.pi * 1500.0, "phi2": 0.005 * 2.0 * math.pi * 1500.0,
+    "phi3": 0.05 * 2.0 * math.pi * 1500.0,
     "lam1": 3, "lam2": 5, "lam3": 9, "lam4": 7,
     "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
 }

@@ -30,7 +30,8 @@ __all__ = ["Lhosmc"]
 TUNED = {
     "design_modes": 1, "design_delay": 0, "delay_steps": 1,
     "beta": 1.0 / (2.0 * math.pi * 2000.0),
-    "phi1": 2.0 * math.pi * 1500.0, "k_sw": 0.0, "bl": 0.1,
+    # linear slope phi1 + k_sw/bl = 2*pi*1500 1/s: the same placed loop as the GFNTSMC tuned preset
+    "phi1": 2.0 * math.pi * 1500.0 - 1000.0, "k_sw": 1000.0, "bl": 1.0,
     "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
 }
 
