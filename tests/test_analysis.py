@@ -164,3 +164,29 @@ def test_margins_agree_with_python_control(name):
     assert r.pm == pytest.approx(pm, rel=1e-6)
     assert r.f_gm_up == pytest.approx(wpc / (2 * math.pi), rel=1e-6)
     assert r.f_pm == pytest.approx(wgc / (2 * math.pi), rel=1e-6)
+
+
+def test_one_sample_of_extra_delay_is_the_jacobi_loop():
+    """delay_samples = 1 models a Jacobi-coupled co-simulation (the plant steps on the
+    controller output of the previous communication point).  The analysis says the
+    published PID is unstable there and PPF-I is not; the core loop run in Jacobi
+    order grows / decays at the predicted rates."""
+    for ctrl, n in ((Pid(), 1500), (PpfI(), 1600)):
+        r = analyse(ctrl, linear_axis(), delay_samples=1)
+        plant = PiezoAxisPlant(PlantParams(hysteresis=False, u_max=1e300))
+        ctrl.reset()
+        u_prev, y = 0.0, np.empty(n)
+        for k in range(n):
+            ys = plant.y_s
+            plant.step(u_prev, 1.0 if k == 0 else 0.0, H)
+            u_prev = ctrl.step(0.0, 0.0, ys, H)
+            y[k] = plant.y
+        c = n // 3
+        z = [d[2] for d in r.dominant]
+        got = _rate(y, c, 2 * c, n)
+        # as in the Gauss-Seidel case: slowest pole, or between the two slowest if they are close
+        assert z[1] - 5e-4 <= got <= z[0] + 5e-4
+        if z[0] - z[1] > 0.005:
+            assert got == pytest.approx(z[0], abs=5e-4)
+    assert not analyse(Pid(), linear_axis(), delay_samples=1).stable
+    assert analyse(PpfI(), linear_axis(), delay_samples=1).stable

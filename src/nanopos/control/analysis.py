@@ -67,11 +67,30 @@ class PlantSS:
 
 
 def plant_ss(axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
-             sensor_gain: float = SENSOR_GAIN) -> PlantSS:
-    """The plant from amplifier volts to sensor volts, ZOH at step h, from the modal form."""
+             sensor_gain: float = SENSOR_GAIN, delay_samples: int = 0) -> PlantSS:
+    """The plant from amplifier volts to sensor volts, ZOH at step h, from the modal form.
+
+    ``delay_samples`` extra whole samples of input delay (1: the loop as a Jacobi-coupled
+    co-simulation runs it, where the plant steps on the controller output of the previous
+    communication point).
+    """
     Phi, Gam = axis.discretise(h)
     C = axis.ss()[2]
-    return PlantSS(Phi.copy(), (Gam * d).reshape(-1, 1), (C / sensor_gain).reshape(1, -1), h)
+    A, B, Cs = Phi.copy(), (Gam * d).reshape(-1, 1), (C / sensor_gain).reshape(1, -1)
+    m = int(delay_samples)
+    if m < 0:
+        raise ValueError(f"delay_samples = {delay_samples!r} must be >= 0")
+    if m:
+        n = A.shape[0]
+        Aa = np.zeros((n + m, n + m))
+        Aa[:n, :n] = A
+        Aa[:n, n + m - 1:] = B  # the plant is driven by the oldest delayed sample
+        for i in range(1, m):
+            Aa[n + i, n + i - 1] = 1.0
+        Ba = np.zeros((n + m, 1))
+        Ba[n, 0] = 1.0
+        A, B, Cs = Aa, Ba, np.hstack([Cs, np.zeros((1, m))])
+    return PlantSS(A, B, Cs, h)
 
 
 def _ctrl(ctrl, h):
@@ -163,9 +182,10 @@ def _dominant(eigs, h, n=2):
 
 
 def analyse(ctrl, axis: LinearAxis, label: str = "", h: float = H_DEFAULT, d: float = D_SLOPE,
-            sensor_gain: float = SENSOR_GAIN, f_max: float | None = None) -> LoopFigures:
+            sensor_gain: float = SENSOR_GAIN, f_max: float | None = None,
+            delay_samples: int = 0) -> LoopFigures:
     """Poles, margins and stiffness of ``ctrl`` closed around ``axis`` (see module doc)."""
-    P = plant_ss(axis, h, d, sensor_gain)
+    P = plant_ss(axis, h, d, sensor_gain, delay_samples)
     K = _ctrl(ctrl, h)
     eigs = np.linalg.eigvals(closed_loop_matrix(K, P))
     mz = float(np.max(np.abs(eigs)))
@@ -314,6 +334,18 @@ def main(argv=None) -> int:
         # the bench's Bouc-Wen d is 10 % high: with an exact-inverse feedforward built on the
         # nominal d, the loop sees that gain
         print(format_row(model, analyse(ctrl, standard_plants()["bench"], "bench d+10%", d=D_SLOPE * 1.1)))
+    # Jacobi coupling (every FMU steps on the outputs of the previous communication
+    # point) adds one whole sample of loop delay
+    print("\nJacobi-coupled co-simulation (one extra sample of loop delay), nominal plant:")
+    for model, target in registry.COMPONENTS.items():
+        if not target.startswith("nanopos.control."):
+            continue
+        try:
+            ctrl = registry.core_class(model).from_params()
+            r = analyse(ctrl, linear_axis(), "jacobi", delay_samples=1)
+        except Exception:  # noqa: BLE001 - reported above already
+            continue
+        print(format_row(model, r))
     # the facts plant-model.md records about the PID's derivative filter
     try:
         from .pid import Pid
