@@ -27,6 +27,10 @@ plant's ZOH model has no feedthrough, so no algebraic loop.  The loop
 transfer for the negative-feedback convention is ``L(z) = -K(z) * P(z)``
 where ``K`` is the controller model (which carries its own sign).
 
+``delay_samples = 1`` adds one whole sample of loop delay: the loop as a
+Jacobi-coupled co-simulation runs it (every FMU steps on the outputs of the
+previous communication point).
+
 The hysteresis slope d - dh/du varies between 0.8 and 3.2 um/V along the
 Bouc-Wen loop (dh/du <= 2.4): a controller without feedforward needs
 ``gm_low < 0.25`` to stay stable everywhere on it; with the exact inverse
@@ -125,10 +129,10 @@ def loop_response(ctrl_ss, P: PlantSS, f_hz) -> np.ndarray:
 
 
 def max_abs_pole(ctrl, axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
-                 sensor_gain: float = SENSOR_GAIN) -> float:
+                 sensor_gain: float = SENSOR_GAIN, delay_samples: int = 0) -> float:
     """Largest closed-loop pole modulus (< 1: stable), without the margins."""
     return float(np.max(np.abs(np.linalg.eigvals(
-        closed_loop_matrix(_ctrl(ctrl, h), plant_ss(axis, h, d, sensor_gain))))))
+        closed_loop_matrix(_ctrl(ctrl, h), plant_ss(axis, h, d, sensor_gain, delay_samples))))))
 
 
 def _max_abs_eig(ctrl_ss, P, k):
