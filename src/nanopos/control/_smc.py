@@ -70,6 +70,17 @@ def merge(cls_name: str, defaults: dict, kw: dict) -> dict:
     return {**defaults, **kw}
 
 
+def _matvec(rows, x, g=None, v=0.0):
+    """``rows @ x (+ g*v)`` on Python lists (allocation of the result only)."""
+    out = []
+    for i, row in enumerate(rows):
+        acc = g[i] * v if g is not None else 0.0
+        for a, b in zip(row, x):  # noqa: B905 - equal lengths by construction
+            acc += a * b
+        out.append(acc)
+    return out
+
+
 class SmcBase:
     """Shared machinery; subclasses set ``self.T`` and implement ``_law``."""
 
@@ -94,14 +105,21 @@ class SmcBase:
         self.h = h
         self.obs = PhaseObserver(self.model, h, self.delay_steps, *self.kf)
         self.filt = InverseFilter(self.model.btil, h / self.T)
-        self._F, self._G, self._C, self._M = self.obs.F, self.obs.G, self.obs.C, self.obs.M
-        self._Fz = self.obs.F[: self.n]  # rows giving the predicted phase variables
+        # the hot path runs on Python lists: for these sizes (N <= 12) plain loops beat numpy calls
+        self._F = self.obs.F.tolist()
+        self._G = self.obs.G.tolist()
+        self._C = self.obs.C.tolist()
+        self._M = self.obs.M.tolist()
+        self._Fz = self._F[: self.n]  # rows giving the predicted phase variables
+        f = self.filt
+        self._fPhi, self._fGam = f.Phi.tolist(), f.Gam.tolist()
+        self._fC, self._fD = (f.Cbar.tolist() if f.m else []), float(f.Dbar)
         self._a = self.model.a.tolist()
 
     # ---- interface ------------------------------------------------------------------
     def reset(self) -> None:
-        self.xi = np.zeros(self.obs.N)
-        self.xf = np.zeros(self.filt.m)
+        self.xi = [0.0] * self.obs.N
+        self.xf = [0.0] * self.filt.m
         self.ibw.reset()
         self.s = [0.0] * 9
         self.ds_last = 0.0
@@ -113,14 +131,14 @@ class SmcBase:
         return d
 
     def get_state(self) -> dict:
-        return {"xi": self.xi.tolist(), "xf": self.xf.tolist(), "bw": self.ibw.get_state(),
+        return {"xi": list(self.xi), "xf": list(self.xf), "bw": self.ibw.get_state(),
                 "s": list(self.s), "ds_last": self.ds_last, "u": self.u, "h": self.h}
 
     def set_state(self, st: dict) -> None:
         if st["h"] != self.h:
             self._build(st["h"])
-        self.xi = np.array(st["xi"], float)
-        self.xf = np.array(st["xf"], float)
+        self.xi = [float(v) for v in st["xi"]]
+        self.xf = [float(v) for v in st["xf"]]
         self.ibw.set_state(st["bw"])
         self.s = list(st["s"])
         self.ds_last = st["ds_last"]
@@ -134,22 +152,28 @@ class SmcBase:
         n = self.n
         xi = self.xi
         y = self.sensor_gain * y_s
-        xf_ = xi + self._M * (y - float(self._C @ xi))
+        innov = y
+        for c, x in zip(self._C, xi, strict=True):
+            innov -= c * x
+        xf_ = [x + m * innov for x, m in zip(xi, self._M, strict=True)]
         if self.delay_steps:
-            z = (self._Fz @ xf_).tolist()
+            z = _matvec(self._Fz, xf_)
             yd = y_ref + dy_ref * h
         else:
-            z = xf_[:n].tolist()
+            z = xf_[:n]
             yd = y_ref
-        w = float(xf_[n])
+        w = xf_[n]
         V = self._law(z, yd, dy_ref) - w
         if not math.isfinite(V) or abs(V) > S_BOUND:
             raise ArithmeticError(f"GFNTSMC divergence guard: V_c (scaled) = {V!r}")
-        filt = self.filt
-        H = filt.output(self.xf, V)
+        xf = self.xf
+        H = self._fD * V
+        if xf:
+            for c, x in zip(self._fC, xf, strict=True):
+                H += c * x
+            self.xf = _matvec(self._fPhi, xf, self._fGam, V)
         if not abs(H) <= H_BOUND:
             raise ArithmeticError(f"divergence guard: H* = {H!r} um exceeds {H_BOUND:g} um")
-        self.xf = filt.update(self.xf, V)
         ibw = self.ibw
         if self.feedforward:
             u = ibw.command(H)
@@ -159,11 +183,11 @@ class SmcBase:
             u = H / ibw.d
             u_app = min(max(u, -self.u_max), self.u_max)
             H_app = ibw.d * u_app
-        if filt.m == 0:
+        if not xf:
             V_app = H_app * self.model.btil[0]  # exact: what the linear part really gets (clamp)
         else:
             V_app = V  # the filter's output is not invertible step by step; clamp ignored
-        self.xi = self._F @ xf_ + self._G * V_app
+        self.xi = _matvec(self._F, xf_, self._G, V_app)
         if not math.isfinite(u):
             raise ArithmeticError(f"divergence guard: u = {u!r} V")
         self.u = u
@@ -171,12 +195,12 @@ class SmcBase:
 
     # ---- linear model for the analysis module ---------------------------------------
     def _state_vec(self) -> np.ndarray:
-        return np.concatenate([self.xi, self.xf])
+        return np.array(list(self.xi) + list(self.xf), float)
 
     def _set_state_vec(self, v) -> None:
         N = self.obs.N
-        self.xi = np.array(v[:N], float)
-        self.xf = np.array(v[N:], float)
+        self.xi = [float(x) for x in v[:N]]
+        self.xf = [float(x) for x in v[N:]]
 
     def _linear_copy(self):  # pragma: no cover - abstract
         raise NotImplementedError
