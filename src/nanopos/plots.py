@@ -281,17 +281,21 @@ def fig8(folder, meta):
                 ax.bar(x + (i - (len(ms) - 1) / 2) * w, vals, w, color=COLORS[m],
                        label=f"{LABEL[m]}{' +ff' if PAPER_FEEDFORWARD[m] else ''}")
             ax.set_xticks(x)
-            ax.set_xticklabels([f"{100 * v:g} %" if g == "eps" else f"-{100 * (1 - v / f1n):.0f} %"
+            ax.set_xticklabels([f"{100 * v:g} %" if g == "eps" else
+                                (f"-{100 * (1 - v / f1n):.0f} %" if v != f1n else "0 %") + f"\n{v:g} Hz"
                                 for v in levels])
             ax.set_ylabel(f"{lab} error (um)")
             ax.set_yscale("log")
             ax.grid(True, axis="y", alpha=0.3, which="both")
             ax.set_xlabel("a_k x (1 + eps)" if g == "eps" else "first-mode frequency change")
             if row == 0:
-                ax.set_title("Fig. 8: errors vs plant change, 50 Hz triangle (log scale)"
-                             if g == "eps" else "errors vs first-mode frequency (added mass)", fontsize=9)
-                ax.legend(fontsize=7)
-    fig.tight_layout()
+                ax.set_title("Fig. 8: errors vs a_k x (1 + eps), 50 Hz triangle (log scale)"
+                             if g == "eps" else "errors vs first-mode frequency (added mass), 50 Hz",
+                             fontsize=9)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+               title="paper configuration, controllers unchanged", title_fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     _save(fig, folder, "fig8_robustness.png")
 
 

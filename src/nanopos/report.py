@@ -101,10 +101,19 @@ def _fkey(f):
     return int(round(f)) if f is not None and abs(f - round(f)) < 1e-9 else f
 
 
+def main_cases(cases):
+    """The nominal tracking cases: every case outside the robustness groups, or, for a
+    robustness scenario, its nominal-plant cases (eps = 0)."""
+    main = [c for c in cases if c.get("group") not in ("eps", "mode")]
+    if not main:
+        main = [c for c in cases if c.get("group") == "eps" and _plant(c).get("eps", 0.0) == 0.0]
+    return main
+
+
 def paper_configuration(cases, group=None):
-    """{(controller, f): case} for the paper's feedforward configuration."""
+    """{(controller, f): case} for the paper's feedforward configuration (nominal cases)."""
     out = {}
-    for c in cases:
+    for c in main_cases(cases):
         if group is not None and c.get("group") != group:
             continue
         comp, m = _ctrl(c)
@@ -152,8 +161,9 @@ def _table1(meta, group=None):
              "| error | f (Hz) | " + " | ".join(LABEL[m] for m in CONTROLLERS) + " |",
              "|---|---|" + "---|" * len(CONTROLLERS)]
     ratios = {}
+    have = {f for _, f in pc}
     for err, key in (("MAX", "max_error_um"), ("RMS", "rms_error_um")):
-        for f in PAPER_FREQS:
+        for f in (f for f in PAPER_FREQS if f in have):
             cells = []
             for m in CONTROLLERS:
                 c = pc.get((m, f))
@@ -193,7 +203,7 @@ def _ranking(meta):
 
 
 def _fair(meta, group=None):
-    cases = [c for c in meta["cases"] if group is None or c.get("group") == group]
+    cases = [c for c in main_cases(meta["cases"]) if group is None or c.get("group") == group]
     pairs = {}
     for c in cases:
         comp, m = _ctrl(c)
@@ -382,16 +392,27 @@ def _disagreements(meta, ratios, differs, gain, robust, diffs):
                          f"RMS at {f:g} Hz: part of the paper's margin of GFNTSMC over the "
                          "baselines comes from the feedforward it alone receives, not from the "
                          "sliding-mode feedback.")
+    eps_max = max([_plant(c).get("eps", 0.0) for c in meta["cases"] if c.get("group") == "eps"]
+                  or [0.0])
     for group, m, ff, r in robust:
-        what = "a_k x 1.2" if group == "eps" else "first mode -20 %"
+        what = f"a_k x {1 + eps_max:g}" if group == "eps" else "largest first-mode shift"
         if r is None:
             items.append(f"* Robustness ({what}): **{LABEL[m]}** (ff {'on' if ff else 'off'}) "
                          "fails, while the paper reports errors virtually unchanged.")
         else:
+            if group == "eps":
+                why = (f"a_k x {1 + eps_max:g} lowers the plant's DC gain to 1/{1 + eps_max:g} = "
+                       f"{1 / (1 + eps_max):.2f}, so " + (
+                           "the feedforward computed from the nominal model is "
+                           f"{100 * (1 - 1 / (1 + eps_max)):.0f} % off and the feedback must make up "
+                           "the difference" if ff else "the loop gain drops by the same factor"))
+            else:
+                why = ("the controller's nominal model (and feedforward) does not know the "
+                       "softer first mode" if ff else
+                       "the resonance moves towards the loop's crossover")
             items.append(f"* Robustness ({what}): **{LABEL[m]}** (ff {'on' if ff else 'off'}) RMS "
-                         f"changes x{r:.2f}, the paper reports errors virtually unchanged"
-                         + (" (a model-inversion controller with little feedback stiffness moves "
-                            "with the plant's DC gain 1/(1 + eps))." if group == "eps" else "."))
+                         f"changes x{r:.2f} while the paper reports errors virtually unchanged. "
+                         f"Likely: {why}.")
     failed = [c["id"] for c in meta["cases"] if not _ok(c)]
     if failed:
         items.append(f"* {len(failed)} case(s) failed to run to the end: "
