@@ -87,6 +87,7 @@ class NanoposSlave(Fmi2Slave):
     # ---- declarations --------------------------------------------------------
     def _register(self, var, unit):
         self.register_variable(var)
+        self._real_io = None  # lookup tables of the hot path, rebuilt on first use
         if unit:
             if unit not in UNITS:
                 raise KeyError(f"unit {unit!r} is not in UNITS")
@@ -184,9 +185,31 @@ class NanoposSlave(Fmi2Slave):
             if vr not in self.vars:
                 self.fail(f"unknown value reference {vr}")
 
-    def set_real(self, vrs, values):
+    def _real_tables(self):
+        tables = self.__dict__.get("_real_io")
+        if tables is None:
+            reals = {vr: v for vr, v in self.vars.items() if isinstance(v, Real)}
+            settable = (Fmi2Causality.input, Fmi2Causality.parameter)
+            tables = self._real_io = ({vr: v.getter for vr, v in reals.items()},
+                                      {vr: v.setter for vr, v in reals.items()
+                                       if v.setter and v.causality in settable})
+        return tables
+
+    def _bad_reals(self, call, vrs, exc):
         self._vars_for(vrs)
-        self._guard("fmi2SetReal", lambda: super(NanoposSlave, self).set_real(vrs, values))
+        self.fail(f"{call}: value reference(s) {list(vrs)}: {type(exc).__name__}: {exc} "
+                  "(not a settable Real variable?)")
+
+    # fmi2GetReal / fmi2SetReal run several times per step: one table lookup per value
+    def set_real(self, vrs, values):
+        setters = self._real_tables()[1]
+        try:
+            for vr, v in zip(vrs, values, strict=True):
+                setters[vr](v)
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - unknown or read-only reference, bad value
+            self._bad_reals("fmi2SetReal", vrs, exc)
 
     def set_integer(self, vrs, values):
         self._vars_for(vrs)
@@ -201,8 +224,13 @@ class NanoposSlave(Fmi2Slave):
         self._guard("fmi2SetString", lambda: super(NanoposSlave, self).set_string(vrs, values))
 
     def get_real(self, vrs):
-        self._vars_for(vrs)
-        return self._guard("fmi2GetReal", lambda: super(NanoposSlave, self).get_real(vrs))
+        getters = self._real_tables()[0]
+        try:
+            return [float(getters[vr]()) for vr in vrs]
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self._bad_reals("fmi2GetReal", vrs, exc)
 
     def get_integer(self, vrs):
         self._vars_for(vrs)

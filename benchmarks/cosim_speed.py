@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""Co-simulation speed: closed loops under our master against the FMI floor.
+
+    python benchmarks/cosim_speed.py [--repeats 3] [--seconds 1.0] [--no-scaling]
+
+Measured in one run, interleaved (every repeat runs every configuration once,
+in the same order), medians over the repeats:
+
+* **FMI floor**: three pass-through FMUs with the ports of reference,
+  controller and plant (``benchmarks/fmus``, same pythonfmu, same base class)
+  connected like the closed loop, under our master, 20 kHz;
+* each closed loop (ScanReference + controller + PiezoAxis; 50 Hz +/-10 um
+  triangle) under our master, and as the in-process loop of the same core
+  objects without FMI (``nanopos.loop.simulate_cores``).
+
+For each it prints microseconds per 50 us step, the real-time factor
+(wall / simulated time), the ratio to the FMI floor, and where the time goes:
+the controller's and the plant's own maths (their core ``step`` timed alone on
+the same inputs) and the rest (master + FMI + pythonfmu).  Then scaling with
+simulated time (1, 2, 4 s) and with the number of cases on 2 worker processes.
+
+The machine is shared and noisy: read the ratios, not the absolute seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import build_fmus  # noqa: E402
+
+from nanopos.loop import simulate_cores  # noqa: E402
+from nanopos.master import cosimulate  # noqa: E402
+from nanopos.registry import make_core  # noqa: E402
+
+H = 5e-5
+CONTROLLERS = ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
+LOOP = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"),
+        ("plant.y_s", "ctrl.y_s"), ("ctrl.u", "plant.u")]
+RECORD = ["plant.y", "ref.y_ref", "ctrl.u"]
+REF_PARAMS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0}  # 0 = triangle
+FLOOR_DIR = ROOT / "build" / "bench_fmus"
+
+
+def floor_fmus() -> dict[str, Path]:
+    scripts = sorted((ROOT / "benchmarks" / "fmus").glob("*_fmu.py"))
+    FLOOR_DIR.mkdir(parents=True, exist_ok=True)
+    build_fmus.build_all(FLOOR_DIR, scripts=scripts, quiet=True)
+    return {build_fmus.model_name(s): FLOOR_DIR / f"{build_fmus.model_name(s)}.fmu" for s in scripts}
+
+
+def components_fmi(fmus: dict, ctrl: str) -> dict:
+    return {"ref": (fmus["ScanReference"], dict(REF_PARAMS)), "ctrl": (fmus[ctrl], {}),
+            "plant": (fmus["PiezoAxis"], {})}
+
+
+def run_fmi(components: dict, seconds: float) -> float:
+    t = time.perf_counter()
+    cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"])
+    return time.perf_counter() - t
+
+
+def run_cores(ctrl: str, seconds: float) -> float:
+    comps = {"ref": ("ScanReference", dict(REF_PARAMS)), "ctrl": (ctrl, {}), "plant": ("PiezoAxis", {})}
+    t = time.perf_counter()
+    simulate_cores(comps, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"])
+    return time.perf_counter() - t
+
+
+def component_costs(ctrl: str, seconds: float) -> dict[str, float]:
+    """Seconds spent in each core's own step over one loop, each timed alone on
+    the inputs it sees in the loop."""
+    n = round(seconds / H)
+    ref = make_core("ScanReference", **REF_PARAMS)
+    c = make_core(ctrl)
+    p = make_core("PiezoAxis")
+    refs, ys, us = [], [], []
+    for k in range(n):
+        r, dr = ref.value(k * H)
+        refs.append((r, dr))
+        ys.append(p.y_s)
+        u = c.step(r, dr, p.y_s, H)
+        us.append(u)
+        p.step(u, 0.0, H)
+    c2, p2 = make_core(ctrl), make_core("PiezoAxis")
+    t0 = time.perf_counter()
+    for k in range(n):
+        c2.step(refs[k][0], refs[k][1], ys[k], H)
+    t1 = time.perf_counter()
+    for k in range(n):
+        p2.step(us[k], 0.0, H)
+    t2 = time.perf_counter()
+    for k in range(n):
+        ref.value(k * H)
+    t3 = time.perf_counter()
+    return {"controller": t1 - t0, "plant": t2 - t1, "reference": t3 - t2}
+
+
+def _case(args):
+    fmus, ctrl, seconds = args
+    return run_fmi(components_fmi(fmus, ctrl), seconds)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per run")
+    ap.add_argument("--no-scaling", action="store_true")
+    args = ap.parse_args(argv)
+    fmus = {k: Path(v) for k, v in build_fmus.ensure_built().items()}
+    floor = floor_fmus()
+    floor_comps = {"ref": (floor["FloorReference"], {}), "ctrl": (floor["FloorController"], {}),
+                   "plant": (floor["FloorPlant"], {})}
+    steps = round(args.seconds / H)
+    wall: dict[str, list[float]] = {"FMI floor": []}
+    for c in CONTROLLERS:
+        wall[f"{c} (FMI)"] = []
+        wall[f"{c} (cores)"] = []
+    for _ in range(args.repeats):  # interleaved repeats
+        wall["FMI floor"].append(run_fmi(floor_comps, args.seconds))
+        for c in CONTROLLERS:
+            wall[f"{c} (FMI)"].append(run_fmi(components_fmi(fmus, c), args.seconds))
+            wall[f"{c} (cores)"].append(run_cores(c, args.seconds))
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    floor_t = med["FMI floor"]
+    print(f"{steps} steps of {H * 1e6:.0f} us ({args.seconds:g} s simulated), median of "
+          f"{args.repeats} interleaved repeats\n")
+    print(f"{'configuration':34s} {'us/step':>9s} {'RTF':>7s} {'/floor':>7s}")
+    for k, v in med.items():
+        print(f"{k:34s} {v / steps * 1e6:9.1f} {v / args.seconds:7.3f} {v / floor_t:7.2f}")
+
+    print("\nwhere the time goes under the master (us/step): core maths timed alone, "
+          "rest = master + FMI + pythonfmu")
+    print(f"{'loop':22s} {'total':>8s} {'ctrl':>8s} {'plant':>8s} {'ref':>8s} {'rest':>8s} "
+          f"{'maths/floor':>12s}")
+    for c in CONTROLLERS:
+        cost = component_costs(c, args.seconds)
+        tot = med[f"{c} (FMI)"]
+        maths = cost["controller"] + cost["plant"] + cost["reference"]
+        us = {k: v / steps * 1e6 for k, v in cost.items()}
+        print(f"{c:22s} {tot / steps * 1e6:8.1f} {us['controller']:8.1f} {us['plant']:8.1f} "
+              f"{us['reference']:8.1f} {(tot - maths) / steps * 1e6:8.1f} {maths / floor_t:12.2f}")
+
+    if not args.no_scaling:
+        print("\nscaling with simulated time (GfntsmcController loop under the master)")
+        base = None
+        for s in (1.0, 2.0, 4.0):
+            w = run_fmi(components_fmi(fmus, "GfntsmcController"), s)
+            base = base or w
+            print(f"  {s:3.0f} s simulated: wall {w:6.2f} s  ratio to 1 s {w / base:5.2f}  RTF {w / s:5.3f}")
+        print("\nscaling with the number of cases (1 s each, PidController loop, 2 worker processes)")
+        base = None
+        with ProcessPoolExecutor(max_workers=2) as pool:
+            list(pool.map(_case, [(fmus, "PidController", 0.05)] * 2))  # warm the workers
+            for n in (1, 2, 4, 8):
+                t = time.perf_counter()
+                list(pool.map(_case, [(fmus, "PidController", 1.0)] * n))
+                w = time.perf_counter() - t
+                base = base or w
+                print(f"  {n} case(s): wall {w:6.2f} s  ratio to 1 case {w / base:5.2f}  "
+                      f"per case {w / n:5.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
