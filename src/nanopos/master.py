@@ -172,7 +172,7 @@ class _Comp:
 
     def fail(self, what, status, t):
         said = "; ".join(m.strip() for s, m in self.inst.logs[-3:]) or "no log message"
-        return FmiError(f"FMU instance {self.name!r} ({self.inst.path.name}): {what} returned "
+        return FmiError(f"FMU instance {self.inst.name!r} ({self.inst.path.name}): {what} returned "
                         f"{STATUS_NAMES.get(status, status)} at t = {t:.9g} s [{said}]")
 
     def read(self, t):
