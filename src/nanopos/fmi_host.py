@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import logging
 import shutil
+import weakref
 from pathlib import Path
 
 from fmpy import calloc, extract, free, read_model_description
@@ -29,9 +30,14 @@ log = logging.getLogger("nanopos.fmi")
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 
 _EXTRACTED: dict[str, tuple[float, object, str]] = {}
+_LIVE: "weakref.WeakSet[FmuInstance]" = weakref.WeakSet()
 
 
 def _cleanup():
+    # An instance still alive when the interpreter exits corrupts the heap inside
+    # pythonfmu's binary ("corrupted double-linked list"): free them all first.
+    for inst in list(_LIVE):
+        inst.free()
     for _, _, d in _EXTRACTED.values():
         shutil.rmtree(d, ignore_errors=True)
 
@@ -85,6 +91,7 @@ class FmuInstance:
         self._live = False
         self.call("instantiate", lambda: self.fmu.instantiate(callbacks=cb, loggingOn=logging_on))
         self._live = True
+        _LIVE.add(self)
         try:
             self.call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time,
                                                                           stopTime=stop_time))
@@ -163,6 +170,12 @@ class FmuInstance:
                 self.fmu.fmi2FreeInstance(self.fmu.component)
             except Exception:
                 pass
+
+    def __del__(self):  # an instance never freed would crash the process at exit
+        try:
+            self.free()
+        except Exception:
+            pass
 
     def __enter__(self):
         return self
