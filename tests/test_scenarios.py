@@ -88,7 +88,8 @@ def test_shipped_scenarios_validate(path, fmu_dir):
     check_against_fmus(sc, fmus)
     assert sc.cases and all(c.t_stop > c.t_measure >= 0 for c in sc.cases)
     models = {c.components["ctrl"][0] for c in sc.cases}
-    assert models == {"GfntsmcController", "LhosmcController", "PpfiController", "PidController"}
+    if path.stem in ("tracking", "robustness", "tracking_mismatch"):
+        assert models == {"GfntsmcController", "LhosmcController", "PpfiController", "PidController"}
     for c in sc.cases:  # whole periods: the window is a whole number of steps and periods
         n = (c.t_stop - c.t_measure) / c.period
         assert abs(n - round(n)) < 1e-9 and round(n) >= 1

@@ -105,7 +105,13 @@ def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
 
 def run_case(sc_path: str, case_index: int, fmus: dict, out_dir: str) -> dict:
     """Worker: run one case through the FMUs, write its CSV, return its metrics."""
+    import logging
+
     from .master import cosimulate
+
+    # the FMUs' log messages of a failing case go into metrics.json and the report
+    # (FmiError names them), not onto the terminal over the progress bar
+    logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
 
     sc = load_scenario(sc_path)
     check_against_fmus(sc, fmus)

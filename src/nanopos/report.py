@@ -89,6 +89,11 @@ def _num(v, nd=3):
     return f"{v:.{nd}f}"
 
 
+def _short(msg, n=400):
+    msg = " ".join(str(msg).split())
+    return msg if len(msg) <= n else msg[:n].rsplit(" ", 1)[0] + " ..."
+
+
 def _cell(c, key):
     if c is None:
         return "n/a"
@@ -144,7 +149,7 @@ def _summary(meta):
     failed = [c for c in cases if not _ok(c)]
     if failed:
         lines += ["**Failed cases** (an FMU error or a divergence guard; shown as `failed`):", ""]
-        lines += [f"* `{c['id']}`: {c.get('error', '?')[:300]}" for c in failed]
+        lines += [f"* `{c['id']}`: {_short(c.get('error', '?'))}" for c in failed]
         lines.append("")
     return lines
 
@@ -184,6 +189,8 @@ def _table1(meta, group=None):
 def _ranking(meta):
     pc = paper_configuration(meta["cases"])
     if not pc:
+        return [], []
+    if not any(_ok(c) for c in pc.values()):
         return [], []
     lines = ["## Controller ranking per frequency (paper configuration, by RMS error)", "",
              "| f (Hz) | ours (best first, RMS um) | paper |", "|---|---|---|"]
