@@ -45,17 +45,22 @@ def _save(fig, folder, name):
     plt.close(fig)
 
 
-def _plant_variants(meta):
+_BW = ("d", "a1", "a2", "a3")
+_NOT_LINEAR = _BW + ("noise_std", "noise_seed", "hysteresis", "u_max", "sensor_gain")
+
+
+def _plant_variants(meta, keep):
+    """Distinct plants of the scenario, reduced to the parameters ``keep(name)`` selects."""
+    defaults = meta.get("plant_defaults", {})
     seen = {}
     for c in meta["cases"]:
-        p = _plant(c)
+        p = {k: v for k, v in _plant(c).items() if keep(k) and defaults.get(k) != v}
         seen.setdefault(tuple(sorted(p.items())), p)
     return list(seen.values())
 
 
-def _plant_label(p, defaults):
-    diff = {k: v for k, v in p.items() if defaults.get(k) != v and k not in ("noise_seed",)}
-    return "reference plant" if not diff else ", ".join(f"{k}={v:g}" for k, v in diff.items())
+def _plant_label(p):
+    return "reference plant" if not p else "plant " + ", ".join(f"{k}={v:g}" for k, v in p.items())
 
 
 def fig1b(folder, meta):
@@ -63,16 +68,15 @@ def fig1b(folder, meta):
 
     f = np.logspace(1, 4, 800)
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    variants = _plant_variants(meta)
-    ref = {}
-    if ref not in variants:
-        variants = [ref] + variants
+    variants = _plant_variants(meta, lambda k: k not in _NOT_LINEAR)
+    if {} not in variants:
+        variants = [{}] + variants
     for p in variants:
         lin = PiezoAxisPlant.from_params(**{k: v for k, v in p.items()
                                             if k in PiezoAxisPlant.PARAM_DEFAULTS}).linear
         mag = np.abs(lin.freqresp(f))
         lw = 2.0 if not p else 1.0
-        ax.loglog(f, mag, lw=lw, label=_plant_label(p, meta.get("plant_defaults", {})))
+        ax.loglog(f, mag, lw=lw, label=_plant_label(p))
     ax.set_xlim(10, 1e4)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("|G(j2πf)|  (um/um, H -> y)")
@@ -121,18 +125,17 @@ def hysteresis_loop(plant_params=None, freq=1.0, y_amp=10.0, h=5e-5):
 
 def fig2b(folder, meta):
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    variants = _plant_variants(meta)
-    shown = [{}] + [p for p in variants if any(k in p for k in ("d", "a1", "a2", "a3"))]
+    variants = _plant_variants(meta, lambda k: k in _BW)
+    shown = [{}] + [p for p in variants if p]
     for p in shown[:3]:
         u, y, A = hysteresis_loop(p)
-        ax.plot(u, y, label=f"{_plant_label(p, meta.get('plant_defaults', {}))} "
-                f"(u amplitude {A:.2f} V)")
+        ax.plot(u, y, label=f"{_plant_label(p)}\n(u amplitude {A:.2f} V)")
     ax.plot([-4, 4], [-12.8, 12.8], "k:", lw=0.8, label="d*u (no hysteresis)")
     ax.set_xlabel("amplifier input u (V)")
     ax.set_ylabel("displacement y (um)")
     ax.set_title("Fig. 2b: hysteresis loop, 1 Hz sine, ±10 um (open loop, model)", fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="lower right")
     _save(fig, folder, "fig2b_hysteresis.png")
 
 
