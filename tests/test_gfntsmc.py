@@ -247,3 +247,20 @@ def test_paper_preset_trips_the_divergence_guard_instead_of_emitting_nan():
             u = c.step(yr, dyr, pl.y_s, H)
             assert math.isfinite(u)
             pl.step(u, 0.0, H)
+
+
+def test_stable_inversion_of_the_paper_model():
+    """1/B~ is a stable filter with B~(0) = B(0), and a held V settles to V / B(0)."""
+    from nanopos.control.observer import InverseFilter
+
+    c = Gfntsmc(preset=1)
+    m = c.model
+    assert m.btil[0] == pytest.approx(m.b[0], rel=1e-12)
+    assert np.all(np.roots(m.btil[::-1]).real < 0)
+    f = InverseFilter(m.btil, H / c.T)
+    assert max(abs(np.linalg.eigvals(f.Phi))) < 1.0
+    x = [0.0] * f.m
+    for _ in range(4000):  # 0.2 s: the slowest filter pole (the 2.15 kHz zero, zeta 0.03) has settled
+        Hk = f.output(np.array(x), 1.0)
+        x = list(f.update(np.array(x), 1.0))
+    assert Hk == pytest.approx(1.0 / m.b[0], rel=1e-9)
