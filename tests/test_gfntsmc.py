@@ -264,3 +264,35 @@ def test_stable_inversion_of_the_paper_model():
         Hk = f.output(np.array(x), 1.0)
         x = list(f.update(np.array(x), 1.0))
     assert Hk == pytest.approx(1.0 / m.b[0], rel=1e-9)
+
+
+def test_observer_phase_variables_converge_on_a_plant_equal_to_the_design_model():
+    """Plant = the n = 2 design model exactly (one mode, no delay, no hysteresis, no noise),
+    feedforward off, delay_steps = 0: the Kalman estimate of (y, T y') at t_k converges to the
+    plant's true values (from its modal state), so the law runs on the true phase variables."""
+    import cmath
+
+    from nanopos.linear import REFERENCE_MODES
+
+    c = Gfntsmc(delay_steps=0, feedforward=False)
+    pl = PiezoAxisPlant(PlantParams(modes=REFERENCE_MODES[:1], tau=0.0, hysteresis=False))
+    lam, gam, cc = pl.linear.modal_step(H)
+    lc = [cmath.log(v) / H for v in lam]  # continuous modal eigenvalues
+    b = [g * l / (v - 1.0) for g, l, v in zip(gam, lc, lam, strict=True)]
+    assert abs(sum((ci * bi).real for ci, bi in zip(cc, b, strict=True))) < 1e-6  # CB = 0: rel. degree 2
+    for _ in range(20):  # the plant moves before the controller starts: the filter must find it
+        pl.step(1.0, 0.0, H)
+    errs, sizes = [], []
+    for k in range(1200):
+        yr, dyr = triangle(k * H, 100.0)
+        y_true = sum((ci * zi).real for ci, zi in zip(cc, pl.z, strict=True))
+        dy_true = sum((ci * li * zi).real for ci, li, zi in zip(cc, lc, pl.z, strict=True))
+        u = c.step(yr, dyr, pl.y_s, H)
+        errs.append(max(abs(c.z[0] - y_true), abs(c.z[1] - c.T * dy_true)))
+        sizes.append(max(abs(y_true), abs(c.T * dy_true)))
+        pl.step(u, 0.0, H)
+    assert max(sizes) > 5.0  # it tracks the +/-10 um triangle
+    # the estimation error decays geometrically (observer |z| <= 0.83); after 40 ms only rounding
+    # of um-size signals through a few hundred steps is left
+    assert max(errs[-400:]) < 1e-9 * max(sizes)
+    assert max(errs[:5]) > 1e-3  # it did start wrong (the initial state is unknown to the filter)

@@ -120,6 +120,7 @@ class SmcBase:
     def reset(self) -> None:
         self.xi = [0.0] * self.obs.N
         self.xf = [0.0] * self.filt.m
+        self.z = [0.0] * self.n
         self.ibw.reset()
         self.s = [0.0] * 9
         self.ds_last = 0.0
@@ -163,6 +164,7 @@ class SmcBase:
             z = xf_[:n]
             yd = y_ref
         w = xf_[n]
+        self.z = z  # phase variables the law used (scaled time): for tests and diagnostics
         V = self._law(z, yd, dy_ref) - w
         if not math.isfinite(V) or abs(V) > S_BOUND:
             raise ArithmeticError(f"GFNTSMC divergence guard: V_c (scaled) = {V!r}")
