@@ -103,8 +103,9 @@ def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
     return out
 
 
-def run_case(sc_path: str, case_index: int, fmus: dict, out_dir: str) -> dict:
-    """Worker: run one case through the FMUs, write its CSV, return its metrics."""
+def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
+    """Worker: run one case of the validated scenario ``sc`` (a :class:`Scenario`, or
+    a path to load) through the FMUs, write its CSV, return its metrics."""
     import logging
 
     from .master import cosimulate
@@ -113,8 +114,9 @@ def run_case(sc_path: str, case_index: int, fmus: dict, out_dir: str) -> dict:
     # (FmiError names them), not onto the terminal over the progress bar
     logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
 
-    sc = load_scenario(sc_path)
-    check_against_fmus(sc, fmus)
+    if not hasattr(sc, "cases"):
+        sc = load_scenario(sc)
+        check_against_fmus(sc, fmus)
     case = sc.cases[case_index]
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
     info = {"id": case.id, "group": case.group, "vars": case.vars,
@@ -197,6 +199,25 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _worker_init():
+    """Worker processes end without interpreter finalisation.
+
+    pythonfmu 0.7.0's binary intermittently corrupts the heap when a process that
+    has run many FMU instances finalises ("corrupted double-linked list" after all
+    results were delivered).  The worker's atexit handlers registered later (the
+    FMU host's cleanup: free live instances, remove extracted FMUs) run first
+    (LIFO); this one then leaves with ``os._exit``.
+    """
+    import atexit
+
+    def _leave():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+    atexit.register(_leave)
+
+
 def _run_cases(sc, fmus, tmp, jobs, bar):
     from tqdm import tqdm
 
@@ -206,11 +227,12 @@ def _run_cases(sc, fmus, tmp, jobs, bar):
     try:
         if jobs == 1:
             for i in range(n):
-                results[i] = run_case(str(sc.path), i, fmus, str(tmp))
+                results[i] = run_case(sc, i, fmus, str(tmp))
                 pb.update()
         else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as ex:
-                futs = {ex.submit(run_case, str(sc.path), i, fmus, str(tmp)): i for i in range(n)}
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                                     initializer=_worker_init) as ex:
+                futs = {ex.submit(run_case, sc, i, fmus, str(tmp)): i for i in range(n)}
                 for fut in as_completed(futs):
                     results[futs[fut]] = fut.result()
                     pb.update()
