@@ -115,6 +115,10 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
             sys.path.remove(str(COMMON.parent))
             sys.path.remove(str(ROOT / "src"))
     if not only and not scripts:
+        # one SSP 1.0 package per closed loop (reference + controller + plant; docs/drop-in.md)
+        from nanopos.ssp import build_closed_loop_ssps
+
+        build_closed_loop_ssps(dest, quiet=quiet)
         (dest / STAMP).write_text(sources_digest() + "\n")
     return built
 

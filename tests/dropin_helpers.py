@@ -202,6 +202,68 @@ def run_fmpy_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
     return np.column_stack([res[r] for r in record])
 
 
+# ---- SSP packages run by libcosim and ecos (their own SSP loaders) ------------------------
+def _ssp_fmu_vars(ssp_path) -> dict:
+    """instance -> {variable name -> ScalarVariable} of the FMUs inside an SSP."""
+    import zipfile
+
+    from fmpy import read_model_description
+    from fmpy.ssp.ssd import read_ssd
+
+    out = {}
+    ssd = read_ssd(str(ssp_path))
+    with zipfile.ZipFile(ssp_path) as zf, tempfile.TemporaryDirectory() as tmp:
+        for comp in ssd.system.elements:
+            p = zf.extract(comp.source, tmp)
+            out[comp.name] = {v.name: v for v in read_model_description(p).modelVariables}
+    return out
+
+
+def run_libcosim_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)
+    mvars = _ssp_fmu_vars(ssp_path)
+    ex = CosimExecution.from_ssp_file(str(ssp_path), step_size=round(h * 1e9))
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    pin_fmu_libraries()
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    rec = [(idx[a], mvars[a][v].valueReference) for a, v in (_split(r) for r in record)]
+    rows = np.empty((n_steps, len(record)))
+    for k in range(n_steps):
+        if not ex.step():
+            raise RuntimeError(f"libcosim step {k} failed: {ex.status()}")
+        rows[k] = [obs.last_real_values(s, [vr])[0] for s, vr in rec]
+    return rows
+
+
+def run_ecos_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
+    preload_tbb()
+    from ecospy import EcosSimulation
+
+    from nanopos.ssp import PARAMETER_SET
+
+    sim = EcosSimulation(ssp_path=str(ssp_path), step_size=h)
+    pin_fmu_libraries()
+    try:
+        # ecos applies a component's inline parameter values only when their set is named
+        # at init (one name for all: nanopos.ssp.PARAMETER_SET)
+        if not sim.init(parameter_set=PARAMETER_SET):
+            raise RuntimeError("ecos: init failed")
+        ids = [r.replace(".", "::", 1) for r in record]
+        rows = np.empty((n_steps, len(record)))
+        for k in range(n_steps):
+            sim.step()
+            rows[k] = [sim.get_real(i) for i in ids]
+        sim.terminate()
+        return rows
+    finally:
+        sim.free()
+
+
 # ---- a fresh process per importer run --------------------------------------------------------
 def in_subprocess(func: str, timeout: float = 300, **kwargs) -> np.ndarray:
     with tempfile.TemporaryDirectory(prefix="nanopos_dropin_") as tmp:

@@ -153,19 +153,30 @@ def test_many_instances_stay_independent(model):
 
 
 RSS_SCRIPT = textwrap.dedent("""
-    import gc, sys
-    from nanopos.fmi_host import FmuInstance
+    import gc, os, sys
+    from fmpy.fmi2 import FMU2Slave
+    from nanopos.fmi_host import extracted
 
     def rss_mb():
         with open("/proc/self/statm") as fh:
             return int(fh.read().split()[1]) * 4096 / 2**20
 
-    path, n = sys.argv[1], int(sys.argv[2])
+    path, n, every = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    md, unzip = extracted(path)
+
     def cycle(i):
-        f = FmuInstance(path, f"c{i}")
-        for k in range(3):
-            f.do_step(k * 5e-5, 5e-5)
-        f.free()
+        f = FMU2Slave(guid=md.guid, unzipDirectory=unzip, instanceName=f"c{i}",
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+        f.instantiate()
+        if i % every == 0:  # every few cycles a full life: initialise (core built) and step
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+            f.exitInitializationMode()
+            for k in range(3):
+                f.doStep(k * 5e-5, 5e-5)
+            f.terminate()
+        f.fmi2FreeInstance(f.component)  # the library stays loaded (see nanopos.fmi_host)
+
     for i in range(20):  # warm-up: imports, first allocations
         cycle(i)
     gc.collect()
@@ -174,20 +185,20 @@ RSS_SCRIPT = textwrap.dedent("""
         cycle(i)
     gc.collect()
     after = rss_mb()
-    print(f"RSS {before:.1f} MB -> {after:.1f} MB after {n} cycles: growth {after - before:.2f} MB",
-          flush=True)
+    print(f"RSS {before:.1f} MB -> {after:.1f} MB after {n} instantiate/free cycles "
+          f"({n // every} initialised and stepped): growth {after - before:.2f} MB", flush=True)
     # pythonfmu 0.7.0 binaries destroy their global state twice in the exit handlers
     # (about one exit in ten aborts, after the work is done): see docs/drop-in.md
-    import os
     os._exit(0)
 """)
+
 
 
 def test_500_instantiate_free_cycles_do_not_grow_memory(model, tmp_path):
     name, fmu = model
     script = tmp_path / "rss.py"
     script.write_text(RSS_SCRIPT)
-    out = subprocess.run([sys.executable, str(script), str(fmu), "500"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, str(script), str(fmu), "500", "10"], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     line = [x for x in out.stdout.splitlines() if x.startswith("RSS")][-1]

@@ -29,6 +29,7 @@ from xml.etree import ElementTree as ET
 __all__ = ["CONTROLLERS", "LOOP_CONNECTIONS", "REFERENCE_FMU", "PLANT_FMU", "closed_loop",
            "fmu_parameters", "write_ssp", "build_closed_loop_ssps", "H"]
 
+PARAMETER_SET = "nanopos"  # one name for every component's bound values (ecos applies one named set)
 H = 5e-5  # the project's communication step [s] (20 kHz)
 REFERENCE_FMU = "ScanReference"
 PLANT_FMU = "PiezoAxis"
@@ -147,7 +148,7 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
             pb = ET.SubElement(ET.SubElement(comp, _q("ssd", "ParameterBindings")),
                                _q("ssd", "ParameterBinding"))
             ps = ET.SubElement(ET.SubElement(pb, _q("ssd", "ParameterValues")), _q("ssv", "ParameterSet"),
-                               version="1.0", name=f"{inst}_parameters")
+                               version="1.0", name=PARAMETER_SET)
             plist = ET.SubElement(ps, _q("ssv", "Parameters"))
             for k in sorted(pvals):
                 v = variables[k]
