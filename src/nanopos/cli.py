@@ -204,13 +204,20 @@ def _worker_init():
 
     pythonfmu 0.7.0's binary intermittently corrupts the heap when a process that
     has run many FMU instances finalises ("corrupted double-linked list" after all
-    results were delivered).  The worker's atexit handlers registered later (the
-    FMU host's cleanup: free live instances, remove extracted FMUs) run first
-    (LIFO); this one then leaves with ``os._exit``.
+    results were delivered).  At exit the worker runs the FMU host's cleanup (free
+    live instances, remove the extracted FMUs) and then leaves with ``os._exit``.
     """
     import atexit
 
+    from . import fmi_host
+
     def _leave():
+        try:
+            fmi_host._cleanup()
+        finally:
+            _hard_exit()
+
+    def _hard_exit():
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)
