@@ -163,3 +163,21 @@ def test_bad_arguments_fail_before_any_instance(fmu_dir, monkeypatch, conns, rec
     with pytest.raises(ValueError, match=word):
         cosimulate(comps, conns, 0.0, 0.001, h, record, **kw)
     assert cnt.freed == []
+
+
+def test_result_works_with_fmpy_utilities(fmu_dir, tmp_path):
+    from fmpy.util import read_csv as fmpy_read_csv
+    from fmpy.util import write_csv as fmpy_write_csv
+
+    from nanopos.cli import read_csv, write_csv
+
+    comps = _fmus(fmu_dir, "PidController", {}, {}, dict(frequency=200.0))
+    res = cosimulate(comps, LOOP, 0.0, 50 * H, H, REC, order=["ref", "ctrl", "plant"])
+    fmpy_write_csv(tmp_path / "fmpy.csv", res)
+    write_csv(tmp_path / "ours.csv", res)
+    a, b = fmpy_read_csv(tmp_path / "fmpy.csv"), read_csv(tmp_path / "ours.csv")
+    assert a.dtype.names == b.dtype.names == res.dtype.names
+    for n in res.dtype.names:  # both layouts round-trip the doubles exactly
+        assert np.array_equal(a[n].astype(float), res[n].astype(float))
+        assert np.array_equal(b[n], res[n].astype(float))
+    fmpy_read_csv(tmp_path / "ours.csv")  # fmpy reads our CSV too
