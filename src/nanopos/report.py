@@ -247,6 +247,24 @@ def _fair(meta, group=None):
         if have:
             v, m, ff = min(have)
             best[f] = (m, ff, v)
+    margin = []
+    for f in freqs:
+        g = pairs.get(("GfntsmcController", f), {})
+        others_on = [pairs[(m, f)][True]["rms_error_um"] for m in CONTROLLERS[1:]
+                     if True in pairs.get((m, f), {}) and _ok(pairs[(m, f)][True])]
+        others_paper = [pairs[(m, f)][False]["rms_error_um"] for m in CONTROLLERS[1:]
+                        if False in pairs.get((m, f), {}) and _ok(pairs[(m, f)][False])]
+        if True in g and _ok(g[True]) and others_on and others_paper:
+            gv = g[True]["rms_error_um"]
+            fk = _fkey(f)
+            pt = PAPER_TABLE1.get(("RMS", fk))
+            paper = min(pt[m] for m in CONTROLLERS[1:]) / pt["GfntsmcController"] if pt else None
+            margin.append(f"{f:g} Hz: x{min(others_paper) / gv:.2f} (baselines without ff), "
+                          f"x{min(others_on) / gv:.2f} (all with ff)"
+                          + (f", paper x{paper:.2f}" if paper else ""))
+    if margin:
+        lines += ["GFNTSMC's margin, best other controller's RMS / GFNTSMC's RMS (GFNTSMC with ff): "
+                  + "; ".join(margin) + ".", ""]
     if best:
         lines += ["Best of all eight configurations per frequency (RMS): "
                   + "; ".join(f"{f:g} Hz: {LABEL[m]} ff {'on' if ff else 'off'} ({v:.3f} um)"
@@ -371,17 +389,21 @@ def _disagreements(meta, ratios, differs, gain, robust, diffs):
             span = ", ".join(f"{e} {f} Hz x{r:.2f}" for (e, f), r in sorted(sel.items()))
             why = []
             if which == "lo":
-                if exact:
+                if exact and (m in ("GfntsmcController", "LhosmcController") or PAPER_FEEDFORWARD[m]):
                     why.append("the simulated plant equals the controller's model (no mismatch, "
                                "no noise)")
                 if m == "PidController":
                     why.append("with the published gains on this plant the PID is far better than "
                                "the paper's PID column: the paper's PID was degraded by something "
                                "it does not describe (we do not detune it to match)")
-                if m in ("GfntsmcController", "LhosmcController"):
-                    why.append("the sliding-mode controllers run our tuned reduced-order preset "
-                               "(the paper's n = 10 numbers give no feedback stiffness on this "
-                               "plant, `shared/design/gfntsmc-notes.md`)")
+                if m == "GfntsmcController":
+                    why.append("GFNTSMC runs our tuned reduced-order preset (n = 2 on the 716 Hz "
+                               "mode, one-sample prediction): the paper's n = 10 numbers give no "
+                               "feedback stiffness on this plant and diverge (scenario "
+                               "`gfntsmc_paper_preset.toml`, docs/gfntsmc.md)")
+                if m == "LhosmcController":
+                    why.append("the paper gives no LHOSMC numbers ('well tuned'); ours is tuned "
+                               "by the same method as our GFNTSMC preset")
             else:
                 why.append("our inferred plant (modes, delay, amplitude) differs from the paper's "
                            "unpublished one")
@@ -389,16 +411,21 @@ def _disagreements(meta, ratios, differs, gain, robust, diffs):
                     why.append("the controller preset may be less aggressive than the paper's")
             items.append(f"* **{LABEL[m]}**: ours is more than {RATIO_BAND:g}x {word} than the "
                          f"paper's ({span}). Likely: " + "; ".join(why) + ".")
+    by_order = {}
     for f, ours, paper in differs:
-        items.append(f"* **Ranking at {f} Hz** differs: ours "
+        by_order.setdefault((tuple(ours), tuple(paper)), []).append(f)
+    for (ours, paper), fs in by_order.items():
+        items.append(f"* **Ranking** at {', '.join(f'{f:g}' for f in fs)} Hz differs: ours "
                      + " < ".join(LABEL[m] for m in ours) + ", paper "
-                     + " < ".join(LABEL[m] for m in paper) + ".")
-    for (m, f), g in sorted(gain.items()):
-        if m != "GfntsmcController" and g > 1.5:
-            items.append(f"* The inverse Bouc-Wen feedforward improves **{LABEL[m]}** {g:.1f}x in "
-                         f"RMS at {f:g} Hz: part of the paper's margin of GFNTSMC over the "
-                         "baselines comes from the feedforward it alone receives, not from the "
-                         "sliding-mode feedback.")
+                     + " < ".join(LABEL[m] for m in paper) + " (by RMS error).")
+    for m in CONTROLLERS:
+        gs = sorted((f, g) for (mm, f), g in gain.items() if mm == m and g > 1.5)
+        if m == "GfntsmcController" or not gs:
+            continue
+        items.append(f"* The inverse Bouc-Wen feedforward improves **{LABEL[m]}** "
+                     + ", ".join(f"{g:.1f}x at {f:g} Hz" for f, g in gs) + " in RMS: part of the "
+                     "paper's margin of GFNTSMC over the baselines comes from the feedforward "
+                     "GFNTSMC alone receives there, not from the sliding-mode feedback.")
     eps_max = max([_plant(c).get("eps", 0.0) for c in meta["cases"] if c.get("group") == "eps"]
                   or [0.0])
     for group, m, ff, r in robust:
