@@ -173,8 +173,10 @@ def fig5(folder, meta, all_ff=False):
                 a1.plot(t, r["ref.y_ref"][sel], "k--", lw=1.0, label="reference")
                 ref_drawn = True
             lab = f"{LABEL[m]}{' +ff' if _ff(c) else ''}"
-            a1.plot(t, r["plant.y"][sel], color=COLORS[m], lw=0.9, label=lab)
-            a2.plot(t, r["plant.y"][sel] - r["ref.y_ref"][sel], color=COLORS[m], lw=0.9, label=lab)
+            z = 10 - CONTROLLERS.index(m)  # GFNTSMC on top: its small error is not hidden
+            a1.plot(t, r["plant.y"][sel], color=COLORS[m], lw=0.9, label=lab, zorder=z)
+            a2.plot(t, r["plant.y"][sel] - r["ref.y_ref"][sel], color=COLORS[m], lw=0.9, label=lab,
+                    zorder=z)
         a1.set_title(f"{f:g} Hz triangle")
         a1.set_ylabel("y (um)")
         a2.set_ylabel("error y - y_ref (um)")
