@@ -278,6 +278,10 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
                 raise ValueError(f"component {name!r} ({path.name}): no variable {p!r} to set; "
                                  f"has {sorted(variables[name])}")
     order, conns, rec, fresh = plan_connections(variables, connections, record, coupling, order)
+    for c, v in rec:
+        if variables[c][v][1] not in _DTYPES:
+            raise ValueError(f"record {c}.{v}: type {variables[c][v][1]} cannot be recorded "
+                             f"(Real, Integer, Boolean)")
 
     insts: dict[str, FmuInstance] = {}
     try:
@@ -293,9 +297,7 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         for c, v in rec:
             typ = variables[c][v][1]
             lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names,
-                   "Boolean": comps[c].bool_names}.get(typ)
-            if lst is None:
-                raise ValueError(f"record {c}.{v}: type {typ} cannot be recorded")
+                   "Boolean": comps[c].bool_names}[typ]
             if v not in lst:
                 lst.append(v)
         for cp in comps.values():
