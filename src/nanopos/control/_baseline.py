@@ -66,9 +66,8 @@ class FeedforwardPart:
         if not self.enabled:
             return u_fb
         inv = self.inv
-        u = inv.command(self.scale * y_ref + inv.d * u_fb)
-        inv.applied(u)  # the model copy follows the clamped input (the amplifier clamps u)
-        return u
+        # command(H*) then applied(u): the model copy follows the clamped input (the amplifier clamps u)
+        return inv.command_apply(self.scale * y_ref + inv._d * u_fb)[0]
 
     def get_state(self) -> list[float]:
         return self.inv.get_state()

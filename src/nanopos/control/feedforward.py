@@ -8,13 +8,76 @@ Bouc-Wen state reached by moving the (held) input from its last value to
 was really applied (after the amplifier clamp), so the compensation never
 counts the drive twice: a controller that wants the linear part to see
 ``H* = y_d + d*u_fb`` asks for ``command(H*)`` and gets one voltage.
+
+Speed (per-step hot path).  ``command`` runs the same Newton iteration as
+:func:`nanopos.hysteresis.bw_inverse` (same start, same iterates, same stopping
+test) and ``applied`` the same exact move as :func:`nanopos.hysteresis.bw_move`,
+operation for operation, with the parameter-only constants (``a2 +/- a3``,
+``+/-a1/k``, ``-k``) computed once: the results are bit-identical to those
+functions (``tests/test_control_fast_paths.py``).  ``command_apply`` fuses the
+two and reuses the last Newton move when the clamp does not act.
 """
 
 from __future__ import annotations
 
-from ..hysteresis import BoucWen, BoucWenParams, bw_inverse
+import math
+
+from ..hysteresis import BoucWen, BoucWenParams
 
 __all__ = ["InverseBoucWen"]
+
+_exp = math.exp
+_log = math.log
+
+
+def _constants(p: BoucWenParams) -> tuple:
+    """Parameter-only terms of ``bw_move`` (the same operations as there)."""
+    a1, a2, a3 = p.a1, p.a2, p.a3
+    out = []
+    for s in (1.0, -1.0):
+        sa1 = s * a1
+        # k for g = sign(h) = +1, -1 (``a2 + s*g*a3``), and the start region at h == 0
+        k_pos = a2 + s * 1.0 * a3
+        k_neg = a2 + s * -1.0 * a3
+        g0 = s if a1 > 0.0 else -s
+        k0 = a2 + s * g0 * a3
+        terms = []
+        for k in (k_pos, k_neg, k0):
+            terms.append((k, sa1 / k if k != 0.0 else 0.0, -k))
+        out.append((sa1, terms))
+    return tuple(out)
+
+
+def _move(h0: float, du: float, c) -> float:
+    """``bw_move(h0, du, p)`` with the constants of ``_constants(p)`` (bit-identical)."""
+    if du == 0.0:
+        return h0
+    if du > 0.0:
+        sa1, terms = c[0]
+        v = du
+    else:
+        sa1, terms = c[1]
+        v = -du  # == abs(du)
+    h = h0
+    k, h_inf, nk = terms[0 if h > 0.0 else 1] if h != 0.0 else terms[2]
+    if k == 0.0:
+        h_end = h + sa1 * v
+    else:
+        h_end = h_inf + (h - h_inf) * _exp(nk * v)
+    if h == 0.0 or (h_end > 0.0) == (h > 0.0) or h_end == 0.0:
+        return h_end
+    # crossed zero inside the move: distance to the crossing, then the other region
+    if k == 0.0:
+        v_star = -h / sa1
+    else:
+        v_star = -_log(h_inf / (h_inf - h)) / k
+    v_rest = v - v_star
+    if v_rest <= 0.0:
+        return h_end
+    k2, h_inf2, nk2 = terms[2]
+    if k2 == 0.0:
+        return 0.0 + sa1 * v_rest
+    return h_inf2 + (0.0 - h_inf2) * _exp(nk2 * v_rest)
 
 
 class InverseBoucWen:
@@ -29,11 +92,14 @@ class InverseBoucWen:
         Amplifier clamp [V]; the model copy follows the clamped input.
     """
 
-    __slots__ = ("bw", "u_max")
+    __slots__ = ("bw", "u_max", "_c", "_d", "_a1", "_a2", "_a3")
 
     def __init__(self, params: BoucWenParams | None = None, u_max: float = 10.0):
         self.bw = BoucWen(params or BoucWenParams())
         self.u_max = float(u_max)
+        p = self.bw.p
+        self._c = _constants(p)
+        self._d, self._a1, self._a2, self._a3 = p.d, p.a1, p.a2, p.a3
 
     @property
     def d(self) -> float:
@@ -47,15 +113,76 @@ class InverseBoucWen:
     def reset(self) -> None:
         self.bw.reset()
 
+    def _solve(self, H_target: float):
+        """(u, h(u) or None): the Newton iteration of ``bw_inverse`` (tol 1e-12, 30 iterations)."""
+        bw = self.bw
+        u0, h0 = bw.u, bw.h
+        d, a1, a2, a3 = self._d, self._a1, self._a2, self._a3
+        c = self._c
+        sa1p, tp = c[0]
+        sa1m, tm = c[1]
+        tol = 1e-12 * (1.0 + abs(H_target))
+        u = (H_target + h0) / d
+        for _ in range(30):
+            du = u - u0
+            # ---- h = bw_move(h0, du) (inline, common no-crossing path) ----
+            if du == 0.0:
+                h = h0
+            else:
+                if du > 0.0:
+                    sa1, terms = sa1p, tp
+                    v = du
+                else:
+                    sa1, terms = sa1m, tm
+                    v = -du
+                if h0 == 0.0:
+                    k, h_inf, nk = terms[2]
+                elif h0 > 0.0:
+                    k, h_inf, nk = terms[0]
+                else:
+                    k, h_inf, nk = terms[1]
+                if k == 0.0:
+                    h = h0 + sa1 * v
+                else:
+                    h = h_inf + (h0 - h_inf) * _exp(nk * v)
+                if not (h0 == 0.0 or (h > 0.0) == (h0 > 0.0) or h == 0.0):
+                    h = _move(h0, du, c)
+            r = d * u - h - H_target
+            if abs(r) <= tol:
+                return u, h
+            s = 1.0 if u >= u0 else -1.0
+            slope = d - (a1 - s * a2 * h - a3 * abs(h))
+            if slope <= 0.0:
+                raise ArithmeticError(
+                    f"Bouc-Wen inverse is ill-posed here: dH/du = {slope!r} <= 0 (h = {h!r})"
+                )
+            u -= r / slope
+        return u, None
+
     def command(self, H_target: float) -> float:
         """Input [V] that makes the model's ``H`` equal ``H_target`` [um] (not applied yet)."""
-        return bw_inverse(self.bw, H_target)
+        return self._solve(H_target)[0]
 
     def applied(self, u: float) -> float:
         """Record the input really applied over the next step (clamped like the amplifier)."""
-        u = min(max(u, -self.u_max), self.u_max)
-        self.bw.apply(u)
+        u_max = self.u_max
+        u = min(max(u, -u_max), u_max)
+        bw = self.bw
+        if u != bw.u:
+            bw.h = _move(bw.h, u - bw.u, self._c)
+            bw.u = u
         return u
+
+    def command_apply(self, H_target: float) -> tuple[float, float]:
+        """``u = command(H_target)``, then ``applied(u)``: returns (u, u_applied)."""
+        u, h = self._solve(H_target)
+        u_max = self.u_max
+        ua = min(max(u, -u_max), u_max)
+        bw = self.bw
+        if ua != bw.u:
+            bw.h = h if (ua == u and h is not None) else _move(bw.h, ua - bw.u, self._c)
+            bw.u = ua
+        return u, ua
 
     def get_state(self) -> list[float]:
         return list(self.bw.get_state())

@@ -84,7 +84,8 @@ class Pid:
             self.D = self.KD * de / h
         self.e_prev = e
         u_fb = self.KP * e + self.KI * self.I + self.D
-        return self.ff.output(y_ref, u_fb)
+        ff = self.ff
+        return ff.output(y_ref, u_fb) if ff.enabled else u_fb
 
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:

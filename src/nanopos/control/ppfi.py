@@ -109,6 +109,9 @@ class PpfI:
         if h != self._h:
             self._num, self._den = tustin_ppf(self.ppf_b0, self.ppf_a1, self.ppf_a0, h)
             self._h = h
+            # the hot path runs on Python floats (the same IEEE values, no numpy scalars)
+            (n0, n1, n2), (_, d1, d2) = self._num.tolist(), self._den.tolist()
+            self._c = (n0, n1, n2, d1, d2)
         return self._num, self._den
 
     def reset(self) -> None:
@@ -118,14 +121,19 @@ class PpfI:
         self.ff.reset()
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
-        (n0, n1, n2), (_, d1, d2) = self._coeffs(h)
-        x = y_s - self._w_ref * y_ref / self.sensor_gain if self._w_ref else y_s
+        if h != self._h:
+            self._coeffs(h)
+        n0, n1, n2, d1, d2 = self._c
+        sg = self.sensor_gain
+        w_ref = self._w_ref
+        x = y_s - w_ref * y_ref / sg if w_ref else y_s
         v = n0 * x + self.s1  # C_PPF * y_s (positive feedback)
         self.s1 = n1 * x - d1 * v + self.s2
         self.s2 = n2 * x - d2 * v
-        self.I += h * (y_ref / self.sensor_gain - y_s)
-        u_fb = v + self.KI * self.I
-        return self.ff.output(y_ref, u_fb)
+        self.I = I = self.I + h * (y_ref / sg - y_s)
+        u_fb = v + self.KI * I
+        ff = self.ff
+        return ff.output(y_ref, u_fb) if ff.enabled else u_fb
 
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:
