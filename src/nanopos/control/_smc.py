@@ -81,6 +81,85 @@ def _matvec(rows, x, g=None, v=0.0):
     return out
 
 
+def lit(x) -> str:
+    """Exact source literal of a finite float (``repr`` round-trips)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"coefficient {x!r} is not finite")
+    return repr(x)
+
+
+def affine(row, names, first: str | None = None) -> str:
+    """Source of ``first + row[0]*names[0] + row[1]*names[1] + ...``, summed left to right
+    as ``_matvec`` does, with exactly-zero coefficients left out and coefficients 1.0
+    written as the variable itself.  Equal to ``_matvec``'s sum (up to the sign of an
+    exact zero: ``acc + 0.0*x == acc`` for finite x)."""
+    terms = [] if first is None else [first]
+    for c, nm in zip(row, names, strict=True):
+        c = float(c)
+        if c == 0.0:
+            continue
+        terms.append(nm if c == 1.0 else f"{lit(c)}*{nm}")
+    return " + ".join(terms) if terms else "0.0"
+
+
+def compile_function(src: str, name: str, env: dict | None = None):
+    """Compile generated straight-line source and return the function ``name``."""
+    ns = dict(env or {})
+    exec(compile(src, f"<nanopos generated {name}>", "exec"), ns)  # noqa: S102 - our own source
+    return ns[name]
+
+
+def observer_kernels(F, G, C, M, n: int, delay_steps: int):
+    """Straight-line versions of the observer arithmetic of ``SmcBase.step``.
+
+    ``pre(xi, y) -> (xf, z)``: the measurement update ``xf = xi + M (y - C xi)`` and the
+    phase variables the law uses (``(F xf)[:n]`` with the one-step prediction, else
+    ``xf[:n]``); ``post(xf, V) -> F xf + G V``.  Same operations in the same order as the
+    list loops they replace (coefficients as exact literals)."""
+    N = len(G)
+    xs = [f"x{i}" for i in range(N)]
+    fs = [f"f{i}" for i in range(N)]
+    unpack_x = ", ".join(xs) + ("," if N == 1 else "") + " = xi"
+    unpack_f = ", ".join(fs) + ("," if N == 1 else "") + " = xf"
+    innov = "y"
+    for c, nm in zip(C, xs, strict=True):
+        c = float(c)
+        if c != 0.0:
+            innov += f" - {nm}" if c == 1.0 else f" - {lit(c)}*{nm}"
+    lines = ["def pre(xi, y):", f"    {unpack_x}", f"    innov = {innov}"]
+    lines += [f"    f{i} = x{i} + {lit(M[i])}*innov" for i in range(N)]
+    if delay_steps:
+        z = ", ".join(affine(F[i], fs) for i in range(n))
+    else:
+        z = ", ".join(fs[:n])
+    lines += [f"    return [{', '.join(fs)}], [{z}]", ""]
+    lines += ["def post(xf, V):", f"    {unpack_f}"]
+    rows = []
+    for i in range(N):
+        g = float(G[i])
+        first = None if g == 0.0 else ("V" if g == 1.0 else f"{lit(g)}*V")
+        rows.append(affine(F[i], fs, first))
+    lines += [f"    return [{', '.join(rows)}]", ""]
+    src = "\n".join(lines)
+    return compile_function(src, "pre"), compile_function(src, "post")
+
+
+def filter_kernel(Phi, Gam, Cbar, Dbar: float):
+    """``filt(x, V) -> (H, Phi x + Gam V)`` with ``H = Dbar V + Cbar x`` (straight line)."""
+    m = len(Gam)
+    xs = [f"x{i}" for i in range(m)]
+    unpack = ", ".join(xs) + ("," if m == 1 else "") + " = x"
+    d = float(Dbar)
+    H = affine(Cbar, xs, None if d == 0.0 else ("V" if d == 1.0 else f"{lit(d)}*V"))
+    rows = []
+    for i in range(m):
+        g = float(Gam[i])
+        rows.append(affine(Phi[i], xs, None if g == 0.0 else ("V" if g == 1.0 else f"{lit(g)}*V")))
+    src = "\n".join(["def filt(x, V):", f"    {unpack}", f"    return {H}, [{', '.join(rows)}]", ""])
+    return compile_function(src, "filt")
+
+
 class SmcBase:
     """Shared machinery; subclasses set ``self.T`` and implement ``_law``."""
 
@@ -115,6 +194,11 @@ class SmcBase:
         self._fPhi, self._fGam = f.Phi.tolist(), f.Gam.tolist()
         self._fC, self._fD = (f.Cbar.tolist() if f.m else []), float(f.Dbar)
         self._a = self.model.a.tolist()
+        # straight-line kernels of the same arithmetic (the per-step hot path)
+        self._pre, self._post = observer_kernels(self._F, self._G, self._C, self._M, self.n,
+                                                 self.delay_steps)
+        self._filt = filter_kernel(self._fPhi, self._fGam, self._fC, self._fD) if f.m else None
+        self._btil0 = float(self.model.btil[0])
 
     # ---- interface ------------------------------------------------------------------
     def reset(self) -> None:
@@ -150,46 +234,34 @@ class SmcBase:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"step size h = {h!r} s must be finite and > 0")
             self._build(h)  # the observer and the filter are designed for one step size
-        n = self.n
-        xi = self.xi
-        y = self.sensor_gain * y_s
-        innov = y
-        for c, x in zip(self._C, xi, strict=True):
-            innov -= c * x
-        xf_ = [x + m * innov for x, m in zip(xi, self._M, strict=True)]
-        if self.delay_steps:
-            z = _matvec(self._Fz, xf_)
-            yd = y_ref + dy_ref * h
-        else:
-            z = xf_[:n]
-            yd = y_ref
-        w = xf_[n]
+        # Kalman measurement update and the phase variables the law acts on (observer_kernels)
+        xf_, z = self._pre(self.xi, self.sensor_gain * y_s)
+        yd = y_ref + dy_ref * h if self.delay_steps else y_ref
         self.z = z  # phase variables the law used (scaled time): for tests and diagnostics
-        V = self._law(z, yd, dy_ref) - w
+        V = self._law(z, yd, dy_ref) - xf_[self.n]  # minus the disturbance estimate w
         if not math.isfinite(V) or abs(V) > S_BOUND:
             raise ArithmeticError(f"GFNTSMC divergence guard: V_c (scaled) = {V!r}")
-        xf = self.xf
-        H = self._fD * V
-        if xf:
-            for c, x in zip(self._fC, xf, strict=True):
-                H += c * x
-            self.xf = _matvec(self._fPhi, xf, self._fGam, V)
+        filt = self._filt
+        if filt is not None:
+            H, self.xf = filt(self.xf, V)
+        else:
+            H = self._fD * V
         if not abs(H) <= H_BOUND:
             raise ArithmeticError(f"divergence guard: H* = {H!r} um exceeds {H_BOUND:g} um")
         ibw = self.ibw
         if self.feedforward:
-            u = ibw.command(H)
-            u_app = ibw.applied(u)
-            H_app = ibw.d * u_app - ibw.h
+            u, u_app = ibw.command_apply(H)
+            bw = ibw.bw
+            H_app = bw.p.d * u_app - bw.h
         else:
             u = H / ibw.d
             u_app = min(max(u, -self.u_max), self.u_max)
             H_app = ibw.d * u_app
-        if not xf:
-            V_app = H_app * self.model.btil[0]  # exact: what the linear part really gets (clamp)
+        if filt is None:
+            V_app = H_app * self._btil0  # exact: what the linear part really gets (clamp)
         else:
             V_app = V  # the filter's output is not invertible step by step; clamp ignored
-        self.xi = _matvec(self._F, xf_, self._G, V_app)
+        self.xi = self._post(xf_, V_app)
         if not math.isfinite(u):
             raise ArithmeticError(f"divergence guard: u = {u!r} V")
         self.u = u

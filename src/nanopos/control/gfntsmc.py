@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, integer, merge, num, odd
+from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function, integer, lit, merge, num, odd
 from .jets import jspow, signed_pow
 
 __all__ = ["Gfntsmc", "PRESETS"]
@@ -127,6 +127,7 @@ class Gfntsmc(SmcBase):
         self._setup(p)
         self._set_exponents(p)
         self._alloc()
+        self._fast = self._law_kernel()
 
     def _set_exponents(self, p: dict) -> None:
         n = self.n
@@ -159,6 +160,77 @@ class Gfntsmc(SmcBase):
     # ---- the law -----------------------------------------------------------------
     def _law(self, z: list, yd: float, dyd: float) -> float:
         """Scaled V~ = T^n V_c for phase variables z~ and reference y_d, dy_d/dt."""
+        if not self._linear:
+            try:
+                out = self._fast(z, yd, dyd, self.s)
+            except ArithmeticError:  # an overflowing power: the reference path names it
+                out = None
+            if out is not None:
+                V, self.ds_last = out
+                return V
+        return self._law_ref(z, yd, dyd)
+
+    def _law_kernel(self):
+        """Straight-line source of ``_law_ref`` for this n, exponents and gains (the hot path).
+
+        The same operations in the same order as ``_law_ref`` and ``jets.jspow``
+        (coefficients ``(r+1) j - k``, ``e_scale * k!`` and the gains as exact
+        literals), for the regular case only: it returns ``None`` (and the
+        caller runs ``_law_ref``, which then takes the singular branch of
+        ``jspow`` or raises the divergence guard with its message) when a jet's
+        leading coefficient is 0 or not a number, or an ``|s_j|`` exceeds the bound.
+        """
+        n, T, es, alpha = self.n, self.T, self.e_scale, self.alpha
+        phi1, phi2, phi3 = self.phi
+        zs = [f"z{k}" for k in range(n)]
+        ln = ["def law(z, yd, dyd, s):", f"    {', '.join(zs)} = z"]
+        f = 1.0
+        S = []
+        for k in range(n):
+            if k > 1:
+                f *= k
+            num_ = "(z0 - yd)" if k == 0 else (f"(z1 - {lit(T)}*dyd)" if k == 1 else f"z{k}")
+            ln.append(f"    a{k} = {num_} / {lit(es * f)}")
+            S.append(f"a{k}")
+        S.append("0.0")  # c_n = 0: e^(n) is solved for
+        for j in range(1, n):
+            L = n - j + 1
+            r = self.r[j - 1]
+            r1 = r + 1.0
+            ln += [f"    c = {S[0]}",
+                   "    if c > 0.0:", f"        p0 = c ** {lit(r)}",
+                   "    elif c < 0.0:", f"        p0 = -((-c) ** {lit(r)})",
+                   "    else:", "        return None",
+                   "    inv = 1.0 / c"]
+            for k in range(1, L):
+                acc = " + ".join(f"{lit(r1 * jj - k)}*{S[jj]}*p{k - jj}" for jj in range(1, k + 1))
+                ln.append(f"    p{k} = ({acc}) * inv / {lit(k)}")
+            Sn = []
+            for k in range(L):
+                nxt = S[k + 1] if k == 0 else f"{lit(k + 1)}*{S[k + 1]}"
+                ln.append(f"    b{k} = {S[k]} + {lit(alpha)}*p{k} + {nxt}")
+                Sn.append(f"b{k}")
+            ln += [f"    if not abs(b0) <= {lit(S_BOUND)}:", "        return None", f"    s[{j - 1}] = b0"]
+            # the next level reads this one: rename b -> a
+            ln += [f"    {', '.join(f'a{k}' for k in range(L))}{',' if L == 1 else ''} = "
+                   f"{', '.join(Sn)}"]
+            S = [f"a{k}" for k in range(L)]
+        ln += ["    sl = a0",
+               "    if sl > 0.0:", f"        q1 = sl ** {lit(self.rho1)}",
+               f"        q2 = sl ** {lit(self.rho2)}",
+               "    elif sl < 0.0:", f"        q1 = -((-sl) ** {lit(self.rho1)})",
+               f"        q2 = -((-sl) ** {lit(self.rho2)})",
+               "    else:", "        q1 = q2 = 0.0",
+               f"    target = {lit(-T)} * ({lit(phi1)}*sl + {lit(phi2)}*q1 + {lit(phi3)}*q2)",
+               f"    V = {lit(es)}*(target - a1)"]
+        for k, ak in enumerate(self._a):
+            ln.append(f"    V += {lit(ak)}*z{k}")
+        ln += [f"    return V, target / {lit(T)}", ""]
+        return compile_function("\n".join(ln), "law")
+
+    def _law_ref(self, z: list, yd: float, dyd: float) -> float:
+        """The law on the jets of :mod:`jets` (reference for ``_law_kernel``, and its
+        singular and failing cases)."""
         n = self.n
         T = self.T
         es = self.e_scale
