@@ -125,7 +125,8 @@ def test_importer_sets_parameters(fmu_dir, importer):
     got = dh.in_subprocess(func, components=comps, connections=conns, n_steps=400, h=H, record=rec)
     ref = dh.jacobi_loop(comps, conns, 400, H, rec)
     assert np.max(np.abs(got - ref)) <= TOL_Y
-    assert np.allclose(got[:, 1], got[:, 0] / 2.5, rtol=1e-12, atol=0)  # y_s = y / sensor_gain
+    # y_s = y / sensor_gain: one rounded division apart at most (a few ulps, 1e-12 relative)
+    assert np.allclose(got[:, 1], got[:, 0] / 2.5, rtol=1e-12, atol=0)
 
 
 def test_published_pid_is_unstable_under_jacobi(fmu_dir):
@@ -140,8 +141,10 @@ def test_published_pid_is_unstable_under_jacobi(fmu_dir):
         r = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling=coupling)
         err[coupling] = float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2:]))
     print(f"\npublished PID, max |e| over the 2nd half: {err}")
-    assert err["gauss-seidel"] < 5.0      # tracks a +/-10 um triangle
-    assert err["jacobi"] > 20.0           # beyond twice the reference amplitude: unstable
+    # thresholds far from both measured values (0.94 and 70.5 um): a tracking loop stays
+    # within half the +/-10 um amplitude, an unstable one leaves twice the amplitude
+    assert err["gauss-seidel"] < 5.0
+    assert err["jacobi"] > 20.0
     comps, conns = closed_loop(fmu_dir, "PidController", ctrl_params=JACOBI_PID)
     r = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling="jacobi")
     assert float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2:])) < 5.0  # scaled: tracks
