@@ -12,11 +12,12 @@ import random
 import numpy as np
 import pytest
 
-from nanopos.control._smc import _matvec
+from nanopos.control._smc import SmcBase, _matvec
 from nanopos.control.feedforward import InverseBoucWen, _constants, _move
 from nanopos.control.gfntsmc import Gfntsmc
 from nanopos.control.lhosmc import Lhosmc
 from nanopos.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
+from nanopos.plant import PiezoAxisPlant
 
 H = 5e-5
 BW_SETS = [BoucWenParams(), BoucWenParams(3.52, 1.17, 0.66, 0.045), BoucWenParams(3.2, 0.0, 0.6, 0.05),
@@ -48,7 +49,7 @@ def test_inverse_and_fused_apply_equal_bw_inverse_and_apply(p):
         ua_ref = min(max(ref, -10.0), 10.0)
         bw.apply(ua_ref)
         inv.set_state((u0, h0))
-        assert inv.command_apply(H_t) == (ref, ua_ref)
+        assert inv.command_apply(H_t) == (ref, ua_ref, p.d * ua_ref - bw.h)
         assert tuple(inv.get_state()) == bw.get_state()
 
 
@@ -129,3 +130,30 @@ def test_kernels_follow_a_new_step_size():
     ctrl.step(0.5, 100.0, 0.01, 2.5e-5)
     assert ctrl.h == 2.5e-5 and ctrl._F != F_old
     _check_kernels(ctrl, seed=6)
+
+
+LOOPS = [(Gfntsmc, {}), (Gfntsmc, {"feedforward": False}), (Gfntsmc, {"preset": 1}),
+         (Gfntsmc, {"design_modes": 2, "design_delay": 1, "delay_steps": 0}),
+         (Lhosmc, {}), (Lhosmc, {"design_modes": 2, "design_delay": 2, "delay_steps": 0})]
+
+
+@pytest.mark.parametrize("cls,kw", LOOPS)
+def test_generated_step_equals_the_reference_step(cls, kw):
+    """The instance's generated step against ``SmcBase.step`` (the kernels-on-lists method)
+    on the same closed loop, until the first divergence guard if any (paper preset)."""
+    fast, ref = cls(**kw), cls(**kw)
+    pf, pr = PiezoAxisPlant(), PiezoAxisPlant()
+    for k in range(400):
+        t = k * H
+        yr, dyr = 10.0 * np.sin(2 * np.pi * 50 * t), 2 * np.pi * 500 * np.cos(2 * np.pi * 50 * t)
+        try:
+            uf = fast.step(yr, dyr, pf.y_s, H)
+        except ArithmeticError as e:
+            with pytest.raises(ArithmeticError) as info:
+                SmcBase.step(ref, yr, dyr, pr.y_s, H)
+            assert str(info.value) == str(e)
+            break
+        ur = SmcBase.step(ref, yr, dyr, pr.y_s, H)
+        assert uf == ur and fast.get_state() == ref.get_state()
+        pf.step(uf, 0.0, H)
+        pr.step(ur, 0.0, H)

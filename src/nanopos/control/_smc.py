@@ -160,6 +160,77 @@ def filter_kernel(Phi, Gam, Cbar, Dbar: float):
     return compile_function(src, "filt")
 
 
+def step_kernel(F, G, C, M, n: int, delay_steps: int, h: float, filt: tuple | None, btil0: float):
+    """Source-generated ``SmcBase.step`` for one step size: the same operations in the same
+    order as ``SmcBase.step`` with the observer (and inverse-filter) arithmetic written out
+    on locals (``observer_kernels``, ``filter_kernel``), so one call does the whole step
+    but the law and the inverse Bouc-Wen.  ``filt``: ``(Phi, Gam, Cbar, Dbar)`` or None
+    (then ``Dbar`` is its only entry's gain: ``(None, None, None, Dbar)``)."""
+    N = len(G)
+    xs = [f"x{i}" for i in range(N)]
+    fs = [f"f{i}" for i in range(N)]
+    innov = "y"
+    for c, nm in zip(C, xs, strict=True):
+        c = float(c)
+        if c != 0.0:
+            innov += f" - {nm}" if c == 1.0 else f" - {lit(c)}*{nm}"
+    z = [affine(F[i], fs) for i in range(n)] if delay_steps else fs[:n]
+    ln = ["def step(self, y_ref, dy_ref, y_s, h):",
+          f"    if h != {lit(h)}:",
+          "        return self._step_new_h(y_ref, dy_ref, y_s, h)",
+          f"    {', '.join(xs)}{',' if N == 1 else ''} = self.xi",
+          "    y = self.sensor_gain * y_s",
+          f"    innov = {innov}"]
+    ln += [f"    f{i} = x{i} + {lit(M[i])}*innov" for i in range(N)]
+    zn = [f"z{i}" for i in range(n)]
+    ln += [f"    {zi} = {zx}" for zi, zx in zip(zn, z, strict=True)]
+    ln += [f"    self.z = z = [{', '.join(zn)}]",
+           f"    V = self._law(z, {'y_ref + dy_ref * h' if delay_steps else 'y_ref'}, dy_ref) - f{n}",
+           f"    if not {lit(-S_BOUND)} <= V <= {lit(S_BOUND)}:",
+           "        raise ArithmeticError(f'GFNTSMC divergence guard: V_c (scaled) = {V!r}')"]
+    Phi, Gam, Cbar, Dbar = filt
+    Dbar = float(Dbar)
+    dv = None if Dbar == 0.0 else ("V" if Dbar == 1.0 else f"{lit(Dbar)}*V")
+    if Phi is not None:
+        m = len(Gam)
+        ws = [f"w{i}" for i in range(m)]
+        rows = []
+        for i in range(m):
+            g = float(Gam[i])
+            rows.append(affine(Phi[i], ws, None if g == 0.0 else ("V" if g == 1.0 else f"{lit(g)}*V")))
+        ln += [f"    {', '.join(ws)}{',' if m == 1 else ''} = self.xf",
+               f"    H = {affine(Cbar, ws, dv)}",
+               f"    self.xf = [{', '.join(rows)}]"]
+    else:
+        ln.append(f"    H = {dv or '0.0'}")
+    ln += [f"    if not abs(H) <= {lit(H_BOUND)}:",
+           f"        raise ArithmeticError(f'divergence guard: H* = {{H!r}} um exceeds {H_BOUND:g} um')",
+           "    if self.feedforward:",
+           "        u, u_app, H_app = self.ibw.command_apply(H)",
+           "    else:",
+           "        ibw = self.ibw",
+           "        u = H / ibw.d",
+           "        u_app = min(max(u, -self.u_max), self.u_max)",
+           "        H_app = ibw.d * u_app"]
+    if Phi is None:
+        ln.append(f"    V_app = H_app * {lit(btil0)}")
+    else:
+        ln.append("    V_app = V")
+    rows = []
+    for i in range(N):
+        g = float(G[i])
+        if delay_steps and i < n and g == 0.0:
+            rows.append(f"z{i}")  # the prediction F xf the law used (the same sum)
+            continue
+        rows.append(affine(F[i], fs, None if g == 0.0 else ("V_app" if g == 1.0 else f"{lit(g)}*V_app")))
+    ln += [f"    self.xi = [{', '.join(rows)}]",
+           "    if not isfinite(u):",
+           "        raise ArithmeticError(f'divergence guard: u = {u!r} V')",
+           "    self.u = u",
+           "    return u", ""]
+    return compile_function("\n".join(ln), "step", {"isfinite": math.isfinite})
+
+
 class SmcBase:
     """Shared machinery; subclasses set ``self.T`` and implement ``_law``."""
 
@@ -199,6 +270,11 @@ class SmcBase:
                                                  self.delay_steps)
         self._filt = filter_kernel(self._fPhi, self._fGam, self._fC, self._fD) if f.m else None
         self._btil0 = float(self.model.btil[0])
+        # the whole step for this h in one generated function (instance attribute; the class
+        # method ``SmcBase.step`` is the same computation on the kernels above)
+        ff = (self._fPhi, self._fGam, self._fC, self._fD) if f.m else (None, None, None, self._fD)
+        self.step = step_kernel(self._F, self._G, self._C, self._M, self.n, self.delay_steps, h, ff,
+                                self._btil0).__get__(self)
 
     # ---- interface ------------------------------------------------------------------
     def reset(self) -> None:
@@ -229,17 +305,25 @@ class SmcBase:
         self.ds_last = st["ds_last"]
         self.u = st["u"]
 
+    def _step_new_h(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        if not (math.isfinite(h) and h > 0.0):
+            raise ValueError(f"step size h = {h!r} s must be finite and > 0")
+        self._build(h)  # the observer and the filter are designed for one step size
+        return self.step(y_ref, dy_ref, y_s, h)
+
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        """One sampled-data step (module docstring).  Instances run the generated
+        ``step_kernel`` of their step size, the same computation as this method."""
         if h != self.h:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"step size h = {h!r} s must be finite and > 0")
             self._build(h)  # the observer and the filter are designed for one step size
         # Kalman measurement update and the phase variables the law acts on (observer_kernels)
         xf_, z = self._pre(self.xi, self.sensor_gain * y_s)
-        yd = y_ref + dy_ref * h if self.delay_steps else y_ref
         self.z = z  # phase variables the law used (scaled time): for tests and diagnostics
-        V = self._law(z, yd, dy_ref) - xf_[self.n]  # minus the disturbance estimate w
-        if not math.isfinite(V) or abs(V) > S_BOUND:
+        # the law, minus the disturbance estimate w^ = xf_[n]
+        V = self._law(z, y_ref + dy_ref * h if self.delay_steps else y_ref, dy_ref) - xf_[self.n]
+        if not -S_BOUND <= V <= S_BOUND:  # false for inf and nan too
             raise ArithmeticError(f"GFNTSMC divergence guard: V_c (scaled) = {V!r}")
         filt = self._filt
         if filt is not None:
@@ -248,12 +332,10 @@ class SmcBase:
             H = self._fD * V
         if not abs(H) <= H_BOUND:
             raise ArithmeticError(f"divergence guard: H* = {H!r} um exceeds {H_BOUND:g} um")
-        ibw = self.ibw
         if self.feedforward:
-            u, u_app = ibw.command_apply(H)
-            bw = ibw.bw
-            H_app = bw.p.d * u_app - bw.h
+            u, u_app, H_app = self.ibw.command_apply(H)
         else:
+            ibw = self.ibw
             u = H / ibw.d
             u_app = min(max(u, -self.u_max), self.u_max)
             H_app = ibw.d * u_app

@@ -114,44 +114,54 @@ class InverseBoucWen:
         self.bw.reset()
 
     def _solve(self, H_target: float):
-        """(u, h(u) or None): the Newton iteration of ``bw_inverse`` (tol 1e-12, 30 iterations)."""
+        """(u, h(u) or None): the Newton iteration of ``bw_inverse`` (tol 1e-12, 30 iterations).
+
+        The move ``h(u) = bw_move(h0, u - u0)`` inline: its start region (the sign of h0)
+        is fixed over the iteration, so the region's constants (and ``h0 - h_inf``) for
+        either direction are taken once; a crossing of h = 0 and the k = 0 case go
+        through ``_move``."""
         bw = self.bw
         u0, h0 = bw.u, bw.h
         d, a1, a2, a3 = self._d, self._a1, self._a2, self._a3
         c = self._c
-        sa1p, tp = c[0]
-        sa1m, tm = c[1]
+        if h0 == 0.0:
+            i = 2
+        elif h0 > 0.0:
+            i = 0
+        else:
+            i = 1
+        zero0, pos0 = h0 == 0.0, h0 > 0.0
+        kp, hip, nkp = c[0][1][i]
+        km, him, nkm = c[1][1][i]
+        ep, em = h0 - hip, h0 - him
+        na2 = -a2  # (s*a2) for s = -1
         tol = 1e-12 * (1.0 + abs(H_target))
         u = (H_target + h0) / d
         for _ in range(30):
             du = u - u0
-            # ---- h = bw_move(h0, du) (inline, common no-crossing path) ----
-            if du == 0.0:
-                h = h0
-            else:
-                if du > 0.0:
-                    sa1, terms = sa1p, tp
-                    v = du
-                else:
-                    sa1, terms = sa1m, tm
-                    v = -du
-                if h0 == 0.0:
-                    k, h_inf, nk = terms[2]
-                elif h0 > 0.0:
-                    k, h_inf, nk = terms[0]
-                else:
-                    k, h_inf, nk = terms[1]
-                if k == 0.0:
-                    h = h0 + sa1 * v
-                else:
-                    h = h_inf + (h0 - h_inf) * _exp(nk * v)
-                if not (h0 == 0.0 or (h > 0.0) == (h0 > 0.0) or h == 0.0):
+            if du > 0.0:
+                if kp == 0.0:
                     h = _move(h0, du, c)
+                else:
+                    h = hip + ep * _exp(nkp * du)
+                    if not zero0 and (h > 0.0) != pos0 and h != 0.0:
+                        h = _move(h0, du, c)  # crossed h = 0
+                sa2 = a2
+            elif du == 0.0:
+                h = h0
+                sa2 = a2
+            else:  # du < 0 (or not a number, as in bw_move)
+                if km == 0.0:
+                    h = _move(h0, du, c)
+                else:
+                    h = him + em * _exp(nkm * -du)
+                    if not zero0 and (h > 0.0) != pos0 and h != 0.0:
+                        h = _move(h0, du, c)
+                sa2 = na2
             r = d * u - h - H_target
             if abs(r) <= tol:
                 return u, h
-            s = 1.0 if u >= u0 else -1.0
-            slope = d - (a1 - s * a2 * h - a3 * abs(h))
+            slope = d - (a1 - sa2 * h - a3 * abs(h))
             if slope <= 0.0:
                 raise ArithmeticError(
                     f"Bouc-Wen inverse is ill-posed here: dH/du = {slope!r} <= 0 (h = {h!r})"
@@ -173,8 +183,9 @@ class InverseBoucWen:
             bw.u = u
         return u
 
-    def command_apply(self, H_target: float) -> tuple[float, float]:
-        """``u = command(H_target)``, then ``applied(u)``: returns (u, u_applied)."""
+    def command_apply(self, H_target: float) -> tuple[float, float, float]:
+        """``u = command(H_target)``, then ``applied(u)``: returns (u, u_applied, H_applied)
+        with ``H_applied = d*u_applied - h`` the model's output after the move."""
         u, h = self._solve(H_target)
         u_max = self.u_max
         ua = min(max(u, -u_max), u_max)
@@ -182,7 +193,7 @@ class InverseBoucWen:
         if ua != bw.u:
             bw.h = h if (ua == u and h is not None) else _move(bw.h, ua - bw.u, self._c)
             bw.u = ua
-        return u, ua
+        return u, ua, self._d * ua - bw.h
 
     def get_state(self) -> list[float]:
         return list(self.bw.get_state())

@@ -190,7 +190,8 @@ class Gfntsmc(SmcBase):
             if k > 1:
                 f *= k
             num_ = "(z0 - yd)" if k == 0 else (f"(z1 - {lit(T)}*dyd)" if k == 1 else f"z{k}")
-            ln.append(f"    a{k} = {num_} / {lit(es * f)}")
+            div = es * f
+            ln.append(f"    a{k} = {num_}" + ("" if div == 1.0 else f" / {lit(div)}"))  # x/1.0 == x
             S.append(f"a{k}")
         S.append("0.0")  # c_n = 0: e^(n) is solved for
         for j in range(1, n):
@@ -204,7 +205,7 @@ class Gfntsmc(SmcBase):
                    "    inv = 1.0 / c"]
             for k in range(1, L):
                 acc = " + ".join(f"{lit(r1 * jj - k)}*{S[jj]}*p{k - jj}" for jj in range(1, k + 1))
-                ln.append(f"    p{k} = ({acc}) * inv / {lit(k)}")
+                ln.append(f"    p{k} = ({acc}) * inv" + ("" if k == 1 else f" / {lit(k)}"))
             Sn = []
             for k in range(L):
                 nxt = S[k + 1] if k == 0 else f"{lit(k + 1)}*{S[k + 1]}"
@@ -222,7 +223,7 @@ class Gfntsmc(SmcBase):
                f"        q2 = -((-sl) ** {lit(self.rho2)})",
                "    else:", "        q1 = q2 = 0.0",
                f"    target = {lit(-T)} * ({lit(phi1)}*sl + {lit(phi2)}*q1 + {lit(phi3)}*q2)",
-               f"    V = {lit(es)}*(target - a1)"]
+               "    V = target - a1" if es == 1.0 else f"    V = {lit(es)}*(target - a1)"]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
         ln += [f"    return V, target / {lit(T)}", ""]

@@ -91,15 +91,17 @@ class Lhosmc(SmcBase):
         ln = ["def law(z, yd, dyd):", f"    {', '.join(f'z{k}' for k in range(n))} = z"]
         for k in range(n):
             num_ = "(z0 - yd)" if k == 0 else (f"(z1 - {lit(T)}*dyd)" if k == 1 else f"z{k}")
-            ln.append(f"    e{k} = {num_} / {lit(es)}")
-        s_ = " + ".join(f"{lit(cb[k])}*e{k}" for k in range(n))
-        R = " + ".join(f"{lit(cb[k - 1])}*e{k}" for k in range(1, n))
+            ln.append(f"    e{k} = {num_}" + ("" if es == 1.0 else f" / {lit(es)}"))  # x/1.0 == x
+        def term(c, e):  # 1.0*x == x
+            return e if c == 1.0 else f"{lit(c)}*{e}"
+        s_ = " + ".join(term(cb[k], f"e{k}") for k in range(n))
+        R = " + ".join(term(cb[k - 1], f"e{k}") for k in range(1, n))
         ln += [f"    s = {s_}", f"    R = {R}",
                f"    if not abs(s) <= {lit(S_BOUND)}:", "        return None",
                f"    x = s / {lit(self.bl)}",
                f"    target = {lit(-T)} * ({lit(self.phi1)}*s + {lit(self.k_sw)}*"
                "(x if -1.0 < x < 1.0 else (1.0 if x > 0 else -1.0)))",
-               f"    V = {lit(es)}*(target - R)"]
+               "    V = target - R" if es == 1.0 else f"    V = {lit(es)}*(target - R)"]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
         ln += [f"    return V, s, target / {lit(T)}", ""]
