@@ -170,4 +170,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from nanopos.fmi_host import exit_process
+
+    exit_process(main())

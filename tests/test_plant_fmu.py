@@ -147,7 +147,7 @@ def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
     script = tmp_path / "many_fatal.py"
     script.write_text(textwrap.dedent(f"""
         import gc, math
-        from nanopos.fmi_host import FmiError, FmuInstance
+        from nanopos.fmi_host import FmiError, FmuInstance, exit_process
         for i in range(40):
             try:
                 FmuInstance({str(plant_fmu)!r}, "x", {{"eps": math.nan if i % 2 else -0.995}})
@@ -159,6 +159,7 @@ def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
         f.free()
         gc.collect()
         print("alive")
+        exit_process(0)  # pythonfmu's own exit handlers abort ~1 exit in 10 (docs/drop-in.md)
     """))
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -23,7 +23,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-__all__ = ["FmuInstance", "extracted", "FmiError", "STATUS_NAMES"]
+__all__ = ["FmuInstance", "extracted", "FmiError", "STATUS_NAMES", "exit_process", "binaries_loaded"]
 
 log = logging.getLogger("nanopos.fmi")
 
@@ -57,6 +57,36 @@ def extracted(path: str | Path):
         _EXTRACTED[path] = (mtime, md, d)
         hit = _EXTRACTED[path]
     return hit[1], hit[2]
+
+
+def binaries_loaded() -> bool:
+    """True once this process has loaded an FMU binary (pythonfmu or other)."""
+    try:
+        with open("/proc/self/maps") as fh:
+            return "/binaries/linux64/" in fh.read()
+    except OSError:
+        return False
+
+
+def exit_process(status: int = 0):
+    """End a program that loaded pythonfmu FMU binaries, keeping its exit status.
+
+    pythonfmu 0.7.0's binary destroys its global interpreter state twice in the C
+    exit handlers; about one process exit in ten then aborts with "corrupted
+    double-linked list" (exit code 134) after all the work is done.  Free every
+    instance, flush, and leave with ``os._exit`` when a binary is loaded;
+    otherwise exit normally.  See docs/drop-in.md.
+    """
+    import os
+    import sys
+
+    for inst in list(_LIVE):
+        inst.free()
+    if binaries_loaded():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(status))
+    sys.exit(status)
 
 
 class FmiError(RuntimeError):
