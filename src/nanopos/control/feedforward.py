@@ -113,13 +113,16 @@ class InverseBoucWen:
     def reset(self) -> None:
         self.bw.reset()
 
-    def _solve(self, H_target: float):
-        """(u, h(u) or None): the Newton iteration of ``bw_inverse`` (tol 1e-12, 30 iterations).
+    def command_apply(self, H_target: float) -> tuple[float, float, float]:
+        """``u = command(H_target)``, then ``applied(u)``: returns (u, u_applied, H_applied)
+        with ``H_applied = d*u_applied - h`` the model's output after the move.
 
-        The move ``h(u) = bw_move(h0, u - u0)`` inline: its start region (the sign of h0)
+        The Newton iteration of ``bw_inverse`` (tol 1e-12, 30 iterations, same start) with
+        the move ``h(u) = bw_move(h0, u - u0)`` inline: its start region (the sign of h0)
         is fixed over the iteration, so the region's constants (and ``h0 - h_inf``) for
         either direction are taken once; a crossing of h = 0 and the k = 0 case go
-        through ``_move``."""
+        through ``_move``.  The applied move is the last Newton move when the clamp does
+        not act."""
         bw = self.bw
         u0, h0 = bw.u, bw.h
         d, a1, a2, a3 = self._d, self._a1, self._a2, self._a3
@@ -159,19 +162,32 @@ class InverseBoucWen:
                         h = _move(h0, du, c)
                 sa2 = na2
             r = d * u - h - H_target
-            if abs(r) <= tol:
-                return u, h
-            slope = d - (a1 - sa2 * h - a3 * abs(h))
+            if -tol <= r <= tol:  # abs(r) <= tol (false for nan too)
+                break
+            # abs(h) as a comparison: the same value but for the sign of an exact zero
+            slope = d - (a1 - sa2 * h - a3 * (h if h >= 0.0 else -h))
             if slope <= 0.0:
                 raise ArithmeticError(
                     f"Bouc-Wen inverse is ill-posed here: dH/du = {slope!r} <= 0 (h = {h!r})"
                 )
             u -= r / slope
-        return u, None
+        else:
+            h = None  # not converged in 30 iterations: bw_inverse returns the last update
+        # applied(u), reusing the last move when the clamp does not act
+        u_max = self.u_max
+        ua = min(max(u, -u_max), u_max)
+        if ua != u0:
+            bw.h = h if (ua == u and h is not None) else _move(h0, ua - u0, c)
+            bw.u = ua
+        return u, ua, d * ua - bw.h
 
     def command(self, H_target: float) -> float:
         """Input [V] that makes the model's ``H`` equal ``H_target`` [um] (not applied yet)."""
-        return self._solve(H_target)[0]
+        bw = self.bw
+        st = bw.u, bw.h
+        u = self.command_apply(H_target)[0]
+        bw.u, bw.h = st
+        return u
 
     def applied(self, u: float) -> float:
         """Record the input really applied over the next step (clamped like the amplifier)."""
@@ -182,18 +198,6 @@ class InverseBoucWen:
             bw.h = _move(bw.h, u - bw.u, self._c)
             bw.u = u
         return u
-
-    def command_apply(self, H_target: float) -> tuple[float, float, float]:
-        """``u = command(H_target)``, then ``applied(u)``: returns (u, u_applied, H_applied)
-        with ``H_applied = d*u_applied - h`` the model's output after the move."""
-        u, h = self._solve(H_target)
-        u_max = self.u_max
-        ua = min(max(u, -u_max), u_max)
-        bw = self.bw
-        if ua != bw.u:
-            bw.h = h if (ua == u and h is not None) else _move(bw.h, ua - bw.u, self._c)
-            bw.u = ua
-        return u, ua, self._d * ua - bw.h
 
     def get_state(self) -> list[float]:
         return list(self.bw.get_state())

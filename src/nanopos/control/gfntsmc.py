@@ -127,7 +127,7 @@ class Gfntsmc(SmcBase):
         self._setup(p)
         self._set_exponents(p)
         self._alloc()
-        self._fast = self._law_kernel()
+        self._law = self._law_kernel().__get__(self)  # the hot path; the class _law is the reference
 
     def _set_exponents(self, p: dict) -> None:
         n = self.n
@@ -159,15 +159,10 @@ class Gfntsmc(SmcBase):
 
     # ---- the law -----------------------------------------------------------------
     def _law(self, z: list, yd: float, dyd: float) -> float:
-        """Scaled V~ = T^n V_c for phase variables z~ and reference y_d, dy_d/dt."""
-        if not self._linear:
-            try:
-                out = self._fast(z, yd, dyd, self.s)
-            except ArithmeticError:  # an overflowing power: the reference path names it
-                out = None
-            if out is not None:
-                V, self.ds_last = out
-                return V
+        """Scaled V~ = T^n V_c for phase variables z~ and reference y_d, dy_d/dt.
+
+        Instances carry the generated ``_law_kernel`` under this name (same results);
+        this class method is the reference ``_law_ref``."""
         return self._law_ref(z, yd, dyd)
 
     def _law_kernel(self):
@@ -175,15 +170,15 @@ class Gfntsmc(SmcBase):
 
         The same operations in the same order as ``_law_ref`` and ``jets.jspow``
         (coefficients ``(r+1) j - k``, ``e_scale * k!`` and the gains as exact
-        literals), for the regular case only: it returns ``None`` (and the
-        caller runs ``_law_ref``, which then takes the singular branch of
-        ``jspow`` or raises the divergence guard with its message) when a jet's
-        leading coefficient is 0 or not a number, or an ``|s_j|`` exceeds the bound.
+        literals), for the regular case only: it hands over to ``_law_ref`` (which
+        then takes the singular branch of ``jspow`` or raises the divergence guard
+        with its message) when a jet's leading coefficient is 0 or not a number, an
+        ``|s_j|`` exceeds the bound or a power overflows, and for the linear copy.
         """
         n, T, es, alpha = self.n, self.T, self.e_scale, self.alpha
         phi1, phi2, phi3 = self.phi
         zs = [f"z{k}" for k in range(n)]
-        ln = ["def law(z, yd, dyd, s):", f"    {', '.join(zs)} = z"]
+        ln = [f"    {', '.join(zs)} = z", "    s = self.s"]
         f = 1.0
         S = []
         for k in range(n):
@@ -201,7 +196,7 @@ class Gfntsmc(SmcBase):
             ln += [f"    c = {S[0]}",
                    "    if c > 0.0:", f"        p0 = c ** {lit(r)}",
                    "    elif c < 0.0:", f"        p0 = -((-c) ** {lit(r)})",
-                   "    else:", "        return None",
+                   "    else:", "        return ref(z, yd, dyd)",
                    "    inv = 1.0 / c"]
             for k in range(1, L):
                 acc = " + ".join(f"{lit(r1 * jj - k)}*{S[jj]}*p{k - jj}" for jj in range(1, k + 1))
@@ -211,7 +206,8 @@ class Gfntsmc(SmcBase):
                 nxt = S[k + 1] if k == 0 else f"{lit(k + 1)}*{S[k + 1]}"
                 ln.append(f"    b{k} = {S[k]} + {lit(alpha)}*p{k} + {nxt}")
                 Sn.append(f"b{k}")
-            ln += [f"    if not abs(b0) <= {lit(S_BOUND)}:", "        return None", f"    s[{j - 1}] = b0"]
+            ln += [f"    if not abs(b0) <= {lit(S_BOUND)}:", "        return ref(z, yd, dyd)",
+                   f"    s[{j - 1}] = b0"]
             # the next level reads this one: rename b -> a
             ln += [f"    {', '.join(f'a{k}' for k in range(L))}{',' if L == 1 else ''} = "
                    f"{', '.join(Sn)}"]
@@ -226,8 +222,14 @@ class Gfntsmc(SmcBase):
                "    V = target - a1" if es == 1.0 else f"    V = {lit(es)}*(target - a1)"]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
-        ln += [f"    return V, target / {lit(T)}", ""]
-        return compile_function("\n".join(ln), "law")
+        ln += [f"    self.ds_last = target / {lit(T)}", "    return V"]
+        # an overflowing power raises here: the reference path raises the guard that names it
+        # (and a guard raised by the reference path itself is raised again, identically)
+        src = ["def law(self, z, yd, dyd):", "    ref = self._law_ref",
+               "    if self._linear:", "        return ref(z, yd, dyd)", "    try:"]
+        src += ["    " + x for x in ln]
+        src += ["    except ArithmeticError:", "        return ref(z, yd, dyd)", ""]
+        return compile_function("\n".join(src), "law")
 
     def _law_ref(self, z: list, yd: float, dyd: float) -> float:
         """The law on the jets of :mod:`jets` (reference for ``_law_kernel``, and its

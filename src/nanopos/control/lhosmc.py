@@ -66,7 +66,7 @@ class Lhosmc(SmcBase):
         if not 2 <= n <= 10:
             raise ValueError(f"design order n = {n} must be 2..10")
         self._binom = [float(math.comb(n - 1, k)) for k in range(n)]
-        self._fast = self._law_kernel()
+        self._law = self._law_kernel().__get__(self)  # the hot path; the class _law is the reference
 
     def _linear_copy(self) -> "Lhosmc":
         lin = Lhosmc(**{**self.params, "feedforward": False})
@@ -74,21 +74,19 @@ class Lhosmc(SmcBase):
         return lin
 
     def _law(self, z: list, yd: float, dyd: float) -> float:
-        if not self._linear:
-            out = self._fast(z, yd, dyd)
-            if out is not None:
-                V, s, self.ds_last = out
-                self.s[self.n - 2] = s
-                return V
+        """Instances carry the generated ``_law_kernel`` under this name (same results);
+        this class method is the reference ``_law_ref``."""
         return self._law_ref(z, yd, dyd)
 
     def _law_kernel(self):
         """Straight-line source of ``_law_ref`` for this n and these gains (the hot path):
-        the same operations in the same order, coefficients as exact literals; ``None``
-        (the caller runs ``_law_ref``, which raises the guard) when ``|s|`` is not within
-        the bound."""
+        the same operations in the same order, coefficients as exact literals; it hands
+        over to ``_law_ref`` (which raises the guard) when ``|s|`` is not within the bound,
+        and for the linear copy."""
         n, T, es, cb = self.n, self.T, self.e_scale, self._binom
-        ln = ["def law(z, yd, dyd):", f"    {', '.join(f'z{k}' for k in range(n))} = z"]
+        ln = ["def law(self, z, yd, dyd):",
+              "    if self._linear:", "        return self._law_ref(z, yd, dyd)",
+              f"    {', '.join(f'z{k}' for k in range(n))} = z"]
         for k in range(n):
             num_ = "(z0 - yd)" if k == 0 else (f"(z1 - {lit(T)}*dyd)" if k == 1 else f"z{k}")
             ln.append(f"    e{k} = {num_}" + ("" if es == 1.0 else f" / {lit(es)}"))  # x/1.0 == x
@@ -97,14 +95,15 @@ class Lhosmc(SmcBase):
         s_ = " + ".join(term(cb[k], f"e{k}") for k in range(n))
         R = " + ".join(term(cb[k - 1], f"e{k}") for k in range(1, n))
         ln += [f"    s = {s_}", f"    R = {R}",
-               f"    if not abs(s) <= {lit(S_BOUND)}:", "        return None",
+               f"    if not abs(s) <= {lit(S_BOUND)}:", "        return self._law_ref(z, yd, dyd)",
+               f"    self.s[{n - 2}] = s",
                f"    x = s / {lit(self.bl)}",
                f"    target = {lit(-T)} * ({lit(self.phi1)}*s + {lit(self.k_sw)}*"
                "(x if -1.0 < x < 1.0 else (1.0 if x > 0 else -1.0)))",
                "    V = target - R" if es == 1.0 else f"    V = {lit(es)}*(target - R)"]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
-        ln += [f"    return V, s, target / {lit(T)}", ""]
+        ln += [f"    self.ds_last = target / {lit(T)}", "    return V", ""]
         return compile_function("\n".join(ln), "law")
 
     def _law_ref(self, z: list, yd: float, dyd: float) -> float:
