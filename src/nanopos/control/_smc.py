@@ -103,11 +103,21 @@ def affine(row, names, first: str | None = None) -> str:
     return " + ".join(terms) if terms else "0.0"
 
 
+_COMPILED: dict = {}
+
+
 def compile_function(src: str, name: str, env: dict | None = None):
-    """Compile generated straight-line source and return the function ``name``."""
-    ns = dict(env or {})
-    exec(compile(src, f"<nanopos generated {name}>", "exec"), ns)  # noqa: S102 - our own source
-    return ns[name]
+    """Compile generated straight-line source and return the function ``name`` (cached by
+    source: the generated functions keep no state, instances with equal parameters share them)."""
+    key = (src, name, tuple(sorted((env or {}).items())))
+    fn = _COMPILED.get(key)
+    if fn is None:
+        ns = dict(env or {})
+        exec(compile(src, f"<nanopos generated {name}>", "exec"), ns)  # noqa: S102 - our own source
+        if len(_COMPILED) > 512:
+            _COMPILED.clear()
+        fn = _COMPILED[key] = ns[name]
+    return fn
 
 
 def observer_kernels(F, G, C, M, n: int, delay_steps: int):
