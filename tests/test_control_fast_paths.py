@@ -157,3 +157,16 @@ def test_generated_step_equals_the_reference_step(cls, kw):
         assert uf == ur and fast.get_state() == ref.get_state()
         pf.step(uf, 0.0, H)
         pr.step(ur, 0.0, H)
+
+
+@pytest.mark.parametrize("cls,kw", [(Gfntsmc, {}), (Gfntsmc, {"preset": 1}), (Lhosmc, {})])
+def test_cores_with_generated_kernels_pickle_and_continue_identically(cls, kw):
+    import pickle
+
+    a = cls(**kw)
+    for k in range(5):
+        a.step(0.1 * k, 100.0, 0.02 * k, H)
+    b = pickle.loads(pickle.dumps(a))
+    assert b.get_state() == a.get_state()
+    for k in range(5, 10):
+        assert b.step(0.1 * k, 100.0, 0.02 * k, H) == a.step(0.1 * k, 100.0, 0.02 * k, H)

@@ -286,6 +286,18 @@ class SmcBase:
         self.step = step_kernel(self._F, self._G, self._C, self._M, self.n, self.delay_steps, h, ff,
                                 self._btil0).__get__(self)
 
+    # generated functions cannot be pickled: leave them out and regenerate them on unpickling
+    _GENERATED = ("_pre", "_post", "_filt", "step", "_law")
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._GENERATED}
+
+    def __setstate__(self, st: dict) -> None:
+        self.__dict__.update(st)
+        self._build(self.h)
+        if "_law_kernel" in dir(type(self)):
+            self._law = self._law_kernel().__get__(self)
+
     # ---- interface ------------------------------------------------------------------
     def reset(self) -> None:
         self.xi = [0.0] * self.obs.N
