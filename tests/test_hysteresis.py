@@ -79,3 +79,13 @@ def test_inverse_is_exact(target):
 def test_bad_params_are_named(kw, name):
     with pytest.raises(ValueError, match=name):
         BoucWenParams(**kw)
+
+
+@pytest.mark.parametrize("h0,du", [(-0.5, 2.0), (0.5, -2.0)])
+def test_move_with_a2_equal_a3_crosses_zero(h0, du):
+    """a2 == a3 makes one region's rate constant zero (a straight line in u)."""
+    p = BoucWenParams(a2=0.3, a3=0.3)
+    s = math.copysign(1.0, du)
+    sol = solve_ivp(lambda v, h: [s * p.a1 - p.a2 * h[0] - s * p.a3 * abs(h[0])], (0, abs(du)), [h0],
+                    rtol=1e-12, atol=1e-14, max_step=abs(du) / 200)
+    assert bw_move(h0, du, p) == pytest.approx(sol.y[0, -1], abs=1e-10)

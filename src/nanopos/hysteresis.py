@@ -92,10 +92,10 @@ def bw_move(h0: float, du: float, p: BoucWenParams) -> float:
     if h == 0.0 or (h_end > 0.0) == (h > 0.0) or h_end == 0.0:
         return h_end
     # crossed zero inside the move: distance to the crossing, then the other region
-    h_inf = s * a1 / k
-    if k == 0.0:
+    if k == 0.0:  # a2 == a3 on this side: a straight line in u
         v_star = -h / (s * a1)
     else:
+        h_inf = s * a1 / k
         v_star = -math.log(h_inf / (h_inf - h)) / k
     v_rest = v - v_star
     if v_rest <= 0.0:
