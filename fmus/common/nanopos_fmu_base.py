@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import functools
 import math
 from xml.etree.ElementTree import Element, SubElement
 
@@ -29,6 +30,9 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
+
+_getattr = getattr
+_setattr = setattr
 
 UNITS = {
     # name: (kg, m, s, A, K, mol, cd, rad, factor)
@@ -85,16 +89,22 @@ class NanoposSlave(Fmi2Slave):
         self.core = None
 
     # ---- declarations --------------------------------------------------------
-    def _register(self, var, unit):
+    def _register(self, var, unit, getter=None):
+        # C-level bound accessors (faster than pythonfmu's default lambdas)
+        var.getter = getter or functools.partial(_getattr, self, var.name)
         self.register_variable(var)
-        self._real_io = None  # lookup tables of the hot path, rebuilt on first use
+        self._plans = None  # accessor plans of the hot path, rebuilt on first use
         if unit:
             if unit not in UNITS:
                 raise KeyError(f"unit {unit!r} is not in UNITS")
             self._units[var.name] = unit
 
-    def port(self, name, causality, start, description, unit=None, kind="real"):
-        """Declare an input or output (outputs are initial=exact: valid at t0)."""
+    def port(self, name, causality, start, description, unit=None, kind="real", getter=None):
+        """Declare an input or output (outputs are initial=exact: valid at t0).
+
+        ``getter`` (optional, no arguments) reads an output straight from the
+        core instead of from an attribute copied at each step.
+        """
         setattr(self, name, start)
         cz = Fmi2Causality.input if causality == "input" else Fmi2Causality.output
         extra = {}
@@ -111,12 +121,11 @@ class NanoposSlave(Fmi2Slave):
         if cz == Fmi2Causality.input:
             self._inputs.append(name)
             var.setter = self._input_setter(name)
-        self._register(var, unit)
+        self._register(var, unit, getter)
 
     def _input_setter(self, name):
-        def setter(v):
-            setattr(self, name, v)  # checked at the step: a bad input gives fmi2Discard
-        return setter
+        # checked at the step: a bad input gives fmi2Discard
+        return functools.partial(_setattr, self, name)
 
     def param(self, name, start, description, unit=None, check=None, kind="real"):
         """Declare a fixed parameter with an optional check(value) -> error text."""
@@ -185,31 +194,55 @@ class NanoposSlave(Fmi2Slave):
             if vr not in self.vars:
                 self.fail(f"unknown value reference {vr}")
 
-    def _real_tables(self):
-        tables = self.__dict__.get("_real_io")
-        if tables is None:
-            reals = {vr: v for vr, v in self.vars.items() if isinstance(v, Real)}
-            settable = (Fmi2Causality.input, Fmi2Causality.parameter)
-            tables = self._real_io = ({vr: v.getter for vr, v in reals.items()},
-                                      {vr: v.setter for vr, v in reals.items()
-                                       if v.setter and v.causality in settable})
-        return tables
+    # fmi2GetReal / fmi2SetReal run several times per step, always with the same value
+    # references: each distinct tuple of references gets a plan (a list of bound
+    # accessors) the first time, validated then; later calls only look the plan up.
+    def _plan(self, kind, key):
+        plans = self.__dict__.get("_plans")
+        if plans is None:
+            plans = self._plans = {}
+        settable = (Fmi2Causality.input, Fmi2Causality.parameter)
+        out = []
+        for vr in key:
+            var = self.vars.get(vr)
+            if var is None:
+                self.fail(f"unknown value reference {vr}")
+            if not isinstance(var, Real):
+                self.fail(f"fmi2{kind}Real: value reference {vr} ({var.name}) is not a Real variable")
+            if kind == "Get":
+                out.append(var.getter)
+            else:
+                if var.causality not in settable or var.setter is None:
+                    self.fail(f"fmi2SetReal: {var.name} (value reference {vr}) is not settable "
+                              f"(causality {var.causality.name})")
+                out.append(var.setter)
+        plans[(kind, key)] = out
+        return out
 
-    def _bad_reals(self, call, vrs, exc):
-        self._vars_for(vrs)
-        self.fail(f"{call}: value reference(s) {list(vrs)}: {type(exc).__name__}: {exc} "
-                  "(not a settable Real variable?)")
-
-    # fmi2GetReal / fmi2SetReal run several times per step: one table lookup per value
     def set_real(self, vrs, values):
-        setters = self._real_tables()[1]
+        key = tuple(vrs)
+        plans = self.__dict__.get("_plans")
+        setters = plans.get(("Set", key)) if plans else None
+        if setters is None:
+            setters = self._plan("Set", key)
         try:
-            for vr, v in zip(vrs, values, strict=True):
-                setters[vr](v)
+            for setter, v in zip(setters, values, strict=True):
+                setter(v)
         except FmuFatal:
             raise
-        except Exception as exc:  # noqa: BLE001 - unknown or read-only reference, bad value
-            self._bad_reals("fmi2SetReal", vrs, exc)
+        except Exception as exc:  # noqa: BLE001 - a setter that breaks
+            self.fail(f"fmi2SetReal({list(vrs)}): {type(exc).__name__}: {exc}")
+
+    def get_real(self, vrs):
+        key = tuple(vrs)
+        plans = self.__dict__.get("_plans")
+        getters = plans.get(("Get", key)) if plans else None
+        if getters is None:
+            getters = self._plan("Get", key)
+        try:
+            return [g() for g in getters]
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"fmi2GetReal({list(vrs)}): {type(exc).__name__}: {exc}")
 
     def set_integer(self, vrs, values):
         self._vars_for(vrs)
@@ -222,15 +255,6 @@ class NanoposSlave(Fmi2Slave):
     def set_string(self, vrs, values):
         self._vars_for(vrs)
         self._guard("fmi2SetString", lambda: super(NanoposSlave, self).set_string(vrs, values))
-
-    def get_real(self, vrs):
-        getters = self._real_tables()[0]
-        try:
-            return [float(getters[vr]()) for vr in vrs]
-        except FmuFatal:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            self._bad_reals("fmi2GetReal", vrs, exc)
 
     def get_integer(self, vrs):
         self._vars_for(vrs)
@@ -265,9 +289,10 @@ class NanoposSlave(Fmi2Slave):
             self.log(f"[{self.instance_name}] step size = {step_size!r} s must be finite and > 0",
                      Fmi2Status.error)
             return False
+        isfinite = math.isfinite
         for name in self._inputs:
-            v = getattr(self, name)
-            if not math.isfinite(v):
+            v = _getattr(self, name)
+            if not isfinite(v):
                 self.log(f"[{self.instance_name}] input {name} = {v!r} is not finite "
                          f"(t = {current_time!r} s)", Fmi2Status.error)
                 return False

@@ -48,9 +48,12 @@ class GfntsmcController(NanoposSlave):
         self.port("dy_ref", "input", 0.0, "reference velocity at t_k (higher derivatives taken as 0)", "um/s")
         self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
         self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
+        # diagnostics are read from the core only when an importer asks for them
         for j in range(1, 10):
-            self.port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)")
-        self.port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)")
+            self.port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
+                      getter=lambda j=j: self.core.s[j - 1] if self.core is not None else 0.0)
+        self.port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
+                  getter=lambda: self.core.ds_last if self.core is not None else 0.0)
         for name, default in Gfntsmc.PARAM_DEFAULTS.items():
             desc, unit, kind = PARAM_SPECS[name]
             if kind == "boolean":
@@ -63,12 +66,7 @@ class GfntsmcController(NanoposSlave):
 
     def build_core(self):
         self.core = Gfntsmc.from_params(**{k: getattr(self, k) for k in Gfntsmc.PARAM_DEFAULTS})
-        self._copy_out(0.0)
-
-    def _copy_out(self, u):
-        self.u = u
-        for k, v in self.core.diagnostics().items():
-            setattr(self, k, v)
+        self.u = 0.0
 
     def step_core(self, t, h):
-        self._copy_out(self.core.step(self.y_ref, self.dy_ref, self.y_s, h))
+        self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)
