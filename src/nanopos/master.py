@@ -148,11 +148,21 @@ class _Comp:
 
     def __init__(self, name, inst: FmuInstance):
         self.name, self.inst = name, inst
-        fn = inst.fmu._functions
-        self.c = inst.fmu.component
-        self.getReal, self.setReal = fn["fmi2GetReal"], fn["fmi2SetReal"]
-        self.getInteger, self.getBoolean = fn["fmi2GetInteger"], fn["fmi2GetBoolean"]
-        self.doStep = fn["fmi2DoStep"]
+        # Hot path: the same library through ctypes.PyDLL (the call keeps the GIL,
+        # which a pythonfmu binary takes straight back anyway) with prebuilt ctypes
+        # arguments and no argtypes conversion: about 1 us less per FMI call.
+        lib = ctypes.PyDLL(inst.fmu.dll._name)
+        fns = {}
+        for name in ("fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2DoStep"):
+            f = getattr(lib, name)
+            f.restype = ctypes.c_int
+            fns[name] = f
+        self.c = ctypes.c_void_p(inst.fmu.component)
+        self.getReal, self.setReal = fns["fmi2GetReal"], fns["fmi2SetReal"]
+        self.getInteger, self.getBoolean = fns["fmi2GetInteger"], fns["fmi2GetBoolean"]
+        self.doStep = fns["fmi2DoStep"]
+        self.t_arg, self.h_arg = ctypes.c_double(0.0), ctypes.c_double(0.0)
+        self.true_arg = ctypes.c_int(1)
         self.out_names: list[str] = []  # Real variables read each step
         self.int_names: list[str] = []
         self.bool_names: list[str] = []
@@ -161,6 +171,9 @@ class _Comp:
     def finish(self):
         vr = self.inst.vr
         self.n_out, self.n_in = len(self.out_names), len(self.in_names)
+        self.n_out_arg, self.n_in_arg = ctypes.c_size_t(self.n_out), ctypes.c_size_t(self.n_in)
+        self.n_int_arg = ctypes.c_size_t(len(self.int_names))
+        self.n_bool_arg = ctypes.c_size_t(len(self.bool_names))
         self.out_vr = (ctypes.c_uint * self.n_out)(*[vr(n) for n in self.out_names])
         self.out_val = (ctypes.c_double * self.n_out)()
         self.in_vr = (ctypes.c_uint * self.n_in)(*[vr(n) for n in self.in_names])
@@ -177,7 +190,7 @@ class _Comp:
 
     def read(self, t):
         if self.n_out:
-            st = self.getReal(self.c, self.out_vr, self.n_out, self.out_val)
+            st = self.getReal(self.c, self.out_vr, self.n_out_arg, self.out_val)
             if st > 1:
                 raise self.fail(f"fmi2GetReal({', '.join(self.out_names)})", st, t)
         return self.out_val[:]
@@ -185,12 +198,12 @@ class _Comp:
     def read_discrete(self, t):
         ints = bools = ()
         if self.int_names:
-            st = self.getInteger(self.c, self.int_vr, len(self.int_names), self.int_val)
+            st = self.getInteger(self.c, self.int_vr, self.n_int_arg, self.int_val)
             if st > 1:
                 raise self.fail(f"fmi2GetInteger({', '.join(self.int_names)})", st, t)
             ints = self.int_val[:]
         if self.bool_names:
-            st = self.getBoolean(self.c, self.bool_vr, len(self.bool_names), self.bool_val)
+            st = self.getBoolean(self.c, self.bool_vr, self.n_bool_arg, self.bool_val)
             if st > 1:
                 raise self.fail(f"fmi2GetBoolean({', '.join(self.bool_names)})", st, t)
             bools = self.bool_val[:]
@@ -199,14 +212,16 @@ class _Comp:
     def write(self, values, t):
         if self.n_in:
             self.in_val[:] = values
-            st = self.setReal(self.c, self.in_vr, self.n_in, self.in_val)
+            st = self.setReal(self.c, self.in_vr, self.n_in_arg, self.in_val)
             if st > 1:
                 pairs = ", ".join(f"{n}={v!r}" for n, v in zip(self.in_names, values, strict=True))
                 raise self.fail(f"fmi2SetReal({pairs})", st, t)
 
     def step(self, t, h):
         self.inst.time = t
-        st = self.doStep(self.c, t, h, 1)
+        self.t_arg.value = t
+        self.h_arg.value = h
+        st = self.doStep(self.c, self.t_arg, self.h_arg, self.true_arg)
         if st > 1:
             raise self.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
 
@@ -319,16 +334,15 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         has_discrete = [n for n in components if comps[n].int_names or comps[n].bool_names]
 
         n_rows = n_steps + 1
-        data = np.empty((n_rows, len(rec)), dtype=np.float64)
+        rows: list[list] = []
         cur = {n: comps[n].read(t_start) for n in components}
         disc = {n: comps[n].read_discrete(t_start) for n in has_discrete}
         ordered = [(comps[n], inputs[n], n in has_discrete) for n in order]
         step_names = list(order)
 
         def record_row(k):
-            row = data[k]
-            for j, (c, kind, idx) in enumerate(rec_plan):
-                row[j] = cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
+            rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
+                         for c, kind, idx in rec_plan])
 
         for k in range(n_steps):
             t = t_start + k * h
@@ -354,6 +368,7 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         (f"{c}.{v}", _DTYPES[variables[c][v][1]]) for c, v in rec]
     out = np.empty(n_rows, dtype=dtype)
     out["time"] = t_start + np.arange(n_rows) * h
+    data = np.array(rows, dtype=np.float64).reshape(n_rows, len(rec))
     for j, (c, v) in enumerate(rec):
         out[f"{c}.{v}"] = data[:, j]
     return out
