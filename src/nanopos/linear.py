@@ -218,10 +218,10 @@ class LinearAxis:
         ``(lam, gam, c)`` (cached per h).  It is the real modal form of ``ss()``
         with ``x = (Re z, Im z)`` per block, stepped with scalar complex maths.
         """
-        if not (math.isfinite(h) and h > 0.0):
-            raise ValueError(f"step size h = {h!r} s must be finite and > 0")
-        hit = self._modal_cache.get(h)
+        hit = self._modal_cache.get(h)  # only validated h are ever cached
         if hit is None:
+            if not (math.isfinite(h) and h > 0.0):
+                raise ValueError(f"step size h = {h!r} s must be finite and > 0")
             lam = tuple(cmath.exp(p * h) for p, _ in self._diag)
             gam = tuple((lk - 1.0) / (p * TIME_SCALE) for lk, (p, _) in zip(lam, self._diag, strict=True))
             c = tuple(ck for _, ck in self._diag)
