@@ -227,10 +227,18 @@ def fig6_7(folder, meta):
     T = 1.0 / f
     sel = r["time"] >= r["time"][-1] - 2 * T
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    ax.plot(r[last][sel], r["ctrl.ds_last"][sel], lw=0.8, color="tab:red")
+    # realised trajectory: the recorded s_{n-1} samples differenced (for this plot
+    # only; the controller itself never differentiates a measurement)
+    s_rec = r[last]
+    ds_real = np.gradient(s_rec, r["time"])
+    ax.plot(s_rec[sel], ds_real[sel], lw=0.5, color="tab:blue", marker=".", ms=2,
+            label=f"realised, per 50 us sample (difference of the recorded s_{n - 1})")
+    ax.plot(s_rec[sel], r["ctrl.ds_last"][sel], lw=0.8, color="tab:red", ls="--",
+            label="demanded by the reaching law (Eq. 15)")
     ax.plot([0], [0], "ko", ms=4)
+    ax.legend(fontsize=7)
     ax.set_xlabel(f"s_{n - 1}")
-    ax.set_ylabel(f"ds_{n - 1}/dt demanded by the reaching law (Eq. 15)")
+    ax.set_ylabel(f"ds_{n - 1}/dt (1/s x units of s)")
     ax.set_title(f"Fig. 6: phase portrait of s_{n - 1}, design order n = {n}\n(the paper's n = 10 "
                  f"shows s_9); GFNTSMC + ff, {f:g} Hz, last two periods", fontsize=9)
     ax.grid(True, alpha=0.3)
