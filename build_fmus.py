@@ -66,9 +66,9 @@ def model_name(script: Path) -> str:
     """The FMU's model name = the slave class defined in the script."""
     text = script.read_text()
     for line in text.splitlines():
-        if line.startswith("class ") and "(NanoposSlave)" in line:
+        if line.startswith("class ") and ("(NanoposSlave)" in line or "(ControllerSlave)" in line):
             return line.split()[1].split("(")[0]
-    raise ValueError(f"{script}: no class deriving from NanoposSlave")
+    raise ValueError(f"{script}: no class deriving from NanoposSlave or ControllerSlave")
 
 
 def expected_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:

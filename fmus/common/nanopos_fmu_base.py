@@ -61,6 +61,25 @@ class FmuFatal(ValueError):
     """Raised (after logging) to make pythonfmu answer fmi2Fatal."""
 
 
+# ---- parameter checks: check(value) -> None when valid, else what is wrong ----------
+def positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def nonneg(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def odd(v):
+    return None if v > 0 and v % 2 == 1 else "must be a positive odd integer"
+
+
+def one_of(*vals):
+    def check(v):
+        return None if v in vals else f"must be one of {vals}"
+    return check
+
+
 class StatelessCore:
     """Core of an FMU whose outputs depend on its inputs and time only."""
 
@@ -352,3 +371,35 @@ class NanoposSlave(Fmi2Slave):
             if unit:
                 sv.find("Real").set("unit", unit)
         return root
+
+
+class ControllerSlave(NanoposSlave):
+    """Shell shared by the controller FMUs: the common ports, parameters declared
+    from the core class, the core built from them, one ``step`` per ``doStep``.
+
+    Inputs ``y_ref`` [um], ``dy_ref`` [um/s], ``y_s`` [V] are the samples at
+    ``t``; the output ``u`` [V] is the command held over ``[t, t + h]``.
+    """
+
+    core_class = None  # the controller core (``from_params``, ``step``, ``PARAM_DEFAULTS``)
+
+    def controller_ports(self, dy_ref_use: str):
+        self.port("y_ref", "input", 0.0, "reference position at t_k", "um")
+        self.port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s")
+        self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
+        self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
+
+    def params_from_specs(self, specs: dict, checks: dict):
+        """Declare every core parameter from ``specs[name] = (description, unit, kind)``."""
+        for name, default in self.core_class.PARAM_DEFAULTS.items():
+            desc, unit, kind = specs[name]
+            default = {"boolean": bool, "integer": int}.get(kind, float)(default)
+            self.param(name, default, desc, unit, checks.get(name), kind=kind)
+
+    def build_core(self):
+        cls = self.core_class
+        self.core = cls.from_params(**{k: getattr(self, k) for k in cls.PARAM_DEFAULTS})
+        self.u = 0.0
+
+    def step_core(self, t, h):
+        self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)

@@ -7,50 +7,34 @@ the output ``u`` is the command held over ``[t, t + h]``.
 """
 
 from nanopos.control.pid import Pid
-from nanopos_fmu_base import NanoposSlave
+from nanopos_fmu_base import ControllerSlave, nonneg, positive
 
 
-def _nonneg(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-class PidController(NanoposSlave):
+class PidController(ControllerSlave):
     description = ("PID baseline (paper Sec. 4.2) on the error y_ref/sensor_gain - y_s in sensor volts, "
                    "backward-difference I and D, optional derivative filter and inverse Bouc-Wen "
                    "feedforward.")
 
+    core_class = Pid
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.port("y_ref", "input", 0.0, "reference position at t_k", "um")
-        self.port("dy_ref", "input", 0.0, "reference velocity at t_k (not used by the PID)", "um/s")
-        self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
-        self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
+        self.controller_ports("not used by the PID")
         d = Pid.PARAM_DEFAULTS
-        self.param("KP", d["KP"], "proportional gain", "V/V", _nonneg)
-        self.param("KI", d["KI"], "integral gain (backward difference)", "1/s", _nonneg)
-        self.param("KD", d["KD"], "derivative gain (backward difference)", "s", _nonneg)
+        self.param("KP", d["KP"], "proportional gain", "V/V", nonneg)
+        self.param("KI", d["KI"], "integral gain (backward difference)", "1/s", nonneg)
+        self.param("KD", d["KD"], "derivative gain (backward difference)", "s", nonneg)
         self.param("tau_d", d["tau_d"], "derivative filter time constant, KD*s/(tau_d*s + 1); "
-                   "0 = unfiltered, as published", "s", _nonneg)
+                   "0 = unfiltered, as published", "s", nonneg)
         self.param("feedforward", d["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
                    "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)",
                    kind="boolean")
         self.param("ff_scale", d["ff_scale"], "weight of y_ref in the feedforward target H*", "1")
         self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                   _positive)
-        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", _positive)
-        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", _nonneg)
+                   positive)
+        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
+        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
         self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
         self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
         self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                   _positive)
-
-    def build_core(self):
-        self.core = Pid.from_params(**{k: getattr(self, k) for k in Pid.PARAM_DEFAULTS})
-        self.u = 0.0
-
-    def step_core(self, t, h):
-        self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)
+                   positive)

@@ -8,35 +8,26 @@ are the samples at ``t``; the output ``u`` is the command held over
 """
 
 from nanopos.control.ppfi import PpfI
-from nanopos_fmu_base import NanoposSlave
+from nanopos_fmu_base import ControllerSlave, nonneg, positive
 
 
-def _nonneg(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-class PpfiController(NanoposSlave):
+class PpfiController(ControllerSlave):
     description = ("PPF-I baseline (paper Sec. 4.2): positive position feedback damping "
                    "ppf_b0/(s^2 + ppf_a1 s + ppf_a0) (Tustin) plus integral tracking KI/s, on sensor "
                    "volts; optional inverse Bouc-Wen feedforward.")
 
+    core_class = PpfI
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.port("y_ref", "input", 0.0, "reference position at t_k", "um")
-        self.port("dy_ref", "input", 0.0, "reference velocity at t_k (not used by PPF-I)", "um/s")
-        self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
-        self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
+        self.controller_ports("not used by PPF-I")
         d = PpfI.PARAM_DEFAULTS
-        self.param("ppf_b0", d["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", None, _nonneg)
+        self.param("ppf_b0", d["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", None, nonneg)
         self.param("ppf_a1", d["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s",
-                   _positive)
+                   positive)
         self.param("ppf_a0", d["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", None,
-                   _positive)
-        self.param("KI", d["KI"], "integral tracking gain (backward difference)", "1/s", _nonneg)
+                   positive)
+        self.param("KI", d["KI"], "integral tracking gain (backward difference)", "1/s", nonneg)
         self.param("feedforward", d["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
                    "inverse of H* = ff_scale*y_ref + d*u_fb, PPF on y_s - ppf_ref*y_ref/sensor_gain "
                    "(false: the published law)", kind="boolean")
@@ -45,17 +36,10 @@ class PpfiController(NanoposSlave):
         self.param("ppf_ref", d["ppf_ref"], "weight of the reference in the PPF input "
                    "(feedforward only; 1: the PPF damps the error)", "1")
         self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                   _positive)
-        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", _positive)
-        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", _nonneg)
+                   positive)
+        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
+        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
         self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
         self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
         self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                   _positive)
-
-    def build_core(self):
-        self.core = PpfI.from_params(**{k: getattr(self, k) for k in PpfI.PARAM_DEFAULTS})
-        self.u = 0.0
-
-    def step_core(self, t, h):
-        self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)
+                   positive)

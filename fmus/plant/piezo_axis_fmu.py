@@ -7,15 +7,7 @@ Thin wrapper of :class:`nanopos.plant.PiezoAxisPlant`; the equations are in
 from nanopos.hysteresis import BoucWenParams
 from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES
 from nanopos.plant import PiezoAxisPlant
-from nanopos_fmu_base import NanoposSlave
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _nonneg(v):
-    return None if v >= 0 else "must be >= 0"
+from nanopos_fmu_base import NanoposSlave, nonneg, positive
 
 
 class PiezoAxis(NanoposSlave):
@@ -34,22 +26,22 @@ class PiezoAxis(NanoposSlave):
         self.param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)",
                    "1", lambda v: None if v > -1 else "must be > -1")
         self.param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean")
-        self.param("noise_std", 0.0, "white sensor noise standard deviation", "V", _nonneg)
+        self.param("noise_std", 0.0, "white sensor noise standard deviation", "V", nonneg)
         self.param("noise_seed", 0, "seed of the sensor noise generator", kind="integer",
                    check=lambda v: None if v >= 0 else "must be >= 0")
         self.param("tau", REFERENCE_DELAY, "delay approximated by a 2/2 Pade factor (0: none)", "s",
-                   _nonneg)
+                   nonneg)
         for i, m in enumerate(REFERENCE_MODES, start=1):
-            self.param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", _positive)
-            self.param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", _positive)
+            self.param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", positive)
+            self.param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", positive)
             self.param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1")
         bw = BoucWenParams()
-        self.param("d", bw.d, "Bouc-Wen piezo constant", "um/V", _positive)
-        self.param("a1", bw.a1, "Bouc-Wen alpha_1", "um/V", _nonneg)
+        self.param("d", bw.d, "Bouc-Wen piezo constant", "um/V", positive)
+        self.param("a1", bw.a1, "Bouc-Wen alpha_1", "um/V", nonneg)
         self.param("a2", bw.a2, "Bouc-Wen alpha_2", "1/V")
         self.param("a3", bw.a3, "Bouc-Wen alpha_3", "1/V")
-        self.param("sensor_gain", 5.0, "sensor sensitivity", "um/V", _positive)
-        self.param("u_max", 10.0, "amplifier input clamp", "V", _positive)
+        self.param("sensor_gain", 5.0, "sensor sensitivity", "um/V", positive)
+        self.param("u_max", 10.0, "amplifier input clamp", "V", positive)
 
     def build_core(self):
         self.core = PiezoAxisPlant.from_params(
