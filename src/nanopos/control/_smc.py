@@ -29,25 +29,18 @@ import math
 import numpy as np
 
 from ..hysteresis import BoucWenParams
+from ._params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
 from .feedforward import InverseBoucWen
 from .observer import DesignModel, InverseFilter, PhaseObserver
 
 H_BOUND = 1e6  # um: |H*| beyond this (1 m; the stroke is 40 um) is divergence
 S_BOUND = 1e100  # |s_j|, |z~_k| beyond this is divergence (and would overflow the powers)
 
-BW_DEFAULTS = {"d": 3.2, "a1": 1.3, "a2": 0.6, "a3": 0.05}
 
 
 def num(name: str, v, lo: float | None = None, strict: bool = True) -> float:
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name} = {v!r} is not a number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"parameter {name} = {v!r} is not finite")
-    if lo is not None and (v <= lo if strict else v < lo):
-        raise ValueError(f"parameter {name} = {v!r} must be {'>' if strict else '>='} {lo!r}")
-    return v
+    """:func:`finite` with a strict lower bound by default."""
+    return finite(name, v, lo, lo_strict=strict)
 
 
 def integer(name: str, v) -> int:
@@ -63,11 +56,7 @@ def odd(name: str, v) -> int:
     return i
 
 
-def merge(cls_name: str, defaults: dict, kw: dict) -> dict:
-    unknown = set(kw) - set(defaults)
-    if unknown:
-        raise ValueError(f"unknown {cls_name} parameter(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
-    return {**defaults, **kw}
+merge = merge_params
 
 
 def _matvec(rows, x, g=None, v=0.0):
