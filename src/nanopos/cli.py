@@ -309,5 +309,13 @@ def main(argv=None) -> int:
     return {"run": cmd_run, "validate": cmd_validate, "report": cmd_report}[args.cmd](args)
 
 
+def console_main():
+    """The ``nanopos`` command: :func:`main`, then an exit that survives pythonfmu's
+    exit handlers when FMU binaries were loaded in this process (``--jobs 1``)."""
+    from .fmi_host import exit_process
+
+    exit_process(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
