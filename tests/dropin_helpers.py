@@ -73,7 +73,6 @@ def jacobi_loop(components: dict, connections, n_steps: int, h: float, record,
 def run_libcosim(components: dict, connections, n_steps: int, h: float, record) -> np.ndarray:
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
     log_output_level(CosimLogLevel.WARNING)
@@ -99,6 +98,13 @@ def run_libcosim(components: dict, connections, n_steps: int, h: float, record) 
                                        idx[b], mvars[b][vb].valueReference)
         if rc != 0:
             raise RuntimeError(f"libcosim could not connect {o} -> {i}")
+    return _libcosim_record(ex, idx, mvars, n_steps, record)
+
+
+def _libcosim_record(ex, idx, mvars, n_steps: int, record) -> np.ndarray:
+    """Step a prepared libcosim execution n_steps times, recording ``record`` each step."""
+    from libcosimpy.CosimObserver import CosimObserver
+
     pin_fmu_libraries()
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
@@ -222,22 +228,12 @@ def _ssp_fmu_vars(ssp_path) -> dict:
 def run_libcosim_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
 
     log_output_level(CosimLogLevel.WARNING)
     mvars = _ssp_fmu_vars(ssp_path)
     ex = CosimExecution.from_ssp_file(str(ssp_path), step_size=round(h * 1e9))
     idx = {s.name.decode(): s.index for s in ex.slave_infos()}
-    pin_fmu_libraries()
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    rec = [(idx[a], mvars[a][v].valueReference) for a, v in (_split(r) for r in record)]
-    rows = np.empty((n_steps, len(record)))
-    for k in range(n_steps):
-        if not ex.step():
-            raise RuntimeError(f"libcosim step {k} failed: {ex.status()}")
-        rows[k] = [obs.last_real_values(s, [vr])[0] for s, vr in rec]
-    return rows
+    return _libcosim_record(ex, idx, mvars, n_steps, record)
 
 
 def run_ecos_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:

@@ -5,10 +5,8 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
 from nanopos.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
-from nanopos.plant import PiezoAxisPlant, PlantParams
 
 P = BoucWenParams()
 
@@ -40,26 +38,14 @@ def test_h_never_exceeds_bound():
     assert worst <= P.h_bound
 
 
-def _exact_loop_width(U):
-    """Width of the periodic loop at u = 0, from the closed-form moves only."""
-    h_top = brentq(lambda h: bw_move(-h, 2 * U, P) - h, 0.0, P.h_bound)
-    return 2.0 * abs(bw_move(-h_top, U, P)), P.d * U - h_top
-
-
 def test_loop_width_of_1hz_sine_through_plant():
-    # amplitude that gives +/-10 um on the exact loop
-    U = brentq(lambda U: _exact_loop_width(U)[1] - 10.0, 3.0, 4.5)
-    width_exact, top = _exact_loop_width(U)
-    plant = PiezoAxisPlant(PlantParams())
-    h = 5e-5
-    t = np.arange(3 * 20000) * h
-    u = U * np.sin(2 * math.pi * t)
-    y = np.array([plant.step(uk, 0.0, h) for uk in u]) * 5.0
-    u, y = u[-20000:], y[-20000:]
-    # y at the zero crossings of u (interpolated), rising and falling
-    idx = np.where(np.diff(np.signbit(u)))[0]
-    vals = [y[i] - u[i] * (y[i + 1] - y[i]) / (u[i + 1] - u[i]) for i in idx]
-    width_sim = max(vals) - min(vals)
+    """The 1 Hz sine that gives +/-10 um on the exact periodic loop (closed-form
+    moves only), through the full plant at 20 kHz: loop width at u = 0 within 1 %
+    (the linear part lags the 1 Hz input by ~0.4 mrad), ~16 % of the span."""
+    from nanopos.plant_study import exact_loop, simulated_loop_width
+
+    U, width_exact = exact_loop(P)
+    width_sim = simulated_loop_width(U)
     assert width_sim == pytest.approx(width_exact, rel=0.01)
     assert width_exact / 20.0 == pytest.approx(0.16, abs=0.01)
     assert U == pytest.approx(3.74, abs=0.01)

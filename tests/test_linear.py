@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES, TIME_SCALE, LinearAxis, pade22
 from nanopos.plant import PiezoAxisPlant, PlantParams
@@ -71,25 +70,12 @@ def test_scaled_coefficients_are_well_conditioned():
 
 def test_zoh_stepper_matches_solve_ivp():
     """0.1 s of a random piecewise-constant input through the plant's own stepper
-    (hysteresis off, d = 1, so H = u) vs an adaptive high-order integrator of the
-    real modal state space."""
-    from nanopos.hysteresis import BoucWenParams
+    (hysteresis off, d = 1, so H = u) vs an adaptive high-order integrator (DOP853,
+    rtol 1e-11, max_step h/8) of the real modal state space; the figure that
+    ``python -m nanopos.plant_study`` prints."""
+    from nanopos.plant_study import stepper_error
 
-    rng = np.random.default_rng(7)
-    h = 5e-5
-    n = 2000
-    u = rng.uniform(-10, 10, n)
-    plant = PiezoAxisPlant(PlantParams(hysteresis=False, bouc_wen=BoucWenParams(d=1.0)))
-    A, B, C, _ = plant.linear.ss()
-    xr = np.zeros(10)
-    worst = 0.0
-    for k in range(n):
-        plant.step(u[k], 0.0, h)
-        sol = solve_ivp(lambda t, z, uk=u[k]: A @ z + B * uk, (0, h), xr, method="DOP853",
-                        rtol=1e-11, atol=1e-14, max_step=h / 8)
-        xr = sol.y[:, -1]
-        worst = max(worst, abs(plant.y - C @ xr))
-    assert worst < 1e-9  # um
+    assert stepper_error(0.1) < 1e-9  # um
 
 
 def test_complex_modal_step_equals_matrix_exponential():
