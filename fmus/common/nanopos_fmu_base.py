@@ -24,6 +24,7 @@ import copy
 import ctypes
 import functools
 import math
+import operator
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
@@ -104,6 +105,9 @@ class NanoposSlave(Fmi2Slave):
         self._fixed: set[str] = set()
         self._checks: dict[str, object] = {}
         self._inputs: list[str] = []
+        self._plain: set[str] = set()
+        self._get_plans: dict = {}
+        self._set_plans: dict = {}
         self._initialised = False
         self.core = None
 
@@ -111,8 +115,11 @@ class NanoposSlave(Fmi2Slave):
     def _register(self, var, unit, getter=None):
         # C-level bound accessors (faster than pythonfmu's default lambdas)
         var.getter = getter or functools.partial(_getattr, self, var.name)
+        if getter is None:
+            self._plain.add(var.name)  # a plain attribute: read/written directly
         self.register_variable(var)
-        self._plans = None  # accessor plans of the hot path, rebuilt on first use
+        self._get_plans.clear()  # accessor plans of the hot path, rebuilt on first use
+        self._set_plans.clear()
         if unit:
             if unit not in UNITS:
                 raise KeyError(f"unit {unit!r} is not in UNITS")
@@ -217,36 +224,51 @@ class NanoposSlave(Fmi2Slave):
     # references: each distinct tuple of references gets a plan (a list of bound
     # accessors) the first time, validated then; later calls only look the plan up.
     def _plan(self, kind, key):
-        plans = self.__dict__.get("_plans")
-        if plans is None:
-            plans = self._plans = {}
+        """Validate one tuple of value references and build the function that
+        serves it: ``get() -> list`` or ``set(values)``."""
         settable = (Fmi2Causality.input, Fmi2Causality.parameter)
-        out = []
+        vars_ = []
         for vr in key:
             var = self.vars.get(vr)
             if var is None:
                 self.fail(f"unknown value reference {vr}")
             if not isinstance(var, Real):
                 self.fail(f"fmi2{kind}Real: value reference {vr} ({var.name}) is not a Real variable")
-            if kind == "Get":
-                out.append(var.getter)
+            if kind == "Set" and (var.causality not in settable or var.setter is None):
+                self.fail(f"fmi2SetReal: {var.name} (value reference {vr}) is not settable "
+                          f"(causality {var.causality.name})")
+            vars_.append(var)
+        names = tuple(v.name for v in vars_)
+        plain = all(n in self._plain for n in names)
+        if kind == "Get":
+            if plain and len(names) == 1:
+                one = operator.attrgetter(names[0])
+                fn = lambda: [one(self)]  # noqa: E731
+            elif plain:
+                many = operator.attrgetter(*names)
+                fn = lambda: list(many(self))  # noqa: E731
             else:
-                if var.causality not in settable or var.setter is None:
-                    self.fail(f"fmi2SetReal: {var.name} (value reference {vr}) is not settable "
-                              f"(causality {var.causality.name})")
-                out.append(var.setter)
-        plans[(kind, key)] = out
-        return out
+                getters = [v.getter for v in vars_]
+                fn = lambda: [g() for g in getters]  # noqa: E731
+            self._get_plans[key] = fn
+        else:
+            if all(v.causality == Fmi2Causality.input for v in vars_) and plain:
+                update = self.__dict__.update  # inputs are plain attributes, checked at the step
+                fn = lambda values: update(zip(names, values, strict=True))  # noqa: E731
+            else:
+                setters = [v.setter for v in vars_]
+
+                def fn(values):
+                    for setter, v in zip(setters, values, strict=True):
+                        setter(v)
+            self._set_plans[key] = fn
+        return fn
 
     def set_real(self, vrs, values):
         key = tuple(vrs)
-        plans = self.__dict__.get("_plans")
-        setters = plans.get(("Set", key)) if plans else None
-        if setters is None:
-            setters = self._plan("Set", key)
+        fn = self._set_plans.get(key) or self._plan("Set", key)
         try:
-            for setter, v in zip(setters, values, strict=True):
-                setter(v)
+            fn(values)
         except FmuFatal:
             raise
         except Exception as exc:  # noqa: BLE001 - a setter that breaks
@@ -254,12 +276,9 @@ class NanoposSlave(Fmi2Slave):
 
     def get_real(self, vrs):
         key = tuple(vrs)
-        plans = self.__dict__.get("_plans")
-        getters = plans.get(("Get", key)) if plans else None
-        if getters is None:
-            getters = self._plan("Get", key)
+        fn = self._get_plans.get(key) or self._plan("Get", key)
         try:
-            return [g() for g in getters]
+            return fn()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"fmi2GetReal({list(vrs)}): {type(exc).__name__}: {exc}")
 
@@ -304,7 +323,7 @@ class NanoposSlave(Fmi2Slave):
         self._initialised = True
 
     def do_step(self, current_time, step_size):
-        if not (math.isfinite(step_size) and step_size > 0.0):
+        if not 0.0 < step_size < math.inf:  # also false for NaN
             self.log(f"[{self.instance_name}] step size = {step_size!r} s must be finite and > 0",
                      Fmi2Status.error)
             return False
