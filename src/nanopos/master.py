@@ -161,8 +161,6 @@ class _Comp:
         self.getReal, self.setReal = fns["fmi2GetReal"], fns["fmi2SetReal"]
         self.getInteger, self.getBoolean = fns["fmi2GetInteger"], fns["fmi2GetBoolean"]
         self.doStep = fns["fmi2DoStep"]
-        self.t_arg, self.h_arg = ctypes.c_double(0.0), ctypes.c_double(0.0)
-        self.true_arg = ctypes.c_int(1)
         self.out_names: list[str] = []  # Real variables read each step
         self.int_names: list[str] = []
         self.bool_names: list[str] = []
@@ -208,22 +206,6 @@ class _Comp:
                 raise self.fail(f"fmi2GetBoolean({', '.join(self.bool_names)})", st, t)
             bools = self.bool_val[:]
         return ints, bools
-
-    def write(self, values, t):
-        if self.n_in:
-            self.in_val[:] = values
-            st = self.setReal(self.c, self.in_vr, self.n_in_arg, self.in_val)
-            if st > 1:
-                pairs = ", ".join(f"{n}={v!r}" for n, v in zip(self.in_names, values, strict=True))
-                raise self.fail(f"fmi2SetReal({pairs})", st, t)
-
-    def step(self, t, h):
-        self.inst.time = t
-        self.t_arg.value = t
-        self.h_arg.value = h
-        st = self.doStep(self.c, self.t_arg, self.h_arg, self.true_arg)
-        if st > 1:
-            raise self.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
 
 
 def _variables(md) -> dict:
@@ -344,15 +326,33 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
             rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
                          for c, kind, idx in rec_plan])
 
+        # the hot loop: raw FMI calls with prebuilt ctypes arguments, bound to locals
+        t_arg, h_arg, true_arg = ctypes.c_double(0.0), ctypes.c_double(h), ctypes.c_int(1)
+        hot = [(name, cp, cp.c, cp.doStep, cp.getReal, cp.out_vr, cp.n_out_arg, cp.out_val,
+                cp.n_out, cp.setReal, cp.in_vr, cp.n_in_arg, cp.in_val, ins, dsc)
+               for (cp, ins, dsc), name in zip(ordered, step_names, strict=True)]
         for k in range(n_steps):
             t = t_start + k * h
+            t_arg.value = t
             record_row(k)
             snap = dict(cur)
-            for (cp, ins, dsc), name in zip(ordered, step_names, strict=True):
+            for (name, cp, c, do_step, get_real, out_vr, n_out_arg, out_val, n_out, set_real, in_vr,
+                 n_in_arg, in_val, ins, dsc) in hot:
                 if ins:
-                    cp.write([(cur if fr else snap)[s][i] for s, i, fr in ins], t)
-                cp.step(t, h)
-                cur[name] = cp.read(t + h)
+                    values = [(cur if fr else snap)[s][i] for s, i, fr in ins]
+                    in_val[:] = values
+                    st = set_real(c, in_vr, n_in_arg, in_val)
+                    if st > 1:
+                        pairs = ", ".join(f"{n}={v!r}" for n, v in zip(cp.in_names, values, strict=True))
+                        raise cp.fail(f"fmi2SetReal({pairs})", st, t)
+                st = do_step(c, t_arg, h_arg, true_arg)
+                if st > 1:
+                    raise cp.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
+                if n_out:
+                    st = get_real(c, out_vr, n_out_arg, out_val)
+                    if st > 1:
+                        raise cp.fail(f"fmi2GetReal({', '.join(cp.out_names)})", st, t + h)
+                    cur[name] = out_val[:]
                 if dsc:
                     disc[name] = cp.read_discrete(t + h)
             if progress is not None and (k + 1) % 1000 == 0:
