@@ -5,25 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from ss_helpers import ss_freq, ss_run
 
 from nanopos.control.pid import Pid
 from nanopos.hysteresis import BoucWen
 
 H = 5e-5
-
-
-def ss_run(A, B, C, D, ys):
-    x = np.zeros(A.shape[0])
-    out = []
-    for y in ys:
-        out.append((C @ x)[0] + D[0, 0] * y)
-        x = A @ x + B[:, 0] * y
-    return np.array(out)
-
-
-def ss_freq(A, B, C, D, f):
-    z = np.exp(1j * 2 * np.pi * f * H)
-    return (C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D)[0, 0]
 
 
 @pytest.mark.parametrize("tau_d", [0.0, 1e-5, 1e-3])

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from ss_helpers import ss_freq, ss_run
 
 from nanopos.control.ppfi import PPF_FF_SCALE, PpfI
 
@@ -14,20 +15,6 @@ B0, A1, A0 = 6.320e7, 11740.0, 4.855e7
 
 def C_ppf(s):
     return B0 / (s * s + A1 * s + A0)
-
-
-def ss_run(A, B, C, D, ys):
-    x = np.zeros(A.shape[0])
-    out = []
-    for y in ys:
-        out.append((C @ x)[0] + D[0, 0] * y)
-        x = A @ x + B[:, 0] * y
-    return np.array(out)
-
-
-def ss_freq(A, B, C, D, f):
-    z = np.exp(1j * 2 * np.pi * f * H)
-    return (C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D)[0, 0]
 
 
 def test_step_equals_linear_feedback_ss():

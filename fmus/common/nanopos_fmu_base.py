@@ -408,6 +408,18 @@ class ControllerSlave(NanoposSlave):
         self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
         self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
 
+    def feedforward_model_params(self, d: dict):
+        """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
+        (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
+        self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
+                   positive)
+        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
+        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
+        self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
+        self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
+        self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
+                   positive)
+
     def params_from_specs(self, specs: dict, checks: dict):
         """Declare every core parameter from ``specs[name] = (description, unit, kind)``."""
         for name, default in self.core_class.PARAM_DEFAULTS.items():

@@ -7,7 +7,7 @@ the output ``u`` is the command held over ``[t, t + h]``.
 """
 
 from nanopos.control.pid import Pid
-from nanopos_fmu_base import ControllerSlave, nonneg, positive
+from nanopos_fmu_base import ControllerSlave, nonneg
 
 
 class PidController(ControllerSlave):
@@ -30,11 +30,4 @@ class PidController(ControllerSlave):
                    "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)",
                    kind="boolean")
         self.param("ff_scale", d["ff_scale"], "weight of y_ref in the feedforward target H*", "1")
-        self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                   positive)
-        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
-        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
-        self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
-        self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
-        self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                   positive)
+        self.feedforward_model_params(d)

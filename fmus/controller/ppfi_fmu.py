@@ -35,11 +35,4 @@ class PpfiController(ControllerSlave):
                    "(feedforward only)", "1")
         self.param("ppf_ref", d["ppf_ref"], "weight of the reference in the PPF input "
                    "(feedforward only; 1: the PPF damps the error)", "1")
-        self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                   positive)
-        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
-        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
-        self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
-        self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
-        self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                   positive)
+        self.feedforward_model_params(d)
