@@ -101,6 +101,17 @@ def run_libcosim(components: dict, connections, n_steps: int, h: float, record) 
     return _libcosim_record(ex, idx, mvars, n_steps, record)
 
 
+def _ecos_record(sim, n_steps: int, record) -> np.ndarray:
+    """Step an initialised ecos simulation n_steps times, recording ``record``; terminate."""
+    ids = [r.replace(".", "::", 1) for r in record]
+    rows = np.empty((n_steps, len(record)))
+    for k in range(n_steps):
+        sim.step()
+        rows[k] = [sim.get_real(i) for i in ids]
+    sim.terminate()
+    return rows
+
+
 def _libcosim_record(ex, idx, mvars, n_steps: int, record) -> np.ndarray:
     """Step a prepared libcosim execution n_steps times, recording ``record`` each step."""
     from libcosimpy.CosimObserver import CosimObserver
@@ -162,13 +173,7 @@ def run_ecos(components: dict, connections, n_steps: int, h: float, record) -> n
     try:
         if not sim.init(parameter_set="nanopos" if params else None):
             raise RuntimeError("ecos: init failed")
-        rows = np.empty((n_steps, len(record)))
-        ids = [r.replace(".", "::", 1) for r in record]
-        for k in range(n_steps):
-            sim.step()
-            rows[k] = [sim.get_real(i) for i in ids]
-        sim.terminate()
-        return rows
+        return _ecos_record(sim, n_steps, record)
     finally:
         sim.free()
         ss.free()
@@ -249,13 +254,7 @@ def run_ecos_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
         # at init (one name for all: nanopos.ssp.PARAMETER_SET)
         if not sim.init(parameter_set=PARAMETER_SET):
             raise RuntimeError("ecos: init failed")
-        ids = [r.replace(".", "::", 1) for r in record]
-        rows = np.empty((n_steps, len(record)))
-        for k in range(n_steps):
-            sim.step()
-            rows[k] = [sim.get_real(i) for i in ids]
-        sim.terminate()
-        return rows
+        return _ecos_record(sim, n_steps, record)
     finally:
         sim.free()
 

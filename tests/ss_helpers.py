@@ -1,4 +1,7 @@
-"""Helpers shared by the controller tests: discrete state-space responses."""
+"""Helpers shared by the controller tests: discrete state-space responses, state round trip."""
+
+import json
+import math
 
 import numpy as np
 
@@ -19,3 +22,17 @@ def ss_freq(A, B, C, D, f, h=H):
     """Frequency response of the discrete model at f [Hz] (step h)."""
     z = np.exp(1j * 2 * np.pi * f * h)
     return (C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D)[0, 0]
+
+
+def assert_state_round_trip(c, seed: int, h: float = H) -> None:
+    """100 steps, a JSON round trip of the state, then the same 100 steps twice
+    from it: bit-identical commands (the state is complete and serialisable)."""
+    rng = np.random.default_rng(seed)
+    for k in range(100):
+        c.step(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5), h)
+    st = json.loads(json.dumps(c.get_state()))
+    ins = [(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5)) for k in range(100, 200)]
+    run1 = [c.step(*i, h) for i in ins]
+    c.set_state(st)
+    run2 = [c.step(*i, h) for i in ins]
+    assert run1 == run2

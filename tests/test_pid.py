@@ -1,11 +1,10 @@
 """PID baseline core (no FMI): law, discretisation, linear model, state, feedforward."""
 
-import json
 import math
 
 import numpy as np
 import pytest
-from ss_helpers import ss_freq, ss_run
+from ss_helpers import assert_state_round_trip, ss_freq, ss_run
 
 from nanopos.control.pid import Pid
 from nanopos.hysteresis import BoucWen
@@ -72,16 +71,8 @@ def test_closed_form_error_bounds_hold():
 
 
 def test_state_round_trip_is_json_and_complete():
-    rng = np.random.default_rng(5)
     c = Pid(tau_d=1e-4, feedforward=True)
-    for k in range(100):
-        c.step(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5), H)
-    st = json.loads(json.dumps(c.get_state()))
-    ins = [(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5)) for k in range(100, 200)]
-    run1 = [c.step(*i, H) for i in ins]
-    c.set_state(st)
-    run2 = [c.step(*i, H) for i in ins]
-    assert run1 == run2
+    assert_state_round_trip(c, 5)
     c.reset()
     assert c.get_state() == Pid(tau_d=1e-4, feedforward=True).get_state()
 

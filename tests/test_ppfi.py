@@ -1,11 +1,10 @@
 """PPF-I baseline core (no FMI): Tustin PPF, signs, linear model, state, feedforward."""
 
-import json
 import math
 
 import numpy as np
 import pytest
-from ss_helpers import ss_freq, ss_run
+from ss_helpers import assert_state_round_trip, ss_freq, ss_run
 
 from nanopos.control.ppfi import PPF_FF_SCALE, PpfI
 
@@ -99,16 +98,8 @@ def test_feedforward_ppf_acts_on_the_error():
 
 
 def test_state_round_trip_is_json_and_complete():
-    rng = np.random.default_rng(6)
     c = PpfI(feedforward=True)
-    for k in range(100):
-        c.step(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5), H)
-    st = json.loads(json.dumps(c.get_state()))
-    ins = [(5 * math.sin(k / 20), 0.0, rng.normal(0, 0.5)) for k in range(100, 200)]
-    run1 = [c.step(*i, H) for i in ins]
-    c.set_state(st)
-    run2 = [c.step(*i, H) for i in ins]
-    assert run1 == run2
+    assert_state_round_trip(c, 6)
 
 
 def test_from_params_names_defaults_and_errors():

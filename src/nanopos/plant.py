@@ -22,6 +22,7 @@ import numpy as np
 
 from .hysteresis import BoucWen, BoucWenParams
 from .linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
+from .params import BW_DEFAULTS, merge_params
 
 __all__ = ["PlantParams", "PiezoAxisPlant"]
 
@@ -78,17 +79,13 @@ class PiezoAxisPlant:
         **{f"f{i}": m.f_hz for i, m in enumerate(REFERENCE_MODES, 1)},
         **{f"zeta{i}": m.zeta for i, m in enumerate(REFERENCE_MODES, 1)},
         **{f"g{i}": m.gain for i, m in enumerate(REFERENCE_MODES, 1)},
-        "d": 3.2, "a1": 1.3, "a2": 0.6, "a3": 0.05, "sensor_gain": SENSOR_GAIN, "u_max": U_MAX,
+        **BW_DEFAULTS, "sensor_gain": SENSOR_GAIN, "u_max": U_MAX,
     }
 
     @classmethod
     def from_params(cls, **kw) -> "PiezoAxisPlant":
         """Build from flat FMU-style parameters (names of ``PARAM_DEFAULTS``)."""
-        unknown = set(kw) - set(cls.PARAM_DEFAULTS)
-        if unknown:
-            raise ValueError(f"unknown plant parameter(s) {sorted(unknown)}; "
-                             f"allowed: {sorted(cls.PARAM_DEFAULTS)}")
-        p = {**cls.PARAM_DEFAULTS, **kw}
+        p = merge_params("plant", cls.PARAM_DEFAULTS, kw)
         n = len(REFERENCE_MODES)
         modes = tuple(Mode(p[f"f{i}"], p[f"zeta{i}"], p[f"g{i}"]) for i in range(1, n + 1))
         return cls(PlantParams(

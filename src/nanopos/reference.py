@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import math
 
+from .params import merge_params
+
 __all__ = ["ScanReference", "WAVEFORMS"]
 
 #: waveform name -> integer code of the FMU parameter ``waveform``
@@ -74,11 +76,7 @@ class ScanReference:
 
     @classmethod
     def from_params(cls, **kw) -> "ScanReference":
-        unknown = set(kw) - set(cls.PARAM_DEFAULTS)
-        if unknown:
-            raise ValueError(f"unknown ScanReference parameter(s) {sorted(unknown)}; "
-                             f"allowed: {sorted(cls.PARAM_DEFAULTS)}")
-        return cls(**{**cls.PARAM_DEFAULTS, **kw})
+        return cls(**merge_params("ScanReference", cls.PARAM_DEFAULTS, kw))
 
     def __init__(self, waveform=0, frequency=50.0, amplitude=10.0, offset=0.0, phase=0.0,
                  steps=8, t0=0.0):

@@ -19,7 +19,7 @@ off, ``u = u_fb`` exactly as published.
 from __future__ import annotations
 
 from ..hysteresis import BoucWenParams
-from ._params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - re-exported to pid, ppfi
+from ..params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - re-exported to pid, ppfi
 from .feedforward import InverseBoucWen
 
 

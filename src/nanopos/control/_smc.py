@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from ..hysteresis import BoucWenParams
-from ._params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
+from ..params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
 from .feedforward import InverseBoucWen
 from .observer import DesignModel, InverseFilter, PhaseObserver
 

@@ -1,4 +1,4 @@
-"""Parameter handling shared by every controller core: precise errors that name
+"""Parameter handling shared by the plant, the reference and every controller core: precise errors that name
 the parameter and the value, and the nominal Bouc-Wen model's defaults."""
 
 from __future__ import annotations
