@@ -5,10 +5,13 @@
     python build_fmus.py --dest DIR      # another folder
     python build_fmus.py --only PiezoAxis
 
-Every ``fmus/*/*_fmu.py`` script is one FMU (its file name is unique, so two of
-our FMUs can live in one process).  Each FMU carries in its resources the
-``nanopos`` package sources and the shared thin base class
-``fmus/common/nanopos_fmu_base.py``: the importer's Python needs only numpy and
+Every ``fmus/*/*_fmu.py`` script is one FMU.  Each FMU carries in its resources
+only the modules of ``nanopos`` that its script imports, directly or through
+them (the plant FMU: the plant physics and the slave base; a controller FMU: its
+controller and what that imports), copied under a package name private to that
+FMU and that build (``_nanopos_<model>_<digest>``), and the script itself under a
+private module name: FMUs of the same or of different builds never share a
+Python module in one process.  The importer's Python needs only numpy and
 scipy.  A ``sources.sha256`` stamp in the destination records what was built,
 so that ``nanopos run`` can rebuild when the sources change.
 """
@@ -16,10 +19,12 @@ so that ``nanopos run`` can rebuild when the sources change.
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import fcntl
 import hashlib
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -27,7 +32,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
 SRC_PKG = ROOT / "src" / "nanopos"
-COMMON = ROOT / "fmus" / "common" / "nanopos_fmu_base.py"
 DEFAULT_DEST = ROOT / "build" / "fmus"
 STAMP = "sources.sha256"
 
@@ -43,11 +47,11 @@ OPTIONS = dict(
 
 
 def fmu_scripts() -> list[Path]:
-    return sorted(p for p in (ROOT / "fmus").glob("*/*_fmu.py") if p.parent.name != "common")
+    return sorted((ROOT / "fmus").glob("*/*_fmu.py"))
 
 
 def _source_files() -> list[Path]:
-    files = [p for p in SRC_PKG.rglob("*.py")] + [COMMON] + fmu_scripts() + [Path(__file__).resolve()]
+    files = [p for p in SRC_PKG.rglob("*.py")] + fmu_scripts() + [Path(__file__).resolve()]
     return sorted(set(files))
 
 
@@ -71,6 +75,79 @@ def model_name(script: Path) -> str:
     raise ValueError(f"{script}: no class deriving from NanoposSlave or ControllerSlave")
 
 
+def _module_file(mod: str) -> Path:
+    """The source file of module ``nanopos.a.b`` (a package's ``__init__.py``)."""
+    base = ROOT / "src" / Path(*mod.split("."))
+    return base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+
+
+def _imported_modules(path: Path, mod: str | None) -> set[str]:
+    """The ``nanopos`` modules that the file imports (absolute or relative;
+    ``mod`` is the file's own module name, None for a script)."""
+    out = set()
+    pkg = None
+    if mod is not None:
+        pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            # "from pkg import mod" names a module when such a file exists
+            names = [target] + [f"{target}.{a.name}" for a in node.names]
+        else:
+            continue
+        for n in names:
+            if (n == "nanopos" or n.startswith("nanopos.")) and _module_file(n).exists():
+                out.add(n)
+    return out
+
+
+def module_closure(script: Path) -> list[str]:
+    """Every ``nanopos`` module the FMU script needs, with the packages above them."""
+    todo = sorted(_imported_modules(script, None))
+    seen: set[str] = set()
+    while todo:
+        m = todo.pop()
+        parts = m.split(".")
+        for i in range(1, len(parts) + 1):  # the packages on the way are imported too
+            pm = ".".join(parts[:i])
+            if pm not in seen:
+                seen.add(pm)
+                todo.extend(sorted(_imported_modules(_module_file(pm), pm) - seen))
+    return sorted(seen)
+
+
+def private_name(script: Path, digest: str) -> str:
+    """The package name private to this FMU and this build."""
+    return f"_nanopos_{script.stem.removesuffix('_fmu')}_{digest[:10]}"
+
+
+def stage_fmu_sources(script: Path, tmp: Path, digest: str) -> tuple[Path, Path]:
+    """Copy the script's module closure into ``tmp/<private>/`` and the script, with
+    its ``nanopos`` imports renamed, into ``tmp/<stem>_<digest>.py``."""
+    private = private_name(script, digest)
+    for m in module_closure(script):
+        src = _module_file(m)
+        rel = src.relative_to(SRC_PKG)
+        dst = tmp / private / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+    tree = ast.parse(script.read_text())
+    lines = script.read_text().splitlines(keepends=True)
+    for node in ast.walk(tree):  # rename the package in the script's import statements only
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            for ln in range(node.lineno - 1, node.end_lineno):
+                lines[ln] = re.sub(r"\bnanopos\b(?=[.\s])", private, lines[ln])
+    staged = tmp / f"{script.stem}_{digest[:10]}.py"
+    staged.write_text("".join(lines))
+    return tmp / private, staged
+
+
 def expected_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
     return {model_name(s): Path(dest) / f"{model_name(s)}.fmu" for s in fmu_scripts()}
 
@@ -91,19 +168,23 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
     dest = Path(dest).resolve()
     dest.mkdir(parents=True, exist_ok=True)
     built = []
+    digest = sources_digest()
     with tempfile.TemporaryDirectory(prefix="nanopos_build_") as tmp:
-        # a clean copy of the package, without caches
-        pkg = Path(tmp) / "nanopos"
-        shutil.copytree(SRC_PKG, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        sys.path.insert(0, str(COMMON.parent))
-        sys.path.insert(0, str(ROOT / "src"))
+        sys.path.insert(0, tmp)  # the builder imports the staged script to describe it
         try:
             for script in scripts or fmu_scripts():
                 name = model_name(script)
                 if only and name not in only:
                     continue
-                tmp_fmu = Path(tmp) / f"{name}.fmu"
-                FmuBuilder.build_FMU(script, dest=tmp_fmu, project_files=[pkg, COMMON], **OPTIONS)
+                stage = Path(tmp) / name
+                stage.mkdir()
+                sys.path.insert(0, str(stage))
+                try:
+                    pkg, staged = stage_fmu_sources(script, stage, digest)
+                    tmp_fmu = Path(tmp) / f"{name}.fmu"
+                    FmuBuilder.build_FMU(staged, dest=tmp_fmu, project_files=[pkg], **OPTIONS)
+                finally:
+                    sys.path.remove(str(stage))
                 out = dest / f"{name}.fmu"
                 part = out.with_suffix(".fmu.part")  # readers never see a half-written archive
                 shutil.copyfile(tmp_fmu, part)
@@ -112,11 +193,10 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
                 if not quiet:
                     print(f"built {out}")
         finally:
-            sys.path.remove(str(COMMON.parent))
-            sys.path.remove(str(ROOT / "src"))
+            sys.path.remove(tmp)
     if not only and not scripts:
         # one SSP 1.0 package per closed loop (reference + controller + plant; docs/drop-in.md)
-        from nanopos.ssp import build_closed_loop_ssps
+        from nanopos.cosim.ssp import build_closed_loop_ssps
 
         build_closed_loop_ssps(dest, quiet=quiet)
         (dest / STAMP).write_text(sources_digest() + "\n")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from nanopos.registry import COMPONENTS, make_core  # noqa: E402
+from nanopos.cosim.registry import make_core  # noqa: E402
 
 H = 5e-5
 CASES = {
@@ -53,8 +53,14 @@ def load_before(commit: str, dest: Path):
     (dest / "src" / "nanopos").rename(dest / "nanopos_before")
     sys.path.insert(0, str(dest))
 
+    # the commit's own registry (nanopos/registry.py before the layers, cosim/registry.py after)
+    try:
+        registry = importlib.import_module("nanopos_before.cosim.registry")
+    except ImportError:
+        registry = importlib.import_module("nanopos_before.registry")
+
     def make(model, **kw):
-        mod, cls = COMPONENTS[model].replace("nanopos.", "nanopos_before.", 1).split(":")
+        mod, cls = registry.COMPONENTS[model].replace("nanopos.", "nanopos_before.", 1).split(":")
         return getattr(importlib.import_module(mod), cls).from_params(**kw)
     return make
 

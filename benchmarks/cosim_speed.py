@@ -11,7 +11,7 @@ in the same order), medians over the repeats:
   connected like the closed loop, under our master, 20 kHz;
 * each closed loop (ScanReference + controller + PiezoAxis; 50 Hz +/-10 um
   triangle) under our master, and as the in-process loop of the same core
-  objects without FMI (``nanopos.loop.simulate_cores``).
+  objects without FMI (``nanopos.cosim.loop.simulate_cores``).
 
 For each it prints microseconds per 50 us step, the real-time factor
 (wall / simulated time), the ratio to the FMI floor, and where the time goes:
@@ -36,9 +36,9 @@ sys.path.insert(0, str(ROOT))
 
 import build_fmus  # noqa: E402
 
-from nanopos.loop import simulate_cores  # noqa: E402
-from nanopos.master import cosimulate  # noqa: E402
-from nanopos.registry import make_core  # noqa: E402
+from nanopos.cosim.loop import simulate_cores  # noqa: E402
+from nanopos.cosim.master import cosimulate  # noqa: E402
+from nanopos.cosim.registry import make_core  # noqa: E402
 
 H = 5e-5
 CONTROLLERS = ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
@@ -170,6 +170,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from nanopos.fmi_host import exit_process
+    from nanopos.cosim.fmi_host import exit_process
 
     exit_process(main())

@@ -39,13 +39,13 @@ def _md_vars(path):
     return {v.name: v for v in read_model_description(str(path)).modelVariables}
 
 
-# ---- the reference: a small Jacobi loop over nanopos.fmi_host.FmuInstance -----------------
+# ---- the reference: a small Jacobi loop over nanopos.cosim.fmi_host.FmuInstance -----------------
 def jacobi_loop(components: dict, connections, n_steps: int, h: float, record,
                 first_inputs: str = "outputs") -> np.ndarray:
     """Jacobi coupling: at every step all inputs are set from the outputs at t_k, then
     every FMU steps.  ``first_inputs="zero"`` gives the first step zero inputs instead
     of the outputs at t_0 (what fmpy's ``simulate_ssp`` does)."""
-    from nanopos.fmi_host import FmuInstance
+    from nanopos.cosim.fmi_host import FmuInstance
 
     inst = {}
     try:
@@ -245,13 +245,13 @@ def run_ecos_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
     preload_tbb()
     from ecospy import EcosSimulation
 
-    from nanopos.ssp import PARAMETER_SET
+    from nanopos.cosim.ssp import PARAMETER_SET
 
     sim = EcosSimulation(ssp_path=str(ssp_path), step_size=h)
     pin_fmu_libraries()
     try:
         # ecos applies a component's inline parameter values only when their set is named
-        # at init (one name for all: nanopos.ssp.PARAMETER_SET)
+        # at init (one name for all: nanopos.cosim.ssp.PARAMETER_SET)
         if not sim.init(parameter_set=PARAMETER_SET):
             raise RuntimeError("ecos: init failed")
         return _ecos_record(sim, n_steps, record)

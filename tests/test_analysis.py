@@ -6,8 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from nanopos.control.analysis import _ctrl as ctrl_model
-from nanopos.control.analysis import (
+from nanopos.control.pid import Pid
+from nanopos.control.ppfi import PpfI
+from nanopos.physics.hysteresis import BoucWenParams
+from nanopos.physics.linear import linear_axis
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
+from nanopos.studies.analysis import _ctrl as ctrl_model
+from nanopos.studies.analysis import (
     analyse,
     bench_modes,
     closed_loop_matrix,
@@ -15,12 +20,7 @@ from nanopos.control.analysis import (
     plant_ss,
     standard_plants,
 )
-from nanopos.control.baseline_study import exact_plant_params, run_triangle
-from nanopos.control.pid import Pid
-from nanopos.control.ppfi import PpfI
-from nanopos.hysteresis import BoucWenParams
-from nanopos.linear import linear_axis
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.studies.baseline_study import exact_plant_params, run_triangle
 
 H = 5e-5
 CONTROLLERS = {"pid": Pid, "ppfi": PpfI}

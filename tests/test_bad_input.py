@@ -1,7 +1,7 @@
 """Bad input table: every case is answered by an FMI error status with a log message
 at error level naming the variable and the value, and the host goes on.
 
-Policy (fmus/common/nanopos_fmu_base.py, README "FMU error policy"): a non-finite
+Policy (fmus/common/nanopos.cosim.slave.py, README "FMU error policy"): a non-finite
 input or a step size that is not finite and positive -> fmi2Discard (state
 untouched: the same instance steps on once the input is fixed); a bad parameter
 (non-finite, out of range, breaking a constraint of the law), a fixed parameter set
@@ -26,7 +26,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from nanopos.fmi_host import extracted
+from nanopos.cosim.fmi_host import extracted
 
 try:
     from fmpy import calloc, free
@@ -147,7 +147,7 @@ class RawInstance:
         return " | ".join(m for s, m in self.logs if s >= ERROR)
 
     def free(self):
-        # fmi2FreeInstance only: the library stays loaded (see nanopos.fmi_host)
+        # fmi2FreeInstance only: the library stays loaded (see nanopos.cosim.fmi_host)
         self.fmu.fmi2FreeInstance(self.fmu.component)
 
 

@@ -8,8 +8,8 @@ import pytest
 
 from nanopos.control.pid import Pid
 from nanopos.control.ppfi import PpfI
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.reference import ScanReference
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.physics.reference import ScanReference
 
 pytestmark = pytest.mark.fmu
 H = 5e-5

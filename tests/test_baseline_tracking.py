@@ -4,9 +4,9 @@ asserted factor is well inside what the study measures (stated per line)."""
 
 import pytest
 
-from nanopos.control.baseline_study import exact_plant_params, run_triangle
 from nanopos.control.pid import Pid
 from nanopos.control.ppfi import PPF_FF_SCALE, PpfI
+from nanopos.studies.baseline_study import exact_plant_params, run_triangle
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from nanopos.ssp import H, closed_loop
+from nanopos.cosim.ssp import H, closed_loop
 
 pytestmark = pytest.mark.fmu
 SRC = Path(__file__).resolve().parent / "c_host" / "pid_loop.c"
@@ -77,7 +77,7 @@ def run_host(host, n=N, lib=None, env=None):
 
 
 def test_c_host_runs_the_pid_loop_like_our_master(host, fmu_dir):
-    from nanopos.master import cosimulate
+    from nanopos.cosim.master import cosimulate
 
     out = run_host(host)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -16,7 +16,7 @@ from xml.etree import ElementTree as ET
 import build_fmus
 import pytest
 
-from nanopos.fmi_host import FmuInstance
+from nanopos.cosim.fmi_host import FmuInstance
 
 pytestmark = pytest.mark.fmu
 MODELS = sorted(build_fmus.expected_fmus())  # every fmus/*/*_fmu.py, as they land

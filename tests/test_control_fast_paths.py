@@ -16,8 +16,8 @@ from nanopos.control._smc import SmcBase, _matvec
 from nanopos.control.feedforward import InverseBoucWen, _constants, _move
 from nanopos.control.gfntsmc import Gfntsmc
 from nanopos.control.lhosmc import Lhosmc
-from nanopos.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
-from nanopos.plant import PiezoAxisPlant
+from nanopos.physics.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
+from nanopos.physics.plant import PiezoAxisPlant
 
 H = 5e-5
 BW_SETS = [BoucWenParams(), BoucWenParams(3.52, 1.17, 0.66, 0.045), BoucWenParams(3.2, 0.0, 0.6, 0.05),

@@ -3,7 +3,7 @@
 import math
 
 from nanopos.control.feedforward import InverseBoucWen
-from nanopos.hysteresis import BoucWen
+from nanopos.physics.hysteresis import BoucWen
 
 
 def test_inverse_makes_the_true_model_follow_the_target():

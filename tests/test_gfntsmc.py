@@ -7,11 +7,11 @@ from decimal import Decimal, localcontext
 import numpy as np
 import pytest
 
-from nanopos.control import analysis
 from nanopos.control.gfntsmc import PAPER, Gfntsmc
-from nanopos.hysteresis import BoucWenParams
-from nanopos.linear import REFERENCE_DELAY, linear_axis
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.physics.hysteresis import BoucWenParams
+from nanopos.physics.linear import REFERENCE_DELAY, linear_axis
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
+from nanopos.studies import analysis
 
 H = 5e-5
 
@@ -272,7 +272,7 @@ def test_observer_phase_variables_converge_on_a_plant_equal_to_the_design_model(
     plant's true values (from its modal state), so the law runs on the true phase variables."""
     import cmath
 
-    from nanopos.linear import REFERENCE_MODES
+    from nanopos.physics.linear import REFERENCE_MODES
 
     c = Gfntsmc(delay_steps=0, feedforward=False)
     pl = PiezoAxisPlant(PlantParams(modes=REFERENCE_MODES[:1], tau=0.0, hysteresis=False))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nanopos.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
+from nanopos.physics.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_move
 
 P = BoucWenParams()
 
@@ -42,7 +42,7 @@ def test_loop_width_of_1hz_sine_through_plant():
     """The 1 Hz sine that gives +/-10 um on the exact periodic loop (closed-form
     moves only), through the full plant at 20 kHz: loop width at u = 0 within 1 %
     (the linear part lags the 1 Hz input by ~0.4 mrad), ~16 % of the span."""
-    from nanopos.plant_study import exact_loop, simulated_loop_width
+    from nanopos.studies.plant_study import exact_loop, simulated_loop_width
 
     U, width_exact = exact_loop(P)
     width_sim = simulated_loop_width(U)

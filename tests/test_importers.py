@@ -18,7 +18,7 @@ import dropin_helpers as dh
 import numpy as np
 import pytest
 
-from nanopos.ssp import CONTROLLERS, H, closed_loop
+from nanopos.cosim.ssp import CONTROLLERS, H, closed_loop
 
 pytestmark = [pytest.mark.fmu]
 N = 2000  # 0.1 s at 20 kHz
@@ -60,7 +60,7 @@ def _importer_available(name):
 
 def master_run(components, connections, n_steps, h, record):
     """Our master in Jacobi order, rows after each step (t_1 .. t_n)."""
-    from nanopos.master import cosimulate
+    from nanopos.cosim.master import cosimulate
 
     res = cosimulate(components, connections, 0.0, n_steps * h, h, record, coupling="jacobi")
     rows = np.column_stack([res[r] for r in record])
@@ -72,7 +72,7 @@ def master_run(components, connections, n_steps, h, record):
 
 def reference_run(components, connections, n_steps=N, h=H, record=RECORD):
     try:
-        import nanopos.master  # noqa: F401
+        import nanopos.cosim.master  # noqa: F401
     except ImportError:
         return dh.jacobi_loop(components, connections, n_steps, h, record)
     return master_run(components, connections, n_steps, h, record)
@@ -132,7 +132,7 @@ def test_importer_sets_parameters(fmu_dir, importer):
 def test_published_pid_is_unstable_under_jacobi(fmu_dir):
     """Why the importer comparison scales the PID: with the published gains the loop
     tracks in Gauss-Seidel order (error of a few um) and runs away in Jacobi order."""
-    from nanopos.master import cosimulate
+    from nanopos.cosim.master import cosimulate
 
     comps, conns = closed_loop(fmu_dir, "PidController")
     rec = ["plant.y", "ref.y_ref"]

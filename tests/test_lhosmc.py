@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from test_gfntsmc import H, bench_plant, core_loop, triangle
 
-from nanopos.control import analysis
 from nanopos.control.gfntsmc import Gfntsmc
 from nanopos.control.lhosmc import Lhosmc
-from nanopos.linear import linear_axis
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.physics.linear import linear_axis
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
+from nanopos.studies import analysis
 
 
 @pytest.mark.parametrize("kw,words", [

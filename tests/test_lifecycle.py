@@ -16,7 +16,7 @@ import textwrap
 import build_fmus
 import pytest
 
-from nanopos.fmi_host import FmuInstance
+from nanopos.cosim.fmi_host import FmuInstance
 
 pytestmark = pytest.mark.fmu
 MODELS = sorted(build_fmus.expected_fmus())
@@ -155,7 +155,7 @@ def test_many_instances_stay_independent(model):
 RSS_SCRIPT = textwrap.dedent("""
     import gc, os, sys
     from fmpy.fmi2 import FMU2Slave
-    from nanopos.fmi_host import extracted
+    from nanopos.cosim.fmi_host import extracted
 
     def rss_mb():
         with open("/proc/self/statm") as fh:
@@ -175,7 +175,7 @@ RSS_SCRIPT = textwrap.dedent("""
             for k in range(3):
                 f.doStep(k * 5e-5, 5e-5)
             f.terminate()
-        f.fmi2FreeInstance(f.component)  # the library stays loaded (see nanopos.fmi_host)
+        f.fmi2FreeInstance(f.component)  # the library stays loaded (see nanopos.cosim.fmi_host)
 
     for i in range(20):  # warm-up: imports, first allocations
         cycle(i)

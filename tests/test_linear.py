@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES, TIME_SCALE, LinearAxis, pade22
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.physics.linear import REFERENCE_DELAY, REFERENCE_MODES, TIME_SCALE, LinearAxis, pade22
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
 
 
 def modal_formula(f_hz, modes=REFERENCE_MODES, tau=REFERENCE_DELAY):
@@ -72,8 +72,8 @@ def test_zoh_stepper_matches_solve_ivp():
     """0.1 s of a random piecewise-constant input through the plant's own stepper
     (hysteresis off, d = 1, so H = u) vs an adaptive high-order integrator (DOP853,
     rtol 1e-11, max_step h/8) of the real modal state space; the figure that
-    ``python -m nanopos.plant_study`` prints."""
-    from nanopos.plant_study import stepper_error
+    ``python -m nanopos.studies.plant_study`` prints."""
+    from nanopos.studies.plant_study import stepper_error
 
     assert stepper_error(0.1) < 1e-9  # um
 

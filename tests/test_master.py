@@ -5,11 +5,11 @@ name the FMU, the call and the time, every instance freed."""
 import numpy as np
 import pytest
 
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.loop import simulate_cores
-from nanopos.master import cosimulate
-from nanopos.plant import PiezoAxisPlant
-from nanopos.registry import make_core
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.cosim.loop import simulate_cores
+from nanopos.cosim.master import cosimulate
+from nanopos.cosim.registry import make_core
+from nanopos.physics.plant import PiezoAxisPlant
 
 pytestmark = pytest.mark.fmu
 H = 5e-5
@@ -169,7 +169,7 @@ def test_result_works_with_fmpy_utilities(fmu_dir, tmp_path):
     from fmpy.util import read_csv as fmpy_read_csv
     from fmpy.util import write_csv as fmpy_write_csv
 
-    from nanopos.cli import read_csv, write_csv
+    from nanopos.experiments.results import read_csv, write_csv
 
     comps = _fmus(fmu_dir, "PidController", {}, {}, dict(frequency=200.0))
     res = cosimulate(comps, LOOP, 0.0, 50 * H, H, REC, order=["ref", "ctrl", "plant"])

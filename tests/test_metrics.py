@@ -4,8 +4,8 @@ command held over the window's steps, saturation counted in the window only."""
 import numpy as np
 import pytest
 
-from nanopos.cli import case_metrics
-from nanopos.scenario import Case
+from nanopos.experiments.results import case_metrics
+from nanopos.experiments.scenario import Case
 
 H = 5e-5
 

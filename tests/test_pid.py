@@ -7,7 +7,7 @@ import pytest
 from ss_helpers import assert_state_round_trip, ss_freq, ss_run
 
 from nanopos.control.pid import Pid
-from nanopos.hysteresis import BoucWen
+from nanopos.physics.hysteresis import BoucWen
 
 H = 5e-5
 

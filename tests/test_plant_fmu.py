@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.hysteresis import BoucWenParams
-from nanopos.linear import REFERENCE_MODES, Mode
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.physics.hysteresis import BoucWenParams
+from nanopos.physics.linear import REFERENCE_MODES, Mode
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
 
 pytestmark = pytest.mark.fmu
 H = 5e-5
@@ -147,7 +147,7 @@ def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
     script = tmp_path / "many_fatal.py"
     script.write_text(textwrap.dedent(f"""
         import gc, math
-        from nanopos.fmi_host import FmiError, FmuInstance, exit_process
+        from nanopos.cosim.fmi_host import FmiError, FmuInstance, exit_process
         for i in range(40):
             try:
                 FmuInstance({str(plant_fmu)!r}, "x", {{"eps": math.nan if i % 2 else -0.995}})

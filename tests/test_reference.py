@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from nanopos.reference import WAVEFORMS, ScanReference
+from nanopos.physics.reference import WAVEFORMS, ScanReference
 
 H = 5e-5
 
@@ -76,7 +76,7 @@ def test_step_gives_value_at_t_plus_h():
 def test_fmu_validates_and_matches_core(fmu_dir):
     from fmpy.validation import validate_fmu
 
-    from nanopos.fmi_host import FmuInstance
+    from nanopos.cosim.fmi_host import FmuInstance
 
     path = fmu_dir / "ScanReference.fmu"
     assert validate_fmu(str(path)) == []
@@ -90,7 +90,7 @@ def test_fmu_validates_and_matches_core(fmu_dir):
 
 @pytest.mark.fmu
 def test_fmu_bad_waveform_is_fatal_and_named(fmu_dir):
-    from nanopos.fmi_host import FmiError, FmuInstance
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
     with pytest.raises(FmiError, match="waveform"):
         FmuInstance(fmu_dir / "ScanReference.fmu", "bad", dict(waveform=9))

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from nanopos.cli import main
-from nanopos.report import CONTROLLERS, PAPER_FEEDFORWARD, PAPER_TABLE1, make_report
+from nanopos.experiments.cli import main
+from nanopos.experiments.report import CONTROLLERS, PAPER_FEEDFORWARD, PAPER_TABLE1, make_report
 
 DATA = Path(__file__).resolve().parent / "data"
 SRC = Path(__file__).resolve().parents[1] / "src" / "nanopos"
@@ -54,9 +54,11 @@ def test_sections_present(folder):
 
 def test_paper_numbers_never_enter_a_results_path():
     # Table 1 is comparison data of the report module only
-    for name in ("master.py", "loop.py", "scenario.py", "cli.py", "plots.py"):
-        src = (SRC / name).read_text()
-        assert "PAPER_TABLE1" not in src and "40.05" not in src, name
+    for path in SRC.rglob("*.py"):
+        if path.name == "report.py":
+            continue
+        src = path.read_text()
+        assert "PAPER_TABLE1" not in src and "40.05" not in src, path
 
 
 def test_report_command_regenerates(folder, capsys):

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from nanopos.cli import main
-from nanopos.scenario import ScenarioError, check_against_fmus, load_scenario
+from nanopos.experiments.cli import main
+from nanopos.experiments.scenario import ScenarioError, check_against_fmus, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -154,7 +154,7 @@ def test_console_script_runs_and_exits_2(tmp_path, fmu_dir):
 
     path = tmp_path / "bad.toml"
     path.write_text(BASE.replace("step = 5e-5", "step = 0"))
-    p = subprocess.run([sys.executable, "-m", "nanopos.cli", "run", str(path), "--out",
+    p = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(path), "--out",
                         str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "run.step" in p.stderr
     assert not (tmp_path / "r").exists()

@@ -6,8 +6,8 @@ from test_gfntsmc import H, triangle
 
 from nanopos.control.gfntsmc import Gfntsmc
 from nanopos.control.lhosmc import Lhosmc
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
 
 pytestmark = pytest.mark.fmu
 

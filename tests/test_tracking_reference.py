@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nanopos.cli import read_csv
+from nanopos.experiments.results import read_csv
 
 pytestmark = pytest.mark.fmu
 HERE = Path(__file__).resolve().parent

@@ -1,6 +1,6 @@
 """Pass-through stand-in for a controller FMU (benchmark FMI floor): u = y_s."""
 
-from nanopos_fmu_base import NanoposSlave, StatelessCore
+from nanopos.cosim.slave import NanoposSlave, StatelessCore
 
 
 class FloorController(NanoposSlave):

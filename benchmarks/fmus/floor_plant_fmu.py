@@ -1,6 +1,6 @@
 """Pass-through stand-in for PiezoAxis.fmu (benchmark FMI floor): outputs follow u."""
 
-from nanopos_fmu_base import NanoposSlave, StatelessCore
+from nanopos.cosim.slave import NanoposSlave, StatelessCore
 
 
 class FloorPlant(NanoposSlave):

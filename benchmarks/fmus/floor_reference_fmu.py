@@ -1,6 +1,6 @@
 """Pass-through stand-in for ScanReference.fmu (benchmark FMI floor): same ports, no maths."""
 
-from nanopos_fmu_base import NanoposSlave, StatelessCore
+from nanopos.cosim.slave import NanoposSlave, StatelessCore
 
 
 class FloorReference(NanoposSlave):

@@ -10,7 +10,7 @@ triangle and raster scans).
 """
 
 from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos_fmu_base import ControllerSlave, odd, one_of, positive
+from nanopos.cosim.slave import ControllerSlave, odd, one_of, positive
 
 CHECKS = {
     "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),

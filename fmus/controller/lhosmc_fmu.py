@@ -9,7 +9,7 @@ are taken as zero.
 """
 
 from nanopos.control.lhosmc import PARAM_SPECS, Lhosmc
-from nanopos_fmu_base import ControllerSlave, nonneg, one_of, positive
+from nanopos.cosim.slave import ControllerSlave, nonneg, one_of, positive
 
 CHECKS = {
     "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2), "delay_steps": one_of(0, 1),

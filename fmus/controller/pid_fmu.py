@@ -7,7 +7,7 @@ the output ``u`` is the command held over ``[t, t + h]``.
 """
 
 from nanopos.control.pid import Pid
-from nanopos_fmu_base import ControllerSlave, nonneg
+from nanopos.cosim.slave import ControllerSlave, nonneg
 
 
 class PidController(ControllerSlave):

@@ -8,7 +8,7 @@ are the samples at ``t``; the output ``u`` is the command held over
 """
 
 from nanopos.control.ppfi import PpfI
-from nanopos_fmu_base import ControllerSlave, nonneg, positive
+from nanopos.cosim.slave import ControllerSlave, nonneg, positive
 
 
 class PpfiController(ControllerSlave):

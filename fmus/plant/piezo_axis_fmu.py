@@ -1,13 +1,13 @@
 """PiezoAxis.fmu: one piezo nanopositioner axis (10th order + Bouc-Wen).
 
-Thin wrapper of :class:`nanopos.plant.PiezoAxisPlant`; the equations are in
+Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are in
 ``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
 """
 
-from nanopos.hysteresis import BoucWenParams
-from nanopos.linear import REFERENCE_DELAY, REFERENCE_MODES
-from nanopos.plant import PiezoAxisPlant
-from nanopos_fmu_base import NanoposSlave, nonneg, positive
+from nanopos.cosim.slave import NanoposSlave, nonneg, positive
+from nanopos.physics.hysteresis import BoucWenParams
+from nanopos.physics.linear import REFERENCE_DELAY, REFERENCE_MODES
+from nanopos.physics.plant import PiezoAxisPlant
 
 
 class PiezoAxis(NanoposSlave):

@@ -1,13 +1,13 @@
 """ScanReference.fmu: scan reference y_ref(t), dy_ref(t) (triangle, sine, staircase, ramp).
 
-Thin wrapper of :class:`nanopos.reference.ScanReference` (equations there).
+Thin wrapper of :class:`nanopos.physics.reference.ScanReference` (equations there).
 The waveform is an Integer parameter: 0 triangle, 1 sine, 2 staircase, 3 ramp.
 Outputs are valid at t0 after initialisation; after ``doStep(t, h)`` they are
 the values at ``t + h``, computed from the absolute time (never accumulated).
 """
 
-from nanopos import reference as _ref
-from nanopos_fmu_base import NanoposSlave
+from nanopos.physics import reference as _ref
+from nanopos.cosim.slave import NanoposSlave
 
 WAVEFORMS = _ref.WAVEFORMS
 _CODES = ", ".join(f"{v} {k}" for k, v in WAVEFORMS.items())

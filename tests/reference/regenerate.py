@@ -38,7 +38,7 @@ def csv_path(model: str) -> Path:
 
 
 def run_case(fmu_dir: Path, model: str):
-    from nanopos.master import cosimulate
+    from nanopos.cosim.master import cosimulate
 
     comps = {"ref": (fmu_dir / "ScanReference.fmu", {"frequency": FREQ, "amplitude": AMP}),
              "ctrl": (fmu_dir / f"{model}.fmu", {"feedforward": CASES[model]}),
@@ -50,7 +50,7 @@ def main() -> int:
     sys.path.insert(0, str(ROOT))
     import build_fmus
 
-    from nanopos.cli import write_csv
+    from nanopos.experiments.results import write_csv
 
     fmus = build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
     for model in CASES:

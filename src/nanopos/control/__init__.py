@@ -1,4 +1,9 @@
-"""Controllers of the nanopositioner axis (no FMI).
+"""Layer 1, the controllers of the nanopositioner axis: GFNTSMC and LHOSMC (with their
+jets, observer and stable inversion), PPF-I, PID and the inverse Bouc-Wen feedforward.
+
+May import numpy, scipy and :mod:`nanopos.physics`; knows nothing about FMI,
+masters, scenarios or files.  Shipped inside the controller FMUs: imports are
+relative and this file imports nothing.
 
 Every controller is a plain object with the same sampled-data interface::
 

@@ -18,8 +18,8 @@ off, ``u = u_fb`` exactly as published.
 
 from __future__ import annotations
 
-from ..hysteresis import BoucWenParams
-from ..params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - re-exported to pid, ppfi
+from ..physics.hysteresis import BoucWenParams
+from ..physics.params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - re-exported to pid, ppfi
 from .feedforward import InverseBoucWen
 
 

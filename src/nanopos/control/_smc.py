@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from ..hysteresis import BoucWenParams
-from ..params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
+from ..physics.hysteresis import BoucWenParams
+from ..physics.params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
 from .feedforward import InverseBoucWen
 from .observer import DesignModel, InverseFilter, PhaseObserver
 

@@ -10,8 +10,8 @@ counts the drive twice: a controller that wants the linear part to see
 ``H* = y_d + d*u_fb`` asks for ``command(H*)`` and gets one voltage.
 
 Speed (per-step hot path).  ``command`` runs the same Newton iteration as
-:func:`nanopos.hysteresis.bw_inverse` (same start, same iterates, same stopping
-test) and ``applied`` the same exact move as :func:`nanopos.hysteresis.bw_move`,
+:func:`nanopos.physics.hysteresis.bw_inverse` (same start, same iterates, same stopping
+test) and ``applied`` the same exact move as :func:`nanopos.physics.hysteresis.bw_move`,
 operation for operation, with the parameter-only constants (``a2 +/- a3``,
 ``+/-a1/k``, ``-k``) computed once: the results are bit-identical to those
 functions (``tests/test_control_fast_paths.py``).  ``command_apply`` fuses the
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from ..hysteresis import BoucWen, BoucWenParams
+from ..physics.hysteresis import BoucWen, BoucWenParams
 
 __all__ = ["InverseBoucWen"]
 

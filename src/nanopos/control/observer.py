@@ -13,7 +13,7 @@ becomes ``y~_n + sum a~_k y~_k = V~`` with ``a~_k = a_k T^(n-k)``,
 
 Design model
 ------------
-The first ``n_modes`` modes of the nominal reference plant (``nanopos.linear``),
+The first ``n_modes`` modes of the nominal reference plant (``nanopos.physics.linear``),
 with unit-share gains as in the plant, and a delay model:
 ``delay = 0`` none, ``1`` first-order lag ``1/(1 + s*tau)`` (all-pole), ``2`` the
 plant's 2/2 Pade factor.  Order ``n = 2*n_modes + (0, 1, 2)[delay]``, i.e. any
@@ -49,7 +49,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from ..linear import REFERENCE_DELAY, REFERENCE_MODES
+from ..physics.linear import REFERENCE_DELAY, REFERENCE_MODES
 
 __all__ = ["DesignModel", "PhaseObserver", "InverseFilter"]
 

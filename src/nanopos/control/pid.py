@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..hysteresis import BoucWenParams
+from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
 
 __all__ = ["Pid"]

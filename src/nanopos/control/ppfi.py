@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..hysteresis import BoucWenParams
+from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
 
 __all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE"]

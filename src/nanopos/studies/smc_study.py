@@ -1,13 +1,13 @@
 """Study of the sliding-mode controllers (GFNTSMC tuned / paper, LHOSMC): the figures of
 docs/gfntsmc.md, printed from the code (no FMI).
 
-Same private core loop and plants as :mod:`nanopos.control.baseline_study` (so the numbers
+Same private core loop and plants as :mod:`nanopos.studies.baseline_study` (so the numbers
 compare with the PID / PPF-I table): +/-10 um triangles, h = 50 us, error ``y - y_ref`` [um]
 over 0.08 s after 0.1 s of settling; ``exact`` = the reference plant, ``bench`` = Bouc-Wen
 parameters all +10 % (``bench-``: all -10 %), first mode -3 % / +50 % damping, 1 nm sensor noise.
 
-    python -m nanopos.control.smc_study            # everything (a few minutes on 2 cores)
-    python -m nanopos.control.smc_study --quick    # 50 Hz only
+    python -m nanopos.studies.smc_study            # everything (a few minutes on 2 cores)
+    python -m nanopos.studies.smc_study --quick    # 50 Hz only
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 
-from ..linear import linear_axis
-from ..plant import PiezoAxisPlant
-from . import analysis
+from ..control import analysis
+from ..control.gfntsmc import PAPER, Gfntsmc
+from ..control.lhosmc import Lhosmc
+from ..physics.linear import linear_axis
+from ..physics.plant import PiezoAxisPlant
 from .baseline_study import bench_plant_params, exact_plant_params, run_triangle
-from .gfntsmc import PAPER, Gfntsmc
-from .lhosmc import Lhosmc
 
 H = 5e-5
 
@@ -55,7 +55,7 @@ def safe_run(ctrl, pp, f):
 
 def paper_divergence(f: float = 50.0):
     """Step, time and error at which the paper preset's divergence guard trips."""
-    from ..reference import ScanReference
+    from ..physics.reference import ScanReference
 
     ref = ScanReference(waveform=0, frequency=f, amplitude=10.0)
     c, pl = Gfntsmc(preset=1), PiezoAxisPlant()

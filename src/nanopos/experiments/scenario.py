@@ -54,8 +54,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the same API from the tomli backport
     import tomli as tomllib
 
-from .master import COUPLINGS
-from .registry import COMPONENTS, core_class
+from ..cosim.master import COUPLINGS
+from ..cosim.registry import COMPONENTS, core_class
 
 __all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus"]
 
@@ -121,11 +121,26 @@ def load_scenario(path) -> Scenario:
 
     Checks the schema, types, ranges, model names and component names, and
     every case's parameters through the core class's ``from_params`` (the same
-    checks the FMU makes).  Port names are checked against the FMUs by
-    :func:`check_against_fmus`.
+    checks the FMU makes), one table at a time.  Port names are checked against
+    the FMUs by :func:`check_against_fmus`.
     """
     path = Path(path)
     f = str(path)
+    raw = _read_toml(f, path)
+    name, desc = _header(f, raw, path)
+    base = _components(f, raw)
+    conns = _connections(f, raw, base)
+    record = _names_list(f, raw, "record", list(base), required=True)
+    record_opt = _names_list(f, raw, "record_optional", list(base), required=False)
+    run = _run(f, raw, base)
+    metrics = _metrics(f, raw, base, record)
+    cases = _cases(f, raw, base, run, record)
+    return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
+                    metrics, cases, raw)
+
+
+# ---- one function per table of the file -----------------------------------------
+def _read_toml(f, path) -> dict:
     if not path.is_file():
         raise ScenarioError(f, "(file)", str(path), "no such file")
     try:
@@ -137,14 +152,21 @@ def load_scenario(path) -> Scenario:
     for k in raw:
         if k not in _TOP:
             raise ScenarioError(f, k, raw[k], f"unknown key; allowed: {sorted(_TOP)}")
+    return raw
+
+
+def _header(f, raw, path) -> tuple[str, str]:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_" for c in name):
         raise ScenarioError(f, "name", name, "must be a non-empty string of letters, digits, - and _")
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f, "description", desc, "must be a string")
+    return name, desc
 
-    # ---- components --------------------------------------------------------
+
+def _components(f, raw) -> dict:
+    """``[components.<name>]``: name -> (model, params)."""
     comps = raw.get("components")
     if not isinstance(comps, dict) or not comps:
         raise ScenarioError(f, "components", comps, "missing or empty: needs [components.<name>] tables")
@@ -168,9 +190,11 @@ def load_scenario(path) -> Scenario:
             if not (_is_num(v) or isinstance(v, (bool, str))):
                 raise ScenarioError(f, f"{key}.params.{p}", v, "must be a number, boolean or string")
         base[cname] = (spec["model"], dict(params))
-    names = list(base)
+    return base
 
-    # ---- wiring ------------------------------------------------------------
+
+def _connections(f, raw, base) -> list:
+    names = list(base)
     conns = []
     lst = raw.get("connections")
     if not isinstance(lst, list) or not lst:
@@ -185,10 +209,28 @@ def load_scenario(path) -> Scenario:
             if comp not in base:
                 raise ScenarioError(f, key, c, f"unknown component {comp!r}; components: {names}")
         conns.append((src, dst))
-    record = _names_list(f, raw, "record", names, required=True)
-    record_opt = _names_list(f, raw, "record_optional", names, required=False)
+    return conns
 
-    # ---- run ---------------------------------------------------------------
+
+@dataclass
+class RunSpec:
+    """The validated ``[run]`` table: the step, the coupling, the order and how long
+    each case runs (whole periods of a parameter, or a duration)."""
+
+    step: float
+    coupling: str
+    order: list
+    periods_of: tuple | None = None  # (component, parameter)
+    transient_periods: int = 1
+    measure_periods: int = 1
+    min_transient: float = 0.0
+    duration: float | None = None
+    transient: float = 0.0
+    raw: dict = field(default_factory=dict)
+
+
+def _run(f, raw, base) -> RunSpec:
+    names = list(base)
     run = raw.get("run")
     if not isinstance(run, dict):
         raise ScenarioError(f, "run", run, "missing: needs a [run] table")
@@ -207,28 +249,33 @@ def load_scenario(path) -> Scenario:
     if not isinstance(order, list) or sorted(order) != sorted(names) \
             or not all(isinstance(o, str) for o in order):
         raise ScenarioError(f, "run.order", order, f"must list every component once: {names}")
-    periodic = "periods_of" in run
-    if periodic and ("duration" in run or "transient" in run):
-        raise ScenarioError(f, "run.duration", run.get("duration", run.get("transient")),
-                            "give either periods_of (+ transient_periods, measure_periods) "
-                            "or duration (+ transient), not both")
-    if periodic:
+    spec = RunSpec(step, coupling, list(order), raw=run)
+    if "periods_of" in run:
+        if "duration" in run or "transient" in run:
+            raise ScenarioError(f, "run.duration", run.get("duration", run.get("transient")),
+                                "give either periods_of (+ transient_periods, measure_periods) "
+                                "or duration (+ transient), not both")
         pcomp, ppar = _split(f, "run.periods_of", run["periods_of"])
         if pcomp not in base:
             raise ScenarioError(f, "run.periods_of", run["periods_of"],
                                 f"unknown component {pcomp!r}; components: {names}")
-        n_tr = _count(f, "run.transient_periods", run.get("transient_periods", 1), 0)
-        n_me = _count(f, "run.measure_periods", run.get("measure_periods", 1), 1)
-        min_tr = _nonneg(f, "run.min_transient", run.get("min_transient", 0.0), "s")
+        spec.periods_of = (pcomp, ppar)
+        spec.transient_periods = _count(f, "run.transient_periods", run.get("transient_periods", 1), 0)
+        spec.measure_periods = _count(f, "run.measure_periods", run.get("measure_periods", 1), 1)
+        spec.min_transient = _nonneg(f, "run.min_transient", run.get("min_transient", 0.0), "s")
     else:
         if "duration" not in run:
             raise ScenarioError(f, "run.duration", None, "missing: give duration [s] or periods_of")
-        duration = _positive(f, "run.duration", run["duration"], "s")
-        transient = _nonneg(f, "run.transient", run.get("transient", 0.0), "s")
-        if transient >= duration:
-            raise ScenarioError(f, "run.transient", transient, f"must be < run.duration = {duration}")
+        spec.duration = _positive(f, "run.duration", run["duration"], "s")
+        spec.transient = _nonneg(f, "run.transient", run.get("transient", 0.0), "s")
+        if spec.transient >= spec.duration:
+            raise ScenarioError(f, "run.transient", spec.transient,
+                                f"must be < run.duration = {spec.duration}")
+    return spec
 
-    # ---- metrics -----------------------------------------------------------
+
+def _metrics(f, raw, base, record) -> dict:
+    names = list(base)
     met = raw.get("metrics", {})
     if not isinstance(met, dict):
         raise ScenarioError(f, "metrics", met, "must be a table")
@@ -253,8 +300,55 @@ def load_scenario(path) -> Scenario:
         for s in (v if isinstance(v, list) else [v]):
             if s not in record:
                 raise ScenarioError(f, f"metrics.{k}", s, "must also be listed in record")
+    return metrics
 
-    # ---- sweeps -> cases ---------------------------------------------------
+
+def _sweep_axes(f, skey, sw, base) -> list:
+    """One ``[[sweep]]`` table's axes: ``(key, component, what, values)``."""
+    names = list(base)
+    axes = []
+    for k, vals in sw.items():
+        if k == "group":
+            continue
+        key = f"{skey}.{k!r}" if "." in k else f"{skey}.{k}"
+        comp, what = _split(f, key, k)
+        if comp not in base:
+            raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {names}")
+        if not isinstance(vals, list) or not vals:
+            raise ScenarioError(f, key, vals, "must be a non-empty list of values")
+        for v in vals:
+            if what == "model":
+                _check_model(f, key, v)
+            elif not (_is_num(v) or isinstance(v, (bool, str))):
+                raise ScenarioError(f, key, v, "values must be numbers, booleans or strings")
+        axes.append((k, comp, what, vals))
+    return axes
+
+
+def _case_times(f, run: RunSpec, cc) -> tuple[float, float, float | None]:
+    """``(t_stop, t_measure, period)`` of one case."""
+    step = run.step
+    if run.periods_of is None:
+        return round(run.duration / step) * step, round(run.transient / step) * step, None
+    pcomp, ppar = run.periods_of
+    m, p = cc[pcomp]
+    freq = p.get(ppar, _default(m, ppar))
+    if not (_is_num(freq) and freq > 0):
+        raise ScenarioError(f, "run.periods_of", run.raw["periods_of"],
+                            f"parameter value {freq!r} is not a positive frequency")
+    period = 1.0 / freq
+    spp = period / step
+    if abs(spp - round(spp)) > 1e-6 * spp:
+        raise ScenarioError(f, f"components.{pcomp}.params.{ppar}", freq,
+                            f"its period {period!r} s is not a whole number of steps "
+                            f"run.step = {step!r} s ({spp:.6g} steps)")
+    spp = round(spp)
+    n_t = max(run.transient_periods, math.ceil(run.min_transient / period - 1e-9))
+    return (n_t + run.measure_periods) * spp * step, n_t * spp * step, period
+
+
+def _cases(f, raw, base, run: RunSpec, record) -> list:
+    """``[[sweep]]`` tables -> cases (the cartesian product of each sweep's lists)."""
     sweeps = raw.get("sweep", [{}])
     if isinstance(sweeps, dict) or not isinstance(sweeps, list) or not sweeps:
         raise ScenarioError(f, "sweep", sweeps, "must be an array of tables [[sweep]]")
@@ -266,22 +360,7 @@ def load_scenario(path) -> Scenario:
         group = sw.get("group", f"sweep{si}" if len(sweeps) > 1 else "main")
         if not isinstance(group, str) or not group.replace("_", "").isalnum():
             raise ScenarioError(f, f"{skey}.group", group, "must be a word (letters, digits, _)")
-        axes = []
-        for k, vals in sw.items():
-            if k == "group":
-                continue
-            key = f"{skey}.{k!r}" if "." in k else f"{skey}.{k}"
-            comp, what = _split(f, key, k)
-            if comp not in base:
-                raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {names}")
-            if not isinstance(vals, list) or not vals:
-                raise ScenarioError(f, key, vals, "must be a non-empty list of values")
-            for v in vals:
-                if what == "model":
-                    _check_model(f, key, v)
-                elif not (_is_num(v) or isinstance(v, (bool, str))):
-                    raise ScenarioError(f, key, v, "values must be numbers, booleans or strings")
-            axes.append((k, comp, what, vals))
+        axes = _sweep_axes(f, skey, sw, base)
         for combo in itertools.product(*[a[3] for a in axes]):
             cc = {n: (m, dict(p)) for n, (m, p) in base.items()}
             vars_ = {}
@@ -300,36 +379,16 @@ def load_scenario(path) -> Scenario:
             # every case's parameters through the core (same checks as the FMU)
             for comp, (m, p) in cc.items():
                 _check_params(f, comp, m, p, vars_)
-            if periodic:
-                m, p = cc[pcomp]
-                freq = p.get(ppar, _default(m, ppar))
-                if not (_is_num(freq) and freq > 0):
-                    raise ScenarioError(f, "run.periods_of", run["periods_of"],
-                                        f"parameter value {freq!r} is not a positive frequency")
-                period = 1.0 / freq
-                spp = period / step
-                if abs(spp - round(spp)) > 1e-6 * spp:
-                    raise ScenarioError(f, f"components.{pcomp}.params.{ppar}", freq,
-                                        f"its period {period!r} s is not a whole number of steps "
-                                        f"run.step = {step!r} s ({spp:.6g} steps)")
-                spp = round(spp)
-                n_t = max(n_tr, math.ceil(min_tr / period - 1e-9))
-                t_meas = n_t * spp * step
-                t_stop = (n_t + n_me) * spp * step
-            else:
-                period = None
-                t_meas = round(transient / step) * step
-                t_stop = round(duration / step) * step
+            t_stop, t_meas, period = _case_times(f, run, cc)
             cases.append(Case(cid, group, vars_, cc, t_stop, t_meas, period, list(record)))
-    return Scenario(path, name, desc, step, coupling, list(order), conns, record, record_opt,
-                    metrics, cases, raw)
+    return cases
 
 
 def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
     """Check models, parameter names/types and port names against the FMUs'
     model descriptions; fills each case's record (record + available
     record_optional).  ``fmu_paths``: model name -> FMU file."""
-    from .fmi_host import extracted
+    from ..cosim.fmi_host import extracted
 
     f = str(sc.path)
     mds = {}
@@ -384,7 +443,7 @@ def _port(f, case, vs, dotted, causality, key):
 
 def _normalise(cc):
     """Friendly spellings: ScanReference waveform by name -> its Integer code."""
-    from .reference import WAVEFORMS
+    from ..physics.reference import WAVEFORMS
 
     for m, p in cc.values():
         if m == "ScanReference" and isinstance(p.get("waveform"), str) and p["waveform"] in WAVEFORMS:

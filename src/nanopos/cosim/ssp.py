@@ -119,7 +119,7 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
         used_in[cb].add(vb)
 
     root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=name,
-                      generationTool="nanopos-fmu (nanopos.ssp)")
+                      generationTool="nanopos-fmu (nanopos.cosim.ssp)")
     system = ET.SubElement(root, _q("ssd", "System"), name=name,
                            description="scan reference + controller + piezo axis, closed loop, "
                                        f"fixed step {step_size!r} s")

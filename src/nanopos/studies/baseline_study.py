@@ -1,7 +1,7 @@
 """Tracking study of the linear baselines (PID, PPF-I) in a private core loop.
 
 No FMI: at each step k, ``y_ref, dy_ref`` of a +/-10 um triangle at
-``t_k = k*h`` (:class:`nanopos.reference.ScanReference`), ``u =
+``t_k = k*h`` (:class:`nanopos.physics.reference.ScanReference`), ``u =
 ctrl.step(y_ref, dy_ref, plant.y_s, h)``, ``plant.step(u, 0, h)``.  The error
 ``e = y - y_ref`` [um] (true displacement, not the noisy sensor) is measured
 over whole periods after a settling time: MAX = max |e|, RMS = sqrt(mean e^2).
@@ -11,8 +11,8 @@ Plants: ``exact`` is the reference plant (the controllers' nominal model);
 a3 all +10 %, first mode -3 % in frequency and +50 % in damping, 0.2 mV RMS
 white sensor noise (1 nm), fixed seed.
 
-    python -m nanopos.control.baseline_study            # the full table (about a minute)
-    python -m nanopos.control.baseline_study --quick    # 50 Hz only
+    python -m nanopos.studies.baseline_study            # the full table (about a minute)
+    python -m nanopos.studies.baseline_study --quick    # 50 Hz only
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
-from ..hysteresis import BoucWenParams
-from ..plant import PiezoAxisPlant, PlantParams
-from ..reference import ScanReference
+from ..physics.hysteresis import BoucWenParams
+from ..physics.plant import PiezoAxisPlant, PlantParams
+from ..physics.reference import ScanReference
 from .analysis import bench_modes
 
 __all__ = ["run_triangle", "bench_plant_params", "exact_plant_params", "CONTROLLERS", "main"]
@@ -77,8 +77,8 @@ def run_triangle(ctrl, plant_params: PlantParams, f: float, amplitude: float = 1
 
 def CONTROLLERS():
     """The baselines as run in the report: (label, factory)."""
-    from .pid import Pid
-    from .ppfi import PPF_FF_SCALE, PpfI
+    from ..control.pid import Pid
+    from ..control.ppfi import PPF_FF_SCALE, PpfI
 
     return [
         ("PID", lambda: Pid()),

@@ -2,7 +2,7 @@
 
 For any controller with ``linear_feedback_ss(h) -> (A, B, C, D)`` (discrete
 model from ``y_s`` [V] to ``u`` [V], reference zero, feedforward off) and a
-linear plant :class:`nanopos.linear.LinearAxis`, this module computes
+linear plant :class:`nanopos.physics.linear.LinearAxis`, this module computes
 
 * the **closed-loop poles** (eigenvalues of the joint state matrix), their
   largest modulus ``max|z|`` and the dominant (slowest-decaying) ones as a
@@ -36,8 +36,8 @@ Bouc-Wen loop (dh/du <= 2.4): a controller without feedforward needs
 ``gm_low < 0.25`` to stay stable everywhere on it; with the exact inverse
 feedforward the small-signal slope is d exactly.
 
-Run ``python -m nanopos.control.analysis`` for the table of every controller
-in :mod:`nanopos.registry` whose module imports.
+Run ``python -m nanopos.studies.analysis`` for the table of every controller
+in :mod:`nanopos.cosim.registry` whose module imports.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
+from ..physics.linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
 
 __all__ = [
     "PlantSS", "LoopFigures", "plant_ss", "closed_loop_matrix", "loop_response", "analyse", "max_abs_pole",
@@ -314,7 +314,7 @@ def controller_table(ctrl, name: str, plants: dict | None = None):
 
 
 def main(argv=None) -> int:
-    from .. import registry
+    from ..cosim import registry
 
     print("Linear loop analysis at h = 50 us: plant = d 3.2 um/V x G (modal, ZOH) / 5 um/V; "
           "GM = plant-gain factor, |1+L| = output-disturbance attenuation")
@@ -352,7 +352,7 @@ def main(argv=None) -> int:
         print(format_row(model, r))
     # the facts plant-model.md records about the PID's derivative filter
     try:
-        from .pid import Pid
+        from ..control.pid import Pid
 
         print("\nPID variants (derivative filter tau_d), nominal plant:")
         for tau_d in (1e-5, 4e-5, 4.5e-5, 2e-4, 1e-3, 1e-2):

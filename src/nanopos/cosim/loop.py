@@ -1,8 +1,8 @@
-"""The co-simulation loop of :mod:`nanopos.master`, in process, on the core objects.
+"""The co-simulation loop of :mod:`nanopos.cosim.master`, in process, on the core objects.
 
-Same data flow, same order, same result layout as :func:`nanopos.master.cosimulate`,
+Same data flow, same order, same result layout as :func:`nanopos.cosim.master.cosimulate`,
 without FMI: each component is the core object its FMU wraps
-(:func:`nanopos.registry.make_core`).  It is the reference the master is
+(:func:`nanopos.cosim.registry.make_core`).  It is the reference the master is
 tested against (equal to 1e-12 um), and a fast path for studies.
 
 Port tables (the FMUs declare the same names):
@@ -81,7 +81,7 @@ class _Node:
 
 def simulate_cores(components: dict, connections, t_start: float, t_stop: float, h: float, record,
                    coupling: str = "gauss-seidel", order=None, extra_outputs=None) -> np.ndarray:
-    """Like :func:`nanopos.master.cosimulate` with ``components = {name: (model, params)}``
+    """Like :func:`nanopos.cosim.master.cosimulate` with ``components = {name: (model, params)}``
     (``model`` a registry name such as ``"PiezoAxis"``).  ``extra_outputs`` maps a
     component to further output names read from its core (e.g. GFNTSMC diagnostics)."""
     n_steps = steps_of(t_start, t_stop, h)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import importlib
 
 COMPONENTS = {
-    "PiezoAxis": "nanopos.plant:PiezoAxisPlant",
-    "ScanReference": "nanopos.reference:ScanReference",
+    "PiezoAxis": "nanopos.physics.plant:PiezoAxisPlant",
+    "ScanReference": "nanopos.physics.reference:ScanReference",
     "GfntsmcController": "nanopos.control.gfntsmc:Gfntsmc",
     "LhosmcController": "nanopos.control.lhosmc:Lhosmc",
     "PpfiController": "nanopos.control.ppfi:PpfI",

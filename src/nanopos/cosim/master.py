@@ -1,6 +1,6 @@
 """Fixed-step co-simulation master for FMI 2.0 Co-Simulation FMUs (fmpy).
 
-The master drives every FMU through :class:`nanopos.fmi_host.FmuInstance`
+The master drives every FMU through :class:`nanopos.cosim.fmi_host.FmuInstance`
 (``fmpy.fmi2.FMU2Slave``; each archive extracted once per process, value
 references looked up by name) at one fixed communication step ``h``
 (50 us = 20 kHz in every scenario of the project).
@@ -82,7 +82,7 @@ def steps_of(t_start: float, t_stop: float, h: float) -> int:
 
 
 def plan_connections(variables: dict, connections, record, coupling="gauss-seidel", order=None):
-    """Check names and work out the data flow (shared with :mod:`nanopos.loop`).
+    """Check names and work out the data flow (shared with :mod:`nanopos.cosim.loop`).
 
     ``variables`` maps component -> {variable name: (causality, type)}.
     Returns ``(order, conns, record, fresh)`` with ``conns`` a list of
@@ -257,23 +257,8 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         A status worse than fmi2Warning; the message names the FMU instance,
         the call and the simulated time.
     """
-    from .fmi_host import extracted
-
     n_steps = steps_of(t_start, t_stop, h)
-    paths = {}
-    variables = {}
-    for name, spec in components.items():
-        if not (isinstance(spec, (tuple, list)) and len(spec) == 2):
-            raise ValueError(f"component {name!r}: {spec!r} must be (fmu_path, params)")
-        path = Path(spec[0])
-        if not path.is_file():
-            raise ValueError(f"component {name!r}: FMU file {str(path)!r} does not exist")
-        paths[name] = path
-        variables[name] = _variables(extracted(path)[0])
-        for p in spec[1] or {}:
-            if p not in variables[name]:
-                raise ValueError(f"component {name!r} ({path.name}): no variable {p!r} to set; "
-                                 f"has {sorted(variables[name])}")
+    paths, variables = _describe(components)
     order, conns, rec, fresh = plan_connections(variables, connections, record, coupling, order)
     for c, v in rec:
         if variables[c][v][1] not in _DTYPES:
@@ -286,84 +271,128 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
             insts[name] = FmuInstance(paths[name], instance_prefix + name, components[name][1],
                                       start_time=t_start, stop_time=t_stop)
         comps = {n: _Comp(n, insts[n]) for n in components}
-        # what each FMU must read (Real) each step
-        for s, sv, d, dv in conns:
-            if sv not in comps[s].out_names:
-                comps[s].out_names.append(sv)
-            comps[d].in_names.append(dv)
-        for c, v in rec:
-            typ = variables[c][v][1]
-            lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names,
-                   "Boolean": comps[c].bool_names}[typ]
-            if v not in lst:
-                lst.append(v)
-        for cp in comps.values():
-            cp.finish()
-        # input plan: per destination, list of (source, index in source's outputs, fresh)
-        inputs = {n: [] for n in components}
-        for i, (s, sv, d, _dv) in enumerate(conns):
-            inputs[d].append((s, comps[s].out_names.index(sv), i in fresh))
-        # record plan
-        rec_plan = []
-        for c, v in rec:
-            typ = variables[c][v][1]
-            if typ == "Real":
-                rec_plan.append((c, 0, comps[c].out_names.index(v)))
-            elif typ == "Integer":
-                rec_plan.append((c, 1, comps[c].int_names.index(v)))
-            else:
-                rec_plan.append((c, 2, comps[c].bool_names.index(v)))
-        has_discrete = [n for n in components if comps[n].int_names or comps[n].bool_names]
-
-        n_rows = n_steps + 1
-        rows: list[list] = []
-        cur = {n: comps[n].read(t_start) for n in components}
-        disc = {n: comps[n].read_discrete(t_start) for n in has_discrete}
-        ordered = [(comps[n], inputs[n], n in has_discrete) for n in order]
-        step_names = list(order)
-
-        def record_row(k):
-            rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
-                         for c, kind, idx in rec_plan])
-
-        # the hot loop: raw FMI calls with prebuilt ctypes arguments, bound to locals
-        t_arg, h_arg, true_arg = ctypes.c_double(0.0), ctypes.c_double(h), ctypes.c_int(1)
-        hot = [(name, cp, cp.c, cp.doStep, cp.getReal, cp.out_vr, cp.n_out_arg, cp.out_val,
-                cp.n_out, cp.setReal, cp.in_vr, cp.n_in_arg, cp.in_val, ins, dsc)
-               for (cp, ins, dsc), name in zip(ordered, step_names, strict=True)]
-        for k in range(n_steps):
-            t = t_start + k * h
-            t_arg.value = t
-            record_row(k)
-            snap = dict(cur)
-            for (name, cp, c, do_step, get_real, out_vr, n_out_arg, out_val, n_out, set_real, in_vr,
-                 n_in_arg, in_val, ins, dsc) in hot:
-                if ins:
-                    values = [(cur if fr else snap)[s][i] for s, i, fr in ins]
-                    in_val[:] = values
-                    st = set_real(c, in_vr, n_in_arg, in_val)
-                    if st > 1:
-                        pairs = ", ".join(f"{n}={v!r}" for n, v in zip(cp.in_names, values, strict=True))
-                        raise cp.fail(f"fmi2SetReal({pairs})", st, t)
-                st = do_step(c, t_arg, h_arg, true_arg)
-                if st > 1:
-                    raise cp.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
-                if n_out:
-                    st = get_real(c, out_vr, n_out_arg, out_val)
-                    if st > 1:
-                        raise cp.fail(f"fmi2GetReal({', '.join(cp.out_names)})", st, t + h)
-                    cur[name] = out_val[:]
-                if dsc:
-                    disc[name] = cp.read_discrete(t + h)
-            if progress is not None and (k + 1) % 1000 == 0:
-                progress(k + 1, n_steps)
-        record_row(n_steps)
-        if progress is not None:
-            progress(n_steps, n_steps)
+        plan = _plan_io(comps, variables, order, conns, rec, fresh)
+        rows = _run_loop(comps, plan, t_start, h, n_steps, progress)
     finally:
         for inst in insts.values():
             inst.free()
+    return _result_array(rows, rec, variables, t_start, h, n_steps + 1)
 
+
+def _describe(components: dict) -> tuple[dict, dict]:
+    """FMU path and ``{variable: (causality, type)}`` of every component; the start
+    values it will get are checked against its variables."""
+    from .fmi_host import extracted
+
+    paths, variables = {}, {}
+    for name, spec in components.items():
+        if not (isinstance(spec, (tuple, list)) and len(spec) == 2):
+            raise ValueError(f"component {name!r}: {spec!r} must be (fmu_path, params)")
+        path = Path(spec[0])
+        if not path.is_file():
+            raise ValueError(f"component {name!r}: FMU file {str(path)!r} does not exist")
+        paths[name] = path
+        variables[name] = _variables(extracted(path)[0])
+        for p in spec[1] or {}:
+            if p not in variables[name]:
+                raise ValueError(f"component {name!r} ({path.name}): no variable {p!r} to set; "
+                                 f"has {sorted(variables[name])}")
+    return paths, variables
+
+
+class _Plan:
+    """What the hot loop reads, writes and records: per FMU in stepping order, its
+    inputs as ``(source, index in the source's outputs, fresh)``; the record plan
+    as ``(component, kind 0 Real / 1 Integer / 2 Boolean, index)``."""
+
+    def __init__(self, order, inputs, rec_plan, has_discrete):
+        self.order, self.inputs, self.rec_plan, self.has_discrete = order, inputs, rec_plan, has_discrete
+
+
+def _plan_io(comps: dict, variables: dict, order, conns, rec, fresh) -> _Plan:
+    """Decide which value references each FMU reads and writes every step (one batched
+    fmi2GetReal / fmi2SetReal each) and where each recorded signal comes from."""
+    for s, sv, d, dv in conns:
+        if sv not in comps[s].out_names:
+            comps[s].out_names.append(sv)
+        comps[d].in_names.append(dv)
+    for c, v in rec:
+        typ = variables[c][v][1]
+        lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names,
+               "Boolean": comps[c].bool_names}[typ]
+        if v not in lst:
+            lst.append(v)
+    for cp in comps.values():
+        cp.finish()
+    inputs = {n: [] for n in comps}
+    for i, (s, sv, d, _dv) in enumerate(conns):
+        inputs[d].append((s, comps[s].out_names.index(sv), i in fresh))
+    rec_plan = []
+    for c, v in rec:
+        typ = variables[c][v][1]
+        if typ == "Real":
+            rec_plan.append((c, 0, comps[c].out_names.index(v)))
+        elif typ == "Integer":
+            rec_plan.append((c, 1, comps[c].int_names.index(v)))
+        else:
+            rec_plan.append((c, 2, comps[c].bool_names.index(v)))
+    has_discrete = {n for n in comps if comps[n].int_names or comps[n].bool_names}
+    return _Plan(list(order), inputs, rec_plan, has_discrete)
+
+
+def _run_loop(comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, progress) -> list:
+    """The hot loop: ``n_steps`` communication steps with raw FMI calls on prebuilt
+    ctypes arguments bound to locals; returns the recorded rows ``t_0 .. t_N``."""
+    rows: list[list] = []
+    cur = {n: comps[n].read(t_start) for n in comps}
+    disc = {n: comps[n].read_discrete(t_start) for n in plan.has_discrete}
+    rec_plan = plan.rec_plan
+
+    def record_row():
+        rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
+                     for c, kind, idx in rec_plan])
+
+    t_arg, h_arg, true_arg = ctypes.c_double(0.0), ctypes.c_double(h), ctypes.c_int(1)
+    hot = []
+    for name in plan.order:
+        cp = comps[name]
+        hot.append((name, cp, cp.c, cp.doStep, cp.getReal, cp.out_vr, cp.n_out_arg, cp.out_val,
+                    cp.n_out, cp.setReal, cp.in_vr, cp.n_in_arg, cp.in_val, plan.inputs[name],
+                    name in plan.has_discrete))
+    for k in range(n_steps):
+        t = t_start + k * h
+        t_arg.value = t
+        record_row()
+        snap = dict(cur)
+        for (name, cp, c, do_step, get_real, out_vr, n_out_arg, out_val, n_out, set_real, in_vr,
+             n_in_arg, in_val, ins, dsc) in hot:
+            if ins:
+                values = [(cur if fr else snap)[s][i] for s, i, fr in ins]
+                in_val[:] = values
+                st = set_real(c, in_vr, n_in_arg, in_val)
+                if st > 1:
+                    pairs = ", ".join(f"{n}={v!r}" for n, v in zip(cp.in_names, values, strict=True))
+                    raise cp.fail(f"fmi2SetReal({pairs})", st, t)
+            st = do_step(c, t_arg, h_arg, true_arg)
+            if st > 1:
+                raise cp.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
+            if n_out:
+                st = get_real(c, out_vr, n_out_arg, out_val)
+                if st > 1:
+                    raise cp.fail(f"fmi2GetReal({', '.join(cp.out_names)})", st, t + h)
+                cur[name] = out_val[:]
+            if dsc:
+                disc[name] = cp.read_discrete(t + h)
+        if progress is not None and (k + 1) % 1000 == 0:
+            progress(k + 1, n_steps)
+    record_row()
+    if progress is not None:
+        progress(n_steps, n_steps)
+    return rows
+
+
+def _result_array(rows, rec, variables, t_start, h, n_rows) -> np.ndarray:
+    """The recorded rows as a structured array, ``time`` first (fmpy's layout)."""
     dtype = [("time", np.float64)] + [
         (f"{c}.{v}", _DTYPES[variables[c][v][1]]) for c, v in rec]
     out = np.empty(n_rows, dtype=dtype)

@@ -34,7 +34,7 @@ COLORS = {"GfntsmcController": "tab:red", "LhosmcController": "tab:purple",
 
 
 def _csv(folder, case):
-    from .cli import read_csv
+    from .results import read_csv
 
     p = Path(folder) / case["csv"]
     return read_csv(p) if p.is_file() else None
@@ -64,7 +64,7 @@ def _plant_label(p):
 
 
 def fig1b(folder, meta):
-    from .plant import PiezoAxisPlant
+    from ..physics.plant import PiezoAxisPlant
 
     f = np.logspace(1, 4, 800)
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -89,8 +89,8 @@ def fig1b(folder, meta):
 def hysteresis_loop(plant_params=None, freq=1.0, y_amp=10.0, h=5e-5):
     """Open-loop 1 Hz sine through the core plant with the input amplitude that
     gives +/-y_amp um; returns (u, y) over the second cycle and the amplitude [V]."""
-    from .hysteresis import BoucWen, BoucWenParams
-    from .plant import PiezoAxisPlant
+    from ..physics.hysteresis import BoucWen, BoucWenParams
+    from ..physics.plant import PiezoAxisPlant
 
     plant_params = dict(plant_params or {})
     plant_params.pop("noise_std", None)

@@ -1,4 +1,4 @@
-"""Figures of the reference plant: ``python -m nanopos.plant_study``.
+"""Figures of the reference plant: ``python -m nanopos.studies.plant_study``.
 
 Prints the frequency-response peak of the linear part, the poles under the
 paper's eps perturbation, the error of the exact ZOH stepper against an
@@ -13,9 +13,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from .hysteresis import BoucWenParams, bw_move
-from .linear import LinearAxis
-from .plant import PiezoAxisPlant, PlantParams
+from ..physics.hysteresis import BoucWenParams, bw_move
+from ..physics.linear import LinearAxis
+from ..physics.plant import PiezoAxisPlant, PlantParams
 
 H = 5e-5
 
