@@ -135,3 +135,18 @@ def test_bad_plant_parameters_are_named(kw):
     name = next(iter(kw))
     with pytest.raises(ValueError, match=name):
         PlantParams(**kw)
+
+
+@pytest.mark.parametrize("f2", [720.0, 730.0, 800.0])
+def test_close_modes_pair_each_root_with_its_own_conjugate(f2):
+    # two modes 4-84 Hz apart: a root's nearest neighbour can be the other mode's root
+    # rather than its own conjugate; the modal realisation must still be the polynomial's
+    from nanopos.physics.linear import Mode
+
+    modes = (Mode(716.0, 0.02, 0.5), Mode(f2, 0.03, 0.5))
+    ax = LinearAxis(modes, tau=REFERENCE_DELAY)
+    f = np.array([1.0, 300.0, 716.0, 725.0, 2000.0])
+    np.testing.assert_allclose(ax.freqresp_ss(f), ax.freqresp(f), rtol=1e-9, atol=0)
+    # modal DC gain C (-A)^-1 B equals the polynomial's (1: the shares sum to 1)
+    A, B, C = ax.ss()[:3]
+    assert abs(C @ np.linalg.solve(-A, B) - 1.0) < 1e-9

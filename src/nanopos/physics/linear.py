@@ -188,9 +188,12 @@ class LinearAxis:
                 diag.append((complex(p.real / T, 0.0), complex(r.real, 0.0)))
                 done[i] = True
             else:
+                # the partner is the root nearest this root's conjugate (searched before the
+                # pair is put upper-half first: otherwise a close pole of another mode is taken)
+                j = np.argmin(np.abs(sig - sig[i].conjugate()) + done * 1e300
+                              + (np.arange(len(sig)) == i) * 1e300)
                 if p.imag < 0:
                     p, r = p.conjugate(), r.conjugate()
-                j = np.argmin(np.abs(sig - p.conjugate()) + done * 1e300 + (np.arange(len(sig)) == i) * 1e300)
                 done[i] = done[j] = True
                 a_, b_ = p.real, p.imag
                 blocks_A.append(np.array([[a_, -b_], [b_, a_]]))
