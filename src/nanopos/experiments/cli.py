@@ -3,6 +3,7 @@
     nanopos run scenarios/tracking.toml [--out results] [--jobs N]
     nanopos validate scenarios/tracking.toml
     nanopos report results/tracking
+    nanopos check scenarios/tracking.toml --reference checks/tracking [--junit FILE] [--update]
 
 ``run`` validates the whole scenario first (a bad file exits with code 2 and a
 message naming file, key and value, before any output is touched), builds the
@@ -132,8 +133,32 @@ def main(argv=None) -> int:
     p = sub.add_parser("report", help="regenerate report.md from <results>/metrics.json")
     p.add_argument("results")
     p.add_argument("--plots", action="store_true", help="also redraw the plots from the CSVs")
+    _check_parser(sub)
     args = ap.parse_args(argv)
-    return {"run": cmd_run, "validate": cmd_validate, "report": cmd_report}[args.cmd](args)
+    cmds = {"run": cmd_run, "validate": cmd_validate, "report": cmd_report, "check": cmd_check}
+    return cmds[args.cmd](args)
+
+
+def _check_parser(sub):
+    c = sub.add_parser("check", help="compare a scenario's run with a reference run (docs/check.md); "
+                       "exit 0 all hold, 1 a check fails, 2 bad input")
+    c.add_argument("scenario")
+    c.add_argument("--reference", required=True, metavar="DIR", help="the reference run (--update writes it)")
+    c.add_argument("--results", metavar="DIR", help="check this earlier run instead of running the scenario")
+    c.add_argument("--update", action="store_true", help="write the reference run into --reference DIR")
+    c.add_argument("--junit", metavar="FILE", help="also write a JUnit XML file (one testcase per case)")
+    c.add_argument("--fmus", metavar="KIND",
+                   help="pythonfmu (default), native (build/fmus/native) or a folder of FMUs")
+    c.add_argument("--out", default="results", help="results root of the run (default: results)")
+    c.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
+    c.add_argument("--no-plots", action="store_true", help="no PNG per failing case")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def cmd_check(args) -> int:
+    from .check import cmd_check as _cmd_check
+
+    return _cmd_check(args)
 
 
 def console_main():
