@@ -387,9 +387,29 @@ def fmu_kind(path) -> str:
     return tool or "unknown"
 
 
+def content_sha256(path) -> str | None:
+    """sha256 over an FMU's members (names and bytes, sorted) with the modelDescription's
+    per-build attributes (guid, generationDateAndTime) blanked: equal for two builds of
+    the same sources, where the file's sha256 differs by the archive's timestamps."""
+    import re
+    import zipfile
+
+    h = hashlib.sha256()
+    try:
+        with zipfile.ZipFile(path) as z:
+            for name in sorted(z.namelist()):
+                data = z.read(name)
+                if name == "modelDescription.xml":
+                    data = re.sub(rb'(guid|generationDateAndTime)="[^"]*"', rb'\1=""', data)
+                h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    except (OSError, zipfile.BadZipFile):
+        return None
+    return h.hexdigest()
+
+
 def _fmu_provenance(fmus: dict, models) -> dict:
-    return {m: {"file": Path(fmus[m]).name, "kind": fmu_kind(fmus[m]), "sha256": sha256(fmus[m])}
-            for m in sorted(models)}
+    return {m: {"file": Path(fmus[m]).name, "kind": fmu_kind(fmus[m]), "sha256": sha256(fmus[m]),
+                "content_sha256": content_sha256(fmus[m])} for m in sorted(models)}
 
 
 def run_scenario(sc, fmus: dict, kind: str, out_root, jobs: int, bar: bool) -> Path:
@@ -467,7 +487,7 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
                "reference": {"format": REFERENCE_FORMAT, "scenario_sha256": sha256(sc.path),
                              "fmus": fmu_block, "fmus_note": fmu_note,
                              "tool": _tool_version(),
-                             "made_by": f"nanopos check {sc.path.name} --reference {ref_dir.name} --update"}}
+                             "made_by": f"nanopos check {sc.path} --reference {ref_dir} --update"}}
         (tmp / "metrics.json").write_text(json.dumps(out, indent=1) + "\n")
         old = ref_dir.parent / f".{ref_dir.name}.old-{os.getpid()}"
         if ref_dir.exists():
@@ -610,13 +630,16 @@ def _notes(ref_meta: dict, run_meta: dict, sc) -> list:
         notes.append(f"the scenario file differs from the one the reference was made from (sha256 "
                      f"{sha256(sc.path)[:12]} vs {want[:12]})")
     rf, nf = prov.get("fmus") or {}, run_meta.get("fmus") or {}
+    changed = []
     for m in sorted(set(rf) & set(nf)):
         a, b = rf[m], nf[m]
         if a.get("kind") != b.get("kind"):
             notes.append(f"{m}: a {b.get('kind')} FMU against a reference made with a {a.get('kind')} FMU")
-        elif a.get("sha256") != b.get("sha256"):
-            notes.append(f"{m}.fmu differs from the reference's (sha256 {b.get('sha256', '?')[:12]} vs "
-                         f"{a.get('sha256', '?')[:12]})")
+        elif a.get("content_sha256", a.get("sha256")) != b.get("content_sha256", b.get("sha256")):
+            changed.append(m)
+    if changed:
+        notes.append(f"built from other sources than the reference's FMUs (content sha256 differs): "
+                     f"{', '.join(changed)}")
     return notes
 
 
