@@ -386,3 +386,16 @@ def test_exit_code_through_the_command(ref, tmp_path):
     assert p.returncode == 1, p.stdout + p.stderr
     assert "FAIL case: plant.y at t = " in p.stdout and "0 of 1 cases hold, 1 fail" in p.stdout
     assert not (tmp_path / "res" / "pidcheck" / "check").exists()  # --no-plots
+
+
+def test_update_is_reproducible_and_gz_reads_back(ref, tmp_path):
+    """The same run written twice as csv.gz gives the same bytes (a reference only changes
+    in git when its numbers do), and the compressed reference checks like the plain one."""
+    run = ref.parent / "res" / "pidcheck"
+    sc = _scenario(tmp_path, check='store = "csv.gz"')
+    for d in ("a", "b"):
+        assert main(["check", str(sc), "--reference", str(tmp_path / d), "--update",
+                     "--results", str(run)]) == 0
+    a, b = (tmp_path / "a" / "case.csv.gz").read_bytes(), (tmp_path / "b" / "case.csv.gz").read_bytes()
+    assert a == b
+    assert main(["check", str(sc), "--reference", str(tmp_path / "a"), "--results", str(run)]) == 0

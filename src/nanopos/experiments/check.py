@@ -443,6 +443,23 @@ def run_scenario(sc, fmus: dict, kind: str, out_root, jobs: int, bar: bool) -> P
     return final
 
 
+def _write_signals(path: Path, a, names) -> None:
+    """``names`` of the structured array ``a`` as CSV at %.17g; a ``.gz`` file is written
+    reproducibly (no time stamp or file name in its header), so an unchanged reference
+    gives the same bytes."""
+    import io
+
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack([a[n] for n in names]), fmt="%.17g", delimiter=",", comments="",
+               header=",".join(f'"{n}"' for n in names))
+    data = buf.getvalue().encode()
+    if str(path).endswith(".gz"):
+        with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+            gz.write(data)
+    else:
+        path.write_bytes(data)
+
+
 def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -> list:
     """The reference run in ``ref_dir`` from the run in ``run_dir``: per case the time and
     the checked signals (``%.17g``), metrics.json with the metrics and the provenance.
@@ -469,9 +486,7 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
             if missing:
                 raise CheckInputError(f"{run_dir / c['csv']}: case {c['id']} did not record {missing}")
             csv = f"{c['id']}.{spec.store}"
-            cols = np.column_stack([a[n] for n in ["time", *signals]])
-            np.savetxt(tmp / csv, cols, fmt="%.17g", delimiter=",", comments="",
-                       header=",".join(f'"{n}"' for n in ["time", *signals]))
+            _write_signals(tmp / csv, a, ["time", *signals])
             keep = {k: c[k] for k in ("id", "group", "vars", "models", "t_stop", "t_measure", "period",
                                       "steps", "status") if k in c}
             keep.update(csv=csv, signals=signals)
