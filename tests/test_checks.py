@@ -255,6 +255,12 @@ def test_missing_and_new_cases_fail(ref, tmp_path, capsys):
     assert rc == 1
     assert "FAIL case: the run has no case case" in out.out
     assert "FAIL other: no reference for this case" in out.out
+    # a case that failed to run fails its check with the run's error
+    meta["cases"][0].update(id="case", status="failed", error="FmiError: doStep returned fmi2Discard")
+    (res / "metrics.json").write_text(json.dumps(meta))
+    rc, out = _check(_scenario(tmp_path), "--reference", ref, "--results", res, capsys=capsys)
+    assert rc == 1
+    assert "FAIL case: the case failed to run: FmiError: doStep returned fmi2Discard" in out.out
 
 
 # ---- bad input ----------------------------------------------------------------------------

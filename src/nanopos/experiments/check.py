@@ -610,12 +610,16 @@ def write_check_md(results: list, run_dir, ref_dir, scenario: str, notes=(), plo
     if mrows:
         out += ["", "## Metrics", "", "| case | metric | reference | run | ratio | allowed | |",
                 "|---|---|---|---|---|---|---|"]
-        for r, m in sorted(mrows, key=lambda rm: rm[1].ok):
+        listed = [rm for rm in sorted(mrows, key=lambda rm: rm[1].ok)
+                  if not rm[1].ok or len(mrows) <= 4 * _WORST_ROWS]
+        for r, m in listed:
             ratio = (f"{abs(m.value) / abs(m.reference):.6g}" if m.value is not None and m.reference else "-")
             val = "missing" if m.value is None else f"{m.value:.6g}"
-            if not m.ok or len(mrows) <= 4 * _WORST_ROWS:
-                out.append(f"| {r.id} | {m.metric} | {m.reference:.6g} | {val} | {ratio} | x{m.factor:g} "
-                           f"+ {m.slack:g} | {'ok' if m.ok else '**FAIL**'} |")
+            out.append(f"| {r.id} | {m.metric} | {m.reference:.6g} | {val} | {ratio} | x{m.factor:g} "
+                       f"+ {m.slack:g} | {'ok' if m.ok else '**FAIL**'} |")
+        if len(listed) < len(mrows):
+            out += ["", f"({len(mrows) - len(listed)} more metric checks hold; only the failing ones "
+                    "are listed.)"]
     out += ["", "## Cases", ""]
     for r in results:
         out.append(f"* `{r.verdict()}`")
