@@ -161,6 +161,8 @@ def compare_signal(name, t, x, r, tol) -> SignalResult:
     x = np.asarray(x, dtype=float)
     r = np.asarray(r, dtype=float)
     n = len(r)
+    if n == 0 or len(x) != n:
+        raise CheckInputError(f"{name}: {len(x)} samples against {n} of the reference")
     bound = tol.abs + tol.rel * np.abs(r)
     best = np.full(n, np.inf)  # min over the shifts of |x_i - r_j| - bound_j
     best_s = np.zeros(n, dtype=int)
@@ -182,7 +184,7 @@ def compare_signal(name, t, x, r, tol) -> SignalResult:
                          np.where(np.abs(diff) > 0, np.inf, 0.0))
     ratio = np.where(np.isnan(ratio) | np.isinf(best), np.inf, ratio)
     # the worst sample: the largest diff / tolerance (failing samples first), then |diff|
-    w = int(np.lexsort((np.abs(np.nan_to_num(diff, nan=np.inf)), ratio, out))[-1]) if n else 0
+    w = int(np.lexsort((np.abs(np.nan_to_num(diff, nan=np.inf)), ratio, out))[-1])
     first = int(np.argmax(out)) if out.any() else None
     return SignalResult(name, not out.any(), n, int(out.sum()), float(t[w]), float(x[w]), float(r[j[w]]),
                         float(diff[w]), float(tl[w]), int(best_s[w]), float(ratio[w]),

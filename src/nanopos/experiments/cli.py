@@ -149,7 +149,8 @@ def _check_parser(sub):
     c.add_argument("--junit", metavar="FILE", help="also write a JUnit XML file (one testcase per case)")
     c.add_argument("--fmus", metavar="KIND",
                    help="pythonfmu (default), native (build/fmus/native) or a folder of FMUs")
-    c.add_argument("--out", default="results", help="results root of the run (default: results)")
+    c.add_argument("--out", default="results/check",
+                   help="results root of the run (default: results/check, beside nanopos run's results)")
     c.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     c.add_argument("--no-plots", action="store_true", help="no PNG per failing case")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
