@@ -303,6 +303,24 @@ def test_reference_of_another_scenario_or_signal_is_bad_input(ref, tmp_path, cap
     assert rc == 2 and "has no signal 'ctrl.u'" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("damage", ["truncated row", "not numbers", "no time column"])
+def test_damaged_reference_csv_is_bad_input(ref, tmp_path, capsys, damage):
+    bad = tmp_path / "bad"
+    shutil.copytree(ref, bad)
+    lines = (bad / "case.csv").read_text().splitlines()
+    if damage == "truncated row":
+        lines[5] = lines[5].rsplit(",", 1)[0]
+    elif damage == "not numbers":
+        lines[5] = "a,b,c,d"
+    else:
+        lines[0] = lines[0].replace('"time"', '"t"')
+    (bad / "case.csv").write_text("\n".join(lines) + "\n")
+    res = ref.parent / "res" / "pidcheck"
+    rc = main(["check", str(_scenario(tmp_path)), "--reference", str(bad), "--results", str(res)])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"{bad / 'case.csv'}:" in err, err
+
+
 def test_update_refuses_a_failed_run(tmp_path, capsys, fmu_dir):
     res = tmp_path / "res" / "pidcheck"
     res.mkdir(parents=True)

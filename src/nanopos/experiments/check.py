@@ -268,21 +268,32 @@ def _open_text(path):
 
 
 def _header(path) -> list:
-    with _open_text(path) as fh:
-        return [n.strip().strip('"') for n in fh.readline().strip().split(",")]
+    try:
+        with _open_text(path) as fh:
+            return [n.strip().strip('"') for n in fh.readline().strip().split(",")]
+    except (OSError, EOFError, UnicodeDecodeError) as exc:
+        raise CheckInputError(f"{path}: cannot be read ({type(exc).__name__}: {exc})") from None
 
 
 def _read(path):
+    """A CSV of a run or a reference (``.csv`` or ``.csv.gz``) as a structured array; None
+    when the file does not exist; a file that cannot be read is bad input."""
     path = Path(path)
     if not path.is_file():
         return None
-    if not str(path).endswith(".gz"):
-        return read_csv(path)
-    names = _header(path)
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    out = np.empty(len(data), dtype=[(n, np.float64) for n in names])
-    for i, n in enumerate(names):
-        out[n] = data[:, i]
+    try:
+        if not str(path).endswith(".gz"):
+            out = read_csv(path)
+        else:
+            names = _header(path)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            out = np.empty(len(data), dtype=[(n, np.float64) for n in names])
+            for i, n in enumerate(names):
+                out[n] = data[:, i]
+    except (ValueError, IndexError, OSError, EOFError, UnicodeDecodeError) as exc:
+        raise CheckInputError(f"{path}: not a CSV of a run ({type(exc).__name__}: {exc})") from None
+    if "time" not in out.dtype.names:
+        raise CheckInputError(f"{path}: has no time column (columns: {list(out.dtype.names)})")
     return out
 
 
