@@ -288,6 +288,12 @@ def test_bad_input_exits_2(ref, tmp_path, capsys, what, check, extra, message):
     assert not (tmp_path / "res").exists()  # nothing ran
 
 
+def test_missing_reference_option_exits_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["check", str(_scenario(tmp_path))])
+    assert exc.value.code == 2 and "--reference" in capsys.readouterr().err
+
+
 def test_reference_of_another_scenario_or_signal_is_bad_input(ref, tmp_path, capsys):
     other = _scenario(tmp_path, name="x.toml")
     other.write_text(other.read_text().replace('name = "pidcheck"', 'name = "other"'))
