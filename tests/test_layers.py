@@ -159,15 +159,15 @@ EXPECTED = {
     "PiezoAxis": BASE | {"physics/plant.py", "physics/linear.py", "physics/hysteresis.py"},
     "ScanReference": BASE | {"physics/reference.py"},
     "PidController": BASE | {"physics/hysteresis.py", "control/__init__.py", "control/pid.py",
-                             "control/_baseline.py", "control/feedforward.py"},
+                             "control/_baseline.py", "control/feedforward.py", "control/stepsize.py"},
     "PpfiController": BASE | {"physics/hysteresis.py", "control/__init__.py", "control/ppfi.py",
-                              "control/_baseline.py", "control/feedforward.py"},
+                              "control/_baseline.py", "control/feedforward.py", "control/stepsize.py"},
     "GfntsmcController": BASE | {"physics/hysteresis.py", "physics/linear.py", "control/__init__.py",
                                  "control/gfntsmc.py", "control/_smc.py", "control/jets.py",
-                                 "control/observer.py", "control/feedforward.py"},
+                                 "control/observer.py", "control/feedforward.py", "control/stepsize.py"},
     "LhosmcController": BASE | {"physics/hysteresis.py", "physics/linear.py", "control/__init__.py",
                                 "control/lhosmc.py", "control/_smc.py", "control/observer.py",
-                                "control/feedforward.py"},
+                                "control/feedforward.py", "control/stepsize.py"},
 }
 
 

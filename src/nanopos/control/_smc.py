@@ -32,6 +32,7 @@ from ..physics.hysteresis import BoucWenParams
 from ..physics.params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
 from .feedforward import InverseBoucWen
 from .observer import DesignModel, InverseFilter, PhaseObserver
+from .stepsize import MAX_STEPS, STEP_RTOL
 
 H_BOUND = 1e6  # um: |H*| beyond this (1 m; the stroke is 40 um) is divergence
 S_BOUND = 1e100  # |s_j|, |z~_k| beyond this is divergence (and would overflow the powers)
@@ -233,6 +234,8 @@ def step_kernel(F, G, C, M, n: int, delay_steps: int, h: float, filt: tuple | No
 class SmcBase:
     """Shared machinery; subclasses set ``self.T`` and implement ``_law``."""
 
+    step_rtol = STEP_RTOL  # a step this close to a kept one is that step (nanopos.control.stepsize)
+
     def _setup(self, p: dict) -> None:
         self.design_modes = integer("design_modes", p["design_modes"])
         self.design_delay = integer("design_delay", p["design_delay"])
@@ -247,7 +250,7 @@ class SmcBase:
         self.model = DesignModel(self.design_modes, self.design_delay, self.T)
         self.n = self.model.n
         self.ibw = InverseBoucWen(bw, u_max=self.u_max)
-        self._build(self.h_design)
+        self._use_step(self.h_design)
         self.reset()
 
     def _build(self, h: float) -> None:
@@ -275,15 +278,36 @@ class SmcBase:
         self.step = step_kernel(self._F, self._G, self._C, self._M, self.n, self.delay_steps, h, ff,
                                 self._btil0).__get__(self)
 
+    #: what ``_build`` sets: one discretisation (kept per step size by ``_use_step``)
+    _BUILT = ("h", "obs", "filt", "_F", "_G", "_C", "_M", "_Fz", "_fPhi", "_fGam", "_fC", "_fD", "_a",
+              "_pre", "_post", "_filt", "_btil0", "step")
+
+    def _use_step(self, h: float) -> float:
+        """Make the discretisation of ``h`` current and return its step size: a kept one
+        within ``STEP_RTOL`` of ``h`` (nanopos.control.stepsize), else one built for ``h``
+        and kept (at most ``MAX_STEPS``; the design step is never dropped)."""
+        builds = self.__dict__.setdefault("_builds", {})
+        for key, b in builds.items():
+            if abs(h - key) <= STEP_RTOL * key:
+                self.__dict__.update(b)
+                return key
+        self._build(h)
+        if len(builds) >= MAX_STEPS:
+            del builds[next(k for k in builds if k != self.h_design)]
+        builds[h] = {k: self.__dict__[k] for k in self._BUILT}
+        return h
+
     # generated functions cannot be pickled: leave them out and regenerate them on unpickling
-    _GENERATED = ("_pre", "_post", "_filt", "step", "_law")
+    _GENERATED = ("_pre", "_post", "_filt", "step", "_law", "_builds")
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._GENERATED}
 
     def __setstate__(self, st: dict) -> None:
         self.__dict__.update(st)
-        self._build(self.h)
+        h = self.h
+        self._use_step(self.h_design)
+        self._use_step(h)
         if "_law_kernel" in dir(type(self)):
             self._law = self._law_kernel().__get__(self)
 
@@ -308,7 +332,7 @@ class SmcBase:
 
     def set_state(self, st: dict) -> None:
         if st["h"] != self.h:
-            self._build(st["h"])
+            self._use_step(st["h"])
         self.xi = [float(v) for v in st["xi"]]
         self.xf = [float(v) for v in st["xf"]]
         self.ibw.set_state(st["bw"])
@@ -319,8 +343,13 @@ class SmcBase:
     def _step_new_h(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
         if not (math.isfinite(h) and h > 0.0):
             raise ValueError(f"step size h = {h!r} s must be finite and > 0")
-        self._build(h)  # the observer and the filter are designed for one step size
-        return self.step(y_ref, dy_ref, y_s, h)
+        if abs(h - self.h) > STEP_RTOL * self.h:
+            # another rate: the observer and the filter are designed for one step size
+            # (kept per step size, so hosts that alternate between rates build each once)
+            self._use_step(h)
+        # a step within STEP_RTOL of the current one is that step (rounding of the
+        # host's time arithmetic): the constant-step arithmetic, bit for bit
+        return self.step(y_ref, dy_ref, y_s, self.h)
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
         """One sampled-data step (module docstring).  Instances run the generated
@@ -328,7 +357,7 @@ class SmcBase:
         if h != self.h:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"step size h = {h!r} s must be finite and > 0")
-            self._build(h)  # the observer and the filter are designed for one step size
+            h = self._use_step(h)  # within STEP_RTOL of a kept step: that step (_step_new_h)
         # Kalman measurement update and the phase variables the law acts on (observer_kernels)
         xf_, z = self._pre(self.xi, self.sensor_gain * y_s)
         self.z = z  # phase variables the law used (scaled time): for tests and diagnostics

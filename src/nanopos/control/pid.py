@@ -34,6 +34,7 @@ import numpy as np
 
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
+from .stepsize import DESIGN_STEP, STEP_RTOL, StepSnap
 
 __all__ = ["Pid"]
 
@@ -66,6 +67,9 @@ class Pid:
         u_max = finite("u_max", u_max, 0.0, lo_strict=True)
         self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain,
                                   bouc_wen or BoucWenParams(), u_max)
+        self.h_design = DESIGN_STEP
+        self.step_rtol = STEP_RTOL
+        self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step
         self.reset()
 
     def reset(self) -> None:
@@ -75,6 +79,8 @@ class Pid:
         self.ff.reset()
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        if h != DESIGN_STEP:
+            h = self._snap.memo.get(h) or self._snap(h)  # within STEP_RTOL of a known step: that step
         e = y_ref / self.sensor_gain - y_s
         self.I += h * e
         de = e - self.e_prev

@@ -53,6 +53,7 @@ import numpy as np
 
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
+from .stepsize import DESIGN_STEP, STEP_RTOL, StepSnap
 
 __all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE"]
 
@@ -103,6 +104,9 @@ class PpfI:
         self.ppf_ref = finite("ppf_ref", ppf_ref)
         self._w_ref = self.ppf_ref if self.ff.enabled else 0.0
         self._h = None
+        self.h_design = DESIGN_STEP
+        self.step_rtol = STEP_RTOL
+        self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step
         self.reset()
 
     def _coeffs(self, h: float):
@@ -122,7 +126,9 @@ class PpfI:
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
         if h != self._h:
-            self._coeffs(h)
+            h = self._snap.memo.get(h) or self._snap(h)  # within STEP_RTOL of a known step: that step
+            if h != self._h:
+                self._coeffs(h)
         n0, n1, n2, d1, d2 = self._c
         sg = self.sensor_gain
         w_ref = self._w_ref

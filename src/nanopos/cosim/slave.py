@@ -25,6 +25,7 @@ import ctypes
 import functools
 import math
 import operator
+import sys
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
@@ -433,4 +434,46 @@ class ControllerSlave(NanoposSlave):
         self.u = 0.0
 
     def step_core(self, t, h):
+        if h != self._step_checked:
+            self._check_step(t, h)
         self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)
+
+    _step_checked = None  # the last step size compared with the design step
+    MAX_STEP_WARNINGS = 4  # distinct step sizes reported (then one line saying that more follow)
+
+    def _check_step(self, t, h):
+        """Warn (once per distinct step size, at most ``MAX_STEP_WARNINGS``) when ``h``
+        is not the core's design step up to its relative tolerance (``h_design``,
+        ``step_rtol``: nanopos.control.stepsize).  The step still runs: another rate is
+        legal FMI, but it is another sampled-data controller than the designed one."""
+        self._step_checked = h
+        design = getattr(self.core, "h_design", None)
+        rtol = getattr(self.core, "step_rtol", None)
+        if design is None or rtol is None or abs(h - design) <= rtol * design:
+            return
+        warned = self.__dict__.setdefault("_steps_warned", [])
+        if any(abs(h - w) <= rtol * w for w in warned):
+            return
+        warned.append(h)
+        if len(warned) > self.MAX_STEP_WARNINGS + 1:
+            return
+        if len(warned) > self.MAX_STEP_WARNINGS:
+            msg = ("fmi2DoStep: further step sizes other than the design step "
+                   f"{design!r} s are not reported")
+        else:
+            msg = (f"fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s ({1.0 / h:.6g} Hz) differs "
+                   f"from this controller's design step {design!r} s ({1.0 / design:.6g} Hz) by "
+                   f"more than {rtol:g} relative; it runs, as a controller sampled every {h!r} s "
+                   f"(gains as designed for {design!r} s), which is not the designed loop. "
+                   f"fmpy.simulate_fmu steps at output_interval: pass output_interval={design!r}")
+        self.log(f"[{self.instance_name}] {msg}", Fmi2Status.warning)
+        # pythonfmu's binary passes messages to the importer's logger only when the importer
+        # instantiated with loggingOn (fmpy.simulate_fmu does not, unless debug_logging=True):
+        # say it on the process's stderr too, so that a user of the defaults sees it
+        err = sys.stderr
+        if err is not None:
+            try:
+                err.write(f"{self.instance_name}: warning: {msg}\n")
+                err.flush()
+            except (OSError, ValueError):  # a closed or broken stream: the log above remains
+                pass
