@@ -180,34 +180,44 @@ def run_ecos(components: dict, connections, n_steps: int, h: float, record) -> n
 
 
 # ---- fmpy's SSP runner ---------------------------------------------------------------------
-def ssp_parameter_set(ssp_path):
-    """The parameter values bound in the SSD, qualified by component ("ctrl.kp"), as the
+def ssp_parameter_set(ssp_path, name: str | None = None):
+    """The parameter values bound in the SSD for the set ``name`` (default: the first set
+    of each component, the package's default), qualified by component ("ctrl.kp"), as the
     ``parameter_set`` that ``fmpy.ssp.simulation.simulate_ssp`` applies (it reads the
     SSD's bindings but does not apply them itself)."""
     from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
 
+    from nanopos.cosim.ssp import parameter_sets_of
+
+    sets = parameter_sets_of(ssp_path)
+    name = name if name is not None else next(iter(sets))
+    if name not in sets:
+        raise KeyError(f"{ssp_path}: no parameter set {name!r} (has {list(sets)})")
     ssd = read_ssd(str(ssp_path))
-    ps = ParameterSet(name="bound")
+    types = {}
     for comp in ssd.system.elements:
         for b in comp.parameterBindings:
             for pv in b.parameterValues:
                 for p in pv.parameters:
-                    if p.type == "Boolean":
-                        # simulate_ssp sets a Boolean to (value != 0.0): pass a number
-                        value = 1.0 if str(p.value).lower() in ("true", "1") else 0.0
-                    else:
-                        value = p.value
-                    ps.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type, value=value))
+                    types[(comp.name, p.name)] = p.type
+    ps = ParameterSet(name=name)
+    for comp, values in sets[name].items():
+        for pname, value in values.items():
+            typ = types[(comp, pname)]
+            if typ == "Boolean":
+                # simulate_ssp sets a Boolean to (value != 0.0): pass a number
+                value = 1.0 if str(value).lower() in ("true", "1") else 0.0
+            ps.parameters.append(Parameter(name=f"{comp}.{pname}", type=typ, value=value))
     return ps
 
 
-def run_fmpy_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
+def run_fmpy_ssp(ssp_path, n_steps: int, h: float, record, parameter_set: str | None = None) -> np.ndarray:
     from fmpy.ssp.simulation import simulate_ssp
 
     # simulate_ssp accumulates time (t += h) and steps while t < stop: stop half a step
     # past the last wanted communication point gives exactly n_steps steps
     res = simulate_ssp(str(ssp_path), start_time=0.0, stop_time=(n_steps - 0.5) * h, step_size=h,
-                       parameter_set=ssp_parameter_set(ssp_path))
+                       parameter_set=ssp_parameter_set(ssp_path, parameter_set))
     if len(res) != n_steps:
         raise RuntimeError(f"simulate_ssp made {len(res)} steps, wanted {n_steps}")
     return np.column_stack([res[r] for r in record])
@@ -241,18 +251,19 @@ def run_libcosim_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
     return _libcosim_record(ex, idx, mvars, n_steps, record)
 
 
-def run_ecos_ssp(ssp_path, n_steps: int, h: float, record) -> np.ndarray:
+def run_ecos_ssp(ssp_path, n_steps: int, h: float, record, parameter_set: str | None = None) -> np.ndarray:
     preload_tbb()
     from ecospy import EcosSimulation
 
-    from nanopos.cosim.ssp import PARAMETER_SET
+    from nanopos.cosim.ssp import parameter_sets_of
 
+    name = parameter_set if parameter_set is not None else next(iter(parameter_sets_of(ssp_path)))
     sim = EcosSimulation(ssp_path=str(ssp_path), step_size=h)
     pin_fmu_libraries()
     try:
         # ecos applies a component's inline parameter values only when their set is named
-        # at init (one name for all: nanopos.cosim.ssp.PARAMETER_SET)
-        if not sim.init(parameter_set=PARAMETER_SET):
+        # at init (default here: the package's first set, which libcosim applies unasked)
+        if not sim.init(parameter_set=name):
             raise RuntimeError("ecos: init failed")
         return _ecos_record(sim, n_steps, record)
     finally:

@@ -10,7 +10,13 @@
   (Jacobi) itself for the loops whose controllers do not read dy_ref (PID, PPF-I).
 * libcosim and ecos load a package with their own SSP readers and agree with our master
   in Jacobi order to 1e-9 um (they start from the initial outputs); ecos applies the
-  bound values only when their parameter set is named at init (nanopos.cosim.ssp.PARAMETER_SET).
+  bound values only when their parameter set is named at init.
+* Every closed-loop package carries one parameter set per coupling
+  (nanopos.cosim.ssp.COUPLING_SETS): ``jacobi`` first (the default: libcosim applies
+  it unasked; plant tau = 0, the coupling's sample is the loop delay) and
+  ``gauss-seidel`` (every start value).  The references above use the set the importer
+  ran; with the default set the published PID tracks under the Jacobi importers as in
+  our Gauss-Seidel master, and with ``gauss-seidel`` it is the documented unstable case.
 
 Print the figures with ``python -m pytest tests/test_ssp.py -s -q``.
 """
@@ -25,7 +31,18 @@ import numpy as np
 import pytest
 from fmpy.ssp.ssd import read_ssd
 
-from nanopos.cosim.ssp import CONTROLLERS, LOOP_CONNECTIONS, H, closed_loop, fmu_parameters, write_ssp
+from nanopos.cosim.ssp import (
+    CONTROLLERS,
+    COUPLING_SETS,
+    DEFAULT_SET,
+    LOOP_CONNECTIONS,
+    H,
+    closed_loop,
+    coupling_plant_params,
+    fmu_parameters,
+    parameter_sets_of,
+    write_ssp,
+)
 
 pytestmark = pytest.mark.fmu
 N = 2000  # 0.1 s at 20 kHz
@@ -33,9 +50,15 @@ RECORD = ["plant.y", "ctrl.u"]
 TOL_Y = 1e-9  # um, as asked of the importers (test_importers.py says why it is reachable)
 PRESENT = [c for c in CONTROLLERS if c in build_fmus.expected_fmus()]
 USES_DY_REF = {"GfntsmcController", "LhosmcController"}
-# the published PID is unstable in Jacobi coupling (test_importers.py): ulp-level time
-# differences grow with the trajectory, so its loop is compared relative to its size
+# the published PID is unstable in Jacobi coupling with the default plant (test_importers.py):
+# ulp-level time differences grow with the trajectory, so that loop is compared relative to
+# its size.  With the packages' default set (plant tau = 0) it is stable.
 UNSTABLE_IN_JACOBI = {"PidController"}
+
+
+def loop_of(fmu_dir, controller, parameter_set=DEFAULT_SET):
+    """(components, connections) of a package's loop with the values of ``parameter_set``."""
+    return closed_loop(fmu_dir, controller, plant_params=coupling_plant_params(parameter_set))
 
 
 def ssp_of(fmu_dir, controller):
@@ -49,9 +72,9 @@ def master_jacobi(components, connections, record=RECORD):
     return np.column_stack([r[x] for x in record])[1:]  # rows t_1 .. t_N
 
 
-def _agree(got, ref, controller):
+def _agree(got, ref, controller, parameter_set=DEFAULT_SET):
     dy = float(np.max(np.abs(got[:, 0] - ref[:, 0])))
-    if controller in UNSTABLE_IN_JACOBI:
+    if controller in UNSTABLE_IN_JACOBI and parameter_set == "gauss-seidel":
         return dy, dy / float(np.max(np.abs(ref[:, 0]))) <= 1e-9
     return dy, dy <= TOL_Y
 
@@ -72,24 +95,32 @@ def test_ssp_package_content(fmu_dir, controller):
     conns = {(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
              for c in ssd.system.connections}
     assert conns == set(LOOP_CONNECTIONS)
+    sets = parameter_sets_of(ssp)
+    assert list(sets) == list(COUPLING_SETS) == ["jacobi", "gauss-seidel"]  # jacobi first: the default
     for name, (fmu, _) in expected.items():
-        bound = {p.name: p.value for b in comps[name].parameterBindings
-                 for pv in b.parameterValues for p in pv.parameters}
+        n_bindings = len(comps[name].parameterBindings)
+        assert n_bindings == len(COUPLING_SETS), name
         params = fmu_parameters(fmu)
-        assert set(bound) == set(params), name
-        for k, (typ, start) in params.items():
-            if typ == "Real":
-                assert float(bound[k]) == float(start), (name, k)
-            elif typ == "Boolean":
-                assert bound[k] == start, (name, k)
-            else:
-                assert int(bound[k]) == int(start), (name, k)
+        for sname, over in COUPLING_SETS.items():
+            bound = sets[sname][name]
+            assert set(bound) == set(params), (sname, name)
+            for k, (typ, start) in params.items():
+                want = over.get(name, {}).get(k, start)
+                if typ == "Real":
+                    assert float(bound[k]) == float(want), (sname, name, k)
+                elif typ == "Boolean":
+                    assert bound[k] == want, (sname, name, k)
+                else:
+                    assert int(bound[k]) == int(want), (sname, name, k)
+    # the two sets differ in the plant's delay only
+    assert float(sets["jacobi"]["plant"]["tau"]) == 0.0
+    assert float(sets["gauss-seidel"]["plant"]["tau"]) == 5e-5
 
 
 @pytest.mark.parametrize("controller", PRESENT)
 def test_simulate_ssp_agrees_with_jacobi(fmu_dir, controller):
     ssp = ssp_of(fmu_dir, controller)
-    comps, conns = closed_loop(fmu_dir, controller)
+    comps, conns = loop_of(fmu_dir, controller)
     got = dh.in_subprocess("run_fmpy_ssp", ssp_path=ssp, n_steps=N, h=H, record=RECORD)
     zero_start = dh.jacobi_loop(comps, conns, N, H, RECORD, first_inputs="zero")
     master = master_jacobi(comps, conns)
@@ -111,7 +142,7 @@ def test_ssp_under_libcosim_and_ecos_agrees_with_master(fmu_dir, controller, run
     """The same package through two other SSP readers (one loop: test_importers.py runs
     every loop under both; libcosim takes ~5 s for a GFNTSMC loop)."""
     ssp = ssp_of(fmu_dir, controller)
-    comps, conns = closed_loop(fmu_dir, controller)
+    comps, conns = loop_of(fmu_dir, controller)
     got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD)
     dy, ok = _agree(got, master_jacobi(comps, conns), controller)
     print(f"\n{runner} {ssp.name}: max|dy| vs our master (Jacobi) {dy:.2e} um")
@@ -135,3 +166,47 @@ def test_bound_parameter_values_are_applied(fmu_dir, tmp_path, runner):
     default = master_jacobi(*closed_loop(fmu_dir, "PidController"))
     assert np.max(np.abs(default[:, 0] - ref[:, 0])) > 1.0  # the values matter
     assert dy <= TOL_Y
+
+
+@pytest.mark.parametrize("runner", ["run_fmpy_ssp", "run_ecos_ssp"])
+def test_the_gauss_seidel_set_is_applied_when_named(fmu_dir, runner):
+    """fmpy and ecos run the set they are given: ``gauss-seidel`` is the default plant
+    (tau = 50 us), under which the published PID in Jacobi order is the documented
+    unstable case (libcosimpy cannot name a set: it applies the first, ``jacobi``)."""
+    if "PidController" not in PRESENT:
+        pytest.skip("PidController.fmu not built yet")
+    ssp = ssp_of(fmu_dir, "PidController")
+    got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD,
+                           parameter_set="gauss-seidel")
+    if runner == "run_fmpy_ssp":
+        ref = dh.jacobi_loop(*loop_of(fmu_dir, "PidController", "gauss-seidel"), N, H, RECORD,
+                             first_inputs="zero")
+    else:
+        ref = master_jacobi(*loop_of(fmu_dir, "PidController", "gauss-seidel"))
+    dy, ok = _agree(got, ref, "PidController", "gauss-seidel")
+    assert ok, dy
+    assert np.max(np.abs(got[:, 0])) > 20.0  # the runaway: 70 um against a +/-10 um triangle
+
+
+@pytest.mark.parametrize("runner", ["run_libcosim_ssp", "run_ecos_ssp"])
+def test_default_set_keeps_the_published_pid_loop_of_our_master(fmu_dir, runner):
+    """The point of the ``jacobi`` set: the published PID package, run as shipped by a
+    Jacobi importer, tracks the 50 Hz triangle as our Gauss-Seidel master does with the
+    default plant (max |e| over the second half within 10 %; measured 0.1 %), and agrees
+    with our Jacobi master with that set to 1e-9 um."""
+    if "PidController" not in PRESENT:
+        pytest.skip("PidController.fmu not built yet")
+    from nanopos.cosim.master import cosimulate
+
+    ssp = ssp_of(fmu_dir, "PidController")
+    rec = ["plant.y", "ref.y_ref"]
+    got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=rec)
+    dy, ok = _agree(got, master_jacobi(*loop_of(fmu_dir, "PidController"), record=rec), "PidController")
+    assert ok, dy
+    comps, conns = closed_loop(fmu_dir, "PidController")
+    gs = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling="gauss-seidel")
+    e_gs = np.max(np.abs(gs["plant.y"][N // 2:N] - gs["ref.y_ref"][N // 2:N]))
+    e_imp = np.max(np.abs(got[N // 2 - 1:N - 1, 0] - got[N // 2 - 1:N - 1, 1]))
+    print(f"\n{runner} PidLoop.ssp (default set): max|e| {e_imp:.4f} um; "
+          f"our Gauss-Seidel master: {e_gs:.4f} um")
+    assert abs(e_imp / e_gs - 1.0) < 0.10

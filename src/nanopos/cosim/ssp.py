@@ -14,6 +14,22 @@ place for a communication step (``DefaultExperiment`` holds start and stop
 only): the system's description names the 20 kHz step (50 us) and importers
 are given it explicitly.
 
+Parameter sets per coupling (``COUPLING_SETS``).  The closed-loop packages carry
+two complete parameter sets for every component, both inline, in this order:
+
+* ``jacobi`` (the first binding: the package's default): the plant's ``tau = 0``.
+  A Jacobi master (libcosim, ecos, fmpy's ``simulate_ssp``, Simulink's FMU block)
+  gives the controller's command to the plant one communication step later than our
+  Gauss-Seidel master; at 20 kHz that step *is* the 50 us loop delay the plant's 2/2
+  Pade factor stands for (docs/drop-in.md), so the plant leaves it out and the loop
+  has the delay of the paper's loop again (a pure sample delay instead of the Pade
+  factor's smooth one; within 3 % on every Table 1 cell).
+* ``gauss-seidel``: every parameter at the FMU's start value (``tau = 50 us``), for a
+  master that steps the controller before the plant within a communication step.
+
+ecos applies inline values only for the set named at ``init(parameter_set=...)``;
+libcosim and fmpy are given the set explicitly (``tests/dropin_helpers``).
+
 No FMI calls here: the model descriptions are read as XML from the FMU
 archives.  ``build_fmus.py`` calls :func:`build_closed_loop_ssps` after it has
 built the FMUs.
@@ -27,9 +43,17 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 __all__ = ["CONTROLLERS", "LOOP_CONNECTIONS", "REFERENCE_FMU", "PLANT_FMU", "closed_loop",
-           "fmu_parameters", "write_ssp", "build_closed_loop_ssps", "H"]
+           "fmu_parameters", "write_ssp", "build_closed_loop_ssps", "H", "COUPLING_SETS",
+           "DEFAULT_SET", "parameter_sets_of", "coupling_plant_params"]
 
-PARAMETER_SET = "nanopos"  # one name for every component's bound values (ecos applies one named set)
+PARAMETER_SET = "nanopos"  # the name of the one set of a package written without parameter_sets
+#: per coupling: parameter values (instance -> {name: value}) over the components' own;
+#: the first is the closed-loop packages' default (module docstring)
+COUPLING_SETS = {
+    "jacobi": {"plant": {"tau": 0.0}},  # the coupling's one-step delay is the loop delay
+    "gauss-seidel": {},
+}
+DEFAULT_SET = next(iter(COUPLING_SETS))
 H = 5e-5  # the project's communication step [s] (20 kHz)
 REFERENCE_FMU = "ScanReference"
 PLANT_FMU = "PiezoAxis"
@@ -88,6 +112,27 @@ def closed_loop(fmu_dir: str | Path, controller: str, ref_params: dict | None = 
     return components, list(LOOP_CONNECTIONS)
 
 
+def coupling_plant_params(coupling: str, plant_params: dict | None = None) -> dict:
+    """The plant parameters of ``COUPLING_SETS[coupling]`` over ``plant_params``."""
+    if coupling not in COUPLING_SETS:
+        raise ValueError(f"coupling {coupling!r}: one of {sorted(COUPLING_SETS)}")
+    return {**(plant_params or {}), **COUPLING_SETS[coupling].get("plant", {})}
+
+
+def parameter_sets_of(ssp_path: str | Path) -> dict[str, dict[str, dict[str, str]]]:
+    """The inline parameter sets of a package, in binding order:
+    ``{set name: {instance: {parameter: value as written}}}``."""
+    with zipfile.ZipFile(ssp_path) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+    out: dict = {}
+    for comp in root.iter(_q("ssd", "Component")):
+        for ps in comp.iter(_q("ssv", "ParameterSet")):
+            vals = out.setdefault(ps.get("name"), {}).setdefault(comp.get("name"), {})
+            for p in ps.iter(_q("ssv", "Parameter")):
+                vals[p.get("name")] = p[0].get("value")
+    return out
+
+
 def _fmt(typ: str, value) -> str:
     if typ == "Boolean":
         if isinstance(value, str):
@@ -101,11 +146,24 @@ def _fmt(typ: str, value) -> str:
 
 
 def write_ssp(path: str | Path, components: dict, connections, name: str = "closed_loop",
-              step_size: float = H, stop_time: float = 0.1, outputs=("plant.y",)) -> Path:
+              step_size: float = H, stop_time: float = 0.1, outputs=("plant.y",),
+              parameter_sets: dict | None = None) -> Path:
     """Write an SSP 1.0 package of ``components`` (instance -> (fmu path, params)) and
     ``connections`` ((out, in) pairs "instance.variable"); ``outputs`` are further output
-    connectors ("instance.variable") declared for importers to record."""
+    connectors ("instance.variable") declared for importers to record.
+
+    ``parameter_sets``: ``{set name: {instance: {parameter: value}}}``, each set the
+    components' values with these over them, one binding per set and component, in
+    this order (the first is the default); None: one set named ``PARAMETER_SET``."""
     path = Path(path)
+    if parameter_sets is None:
+        parameter_sets = {PARAMETER_SET: {}}
+    if not parameter_sets:
+        raise ValueError("parameter_sets: at least one set")
+    for sname, over in parameter_sets.items():
+        for inst in over:
+            if inst not in components:
+                raise KeyError(f"parameter set {sname!r}: no component {inst!r}")
     used_in = {c: set() for c in components}
     used_out = {c: set() for c in components}
     for o in outputs:
@@ -145,16 +203,22 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
                 raise KeyError(f"{fmu.name} has no parameter {k!r}")
             pvals[k] = val
         if pvals:
-            pb = ET.SubElement(ET.SubElement(comp, _q("ssd", "ParameterBindings")),
-                               _q("ssd", "ParameterBinding"))
-            ps = ET.SubElement(ET.SubElement(pb, _q("ssd", "ParameterValues")), _q("ssv", "ParameterSet"),
-                               version="1.0", name=PARAMETER_SET)
-            plist = ET.SubElement(ps, _q("ssv", "Parameters"))
-            for k in sorted(pvals):
-                v = variables[k]
-                p = ET.SubElement(plist, _q("ssv", "Parameter"), name=k)
-                # values in the FMU's own units (no unit attribute: nothing to convert)
-                ET.SubElement(p, _q("ssv", v["type"]), value=_fmt(v["type"], pvals[k]))
+            pbs = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
+            for sname, over in parameter_sets.items():
+                svals = dict(pvals)
+                for k, val in over.get(inst, {}).items():
+                    if k not in svals:
+                        raise KeyError(f"parameter set {sname!r}: {fmu.name} has no parameter {k!r}")
+                    svals[k] = val
+                pb = ET.SubElement(pbs, _q("ssd", "ParameterBinding"))
+                ps = ET.SubElement(ET.SubElement(pb, _q("ssd", "ParameterValues")),
+                                   _q("ssv", "ParameterSet"), version="1.0", name=sname)
+                plist = ET.SubElement(ps, _q("ssv", "Parameters"))
+                for k in sorted(svals):
+                    v = variables[k]
+                    p = ET.SubElement(plist, _q("ssv", "Parameter"), name=k)
+                    # values in the FMU's own units (no unit attribute: nothing to convert)
+                    ET.SubElement(p, _q("ssv", v["type"]), value=_fmt(v["type"], svals[k]))
     cx = ET.SubElement(system, _q("ssd", "Connections"))
     for a, b in connections:
         ca, va = a.split(".", 1)
@@ -202,7 +266,7 @@ def build_closed_loop_ssps(fmu_dir: str | Path, dest: str | Path | None = None,
             continue
         comps, conns = closed_loop(fmu_dir, ctrl)
         name = ctrl.replace("Controller", "") + "Loop"
-        p = write_ssp(dest / f"{name}.ssp", comps, conns, name=name)
+        p = write_ssp(dest / f"{name}.ssp", comps, conns, name=name, parameter_sets=COUPLING_SETS)
         out.append(p)
         if not quiet:
             print(f"built {p}")
