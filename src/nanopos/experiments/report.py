@@ -8,7 +8,9 @@ each cell), controller ranking per frequency, the fair comparison (every
 controller with and without the inverse Bouc-Wen feedforward), robustness
 tables, control effort, links to the plots, what is inferred, and where we
 disagree with the paper (found by rules on the numbers, with the likely
-reason of each).
+reason of each).  When the folder holds ``jacobi_importers.json`` (written by
+``python benchmarks/jacobi_table.py``), Table 1's configuration under the Jacobi
+importers beside our Gauss-Seidel numbers; the report itself runs no importer.
 """
 
 from __future__ import annotations
@@ -481,6 +483,81 @@ def _sibling_exact(folder, meta):
     return lines
 
 
+#: written by ``python benchmarks/jacobi_table.py`` into a results folder; shown when present
+JACOBI_FILE = "jacobi_importers.json"
+JACOBI_IMPORTERS = ("libcosim", "ecos")
+
+
+def _jacobi_importers(folder, meta=None):
+    """Table 1's configuration under the Jacobi importers (plant tau = 0) beside our
+    Gauss-Seidel numbers, from ``JACOBI_FILE`` in the folder (the report runs no importer)."""
+    p = Path(folder) / JACOBI_FILE
+    if not p.is_file():
+        return []
+    head = ["## Table 1 under Jacobi masters (libcosim, ecos; plant tau = 0)", ""]
+    try:
+        data = json.loads(p.read_text())
+        cells = {(c["controller"], _fkey(c["frequency"])): c for c in data["cells"]}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return head + [f"`{p.name}` in this folder could not be read ({type(exc).__name__}: {exc}); "
+                       "write it again with `python benchmarks/jacobi_table.py`.", ""]
+    imps = [i for i in JACOBI_IMPORTERS if any(i in c for c in cells.values())]
+    freqs = sorted({f for _, f in cells})
+    lines = head + [
+        f"From `{p.name}` beside this report, written by `{data.get('generated_by', '?')}` "
+        "(the report runs no importer).  The paper configuration (GFNTSMC with the inverse "
+        "Bouc-Wen feedforward, the baselines without) in Jacobi order under "
+        + " and ".join(imps) + ", with the SSP packages' default parameter set `jacobi`: the "
+        "plant's delay `tau = 0`, because the Jacobi coupling itself gives the command to the "
+        "plant one 50 us step later.  Each cell: **ours, Gauss-Seidel, tau = 50 us** / "
+        + " / ".join(imps) + " (importer / ours).", "",
+        "| error | f (Hz) | " + " | ".join(LABEL[m] for m in CONTROLLERS) + " |",
+        "|---|---|" + "---|" * len(CONTROLLERS)]
+    worst = 0.0
+    for err, key, rk in (("MAX", "max_error_um", "max_ratio"), ("RMS", "rms_error_um", "rms_ratio")):
+        for f in freqs:
+            row = []
+            for m in CONTROLLERS:
+                c = cells.get((m, f))
+                if c is None or "gauss_seidel" not in c:
+                    row.append("n/a")
+                    continue
+                parts = [f"**{_num(c['gauss_seidel'][key])}**"]
+                for i in imps:
+                    e = c.get(i)
+                    if e is None:
+                        parts.append("n/a")
+                        continue
+                    worst = max(worst, abs(e[rk] - 1.0))
+                    parts.append(f"{_num(e[key])} ({e[rk]:.3f})")
+                row.append(" / ".join(parts))
+            lines.append(f"| {err} | {f} | " + " | ".join(row) + " |")
+    agree = [c[i]["max_dy_vs_jacobi_master_um"] for c in cells.values() for i in imps if i in c]
+    # the file's Gauss-Seidel numbers against this folder's own (same cases, same code?)
+    stale = []
+    for (m, f), c in sorted(cells.items()):
+        here = paper_configuration(meta["cases"]).get((m, f)) if meta else None
+        if here is not None and _ok(here) and "gauss_seidel" in c:
+            d = abs(here["rms_error_um"] - c["gauss_seidel"]["rms_error_um"])
+            if d > 1e-9 * max(1.0, here["rms_error_um"]):
+                stale.append(f"{LABEL[m]} {f} Hz")
+    if stale:
+        lines += ["", f"**Note**: the file's Gauss-Seidel RMS differs from this folder's metrics for "
+                  f"{', '.join(stale)}: it was made with other code or parameters; run "
+                  "`python benchmarks/jacobi_table.py` again."]
+    lines += ["", f"Largest |importer / ours - 1| over the cells: **{worst:.3f}** (expected within 0.10)"
+              + (f"; each importer run equals our own Jacobi master with tau = 0 to "
+                 f"{max(agree):.1e} um." if agree else "."), "",
+              "What remains is the difference between the plant's 2/2 Pade factor and a pure "
+              "delay of one sample: both are all-pass with the delay's phase below a few kHz "
+              "(phase error 4e-6 rad at 1 kHz, 0.011 rad at 5 kHz), but at the held "
+              "command's harmonics near the 20 kHz sampling rate (the triangle's corners) "
+              "the Pade factor is far from a delay (0.23 rad off at 10 kHz), so the response "
+              "between samples and the peak errors at the corners differ slightly; the RMS "
+              "errors agree more closely than the MAX errors.", ""]
+    return lines
+
+
 def make_report(folder) -> str:
     folder = Path(folder)
     meta = json.loads((folder / "metrics.json").read_text())
@@ -492,6 +569,7 @@ def make_report(folder) -> str:
     fair, gain = _fair(meta)
     lines += fair
     lines += _sibling_exact(folder, meta)
+    lines += _jacobi_importers(folder, meta)
     rob, robust = _robustness(meta)
     lines += rob
     if not rob:
