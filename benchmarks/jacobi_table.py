@@ -2,7 +2,7 @@
 """Table 1 under Jacobi masters (libcosim, ecos) with the ``jacobi`` setting, beside our
 Gauss-Seidel numbers.
 
-    python benchmarks/jacobi_table.py [--out results/tracking/jacobi_importers.json]
+    python benchmarks/jacobi_table.py [--out results/jacobi_importers.json]
                                       [--controllers GfntsmcController ...] [--freqs 25 50 ...]
 
 Cases: the paper configuration of ``scenarios/tracking.toml`` (GFNTSMC with the inverse
@@ -18,8 +18,10 @@ Bouc-Wen feedforward, LHOSMC, PPF-I and PID without; 25/50/100/200 Hz triangles,
   fresh process, tests/dropin_helpers.py), plant ``tau = 0``.
 
 Errors ``e = y - y_ref`` [um] over the measured window: MAX and RMS; ``ratio`` = importer /
-Gauss-Seidel.  Writes the JSON that ``nanopos report`` (src/nanopos/experiments/report.py)
-shows when it finds it in the results folder, and prints the table.  Takes a few minutes
+Gauss-Seidel.  Writes the JSON that ``nanopos report results/tracking``
+(src/nanopos/experiments/report.py) shows when it finds it in that folder or beside it
+(the default place: ``nanopos run`` replaces the folder, not its neighbours), and prints
+the table.  Takes a few minutes
 (32 importer runs).  The report never runs importers itself.
 """
 
@@ -110,6 +112,7 @@ def run(scenario, controllers, freqs, importers, timeout):
         cells.append(cell)
         print(_row(cell, importers), flush=True)
     return {"generated_by": "python benchmarks/jacobi_table.py", "scenario": str(scenario),
+            "scenario_name": sc.name,
             "step_s": h, "setting": {"coupling": "jacobi", "sets": COUPLING_SETS},
             "importers": {"libcosim": _version("libcosimpy"), "ecos": _version("ecospy")},
             "cells": cells}
@@ -130,7 +133,7 @@ def _row(c, importers):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "tracking.toml"))
-    ap.add_argument("--out", default=str(ROOT / "results" / "tracking" / FILE))
+    ap.add_argument("--out", default=str(ROOT / "results" / FILE))
     ap.add_argument("--controllers", nargs="+", default=CONTROLLERS)
     ap.add_argument("--freqs", nargs="+", type=int, default=[25, 50, 100, 200])
     ap.add_argument("--importers", nargs="+", default=["libcosim", "ecos"], choices=["libcosim", "ecos"])

@@ -93,7 +93,8 @@ def _synthetic(meta, scale=1.0):
                "max_ratio": 1.02, "rms_ratio": 1.001, "max_dy_vs_jacobi_master_um": 2e-11}
         cells.append({"controller": m, "feedforward": True, "frequency": f, "case": c["id"],
                       "gauss_seidel": gs, "jacobi_master": gs, "libcosim": imp, "ecos": dict(imp)})
-    return {"generated_by": "python benchmarks/jacobi_table.py", "cells": cells}
+    return {"generated_by": "python benchmarks/jacobi_table.py", "scenario_name": meta["scenario"],
+            "cells": cells}
 
 
 @pytest.fixture
@@ -138,3 +139,16 @@ def test_report_runs_no_importer():
     src = (ROOT / "src" / "nanopos" / "experiments" / "report.py").read_text()
     for name in ("libcosimpy", "ecospy", "dropin_helpers", "cosimulate", "subprocess"):
         assert name not in src
+
+
+def test_report_finds_the_file_beside_the_folder_for_its_scenario_only(tmp_path):
+    folder = tmp_path / "tracking"
+    folder.mkdir()
+    shutil.copy(DATA / "metrics.json", folder / "metrics.json")
+    meta = json.loads((folder / "metrics.json").read_text())
+    data = _synthetic(meta)
+    (tmp_path / JACOBI_FILE).write_text(json.dumps(data))
+    assert "beside this folder" in make_report(folder)
+    data["scenario_name"] = "tracking_mismatch"  # another scenario's file: not this report's
+    (tmp_path / JACOBI_FILE).write_text(json.dumps(data))
+    assert "Jacobi masters" not in make_report(folder)

@@ -483,7 +483,8 @@ def _sibling_exact(folder, meta):
     return lines
 
 
-#: written by ``python benchmarks/jacobi_table.py`` into a results folder; shown when present
+#: written by ``python benchmarks/jacobi_table.py`` beside the results folders (or into one);
+#: shown when present
 JACOBI_FILE = "jacobi_importers.json"
 JACOBI_IMPORTERS = ("libcosim", "ecos")
 
@@ -491,20 +492,26 @@ JACOBI_IMPORTERS = ("libcosim", "ecos")
 def _jacobi_importers(folder, meta=None):
     """Table 1's configuration under the Jacobi importers (plant tau = 0) beside our
     Gauss-Seidel numbers, from ``JACOBI_FILE`` in the folder (the report runs no importer)."""
-    p = Path(folder) / JACOBI_FILE
+    # in the folder, or beside it (where the script writes it by default: ``nanopos run``
+    # replaces the folder) for the scenario the file was made from
+    here, beside = Path(folder) / JACOBI_FILE, Path(folder).parent / JACOBI_FILE
+    p = here if here.is_file() else beside
     if not p.is_file():
         return []
     head = ["## Table 1 under Jacobi masters (libcosim, ecos; plant tau = 0)", ""]
+    where = "in this folder" if p == here else "beside this folder"
     try:
         data = json.loads(p.read_text())
+        if p == beside and (meta is None or data.get("scenario_name") != meta.get("scenario")):
+            return []
         cells = {(c["controller"], _fkey(c["frequency"])): c for c in data["cells"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        return head + [f"`{p.name}` in this folder could not be read ({type(exc).__name__}: {exc}); "
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return head + [f"`{p.name}` {where} could not be read ({type(exc).__name__}: {exc}); "
                        "write it again with `python benchmarks/jacobi_table.py`.", ""]
     imps = [i for i in JACOBI_IMPORTERS if any(i in c for c in cells.values())]
     freqs = sorted({f for _, f in cells})
     lines = head + [
-        f"From `{p.name}` beside this report, written by `{data.get('generated_by', '?')}` "
+        f"From `{p.name}` {where}, written by `{data.get('generated_by', '?')}` "
         "(the report runs no importer).  The paper configuration (GFNTSMC with the inverse "
         "Bouc-Wen feedforward, the baselines without) in Jacobi order under "
         + " and ".join(imps) + ", with the SSP packages' default parameter set `jacobi`: the "
