@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -152,3 +153,34 @@ def test_report_finds_the_file_beside_the_folder_for_its_scenario_only(tmp_path)
     data["scenario_name"] = "tracking_mismatch"  # another scenario's file: not this report's
     (tmp_path / JACOBI_FILE).write_text(json.dumps(data))
     assert "Jacobi masters" not in make_report(folder)
+
+
+def test_jacobi_setting_in_process_keeps_table1():
+    """The same claim without importers, on the cores (nanopos.cosim.loop, equal to the
+    FMUs to 1e-12 um: test_master.py): Jacobi with plant tau = 0 within 10 % of
+    Gauss-Seidel with the default plant in every cell, and the default plant under
+    Jacobi still the documented unstable published PID."""
+    from nanopos.cosim.loop import simulate_cores
+    from nanopos.cosim.ssp import LOOP_CONNECTIONS, coupling_plant_params
+    from nanopos.experiments.report import PAPER_FEEDFORWARD
+
+    h, rec = 5e-5, ["ref.y_ref", "plant.y"]
+    for m, ff in PAPER_FEEDFORWARD.items():
+        for f in (25.0, 50.0, 100.0, 200.0):
+            n_t = max(2, math.ceil(0.04 * f - 1e-9))  # tracking.toml: 2 periods, at least 40 ms
+            spp = round(1 / f / h)
+            n, a = (n_t + 3) * spp, n_t * spp
+            err = {}
+            for key, coupling, plant in (("gauss-seidel", "gauss-seidel", {}),
+                                         ("jacobi", "jacobi", coupling_plant_params("jacobi")),
+                                         ("jacobi-default", "jacobi", {})):
+                comps = {"ref": ("ScanReference", {"waveform": 0, "amplitude": 10.0, "frequency": f}),
+                         "ctrl": (m, {"feedforward": ff}), "plant": ("PiezoAxis", plant)}
+                r = simulate_cores(comps, list(LOOP_CONNECTIONS), 0.0, n * h, h, rec,
+                                   coupling=coupling, order=["ref", "ctrl", "plant"])
+                e = r["plant.y"][a:n] - r["ref.y_ref"][a:n]
+                err[key] = (float(abs(e).max()), float((e * e).mean() ** 0.5))
+            for i in (0, 1):
+                assert abs(err["jacobi"][i] / err["gauss-seidel"][i] - 1) <= CELL_TOL, (m, f, err)
+            if m == "PidController":
+                assert err["jacobi-default"][0] > 20.0  # the runaway (70 um), unchanged
