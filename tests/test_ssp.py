@@ -112,6 +112,7 @@ def test_ssp_package_content(fmu_dir, controller):
                     assert bound[k] == want, (sname, name, k)
                 else:
                     assert int(bound[k]) == int(want), (sname, name, k)
+    assert "parameter sets (the first is the default): jacobi, gauss-seidel" in ssd.system.description
     # the two sets differ in the plant's delay only
     assert float(sets["jacobi"]["plant"]["tau"]) == 0.0
     assert float(sets["gauss-seidel"]["plant"]["tau"]) == 5e-5

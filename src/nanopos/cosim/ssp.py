@@ -178,9 +178,13 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
 
     root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=name,
                       generationTool="nanopos-fmu (nanopos.cosim.ssp)")
-    system = ET.SubElement(root, _q("ssd", "System"), name=name,
-                           description="scan reference + controller + piezo axis, closed loop, "
-                                       f"fixed step {step_size!r} s")
+    desc = f"scan reference + controller + piezo axis, closed loop, fixed step {step_size!r} s"
+    if len(parameter_sets) > 1:
+        desc += ("; parameter sets (the first is the default): " + ", ".join(parameter_sets)
+                 + ("; jacobi: plant tau = 0, for masters that couple in Jacobi order at this step "
+                    "(the coupling's one-step delay is the loop delay)" if "jacobi" in parameter_sets
+                    else ""))
+    system = ET.SubElement(root, _q("ssd", "System"), name=name, description=desc)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     units = set()
     for inst, (fmu, params) in components.items():
