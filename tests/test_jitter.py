@@ -314,6 +314,10 @@ def test_step_size_warnings_are_rate_limited(fmu_dir):
             h = H * (1.0 + 0.1 * (k % 10 + 1))  # 10 distinct rates, 4 times each
             f.do_step(t, h)
             t += h
+        for k in range(200):  # then 200 more distinct rates: nothing more to say
+            h = H * (2.5 + 1e-3 * k)
+            f.do_step(t, h)
+            t += h
         warned = [m for s, m in f.logs if s == 1]
     assert len(warned) == 5  # 4 step sizes named, then one line that more are not reported
     assert all("differs from this controller's design step" in m for m in warned[:4])

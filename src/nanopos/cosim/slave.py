@@ -452,11 +452,11 @@ class ControllerSlave(NanoposSlave):
         if design is None or rtol is None or abs(h - design) <= rtol * design:
             return
         warned = self.__dict__.setdefault("_steps_warned", [])
+        if len(warned) > self.MAX_STEP_WARNINGS:  # already said that more are not reported
+            return
         if any(abs(h - w) <= rtol * w for w in warned):
             return
         warned.append(h)
-        if len(warned) > self.MAX_STEP_WARNINGS + 1:
-            return
         if len(warned) > self.MAX_STEP_WARNINGS:
             msg = ("fmi2DoStep: further step sizes other than the design step "
                    f"{design!r} s are not reported")
