@@ -1,7 +1,8 @@
 """``nanopos`` command line: run scenario files, regenerate reports.
 
     nanopos run scenarios/tracking.toml [--out results] [--jobs N]
-    nanopos validate scenarios/tracking.toml
+    nanopos run scenarios/montecarlo.toml [--samples N] [--executor dask | --scheduler ADDR] [--resume]
+    nanopos validate scenarios/tracking.toml [--force]
     nanopos report results/tracking
 
 ``run`` validates the whole scenario first (a bad file exits with code 2 and a
@@ -12,104 +13,163 @@ case, ``metrics.json``, the plots (PNG) and ``report.md``.  Everything is
 written into a temporary folder beside it and renamed at the end, so an
 existing results folder is replaced only by a complete one.
 
-Exit codes: 0 all cases ran; 2 bad scenario or arguments; 3 some case failed
-(an FMU error or divergence: the results are still written, the failure is in
-metrics.json and the report); 1 any other error.
+Exit codes: 0 all cases ran; 2 bad scenario or arguments, or a filesystem failure
+(one line naming the path and the cause); 3 some case failed (an FMU error or
+divergence: the results are still written, the failure is in metrics.json and the
+report); 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
+folder left, earlier results kept; ``--resume`` continues); 1 any other error.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
-from .runner import fmu_paths, metadata, run_cases
+from .runner import fmu_paths
 from .scenario import ScenarioError, check_against_fmus, load_scenario
 
 __all__ = ["main"]
 
 
-def _validate(path):
-    sc = load_scenario(path)
+def _validate(path, samples=None, force=False):
+    sc = load_scenario(path, samples=samples, force=force)
     fmus = fmu_paths(build=True)
     check_against_fmus(sc, {m: str(p) for m, p in fmus.items()})
     return sc, {m: str(p) for m, p in fmus.items()}
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every cleanup runs (exit 143)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _run_tmpdir():
+    """Extracted FMUs of this process and of its workers go into ``<TMPDIR>/nanopos-<pid>``
+    (removed at exit; one left by a killed process is removed by the next run)."""
+    import atexit
+    import tempfile
+
+    from .campaign import clean_stale
+
+    if getattr(_run_tmpdir, "dir", None) is not None:
+        return _run_tmpdir.dir
+    base = Path(tempfile.gettempdir())
+    clean_stale(base, _STALE_TMP)
+    d = base / f"nanopos-{os.getpid()}"
+    d.mkdir(exist_ok=True)
+    tempfile.tempdir = str(d)
+    os.environ["TMPDIR"] = str(d)  # spawned workers inherit it
+    _run_tmpdir.dir = d
+
+    def _remove():
+        from ..cosim import fmi_host
+
+        fmi_host._cleanup()
+        shutil.rmtree(d, ignore_errors=True)
+
+    atexit.register(_remove)
+    _run_tmpdir.remove = _remove
+    return d
+
+
 def cmd_run(args) -> int:
-    try:
-        sc, fmus = _validate(args.scenario)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    import signal
+
+    from .campaign import ResumeError, run_scenario
+
     if args.jobs < 1:
         print(f"error: --jobs = {args.jobs} must be >= 1", file=sys.stderr)
         return 2
-    out_root = Path(args.out)
-    final = out_root / sc.name
-    tmp = out_root / f".{sc.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    _run_tmpdir()
     try:
-        results = run_cases(sc, fmus, tmp, args.jobs, not args.quiet)
-        t_total = sum(r.get("wall_time_s", 0.0) for r in results)
-        meta = metadata(sc, results, args.jobs)
-        meta["elapsed_s"] = time.perf_counter() - _T_START
-        meta["sum_case_wall_time_s"] = t_total
-        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        from .plots import make_plots
-        from .report import write_report
-
-        make_plots(tmp, meta)
-        write_report(tmp)
-        meta["elapsed_s"] = time.perf_counter() - _T_START
-        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        write_report(tmp)
-        old = out_root / f".{sc.name}.old-{os.getpid()}"
-        if final.exists():
-            final.rename(old)
-        tmp.rename(final)
-        if old.exists():
-            shutil.rmtree(old)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        sc, fmus = _validate(args.scenario, args.samples, args.force)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    executor = "dask" if args.scheduler else args.executor
+    try:
+        final, results, meta = run_scenario(
+            sc, fmus, Path(args.out), executor=executor, jobs=args.jobs, scheduler=args.scheduler,
+            traces=True if args.traces else None, resume=args.resume, bar=not args.quiet, t_start=_T_START)
+    except ResumeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: earlier results kept; `--resume` continues from {args.out}/.{sc.name}.resume",
+              file=sys.stderr)
+        return 130
+    except Terminated:
+        print(f"terminated: earlier results kept; `--resume` continues from {args.out}/.{sc.name}.resume",
+              file=sys.stderr)
+        return 143
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
     failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases in {meta['elapsed_s']:.1f} s "
-          f"({args.jobs} workers) -> {final}/report.md")
+          f"({args.jobs} workers, {meta['executor']}) -> {final}/report.md")
     if failed:
-        print(f"{len(failed)} case(s) failed: {', '.join(failed)}", file=sys.stderr)
+        shown = ", ".join(failed[:20]) + (f", ... ({len(failed) - 20} more)" if len(failed) > 20 else "")
+        print(f"{len(failed)} case(s) failed: {shown}", file=sys.stderr)
         return 3
     return 0
 
 
+def _main_thread():
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
 def cmd_validate(args) -> int:
+    from .scenario import LIMITS
+
     try:
-        sc, _ = _validate(args.scenario)
+        sc, _ = _validate(args.scenario, args.samples, args.force)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.scenario}: valid, {len(sc.cases)} cases")
+    print(f"{args.scenario}: valid, {len(sc.cases)} cases, {sc.total_steps} steps "
+          f"(limits: {LIMITS['cases']} cases, {LIMITS['steps_per_case']} steps per case, "
+          f"{LIMITS['total_steps']} steps in all)")
     return 0
 
 
 def cmd_report(args) -> int:
     from .report import write_report
+    from .results import MetricsError, load_metrics
 
     d = Path(args.results)
     if not (d / "metrics.json").is_file():
         print(f"error: {d / 'metrics.json'} does not exist", file=sys.stderr)
         return 2
+    try:
+        meta = load_metrics(d)
+    except MetricsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.plots:
         from .plots import make_plots
 
-        make_plots(d, json.loads((d / "metrics.json").read_text()))
-    p = write_report(d)
+        missing = [c["csv"] for c in meta["cases"] if c.get("csv") and not (d / c["csv"]).is_file()]
+        if missing:
+            print(f"error: {d}: {len(missing)} trace CSV(s) of metrics.json missing (first: {missing[0]}): "
+                  "cannot redraw the plots; rerun the scenario", file=sys.stderr)
+            return 2
+        make_plots(d, meta)
+    try:
+        p = write_report(d)
+    except (KeyError, TypeError, ValueError) as exc:
+        print(f"error: {d / 'metrics.json'}: cannot report: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     print(p)
     return 0
 
@@ -117,7 +177,23 @@ def cmd_report(args) -> int:
 _T_START = time.perf_counter()
 
 
+_STALE_TMP = __import__("re").compile(r"^nanopos-(?P<pid>\d+)$")
+
+
 def main(argv=None) -> int:
+    """The command line; a filesystem failure (OSError) exits 2 with one line naming
+    the path and the cause."""
+    try:
+        return _main(argv)
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else ""
+        cause = exc.strerror or str(exc)
+        extra = f" -> {exc.filename2}" if getattr(exc, "filename2", None) else ""
+        print(f"error: {where}{extra}: {cause}" if where else f"error: {cause}", file=sys.stderr)
+        return 2
+
+
+def _main(argv=None) -> int:
     global _T_START
     _T_START = time.perf_counter()
     ap = argparse.ArgumentParser(prog="nanopos", description="nanopos-fmu scenarios")
@@ -127,8 +203,20 @@ def main(argv=None) -> int:
     r.add_argument("--out", default="results", help="results root (default: results)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--samples", type=int, help="Monte-Carlo: number of samples (overrides montecarlo.samples)")
+    r.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="local process pool (default) or a Dask LocalCluster of --jobs worker processes")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="submit to the Dask cluster at ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    r.add_argument("--traces", action="store_true",
+                   help="write every case's CSV (default: sweeps all, Monte-Carlo worst and median only)")
+    r.add_argument("--resume", action="store_true",
+                   help="compute only the cases an interrupted run of this scenario did not finish")
+    r.add_argument("--force", action="store_true", help="run a scenario beyond the documented limits")
     v = sub.add_parser("validate", help="validate a scenario file (exit 2 if invalid)")
     v.add_argument("scenario")
+    v.add_argument("--samples", type=int, help="Monte-Carlo: number of samples")
+    v.add_argument("--force", action="store_true", help="accept a scenario beyond the documented limits")
     p = sub.add_parser("report", help="regenerate report.md from <results>/metrics.json")
     p.add_argument("results")
     p.add_argument("--plots", action="store_true", help="also redraw the plots from the CSVs")
@@ -138,10 +226,18 @@ def main(argv=None) -> int:
 
 def console_main():
     """The ``nanopos`` command: :func:`main`, then an exit that survives pythonfmu's
-    exit handlers when FMU binaries were loaded in this process (``--jobs 1``)."""
+    exit handlers when FMU binaries were loaded in this process (``--jobs 1``); the
+    extracted FMUs are removed first (the exit may skip the atexit handlers)."""
     from ..cosim.fmi_host import exit_process
 
-    exit_process(main())
+    try:
+        rc = main()
+    except KeyboardInterrupt:  # outside a run (e.g. while building the FMUs)
+        rc = 130
+    remove = getattr(_run_tmpdir, "remove", None)
+    if remove is not None:
+        remove()
+    exit_process(rc)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["write_csv", "read_csv", "case_metrics"]
+__all__ = ["write_csv", "read_csv", "case_metrics", "write_cases_table", "read_cases_table", "MetricsError",
+           "load_metrics", "METRIC_COLUMNS"]
 
 
 def write_csv(path, result: np.ndarray) -> None:
@@ -52,3 +53,115 @@ def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
         out["saturation_count"] = int(s[n] - s[a])
         out["saturation_total"] = int(s[n])
     return out
+
+
+# ---- cases.parquet: one row per case, metrics and parameters ------------------------
+#: per-case metric columns of cases.parquet (null where the case has none)
+METRIC_COLUMNS = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V",
+                  "saturation_count", "saturation_total", "wall_time_s", "steps", "t_stop", "t_measure")
+
+
+def _column(values):
+    """A pyarrow array of one column: bool, int64, float64 or string (mixed types as
+    float64 when all numeric, else as strings)."""
+    import pyarrow as pa
+
+    vals = [v for v in values if v is not None]
+    if vals and all(isinstance(v, bool) for v in vals):
+        return pa.array(values, pa.bool_())
+    if vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+        return pa.array(values, pa.int64())
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        return pa.array([None if v is None else float(v) for v in values], pa.float64())
+    return pa.array([None if v is None else str(v) for v in values], pa.string())
+
+
+def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict | None = None) -> None:
+    """``cases.parquet``: per case its index, id, group, sample, status, error, models,
+    metrics (:data:`METRIC_COLUMNS`) and every component parameter as ``param.<comp>.<name>``;
+    the drawn parameter names and ``meta`` go into the schema metadata."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {"case": list(range(len(cases))), "id": [c["id"] for c in cases],
+            "group": [c.get("group") for c in cases], "sample": [c.get("sample") for c in cases],
+            "status": [c.get("status") for c in cases], "error": [c.get("error") for c in cases],
+            "frequency": [c.get("frequency") for c in cases], "csv": [c.get("csv") for c in cases]}
+    comps = sorted({n for c in cases for n in c.get("models", {})})
+    for n in comps:
+        cols[f"model.{n}"] = [c.get("models", {}).get(n) for c in cases]
+    for k in METRIC_COLUMNS:
+        cols[k] = [c.get(k) for c in cases]
+    pnames = sorted({(n, q) for c in cases for n, p in c.get("params", {}).items() for q in p})
+    for n, q in pnames:
+        cols[f"param.{n}.{q}"] = [c.get("params", {}).get(n, {}).get(q) for c in cases]
+    table = pa.table({k: _column(v) for k, v in cols.items()})
+    md = {b"nanopos.drawn": json.dumps(list(drawn or [])).encode(),
+          b"nanopos.meta": json.dumps(meta or {}).encode()}
+    pq.write_table(table.replace_schema_metadata(md), str(path))
+
+
+def read_cases_table(path):
+    """(pyarrow Table, drawn parameter names, meta) of a cases.parquet."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(str(path))
+    md = t.schema.metadata or {}
+    return t, json.loads(md.get(b"nanopos.drawn", b"[]")), json.loads(md.get(b"nanopos.meta", b"{}"))
+
+
+# ---- metrics.json, checked -------------------------------------------------------
+class MetricsError(ValueError):
+    """A metrics.json that cannot be reported on: names the file and the key."""
+
+    def __init__(self, file, key, msg):
+        self.file, self.key = str(file), key
+        super().__init__(f"{file}: {key}: {msg}")
+
+
+_META_KEYS = {"scenario": str, "file": str, "step_s": (int, float), "coupling": str, "order": list,
+              "jobs": int, "cases": list}
+_CASE_KEYS = {"id": str, "status": str, "models": dict, "params": dict}
+
+
+def load_metrics(folder) -> dict:
+    """Read ``<folder>/metrics.json`` and check the keys the report reads; a file that
+    is not JSON or misses a key raises :class:`MetricsError` naming file and key."""
+    import json
+    from pathlib import Path
+
+    p = Path(folder) / "metrics.json"
+    try:
+        meta = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise MetricsError(p, f"(line {exc.lineno}, column {exc.colno})", f"not valid JSON: {exc.msg}") from None
+    except UnicodeDecodeError as exc:
+        raise MetricsError(p, "(file)", f"not UTF-8 text: {exc}") from None
+    if not isinstance(meta, dict):
+        raise MetricsError(p, "(top level)", f"must be an object, is {type(meta).__name__}")
+    for k, t in _META_KEYS.items():
+        if k not in meta:
+            raise MetricsError(p, k, "missing")
+        if not isinstance(meta[k], t) or isinstance(meta[k], bool):
+            raise MetricsError(p, k, f"must be {t}, is {meta[k]!r:.80}")
+    for i, c in enumerate(meta["cases"]):
+        if not isinstance(c, dict):
+            raise MetricsError(p, f"cases[{i}]", "must be an object")
+        for k, t in _CASE_KEYS.items():
+            if not isinstance(c.get(k), t):
+                raise MetricsError(p, f"cases[{i}].{k}", "missing" if k not in c else f"must be {t.__name__}")
+        if c["status"] == "ok":
+            for k in ("max_error_um", "rms_error_um"):
+                if k in c and not isinstance(c[k], (int, float)):
+                    raise MetricsError(p, f"cases[{i}].{k}", f"must be a number, is {c[k]!r:.80}")
+    if "montecarlo" in meta:
+        mc = meta["montecarlo"]
+        if not isinstance(mc, dict) or not isinstance(mc.get("cases_file"), str):
+            raise MetricsError(p, "montecarlo.cases_file", "missing")
+        if not (Path(folder) / mc["cases_file"]).is_file():
+            raise MetricsError(p, "montecarlo.cases_file", f"{Path(folder) / mc['cases_file']} does not exist")
+    return meta

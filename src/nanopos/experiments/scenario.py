@@ -57,10 +57,11 @@ except ModuleNotFoundError:  # Python 3.10: the same API from the tomli backport
 from ..cosim.master import COUPLINGS
 from ..cosim.registry import COMPONENTS, core_class
 
-__all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus"]
+__all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus", "LIMITS",
+           "DISTRIBUTIONS", "draw_sample"]
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
-        "metrics", "sweep"}
+        "metrics", "sweep", "montecarlo"}
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient"}
 _COMP = {"model", "params"}
@@ -87,6 +88,8 @@ class Case:
     t_measure: float  # start of the measured window [s]
     period: float | None = None
     record: list = field(default_factory=list)
+    sample: int | None = None  # Monte-Carlo draw index (None: a plain sweep case)
+    drawn: dict = field(default_factory=dict)  # Monte-Carlo: dotted key -> drawn value
 
 
 @dataclass
@@ -103,6 +106,8 @@ class Scenario:
     metrics: dict
     cases: list
     raw: dict
+    montecarlo: dict | None = None  # the validated [montecarlo] table (samples, seed, draw, ...)
+    total_steps: int = 0
 
 
 def _is_num(v):
@@ -116,13 +121,17 @@ def _split(file, key, value):
     return value.split(".", 1)
 
 
-def load_scenario(path) -> Scenario:
+def load_scenario(path, samples: int | None = None, force: bool = False) -> Scenario:
     """Read, validate and expand a scenario file (no FMU is touched).
 
     Checks the schema, types, ranges, model names and component names, and
     every case's parameters through the core class's ``from_params`` (the same
     checks the FMU makes), one table at a time.  Port names are checked against
     the FMUs by :func:`check_against_fmus`.
+
+    ``samples`` overrides ``montecarlo.samples``.  A scenario beyond :data:`LIMITS`
+    (cases, steps per case, steps in all) is refused, naming the key, unless
+    ``force``; the number of cases is checked before the sweeps are expanded.
     """
     path = Path(path)
     f = str(path)
@@ -134,9 +143,14 @@ def load_scenario(path) -> Scenario:
     record_opt = _names_list(f, raw, "record_optional", list(base), required=False)
     run = _run(f, raw, base)
     metrics = _metrics(f, raw, base, record)
+    mc = _montecarlo(f, raw, base, samples)
+    _check_size(f, raw, run, mc, force)
     cases = _cases(f, raw, base, run, record)
+    if mc is not None:
+        cases = _mc_cases(f, mc, base, cases, run)
+    total = _check_steps(f, run, cases, force)
     return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
-                    metrics, cases, raw)
+                    metrics, cases, raw, mc, total)
 
 
 # ---- one function per table of the file -----------------------------------------
@@ -352,7 +366,7 @@ def _cases(f, raw, base, run: RunSpec, record) -> list:
     sweeps = raw.get("sweep", [{}])
     if isinstance(sweeps, dict) or not isinstance(sweeps, list) or not sweeps:
         raise ScenarioError(f, "sweep", sweeps, "must be an array of tables [[sweep]]")
-    cases, ids = [], set()
+    cases, ids, seen = [], set(), set()
     for si, sw in enumerate(sweeps):
         skey = f"sweep[{si}]"
         if not isinstance(sw, dict):
@@ -376,9 +390,10 @@ def _cases(f, raw, base, run: RunSpec, record) -> list:
             if cid in ids:
                 raise ScenarioError(f, skey, vars_, f"case {cid!r} appears twice")
             ids.add(cid)
-            # every case's parameters through the core (same checks as the FMU)
+            # every case's parameters through the core (same checks as the FMU), once
+            # per distinct (component, model, parameters)
             for comp, (m, p) in cc.items():
-                _check_params(f, comp, m, p, vars_)
+                _check_params_once(f, comp, m, p, vars_, seen)
             t_stop, t_meas, period = _case_times(f, run, cc)
             cases.append(Case(cid, group, vars_, cc, t_stop, t_meas, period, list(record)))
     return cases
@@ -413,6 +428,10 @@ def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
                 if var is None or var.causality != "parameter":
                     known = sorted(n for n, x in vs[comp].items() if x.causality == "parameter")
                     raise ScenarioError(f, key, v, f"{model} has no parameter {p!r}; parameters: {known}")
+                if var.type == "Integer" and isinstance(v, int) and not isinstance(v, bool) \
+                        and not INT32[0] <= v <= INT32[1]:
+                    raise ScenarioError(f, key, v, f"{model}.{p} is an FMI Integer (int32): "
+                                        f"must be in [{INT32[0]}, {INT32[1]}]")
                 ok = {"Real": _is_num(v), "Integer": isinstance(v, int) and not isinstance(v, bool),
                       "Boolean": isinstance(v, bool), "String": isinstance(v, str)}.get(var.type, False)
                 if not ok:
@@ -534,3 +553,296 @@ def _case_id(group, vars_):
             parts.append(f"{what}{_fmt(v)}")
     cid = "_".join(parts) or "case"
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in cid)
+
+
+# ---- bounds (documented in docs/master.md) ---------------------------------------
+#: A scenario beyond these is refused (exit 2, naming the key) unless ``--force``:
+#: cases in all (after the Monte-Carlo draws), steps of one case, steps of all cases.
+#: At about 50 us per step per worker, 1e7 steps is ~8 min for one case and 1e9 steps
+#: ~7 h on two workers: past that a file is more likely a typo than a plan.
+LIMITS = {"cases": 100_000, "steps_per_case": 10_000_000, "total_steps": 1_000_000_000}
+#: FMI 2.0 Integer is a 32-bit signed int (fmi2Integer).
+INT32 = (-(2 ** 31), 2 ** 31 - 1)
+
+
+def _check_size(f, raw, run: RunSpec, mc, force):
+    """Number of cases from the sweep list lengths (before expanding) and, for a
+    duration run, steps per case: refused beyond LIMITS unless ``force``."""
+    if force:
+        return
+    sweeps = raw.get("sweep", [{}])
+    if not isinstance(sweeps, list):
+        return  # _cases names the error
+    n = 0
+    for sw in sweeps:
+        if isinstance(sw, dict):
+            n += math.prod(len(v) if isinstance(v, list) else 1 for k, v in sw.items() if k != "group")
+    if mc is not None:
+        n *= mc["samples"]
+        if n > LIMITS["cases"]:
+            raise ScenarioError(f, "montecarlo.samples", mc["samples"],
+                                f"gives {n} cases (samples x sweep cases), more than the limit "
+                                f"{LIMITS['cases']}; pass --force to run it anyway")
+    if n > LIMITS["cases"]:
+        raise ScenarioError(f, "sweep", n, f"the sweeps give {n} cases, more than the limit "
+                            f"{LIMITS['cases']}; pass --force to run it anyway")
+    if run.duration is not None:
+        steps = run.duration / run.step
+        if steps > LIMITS["steps_per_case"]:
+            raise ScenarioError(f, "run.duration", run.duration,
+                                f"{steps:.3g} steps per case, more than the limit "
+                                f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
+    elif run.periods_of is not None and run.measure_periods + run.transient_periods > LIMITS["steps_per_case"]:
+        key = "run.measure_periods" if run.measure_periods >= run.transient_periods else "run.transient_periods"
+        raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
+                            f"more periods than the limit of {LIMITS['steps_per_case']} steps per case "
+                            "allows; pass --force to run it anyway")
+
+
+def _check_steps(f, run: RunSpec, cases, force) -> int:
+    total = 0
+    for c in cases:
+        n = int(round(c.t_stop / run.step))
+        if n > LIMITS["steps_per_case"] and not force:
+            key = "run.measure_periods" if run.periods_of else "run.duration"
+            raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
+                                f"case {c.id} has {n} steps, more than the limit "
+                                f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
+        total += n
+    if total > LIMITS["total_steps"] and not force:
+        raise ScenarioError(f, "run", f"{total} steps", f"{len(cases)} cases of {total} steps in all, more "
+                            f"than the limit {LIMITS['total_steps']}; pass --force to run it anyway")
+    return total
+
+
+def _check_params_once(f, comp, model, params, vars_, seen):
+    key = (comp, model, tuple(sorted((k, type(v).__name__, v) for k, v in params.items())))
+    if key not in seen:
+        _check_params(f, comp, model, params, vars_)
+        seen.add(key)
+
+
+# ---- [montecarlo]: cases drawn from distributions of component parameters ---------
+#: distribution -> (required keys, optional keys); every location key defaults to the
+#: parameter's base value (the component's params, else the model's default).
+DISTRIBUTIONS = {
+    "normal": ({"mean", "std", "rel_std"}, "mean + std * z"),
+    "truncnormal": ({"mean", "std", "rel_std", "low", "high", "clip"}, "normal cut to [low, high]"),
+    "lognormal": ({"median", "sigma"}, "median * exp(sigma * z)"),
+    "uniform": ({"low", "high", "rel_width"}, "low + (high - low) * Phi(z)"),
+    "seed": (set(), "an integer in [0, 2**31 - 1] (for noise_seed)"),
+}
+_MC = {"samples", "seed", "draw", "correlate"}
+
+
+def _montecarlo(f, raw, base, samples_override):
+    """``[montecarlo]``: ``samples``, ``seed``, ``[montecarlo.draw]`` (dotted parameter ->
+    distribution table) and ``[[montecarlo.correlate]]`` (params + rho: the latent
+    standard normals of those parameters correlated; rho = 1 draws them as one)."""
+    mc = raw.get("montecarlo")
+    if mc is None:
+        if samples_override is not None:
+            raise ScenarioError(f, "montecarlo", None, "--samples needs a [montecarlo] table")
+        return None
+    if not isinstance(mc, dict):
+        raise ScenarioError(f, "montecarlo", mc, "must be a table")
+    for k in mc:
+        if k not in _MC:
+            raise ScenarioError(f, f"montecarlo.{k}", mc[k], f"unknown key; allowed: {sorted(_MC)}")
+    if samples_override is not None:
+        samples = samples_override
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise ScenarioError(f, "--samples", samples, "must be an integer >= 1")
+    else:
+        samples = _count(f, "montecarlo.samples", mc.get("samples"), 1)
+    seed = mc.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+        raise ScenarioError(f, "montecarlo.seed", seed, "must be an integer in [0, 2**63)")
+    draw = mc.get("draw")
+    if not isinstance(draw, dict) or not draw:
+        raise ScenarioError(f, "montecarlo.draw", draw,
+                            "missing or empty: a table of \"component.parameter\" = { dist = ... }")
+    dists = {}
+    for k, spec in draw.items():
+        key = f"montecarlo.draw.{k!r}"
+        comp, par = _split(f, key, k)
+        if comp not in base:
+            raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {list(base)}")
+        if par == "model":
+            raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
+        known = getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
+        if known is not None and par not in known:
+            raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; parameters: {sorted(known)}")
+        dists[k] = _dist(f, key, spec, _base_value(base, comp, par))
+    names = list(dists)
+    corr = [[float(i == j) for j in range(len(names))] for i in range(len(names))]
+    groups = mc.get("correlate", [])
+    if not isinstance(groups, list):
+        raise ScenarioError(f, "montecarlo.correlate", groups, "must be an array of tables [[montecarlo.correlate]]")
+    for gi, g in enumerate(groups):
+        gkey = f"montecarlo.correlate[{gi}]"
+        if not isinstance(g, dict) or set(g) - {"params", "rho"} or "params" not in g or "rho" not in g:
+            raise ScenarioError(f, gkey, g, "must be a table with params = [...] and rho = number")
+        ps, rho = g["params"], g["rho"]
+        if not isinstance(ps, list) or len(ps) < 2 or len(set(ps)) != len(ps):
+            raise ScenarioError(f, f"{gkey}.params", ps, "must list two or more distinct drawn parameters")
+        for q in ps:
+            if q not in dists:
+                raise ScenarioError(f, f"{gkey}.params", q, f"not in montecarlo.draw: {names}")
+            if dists[q]["dist"] == "seed":
+                raise ScenarioError(f, f"{gkey}.params", q, "a seed is not correlated")
+        if not _is_num(rho) or not -1.0 <= rho <= 1.0:
+            raise ScenarioError(f, f"{gkey}.rho", rho, "must be a number in [-1, 1]")
+        for a in ps:
+            for b in ps:
+                if a != b:
+                    ia, ib = names.index(a), names.index(b)
+                    if corr[ia][ib] != 0.0 and corr[ia][ib] != rho:
+                        raise ScenarioError(f, f"{gkey}.params", ps, f"{a} and {b} already correlated")
+                    corr[ia][ib] = float(rho)
+    root = _corr_root(f, corr)
+    return {"samples": samples, "seed": seed, "draw": dists, "names": names,
+            "correlation": corr, "root": root}
+
+
+def _base_value(base, comp, par):
+    m, p = base[comp]
+    return p[par] if par in p else _default(m, par)
+
+
+def _dist(f, key, spec, centre):
+    if not isinstance(spec, dict) or "dist" not in spec:
+        raise ScenarioError(f, key, spec, f"must be a table {{ dist = ... }}; dist one of {sorted(DISTRIBUTIONS)}")
+    d = spec["dist"]
+    if d not in DISTRIBUTIONS:
+        raise ScenarioError(f, f"{key}.dist", d, f"unknown distribution; one of {sorted(DISTRIBUTIONS)}")
+    allowed = DISTRIBUTIONS[d][0] | {"dist"}
+    for k, v in spec.items():
+        if k not in allowed:
+            raise ScenarioError(f, f"{key}.{k}", v, f"not a key of {d}; allowed: {sorted(allowed)}")
+        if k != "dist" and not (_is_num(v) and math.isfinite(v)):
+            raise ScenarioError(f, f"{key}.{k}", v, "must be a finite number")
+    out = {"dist": d}
+    if d == "seed":
+        return out
+    if d == "lognormal":
+        med = spec.get("median", centre)
+        if not _is_num(med) or med <= 0:
+            raise ScenarioError(f, f"{key}.median", med, "must be > 0 (give it, or a positive base value)")
+        sig = spec.get("sigma")
+        if sig is None or sig <= 0:
+            raise ScenarioError(f, f"{key}.sigma", sig, "must be > 0 (standard deviation of ln x)")
+        out.update(median=float(med), sigma=float(sig))
+        return out
+    if d == "uniform":
+        if "rel_width" in spec:
+            if "low" in spec or "high" in spec:
+                raise ScenarioError(f, f"{key}.rel_width", spec["rel_width"], "give low/high or rel_width")
+            if not _is_num(centre):
+                raise ScenarioError(f, key, centre, "rel_width needs a numeric base value")
+            w = spec["rel_width"]
+            lo, hi = centre - abs(centre) * w, centre + abs(centre) * w
+        else:
+            lo, hi = spec.get("low"), spec.get("high")
+        if lo is None or hi is None or not lo < hi:
+            raise ScenarioError(f, f"{key}.low", lo, f"needs low < high (high = {hi!r})")
+        out.update(low=float(lo), high=float(hi))
+        return out
+    mean = spec.get("mean", centre)
+    if not _is_num(mean):
+        raise ScenarioError(f, f"{key}.mean", mean, "must be a number (give it, or a numeric base value)")
+    if ("std" in spec) == ("rel_std" in spec):
+        raise ScenarioError(f, f"{key}.std", spec.get("std"), "give exactly one of std, rel_std")
+    std = spec["std"] if "std" in spec else spec["rel_std"] * abs(mean)
+    if not std > 0:
+        raise ScenarioError(f, f"{key}.std", std, "must be > 0")
+    out.update(mean=float(mean), std=float(std))
+    if d == "truncnormal":
+        clip = spec.get("clip")
+        if clip is not None and clip <= 0:
+            raise ScenarioError(f, f"{key}.clip", clip, "must be > 0 (standard deviations)")
+        lo = spec.get("low", mean - clip * std if clip else -math.inf)
+        hi = spec.get("high", mean + clip * std if clip else math.inf)
+        if not lo < hi or (math.isinf(lo) and math.isinf(hi)):
+            raise ScenarioError(f, f"{key}.low", lo, f"needs low < high (high = {hi!r}) or clip")
+        out.update(low=float(lo), high=float(hi))
+    return out
+
+
+def _corr_root(f, corr):
+    """R with R @ R.T = corr (symmetric square root, so rho = 1 works)."""
+    import numpy as np
+
+    c = np.array(corr, dtype=float)
+    if c.size == 0:
+        return c
+    w, v = np.linalg.eigh(c)
+    if w.min() < -1e-9:
+        raise ScenarioError(f, "montecarlo.correlate", [list(r) for r in corr],
+                            "the correlations do not form a valid (positive semi-definite) matrix")
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+def draw_sample(mc: dict, i: int) -> dict:
+    """The drawn parameters of sample ``i``: a function of (seed, i) alone, so the
+    same seed gives the same cases whatever the number of samples, the executor,
+    the workers or the order in which cases finish."""
+    import numpy as np
+    from scipy.special import ndtr, ndtri
+
+    rng = np.random.default_rng(np.random.SeedSequence(mc["seed"], spawn_key=(i,)))
+    names = mc["names"]
+    z = mc["root"] @ rng.standard_normal(len(names)) if names else np.zeros(0)
+    out = {}
+    for k, zi in zip(names, z, strict=True):
+        d = mc["draw"][k]
+        kind = d["dist"]
+        if kind == "normal":
+            x = d["mean"] + d["std"] * zi
+        elif kind == "lognormal":
+            x = d["median"] * math.exp(d["sigma"] * zi)
+        elif kind == "uniform":
+            x = d["low"] + (d["high"] - d["low"]) * float(ndtr(zi))
+        elif kind == "truncnormal":
+            a, b = ndtr((d["low"] - d["mean"]) / d["std"]), ndtr((d["high"] - d["mean"]) / d["std"])
+            q = float(a + (b - a) * ndtr(zi))
+            x = d["mean"] + d["std"] * float(ndtri(min(max(q, 1e-300), 1 - 1e-16)))
+            x = min(max(x, d["low"]), d["high"])
+        else:  # seed: its own stream after the latent normals
+            x = None
+        out[k] = float(x) if x is not None else None
+    for k in names:
+        if out[k] is None:
+            out[k] = int(rng.integers(0, 2 ** 31 - 1))
+    return out
+
+
+def _mc_cases(f, mc, base, sweep_cases, run) -> list:
+    """Every sweep case for each of ``samples`` draws: case = (sample, sweep case);
+    the drawn parameters override the component parameters."""
+    swept = {k for c in sweep_cases for k in c.vars}
+    for k in mc["draw"]:
+        if k in swept:
+            raise ScenarioError(f, f"montecarlo.draw.{k!r}", k, "also swept in [[sweep]]: draw it or sweep it")
+    seen, cases = set(), []
+    for i in range(mc["samples"]):
+        drawn = draw_sample(mc, i)
+        for sc in sweep_cases:
+            cc = {n: (m, dict(p)) for n, (m, p) in sc.components.items()}
+            for k, v in drawn.items():
+                comp, par = k.split(".", 1)
+                cc[comp][1][par] = v
+            for comp, (m, p) in cc.items():
+                if any(k.startswith(comp + ".") for k in drawn):
+                    try:
+                        _check_params_once(f, comp, m, p, {}, seen)
+                    except ScenarioError as exc:
+                        raise ScenarioError(f, f"montecarlo.draw (sample {i})", {k: v for k, v in drawn.items()
+                                                                                 if k.startswith(comp + ".")},
+                                            f"drawn parameters rejected: {exc}; narrow or truncate the "
+                                            "distribution") from None
+            t_stop, t_meas, period = _case_times(f, run, cc)
+            cid = f"s{i:05d}_{sc.id}"
+            cases.append(Case(cid, sc.group, dict(sc.vars), cc, t_stop, t_meas, period, list(sc.record),
+                              sample=i, drawn=dict(drawn)))
+    return cases

@@ -1,0 +1,253 @@
+"""One ``nanopos run``: cases through an executor, a resume journal, the results folder.
+
+:func:`run_scenario` runs the cases not yet done, recording each finished case in a
+journal ``<out>/.<name>.resume/`` (one JSON line per case, the trace CSVs beside it),
+so that ``--resume`` after an interrupt computes only the missing cases.  At the end
+it writes ``<out>/.<name>.tmp-<pid>/`` (``cases.parquet``, ``metrics.json``, CSVs,
+plots, ``report.md``), renames it to ``<out>/<name>/`` (an earlier results folder is
+replaced only by a complete one) and removes the journal.  On an interrupt the
+temporary folder is removed and the journal kept.  Temporary folders left by a
+process that no longer exists (a SIGKILL) are removed by the next run.
+
+Traces: every case's CSV for a sweep (its plots read them) or with ``traces=True``;
+for a Monte-Carlo run only the worst and the median case (by MAX error) of each
+configuration, re-run with traces after the campaign (a case's result depends on the
+case alone, so the re-run must reproduce its metrics exactly; a difference is an error).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+from .executors import case_context, make_executor
+from .results import write_cases_table, write_csv
+
+__all__ = ["run_scenario", "ResumeError", "clean_stale", "pid_alive", "select_traced"]
+
+_STALE = re.compile(r"^\.(?P<name>.+)\.(tmp|old)-(?P<pid>\d+)$")
+
+
+class ResumeError(RuntimeError):
+    """``--resume`` with a journal of another scenario, or a run already in progress."""
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale(root: Path, pattern=_STALE) -> list[Path]:
+    """Remove ``root``'s entries matching ``pattern`` (group ``pid``) whose process is gone."""
+    removed = []
+    try:
+        entries = list(Path(root).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = pattern.match(p.name)
+        if m and int(m.group("pid")) != os.getpid() and not pid_alive(int(m.group("pid"))):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
+def _fingerprint(sc, fmus, traces) -> str:
+    h = hashlib.sha256()
+    h.update(Path(sc.path).read_bytes())
+    h.update(json.dumps({"samples": (sc.montecarlo or {}).get("samples"), "n": len(sc.cases),
+                         "traces": traces}).encode())
+    for m, p in sorted(fmus.items()):
+        st = Path(p).stat()
+        h.update(f"{m}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+class Journal:
+    """The finished cases of a run, one JSON line each, and their trace CSVs."""
+
+    def __init__(self, root: Path, name: str, fingerprint: str, resume: bool):
+        self.dir = root / f".{name}.resume"
+        self.traces = self.dir / "traces"
+        self.done: dict[int, dict] = {}
+        fresh = not resume or not (self.dir / "journal.jsonl").is_file()
+        if resume and not fresh:
+            lines = (self.dir / "journal.jsonl").read_text().splitlines()
+            head = json.loads(lines[0]) if lines else {}
+            if head.get("fingerprint") != fingerprint:
+                raise ResumeError(f"{self.dir}: the journal is of another version of the scenario, its "
+                                  "sample count or the FMUs; run without --resume to start again")
+            for ln in lines[1:]:
+                try:
+                    rec = json.loads(ln)
+                except json.JSONDecodeError:  # the line a kill cut short
+                    continue
+                self.done[int(rec["index"])] = rec["info"]
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._lock = open(self.dir / "lock", "w")
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.close()
+            raise ResumeError(f"{self.dir}: another run of this scenario is in progress") from None
+        if fresh:
+            shutil.rmtree(self.traces, ignore_errors=True)
+            (self.dir / "journal.jsonl").write_text(json.dumps({"fingerprint": fingerprint}) + "\n")
+        self.traces.mkdir(exist_ok=True)
+        self._fh = open(self.dir / "journal.jsonl", "a")
+
+    def add(self, i, info, trace):
+        if trace is not None:
+            write_csv(self.traces / info["csv"], trace)
+        self.done[i] = info
+        self._fh.write(json.dumps({"index": i, "info": info}) + "\n")
+        self._fh.flush()
+
+    def close(self):
+        self._fh.close()
+        self._lock.close()
+
+    def remove(self):
+        self.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def select_traced(results: list) -> dict:
+    """Monte-Carlo: {config: {"worst": index, "median": index}} by MAX error over the
+    configuration's ok cases."""
+    by = {}
+    for i, r in enumerate(results):
+        if r.get("status") == "ok" and r.get("max_error_um") is not None:
+            by.setdefault(r.get("config", r["group"]), []).append(i)
+    out = {}
+    for cfg, idx in by.items():
+        idx = sorted(idx, key=lambda i: (results[i]["max_error_um"], i))
+        out[cfg] = {"worst": idx[-1], "median": idx[(len(idx) - 1) // 2]}
+    return out
+
+
+_COMPARE = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V", "saturation_count")
+
+
+def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None, traces=None,
+                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None):
+    """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``."""
+    from tqdm import tqdm
+
+    from .runner import metadata
+
+    t_start = time.perf_counter() if t_start is None else t_start
+    out_root = Path(out_root)
+    out_root.mkdir(parents=True, exist_ok=True)
+    clean_stale(out_root)
+    mc = sc.montecarlo is not None
+    all_traces = (not mc) if traces is None else bool(traces)
+    journal = Journal(out_root, sc.name, _fingerprint(sc, fmus, all_traces), resume)
+    n = len(sc.cases)
+    ctx = case_context(sc)
+    todo = {i: sc.cases[i] for i in range(n) if i not in journal.done}
+    tmp = out_root / f".{sc.name}.tmp-{os.getpid()}"
+    ex = None
+    ok = False
+    try:
+        pb = tqdm(total=n, initial=n - len(todo), desc=sc.name, unit="case", disable=not bar)
+
+        def done(i, info, trace):
+            journal.add(i, info, trace)
+            pb.update()
+            if on_result is not None:
+                on_result(i, info, trace, ex)
+
+        try:
+            if todo:
+                ex = make_executor(executor, fmus, jobs, scheduler)
+                if on_executor is not None:
+                    on_executor(ex)
+                ex.run(ctx, todo, all_traces, done)
+        finally:
+            pb.close()
+        results = [journal.done[i] for i in range(n)]
+        traced = {}
+        if mc and not all_traces:
+            traced = select_traced(results)
+            want = sorted({i for d in traced.values() for i in d.values()})
+            rerun = {}
+            if want:
+                if ex is None:
+                    ex = make_executor(executor, fmus, jobs, scheduler)
+
+                def keep(i, info, trace):
+                    rerun[i] = (info, trace)
+
+                ex.run(ctx, {i: sc.cases[i] for i in want}, True, keep)
+            for i, (info, trace) in rerun.items():
+                diff = [k for k in _COMPARE if results[i].get(k) != info.get(k)]
+                if diff:
+                    raise RuntimeError(f"case {results[i]['id']}: its re-run with traces differs in {diff}: "
+                                       "the case is not reproducible")
+                write_csv(journal.traces / info["csv"], trace)
+                results[i] = dict(results[i], csv=info["csv"])
+        if ex is not None:
+            ex.close()
+            ex = None
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+        for r in results:
+            if r.get("csv"):
+                os.replace(journal.traces / r["csv"], tmp / r["csv"])
+        meta = metadata(sc, results, jobs)
+        meta["executor"] = "dask" if (executor == "dask" or scheduler) else "local"
+        if scheduler:
+            meta["scheduler"] = scheduler
+        meta["cases_file"] = "cases.parquet"
+        drawn = (sc.montecarlo or {}).get("names", [])
+        write_cases_table(tmp / "cases.parquet", results, drawn,
+                          {"scenario": sc.name, "seed": (sc.montecarlo or {}).get("seed")})
+        if mc:
+            m = sc.montecarlo
+            meta["montecarlo"] = {
+                "samples": m["samples"], "seed": m["seed"], "draw": m["draw"], "names": m["names"],
+                "correlation": m["correlation"], "cases_file": "cases.parquet", "n_cases": n,
+                "n_failed": sum(r["status"] != "ok" for r in results),
+                "traced": {cfg: {k: results[i]["id"] for k, i in d.items()} for cfg, d in traced.items()}}
+            keep_ids = {results[i]["id"] for d in traced.values() for i in d.values()}
+            meta["cases"] = [r for r in results if r["id"] in keep_ids or r["status"] != "ok" or r.get("csv")]
+        meta["sum_case_wall_time_s"] = sum(r.get("wall_time_s", 0.0) for r in results)
+        meta["elapsed_s"] = time.perf_counter() - t_start
+        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
+        from .plots import make_plots
+        from .report import write_report
+
+        make_plots(tmp, meta)
+        meta["elapsed_s"] = time.perf_counter() - t_start
+        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
+        write_report(tmp)
+        final = out_root / sc.name
+        old = out_root / f".{sc.name}.old-{os.getpid()}"
+        if final.exists():
+            final.rename(old)
+        tmp.rename(final)
+        if old.exists():
+            shutil.rmtree(old)
+        ok = True
+        return final, results, meta
+    finally:
+        if ex is not None:
+            ex.close(kill=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        if ok:
+            journal.remove()
+        else:
+            journal.close()

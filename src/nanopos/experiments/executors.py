@@ -1,0 +1,250 @@
+"""Executors of a scenario's cases: the local process pool (default) and Dask.
+
+The unit of work is :func:`run_one`: one case (a :class:`~.scenario.Case`, small to
+ship) through the master, returning its metrics and, on request, its trace (the
+recorded array; the parent writes the CSV, so no executor needs a filesystem shared
+with the parent).  Every executor calls ``on_result(index, info, trace)`` in the
+parent as cases finish, in any order; the results depend on the case only.
+
+* :class:`LocalPool`: ``jobs`` spawned worker processes (``--jobs 1``: in-process).
+* :class:`DaskExecutor`: a ``dask.distributed`` LocalCluster of worker *processes*
+  (``processes=True, threads_per_worker=1``: a pythonfmu FMU set needs a process of
+  its own), or an existing cluster (``scheduler`` address).  The FMU files are sent
+  once per worker by a worker plugin and extracted in the worker's local directory:
+  no shared filesystem is assumed (the workers need the ``nanopos`` package
+  installed).  A lost worker's cases are rescheduled by Dask; a case that keeps
+  killing workers is recorded as failed.
+
+Worker processes of both executors ignore SIGINT (the parent decides), end when
+the parent dies (a watchdog thread on the parent PID; Dask's own pipe for its
+local workers) and are killed by :meth:`close` on an interrupt.
+
+``FMU_KINDS`` is the hook for another FMU kind (e.g. native FMUs): a kind names
+the folder of FMU files the cases run with; only ``"python"`` exists here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS",
+           "FMU_KINDS"]
+
+EXECUTORS = ("local", "dask")
+#: FMU kind -> how the model -> FMU path map is obtained (``runner.fmu_paths`` for the
+#: pythonfmu FMUs); another kind registers itself here.
+FMU_KINDS = {"python": None}
+
+
+def case_context(sc) -> dict:
+    """What every case of ``sc`` shares (small: shipped with each case)."""
+    return {"step": sc.step, "connections": list(sc.connections), "coupling": sc.coupling,
+            "order": list(sc.order), "metrics": dict(sc.metrics)}
+
+
+def case_info(case, step) -> dict:
+    info = {"id": case.id, "group": case.group, "vars": case.vars,
+            "models": {n: m for n, (m, _) in case.components.items()},
+            "params": {n: p for n, (_, p) in case.components.items()},
+            "t_stop": case.t_stop, "t_measure": case.t_measure, "period": case.period,
+            "frequency": (1.0 / case.period) if case.period else None,
+            "steps": int(round(case.t_stop / step)), "csv": None}
+    if case.sample is not None:
+        info["sample"] = case.sample
+        info["config"] = case.id.split("_", 1)[1] if "_" in case.id else case.group
+        info["drawn"] = dict(case.drawn)
+    return info
+
+
+def run_one(ctx: dict, case, fmus: dict, traces: bool):
+    """Run one case; returns ``(info, trace or None)``.  A case that raises or ends
+    with non-finite metrics (a divergence) is ``status = "failed"`` with its message."""
+    import logging
+
+    from ..cosim.master import cosimulate
+    from .results import case_metrics
+
+    logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
+    comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
+    info = case_info(case, ctx["step"])
+    t0 = time.perf_counter()
+    try:
+        res = cosimulate(comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record,
+                         coupling=ctx["coupling"], order=ctx["order"], instance_prefix=f"{case.id}.")
+    except Exception as exc:  # noqa: BLE001 - a failed case is a result, reported as such
+        info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
+                    wall_time_s=time.perf_counter() - t0)
+        return info, None
+    wall = time.perf_counter() - t0
+    info.update(case_metrics(res, case, ctx["metrics"], ctx["step"]))
+    finite = all(math.isfinite(v) for k, v in info.items() if k.endswith(("_um", "_V")))
+    info.update(status="ok" if finite else "failed", wall_time_s=wall,
+                us_per_step=1e6 * wall / max(info["steps"], 1))
+    if not finite:
+        info["error"] = "non-finite metrics (diverged)"
+    if traces:
+        info["csv"] = f"{case.id}.csv"
+        return info, res
+    return info, None
+
+
+# ---- worker processes --------------------------------------------------------------
+def _watch_parent(ppid: int, period: float = 0.5):
+    """End this process when its parent ``ppid`` is gone (re-parented)."""
+    def watch():
+        while True:
+            time.sleep(period)
+            if os.getppid() != ppid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="nanopos-parent-watch", daemon=True).start()
+
+
+def _pool_worker_init(ppid: int):
+    """Local pool worker: ignore SIGINT, die with the parent, and leave without
+    interpreter finalisation (see runner._worker_init: pythonfmu 0.7.0's binary may
+    corrupt the heap at finalisation) after removing its extracted FMUs."""
+    from .runner import _worker_init
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _watch_parent(ppid)
+    _worker_init()
+
+
+class LocalPool:
+    """``jobs`` spawned worker processes (``jobs == 1``: in this process)."""
+
+    kind = "local"
+
+    def __init__(self, fmus: dict, jobs: int = 2):
+        self.fmus, self.jobs, self._ex = fmus, jobs, None
+
+    def run(self, ctx, cases: dict, traces, on_result):
+        """``cases``: index -> Case."""
+        if self.jobs == 1:
+            for i, case in cases.items():
+                info, trace = run_one(ctx, case, self.fmus, traces)
+                on_result(i, info, trace)
+            return
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
+        if self._ex is None:
+            self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
+                                           initializer=_pool_worker_init, initargs=(os.getpid(),))
+        futs = {self._ex.submit(run_one, ctx, case, self.fmus, traces): i for i, case in cases.items()}
+        for fut in as_completed(futs):
+            info, trace = fut.result()
+            on_result(futs[fut], info, trace)
+
+    def worker_pids(self) -> list[int]:
+        return [p.pid for p in (self._ex._processes or {}).values()] if self._ex else []
+
+    def close(self, kill: bool = False):
+        ex, self._ex = self._ex, None
+        if ex is None:
+            return
+        if kill:  # an interrupt: do not wait for running cases
+            procs = list((ex._processes or {}).values())  # the pool has no public kill
+            for p in procs:
+                p.kill()
+            ex.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.join(5)
+        else:
+            ex.shutdown(wait=True)
+
+
+# ---- Dask -------------------------------------------------------------------------
+def _fmu_blobs(fmus: dict) -> tuple[str, dict]:
+    blobs = {m: Path(p).read_bytes() for m, p in sorted(fmus.items())}
+    h = hashlib.sha256()
+    for m, b in blobs.items():
+        h.update(m.encode() + b"\0" + hashlib.sha256(b).digest())
+    return h.hexdigest()[:16], blobs
+
+
+class DaskExecutor:
+    """A LocalCluster of ``jobs`` worker processes, or the cluster at ``scheduler``."""
+
+    kind = "dask"
+
+    def __init__(self, fmus: dict, jobs: int = 2, scheduler: str | None = None, quiet=True):
+        import logging
+
+        from distributed import Client, LocalCluster
+
+        from .dask_worker import FmuFiles
+
+        self.cluster = None
+        self.digest, blobs = _fmu_blobs(fmus)
+        if scheduler:
+            self.client = Client(scheduler, timeout="20s")
+        else:
+            self.cluster = LocalCluster(n_workers=jobs, processes=True, threads_per_worker=1,
+                                        dashboard_address=None, silence_logs=logging.CRITICAL if quiet
+                                        else logging.WARNING, worker_class="distributed.Nanny")
+            self.client = Client(self.cluster)
+        try:
+            self.client.register_plugin(FmuFiles(self.digest, blobs))
+            self._pids = self.worker_pids() if self.cluster is not None else []
+        except BaseException:
+            self.close(kill=True)
+            raise
+        self._run = 0
+
+    def worker_pids(self) -> list[int]:
+        return list(self.client.run(os.getpid).values())
+
+    def run(self, ctx, cases: dict, traces, on_result):
+        from distributed import as_completed
+
+        from .dask_worker import dask_case
+
+        self._run += 1
+        futs = {}
+        for i, case in cases.items():
+            fut = self.client.submit(dask_case, ctx, case, self.digest, traces, pure=False, retries=1,
+                                     key=f"nanopos-{self.digest}-{os.getpid()}-{self._run}-{i}")
+            futs[fut] = (i, case)
+        for fut in as_completed(list(futs)):
+            i, case = futs.pop(fut)
+            try:
+                info, trace = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the case kills workers
+                info = case_info(case, ctx["step"])
+                info.update(status="failed", error=f"{type(exc).__name__}: {exc}", wall_time_s=0.0)
+                trace = None
+            on_result(i, info, trace)
+            fut.release()
+
+    def close(self, kill: bool = False):
+        pids = getattr(self, "_pids", [])
+        try:
+            self.client.close(timeout=5)
+        except Exception:  # noqa: BLE001
+            pass
+        if self.cluster is not None:
+            try:
+                self.cluster.close(timeout=10)
+            except Exception:  # noqa: BLE001
+                pass
+            for pid in pids:  # whatever survived the cluster's shutdown
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+
+
+def make_executor(kind: str, fmus: dict, jobs: int = 2, scheduler: str | None = None):
+    if kind == "dask" or scheduler:
+        return DaskExecutor(fmus, jobs, scheduler)
+    if kind != "local":
+        raise ValueError(f"executor {kind!r}: one of {EXECUTORS}")
+    return LocalPool(fmus, jobs)
