@@ -227,8 +227,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
         meta["sum_case_wall_time_s"] = sum(r.get("wall_time_s", 0.0) for r in results)
         meta["elapsed_s"] = time.perf_counter() - t_start
         (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        from .plots import make_plots
-        from .report import write_report
+        from .montecarlo import make_plots, write_report
 
         make_plots(tmp, meta)
         meta["elapsed_s"] = time.perf_counter() - t_start

@@ -144,7 +144,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import write_report
+    from .montecarlo import write_report
     from .results import MetricsError, load_metrics
 
     d = Path(args.results)
@@ -157,7 +157,7 @@ def cmd_report(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.plots:
-        from .plots import make_plots
+        from .montecarlo import make_plots
 
         missing = [c["csv"] for c in meta["cases"] if c.get("csv") and not (d / c["csv"]).is_file()]
         if missing:

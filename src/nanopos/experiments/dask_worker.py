@@ -16,6 +16,8 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from .case_run import run_one
+
 __all__ = ["FmuFiles", "dask_case"]
 
 _WORKER_FMUS: dict[str, dict] = {}  # digest -> {model: path} on this worker
@@ -52,8 +54,6 @@ class FmuFiles(WorkerPlugin):
 
 
 def dask_case(ctx, case, digest, traces):
-    from .executors import run_one
-
     fmus = _WORKER_FMUS.get(digest)
     if fmus is None:
         raise RuntimeError(f"the nanopos FMU plugin {digest} is not set up on this worker")

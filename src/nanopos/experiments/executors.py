@@ -26,12 +26,13 @@ the folder of FMU files the cases run with; only ``"python"`` exists here.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import signal
 import threading
 import time
 from pathlib import Path
+
+from .case_run import case_context, case_info, run_one
 
 __all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS",
            "FMU_KINDS"]
@@ -40,58 +41,6 @@ EXECUTORS = ("local", "dask")
 #: FMU kind -> how the model -> FMU path map is obtained (``runner.fmu_paths`` for the
 #: pythonfmu FMUs); another kind registers itself here.
 FMU_KINDS = {"python": None}
-
-
-def case_context(sc) -> dict:
-    """What every case of ``sc`` shares (small: shipped with each case)."""
-    return {"step": sc.step, "connections": list(sc.connections), "coupling": sc.coupling,
-            "order": list(sc.order), "metrics": dict(sc.metrics)}
-
-
-def case_info(case, step) -> dict:
-    info = {"id": case.id, "group": case.group, "vars": case.vars,
-            "models": {n: m for n, (m, _) in case.components.items()},
-            "params": {n: p for n, (_, p) in case.components.items()},
-            "t_stop": case.t_stop, "t_measure": case.t_measure, "period": case.period,
-            "frequency": (1.0 / case.period) if case.period else None,
-            "steps": int(round(case.t_stop / step)), "csv": None}
-    if case.sample is not None:
-        info["sample"] = case.sample
-        info["config"] = case.id.split("_", 1)[1] if "_" in case.id else case.group
-        info["drawn"] = dict(case.drawn)
-    return info
-
-
-def run_one(ctx: dict, case, fmus: dict, traces: bool):
-    """Run one case; returns ``(info, trace or None)``.  A case that raises or ends
-    with non-finite metrics (a divergence) is ``status = "failed"`` with its message."""
-    import logging
-
-    from ..cosim.master import cosimulate
-    from .results import case_metrics
-
-    logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
-    comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
-    info = case_info(case, ctx["step"])
-    t0 = time.perf_counter()
-    try:
-        res = cosimulate(comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record,
-                         coupling=ctx["coupling"], order=ctx["order"], instance_prefix=f"{case.id}.")
-    except Exception as exc:  # noqa: BLE001 - a failed case is a result, reported as such
-        info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                    wall_time_s=time.perf_counter() - t0)
-        return info, None
-    wall = time.perf_counter() - t0
-    info.update(case_metrics(res, case, ctx["metrics"], ctx["step"]))
-    finite = all(math.isfinite(v) for k, v in info.items() if k.endswith(("_um", "_V")))
-    info.update(status="ok" if finite else "failed", wall_time_s=wall,
-                us_per_step=1e6 * wall / max(info["steps"], 1))
-    if not finite:
-        info["error"] = "non-finite metrics (diverged)"
-    if traces:
-        info["csv"] = f"{case.id}.csv"
-        return info, res
-    return info, None
 
 
 # ---- worker processes --------------------------------------------------------------

@@ -16,13 +16,39 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["config_stats", "bootstrap_ci", "sensitivity", "mc_report", "mc_plots", "load_cases",
+__all__ = ["write_report", "make_plots", "config_stats", "bootstrap_ci", "sensitivity", "mc_report", "mc_plots", "load_cases",
            "BOOTSTRAP", "BOOTSTRAP_SEED", "PERCENTILES"]
 
 BOOTSTRAP = 2000
 BOOTSTRAP_SEED = 12345
 PERCENTILES = (50, 95, 99)
 ERRORS = (("max_error_um", "MAX"), ("rms_error_um", "RMS"))
+
+
+def write_report(folder) -> Path:
+    """report.md of a results folder: the Monte-Carlo report for a Monte-Carlo run,
+    else :func:`.report.write_report`."""
+    import json
+
+    from . import report
+
+    folder = Path(folder)
+    meta = json.loads((folder / "metrics.json").read_text())
+    if "montecarlo" not in meta:
+        return report.write_report(folder)
+    p = folder / "report.md"
+    p.write_text(mc_report(folder, meta))
+    return p
+
+
+def make_plots(folder, meta) -> list:
+    """The plots of a results folder: :func:`mc_plots` for a Monte-Carlo run, else
+    :func:`.plots.make_plots`."""
+    if "montecarlo" not in meta:
+        from . import plots
+
+        return plots.make_plots(folder, meta)
+    return mc_plots(folder, meta)
 
 
 def load_cases(folder, meta) -> tuple[list, list]:
@@ -49,12 +75,12 @@ def bootstrap_ci(x, q, n_boot=BOOTSTRAP, seed=BOOTSTRAP_SEED, level=0.95):
 
 
 def _config_label(r):
+    from .report import LABEL
+
     ctrl = r.get("model.ctrl")
     ff = r.get("param.ctrl.feedforward")
     f = r.get("frequency")
     if ctrl is not None and f is not None:
-        from .report import LABEL
-
         return (LABEL.get(ctrl, ctrl), "on" if ff else "off", f"{f:g}")
     return (r.get("config") or r.get("group") or "?", "", "")
 

@@ -342,10 +342,6 @@ def fig9(folder, meta):
 def make_plots(folder, meta) -> list[Path]:
     """Draw every figure the scenario's cases allow; returns the PNG paths."""
     folder = Path(folder)
-    if "montecarlo" in meta:  # distributions, CDFs and sensitivity from cases.parquet
-        from .montecarlo import mc_plots
-
-        return mc_plots(folder, meta)
     fig1b(folder, meta)
     has_tracking = bool(_tracking_cases(meta))
     if has_tracking:

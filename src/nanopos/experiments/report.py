@@ -484,10 +484,6 @@ def _sibling_exact(folder, meta):
 def make_report(folder) -> str:
     folder = Path(folder)
     meta = json.loads((folder / "metrics.json").read_text())
-    if "montecarlo" in meta:  # per-configuration statistics from cases.parquet
-        from .montecarlo import mc_report
-
-        return mc_report(folder, meta)
     lines = _summary(meta)
     t1, ratios = _table1(meta)
     lines += t1
