@@ -79,7 +79,7 @@ def test_existing_cluster_gets_the_fmus(tmp_path, reference):
                                     bar=False)
         assert meta["scheduler"] == cluster.scheduler_address
         with Client(cluster) as c:  # the plugin's files were in the worker's own folder
-            dirs = c.run(lambda dask_worker: sorted(p.name for p in Path(dask_worker.local_directory).iterdir()))
+            dirs = c.run(lambda dask_worker: [p.name for p in Path(dask_worker.local_directory).iterdir()])
         assert any(n.startswith("nanopos-fmus-") for names in dirs.values() for n in names)
     _same(res, reference)
 

@@ -111,14 +111,16 @@ def test_signal_ends_everything(tmp_path, sig, rc, executor):
 
 @pytest.mark.fmu
 @pytest.mark.slow
-def test_parent_killed_then_next_run_cleans(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_parent_killed_then_next_run_cleans(tmp_path, executor):
     keep = _earlier(tmp_path)
-    p, tmpdir, journal = _start(tmp_path, samples=40)
+    p, tmpdir, journal = _start(tmp_path, "--executor", executor, samples=40)
     workers = _descendants(p.pid)
     p.send_signal(signal.SIGKILL)
     p.wait(10)
     assert _wait_gone(workers) == []  # the workers noticed the parent's loss
     assert (tmpdir / f"nanopos-{p.pid}").is_dir()  # what the SIGKILL left
+    assert (tmp_path / "out" / "montecarlo_ci" / "keep.txt").is_file()
     stale = tmp_path / "out" / f".montecarlo_ci.tmp-{p.pid}"
     stale.mkdir()
     env = dict(os.environ, TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT / "src"))

@@ -219,7 +219,8 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
             m = sc.montecarlo
             meta["montecarlo"] = {
                 "samples": m["samples"], "seed": m["seed"], "draw": m["draw"], "names": m["names"],
-                "correlation": m["correlation"], "cases_file": "cases.parquet", "n_cases": n,
+                "correlation": m["correlation"], "groups": m["groups"], "cases_file": "cases.parquet",
+                "n_cases": n,
                 "n_failed": sum(r["status"] != "ok" for r in results),
                 "traced": {cfg: {k: results[i]["id"] for k, i in d.items()} for cfg, d in traced.items()}}
             keep_ids = {results[i]["id"] for d in traced.values() for i in d.values()}

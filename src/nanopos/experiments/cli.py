@@ -82,18 +82,34 @@ def _run_tmpdir():
 def cmd_run(args) -> int:
     import signal
 
-    from .campaign import ResumeError, run_scenario
-
     if args.jobs < 1:
         print(f"error: --jobs = {args.jobs} must be >= 1", file=sys.stderr)
         return 2
     _run_tmpdir()
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    try:
+        return _run(args)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: earlier results kept; `--resume` continues from the journal in {args.out}",
+              file=sys.stderr)
+        return 130
+    except Terminated:
+        print(f"terminated: earlier results kept; `--resume` continues from the journal in {args.out}",
+              file=sys.stderr)
+        return 143
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
+
+
+def _run(args) -> int:
+    from .campaign import ResumeError, run_scenario
+
     try:
         sc, fmus = _validate(args.scenario, args.samples, args.force)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    prev = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     executor = "dask" if args.scheduler else args.executor
     try:
         final, results, meta = run_scenario(
@@ -102,17 +118,6 @@ def cmd_run(args) -> int:
     except ResumeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: earlier results kept; `--resume` continues from {args.out}/.{sc.name}.resume",
-              file=sys.stderr)
-        return 130
-    except Terminated:
-        print(f"terminated: earlier results kept; `--resume` continues from {args.out}/.{sc.name}.resume",
-              file=sys.stderr)
-        return 143
-    finally:
-        if prev is not None:
-            signal.signal(signal.SIGTERM, prev)
     failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases in {meta['elapsed_s']:.1f} s "
           f"({args.jobs} workers, {meta['executor']}) -> {final}/report.md")
@@ -203,7 +208,8 @@ def _main(argv=None) -> int:
     r.add_argument("--out", default="results", help="results root (default: results)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--samples", type=int, help="Monte-Carlo: number of samples (overrides montecarlo.samples)")
+    r.add_argument("--samples", type=int,
+                   help="Monte-Carlo: number of samples (overrides montecarlo.samples)")
     r.add_argument("--executor", choices=["local", "dask"], default="local",
                    help="local process pool (default) or a Dask LocalCluster of --jobs worker processes")
     r.add_argument("--scheduler", metavar="ADDRESS",

@@ -67,16 +67,18 @@ def _pool_worker_init(ppid: int):
 
 
 class LocalPool:
-    """``jobs`` spawned worker processes (``jobs == 1``: in this process)."""
+    """``jobs`` spawned worker processes (``jobs == 1``: in this process, unless
+    ``in_process=False``)."""
 
     kind = "local"
 
-    def __init__(self, fmus: dict, jobs: int = 2):
+    def __init__(self, fmus: dict, jobs: int = 2, in_process: bool | None = None):
         self.fmus, self.jobs, self._ex = fmus, jobs, None
+        self.in_process = (jobs == 1) if in_process is None else in_process
 
     def run(self, ctx, cases: dict, traces, on_result):
         """``cases``: index -> Case."""
-        if self.jobs == 1:
+        if self.in_process:
             for i, case in cases.items():
                 info, trace = run_one(ctx, case, self.fmus, traces)
                 on_result(i, info, trace)

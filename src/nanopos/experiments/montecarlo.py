@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report", "make_plots", "config_stats", "bootstrap_ci", "sensitivity", "mc_report", "mc_plots", "load_cases",
+__all__ = ["write_report", "make_plots", "config_stats", "bootstrap_ci", "sensitivity", "mc_report",
+           "mc_plots", "load_cases",
            "BOOTSTRAP", "BOOTSTRAP_SEED", "PERCENTILES"]
 
 BOOTSTRAP = 2000
@@ -159,8 +160,9 @@ def mc_report(folder, meta) -> str:
     lines = [f"# Monte-Carlo scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
              f"* file: `{meta['file']}`; {mc['samples']} samples, seed {mc['seed']}; {len(rows)} cases "
              f"({n_ok} ok, {len(rows) - n_ok} failed), {steps} co-simulation steps",
-             f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed, {meta.get('executor', 'local')} "
-             f"executor, {meta['jobs']} worker(s); {meta.get('sum_case_wall_time_s', 0.0):.1f} s summed over cases",
+             f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed, "
+             f"{meta.get('executor', 'local')} executor, {meta['jobs']} worker(s); "
+             f"{meta.get('sum_case_wall_time_s', 0.0):.1f} s summed over cases",
              "* per-case metrics and parameters: `cases.parquet`; traces (CSV) of the worst and the median "
              "case of each configuration (by MAX error)",
              f"* percentiles over the configuration's ok cases, with percentile-bootstrap 95 % intervals "
@@ -169,22 +171,21 @@ def mc_report(folder, meta) -> str:
              "## Drawn parameters", "", "| parameter | distribution |", "|---|---|"]
     for k in mc["names"]:
         lines.append(f"| `{k}` | {_dist_text(mc['draw'][k])} |")
-    corr = np.array(mc.get("correlation") or [[1.0]])
-    pairs = [(mc["names"][i], mc["names"][j], corr[i][j]) for i in range(len(corr)) for j in range(i + 1, len(corr))
-             if corr[i][j] != 0.0]
-    if pairs:
-        lines += ["", "Correlated (latent normals): " + "; ".join(f"`{a}`-`{b}` rho = {r:g}" for a, b, r in pairs)]
+    groups = mc.get("groups", [])
+    if groups:
+        lines += ["", "Correlated (their latent standard normals): " + "; ".join(
+            ", ".join(f"`{q}`" for q in g["params"]) + f" with rho = {g['rho']:g}" for g in groups)]
     for key, lab in ERRORS:
         lines += ["", f"## {lab} error [um]", "",
                   "| controller | feedforward | f (Hz) | ok | failed | P50 [95 % CI] | P95 [95 % CI] | "
                   "P99 [95 % CI] | max |", "|---|---|---|---|---|---|---|---|---|"]
-        for cfg, st in sorted(stats.items(), key=lambda kv: kv[1]["label"]):
+        for st in sorted(stats.values(), key=lambda st: st["label"]):
             c, ff, f = st["label"]
             d = st[key]
             lines.append(f"| {c} | {ff} | {f} | {st['n_ok']} | {st['n_failed']} | {_ci(d['p50'])} | "
                          f"{_ci(d['p95'])} | {_ci(d['p99'])} | {_f(d['max'])} |")
     lines += ["", "## Worst case of each configuration (MAX error)", ""]
-    for cfg, st in sorted(stats.items(), key=lambda kv: kv[1]["label"]):
+    for st in sorted(stats.values(), key=lambda st: st["label"]):
         w = st["worst"]
         if w is None:
             continue
@@ -245,8 +246,8 @@ def mc_plots(folder, meta) -> list:
         cs = [c for c in cfgs if stats[c]["label"][2] == f]
         data = [ok_vals(c, "max_error_um") or [math.nan] for c in cs]
         ax.boxplot(data, whis=(1, 99), showfliers=True)
-        ax.set_xticks(range(1, len(cs) + 1), [f"{stats[c]['label'][0]}\nff {stats[c]['label'][1]}" for c in cs],
-                      fontsize=7)
+        ticks = [f"{stats[c]['label'][0]}\nff {stats[c]['label'][1]}" for c in cs]
+        ax.set_xticks(range(1, len(cs) + 1), ticks, fontsize=7)
         if any(v > 0 for d in data for v in d if math.isfinite(v)):
             ax.set_yscale("log")
         ax.set_ylabel("MAX error [um]")

@@ -138,7 +138,8 @@ def load_metrics(folder) -> dict:
     try:
         meta = json.loads(p.read_text())
     except json.JSONDecodeError as exc:
-        raise MetricsError(p, f"(line {exc.lineno}, column {exc.colno})", f"not valid JSON: {exc.msg}") from None
+        raise MetricsError(p, f"(line {exc.lineno}, column {exc.colno})",
+                           f"not valid JSON: {exc.msg}") from None
     except UnicodeDecodeError as exc:
         raise MetricsError(p, "(file)", f"not UTF-8 text: {exc}") from None
     if not isinstance(meta, dict):
@@ -163,5 +164,6 @@ def load_metrics(folder) -> dict:
         if not isinstance(mc, dict) or not isinstance(mc.get("cases_file"), str):
             raise MetricsError(p, "montecarlo.cases_file", "missing")
         if not (Path(folder) / mc["cases_file"]).is_file():
-            raise MetricsError(p, "montecarlo.cases_file", f"{Path(folder) / mc['cases_file']} does not exist")
+            raise MetricsError(p, "montecarlo.cases_file",
+                               f"{Path(folder) / mc['cases_file']} does not exist")
     return meta

@@ -592,8 +592,10 @@ def _check_size(f, raw, run: RunSpec, mc, force):
             raise ScenarioError(f, "run.duration", run.duration,
                                 f"{steps:.3g} steps per case, more than the limit "
                                 f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
-    elif run.periods_of is not None and run.measure_periods + run.transient_periods > LIMITS["steps_per_case"]:
-        key = "run.measure_periods" if run.measure_periods >= run.transient_periods else "run.transient_periods"
+    elif run.periods_of is not None \
+            and run.measure_periods + run.transient_periods > LIMITS["steps_per_case"]:
+        key = "run.measure_periods" if run.measure_periods >= run.transient_periods \
+            else "run.transient_periods"
         raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
                             f"more periods than the limit of {LIMITS['steps_per_case']} steps per case "
                             "allows; pass --force to run it anyway")
@@ -672,13 +674,15 @@ def _montecarlo(f, raw, base, samples_override):
             raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
         known = getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
         if known is not None and par not in known:
-            raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; parameters: {sorted(known)}")
+            raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; "
+                                f"parameters: {sorted(known)}")
         dists[k] = _dist(f, key, spec, _base_value(base, comp, par))
     names = list(dists)
     corr = [[float(i == j) for j in range(len(names))] for i in range(len(names))]
     groups = mc.get("correlate", [])
     if not isinstance(groups, list):
-        raise ScenarioError(f, "montecarlo.correlate", groups, "must be an array of tables [[montecarlo.correlate]]")
+        raise ScenarioError(f, "montecarlo.correlate", groups,
+                            "must be an array of tables [[montecarlo.correlate]]")
     for gi, g in enumerate(groups):
         gkey = f"montecarlo.correlate[{gi}]"
         if not isinstance(g, dict) or set(g) - {"params", "rho"} or "params" not in g or "rho" not in g:
@@ -702,7 +706,8 @@ def _montecarlo(f, raw, base, samples_override):
                     corr[ia][ib] = float(rho)
     root = _corr_root(f, corr)
     return {"samples": samples, "seed": seed, "draw": dists, "names": names,
-            "correlation": corr, "root": root}
+            "correlation": corr, "root": root,
+            "groups": [{"params": list(g["params"]), "rho": float(g["rho"])} for g in groups]}
 
 
 def _base_value(base, comp, par):
@@ -712,7 +717,8 @@ def _base_value(base, comp, par):
 
 def _dist(f, key, spec, centre):
     if not isinstance(spec, dict) or "dist" not in spec:
-        raise ScenarioError(f, key, spec, f"must be a table {{ dist = ... }}; dist one of {sorted(DISTRIBUTIONS)}")
+        raise ScenarioError(f, key, spec,
+                            f"must be a table {{ dist = ... }}; dist one of {sorted(DISTRIBUTIONS)}")
     d = spec["dist"]
     if d not in DISTRIBUTIONS:
         raise ScenarioError(f, f"{key}.dist", d, f"unknown distribution; one of {sorted(DISTRIBUTIONS)}")
@@ -823,7 +829,8 @@ def _mc_cases(f, mc, base, sweep_cases, run) -> list:
     swept = {k for c in sweep_cases for k in c.vars}
     for k in mc["draw"]:
         if k in swept:
-            raise ScenarioError(f, f"montecarlo.draw.{k!r}", k, "also swept in [[sweep]]: draw it or sweep it")
+            raise ScenarioError(f, f"montecarlo.draw.{k!r}", k,
+                                "also swept in [[sweep]]: draw it or sweep it")
     seen, cases = set(), []
     for i in range(mc["samples"]):
         drawn = draw_sample(mc, i)
@@ -837,8 +844,8 @@ def _mc_cases(f, mc, base, sweep_cases, run) -> list:
                     try:
                         _check_params_once(f, comp, m, p, {}, seen)
                     except ScenarioError as exc:
-                        raise ScenarioError(f, f"montecarlo.draw (sample {i})", {k: v for k, v in drawn.items()
-                                                                                 if k.startswith(comp + ".")},
+                        mine = {k: v for k, v in drawn.items() if k.startswith(comp + ".")}
+                        raise ScenarioError(f, f"montecarlo.draw (sample {i})", mine,
                                             f"drawn parameters rejected: {exc}; narrow or truncate the "
                                             "distribution") from None
             t_stop, t_meas, period = _case_times(f, run, cc)

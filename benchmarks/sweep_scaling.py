@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Sweep throughput: cases per second for the local process pool and for Dask.
+
+    python benchmarks/sweep_scaling.py [--samples 4] [--repeats 2] [--fmus python]
+
+Runs the first ``--samples`` plants of scenarios/montecarlo.toml (16 cases each:
+4 controllers x feedforward on/off x 50 / 200 Hz, 2000 / 1100 steps) with
+
+* the local pool (spawned worker processes) with 1 and 2 workers,
+* a Dask LocalCluster of worker processes with 1 and 2 workers,
+
+timing only the cases (each executor is started and warmed up on one case before
+the clock starts; start-up times are printed separately).  Every configuration runs
+``--repeats`` times, interleaved; the best is kept (the machine is shared: the best
+is the least disturbed).  Then:
+
+* the speed-up of 2 local workers over 1 (near-linear expected: >= 1.7x on an
+  otherwise idle 2-core machine; the load average is printed before and after);
+* the per-case overhead of the Dask path: (1 / rate_dask1 - 1 / rate_local1), both
+  one worker process, same cases;
+* the Dask scheduler's own rate on no-op tasks over 2 workers, which bounds any
+  cluster; and the projection to N workers:
+  rate(N) = min(N * rate_dask1 * e2, scheduler rate), e2 = rate_dask2 / (2 rate_dask1)
+  the measured 2-worker efficiency (assumes workers on their own cores, like these).
+
+``--fmus`` chooses the FMU kind (executors.FMU_KINDS): "python" (pythonfmu) here;
+another kind (native FMUs) plugs in there and the speed-up it brings is the ratio of
+the two runs' rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from nanopos.experiments.case_run import case_context  # noqa: E402
+from nanopos.experiments.executors import FMU_KINDS, DaskExecutor, LocalPool  # noqa: E402
+from nanopos.experiments.runner import fmu_paths  # noqa: E402
+from nanopos.experiments.scenario import check_against_fmus, load_scenario  # noqa: E402
+
+
+def _fmus(kind):
+    if kind not in FMU_KINDS:
+        raise SystemExit(f"--fmus {kind}: not available here; kinds: {sorted(FMU_KINDS)}")
+    get = FMU_KINDS[kind]
+    paths = fmu_paths() if get is None else get()
+    return {m: str(p) for m, p in paths.items()}
+
+
+def _noop(i):
+    return i
+
+
+def timed(ex, ctx, cases):
+    done = []
+    t0 = time.perf_counter()
+    ex.run(ctx, cases, False, lambda i, info, trace: done.append(info["status"]))
+    dt = time.perf_counter() - t0
+    assert len(done) == len(cases)
+    return dt, done.count("ok")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--samples", type=int, default=4, help="plants of montecarlo.toml (16 cases each)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--fmus", default="python", help="FMU kind (default python)")
+    args = ap.parse_args(argv)
+
+    fmus = _fmus(args.fmus)
+    sc = load_scenario(ROOT / "scenarios" / "montecarlo.toml", samples=args.samples)
+    check_against_fmus(sc, fmus)
+    ctx = case_context(sc)
+    cases = dict(enumerate(sc.cases))
+    n = len(cases)
+    steps = sum(round(c.t_stop / sc.step) for c in sc.cases)
+    load0 = os.getloadavg()
+    print(f"{n} cases ({steps} steps) of scenarios/montecarlo.toml, FMU kind {args.fmus}, "
+          f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
+          "(1/5/15 min)")
+
+    configs = [("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
+    execs, startup = {}, {}
+    for kind, jobs in configs:
+        t0 = time.perf_counter()
+        ex = LocalPool(fmus, jobs, in_process=False) if kind == "local" else DaskExecutor(fmus, jobs)
+        timed(ex, ctx, {0: sc.cases[0]} if jobs == 1 else {0: sc.cases[0], 1: sc.cases[1]})  # warm-up
+        startup[(kind, jobs)] = time.perf_counter() - t0
+        execs[(kind, jobs)] = ex
+    best = {k: float("inf") for k in configs}
+    try:
+        for r in range(args.repeats):
+            for k in configs:
+                dt, ok = timed(execs[k], ctx, cases)
+                best[k] = min(best[k], dt)
+                print(f"  repeat {r + 1}: {k[0]:5s} x{k[1]}: {dt:7.2f} s, {ok}/{n} ok")
+        # the scheduler's own rate: no-op tasks over 2 workers
+        client = execs[("dask", 2)].client
+        m = 2000
+        t0 = time.perf_counter()
+        client.gather(client.map(_noop, range(m), pure=False))
+        sched_rate = m / (time.perf_counter() - t0)
+    finally:
+        for ex in execs.values():
+            ex.close()
+    load1 = os.getloadavg()
+    rate = {k: n / best[k] for k in configs}
+    print("\nexecutor      workers  cases/s   us/step/worker  start-up (s)")
+    for k in configs:
+        us = 1e6 * best[k] * k[1] / steps
+        print(f"{k[0]:12s}  {k[1]:7d}  {rate[k]:7.2f}   {us:14.1f}  {startup[k]:10.2f}")
+    s_local = rate[("local", 2)] / rate[("local", 1)]
+    s_dask = rate[("dask", 2)] / rate[("dask", 1)]
+    overhead = 1.0 / rate[("dask", 1)] - 1.0 / rate[("local", 1)]
+    print(f"\nspeed-up 2 vs 1 worker: local pool {s_local:.2f}x, Dask {s_dask:.2f}x "
+          f"(near-linear target >= 1.7x on an idle machine)")
+    print(f"load average after: {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}"
+          + ("  <- machine loaded by other work: the speed-ups are not those of an idle machine"
+             if max(load0[0], load1[0]) > 0.5 * (os.cpu_count() or 1) + 1.0 else ""))
+    print(f"Dask per-case overhead (1 worker): {1e3 * overhead:+.1f} ms per case "
+          f"({100 * overhead * rate[('local', 1)]:+.1f} % of a case)")
+    print(f"Dask scheduler, no-op tasks on 2 workers: {sched_rate:.0f} tasks/s")
+    e2 = s_dask / 2.0
+    print(f"projection (rate(N) = min(N x {rate[('dask', 1)]:.2f} x {e2:.2f}, {sched_rate:.0f})):")
+    for nw in (1, 2, 4, 8, 16, 32, 64, 128):
+        r = min(nw * rate[("dask", 1)] * e2 if nw > 1 else rate[("dask", 1)], sched_rate)
+        print(f"  {nw:4d} workers: {r:8.1f} cases/s, 10,000 cases in {10000 / r / 60:6.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
