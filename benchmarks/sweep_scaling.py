@@ -18,8 +18,9 @@ is the least disturbed).  Then:
   otherwise idle 2-core machine; the load average is printed before and after);
 * the per-case overhead of the Dask path: (1 / rate_dask1 - 1 / rate_local1), both
   one worker process, same cases;
-* the Dask scheduler's own rate on no-op tasks over 2 workers, which bounds any
-  cluster; and the projection to N workers:
+* the Dask scheduler's own rate on no-op tasks over 2 workers (beside the local
+  pool's: the dispatch cost of each path, less noisy than the difference of case
+  times), which bounds any cluster; and the projection to N workers:
   rate(N) = min(N * rate_dask1 * e2, scheduler rate), e2 = rate_dask2 / (2 rate_dask1)
   the measured 2-worker efficiency (assumes workers on their own cores, like these).
 
@@ -106,6 +107,11 @@ def main(argv=None):
         t0 = time.perf_counter()
         client.gather(client.map(_noop, range(m), pure=False))
         sched_rate = m / (time.perf_counter() - t0)
+        # the same no-op tasks through the local pool (2 workers): the dispatch cost of each path
+        pool = execs[("local", 2)]._ex
+        t0 = time.perf_counter()
+        list(pool.map(_noop, range(m), chunksize=1))
+        pool_rate = m / (time.perf_counter() - t0)
     finally:
         for ex in execs.values():
             ex.close()
@@ -125,7 +131,8 @@ def main(argv=None):
              if max(load0[0], load1[0]) > 0.5 * (os.cpu_count() or 1) + 1.0 else ""))
     print(f"Dask per-case overhead (1 worker): {1e3 * overhead:+.1f} ms per case "
           f"({100 * overhead * rate[('local', 1)]:+.1f} % of a case)")
-    print(f"Dask scheduler, no-op tasks on 2 workers: {sched_rate:.0f} tasks/s")
+    print(f"no-op tasks on 2 workers: Dask {sched_rate:.0f} tasks/s, local pool {pool_rate:.0f} tasks/s: "
+          f"dispatch {1e3 / sched_rate:.2f} vs {1e3 / pool_rate:.2f} ms per case")
     e2 = s_dask / 2.0
     print(f"projection (rate(N) = min(N x {rate[('dask', 1)]:.2f} x {e2:.2f}, {sched_rate:.0f})):")
     for nw in (1, 2, 4, 8, 16, 32, 64, 128):

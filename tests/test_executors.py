@@ -54,7 +54,8 @@ def test_dask_local_cluster_same_results(tmp_path, reference):
     assert (final / "cases.parquet").is_file()
 
 
-def test_dask_worker_killed_mid_run(tmp_path, reference):
+@pytest.mark.parametrize("executor", ["dask", "local"])
+def test_worker_killed_mid_run(tmp_path, reference, executor):
     sc, fmus = _scenario(samples=4)
     killed = []
 
@@ -64,7 +65,7 @@ def test_dask_worker_killed_mid_run(tmp_path, reference):
             os.kill(pid, signal.SIGKILL)
             killed.append(pid)
 
-    _, res, _ = run_scenario(sc, fmus, tmp_path, executor="dask", jobs=2, bar=False, on_result=kill_one)
+    _, res, _ = run_scenario(sc, fmus, tmp_path, executor=executor, jobs=2, bar=False, on_result=kill_one)
     assert killed
     _same(res, reference)  # the lost worker's cases ran elsewhere (or on its restart), same results
 

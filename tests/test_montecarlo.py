@@ -156,6 +156,7 @@ def _base():
      "duration = 1e9", "run.duration"),
     ("measure_periods = 1", "measure_periods = 100000000000", "run.measure_periods"),
     ("measure_periods = 1", "measure_periods = 60000", "run.measure_periods"),  # 1.2e7 steps at 200 Hz
+    ("measure_periods = 1", "measure_periods = 1\nmin_transient = 1e5", "run.min_transient"),
 ])
 def test_unbounded_runs_refused_unless_forced(tmp_path, capsys, old, new, key):
     text = _base().replace(old, new)

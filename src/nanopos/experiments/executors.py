@@ -71,6 +71,7 @@ class LocalPool:
     ``in_process=False``)."""
 
     kind = "local"
+    RESTARTS = 3  # a pool broken by a lost worker is restarted this often for the cases left
 
     def __init__(self, fmus: dict, jobs: int = 2, in_process: bool | None = None):
         self.fmus, self.jobs, self._ex = fmus, jobs, None
@@ -84,15 +85,31 @@ class LocalPool:
                 on_result(i, info, trace)
             return
         from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
         from multiprocessing import get_context
 
-        if self._ex is None:
-            self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
-                                           initializer=_pool_worker_init, initargs=(os.getpid(),))
-        futs = {self._ex.submit(run_one, ctx, case, self.fmus, traces): i for i, case in cases.items()}
-        for fut in as_completed(futs):
-            info, trace = fut.result()
-            on_result(futs[fut], info, trace)
+        pending = dict(cases)
+        for _attempt in range(self.RESTARTS + 1):
+            if self._ex is None:
+                self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
+                                               initializer=_pool_worker_init, initargs=(os.getpid(),))
+            futs = {self._ex.submit(run_one, ctx, case, self.fmus, traces): i for i, case in pending.items()}
+            try:
+                for fut in as_completed(futs):
+                    info, trace = fut.result()
+                    on_result(futs[fut], info, trace)
+                    del pending[futs[fut]]
+                return
+            except BrokenProcessPool as exc:  # a worker died: a new pool runs the rest
+                broken = exc
+                self._ex.shutdown(wait=False, cancel_futures=True)
+                self._ex = None
+        for i, case in pending.items():  # the pool broke RESTARTS + 1 times on these
+            info = case_info(case, ctx["step"])
+            info.update(status="failed", wall_time_s=0.0,
+                        error=f"worker process lost {self.RESTARTS + 1} times: "
+                              f"{type(broken).__name__}: {broken}")
+            on_result(i, info, None)
 
     def worker_pids(self) -> list[int]:
         return [p.pid for p in (self._ex._processes or {}).values()] if self._ex else []
@@ -134,6 +151,8 @@ class DaskExecutor:
         from .dask_worker import FmuFiles
 
         self.cluster = None
+        if quiet:  # the scheduler's and nannies' INFO lines would run over the progress bar
+            logging.getLogger("distributed").setLevel(logging.ERROR)
         self.digest, blobs = _fmu_blobs(fmus)
         if scheduler:
             self.client = Client(scheduler, timeout="20s")

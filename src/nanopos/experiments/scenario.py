@@ -606,7 +606,12 @@ def _check_steps(f, run: RunSpec, cases, force) -> int:
     for c in cases:
         n = int(round(c.t_stop / run.step))
         if n > LIMITS["steps_per_case"] and not force:
-            key = "run.measure_periods" if run.periods_of else "run.duration"
+            key = "run.duration"
+            if run.periods_of:  # the largest of the three contributions names the key
+                per = c.period or 1.0
+                parts = {"run.measure_periods": run.measure_periods, "run.transient_periods":
+                         run.transient_periods, "run.min_transient": run.min_transient / per}
+                key = max(parts, key=parts.get)
             raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
                                 f"case {c.id} has {n} steps, more than the limit "
                                 f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
