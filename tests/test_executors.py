@@ -79,6 +79,7 @@ def test_existing_cluster_gets_the_fmus(tmp_path, reference):
         _, res, meta = run_scenario(sc, fmus, tmp_path / "out", scheduler=cluster.scheduler_address,
                                     bar=False)
         assert meta["scheduler"] == cluster.scheduler_address
+        assert meta["jobs"] == 1  # the cluster's workers
         with Client(cluster) as c:  # the plugin's files were in the worker's own folder
             dirs = c.run(lambda dask_worker: [p.name for p in Path(dask_worker.local_directory).iterdir()])
         assert any(n.startswith("nanopos-fmus-") for names in dirs.values() for n in names)

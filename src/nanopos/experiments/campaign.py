@@ -160,6 +160,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     tmp = out_root / f".{sc.name}.tmp-{os.getpid()}"
     ex = None
     ok = False
+    workers = jobs
     try:
         pb = tqdm(total=n, initial=n - len(todo), desc=sc.name, unit="case", disable=not bar)
 
@@ -172,6 +173,8 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
         try:
             if todo:
                 ex = make_executor(executor, fmus, jobs, scheduler)
+                if scheduler:  # the cluster's size, not --jobs
+                    workers = len(ex.client.scheduler_info().get("workers", {}))
                 if on_executor is not None:
                     on_executor(ex)
                 ex.run(ctx, todo, all_traces, done)
@@ -207,7 +210,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
         for r in results:
             if r.get("csv"):
                 os.replace(journal.traces / r["csv"], tmp / r["csv"])
-        meta = metadata(sc, results, jobs)
+        meta = metadata(sc, results, workers)
         meta["executor"] = "dask" if (executor == "dask" or scheduler) else "local"
         if scheduler:
             meta["scheduler"] = scheduler

@@ -120,7 +120,7 @@ def _run(args) -> int:
         return 2
     failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases in {meta['elapsed_s']:.1f} s "
-          f"({args.jobs} workers, {meta['executor']}) -> {final}/report.md")
+          f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
     if failed:
         shown = ", ".join(failed[:20]) + (f", ... ({len(failed) - 20} more)" if len(failed) > 20 else "")
         print(f"{len(failed)} case(s) failed: {shown}", file=sys.stderr)
