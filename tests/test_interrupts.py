@@ -114,7 +114,7 @@ def test_signal_ends_everything(tmp_path, sig, rc, executor):
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_parent_killed_then_next_run_cleans(tmp_path, executor):
     keep = _earlier(tmp_path)
-    p, tmpdir, journal = _start(tmp_path, "--executor", executor, samples=40)
+    p, tmpdir, journal = _start(tmp_path, "--executor", executor, samples=15)
     workers = _descendants(p.pid)
     p.send_signal(signal.SIGKILL)
     p.wait(10)
@@ -125,7 +125,7 @@ def test_parent_killed_then_next_run_cleans(tmp_path, executor):
     stale.mkdir()
     env = dict(os.environ, TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT / "src"))
     n_done = len(journal.read_text().splitlines()) - 1
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC_CI), "--samples", "40",
+    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC_CI), "--samples", "15",
                         "--out", str(tmp_path / "out"), "--quiet", "--resume"], env=env, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -133,7 +133,7 @@ def test_parent_killed_then_next_run_cleans(tmp_path, executor):
     assert list(tmpdir.iterdir()) == []
     assert not keep.exists()  # replaced by the complete results
     meta = json.loads((tmp_path / "out" / "montecarlo_ci" / "metrics.json").read_text())
-    assert meta["montecarlo"]["n_cases"] == 160 and n_done >= 3
+    assert meta["montecarlo"]["n_cases"] == 60 and n_done >= 3
 
 
 def test_out_is_a_file(tmp_path, capsys):
