@@ -117,3 +117,46 @@ def test_resume_refuses_another_scenario(tmp_path):
     Journal(tmp_path, "x", "fingerprint-a", resume=False).close()
     with pytest.raises(ResumeError, match="another version"):
         Journal(tmp_path, "x", "fingerprint-b", resume=True)
+
+
+def test_cli_dask_run_equals_local(tmp_path, reference):
+    from nanopos.experiments.cli import main
+    from nanopos.experiments.results import read_cases_table
+
+    assert main(["run", str(MC_CI), "--samples", "4", "--executor", "dask", "--out", str(tmp_path),
+                 "--quiet"]) == 0
+    rows = read_cases_table(tmp_path / "montecarlo_ci" / "cases.parquet")[0].to_pylist()
+    assert [r["id"] for r in rows] == [r["id"] for r in reference]
+    for r, ref in zip(rows, reference, strict=True):
+        for k in ("max_error_um", "rms_error_um", "u_rms_V", "saturation_count"):
+            assert r[k] == ref[k]
+        assert all(r[f"param.{p}"] == v for p, v in ref["drawn"].items())
+
+
+def test_traces_on_request(tmp_path):
+    sc, fmus = _scenario(samples=1)
+    final, res, _ = run_scenario(sc, fmus, tmp_path, jobs=2, bar=False, traces=True)
+    assert sorted(p.name for p in final.glob("*.csv")) == sorted(r["csv"] for r in res)
+    assert len(res) == 4
+
+
+def test_failed_cases_reported_and_run_goes_on(tmp_path):
+    from nanopos.experiments.cli import main
+    from nanopos.experiments.results import read_cases_table
+
+    text = MC_CI.read_text()
+    a = text.index('"ctrl.model"')
+    b = text.index("[montecarlo]")
+    # preset 1 (the paper's GFNTSMC parameters) trips the controller's divergence guard here
+    text = text[:a] + ('"ctrl.model" = ["GfntsmcController"]\n"ctrl.preset" = [0, 1]\n'
+                       '"ref.frequency" = [200.0]\n\n') + text[b:]
+    p = tmp_path / "mc_fail.toml"
+    p.write_text(text.replace('name = "montecarlo_ci"', 'name = "mc_fail"'))
+    assert main(["run", str(p), "--samples", "2", "--out", str(tmp_path / "out"), "--quiet"]) == 3
+    d = tmp_path / "out" / "mc_fail"
+    rows = read_cases_table(d / "cases.parquet")[0].to_pylist()
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert len(rows) == 4 and {r["param.ctrl.preset"] for r in failed} == {1}
+    assert all(r["error"] and r["param.plant.f1"] for r in failed)
+    rep = (d / "report.md").read_text()
+    assert "2 failed case(s)" in rep and all(f"`{r['id']}`" in rep for r in failed)
