@@ -26,6 +26,7 @@ the folder of FMU files the cases run with; only ``"python"`` exists here.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import os
 import signal
 import threading
@@ -178,12 +179,20 @@ class DaskExecutor:
         from .dask_worker import dask_case
 
         self._run += 1
+        todo = iter(cases.items())
         futs = {}
-        for i, case in cases.items():
-            fut = self.client.submit(dask_case, ctx, case, self.digest, traces, pure=False, retries=1,
-                                     key=f"nanopos-{self.digest}-{os.getpid()}-{self._run}-{i}")
-            futs[fut] = (i, case)
-        for fut in as_completed(list(futs)):
+
+        def submit(n):  # at most `window` cases in flight: bounded scheduler memory at 1e5 cases
+            for i, case in itertools.islice(todo, n):
+                fut = self.client.submit(dask_case, ctx, case, self.digest, traces, pure=False, retries=1,
+                                         key=f"nanopos-{self.digest}-{os.getpid()}-{self._run}-{i}")
+                futs[fut] = (i, case)
+                yield fut
+
+        n_workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        window = max(64, 8 * n_workers)
+        ac = as_completed(list(submit(window)))
+        for fut in ac:
             i, case = futs.pop(fut)
             try:
                 info, trace = fut.result()
@@ -191,8 +200,10 @@ class DaskExecutor:
                 info = case_info(case, ctx["step"])
                 info.update(status="failed", error=f"{type(exc).__name__}: {exc}", wall_time_s=0.0)
                 trace = None
-            on_result(i, info, trace)
             fut.release()
+            for nxt in submit(1):
+                ac.add(nxt)
+            on_result(i, info, trace)
 
     def close(self, kill: bool = False):
         pids = getattr(self, "_pids", [])

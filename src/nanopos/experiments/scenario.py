@@ -557,10 +557,12 @@ def _case_id(group, vars_):
 
 # ---- bounds (documented in docs/master.md) ---------------------------------------
 #: A scenario beyond these is refused (exit 2, naming the key) unless ``--force``:
-#: cases in all (after the Monte-Carlo draws), steps of one case, steps of all cases.
-#: At about 50 us per step per worker, 1e7 steps is ~8 min for one case and 1e9 steps
-#: ~7 h on two workers: past that a file is more likely a typo than a plan.
-LIMITS = {"cases": 100_000, "steps_per_case": 10_000_000, "total_steps": 1_000_000_000}
+#: cases in all (after the Monte-Carlo draws: 10,000 plants x 16 configurations fit;
+#: the expanded cases take about 4 kB each in the submitting process, 0.8 GB at the
+#: limit, and validate in ~35 s), steps of one case, steps of all cases.  At about
+#: 50 us per step per worker, 1e7 steps is ~8 min for one case and 1e9 steps ~7 h on
+#: two workers: past that a file is more likely a typo than a plan.
+LIMITS = {"cases": 200_000, "steps_per_case": 10_000_000, "total_steps": 1_000_000_000}
 #: FMI 2.0 Integer is a 32-bit signed int (fmi2Integer).
 INT32 = (-(2 ** 31), 2 ** 31 - 1)
 
