@@ -29,6 +29,7 @@ import hashlib
 import itertools
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -56,12 +57,35 @@ def _watch_parent(ppid: int, period: float = 0.5):
     threading.Thread(target=watch, name="nanopos-parent-watch", daemon=True).start()
 
 
+def _worker_init():
+    """Worker processes end without interpreter finalisation.
+
+    pythonfmu 0.7.0's binary intermittently corrupts the heap when a process that
+    has run many FMU instances finalises ("corrupted double-linked list" after all
+    results were delivered).  At exit the worker runs the FMU host's cleanup (free
+    live instances, remove the extracted FMUs) and then leaves with ``os._exit``.
+    """
+    import atexit
+
+    from ..cosim import fmi_host
+
+    def _leave():
+        try:
+            fmi_host._cleanup()
+        finally:
+            _hard_exit()
+
+    def _hard_exit():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+    atexit.register(_leave)
+
+
 def _pool_worker_init(ppid: int):
     """Local pool worker: ignore SIGINT, die with the parent, and leave without
-    interpreter finalisation (see runner._worker_init: pythonfmu 0.7.0's binary may
-    corrupt the heap at finalisation) after removing its extracted FMUs."""
-    from .runner import _worker_init
-
+    interpreter finalisation (see :func:`_worker_init`) after removing its extracted FMUs."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _watch_parent(ppid)
     _worker_init()

@@ -1,18 +1,15 @@
 """Running a validated scenario's cases: where the FMUs are (built on demand), one
-case through the master (:func:`run_case`, the unit of work of every executor) and
-the local process pool with its progress bar."""
+case with its CSV (:func:`run_case`, around :func:`.case_run.run_one`, the unit of
+work of every executor), every case on the local pool with a progress bar
+(:func:`run_cases`) and the metadata of metrics.json.  ``nanopos run`` goes through
+:mod:`.campaign` (executors, resume journal, results folder)."""
 
 from __future__ import annotations
 
-import math
-import os
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 
-from .results import case_metrics, write_csv
+from .results import write_csv
 from .scenario import check_against_fmus, load_scenario
 
 __all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata"]
@@ -41,91 +38,43 @@ def fmu_paths(build: bool = True) -> dict:
 
 
 def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
-    """Worker: run one case of the validated scenario ``sc`` (a :class:`Scenario`, or
-    a path to load) through the FMUs, write its CSV, return its metrics."""
-    import logging
-
-    from ..cosim.master import cosimulate
-
-    # the FMUs' log messages of a failing case go into metrics.json and the report
-    # (FmiError names them), not onto the terminal over the progress bar
-    logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
+    """Run one case of the validated scenario ``sc`` (a :class:`Scenario`, or a path
+    to load) through the FMUs, write its CSV into ``out_dir``, return its metrics
+    (:func:`.case_run.run_one` does the work)."""
+    from .case_run import case_context, run_one
 
     if not hasattr(sc, "cases"):
         sc = load_scenario(sc)
         check_against_fmus(sc, fmus)
-    case = sc.cases[case_index]
-    comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
-    info = {"id": case.id, "group": case.group, "vars": case.vars,
-            "models": {n: m for n, (m, _) in case.components.items()},
-            "params": {n: p for n, (_, p) in case.components.items()},
-            "t_stop": case.t_stop, "t_measure": case.t_measure, "period": case.period,
-            "frequency": (1.0 / case.period) if case.period else None,
-            "steps": int(round(case.t_stop / sc.step)), "csv": f"{case.id}.csv"}
-    t0 = time.perf_counter()
-    try:
-        res = cosimulate(comps, sc.connections, 0.0, case.t_stop, sc.step, case.record,
-                         coupling=sc.coupling, order=sc.order, instance_prefix=f"{case.id}.")
-    except Exception as exc:  # noqa: BLE001 - a failed case is a result, reported as such
-        info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                    wall_time_s=time.perf_counter() - t0)
-        return info
-    wall = time.perf_counter() - t0
-    write_csv(Path(out_dir) / info["csv"], res)
-    info.update(case_metrics(res, case, sc.metrics, sc.step))
-    finite = all(math.isfinite(v) for k, v in info.items() if k.endswith(("_um", "_V")))
-    info.update(status="ok" if finite else "failed", wall_time_s=wall,
-                us_per_step=1e6 * wall / max(info["steps"], 1))
-    if not finite:
-        info["error"] = "non-finite metrics"
+    info, trace = run_one(case_context(sc), sc.cases[case_index], fmus, traces=True)
+    if trace is not None:
+        write_csv(Path(out_dir) / info["csv"], trace)
     return info
 
 
-def _worker_init():
-    """Worker processes end without interpreter finalisation.
-
-    pythonfmu 0.7.0's binary intermittently corrupts the heap when a process that
-    has run many FMU instances finalises ("corrupted double-linked list" after all
-    results were delivered).  At exit the worker runs the FMU host's cleanup (free
-    live instances, remove the extracted FMUs) and then leaves with ``os._exit``.
-    """
-    import atexit
-
-    from ..cosim import fmi_host
-
-    def _leave():
-        try:
-            fmi_host._cleanup()
-        finally:
-            _hard_exit()
-
-    def _hard_exit():
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
-
-    atexit.register(_leave)
-
-
 def run_cases(sc, fmus, tmp, jobs, bar):
+    """Every case of ``sc`` on the local pool, CSVs into ``tmp``; the metrics in case
+    order.  (``nanopos run`` goes through :func:`.campaign.run_scenario`, which adds the
+    executors, the resume journal and the results folder.)"""
     from tqdm import tqdm
 
-    n = len(sc.cases)
-    results = [None] * n
-    pb = tqdm(total=n, desc=sc.name, unit="case", disable=not bar)
+    from .case_run import case_context
+    from .executors import LocalPool
+
+    results = [None] * len(sc.cases)
+    pb = tqdm(total=len(sc.cases), desc=sc.name, unit="case", disable=not bar)
+
+    def done(i, info, trace):
+        if trace is not None:
+            write_csv(Path(tmp) / info["csv"], trace)
+        results[i] = info
+        pb.update()
+
+    pool = LocalPool(fmus, jobs)
     try:
-        if jobs == 1:
-            for i in range(n):
-                results[i] = run_case(sc, i, fmus, str(tmp))
-                pb.update()
-        else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
-                                     initializer=_worker_init) as ex:
-                futs = {ex.submit(run_case, sc, i, fmus, str(tmp)): i for i in range(n)}
-                for fut in as_completed(futs):
-                    results[futs[fut]] = fut.result()
-                    pb.update()
+        pool.run(case_context(sc), dict(enumerate(sc.cases)), True, done)
     finally:
+        pool.close()
         pb.close()
     return results
 
