@@ -82,6 +82,9 @@ class Journal:
         self.traces = self.dir / "traces"
         self.done: dict[int, dict] = {}
         fresh = not resume or not (self.dir / "journal.jsonl").is_file()
+        self.discarded = 0  # cases of an interrupted run that a run without --resume drops
+        if not resume and (self.dir / "journal.jsonl").is_file():
+            self.discarded = max(0, len((self.dir / "journal.jsonl").read_text().splitlines()) - 1)
         if resume and not fresh:
             lines = (self.dir / "journal.jsonl").read_text().splitlines()
             head = json.loads(lines[0]) if lines else {}
@@ -154,6 +157,11 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     mc = sc.montecarlo is not None
     all_traces = (not mc) if traces is None else bool(traces)
     journal = Journal(out_root, sc.name, _fingerprint(sc, fmus, all_traces), resume)
+    if journal.discarded:
+        import sys
+
+        print(f"note: {journal.discarded} case(s) of an interrupted run in {journal.dir} discarded "
+              "(--resume continues such a run)", file=sys.stderr)
     n = len(sc.cases)
     ctx = case_context(sc)
     todo = {i: sc.cases[i] for i in range(n) if i not in journal.done}
