@@ -15,7 +15,9 @@ the clock starts; start-up times are printed separately).  Every configuration r
 is the least disturbed).  Then:
 
 * the speed-up of 2 local workers over 1 (near-linear expected: >= 1.7x on an
-  otherwise idle 2-core machine; the load average is printed before and after);
+  otherwise idle 2-core machine; the load average is printed before and after, and
+  beside it the machine's own 2-process ceiling at that moment: a pure-Python CPU loop
+  on 1 vs 2 spawned processes, no FMU, none of our code);
 * the per-case overhead of the Dask path: (1 / rate_dask1 - 1 / rate_local1), both
   one worker process, same cases;
 * the Dask scheduler's own rate on no-op tasks over 2 workers (beside the local
@@ -56,6 +58,34 @@ def _fmus(kind):
 
 def _noop(i):
     return i
+
+
+def _burn(n=3_000_000):
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i
+    return time.perf_counter() - t0
+
+
+def machine_ceiling(repeats=3) -> float:
+    """What 2 processes get over 1 on this machine now: a pure-Python CPU loop, 4 tasks
+    on 1 then on 2 spawned processes (no FMU, no executor of ours): the ceiling any
+    2-worker speed-up can reach while others load the machine."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    best = {}
+    for n in (1, 2):
+        with ProcessPoolExecutor(n, mp_context=get_context("spawn")) as ex:
+            list(ex.map(_burn, [10] * n))
+            dts = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                list(ex.map(_burn, [3_000_000] * 4))
+                dts.append(time.perf_counter() - t0)
+            best[n] = min(dts)
+    return best[1] / best[2]
 
 
 def timed(ex, ctx, cases):
@@ -124,8 +154,10 @@ def main(argv=None):
     s_local = rate[("local", 2)] / rate[("local", 1)]
     s_dask = rate[("dask", 2)] / rate[("dask", 1)]
     overhead = 1.0 / rate[("dask", 1)] - 1.0 / rate[("local", 1)]
+    ceiling = machine_ceiling()
     print(f"\nspeed-up 2 vs 1 worker: local pool {s_local:.2f}x, Dask {s_dask:.2f}x "
-          f"(near-linear target >= 1.7x on an idle machine)")
+          f"(near-linear target >= 1.7x on an idle machine); the machine's own 2-process ceiling "
+          f"now (pure CPU loop, no FMU): {ceiling:.2f}x")
     print(f"load average after: {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}"
           + ("  <- machine loaded by other work: the speed-ups are not those of an idle machine"
              if max(load0[0], load1[0]) > 0.5 * (os.cpu_count() or 1) + 1.0 else ""))
