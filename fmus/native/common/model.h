@@ -37,8 +37,9 @@ typedef struct ModelInterface {
     /* start values of every variable (generated) and a zeroed internal state */
     void (*set_defaults)(void *m);
     /* at fmi2ExitInitializationMode: check the parameters, build everything
-     * (discretisation, observers, presets ...), set the outputs valid at t0 */
-    int (*initialize)(void *m, const ModelLog *log);
+     * (discretisation, observers, presets ...), set the outputs valid at t0
+     * (t0 = the startTime of fmi2SetupExperiment, 0 without that call) */
+    int (*initialize)(void *m, double t0, const ModelLog *log);
     /* one communication step [t, t + h] with the inputs held; outputs of the step */
     int (*do_step)(void *m, double t, double h, const ModelLog *log);
 } ModelInterface;
