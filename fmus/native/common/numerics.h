@@ -50,6 +50,10 @@ Cplx cplx_exp(Cplx a);
 double cplx_abs(Cplx a);               /* hypot(re, im) */
 Cplx cplx_conj(Cplx a);
 
+/* Python's repr of a float (shortest round-trip digits, '1e-05', '5.0',
+ * 'nan', 'inf'), for messages that read like the Python ones; buf >= 32 */
+void num_repr(double x, char *buf, int n);
+
 /* ---- polynomials (highest power first) ---------------------------------- */
 /* out = a * b (np.polymul/np.convolve: out[k] = sum_i a[i]*b[k-i], i ascending);
  * out has na + nb - 1 entries and must not alias a or b.  Returns na + nb - 1. */
@@ -59,11 +63,14 @@ Cplx poly_eval(const double *p, int np, Cplx x);
 /* np.polyder: np - 1 coefficients p[k]*(np-1-k); returns np - 1 */
 int poly_der(const double *p, int np, double *out);
 /* All np - 1 complex roots of p (p[0] != 0, all finite), written to roots[]
- * in no particular order.  Method: eigenvalues of the balanced companion
- * matrix by a shifted Hessenberg QR (the way np.roots does it through
- * LAPACK), then each root polished by Newton steps on the polynomial in long
- * double.  Returns NUM_OK, NUM_ESIZE (np < 2 or degree > NUM_MAX_DEG),
- * NUM_ENONFINITE or NUM_ENOCONV. */
+ * in no particular order.  Method: simultaneous Aberth-Ehrlich iterations on
+ * the monic polynomial in double, then each root polished by Newton steps on
+ * the original coefficients evaluated in long double (where long double is
+ * wider than double the roots are then those of the double coefficients to
+ * about an ulp; np.roots, eigenvalues of the companion matrix, is backward
+ * stable only: the two agree to its error, ~1e-15 relative for the plant).
+ * Returns NUM_OK, NUM_ESIZE (np < 2 or degree > NUM_MAX_DEG), NUM_ENONFINITE
+ * or NUM_ENOCONV. */
 int poly_roots(const double *p, int np, Cplx *roots);
 /* np.poly(roots): monic polynomial with the given roots, nr + 1 complex
  * coefficients (highest first), by successive products with (x - r_k) */
