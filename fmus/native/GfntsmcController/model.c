@@ -1,0 +1,288 @@
+/* GfntsmcController: global fast non-singular terminal sliding-mode control with the
+ * inverse Bouc-Wen feedforward (the paper's Section 3), general design order n = 2..10.
+ * Twin of src/nanopos/control/gfntsmc.py (the reference arithmetic _law_ref) and of
+ * fmus/controller/gfntsmc_fmu.py (variables, presets, checks).
+ *
+ * Law, in scaled time tau = t/T with T = beta (so beta d/dt = d/dtau):
+ *     s_0 = e = (y - y_d) / e_scale
+ *     s_j = s_{j-1} + alpha [s_{j-1}]^(p_{j-1}/q_{j-1}) + beta ds_{j-1}/dt,  j = 1..n-1     (Eq. 8)
+ *     ds_{n-1}/dt = -(phi1 s_{n-1} + phi2 [s_{n-1}]^(lam1/lam2) + phi3 [s_{n-1}]^(lam3/lam4)) (Eq. 15)
+ * ds_{n-1}/dt = beta^(n-1) e^(n) + R(e, .., e^(n-1)) (Eq. 10), every derivative exact with
+ * jets (common/jets.h); solving for e^(n) and adding the model gives
+ *     V_c = y_d^(n) + e_scale e^(n) + sum_k a_k y^(k)                               (Eq. 13-14)
+ * then H* = V_c / B~ (Eq. 19) and u from the inverse Bouc-Wen (Eq. 4): common/smc.h.
+ * Reference derivatives beyond dy_ref are taken as zero.
+ *
+ * Exponent indices: p0..p8, q0..q8 are the paper's (n = 10); order n uses the last
+ * n-1 pairs (p_{10-n}..p_8 for s_0..s_{n-2}).
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "model.h"
+#include "jets.h"
+#include "smc.h"
+#include "GfntsmcController_vars.h"
+
+typedef struct {
+    int n;
+    double T, e_scale, alpha, phi1, phi2, phi3, rho1, rho2;
+    double r[9];        /* exponent of s_{j-1}, j = 1..n-1 */
+    int r_int[9];       /* p when q == 1 (an ordinary odd power), else 0 */
+    double a[SMC_NMAX]; /* design model a~_k (scaled) */
+} GfLaw;
+
+typedef struct {
+    GfntsmcControllerVars v;
+    Smc smc;
+    GfLaw law;
+} GfntsmcController;
+
+/* preset 1 ("paper"): the Section 4.1 set on the nominal 10th-order model (n = 10) */
+typedef struct {
+    int design_modes, design_delay, delay_steps;
+    double alpha, beta;
+    int p[9], q[9];
+    double phi1, phi2, phi3;
+    int lam[4];
+    double e_scale, kf_qv, kf_qw, kf_r;
+} GfLawParams;
+
+static const GfLawParams PAPER = {
+    4, 2, 0, 0.005, 1e-4,
+    {129, 115, 103, 89, 77, 63, 51, 37, 25}, {13, 13, 13, 13, 13, 13, 13, 13, 13},
+    20.0, 20.0, 20.0, {3, 5, 9, 7}, 1.0, 0.05, 0.02, 1e-3,
+};
+
+static void set_defaults(void *p)
+{
+    memset(p, 0, sizeof(GfntsmcController));
+    GfntsmcControllerVars_defaults(&((GfntsmcController *)p)->v);
+}
+
+/* the sliding law on jets (gfntsmc.py Gfntsmc._law_ref): scaled V~ = T^n V_c */
+static int gf_law(const void *ctx, int n, const double *z, double yd, double dyd,
+                  double *Vout, double *s, double *ds_last, char *msg)
+{
+    const GfLaw *g = &((const GfntsmcController *)ctx)->law;
+    double A[JET_MAX], B[JET_MAX], P[JET_MAX];
+    double *S = A, *Sn = B;
+    char b1[32];
+    const double T = g->T, es = g->e_scale, alpha = g->alpha;
+    /* jet of s_0 = e in scaled time: c_k = e~_k / k!  (c_n = 0: e^(n) is solved for) */
+    double f = 1.0;
+    for (int k = 0; k < n; k++) {
+        if (k > 1) f *= k;
+        double ek = z[k] - (k == 0 ? yd : (k == 1 ? T * dyd : 0.0));
+        S[k] = ek / (es * f);
+    }
+    S[n] = 0.0;
+    for (int j = 1; j < n; j++) {
+        int L = n - j + 1;
+        if (alpha != 0.0) {
+            int rc = jet_spow(S, g->r[j - 1], P, L, g->r_int[j - 1]);
+            if (rc == JET_OVERFLOW) {
+                snprintf(msg, SMC_MSG, "divergence guard: [s_%d]^r overflows (s_%d = %s)", j - 1, j - 1,
+                         smc_repr(S[0], b1));
+                return SMC_DIVERGED;
+            }
+            if (rc == JET_SINGULAR) {
+                snprintf(msg, SMC_MSG, "[x]^%s at x = 0 (s_%d) has no finite derivative of order %d: "
+                         "the exponent must exceed the derivative order", smc_repr(g->r[j - 1], b1), j - 1,
+                         L - 1);
+                return SMC_DIVERGED;
+            }
+            for (int k = 0; k < L; k++) Sn[k] = S[k] + alpha * P[k] + (k + 1) * S[k + 1];
+        } else {
+            for (int k = 0; k < L; k++) Sn[k] = S[k] + (k + 1) * S[k + 1];
+        }
+        double v = Sn[0];
+        if (!(fabs(v) <= SMC_S_BOUND)) {
+            snprintf(msg, SMC_MSG, "divergence guard: s_%d = %s (bound 1e+100)", j, smc_repr(v, b1));
+            return SMC_DIVERGED;
+        }
+        s[j - 1] = v;
+        double *t = S; S = Sn; Sn = t;
+    }
+    double sl = S[0];
+    double R = S[1];  /* ds_{n-1}/dtau with e^(n) = 0 */
+    double q1 = jet_signed_pow(sl, g->rho1), q2 = jet_signed_pow(sl, g->rho2);
+    if ((isinf(q1) || isinf(q2)) && isfinite(sl)) {  /* Python's OverflowError of x ** r */
+        snprintf(msg, SMC_MSG, "divergence guard: [s_%d]^(lam3/lam4) overflows (s_%d = %s)", n - 1, n - 1,
+                 smc_repr(sl, b1));
+        return SMC_DIVERGED;
+    }
+    double reach = g->phi1 * sl + g->phi2 * q1 + g->phi3 * q2;
+    double target = -T * reach;  /* ds_{n-1}/dtau demanded by Eq. 15 */
+    *ds_last = target / T;
+    double en = target - R;      /* the coefficient of e~_n in ds_{n-1}/dtau is exactly 1 */
+    double V = es * en;          /* Eq. 13-14 */
+    for (int k = 0; k < n; k++) V += g->a[k] * z[k];
+    *Vout = V;
+    return SMC_OK;
+}
+
+static int fail(const ModelLog *log, const char *what)
+{
+    model_log(log, MODEL_ERROR, "invalid parameters: %s", what);
+    return MODEL_ERROR;
+}
+
+static int positive_real(const ModelLog *log, const char *name, double v)
+{
+    char b[32], m[SMC_MSG];
+    if (!isfinite(v)) snprintf(m, sizeof m, "parameter %s = %s is not finite", name, smc_repr(v, b));
+    else if (!(v > 0.0)) snprintf(m, sizeof m, "parameter %s = %s must be > 0", name, smc_repr(v, b));
+    else return 0;
+    fail(log, m);
+    return 1;
+}
+
+static int odd_int(const ModelLog *log, const char *name, int v)
+{
+    char m[SMC_MSG];
+    if (v > 0 && v % 2 == 1) return 0;
+    snprintf(m, sizeof m, "parameter %s = %d must be a positive odd integer", name, v);
+    fail(log, m);
+    return 1;
+}
+
+static int initialize(void *p, double t0, const ModelLog *log)
+{
+    GfntsmcController *g = (GfntsmcController *)p;
+    GfntsmcControllerVars *v = &g->v;
+    char m[SMC_MSG], b[32];
+    (void)t0;
+    if (v->preset != 0 && v->preset != 1) {
+        snprintf(m, sizeof m, "parameter preset = %d must be 0 (tuned) or 1 (paper)", v->preset);
+        return fail(log, m);
+    }
+    GfLawParams L;
+    if (v->preset == 1) {
+        L = PAPER;  /* replaces every law, design-model and observer parameter */
+    } else {
+        L.design_modes = v->design_modes; L.design_delay = v->design_delay; L.delay_steps = v->delay_steps;
+        L.alpha = v->alpha; L.beta = v->beta;
+        int pp[9] = {v->p0, v->p1, v->p2, v->p3, v->p4, v->p5, v->p6, v->p7, v->p8};
+        int qq[9] = {v->q0, v->q1, v->q2, v->q3, v->q4, v->q5, v->q6, v->q7, v->q8};
+        memcpy(L.p, pp, sizeof pp);
+        memcpy(L.q, qq, sizeof qq);
+        L.phi1 = v->phi1; L.phi2 = v->phi2; L.phi3 = v->phi3;
+        L.lam[0] = v->lam1; L.lam[1] = v->lam2; L.lam[2] = v->lam3; L.lam[3] = v->lam4;
+        L.e_scale = v->e_scale; L.kf_qv = v->kf_qv; L.kf_qw = v->kf_qw; L.kf_r = v->kf_r;
+    }
+    /* the checks of Gfntsmc.__init__ and SmcBase._setup, in their order */
+    if (positive_real(log, "alpha", L.alpha) || positive_real(log, "beta", L.beta) ||
+        positive_real(log, "phi1", L.phi1) || positive_real(log, "phi2", L.phi2) ||
+        positive_real(log, "phi3", L.phi3))
+        return MODEL_ERROR;
+    static const char *const LAM[4] = {"lam1", "lam2", "lam3", "lam4"};
+    for (int i = 0; i < 4; i++)
+        if (odd_int(log, LAM[i], L.lam[i])) return MODEL_ERROR;
+    double rho1 = (double)L.lam[0] / (double)L.lam[1], rho2 = (double)L.lam[2] / (double)L.lam[3];
+    if (!(rho1 < 1.0)) {
+        snprintf(m, sizeof m, "parameters lam1/lam2 = %d/%d must be < 1 (paper Sec. 4.1)", L.lam[0], L.lam[1]);
+        return fail(log, m);
+    }
+    if (!(rho2 > 1.0)) {
+        snprintf(m, sizeof m, "parameters lam3/lam4 = %d/%d must be > 1 (paper Sec. 4.1)", L.lam[2], L.lam[3]);
+        return fail(log, m);
+    }
+    if (L.design_modes < 1 || L.design_modes > 4) {
+        snprintf(m, sizeof m, "parameter design_modes = %d must be 1..4", L.design_modes);
+        return fail(log, m);
+    }
+    if (L.design_delay < 0 || L.design_delay > 2) {
+        snprintf(m, sizeof m, "parameter design_delay = %d must be 0 (none), 1 (lag) or 2 (Pade)", L.design_delay);
+        return fail(log, m);
+    }
+    if (L.delay_steps != 0 && L.delay_steps != 1) {
+        snprintf(m, sizeof m, "parameter delay_steps = %d must be 0 or 1", L.delay_steps);
+        return fail(log, m);
+    }
+    if (positive_real(log, "e_scale", L.e_scale) || positive_real(log, "kf_qv", L.kf_qv) ||
+        positive_real(log, "kf_qw", L.kf_qw) || positive_real(log, "kf_r", L.kf_r) ||
+        positive_real(log, "sensor_gain", v->sensor_gain) || positive_real(log, "u_max", v->u_max) ||
+        positive_real(log, "d", v->d))
+        return MODEL_ERROR;
+    static const char *const BWN[3] = {"a1", "a2", "a3"};
+    const double bwv[3] = {v->a1, v->a2, v->a3};
+    for (int i = 0; i < 3; i++)
+        if (!isfinite(bwv[i])) {
+            snprintf(m, sizeof m, "parameter %s = %s is not finite", BWN[i], smc_repr(bwv[i], b));
+            return fail(log, m);
+        }
+    if (!(v->a1 >= 0.0)) {
+        snprintf(m, sizeof m, "parameter a1 = %s must be >= 0", smc_repr(v->a1, b));
+        return fail(log, m);
+    }
+    SmcParams sp;
+    sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
+    sp.feedforward = v->feedforward ? 1 : 0;
+    sp.T = L.beta;
+    sp.e_scale = L.e_scale; sp.kf_qv = L.kf_qv; sp.kf_qw = L.kf_qw; sp.kf_r = L.kf_r;
+    sp.sensor_gain = v->sensor_gain; sp.u_max = v->u_max;
+    sp.bw.d = v->d; sp.bw.a1 = v->a1; sp.bw.a2 = v->a2; sp.bw.a3 = v->a3;
+    if (smc_init(&g->smc, &sp, 5e-5, m)) return fail(log, m);  /* SmcBase h_design */
+    /* exponents (Gfntsmc._set_exponents) */
+    GfLaw *law = &g->law;
+    int n = g->smc.n;
+    if (n < 2 || n > 10) {
+        snprintf(m, sizeof m, "design order n = %d must be 2..10", n);
+        return fail(log, m);
+    }
+    static const char *const PN[9] = {"p0", "p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8"};
+    static const char *const QN[9] = {"q0", "q1", "q2", "q3", "q4", "q5", "q6", "q7", "q8"};
+    memset(law, 0, sizeof *law);
+    for (int j = 1; j < n; j++) {
+        int i = j - 1 + 10 - n;  /* FMU index of the exponent of s_{j-1} */
+        if (odd_int(log, PN[i], L.p[i]) || odd_int(log, QN[i], L.q[i])) return MODEL_ERROR;
+        double r = (double)L.p[i] / (double)L.q[i];
+        if (!((double)(n - j) < r && r < (double)(n - j + 1))) {
+            snprintf(m, sizeof m, "parameters p%d/q%d = %d/%d = %.6g (exponent of s_%d, n = %d) must lie "
+                     "strictly between n-j = %d and n-j+1 = %d", i, i, L.p[i], L.q[i], r, j - 1, n, n - j, n - j + 1);
+            return fail(log, m);
+        }
+        law->r[j - 1] = r;
+        law->r_int[j - 1] = L.q[i] == 1 ? L.p[i] : 0;
+    }
+    law->n = n;
+    law->T = L.beta;
+    law->e_scale = L.e_scale;
+    law->alpha = L.alpha;
+    law->phi1 = L.phi1; law->phi2 = L.phi2; law->phi3 = L.phi3;
+    law->rho1 = rho1; law->rho2 = rho2;
+    memcpy(law->a, g->smc.a, sizeof law->a);
+    /* outputs valid at t0 */
+    v->u = 0.0;
+    v->s1 = v->s2 = v->s3 = v->s4 = v->s5 = v->s6 = v->s7 = v->s8 = v->s9 = 0.0;
+    v->ds_last = 0.0;
+    return MODEL_OK;
+}
+
+static int do_step(void *p, double t, double h, const ModelLog *log)
+{
+    GfntsmcController *g = (GfntsmcController *)p;
+    GfntsmcControllerVars *v = &g->v;
+    char m[SMC_MSG], b[32];
+    int rc = smc_step(&g->smc, v->y_ref, v->dy_ref, v->y_s, h, gf_law, g, m);
+    if (rc == SMC_EBUILD) {
+        model_log(log, MODEL_DISCARD, "%s (t = %s s)", m, smc_repr(t, b));
+        return MODEL_DISCARD;
+    }
+    if (rc) {  /* a divergence guard: the loop has diverged, the instance cannot go on */
+        model_log(log, MODEL_ERROR, "%s (t = %s s)", m, smc_repr(t, b));
+        return MODEL_ERROR;
+    }
+    const double *s = g->smc.s;
+    v->u = g->smc.u;
+    v->s1 = s[0]; v->s2 = s[1]; v->s3 = s[2]; v->s4 = s[3]; v->s5 = s[4];
+    v->s6 = s[5]; v->s7 = s[6]; v->s8 = s[7]; v->s9 = s[8];
+    v->ds_last = g->smc.ds_last;
+    return MODEL_OK;
+}
+
+const ModelInterface MODEL_INTERFACE = {
+    "GfntsmcController", sizeof(GfntsmcController), set_defaults, initialize, do_step
+};
