@@ -1,0 +1,143 @@
+/* ScanReference: the scan reference y_ref(t) [um] and its slope dy_ref(t) [um/s]
+ * (nanopos.reference.ScanReference; the operations are the same, in the same
+ * order, so the values agree with the Python bit for bit).
+ *
+ * Every value is computed from the absolute time t, never accumulated.  With
+ * x = frequency*t + phase/(2 pi) cycles and c = x - floor(x):
+ *   waveform 0 triangle   4Ac on [0, 1/4), A(2 - 4c) on [1/4, 3/4), A(4c - 4) on [3/4, 1)
+ *   waveform 1 sine       A sin(2 pi c)
+ *   waveform 2 staircase  A(-1 + 2 floor(c*steps)/(steps - 1)), dy_ref = 0
+ *   waveform 3 ramp       A(2c - 1)
+ * plus offset.  A cycle position within SNAP cycles of a corner is snapped onto
+ * it, so a sample on a corner sees the corner value and the slope of the
+ * segment that starts there.  After initialisation the outputs hold the values
+ * at t0, after a step (t, h) the values at t + h.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "model.h"
+#include "ScanReference_vars.h"
+
+#define PI 3.141592653589793   /* the double nearest pi (Python's math.pi) */
+#define SNAP 1e-9              /* cycles: far above the rounding of f*t, far below a sample */
+
+typedef struct {
+    ScanReferenceVars v;
+    double phase_cycles;       /* phase/(2 pi) */
+} ScanReference;
+
+static void set_defaults(void *p)
+{
+    ScanReference *m = (ScanReference *)p;
+    memset(m, 0, sizeof *m);
+    ScanReferenceVars_defaults(&m->v);
+}
+
+/* position in the cycle, c in [0, 1), snapped onto corners */
+static double cycle_position(const ScanReference *m, double t)
+{
+    double x = m->v.frequency * t + m->phase_cycles;
+    double c = x - floor(x), grid, q;
+    if (m->v.waveform == 0)
+        grid = 4.0;
+    else if (m->v.waveform == 2)
+        grid = (double)m->v.steps;
+    else
+        grid = 1.0;
+    q = nearbyint(c * grid);   /* ties to even, as Python's round() */
+    if (fabs(c * grid - q) < SNAP * grid) c = q / grid;
+    if (c >= 1.0) c -= 1.0;
+    return c;
+}
+
+static void value(const ScanReference *m, double t, double *y_out, double *dy_out)
+{
+    const double c = cycle_position(m, t);
+    const double A = m->v.amplitude, f = m->v.frequency;
+    double y, dy;
+    switch (m->v.waveform) {
+    case 0:
+        if (c < 0.25) {
+            y = 4.0 * A * c;
+            dy = 4.0 * A * f;
+        } else if (c < 0.75) {
+            y = A * (2.0 - 4.0 * c);
+            dy = -4.0 * A * f;
+        } else {
+            y = A * (4.0 * c - 4.0);
+            dy = 4.0 * A * f;
+        }
+        break;
+    case 1: {
+        const double a = 2.0 * PI * c;
+        y = A * sin(a);
+        dy = 2.0 * PI * f * A * cos(a);
+        break;
+    }
+    case 2: {
+        double level = floor(c * m->v.steps);
+        if (level > m->v.steps - 1) level = m->v.steps - 1;
+        y = A * (-1.0 + 2.0 * level / (m->v.steps - 1));
+        dy = 0.0;
+        break;
+    }
+    default:
+        y = A * (2.0 * c - 1.0);
+        dy = 2.0 * A * f;
+        break;
+    }
+    *y_out = m->v.offset + y;
+    *dy_out = dy;
+}
+
+static int initialize(void *p, double t0, const ModelLog *log)
+{
+    ScanReference *m = (ScanReference *)p;
+    const ScanReferenceVars *v = &m->v;
+    if (v->waveform < 0 || v->waveform > 3) {
+        model_log(log, MODEL_ERROR, "parameter waveform = %d must be one of 0 (triangle), 1 (sine), "
+                  "2 (staircase), 3 (ramp)", v->waveform);
+        return MODEL_ERROR;
+    }
+    if (!(v->frequency > 0.0)) {
+        model_log(log, MODEL_ERROR, "parameter frequency = %.17g Hz must be finite and > 0", v->frequency);
+        return MODEL_ERROR;
+    }
+    if (!(v->amplitude >= 0.0)) {
+        model_log(log, MODEL_ERROR, "parameter amplitude = %.17g um must be finite and >= 0", v->amplitude);
+        return MODEL_ERROR;
+    }
+    if (v->steps < 2) {
+        model_log(log, MODEL_ERROR, "parameter steps = %d must be an integer >= 2", v->steps);
+        return MODEL_ERROR;
+    }
+    /* the largest |y_ref| and |dy_ref| of any waveform must be finite */
+    if (!isfinite(fabs(v->offset) + v->amplitude) || !isfinite(2.0 * PI * v->frequency * v->amplitude)
+        || !isfinite(4.0 * v->amplitude * v->frequency)) {
+        model_log(log, MODEL_ERROR, "parameters amplitude = %.17g um, frequency = %.17g Hz, offset = "
+                  "%.17g um overflow y_ref or dy_ref", v->amplitude, v->frequency, v->offset);
+        return MODEL_ERROR;
+    }
+    m->phase_cycles = v->phase / (2.0 * PI);
+    value(m, t0, &m->v.y_ref, &m->v.dy_ref);
+    return MODEL_OK;
+}
+
+static int do_step(void *p, double t, double h, const ModelLog *log)
+{
+    ScanReference *m = (ScanReference *)p;
+    double y, dy;
+    value(m, t + h, &y, &dy);
+    if (!isfinite(y) || !isfinite(dy)) {
+        model_log(log, MODEL_DISCARD, "y_ref = %.17g, dy_ref = %.17g at t = %.17g s are not finite",
+                  y, dy, t + h);
+        return MODEL_DISCARD;
+    }
+    m->v.y_ref = y;
+    m->v.dy_ref = dy;
+    return MODEL_OK;
+}
+
+const ModelInterface MODEL_INTERFACE = {"ScanReference", sizeof(ScanReference), set_defaults,
+                                        initialize, do_step};

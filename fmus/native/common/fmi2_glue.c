@@ -1,0 +1,1026 @@
+/* The FMI 2.0 Co-Simulation entry points of every native nanopos FMU.
+ *
+ * One copy for all models: the glue knows the model only through
+ * MODEL_INTERFACE (model.h) and the generated variable table MODEL_VARS
+ * (vartable.h).  It owns
+ *   - the FMI 2.0 state machine (FMI 2.0, 4.2.4): every call checks the state
+ *     it is allowed in and answers fmi2Error otherwise, naming the call and the
+ *     state; a refused call changes nothing, so the instance stays usable;
+ *   - memory: every byte through the importer's allocateMemory / freeMemory
+ *     (no globals, no static mutable state);
+ *   - value references: fmi2Get... / fmi2Set... through the table (type, causality,
+ *     variability and the declared check of a parameter);
+ *   - the step: t must equal the last t + h (relative tolerance TIME_RTOL),
+ *     non-finite Real inputs answer fmi2Discard with the state untouched, and
+ *     no Real output is ever non-finite after an fmi2OK;
+ *   - FMU states: a header (magic, model name, GUID, sizes, lifecycle phase,
+ *     time, checksum) followed by a byte copy of the model struct.
+ * Every refusal goes to the importer's logger with the call, the variable and
+ * the value.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2.h"
+#include "model.h"
+#include "vartable.h"
+
+extern const ModelInterface MODEL_INTERFACE;
+
+/* t of fmi2DoStep must equal the end of the last step up to this fraction of
+ * max(|t_last|, h): far above the rounding of masters that accumulate t or
+ * compute it as t0 + k*h (about 1e-16 relative per step, 1e-10 after 1e6
+ * steps), far below one step (1e-9 of h at t = 0). */
+#define TIME_RTOL 1e-9
+
+#define INSTANCE_MAGIC 0x4e50464du /* "NPFM" */
+#define STATE_MAGIC "NPFMUS01"
+
+/* lifecycle states of FMI 2.0 Co-Simulation (stepInProgress and stepCanceled
+ * cannot occur: fmi2DoStep never answers fmi2Pending) */
+enum {
+    S_INSTANTIATED = 1 << 0,
+    S_INIT = 1 << 1,
+    S_STEP_COMPLETE = 1 << 2,
+    S_STEP_FAILED = 1 << 3,
+    S_TERMINATED = 1 << 4,
+    S_ERROR = 1 << 5
+};
+#define S_ANY (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+#define S_RUNNING (S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED)
+#define S_CONFIGURING (S_INSTANTIATED | S_INIT)
+
+/* log categories (modelDescription LogCategories) */
+enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL = 1 << 3 };
+#define CAT_ALL (CAT_WARNING | CAT_DISCARD | CAT_ERROR | CAT_FATAL)
+
+typedef struct Instance {
+    unsigned int magic;
+    int state;
+    char *name;
+    fmi2CallbackLogger logger;
+    fmi2CallbackAllocateMemory allocate;
+    fmi2CallbackFreeMemory free_memory;
+    fmi2ComponentEnvironment env;
+    int logging_on;
+    int categories;
+    double t_start, t_stop, t_cur;
+    int stop_defined;
+    fmi2Status last_step_status;
+    ModelLog log;
+    void *model; /* MODEL_INTERFACE.size bytes, starting with the <Model>Vars struct */
+} Instance;
+
+/* the header of an FMU state; the model struct's bytes follow it */
+typedef struct StateHeader {
+    char magic[8];
+    char model[48];
+    char guid[48];
+    uint64_t model_size;
+    uint64_t vars_size;
+    uint64_t checksum; /* over the header (this field 0) and the model bytes */
+    int32_t phase;
+    int32_t stop_defined;
+    int32_t last_step_status;
+    int32_t reserved;
+    double t_start, t_stop, t_cur;
+} StateHeader;
+
+/* ---------------------------------------------------------------- helpers */
+
+static const char *state_name(int s)
+{
+    switch (s) {
+    case S_INSTANTIATED: return "instantiated";
+    case S_INIT: return "initialization mode";
+    case S_STEP_COMPLETE: return "step complete";
+    case S_STEP_FAILED: return "step failed (after fmi2Discard)";
+    case S_TERMINATED: return "terminated";
+    case S_ERROR: return "error";
+    default: return "unknown";
+    }
+}
+
+static const char *type_name(VarType t)
+{
+    switch (t) {
+    case VT_REAL: return "Real";
+    case VT_INTEGER: return "Integer";
+    case VT_BOOLEAN: return "Boolean";
+    default: return "String";
+    }
+}
+
+static const char *causality_name(VarCausality c)
+{
+    switch (c) {
+    case VC_PARAMETER: return "parameter";
+    case VC_CALCULATED_PARAMETER: return "calculatedParameter";
+    case VC_INPUT: return "input";
+    case VC_OUTPUT: return "output";
+    case VC_LOCAL: return "local";
+    default: return "independent";
+    }
+}
+
+/* the shortest "%.*g" text that reads back to the same double */
+static void fmt_double(char *buf, size_t n, double x)
+{
+    int p;
+    for (p = 15; p <= 17; p++) {
+        snprintf(buf, n, "%.*g", p, x);
+        if (strtod(buf, NULL) == x || x != x) return;
+    }
+}
+
+static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
+{
+    char msg[1024];
+    int cat;
+    const char *cat_name;
+    if (inst->logger == NULL) return;
+    switch (status) {
+    case fmi2OK: cat = 0; cat_name = "logAll"; break;
+    case fmi2Warning: cat = CAT_WARNING; cat_name = "logStatusWarning"; break;
+    case fmi2Discard: cat = CAT_DISCARD; cat_name = "logStatusDiscard"; break;
+    case fmi2Fatal: cat = CAT_FATAL; cat_name = "logStatusFatal"; break;
+    default: cat = CAT_ERROR; cat_name = "logStatusError"; break;
+    }
+    /* errors and discards always reach the importer (they explain a status);
+       the rest only with debug logging on and its category enabled */
+    if (status < fmi2Discard && !(inst->logging_on && (cat == 0 || (inst->categories & cat))))
+        return;
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    inst->logger(inst->env, inst->name, status, cat_name, "%s", msg);
+}
+
+static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
+
+static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, status, fmt, ap);
+    va_end(ap);
+}
+
+static void model_write(void *ctx, int level, const char *message)
+{
+    Instance *inst = (Instance *)ctx;
+    fmi2Status st = level == MODEL_OK ? fmi2OK : level == MODEL_DISCARD ? fmi2Discard : fmi2Error;
+    logf_(inst, st, "%s", message);
+}
+
+void model_log(const ModelLog *log, int level, const char *fmt, ...)
+{
+    char msg[1024];
+    va_list ap;
+    if (log == NULL || log->write == NULL) return;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    log->write(log->ctx, level, msg);
+}
+
+/* the instance behind c, or NULL (nothing can be logged without one) */
+static Instance *as_instance(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    if (inst == NULL || inst->magic != INSTANCE_MAGIC) return NULL;
+    return inst;
+}
+
+/* is call `fn` allowed in the instance's state?  Logs and answers 0 if not. */
+static int allowed(Instance *inst, const char *fn, int states)
+{
+    if (inst->state & states) return 1;
+    logf_(inst, fmi2Error, "%s: not allowed in state %s", fn, state_name(inst->state));
+    return 0;
+}
+
+#define ENTER(fn, states)                                         \
+    Instance *inst = as_instance(c);                              \
+    if (inst == NULL) return fmi2Error;                           \
+    if (!allowed(inst, fn, states)) return fmi2Error
+
+static void *field(Instance *inst, const VarInfo *v)
+{
+    return (char *)inst->model + v->offset;
+}
+
+/* the table row of value reference vr, or NULL after logging */
+static const VarInfo *lookup(Instance *inst, const char *fn, fmi2ValueReference vr, VarType type)
+{
+    const VarInfo *v;
+    if (vr >= MODEL_N_VARS || MODEL_VARS[vr].vr != vr) {
+        logf_(inst, fmi2Error, "%s: unknown value reference %u", fn, vr);
+        return NULL;
+    }
+    v = &MODEL_VARS[vr];
+    if (v->type != type) {
+        logf_(inst, fmi2Error, "%s: value reference %u (%s) is a %s variable, not %s", fn, vr,
+              v->name, type_name(v->type), type_name(type));
+        return NULL;
+    }
+    return v;
+}
+
+/* NULL when the check holds, else what the value must be */
+static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
+{
+    int i;
+    char a[40];
+    switch (v->check) {
+    case CHECK_NONE: return NULL;
+    case CHECK_POSITIVE: return x > 0 ? NULL : "must be > 0";
+    case CHECK_NONNEG: return x >= 0 ? NULL : "must be >= 0";
+    case CHECK_ODD:
+        return (x > 0 && x == floor(x) && fmod(x, 2.0) == 1.0) ? NULL : "must be a positive odd integer";
+    case CHECK_ONE_OF: {
+        size_t used;
+        for (i = 0; i < v->n_args; i++)
+            if (x == v->args[i]) return NULL;
+        snprintf(buf, n, "must be one of (");
+        for (i = 0; i < v->n_args; i++) {
+            used = strlen(buf);
+            fmt_double(a, sizeof a, v->args[i]);
+            snprintf(buf + used, n - used, "%s%s", i ? ", " : "", a);
+        }
+        used = strlen(buf);
+        snprintf(buf + used, n - used, ")");
+        return buf;
+    }
+    case CHECK_GREATER:
+        if (x > v->args[0]) return NULL;
+        fmt_double(a, sizeof a, v->args[0]);
+        snprintf(buf, n, "must be > %s", a);
+        return buf;
+    case CHECK_AT_LEAST:
+        if (x >= v->args[0]) return NULL;
+        fmt_double(a, sizeof a, v->args[0]);
+        snprintf(buf, n, "must be >= %s", a);
+        return buf;
+    }
+    return "has an unknown check";
+}
+
+/* may variable v be set to x now?  Logs the refusal. */
+static int settable(Instance *inst, const char *fn, const VarInfo *v, double x, const char *text)
+{
+    char buf[256];
+    const char *why;
+    if (v->causality == VC_INPUT) return 1; /* non-finite inputs: fmi2Discard at the step */
+    if (v->causality != VC_PARAMETER) {
+        logf_(inst, fmi2Error, "%s: %s (value reference %u) is not settable (causality %s)", fn,
+              v->name, v->vr, causality_name(v->causality));
+        return 0;
+    }
+    if (inst->state == S_STEP_COMPLETE && v->variability != VV_TUNABLE) {
+        logf_(inst, fmi2Error, "%s: parameter %s is fixed: cannot set it to %s after initialisation",
+              fn, v->name, text);
+        return 0;
+    }
+    if (v->type == VT_REAL && !isfinite(x)) {
+        logf_(inst, fmi2Error, "%s: parameter %s = %s is not finite", fn, v->name, text);
+        return 0;
+    }
+    why = check_value(v, x, buf, sizeof buf);
+    if (why != NULL) {
+        logf_(inst, fmi2Error, "%s: parameter %s = %s: %s", fn, v->name, text, why);
+        return 0;
+    }
+    return 1;
+}
+
+#define GET_STATES (S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+#define SET_STATES (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE)
+
+static int bad_arrays(Instance *inst, const char *fn, const void *vr, size_t nvr, const void *value)
+{
+    if (nvr > 0 && (vr == NULL || value == NULL)) {
+        logf_(inst, fmi2Error, "%s: NULL value reference or value array for %zu variables", fn, nvr);
+        return 1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------ common functions */
+
+const char *fmi2GetTypesPlatform(void) { return "default"; }
+
+const char *fmi2GetVersion(void) { return "2.0"; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    static const char *const names[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
+                                        "logStatusFatal", "logAll"};
+    static const int bits[] = {CAT_WARNING, CAT_DISCARD, CAT_ERROR, CAT_FATAL, CAT_ALL};
+    size_t i;
+    int j, mask = 0;
+    ENTER("fmi2SetDebugLogging", S_ANY);
+    if (nCategories > 0 && categories == NULL) {
+        logf_(inst, fmi2Error, "fmi2SetDebugLogging: NULL categories for %zu categories", nCategories);
+        return fmi2Error;
+    }
+    for (i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (j = 0; j < 5 && categories[i] != NULL; j++)
+            if (strcmp(categories[i], names[j]) == 0) {
+                mask |= bits[j];
+                found = 1;
+            }
+        if (!found) {
+            logf_(inst, fmi2Error, "fmi2SetDebugLogging: unknown log category %s%s%s",
+                  categories[i] ? "\"" : "", categories[i] ? categories[i] : "NULL",
+                  categories[i] ? "\"" : "");
+            return fmi2Error;
+        }
+    }
+    inst->logging_on = loggingOn ? 1 : 0;
+    inst->categories = nCategories == 0 ? CAT_ALL : mask;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
+{
+    Instance tmp, *inst;
+    const char *name = instanceName ? instanceName : "";
+    size_t len = strlen(name);
+    (void)fmuResourceLocation; /* the native models need no resources */
+    (void)visible;
+    if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL) {
+        if (functions != NULL && functions->logger != NULL)
+            functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: allocateMemory and freeMemory callbacks are required");
+        return NULL;
+    }
+    /* a stack instance to log through before anything is allocated */
+    memset(&tmp, 0, sizeof tmp);
+    tmp.name = (char *)name;
+    tmp.logger = functions->logger;
+    tmp.env = functions->componentEnvironment;
+    if (fmuType != fmi2CoSimulation) {
+        logf_(&tmp, fmi2Error, "fmi2Instantiate: fmuType %d is not supported (%s is Co-Simulation only)",
+              (int)fmuType, MODEL_INTERFACE.model_name);
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        logf_(&tmp, fmi2Error, "fmi2Instantiate: GUID %s does not match %s's %s",
+              fmuGUID ? fmuGUID : "NULL", MODEL_INTERFACE.model_name, MODEL_GUID);
+        return NULL;
+    }
+    if (MODEL_INTERFACE.size < MODEL_VARS_SIZE) {
+        logf_(&tmp, fmi2Error, "fmi2Instantiate: model struct smaller than its variables");
+        return NULL;
+    }
+    inst = (Instance *)functions->allocateMemory(1, sizeof(Instance));
+    if (inst == NULL) {
+        logf_(&tmp, fmi2Error, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    memset(inst, 0, sizeof *inst);
+    inst->logger = functions->logger;
+    inst->allocate = functions->allocateMemory;
+    inst->free_memory = functions->freeMemory;
+    inst->env = functions->componentEnvironment;
+    inst->name = (char *)inst->allocate(len + 1, 1);
+    inst->model = inst->allocate(1, MODEL_INTERFACE.size);
+    if (inst->name == NULL || inst->model == NULL) {
+        logf_(&tmp, fmi2Error, "fmi2Instantiate: out of memory");
+        if (inst->name) inst->free_memory(inst->name);
+        if (inst->model) inst->free_memory(inst->model);
+        inst->free_memory(inst);
+        return NULL;
+    }
+    memcpy(inst->name, name, len + 1);
+    inst->magic = INSTANCE_MAGIC;
+    inst->logging_on = loggingOn ? 1 : 0;
+    inst->categories = CAT_ALL;
+    inst->log.write = model_write;
+    inst->log.ctx = inst;
+    inst->state = S_INSTANTIATED;
+    inst->last_step_status = fmi2OK;
+    MODEL_INTERFACE.set_defaults(inst->model);
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    Instance *inst = as_instance(c);
+    fmi2CallbackFreeMemory f;
+    if (inst == NULL) return;
+    f = inst->free_memory;
+    inst->magic = 0;
+    f(inst->model);
+    f(inst->name);
+    f(inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    char a[40], b[40];
+    ENTER("fmi2SetupExperiment", S_INSTANTIATED);
+    (void)toleranceDefined; /* the models are exact per step: no tolerance */
+    (void)tolerance;
+    fmt_double(a, sizeof a, startTime);
+    if (!isfinite(startTime)) {
+        logf_(inst, fmi2Error, "fmi2SetupExperiment: startTime = %s is not finite", a);
+        return fmi2Error;
+    }
+    if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
+        fmt_double(b, sizeof b, stopTime);
+        logf_(inst, fmi2Error, "fmi2SetupExperiment: stopTime = %s must be finite and >= startTime = %s",
+              b, a);
+        return fmi2Error;
+    }
+    inst->t_start = inst->t_cur = startTime;
+    inst->stop_defined = stopTimeDefined ? 1 : 0;
+    inst->t_stop = stopTimeDefined ? stopTime : 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    ENTER("fmi2EnterInitializationMode", S_INSTANTIATED);
+    inst->state = S_INIT;
+    return fmi2OK;
+}
+
+/* the first Real output that is not finite, or NULL */
+static const VarInfo *nonfinite_output(Instance *inst)
+{
+    size_t i;
+    for (i = 0; i < MODEL_N_VARS; i++) {
+        const VarInfo *v = &MODEL_VARS[i];
+        if (v->type == VT_REAL && v->causality == VC_OUTPUT && !isfinite(*(double *)field(inst, v)))
+            return v;
+    }
+    return NULL;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    int rc;
+    const VarInfo *bad;
+    char a[40];
+    ENTER("fmi2ExitInitializationMode", S_INIT);
+    rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
+    if (rc != MODEL_OK) {
+        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: %s cannot be initialised with these "
+              "parameters (fmi2Reset to start again)", MODEL_INTERFACE.model_name);
+        inst->state = S_ERROR;
+        return fmi2Error;
+    }
+    bad = nonfinite_output(inst);
+    if (bad != NULL) {
+        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: output %s = %s is not finite", bad->name, a);
+        inst->state = S_ERROR;
+        return fmi2Error;
+    }
+    inst->t_cur = inst->t_start;
+    inst->state = S_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    ENTER("fmi2Terminate", S_STEP_COMPLETE | S_STEP_FAILED);
+    inst->state = S_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    ENTER("fmi2Reset", S_ANY);
+    MODEL_INTERFACE.set_defaults(inst->model);
+    inst->t_start = inst->t_cur = inst->t_stop = 0.0;
+    inst->stop_defined = 0;
+    inst->last_step_status = fmi2OK;
+    inst->state = S_INSTANTIATED;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------ get / set values */
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    size_t i;
+    ENTER("fmi2GetReal", GET_STATES);
+    if (bad_arrays(inst, "fmi2GetReal", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        const VarInfo *v = lookup(inst, "fmi2GetReal", vr[i], VT_REAL);
+        if (v == NULL) return fmi2Error;
+        value[i] = *(const double *)field(inst, v);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[])
+{
+    size_t i;
+    ENTER("fmi2GetInteger", GET_STATES);
+    if (bad_arrays(inst, "fmi2GetInteger", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        const VarInfo *v = lookup(inst, "fmi2GetInteger", vr[i], VT_INTEGER);
+        if (v == NULL) return fmi2Error;
+        value[i] = *(const int *)field(inst, v);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[])
+{
+    size_t i;
+    ENTER("fmi2GetBoolean", GET_STATES);
+    if (bad_arrays(inst, "fmi2GetBoolean", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        const VarInfo *v = lookup(inst, "fmi2GetBoolean", vr[i], VT_BOOLEAN);
+        if (v == NULL) return fmi2Error;
+        value[i] = *(const int *)field(inst, v) ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[])
+{
+    size_t i;
+    ENTER("fmi2GetString", GET_STATES);
+    if (bad_arrays(inst, "fmi2GetString", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        if (lookup(inst, "fmi2GetString", vr[i], VT_STRING) == NULL) return fmi2Error;
+    return nvr == 0 ? fmi2OK : fmi2Error; /* no model has String variables */
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[])
+{
+    size_t i;
+    char text[40];
+    ENTER("fmi2SetReal", SET_STATES);
+    if (bad_arrays(inst, "fmi2SetReal", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) { /* all or nothing: check every value first */
+        const VarInfo *v = lookup(inst, "fmi2SetReal", vr[i], VT_REAL);
+        if (v == NULL) return fmi2Error;
+        fmt_double(text, sizeof text, value[i]);
+        if (!settable(inst, "fmi2SetReal", v, value[i], text)) return fmi2Error;
+    }
+    for (i = 0; i < nvr; i++) *(double *)field(inst, &MODEL_VARS[vr[i]]) = value[i];
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[])
+{
+    size_t i;
+    char text[24];
+    ENTER("fmi2SetInteger", SET_STATES);
+    if (bad_arrays(inst, "fmi2SetInteger", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        const VarInfo *v = lookup(inst, "fmi2SetInteger", vr[i], VT_INTEGER);
+        if (v == NULL) return fmi2Error;
+        snprintf(text, sizeof text, "%d", value[i]);
+        if (!settable(inst, "fmi2SetInteger", v, (double)value[i], text)) return fmi2Error;
+    }
+    for (i = 0; i < nvr; i++) *(int *)field(inst, &MODEL_VARS[vr[i]]) = value[i];
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[])
+{
+    size_t i;
+    ENTER("fmi2SetBoolean", SET_STATES);
+    if (bad_arrays(inst, "fmi2SetBoolean", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        const VarInfo *v = lookup(inst, "fmi2SetBoolean", vr[i], VT_BOOLEAN);
+        if (v == NULL) return fmi2Error;
+        if (!settable(inst, "fmi2SetBoolean", v, value[i] ? 1.0 : 0.0, value[i] ? "true" : "false"))
+            return fmi2Error;
+    }
+    for (i = 0; i < nvr; i++) *(int *)field(inst, &MODEL_VARS[vr[i]]) = value[i] ? 1 : 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[])
+{
+    size_t i;
+    ENTER("fmi2SetString", SET_STATES);
+    if (bad_arrays(inst, "fmi2SetString", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        if (lookup(inst, "fmi2SetString", vr[i], VT_STRING) == NULL) return fmi2Error;
+    return nvr == 0 ? fmi2OK : fmi2Error;
+}
+
+/* ------------------------------------------------------------ FMU states */
+
+static size_t state_bytes(void) { return sizeof(StateHeader) + MODEL_INTERFACE.size; }
+
+/* 64-bit checksum of n bytes (FNV-1a over 8-byte words, then the tail) */
+static uint64_t checksum(const unsigned char *p, size_t n, uint64_t h)
+{
+    size_t i = 0;
+    for (; i + 8 <= n; i += 8) {
+        uint64_t w;
+        memcpy(&w, p + i, 8);
+        h = (h ^ w) * 0x100000001b3ull;
+        h ^= h >> 29;
+    }
+    for (; i < n; i++) h = (h ^ p[i]) * 0x100000001b3ull;
+    return h;
+}
+
+static uint64_t state_checksum(const unsigned char *bytes)
+{
+    StateHeader hd;
+    memcpy(&hd, bytes, sizeof hd);
+    hd.checksum = 0;
+    return checksum(bytes + sizeof hd, MODEL_INTERFACE.size,
+                    checksum((const unsigned char *)&hd, sizeof hd, 0xcbf29ce484222325ull));
+}
+
+/* is this a state of this model and structure?  n = its size in bytes */
+static int valid_state(Instance *inst, const char *fn, const unsigned char *bytes, size_t n)
+{
+    StateHeader hd;
+    if (bytes == NULL) {
+        logf_(inst, fmi2Error, "%s: NULL FMU state", fn);
+        return 0;
+    }
+    if (n < sizeof hd) {
+        logf_(inst, fmi2Error, "%s: %zu bytes are too few for an FMU state of %s (%zu bytes)", fn, n,
+              MODEL_INTERFACE.model_name, state_bytes());
+        return 0;
+    }
+    memcpy(&hd, bytes, sizeof hd);
+    if (memcmp(hd.magic, STATE_MAGIC, 8) != 0) {
+        logf_(inst, fmi2Error, "%s: not an FMU state of a nanopos native FMU", fn);
+        return 0;
+    }
+    hd.model[sizeof hd.model - 1] = '\0';
+    hd.guid[sizeof hd.guid - 1] = '\0';
+    if (strcmp(hd.model, MODEL_INTERFACE.model_name) != 0) {
+        logf_(inst, fmi2Error, "%s: the FMU state is one of %s, not of %s", fn, hd.model,
+              MODEL_INTERFACE.model_name);
+        return 0;
+    }
+    if (strcmp(hd.guid, MODEL_GUID) != 0 || hd.model_size != MODEL_INTERFACE.size ||
+        hd.vars_size != MODEL_VARS_SIZE) {
+        logf_(inst, fmi2Error, "%s: the FMU state is one of another build of %s (GUID %s, %llu bytes; "
+              "this one: GUID %s, %zu bytes)", fn, hd.model, hd.guid,
+              (unsigned long long)hd.model_size, MODEL_GUID, MODEL_INTERFACE.size);
+        return 0;
+    }
+    if (n != state_bytes()) {
+        logf_(inst, fmi2Error, "%s: the FMU state has %zu bytes, expected %zu (truncated or padded)",
+              fn, n, state_bytes());
+        return 0;
+    }
+    if (state_checksum(bytes) != hd.checksum) {
+        logf_(inst, fmi2Error, "%s: the FMU state's checksum does not match its bytes (corrupted)", fn);
+        return 0;
+    }
+    if (!(hd.phase & S_ANY) || (hd.phase & (hd.phase - 1)) != 0) {
+        logf_(inst, fmi2Error, "%s: the FMU state has no valid lifecycle phase (%d)", fn, (int)hd.phase);
+        return 0;
+    }
+    return 1;
+}
+
+static void fill_state(Instance *inst, unsigned char *bytes)
+{
+    StateHeader hd;
+    memset(&hd, 0, sizeof hd);
+    memcpy(hd.magic, STATE_MAGIC, 8);
+    strncpy(hd.model, MODEL_INTERFACE.model_name, sizeof hd.model - 1);
+    strncpy(hd.guid, MODEL_GUID, sizeof hd.guid - 1);
+    hd.model_size = MODEL_INTERFACE.size;
+    hd.vars_size = MODEL_VARS_SIZE;
+    hd.phase = inst->state;
+    hd.stop_defined = inst->stop_defined;
+    hd.last_step_status = inst->last_step_status;
+    hd.t_start = inst->t_start;
+    hd.t_stop = inst->t_stop;
+    hd.t_cur = inst->t_cur;
+    memcpy(bytes, &hd, sizeof hd);
+    memcpy(bytes + sizeof hd, inst->model, MODEL_INTERFACE.size);
+    hd.checksum = state_checksum(bytes);
+    memcpy(bytes, &hd, sizeof hd);
+}
+
+/* *slot: NULL (a new state is allocated) or a state of ours to overwrite */
+static unsigned char *state_slot(Instance *inst, const char *fn, fmi2FMUstate *slot)
+{
+    unsigned char *bytes;
+    if (slot == NULL) {
+        logf_(inst, fmi2Error, "%s: NULL pointer for the FMU state", fn);
+        return NULL;
+    }
+    if (*slot != NULL) {
+        bytes = (unsigned char *)*slot;
+        if (memcmp(bytes, STATE_MAGIC, 8) != 0 ||
+            strncmp(((StateHeader *)(void *)bytes)->model, MODEL_INTERFACE.model_name, 47) != 0 ||
+            ((StateHeader *)(void *)bytes)->model_size != MODEL_INTERFACE.size) {
+            logf_(inst, fmi2Error, "%s: *FMUstate is neither NULL nor an FMU state of %s", fn,
+                  MODEL_INTERFACE.model_name);
+            return NULL;
+        }
+        return bytes;
+    }
+    bytes = (unsigned char *)inst->allocate(1, state_bytes());
+    if (bytes == NULL) logf_(inst, fmi2Error, "%s: out of memory", fn);
+    return bytes;
+}
+
+#define STATE_STATES (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    unsigned char *bytes;
+    ENTER("fmi2GetFMUstate", STATE_STATES);
+    bytes = state_slot(inst, "fmi2GetFMUstate", FMUstate);
+    if (bytes == NULL) return fmi2Error;
+    fill_state(inst, bytes);
+    *FMUstate = bytes;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    const unsigned char *bytes = (const unsigned char *)FMUstate;
+    StateHeader hd;
+    ENTER("fmi2SetFMUstate", STATE_STATES);
+    if (!valid_state(inst, "fmi2SetFMUstate", bytes, bytes ? state_bytes() : 0)) return fmi2Error;
+    memcpy(&hd, bytes, sizeof hd);
+    /* a state taken while configuring cannot replace a running instance and
+       vice versa (after an error any state of this model restores it) */
+    if (inst->state != S_ERROR && hd.phase != S_ERROR &&
+        !!(hd.phase & S_CONFIGURING) != !!(inst->state & S_CONFIGURING)) {
+        logf_(inst, fmi2Error, "fmi2SetFMUstate: a state taken in state %s cannot be restored in "
+              "state %s", state_name(hd.phase), state_name(inst->state));
+        return fmi2Error;
+    }
+    memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
+    inst->state = hd.phase;
+    inst->stop_defined = hd.stop_defined;
+    inst->last_step_status = (fmi2Status)hd.last_step_status;
+    inst->t_start = hd.t_start;
+    inst->t_stop = hd.t_stop;
+    inst->t_cur = hd.t_cur;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    ENTER("fmi2FreeFMUstate", STATE_STATES);
+    if (FMUstate == NULL) {
+        logf_(inst, fmi2Error, "fmi2FreeFMUstate: NULL pointer for the FMU state");
+        return fmi2Error;
+    }
+    if (*FMUstate == NULL) return fmi2OK;
+    if (memcmp(*FMUstate, STATE_MAGIC, 8) != 0) {
+        logf_(inst, fmi2Error, "fmi2FreeFMUstate: not an FMU state of a nanopos native FMU");
+        return fmi2Error;
+    }
+    memset(*FMUstate, 0, 8);
+    inst->free_memory(*FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    ENTER("fmi2SerializedFMUstateSize", STATE_STATES);
+    if (size == NULL) {
+        logf_(inst, fmi2Error, "fmi2SerializedFMUstateSize: NULL size pointer");
+        return fmi2Error;
+    }
+    if (!valid_state(inst, "fmi2SerializedFMUstateSize", (const unsigned char *)FMUstate,
+                     FMUstate ? state_bytes() : 0))
+        return fmi2Error;
+    *size = state_bytes();
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size)
+{
+    ENTER("fmi2SerializeFMUstate", STATE_STATES);
+    if (!valid_state(inst, "fmi2SerializeFMUstate", (const unsigned char *)FMUstate,
+                     FMUstate ? state_bytes() : 0))
+        return fmi2Error;
+    if (serializedState == NULL || size != state_bytes()) {
+        logf_(inst, fmi2Error, "fmi2SerializeFMUstate: a buffer of %zu bytes is needed, got %zu%s",
+              state_bytes(), size, serializedState ? "" : " (NULL)");
+        return fmi2Error;
+    }
+    memcpy(serializedState, FMUstate, size);
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    unsigned char *bytes;
+    ENTER("fmi2DeSerializeFMUstate", STATE_STATES);
+    if (!valid_state(inst, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size))
+        return fmi2Error;
+    bytes = state_slot(inst, "fmi2DeSerializeFMUstate", FMUstate);
+    if (bytes == NULL) return fmi2Error;
+    memcpy(bytes, serializedState, size);
+    *FMUstate = bytes;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------- not supported (by design) */
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    ENTER("fmi2GetDirectionalDerivative", S_ANY);
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    logf_(inst, fmi2Error, "fmi2GetDirectionalDerivative: not supported "
+          "(providesDirectionalDerivative = false)");
+    return fmi2Error;
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    ENTER("fmi2SetRealInputDerivatives", S_ANY);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    logf_(inst, fmi2Error, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs = false)");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
+{
+    ENTER("fmi2GetRealOutputDerivatives", S_ANY);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    logf_(inst, fmi2Error, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder = 0)");
+    return fmi2Error;
+}
+
+/* ---------------------------------------------------------------- stepping */
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    const double t = currentCommunicationPoint, h = communicationStepSize;
+    char a[40], b[40];
+    size_t i;
+    int rc;
+    const VarInfo *bad;
+    ENTER("fmi2DoStep", S_STEP_COMPLETE);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!(h > 0.0 && isfinite(h))) {
+        fmt_double(a, sizeof a, h);
+        logf_(inst, fmi2Error, "fmi2DoStep: communicationStepSize = %s s must be finite and > 0", a);
+        return fmi2Error;
+    }
+    if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
+        fmt_double(a, sizeof a, t);
+        fmt_double(b, sizeof b, inst->t_cur);
+        logf_(inst, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %s s is not the end of the "
+              "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
+        return fmi2Error;
+    }
+    for (i = 0; i < MODEL_N_VARS; i++) {
+        const VarInfo *v = &MODEL_VARS[i];
+        if (v->type == VT_REAL && v->causality == VC_INPUT) {
+            double x = *(const double *)field(inst, v);
+            if (!isfinite(x)) {
+                fmt_double(a, sizeof a, x);
+                fmt_double(b, sizeof b, t);
+                logf_(inst, fmi2Discard, "fmi2DoStep: input %s = %s is not finite (t = %s s)", v->name,
+                      a, b);
+                inst->state = S_STEP_FAILED;
+                inst->last_step_status = fmi2Discard;
+                return fmi2Discard;
+            }
+        }
+    }
+    rc = MODEL_INTERFACE.do_step(inst->model, t, h, &inst->log);
+    if (rc == MODEL_DISCARD) {
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi2Discard, "fmi2DoStep: step from t = %s s refused, the state is unchanged", b);
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi2Discard;
+        return fmi2Discard;
+    }
+    if (rc != MODEL_OK) {
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi2Error, "fmi2DoStep: the step from t = %s s failed", b);
+        inst->state = S_ERROR;
+        inst->last_step_status = fmi2Error;
+        return fmi2Error;
+    }
+    bad = nonfinite_output(inst);
+    if (bad != NULL) { /* a model that breaks its contract: never an fmi2OK with it */
+        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi2Error, "fmi2DoStep: output %s = %s is not finite after the step from t = %s s",
+              bad->name, a, b);
+        inst->state = S_ERROR;
+        inst->last_step_status = fmi2Error;
+        return fmi2Error;
+    }
+    inst->t_cur = t + h;
+    inst->last_step_status = fmi2OK;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    Instance *inst = as_instance(c);
+    if (inst == NULL) return fmi2Error;
+    logf_(inst, fmi2Error, "fmi2CancelStep: not allowed in state %s (no asynchronous step is ever in "
+          "progress)", state_name(inst->state));
+    return fmi2Error;
+}
+
+#define STATUS_STATES (S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED)
+
+static int status_kind_ok(Instance *inst, const char *fn, fmi2StatusKind s, const void *value)
+{
+    if (value == NULL) {
+        logf_(inst, fmi2Error, "%s: NULL value pointer", fn);
+        return 0;
+    }
+    if ((int)s < (int)fmi2DoStepStatus || (int)s > (int)fmi2Terminated) {
+        logf_(inst, fmi2Error, "%s: unknown status kind %d", fn, (int)s);
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    ENTER("fmi2GetStatus", STATUS_STATES);
+    if (!status_kind_ok(inst, "fmi2GetStatus", s, value)) return fmi2Error;
+    if (s == fmi2DoStepStatus) {
+        *value = inst->last_step_status;
+        return fmi2OK;
+    }
+    logf_(inst, fmi2Discard, "fmi2GetStatus: status kind %d is not an fmi2Status of this FMU", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    ENTER("fmi2GetRealStatus", STATUS_STATES);
+    if (!status_kind_ok(inst, "fmi2GetRealStatus", s, value)) return fmi2Error;
+    if (s == fmi2LastSuccessfulTime) {
+        *value = inst->t_cur;
+        return fmi2OK;
+    }
+    logf_(inst, fmi2Discard, "fmi2GetRealStatus: status kind %d is not a Real status", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    ENTER("fmi2GetIntegerStatus", STATUS_STATES);
+    if (!status_kind_ok(inst, "fmi2GetIntegerStatus", s, value)) return fmi2Error;
+    logf_(inst, fmi2Discard, "fmi2GetIntegerStatus: status kind %d is not an Integer status", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    ENTER("fmi2GetBooleanStatus", STATUS_STATES);
+    if (!status_kind_ok(inst, "fmi2GetBooleanStatus", s, value)) return fmi2Error;
+    if (s == fmi2Terminated) {
+        *value = fmi2False; /* the slave never asks to end the simulation */
+        return fmi2OK;
+    }
+    logf_(inst, fmi2Discard, "fmi2GetBooleanStatus: status kind %d is not a Boolean status", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    ENTER("fmi2GetStringStatus", STATUS_STATES);
+    if (!status_kind_ok(inst, "fmi2GetStringStatus", s, value)) return fmi2Error;
+    logf_(inst, fmi2Discard, "fmi2GetStringStatus: no pending asynchronous step (status kind %d)", (int)s);
+    return fmi2Discard;
+}
