@@ -1,0 +1,443 @@
+/* PiezoAxis: one axis of a piezo-driven flexure nanopositioner, native twin of
+ * fmus/plant/piezo_axis_fmu.py (oracle: src/nanopos/plant.py, linear.py,
+ * hysteresis.py).
+ *
+ * Signal chain (Hammerstein form, shared/design/plant-model.md):
+ *
+ *   u [V] --clamp +/-u_max--> Bouc-Wen (Eq. 2) --H [um]--> G(s) (Eq. 1) --> y [um] (+ disturbance)
+ *         --> y_s = y / sensor_gain [V] (+ white noise, std noise_std [V])
+ *
+ *   G(s) = P(s) * sum_i g_i w_i^2 / (s^2 + 2 zeta_i w_i s + w_i^2),   w_i = 2 pi f_i,
+ *
+ * P(s) the 2/2 Pade approximant of exp(-s tau) (dropped for tau = 0): four
+ * modes and the delay give the 10th-order monic ODE of Eq. 1,
+ *   y^(n) + sum_k a_k y^(k) = sum_k b_k H^(k).
+ * Its SI coefficients span ~1e43, so every polynomial is formed in scaled time
+ * sigma = s T, T = 100 us (coefficients alpha_k = a_k T^(n-k) span a few
+ * decades).  The robustness test of Section 4.3 multiplies every a_k (k < n) by
+ * 1 + eps: the same scaling of every alpha_k.
+ *
+ * Realisation: the poles p_i (roots of the scaled denominator, divided by T)
+ * and the scaled-time residues r_i = N(p)/D'(p) give one complex state per
+ * pole pair (or real pole): z' = p z + H/T, contributing Re(c z) to y
+ * (c = 2 r for a pair, r for a real pole).  Over a step h with H held the
+ * update is exact for any h: z+ = lam z + gam H, lam = exp(p h),
+ * gam = (lam - 1)/(p T).  The Bouc-Wen state jumps once, exactly, at the start
+ * of the step (the held input moves once; the model is rate independent).
+ *
+ * Agreement with the Python: the polynomial products, the residues, lam, gam
+ * and the step are computed with the same operations in the same order
+ * (numerics.h's complex arithmetic is CPython's/numpy's); the roots come from
+ * poly_roots (Aberth + long-double Newton polish) instead of LAPACK's
+ * companion-matrix eigenvalues, ~1e-15 relative apart.
+ *
+ * Step size cache: lam and gam are kept for the last h and reused while the
+ * new h is within a relative 1e-12 of it (an importer computing
+ * h = t_{k+1} - t_k jitters h by ulps; a rebuild costs ten complex
+ * exponentials).  Reusing them means stepping by the cached h: a time error
+ * of at most 1e-12 h per step (5e-17 s at 20 kHz), far below anything the
+ * model resolves.
+ *
+ * Sensor noise: the Python draws from numpy's default_rng(noise_seed); this
+ * twin uses its own seeded generator (xoshiro256** seeded by splitmix64,
+ * Box-Muller normals), so with noise_std > 0 the two kinds differ by the noise
+ * realisation (same statistics) and agree exactly with noise_std = 0.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "model.h"
+#include "numerics.h"
+#include "boucwen.h"
+#include "PiezoAxis_vars.h"
+
+#define PA_TIME_SCALE 1e-4   /* s, the unit of scaled time (nanopos.linear.TIME_SCALE) */
+#define PA_NMODES 4
+#define PA_MAXORD (2 * PA_NMODES + 2)
+#define PA_H_RTOL 1e-12      /* relative tolerance of the step-size cache */
+
+typedef struct {
+    PiezoAxisVars v;
+    /* built at initialisation */
+    int order;                 /* 8 (tau = 0) or 10 */
+    int nblk;                  /* modal blocks, ascending |pole| (the Python's order) */
+    Cplx pole[PA_MAXORD];      /* 1/s */
+    Cplx cw[PA_MAXORD];        /* output weight c of each block */
+    BwModel bw;
+    /* step-size cache */
+    double h_cached;           /* 0: empty */
+    Cplx lam[PA_MAXORD], gam[PA_MAXORD];
+    /* states */
+    Cplx z[PA_MAXORD];
+    BwState bws;
+    uint64_t rng[4];
+    double u_applied;
+} PiezoAxis;
+
+/* ---- noise: xoshiro256** seeded by splitmix64, Box-Muller ---------------- */
+static uint64_t splitmix64(uint64_t *x)
+{
+    uint64_t z = (*x += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+}
+
+static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+
+static uint64_t xoshiro_next(uint64_t s[4])
+{
+    uint64_t r = rotl(s[1] * 5u, 7) * 9u, t = s[1] << 17;
+    s[2] ^= s[0];
+    s[3] ^= s[1];
+    s[1] ^= s[2];
+    s[0] ^= s[3];
+    s[2] ^= t;
+    s[3] = rotl(s[3], 45);
+    return r;
+}
+
+static void rng_seed(uint64_t s[4], uint64_t seed)
+{
+    int i;
+    for (i = 0; i < 4; i++)
+        s[i] = splitmix64(&seed);
+}
+
+static double rng_normal(uint64_t s[4])
+{
+    /* u1 in (0, 1], u2 in [0, 1), 53-bit */
+    double u1 = ((double)(xoshiro_next(s) >> 11) + 1.0) * 0x1.0p-53;
+    double u2 = (double)(xoshiro_next(s) >> 11) * 0x1.0p-53;
+    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+}
+
+/* ---- helpers ---------------------------------------------------------------- */
+static void set_defaults(void *p)
+{
+    memset(p, 0, sizeof(PiezoAxis));
+    PiezoAxisVars_defaults(&((PiezoAxis *)p)->v);
+}
+
+static int fail(const ModelLog *log, const char *name, double v, const char *what)
+{
+    char r[40];
+    num_repr(v, r, sizeof r);
+    model_log(log, MODEL_ERROR, "parameter %s = %s %s", name, r, what);
+    return MODEL_ERROR;
+}
+
+/* ---- initialisation ------------------------------------------------------ */
+static int initialize(void *mp, double t0, const ModelLog *log)
+{
+    PiezoAxis *m = (PiezoAxis *)mp;
+    PiezoAxisVars *v = &m->v;
+    const double T = PA_TIME_SCALE;
+    const double f[PA_NMODES] = {v->f1, v->f2, v->f3, v->f4};
+    const double zeta[PA_NMODES] = {v->zeta1, v->zeta2, v->zeta3, v->zeta4};
+    const double g[PA_NMODES] = {v->g1, v->g2, v->g3, v->g4};
+    static const char *const fn[PA_NMODES] = {"f1", "f2", "f3", "f4"};
+    static const char *const zn[PA_NMODES] = {"zeta1", "zeta2", "zeta3", "zeta4"};
+    static const char *const gn[PA_NMODES] = {"g1", "g2", "g3", "g4"};
+    double num[PA_MAXORD + 1], den[PA_MAXORD + 1], t1[PA_MAXORD + 1], t2[PA_MAXORD + 1];
+    double dpoly[PA_MAXORD];
+    int nnum = 1, nden = 1, i, j, k, rc, nlead;
+    Cplx sig[PA_MAXORD];
+    int idx[PA_MAXORD], done[PA_MAXORD];
+    double smax;
+    char msg[200], r1[40];
+    BwParams bwp;
+    (void)t0;
+
+    /* ---- parameter checks (names and values as in the Python's messages) ---- */
+    {
+        const char *names[] = {"eps", "noise_std", "tau", "d", "a1", "a2", "a3", "sensor_gain", "u_max"};
+        const double vals[] = {v->eps, v->noise_std, v->tau, v->d, v->a1, v->a2, v->a3,
+                               v->sensor_gain, v->u_max};
+        for (i = 0; i < (int)(sizeof vals / sizeof vals[0]); i++)
+            if (!isfinite(vals[i]))
+                return fail(log, names[i], vals[i], "is not finite");
+        for (i = 0; i < PA_NMODES; i++) {
+            if (!isfinite(f[i]))
+                return fail(log, fn[i], f[i], "is not finite");
+            if (!isfinite(zeta[i]))
+                return fail(log, zn[i], zeta[i], "is not finite");
+            if (!isfinite(g[i]))
+                return fail(log, gn[i], g[i], "is not finite");
+        }
+    }
+    if (!(v->eps > -1.0))
+        return fail(log, "eps", v->eps, "must be > -1");
+    if (v->noise_std < 0.0)
+        return fail(log, "noise_std", v->noise_std, "must be >= 0");
+    if (v->noise_seed < 0) {
+        model_log(log, MODEL_ERROR, "parameter noise_seed = %d must be >= 0", v->noise_seed);
+        return MODEL_ERROR;
+    }
+    if (v->tau < 0.0)
+        return fail(log, "tau", v->tau, "must be >= 0");
+    for (i = 0; i < PA_NMODES; i++) {
+        if (!(f[i] > 0.0))
+            return fail(log, fn[i], f[i], "must be > 0");
+        if (!(zeta[i] > 0.0))
+            return fail(log, zn[i], zeta[i], "must be > 0 (a stable mode)");
+    }
+    if (!(v->sensor_gain > 0.0))
+        return fail(log, "sensor_gain", v->sensor_gain, "must be > 0");
+    if (!(v->u_max > 0.0))
+        return fail(log, "u_max", v->u_max, "must be > 0");
+    bwp.d = v->d;
+    bwp.a1 = v->a1;
+    bwp.a2 = v->a2;
+    bwp.a3 = v->a3;
+    if (bw_model_init(&m->bw, &bwp, msg, sizeof msg)) {
+        model_log(log, MODEL_ERROR, "%s", msg);
+        return MODEL_ERROR;
+    }
+    /* |H| <= d u_max + a1/(a2 + a3) along any input: refuse what would overflow */
+    if (!isfinite(v->d * v->u_max + bw_h_bound(&m->bw))) {
+        model_log(log, MODEL_ERROR, "parameters d = %g, u_max = %g, a1/(a2 + a3) = %g give a "
+                  "hysteresis output that is not finite", v->d, v->u_max, bw_h_bound(&m->bw));
+        return MODEL_ERROR;
+    }
+
+    /* ---- the scaled-time polynomials N(sigma), D(sigma) (Eq. 1) ---- */
+    num[0] = 0.0;
+    den[0] = 1.0;
+    for (i = 0; i < PA_NMODES; i++) {
+        double w = 2.0 * 3.141592653589793 * f[i];  /* Mode.w = 2.0 * math.pi * f_hz */
+        double wt = w * T;
+        double dm[3];
+        double gw[1];
+        int n1, n2, nmax, off1, off2;
+        dm[0] = 1.0;
+        dm[1] = 2.0 * zeta[i] * wt;
+        dm[2] = wt * wt;
+        gw[0] = g[i] * wt * wt;
+        /* num = polyadd(polymul(num, dm), polymul([g wt^2], den)) */
+        n1 = poly_mul(num, nnum, dm, 3, t1);
+        n2 = poly_mul(gw, 1, den, nden, t2);
+        nmax = n1 > n2 ? n1 : n2;
+        off1 = nmax - n1;
+        off2 = nmax - n2;
+        for (k = 0; k < nmax; k++) {
+            double a = k >= off1 ? t1[k - off1] : 0.0;
+            double b = k >= off2 ? t2[k - off2] : 0.0;
+            num[k] = (k >= off1 && k >= off2) ? a + b : (k >= off1 ? a : b);
+        }
+        nnum = nmax;
+        nden = poly_mul(den, nden, dm, 3, t1);
+        memcpy(den, t1, sizeof(double) * (size_t)nden);
+    }
+    if (v->tau > 0.0) {
+        /* 2/2 Pade factor (1 - x/2 + x^2/12)/(1 + x/2 + x^2/12), x = s tau, monic in sigma */
+        double tt = v->tau / T;
+        double pn[3], pd[3];
+        pn[0] = 1.0;
+        pn[1] = -6.0 / tt;
+        pn[2] = 12.0 / pow(tt, 2.0);
+        pd[0] = 1.0;
+        pd[1] = 6.0 / tt;
+        pd[2] = 12.0 / pow(tt, 2.0);
+        nnum = poly_mul(num, nnum, pn, 3, t1);
+        memcpy(num, t1, sizeof(double) * (size_t)nnum);
+        nden = poly_mul(den, nden, pd, 3, t1);
+        memcpy(den, t1, sizeof(double) * (size_t)nden);
+    }
+    /* np.trim_zeros(num, "f") */
+    for (nlead = 0; nlead < nnum && num[nlead] == 0.0; nlead++)
+        ;
+    memmove(num, num + nlead, sizeof(double) * (size_t)(nnum - nlead));
+    nnum -= nlead;
+    for (k = 1; k < nden; k++)
+        den[k] *= 1.0 + v->eps;   /* Section 4.3: every a_k times (1 + eps) */
+    for (k = 0; k < nden; k++)
+        if (!isfinite(den[k]))
+            break;
+    for (j = 0; j < nnum && k == nden; j++)
+        if (!isfinite(num[j]))
+            k = -1;
+    if (k != nden) {
+        model_log(log, MODEL_ERROR, "parameters f1..f4 = %g, %g, %g, %g Hz and tau = %g s give a plant "
+                  "polynomial that is not finite", f[0], f[1], f[2], f[3], v->tau);
+        return MODEL_ERROR;
+    }
+    m->order = nden - 1;
+
+    /* ---- poles (roots of the scaled denominator) ---- */
+    rc = poly_roots(den, nden, sig);
+    if (rc) {
+        model_log(log, MODEL_ERROR, "the plant's poles could not be computed (code %d) for "
+                  "f1..f4 = %g, %g, %g, %g Hz, tau = %g s, eps = %g", rc, f[0], f[1], f[2], f[3],
+                  v->tau, v->eps);
+        return MODEL_ERROR;
+    }
+    for (i = 0; i < m->order; i++)
+        if (!(sig[i].re / T < 0.0)) {
+            num_repr(v->eps, r1, sizeof r1);
+            model_log(log, MODEL_ERROR, "eps = %s makes the plant unstable: a pole with Re >= 0: "
+                      "%.17g%+.17gj 1/s", r1, sig[i].re / T, sig[i].im / T);
+            return MODEL_ERROR;
+        }
+    /* simple poles are required (residues N(p)/D'(p)) */
+    smax = 0.0;
+    for (i = 0; i < m->order; i++)
+        if (cplx_abs(sig[i]) > smax)
+            smax = cplx_abs(sig[i]);
+    for (i = 0; i < m->order; i++)
+        for (j = 0; j < m->order; j++)
+            if (i != j && cplx_abs(cplx_sub(sig[i], sig[j])) < 1e-9 * smax) {
+                model_log(log, MODEL_ERROR, "repeated poles: give distinct modes "
+                          "(f1..f4 = %g, %g, %g, %g Hz, zeta1..4 = %g, %g, %g, %g)",
+                          f[0], f[1], f[2], f[3], zeta[0], zeta[1], zeta[2], zeta[3]);
+                return MODEL_ERROR;
+            }
+
+    /* ---- modal blocks, ascending |sigma| (np.argsort, stable for short arrays) ---- */
+    for (i = 0; i < m->order; i++) {
+        idx[i] = i;
+        done[i] = 0;
+    }
+    for (i = 1; i < m->order; i++) { /* insertion sort: stable */
+        int t = idx[i];
+        double a = cplx_abs(sig[t]);
+        for (j = i - 1; j >= 0 && cplx_abs(sig[idx[j]]) > a; j--)
+            idx[j + 1] = idx[j];
+        idx[j + 1] = t;
+    }
+    poly_der(den, nden, dpoly);
+    m->nblk = 0;
+    for (k = 0; k < m->order; k++) {
+        int ii = idx[k];
+        Cplx p = sig[ii], r;
+        if (done[ii])
+            continue;
+        r = cplx_div_np(poly_eval(num, nnum, p), poly_eval(dpoly, nden - 1, p));
+        if (fabs(p.im) <= 1e-12 * cplx_abs(p)) {
+            m->pole[m->nblk] = cplx_div(cplx(p.re, 0.0), cplx(T, 0.0));
+            m->cw[m->nblk] = cplx(r.re, 0.0);
+            done[ii] = 1;
+        } else {
+            int jj = -1;
+            double best = INFINITY;
+            if (p.im < 0) {
+                p = cplx_conj(p);
+                r = cplx_conj(r);
+            }
+            for (j = 0; j < m->order; j++) {
+                double dd;
+                if (done[j] || j == ii)
+                    continue;
+                dd = cplx_abs(cplx_sub(sig[j], cplx_conj(p)));
+                if (dd < best) {
+                    best = dd;
+                    jj = j;
+                }
+            }
+            done[ii] = 1;
+            if (jj >= 0)
+                done[jj] = 1;
+            m->pole[m->nblk] = cplx_div(p, cplx(T, 0.0));
+            m->cw[m->nblk] = cplx_mul(cplx(2.0, 0.0), r);
+        }
+        if (!(isfinite(m->pole[m->nblk].re) && isfinite(m->pole[m->nblk].im) &&
+              isfinite(m->cw[m->nblk].re) && isfinite(m->cw[m->nblk].im))) {
+            model_log(log, MODEL_ERROR, "the plant's modal form is not finite for f1..f4 = %g, %g, %g, "
+                      "%g Hz, tau = %g s, eps = %g", f[0], f[1], f[2], f[3], v->tau, v->eps);
+            return MODEL_ERROR;
+        }
+        m->nblk++;
+    }
+
+    /* ---- states and the outputs at t0 (PiezoAxisPlant.reset) ---- */
+    m->h_cached = 0.0;
+    for (i = 0; i < PA_MAXORD; i++)
+        m->z[i] = cplx(0.0, 0.0);
+    m->bws.u = 0.0;
+    m->bws.h = 0.0;
+    rng_seed(m->rng, (uint64_t)v->noise_seed);
+    m->u_applied = 0.0;
+    v->H = 0.0;
+    v->saturated = 0;
+    v->y = 0.0;
+    v->y_s = 0.0 / v->sensor_gain;
+    if (v->noise_std > 0.0)
+        v->y_s += v->noise_std * rng_normal(m->rng);
+    return MODEL_OK;
+}
+
+/* lam = exp(p h), gam = (lam - 1)/(p T) for every block (LinearAxis.modal_step) */
+static void discretise(PiezoAxis *m, double h)
+{
+    int i;
+    for (i = 0; i < m->nblk; i++) {
+        Cplx lam = cplx_exp(cplx_scale(m->pole[i], h));
+        m->lam[i] = lam;
+        m->gam[i] = cplx_div(cplx_sub(lam, cplx(1.0, 0.0)), cplx_scale(m->pole[i], PA_TIME_SCALE));
+    }
+    m->h_cached = h;
+}
+
+/* ---- one step [t, t + h] with u and disturbance held ---------------------- */
+static int do_step(void *mp, double t, double h, const ModelLog *log)
+{
+    PiezoAxis *m = (PiezoAxis *)mp;
+    PiezoAxisVars *v = &m->v;
+    double u = v->u, dist = v->disturbance, H, y, ys;
+    int sat = v->saturated, i;
+    BwState bws = m->bws;
+    uint64_t rng[4];
+    Cplx z[PA_MAXORD];
+
+    if (!(h > 0.0 && isfinite(h))) {
+        model_log(log, MODEL_DISCARD, "step size h = %.17g s must be finite and > 0 (t = %.17g s)", h, t);
+        return MODEL_DISCARD;
+    }
+    if (!isfinite(u) || !isfinite(dist)) {
+        model_log(log, MODEL_DISCARD, "input %s = %.17g is not finite (t = %.17g s)",
+                  isfinite(u) ? "disturbance" : "u", isfinite(u) ? dist : u, t);
+        return MODEL_DISCARD;
+    }
+    if (!(m->h_cached > 0.0 && fabs(h - m->h_cached) <= PA_H_RTOL * m->h_cached))
+        discretise(m, h);
+    /* amplifier clamp, counted in `saturated` */
+    if (u > v->u_max) {
+        u = v->u_max;
+        sat += 1;
+    } else if (u < -v->u_max) {
+        u = -v->u_max;
+        sat += 1;
+    }
+    /* Eq. 2: H = d u - h, the Bouc-Wen state moved exactly along the input jump */
+    H = v->hysteresis ? bw_apply(&bws, &m->bw, u) : m->bw.p.d * u;
+    /* Eq. 1 in modal form: z+ = lam z + gam H, y = sum Re(c z) + disturbance */
+    y = dist;
+    for (i = 0; i < m->nblk; i++) {
+        Cplx zi = cplx_add(cplx_mul(m->lam[i], m->z[i]), cplx_scale(m->gam[i], H));
+        z[i] = zi;
+        y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
+    }
+    ys = y / v->sensor_gain;
+    memcpy(rng, m->rng, sizeof rng);
+    if (v->noise_std > 0.0)
+        ys += v->noise_std * rng_normal(rng);
+    if (!isfinite(y) || !isfinite(ys) || !isfinite(H)) {
+        model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
+                  "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
+                  t, v->u, dist, y, ys);
+        return MODEL_DISCARD;
+    }
+    /* commit */
+    memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
+    m->bws = bws;
+    memcpy(m->rng, rng, sizeof rng);
+    m->u_applied = u;
+    v->saturated = sat;
+    v->H = H;
+    v->y = y;
+    v->y_s = ys;
+    return MODEL_OK;
+}
+
+const ModelInterface MODEL_INTERFACE = {"PiezoAxis", sizeof(PiezoAxis), set_defaults, initialize, do_step};
