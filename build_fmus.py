@@ -11,6 +11,12 @@ our FMUs can live in one process).  Each FMU carries in its resources the
 ``fmus/common/nanopos_fmu_base.py``: the importer's Python needs only numpy and
 scipy.  A ``sources.sha256`` stamp in the destination records what was built,
 so that ``nanopos run`` can rebuild when the sources change.
+
+After the pythonfmu FMUs, the native (C) twins of ``fmus/native/<Model>/`` are
+built with the system C compiler into ``<dest>/native/`` (fmus/native/build_native.py);
+without a C compiler that is said and skipped.  A native model that does not
+compile is reported (exit status 1) and its old FMU removed; the pythonfmu FMUs
+are built all the same.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 SRC_PKG = ROOT / "src" / "nanopos"
 COMMON = ROOT / "fmus" / "common" / "nanopos_fmu_base.py"
+NATIVE = ROOT / "fmus" / "native"
 DEFAULT_DEST = ROOT / "build" / "fmus"
 STAMP = "sources.sha256"
 
@@ -48,7 +55,25 @@ def fmu_scripts() -> list[Path]:
 
 def _source_files() -> list[Path]:
     files = [p for p in SRC_PKG.rglob("*.py")] + [COMMON] + fmu_scripts() + [Path(__file__).resolve()]
+    files += [p for p in NATIVE.rglob("*") if p.suffix in (".c", ".h", ".py")]
     return sorted(set(files))
+
+
+def _native():
+    """fmus/native/build_native.py as a module."""
+    if str(NATIVE) not in sys.path:
+        sys.path.insert(0, str(NATIVE))
+    import build_native
+
+    return build_native
+
+
+def expected_native_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
+    """The native twins a build puts into ``dest/native`` (none without a C compiler)."""
+    bn = _native()
+    if bn.find_cc() is None:
+        return {}
+    return {m: Path(dest) / "native" / f"{m}.fmu" for m in bn.models()}
 
 
 def sources_digest() -> str:
@@ -83,9 +108,27 @@ def is_stale(dest: Path = DEFAULT_DEST) -> bool:
     return any(not p.exists() for p in expected_fmus(dest).values())
 
 
+def build_native(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False) -> bool:
+    """The native twins into ``dest/native`` from the pythonfmu FMUs in ``dest``;
+    False (after printing why) when a model failed to build."""
+    bn = _native()
+    dest = Path(dest)
+    try:
+        bn.build_all(dest, dest / "native", only=only, quiet=quiet)
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        for line in str(exc).splitlines():  # no stale binary stays behind a failed build
+            model = line.split(":", 1)[0]
+            if model in bn.models():
+                (dest / "native" / f"{model}.fmu").unlink(missing_ok=True)
+        return False
+    return True
+
+
 def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False,
-              scripts: list[Path] | None = None) -> list[Path]:
-    """Build the project's FMUs (or the given ``scripts``, e.g. benchmark FMUs) into dest."""
+              scripts: list[Path] | None = None, native: bool = True) -> list[Path]:
+    """Build the project's FMUs (or the given ``scripts``, e.g. benchmark FMUs) into dest;
+    ``native``: also the native twins (``build_native``; a failure there is printed)."""
     from pythonfmu.builder import FmuBuilder
 
     dest = Path(dest).resolve()
@@ -119,6 +162,9 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
         from nanopos.ssp import build_closed_loop_ssps
 
         build_closed_loop_ssps(dest, quiet=quiet)
+    if native and not scripts:
+        build_native(dest, only=only, quiet=quiet)
+    if not only and not scripts:
         (dest / STAMP).write_text(sources_digest() + "\n")
     return built
 
@@ -150,8 +196,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
     args = ap.parse_args(argv)
     with _locked(args.dest):
-        build_all(args.dest, args.only)
-    return 0
+        build_all(args.dest, args.only, native=False)
+        native_ok = build_native(args.dest, only=args.only)
+        if not args.only:
+            (args.dest / STAMP).write_text(sources_digest() + "\n")
+    return 0 if native_ok else 1
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -181,17 +182,23 @@ def build_all(src: Path, dest: Path, only: list[str] | None = None, quiet: bool 
     if not shutil.which(MINGW) and not quiet:
         print(f"{MINGW} not found: no win64 binaries in the native FMUs")
     built, failed = [], []
-    with tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp:
-        for model in models():
-            if only and model not in only:
-                continue
+    todo = [m for m in models() if not only or m in only]
+    with tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp, \
+            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # gcc runs in parallel
+        jobs = {m: pool.submit(build_one, m, Path(src), Path(dest), cc, Path(tmp), quiet) for m in todo}
+        for model, job in jobs.items():
             try:
-                built.append(build_one(model, Path(src), Path(dest), cc, Path(tmp), quiet))
+                built.append(job.result())
             except (RuntimeError, ValueError, FileNotFoundError) as exc:
-                failed.append(f"{model}: {exc}")
+                failed.append(f"{model}: {_short(str(exc))}")
     if failed:
         raise RuntimeError("native build failed:\n" + "\n".join(failed))
     return built
+
+
+def _short(text: str, lines: int = 25) -> str:
+    rows = text.splitlines()
+    return "\n".join(rows[:lines] + ([f"... ({len(rows) - lines} more lines)"] if len(rows) > lines else []))
 
 
 def main(argv=None) -> int:
