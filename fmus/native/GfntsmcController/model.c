@@ -158,6 +158,37 @@ static int initialize(void *p, double t0, const ModelLog *log)
         snprintf(m, sizeof m, "parameter preset = %d must be 0 (tuned) or 1 (paper)", v->preset);
         return fail(log, m);
     }
+    /* the checks the pythonfmu twin applies when a parameter is set (gfntsmc_fmu.py CHECKS),
+     * whatever the preset and the design order use */
+    {
+        const int pv[9] = {v->p0, v->p1, v->p2, v->p3, v->p4, v->p5, v->p6, v->p7, v->p8};
+        const int qv[9] = {v->q0, v->q1, v->q2, v->q3, v->q4, v->q5, v->q6, v->q7, v->q8};
+        static const char *const P9[9] = {"p0", "p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8"};
+        static const char *const Q9[9] = {"q0", "q1", "q2", "q3", "q4", "q5", "q6", "q7", "q8"};
+        for (int i = 0; i < 9; i++)
+            if (odd_int(log, P9[i], pv[i]) || odd_int(log, Q9[i], qv[i])) return MODEL_ERROR;
+        if (odd_int(log, "lam1", v->lam1) || odd_int(log, "lam2", v->lam2) ||
+            odd_int(log, "lam3", v->lam3) || odd_int(log, "lam4", v->lam4))
+            return MODEL_ERROR;
+        if (v->design_modes < 1 || v->design_modes > 4) {
+            snprintf(m, sizeof m, "parameter design_modes = %d must be one of (1, 2, 3, 4)", v->design_modes);
+            return fail(log, m);
+        }
+        if (v->design_delay < 0 || v->design_delay > 2) {
+            snprintf(m, sizeof m, "parameter design_delay = %d must be one of (0, 1, 2)", v->design_delay);
+            return fail(log, m);
+        }
+        if (v->delay_steps != 0 && v->delay_steps != 1) {
+            snprintf(m, sizeof m, "parameter delay_steps = %d must be one of (0, 1)", v->delay_steps);
+            return fail(log, m);
+        }
+        if (positive_real(log, "alpha", v->alpha) || positive_real(log, "beta", v->beta) ||
+            positive_real(log, "phi1", v->phi1) || positive_real(log, "phi2", v->phi2) ||
+            positive_real(log, "phi3", v->phi3) || positive_real(log, "e_scale", v->e_scale) ||
+            positive_real(log, "kf_qv", v->kf_qv) || positive_real(log, "kf_qw", v->kf_qw) ||
+            positive_real(log, "kf_r", v->kf_r))
+            return MODEL_ERROR;
+    }
     GfLawParams L;
     if (v->preset == 1) {
         L = PAPER;  /* replaces every law, design-model and observer parameter */
