@@ -155,7 +155,18 @@ static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
     if (status < fmi2Discard && !(inst->logging_on && (cat == 0 || (inst->categories & cat))))
         return;
     vsnprintf(msg, sizeof msg, fmt, ap);
-    inst->logger(inst->env, inst->name, status, cat_name, "%s", msg);
+    /* the message is passed as the format (hosts such as fmpy read no variadic
+       arguments), every '%' doubled so that printf-style hosts print it as is */
+    {
+        char esc[2 * sizeof msg];
+        size_t i, j = 0;
+        for (i = 0; msg[i] != '\0' && j + 2 < sizeof esc; i++) {
+            if (msg[i] == '%') esc[j++] = '%';
+            esc[j++] = msg[i];
+        }
+        esc[j] = '\0';
+        inst->logger(inst->env, inst->name, status, cat_name, esc);
+    }
 }
 
 static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
