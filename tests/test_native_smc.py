@@ -337,3 +337,46 @@ def test_bad_parameter_values_are_errors_naming_them(native_dir, model, name, va
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_dir / f"{model}.fmu", "bad", {name: value})
     assert name in str(exc.value) and str(value).rstrip("0").rstrip(".") in str(exc.value)
+
+
+# ---- the C sources the FMU ships, under the sanitizers and valgrind ------------------------
+def _stress_binary(native_dir, model, tmp_path, flags):
+    import zipfile
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no gcc")
+    src = tmp_path / "sources"
+    with zipfile.ZipFile(native_dir / f"{model}.fmu") as z:
+        for n in z.namelist():
+            if n.startswith("sources/") and not n.endswith("/"):
+                (src / Path(n).name).parent.mkdir(parents=True, exist_ok=True)
+                (src / Path(n).name).write_bytes(z.read(n))
+    exe = tmp_path / "stress"
+    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *flags, f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))), str(ROOT / "tests" / "native_smc_stress.c"),
+                    "-lm", "-o", str(exe)], check=True)
+    return exe
+
+
+@pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
+def test_shipped_sources_under_address_and_undefined_sanitizers(native_dir, model, tmp_path):
+    """Every design order, the paper preset, jittered and changed h, bad step sizes and the
+    divergence guards: no sanitizer report, no OK with a non-finite output, a failing step
+    leaves the model struct unchanged (native_smc_stress.c)."""
+    exe = _stress_binary(native_dir, model, tmp_path,
+                         ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"])
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "ran to the end" in run.stdout and "divergence guard" in run.stdout  # both paths taken
+
+
+@pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
+def test_shipped_sources_under_valgrind(native_dir, model, tmp_path):
+    vg = shutil.which("valgrind")
+    if vg is None:
+        pytest.skip("valgrind not installed")
+    exe = _stress_binary(native_dir, model, tmp_path, ["-O2", "-g"])
+    run = subprocess.run([vg, "-q", "--error-exitcode=9", "--leak-check=full", str(exe)],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
