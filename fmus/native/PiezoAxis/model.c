@@ -280,16 +280,21 @@ static int initialize(void *mp, double t0, const ModelLog *log)
                       "%.17g%+.17gj 1/s", r1, sig[i].re / T, sig[i].im / T);
             return MODEL_ERROR;
         }
-    /* simple poles are required (residues N(p)/D'(p)) */
+    /* simple poles are required (residues N(p)/D'(p)).  The Python refuses a
+     * relative gap below 1e-9; a double root computed in double precision splits
+     * by ~1e-8 relative, passes that test and gives residues ~1e8 that cancel
+     * (y then carries errors ~1e-8 relative).  Here a gap below 1e-6 of the
+     * largest |pole| is refused: residues stay below ~1e6 times the spread and
+     * the modal sum keeps >= 9 significant digits. */
     smax = 0.0;
     for (i = 0; i < m->order; i++)
         if (cplx_abs(sig[i]) > smax)
             smax = cplx_abs(sig[i]);
     for (i = 0; i < m->order; i++)
         for (j = 0; j < m->order; j++)
-            if (i != j && cplx_abs(cplx_sub(sig[i], sig[j])) < 1e-9 * smax) {
-                model_log(log, MODEL_ERROR, "repeated poles: give distinct modes "
-                          "(f1..f4 = %g, %g, %g, %g Hz, zeta1..4 = %g, %g, %g, %g)",
+            if (i != j && cplx_abs(cplx_sub(sig[i], sig[j])) < 1e-6 * smax) {
+                model_log(log, MODEL_ERROR, "repeated poles (two closer than 1e-6 of the largest): "
+                          "give distinct modes (f1..f4 = %g, %g, %g, %g Hz, zeta1..4 = %g, %g, %g, %g)",
                           f[0], f[1], f[2], f[3], zeta[0], zeta[1], zeta[2], zeta[3]);
                 return MODEL_ERROR;
             }

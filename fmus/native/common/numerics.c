@@ -281,8 +281,15 @@ int poly_roots(const double *p, int np, Cplx *roots)
         int done = 1;
         for (i = 0; i < n; i++) {
             Cplx f, df, ratio, sum = cplx(0.0, 0.0), w;
+            double az = cplx_abs(z[i]), bound = 0.0;
             horner2(a, np, z[i], &f, &df);
             if (f.re == 0.0 && f.im == 0.0)
+                continue;
+            /* |p(z)| at the rounding level of its evaluation: z is a root as far
+             * as double arithmetic can tell (multiple roots never get further) */
+            for (k = 0; k < np; k++)
+                bound = bound * az + fabs(a[k]);
+            if (cplx_abs(f) <= 8.0 * np * 2.220446049250313e-16 * bound)
                 continue;
             ratio = cplx_div(f, df);
             for (j = 0; j < n; j++) {
