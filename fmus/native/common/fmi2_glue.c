@@ -14,7 +14,9 @@
  *     non-finite Real inputs answer fmi2Discard with the state untouched, and
  *     no Real output is ever non-finite after an fmi2OK;
  *   - FMU states: a header (magic, model name, GUID, sizes, lifecycle phase,
- *     time, checksum) followed by a byte copy of the model struct.
+ *     time, checksum) followed by a byte copy of the model struct; a state of
+ *     another model or build, truncated or corrupted is refused, a valid one
+ *     restores everything, the lifecycle phase included.
  * Every refusal goes to the importer's logger with the call, the variable and
  * the value.
  */
@@ -51,8 +53,6 @@ enum {
     S_ERROR = 1 << 5
 };
 #define S_ANY (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
-#define S_RUNNING (S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED)
-#define S_CONFIGURING (S_INSTANTIATED | S_INIT)
 
 /* log categories (modelDescription LogCategories) */
 enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL = 1 << 3 };
@@ -780,14 +780,10 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     ENTER("fmi2SetFMUstate", STATE_STATES);
     if (!valid_state(inst, "fmi2SetFMUstate", bytes, bytes ? state_bytes() : 0)) return fmi2Error;
     memcpy(&hd, bytes, sizeof hd);
-    /* a state taken while configuring cannot replace a running instance and
-       vice versa (after an error any state of this model restores it) */
-    if (inst->state != S_ERROR && hd.phase != S_ERROR &&
-        !!(hd.phase & S_CONFIGURING) != !!(inst->state & S_CONFIGURING)) {
-        logf_(inst, fmi2Error, "fmi2SetFMUstate: a state taken in state %s cannot be restored in "
-              "state %s", state_name(hd.phase), state_name(inst->state));
-        return fmi2Error;
-    }
+    /* the state is the whole FMU state, its lifecycle phase included: the
+       instance continues in the phase the state was taken in (a state taken
+       before initialisation puts a running instance back before it; a running
+       state makes a fresh instance a running one, its outputs readable at once) */
     memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
     inst->state = hd.phase;
     inst->stop_defined = hd.stop_defined;

@@ -1,0 +1,571 @@
+"""The native FMUs' FMI glue (fmus/native/common/fmi2_glue.c) and build: what the
+archive holds, the FMI 2.0 state machine call by call, refused arguments, FMU
+states, memory over 10,000 instantiate/free cycles, standards checkers.
+
+The glue is one file shared by every model, so the call-by-call tests drive the
+native PidController (inputs, an output, Real and Boolean parameters) and
+ScanReference (Integer parameters, no inputs) through a raw ctypes binding
+(native_helpers.Raw: every call answers its status, the logger keeps every
+message); the archive checks run for every native model built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import random
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import pytest
+
+from native_helpers import (DISCARD, ERROR, H, OK, SIGNATURES, NativeLib, Raw, model_variables,
+                            native_fmu, python_fmu)
+
+pytestmark = pytest.mark.fmu
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "fmus" / "native"))
+import build_native  # noqa: E402
+
+MODELS = build_native.models()
+NAN, INF = math.nan, math.inf
+
+
+@pytest.fixture(scope="module")
+def pid_lib():
+    return NativeLib(native_fmu("PidController"))
+
+
+@pytest.fixture(scope="module")
+def ref_lib():
+    return NativeLib(native_fmu("ScanReference"))
+
+
+@pytest.fixture
+def pid(pid_lib):
+    r = Raw(pid_lib)
+    assert r.c, r.messages()
+    yield r
+    r.free()
+
+
+def running(lib, params=None, n=0):
+    """A Raw instance after initialisation and n steps of the PID stimulus."""
+    r = Raw(lib)
+    r.start(params)
+    for k in range(n):
+        step(r, k)
+    return r
+
+
+def step(r, k, h=H):
+    if "y_s" in r.lib.vars:
+        assert r.set_real(y_ref=10.0 * math.sin(2 * math.pi * 50 * k * h), y_s=0.3 * k * h * 1e3) == OK
+    st = r.DoStep(k * h, h, 1)
+    assert st == OK, r.messages()
+
+
+# ---- the archive -----------------------------------------------------------------------
+@pytest.mark.parametrize("model", MODELS)
+def test_archive_has_binary_sources_and_description(model):
+    fmu = native_fmu(model)
+    with zipfile.ZipFile(fmu) as z:
+        names = set(z.namelist())
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    assert f"binaries/linux64/{model}.so" in names
+    cs = root.find("CoSimulation")
+    assert cs.get("modelIdentifier") == model
+    assert cs.get("needsExecutionTool") == "false"
+    assert cs.get("canGetAndSetFMUstate") == "true" and cs.get("canSerializeFMUstate") == "true"
+    listed = sorted(f.get("name") for f in cs.find("SourceFiles"))
+    shipped = sorted(n[len("sources/"):] for n in names if n.startswith("sources/") and n.endswith(".c"))
+    assert listed == shipped and "fmi2_glue.c" in listed and f"{model}_vars.c" in listed
+    assert not any(n.startswith("resources/") for n in names)  # no Python inside
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_same_variables_as_the_pythonfmu_twin(model):
+    assert model_variables(native_fmu(model)) == model_variables(python_fmu(model))
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_binary_needs_libc_and_libm_only(model, tmp_path):
+    with zipfile.ZipFile(native_fmu(model)) as z:
+        lib = tmp_path / f"{model}.so"
+        lib.write_bytes(z.read(f"binaries/linux64/{model}.so"))
+    undefined = build_native.undefined_symbols(lib)
+    assert undefined and not [s for s in undefined if re.search(r"^_?Py|python", s, re.I)]
+    if shutil.which("objdump"):
+        needed = re.findall(r"NEEDED\s+(\S+)", subprocess.run(["objdump", "-p", str(lib)],
+                                                              capture_output=True, text=True).stdout)
+        assert needed and all(re.match(r"lib(c|m)\.so", n) for n in needed), needed
+    exported = subprocess.run(["nm", "-D", "--defined-only", str(lib)], capture_output=True,
+                              text=True).stdout.split()
+    funcs = sorted(s for s in exported if s.startswith("fmi2"))
+    assert funcs == sorted(SIGNATURES)  # the 34 FMI 2.0 Co-Simulation functions, only those global
+    assert "MODEL_INTERFACE" not in exported and "model_log" not in exported
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmpy_validate_finds_no_problem(model):
+    r = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(native_fmu(model))],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "No problems found" in r.stdout, r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmutool_check_finds_no_error(model):
+    exe = shutil.which("fmutool") or str(Path(sys.executable).with_name("fmutool"))
+    if not Path(exe).exists():
+        pytest.skip("fmutool is not installed")
+    r = subprocess.run([exe, "-input", str(native_fmu(model)), "-check"], capture_output=True,
+                       text=True, timeout=120)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out
+    assert "No semantic error" in out and "compliant with FMI-2.0" in out, out
+    assert not re.search(r"\bERROR\b", out), out
+
+
+def test_shipped_sources_compile_into_a_working_binary(tmp_path):
+    """An importer on another platform compiles sources/*.c: do it here and run it."""
+    fmu = native_fmu("PidController")
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(tmp_path)
+    src = tmp_path / "sources"
+    out = tmp_path / "binaries" / "linux64" / "PidController.so"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-I", str(src),
+                    *map(str, sorted(src.glob("*.c"))), "-o", str(out), "-lm"], check=True)
+    lib = NativeLib.__new__(NativeLib)
+    ref = NativeLib(fmu)
+    lib.md, lib.guid, lib.model, lib.vars, lib.dir = ref.md, ref.guid, ref.model, ref.vars, tmp_path
+    lib.dll = ctypes.CDLL(str(out))
+    for name, (res, args) in SIGNATURES.items():
+        f = getattr(lib.dll, name)
+        f.restype, f.argtypes = res, args
+    a, b = running(lib, n=20), running(ref, n=20)
+    assert a.get_real("u") == b.get_real("u")
+    a.free(), b.free()
+
+
+# ---- instantiation ---------------------------------------------------------------------
+def test_instantiate_refuses_bad_arguments_without_crashing(pid_lib):
+    bad_guid = Raw(pid_lib, guid="{00000000-0000-0000-0000-000000000000}")
+    assert not bad_guid.c and "GUID" in bad_guid.messages()
+    me = Raw(pid_lib, fmu_type=0)
+    assert not me.c and "Co-Simulation only" in me.messages()
+    assert pid_lib.dll.fmi2Instantiate(b"x", 1, pid_lib.guid.encode(), b"", None, 0, 0) is None
+    assert pid_lib.dll.fmi2Instantiate(b"x", 1, None, None, ctypes.byref(me.callbacks), 0, 0) is None
+    # a missing or empty resource location is fine (the native models need no resources)
+    c = pid_lib.dll.fmi2Instantiate(None, 1, pid_lib.guid.encode(), None, ctypes.byref(me.callbacks),
+                                    0, 0)
+    assert c
+    pid_lib.dll.fmi2FreeInstance(c)
+    assert me.outstanding == 0
+    assert pid_lib.dll.fmi2GetVersion() == b"2.0" and pid_lib.dll.fmi2GetTypesPlatform() == b"default"
+
+
+def test_a_null_component_answers_error(pid_lib):
+    d = pid_lib.dll
+    assert d.fmi2DoStep(None, 0.0, H, 1) == ERROR
+    assert d.fmi2Terminate(None) == ERROR
+    d.fmi2FreeInstance(None)
+
+
+# ---- the state machine -----------------------------------------------------------------
+def _vr(r, name):
+    return (ctypes.c_uint * 1)(r.lib.vr(name))
+
+
+def forbidden(r, call: str):
+    """Run one FMI call by name with valid arguments (the state is what is wrong)."""
+    vr, out = _vr(r, "u"), (ctypes.c_double * 1)()
+    return {
+        "SetupExperiment": lambda: r.SetupExperiment(0, 0.0, 0.0, 0, 0.0),
+        "EnterInitializationMode": r.EnterInitializationMode,
+        "ExitInitializationMode": r.ExitInitializationMode,
+        "Terminate": r.Terminate,
+        "DoStep": lambda: r.DoStep(0.0, H, 1),
+        "GetReal": lambda: r.GetReal(vr, 1, out),
+        "SetReal": lambda: r.set_real(y_s=0.1),
+        "GetStatus": lambda: r.GetStatus(0, ctypes.byref(ctypes.c_int())),
+        "CancelStep": r.CancelStep,
+    }[call]()
+
+
+FORBIDDEN = {
+    "instantiated": ["ExitInitializationMode", "Terminate", "DoStep", "GetReal", "GetStatus",
+                     "CancelStep"],
+    "initialization mode": ["SetupExperiment", "EnterInitializationMode", "Terminate", "DoStep",
+                            "GetStatus", "CancelStep"],
+    "step complete": ["SetupExperiment", "EnterInitializationMode", "ExitInitializationMode",
+                      "CancelStep"],
+    "terminated": ["SetupExperiment", "EnterInitializationMode", "ExitInitializationMode",
+                   "Terminate", "DoStep", "SetReal", "CancelStep"],
+}
+
+
+def _to_state(r, state):
+    if state == "instantiated":
+        return
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK
+    assert r.EnterInitializationMode() == OK
+    if state == "initialization mode":
+        return
+    assert r.ExitInitializationMode() == OK
+    if state == "terminated":
+        assert r.Terminate() == OK
+
+
+@pytest.mark.parametrize("state,call", [(s, c) for s, calls in FORBIDDEN.items() for c in calls])
+def test_a_forbidden_call_answers_error_and_changes_nothing(pid_lib, state, call):
+    r = Raw(pid_lib)
+    _to_state(r, state)
+    n = len(r.logs)
+    assert forbidden(r, call) == ERROR
+    msg = r.logs[n][2] if len(r.logs) > n else ""
+    assert f"fmi2{call}" in msg and state in msg, msg
+    # the instance goes on as if the call had not been made
+    if state == "instantiated":
+        r.start()
+    elif state == "initialization mode":
+        assert r.ExitInitializationMode() == OK
+    if state in ("instantiated", "initialization mode", "step complete"):
+        step(r, 0)
+        step(r, 1)
+    else:
+        assert r.get_real("u")[0] == OK
+        assert r.Reset() == OK
+        r.start()
+        step(r, 0)
+    r.free()
+
+
+def test_lifecycle_with_reset_repeats_bit_for_bit(pid_lib):
+    r = Raw(pid_lib)
+    runs = []
+    for _ in range(3):
+        r.start(dict(KP=1.1))
+        for k in range(30):
+            step(r, k)
+        runs.append(r.get_real("u")[1])
+        assert r.Terminate() == OK and r.Reset() == OK
+    assert runs[0] == runs[1] == runs[2]
+    r.free()
+    assert r.outstanding == 0
+
+
+@pytest.mark.parametrize("t,h,what", [
+    (NAN, H, "currentCommunicationPoint"), (INF, H, "currentCommunicationPoint"),
+    (-H, H, "currentCommunicationPoint"), (2 * H, H, "currentCommunicationPoint"),
+    (1e-6 * H, H, "currentCommunicationPoint"),
+    (0.0, 0.0, "communicationStepSize"), (0.0, -H, "communicationStepSize"),
+    (0.0, NAN, "communicationStepSize"), (0.0, INF, "communicationStepSize"),
+])
+def test_bad_step_times_are_refused_and_change_nothing(pid_lib, t, h, what):
+    a, b = running(pid_lib, n=10), running(pid_lib, n=10)
+    assert a.set_real(y_ref=1.0, y_s=0.1) == OK
+    t_ = 10 * H + t if math.isfinite(t) and what == "currentCommunicationPoint" else t
+    if what == "communicationStepSize":
+        t_ = 10 * H
+    assert a.DoStep(t_, h, 1) == ERROR
+    assert what in a.last()
+    step(a, 10)
+    step(b, 10)
+    assert a.get_real("u") == b.get_real("u")
+    a.free(), b.free()
+
+
+def test_accumulated_time_within_the_tolerance_is_accepted(pid_lib):
+    r = running(pid_lib)
+    t = 0.0
+    for _ in range(1000):  # t accumulated: off t0 + k*h by up to ~1e-16 relative per step
+        assert r.set_real(y_s=0.01) == OK
+        assert r.DoStep(t, H, 1) == OK, r.messages()
+        t += H
+    st, (t_last,) = 0, [0.0]
+    v = ctypes.c_double()
+    assert r.GetRealStatus(2, ctypes.byref(v)) == OK  # fmi2LastSuccessfulTime
+    assert v.value == t
+    r.free()
+
+
+@pytest.mark.parametrize("value", [NAN, INF, -INF])
+def test_a_non_finite_input_is_discarded_with_the_state_untouched(pid_lib, value):
+    a, b = running(pid_lib, n=10), running(pid_lib, n=10)
+    saved = a.get_state()
+    u_before = a.get_real("u")
+    assert a.set_real(y_s=value) == OK  # inputs are checked at the step
+    assert a.DoStep(10 * H, H, 1) == DISCARD
+    assert re.search(r"input y_s = (nan|inf|-inf) is not finite", a.last(), re.I), a.last()
+    assert a.get_real("u") == u_before  # outputs untouched
+    st = ctypes.c_int()
+    assert a.GetStatus(0, ctypes.byref(st)) == OK and st.value == DISCARD
+    # step failed: FMI 2.0 allows only terminate, get, state restore, reset, free
+    assert a.DoStep(10 * H, H, 1) == ERROR and "step failed" in a.last()
+    assert a.set_real(y_s=0.1) == ERROR
+    assert a.SetFMUstate(saved) == OK  # back to the state before the discarded step
+    step(a, 10)
+    step(b, 10)
+    assert a.get_real("u") == b.get_real("u")
+    a.free_state(saved)
+    a.free(), b.free()
+
+
+def test_a_step_that_would_give_a_non_finite_output_is_discarded(pid_lib):
+    r = running(pid_lib, n=5)
+    u = r.get_real("u")
+    assert r.set_real(y_s=-1e308, y_ref=0.0) == OK  # KP*e overflows: the Python twin answers u = inf
+    assert r.DoStep(5 * H, H, 1) == DISCARD
+    assert "not finite" in r.messages() and r.get_real("u") == u
+    assert r.Terminate() == OK
+    r.free()
+
+
+def test_ppfi_tiny_step_is_discarded_not_poisoning_later_steps():
+    lib = NativeLib(native_fmu("PpfiController"))
+    a, b = running(lib, n=5), running(lib, n=5)
+    s = a.get_state()
+    assert a.DoStep(5 * H, 1e-300, 1) == DISCARD  # (2/h)^2 overflows: the Python twin gives NaN ever after
+    assert a.SetFMUstate(s) == OK
+    step(a, 5), step(b, 5)
+    assert a.get_real("u") == b.get_real("u") and math.isfinite(a.get_real("u")[1][0])
+    a.free_state(s)
+    a.free(), b.free()
+
+
+def test_scan_reference_overflowing_amplitude_is_refused(ref_lib):
+    r = Raw(ref_lib)
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
+    assert r.set_real(amplitude=1e308) == OK
+    assert r.ExitInitializationMode() == ERROR
+    assert "amplitude = 1e+308" in r.messages() or "amplitude = 1.0000000000000000e+308" in r.messages()
+    assert r.DoStep(0.0, H, 1) == ERROR  # error state
+    assert r.Reset() == OK
+    r.start()
+    assert r.DoStep(0.0, H, 1) == OK
+    r.free()
+
+
+# ---- values ----------------------------------------------------------------------------
+def test_parameters_are_fixed_after_initialisation(pid):
+    pid.start()
+    assert pid.set_real(KP=2.0) == ERROR
+    assert "parameter KP is fixed: cannot set it to 2 after initialisation" in pid.last()
+    assert pid.set_boolean(feedforward=1) == ERROR and "feedforward" in pid.last()
+    step(pid, 0)
+
+
+@pytest.mark.parametrize("value", [NAN, INF, -INF])
+def test_a_non_finite_parameter_is_refused_naming_it(pid, value):
+    assert pid.set_real(KI=value) == ERROR
+    assert re.search(r"parameter KI = (nan|inf|-inf) is not finite", pid.last(), re.I), pid.last()
+    pid.start()  # the refused value was not stored
+    assert pid.get_real("KI") == (OK, [6500.0])
+
+
+def test_a_bad_parameter_value_is_refused_naming_it_and_the_value(pid):
+    # refused where it is set (declared check) or at the end of initialisation (the
+    # model's check, as the Python core's): both name the parameter and the value
+    assert pid.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and pid.EnterInitializationMode() == OK
+    st = pid.set_real(KP=-1.5)
+    if st == OK:
+        st = pid.ExitInitializationMode()
+    assert st == ERROR
+    assert re.search(r"KP = -1\.5\d* must be >= 0", pid.messages()), pid.messages()
+
+
+def test_value_references_types_and_causalities_are_checked(pid):
+    pid.start()
+    bad = (ctypes.c_uint * 1)(999)
+    out = (ctypes.c_double * 1)()
+    assert pid.GetReal(bad, 1, out) == ERROR and "unknown value reference 999" in pid.last()
+    fb = (ctypes.c_uint * 1)(pid.lib.vr("feedforward"))
+    assert pid.GetReal(fb, 1, out) == ERROR and "Boolean variable, not Real" in pid.last()
+    assert pid.set_real(u=1.0) == ERROR and "not settable (causality output)" in pid.last()
+    assert pid.GetReal(None, 1, out) == ERROR
+    assert pid.GetString(_vr(pid, "u"), 1, (ctypes.c_char_p * 1)()) == ERROR
+    # a refused vector sets nothing, not even the valid elements before the bad one
+    vr = (ctypes.c_uint * 2)(pid.lib.vr("y_s"), pid.lib.vr("u"))
+    assert pid.SetReal(vr, 2, (ctypes.c_double * 2)(0.25, 1.0)) == ERROR
+    assert pid.get_real("y_s") == (OK, [0.0])
+    assert pid.GetReal(None, 0, None) == OK  # nothing asked, nothing wrong
+
+
+def test_unsupported_functions_answer_error(pid):
+    pid.start()
+    vr, out, order = _vr(pid, "u"), (ctypes.c_double * 1)(), (ctypes.c_int * 1)(1)
+    assert pid.GetDirectionalDerivative(vr, 1, vr, 1, out, out) == ERROR
+    assert "not supported" in pid.last()
+    assert pid.SetRealInputDerivatives(_vr(pid, "y_s"), 1, order, out) == ERROR
+    assert pid.GetRealOutputDerivatives(vr, 1, order, out) == ERROR
+    assert pid.CancelStep() == ERROR
+    step(pid, 0)
+
+
+def test_debug_logging_categories(pid):
+    cats = (ctypes.c_char_p * 2)(b"logStatusError", b"logAll")
+    assert pid.SetDebugLogging(1, 2, cats) == OK
+    bad = (ctypes.c_char_p * 1)(b"logNothing")
+    assert pid.SetDebugLogging(1, 1, bad) == ERROR and "logNothing" in pid.last()
+
+
+def test_messages_with_percent_signs_reach_printf_hosts_intact(pid):
+    # the logger's message is used as a printf format by C hosts: '%' is doubled
+    assert all("%" not in m.replace("%%", "") for _, _, m in pid.logs)
+
+
+# ---- FMU states ------------------------------------------------------------------------
+def _outputs(r, k0, n):
+    rows = []
+    for k in range(k0, k0 + n):
+        step(r, k)
+        rows.append(r.get_real(*[v for v, x in r.lib.vars.items() if x.causality == "output"])[1])
+    return rows
+
+
+@pytest.mark.parametrize("params", [{}, dict(feedforward=True, tau_d=1e-4)])
+def test_state_round_trips_bit_for_bit(pid_lib, params):
+    a = running(pid_lib, params, n=50)
+    s = a.get_state()
+    first = _outputs(a, 50, 100)
+    assert a.SetFMUstate(s) == OK
+    assert _outputs(a, 50, 100) == first
+    data = a.serialize(s)
+    # into a fresh instance: everything restored, outputs readable at once, same future
+    b = Raw(pid_lib)
+    st, s2 = b.deserialize(data)
+    assert st == OK and b.SetFMUstate(s2) == OK
+    assert a.SetFMUstate(s) == OK
+    assert b.get_real("u") == a.get_real("u")
+    assert b.get_real("KP", "tau_d") == a.get_real("KP", "tau_d")
+    assert _outputs(b, 50, 100) == first
+    assert b.serialize(s2) == data
+    for r, x in ((a, s), (b, s2)):
+        assert r.free_state(x) == OK
+        r.free()
+        assert r.outstanding == 0
+
+
+def test_get_state_into_an_existing_state_overwrites_it(pid_lib):
+    a = running(pid_lib, n=5)
+    s = a.get_state()
+    step(a, 5)
+    u = a.get_real("u")
+    assert a.GetFMUstate(ctypes.byref(s)) == OK  # the same block, now the later state
+    assert a.outstanding == 4  # instance, name, model and one state (no second one)
+    step(a, 6)
+    assert a.SetFMUstate(s) == OK and a.get_real("u") == u
+    a.free_state(s)
+    a.free()
+
+
+def test_a_state_taken_before_initialisation_does_not_let_a_running_instance_go_on(pid_lib):
+    a = Raw(pid_lib)
+    s = a.get_state()
+    a.start()
+    step(a, 0)
+    assert a.SetFMUstate(s) == OK
+    assert a.DoStep(H, H, 1) == ERROR and "instantiated" in a.last()
+    a.start()  # the instance is back before initialisation: it can be initialised again
+    step(a, 0)
+    a.free_state(s)
+    a.free()
+
+
+def test_foreign_truncated_and_garbage_states_are_refused(pid_lib, ref_lib):
+    pid = running(pid_lib, n=5)
+    ref = running(ref_lib, n=5)
+    good = pid.serialize(s := pid.get_state())
+    foreign = ref.get_state()
+    u = pid.get_real("u")
+
+    assert pid.SetFMUstate(foreign) == ERROR and "one of ScanReference, not of PidController" in pid.last()
+    assert pid.SetFMUstate(None) == ERROR and "NULL" in pid.last()
+    st, _ = pid.deserialize(ref.serialize(foreign))
+    assert st == ERROR and "ScanReference" in pid.last()
+    for bad, why in [(good[:-1], "truncated"), (good[:100], "too few|truncated"), (b"", "too few"),
+                     (good + b"\0", "padded"),
+                     (bytes(random.Random(1).randrange(256) for _ in range(len(good))), "not an FMU state")]:
+        st, _ = pid.deserialize(bad)
+        assert st == ERROR and re.search(why, pid.last()), (why, pid.last())
+    flipped = bytearray(good)
+    flipped[-3] ^= 0x10  # one bit of the model struct
+    st, _ = pid.deserialize(bytes(flipped))
+    assert st == ERROR and "checksum" in pid.last()
+    other_build = bytearray(good)
+    other_build[8 + 48] ^= 0x01  # one character of the GUID
+    st, _ = pid.deserialize(bytes(other_build))
+    assert st == ERROR and "another build" in pid.last()
+    # nothing of that touched the instance
+    assert pid.get_real("u") == u
+    step(pid, 5)
+    for r, x in ((pid, s), (ref, foreign)):
+        r.free_state(x)
+        r.free()
+        assert r.outstanding == 0
+
+
+# ---- memory ----------------------------------------------------------------------------
+def test_every_allocation_goes_through_the_callbacks_and_is_freed(pid_lib):
+    r = Raw(pid_lib, instantiate=False)
+    d = pid_lib.dll
+    for _ in range(200):
+        c = d.fmi2Instantiate(b"m", 1, pid_lib.guid.encode(), b"", ctypes.byref(r.callbacks), 0, 0)
+        r.c = c
+        assert r.outstanding == 3  # instance, its name, the model struct
+        r.start(dict(feedforward=True))
+        step(r, 0)
+        s = r.get_state()
+        r.serialize(s)
+        assert r.outstanding == 4
+        r.free_state(s)
+        d.fmi2FreeInstance(c)
+        assert r.outstanding == 0
+
+
+RSS_SCRIPT = textwrap.dedent("""
+    import ctypes, sys
+    sys.path.insert(0, {tests!r})
+    from native_helpers import NativeLib, Raw, H
+    lib = NativeLib({fmu!r})
+    r = Raw(lib, instantiate=False)
+    d, guid = lib.dll, lib.guid.encode()
+    def rss():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096
+    def cycle():
+        c = d.fmi2Instantiate(b"m", 1, guid, b"", ctypes.byref(r.callbacks), 0, 0)
+        d.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
+        d.fmi2EnterInitializationMode(c)
+        d.fmi2ExitInitializationMode(c)
+        d.fmi2DoStep(c, 0.0, H, 1)
+        d.fmi2FreeInstance(c)
+    for _ in range(1000):
+        cycle()
+    before = rss()
+    for _ in range({n}):
+        cycle()
+    print(rss() - before, r.outstanding)
+""")
+
+
+def test_no_memory_growth_over_10000_instantiate_free_cycles():
+    """RSS after 10,000 full lifecycles (instantiate, initialise, step, free) minus RSS
+    after 1,000 warm-up ones, in a fresh process.  Bound 64 kB: the smallest leak, one
+    32-byte heap chunk per cycle, would add 320 kB; the loop itself allocates nothing
+    that lives on (the allocation count is checked exactly, too)."""
+    fmu = native_fmu("PidController")
+    r = subprocess.run([sys.executable, "-c", RSS_SCRIPT.format(tests=str(Path(__file__).parent),
+                                                              fmu=str(fmu), n=10_000)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    growth, outstanding = map(int, r.stdout.split())
+    print(f"RSS growth over 10,000 cycles: {growth} bytes")
+    assert outstanding == 0
+    assert growth <= 64 * 1024, growth
