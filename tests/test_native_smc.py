@@ -380,3 +380,62 @@ def test_shipped_sources_under_valgrind(native_dir, model, tmp_path):
     run = subprocess.run([vg, "-q", "--error-exitcode=9", "--leak-check=full", str(exe)],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+# ---- every parameter honoured, FMU state --------------------------------------------------
+OFF_DEFAULT = {
+    "GfntsmcController": {"alpha": 0.3, "beta": 1.0 / (2.0 * math.pi * 1800.0), "p8": 23, "q8": 13,
+                          "phi1": 2.0 * math.pi * 1300.0, "phi2": 60.0, "phi3": 300.0,
+                          "lam1": 1, "lam2": 3, "lam3": 5, "lam4": 3},
+    "LhosmcController": {"beta": 1.0 / (2.0 * math.pi * 1800.0), "phi1": 7000.0, "k_sw": 1500.0,
+                         "bl": 0.5},
+}
+OFF_COMMON = {"e_scale": 0.5, "kf_qv": 0.02, "kf_qw": 0.004, "kf_r": 0.05, "sensor_gain": 4.8,
+              "d": 3.0, "a1": 1.2, "a2": 0.5, "a3": 0.07, "u_max": 8.0}
+
+
+@pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
+def test_every_parameter_off_its_default_matches_the_twin(fmu_dir, native_dir, model):
+    """Law, observer, sensor, Bouc-Wen model and clamp parameters all changed at once (a
+    parameter the native FMU ignored would change the trajectory far beyond the bar); the
+    plant saturates at the 200 Hz corners (u_max = 8 V in the controller's model copy)."""
+    params = {**OFF_DEFAULT[model], **OFF_COMMON}
+    outputs = GF_OUT if model == "GfntsmcController" else LH_OUT
+    rows_py, err_py = closed_loop(fmu_dir / f"{model}.fmu", params, 2000, 200.0, outputs, NOISY)
+    rows_c, err_c = closed_loop(native_dir / f"{model}.fmu", params, 2000, 200.0, outputs, NOISY)
+    assert err_py is None and err_c is None, (err_py, err_c)
+    compare(rows_py, rows_c, outputs)
+    base, _ = closed_loop(native_dir / f"{model}.fmu", {}, 2000, 200.0, outputs, NOISY)
+    assert max(abs(a[1] - b[1]) for a, b in zip(base, rows_c)) > 1e-3  # the parameters act
+
+
+@pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
+def test_fmu_state_round_trip_is_bit_exact(native_dir, model):
+    """get/serialize the FMU state mid-run, run on, restore (deserialised): the same outputs
+    bit for bit (the observer, the inverse filter -- n = 6, a 4th-order 1/B~ --, the
+    Bouc-Wen copy and the step-size cache are all in the state)."""
+    outputs = GF_OUT if model == "GfntsmcController" else LH_OUT
+    with FmuInstance(native_dir / f"{model}.fmu", "state", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}) as f:
+        def run(k0, steps):
+            rows = []
+            for k in range(k0, k0 + steps):
+                yr, dyr = triangle(k * H, 100.0)
+                f.set("y_ref", yr)
+                f.set("dy_ref", dyr)
+                # open loop, inputs independent of the outputs: a tracking sensor with an error
+                f.set("y_s", (yr + 0.05 * math.sin(0.01 * k)) / 5.0)
+                f.do_step(k * H, H)
+                rows.append([f.get(n) for n in outputs])
+            return rows
+
+        run(0, 500)
+        fmu = f.fmu
+        st = fmu.getFMUstate()
+        blob = fmu.serializeFMUstate(st)
+        fmu.freeFMUstate(st)
+        first = run(500, 300)
+        st2 = fmu.deSerializeFMUstate(blob)
+        fmu.setFMUstate(st2)
+        fmu.freeFMUstate(st2)
+        again = run(500, 300)
+    assert first == again
