@@ -8,6 +8,7 @@ same inputs.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import zipfile
 from pathlib import Path
@@ -24,6 +25,14 @@ H = 5e-5
 CO_SIMULATION = 1
 
 
+@functools.lru_cache(maxsize=None)
+def _built() -> bool:
+    """Build (when stale) once per test process: the FMUs, their GUIDs included, then stay
+    the same for the whole run even while the sources are being edited."""
+    build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
+    return bool(build_fmus.expected_native_fmus())
+
+
 def native_dir() -> Path:
     return build_fmus.DEFAULT_DEST / "native"
 
@@ -31,8 +40,7 @@ def native_dir() -> Path:
 def native_fmu(model: str) -> Path:
     """The native twin of ``model`` (built with the project's FMUs), or a skip when this
     machine has no C compiler."""
-    build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
-    if not build_fmus.expected_native_fmus():
+    if not _built():
         pytest.skip("no C compiler: native FMUs are not built")
     p = native_dir() / f"{model}.fmu"
     if not p.exists():
@@ -41,7 +49,7 @@ def native_fmu(model: str) -> Path:
 
 
 def python_fmu(model: str) -> Path:
-    build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
+    _built()
     return build_fmus.DEFAULT_DEST / f"{model}.fmu"
 
 

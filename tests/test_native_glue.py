@@ -569,3 +569,80 @@ def test_no_memory_growth_over_10000_instantiate_free_cycles():
     print(f"RSS growth over 10,000 cycles: {growth} bytes")
     assert outstanding == 0
     assert growth <= 64 * 1024, growth
+
+
+# ---- a C host under AddressSanitizer and UndefinedBehaviorSanitizer --------------------
+C_HOST = Path(__file__).parent / "c_host" / "native_loop.c"
+SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
+            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+
+
+@pytest.fixture(scope="module")
+def san_host(tmp_path_factory):
+    """The host and every loop FMU compiled from the FMU's shipped sources with the
+    sanitizers (the -O2 binaries are not instrumented)."""
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc")
+    tmp = tmp_path_factory.mktemp("native_c_host")
+    exe = tmp / "native_loop"
+    r = subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", *SAN, "-Wall", "-Wextra",
+                        "-Werror", "-o", str(exe), str(C_HOST), "-ldl", "-lm"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    libs = {}
+    for model in ("ScanReference", "PidController", "PpfiController", "PiezoAxis"):
+        d = tmp / model
+        with zipfile.ZipFile(native_fmu(model)) as z:
+            z.extractall(d)
+        so = d / f"{model}_san.so"
+        src = sorted((d / "sources").glob("*.c"))
+        r = subprocess.run(["gcc", "-std=c99", "-O1", *SAN, "-fPIC", "-shared", "-I", str(d / "sources"),
+                            *map(str, src), "-o", str(so), "-lm"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        libs[model] = so
+    return exe, libs
+
+
+def python_loop(models: dict, n: int, h: float = H) -> list[list[float]]:
+    """The host's loop (same order) through ctypes on the -O2 binaries."""
+    inst = {k: running(NativeLib(native_fmu(m))) for k, m in models.items()}
+    rows = []
+    for k in range(n):
+        t = k * h
+        _, (y_ref, dy_ref) = inst["ref"].get_real("y_ref", "dy_ref")
+        _, (y_s,) = inst["plant"].get_real("y_s")
+        c = inst["ctrl"]
+        assert c.set_real(y_ref=y_ref, dy_ref=dy_ref, y_s=y_s) == OK
+        assert c.DoStep(t, h, 1) == OK
+        _, (u,) = c.get_real("u")
+        assert inst["plant"].set_real(u=u) == OK and inst["plant"].DoStep(t, h, 1) == OK
+        _, (y,) = inst["plant"].get_real("y")
+        assert inst["ref"].DoStep(t, h, 1) == OK
+        rows.append([t, y_ref, u, y])
+    for r in inst.values():
+        r.free()
+    return rows
+
+
+@pytest.mark.parametrize("controller", ["PidController", "PpfiController"])
+def test_c_host_under_sanitizers_runs_the_loop_with_an_empty_environment(san_host, controller):
+    """``env -i``: no LD_PRELOAD, PYTHONHOME, PYTHONPATH (nothing at all).  The host first
+    makes forbidden calls and passes bad states (each must answer an error status), then
+    runs the closed loop with a state round trip halfway; any sanitizer report aborts it."""
+    exe, libs = san_host
+    models = {"ref": "ScanReference", "ctrl": controller, "plant": "PiezoAxis"}
+    guids = {k: NativeLib(native_fmu(m)).guid for k, m in models.items()}
+    vrs = ",".join(str(NativeLib(native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
+    n = 400
+    r = subprocess.run(["env", "-i", str(exe), str(n), repr(H), str(libs["ScanReference"]), guids["ref"],
+                        str(libs[controller]), guids["ctrl"], str(libs["PiezoAxis"]), guids["plant"], vrs],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
+    rows = [[float(x) for x in line.split()] for line in r.stdout.splitlines()]
+    assert len(rows) == n
+    # the instrumented build computes the same numbers (same IEEE operations, no
+    # contraction in ISO C mode): equal to the last bit
+    assert rows == python_loop(models, n)
+    assert max(abs(row[3]) for row in rows) > 1.0  # the plant did move
