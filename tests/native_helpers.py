@@ -18,7 +18,7 @@ import build_fmus
 import numpy as np
 import pytest
 
-from nanopos.fmi_host import FmuInstance, extracted
+from nanopos.cosim.fmi_host import FmuInstance, extracted
 
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 H = 5e-5
