@@ -11,9 +11,11 @@ Two parts:
   folder) against the pythonfmu ``PiezoAxis.fmu`` and the core
   :class:`nanopos.plant.PiezoAxisPlant` over long random input sequences.
 
-Sensor noise: the native FMU uses its own seeded generator (xoshiro256**,
-Box-Muller), not numpy's, so every comparison runs with ``noise_std = 0`` and
-the native noise is checked on its own (determinism per seed, its statistics).
+Sensor noise: the native FMU reproduces numpy's ``default_rng(seed)``
+(``fmus/native/common/noise.c``: SeedSequence and PCG64 bit for bit, the
+ziggurat's tables computed rather than copied, so each normal draw agrees to
+~2e-14 relative); the comparisons run with noise off and with the noise of
+``tracking_mismatch.toml``.
 """
 
 from __future__ import annotations
@@ -34,10 +36,10 @@ from fmpy.fmi1 import FMICallException
 
 from nanopos.control.feedforward import InverseBoucWen
 from nanopos.control.observer import DesignModel, PhaseObserver
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.hysteresis import BoucWenParams, bw_move
-from nanopos.linear import LinearAxis
-from nanopos.plant import PiezoAxisPlant
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.physics.hysteresis import BoucWenParams, bw_move
+from nanopos.physics.linear import LinearAxis
+from nanopos.physics.plant import PiezoAxisPlant
 
 ROOT = Path(__file__).resolve().parents[1]
 NATIVE = ROOT / "fmus" / "native"
@@ -633,29 +635,87 @@ def test_million_steps_stay_finite(native_plant):
     assert worst < 1e3
 
 
-def test_native_noise(native_plant):
-    """The native generator: the same seed gives the same y_s sequence, another
-    seed another one; mean and std of y_s - y/sensor_gain over 20000 steps match
-    noise_std (5 sigma: the std of a sample std is std/sqrt(2N) = 0.5 %)."""
-    def run(seed, n=20000):
-        f = FmuInstance(native_plant, "noise", dict(noise_std=2e-3, noise_seed=seed))
-        try:
-            out = [f.get("y_s") - f.get("y") / 5.0]
-            f.set("u", 1.0)
-            for k in range(n):
-                f.do_step(k * H, H)
-                out.append(f.get("y_s") - f.get("y") / 5.0)
-            return np.array(out)
-        finally:
-            f.free()
+MISMATCH = dict(d=2.88, a1=1.43, a2=0.54, a3=0.055, f1=694.52, zeta1=0.03, noise_std=2e-4, noise_seed=1)
 
-    a, b, c = run(3), run(3), run(4, 2000)
-    assert np.array_equal(a, b)
-    assert not np.array_equal(a[:2000], c[:2000])
-    assert a[0] != 0.0  # the output at t0 carries noise, as the Python's reset does
-    n = len(a)
-    assert abs(a.mean()) <= 5 * 2e-3 / math.sqrt(n)
-    assert abs(a.std() / 2e-3 - 1.0) <= 5 / math.sqrt(2 * n)
+
+@pytest.mark.parametrize("params", [MISMATCH, dict(noise_std=1e-3, noise_seed=123456789, eps=0.1)], ids=str)
+def test_native_vs_pythonfmu_with_noise(native_plant, python_plant, params):
+    """The plant of tracking_mismatch.toml (sensor noise on) and another seed:
+    the same noise draws in both kinds, so y_s agrees like y does (the noise
+    samples themselves to ~2e-14 relative, i.e. < 1e-16 V here)."""
+    rows = _inputs(3000, seed=5)
+    fa = FmuInstance(native_plant, "native", params)
+    fb = FmuInstance(python_plant, "python", params)
+    try:
+        assert fa.get("y_s") == pytest.approx(fb.get("y_s"), rel=1e-13, abs=0.0)  # the draw at t0
+        assert fa.get("y_s") != 0.0
+
+        def step_b(u, dist, h, t=[0.0]):
+            fb.set("u", u)
+            fb.set("disturbance", dist)
+            fb.do_step(t[0], h)
+            t[0] += h
+            return fb.get("y"), fb.get("y_s"), fb.get("H"), fb.get("saturated")
+
+        worst, ybig = _compare(fa, step_b, rows)
+    finally:
+        fa.free()
+        fb.free()
+    assert worst <= ISSUE_BAR
+    assert worst <= REL_BUDGET * ybig, (worst, ybig)
+
+
+class NzU128(C.Structure):
+    _fields_ = [("hi", C.c_uint64), ("lo", C.c_uint64)]
+
+
+class NoisePcg(C.Structure):
+    _fields_ = [("state", NzU128), ("inc", NzU128)]
+
+
+class NoiseTables(C.Structure):
+    _fields_ = [("ki", C.c_uint64 * 256), ("wi", C.c_double * 256), ("fi", C.c_double * 256)]
+
+
+@pytest.fixture(scope="module")
+def noise_lib(tmp_path_factory):
+    if shutil.which("gcc") is None:
+        pytest.skip("no C compiler (gcc) on this machine")
+    out = tmp_path_factory.mktemp("native_noise") / "libnoise.so"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
+                    "-o", str(out), str(COMMON / "noise.c"), "-lm"], check=True, capture_output=True, text=True)
+    L = C.CDLL(str(out))
+    L.noise_seed.argtypes = [C.POINTER(NoisePcg), C.c_uint64]
+    L.noise_tables.argtypes = [C.POINTER(NoiseTables)]
+    L.noise_next64.restype = C.c_uint64
+    L.noise_next64.argtypes = [C.POINTER(NoisePcg)]
+    L.noise_normal.restype = C.c_double
+    L.noise_normal.argtypes = [C.POINTER(NoisePcg), C.POINTER(NoiseTables)]
+    return L
+
+
+@pytest.mark.parametrize("seed", [0, 1, 5, 123456789, 2**31 - 1, 2**40 + 3])
+def test_noise_generator_is_numpys(noise_lib, seed):
+    """SeedSequence + PCG64: state, increment and raw 64-bit outputs bit for bit;
+    standard normals: every draw within 5e-14 relative of numpy's (the ziggurat
+    tables are computed here in long double; measured 1.7e-14) and no draw
+    taking another branch (a different accept/reject decision would shift every
+    later draw and show as an O(1) difference)."""
+    g = NoisePcg()
+    noise_lib.noise_seed(C.byref(g), seed)
+    st = np.random.default_rng(seed).bit_generator.state["state"]
+    assert (g.state.hi << 64 | g.state.lo) == st["state"]
+    assert (g.inc.hi << 64 | g.inc.lo) == st["inc"]
+    raw = np.random.default_rng(seed).bit_generator.random_raw(2000)
+    assert [noise_lib.noise_next64(C.byref(g)) for _ in range(2000)] == [int(x) for x in raw]
+    tab = NoiseTables()
+    noise_lib.noise_tables(C.byref(tab))
+    noise_lib.noise_seed(C.byref(g), seed)
+    n = 100000
+    ref = np.random.default_rng(seed).standard_normal(n)
+    got = np.array([noise_lib.noise_normal(C.byref(g), C.byref(tab)) for _ in range(n)])
+    assert np.all(np.abs(got - ref) <= 5e-14 * np.abs(ref))
+    assert np.sum(np.abs(ref) > 3.6541528853610088) > 0  # the tail branch was taken too
 
 
 def test_close_modes_keep_unit_dc_gain(native_plant):

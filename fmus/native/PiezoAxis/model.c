@@ -39,9 +39,11 @@
  * model resolves.
  *
  * Sensor noise: the Python draws from numpy's default_rng(noise_seed); this
- * twin uses its own seeded generator (xoshiro256** seeded by splitmix64,
- * Box-Muller normals), so with noise_std > 0 the two kinds differ by the noise
- * realisation (same statistics) and agree exactly with noise_std = 0.
+ * twin reproduces that generator (noise.h: SeedSequence, PCG64, the 256-layer
+ * ziggurat), the same draws in the same order (one at initialisation for y_s
+ * at t0, one per step).  Its ziggurat tables are computed, not numpy's, and
+ * agree with numpy's to ~1e-14 relative, so each noise sample agrees to
+ * ~2e-14 relative (test_native_plant.py).
  */
 #include <math.h>
 #include <stdint.h>
@@ -50,6 +52,7 @@
 #include "model.h"
 #include "numerics.h"
 #include "boucwen.h"
+#include "noise.h"
 #include "PiezoAxis_vars.h"
 
 #define PA_TIME_SCALE 1e-4   /* s, the unit of scaled time (nanopos.linear.TIME_SCALE) */
@@ -71,47 +74,10 @@ typedef struct {
     /* states */
     Cplx z[PA_MAXORD];
     BwState bws;
-    uint64_t rng[4];
+    NoiseTables ztab;          /* the ziggurat's tables (constants) */
+    NoisePcg rng;              /* numpy's default_rng(noise_seed) */
     double u_applied;
 } PiezoAxis;
-
-/* ---- noise: xoshiro256** seeded by splitmix64, Box-Muller ---------------- */
-static uint64_t splitmix64(uint64_t *x)
-{
-    uint64_t z = (*x += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-}
-
-static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
-
-static uint64_t xoshiro_next(uint64_t s[4])
-{
-    uint64_t r = rotl(s[1] * 5u, 7) * 9u, t = s[1] << 17;
-    s[2] ^= s[0];
-    s[3] ^= s[1];
-    s[1] ^= s[2];
-    s[0] ^= s[3];
-    s[2] ^= t;
-    s[3] = rotl(s[3], 45);
-    return r;
-}
-
-static void rng_seed(uint64_t s[4], uint64_t seed)
-{
-    int i;
-    for (i = 0; i < 4; i++)
-        s[i] = splitmix64(&seed);
-}
-
-static double rng_normal(uint64_t s[4])
-{
-    /* u1 in (0, 1], u2 in [0, 1), 53-bit */
-    double u1 = ((double)(xoshiro_next(s) >> 11) + 1.0) * 0x1.0p-53;
-    double u2 = (double)(xoshiro_next(s) >> 11) * 0x1.0p-53;
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
-}
 
 /* ---- helpers ---------------------------------------------------------------- */
 static void set_defaults(void *p)
@@ -361,14 +327,15 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         m->z[i] = cplx(0.0, 0.0);
     m->bws.u = 0.0;
     m->bws.h = 0.0;
-    rng_seed(m->rng, (uint64_t)v->noise_seed);
+    noise_tables(&m->ztab);
+    noise_seed(&m->rng, (uint64_t)v->noise_seed);
     m->u_applied = 0.0;
     v->H = 0.0;
     v->saturated = 0;
     v->y = 0.0;
     v->y_s = 0.0 / v->sensor_gain;
     if (v->noise_std > 0.0)
-        v->y_s += v->noise_std * rng_normal(m->rng);
+        v->y_s += v->noise_std * noise_normal(&m->rng, &m->ztab);
     return MODEL_OK;
 }
 
@@ -392,7 +359,7 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
     double u = v->u, dist = v->disturbance, H, y, ys;
     int sat = v->saturated, i;
     BwState bws = m->bws;
-    uint64_t rng[4];
+    NoisePcg rng = m->rng;  /* the draw advances a copy: a discarded step keeps the state */
     Cplx z[PA_MAXORD];
 
     if (!(h > 0.0 && isfinite(h))) {
@@ -424,9 +391,8 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
         y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
     }
     ys = y / v->sensor_gain;
-    memcpy(rng, m->rng, sizeof rng);
     if (v->noise_std > 0.0)
-        ys += v->noise_std * rng_normal(rng);
+        ys += v->noise_std * noise_normal(&rng, &m->ztab);
     if (!isfinite(y) || !isfinite(ys) || !isfinite(H)) {
         model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
                   "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
@@ -436,7 +402,7 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
     /* commit */
     memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
     m->bws = bws;
-    memcpy(m->rng, rng, sizeof rng);
+    m->rng = rng;
     m->u_applied = u;
     v->saturated = sat;
     v->H = H;
