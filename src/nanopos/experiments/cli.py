@@ -1,6 +1,6 @@
 """``nanopos`` command line: run scenario files, regenerate reports.
 
-    nanopos run scenarios/tracking.toml [--out results] [--jobs N]
+    nanopos run scenarios/tracking.toml [--out results] [--jobs N] [--fmus native]
     nanopos validate scenarios/tracking.toml
     nanopos report results/tracking
 
@@ -28,21 +28,27 @@ import time
 from pathlib import Path
 
 from .runner import fmu_paths, metadata, run_cases
-from .scenario import ScenarioError, check_against_fmus, load_scenario
+from .scenario import FMU_KINDS, ScenarioError, check_against_fmus, load_scenario
 
 __all__ = ["main"]
 
 
-def _validate(path):
+def _validate(path, kind=None):
+    """The scenario and its FMUs; ``kind`` (``--fmus``) overrides the file's ``[run] fmus``."""
     sc = load_scenario(path)
-    fmus = fmu_paths(build=True)
+    if kind is not None:
+        sc.fmus = kind
+    try:
+        fmus = fmu_paths(build=True, kind=sc.fmus)
+    except RuntimeError as exc:
+        raise ScenarioError(path, "run.fmus", sc.fmus, str(exc)) from None
     check_against_fmus(sc, {m: str(p) for m, p in fmus.items()})
     return sc, {m: str(p) for m, p in fmus.items()}
 
 
 def cmd_run(args) -> int:
     try:
-        sc, fmus = _validate(args.scenario)
+        sc, fmus = _validate(args.scenario, args.fmus)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -80,7 +86,7 @@ def cmd_run(args) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     failed = [r["id"] for r in results if r["status"] != "ok"]
-    print(f"{sc.name}: {len(results)} cases in {meta['elapsed_s']:.1f} s "
+    print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({args.jobs} workers) -> {final}/report.md")
     if failed:
         print(f"{len(failed)} case(s) failed: {', '.join(failed)}", file=sys.stderr)
@@ -127,6 +133,8 @@ def main(argv=None) -> int:
     r.add_argument("--out", default="results", help="results root (default: results)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--fmus", choices=FMU_KINDS, default=None,
+                   help="the kind of FMU to run on (default: the scenario's [run] fmus, else pythonfmu)")
     v = sub.add_parser("validate", help="validate a scenario file (exit 2 if invalid)")
     v.add_argument("scenario")
     p = sub.add_parser("report", help="regenerate report.md from <results>/metrics.json")

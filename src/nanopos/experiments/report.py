@@ -137,7 +137,8 @@ def _summary(meta):
     lines = [f"# Scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
              f"* file: `{meta['file']}`; communication step {meta['step_s'] * 1e6:g} us "
              f"({1 / meta['step_s'] / 1e3:g} kHz), coupling **{meta['coupling']}**, "
-             f"order {' -> '.join(meta['order'])}",
+             f"order {' -> '.join(meta['order'])}; FMUs: **{meta.get('fmus', 'pythonfmu')}**"
+             + (" (the C twins, build/fmus/native)" if meta.get("fmus") == "native" else " (Python)"),
              f"* cases: {len(cases)} ({ok} ok, {len(cases) - ok} failed); "
              f"{steps} co-simulation steps in all",
              f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed with {meta['jobs']} "

@@ -28,16 +28,31 @@ def repo_root() -> Path:
     raise RuntimeError("cannot find the nanopos-fmu project root (build_fmus.py): run from the repo")
 
 
-def fmu_paths(build: bool = True) -> dict:
-    """Model name -> FMU path in <root>/build/fmus, building if missing or stale."""
+def fmu_paths(build: bool = True, kind: str = "pythonfmu") -> dict:
+    """Model name -> FMU path in <root>/build/fmus (``kind = "pythonfmu"``) or
+    <root>/build/fmus/native (``"native"``, the C twins), building if missing or
+    stale.  A native FMU that cannot be had (no C compiler, a model that did not
+    build) is a RuntimeError naming it."""
     root = repo_root()
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
     import build_fmus
 
+    if kind not in ("pythonfmu", "native"):
+        raise ValueError(f"FMU kind {kind!r}: must be 'pythonfmu' or 'native'")
     if build:
-        return build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
-    return build_fmus.expected_fmus(build_fmus.DEFAULT_DEST)
+        fmus = build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
+    else:
+        fmus = build_fmus.expected_fmus(build_fmus.DEFAULT_DEST)
+    if kind == "pythonfmu":
+        return fmus
+    native = build_fmus.expected_native_fmus(build_fmus.DEFAULT_DEST)
+    if not native:
+        raise RuntimeError("native FMUs requested but no C compiler was found (gcc, cc or $CC)")
+    missing = [str(p) for p in native.values() if not p.exists()]
+    if missing:
+        raise RuntimeError(f"native FMUs missing (see `python build_fmus.py`): {', '.join(missing)}")
+    return native
 
 
 def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
@@ -135,6 +150,7 @@ def metadata(sc, results, jobs):
 
     return {
         "scenario": sc.name, "file": str(sc.path), "description": sc.description,
+        "fmus": getattr(sc, "fmus", "pythonfmu"),
         "step_s": sc.step, "coupling": sc.coupling, "order": sc.order,
         "connections": [f"{a} -> {b}" for a, b in sc.connections],
         "metrics": sc.metrics, "jobs": jobs,

@@ -57,12 +57,14 @@ except ModuleNotFoundError:  # Python 3.10: the same API from the tomli backport
 from ..cosim.master import COUPLINGS
 from ..cosim.registry import COMPONENTS, core_class
 
-__all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus"]
+__all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus", "FMU_KINDS"]
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
         "metrics", "sweep"}
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
-        "min_transient", "duration", "transient"}
+        "min_transient", "duration", "transient", "fmus"}
+#: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
+FMU_KINDS = ("pythonfmu", "native")
 _COMP = {"model", "params"}
 _METRICS = {"error", "control", "saturation"}
 
@@ -103,6 +105,7 @@ class Scenario:
     metrics: dict
     cases: list
     raw: dict
+    fmus: str = "pythonfmu"  # which kind of FMU the cases run on (FMU_KINDS)
 
 
 def _is_num(v):
@@ -136,7 +139,7 @@ def load_scenario(path) -> Scenario:
     metrics = _metrics(f, raw, base, record)
     cases = _cases(f, raw, base, run, record)
     return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
-                    metrics, cases, raw)
+                    metrics, cases, raw, fmus=run.fmus)
 
 
 # ---- one function per table of the file -----------------------------------------
@@ -227,6 +230,7 @@ class RunSpec:
     duration: float | None = None
     transient: float = 0.0
     raw: dict = field(default_factory=dict)
+    fmus: str = "pythonfmu"
 
 
 def _run(f, raw, base) -> RunSpec:
@@ -249,7 +253,10 @@ def _run(f, raw, base) -> RunSpec:
     if not isinstance(order, list) or sorted(order) != sorted(names) \
             or not all(isinstance(o, str) for o in order):
         raise ScenarioError(f, "run.order", order, f"must list every component once: {names}")
-    spec = RunSpec(step, coupling, list(order), raw=run)
+    fmus = run.get("fmus", "pythonfmu")
+    if fmus not in FMU_KINDS:
+        raise ScenarioError(f, "run.fmus", fmus, f"must be one of {list(FMU_KINDS)}")
+    spec = RunSpec(step, coupling, list(order), raw=run, fmus=fmus)
     if "periods_of" in run:
         if "duration" in run or "transient" in run:
             raise ScenarioError(f, "run.duration", run.get("duration", run.get("transient")),
