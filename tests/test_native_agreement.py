@@ -76,3 +76,79 @@ def test_native_loop_agrees_with_pythonfmu_loop(sc, i):
     if ea is not None:
         return  # both failed (checked in compare_case); the full run checks the step
     assert dy <= TOL, f"max |dy| = {dy:.3g}"
+
+
+# ---- nanopos run on the native FMUs ------------------------------------------------------
+MINI = '''
+name = "mini_native"
+connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
+               "ctrl.u -> plant.u"]
+record = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated"]
+
+[run]
+step = 5e-5
+order = ["ref", "ctrl", "plant"]
+duration = 0.01
+{fmus}
+
+[components.ref]
+model = "ScanReference"
+params = {{ frequency = 200.0, amplitude = 10.0 }}
+
+[components.ctrl]
+model = "PidController"
+
+[components.plant]
+model = "PiezoAxis"
+
+[metrics]
+error = ["plant.y", "ref.y_ref"]
+control = "ctrl.u"
+saturation = "plant.saturated"
+'''
+
+
+@pytest.mark.parametrize("how", ["key", "option", "default"])
+def test_nanopos_run_says_which_kind_ran(tmp_path, how):
+    import json
+
+    from nanopos.experiments.cli import main
+
+    native_fmu("PidController")  # skips without a C compiler
+    path = tmp_path / "mini_native.toml"
+    path.write_text(MINI.format(fmus='fmus = "native"' if how == "key" else ""))
+    out = tmp_path / "results"
+    argv = ["run", str(path), "--out", str(out), "--jobs", "1", "--quiet"]
+    if how == "option":
+        argv += ["--fmus", "native"]
+    assert main(argv) == 0
+    meta = json.loads((out / "mini_native" / "metrics.json").read_text())
+    kind = "pythonfmu" if how == "default" else "native"
+    assert meta["fmus"] == kind
+    assert f"FMUs: **{kind}**" in (out / "mini_native" / "report.md").read_text()
+
+
+def test_native_and_pythonfmu_runs_give_the_same_metrics(tmp_path):
+    import json
+
+    from nanopos.experiments.cli import main
+
+    native_fmu("PidController")
+    path = tmp_path / "mini_native.toml"
+    path.write_text(MINI.format(fmus=""))
+    res = {}
+    for kind in ("pythonfmu", "native"):
+        out = tmp_path / kind
+        assert main(["run", str(path), "--out", str(out), "--jobs", "1", "--quiet", "--fmus", kind]) == 0
+        res[kind] = json.loads((out / "mini_native" / "metrics.json").read_text())["cases"][0]
+    for key in ("rms_error_um", "max_error_um"):
+        assert abs(res["native"][key] - res["pythonfmu"][key]) <= 1e-9
+
+
+def test_a_bad_fmus_key_exits_2(tmp_path, capsys):
+    from nanopos.experiments.cli import main
+
+    path = tmp_path / "mini_native.toml"
+    path.write_text(MINI.format(fmus='fmus = "cpp"'))
+    assert main(["validate", str(path)]) == 2
+    assert "run.fmus = 'cpp': must be one of ['pythonfmu', 'native']" in capsys.readouterr().err
