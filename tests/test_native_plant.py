@@ -733,3 +733,36 @@ def test_close_modes_keep_unit_dc_gain(native_plant):
         assert f.get("y") == pytest.approx(3.2, abs=1e-9)
     finally:
         f.free()
+
+
+# ---- closed loops with the plant's sensor noise on ---------------------------------------------
+def _mismatch_cases():
+    from nanopos.experiments.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios" / "tracking_mismatch.toml")
+    return [pytest.param(sc, i, id=c.id) for i, c in enumerate(sc.cases)]
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("sc,i", _mismatch_cases())
+def test_tracking_mismatch_with_noise_agrees(sc, i):
+    """Every case of tracking_mismatch.toml with its sensor noise ON (2e-4 V,
+    seed 1), through our master on the native and on the pythonfmu FMUs, 400
+    steps: every recorded signal within the issue's 1e-9 (the noise draws are
+    numpy's in both kinds; measured <= 2e-13 over up to 2000 steps)."""
+    from native_helpers import native_fmu, python_fmu
+    from nanopos.cosim.master import cosimulate
+
+    case = sc.cases[i]
+    assert case.components["plant"][1].get("noise_std", 0.0) > 0.0
+    out = {}
+    for kind in ("pythonfmu", "native"):
+        comps = {c: (str(native_fmu(m) if kind == "native" else python_fmu(m)), dict(p))
+                 for c, (m, p) in case.components.items()}
+        out[kind] = cosimulate(comps, sc.connections, 0.0, min(case.t_stop, 400 * sc.step), sc.step,
+                               case.record, coupling=sc.coupling, order=sc.order, instance_prefix=f"{kind}.")
+    a, b = out["pythonfmu"], out["native"]
+    assert len(a) == len(b) > 100
+    for name in a.dtype.names:
+        assert float(np.max(np.abs(a[name] - b[name]))) <= ISSUE_BAR, name
+    assert float(np.std(a["plant.y_s"] - a["plant.y"] / 5.0)) > 1e-4  # the noise is there
