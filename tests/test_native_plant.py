@@ -766,3 +766,47 @@ def test_tracking_mismatch_with_noise_agrees(sc, i):
     for name in a.dtype.names:
         assert float(np.max(np.abs(a[name] - b[name]))) <= ISSUE_BAR, name
     assert float(np.std(a["plant.y_s"] - a["plant.y"] / 5.0)) > 1e-4  # the noise is there
+
+
+def test_random_plants_vs_core(native_plant):
+    """60 random plants (every mode's frequency, damping and gain, tau, eps,
+    hysteresis, noise) against PiezoAxisPlant over 2000 random steps each.
+    What the Python refuses the native refuses too.  Plants where the Python's
+    own modal form disagrees with its transfer function are not compared: its
+    LinearAxis pairs a lower root with the nearest other root instead of its
+    conjugate when another pole is nearer (see test_close_modes_keep_unit_dc_gain);
+    at least 20 plants must be compared.  Budget: the issue's 1e-9 um, and 2e-12
+    of max |y| (the root error grows for clustered, strongly damped poles;
+    measured <= 7.7e-13 on 61 such plants)."""
+    rng = np.random.default_rng(42)
+    compared = 0
+    for trial in range(60):
+        kw = {f"f{i}": float(rng.uniform(300, 10000)) for i in range(1, 5)}
+        kw.update({f"zeta{i}": float(rng.uniform(0.005, 0.5)) for i in range(1, 5)})
+        kw.update(g1=float(rng.uniform(-0.5, 1.5)), g2=float(rng.uniform(-0.5, 1)), g3=float(rng.uniform(0, 1)),
+                  g4=float(rng.choice([0.0, 0.01])), tau=float(rng.choice([0.0, rng.uniform(1e-6, 2e-4)])),
+                  eps=float(rng.uniform(-0.3, 0.5)), hysteresis=bool(rng.random() < 0.5),
+                  noise_std=float(rng.choice([0.0, 1e-3])), noise_seed=int(rng.integers(0, 1000)))
+        try:
+            core = PiezoAxisPlant.from_params(**kw)
+        except ValueError:
+            with pytest.raises(FmiError):
+                FmuInstance(native_plant, "refused", kw)
+            continue
+        f = np.array([0.0, 100.0, 1000.0, 5000.0])
+        if np.abs(core.linear.freqresp(f) - core.linear.freqresp_ss(f)).max() > 1e-6:
+            continue  # the oracle's pairing defect
+        fa = FmuInstance(native_plant, "random", kw)
+
+        def step_b(u, dist, h):
+            core.step(u, dist, h)
+            return core.y, core.y_s, core.H, core.saturated
+
+        try:
+            worst, ybig = _compare(fa, step_b, _inputs(2000, seed=trial))
+        finally:
+            fa.free()
+        assert worst <= ISSUE_BAR, (worst, kw)
+        assert worst <= 2e-12 * ybig, (worst, ybig, kw)
+        compared += 1
+    assert compared >= 20
