@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from nanopos.control.gfntsmc import Gfntsmc  # noqa: E402
 from nanopos.control.lhosmc import Lhosmc  # noqa: E402
-from nanopos.plant import PiezoAxisPlant  # noqa: E402
+from nanopos.physics.plant import PiezoAxisPlant  # noqa: E402
 
 H = 5e-5
 

@@ -37,8 +37,8 @@ import pytest
 from test_gfntsmc import H, triangle
 
 from nanopos.control import jets
-from nanopos.fmi_host import FmiError, FmuInstance
-from nanopos.plant import PiezoAxisPlant, PlantParams
+from nanopos.cosim.fmi_host import FmiError, FmuInstance
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
 
 pytestmark = pytest.mark.fmu
 
@@ -439,3 +439,138 @@ def test_fmu_state_round_trip_is_bit_exact(native_dir, model):
         fmu.freeFMUstate(st2)
         again = run(500, 300)
     assert first == again
+
+
+# ---- the laws at chosen phase states, against _law_ref ---------------------------------------
+def _law_lib(native_dir, model, tmp_path):
+    import zipfile
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no gcc")
+    src = tmp_path / "sources"
+    src.mkdir()
+    with zipfile.ZipFile(native_dir / f"{model}.fmu") as z:
+        for n in z.namelist():
+            if n.startswith("sources/") and not n.endswith("/"):
+                (src / Path(n).name).write_bytes(z.read(n))
+    law = "gf_law" if model == "GfntsmcController" else "lh_law"
+    so = tmp_path / "liblaw.so"
+    c_files = [str(p) for p in sorted(src.glob("*.c")) if p.name != "model.c"]
+    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
+                    f"-DLAW={law}", f"-DMODEL_STRUCT={model}", f"-I{src}", *c_files,
+                    str(ROOT / "tests" / "native_smc_law.c"), "-lm", "-o", str(so)], check=True)
+    lib = ctypes.CDLL(str(so))
+    D = ctypes.POINTER(ctypes.c_double)
+    lib.shim_new.restype = ctypes.c_void_p
+    lib.shim_set.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_double]
+    lib.shim_init.argtypes = [ctypes.c_void_p]
+    lib.shim_n.argtypes = [ctypes.c_void_p]
+    lib.shim_law.argtypes = [ctypes.c_void_p, D, ctypes.c_double, ctypes.c_double, D, D, D,
+                             ctypes.c_char_p]
+    lib.shim_a.argtypes = [ctypes.c_void_p, D]
+    return lib
+
+
+def _c_design_a(lib, m, n):
+    out = _arr([])
+    lib.shim_a(m, out)
+    return list(out[:n])
+
+
+LAW_DESIGNS = {
+    "GfntsmcController": [{}, {"design_delay": 1}, {"design_delay": 2}, {"design_modes": 2, "design_delay": 1},
+                          {"design_modes": 2, "design_delay": 2}, {"design_modes": 4, "design_delay": 2},
+                          {"preset": 1}, {"p8": 23, "q8": 13, "alpha": 1.5}, {"design_delay": 1, "p7": 33, "q7": 13},
+                          {"e_scale": 0.3, "lam1": 1, "lam2": 3, "lam3": 5, "lam4": 3}],
+    "LhosmcController": [{}, {"design_delay": 2}, {"design_modes": 4, "design_delay": 2},
+                         {"e_scale": 0.3, "bl": 0.2, "k_sw": 3000.0}, {"k_sw": 0.0}],
+}
+
+
+@pytest.mark.parametrize("model", sorted(LAW_DESIGNS))
+def test_law_bit_for_bit_with_law_ref(native_dir, model, tmp_path):
+    """The C law against the Python reference arithmetic at random phase states, n = 2..10:
+    V~, every s_j and ds_last equal bit for bit (the same operations in the same order, libm's
+    pow as Python's float power), the guards at the same states.  Special states: e = 0
+    (c_0 = 0: the non-singular branch of the signed power), e = e' = 0, huge errors."""
+    from nanopos.control.gfntsmc import Gfntsmc
+    from nanopos.control.lhosmc import Lhosmc
+
+    lib = _law_lib(native_dir, model, tmp_path)
+    cls = Gfntsmc if model == "GfntsmcController" else Lhosmc
+    rng = random.Random(11)
+    n_ok = n_guard = 0
+    for params in LAW_DESIGNS[model]:
+        core = cls.from_params(**params)
+        m = lib.shim_new()
+        # every parameter as the core has it: the twin's modelDescription declares phi3 with
+        # 15 digits (471.238898038469, an ulp from the core's 471.23889803846896), and the
+        # native FMU's defaults are the declared start values
+        for k, v in {**cls.PARAM_DEFAULTS, **params}.items():
+            assert lib.shim_set(m, k.encode(), float(v)) == 0
+        assert lib.shim_init(m) == 0
+        n = lib.shim_n(m)
+        assert n == core.n
+        # the design model's a~_k agree to an ulp (numpy's convolve sums some products with
+        # FMA, test_design_model_coefficients); the law is compared on the same a~_k
+        core._a = _c_design_a(lib, m, n)
+        for trial in range(400):
+            scale = 10 ** rng.uniform(-4, 2.5)
+            z = [rng.gauss(0, 1) * scale for _ in range(n)]
+            yd, dyd = rng.uniform(-10, 10), rng.uniform(-4e4, 4e4)
+            if trial % 5 == 1:
+                z[0] = yd  # e = 0
+            if trial % 10 == 1:
+                z[1] = core.T * dyd  # e = e' = 0
+            if trial % 40 == 3:
+                z[0] = yd + 1e101  # beyond the guard's bound
+            core.s = [0.0] * 9
+            core.ds_last = 0.0
+            try:
+                V_py = core._law_ref(list(z), yd, dyd)
+                err_py = None
+            except ArithmeticError as exc:
+                err_py = str(exc)
+            zc = _arr(z)
+            V, dsl = ctypes.c_double(0.0), ctypes.c_double(0.0)
+            s = (ctypes.c_double * 9)()
+            msg = ctypes.create_string_buffer(256)
+            rc = lib.shim_law(m, zc, yd, dyd, ctypes.byref(V), s, ctypes.byref(dsl), msg)
+            if err_py is not None:
+                assert rc != 0, (params, z, err_py)
+                if "guard" in err_py:
+                    assert guard_of(msg.value.decode()) == guard_of(err_py)
+                n_guard += 1
+                continue
+            assert rc == 0, (params, z, msg.value)
+            assert V.value == V_py, (params, z)
+            assert list(s) == core.s and dsl.value == core.ds_last, (params, z)
+            n_ok += 1
+    assert n_ok > 1000 and n_guard > 0  # both paths covered
+
+
+@pytest.mark.parametrize("model", sorted(LAW_DESIGNS))
+def test_design_model_coefficients(native_dir, model, tmp_path):
+    """a~_k of every design (modes 1..4, delay 0..2) against observer.DesignModel: equal
+    but for an ulp in a few of them.  numpy's polymul (np.convolve) sums the partially
+    overlapping products with a fused multiply-add and the fully overlapping ones plainly
+    (its BLAS dot); the C sums plainly, as numerics.h's poly_mul documents."""
+    from nanopos.control.gfntsmc import Gfntsmc
+    from nanopos.control.lhosmc import Lhosmc
+
+    lib = _law_lib(native_dir, model, tmp_path)
+    cls = Gfntsmc if model == "GfntsmcController" else Lhosmc
+    worst = 0.0
+    for dm in (1, 2, 3, 4):
+        for dd in (0, 1, 2):
+            params = {"design_modes": dm, "design_delay": dd}
+            core = cls.from_params(**params)
+            m = lib.shim_new()
+            for k, v in params.items():
+                lib.shim_set(m, k.encode(), float(v))
+            assert lib.shim_init(m) == 0
+            a_c = _c_design_a(lib, m, core.n)
+            for x, y in zip(a_c, core._a):
+                worst = max(worst, abs(x - y) / abs(y))
+    assert worst <= 4.5e-16, worst  # 2 ulp (measured: 1.8e-16, one ulp)
