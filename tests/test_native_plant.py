@@ -810,3 +810,38 @@ def test_random_plants_vs_core(native_plant):
         assert worst <= 2e-12 * ybig, (worst, ybig, kw)
         compared += 1
     assert compared >= 20
+
+
+def test_state_round_trip_with_noise_is_bit_exact(native_plant):
+    """Mid-run FMU state (modal states, Bouc-Wen state, noise generator, step-size
+    cache): restored in the same instance and deserialized into another, the next
+    500 steps repeat bit for bit."""
+    params = dict(MISMATCH, eps=0.05)
+    rows = _inputs(1000, seed=3)
+
+    def steps(f, part, t0):
+        out, t = [], t0
+        for u, dist, h in part:
+            f.set("u", u)
+            f.set("disturbance", dist)
+            f.do_step(t, h)
+            t += h
+            out.append((f.get("y"), f.get("y_s"), f.get("H"), f.get("saturated")))
+        return out, t
+
+    a = FmuInstance(native_plant, "a", params)
+    b = FmuInstance(native_plant, "b", params)
+    try:
+        _, t = steps(a, rows[:500], 0.0)
+        st = a.fmu.getFMUstate()
+        blob = a.fmu.serializeFMUstate(st)
+        first, _ = steps(a, rows[500:], t)
+        a.fmu.setFMUstate(st)
+        again, _ = steps(a, rows[500:], t)
+        b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(blob))
+        other, _ = steps(b, rows[500:], t)
+        assert first == again == other
+        assert len({r[1] for r in first}) == len(first)  # noise makes every y_s distinct
+    finally:
+        a.free()
+        b.free()
