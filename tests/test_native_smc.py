@@ -442,7 +442,17 @@ def test_fmu_state_round_trip_is_bit_exact(native_dir, model):
 
 
 # ---- the laws at chosen phase states, against _law_ref ---------------------------------------
+_LAW_LIBS: dict = {}
+
+
 def _law_lib(native_dir, model, tmp_path):
+    """The shipped sources with the law shim, compiled once per model and test session."""
+    if model not in _LAW_LIBS:
+        _LAW_LIBS[model] = _build_law_lib(native_dir, model, tmp_path)
+    return _LAW_LIBS[model]
+
+
+def _build_law_lib(native_dir, model, tmp_path):
     import zipfile
 
     cc = shutil.which("gcc")
