@@ -60,6 +60,7 @@ def fmu_scripts() -> list[Path]:
 def _source_files() -> list[Path]:
     files = [p for p in SRC_PKG.rglob("*.py")] + fmu_scripts() + [Path(__file__).resolve()]
     files += [p for p in NATIVE.rglob("*") if p.suffix in (".c", ".h", ".py")]
+    files += list(SRC_PKG.rglob("*.c"))  # the master's step loop for native FMUs
     return sorted(set(files))
 
 

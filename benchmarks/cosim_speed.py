@@ -13,6 +13,14 @@ in the same order), medians over the repeats:
   triangle) under our master, and as the in-process loop of the same core
   objects without FMI (``nanopos.cosim.loop.simulate_cores``).
 
+* each closed loop on the **native** (C) FMUs under our master: with the
+  master's step loop in C (``fastloop.c``, used automatically when every FMU
+  is native) and with the Python step loop (``fast_loop=False``), and the
+  ratio pythonfmu / native per step;
+* with ``--importers``: the PID and GFNTSMC loops under libcosim and ecos
+  (the runners of tests/dropin_helpers.py, in fresh processes), pythonfmu
+  beside native; per-step cost from two run lengths (setup cancels out).
+
 For each it prints microseconds per 50 us step, the real-time factor
 (wall / simulated time), the ratio to the FMI floor, and where the time goes:
 the controller's and the plant's own maths (their core ``step`` timed alone on
@@ -61,10 +69,41 @@ def components_fmi(fmus: dict, ctrl: str) -> dict:
             "plant": (fmus["PiezoAxis"], {})}
 
 
-def run_fmi(components: dict, seconds: float) -> float:
+def run_fmi(components: dict, seconds: float, fast_loop=None) -> float:
     t = time.perf_counter()
-    cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"])
+    cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"],
+               fast_loop=fast_loop)
     return time.perf_counter() - t
+
+
+def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
+    """(in a fresh process) one loop under libcosim or ecos; prints the wall seconds."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import dropin_helpers as dh
+
+    fmus = build_fmus.expected_fmus() if kind == "pythonfmu" else build_fmus.expected_native_fmus()
+    comps = components_fmi({k: str(v) for k, v in fmus.items()}, ctrl)
+    run = {"libcosim": dh.run_libcosim, "ecos": dh.run_ecos}[importer]
+    t = time.perf_counter()
+    run(comps, LOOP, n, H, RECORD)
+    print(time.perf_counter() - t, flush=True)
+    import os
+
+    os._exit(0)  # pythonfmu's binary may abort in the exit handlers (docs/drop-in.md)
+
+
+def importer_step_cost(importer: str, kind: str, ctrl: str, n1: int, n2: int) -> float:
+    """Seconds per step under an importer: (T(n2) - T(n1)) / (n2 - n1), fresh processes."""
+    import subprocess
+
+    walls = []
+    for n in (n1, n2):
+        p = subprocess.run([sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
+                           capture_output=True, text=True, timeout=1800)
+        if p.returncode != 0:
+            raise RuntimeError(f"{importer}/{kind}/{ctrl}: exit {p.returncode}: {p.stderr[-2000:]}")
+        walls.append(float(p.stdout.split()[-1]))
+    return (walls[1] - walls[0]) / (n2 - n1)
 
 
 def run_cores(ctrl: str, seconds: float) -> float:
@@ -113,8 +152,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per run")
     ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument("--importers", action="store_true", help="also libcosim and ecos (slow: minutes)")
+    ap.add_argument("--worker", nargs=4, metavar=("IMPORTER", "KIND", "CTRL", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.worker:
+        importer_worker(args.worker[0], args.worker[1], args.worker[2], int(args.worker[3]))
     fmus = {k: Path(v) for k, v in build_fmus.ensure_built().items()}
+    native = {k: Path(v) for k, v in build_fmus.expected_native_fmus().items()}
+    if native and not all(p.exists() for p in native.values()):
+        print("some native FMUs are missing (python build_fmus.py says why): native rows skipped")
+        native = {}
     floor = floor_fmus()
     floor_comps = {"ref": (floor["FloorReference"], {}), "ctrl": (floor["FloorController"], {}),
                    "plant": (floor["FloorPlant"], {})}
@@ -123,11 +170,18 @@ def main(argv=None) -> int:
     for c in CONTROLLERS:
         wall[f"{c} (FMI)"] = []
         wall[f"{c} (cores)"] = []
+        if native:
+            wall[f"{c} (native, C loop)"] = []
+            wall[f"{c} (native, Python loop)"] = []
     for _ in range(args.repeats):  # interleaved repeats
         wall["FMI floor"].append(run_fmi(floor_comps, args.seconds))
         for c in CONTROLLERS:
             wall[f"{c} (FMI)"].append(run_fmi(components_fmi(fmus, c), args.seconds))
             wall[f"{c} (cores)"].append(run_cores(c, args.seconds))
+            if native:
+                wall[f"{c} (native, C loop)"].append(run_fmi(components_fmi(native, c), args.seconds, True))
+                wall[f"{c} (native, Python loop)"].append(
+                    run_fmi(components_fmi(native, c), args.seconds, False))
     med = {k: statistics.median(v) for k, v in wall.items()}
     floor_t = med["FMI floor"]
     print(f"{steps} steps of {H * 1e6:.0f} us ({args.seconds:g} s simulated), median of "
@@ -135,6 +189,26 @@ def main(argv=None) -> int:
     print(f"{'configuration':34s} {'us/step':>9s} {'RTF':>7s} {'/floor':>7s}")
     for k, v in med.items():
         print(f"{k:34s} {v / steps * 1e6:9.1f} {v / args.seconds:7.3f} {v / floor_t:7.2f}")
+
+    if native:
+        print("\npythonfmu FMUs / native FMUs under our master, per step (issue target: >= 10x)")
+        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'native Py':>10s} {'ratio':>7s}")
+        for c in CONTROLLERS:
+            p_, n_, q_ = (med[f"{c} (FMI)"], med[f"{c} (native, C loop)"], med[f"{c} (native, Python loop)"])
+            print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
+                  f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}")
+    if native and args.importers:
+        print("\nunder other importers (us/step from runs of 2000 and 4000 steps; issue target >= 50x)")
+        print(f"{'importer':10s} {'loop':22s} {'pythonfmu':>10s} {'native':>10s} {'ratio':>7s}")
+        for imp in ("libcosim", "ecos"):
+            for c in ("PidController", "GfntsmcController"):
+                try:
+                    p_ = importer_step_cost(imp, "pythonfmu", c, 2000, 4000)
+                    n_ = importer_step_cost(imp, "native", c, 2000, 4000)
+                except RuntimeError as exc:
+                    print(f"{imp:10s} {c:22s} failed: {exc}")
+                    continue
+                print(f"{imp:10s} {c:22s} {p_ * 1e6:10.1f} {n_ * 1e6:10.2f} {p_ / n_:7.0f}")
 
     print("\nwhere the time goes under the master (us/step): core maths timed alone, "
           "rest = master + FMI + pythonfmu")

@@ -152,3 +152,49 @@ def test_a_bad_fmus_key_exits_2(tmp_path, capsys):
     path.write_text(MINI.format(fmus='fmus = "cpp"'))
     assert main(["validate", str(path)]) == 2
     assert "run.fmus = 'cpp': must be one of ['pythonfmu', 'native']" in capsys.readouterr().err
+
+
+# ---- the master's step loop in C -------------------------------------------------------
+LOOP = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"), ("plant.y_s", "ctrl.y_s"),
+        ("ctrl.u", "plant.u")]
+
+
+@pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("ctrl", ["PidController", "GfntsmcController"])
+def test_c_step_loop_gives_the_python_loops_result_bit_for_bit(ctrl, coupling):
+    comps = {"ref": (str(native_fmu("ScanReference")), {"frequency": 100.0}),
+             "ctrl": (str(native_fmu(ctrl)), {}), "plant": (str(native_fmu("PiezoAxis")), {})}
+    record = ["plant.y", "ref.y_ref", "ctrl.u", "plant.saturated", "plant.H"]
+    kw = dict(coupling=coupling, order=["ref", "ctrl", "plant"])
+    a = cosimulate(comps, LOOP, 0.0, 0.02, 5e-5, record, fast_loop=False, **kw)
+    seen = []
+    b = cosimulate(comps, LOOP, 0.0, 0.02, 5e-5, record, fast_loop=True,
+                   progress=lambda k, n: seen.append(k), **kw)
+    for name in a.dtype.names:
+        assert np.array_equal(a[name], b[name]), name
+    assert seen == [400]
+
+
+def test_c_step_loop_reports_a_failing_call_like_the_python_loop():
+    from nanopos.cosim.fmi_host import FmiError
+
+    # KP*e overflows once |e| > 1.8 V (y_ref/5 grows past it after ~2 ms): the controller
+    # answers fmi2Discard at that step
+    comps = {"ref": (str(native_fmu("ScanReference")), {"frequency": 50.0}),
+             "ctrl": (str(native_fmu("PidController")), {"KP": 1e308, "KI": 0.0, "KD": 0.0}),
+             "plant": (str(native_fmu("PiezoAxis")), {})}
+    msgs = []
+    for fast in (False, True):
+        with pytest.raises(FmiError) as ei:
+            cosimulate(comps, LOOP, 0.0, 0.01, 5e-5, ["plant.y"], order=["ref", "ctrl", "plant"],
+                       fast_loop=fast)
+        msgs.append(str(ei.value).split(" [")[0])
+    assert msgs[0] == msgs[1]
+    assert "fmi2DoStep(t=" in msgs[0] and "returned Discard" in msgs[0], msgs[0]
+
+
+def test_fast_loop_true_refuses_pythonfmu_fmus():
+    comps = {"ref": (str(python_fmu("ScanReference")), {}), "ctrl": (str(python_fmu("PidController")), {}),
+             "plant": (str(python_fmu("PiezoAxis")), {})}
+    with pytest.raises(ValueError, match="native FMUs only"):
+        cosimulate(comps, LOOP, 0.0, 0.001, 5e-5, ["plant.y"], fast_loop=True)

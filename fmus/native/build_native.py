@@ -43,6 +43,8 @@ import codegen  # noqa: E402
 
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-fvisibility=hidden"]
 MINGW = "x86_64-w64-mingw32-gcc"
+LOOP_SOURCE = ROOT / "src" / "nanopos" / "cosim" / "fastloop.c"
+LOOP_LIBRARY = "libnanopos_loop.so"
 # what the binary may take from the system: the C library and libm (a symbol that
 # names Python, or any other library, fails the build)
 FORBIDDEN_SYMBOL = re.compile(r"^_?Py|python", re.I)
@@ -69,7 +71,7 @@ def source_files(model: str) -> list[Path]:
 def sources_digest() -> str:
     """Of everything a native build reads (codegen, this script, every C file)."""
     h = hashlib.sha256()
-    files = [HERE / "codegen.py", Path(__file__).resolve()]
+    files = [HERE / "codegen.py", Path(__file__).resolve(), LOOP_SOURCE]
     files += sorted(HERE.glob("*/*.c")) + sorted(HERE.glob("*/*.h"))
     for f in files:
         h.update(str(f.relative_to(ROOT)).encode())
@@ -191,9 +193,27 @@ def build_all(src: Path, dest: Path, only: list[str] | None = None, quiet: bool 
                 built.append(job.result())
             except (RuntimeError, ValueError, FileNotFoundError) as exc:
                 failed.append(f"{model}: {_short(str(exc))}")
+    try:
+        built.append(build_loop_library(Path(dest), cc, quiet))
+    except RuntimeError as exc:
+        failed.append(f"{LOOP_LIBRARY}: {_short(str(exc))}")
     if failed:
         raise RuntimeError("native build failed:\n" + "\n".join(failed))
     return built
+
+
+def build_loop_library(dest: Path, cc: str, quiet: bool = False) -> Path:
+    """The master's step loop in C (src/nanopos/cosim/fastloop.c) beside the native FMUs:
+    nanopos.cosim.master uses it when every FMU of a loop is native."""
+    dest.mkdir(parents=True, exist_ok=True)
+    out = dest / LOOP_LIBRARY
+    part = dest / (LOOP_LIBRARY + ".part")
+    _run([cc, *CFLAGS, "-shared", str(LOOP_SOURCE), "-o", str(part), "-Wl,--no-undefined"],
+         "compiling the step loop")
+    os.replace(part, out)
+    if not quiet:
+        print(f"built {out}")
+    return out
 
 
 def _short(text: str, lines: int = 25) -> str:

@@ -283,12 +283,24 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
     return "has an unknown check";
 }
 
-/* may variable v be set to x now?  Logs the refusal. */
-static int settable(Instance *inst, const char *fn, const VarInfo *v, double x, const char *text)
+/* the value as the call's argument reads: Real shortest round-trip, Integer, Boolean */
+static void value_text(char *buf, size_t n, VarType type, double x)
 {
-    char buf[256];
+    if (type == VT_REAL)
+        fmt_double(buf, n, x);
+    else if (type == VT_BOOLEAN)
+        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
+    else
+        snprintf(buf, n, "%d", (int)x);
+}
+
+/* may variable v be set to x now?  Logs the refusal (the value formatted only then). */
+static int settable(Instance *inst, const char *fn, const VarInfo *v, double x)
+{
+    char buf[256], text[40];
     const char *why;
     if (v->causality == VC_INPUT) return 1; /* non-finite inputs: fmi2Discard at the step */
+    value_text(text, sizeof text, v->type, x);
     if (v->causality != VC_PARAMETER) {
         logf_(inst, fmi2Error, "%s: %s (value reference %u) is not settable (causality %s)", fn,
               v->name, v->vr, causality_name(v->causality));
@@ -583,14 +595,12 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
                        const fmi2Real value[])
 {
     size_t i;
-    char text[40];
     ENTER("fmi2SetReal", SET_STATES);
     if (bad_arrays(inst, "fmi2SetReal", vr, nvr, value)) return fmi2Error;
     for (i = 0; i < nvr; i++) { /* all or nothing: check every value first */
         const VarInfo *v = lookup(inst, "fmi2SetReal", vr[i], VT_REAL);
         if (v == NULL) return fmi2Error;
-        fmt_double(text, sizeof text, value[i]);
-        if (!settable(inst, "fmi2SetReal", v, value[i], text)) return fmi2Error;
+        if (!settable(inst, "fmi2SetReal", v, value[i])) return fmi2Error;
     }
     for (i = 0; i < nvr; i++) *(double *)field(inst, &MODEL_VARS[vr[i]]) = value[i];
     return fmi2OK;
@@ -600,14 +610,12 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
                           const fmi2Integer value[])
 {
     size_t i;
-    char text[24];
     ENTER("fmi2SetInteger", SET_STATES);
     if (bad_arrays(inst, "fmi2SetInteger", vr, nvr, value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
         const VarInfo *v = lookup(inst, "fmi2SetInteger", vr[i], VT_INTEGER);
         if (v == NULL) return fmi2Error;
-        snprintf(text, sizeof text, "%d", value[i]);
-        if (!settable(inst, "fmi2SetInteger", v, (double)value[i], text)) return fmi2Error;
+        if (!settable(inst, "fmi2SetInteger", v, (double)value[i])) return fmi2Error;
     }
     for (i = 0; i < nvr; i++) *(int *)field(inst, &MODEL_VARS[vr[i]]) = value[i];
     return fmi2OK;
@@ -622,8 +630,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     for (i = 0; i < nvr; i++) {
         const VarInfo *v = lookup(inst, "fmi2SetBoolean", vr[i], VT_BOOLEAN);
         if (v == NULL) return fmi2Error;
-        if (!settable(inst, "fmi2SetBoolean", v, value[i] ? 1.0 : 0.0, value[i] ? "true" : "false"))
-            return fmi2Error;
+        if (!settable(inst, "fmi2SetBoolean", v, value[i] ? 1.0 : 0.0)) return fmi2Error;
     }
     for (i = 0; i < nvr; i++) *(int *)field(inst, &MODEL_VARS[vr[i]]) = value[i] ? 1 : 0;
     return fmi2OK;

@@ -214,7 +214,7 @@ def _variables(md) -> dict:
 
 def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: float, record,
                coupling: str = "gauss-seidel", order=None, *, progress=None,
-               instance_prefix: str = "") -> np.ndarray:
+               instance_prefix: str = "", fast_loop: bool | None = None) -> np.ndarray:
     """Co-simulate FMI 2.0 Co-Simulation FMUs at the fixed step ``h``.
 
     Parameters
@@ -241,6 +241,11 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         Called as ``progress(k, N)`` every 1000 steps.
     instance_prefix : str
         Prefix of the FMI instance names (helps logs of parallel runs).
+    fast_loop : bool, optional
+        When every FMU is a native one (no Python inside an FMI call) the step
+        loop runs in C (``fastloop.c``: the same calls in the same order, so the
+        same results); ``None`` (default) uses it when it can, ``False`` never,
+        ``True`` requires it.
 
     Returns
     -------
@@ -272,7 +277,14 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
                                       start_time=t_start, stop_time=t_stop)
         comps = {n: _Comp(n, insts[n]) for n in components}
         plan = _plan_io(comps, variables, order, conns, rec, fresh)
-        rows = _run_loop(comps, plan, t_start, h, n_steps, progress)
+        lib = _fast_loop_library(insts) if fast_loop is not False else None
+        if fast_loop and lib is None:
+            raise ValueError("fast_loop=True needs native FMUs only and the compiled step loop "
+                             "(libnanopos_loop.so beside them, built by build_fmus.py)")
+        if lib is not None:
+            rows = _run_loop_c(lib, comps, plan, t_start, h, n_steps, progress, len(rec))
+        else:
+            rows = _run_loop(comps, plan, t_start, h, n_steps, progress)
     finally:
         for inst in insts.values():
             inst.free()
@@ -389,6 +401,103 @@ def _run_loop(comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, 
     if progress is not None:
         progress(n_steps, n_steps)
     return rows
+
+
+# ---- the step loop in C, for native FMUs ---------------------------------------------------
+NATIVE_TOOL = "nanopos-fmu fmus/native/build_native.py"  # generationTool of the native FMUs
+LOOP_LIBRARY = "libnanopos_loop.so"
+_CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean")
+
+
+class _LoopComp(ctypes.Structure):
+    _P, _U, _D, _I, _S = (ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_double),
+                          ctypes.POINTER(ctypes.c_int), ctypes.c_size_t)
+    _fields_ = [("c", _P), ("do_step", _P), ("get_real", _P), ("set_real", _P), ("get_integer", _P),
+                ("get_boolean", _P), ("n_out", _S), ("out_vr", _U), ("cur", _D), ("snap", _D),
+                ("n_int", _S), ("int_vr", _U), ("int_val", _I), ("n_bool", _S), ("bool_vr", _U),
+                ("bool_val", _I), ("n_in", _S), ("in_vr", _U), ("in_val", _D), ("in_src", _I),
+                ("in_idx", _I), ("in_fresh", _I)]
+
+
+def _fast_loop_library(insts: dict):
+    """The compiled step loop when every FMU is native and it was built, else None."""
+    if not insts or any(i.md.generationTool != NATIVE_TOOL for i in insts.values()):
+        return None
+    lib_path = next(iter(insts.values())).path.resolve().parent / LOOP_LIBRARY
+    if not lib_path.is_file():
+        return None
+    lib = ctypes.CDLL(str(lib_path))
+    f = lib.nanopos_run_loop
+    f.restype = ctypes.c_int
+    f.argtypes = [ctypes.POINTER(_LoopComp), ctypes.c_int, ctypes.POINTER(ctypes.c_int),
+                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int), ctypes.c_int, ctypes.c_double,
+                  ctypes.c_double, ctypes.c_long, ctypes.c_long, ctypes.c_int,
+                  ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_long),
+                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
+    return f
+
+
+def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, progress,
+                n_rec: int) -> list:
+    """``_run_loop`` in C (fastloop.c): the same FMI calls in the same order."""
+    order = plan.order
+    pos = {n: i for i, n in enumerate(order)}
+    arr = (_LoopComp * len(order))()
+    keep = []  # every ctypes array the C side points into
+
+    def ints(values):
+        a = (ctypes.c_int * max(len(values), 1))(*values)
+        keep.append(a)
+        return a
+
+    for i, name in enumerate(order):
+        cp = comps[name]
+        lc = arr[i]
+        fns = ctypes.CDLL(cp.inst.fmu.dll._name)
+        lc.c = cp.c.value
+        for field, fn in (("do_step", "fmi2DoStep"), ("get_real", "fmi2GetReal"), ("set_real", "fmi2SetReal"),
+                          ("get_integer", "fmi2GetInteger"), ("get_boolean", "fmi2GetBoolean")):
+            setattr(lc, field, ctypes.cast(getattr(fns, fn), ctypes.c_void_p).value)
+        cur = (ctypes.c_double * max(cp.n_out, 1))(*cp.read(t_start))
+        snap = (ctypes.c_double * max(cp.n_out, 1))()
+        ints0, bools0 = cp.read_discrete(t_start) if name in plan.has_discrete else ((), ())
+        int_val, bool_val = ints(list(ints0)), ints(list(bools0))
+        keep += [cur, snap]
+        lc.n_out, lc.out_vr, lc.cur, lc.snap = cp.n_out, cp.out_vr, cur, snap
+        lc.n_int, lc.int_vr, lc.int_val = len(cp.int_names), cp.int_vr, int_val
+        lc.n_bool, lc.bool_vr, lc.bool_val = len(cp.bool_names), cp.bool_vr, bool_val
+        ins = plan.inputs[name]
+        lc.n_in, lc.in_vr, lc.in_val = cp.n_in, cp.in_vr, cp.in_val
+        lc.in_src = ints([pos[s] for s, _, _ in ins])
+        lc.in_idx = ints([j for _, j, _ in ins])
+        lc.in_fresh = ints([int(fr) for _, _, fr in ins])
+    rec_comp = ints([pos[c] for c, _, _ in plan.rec_plan])
+    rec_kind = ints([kind for _, kind, _ in plan.rec_plan])
+    rec_idx = ints([idx for _, _, idx in plan.rec_plan])
+    rows = np.empty((n_steps + 1, max(n_rec, 1)), dtype=np.float64)
+    rows_p = rows.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+    fail_step, fail_comp, fail_call = ctypes.c_long(), ctypes.c_int(), ctypes.c_int()
+    chunk = 1000 if progress is not None else max(n_steps, 1)
+    for k0 in range(0, max(n_steps, 1), chunk):
+        k1 = min(k0 + chunk, n_steps)
+        st = run(arr, len(order), rec_comp, rec_kind, rec_idx, n_rec, t_start, h, k0, k1, int(k1 == n_steps),
+                 rows_p, ctypes.byref(fail_step), ctypes.byref(fail_comp), ctypes.byref(fail_call))
+        if st:
+            cp = comps[order[fail_comp.value]]
+            t = t_start + fail_step.value * h
+            call = _CALLS[fail_call.value]
+            if call == "fmi2SetReal":
+                vals = arr[fail_comp.value].in_val
+                call += "(" + ", ".join(f"{n}={vals[j]!r}" for j, n in enumerate(cp.in_names)) + ")"
+            elif call == "fmi2DoStep":
+                call += f"(t={t!r}, h={h!r})"
+            else:
+                call += f"({', '.join(cp.out_names)})"
+                t += h
+            raise cp.fail(call, st, t)
+        if progress is not None:
+            progress(k1, n_steps)
+    return rows[:, :n_rec].tolist()
 
 
 def _result_array(rows, rec, variables, t_start, h, n_rows) -> np.ndarray:

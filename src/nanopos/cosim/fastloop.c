@@ -1,0 +1,117 @@
+/* The master's step loop in C, for loops whose FMUs are all native (no Python
+ * inside an FMI call): the same plan and the same order of FMI calls as
+ * nanopos.cosim.master._run_loop, without a Python bytecode per call.
+ *
+ * At each step k (t = t_start + k*h): record row k from the current outputs,
+ * snapshot the outputs, then for each FMU in stepping order: set its inputs
+ * (from the current outputs of a source that stepped earlier in this step when
+ * the connection is "fresh" -- Gauss-Seidel -- else from the snapshot), doStep,
+ * read its outputs (Real, then Integer and Boolean when recorded).  After the
+ * last step, record row N.  The first status worse than fmi2Warning stops the
+ * loop and is reported with the step, the FMU and the call.
+ *
+ * Built by fmus/native/build_native.py next to the native FMUs
+ * (build/fmus/native/libnanopos_loop.so); gcc -std=c99, no dependencies.
+ */
+#include <stddef.h>
+#include <string.h>
+
+#if defined(_WIN32)
+#define LOOP_EXPORT __declspec(dllexport)
+#else
+#define LOOP_EXPORT __attribute__((visibility("default")))
+#endif
+
+typedef int (*DoStepFn)(void *c, double t, double h, int no_set_state_prior);
+typedef int (*GetRealFn)(void *c, const unsigned int *vr, size_t n, double *value);
+typedef int (*SetRealFn)(void *c, const unsigned int *vr, size_t n, const double *value);
+typedef int (*GetIntFn)(void *c, const unsigned int *vr, size_t n, int *value);
+
+/* one FMU of the loop; every array is owned by the caller */
+typedef struct LoopComp {
+    void *c;
+    DoStepFn do_step;
+    GetRealFn get_real;
+    SetRealFn set_real;
+    GetIntFn get_integer;
+    GetIntFn get_boolean;
+    size_t n_out;               /* Real outputs read each step */
+    const unsigned int *out_vr;
+    double *cur;                /* their current values (read at t_start by the caller) */
+    double *snap;               /* their values at the start of the step */
+    size_t n_int;
+    const unsigned int *int_vr;
+    int *int_val;
+    size_t n_bool;
+    const unsigned int *bool_vr;
+    int *bool_val;
+    size_t n_in;                /* Real inputs set each step */
+    const unsigned int *in_vr;
+    double *in_val;
+    const int *in_src;          /* per input: index of the source in the comps array */
+    const int *in_idx;          /* its index among the source's outputs */
+    const int *in_fresh;        /* 1: the source's current output, 0: the snapshot */
+} LoopComp;
+
+enum { CALL_SET_REAL = 0, CALL_DO_STEP = 1, CALL_GET_REAL = 2, CALL_GET_INTEGER = 3, CALL_GET_BOOLEAN = 4 };
+
+/* rec_kind: 0 Real (rec_idx into cur), 1 Integer, 2 Boolean */
+static void record(const LoopComp *comps, const int *rec_comp, const int *rec_kind, const int *rec_idx,
+                   int n_rec, double *row)
+{
+    int j;
+    for (j = 0; j < n_rec; j++) {
+        const LoopComp *cp = &comps[rec_comp[j]];
+        row[j] = rec_kind[j] == 0 ? cp->cur[rec_idx[j]]
+               : rec_kind[j] == 1 ? (double)cp->int_val[rec_idx[j]] : (double)cp->bool_val[rec_idx[j]];
+    }
+}
+
+/* Steps k_begin .. k_end - 1 of a run, comps in stepping order; rows: the
+ * whole run's (n_steps + 1) * n_rec doubles, row k written at step k, row
+ * k_end too when last != 0.  Returns 0, or the failing status with
+ * *fail_step, *fail_comp, *fail_call set. */
+LOOP_EXPORT int nanopos_run_loop(LoopComp *comps, int n_comps, const int *rec_comp, const int *rec_kind,
+                                 const int *rec_idx, int n_rec, double t_start, double h, long k_begin,
+                                 long k_end, int last, double *rows, long *fail_step, int *fail_comp,
+                                 int *fail_call)
+{
+    long k;
+    int i, st;
+    size_t j;
+    for (k = k_begin; k < k_end; k++) {
+        const double t = t_start + k * h;
+        record(comps, rec_comp, rec_kind, rec_idx, n_rec, rows + (size_t)k * (size_t)n_rec);
+        for (i = 0; i < n_comps; i++)
+            if (comps[i].n_out) memcpy(comps[i].snap, comps[i].cur, comps[i].n_out * sizeof(double));
+        for (i = 0; i < n_comps; i++) {
+            LoopComp *cp = &comps[i];
+            *fail_step = k;
+            *fail_comp = i;
+            if (cp->n_in) {
+                for (j = 0; j < cp->n_in; j++) {
+                    const LoopComp *src = &comps[cp->in_src[j]];
+                    cp->in_val[j] = (cp->in_fresh[j] ? src->cur : src->snap)[cp->in_idx[j]];
+                }
+                st = cp->set_real(cp->c, cp->in_vr, cp->n_in, cp->in_val);
+                if (st > 1) { *fail_call = CALL_SET_REAL; return st; }
+            }
+            st = cp->do_step(cp->c, t, h, 1);
+            if (st > 1) { *fail_call = CALL_DO_STEP; return st; }
+            if (cp->n_out) {
+                st = cp->get_real(cp->c, cp->out_vr, cp->n_out, cp->cur);
+                if (st > 1) { *fail_call = CALL_GET_REAL; return st; }
+            }
+            if (cp->n_int) {
+                st = cp->get_integer(cp->c, cp->int_vr, cp->n_int, cp->int_val);
+                if (st > 1) { *fail_call = CALL_GET_INTEGER; return st; }
+            }
+            if (cp->n_bool) {
+                st = cp->get_boolean(cp->c, cp->bool_vr, cp->n_bool, cp->bool_val);
+                if (st > 1) { *fail_call = CALL_GET_BOOLEAN; return st; }
+            }
+        }
+    }
+    if (last) record(comps, rec_comp, rec_kind, rec_idx, n_rec, rows + (size_t)k_end * (size_t)n_rec);
+    return 0;
+}
