@@ -50,3 +50,25 @@ void shim_a(void *m, double *out)
     const Smc *c = (const Smc *)((char *)m + offsetof(MODEL_STRUCT, smc));
     for (int k = 0; k < c->n; k++) out[k] = c->a[k];
 }
+
+/* the observer and inverse filter as built (for step size h when h > 0): N, m and, in
+ * this order, F (N x N), G, C, M (N each), Phi (m x m), Gam, Cbar (m each), Dbar, btil~ (m+1) */
+int shim_observer(void *m, double h, int *N, int *mf, double *out)
+{
+    Smc *c = (Smc *)((char *)m + offsetof(MODEL_STRUCT, smc));
+    char msg[SMC_MSG];
+    if (h > 0.0 && smc_build(c, h, msg) != SMC_OK) return -1;
+    int n = c->N, k = 0;
+    *N = n;
+    *mf = c->m;
+    for (int i = 0; i < n * n; i++) out[k++] = c->F[i];
+    for (int i = 0; i < n; i++) out[k++] = c->G[i];
+    for (int i = 0; i < n; i++) out[k++] = c->C[i];
+    for (int i = 0; i < n; i++) out[k++] = c->M[i];
+    for (int i = 0; i < c->m * c->m; i++) out[k++] = c->Phi[i];
+    for (int i = 0; i < c->m; i++) out[k++] = c->Gam[i];
+    for (int i = 0; i < c->m; i++) out[k++] = c->Cbar[i];
+    out[k++] = c->Dbar;
+    for (int i = 0; i <= c->m; i++) out[k++] = c->btil[i];
+    return k;
+}

@@ -584,3 +584,62 @@ def test_design_model_coefficients(native_dir, model, tmp_path):
             for x, y in zip(a_c, core._a):
                 worst = max(worst, abs(x - y) / abs(y))
     assert worst <= 4.5e-16, worst  # 2 ulp (measured: 1.8e-16, one ulp)
+
+
+@pytest.mark.parametrize("model", sorted(LAW_DESIGNS))
+def test_observer_and_inverse_filter_match_the_python_design(native_dir, model, tmp_path):
+    """F, G, C, the Kalman gain M (DARE), the inverse filter Phi, Gam, Cbar, Dbar and B~ of
+    every design (modes 1..4 x delay 0..2 x delay_steps 0/1) at three step sizes, against
+    PhaseObserver / InverseFilter / DesignModel, relative to each matrix's largest entry.
+    The algorithms differ (expm of the balanced matrix here, scipy's Al-Mohy-Higham; DARE by
+    doubling vs scipy's Schur method; Aberth roots vs LAPACK eigenvalues)."""
+    import numpy as np
+
+    from nanopos.control.gfntsmc import Gfntsmc
+    from nanopos.control.lhosmc import Lhosmc
+
+    lib = _law_lib(native_dir, model, tmp_path)
+    lib.shim_observer.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(ctypes.c_int),
+                                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)]
+    cls = Gfntsmc if model == "GfntsmcController" else Lhosmc
+    worst = {}
+    for dm in (1, 2, 3, 4):
+        for dd in (0, 1, 2):
+            for ds in (0, 1):
+                params = {"design_modes": dm, "design_delay": dd, "delay_steps": ds}
+                core = cls.from_params(**params)
+                m = lib.shim_new()
+                for k, v in {**cls.PARAM_DEFAULTS, **params}.items():
+                    assert lib.shim_set(m, k.encode(), float(v)) == 0
+                assert lib.shim_init(m) == 0
+                for h in (5e-5, 2.5e-5, 1e-4):
+                    core._build(h)
+                    N, mf = ctypes.c_int(0), ctypes.c_int(0)
+                    out = (ctypes.c_double * 400)()
+                    assert lib.shim_observer(m, h, ctypes.byref(N), ctypes.byref(mf), out) > 0
+                    N, mf = N.value, mf.value
+                    o, f = core.obs, core.filt
+                    assert N == o.N and mf == f.m
+                    vals = list(out)
+                    parts = [("F", o.F.ravel(), N * N), ("G", o.G, N), ("C", o.C, N), ("M", o.M, N),
+                             ("Phi", f.Phi.ravel(), mf * mf), ("Gam", f.Gam, mf), ("Cbar", f.Cbar, mf),
+                             ("Dbar", np.array([f.Dbar]), 1), ("btil", core.model.btil, mf + 1)]
+                    k = 0
+                    for name, ref, size in parts:
+                        got = np.array(vals[k:k + size])
+                        k += size
+                        ref = np.asarray(ref, float)
+                        if size:
+                            err = float(np.max(np.abs(got - ref)) / max(np.max(np.abs(ref)), 1e-300))
+                            worst[name] = max(worst.get(name, 0.0), err)
+    # The Kalman gain: scipy's solve_discrete_are is itself off the exact solution by up to
+    # 1.4e-11 relative on these designs (checked against a long-double Riccati iteration run
+    # to convergence), the doubling DARE here by 1.4e-13; measured difference 6.7e-11.
+    assert worst.pop("M") <= 1e-10, worst
+    # The step-averaged output of the 6th-order inverse filter (Dbar, Cbar) at h = 25 us:
+    # B~ comes from the roots of B (2.5e-15 apart, Aberth vs LAPACK) and scipy's expm is off
+    # by 4.7e-14 on an identical B~ (C: 7.7e-15, against a 50-digit Taylor series); measured
+    # difference 1.2e-13.
+    assert max(worst.pop("Dbar"), worst.pop("Cbar")) <= 1e-12, worst
+    # everything else: measured 6.1e-15
+    assert all(v <= 1e-13 for v in worst.values()), worst

@@ -40,6 +40,47 @@ static int poly_add(const double *a, int na, const double *b, int nb, double *ou
     return n;
 }
 
+/* exp(A) of a balanced similar matrix: B = D^-1 A D with D diagonal powers of 2 (exact, the
+ * Parlett-Reinsch iteration LAPACK's dgebal uses), exp(A) = D exp(B) D^-1.  The phase-variable
+ * companion matrices of the higher design orders have last rows of a few hundred against unit
+ * super-diagonals: their 1-norm overstates the spectrum, the scaling-and-squaring of mat_expm
+ * then squares far more often than needed, and the result loses about three digits (measured
+ * 2.8e-12 relative on n = 10, h = 100 us, against a 50-digit Taylor series; scipy's expm
+ * 8.5e-16).  Balanced, the norm follows the spectrum. */
+static int expm_balanced(int n, const double *A, double *E)
+{
+    double B[NUM_MAX_N * NUM_MAX_N], Eb[NUM_MAX_N * NUM_MAX_N], d[NUM_MAX_N];
+    if (n < 1 || n > NUM_MAX_N) return NUM_ESIZE;
+    memcpy(B, A, sizeof(double) * n * n);
+    for (int i = 0; i < n; i++) d[i] = 1.0;
+    for (int iter = 0, done = 0; !done && iter < 100; iter++) {
+        done = 1;
+        for (int i = 0; i < n; i++) {
+            double c = 0.0, r = 0.0;
+            for (int j = 0; j < n; j++) {
+                if (j == i) continue;
+                c += fabs(B[j * n + i]);
+                r += fabs(B[i * n + j]);
+            }
+            if (c == 0.0 || r == 0.0 || !isfinite(c + r)) continue;
+            double f = 1.0, g = r / 2.0, sum = c + r;
+            while (c < g && f < 0x1p500) { f *= 2.0; c *= 4.0; }
+            g = r * 2.0;
+            while (c > g && f > 0x1p-500) { f /= 2.0; c /= 4.0; }
+            if ((c + r) / f < 0.95 * sum) {
+                done = 0;
+                d[i] *= f;
+                for (int j = 0; j < n; j++) { B[i * n + j] /= f; B[j * n + i] *= f; }
+            }
+        }
+    }
+    int rc = mat_expm(n, B, Eb);
+    if (rc != NUM_OK) return rc;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) E[i * n + j] = d[i] * Eb[i * n + j] / d[j];
+    return NUM_OK;
+}
+
 /* observer.py DesignModel(n_modes, delay, T) */
 static int design_model(Smc *c, char *msg)
 {
@@ -152,7 +193,7 @@ int smc_build(Smc *c, double h, char *msg)
     for (int i = 0; i + 1 < n; i++) Mx[i * n1 + i + 1] = 1.0 * hs;
     for (int j = 0; j < n; j++) Mx[(n - 1) * n1 + j] = -c->a[j] * hs;
     Mx[(n - 1) * n1 + n] = 1.0 * hs;
-    if (mat_expm(n1, Mx, E) != NUM_OK) {
+    if (expm_balanced(n1, Mx, E) != NUM_OK) {
         snprintf(msg, SMC_MSG, "observer discretisation failed for h = %s s", smc_repr(h, b1));
         return SMC_EBUILD;
     }
@@ -223,7 +264,7 @@ int smc_build(Smc *c, double h, char *msg)
         Mb[(m - 1) * K + m] = 1.0 / lead;
         for (int i = 0; i <= m; i++) Mb[i * K + m + 1 + i] = 1.0;
         for (int i = 0; i < K * K; i++) Mb[i] = Mb[i] * hs;
-        if (mat_expm(K, Mb, E) != NUM_OK) {
+        if (expm_balanced(K, Mb, E) != NUM_OK) {
             snprintf(msg, SMC_MSG, "inverse filter discretisation failed for h = %s s", smc_repr(h, b1));
             return SMC_EBUILD;
         }
