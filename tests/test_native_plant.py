@@ -736,36 +736,76 @@ def test_close_modes_keep_unit_dc_gain(native_plant):
 
 
 # ---- closed loops with the plant's sensor noise on ---------------------------------------------
-def _mismatch_cases():
+MISMATCH_STEPS = 400
+
+# run in a child process: in the same process as this module's other pythonfmu
+# instances (including the refused ones), the pythonfmu runtime crashed the host at
+# the 11th..17th case, every time, in fmi2Instantiate of a pythonfmu controller
+# (gdb: PySlaveInstance's constructor inside the pythonfmu binary); alone, in a
+# fresh process, the 32 cases run
+_MISMATCH_RUNNER = r"""
+import json, sys
+from pathlib import Path
+import numpy as np
+from nanopos.cosim.master import cosimulate
+from nanopos.experiments.scenario import load_scenario
+root, fmu_dir, plant, n_steps = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], int(sys.argv[4])
+sc = load_scenario(root / "scenarios" / "tracking_mismatch.toml")
+res = {}
+for case in sc.cases:
+    out = {}
+    for kind in ("pythonfmu", "native"):
+        comps = {}
+        for c, (m, p) in case.components.items():
+            if kind == "pythonfmu":
+                path = fmu_dir / (m + ".fmu")
+            else:
+                path = Path(plant) if m == "PiezoAxis" else fmu_dir / "native" / (m + ".fmu")
+            comps[c] = (str(path), dict(p))
+        out[kind] = cosimulate(comps, sc.connections, 0.0, min(case.t_stop, n_steps * sc.step), sc.step,
+                               case.record, coupling=sc.coupling, order=sc.order, instance_prefix=kind + ".")
+    a, b = out["pythonfmu"], out["native"]
+    res[case.id] = dict(rows=[len(a), len(b)], noise=case.components["plant"][1].get("noise_std", 0.0),
+                        dy={n: float(np.max(np.abs(a[n] - b[n]))) for n in a.dtype.names},
+                        noise_seen=float(np.std(a["plant.y_s"] - a["plant.y"] / 5.0)))
+print(json.dumps(res))
+"""
+
+
+@pytest.fixture(scope="module")
+def mismatch_runs(fmu_dir, native_plant):
+    for m in ("GfntsmcController", "LhosmcController", "PpfiController", "PidController", "ScanReference"):
+        if not (fmu_dir / "native" / f"{m}.fmu").exists():
+            pytest.skip(f"native {m}.fmu not built")
+    import json
+    import os
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests"), str(ROOT)]))
+    r = subprocess.run([sys.executable, "-c", _MISMATCH_RUNNER, str(ROOT), str(fmu_dir), str(native_plant),
+                        str(MISMATCH_STEPS)], capture_output=True, text=True, env=env, timeout=1800)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _mismatch_ids():
     from nanopos.experiments.scenario import load_scenario
 
-    sc = load_scenario(ROOT / "scenarios" / "tracking_mismatch.toml")
-    return [pytest.param(sc, i, id=c.id) for i, c in enumerate(sc.cases)]
+    return [c.id for c in load_scenario(ROOT / "scenarios" / "tracking_mismatch.toml").cases]
 
 
 @pytest.mark.fmu
-@pytest.mark.parametrize("sc,i", _mismatch_cases())
-def test_tracking_mismatch_with_noise_agrees(sc, i):
+@pytest.mark.parametrize("case_id", _mismatch_ids())
+def test_tracking_mismatch_with_noise_agrees(mismatch_runs, case_id):
     """Every case of tracking_mismatch.toml with its sensor noise ON (2e-4 V,
     seed 1), through our master on the native and on the pythonfmu FMUs, 400
     steps: every recorded signal within the issue's 1e-9 (the noise draws are
-    numpy's in both kinds; measured <= 2e-13 over up to 2000 steps)."""
-    from native_helpers import native_fmu, python_fmu
-    from nanopos.cosim.master import cosimulate
-
-    case = sc.cases[i]
-    assert case.components["plant"][1].get("noise_std", 0.0) > 0.0
-    out = {}
-    for kind in ("pythonfmu", "native"):
-        comps = {c: (str(native_fmu(m) if kind == "native" else python_fmu(m)), dict(p))
-                 for c, (m, p) in case.components.items()}
-        out[kind] = cosimulate(comps, sc.connections, 0.0, min(case.t_stop, 400 * sc.step), sc.step,
-                               case.record, coupling=sc.coupling, order=sc.order, instance_prefix=f"{kind}.")
-    a, b = out["pythonfmu"], out["native"]
-    assert len(a) == len(b) > 100
-    for name in a.dtype.names:
-        assert float(np.max(np.abs(a[name] - b[name]))) <= ISSUE_BAR, name
-    assert float(np.std(a["plant.y_s"] - a["plant.y"] / 5.0)) > 1e-4  # the noise is there
+    numpy's in both kinds; measured <= 2e-13 over up to 2000 steps, <= 1.3e-11
+    over the full durations)."""
+    r = mismatch_runs[case_id]
+    assert r["noise"] > 0.0 and r["noise_seen"] > 1e-4  # the noise is on and in y_s
+    assert r["rows"][0] == r["rows"][1] > 100
+    for name, dy in r["dy"].items():
+        assert dy <= ISSUE_BAR, (name, dy)
 
 
 def test_random_plants_vs_core(native_plant):
