@@ -247,8 +247,9 @@ def test_solve_and_inverse(lib):
 
 def test_expm_matches_scipy(lib):
     """Both are scaling and squaring with Pade 13 (scipy: Al-Mohy/Higham 2009,
-    here Higham 2005); the difference is roundoff grown by the squarings:
-    relative 1e-12 of the norm for these matrices (norms 1e-3 .. 1e3)."""
+    here Higham 2005); the difference is roundoff grown by the squarings, which
+    scales with the norm: within 10 eps ||A||_1 of max(1, |exp(A)|) (norms
+    1e-3 .. 1.5e3; measured <= 1.2e-13 at the largest)."""
     rng = np.random.default_rng(7)
     for n in (1, 2, 4, 8, 11, 22):
         for scale in (1e-3, 0.1, 1.0, 10.0, 300.0):
@@ -257,14 +258,15 @@ def test_expm_matches_scipy(lib):
             E = np.zeros((n, n))
             assert lib.mat_expm(n, _ptr(np.ascontiguousarray(A)), _ptr(E)) == 0
             ref = scipy.linalg.expm(A)
-            assert np.abs(E - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max()) * max(1.0, scale), (n, scale)
+            tol = 10 * ULP * max(1.0, np.abs(A).sum(axis=0).max()) * max(1.0, np.abs(ref).max())
+            assert np.abs(E - ref).max() <= tol, (n, scale)
     bad = np.array([[float("inf")]])
     assert lib.mat_expm(1, _ptr(bad), _ptr(np.zeros((1, 1)))) != 0
 
 
 def test_zoh_of_the_plant_realisation(lib):
-    """zoh_discretise on LinearAxis.ss(): the Python's discretise(h) to 1e-12 of
-    the largest entry (the same augmented-matrix exponential)."""
+    """zoh_discretise on LinearAxis.ss(): the Python's discretise(h) to 1e-13 of
+    the largest entry (the same augmented-matrix exponential; measured <= 7e-15)."""
     ax = LinearAxis(eps=0.1)
     A, B, _, _ = ax.ss()
     n = len(B)
@@ -273,16 +275,17 @@ def test_zoh_of_the_plant_realisation(lib):
         assert lib.zoh_discretise(n, 1, _ptr(np.ascontiguousarray(A)), _ptr(np.ascontiguousarray(B)), h,
                                   _ptr(Phi), _ptr(Gam)) == 0
         P0, G0 = ax.discretise(h)
-        assert np.abs(Phi - P0).max() <= 1e-12 * max(1.0, np.abs(P0).max())
-        assert np.abs(Gam - G0).max() <= 1e-12 * np.abs(G0).max()
+        assert np.abs(Phi - P0).max() <= 1e-13 * max(1.0, np.abs(P0).max())
+        assert np.abs(Gam - G0).max() <= 1e-13 * np.abs(G0).max()
 
 
 @pytest.mark.parametrize("n_modes,delay,delay_steps", [(1, 0, 0), (2, 1, 1), (4, 2, 1), (3, 2, 0)])
 def test_dare_matches_scipy_on_the_observer(lib, n_modes, delay, delay_steps):
     """The Kalman observer's DARE (control/observer.py) solved by doubling vs
-    scipy.linalg.solve_discrete_are (Schur method): relative 1e-9 of the largest
-    entry of X (X spans many decades in scaled units; both solve to their
-    conditioning, the gain M = P C / S is what the controller uses)."""
+    scipy.linalg.solve_discrete_are (Schur method): X and the gain M = P C / S
+    (what the controller uses) within 1e-11 of their largest entry (measured
+    <= 8e-13: both solve to the problem's conditioning), and the C solution's
+    DARE residual within 1e-13 of |X| (measured <= 2e-15, scipy's <= 2.6e-13)."""
     model = DesignModel(n_modes, delay, 1e-4)
     obs = PhaseObserver(model, 5e-5, delay_steps, qv=1.0, qw=0.1, r=1e-3)
     N = obs.N
@@ -296,9 +299,13 @@ def test_dare_matches_scipy_on_the_observer(lib, n_modes, delay, delay_steps):
     X = np.zeros((N, N))
     assert lib.dare_solve(N, 1, _ptr(Amat), _ptr(Bmat), _ptr(Q), _ptr(R), _ptr(X)) == 0
     ref = scipy.linalg.solve_discrete_are(Amat, Bmat, Q, R)
-    assert np.abs(X - ref).max() <= 1e-9 * np.abs(ref).max()
+    assert np.abs(X - ref).max() <= 1e-11 * np.abs(ref).max()
     M = X @ obs.C / (obs.C @ X @ obs.C + 1e-6)
-    assert np.abs(M - obs.M).max() <= 1e-9 * np.abs(obs.M).max()
+    M_ref = ref @ obs.C / (obs.C @ ref @ obs.C + 1e-6)
+    assert np.abs(M - M_ref).max() <= 1e-11 * np.abs(M_ref).max()
+    AXB = Amat.T @ X @ Bmat
+    residual = Amat.T @ X @ Amat - X - AXB @ np.linalg.solve(R + Bmat.T @ X @ Bmat, AXB.T) + Q
+    assert np.abs(residual).max() <= 1e-13 * np.abs(X).max()
 
 
 # -- Bouc-Wen
