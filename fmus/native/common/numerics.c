@@ -195,7 +195,6 @@ static LCplx lc_mul(LCplx a, LCplx b)
 static LCplx lc_div(LCplx a, LCplx b)
 {
     LCplx r;
-    long double d = b.re * b.re + b.im * b.im;
     long double abr = fabsl(b.re), abi = fabsl(b.im);
     if (abr >= abi) {
         long double t = b.im / b.re, den = b.re + b.im * t;
@@ -206,7 +205,6 @@ static LCplx lc_div(LCplx a, LCplx b)
         r.re = (a.re * t + a.im) / den;
         r.im = (a.im * t - a.re) / den;
     }
-    (void)d;
     return r;
 }
 
