@@ -10,7 +10,9 @@
  *   - MODEL_OK never comes with a non-finite output;
  *   - a step answered MODEL_ERROR or MODEL_DISCARD leaves the model struct unchanged
  *     byte for byte (but for the step-size cache when h has just changed);
- *   - a bad step size (0, NaN) is MODEL_DISCARD with the state unchanged.
+ *   - a bad step size (0, NaN) is MODEL_DISCARD with the state unchanged;
+ *   - absurd finite inputs (|y_s|, |y_ref| = 1e300, dy_ref = -1e308) trip a guard
+ *     (not MODEL_OK) with the state unchanged, and the run then goes on.
  * Prints one line per design: steps run and how it ended.
  */
 #include <math.h>
@@ -106,6 +108,21 @@ int main(void)
                 if (rc0 != MODEL_DISCARD || rc1 != MODEL_DISCARD || memcmp(before, m, size) != 0) {
                     printf("design %d: a bad step size was not discarded cleanly\n", d);
                     return 1;
+                }
+            }
+            if (k == 150) {  /* absurd finite inputs: a guard, nothing changed, the run goes on */
+                static const char *const IN[3] = {"y_s", "dy_ref", "y_ref"};
+                for (int i = 0; i < 3; i++) {
+                    const VarInfo *vi = find(IN[i]);
+                    double keep = *(double *)(m + vi->offset);
+                    *(double *)(m + vi->offset) = i == 1 ? -1e308 : 1e300;
+                    memcpy(before, m, size);
+                    int rcx = MODEL_INTERFACE.do_step(m, t, h, &log);
+                    if (rcx == MODEL_OK || memcmp(before, m, size) != 0) {
+                        printf("design %d: %s = 1e300 gave %d or changed the state\n", d, IN[i], rcx);
+                        return 1;
+                    }
+                    *(double *)(m + vi->offset) = keep;
                 }
             }
             memcpy(before, m, size);
