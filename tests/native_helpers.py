@@ -53,8 +53,17 @@ def python_fmu(model: str) -> Path:
     return build_fmus.DEFAULT_DEST / f"{model}.fmu"
 
 
+def _start(typ: str, text):
+    if text is None:
+        return None
+    if typ == "Boolean":
+        return text.strip().lower() in ("true", "1")
+    return int(text) if typ == "Integer" else float(text)
+
+
 def model_variables(fmu: Path) -> list[dict]:
-    """name, vr, type, causality, variability, start, unit of every variable, in order."""
+    """name, vr, type, causality, variability, start (parsed: the two kinds write e.g.
+    "0" and "0.0"), unit, initial of every variable, in order."""
     with zipfile.ZipFile(fmu) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
     out = []
@@ -62,7 +71,8 @@ def model_variables(fmu: Path) -> list[dict]:
         typ = next(c for c in sv if c.tag in ("Real", "Integer", "Boolean", "String"))
         out.append(dict(name=sv.get("name"), vr=int(sv.get("valueReference")), type=typ.tag,
                         causality=sv.get("causality"), variability=sv.get("variability"),
-                        start=typ.get("start"), unit=typ.get("unit")))
+                        start=_start(typ.tag, typ.get("start")), unit=typ.get("unit"),
+                        initial=sv.get("initial"), description=sv.get("description")))
     return out
 
 

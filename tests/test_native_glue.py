@@ -91,7 +91,16 @@ def test_archive_has_binary_sources_and_description(model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_same_variables_as_the_pythonfmu_twin(model):
-    assert model_variables(native_fmu(model)) == model_variables(python_fmu(model))
+    """Both modelDescriptions come from the script's VARIABLES: the same name, value
+    reference, type, causality, variability, initial, unit, description and start.
+    Starts to 1e-14 relative: pythonfmu writes 15 significant digits (phi3 =
+    471.238898038469 for 471.23889803846896), the native one the shortest exact repr."""
+    nat, py = model_variables(native_fmu(model)), model_variables(python_fmu(model))
+    assert [v["name"] for v in nat] == [v["name"] for v in py]
+    for a, b in zip(nat, py, strict=True):
+        sa, sb = a.pop("start"), b.pop("start")
+        assert a == b
+        assert sa == pytest.approx(sb, rel=1e-14, abs=0.0), a["name"]
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -356,7 +365,7 @@ def test_scan_reference_overflowing_amplitude_is_refused(ref_lib):
 def test_parameters_are_fixed_after_initialisation(pid):
     pid.start()
     assert pid.set_real(KP=2.0) == ERROR
-    assert "parameter KP is fixed: cannot set it to 2 after initialisation" in pid.last()
+    assert "parameter KP is fixed: cannot set it to 2.0 after initialisation" in pid.last()
     assert pid.set_boolean(feedforward=1) == ERROR and "feedforward" in pid.last()
     step(pid, 0)
 
@@ -370,14 +379,38 @@ def test_a_non_finite_parameter_is_refused_naming_it(pid, value):
 
 
 def test_a_bad_parameter_value_is_refused_naming_it_and_the_value(pid):
-    # refused where it is set (declared check) or at the end of initialisation (the
-    # model's check, as the Python core's): both name the parameter and the value
+    # the declared check (VARIABLES of pid_fmu.py, generated into the table) acts where
+    # the value is set
     assert pid.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and pid.EnterInitializationMode() == OK
-    st = pid.set_real(KP=-1.5)
-    if st == OK:
-        st = pid.ExitInitializationMode()
-    assert st == ERROR
-    assert re.search(r"KP = -1\.5\d* must be >= 0", pid.messages()), pid.messages()
+    assert pid.set_real(KP=-1.5) == ERROR
+    assert "fmi2SetReal: parameter KP = -1.5: must be >= 0" in pid.last()
+    assert pid.ExitInitializationMode() == OK  # the refused value was not stored
+    assert pid.get_real("KP") == (OK, [1.5])
+
+
+@pytest.mark.parametrize("model,name,bad,good,why", [
+    ("ScanReference", "waveform", 7, 3, r"must be one of \(0, 1, 2, 3\)"),
+    ("ScanReference", "steps", 1, 2, "must be >= 2"),
+    ("ScanReference", "frequency", 0.0, 1.0, "must be > 0"),
+    ("PiezoAxis", "eps", -1.0, -0.5, "must be > -1"),
+    ("PiezoAxis", "noise_seed", -3, 0, "must be >= 0"),
+    ("GfntsmcController", "p0", 2, 3, "must be a positive odd integer"),
+    ("GfntsmcController", "design_modes", 5, 4, r"must be one of \(1, 2, 3, 4\)"),
+    ("PpfiController", "ppf_a1", 0.0, 1.0, "must be > 0"),
+])
+def test_declared_checks_act_in_both_twins_where_the_value_is_set(model, name, bad, good, why):
+    lib = NativeLib(native_fmu(model))
+    r = Raw(lib)
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
+    assert r.set_param(name, bad) == ERROR
+    assert re.search(rf"parameter {name} = {bad!r}: {why}", r.last()), r.last()
+    assert r.set_param(name, good) == OK
+    r.free()
+    # the pythonfmu twin refuses the same value at the same call (its answer is Fatal)
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    with pytest.raises(FmiError, match=name):
+        FmuInstance(python_fmu(model), "twin", params={name: bad})
 
 
 def test_value_references_types_and_causalities_are_checked(pid):

@@ -10,7 +10,8 @@ triangle and raster scans).
 """
 
 from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos.cosim.slave import ControllerSlave, odd, one_of, positive
+from nanopos.cosim.slave import (ControllerSlave, Port, controller_ports, odd, one_of, params_from_specs,
+                                 positive)
 
 CHECKS = {
     "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),
@@ -22,6 +23,22 @@ CHECKS = {
 }
 
 
+def _s(j):
+    return lambda slave: slave.core.s[j - 1] if slave.core is not None else 0.0
+
+
+#: the ports and parameters, in value-reference order (the native twin is generated from them);
+#: the diagnostics are read from the core only when an importer asks for them
+VARIABLES = [
+    *controller_ports("higher derivatives taken as 0"),
+    *[Port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)", getter=_s(j))
+      for j in range(1, 10)],
+    Port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
+         getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0),
+    *params_from_specs(Gfntsmc, PARAM_SPECS, CHECKS),
+]
+
+
 class GfntsmcController(ControllerSlave):
     description = ("GFNTSMC (recursive non-singular fast terminal manifold, double-power reaching law, "
                    "order n design model, Kalman phase observer, stable inversion of B) with inverse "
@@ -31,11 +48,4 @@ class GfntsmcController(ControllerSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.controller_ports("higher derivatives taken as 0")
-        # diagnostics are read from the core only when an importer asks for them
-        for j in range(1, 10):
-            self.port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
-                      getter=lambda j=j: self.core.s[j - 1] if self.core is not None else 0.0)
-        self.port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
-                  getter=lambda: self.core.ds_last if self.core is not None else 0.0)
-        self.params_from_specs(PARAM_SPECS, CHECKS)
+        self.declare(VARIABLES)

@@ -9,7 +9,8 @@ are taken as zero.
 """
 
 from nanopos.control.lhosmc import PARAM_SPECS, Lhosmc
-from nanopos.cosim.slave import ControllerSlave, nonneg, one_of, positive
+from nanopos.cosim.slave import (ControllerSlave, controller_ports, nonneg, one_of, params_from_specs,
+                                 positive)
 
 CHECKS = {
     "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2), "delay_steps": one_of(0, 1),
@@ -17,6 +18,10 @@ CHECKS = {
     "kf_qv": positive, "kf_qw": positive, "kf_r": positive, "sensor_gain": positive, "d": positive,
     "u_max": positive,
 }
+
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
+VARIABLES = [*controller_ports("higher derivatives taken as 0"),
+             *params_from_specs(Lhosmc, PARAM_SPECS, CHECKS)]
 
 
 class LhosmcController(ControllerSlave):
@@ -28,5 +33,4 @@ class LhosmcController(ControllerSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.controller_ports("higher derivatives taken as 0")
-        self.params_from_specs(PARAM_SPECS, CHECKS)
+        self.declare(VARIABLES)

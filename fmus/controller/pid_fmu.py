@@ -7,7 +7,22 @@ the output ``u`` is the command held over ``[t, t + h]``.
 """
 
 from nanopos.control.pid import Pid
-from nanopos.cosim.slave import ControllerSlave, nonneg
+from nanopos.cosim.slave import ControllerSlave, Param, controller_ports, feedforward_model_params, nonneg
+
+_D = Pid.PARAM_DEFAULTS
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
+VARIABLES = [
+    *controller_ports("not used by the PID"),
+    Param("KP", _D["KP"], "proportional gain", "V/V", nonneg),
+    Param("KI", _D["KI"], "integral gain (backward difference)", "1/s", nonneg),
+    Param("KD", _D["KD"], "derivative gain (backward difference)", "s", nonneg),
+    Param("tau_d", _D["tau_d"], "derivative filter time constant, KD*s/(tau_d*s + 1); "
+          "0 = unfiltered, as published", "s", nonneg),
+    Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
+          "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)", kind="boolean"),
+    Param("ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H*", "1"),
+    *feedforward_model_params(_D),
+]
 
 
 class PidController(ControllerSlave):
@@ -19,15 +34,4 @@ class PidController(ControllerSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.controller_ports("not used by the PID")
-        d = Pid.PARAM_DEFAULTS
-        self.param("KP", d["KP"], "proportional gain", "V/V", nonneg)
-        self.param("KI", d["KI"], "integral gain (backward difference)", "1/s", nonneg)
-        self.param("KD", d["KD"], "derivative gain (backward difference)", "s", nonneg)
-        self.param("tau_d", d["tau_d"], "derivative filter time constant, KD*s/(tau_d*s + 1); "
-                   "0 = unfiltered, as published", "s", nonneg)
-        self.param("feedforward", d["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
-                   "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)",
-                   kind="boolean")
-        self.param("ff_scale", d["ff_scale"], "weight of y_ref in the feedforward target H*", "1")
-        self.feedforward_model_params(d)
+        self.declare(VARIABLES)

@@ -8,7 +8,26 @@ are the samples at ``t``; the output ``u`` is the command held over
 """
 
 from nanopos.control.ppfi import PpfI
-from nanopos.cosim.slave import ControllerSlave, nonneg, positive
+from nanopos.cosim.slave import (ControllerSlave, Param, controller_ports, feedforward_model_params, nonneg,
+                                 positive)
+
+_D = PpfI.PARAM_DEFAULTS
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
+VARIABLES = [
+    *controller_ports("not used by PPF-I"),
+    Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", None, nonneg),
+    Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s", positive),
+    Param("ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", None, positive),
+    Param("KI", _D["KI"], "integral tracking gain (backward difference)", "1/s", nonneg),
+    Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
+          "inverse of H* = ff_scale*y_ref + d*u_fb, PPF on y_s - ppf_ref*y_ref/sensor_gain "
+          "(false: the published law)", kind="boolean"),
+    Param("ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H* "
+          "(feedforward only)", "1"),
+    Param("ppf_ref", _D["ppf_ref"], "weight of the reference in the PPF input "
+          "(feedforward only; 1: the PPF damps the error)", "1"),
+    *feedforward_model_params(_D),
+]
 
 
 class PpfiController(ControllerSlave):
@@ -20,19 +39,4 @@ class PpfiController(ControllerSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.controller_ports("not used by PPF-I")
-        d = PpfI.PARAM_DEFAULTS
-        self.param("ppf_b0", d["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", None, nonneg)
-        self.param("ppf_a1", d["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s",
-                   positive)
-        self.param("ppf_a0", d["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", None,
-                   positive)
-        self.param("KI", d["KI"], "integral tracking gain (backward difference)", "1/s", nonneg)
-        self.param("feedforward", d["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
-                   "inverse of H* = ff_scale*y_ref + d*u_fb, PPF on y_s - ppf_ref*y_ref/sensor_gain "
-                   "(false: the published law)", kind="boolean")
-        self.param("ff_scale", d["ff_scale"], "weight of y_ref in the feedforward target H* "
-                   "(feedforward only)", "1")
-        self.param("ppf_ref", d["ppf_ref"], "weight of the reference in the PPF input "
-                   "(feedforward only; 1: the PPF damps the error)", "1")
-        self.feedforward_model_params(d)
+        self.declare(VARIABLES)

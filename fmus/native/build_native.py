@@ -4,18 +4,20 @@
 
 Every folder ``fmus/native/<Model>/`` with a ``model.c`` is one FMU.  For each:
 
-1. the variable list is read from the pythonfmu twin ``<src>/<Model>.fmu``
-   (``codegen.read_fmu``) and ``<Model>_vars.h`` / ``<Model>_vars.c`` are
-   generated (``codegen.py``);
+1. the variables are read from the declaration the pythonfmu twin is built
+   from (the ``VARIABLES`` of its script ``fmus/*/*_fmu.py``,
+   ``codegen.read_declaration``) and ``<Model>_vars.h`` / ``<Model>_vars.c``
+   are generated (``codegen.py``);
 2. ``common/*.c``, the model and the generated table are compiled into
    ``binaries/linux64/<Model>.so`` with ``gcc -std=c99 -Wall -Wextra -Werror
    -O2 -fPIC -shared`` and ``-lm`` only (only the ``fmi2*`` functions are
    exported); ``nm -D --undefined-only`` must name libc/libm symbols only;
    where ``x86_64-w64-mingw32-gcc`` is installed a ``binaries/win64/<Model>.dll``
    is added;
-3. the modelDescription is the twin's with ``needsExecutionTool="false"``,
-   the native GUID, memory through the callbacks and ``<SourceFiles>`` listing
-   every C file, which the archive carries flat under ``sources/``;
+3. the modelDescription is written from the same declaration
+   (``codegen.model_description``: ``needsExecutionTool="false"``, memory
+   through the callbacks, ``<SourceFiles>`` listing every C file, which the
+   archive carries flat under ``sources/``);
 4. the archive is written to ``<dest>/<Model>.fmu.part`` and renamed, so a
    reader never sees a half-written FMU.
 """
@@ -33,7 +35,6 @@ import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from xml.etree import ElementTree as ET
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -43,6 +44,7 @@ import codegen  # noqa: E402
 
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-fvisibility=hidden"]
 MINGW = "x86_64-w64-mingw32-gcc"
+TOOL = "nanopos-fmu fmus/native/build_native.py"  # generationTool (the master recognises native FMUs by it)
 LOOP_SOURCE = ROOT / "src" / "nanopos" / "cosim" / "fastloop.c"
 LOOP_LIBRARY = "libnanopos_loop.so"
 # what the binary may take from the system: the C library and libm (a symbol that
@@ -72,6 +74,7 @@ def sources_digest() -> str:
     """Of everything a native build reads (codegen, this script, every C file)."""
     h = hashlib.sha256()
     files = [HERE / "codegen.py", Path(__file__).resolve(), LOOP_SOURCE]
+    files += sorted((ROOT / "fmus").glob("*/*_fmu.py")) + [ROOT / "src" / "nanopos" / "cosim" / "slave.py"]
     files += sorted(HERE.glob("*/*.c")) + sorted(HERE.glob("*/*.h"))
     for f in files:
         h.update(str(f.relative_to(ROOT)).encode())
@@ -102,41 +105,26 @@ def check_symbols(lib: Path) -> None:
         raise RuntimeError(f"{lib.name} depends on {other} (libc and libm only)")
 
 
-def native_model_description(root: ET.Element, model: str, guid: str, c_files: list[str]) -> bytes:
-    """The pythonfmu twin's modelDescription, changed where the native FMU differs."""
-    root = ET.fromstring(ET.tostring(root))  # a copy
-    root.set("guid", guid)
-    root.set("generationTool", "nanopos-fmu fmus/native/build_native.py")
-    root.attrib.pop("generationDateAndTime", None)
-    cs = root.find("CoSimulation")
-    for key in list(cs.attrib):
-        del cs.attrib[key]
-    for key, val in (("modelIdentifier", model), ("needsExecutionTool", "false"),
-                     ("canHandleVariableCommunicationStepSize", "true"),
-                     ("canInterpolateInputs", "false"), ("maxOutputDerivativeOrder", "0"),
-                     ("canRunAsynchronuously", "false"),
-                     ("canBeInstantiatedOnlyOncePerProcess", "false"),
-                     ("canNotUseMemoryManagementFunctions", "false"),
-                     ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
-                     ("providesDirectionalDerivative", "false")):
-        cs.set(key, val)
-    for old in cs.findall("SourceFiles"):
-        cs.remove(old)
-    sf = ET.SubElement(cs, "SourceFiles")
-    for name in c_files:
-        ET.SubElement(sf, "File", name=name)
-    ET.indent(root, space="\t")
-    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
+def fmu_script(model: str) -> Path:
+    """The FMU script that declares ``model`` (its class), fmus/*/*_fmu.py."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import build_fmus
+
+    for script in build_fmus.fmu_scripts():
+        if build_fmus.model_name(script) == model:
+            return script
+    raise FileNotFoundError(f"no fmus/*/*_fmu.py declares {model} (the folder fmus/native/{model} "
+                            "needs its pythonfmu twin's declaration)")
 
 
 def build_one(model: str, src: Path, dest: Path, cc: str, tmp: Path, quiet: bool = False) -> Path:
-    twin = Path(src) / f"{model}.fmu"
-    if not twin.exists():
-        raise FileNotFoundError(f"{twin}: the pythonfmu twin of {model} (its variables) is missing")
-    root, variables = codegen.read_fmu(twin)
+    script = fmu_script(model)
+    info, variables = codegen.read_declaration(script, model)
     digest = hashlib.sha256()
     for f in source_files(model):
         digest.update(f.name.encode() + f.read_bytes())
+    digest.update(script.read_bytes())
     guid = codegen.model_guid(model, variables, digest.digest())
     work = tmp / model
     srcdir = work / "sources"
@@ -159,7 +147,7 @@ def build_one(model: str, src: Path, dest: Path, cc: str, tmp: Path, quiet: bool
         _run([MINGW, *[f for f in CFLAGS if f != "-fPIC"], "-shared", "-I", str(srcdir),
               *[str(srcdir / c) for c in c_files], "-o", str(dll), "-lm"], f"compiling {model} (win64)")
 
-    md = native_model_description(root, model, guid, c_files)
+    md = codegen.model_description(info, variables, guid, c_files, TOOL)
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"{model}.fmu"
     part = out.with_suffix(".fmu.part")

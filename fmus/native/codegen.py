@@ -1,6 +1,6 @@
 """Generate the C variable table of a native FMU from its list of FMI variables.
 
-    python fmus/native/codegen.py build/fmus/PidController.fmu OUTDIR
+    python fmus/native/codegen.py fmus/controller/pid_fmu.py PidController OUTDIR
 
 For a model ``M`` it writes
 
@@ -13,16 +13,22 @@ For a model ``M`` it writes
   ``offsetof`` of the field and the declared check of a parameter, plus the
   model's GUID.
 
-The variables come from a pythonfmu modelDescription.xml (``read_fmu``) so the
-two twins share names, value references, causalities, variabilities, start
-values and units.  Start values are written with Python's ``repr`` of the
-parsed double, which the C compiler reads back to the same double.
+The variables come from the one declaration both twins are built from: the
+module-level ``VARIABLES`` list of the FMU script ``fmus/*/<name>_fmu.py``
+(``nanopos.cosim.slave.Port`` / ``Param``, with the parameter checks as
+``Check`` objects; ``read_declaration``), in value-reference order, so the two
+twins share names, value references, causalities, variabilities, start values,
+units and checks.  The native modelDescription is written from the same list
+(``model_description``).  ``read_fmu`` reads the variables of a built FMU instead
+(for comparisons).  Start values are written with Python's ``repr`` of the
+double, which the C compiler reads back to the same double.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import re
 import sys
 import zipfile
@@ -78,6 +84,124 @@ def read_fmu(fmu: Path) -> tuple[ET.Element, list[Variable]]:
         return parse_model_description(fmu.read_bytes())
     with zipfile.ZipFile(fmu) as z:
         return parse_model_description(z.read("modelDescription.xml"))
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load_script(script: Path):
+    """Import an FMU script by path (with the project's src/ importable)."""
+    src = str(ROOT / "src")
+    if src not in sys.path:
+        sys.path.insert(0, src)
+    name = f"_nanopos_decl_{script.stem}"
+    spec = importlib.util.spec_from_file_location(name, script)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.modules.pop(name, None)
+    return mod
+
+
+def _start_text(kind: str, value) -> str:
+    if kind == "boolean":
+        return "true" if value else "false"
+    if kind == "integer":
+        return str(int(value))
+    return repr(float(value))
+
+
+def read_declaration(script: Path, model: str) -> tuple[dict, list[Variable]]:
+    """(model info, variables) of class ``model`` declared by the FMU script: the
+    module-level ``VARIABLES`` in value-reference order."""
+    mod = _load_script(Path(script))
+    cls = getattr(mod, model)
+    from nanopos.cosim import slave as sl
+
+    decl = getattr(mod, "VARIABLES", None)
+    if not decl:
+        raise ValueError(f"{script}: no module-level VARIABLES declaration")
+    out = []
+    for vr, d in enumerate(decl):
+        typ = {"real": "Real", "integer": "Integer", "boolean": "Boolean"}[d.kind]
+        if isinstance(d, sl.Port):
+            causality = d.causality
+            variability = "continuous" if d.kind == "real" else "discrete"
+            check, args, initial = "none", (), "exact" if causality == "output" else None
+        else:
+            causality, variability, initial = "parameter", "fixed", None
+            c = d.check
+            if c is not None and not isinstance(c, sl.Check):
+                raise ValueError(f"{script}: parameter {d.name}: check {c!r} is not a Check object")
+            check, args = (c.kind, tuple(float(a) for a in c.args)) if c is not None else ("none", ())
+        out.append(Variable(name=d.name, vr=vr, type=typ, causality=causality, variability=variability,
+                            start=_start_text(d.kind, d.start), unit=d.unit, description=d.description,
+                            initial=initial, check=check, check_args=args))
+    info = dict(model=model, description=getattr(cls, "description", ""),
+                author=getattr(cls, "author", ""), license=getattr(cls, "license", ""),
+                version=getattr(cls, "version", ""), default_experiment=sl.DEFAULT_EXPERIMENT,
+                units={u: sl.UNITS[u] for u in sorted({v.unit for v in out if v.unit})})
+    return info, out
+
+
+LOG_CATEGORIES = [("logStatusWarning", "Log messages with fmi2Warning status."),
+                  ("logStatusDiscard", "Log messages with fmi2Discard status."),
+                  ("logStatusError", "Log messages with fmi2Error status."),
+                  ("logStatusFatal", "Log messages with fmi2Fatal status."),
+                  ("logAll", "Log all messages.")]
+
+
+def model_description(info: dict, variables: list[Variable], guid: str, c_files: list[str],
+                      tool: str) -> bytes:
+    """The native FMU's modelDescription.xml, from the declaration."""
+    root = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=info["model"], guid=guid,
+                      description=info["description"], author=info["author"], license=info["license"],
+                      version=info["version"], generationTool=tool,
+                      variableNamingConvention="structured", numberOfEventIndicators="0")
+    cs = ET.SubElement(root, "CoSimulation")
+    for key, val in (("modelIdentifier", info["model"]), ("needsExecutionTool", "false"),
+                     ("canHandleVariableCommunicationStepSize", "true"),
+                     ("canInterpolateInputs", "false"), ("maxOutputDerivativeOrder", "0"),
+                     ("canRunAsynchronuously", "false"),
+                     ("canBeInstantiatedOnlyOncePerProcess", "false"),
+                     ("canNotUseMemoryManagementFunctions", "false"),
+                     ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
+                     ("providesDirectionalDerivative", "false")):
+        cs.set(key, val)
+    sf = ET.SubElement(cs, "SourceFiles")
+    for name in c_files:
+        ET.SubElement(sf, "File", name=name)
+    if info["units"]:
+        ud = ET.SubElement(root, "UnitDefinitions")
+        for name, base in info["units"].items():
+            u = ET.SubElement(ud, "Unit", name=name)
+            if base:
+                ET.SubElement(u, "BaseUnit", **{k: repr(v) if isinstance(v, float) else str(v)
+                                                for k, v in base.items()})
+    lc = ET.SubElement(root, "LogCategories")
+    for name, desc in LOG_CATEGORIES:
+        ET.SubElement(lc, "Category", name=name, description=desc)
+    t0, t1, dt = info["default_experiment"]
+    ET.SubElement(root, "DefaultExperiment", startTime=repr(t0), stopTime=repr(t1), stepSize=repr(dt))
+    mv = ET.SubElement(root, "ModelVariables")
+    for v in variables:
+        attrs = dict(name=v.name, valueReference=str(v.vr), description=v.description,
+                     causality=v.causality, variability=v.variability)
+        if v.initial:
+            attrs["initial"] = v.initial
+        sv = ET.SubElement(mv, "ScalarVariable", **attrs)
+        t = ET.SubElement(sv, v.type, start=v.start)
+        if v.unit:
+            t.set("unit", v.unit)
+    ms = ET.SubElement(root, "ModelStructure")
+    outs = ET.SubElement(ms, "Outputs")
+    for i, v in enumerate(variables, start=1):
+        if v.causality == "output":
+            ET.SubElement(outs, "Unknown", index=str(i))
+    ET.indent(root, space="\t")
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
 
 
 def check_variables(model: str, variables: list[Variable]) -> None:
@@ -186,11 +310,12 @@ def write(model: str, variables: list[Variable], outdir: Path, guid: str) -> lis
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("fmu", type=Path, help="a pythonfmu FMU (or its modelDescription.xml)")
+    ap.add_argument("script", type=Path, help="an FMU script fmus/*/*_fmu.py")
+    ap.add_argument("model", help="its FMU class (the model name)")
     ap.add_argument("outdir", type=Path)
     args = ap.parse_args(argv)
-    root, variables = read_fmu(args.fmu)
-    model = root.find("CoSimulation").get("modelIdentifier")
+    model = args.model
+    _, variables = read_declaration(args.script, model)
     for p in write(model, variables, args.outdir, model_guid(model, variables)):
         print(p)
     return 0

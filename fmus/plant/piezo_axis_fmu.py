@@ -4,10 +4,44 @@ Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are
 ``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
 """
 
-from nanopos.cosim.slave import NanoposSlave, nonneg, positive
+from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, greater, nonneg, positive
 from nanopos.physics.hysteresis import BoucWenParams
 from nanopos.physics.linear import REFERENCE_DELAY, REFERENCE_MODES
 from nanopos.physics.plant import PiezoAxisPlant
+
+
+def _modes() -> list:
+    out = []
+    for i, m in enumerate(REFERENCE_MODES, start=1):
+        out += [Param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", positive),
+                Param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", positive),
+                Param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1")]
+    return out
+
+
+_BW = BoucWenParams()
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
+VARIABLES = [
+    Port("u", "input", 0.0, "amplifier input voltage (held over the step)", "V"),
+    Port("disturbance", "input", 0.0, "additive output disturbance (held over the step)", "um"),
+    Port("y_s", "output", 0.0, "sensor voltage y/sensor_gain + noise", "V"),
+    Port("y", "output", 0.0, "displacement", "um"),
+    Port("H", "output", 0.0, "hysteresis output d*u - h (input of the linear part)", "um"),
+    Port("saturated", "output", 0, "number of steps whose input was clamped to +/-u_max", kind="integer"),
+    Param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)", "1",
+          greater(-1.0)),
+    Param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean"),
+    Param("noise_std", 0.0, "white sensor noise standard deviation", "V", nonneg),
+    Param("noise_seed", 0, "seed of the sensor noise generator", check=at_least(0), kind="integer"),
+    Param("tau", REFERENCE_DELAY, "delay approximated by a 2/2 Pade factor (0: none)", "s", nonneg),
+    *_modes(),
+    Param("d", _BW.d, "Bouc-Wen piezo constant", "um/V", positive),
+    Param("a1", _BW.a1, "Bouc-Wen alpha_1", "um/V", nonneg),
+    Param("a2", _BW.a2, "Bouc-Wen alpha_2", "1/V"),
+    Param("a3", _BW.a3, "Bouc-Wen alpha_3", "1/V"),
+    Param("sensor_gain", 5.0, "sensor sensitivity", "um/V", positive),
+    Param("u_max", 10.0, "amplifier input clamp", "V", positive),
+]
 
 
 class PiezoAxis(NanoposSlave):
@@ -16,32 +50,7 @@ class PiezoAxis(NanoposSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.port("u", "input", 0.0, "amplifier input voltage (held over the step)", "V")
-        self.port("disturbance", "input", 0.0, "additive output disturbance (held over the step)", "um")
-        self.port("y_s", "output", 0.0, "sensor voltage y/sensor_gain + noise", "V")
-        self.port("y", "output", 0.0, "displacement", "um")
-        self.port("H", "output", 0.0, "hysteresis output d*u - h (input of the linear part)", "um")
-        self.port("saturated", "output", 0, "number of steps whose input was clamped to +/-u_max",
-                  kind="integer")
-        self.param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)",
-                   "1", lambda v: None if v > -1 else "must be > -1")
-        self.param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean")
-        self.param("noise_std", 0.0, "white sensor noise standard deviation", "V", nonneg)
-        self.param("noise_seed", 0, "seed of the sensor noise generator", kind="integer",
-                   check=lambda v: None if v >= 0 else "must be >= 0")
-        self.param("tau", REFERENCE_DELAY, "delay approximated by a 2/2 Pade factor (0: none)", "s",
-                   nonneg)
-        for i, m in enumerate(REFERENCE_MODES, start=1):
-            self.param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", positive)
-            self.param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", positive)
-            self.param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1")
-        bw = BoucWenParams()
-        self.param("d", bw.d, "Bouc-Wen piezo constant", "um/V", positive)
-        self.param("a1", bw.a1, "Bouc-Wen alpha_1", "um/V", nonneg)
-        self.param("a2", bw.a2, "Bouc-Wen alpha_2", "1/V")
-        self.param("a3", bw.a3, "Bouc-Wen alpha_3", "1/V")
-        self.param("sensor_gain", 5.0, "sensor sensitivity", "um/V", positive)
-        self.param("u_max", 10.0, "amplifier input clamp", "V", positive)
+        self.declare(VARIABLES)
 
     def build_core(self):
         self.core = PiezoAxisPlant.from_params(

@@ -7,10 +7,23 @@ the values at ``t + h``, computed from the absolute time (never accumulated).
 """
 
 from nanopos.physics import reference as _ref
-from nanopos.cosim.slave import NanoposSlave
+from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, nonneg, one_of, positive
 
 WAVEFORMS = _ref.WAVEFORMS
 _CODES = ", ".join(f"{v} {k}" for k, v in WAVEFORMS.items())
+_D = _ref.ScanReference.PARAM_DEFAULTS
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
+VARIABLES = [
+    Port("y_ref", "output", 0.0, "reference position", "um"),
+    Port("dy_ref", "output", 0.0, "reference velocity (slope of the segment starting here)", "um/s"),
+    Param("waveform", _D["waveform"], f"waveform code: {_CODES}", check=one_of(*WAVEFORMS.values()),
+          kind="integer"),
+    Param("frequency", _D["frequency"], "fundamental frequency", "Hz", positive),
+    Param("amplitude", _D["amplitude"], "half the peak-to-peak span", "um", nonneg),
+    Param("offset", _D["offset"], "constant added to the waveform", "um"),
+    Param("phase", _D["phase"], "phase advance [rad]", "1"),
+    Param("steps", _D["steps"], "number of staircase levels", check=at_least(2), kind="integer"),
+]
 
 
 class ScanReference(NanoposSlave):
@@ -18,21 +31,8 @@ class ScanReference(NanoposSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.port("y_ref", "output", 0.0, "reference position", "um")
-        self.port("dy_ref", "output", 0.0, "reference velocity (slope of the segment starting here)",
-                  "um/s")
+        self.declare(VARIABLES)
         self._t0 = 0.0
-        d = _ref.ScanReference.PARAM_DEFAULTS
-        self.param("waveform", d["waveform"], f"waveform code: {_CODES}", kind="integer",
-                   check=lambda v: None if v in WAVEFORMS.values() else f"must be one of {_CODES}")
-        self.param("frequency", d["frequency"], "fundamental frequency", "Hz",
-                   lambda v: None if v > 0 else "must be > 0")
-        self.param("amplitude", d["amplitude"], "half the peak-to-peak span", "um",
-                   lambda v: None if v >= 0 else "must be >= 0")
-        self.param("offset", d["offset"], "constant added to the waveform", "um")
-        self.param("phase", d["phase"], "phase advance [rad]", "1")
-        self.param("steps", d["steps"], "number of staircase levels", kind="integer",
-                   check=lambda v: None if v >= 2 else "must be >= 2")
 
     def build_core(self):
         core = _ref.ScanReference.from_params(

@@ -127,14 +127,16 @@ static const char *causality_name(VarCausality c)
     }
 }
 
-/* the shortest "%.*g" text that reads back to the same double */
+/* the shortest "%.*g" text that reads back to the same double, written as Python's
+   repr writes it (a ".0" on integral values), so both twins' messages read alike */
 static void fmt_double(char *buf, size_t n, double x)
 {
     int p;
     for (p = 15; p <= 17; p++) {
         snprintf(buf, n, "%.*g", p, x);
-        if (strtod(buf, NULL) == x || x != x) return;
+        if (strtod(buf, NULL) == x || x != x) break;
     }
+    if (isfinite(x) && strpbrk(buf, ".e") == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
 }
 
 static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
@@ -244,6 +246,17 @@ static const VarInfo *lookup(Instance *inst, const char *fn, fmi2ValueReference 
     return v;
 }
 
+/* the value as the call's argument reads: Real shortest round-trip, Integer, Boolean */
+static void value_text(char *buf, size_t n, VarType type, double x)
+{
+    if (type == VT_REAL)
+        fmt_double(buf, n, x);
+    else if (type == VT_BOOLEAN)
+        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
+    else
+        snprintf(buf, n, "%d", (int)x);
+}
+
 /* NULL when the check holds, else what the value must be */
 static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
 {
@@ -262,7 +275,7 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
         snprintf(buf, n, "must be one of (");
         for (i = 0; i < v->n_args; i++) {
             used = strlen(buf);
-            fmt_double(a, sizeof a, v->args[i]);
+            value_text(a, sizeof a, v->type, v->args[i]);
             snprintf(buf + used, n - used, "%s%s", i ? ", " : "", a);
         }
         used = strlen(buf);
@@ -271,27 +284,16 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
     }
     case CHECK_GREATER:
         if (x > v->args[0]) return NULL;
-        fmt_double(a, sizeof a, v->args[0]);
+        value_text(a, sizeof a, v->type, v->args[0]);
         snprintf(buf, n, "must be > %s", a);
         return buf;
     case CHECK_AT_LEAST:
         if (x >= v->args[0]) return NULL;
-        fmt_double(a, sizeof a, v->args[0]);
+        value_text(a, sizeof a, v->type, v->args[0]);
         snprintf(buf, n, "must be >= %s", a);
         return buf;
     }
     return "has an unknown check";
-}
-
-/* the value as the call's argument reads: Real shortest round-trip, Integer, Boolean */
-static void value_text(char *buf, size_t n, VarType type, double x)
-{
-    if (type == VT_REAL)
-        fmt_double(buf, n, x);
-    else if (type == VT_BOOLEAN)
-        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
-    else
-        snprintf(buf, n, "%d", (int)x);
 }
 
 /* may variable v be set to x now?  Logs the refusal (the value formatted only then). */

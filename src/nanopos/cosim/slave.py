@@ -63,22 +63,99 @@ class FmuFatal(ValueError):
 
 
 # ---- parameter checks: check(value) -> None when valid, else what is wrong ----------
-def positive(v):
-    return None if v > 0 else "must be > 0"
+# Data, not lambdas: the native twins' code generator (fmus/native/codegen.py) reads
+# ``kind`` and ``args`` and the C glue applies the same test where the value is set.
+class Check:
+    """A declared parameter check: ``check(v)`` is None when v is valid, else what
+    is wrong.  ``kind`` is one of positive, nonneg, odd, one_of, greater, at_least."""
+
+    KINDS = ("positive", "nonneg", "odd", "one_of", "greater", "at_least")
+
+    def __init__(self, kind: str, *args):
+        if kind not in self.KINDS:
+            raise ValueError(f"check kind {kind!r}: must be one of {self.KINDS}")
+        self.kind, self.args = kind, tuple(args)
+
+    def __call__(self, v):
+        k, a = self.kind, self.args
+        if k == "positive":
+            return None if v > 0 else "must be > 0"
+        if k == "nonneg":
+            return None if v >= 0 else "must be >= 0"
+        if k == "odd":
+            return None if v > 0 and v % 2 == 1 else "must be a positive odd integer"
+        if k == "one_of":
+            return None if v in a else f"must be one of {a}"
+        if k == "greater":
+            return None if v > a[0] else f"must be > {a[0]!r}"
+        return None if v >= a[0] else f"must be >= {a[0]!r}"
+
+    def __repr__(self):
+        return f"Check({self.kind!r}{''.join(', ' + repr(x) for x in self.args)})"
 
 
-def nonneg(v):
-    return None if v >= 0 else "must be >= 0"
+positive = Check("positive")
+nonneg = Check("nonneg")
+odd = Check("odd")
 
 
-def odd(v):
-    return None if v > 0 and v % 2 == 1 else "must be a positive odd integer"
+def one_of(*vals) -> Check:
+    return Check("one_of", *vals)
 
 
-def one_of(*vals):
-    def check(v):
-        return None if v in vals else f"must be one of {vals}"
-    return check
+def greater(x) -> Check:
+    return Check("greater", x)
+
+
+def at_least(x) -> Check:
+    return Check("at_least", x)
+
+
+# ---- the declaration of an FMU's variables, as data ------------------------------------
+# One list per FMU script (module-level ``VARIABLES``): the pythonfmu slave registers it in
+# this order (value references 0, 1, 2, ...) and the native twin's
+# header, check table and modelDescription are generated from the same list.
+class _Decl:
+    # plain classes, not dataclasses: the FMU binary imports this module under a private
+    # name that need not be in sys.modules, which dataclasses require
+    __slots__ = ()
+
+    def __repr__(self):
+        return f"{type(self).__name__}({', '.join(f'{k}={getattr(self, k)!r}' for k in self.__slots__)})"
+
+    def __eq__(self, other):
+        return type(self) is type(other) and all(getattr(self, k) == getattr(other, k) for k in self.__slots__)
+
+    __hash__ = None
+
+
+class Port(_Decl):
+    """An input or output (outputs are initial=exact: valid at t0).  ``getter``
+    (optional, ``getter(slave) -> value``) reads an output from the core instead of
+    from an attribute copied at each step.  ``kind``: real or integer."""
+
+    __slots__ = ("name", "causality", "start", "description", "unit", "kind", "getter")
+
+    def __init__(self, name, causality, start, description, unit=None, kind="real", getter=None):
+        if causality not in ("input", "output"):
+            raise ValueError(f"port {name}: causality {causality!r} must be 'input' or 'output'")
+        self.name, self.causality, self.start, self.description = name, causality, start, description
+        self.unit, self.kind, self.getter = unit, kind, getter
+
+
+class Param(_Decl):
+    """A fixed parameter with an optional declared :class:`Check`; ``kind``: real,
+    integer or boolean."""
+
+    __slots__ = ("name", "start", "description", "unit", "check", "kind")
+
+    def __init__(self, name, start, description, unit=None, check=None, kind="real"):
+        self.name, self.start, self.description, self.unit = name, start, description, unit
+        self.check, self.kind = check, kind
+
+
+#: (startTime, stopTime, stepSize) of every FMU's DefaultExperiment
+DEFAULT_EXPERIMENT = (0.0, 0.1, 5e-5)
 
 
 class StatelessCore:
@@ -100,7 +177,8 @@ class NanoposSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.1, step_size=5e-5)
+        t0, t1, dt = DEFAULT_EXPERIMENT
+        self.default_experiment = DefaultExperiment(start_time=t0, stop_time=t1, step_size=dt)
         self._units: dict[str, str] = {}
         self._fixed: set[str] = set()
         self._checks: dict[str, object] = {}
@@ -112,6 +190,20 @@ class NanoposSlave(Fmi2Slave):
         self.core = None
 
     # ---- declarations --------------------------------------------------------
+    def declare(self, variables):
+        """Register every Port and Param of ``variables`` in order (a script's
+        ``VARIABLES``; call it from the FMU class's own ``__init__``: pythonfmu 0.7.0's
+        binary crashes at the second fmi2Instantiate of a class that inherits the
+        registering ``__init__``)."""
+        for v in variables:
+            if isinstance(v, Port):
+                getter = functools.partial(v.getter, self) if v.getter is not None else None
+                self.port(v.name, v.causality, v.start, v.description, v.unit, v.kind, getter)
+            elif isinstance(v, Param):
+                self.param(v.name, v.start, v.description, v.unit, v.check, v.kind)
+            else:
+                raise TypeError(f"{v!r} is neither a Port nor a Param")
+
     def _register(self, var, unit, getter=None):
         # C-level bound accessors (faster than pythonfmu's default lambdas)
         var.getter = getter or functools.partial(_getattr, self, var.name)
@@ -392,6 +484,38 @@ class NanoposSlave(Fmi2Slave):
         return root
 
 
+def controller_ports(dy_ref_use: str) -> list:
+    """The ports every controller FMU has (first, so their value references are 0..3)."""
+    return [Port("y_ref", "input", 0.0, "reference position at t_k", "um"),
+            Port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s"),
+            Port("y_s", "input", 0.0, "sensor voltage at t_k", "V"),
+            Port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")]
+
+
+def feedforward_model_params(d: dict) -> list:
+    """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
+    (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
+    return [Param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
+                  positive),
+            Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive),
+            Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg),
+            Param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V"),
+            Param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V"),
+            Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
+                  positive)]
+
+
+def params_from_specs(core_class, specs: dict, checks: dict) -> list:
+    """Every parameter of ``core_class.PARAM_DEFAULTS`` from ``specs[name] = (description,
+    unit, kind)`` and ``checks[name]``."""
+    out = []
+    for name, default in core_class.PARAM_DEFAULTS.items():
+        desc, unit, kind = specs[name]
+        default = {"boolean": bool, "integer": int}.get(kind, float)(default)
+        out.append(Param(name, default, desc, unit, checks.get(name), kind))
+    return out
+
+
 class ControllerSlave(NanoposSlave):
     """Shell shared by the controller FMUs: the common ports, parameters declared
     from the core class, the core built from them, one ``step`` per ``doStep``.
@@ -401,31 +525,6 @@ class ControllerSlave(NanoposSlave):
     """
 
     core_class = None  # the controller core (``from_params``, ``step``, ``PARAM_DEFAULTS``)
-
-    def controller_ports(self, dy_ref_use: str):
-        self.port("y_ref", "input", 0.0, "reference position at t_k", "um")
-        self.port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s")
-        self.port("y_s", "input", 0.0, "sensor voltage at t_k", "V")
-        self.port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")
-
-    def feedforward_model_params(self, d: dict):
-        """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
-        (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
-        self.param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                   positive)
-        self.param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive)
-        self.param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg)
-        self.param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V")
-        self.param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V")
-        self.param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                   positive)
-
-    def params_from_specs(self, specs: dict, checks: dict):
-        """Declare every core parameter from ``specs[name] = (description, unit, kind)``."""
-        for name, default in self.core_class.PARAM_DEFAULTS.items():
-            desc, unit, kind = specs[name]
-            default = {"boolean": bool, "integer": int}.get(kind, float)(default)
-            self.param(name, default, desc, unit, checks.get(name), kind=kind)
 
     def build_core(self):
         cls = self.core_class
