@@ -84,26 +84,34 @@ def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
     fmus = build_fmus.expected_fmus() if kind == "pythonfmu" else build_fmus.expected_native_fmus()
     comps = components_fmi({k: str(v) for k, v in fmus.items()}, ctrl)
     run = {"libcosim": dh.run_libcosim, "ecos": dh.run_ecos}[importer]
-    t = time.perf_counter()
-    run(comps, LOOP, n, H, RECORD)
-    print(time.perf_counter() - t, flush=True)
+    # time the stepping loop only (the runners' recording loops), not loading and setup
+    spent = []
+    for name in ("_libcosim_record", "_ecos_record"):
+        inner = getattr(dh, name)
+
+        def timed(*a, _inner=inner, **kw):
+            t = time.perf_counter()
+            out = _inner(*a, **kw)
+            spent.append(time.perf_counter() - t)
+            return out
+        setattr(dh, name, timed)
+    run(comps, LOOP, n, H, [])  # nothing recorded: the importer's stepping alone
+    print(spent[0], flush=True)
     import os
 
     os._exit(0)  # pythonfmu's binary may abort in the exit handlers (docs/drop-in.md)
 
 
-def importer_step_cost(importer: str, kind: str, ctrl: str, n1: int, n2: int) -> float:
-    """Seconds per step under an importer: (T(n2) - T(n1)) / (n2 - n1), fresh processes."""
+def importer_step_cost(importer: str, kind: str, ctrl: str, n: int) -> float:
+    """Seconds per step of the importer's stepping loop, nothing recorded (a fresh
+    process; one Python call into the importer per step, the same for both kinds)."""
     import subprocess
 
-    walls = []
-    for n in (n1, n2):
-        p = subprocess.run([sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
-                           capture_output=True, text=True, timeout=1800)
-        if p.returncode != 0:
-            raise RuntimeError(f"{importer}/{kind}/{ctrl}: exit {p.returncode}: {p.stderr[-2000:]}")
-        walls.append(float(p.stdout.split()[-1]))
-    return (walls[1] - walls[0]) / (n2 - n1)
+    p = subprocess.run([sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
+                       capture_output=True, text=True, timeout=1800)
+    if p.returncode != 0:
+        raise RuntimeError(f"{importer}/{kind}/{ctrl}: exit {p.returncode}: {p.stderr[-2000:]}")
+    return float(p.stdout.split()[-1]) / n
 
 
 def run_cores(ctrl: str, seconds: float) -> float:
@@ -198,13 +206,14 @@ def main(argv=None) -> int:
             print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
                   f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}")
     if native and args.importers:
-        print("\nunder other importers (us/step from runs of 2000 and 4000 steps; issue target >= 50x)")
+        print("\nunder other importers (us/step of the stepping loop alone, 2000 steps pythonfmu / 20000 "
+              "native, one Python call per step into the importer; issue target >= 50x)")
         print(f"{'importer':10s} {'loop':22s} {'pythonfmu':>10s} {'native':>10s} {'ratio':>7s}")
         for imp in ("libcosim", "ecos"):
             for c in ("PidController", "GfntsmcController"):
                 try:
-                    p_ = importer_step_cost(imp, "pythonfmu", c, 2000, 4000)
-                    n_ = importer_step_cost(imp, "native", c, 2000, 4000)
+                    p_ = importer_step_cost(imp, "pythonfmu", c, 2000)
+                    n_ = importer_step_cost(imp, "native", c, 20000)
                 except RuntimeError as exc:
                     print(f"{imp:10s} {c:22s} failed: {exc}")
                     continue
