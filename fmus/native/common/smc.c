@@ -4,12 +4,11 @@
 
 #include <math.h>
 #include <stdio.h>
-#include <stdlib.h>
 #include <string.h>
 
 #include "numerics.h"
 
-/* ---- the nominal reference plant (nanopos.linear REFERENCE_MODES / _DELAY) ---- */
+/* ---- the nominal reference plant (nanopos.physics.linear REFERENCE_MODES / _DELAY) ---- */
 typedef struct { double f_hz, zeta, gain; } SmcMode;
 static const SmcMode REFERENCE_MODES[4] = {
     {716.0, 0.02, 0.99203}, {2200.0, 0.03, 0.00500}, {4500.0, 0.04, 0.00203}, {8000.0, 0.05, 0.00094},
@@ -19,12 +18,7 @@ static const double SMC_PI = 3.141592653589793;  /* math.pi */
 
 const char *smc_repr(double x, char *buf)
 {
-    if (isnan(x)) { strcpy(buf, "nan"); return buf; }
-    if (isinf(x)) { strcpy(buf, x > 0 ? "inf" : "-inf"); return buf; }
-    for (int prec = 1; prec <= 17; prec++) {
-        snprintf(buf, 32, "%.*g", prec, x);
-        if (strtod(buf, NULL) == x) break;
-    }
+    num_repr(x, buf, 32);  /* Python's repr, so that the messages read like the Python ones */
     return buf;
 }
 
