@@ -25,8 +25,9 @@ from xml.etree import ElementTree as ET
 
 import pytest
 
+import numpy as np
 from native_helpers import (DISCARD, ERROR, H, OK, SIGNATURES, NativeLib, Raw, model_variables,
-                            native_fmu, python_fmu)
+                            native_dir, native_fmu, python_fmu)
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[1]
@@ -679,3 +680,56 @@ def test_c_host_under_sanitizers_runs_the_loop_with_an_empty_environment(san_hos
     # contraction in ISO C mode): equal to the last bit
     assert rows == python_loop(models, n)
     assert max(abs(row[3]) for row in rows) > 1.0  # the plant did move
+
+
+@pytest.mark.parametrize("runs", [pytest.param(5, id="5"), pytest.param(100, id="100", marks=pytest.mark.slow)])
+def test_host_processes_exit_cleanly(san_host, runs):
+    """Every host process ends with status 0 (the pythonfmu FMUs abort at exit now and then)."""
+    exe, libs = san_host
+    models = {"ref": "ScanReference", "ctrl": "PidController", "plant": "PiezoAxis"}
+    guids = {k: NativeLib(native_fmu(m)).guid for k, m in models.items()}
+    vrs = ",".join(str(NativeLib(native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
+    codes = [subprocess.run(["env", "-i", str(exe), "40", repr(H), str(libs["ScanReference"]), guids["ref"],
+                             str(libs["PidController"]), guids["ctrl"], str(libs["PiezoAxis"]),
+                             guids["plant"], vrs], capture_output=True, timeout=120).returncode
+             for _ in range(runs)]
+    assert codes == [0] * runs
+
+
+# ---- independent importers: libcosim and ecos ---------------------------------------------
+IMPORTER_N = 2000  # 0.1 s at 20 kHz, as tests/test_importers.py
+JACOBI_PID = {"KP": 1.5 * 0.6, "KI": 6500.0 * 0.6, "KD": 5e-4 * 0.6}  # see tests/test_importers.py
+
+
+@pytest.mark.parametrize("importer", ["libcosim", "ecos"])
+@pytest.mark.parametrize("controller", ["GfntsmcController", "LhosmcController", "PpfiController",
+                                        "PidController"])
+def test_native_loops_under_libcosim_and_ecos_agree_with_our_master(importer, controller):
+    """Both importers couple in Jacobi order; our master runs the same loop the same way.
+    1e-9 um: what may differ is the time each passes to fmi2DoStep (integer ns, an
+    accumulated sum, k*h), a few ulps of the reference's phase."""
+    import importlib.metadata
+
+    import dropin_helpers as dh
+
+    from nanopos.cosim.master import cosimulate
+    from nanopos.cosim.ssp import closed_loop
+
+    dist = "libcosimpy" if importer == "libcosim" else "ecospy"
+    try:
+        importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip(f"{dist} is not installed")
+    native_fmu(controller)
+    comps, conns = closed_loop(native_dir(), controller,
+                               ctrl_params=JACOBI_PID if controller == "PidController" else None)
+    comps = {k: (str(p), v) for k, (p, v) in comps.items()}
+    record = ["plant.y", "ctrl.u"]
+    res = cosimulate(comps, conns, 0.0, IMPORTER_N * H, H, record, coupling="jacobi")
+    ref = np.column_stack([res[r] for r in record])[1:]
+    func = {"libcosim": "run_libcosim", "ecos": "run_ecos"}[importer]
+    got = dh.in_subprocess(func, components=comps, connections=conns, n_steps=IMPORTER_N, h=H, record=record)
+    dy = float(np.max(np.abs(got[:, 0] - ref[:, 0])))
+    print(f"\n{importer} native {controller}: max|dy| = {dy:.3e} um")
+    assert np.max(np.abs(ref[:, 0])) > 1.0
+    assert dy <= 1e-9
