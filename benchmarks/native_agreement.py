@@ -4,9 +4,9 @@ the cases' full durations (tests/test_native_agreement.py runs 200 steps each).
 
     python benchmarks/native_agreement.py [--steps N] [--only tracking ...]
 
-Prints, per case, max |dy| over every recorded signal and step (sensor noise off
-in both kinds, see the test's docstring), or how both kinds failed; exits 1 when a
-case differs by more than 1e-9 or fails in one kind only.
+Prints, per case, max |dy| over every recorded signal and step (sensor noise on in
+both kinds: the same generator, see the test's docstring), or how both kinds
+failed; exits 1 when a case differs by more than 1e-9 or fails in one kind only.
 """
 
 from __future__ import annotations

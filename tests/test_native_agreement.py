@@ -6,8 +6,10 @@ the native FMUs and on the pythonfmu FMUs: every recorded signal agrees to
 * Shortened for CI: each case runs ``CI_STEPS`` steps (10 ms at 20 kHz, past the
   feedforward's first loops and the observers' start) instead of its periods;
   ``python benchmarks/native_agreement.py`` runs the full durations.
-* tracking_mismatch.toml's sensor noise is switched off in both kinds for the
-  comparison (noise_std = 0): the two kinds do not share a noise generator.
+* tracking_mismatch.toml runs with its sensor noise on: the native plant draws
+  the same normals as numpy's generator (fmus/native/common/noise.c, within
+  5e-14 relative), so the noise stays on in both kinds.  ``NOISE_OFF = True``
+  would compare with the noise off instead.
 * A case that fails (the paper preset diverges) must fail in both kinds, at the
   same step, with the signals before that step in agreement.
 """
@@ -28,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["tracking", "robustness", "tracking_mismatch", "gfntsmc_paper_preset"]
 CI_STEPS = 200
 TOL = 1e-9
+NOISE_OFF = False
 
 
 def _cases():
@@ -42,7 +45,7 @@ def run_kind(sc, case, kind: str, n_steps: int | None):
     comps = {}
     for comp, (model, params) in case.components.items():
         params = dict(params)
-        if model == "PiezoAxis" and params.get("noise_std", 0.0):
+        if NOISE_OFF and model == "PiezoAxis" and params.get("noise_std", 0.0):
             params["noise_std"] = 0.0  # see the module docstring
         path = native_fmu(model) if kind == "native" else python_fmu(model)
         comps[comp] = (str(path), params)
