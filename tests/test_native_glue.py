@@ -733,3 +733,22 @@ def test_native_loops_under_libcosim_and_ecos_agree_with_our_master(importer, co
     print(f"\n{importer} native {controller}: max|dy| = {dy:.3e} um")
     assert np.max(np.abs(ref[:, 0])) > 1.0
     assert dy <= 1e-9
+
+
+def test_a_restored_state_restores_the_parameters_it_computes_with(pid_lib):
+    # the pythonfmu PID reported KP = 1.1 and computed with 1.4 after such a restore
+    a, b = running(pid_lib, dict(KP=1.1), n=20), running(pid_lib, dict(KP=1.4), n=20)
+    s = a.get_state()
+    assert b.SetFMUstate(s) == OK
+    assert b.get_real("KP") == (OK, [1.1]) and b.get_real("u") == a.get_real("u")
+    step(a, 20), step(b, 20)
+    assert b.get_real("u") == a.get_real("u")
+    a.free_state(s)
+    a.free(), b.free()
+
+
+def test_without_a_c_compiler_the_native_build_says_so_and_skips(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(build_native, "find_cc", lambda: None)
+    assert build_native.build_all(tmp_path, tmp_path / "native") == []
+    assert "no C compiler found" in capsys.readouterr().err
+    assert not (tmp_path / "native").exists()
