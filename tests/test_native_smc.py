@@ -514,9 +514,8 @@ def test_law_bit_for_bit_with_law_ref(native_dir, model, tmp_path):
     for params in LAW_DESIGNS[model]:
         core = cls.from_params(**params)
         m = lib.shim_new()
-        # every parameter as the core has it: the twin's modelDescription declares phi3 with
-        # 15 digits (471.238898038469, an ulp from the core's 471.23889803846896), and the
-        # native FMU's defaults are the declared start values
+        # every parameter as the core has it (independent of how the defaults reach the C:
+        # the pythonfmu modelDescription writes phi3 with 15 digits, an ulp off the core's)
         for k, v in {**cls.PARAM_DEFAULTS, **params}.items():
             assert lib.shim_set(m, k.encode(), float(v)) == 0
         assert lib.shim_init(m) == 0
