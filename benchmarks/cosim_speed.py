@@ -200,7 +200,8 @@ def main(argv=None) -> int:
 
     if native:
         print("\npythonfmu FMUs / native FMUs under our master, per step (issue target: >= 10x)")
-        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'native Py':>10s} {'ratio':>7s}")
+        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'native Py':>10s} "
+              f"{'ratio':>7s}")
         for c in CONTROLLERS:
             p_, n_, q_ = (med[f"{c} (FMI)"], med[f"{c} (native, C loop)"], med[f"{c} (native, Python loop)"])
             print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
@@ -215,7 +216,8 @@ def main(argv=None) -> int:
                 d = [run_fmi(components_fmi(f, c), 3.0, fast) - run_fmi(components_fmi(f, c), 1.0, fast)
                      for _ in range(args.repeats)]
                 marg[kind] = statistics.median(d) / round(2.0 / H)
-            print(f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} {marg['py'] / marg['nat']:7.1f}")
+            print(f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} "
+                  f"{marg['py'] / marg['nat']:7.1f}")
     if native and args.importers:
         print("\nunder other importers (us/step of the stepping loop alone, 2000 steps pythonfmu / 20000 "
               "native, one Python call per step into the importer; issue target >= 50x)")

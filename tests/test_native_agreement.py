@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from native_helpers import native_fmu, python_fmu
+
 from nanopos.cosim.master import cosimulate
 from nanopos.experiments.scenario import load_scenario
 

@@ -14,7 +14,6 @@ import math
 
 import numpy as np
 import pytest
-
 from native_helpers import H, compare_twins
 
 pytestmark = pytest.mark.fmu

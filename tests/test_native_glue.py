@@ -23,11 +23,21 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-import pytest
-
 import numpy as np
-from native_helpers import (DISCARD, ERROR, H, OK, SIGNATURES, NativeLib, Raw, model_variables,
-                            native_dir, native_fmu, python_fmu)
+import pytest
+from native_helpers import (
+    DISCARD,
+    ERROR,
+    OK,
+    SIGNATURES,
+    H,
+    NativeLib,
+    Raw,
+    model_variables,
+    native_dir,
+    native_fmu,
+    python_fmu,
+)
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[1]
@@ -298,7 +308,6 @@ def test_accumulated_time_within_the_tolerance_is_accepted(pid_lib):
         assert r.set_real(y_s=0.01) == OK
         assert r.DoStep(t, H, 1) == OK, r.messages()
         t += H
-    st, (t_last,) = 0, [0.0]
     v = ctypes.c_double()
     assert r.GetRealStatus(2, ctypes.byref(v)) == OK  # fmi2LastSuccessfulTime
     assert v.value == t
@@ -682,7 +691,8 @@ def test_c_host_under_sanitizers_runs_the_loop_with_an_empty_environment(san_hos
     assert max(abs(row[3]) for row in rows) > 1.0  # the plant did move
 
 
-@pytest.mark.parametrize("runs", [pytest.param(5, id="5"), pytest.param(100, id="100", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("runs", [pytest.param(5, id="5"),
+                                  pytest.param(100, id="100", marks=pytest.mark.slow)])
 def test_host_processes_exit_cleanly(san_host, runs):
     """Every host process ends with status 0 (the pythonfmu FMUs abort at exit now and then)."""
     exe, libs = san_host

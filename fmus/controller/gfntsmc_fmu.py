@@ -10,8 +10,15 @@ triangle and raster scans).
 """
 
 from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos.cosim.slave import (ControllerSlave, Port, controller_ports, odd, one_of, params_from_specs,
-                                 positive)
+from nanopos.cosim.slave import (
+    ControllerSlave,
+    Port,
+    controller_ports,
+    odd,
+    one_of,
+    params_from_specs,
+    positive,
+)
 
 CHECKS = {
     "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),

@@ -9,8 +9,7 @@ are taken as zero.
 """
 
 from nanopos.control.lhosmc import PARAM_SPECS, Lhosmc
-from nanopos.cosim.slave import (ControllerSlave, controller_ports, nonneg, one_of, params_from_specs,
-                                 positive)
+from nanopos.cosim.slave import ControllerSlave, controller_ports, nonneg, one_of, params_from_specs, positive
 
 CHECKS = {
     "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2), "delay_steps": one_of(0, 1),

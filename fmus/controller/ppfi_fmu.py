@@ -8,8 +8,14 @@ are the samples at ``t``; the output ``u`` is the command held over
 """
 
 from nanopos.control.ppfi import PpfI
-from nanopos.cosim.slave import (ControllerSlave, Param, controller_ports, feedforward_model_params, nonneg,
-                                 positive)
+from nanopos.cosim.slave import (
+    ControllerSlave,
+    Param,
+    controller_ports,
+    feedforward_model_params,
+    nonneg,
+    positive,
+)
 
 _D = PpfI.PARAM_DEFAULTS
 #: the ports and parameters, in value-reference order (the native twin is generated from them)

@@ -267,7 +267,7 @@ def generate(model: str, variables: list[Variable], guid: str) -> tuple[str, str
         h.append(f"    {C_TYPES[v.type]} {v.name};  /* vr {v.vr}, {v.causality} {v.type}"
                  + (f" [{v.unit}]" if v.unit else "") + " */")
     h += [f"}} {model}Vars;", "",
-          f"/* the start values of every variable */",
+          "/* the start values of every variable */",
           f"void {model}Vars_defaults({model}Vars *v);", "",
           "enum {"]
     h += [f"    {model}_VR_{v.name} = {v.vr}," for v in variables]

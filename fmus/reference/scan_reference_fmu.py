@@ -6,8 +6,8 @@ Outputs are valid at t0 after initialisation; after ``doStep(t, h)`` they are
 the values at ``t + h``, computed from the absolute time (never accumulated).
 """
 
-from nanopos.physics import reference as _ref
 from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, nonneg, one_of, positive
+from nanopos.physics import reference as _ref
 
 WAVEFORMS = _ref.WAVEFORMS
 _CODES = ", ".join(f"{v} {k}" for k, v in WAVEFORMS.items())

@@ -124,7 +124,8 @@ class _Decl:
         return f"{type(self).__name__}({', '.join(f'{k}={getattr(self, k)!r}' for k in self.__slots__)})"
 
     def __eq__(self, other):
-        return type(self) is type(other) and all(getattr(self, k) == getattr(other, k) for k in self.__slots__)
+        return type(self) is type(other) and all(getattr(self, k) == getattr(other, k)
+                                                 for k in self.__slots__)
 
     __hash__ = None
 
