@@ -16,6 +16,7 @@ the native FMUs and on the pythonfmu FMUs: every recorded signal agrees to
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,11 @@ def compare_case(sc, i, n_steps):
     b, eb = run_kind(sc, case, "native", n_steps)
     assert (ea is None) == (eb is None), f"pythonfmu: {ea!r}; native: {eb!r}"
     if ea is not None:
+        # both diverge the same way: the same call fails at the same step
+        pattern = r"\): (fmi2\w+\(t=[^)]*\)) returned \w+ at t = (\S+) s"
+        where = [re.search(pattern, str(e)) for e in (ea, eb)]
+        assert all(where), (str(ea), str(eb))
+        assert where[0].groups() == where[1].groups(), (str(ea), str(eb))
         return None, ea, eb
     names = a.dtype.names if a.dtype.names else None
     if names:
