@@ -9,7 +9,8 @@ Python core with the Python plant (50 Hz triangle), then replayed:
 
 * **C model**: the shipped sources of the native FMU (``build/fmus/native/<Model>.fmu``,
   ``sources/``) compiled with -O2 into a small host that calls the model's ``do_step``
-  directly (no FMI calls, no Python): ns per step, median over the repeats, with
+  directly (no FMI calls, no Python): ns per step, the best of the repeats (the machine is
+  shared: the least disturbed run is the closest to the cost), with
   - a constant h,
   - h with ulp-level jitter (what fmpy and fmusim pass: the step-size cache keeps the design),
   - h alternating by 1e-9 relative (beyond the cache's 1e-12 tolerance: a rebuild of the
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import statistics
 import struct
 import subprocess
 import sys
@@ -133,7 +133,7 @@ def python_ns(cls, params, rows, repeats):
         for yr, dyr, ys in rows:
             step(yr, dyr, ys, H)
         out.append((time.perf_counter() - t0) / len(rows) * 1e9)
-    return statistics.median(out)
+    return min(out)
 
 
 def main(argv=None) -> int:
@@ -164,7 +164,7 @@ def main(argv=None) -> int:
             subprocess.run([cc, "-std=c99", "-O2", f"-I{src}", *map(str, sorted(src.glob("*.c"))),
                             "-lm", "-o", str(exe)], check=True)
             hosts[model] = exe
-        print(f"{args.steps} steps per run, median of {args.repeats} runs, ns per step")
+        print(f"{args.steps} steps per run, best of {args.repeats} runs (a shared machine: the least disturbed), ns per step")
         print(f"{'design':48s} {'C const h':>10s} {'C jitter':>10s} {'C rebuild':>10s} "
               f"{'Python':>10s} {'Py/C':>6s} {'rebuild/const':>13s}")
         for label, model, cls, params in DESIGNS:
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
             for mode in (0, 1, 2):
                 run = subprocess.run([str(hosts[model]), str(data), str(mode), str(args.repeats), *kv],
                                      capture_output=True, text=True, check=True)
-                c.append(statistics.median(float(x) for x in run.stdout.split()))
+                c.append(min(float(x) for x in run.stdout.split()))
             py = python_ns(cls, params, rows, max(1, args.repeats // 2))
             print(f"{label:48s} {c[0]:10.1f} {c[1]:10.1f} {c[2]:10.1f} {py:10.1f} {py / c[0]:6.0f} "
                   f"{c[2] / c[0]:13.0f}")
