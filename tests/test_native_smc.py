@@ -156,6 +156,8 @@ def native_dir(fmu_dir):
     d = fmu_dir / "native"
     for m in ("GfntsmcController", "LhosmcController"):
         if not (d / f"{m}.fmu").exists():
+            if shutil.which("gcc") is None and shutil.which("cc") is None:
+                pytest.skip("no C compiler: build_fmus.py builds no native FMUs")
             pytest.fail(f"{d / m}.fmu was not built (build_fmus.py builds the native FMUs)")
     return d
 
