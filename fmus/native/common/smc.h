@@ -17,7 +17,8 @@
  *
  * Step-size cache: the observer and the inverse filter are designed for one step
  * size h.  Importers pass h = t_{k+1} - t_k with ulp-level jitter (fmpy, fmusim), and a
- * rebuild (two matrix exponentials and a DARE) per step costs ~30x a step, so they are
+ * rebuild (two matrix exponentials and a DARE) per step costs 60-110 times a step
+ * (benchmarks/native_smc_speed.py), so they are
  * rebuilt only when h differs from the h they were built for by more than
  * SMC_H_RTOL relative.  Within that tolerance the discretisation differs from the exact
  * one by a relative ~1e-12 at most (the observer matrices are smooth in h), far below
