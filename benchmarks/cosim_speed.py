@@ -69,11 +69,11 @@ def components_fmi(fmus: dict, ctrl: str) -> dict:
             "plant": (fmus["PiezoAxis"], {})}
 
 
-def run_fmi(components: dict, seconds: float, fast_loop=None) -> float:
-    t = time.perf_counter()
+def run_fmi(components: dict, seconds: float, fast_loop=None, clock=time.perf_counter) -> float:
+    t = clock()
     cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"],
                fast_loop=fast_loop)
-    return time.perf_counter() - t
+    return clock() - t
 
 
 def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
@@ -207,13 +207,16 @@ def main(argv=None) -> int:
             print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
                   f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}")
     if native:
-        print("\nmarginal cost per step, (T(3 s) - T(1 s)) / 40000 steps (without instantiation and "
-              "setup, which the table above includes), median of the repeats")
+        print("\nmarginal CPU time per step, (T(3 s) - T(1 s)) / 40000 steps (process CPU time: "
+              "no instantiation or setup, which the table above includes, and no waiting for the "
+              "shared cores), median of the repeats")
         print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s}")
         for c in ("PidController", "GfntsmcController"):
             marg = {}
             for kind, f, fast in (("py", fmus, None), ("nat", native, True)):
-                d = [run_fmi(components_fmi(f, c), 3.0, fast) - run_fmi(components_fmi(f, c), 1.0, fast)
+                cpu = time.process_time
+                comps = components_fmi(f, c)
+                d = [run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu)
                      for _ in range(args.repeats)]
                 marg[kind] = statistics.median(d) / round(2.0 / H)
             print(f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} "
