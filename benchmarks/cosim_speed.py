@@ -83,19 +83,30 @@ def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
 
     fmus = build_fmus.expected_fmus() if kind == "pythonfmu" else build_fmus.expected_native_fmus()
     comps = components_fmi({k: str(v) for k, v in fmus.items()}, ctrl)
-    run = {"libcosim": dh.run_libcosim, "ecos": dh.run_ecos}[importer]
-    # time the stepping loop only (the runners' recording loops), not loading and setup
-    spent = []
-    for name in ("_libcosim_record", "_ecos_record"):
-        inner = getattr(dh, name)
+    import numpy as np
 
-        def timed(*a, _inner=inner, **kw):
-            t = time.perf_counter()
-            out = _inner(*a, **kw)
-            spent.append(time.perf_counter() - t)
-            return out
-        setattr(dh, name, timed)
-    run(comps, LOOP, n, H, [])  # nothing recorded: the importer's stepping alone
+    run = {"libcosim": dh.run_libcosim, "ecos": dh.run_ecos}[importer]
+    # the runners set the loop up; their recording loops are replaced by one call that
+    # makes the importer take all n steps itself (no Python per step), timed alone
+    spent = []
+
+    def libcosim_steps(ex, idx, mvars, n_steps, record):
+        dh.pin_fmu_libraries()
+        t = time.perf_counter()
+        if not ex.step(n_steps):
+            raise RuntimeError(f"libcosim: {ex.status()}")
+        spent.append(time.perf_counter() - t)
+        return np.empty((n_steps, 0))
+
+    def ecos_steps(sim, n_steps, record):
+        t = time.perf_counter()
+        sim.step(n_steps)
+        spent.append(time.perf_counter() - t)
+        sim.terminate()
+        return np.empty((n_steps, 0))
+
+    dh._libcosim_record, dh._ecos_record = libcosim_steps, ecos_steps
+    run(comps, LOOP, n, H, [])
     print(spent[0], flush=True)
     import os
 
@@ -103,8 +114,8 @@ def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
 
 
 def importer_step_cost(importer: str, kind: str, ctrl: str, n: int) -> float:
-    """Seconds per step of the importer's stepping loop, nothing recorded (a fresh
-    process; one Python call into the importer per step, the same for both kinds)."""
+    """Seconds per step of the importer stepping the loop by itself (one call for all
+    steps, nothing recorded; a fresh process)."""
     import subprocess
 
     p = subprocess.run([sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
@@ -222,8 +233,8 @@ def main(argv=None) -> int:
             print(f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} "
                   f"{marg['py'] / marg['nat']:7.1f}")
     if native and args.importers:
-        print("\nunder other importers (us/step of the stepping loop alone, 2000 steps pythonfmu / 20000 "
-              "native, one Python call per step into the importer; issue target >= 50x)")
+        print("\nunder other importers (us/step, the importer stepping the loop by itself in one call: "
+              "2000 steps pythonfmu / 20000 native; issue target >= 50x)")
         print(f"{'importer':10s} {'loop':22s} {'pythonfmu':>10s} {'native':>10s} {'ratio':>7s}")
         for imp in ("libcosim", "ecos"):
             for c in ("PidController", "GfntsmcController"):
