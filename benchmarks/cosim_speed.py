@@ -218,14 +218,15 @@ def main(argv=None) -> int:
             print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
                   f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}")
     if native:
-        print("\nmarginal CPU time per step, (T(3 s) - T(1 s)) / 40000 steps (process CPU time: "
+        print("\nmarginal CPU time per step, (T(3 s) - T(1 s)) / 40000 steps (CPU time of the calling "
+              "thread: "
               "no instantiation or setup, which the table above includes, and no waiting for the "
               "shared cores), median of the repeats")
         print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s}")
         for c in ("PidController", "GfntsmcController"):
             marg = {}
             for kind, f, fast in (("py", fmus, None), ("nat", native, True)):
-                cpu = time.process_time
+                cpu = time.thread_time
                 comps = components_fmi(f, c)
                 d = [run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu)
                      for _ in range(args.repeats)]

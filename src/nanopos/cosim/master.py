@@ -438,7 +438,7 @@ def _fast_loop_library(insts: dict):
 
 
 def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, progress,
-                n_rec: int) -> list:
+                n_rec: int) -> np.ndarray:
     """``_run_loop`` in C (fastloop.c): the same FMI calls in the same order."""
     order = plan.order
     pos = {n: i for i, n in enumerate(order)}
@@ -497,7 +497,7 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
             raise cp.fail(call, st, t)
         if progress is not None:
             progress(k1, n_steps)
-    return rows[:, :n_rec].tolist()
+    return rows[:, :n_rec]  # an array: no Python object per row (_result_array takes it as is)
 
 
 def _result_array(rows, rec, variables, t_start, h, n_rows) -> np.ndarray:
