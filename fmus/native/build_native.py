@@ -118,7 +118,7 @@ def fmu_script(model: str) -> Path:
                             "needs its pythonfmu twin's declaration)")
 
 
-def build_one(model: str, src: Path, dest: Path, cc: str, tmp: Path, quiet: bool = False) -> Path:
+def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -> Path:
     script = fmu_script(model)
     info, variables = codegen.read_declaration(script, model)
     digest = hashlib.sha256()
@@ -162,8 +162,10 @@ def build_one(model: str, src: Path, dest: Path, cc: str, tmp: Path, quiet: bool
     return out
 
 
-def build_all(src: Path, dest: Path, only: list[str] | None = None, quiet: bool = False) -> list[Path]:
-    """Build every native FMU (or ``only``); raise after trying all when one fails.
+def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
+              quiet: bool = False) -> list[Path]:
+    """Build every native FMU (or ``only``) into ``dest`` (``src``, the pythonfmu build folder, is
+    not read: the variables come from the FMU scripts); raise after trying all when one fails.
     Without a C compiler: say so and build nothing."""
     cc = find_cc()
     if cc is None:
@@ -175,7 +177,7 @@ def build_all(src: Path, dest: Path, only: list[str] | None = None, quiet: bool 
     todo = [m for m in models() if not only or m in only]
     with tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp, \
             ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # gcc runs in parallel
-        jobs = {m: pool.submit(build_one, m, Path(src), Path(dest), cc, Path(tmp), quiet) for m in todo}
+        jobs = {m: pool.submit(build_one, m, Path(dest), cc, Path(tmp), quiet) for m in todo}
         for model, job in jobs.items():
             try:
                 built.append(job.result())
@@ -212,7 +214,8 @@ def _short(text: str, lines: int = 25) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--src", type=Path, default=ROOT / "build" / "fmus",
-                    help="folder of the pythonfmu twins (default build/fmus)")
+                    help="folder of the pythonfmu twins (default build/fmus); only the default of "
+                         "--dest derives from it: the variables come from the FMU scripts")
     ap.add_argument("--dest", type=Path, default=None, help="output folder (default SRC/native)")
     ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
     args = ap.parse_args(argv)
