@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Sweep throughput: cases per second for the local process pool and for Dask.
 
-    python benchmarks/sweep_scaling.py [--samples 4] [--repeats 2] [--fmus python]
+    python benchmarks/sweep_scaling.py [--samples 4] [--repeats 2] [--fmus pythonfmu|native]
 
 Runs the first ``--samples`` plants of scenarios/montecarlo.toml (16 cases each:
 4 controllers x feedforward on/off x 50 / 200 Hz, 2000 / 1100 steps) with
@@ -26,9 +26,8 @@ is the least disturbed).  Then:
   rate(N) = min(N * rate_dask1 * e2, scheduler rate), e2 = rate_dask2 / (2 rate_dask1)
   the measured 2-worker efficiency (assumes workers on their own cores, like these).
 
-``--fmus`` chooses the FMU kind (executors.FMU_KINDS): "python" (pythonfmu) here;
-another kind (native FMUs) plugs in there and the speed-up it brings is the ratio of
-the two runs' rates.
+``--fmus`` chooses the FMU kind (``pythonfmu`` or ``native``, the C twins); the speed-up
+the native FMUs bring to a sweep is the ratio of the two runs' rates.
 """
 
 from __future__ import annotations
@@ -43,17 +42,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from nanopos.experiments.case_run import case_context  # noqa: E402
-from nanopos.experiments.executors import FMU_KINDS, DaskExecutor, LocalPool  # noqa: E402
+from nanopos.experiments.executors import DaskExecutor, LocalPool  # noqa: E402
 from nanopos.experiments.runner import fmu_paths  # noqa: E402
-from nanopos.experiments.scenario import check_against_fmus, load_scenario  # noqa: E402
+from nanopos.experiments.scenario import FMU_KINDS, check_against_fmus, load_scenario  # noqa: E402
 
 
 def _fmus(kind):
     if kind not in FMU_KINDS:
-        raise SystemExit(f"--fmus {kind}: not available here; kinds: {sorted(FMU_KINDS)}")
-    get = FMU_KINDS[kind]
-    paths = fmu_paths() if get is None else get()
-    return {m: str(p) for m, p in paths.items()}
+        raise SystemExit(f"--fmus {kind}: kinds: {list(FMU_KINDS)}")
+    return {m: str(p) for m, p in fmu_paths(kind=kind).items()}
 
 
 def _noop(i):
@@ -101,7 +98,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=4, help="plants of montecarlo.toml (16 cases each)")
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--fmus", default="python", help="FMU kind (default python)")
+    ap.add_argument("--fmus", default="pythonfmu", choices=FMU_KINDS, help="FMU kind (default pythonfmu)")
     args = ap.parse_args(argv)
 
     fmus = _fmus(args.fmus)

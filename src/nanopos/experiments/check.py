@@ -49,13 +49,12 @@ from xml.sax.saxutils import escape, quoteattr
 import numpy as np
 
 from .results import read_csv
-from .scenario import CheckSpec, ScenarioError, check_against_fmus, load_scenario
+from .scenario import FMU_KINDS, CheckSpec, ScenarioError, check_against_fmus, load_scenario
 
 __all__ = ["CheckInputError", "SignalResult", "MetricResult", "CaseResult", "compare_signal",
            "compare_case", "compare_runs", "resolve_fmus", "run_scenario", "write_reference",
            "write_junit", "write_check_md", "cmd_check", "FMU_KINDS"]
 
-FMU_KINDS = ("pythonfmu", "native")
 REFERENCE_FORMAT = 1
 # time grids of a run and its reference: the same steps, computed the same way; 1e-9 of
 # a step allows for a different rounding of k * h, one sample of shift is 1.

@@ -1,6 +1,6 @@
 """``nanopos`` command line: run scenario files, regenerate reports.
 
-    nanopos run scenarios/tracking.toml [--out results] [--jobs N]
+    nanopos run scenarios/tracking.toml [--out results] [--jobs N] [--fmus native]
     nanopos run scenarios/montecarlo.toml [--samples N] [--executor dask | --scheduler ADDR] [--resume]
     nanopos validate scenarios/tracking.toml [--force]
     nanopos report results/tracking
@@ -31,14 +31,20 @@ import time
 from pathlib import Path
 
 from .runner import fmu_paths
-from .scenario import ScenarioError, check_against_fmus, load_scenario
+from .scenario import FMU_KINDS, ScenarioError, check_against_fmus, load_scenario
 
 __all__ = ["main"]
 
 
-def _validate(path, samples=None, force=False):
+def _validate(path, samples=None, force=False, kind=None):
+    """The scenario and its FMUs; ``kind`` (``--fmus``) overrides the file's ``[run] fmus``."""
     sc = load_scenario(path, samples=samples, force=force)
-    fmus = fmu_paths(build=True)
+    if kind is not None:
+        sc.fmus = kind
+    try:
+        fmus = fmu_paths(build=True, kind=sc.fmus)
+    except RuntimeError as exc:
+        raise ScenarioError(path, "run.fmus", sc.fmus, str(exc)) from None
     check_against_fmus(sc, {m: str(p) for m, p in fmus.items()})
     return sc, {m: str(p) for m, p in fmus.items()}
 
@@ -107,7 +113,7 @@ def _run(args) -> int:
     from .campaign import ResumeError, run_scenario
 
     try:
-        sc, fmus = _validate(args.scenario, args.samples, args.force)
+        sc, fmus = _validate(args.scenario, args.samples, args.force, args.fmus)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -120,7 +126,7 @@ def _run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     failed = [r["id"] for r in results if r["status"] != "ok"]
-    print(f"{sc.name}: {len(results)} cases in {meta['elapsed_s']:.1f} s "
+    print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
     if failed:
         shown = ", ".join(failed[:20]) + (f", ... ({len(failed) - 20} more)" if len(failed) > 20 else "")
@@ -220,6 +226,8 @@ def _main(argv=None) -> int:
     r.add_argument("--resume", action="store_true",
                    help="compute only the cases an interrupted run of this scenario did not finish")
     r.add_argument("--force", action="store_true", help="run a scenario beyond the documented limits")
+    r.add_argument("--fmus", choices=FMU_KINDS, default=None,
+                   help="the kind of FMU to run on (default: the scenario's [run] fmus, else pythonfmu)")
     v = sub.add_parser("validate", help="validate a scenario file (exit 2 if invalid)")
     v.add_argument("scenario")
     v.add_argument("--samples", type=int, help="Monte-Carlo: number of samples")

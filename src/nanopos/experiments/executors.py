@@ -19,8 +19,8 @@ Worker processes of both executors ignore SIGINT (the parent decides), end when
 the parent dies (a watchdog thread on the parent PID; Dask's own pipe for its
 local workers) and are killed by :meth:`close` on an interrupt.
 
-``FMU_KINDS`` is the hook for another FMU kind (e.g. native FMUs): a kind names
-the folder of FMU files the cases run with; only ``"python"`` exists here.
+An executor runs whatever FMU files it is given (``runner.fmu_paths(kind=...)``:
+the pythonfmu FMUs or their native twins); the Dask path ships their bytes.
 """
 
 from __future__ import annotations
@@ -36,13 +36,9 @@ from pathlib import Path
 
 from .case_run import case_context, case_info, run_one
 
-__all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS",
-           "FMU_KINDS"]
+__all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS"]
 
 EXECUTORS = ("local", "dask")
-#: FMU kind -> how the model -> FMU path map is obtained (``runner.fmu_paths`` for the
-#: pythonfmu FMUs); another kind registers itself here.
-FMU_KINDS = {"python": None}
 
 
 # ---- worker processes --------------------------------------------------------------

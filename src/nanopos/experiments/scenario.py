@@ -58,12 +58,14 @@ from ..cosim.master import COUPLINGS
 from ..cosim.registry import COMPONENTS, core_class
 
 __all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus", "CheckSpec",
-           "SignalTolerance", "CHECK_DEFAULTS", "LIMITS", "DISTRIBUTIONS", "draw_sample"]
+           "SignalTolerance", "CHECK_DEFAULTS", "LIMITS", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS"]
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
         "metrics", "sweep", "check", "montecarlo"}
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
-        "min_transient", "duration", "transient"}
+        "min_transient", "duration", "transient", "fmus"}
+#: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
+FMU_KINDS = ("pythonfmu", "native")
 _COMP = {"model", "params"}
 _METRICS = {"error", "control", "saturation"}
 
@@ -109,6 +111,7 @@ class Scenario:
     check: "CheckSpec | None" = None  # the [check] table (defaults when absent)
     montecarlo: dict | None = None  # the validated [montecarlo] table (samples, seed, draw, ...)
     total_steps: int = 0
+    fmus: str = "pythonfmu"  # which kind of FMU the cases run on (FMU_KINDS)
 
 
 def _is_num(v):
@@ -152,7 +155,7 @@ def load_scenario(path, samples: int | None = None, force: bool = False) -> Scen
     total = _check_steps(f, run, cases, force)
     check = _check(f, raw, record, record_opt)
     return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
-                    metrics, cases, raw, check=check, montecarlo=mc, total_steps=total)
+                    metrics, cases, raw, check=check, montecarlo=mc, total_steps=total, fmus=run.fmus)
 
 
 # ---- one function per table of the file -----------------------------------------
@@ -243,6 +246,7 @@ class RunSpec:
     duration: float | None = None
     transient: float = 0.0
     raw: dict = field(default_factory=dict)
+    fmus: str = "pythonfmu"
 
 
 def _run(f, raw, base) -> RunSpec:
@@ -265,7 +269,10 @@ def _run(f, raw, base) -> RunSpec:
     if not isinstance(order, list) or sorted(order) != sorted(names) \
             or not all(isinstance(o, str) for o in order):
         raise ScenarioError(f, "run.order", order, f"must list every component once: {names}")
-    spec = RunSpec(step, coupling, list(order), raw=run)
+    fmus = run.get("fmus", "pythonfmu")
+    if fmus not in FMU_KINDS:
+        raise ScenarioError(f, "run.fmus", fmus, f"must be one of {list(FMU_KINDS)}")
+    spec = RunSpec(step, coupling, list(order), raw=run, fmus=fmus)
     if "periods_of" in run:
         if "duration" in run or "transient" in run:
             raise ScenarioError(f, "run.duration", run.get("duration", run.get("transient")),
