@@ -156,7 +156,8 @@ def _fmu_modules(fmu: Path) -> tuple[str, set[str], str]:
 BASE = {"__init__.py", "cosim/__init__.py", "cosim/slave.py", "physics/__init__.py",
         "physics/params.py"}
 EXPECTED = {
-    "PiezoAxis": BASE | {"physics/plant.py", "physics/linear.py", "physics/hysteresis.py"},
+    "PiezoAxis": BASE | {"physics/plant.py", "physics/linear.py", "physics/hysteresis.py",
+                         "physics/bench.py"},
     "ScanReference": BASE | {"physics/reference.py"},
     "PidController": BASE | {"physics/hysteresis.py", "control/__init__.py", "control/pid.py",
                              "control/_baseline.py", "control/feedforward.py"},

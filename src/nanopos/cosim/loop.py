@@ -8,7 +8,7 @@ tested against (equal to 1e-12 um), and a fast path for studies.
 Port tables (the FMUs declare the same names):
 
 * ``PiezoAxis``: inputs ``u``, ``disturbance``; outputs ``y_s``, ``y``, ``H``,
-  ``saturated`` (core ``step(u, disturbance, h)``).
+  ``saturated``, ``v_amp``, ``i_amp``, ``limited`` (core ``step(u, disturbance, h)``).
 * ``ScanReference``: outputs ``y_ref``, ``dy_ref`` (core ``step(t, h)``; the
   outputs after ``reset(t0)`` are the values at ``t0``).
 * controllers: inputs ``y_ref``, ``dy_ref``, ``y_s``; output ``u`` (core
@@ -28,14 +28,14 @@ __all__ = ["simulate_cores", "PORTS"]
 
 _CTRL = (("y_ref", "dy_ref", "y_s"), ("u",))
 PORTS = {
-    "PiezoAxis": (("u", "disturbance"), ("y_s", "y", "H", "saturated")),
+    "PiezoAxis": (("u", "disturbance"), ("y_s", "y", "H", "saturated", "v_amp", "i_amp", "limited")),
     "ScanReference": ((), ("y_ref", "dy_ref")),
     "GfntsmcController": _CTRL,
     "LhosmcController": _CTRL,
     "PpfiController": _CTRL,
     "PidController": _CTRL,
 }
-_INTEGER_OUTPUTS = {("PiezoAxis", "saturated")}
+_INTEGER_OUTPUTS = {("PiezoAxis", "saturated"), ("PiezoAxis", "limited")}
 
 
 class _Node:

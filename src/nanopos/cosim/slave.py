@@ -50,6 +50,9 @@ UNITS = {
     "V*s/um": dict(kg=1, m=1, s=-2, A=-1, factor=1e6),
     "V/(um*s)": dict(kg=1, m=1, s=-4, A=-1, factor=1e6),
     "V/V": dict(),
+    "V/s": dict(kg=1, m=2, s=-4, A=-1),
+    "A": dict(A=1),
+    "F": dict(kg=-1, m=-2, s=4, A=2),
     "1": dict(),
 }
 

@@ -63,7 +63,7 @@ _TOP = {"name", "description", "connections", "record", "record_optional", "run"
         "metrics", "sweep"}
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient"}
-_COMP = {"model", "params"}
+_COMP = {"model", "params", "preset"}
 _METRICS = {"error", "control", "saturation"}
 
 
@@ -189,8 +189,23 @@ def _components(f, raw) -> dict:
         for p, v in params.items():
             if not (_is_num(v) or isinstance(v, (bool, str))):
                 raise ScenarioError(f, f"{key}.params.{p}", v, "must be a number, boolean or string")
-        base[cname] = (spec["model"], dict(params))
+        base[cname] = (spec["model"], {**_preset(f, key, spec), **params})
     return base
+
+
+def _preset(f, key, spec) -> dict:
+    """``preset = "<name>"``: a named parameter set of the model (physics.bench.PRESETS),
+    under the component's explicit ``params``."""
+    if "preset" not in spec:
+        return {}
+    from ..physics.bench import PRESETS
+
+    name, model = spec["preset"], spec["model"]
+    known = PRESETS.get(model, {})
+    if not isinstance(name, str) or name not in known:
+        raise ScenarioError(f, f"{key}.preset", name,
+                            f"unknown preset of {model}; known: {sorted(known) or 'none'}")
+    return dict(known[name])
 
 
 def _connections(f, raw, base) -> list:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import bench as _bench
 from .hysteresis import BoucWen, BoucWenParams
 from .linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
 from .params import BW_DEFAULTS, merge_params
@@ -50,6 +51,8 @@ class PlantParams:
     u_max: float = U_MAX  # V
     noise_std: float = 0.0  # V, white sensor noise on y_s
     noise_seed: int = 0
+    #: bench effects (``physics/bench.py``; every default 0 = off, today's plant)
+    bench: dict = field(default_factory=lambda: dict(_bench.BENCH_DEFAULTS))
 
     def __post_init__(self):
         _finite("tau", self.tau)
@@ -62,6 +65,24 @@ class PlantParams:
             raise ValueError(f"noise_std = {self.noise_std!r} V must be >= 0")
         if int(self.noise_seed) != self.noise_seed or self.noise_seed < 0:
             raise ValueError(f"noise_seed = {self.noise_seed!r} must be an integer >= 0")
+        b = {**_bench.BENCH_DEFAULTS, **self.bench}
+        unknown = set(b) - set(_bench.BENCH_DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown bench parameter(s) {sorted(unknown)}")
+        for k in ("dac_bits", "adc_bits"):
+            v = b[k]
+            if int(v) != v or not 0 <= v <= 32:
+                raise ValueError(f"{k} = {v!r} must be an integer in [0, 32] (0: off)")
+        for k in ("adc_range", "amp_gain"):
+            if _finite(k, b[k]) <= 0.0:
+                raise ValueError(f"{k} = {b[k]!r} must be > 0")
+        for k in ("amp_bw", "amp_slew", "amp_i_max", "c_stack", "creep_gain", "creep_tau",
+                  "sensor_bw", "noise_density"):
+            if _finite(k, b[k]) < 0.0:
+                raise ValueError(f"{k} = {b[k]!r} must be >= 0 (0: off)")
+        if _finite("gain_error", b["gain_error"]) <= -1.0:
+            raise ValueError(f"gain_error = {b['gain_error']!r} must be > -1")
+        object.__setattr__(self, "bench", b)
 
     def with_first_mode(self, df_rel: float = 0.0, dzeta_rel: float = 0.0) -> "PlantParams":
         """Copy with the first mode's frequency and damping scaled by 1 + df, 1 + dz."""
@@ -80,6 +101,7 @@ class PiezoAxisPlant:
         **{f"zeta{i}": m.zeta for i, m in enumerate(REFERENCE_MODES, 1)},
         **{f"g{i}": m.gain for i, m in enumerate(REFERENCE_MODES, 1)},
         **BW_DEFAULTS, "sensor_gain": SENSOR_GAIN, "u_max": U_MAX,
+        **_bench.BENCH_DEFAULTS,
     }
 
     @classmethod
@@ -92,13 +114,26 @@ class PiezoAxisPlant:
             modes=modes, tau=p["tau"], eps=p["eps"],
             bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
             hysteresis=bool(p["hysteresis"]), sensor_gain=p["sensor_gain"], u_max=p["u_max"],
-            noise_std=p["noise_std"], noise_seed=int(p["noise_seed"])))
+            noise_std=p["noise_std"], noise_seed=int(p["noise_seed"]),
+            bench={k: p[k] for k in _bench.BENCH_DEFAULTS}))
 
     def __init__(self, params: PlantParams | None = None):
         self.params = params or PlantParams()
         p = self.params
         self.linear: LinearAxis = linear_axis(p.modes, p.tau, p.eps)
         self.bw = BoucWen(p.bouc_wen)
+        b = p.bench
+        self.dac_q = 2.0 * p.u_max / 2.0 ** int(b["dac_bits"]) if b["dac_bits"] else 0.0
+        self.adc_q = 2.0 * b["adc_range"] / 2.0 ** int(b["adc_bits"]) if b["adc_bits"] else 0.0
+        self.amp_w = 2.0 * math.pi * b["amp_bw"]
+        self.amp_r = _bench.rate_limit(b["amp_slew"], b["amp_i_max"], b["c_stack"], b["amp_gain"])
+        self.amp_on = self.amp_w > 0.0 or math.isfinite(self.amp_r)
+        self.i_scale = b["c_stack"] * b["amp_gain"]  # A per (V/s) of input-referred rate
+        self.creep_on = b["creep_gain"] > 0.0 and b["creep_tau"] > 0.0
+        self.gain = 1.0 + b["gain_error"]
+        self.bench_on = any(b[k] != v for k, v in _bench.BENCH_DEFAULTS.items()
+                            if k not in ("adc_range", "amp_gain"))
+        self._h_cache = None
         self.reset()
 
     def reset(self) -> None:
@@ -110,6 +145,11 @@ class PiezoAxisPlant:
         self.disturbance = 0.0
         self.saturated = 0
         self.y = 0.0
+        self.v_amp = 0.0  # amplifier output, input referred [V]
+        self.i_amp = 0.0  # mean stack current over the last step [A]
+        self.limited = 0  # steps in which the amplifier's rate limit acted
+        self.creep = 0.0  # creep state c [um]
+        self.y_f = 0.0  # sensor-filtered position [um]
         self.y_s = self._sense(0.0)
 
     def _sense(self, y: float) -> float:
@@ -131,6 +171,8 @@ class PiezoAxisPlant:
             raise ValueError(f"input disturbance = {disturbance!r} um is not finite")
         lam, gam, c = self.linear.modal_step(h)
         p = self.params
+        if self.bench_on:
+            return self._step_bench(u, disturbance, h, lam, gam, c)
         if u > p.u_max:
             u = p.u_max
             self.saturated += 1
@@ -151,6 +193,64 @@ class PiezoAxisPlant:
         self.y_s = self._sense(self.y)
         return self.y_s
 
+    def _bench_consts(self, h):
+        if self._h_cache != h:
+            b = self.params.bench
+            a_c = math.exp(-h / b["creep_tau"]) if self.creep_on else 0.0
+            a_s = math.exp(-2.0 * math.pi * b["sensor_bw"] * h) if b["sensor_bw"] > 0.0 else 0.0
+            sig = _bench.noise_sigma(self.params.noise_std, b["noise_density"], b["sensor_bw"],
+                                     self.params.sensor_gain, h)
+            self._h_cache, self._consts = h, (a_c, a_s, sig)
+        return self._consts
+
+    def _step_bench(self, u, disturbance, h, lam, gam, c):
+        """One step with the bench effects B1-B7 of :mod:`nanopos.physics.bench`."""
+        p, b = self.params, self.params.bench
+        a_c, a_s, sig = self._bench_consts(h)
+        if self.dac_q > 0.0:  # B1
+            u = _bench.quantise(u, self.dac_q)
+        if u > p.u_max:
+            u = p.u_max
+            self.saturated += 1
+        elif u < -p.u_max:
+            u = -p.u_max
+            self.saturated += 1
+        self.u_applied = u
+        v0 = self.v_amp
+        if self.amp_on:  # B2
+            v1, m, lim = _bench.amplifier_step(v0, u, h, self.amp_w, self.amp_r)
+            self.limited += lim
+        else:
+            v1 = m = u
+        self.v_amp = v1
+        self.i_amp = self.i_scale * (v1 - v0) / h
+        self.H = self.bw.apply(m) if p.hysteresis else p.bouc_wen.d * m
+        drive = self.H
+        if self.creep_on:  # B3
+            self.creep = a_c * self.creep + (1.0 - a_c) * self.H
+            drive = drive + b["creep_gain"] * self.creep
+        drive = self.gain * drive  # B4
+        z = self.z
+        y = disturbance
+        for i in range(len(z)):
+            zi = lam[i] * z[i] + gam[i] * drive
+            z[i] = zi
+            y += (c[i] * zi).real
+        self.disturbance = disturbance
+        self.y = y
+        if b["sensor_bw"] > 0.0:  # B5
+            self.y_f = a_s * self.y_f + (1.0 - a_s) * y
+        else:
+            self.y_f = y
+        ys = self.y_f / p.sensor_gain
+        if sig > 0.0:  # B6
+            ys += sig * self.rng.standard_normal()
+        if self.adc_q > 0.0:  # B7
+            r = b["adc_range"]
+            ys = _bench.quantise(min(max(ys, -r), r), self.adc_q)
+        self.y_s = ys
+        return ys
+
     # ---- state for FMU get/set state --------------------------------------
     def get_state(self) -> dict:
         return {
@@ -163,6 +263,7 @@ class PiezoAxisPlant:
             "saturated": self.saturated,
             "y": self.y,
             "y_s": self.y_s,
+            "bench": [self.v_amp, self.i_amp, self.limited, self.creep, self.y_f],
         }
 
     def set_state(self, st: dict) -> None:
@@ -175,3 +276,6 @@ class PiezoAxisPlant:
         self.saturated = int(st["saturated"])
         self.y = st["y"]
         self.y_s = st["y_s"]
+        if "bench" in st:
+            v, i, lim, cr, yf = st["bench"]
+            self.v_amp, self.i_amp, self.limited, self.creep, self.y_f = v, i, int(lim), cr, yf
