@@ -33,6 +33,9 @@ class ScanReference(NanoposSlave):
         self.param("phase", d["phase"], "phase advance [rad]", "1")
         self.param("steps", d["steps"], "number of staircase levels", kind="integer",
                    check=lambda v: None if v >= 2 else "must be >= 2")
+        self.param("corner_time", d["corner_time"], "triangle only: corners rounded over this time "
+                   "(jerk-limited, acceleration a triangle; 0: sharp; <= 1/(2 frequency))", "s",
+                   lambda v: None if v >= 0 else "must be >= 0")
 
     def build_core(self):
         core = _ref.ScanReference.from_params(

@@ -24,6 +24,20 @@ it, so a sample that lands on a corner up to rounding sees the corner value
 exactly and the slope of the segment that *starts* there (the one the
 controller's held command acts on over ``[t_k, t_k + h]``).
 
+Rounded (jerk-limited) triangle corners, ``corner_time`` = T > 0 (default 0: sharp):
+the triangle is convolved with a triangular kernel of total width T (two moving
+averages of width w = T/2), which changes it only within +/-w of each corner.  With
+``tau = t - t_c`` the time from the corner value ``y_c`` where the slope changes from
+``v1`` to ``v2`` (``+/-4Af``)::
+
+    y  = y_c + v1 tau + (v2 - v1) R(tau),   dy = v1 + (v2 - v1) R'(tau)
+    R  = (tau + w)^3 / (6 w^2),        R' = (tau + w)^2 / (2 w^2)      on [-w, 0]
+    R  = tau + (w - tau)^3 / (6 w^2),  R' = 1 - (w - tau)^2 / (2 w^2)  on [0, w]
+
+so the acceleration is a triangle of peak ``(v2 - v1)/w`` and the jerk is
+``+/-(v2 - v1)/w^2``; the peak is cut by ``|v2 - v1| w / 6`` (``4 A f T / 6``).
+Needs ``T f <= 1/2`` (the windows of two corners do not overlap).
+
 Stepping semantics (as for every core of the project): after ``reset(t0)`` the
 outputs ``y_ref``, ``dy_ref`` hold the values at ``t0``; after ``step(t, h)``
 they hold the values at ``t + h``.
@@ -72,14 +86,14 @@ class ScanReference:
     """
 
     PARAM_DEFAULTS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0, "offset": 0.0,
-                      "phase": 0.0, "steps": 8}
+                      "phase": 0.0, "steps": 8, "corner_time": 0.0}
 
     @classmethod
     def from_params(cls, **kw) -> "ScanReference":
         return cls(**merge_params("ScanReference", cls.PARAM_DEFAULTS, kw))
 
     def __init__(self, waveform=0, frequency=50.0, amplitude=10.0, offset=0.0, phase=0.0,
-                 steps=8, t0=0.0):
+                 steps=8, t0=0.0, corner_time=0.0):
         if isinstance(waveform, str):
             if waveform not in WAVEFORMS:
                 raise ValueError(f"waveform = {waveform!r} must be one of {sorted(WAVEFORMS)}")
@@ -95,6 +109,11 @@ class ScanReference:
         if int(steps) != steps or steps < 2:
             raise ValueError(f"steps = {steps!r} must be an integer >= 2")
         self.steps = int(steps)
+        self.corner_time = _check("corner_time", corner_time, lambda v: v >= 0,
+                                  "s must be finite and >= 0")
+        if self.corner_time * self.frequency > 0.5:
+            raise ValueError(f"corner_time = {corner_time!r} s must be <= 1/(2 frequency) = "
+                             f"{0.5 / self.frequency!r} s (corner windows may not overlap)")
         self._phase_cycles = self.phase / (2.0 * math.pi)
         self.reset(t0)
 
@@ -134,6 +153,20 @@ class ScanReference:
         """(y_ref [um], dy_ref [um/s]) at time t [s]."""
         c = self.cycle_position(t)
         A, f, w = self.amplitude, self.frequency, self.waveform
+        if w == 0 and self.corner_time > 0.0:
+            hw = 0.5 * self.corner_time * f  # half-width of a corner window [cycles]
+            for cc, yc, v1 in ((0.25, A, 4.0 * A * f), (0.75, -A, -4.0 * A * f)):
+                if abs(c - cc) < hw:
+                    wt = 0.5 * self.corner_time
+                    tau = (c - cc) / f
+                    dv = -2.0 * v1
+                    if tau <= 0.0:
+                        R = (tau + wt) ** 3 / (6.0 * wt * wt)
+                        dR = (tau + wt) ** 2 / (2.0 * wt * wt)
+                    else:
+                        R = tau + (wt - tau) ** 3 / (6.0 * wt * wt)
+                        dR = 1.0 - (wt - tau) ** 2 / (2.0 * wt * wt)
+                    return self.offset + yc + v1 * tau + dv * R, v1 + dv * dR
         if w == 0:
             if c < 0.25:
                 y, dy = 4.0 * A * c, 4.0 * A * f
