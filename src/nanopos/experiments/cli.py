@@ -120,6 +120,11 @@ _T_START = time.perf_counter()
 def main(argv=None) -> int:
     global _T_START
     _T_START = time.perf_counter()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["tune"]:  # its own options: nanopos.experiments.tune
+        from .tune import main as tune_main
+
+        return tune_main(argv[1:])
     ap = argparse.ArgumentParser(prog="nanopos", description="nanopos-fmu scenarios")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scenario file")
@@ -132,6 +137,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("report", help="regenerate report.md from <results>/metrics.json")
     p.add_argument("results")
     p.add_argument("--plots", action="store_true", help="also redraw the plots from the CSVs")
+    sub.add_parser("tune", help="tune every controller with the same optimiser and budget "
+                   "(nanopos tune --help)")
     args = ap.parse_args(argv)
     return {"run": cmd_run, "validate": cmd_validate, "report": cmd_report}[args.cmd](args)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from .results import case_metrics, write_csv
 from .scenario import check_against_fmus, load_scenario
 
-__all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata"]
+__all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata", "task_pool"]
 
 
 def repo_root() -> Path:
@@ -105,6 +105,28 @@ def _worker_init():
         os._exit(0)
 
     atexit.register(_leave)
+
+
+class _Serial:
+    """``map`` in this process (``jobs = 1``), the interface of an executor."""
+
+    map = staticmethod(map)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def task_pool(jobs: int):
+    """An executor for plain picklable functions (e.g. ``fair_study.evaluate(params, case)``):
+    the worker processes of :func:`run_cases` (spawned, same exit handling), or this
+    process for ``jobs = 1``.  Use as ``with task_pool(2) as pool: pool.map(fn, a, b)``."""
+    if jobs == 1:
+        return _Serial()
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                               initializer=_worker_init)
 
 
 def run_cases(sc, fmus, tmp, jobs, bar):
