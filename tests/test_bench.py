@@ -194,5 +194,5 @@ def test_scenario_preset_applies_under_explicit_params(tmp_path):
     _, p = load_scenario(f).cases[0].components["plant"]
     assert p["amp_i_max"] == 0.0 and p["c_stack"] == bench.BENCH["c_stack"]
     f.write_text(txt.replace('preset = "bench"', 'preset = "bnch"'))
-    with pytest.raises(ScenarioError, match=r"components.plant.preset = 'bnch'.*known: \['bench'\]"):
+    with pytest.raises(ScenarioError, match=r"components.plant.preset = 'bnch'.*known: \['bench', 'exact'\]"):
         load_scenario(f)

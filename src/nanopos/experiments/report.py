@@ -484,6 +484,10 @@ def _sibling_exact(folder, meta):
 def make_report(folder) -> str:
     folder = Path(folder)
     meta = json.loads((folder / "metrics.json").read_text())
+    from .fair_report import is_fair, make_fair_report
+
+    if is_fair(meta):  # scenarios/fair.toml: its own sections (experiments/fair_report.py)
+        return make_fair_report(folder, meta)
     lines = _summary(meta)
     t1, ratios = _table1(meta)
     lines += t1

@@ -60,7 +60,7 @@ from ..cosim.registry import COMPONENTS, core_class
 __all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus"]
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
-        "metrics", "sweep"}
+        "metrics", "sweep", "tuned"}
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient"}
 _COMP = {"model", "params", "preset"}
@@ -134,7 +134,7 @@ def load_scenario(path) -> Scenario:
     record_opt = _names_list(f, raw, "record_optional", list(base), required=False)
     run = _run(f, raw, base)
     metrics = _metrics(f, raw, base, record)
-    cases = _cases(f, raw, base, run, record)
+    cases = _cases(f, raw, base, run, record, _tuned(f, raw, base, path))
     return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
                     metrics, cases, raw)
 
@@ -362,7 +362,31 @@ def _case_times(f, run: RunSpec, cc) -> tuple[float, float, float | None]:
     return (n_t + run.measure_periods) * spp * step, n_t * spp * step, period
 
 
-def _cases(f, raw, base, run: RunSpec, record) -> list:
+def _tuned(f, raw, base, path) -> tuple:
+    """``[tuned]``: ``dir`` (relative to the scenario file) of ``<Model>.toml`` files written by
+    ``nanopos tune`` and the ``component`` they apply to: each case whose component has such a
+    model takes the file's ``[params]`` under the case's own parameters."""
+    t = raw.get("tuned")
+    if t is None:
+        return None, {}
+    if not isinstance(t, dict) or set(t) - {"dir", "component"} or "dir" not in t:
+        raise ScenarioError(f, "tuned", t, "must be a table with dir (and component, default ctrl)")
+    comp = t.get("component", "ctrl")
+    if comp not in base:
+        raise ScenarioError(f, "tuned.component", comp, f"unknown component; components: {list(base)}")
+    d = (path.parent / str(t["dir"])).resolve()
+    if not d.is_dir():
+        raise ScenarioError(f, "tuned.dir", t["dir"], f"no such directory ({d})")
+    params = {}
+    for p in sorted(d.glob("*.toml")):
+        try:
+            params[p.stem] = dict(tomllib.loads(p.read_text())["params"])
+        except (tomllib.TOMLDecodeError, KeyError) as exc:
+            raise ScenarioError(f, "tuned.dir", str(p), f"not a tuned-parameter file ({exc})") from None
+    return comp, params
+
+
+def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
     """``[[sweep]]`` tables -> cases (the cartesian product of each sweep's lists)."""
     sweeps = raw.get("sweep", [{}])
     if isinstance(sweeps, dict) or not isinstance(sweeps, list) or not sweeps:
@@ -379,13 +403,23 @@ def _cases(f, raw, base, run: RunSpec, record) -> list:
         for combo in itertools.product(*[a[3] for a in axes]):
             cc = {n: (m, dict(p)) for n, (m, p) in base.items()}
             vars_ = {}
+            presets = {}
             for (k, comp, what, _), v in zip(axes, combo, strict=True):
                 vars_[k] = v
                 m, p = cc[comp]
                 if what == "model":
                     cc[comp] = (v, p)
+                elif what == "preset":
+                    presets[comp] = (k, v)
                 else:
                     p[what] = v
+            for comp, (k, v) in presets.items():  # a swept preset lies under the explicit params
+                m, p = cc[comp]
+                cc[comp] = (m, {**_preset(f, f"{skey}.{k!r}", {"model": m, "preset": v}), **p})
+            tcomp, tparams = tuned
+            if tcomp is not None and cc[tcomp][0] in tparams:
+                m, p = cc[tcomp]
+                cc[tcomp] = (m, {**tparams[m], **p})
             _normalise(cc)
             cid = _case_id(group if len(sweeps) > 1 else "", vars_)
             if cid in ids:

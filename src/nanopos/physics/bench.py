@@ -128,7 +128,7 @@ BENCH = {
 }
 
 #: named parameter sets of a scenario component (``preset = "bench"``)
-PRESETS = {"PiezoAxis": {"bench": BENCH}}
+PRESETS = {"PiezoAxis": {"bench": BENCH, "exact": {}}}  # exact: the reference plant
 
 
 def quantise(x: float, q: float) -> float:

@@ -70,7 +70,7 @@ def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
     e = res["plant.y"][a:n] - res["ref.y_ref"][a:n]
     u = res["ctrl.u"][a + 1:n + 1]  # the commands held over the window's steps
     out.update(
-        rms=float(np.sqrt(np.mean(e * e))), max=float(np.max(np.abs(e))),
+        steps=n - a, rms=float(np.sqrt(np.mean(e * e))), max=float(np.max(np.abs(e))),
         u_rms=float(np.sqrt(np.mean(u * u))), u_peak=float(np.max(np.abs(u))),
         du_max=float(np.max(np.abs(np.diff(res["ctrl.u"][a:n + 1])))),
         chatter=chatter_share(u, h),

@@ -1,0 +1,344 @@
+"""The report of ``scenarios/fair.toml``: the tuned controllers side by side, their loop
+figures, effort and chatter, the robustness runs and the verdicts C1-C6 on the paper's
+claims, every number computed here from the run's CSVs and the controllers' parameters.
+
+:func:`is_fair` tells a fair run (a case of group ``fair``) from the others;
+:func:`make_fair_report` writes the whole report (``report.make_report`` hands it over).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .results import read_csv
+
+__all__ = ["is_fair", "make_fair_report", "CLAIMS"]
+
+NAMES = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
+         "PidController": "PID"}
+ORDER = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
+FREQS = (25.0, 50.0, 100.0, 200.0)
+PLANTS = ("exact", "bench")
+CHATTER_MAX = 0.01  # share of u energy above 5 kHz
+ROBUST_CHANGE = 0.10  # relative change of the errors called "virtually unchanged"
+
+#: the paper's claims, as the report tests them
+CLAIMS = {
+    "C1": ("Superior tracking (Table 1, Sec. 5): GFNTSMC with its feedforward has the lowest MAX "
+           "and RMS error of all controllers at every frequency 25-200 Hz. Tested against every "
+           "other tuned controller with and without the same feedforward, per plant."),
+    "C2": ("High-frequency margin (Sec. 4.2): at the higher scan frequencies (100, 200 Hz) "
+           "GFNTSMC's errors are less than 50 % of PPF-I's. Tested on RMS against the tuned PPF-I "
+           "without feedforward (the paper's configuration) and with it."),
+    "C3": ("Robustness (Sec. 4.3): with every a_k of Eq. 1 times (1 + eps), eps = 0-20 %, the "
+           "50 Hz errors stay 'virtually unchanged'. Tested: MAX and RMS within 10 % of eps = 0."),
+    "C4": ("Chatter-free (Sec. 1, Remark 2): the control is continuous for triangles. Tested: "
+           "less than 1 % of the energy of u - mean(u) above 5 kHz, at every frequency, with "
+           "feedforward, both plants."),
+    "C5": ("Global fast finite-time convergence (Sec. 3): the fast-terminal terms converge from "
+           "large errors faster than a linear sliding law. Tested by the settling scenario "
+           "(large initial error, step disturbance) where it has been run."),
+    "C6": ("The published parameter set (Sec. 4.1, n = 10) gives the reported closed loop. Tested: "
+           "that set tracks the 50 Hz triangle on the exact plant with an RMS error below 1 um "
+           "(the paper reports 0.57 um)."),
+}
+
+
+def is_fair(meta) -> bool:
+    return any(c.get("group") == "fair" for c in meta.get("cases", []))
+
+
+# ---- collecting -----------------------------------------------------------------
+def _model(c):
+    return c["models"].get("ctrl")
+
+
+def _plant(c):
+    return c["vars"].get("plant.preset", "exact")
+
+
+def _ff(c):
+    return bool(c["params"]["ctrl"].get("feedforward", False))
+
+
+def _u_figures(folder, c, step):
+    """RMS u, max per-step change of u, chatter share, limited steps, peak stack current."""
+    from ..studies.fair_study import chatter_share
+
+    res = read_csv(Path(folder) / c["csv"])
+    a = int(round(c["t_measure"] / step))
+    n = len(res) - 1
+    u = res["ctrl.u"][a + 1:n + 1]
+    out = {"u_rms": float(np.sqrt(np.mean(u * u))),
+           "du_max": float(np.max(np.abs(np.diff(res["ctrl.u"][a:n + 1])))),
+           "chatter": chatter_share(u, step)}
+    if "plant.limited" in res.dtype.names:
+        out["limited"] = int(res["plant.limited"][n] - res["plant.limited"][a])
+        out["i_peak"] = float(np.max(np.abs(res["plant.i_amp"][a + 1:n + 1])))
+    return out
+
+
+def _index(folder, meta):
+    idx = {}
+    for c in meta["cases"]:
+        if c.get("status") != "ok":
+            fig = {}
+        else:
+            fig = _u_figures(folder, c, meta["step_s"])
+        c = {**c, **fig}
+        if c["group"] == "fair":
+            idx[("fair", _model(c), _plant(c), _ff(c), float(c["frequency"]))] = c
+        elif c["group"] == "ffonly":
+            idx[("ffonly", _plant(c), float(c["frequency"]))] = c
+        elif c["group"] == "robust":
+            idx[("robust", _model(c), _plant(c), float(c["params"]["plant"].get("eps", 0.0)))] = c
+    return idx
+
+
+def _n(v, nd=3):
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf" if v > 0 else "nan"
+    return f"{v:.{nd}f}"
+
+
+def _err(c):
+    if c is None:
+        return "n/a"
+    if c.get("status") != "ok":
+        return "failed"
+    return f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"
+
+
+# ---- sections -------------------------------------------------------------------
+def _tuning(meta):
+    d = Path(meta["file"]).parent / "tuned"
+    lines = ["## Tuning (`nanopos tune`)", "",
+             "Every controller's free parameters by the same optimiser (optuna TPE, seeded), the same "
+             "number of trials, the same objective J = sqrt(P95 RMS at 50 Hz x P95 RMS at 200 Hz) over "
+             "an ensemble of bench plants (feedforward on) and the same constraints (stable on every "
+             "member, gain margins >= 2 / <= 1/2 and phase margin >= 30 deg on the nominal plant, "
+             "chatter < 1 %, the amplifier limit acting in <= 1 % of the steps, no saturation); "
+             "see `src/nanopos/experiments/tune.py`.", ""]
+    tj = d / "tuning.json"
+    if not tj.is_file():
+        return lines + [f"(no `{tj}`: the tuned files were not made by a full run)", ""]
+    data = json.loads(tj.read_text())
+    lines += [f"Budget: {data['summaries'][0]['trials']} trials per controller, ensemble of "
+              f"{data['summaries'][0]['members']} bench plants x {data['summaries'][0]['frequencies']} Hz; "
+              f"{data['wall_s']:.0f} s in all on {data['jobs']} worker processes. Convergence: "
+              "`scenarios/tuned/convergence.png`.", "",
+              "| controller | feasible | J [um] | P95 RMS 50 Hz | P95 RMS 200 Hz | closed-loop runs | "
+              "violated constraints of the chosen point | time (s) |", "|---|---|---|---|---|---|---|---|"]
+    for s in data["summaries"]:
+        b = s["best"]
+        viol = ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items() if v > 0) or "none"
+        p95 = b.get("p95", {})
+        lines.append(f"| {NAMES[s['model']]} | {'yes' if b['feasible'] else '**no**'} | {b['J']:.4g} | "
+                     f"{_n(p95.get('50.0'))} | {_n(p95.get('200.0'))} | {s['closed_loop_runs']} | {viol} | "
+                     f"{s['wall_s']:.0f} |")
+    return lines + [""]
+
+
+def _tracking(idx):
+    lines = ["## Tracking: MAX / RMS error [um]", "",
+             "Tuned parameters for every controller; `ff` = the same inverse Bouc-Wen feedforward.", "",
+             "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+             "|---|---|---|" + "---|" * len(FREQS)]
+    for pl in PLANTS:
+        for m in ORDER:
+            for ff in (True, False):
+                cells = [_err(idx.get(("fair", m, pl, ff, f))) for f in FREQS]
+                lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | " + " | ".join(cells) + " |")
+        cells = [_err(idx.get(("ffonly", pl, f))) for f in FREQS]
+        lines.append(f"| {pl} | feedforward only (no feedback) | on | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _loops(meta, idx):
+    from ..studies.fair_study import loop_figures
+
+    lines = ["## Loop figures (linear feedback, nominal plant)", "",
+             "Closed-loop bandwidth as the lowest frequency where |T| falls below -3 dB and where |S| "
+             "rises above -3 dB; max |S| and the |T| peak with where they are; gain margins as the "
+             "plant-gain factors up / down that destabilise; phase margin.", "",
+             "| controller | -3 dB of T (Hz) | -3 dB of S (Hz) | max abs S | peak abs T | GM up | GM down | "
+             "PM (deg) |", "|---|---|---|---|---|---|---|---|"]
+    figs = {}
+    for m in ORDER:
+        c = idx.get(("fair", m, "exact", True, 50.0))
+        if c is None:
+            continue
+        p = c["params"]["ctrl"]
+        r = loop_figures(m, p)
+        figs[m] = r
+        lines.append(f"| {NAMES[m]} | {r['bw_T']:.0f} | {r['bw_S']:.0f} | {r['S_max']:.2f} @ "
+                     f"{r['f_S_max']:.0f} Hz | {r['T_peak']:.2f} @ {r['f_T_peak']:.0f} Hz | "
+                     f"{_n(r['gm_up'], 2)} | {_n(r['gm_low'], 2)} | {_n(r['pm'], 1)} |")
+    return lines + [""], figs
+
+
+def _effort(idx):
+    lines = ["## Effort and chatter", "",
+             "Per case: RMS u [V] / max per-step change of u [V] / chatter share (energy of u - mean "
+             "above 5 kHz) / steps in which the amplifier limit acted (bench) in the measured window.", "",
+             "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+             "|---|---|---|" + "---|" * len(FREQS)]
+
+    def cell(c):
+        if c is None:
+            return "n/a"
+        if c.get("status") != "ok":
+            return "failed"
+        s = f"{c['u_rms']:.2f} / {c['du_max']:.3f} / {100 * c['chatter']:.2f} %"
+        if "limited" in c and c["params"]["plant"].get("amp_i_max", 0.0) > 0:
+            s += f" / {c['limited']}"
+        return s
+
+    for pl in PLANTS:
+        for m in ORDER:
+            for ff in (True, False):
+                lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | "
+                             + " | ".join(cell(idx.get(("fair", m, pl, ff, f))) for f in FREQS) + " |")
+    return lines + [""]
+
+
+def _robust(idx):
+    keys = sorted({(k[1], k[2]) for k in idx if k[0] == "robust"})
+    if not keys:
+        return [], {}
+    epss = sorted({k[3] for k in idx if k[0] == "robust"})
+    lines = ["## Robustness: every a_k x (1 + eps), 50 Hz, feedforward on", "",
+             "MAX / RMS [um] and the change of RMS against eps = 0.", "",
+             "| plant | controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " |",
+             "|---|---|" + "---|" * len(epss)]
+    worst = {}
+    for m, pl in sorted(keys, key=lambda k: (PLANTS.index(k[1]), ORDER.index(k[0]))):
+        c0 = idx.get(("robust", m, pl, 0.0))
+        cells, w = [], 0.0
+        for e in epss:
+            c = idx.get(("robust", m, pl, e))
+            s = _err(c)
+            if c0 and c and c.get("status") == "ok" and c0.get("status") == "ok":
+                ch_r = c["rms_error_um"] / c0["rms_error_um"] - 1.0
+                ch_m = c["max_error_um"] / c0["max_error_um"] - 1.0
+                w = max(w, abs(ch_r), abs(ch_m))
+                s += f" ({100 * ch_r:+.0f} %)"
+            elif c is not None and c.get("status") != "ok":
+                w = math.inf
+            cells.append(s)
+        worst[(m, pl)] = w
+        lines.append(f"| {pl} | {NAMES[m]} | " + " | ".join(cells) + " |")
+    return lines + [""], worst
+
+
+def _verdicts(idx, worst_robust):
+    lines = ["## Verdicts on the paper's claims", ""]
+    for k, v in CLAIMS.items():
+        lines.append(f"* **{k}**: {v}")
+    lines += ["", "| claim | plant | verdict | the numbers |", "|---|---|---|---|"]
+
+    def ok(c):
+        return c is not None and c.get("status") == "ok"
+
+    for pl in PLANTS:
+        # C1
+        fails, compared = [], 0
+        for f in FREQS:
+            g = idx.get(("fair", "GfntsmcController", pl, True, f))
+            if g is None:
+                continue  # not in this run
+            compared += 1
+            if not ok(g):
+                fails.append(f"{f:g} Hz: GFNTSMC failed")
+                continue
+            for m in ORDER[1:]:
+                for ff in (True, False):
+                    o = idx.get(("fair", m, pl, ff, f))
+                    if ok(o):
+                        for key, lab in (("rms_error_um", "RMS"), ("max_error_um", "MAX")):
+                            if o[key] < g[key]:
+                                fails.append(f"{f:g} Hz {lab}: {NAMES[m]} ff {'on' if ff else 'off'} "
+                                             f"{o[key]:.3f} < {g[key]:.3f}")
+        if not compared:
+            lines.append(f"| C1 | {pl} | not run | - |")
+        else:
+            lines.append(f"| C1 | {pl} | {'holds' if not fails else '**fails**'} | "
+                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or 'GFNTSMC lowest everywhere'} |")
+        # C2
+        parts, good = [], True
+        for f in (100.0, 200.0):
+            g = idx.get(("fair", "GfntsmcController", pl, True, f))
+            for ff in (False, True):
+                p = idx.get(("fair", "PpfiController", pl, ff, f))
+                if g is None or p is None:
+                    continue  # not in this run
+                if ok(g) and ok(p):
+                    r = g["rms_error_um"] / p["rms_error_um"]
+                    good &= r < 0.5
+                    parts.append(f"{f:g} Hz vs PPF-I ff {'on' if ff else 'off'}: {100 * r:.0f} %")
+                else:
+                    good = False
+                    parts.append(f"{f:g} Hz: a run failed")
+        lines.append(f"| C2 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
+                     f"{'; '.join(parts) or '-'} |")
+        # C3
+        w = worst_robust.get(("GfntsmcController", pl))
+        if w is None:
+            lines.append(f"| C3 | {pl} | not run | - |")
+        else:
+            lines.append(f"| C3 | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | largest change "
+                         f"of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |")
+        # C4
+        parts, good = [], True
+        for f in FREQS:
+            g = idx.get(("fair", "GfntsmcController", pl, True, f))
+            if g is None:
+                continue
+            if ok(g):
+                good &= g["chatter"] < CHATTER_MAX
+                parts.append(f"{f:g} Hz {100 * g['chatter']:.2f} %")
+            else:
+                good = False
+                parts.append(f"{f:g} Hz failed")
+        lines.append(f"| C4 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
+                     f"{', '.join(parts) or '-'} |")
+    lines.append("| C5 | - | not tested in this run | the settling scenario is not part of fair.toml |")
+    lines.append(_c6())
+    return lines + [""]
+
+
+def _c6():
+    from ..control.gfntsmc import Gfntsmc
+    from ..physics.linear import linear_axis
+    from ..studies.analysis import max_abs_pole
+    from ..studies.fair_study import run_triangle
+
+    z = max_abs_pole(Gfntsmc(preset=1), linear_axis())
+    r = run_triangle("GfntsmcController", {"preset": 1}, {}, 50.0)
+    good = r.get("status") == "ok" and r["rms"] < 1.0
+    what = (f"50 Hz RMS {r['rms']:.3f} um" if r.get("status") == "ok"
+            else f"50 Hz run: {r.get('error', 'failed')}")
+    return (f"| C6 | exact | {'holds' if good else '**fails**'} | the published set on the exact plant "
+            f"(core loop): {what}; its linear loop's largest pole modulus {z:.6f} |")
+
+
+def make_fair_report(folder, meta) -> str:
+    from .report import _summary
+
+    idx = _index(folder, meta)
+    lines = _summary(meta)
+    lines += _tuning(meta)
+    lines += _tracking(idx)
+    loops, _ = _loops(meta, idx)
+    lines += loops
+    lines += _effort(idx)
+    rob, worst = _robust(idx)
+    lines += rob
+    lines += _verdicts(idx, worst)
+    return "\n".join(lines) + "\n"
