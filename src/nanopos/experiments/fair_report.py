@@ -328,11 +328,10 @@ def _c6():
             f"(core loop): {what}; its linear loop's largest pole modulus {z:.6f} |")
 
 
-def make_fair_report(folder, meta) -> str:
-    from .report import _summary
-
+def make_fair_report(folder, meta, summary: list) -> str:
+    """The report text; ``summary``: the header lines of ``report.make_report``."""
     idx = _index(folder, meta)
-    lines = _summary(meta)
+    lines = list(summary)
     lines += _tuning(meta)
     lines += _tracking(idx)
     loops, _ = _loops(meta, idx)

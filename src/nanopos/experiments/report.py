@@ -487,7 +487,7 @@ def make_report(folder) -> str:
     from .fair_report import is_fair, make_fair_report
 
     if is_fair(meta):  # scenarios/fair.toml: its own sections (experiments/fair_report.py)
-        return make_fair_report(folder, meta)
+        return make_fair_report(folder, meta, _summary(meta))
     lines = _summary(meta)
     t1, ratios = _table1(meta)
     lines += t1
