@@ -82,6 +82,11 @@ def test_rate_limit_and_current():
     assert r == pytest.approx(0.3 / 1.6e-6 / 20.0, rel=1e-15)  # the current limit is the lower one
     assert bench.rate_limit(0.0, 0.0, 1e-6, 20.0) == math.inf
     assert bench.rate_limit(100.0, 0.0, 0.0, 20.0) == 5.0
+    # "limited" counts slew saturation only: at the limit for the whole step
+    w = 2 * math.pi * 20e3
+    assert bench.amplifier_step(0.0, 0.4, H, w, 1e4)[2] == 0  # ramp 32 us, then the lag
+    assert bench.amplifier_step(0.0, 5.0, H, w, 1e4)[2] == 1  # at the limit all step long
+    assert bench.amplifier_step(0.0, 0.3, H, 0.0, 1e4)[2] == 0  # reaches u inside the step
     p = PiezoAxisPlant.from_params(amp_i_max=0.3, c_stack=1.6e-6, hysteresis=False)
     p.step(8.0, 0.0, H)  # an 8 V step would need 0.3 A * 8/0.47 ~ 5 A
     assert p.i_amp == pytest.approx(0.3, rel=1e-12)

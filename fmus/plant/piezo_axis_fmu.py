@@ -28,8 +28,8 @@ class PiezoAxis(NanoposSlave):
                   "amp_gain; equals the clamped u when the amplifier model is off)", "V")
         self.port("i_amp", "output", 0.0, "mean stack current over the last step, c_stack * amp_gain "
                   "* dv_amp/dt (0 when c_stack = 0)", "A")
-        self.port("limited", "output", 0, "number of steps in which the amplifier's slew/current "
-                  "limit acted", kind="integer")
+        self.port("limited", "output", 0, "number of steps in which the amplifier output moved at "
+                  "its slew/current limit for the whole step (slew saturation)", kind="integer")
         self.param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)",
                    "1", lambda v: None if v > -1 else "must be > -1")
         self.param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean")

@@ -17,10 +17,9 @@ same closed-loop evaluations for every controller:
   ``stable`` (every ensemble run bounded and every member's linear loop stable),
   ``gm`` (gain margins on the nominal plant: up >= 2, down <= 1/2), ``pm`` (phase
   margin >= 30 deg), ``chatter`` (< 1 % of the u energy above 5 kHz in every run),
-  ``amp`` (the amplifier's slew/current limit acts in at most 1 % of the measured steps of
-  every run: the demand stays inside it but for a step or two at a corner; with the
-  limit never allowed to act no controller of the four had a feasible point within 90
-  trials), ``sat`` (no step clamped at +/-u_max).
+  ``amp`` (the amplifier is slew-saturated -- at its current limit for a whole step --
+  in at most 1 % of the measured steps of every run: the demand stays inside what it can
+  deliver but for a step at a corner), ``sat`` (no step clamped at +/-u_max).
 
 A point whose nominal linear loop is unstable is not simulated (it could only diverge);
 it still counts as one trial of the budget.  Runs go through
@@ -52,8 +51,8 @@ __all__ = ["SPACES", "controller_params", "tuning_cases", "score", "tune", "main
            "read_params"]
 
 TUNE_FREQS = (50.0, 200.0)
-#: the amplifier's slew/current limit may act in at most this share of the measured steps
-#: of any run (a step or two at a corner; the bench plant simulates what it does there)
+#: the amplifier may be slew-saturated (at its current limit for a whole step) in at most
+#: this share of the measured steps of any run (a step at a corner)
 AMP_SHARE = 0.01
 MODELS = ("GfntsmcController", "LhosmcController", "PidController", "PpfiController")
 
@@ -64,7 +63,7 @@ SPACES = {
     "GfntsmcController": {
         "f_beta": (300.0, 6000.0, True),     # Hz: beta = 1 / (2 pi f_beta), the manifold's bandwidth
         "f_phi1": (200.0, 6000.0, True),     # Hz: phi1 = 2 pi f_phi1, the linear reaching gain
-        "alpha": (0.0, 1.0, False),          # fast-terminal coefficient
+        "alpha": (1e-3, 1.0, True),          # fast-terminal coefficient (> 0)
         "phi2_rel": (1e-4, 0.3, True),       # phi2 / phi1
         "phi3_rel": (1e-4, 0.3, True),       # phi3 / phi1
         "kf_r": (1e-3, 1.0, True),           # observer's measurement-noise weight

@@ -54,7 +54,10 @@ B2  Amplifier: a first-order lag of bandwidth ``amp_bw`` [Hz] (w = 2 pi amp_bw;
       ``m = v1 - sg (|v1 - v0|^2 / (2 r h))`` if the ramp ends inside the step,
       else ``(v0 + v1) / 2``.
 
-    ``limited`` = 1 when the rate limit acts during the step.  The Bouc-Wen
+    ``limited`` = 1 when the output moves at the rate limit for the *whole* step
+    (slew saturation: ``t1 >= h``, or ``w = 0`` and ``|e0| > r h``).  A limit acting at
+    the start of a step only (the edge of the DAC staircase into the lag) is the
+    amplifier's normal behaviour and not counted.  The Bouc-Wen
     model (rate independent) and the linear part see ``m`` held over the step:
     the input of G keeps the exact integral of the amplifier output over each
     step (a zero-order hold of the step mean; the within-step shape is lost,
@@ -147,7 +150,8 @@ def rate_limit(amp_slew: float, amp_i_max: float, c_stack: float, amp_gain: floa
 
 
 def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[float, float, int]:
-    """Exact step of B2: ``(v1, mean of v over the step, limited)``.
+    """Exact step of B2: ``(v1, mean of v over the step, limited)`` (limited: 1 when the
+    rate limit holds for the whole step).
 
     ``w`` [rad/s] the lag's bandwidth (0: none), ``r`` [V/s] the rate limit (inf: none).
     """
@@ -160,7 +164,7 @@ def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[f
         if ae <= r * h:  # reaches u inside the step
             t1 = ae / r
             m = (t1 * (v0 + u) / 2.0 + (h - t1) * u) / h
-            return u, m, (1 if t1 > 0.0 and math.isfinite(r) else 0)
+            return u, m, 0
         v1 = v0 + sg * r * h
         return v1, v0 + sg * r * h / 2.0, 1
     b = r / w
@@ -174,7 +178,7 @@ def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[f
     E2 = math.exp(-w * T2)
     v1 = u - sg * b * E2
     m = (t1 * (v0 + sg * r * t1 / 2.0) + T2 * u - sg * b * (1.0 - E2) / w) / h
-    return v1, m, 1
+    return v1, m, 0
 
 
 def noise_sigma(noise_std: float, noise_density: float, sensor_bw: float, sensor_gain: float,
