@@ -54,6 +54,9 @@ TUNE_FREQS = (50.0, 200.0)
 #: the amplifier may be slew-saturated (at its current limit for a whole step) in at most
 #: this share of the measured steps of any run (a step at a corner)
 AMP_SHARE = 0.01
+CHATTER_MAX = 0.01  # share of the u energy above 5 kHz
+# every constraint value is scaled to its bound (1 = violated by the bound itself), so that
+# the least-violating point of an infeasible search weighs them alike
 MODELS = ("GfntsmcController", "LhosmcController", "PidController", "PpfiController")
 
 _2PI = 2.0 * math.pi
@@ -151,10 +154,11 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
         "stable": float(failed + member_unstable + (0 if lin.get("stable") else 1)),
         "gm": max(0.0, 2.0 - gm_up) + max(0.0, gm_low - 0.5),
         "pm": (30.0 - pm) / 30.0,
-        "chatter": (max((r["chatter"] for r in ok), default=1.0) - 0.01) if runs else 1.0,
+        "chatter": (max((r["chatter"] for r in ok), default=1.0) - CHATTER_MAX) / CHATTER_MAX
+        if runs else 1.0,
         "amp": (max((r["limited"] / r["steps"] for r in ok), default=1.0) - AMP_SHARE) / AMP_SHARE
         if runs else 1.0,
-        "sat": float(sum(r["saturated"] for r in ok)) if runs else 1.0,
+        "sat": max((r["saturated"] / r["steps"] for r in ok), default=1.0) / AMP_SHARE if runs else 1.0,
     }
     return {"J": J, "p95": p95, "constraints": cons,
             "feasible": all(v <= 0.0 for v in cons.values()),
