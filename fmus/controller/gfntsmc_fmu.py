@@ -10,7 +10,7 @@ triangle and raster scans).
 """
 
 from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos.cosim.slave import ControllerSlave, odd, one_of, positive
+from nanopos.cosim.slave import ControllerSlave, nonneg, odd, one_of, positive
 
 CHECKS = {
     "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),
@@ -18,7 +18,7 @@ CHECKS = {
     "phi2": positive, "phi3": positive, "e_scale": positive, "kf_qv": positive, "kf_qw": positive,
     "kf_r": positive, "sensor_gain": positive, "d": positive, "u_max": positive,
     **{f"p{i}": odd for i in range(9)}, **{f"q{i}": odd for i in range(9)},
-    **{f"lam{i}": odd for i in range(1, 5)},
+    **{f"lam{i}": odd for i in range(1, 5)}, "ki_e": nonneg, "ki2_e": nonneg,
 }
 
 

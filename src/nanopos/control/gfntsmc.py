@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function, integer, lit, merge, num, odd
 from .jets import jspow, signed_pow
 
@@ -73,6 +75,10 @@ PRESETS = {0: TUNED, 1: PAPER}
 
 #: (description, unit, kind) of every FMU parameter of GfntsmcController.fmu
 PARAM_SPECS = {
+    "ki_e": ("integral action on the tracking error: the law tracks y_ref + x_I, dx_I/dt = ki_e "
+             "(y_ref - y) (0: off)", "1/s", "real"),
+    "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", None,
+              "real"),
     "preset": ("0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
                "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
                None, "integer"),
@@ -97,7 +103,7 @@ class Gfntsmc(SmcBase):
     feedforward, Bouc-Wen model, sensor gain and clamp stay as given.
     """
 
-    PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON}
+    PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON, "ki_e": 0.0, "ki2_e": 0.0}
 
     @classmethod
     def from_params(cls, **kw) -> "Gfntsmc":
@@ -124,6 +130,10 @@ class Gfntsmc(SmcBase):
         self.rho1, self.rho2 = lam[0] / lam[1], lam[2] / lam[3]
         self.T = self.beta
         self._linear = False
+        # integral action on the tracking error (0: off, the law as published)
+        self.ki_e = num("ki_e", p["ki_e"], 0.0, strict=False)
+        self.ki2_e = num("ki2_e", p["ki2_e"], 0.0, strict=False)
+        self._integral = self.ki_e > 0.0 or self.ki2_e > 0.0
         self._setup(p)
         self._set_exponents(p)
         self._alloc()
@@ -151,6 +161,61 @@ class Gfntsmc(SmcBase):
         self._S = [0.0] * (n + 1)
         self._P = [0.0] * (n + 1)
         self._Sn = [0.0] * (n + 1)
+
+    _GENERATED = SmcBase._GENERATED + ("_inner",)
+
+    # ---- integral action on the tracking error (ki_e > 0) ------------------------------
+    # The law tracks the shifted reference r = y_ref + x_I with dr/dt = dy_ref + ki_e e + x_2,
+    # e = y_ref - y (measured, um), x_I(k+1) = x_I(k) + h (ki_e e(k) + x_2(k)),
+    # x_2(k+1) = x_2(k) + h ki2_e e(k) (forward Euler; step k uses x_I(k), x_2(k)).  ki2_e
+    # makes the loop follow ramps without a velocity lag (a DC-gain error of the plant is a
+    # ramp disturbance on a triangle).  The shift also passes through the inverse Bouc-Wen
+    # feedforward, so the integrators correct a DC-gain error where the drive is made.
+    def reset(self) -> None:
+        super().reset()
+        self.x_i = 0.0
+        self.x_2 = 0.0
+
+    def _build(self, h: float) -> None:
+        super()._build(h)
+        if self._integral:
+            self._inner = self.step  # the generated kernel of this h
+            self.step = self._step_integral
+
+    def _step_integral(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        if h != self.h:
+            if not (math.isfinite(h) and h > 0.0):
+                raise ValueError(f"step size h = {h!r} s must be finite and > 0")
+            self._build(h)
+        e = y_ref - self.sensor_gain * y_s
+        dxi = self.ki_e * e + self.x_2
+        u = self._inner(y_ref + self.x_i, dy_ref + dxi, y_s, h)
+        self.x_i += h * dxi
+        self.x_2 += h * self.ki2_e * e
+        return u
+
+    def get_state(self) -> dict:
+        return {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
+
+    def set_state(self, st: dict) -> None:
+        super().set_state(st)
+        self.x_i = float(st.get("x_i", 0.0))
+        self.x_2 = float(st.get("x_2", 0.0))
+
+    def _state_vec(self) -> np.ndarray:
+        v = super()._state_vec()
+        if not self._integral:
+            return v
+        # x_2 only when it moves (ki2_e = 0 would add an uncontrollable pole at z = 1)
+        return np.append(v, [self.x_i, self.x_2] if self.ki2_e > 0.0 else [self.x_i])
+
+    def _set_state_vec(self, v) -> None:
+        N = self.obs.N + self.filt.m
+        super()._set_state_vec(v[:N])
+        if self._integral:
+            self.x_i = float(v[N])
+            if self.ki2_e > 0.0:
+                self.x_2 = float(v[N + 1])
 
     def _linear_copy(self) -> "Gfntsmc":
         lin = Gfntsmc(**{**self.params, "preset": 0, "feedforward": False})

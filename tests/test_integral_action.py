@@ -1,0 +1,84 @@
+"""GFNTSMC's optional integral action on the tracking error (ki_e, ki2_e; default off):
+off leaves the controller bit for bit as it was, the FMU equals the core, the state
+round-trips, the linear model carries the integrators, and it removes the velocity lag
+an eps = 20 % plant causes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from nanopos.control.gfntsmc import Gfntsmc
+from nanopos.physics.linear import linear_axis
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
+from nanopos.physics.reference import ScanReference
+from nanopos.studies.analysis import max_abs_pole
+from nanopos.studies.fair_study import run_triangle
+
+H = 5e-5
+KI = 2 * math.pi * 100.0
+
+
+def _loop(ctrl, n=2000, f=100.0, seed=4):
+    ref = ScanReference(frequency=f)
+    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=seed))
+    out = []
+    for k in range(n):
+        u = ctrl.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
+        ref.step(k * H, H)
+        plant.step(u, 0.0, H)
+        out.append(u)
+    return np.array(out)
+
+
+def test_off_is_bit_for_bit_the_published_law():
+    np.testing.assert_array_equal(_loop(Gfntsmc()), _loop(Gfntsmc(ki_e=0.0, ki2_e=0.0)))
+    assert not hasattr(Gfntsmc(), "_inner")
+
+
+def test_state_round_trip_includes_the_integrators():
+    c = Gfntsmc(ki_e=KI, ki2_e=1e5)
+    _loop(c, 300)
+    st = c.get_state()
+    assert st["x_i"] != 0.0 and st["x_2"] != 0.0
+    a = [c.step(1.0, 0.0, 0.19, H) for _ in range(5)]
+    c.set_state(st)
+    assert [c.step(1.0, 0.0, 0.19, H) for _ in range(5)] == a
+
+
+def test_linear_model_carries_the_integrators_and_the_loop_is_stable():
+    A0 = Gfntsmc().linear_feedback_ss(H)[0]
+    A1 = Gfntsmc(ki_e=KI, ki2_e=1e4).linear_feedback_ss(H)[0]
+    assert A1.shape[0] == A0.shape[0] + 2
+    assert Gfntsmc(ki_e=KI).linear_feedback_ss(H)[0].shape[0] == A0.shape[0] + 1
+    assert max_abs_pole(Gfntsmc(ki_e=KI), linear_axis()) < 1.0
+
+
+def test_integral_action_removes_most_of_the_eps_velocity_lag():
+    # every a_k x 1.2 lowers the DC gain to 1/1.2: the nominal feedforward is 17 % short and
+    # the loop lags on the ramps (RMS x4.7 without integral action).  The integrator acts on
+    # that lag; the rest is the dynamic mismatch of the model inversion (modes moved), which
+    # no integrator at 100 Hz reaches.  Bound: half the error without it (measured 0.55).
+    off = run_triangle("GfntsmcController", {"feedforward": True}, {"eps": 0.2}, 50.0)
+    on = run_triangle("GfntsmcController", {"feedforward": True, "ki_e": KI}, {"eps": 0.2}, 50.0)
+    assert on["status"] == off["status"] == "ok"
+    assert on["rms"] < 0.6 * off["rms"]
+
+
+@pytest.mark.fmu
+def test_fmu_bit_for_bit_with_the_core(fmu_dir):
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    params = {"ki_e": KI, "ki2_e": 2e4}
+    core = Gfntsmc.from_params(**params)
+    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=4))
+    ref = ScanReference(frequency=100.0)
+    with FmuInstance(fmu_dir / "GfntsmcController.fmu", "ki", params) as f:
+        for k in range(800):
+            for name, v in (("y_ref", ref.y_ref), ("dy_ref", ref.dy_ref), ("y_s", plant.y_s)):
+                f.set(name, v)
+            f.do_step(k * H, H)
+            u = core.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
+            assert f.get("u") == u, k
+            ref.step(k * H, H)
+            plant.step(u, 0.0, H)
