@@ -16,11 +16,15 @@ import numpy as np
 
 from .results import read_csv
 
-__all__ = ["is_fair", "make_fair_report", "CLAIMS"]
+__all__ = ["is_fair", "make_fair_report", "CLAIMS", "is_settling", "make_settling_report",
+           "settling_time"]
 
 NAMES = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
          "PidController": "PID"}
 ORDER = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
+KI = "GfntsmcController+ki"  # GFNTSMC with the integral action of fair.toml's *_ki groups
+NAMES[KI] = "GFNTSMC + integral action"
+ORDER_ALL = ORDER + (KI,)
 FREQS = (25.0, 50.0, 100.0, 200.0)
 PLANTS = ("exact", "bench")
 CHATTER_MAX = 0.01  # share of u energy above 5 kHz
@@ -46,6 +50,57 @@ CLAIMS = {
            "that set tracks the 50 Hz triangle on the exact plant with an RMS error below 1 um "
            "(the paper reports 0.57 um)."),
 }
+
+
+def is_settling(meta) -> bool:
+    return any(c.get("group") == "settle" for c in meta.get("cases", []))
+
+
+#: the events of scenarios/settling.toml: (time [s], what, step size [um], end of its window [s])
+SETTLE_EVENTS = ((0.0, "initial error 10 um", 10.0, 0.05), (0.05, "disturbance step +1 um", 1.0, 0.1),
+                 (0.1, "reference step -10 um", 10.0, 0.2))
+SETTLE_BAND = 0.02  # share of the step
+
+
+def settling_time(t, e, t0, t1, band):
+    """Time from t0 until |e| stays inside ``band`` up to t1 (inf if it is outside at t1)."""
+    w = (t >= t0) & (t < t1)
+    tt, ee = t[w], np.abs(e[w])
+    out = np.nonzero(ee > band)[0]
+    if len(out) == 0:
+        return 0.0
+    if out[-1] == len(ee) - 1:
+        return math.inf
+    return float(tt[out[-1] + 1] - t0)
+
+
+def make_settling_report(folder, meta, summary: list) -> str:
+    lines = list(summary)
+    lines += ["## Settling times", "",
+              f"Time from each event until |e| = |y - y_ref| stays within {100 * SETTLE_BAND:g} % of "
+              "the step (inf: not inside by the next event); peak |e| after the event [um]. "
+              "`linear law` = GFNTSMC with alpha, phi2, phi3 = 1e-9 (fast-terminal and power terms "
+              "off, the same linear reaching gain phi1).", "",
+              "| plant | controller | " + " | ".join(w for _, w, _, _ in SETTLE_EVENTS) + " |",
+              "|---|---|" + "---|" * len(SETTLE_EVENTS)]
+    rows = []
+    for c in meta["cases"]:
+        name = NAMES.get(_model(c), _model(c)) + (" linear law" if c["group"] == "settle_linear" else "")
+        if c.get("status") != "ok":
+            rows.append((_plant(c), name, ["failed"] * len(SETTLE_EVENTS)))
+            continue
+        res = read_csv(Path(folder) / c["csv"])
+        t, e = res["time"], res["plant.y"] - res["ref.y_ref"]
+        cells = []
+        for t0, _, step, t1 in SETTLE_EVENTS:
+            ts = settling_time(t, e, t0, t1, SETTLE_BAND * step)
+            w = (t >= t0) & (t < t1)
+            pk = float(np.max(np.abs(e[w])))
+            cells.append(f"{'inf' if math.isinf(ts) else f'{1e3 * ts:.2f} ms'} (peak {pk:.3f})")
+        rows.append((_plant(c), name, cells))
+    for pl, name, cells in sorted(rows, key=lambda r: (PLANTS.index(r[0]) if r[0] in PLANTS else 9, r[1])):
+        lines.append(f"| {pl} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def is_fair(meta) -> bool:
@@ -96,6 +151,10 @@ def _index(folder, meta):
             idx[("ffonly", _plant(c), float(c["frequency"]))] = c
         elif c["group"] == "robust":
             idx[("robust", _model(c), _plant(c), float(c["params"]["plant"].get("eps", 0.0)))] = c
+        elif c["group"] == "robust_ki":
+            idx[("robust", KI, _plant(c), float(c["params"]["plant"].get("eps", 0.0)))] = c
+        elif c["group"] == "track_ki":
+            idx[("fair", KI, _plant(c), True, float(c["frequency"]))] = c
     return idx
 
 
@@ -151,8 +210,10 @@ def _tracking(idx):
              "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
              "|---|---|---|" + "---|" * len(FREQS)]
     for pl in PLANTS:
-        for m in ORDER:
+        for m in ORDER_ALL:
             for ff in (True, False):
+                if not any(("fair", m, pl, ff, f) in idx for f in FREQS):
+                    continue
                 cells = [_err(idx.get(("fair", m, pl, ff, f))) for f in FREQS]
                 lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | " + " | ".join(cells) + " |")
         cells = [_err(idx.get(("ffonly", pl, f))) for f in FREQS]
@@ -201,8 +262,10 @@ def _effort(idx):
         return s
 
     for pl in PLANTS:
-        for m in ORDER:
+        for m in ORDER_ALL:
             for ff in (True, False):
+                if not any(("fair", m, pl, ff, f) in idx for f in FREQS):
+                    continue
                 lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | "
                              + " | ".join(cell(idx.get(("fair", m, pl, ff, f))) for f in FREQS) + " |")
     return lines + [""]
@@ -218,7 +281,7 @@ def _robust(idx):
              "| plant | controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " |",
              "|---|---|" + "---|" * len(epss)]
     worst = {}
-    for m, pl in sorted(keys, key=lambda k: (PLANTS.index(k[1]), ORDER.index(k[0]))):
+    for m, pl in sorted(keys, key=lambda k: (PLANTS.index(k[1]), ORDER_ALL.index(k[0]))):
         c0 = idx.get(("robust", m, pl, 0.0))
         cells, w = [], 0.0
         for e in epss:
@@ -294,6 +357,15 @@ def _verdicts(idx, worst_robust):
         else:
             lines.append(f"| C3 | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | largest change "
                          f"of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |")
+        w = worst_robust.get((KI, pl))
+        if w is not None:
+            c0 = idx.get(("robust", KI, pl, 0.0))
+            g0 = idx.get(("robust", "GfntsmcController", pl, 0.0))
+            loss = (c0["rms_error_um"] / g0["rms_error_um"] - 1.0) if ok(c0) and ok(g0) else math.nan
+            good = w <= ROBUST_CHANGE and loss <= ROBUST_CHANGE
+            lines.append(f"| C3 with integral action | {pl} | {'holds' if good else '**fails**'} | "
+                         f"largest change over eps 5-20 %: {_n(100 * w, 0)} %; nominal RMS "
+                         f"{_n(100 * loss, 1)} % against GFNTSMC without it (bounds 10 %) |")
         # C4
         parts, good = [], True
         for f in FREQS:
