@@ -17,7 +17,7 @@ import numpy as np
 from .results import read_csv
 
 __all__ = ["is_fair", "make_fair_report", "CLAIMS", "is_settling", "make_settling_report",
-           "settling_time"]
+           "settling_time", "is_freqresp", "make_freqresp_report"]
 
 NAMES = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
          "PidController": "PID"}
@@ -27,6 +27,7 @@ NAMES[KI] = "GFNTSMC + integral action"
 ORDER_ALL = ORDER + (KI,)
 FREQS = (25.0, 50.0, 100.0, 200.0)
 PLANTS = ("exact", "bench")
+ROBUST_PLANTS = ("exact", "mismatch", "bench")
 CHATTER_MAX = 0.01  # share of u energy above 5 kHz
 ROBUST_CHANGE = 0.10  # relative change of the errors called "virtually unchanged"
 
@@ -100,6 +101,33 @@ def make_settling_report(folder, meta, summary: list) -> str:
         rows.append((_plant(c), name, cells))
     for pl, name, cells in sorted(rows, key=lambda r: (PLANTS.index(r[0]) if r[0] in PLANTS else 9, r[1])):
         lines.append(f"| {pl} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def is_freqresp(meta) -> bool:
+    return any(c.get("group") == "freqresp" for c in meta.get("cases", []))
+
+
+def make_freqresp_report(folder, meta, summary: list) -> str:
+    from .fair_plots import freqresp_points, linear_S
+
+    pts = freqresp_points(folder, meta)
+    lines = list(summary) + [
+        "## Sensitivity measured through the FMUs beside the linear analysis", "",
+        "|S| = |y/d| from a stepped sine d on the output (least squares at f over whole periods), "
+        "T = 1 - S; `lin` = the linear analysis of the same controller parameters (nominal plant). "
+        "Figure: `freqresp.png`.", ""]
+    for m, p in sorted(pts.items()):
+        params = next(c["params"]["ctrl"] for c in meta["cases"] if c["models"]["ctrl"] == m)
+        f = np.array([x[0] for x in p])
+        S = np.array([x[1] for x in p])
+        Sl = linear_S(m, params, f)
+        lines += [f"### {NAMES.get(m, m)}", "", "| f (Hz) | abs S | abs S lin | abs T | abs T lin | "
+                  "rel. difference of S |", "|---|---|---|---|---|---|"]
+        for fi, si, sl in zip(f, S, Sl, strict=True):
+            lines.append(f"| {fi:g} | {abs(si):.4f} | {abs(sl):.4f} | {abs(1 - si):.4f} | "
+                         f"{abs(1 - sl):.4f} | {abs(si - sl) / abs(sl):.2e} |")
+        lines.append("")
     return "\n".join(lines) + "\n"
 
 
@@ -281,7 +309,7 @@ def _robust(idx):
              "| plant | controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " |",
              "|---|---|" + "---|" * len(epss)]
     worst = {}
-    for m, pl in sorted(keys, key=lambda k: (PLANTS.index(k[1]), ORDER_ALL.index(k[0]))):
+    for m, pl in sorted(keys, key=lambda k: (ROBUST_PLANTS.index(k[1]), ORDER_ALL.index(k[0]))):
         c0 = idx.get(("robust", m, pl, 0.0))
         cells, w = [], 0.0
         for e in epss:
@@ -309,7 +337,7 @@ def _verdicts(idx, worst_robust):
     def ok(c):
         return c is not None and c.get("status") == "ok"
 
-    for pl in PLANTS:
+    for pl in ROBUST_PLANTS:
         # C1
         fails, compared = [], 0
         for f in FREQS:
@@ -412,4 +440,12 @@ def make_fair_report(folder, meta, summary: list) -> str:
     rob, worst = _robust(idx)
     lines += rob
     lines += _verdicts(idx, worst)
+    lines += ["## Figures", ""]
+    for png, what in (("paper_preset_failure.png", "the published GFNTSMC set beside the tuned one: "
+                       "|1 + L|, closed-loop poles, and its sliding variables until the divergence guard"),
+                      ("fig8_percent.png", "Fig. 8 as percentage change of MAX and RMS against eps, per "
+                       "plant (exact, mismatch, bench)"),
+                      ("fig5_tracking.png", "tracking errors (the generic Fig. 5 of every run)")):
+        if (Path(folder) / png).is_file():
+            lines.append(f"* `{png}`: {what}")
     return "\n".join(lines) + "\n"

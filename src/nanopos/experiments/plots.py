@@ -351,4 +351,7 @@ def make_plots(folder, meta) -> list[Path]:
         fig6_7(folder, meta)
     fig8(folder, meta)
     fig9(folder, meta)
+    from .fair_plots import make_fair_plots
+
+    make_fair_plots(folder, meta)  # fair.toml's own figures (nothing for other scenarios)
     return sorted(folder.glob("*.png"))

@@ -131,7 +131,12 @@ BENCH = {
 }
 
 #: named parameter sets of a scenario component (``preset = "bench"``)
-PRESETS = {"PiezoAxis": {"bench": BENCH, "exact": {}}}  # exact: the reference plant
+#: the model mismatch of scenarios/tracking_mismatch.toml (no bench effects)
+MISMATCH = {"d": 2.88, "a1": 1.43, "a2": 0.54, "a3": 0.055, "f1": 694.52, "zeta1": 0.03,
+            "noise_std": 2e-4, "noise_seed": 1}
+
+#: named parameter sets of a scenario component (``preset = "bench"``); exact: the reference plant
+PRESETS = {"PiezoAxis": {"bench": BENCH, "exact": {}, "mismatch": MISMATCH}}
 
 
 def quantise(x: float, q: float) -> float:
