@@ -150,6 +150,9 @@ def _tracking_cases(meta, all_ff=False):
     return out
 
 
+ERR_LINTHRESH = 0.02  # um: Fig. 5 error panels are linear below, logarithmic above
+
+
 def fig5(folder, meta, all_ff=False):
     tc = _tracking_cases(meta, all_ff)
     if not tc:
@@ -179,7 +182,9 @@ def fig5(folder, meta, all_ff=False):
                     zorder=z)
         a1.set_title(f"{f:g} Hz triangle")
         a1.set_ylabel("y (um)")
-        a2.set_ylabel("error y - y_ref (um)")
+        # symmetric log scale: the smallest error stays readable beside the largest
+        a2.set_yscale("symlog", linthresh=ERR_LINTHRESH)
+        a2.set_ylabel(f"error y - y_ref (um, symlog, linear below {ERR_LINTHRESH:g})")
         a2.set_xlabel("time in the last two periods (ms)")
         for a in (a1, a2):
             a.grid(True, alpha=0.3)
@@ -255,7 +260,9 @@ def fig6_7(folder, meta):
     which = "sliding variable s_1" if n == 2 else f"sliding variables s_1..s_{n - 1}"
     a1.set_title(f"Fig. 7: {which} (design order n = {n}), GFNTSMC + ff, {f:g} Hz", fontsize=10)
     a2.plot(t, r["ctrl.ds_last"][sel], color="tab:red", lw=0.9)
-    a2.set_ylabel(f"ds_{n - 1}/dt")
+    a2.set_ylabel(f"demanded ds_{n - 1}/dt")
+    a2.set_title(f"ds_{n - 1}/dt demanded by the reaching law (Eq. 15), not a measured derivative",
+                 fontsize=9)
     a2.set_xlabel("time in the last two periods (ms)")
     a2.grid(True, alpha=0.3)
     fig.tight_layout()

@@ -60,37 +60,36 @@ CHATTER_MAX = 0.01  # share of the u energy above 5 kHz
 MODELS = ("GfntsmcController", "LhosmcController", "PidController", "PpfiController")
 
 _2PI = 2.0 * math.pi
-#: search space per controller: name -> (low, high, log scale); names that are not
-#: controller parameters are mapped by :func:`controller_params`
-SPACES = {
-    "GfntsmcController": {
-        "f_beta": (300.0, 6000.0, True),     # Hz: beta = 1 / (2 pi f_beta), the manifold's bandwidth
-        "f_phi1": (200.0, 6000.0, True),     # Hz: phi1 = 2 pi f_phi1, the linear reaching gain
-        "alpha": (1e-3, 1.0, True),          # fast-terminal coefficient (> 0)
-        "phi2_rel": (1e-4, 0.3, True),       # phi2 / phi1
-        "phi3_rel": (1e-4, 0.3, True),       # phi3 / phi1
-        "kf_r": (1e-3, 1.0, True),           # observer's measurement-noise weight
-    },
-    "LhosmcController": {
-        "f_beta": (300.0, 6000.0, True),
-        "f_phi1": (200.0, 6000.0, True),     # phi1 = 2 pi f_phi1 (linear part)
-        "k_sw": (1.0, 3e4, True),            # switching gain (boundary layer bl)
-        "bl": (1e-2, 10.0, True),
-        "kf_r": (1e-3, 1.0, True),
-    },
-    "PidController": {
-        "KP": (0.05, 10.0, True),
-        "KI": (100.0, 1e5, True),
-        "KD": (1e-7, 1e-2, True),
-        "tau_d": (1e-6, 1e-3, True),         # 1e-6 s: no filter in effect (the published 0)
-    },
-    "PpfiController": {
-        "ppf_b0": (6.3e6, 6.3e8, True),
-        "ppf_a1": (1e3, 1e5, True),
-        "ppf_a0": (4.9e6, 4.9e8, True),
-        "KI": (10.0, 1e5, True),
-    },
+#: the free parameters of each controller and their shipped / published values; the search
+#: space of every one is the same relative width for all four controllers: one decade either
+#: side of that value, log scale (alpha at most 1).  Names that are not controller parameters
+#: are mapped by :func:`controller_params` (f_beta: beta = 1/(2 pi f_beta) [Hz]; f_phi1:
+#: phi1 = 2 pi f_phi1 [Hz]; phi2_rel, phi3_rel: phi2, phi3 / phi1).
+FREE = {
+    "GfntsmcController": ("f_beta", "f_phi1", "alpha", "phi2_rel", "phi3_rel", "kf_r"),
+    "LhosmcController": ("f_beta", "f_phi1", "k_sw", "bl", "kf_r"),
+    "PidController": ("KP", "KI", "KD", "tau_d"),
+    "PpfiController": ("ppf_b0", "ppf_a1", "ppf_a0", "KI"),
 }
+SPAN = 10.0
+CAPS = {"alpha": 1.0}
+#: tau_d = 0 (published: no derivative filter) is searched from 1e-6 s (< h/50: no filter)
+FLOORS = {"tau_d": 1e-6}
+
+
+def _spaces():
+    out = {}
+    for m, names in FREE.items():
+        x0 = _shipped_raw(m)
+        sp = {}
+        for n in names:
+            c = max(x0[n], FLOORS.get(n, 0.0))
+            lo, hi = c / SPAN, c * SPAN
+            if n in FLOORS and x0[n] < FLOORS[n]:
+                lo, hi = FLOORS[n], FLOORS[n] * SPAN ** 2.7  # 1e-6 .. 5e-4 s
+            sp[n] = (lo, min(hi, CAPS.get(n, math.inf)), True)
+        out[m] = sp
+    return out
 
 
 def controller_params(model: str, x: dict) -> dict:
@@ -108,11 +107,10 @@ def controller_params(model: str, x: dict) -> dict:
     return p
 
 
-def shipped_point(model: str) -> dict:
-    """The controller's shipped defaults as a search point (trial 0)."""
+def _shipped_raw(model: str) -> dict:
     d = core_class(model).PARAM_DEFAULTS
     x = {}
-    for k in SPACES[model]:
+    for k in FREE[model]:
         if k == "f_beta":
             x[k] = 1.0 / (_2PI * d["beta"])
         elif k == "f_phi1":
@@ -123,8 +121,16 @@ def shipped_point(model: str) -> dict:
             x[k] = d["phi3"] / d["phi1"]
         else:
             x[k] = float(d[k])
+    return x
+
+
+def shipped_point(model: str) -> dict:
+    """The controller's shipped defaults as a search point (trial 0)."""
     lo_hi = SPACES[model]
-    return {k: min(max(v, lo_hi[k][0]), lo_hi[k][1]) for k, v in x.items()}
+    return {k: min(max(v, lo_hi[k][0]), lo_hi[k][1]) for k, v in _shipped_raw(model).items()}
+
+
+SPACES = _spaces()
 
 
 def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS) -> list[dict]:
@@ -176,9 +182,12 @@ def _trial(model, x, cases, plants, pool):
     runs = []
     if lin["stable"]:
         runs = list(pool.map(evaluate, [params] * len(cases), cases))
+    # an unstable nominal loop is not simulated: its "stable" value grows with max|z| - 1 so
+    # that the sampler learns how far from stability it was
     sc = score(model, params, runs, lin, plants) if runs else {
         "J": 1e3, "p95": {}, "feasible": False,
-        "constraints": {"stable": 1.0, "gm": 1.0, "pm": 1.0, "chatter": 1.0, "amp": 1.0, "sat": 1.0}}
+        "constraints": {"stable": 1.0 + 100.0 * (lin["max_abs_z"] - 1.0), "gm": 1.0, "pm": 1.0,
+                        "chatter": 1.0, "amp": 1.0, "sat": 1.0}}
     sc["lin"] = {k: v for k, v in lin.items() if isinstance(v, (int, float, bool))}
     return params, sc, len(runs)
 
@@ -220,7 +229,9 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print) -> d
                 f"{best['J']:.4g} um" if best else f"{model} trial {k + 1}/{trials}: none feasible yet")
     wall = time.perf_counter() - t0
     best = _best(history)
-    chosen = best or min(history, key=lambda h: (sum(min(max(0.0, v), 10.0) for v in h["constraints"].values()),
+    # no feasible point: the least-violating one among the simulated and stable ones first
+    chosen = best or min(history, key=lambda h: (h["constraints"].get("stable", 1.0) > 0.0,
+                                                 sum(min(max(0.0, v), 10.0) for v in h["constraints"].values()),
                                                  h["J"]))
     return {"model": model, "trials": trials, "members": members, "seed": seed,
             "frequencies": list(TUNE_FREQS), "closed_loop_runs": n_runs, "wall_s": wall,
