@@ -91,6 +91,8 @@ def test_shipped_scenarios_validate(path, fmu_dir):
     if path.stem in ("tracking", "robustness", "tracking_mismatch"):
         assert models == {"GfntsmcController", "LhosmcController", "PpfiController", "PidController"}
     for c in sc.cases:  # whole periods: the window is a whole number of steps and periods
+        if c.period is None:  # a duration scenario (settling.toml): no periods to check
+            continue
         n = (c.t_stop - c.t_measure) / c.period
         assert abs(n - round(n)) < 1e-9 and round(n) >= 1
 

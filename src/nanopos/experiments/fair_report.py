@@ -181,6 +181,8 @@ def _index(folder, meta):
             idx[("robust", _model(c), _plant(c), float(c["params"]["plant"].get("eps", 0.0)))] = c
         elif c["group"] == "robust_ki":
             idx[("robust", KI, _plant(c), float(c["params"]["plant"].get("eps", 0.0)))] = c
+        elif c["group"] == "corners":
+            idx[("corners", _model(c), _plant(c), float(c["params"]["ref"].get("corner_time", 0.0)))] = c
         elif c["group"] == "track_ki":
             idx[("fair", KI, _plant(c), True, float(c["frequency"]))] = c
     return idx
@@ -210,7 +212,7 @@ def _tuning(meta):
              "number of trials, the same objective J = sqrt(P95 RMS at 50 Hz x P95 RMS at 200 Hz) over "
              "an ensemble of bench plants (feedforward on) and the same constraints (stable on every "
              "member, gain margins >= 2 / <= 1/2 and phase margin >= 30 deg on the nominal plant, "
-             "chatter < 1 %, the amplifier limit acting in <= 1 % of the steps, no saturation); "
+             "chatter < 1 %, the amplifier slew-saturated in <= 1 % of the steps, no saturation); "
              "see `src/nanopos/experiments/tune.py`.", ""]
     tj = d / "tuning.json"
     if not tj.is_file():
@@ -275,7 +277,7 @@ def _loops(meta, idx):
 def _effort(idx):
     lines = ["## Effort and chatter", "",
              "Per case: RMS u [V] / max per-step change of u [V] / chatter share (energy of u - mean "
-             "above 5 kHz) / steps in which the amplifier limit acted (bench) in the measured window.", "",
+             "above 5 kHz) / slew-saturated steps of the amplifier (bench) in the measured window.", "",
              "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
              "|---|---|---|" + "---|" * len(FREQS)]
 
@@ -326,6 +328,34 @@ def _robust(idx):
         worst[(m, pl)] = w
         lines.append(f"| {pl} | {NAMES[m]} | " + " | ".join(cells) + " |")
     return lines + [""], worst
+
+
+def _corners(idx):
+    keys = sorted({k[1:] for k in idx if k[0] == "corners"})
+    if not keys:
+        return []
+    cts = sorted({k[2] for k in keys})
+    lines = ["## Jerk-limited corners (200 Hz, feedforward on)", "",
+             "MAX / RMS error [um] against the (rounded) reference, max per-step change of u [V], "
+             "chatter share, slew-saturated steps (bench); `corner_time` = the time over which each "
+             "corner is rounded (0: the sharp triangle).", "",
+             "| plant | controller | " + " | ".join(f"corner {1e3 * c:g} ms" for c in cts) + " |",
+             "|---|---|" + "---|" * len(cts)]
+    for pl in PLANTS:
+        for m in ORDER:
+            cells = []
+            for ct in cts:
+                c = idx.get(("corners", m, pl, ct))
+                if c is None or c.get("status") != "ok":
+                    cells.append(_err(c))
+                    continue
+                s = f"{_err(c)}; du {c['du_max']:.3f}; {100 * c['chatter']:.2f} %"
+                if c["params"]["plant"].get("amp_i_max", 0.0) > 0:
+                    s += f"; sat. {c.get('limited', 0)}"
+                cells.append(s)
+            if any(cl != "n/a" for cl in cells):
+                lines.append(f"| {pl} | {NAMES[m]} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _verdicts(idx, worst_robust):
@@ -439,6 +469,7 @@ def make_fair_report(folder, meta, summary: list) -> str:
     lines += _effort(idx)
     rob, worst = _robust(idx)
     lines += rob
+    lines += _corners(idx)
     lines += _verdicts(idx, worst)
     lines += ["## Figures", ""]
     for png, what in (("paper_preset_failure.png", "the published GFNTSMC set beside the tuned one: "
