@@ -205,8 +205,20 @@ def _err(c):
 
 
 # ---- sections -------------------------------------------------------------------
+def _tuned_dir(scenario_file) -> str:
+    """The ``[tuned] dir`` of the scenario file (``tuned`` if it has none or is gone)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:
+        import tomli as tomllib
+    try:
+        return str(tomllib.loads(Path(scenario_file).read_text()).get("tuned", {}).get("dir", "tuned"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return "tuned"
+
+
 def _tuning(meta):
-    d = Path(meta["file"]).parent / "tuned"
+    d = Path(meta["file"]).parent / _tuned_dir(meta["file"])
     lines = ["## Tuning (`nanopos tune`)", "",
              "Every controller's free parameters by the same optimiser (optuna TPE, seeded), the same "
              "number of trials, the same objective J = sqrt(P95 RMS at 50 Hz x P95 RMS at 200 Hz) over "
@@ -218,10 +230,13 @@ def _tuning(meta):
     if not tj.is_file():
         return lines + [f"(no `{tj}`: the tuned files were not made by a full run)", ""]
     data = json.loads(tj.read_text())
+    ct = data["summaries"][0].get("corner_time", 0.0)
     lines += [f"Budget: {data['summaries'][0]['trials']} trials per controller, ensemble of "
               f"{data['summaries'][0]['members']} bench plants x {data['summaries'][0]['frequencies']} Hz; "
-              f"{data['wall_s']:.0f} s in all on {data['jobs']} worker processes. Convergence: "
-              "`scenarios/tuned/convergence.png`.", "",
+              f"{data['wall_s']:.0f} s in all on {data['jobs']} worker processes"
+              + (f"; tuned on triangles with corners rounded over {1e3 * ct:g} ms" if ct else "")
+              + ". Convergence: "
+              f"`{d / 'convergence.png'}`.", "",
               "| controller | feasible | J [um] | P95 RMS 50 Hz | P95 RMS 200 Hz | closed-loop runs | "
               "violated constraints of the chosen point | time (s) |", "|---|---|---|---|---|---|---|---|"]
     for s in data["summaries"]:

@@ -133,9 +133,10 @@ def shipped_point(model: str) -> dict:
 SPACES = _spaces()
 
 
-def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS) -> list[dict]:
+def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS, corner_time: float = 0.0) -> list[dict]:
     plants = ensemble(members, seed)
-    return [{"model": model, "plant": p, "frequency": f, "member": i}
+    ref = {"corner_time": corner_time} if corner_time > 0.0 else None
+    return [{"model": model, "plant": p, "frequency": f, "member": i, "ref": ref}
             for i, p in enumerate(plants) for f in freqs]
 
 
@@ -192,7 +193,8 @@ def _trial(model, x, cases, plants, pool):
     return params, sc, len(runs)
 
 
-def tune(model: str, trials: int, members: int, seed: int, pool, log=print) -> dict:
+def tune(model: str, trials: int, members: int, seed: int, pool, log=print,
+         corner_time: float = 0.0) -> dict:
     """One controller's search (module doc); returns the summary written to the files."""
     import warnings
 
@@ -200,7 +202,7 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print) -> d
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=FutureWarning, module="optuna")
-    cases = tuning_cases(model, members, seed)
+    cases = tuning_cases(model, members, seed, corner_time=corner_time)
     plants = ensemble(members, seed)
     space = SPACES[model]
 
@@ -233,7 +235,7 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print) -> d
     chosen = best or min(history, key=lambda h: (h["constraints"].get("stable", 1.0) > 0.0,
                                                  sum(min(max(0.0, v), 10.0) for v in h["constraints"].values()),
                                                  h["J"]))
-    return {"model": model, "trials": trials, "members": members, "seed": seed,
+    return {"model": model, "trials": trials, "members": members, "seed": seed, "corner_time": corner_time,
             "frequencies": list(TUNE_FREQS), "closed_loop_runs": n_runs, "wall_s": wall,
             "feasible": best is not None, "best": chosen, "history": history}
 
@@ -257,7 +259,8 @@ def write_params(path: Path, summary: dict) -> None:
     lines = [f"# {summary['model']} tuned by `nanopos tune` (optuna TPE, seed {summary['seed']}):",
              f"# {summary['trials']} trials, {summary['closed_loop_runs']} closed-loop runs, "
              f"ensemble of {summary['members']} bench plants x {summary['frequencies']} Hz, "
-             f"{summary['wall_s']:.0f} s",
+             f"{summary['wall_s']:.0f} s"
+             + (f", triangle corners rounded over {summary['corner_time']:g} s" if summary.get("corner_time") else ""),
              f"# J = sqrt(P95_50 P95_200) = {b['J']:.5g} um; P95 RMS "
              + ", ".join(f"{f:g} Hz {v:.4g} um" for f, v in b.get("p95", {}).items()),
              "# constraints (<= 0 met): " + ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items()),
@@ -286,20 +289,27 @@ def plot_convergence(path: Path, summaries: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for s in summaries:
-        best, ys = math.inf, []
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for i, s in enumerate(summaries):
+        best, best_st, ys, ys_st = math.inf, math.inf, [], []
         for h in s["history"]:
             if h["feasible"]:
                 best = min(best, h["J"])
+            if h["constraints"].get("stable", 1.0) <= 0.0:
+                best_st = min(best_st, h["J"])
             ys.append(best)
-        ax.step(np.arange(1, len(ys) + 1), ys, where="post", label=s["model"].replace("Controller", ""))
+            ys_st.append(best_st)
+        k = np.arange(1, len(ys) + 1)
+        name = s["model"].replace("Controller", "")
+        ax.step(k, ys, where="post", color=f"C{i}", label=f"{name}: feasible")
+        ax.step(k, ys_st, where="post", color=f"C{i}", ls=":", lw=1.0,
+                label=f"{name}: stable, other constraints ignored")
     ax.set_yscale("log")
     ax.set_xlabel("trial (closed-loop evaluations of one parameter set)")
-    ax.set_ylabel("best feasible J = sqrt(P95 RMS 50 Hz x 200 Hz) [um]")
+    ax.set_ylabel("best J = sqrt(P95 RMS 50 Hz x 200 Hz) [um]")
     ax.set_title("nanopos tune: equal budget, same objective and constraints")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -313,8 +323,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default="scenarios/tuned")
+    ap.add_argument("--corner-time", type=float, default=0.0,
+                    help="tune on jerk-limited triangles (ScanReference corner_time [s]; default 0: sharp)")
     a = ap.parse_args(argv)
-    if a.trials < 1 or a.members < 1 or a.jobs < 1:
+    if a.trials < 1 or a.members < 1 or a.jobs < 1 or not a.corner_time >= 0.0:
         print("error: --trials, --members and --jobs must be >= 1", file=sys.stderr)
         return 2
     from .runner import task_pool
@@ -325,7 +337,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     with task_pool(a.jobs) as pool:
         for m in a.models:
-            s = tune(m, a.trials, a.members, a.seed, pool)
+            s = tune(m, a.trials, a.members, a.seed, pool, corner_time=a.corner_time)
             write_params(out / f"{m}.toml", s)
             summaries.append(s)
     wall = time.perf_counter() - t0

@@ -87,9 +87,10 @@ def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
 
 
 def evaluate(params: dict, case: dict) -> dict:
-    """The tuner's unit of work: ``case = {"model", "plant", "frequency", ["amplitude"]}``."""
+    """The tuner's unit of work: ``case = {"model", "plant", "frequency", ["amplitude"], ["ref"]}``
+    (``ref``: further ScanReference parameters, e.g. ``corner_time``)."""
     return run_triangle(case["model"], params, case["plant"], case["frequency"],
-                        case.get("amplitude", 10.0))
+                        case.get("amplitude", 10.0), ref_params=case.get("ref"))
 
 
 def member_axis(plant_params: dict):
