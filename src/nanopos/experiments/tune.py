@@ -2,6 +2,7 @@
 objective and constraints.
 
     nanopos tune [--models M ...] [--trials N] [--members K] [--seed S] [--jobs J] [--out DIR]
+                 [--corner-time T]   # tune on triangles with jerk-limited corners (T [s])
 
 Optimiser: optuna's TPE sampler (seeded, multivariate, with constraints), N trials per
 controller; trial 0 is the controller's shipped / published parameter set, so each
