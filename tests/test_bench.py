@@ -140,7 +140,7 @@ def test_sensor_bandwidth_is_a_first_order_lag():
     p = PiezoAxisPlant.from_params(sensor_bw=1e3, hysteresis=False, tau=0.0)
     a = math.exp(-2 * math.pi * 1e3 * H)
     yf = 0.0
-    for k in range(200):
+    for _ in range(200):
         p.step(0.5, 0.0, H)
         yf = a * yf + (1 - a) * p.y
         assert p.y_s == pytest.approx(yf / 5.0, rel=1e-12, abs=1e-15)
@@ -199,5 +199,6 @@ def test_scenario_preset_applies_under_explicit_params(tmp_path):
     _, p = load_scenario(f).cases[0].components["plant"]
     assert p["amp_i_max"] == 0.0 and p["c_stack"] == bench.BENCH["c_stack"]
     f.write_text(txt.replace('preset = "bench"', 'preset = "bnch"'))
-    with pytest.raises(ScenarioError, match=r"components.plant.preset = 'bnch'.*known: \['bench', 'exact'\]"):
+    with pytest.raises(ScenarioError,
+                       match=r"components.plant.preset = 'bnch'.*known: \['bench', 'exact', 'mismatch'\]"):
         load_scenario(f)

@@ -2,7 +2,6 @@
 the corner windows, continuous value / slope / acceleration, bounded jerk, the peak cut of
 the formula, and the FMU equal to the core."""
 
-import math
 
 import numpy as np
 import pytest

@@ -401,11 +401,12 @@ def _verdicts(idx, worst_robust):
                             if o[key] < g[key]:
                                 fails.append(f"{f:g} Hz {lab}: {NAMES[m]} ff {'on' if ff else 'off'} "
                                              f"{o[key]:.3f} < {g[key]:.3f}")
+        best = "GFNTSMC lowest everywhere"
         if not compared:
             lines.append(f"| C1 | {pl} | not run | - |")
         else:
             lines.append(f"| C1 | {pl} | {'holds' if not fails else '**fails**'} | "
-                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or 'GFNTSMC lowest everywhere'} |")
+                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or best} |")
         # C2
         parts, good = [], True
         for f in (100.0, 200.0):

@@ -484,8 +484,14 @@ def _sibling_exact(folder, meta):
 def make_report(folder) -> str:
     folder = Path(folder)
     meta = json.loads((folder / "metrics.json").read_text())
-    from .fair_report import (is_fair, is_freqresp, is_settling, make_fair_report,
-                              make_freqresp_report, make_settling_report)
+    from .fair_report import (
+        is_fair,
+        is_freqresp,
+        is_settling,
+        make_fair_report,
+        make_freqresp_report,
+        make_settling_report,
+    )
 
     if is_fair(meta):  # scenarios/fair.toml: its own sections (experiments/fair_report.py)
         return make_fair_report(folder, meta, _summary(meta))

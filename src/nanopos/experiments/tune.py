@@ -43,10 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..physics.bench import BENCH, ensemble
-from ..studies.fair_study import evaluate, loop_figures, member_axis
-from ..studies.analysis import max_abs_pole
 from ..cosim.registry import core_class, make_core
+from ..physics.bench import BENCH, ensemble
+from ..studies.analysis import max_abs_pole
+from ..studies.fair_study import evaluate, loop_figures, member_axis
 
 __all__ = ["SPACES", "controller_params", "tuning_cases", "score", "tune", "main", "write_params",
            "read_params"]
@@ -134,7 +134,8 @@ def shipped_point(model: str) -> dict:
 SPACES = _spaces()
 
 
-def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS, corner_time: float = 0.0) -> list[dict]:
+def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS,
+                 corner_time: float = 0.0) -> list[dict]:
     plants = ensemble(members, seed)
     ref = {"corner_time": corner_time} if corner_time > 0.0 else None
     return [{"model": model, "plant": p, "frequency": f, "member": i, "ref": ref}
@@ -233,10 +234,13 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print,
     wall = time.perf_counter() - t0
     best = _best(history)
     # no feasible point: the least-violating one among the simulated and stable ones first
-    chosen = best or min(history, key=lambda h: (h["constraints"].get("stable", 1.0) > 0.0,
-                                                 sum(min(max(0.0, v), 10.0) for v in h["constraints"].values()),
-                                                 h["J"]))
-    return {"model": model, "trials": trials, "members": members, "seed": seed, "corner_time": corner_time,
+    def violation(h):
+        c = h["constraints"]
+        return (c.get("stable", 1.0) > 0.0, sum(min(max(0.0, v), 10.0) for v in c.values()), h["J"])
+
+    chosen = best or min(history, key=violation)
+    return {"model": model, "trials": trials, "members": members, "seed": seed,
+            "corner_time": corner_time,
             "frequencies": list(TUNE_FREQS), "closed_loop_runs": n_runs, "wall_s": wall,
             "feasible": best is not None, "best": chosen, "history": history}
 
@@ -261,7 +265,8 @@ def write_params(path: Path, summary: dict) -> None:
              f"# {summary['trials']} trials, {summary['closed_loop_runs']} closed-loop runs, "
              f"ensemble of {summary['members']} bench plants x {summary['frequencies']} Hz, "
              f"{summary['wall_s']:.0f} s"
-             + (f", triangle corners rounded over {summary['corner_time']:g} s" if summary.get("corner_time") else ""),
+             + (f", triangle corners rounded over {summary['corner_time']:g} s"
+                if summary.get("corner_time") else ""),
              f"# J = sqrt(P95_50 P95_200) = {b['J']:.5g} um; P95 RMS "
              + ", ".join(f"{f:g} Hz {v:.4g} um" for f, v in b.get("p95", {}).items()),
              "# constraints (<= 0 met): " + ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items()),
