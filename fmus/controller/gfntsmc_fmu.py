@@ -14,6 +14,7 @@ from nanopos.cosim.slave import (
     ControllerSlave,
     Port,
     controller_ports,
+    nonneg,
     odd,
     one_of,
     params_from_specs,
@@ -26,7 +27,7 @@ CHECKS = {
     "phi2": positive, "phi3": positive, "e_scale": positive, "kf_qv": positive, "kf_qw": positive,
     "kf_r": positive, "sensor_gain": positive, "d": positive, "u_max": positive,
     **{f"p{i}": odd for i in range(9)}, **{f"q{i}": odd for i in range(9)},
-    **{f"lam{i}": odd for i in range(1, 5)},
+    **{f"lam{i}": odd for i in range(1, 5)}, "ki_e": nonneg, "ki2_e": nonneg,
 }
 
 

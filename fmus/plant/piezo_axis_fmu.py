@@ -4,7 +4,8 @@ Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are
 ``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
 """
 
-from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, greater, nonneg, positive
+from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, greater, nonneg, one_of, positive
+from nanopos.physics import bench as _bench
 from nanopos.physics.hysteresis import BoucWenParams
 from nanopos.physics.linear import REFERENCE_DELAY, REFERENCE_MODES
 from nanopos.physics.plant import PiezoAxisPlant
@@ -19,6 +20,33 @@ def _modes() -> list:
     return out
 
 
+def _bench_params() -> list:
+    """The bench effects (physics/bench.py B1-B7); every default is "off"."""
+    d = _bench.BENCH_DEFAULTS
+    bits = one_of(*range(33))  # 0 = off, else the converter's resolution in bits
+    return [
+        Param("dac_bits", d["dac_bits"], "DAC resolution over +/-u_max (0: ideal)", check=bits,
+              kind="integer"),
+        Param("adc_bits", d["adc_bits"], "ADC resolution over +/-adc_range (0: ideal)", check=bits,
+              kind="integer"),
+        Param("adc_range", d["adc_range"], "ADC input range (+/-)", "V", positive),
+        Param("amp_gain", d["amp_gain"], "amplifier voltage gain (stack V per input V)", "V/V", positive),
+        Param("amp_bw", d["amp_bw"], "amplifier small-signal bandwidth, first order (0: ideal)", "Hz",
+              nonneg),
+        Param("amp_slew", d["amp_slew"], "amplifier output slew-rate limit (0: none)", "V/s", nonneg),
+        Param("amp_i_max", d["amp_i_max"], "amplifier output current limit (0: none)", "A", nonneg),
+        Param("c_stack", d["c_stack"], "piezo stack capacitance (current limit, i_amp)", "F", nonneg),
+        Param("creep_gain", d["creep_gain"], "creep: added share of H at t >> creep_tau (0: off)", "1",
+              nonneg),
+        Param("creep_tau", d["creep_tau"], "creep time constant (0: off)", "s", nonneg),
+        Param("gain_error", d["gain_error"], "DC-gain error of the stack: drive of G times "
+              "(1 + gain_error)", "1", greater(-1.0)),
+        Param("sensor_bw", d["sensor_bw"], "sensor bandwidth, first order (0: ideal)", "Hz", nonneg),
+        Param("noise_density", d["noise_density"], "sensor noise density [um/sqrt(Hz)] over its "
+              "bandwidth (0: none; adds to noise_std)", None, nonneg),
+    ]
+
+
 _BW = BoucWenParams()
 #: the ports and parameters, in value-reference order (the native twin is generated from them)
 VARIABLES = [
@@ -28,6 +56,12 @@ VARIABLES = [
     Port("y", "output", 0.0, "displacement", "um"),
     Port("H", "output", 0.0, "hysteresis output d*u - h (input of the linear part)", "um"),
     Port("saturated", "output", 0, "number of steps whose input was clamped to +/-u_max", kind="integer"),
+    Port("v_amp", "output", 0.0, "amplifier output referred to its input (stack voltage / amp_gain; "
+         "equals the clamped u when the amplifier model is off)", "V"),
+    Port("i_amp", "output", 0.0, "mean stack current over the last step, c_stack * amp_gain * dv_amp/dt "
+         "(0 when c_stack = 0)", "A"),
+    Port("limited", "output", 0, "number of steps in which the amplifier output moved at its slew/current "
+         "limit for the whole step (slew saturation)", kind="integer"),
     Param("eps", 0.0, "robustness test: every denominator coefficient a_k times (1 + eps)", "1",
           greater(-1.0)),
     Param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean"),
@@ -41,6 +75,7 @@ VARIABLES = [
     Param("a3", _BW.a3, "Bouc-Wen alpha_3", "1/V"),
     Param("sensor_gain", 5.0, "sensor sensitivity", "um/V", positive),
     Param("u_max", 10.0, "amplifier input clamp", "V", positive),
+    *_bench_params(),
 ]
 
 
@@ -60,6 +95,7 @@ class PiezoAxis(NanoposSlave):
     def _copy_out(self):
         c = self.core
         self.y_s, self.y, self.H, self.saturated = c.y_s, c.y, c.H, c.saturated
+        self.v_amp, self.i_amp, self.limited = c.v_amp, c.i_amp, c.limited
 
     def step_core(self, t, h):
         self.core.step(self.u, self.disturbance, h)

@@ -23,6 +23,8 @@ VARIABLES = [
     Param("offset", _D["offset"], "constant added to the waveform", "um"),
     Param("phase", _D["phase"], "phase advance [rad]", "1"),
     Param("steps", _D["steps"], "number of staircase levels", check=at_least(2), kind="integer"),
+    Param("corner_time", _D["corner_time"], "triangle only: corners rounded over this time "
+          "(jerk-limited, acceleration a triangle; 0: sharp; <= 1/(2 frequency))", "s", nonneg),
 ]
 
 

@@ -208,6 +208,11 @@ def main(argv=None) -> int:
 def _main(argv=None) -> int:
     global _T_START
     _T_START = time.perf_counter()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["tune"]:  # its own options: nanopos.experiments.tune
+        from .tune import main as tune_main
+
+        return tune_main(argv[1:])
     ap = argparse.ArgumentParser(prog="nanopos", description="nanopos-fmu scenarios")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scenario file")
@@ -236,6 +241,8 @@ def _main(argv=None) -> int:
     p.add_argument("results")
     p.add_argument("--plots", action="store_true", help="also redraw the plots from the CSVs")
     _check_parser(sub)
+    sub.add_parser("tune", help="tune every controller with the same optimiser and budget "
+                   "(nanopos tune --help)")
     args = ap.parse_args(argv)
     cmds = {"run": cmd_run, "validate": cmd_validate, "report": cmd_report, "check": cmd_check}
     return cmds[args.cmd](args)

@@ -12,7 +12,7 @@ from pathlib import Path
 from .results import write_csv
 from .scenario import check_against_fmus, load_scenario
 
-__all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata"]
+__all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata", "task_pool"]
 
 
 def repo_root() -> Path:
@@ -65,6 +65,35 @@ def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
     if trace is not None:
         write_csv(Path(out_dir) / info["csv"], trace)
     return info
+
+
+class _Serial:
+    """``map`` in this process (``jobs = 1``), the interface of an executor."""
+
+    map = staticmethod(map)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def task_pool(jobs: int):
+    """An executor for plain picklable functions (e.g. ``fair_study.evaluate(params, case)``):
+    worker processes spawned like :class:`.executors.LocalPool`'s (same exit handling,
+    they end with their parent), or this process for ``jobs = 1``.  Use as
+    ``with task_pool(2) as pool: pool.map(fn, a, b)``."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from .executors import _pool_worker_init
+
+    if jobs == 1:
+        return _Serial()
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                               initializer=_pool_worker_init, initargs=(os.getpid(),))
 
 
 def run_cases(sc, fmus, tmp, jobs, bar):
