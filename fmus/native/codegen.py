@@ -41,7 +41,7 @@ C_TYPES = {"Real": "double", "Integer": "int", "Boolean": "int"}
 CAUSALITIES = ("parameter", "calculatedParameter", "input", "output", "local", "independent")
 VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
 # the parameter checks the glue applies at fmi2Set* (vartable.h: VarCheck)
-CHECKS = ("none", "positive", "nonneg", "odd", "one_of", "greater", "at_least")
+CHECKS = ("none", "positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range")
 C_KEYWORDS = set("""auto break case char const continue default do double else enum extern float for goto
 if inline int long register restrict return short signed sizeof static struct switch typedef union
 unsigned void volatile while _Bool _Complex _Imaginary I""".split())

@@ -4,7 +4,7 @@ Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are
 ``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
 """
 
-from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, greater, nonneg, one_of, positive
+from nanopos.cosim.slave import NanoposSlave, Param, Port, at_least, greater, in_range, nonneg, positive
 from nanopos.physics import bench as _bench
 from nanopos.physics.hysteresis import BoucWenParams
 from nanopos.physics.linear import REFERENCE_DELAY, REFERENCE_MODES
@@ -23,7 +23,7 @@ def _modes() -> list:
 def _bench_params() -> list:
     """The bench effects (physics/bench.py B1-B7); every default is "off"."""
     d = _bench.BENCH_DEFAULTS
-    bits = one_of(*range(33))  # 0 = off, else the converter's resolution in bits
+    bits = in_range(0, 32)  # 0 = off, else the converter's resolution in bits
     return [
         Param("dac_bits", d["dac_bits"], "DAC resolution over +/-u_max (0: ideal)", check=bits,
               kind="integer"),

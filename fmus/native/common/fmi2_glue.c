@@ -292,6 +292,14 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
         value_text(a, sizeof a, v->type, v->args[0]);
         snprintf(buf, n, "must be >= %s", a);
         return buf;
+    case CHECK_IN_RANGE: {
+        char b[40];
+        if (x >= v->args[0] && x <= v->args[1]) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be in [%s, %s]", a, b);
+        return buf;
+    }
     }
     return "has an unknown check";
 }

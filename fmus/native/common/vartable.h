@@ -19,9 +19,11 @@ typedef enum { VV_CONSTANT, VV_FIXED, VV_TUNABLE, VV_DISCRETE, VV_CONTINUOUS } V
  *   POSITIVE  v > 0          NONNEG    v >= 0
  *   ODD       a positive odd integer
  *   ONE_OF    v equals one of args[0..n_args-1]
- *   GREATER   v > args[0]    AT_LEAST  v >= args[0]  */
+ *   GREATER   v > args[0]    AT_LEAST  v >= args[0]
+ *   IN_RANGE  args[0] <= v <= args[1]  */
 typedef enum {
-    CHECK_NONE, CHECK_POSITIVE, CHECK_NONNEG, CHECK_ODD, CHECK_ONE_OF, CHECK_GREATER, CHECK_AT_LEAST
+    CHECK_NONE, CHECK_POSITIVE, CHECK_NONNEG, CHECK_ODD, CHECK_ONE_OF, CHECK_GREATER, CHECK_AT_LEAST,
+    CHECK_IN_RANGE
 } VarCheck;
 
 typedef struct VarInfo {

@@ -71,9 +71,10 @@ class FmuFatal(ValueError):
 # ``kind`` and ``args`` and the C glue applies the same test where the value is set.
 class Check:
     """A declared parameter check: ``check(v)`` is None when v is valid, else what
-    is wrong.  ``kind`` is one of positive, nonneg, odd, one_of, greater, at_least."""
+    is wrong.  ``kind`` is one of positive, nonneg, odd, one_of, greater, at_least,
+    in_range."""
 
-    KINDS = ("positive", "nonneg", "odd", "one_of", "greater", "at_least")
+    KINDS = ("positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range")
 
     def __init__(self, kind: str, *args):
         if kind not in self.KINDS:
@@ -92,6 +93,8 @@ class Check:
             return None if v in a else f"must be one of {a}"
         if k == "greater":
             return None if v > a[0] else f"must be > {a[0]!r}"
+        if k == "in_range":
+            return None if a[0] <= v <= a[1] else f"must be in [{a[0]!r}, {a[1]!r}]"
         return None if v >= a[0] else f"must be >= {a[0]!r}"
 
     def __repr__(self):
@@ -113,6 +116,10 @@ def greater(x) -> Check:
 
 def at_least(x) -> Check:
     return Check("at_least", x)
+
+
+def in_range(lo, hi) -> Check:
+    return Check("in_range", lo, hi)
 
 
 # ---- the declaration of an FMU's variables, as data ------------------------------------
