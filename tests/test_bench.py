@@ -195,10 +195,10 @@ def test_scenario_preset_applies_under_explicit_params(tmp_path):
     assert p == bench.BENCH
     txt = open("scenarios/tracking_bench.toml").read()
     f = tmp_path / "s.toml"
-    f.write_text(txt.replace('preset = "bench"', 'preset = "bench"\nparams = { amp_i_max = 0.0 }'))
+    f.write_text(txt.replace('param_set = "bench"', 'param_set = "bench"\nparams = { amp_i_max = 0.0 }'))
     _, p = load_scenario(f).cases[0].components["plant"]
     assert p["amp_i_max"] == 0.0 and p["c_stack"] == bench.BENCH["c_stack"]
-    f.write_text(txt.replace('preset = "bench"', 'preset = "bnch"'))
+    f.write_text(txt.replace('param_set = "bench"', 'param_set = "bnch"'))
     with pytest.raises(ScenarioError,
-                       match=r"components.plant.preset = 'bnch'.*known: \['bench', 'exact', 'mismatch'\]"):
+                       match=r"components.plant.param_set = 'bnch'.*known: \['bench', 'exact', 'mismatch'\]"):
         load_scenario(f)

@@ -27,16 +27,16 @@ def test_tuned_params_lie_under_the_sweep_and_presets_resolve(tmp_path):
     sc = load_scenario(f)
     assert len(sc.cases) == 4 * 2 * 4 * 2 + 2 * 4 + 4 * 3 * 4 + 3 * 4 + 2 * 4 + 4 * 2 * 3
     by = {c.id: c for c in sc.cases}
-    c = by["fair_pid_presetbench_frequency50_feedforward0"]
+    c = by["fair_pid_param_setbench_frequency50_feedforward0"]
     ctrl, plant = c.components["ctrl"][1], c.components["plant"][1]
     assert ctrl["KP"] == 1.2 and ctrl["feedforward"] is False  # the sweep wins over the file
     assert plant == BENCH
-    assert by["fair_pid_presetexact_frequency50_feedforward1"].components["plant"][1] == {}
-    ff = by["ffonly_pid_KP0_KI0_KD0_feedforward1_presetbench_frequency200"].components["ctrl"][1]
+    assert by["fair_pid_param_setexact_frequency50_feedforward1"].components["plant"][1] == {}
+    ff = by["ffonly_pid_KP0_KI0_KD0_feedforward1_param_setbench_frequency200"].components["ctrl"][1]
     assert (ff["KP"], ff["KI"], ff["KD"], ff["tau_d"]) == (0.0, 0.0, 0.0, 1e-06)
-    assert by["fair_gfntsmc_presetexact_frequency25_feedforward1"].components["ctrl"][1]["alpha"] == 0.3
-    assert "alpha" not in by["fair_lhosmc_presetexact_frequency25_feedforward1"].components["ctrl"][1]
-    rob = by["robust_pid_feedforward1_presetbench_eps0.2_frequency50"].components["plant"][1]
+    assert by["fair_gfntsmc_param_setexact_frequency25_feedforward1"].components["ctrl"][1]["alpha"] == 0.3
+    assert "alpha" not in by["fair_lhosmc_param_setexact_frequency25_feedforward1"].components["ctrl"][1]
+    rob = by["robust_pid_feedforward1_param_setbench_eps0.2_frequency50"].components["plant"][1]
     assert rob["eps"] == 0.2 and rob["amp_i_max"] == BENCH["amp_i_max"]
 
 
@@ -76,14 +76,14 @@ saturation = "plant.saturated"
 [[sweep]]
 group = "fair"
 "ctrl.model" = ["GfntsmcController", "PidController"]
-"plant.preset" = ["exact", "bench"]
+"plant.param_set" = ["exact", "bench"]
 "ref.frequency" = [100.0]
 "ctrl.feedforward" = [true]
 [[sweep]]
 group = "robust"
 "ctrl.model" = ["GfntsmcController"]
 "ctrl.feedforward" = [true]
-"plant.preset" = ["exact"]
+"plant.param_set" = ["exact"]
 "plant.eps" = [0.0, 0.2]
 "ref.frequency" = [50.0]
 '''
@@ -105,8 +105,8 @@ def test_reduced_fair_run_reports_verdicts_from_its_numbers(tmp_path, fmu_dir):
 
     meta = json.loads((out / "fair" / "metrics.json").read_text())
     r = {c["id"]: c for c in meta["cases"]}
-    g = r["fair_gfntsmc_presetexact_frequency100_feedforward1"]
-    p = r["fair_pid_presetexact_frequency100_feedforward1"]
+    g = r["fair_gfntsmc_param_setexact_frequency100_feedforward1"]
+    p = r["fair_pid_param_setexact_frequency100_feedforward1"]
     assert f"| exact | GFNTSMC | on | n/a | n/a | {g['max_error_um']:.3f} / {g['rms_error_um']:.3f}" in rep
     holds = p["rms_error_um"] >= g["rms_error_um"] and p["max_error_um"] >= g["max_error_um"]
     line = next(ln for ln in rep.splitlines() if ln.startswith("| C1 | exact |"))
@@ -134,9 +134,9 @@ def test_settling_scenario_loads_with_tuned_params(tmp_path):
     f.write_text((ROOT / "scenarios" / "settling.toml").read_text())
     sc = load_scenario(f)
     by = {c.id: c for c in sc.cases}
-    lin = by["settle_linear_gfntsmc_alpha1e-09_phi21e-09_phi31e-09_presetbench"].components["ctrl"][1]
+    lin = by["settle_linear_gfntsmc_alpha1e-09_phi21e-09_phi31e-09_param_setbench"].components["ctrl"][1]
     assert lin["alpha"] == 1e-9  # the sweep's linear law wins over the tuned alpha = 0.3
-    assert by["settle_gfntsmc_presetexact"].components["ctrl"][1]["alpha"] == 0.3
+    assert by["settle_gfntsmc_param_setexact"].components["ctrl"][1]["alpha"] == 0.3
 
 
 @pytest.mark.fmu

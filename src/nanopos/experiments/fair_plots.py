@@ -221,7 +221,7 @@ def make_fair_plots(folder, meta) -> list:
                 continue
             name = c["models"]["ctrl"].replace("Controller", "") + (" + integral" if c["group"] == "robust_ki"
                                                                       else "")
-            pl = c["vars"].get("plant.preset", "exact")
+            pl = c["vars"].get("plant.param_set", "exact")
             rows.setdefault((name, pl), []).append((float(c["params"]["plant"].get("eps", 0.0)),
                                                     c["max_error_um"], c["rms_error_um"]))
         out.append(fig8_percent(folder, rows))

@@ -141,7 +141,7 @@ def _model(c):
 
 
 def _plant(c):
-    return c["vars"].get("plant.preset", "exact")
+    return c["vars"].get("plant.param_set", "exact")
 
 
 def _ff(c):

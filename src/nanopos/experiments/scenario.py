@@ -66,7 +66,7 @@ _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure
         "min_transient", "duration", "transient", "fmus"}
 #: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
 FMU_KINDS = ("pythonfmu", "native")
-_COMP = {"model", "params", "preset"}
+_COMP = {"model", "params", "param_set"}
 _METRICS = {"error", "control", "saturation"}
 
 
@@ -213,17 +213,18 @@ def _components(f, raw) -> dict:
 
 
 def _preset(f, key, spec) -> dict:
-    """``preset = "<name>"``: a named parameter set of the model (physics.bench.PRESETS),
-    under the component's explicit ``params``."""
-    if "preset" not in spec:
+    """``param_set = "<name>"``: a named parameter set of the model (physics.bench.PRESETS),
+    under the component's explicit ``params``.  (Not ``preset``: GfntsmcController has a
+    parameter of that name.)"""
+    if "param_set" not in spec:
         return {}
     from ..physics.bench import PRESETS
 
-    name, model = spec["preset"], spec["model"]
+    name, model = spec["param_set"], spec["model"]
     known = PRESETS.get(model, {})
     if not isinstance(name, str) or name not in known:
-        raise ScenarioError(f, f"{key}.preset", name,
-                            f"unknown preset of {model}; known: {sorted(known) or 'none'}")
+        raise ScenarioError(f, f"{key}.param_set", name,
+                            f"unknown parameter set of {model}; known: {sorted(known) or 'none'}")
     return dict(known[name])
 
 
@@ -432,13 +433,13 @@ def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
                 m, p = cc[comp]
                 if what == "model":
                     cc[comp] = (v, p)
-                elif what == "preset":
+                elif what == "param_set":
                     presets[comp] = (k, v)
                 else:
                     p[what] = v
             for comp, (k, v) in presets.items():  # a swept preset lies under the explicit params
                 m, p = cc[comp]
-                cc[comp] = (m, {**_preset(f, f"{skey}.{k!r}", {"model": m, "preset": v}), **p})
+                cc[comp] = (m, {**_preset(f, f"{skey}.{k!r}", {"model": m, "param_set": v}), **p})
             tcomp, tparams = tuned
             if tcomp is not None and cc[tcomp][0] in tparams:
                 m, p = cc[tcomp]
