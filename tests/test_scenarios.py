@@ -205,3 +205,11 @@ def test_failed_case_is_reported_and_exit_3(tmp_path, fmu_dir):
     assert "FMU instance 'KP1.5.ctrl' (PidController.fmu)" in case["error"]
     assert "fmi2DoStep" in case["error"] and "dy_ref = inf" in case["error"]
     assert "failed" in (out / "failing" / "report.md").read_text()
+
+
+def test_case_ids_keep_the_sign_of_an_exponent():
+    from nanopos.experiments.scenario import _case_id
+
+    assert _case_id("", {"ctrl.KP": 1.7e308}) == "KP1.7e308"
+    assert _case_id("", {"ctrl.KP": 1.7e-308}) == "KP1.7e-308"
+    assert _case_id("g", {"ctrl.model": "PidController", "ref.frequency": 50.0}) == "g_pid_frequency50"

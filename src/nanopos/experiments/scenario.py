@@ -698,7 +698,8 @@ def _fmt(v):
     if isinstance(v, bool):
         return "1" if v else "0"
     if isinstance(v, float):
-        return f"{v:g}"
+        # "1.7e+308" -> "1.7e308": the id keeps no "+", which would become "-" (1.7e-308)
+        return f"{v:g}".replace("e+", "e")
     return str(v)
 
 
