@@ -292,7 +292,7 @@ def test_recorded_inputs_step_for_step(fmu_dir, native_dir):
 
 def test_step_size_jitter_uses_the_cached_design(native_dir):
     """ulp-level jitter of h (fmpy, fmusim) gives the same results as a constant h to
-    1e-12 um (the observer is not rebuilt within SMC_H_RTOL), and a real change of h is
+    1e-12 um (the observer is not rebuilt within STEP_RTOL), and a real change of h is
     honoured (rebuilt: a different trajectory)."""
     path = native_dir / "GfntsmcController.fmu"
     jitter = [H * (1.0 + d * 2.2e-16) for d in (0, 1, -1, 2, -2, 3)]
@@ -305,8 +305,8 @@ def test_step_size_jitter_uses_the_cached_design(native_dir):
 
 
 def test_jittered_h_matches_the_pythonfmu_twin(fmu_dir, native_dir):
-    """The Python rebuilds for every distinct h, the native keeps its design within the
-    tolerance: the results still agree to the bar."""
+    """Both twins keep their design within STEP_RTOL (nanopos.control.stepsize): the
+    results agree to the bar."""
     jitter = [H * (1.0 + d * 2.2e-16) for d in (0, 1, -1, 2, -2, 3)]
     for model, outputs in (("GfntsmcController", GF_OUT), ("LhosmcController", LH_OUT)):
         rows = [closed_loop(d / f"{model}.fmu", {}, 1000, 100.0, outputs,

@@ -36,6 +36,7 @@ typedef struct {
 typedef struct {
     GfntsmcControllerVars v;
     Smc smc;
+    StepWarn warn;                 /* the step-size warning (stepsize.h) */
     GfLaw law;
 } GfntsmcController;
 
@@ -294,6 +295,7 @@ static int initialize(void *p, double t0, const ModelLog *log)
 
 static int do_step(void *p, double t, double h, const ModelLog *log)
 {
+    const double h_host = h; /* the step as the host passed it (h may be snapped) */
     GfntsmcController *g = (GfntsmcController *)p;
     GfntsmcControllerVars *v = &g->v;
     char m[SMC_MSG], b[32];
@@ -311,6 +313,8 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     v->s1 = s[0]; v->s2 = s[1]; v->s3 = s[2]; v->s4 = s[3]; v->s5 = s[4];
     v->s6 = s[5]; v->s7 = s[6]; v->s8 = s[7]; v->s9 = s[8];
     v->ds_last = g->smc.ds_last;
+    /* the warning after the step: a refused step changes nothing */
+    if (h_host != g->warn.checked) step_warn(&g->warn, t, h_host, g->smc.h_design, log);
     return MODEL_OK;
 }
 

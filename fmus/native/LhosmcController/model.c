@@ -27,6 +27,7 @@ typedef struct {
 typedef struct {
     LhosmcControllerVars v;
     Smc smc;
+    StepWarn warn;                 /* the step-size warning (stepsize.h) */
     LhLaw law;
 } LhosmcController;
 
@@ -139,6 +140,7 @@ static int initialize(void *p, double t0, const ModelLog *log)
 
 static int do_step(void *p, double t, double h, const ModelLog *log)
 {
+    const double h_host = h; /* the step as the host passed it (h may be snapped) */
     LhosmcController *g = (LhosmcController *)p;
     char m[SMC_MSG], b[32];
     int rc = smc_step(&g->smc, g->v.y_ref, g->v.dy_ref, g->v.y_s, h, lh_law, g, m);
@@ -151,6 +153,8 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
         return MODEL_ERROR;
     }
     g->v.u = g->smc.u;
+    /* the warning after the step: a refused step changes nothing */
+    if (h_host != g->warn.checked) step_warn(&g->warn, t, h_host, g->smc.h_design, log);
     return MODEL_OK;
 }
 

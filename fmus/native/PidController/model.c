@@ -10,18 +10,23 @@
  * and u = u_fb, or with the feedforward on the exact inverse Bouc-Wen command
  * of H* = ff_scale*y_ref + d*u_fb (baseline.h).  At initialisation I = 0,
  * e_{-1} = 0, D_{-1} = 0, u = 0.  dy_ref is not used.
+ * A step h within STEP_RTOL of a step already used is that step (stepsize.h); a step
+ * other than the design step 5e-5 s is warned about once (the step still runs).
  */
 #include <math.h>
 #include <string.h>
 
 #include "baseline.h"
 #include "model.h"
+#include "stepsize.h"
 #include "PidController_vars.h"
 
 typedef struct {
     PidControllerVars v;
     FfPart ff;
     double I, e_prev, D;
+    StepSnap snap;                 /* the known step sizes (stepsize.h) */
+    StepWarn warn;
 } PidController;
 
 static void set_defaults(void *p)
@@ -46,15 +51,19 @@ static int initialize(void *p, double t0, const ModelLog *log)
     m->I = 0.0;
     m->e_prev = 0.0;
     m->D = 0.0;
+    step_snap_init(&m->snap, STEP_DESIGN);
     m->v.u = 0.0;
     return MODEL_OK;
 }
 
 static int do_step(void *p, double t, double h, const ModelLog *log)
 {
+    const double h_host = h; /* the step as the host passed it (h may be snapped) */
     PidController *m = (PidController *)p;
     const PidControllerVars *v = &m->v;
     FfPart ff = m->ff; /* committed with the rest at the end */
+    StepSnap snap = m->snap;
+    if (h != STEP_DESIGN) h = step_snap(&snap, h); /* within STEP_RTOL of a known step: that step */
     const double e = v->y_ref / v->sensor_gain - v->y_s;
     const double I = m->I + h * e;
     const double de = e - m->e_prev;
@@ -75,7 +84,10 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     m->e_prev = e;
     m->D = D;
     m->ff = ff;
+    m->snap = snap;
     m->v.u = u;
+    /* the warning after the step: a refused step changes nothing */
+    if (h_host != m->warn.checked) step_warn(&m->warn, t, h_host, STEP_DESIGN, log);
     return MODEL_OK;
 }
 

@@ -9,12 +9,16 @@
  * transposed, the integral by a backward difference I_k = I_{k-1} + h*e_k.
  * u = u_fb, or with the feedforward on the exact inverse Bouc-Wen command of
  * H* = ff_scale*y_ref + d*u_fb (baseline.h).  dy_ref is not used.
+ * A step h within STEP_RTOL of a step already used is that step (stepsize.h: the
+ * coefficients are those of that step, bit for bit); a step other than the design
+ * step 5e-5 s is warned about once (the step still runs).
  */
 #include <math.h>
 #include <string.h>
 
 #include "baseline.h"
 #include "model.h"
+#include "stepsize.h"
 #include "PpfiController_vars.h"
 
 typedef struct { double n0, n1, n2, d1, d2; } Tustin;  /* num and den[1], den[2] in z^-1, den[0] = 1 */
@@ -26,6 +30,8 @@ typedef struct {
     double h_coeffs;               /* the step the coefficients are for (0: none yet) */
     Tustin c;                      /* Tustin image of C_PPF at h_coeffs */
     double s1, s2, I;              /* DF-II-T states, the integral */
+    StepSnap snap;                 /* the known step sizes (stepsize.h) */
+    StepWarn warn;
 } PpfiController;
 
 static void set_defaults(void *p)
@@ -67,16 +73,20 @@ static int initialize(void *p, double t0, const ModelLog *log)
     m->w_ref = m->ff.enabled ? v->ppf_ref : 0.0;
     m->h_coeffs = 0.0;
     m->s1 = m->s2 = m->I = 0.0;
+    step_snap_init(&m->snap, STEP_DESIGN);
     m->v.u = 0.0;
     return MODEL_OK;
 }
 
 static int do_step(void *p, double t, double h, const ModelLog *log)
 {
+    const double h_host = h; /* the step as the host passed it (h may be snapped) */
     PpfiController *m = (PpfiController *)p;
     const PpfiControllerVars *v = &m->v;
     const double sg = v->sensor_gain;
     /* everything into locals, committed at the end: a refused step changes nothing */
+    StepSnap snap = m->snap;
+    if (h != m->h_coeffs) h = step_snap(&snap, h); /* within STEP_RTOL of a known step: that step */
     const Tustin c = h == m->h_coeffs ? m->c : tustin(v->ppf_b0, v->ppf_a1, v->ppf_a0, h);
     FfPart ff = m->ff;
     double x, val, s1, s2, I, u_fb, u;
@@ -99,7 +109,10 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     m->s2 = s2;
     m->I = I;
     m->ff = ff;
+    m->snap = snap;
     m->v.u = u;
+    /* the warning after the step: a refused step changes nothing */
+    if (h_host != m->warn.checked) step_warn(&m->warn, t, h_host, STEP_DESIGN, log);
     return MODEL_OK;
 }
 

@@ -188,7 +188,10 @@ static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
 static void model_write(void *ctx, int level, const char *message)
 {
     Instance *inst = (Instance *)ctx;
-    fmi2Status st = level == MODEL_OK ? fmi2OK : level == MODEL_DISCARD ? fmi2Discard : fmi2Error;
+    fmi2Status st = level == MODEL_OK        ? fmi2OK
+                    : level == MODEL_WARNING ? fmi2Warning
+                    : level == MODEL_DISCARD ? fmi2Discard
+                                             : fmi2Error;
     logf_(inst, st, "%s", message);
 }
 

@@ -16,9 +16,12 @@
 
 /* what a model's functions answer */
 enum { MODEL_OK = 0, MODEL_DISCARD = 1, MODEL_ERROR = 2 };
+/* a log level only (never an answer): a warning, the call still succeeds */
+enum { MODEL_WARNING = 3 };
 
 /* a sink for messages: the glue routes it to the importer's logger
- * (level: MODEL_OK = info, MODEL_DISCARD = warning, MODEL_ERROR = error) */
+ * (level: MODEL_OK = info, MODEL_WARNING = warning, MODEL_DISCARD = discard,
+ * MODEL_ERROR = error) */
 typedef struct ModelLog {
     void (*write)(void *ctx, int level, const char *message);
     void *ctx;

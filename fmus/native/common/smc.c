@@ -299,6 +299,62 @@ void smc_reset(Smc *c)
     c->u = 0.0;
 }
 
+static void built_save(const Smc *c, SmcBuilt *b)
+{
+    b->h = c->h;
+    b->N = c->N;
+    b->m = c->m;
+    memcpy(b->F, c->F, sizeof b->F);
+    memcpy(b->G, c->G, sizeof b->G);
+    memcpy(b->C, c->C, sizeof b->C);
+    memcpy(b->M, c->M, sizeof b->M);
+    memcpy(b->Phi, c->Phi, sizeof b->Phi);
+    memcpy(b->Gam, c->Gam, sizeof b->Gam);
+    memcpy(b->Cbar, c->Cbar, sizeof b->Cbar);
+    b->Dbar = c->Dbar;
+}
+
+static void built_load(Smc *c, const SmcBuilt *b)
+{
+    c->h = b->h;
+    c->N = b->N;
+    c->m = b->m;
+    memcpy(c->F, b->F, sizeof b->F);
+    memcpy(c->G, b->G, sizeof b->G);
+    memcpy(c->C, b->C, sizeof b->C);
+    memcpy(c->M, b->M, sizeof b->M);
+    memcpy(c->Phi, b->Phi, sizeof b->Phi);
+    memcpy(c->Gam, b->Gam, sizeof b->Gam);
+    memcpy(c->Cbar, b->Cbar, sizeof b->Cbar);
+    c->Dbar = b->Dbar;
+}
+
+/* _smc.py SmcBase._use_step: make the discretisation of h current, a kept one within
+ * STEP_RTOL of h (the first, oldest first), else one built for h and kept (at most
+ * STEP_MAX; the design step is never dropped).  On SMC_EBUILD nothing changed. */
+static int use_step(Smc *c, double h, char *msg)
+{
+    for (int i = 0; i < c->nkept; i++) {
+        double k = c->kept[i].h;
+        if (fabs(h - k) <= STEP_RTOL * k) {
+            built_load(c, &c->kept[i]);
+            return SMC_OK;
+        }
+    }
+    int rc = smc_build(c, h, msg);
+    if (rc) return rc;
+    if (c->nkept >= STEP_MAX) {
+        int j = 0;
+        while (j < c->nkept && c->kept[j].h == c->h_design) j++;
+        if (j < c->nkept) {
+            memmove(&c->kept[j], &c->kept[j + 1], sizeof(SmcBuilt) * (size_t)(c->nkept - j - 1));
+            c->nkept--;
+        }
+    }
+    if (c->nkept < STEP_MAX) built_save(c, &c->kept[c->nkept++]);
+    return SMC_OK;
+}
+
 int smc_init(Smc *c, const SmcParams *p, double h_design, char *msg)
 {
     char bmsg[SMC_MSG];
@@ -310,7 +366,8 @@ int smc_init(Smc *c, const SmcParams *p, double h_design, char *msg)
         snprintf(msg, SMC_MSG, "%s", bmsg);
         return SMC_EBUILD;
     }
-    rc = smc_build(c, h_design, msg);
+    c->h_design = h_design;
+    rc = use_step(c, h_design, msg);
     if (rc) return rc;
     smc_reset(c);
     return SMC_OK;
@@ -336,13 +393,16 @@ int smc_step(Smc *c, double y_ref, double dy_ref, double y_s, double h,
              SmcLaw law, const void *law_ctx, char *msg)
 {
     char b1[32];
-    if (!(isfinite(h) && h > 0.0)) {
-        snprintf(msg, SMC_MSG, "step size h = %s s must be finite and > 0", smc_repr(h, b1));
-        return SMC_EBUILD;
-    }
-    if (h != c->h && !(fabs(h - c->h) <= SMC_H_RTOL * c->h)) {
-        int rc = smc_build(c, h, msg);  /* designed for one step size (cache: smc.h) */
-        if (rc) return rc;
+    if (h != c->h) {
+        if (!(isfinite(h) && h > 0.0)) {
+            snprintf(msg, SMC_MSG, "step size h = %s s must be finite and > 0", smc_repr(h, b1));
+            return SMC_EBUILD;
+        }
+        if (fabs(h - c->h) > STEP_RTOL * c->h) {
+            int rc = use_step(c, h, msg);  /* another rate: kept per step size (smc.h) */
+            if (rc) return rc;
+        }
+        h = c->h;  /* within STEP_RTOL of the current step: that step, bit for bit */
     }
     const int n = c->n, N = c->N, m = c->m, ds = c->p.delay_steps;
     /* Kalman measurement update */

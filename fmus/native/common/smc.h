@@ -15,27 +15,27 @@
  *         = H* / d                         (feedforward off)
  *     xi_p <- F xi_f + G V~_applied
  *
- * Step-size cache: the observer and the inverse filter are designed for one step
- * size h.  Importers pass h = t_{k+1} - t_k with ulp-level jitter (fmpy, fmusim), and a
- * rebuild (two matrix exponentials and a DARE) per step costs 60-110 times a step
- * (benchmarks/native_smc_speed.py), so they are
- * rebuilt only when h differs from the h they were built for by more than
- * SMC_H_RTOL relative.  Within that tolerance the discretisation differs from the exact
- * one by a relative ~1e-12 at most (the observer matrices are smooth in h), far below
- * anything the outputs resolve.
+ * Step sizes (stepsize.h, the rule of nanopos.control.stepsize and _smc.py
+ * SmcBase._use_step): the observer and the inverse filter are designed for one step
+ * size.  A step within STEP_RTOL (1e-9 relative) of the current one, or else of a
+ * kept one, is that step exactly (the host's ulp-level jitter of h = t_{k+1} - t_k
+ * then gives the constant-step arithmetic bit for bit, and no rebuild: two matrix
+ * exponentials and a DARE cost 60-110 times a step, benchmarks/native_smc_speed.py).
+ * Any other step is another rate: its discretisation is built once and kept, up to
+ * STEP_MAX of them (when full, the oldest one that is not the design step goes).
  */
 #ifndef NANOPOS_SMC_H
 #define NANOPOS_SMC_H
 
 #include <stddef.h>
 #include "feedforward.h"
+#include "stepsize.h"
 
 #define SMC_NMAX 10                /* design order n <= 10 */
 #define SMC_NOBS (SMC_NMAX + 2)    /* observer state: z~ (n), w, and the delayed input */
 #define SMC_MMAX 8                 /* order of the inverse filter 1/B~ (zeros of B) */
 #define SMC_S_BOUND 1e100          /* |s_j|, |V~| beyond this is divergence */
 #define SMC_H_BOUND 1e6            /* um: |H*| beyond this (1 m; the stroke is 40 um) */
-#define SMC_H_RTOL 1e-12           /* relative step-size tolerance of the cache (above) */
 #define SMC_MSG 256
 
 enum { SMC_OK = 0, SMC_DIVERGED = 1, SMC_EBUILD = 2 };
@@ -47,6 +47,14 @@ typedef struct {
     double e_scale, kf_qv, kf_qw, kf_r, sensor_gain, u_max;
     BwParams bw;
 } SmcParams;
+
+/* one discretisation: what smc_build computes for one step size */
+typedef struct {
+    double h;
+    int N, m;
+    double F[SMC_NOBS * SMC_NOBS], G[SMC_NOBS], C[SMC_NOBS], M[SMC_NOBS];
+    double Phi[SMC_MMAX * SMC_MMAX], Gam[SMC_MMAX], Cbar[SMC_MMAX], Dbar;
+} SmcBuilt;
 
 typedef struct {
     SmcParams p;
@@ -62,6 +70,10 @@ typedef struct {
     double F[SMC_NOBS * SMC_NOBS], G[SMC_NOBS], C[SMC_NOBS], M[SMC_NOBS];
     int m;                          /* inverse filter order (nbt - 1) */
     double Phi[SMC_MMAX * SMC_MMAX], Gam[SMC_MMAX], Cbar[SMC_MMAX], Dbar;
+    /* the kept discretisations, oldest first (kept[0] is the design step's) */
+    double h_design;
+    int nkept;
+    SmcBuilt kept[STEP_MAX];
     /* state */
     double xi[SMC_NOBS];            /* observer prediction */
     double xf[SMC_MMAX];            /* inverse filter */
