@@ -76,3 +76,30 @@ def test_variable_step_sizes_match(model):
     hs = [H, H, 2.5e-5, 2.5e-5, 1e-4, H * (1 + 2e-16)] * 100
     _same(*compare_twins(model, dict(feedforward=True) if model != "ScanReference" else {},
                          len(hs), hs=hs))
+
+
+@pytest.mark.parametrize("params", [
+    dict(corner_time=1e-3),
+    dict(corner_time=2.5e-4, frequency=123.0, amplitude=7.5, offset=0.3, phase=0.7),
+    dict(corner_time=0.01, frequency=50.0),             # the largest: T f = 1/2, windows touch
+    dict(corner_time=3.3e-4, frequency=250.0, phase=-1.2),
+    dict(corner_time=1e-3, waveform=1),                 # not a triangle: no effect
+], ids=["1ms", "offset-phase", "T=1/(2f)", "250Hz", "sine-ignores-it"])
+def test_scan_reference_rounded_corners_match_the_twin(params):
+    """corner_time (physics/reference.py): bit-identical, samples inside and on the edges
+    of the corner windows (5 periods at 20 kHz)."""
+    outs, a, b = compare_twins("ScanReference", params, N)
+    _same(outs, a, b)
+    if params.get("waveform", 0) == 0:  # the rounding is really on: no corner reaches +/-A
+        A = params.get("amplitude", 10.0) + params.get("offset", 0.0)
+        assert a[:, 0].max() < A - 1e-3
+
+
+def test_scan_reference_corner_time_too_long_is_an_error():
+    from native_helpers import native_fmu
+
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    with pytest.raises(FmiError) as exc:
+        FmuInstance(native_fmu("ScanReference"), "bad", dict(corner_time=0.011, frequency=50.0))
+    assert "corner_time = 0.011 s must be <= 1/(2 frequency) = 0.01 s" in str(exc.value)

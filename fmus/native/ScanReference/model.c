@@ -12,11 +12,22 @@
  * it, so a sample on a corner sees the corner value and the slope of the
  * segment that starts there.  After initialisation the outputs hold the values
  * at t0, after a step (t, h) the values at t + h.
+ *
+ * Rounded triangle corners, corner_time = T > 0 (0: sharp): the triangle convolved
+ * with a triangular kernel of width T, which changes it within +/-w = T/2 of each
+ * corner only.  With tau = t - t_c from the corner value y_c where the slope changes
+ * from v1 to v2 = -v1:
+ *   y = y_c + v1 tau + (v2 - v1) R(tau),  dy = v1 + (v2 - v1) R'(tau)
+ *   R = (tau + w)^3/(6 w^2),       R' = (tau + w)^2/(2 w^2)       on [-w, 0]
+ *   R = tau + (w - tau)^3/(6 w^2), R' = 1 - (w - tau)^2/(2 w^2)   on [0, w]
+ * Needs T f <= 1/2 (the windows of two corners do not overlap).  The powers are
+ * libm's pow, as Python's ** on floats.
  */
 #include <math.h>
 #include <string.h>
 
 #include "model.h"
+#include "smc.h" /* smc_repr: Python's repr of a float */
 #include "ScanReference_vars.h"
 
 #define PI 3.141592653589793   /* the double nearest pi (Python's math.pi) */
@@ -56,6 +67,29 @@ static void value(const ScanReference *m, double t, double *y_out, double *dy_ou
     const double c = cycle_position(m, t);
     const double A = m->v.amplitude, f = m->v.frequency;
     double y, dy;
+    if (m->v.waveform == 0 && m->v.corner_time > 0.0) {
+        const double hw = 0.5 * m->v.corner_time * f; /* half-width of a corner window [cycles] */
+        static const double CC[2] = {0.25, 0.75};
+        for (int i = 0; i < 2; i++) {
+            const double yc = i == 0 ? A : -A, v1 = i == 0 ? 4.0 * A * f : -4.0 * A * f;
+            if (fabs(c - CC[i]) < hw) {
+                const double wt = 0.5 * m->v.corner_time;
+                const double tau = (c - CC[i]) / f;
+                const double dv = -2.0 * v1;
+                double R, dR;
+                if (tau <= 0.0) {
+                    R = pow(tau + wt, 3.0) / (6.0 * wt * wt);
+                    dR = pow(tau + wt, 2.0) / (2.0 * wt * wt);
+                } else {
+                    R = tau + pow(wt - tau, 3.0) / (6.0 * wt * wt);
+                    dR = 1.0 - pow(wt - tau, 2.0) / (2.0 * wt * wt);
+                }
+                *y_out = m->v.offset + yc + v1 * tau + dv * R;
+                *dy_out = v1 + dv * dR;
+                return;
+            }
+        }
+    }
     switch (m->v.waveform) {
     case 0:
         if (c < 0.25) {
@@ -110,6 +144,18 @@ static int initialize(void *p, double t0, const ModelLog *log)
     }
     if (v->steps < 2) {
         model_log(log, MODEL_ERROR, "parameter steps = %d must be an integer >= 2", v->steps);
+        return MODEL_ERROR;
+    }
+    if (!(v->corner_time >= 0.0) || !isfinite(v->corner_time)) {
+        model_log(log, MODEL_ERROR, "parameter corner_time = %.17g s must be finite and >= 0",
+                  v->corner_time);
+        return MODEL_ERROR;
+    }
+    if (v->corner_time * v->frequency > 0.5) {
+        char b1[32], b2[32];
+        model_log(log, MODEL_ERROR, "parameter corner_time = %s s must be <= 1/(2 frequency) = %s s "
+                  "(corner windows may not overlap)", smc_repr(v->corner_time, b1),
+                  smc_repr(0.5 / v->frequency, b2));
         return MODEL_ERROR;
     }
     /* the largest |y_ref| and |dy_ref| of any waveform must be finite */
