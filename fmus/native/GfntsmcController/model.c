@@ -15,6 +15,11 @@
  *
  * Exponent indices: p0..p8, q0..q8 are the paper's (n = 10); order n uses the last
  * n-1 pairs (p_{10-n}..p_8 for s_0..s_{n-2}).
+ *
+ * Integral action (ki_e, ki2_e >= 0; both 0: off, the law as above): the law tracks
+ * y_ref + x_I with the slope dy_ref + dx_I, e = y_ref - sensor_gain*y_s [um],
+ *     dx_I = ki_e e + x_2,   x_I <- x_I + h dx_I,   x_2 <- x_2 + h ki2_e e
+ * (forward Euler: step k uses x_I(k), x_2(k); Gfntsmc._step_integral).
  */
 #include <math.h>
 #include <stdio.h>
@@ -36,6 +41,8 @@ typedef struct {
 typedef struct {
     GfntsmcControllerVars v;
     Smc smc;
+    int integral;                  /* ki_e > 0 or ki2_e > 0 */
+    double x_i, x_2;               /* the integrators of the integral action */
     StepWarn warn;                 /* the step-size warning (stepsize.h) */
     GfLaw law;
 } GfntsmcController;
@@ -249,6 +256,22 @@ static int initialize(void *p, double t0, const ModelLog *log)
         snprintf(m, sizeof m, "parameter a1 = %s must be >= 0", smc_repr(v->a1, b));
         return fail(log, m);
     }
+    {
+        static const char *const KN[2] = {"ki_e", "ki2_e"};
+        const double kv[2] = {v->ki_e, v->ki2_e};
+        for (int i = 0; i < 2; i++) {
+            if (!isfinite(kv[i])) {
+                snprintf(m, sizeof m, "parameter %s = %s is not finite", KN[i], smc_repr(kv[i], b));
+                return fail(log, m);
+            }
+            if (!(kv[i] >= 0.0)) {
+                snprintf(m, sizeof m, "parameter %s = %s must be >= 0", KN[i], smc_repr(kv[i], b));
+                return fail(log, m);
+            }
+        }
+        g->integral = v->ki_e > 0.0 || v->ki2_e > 0.0;
+        g->x_i = g->x_2 = 0.0;
+    }
     SmcParams sp;
     sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
     sp.feedforward = v->feedforward ? 1 : 0;
@@ -299,7 +322,14 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     GfntsmcController *g = (GfntsmcController *)p;
     GfntsmcControllerVars *v = &g->v;
     char m[SMC_MSG], b[32];
-    int rc = smc_step(&g->smc, v->y_ref, v->dy_ref, v->y_s, h, gf_law, g, m);
+    double e = 0.0, dxi = 0.0, yr = v->y_ref, dyr = v->dy_ref;
+    if (g->integral) {  /* the shifted reference (header) */
+        e = v->y_ref - v->sensor_gain * v->y_s;
+        dxi = v->ki_e * e + g->x_2;
+        yr = v->y_ref + g->x_i;
+        dyr = v->dy_ref + dxi;
+    }
+    int rc = smc_step(&g->smc, yr, dyr, v->y_s, h, gf_law, g, m);
     if (rc == SMC_EBUILD) {
         model_log(log, MODEL_DISCARD, "%s (t = %s s)", m, smc_repr(t, b));
         return MODEL_DISCARD;
@@ -307,6 +337,11 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     if (rc) {  /* a divergence guard: the loop has diverged, the instance cannot go on */
         model_log(log, MODEL_ERROR, "%s (t = %s s)", m, smc_repr(t, b));
         return MODEL_ERROR;
+    }
+    if (g->integral) {
+        const double hk = g->smc.h;  /* the step as run (stepsize.h) */
+        g->x_i += hk * dxi;
+        g->x_2 += hk * v->ki2_e * e;
     }
     const double *s = g->smc.s;
     v->u = g->smc.u;
