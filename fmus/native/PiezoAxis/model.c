@@ -44,6 +44,15 @@
  * at t0, one per step).  Its ziggurat tables are computed, not numpy's, and
  * agree with numpy's to ~1e-14 relative, so each noise sample agrees to
  * ~2e-14 relative (test_native_plant.py).
+ *
+ * Bench effects (src/nanopos/physics/bench.py B1-B7, bench.h): with every bench
+ * parameter at its "off" default the step above is the whole model; with any of
+ * them on the step runs the bench chain of PiezoAxisPlant._step_bench:
+ *   u --B1 DAC--> clamp --B2 amplifier (v_amp, its step mean m, i_amp, limited)-->
+ *   Bouc-Wen(m) = H --B3 creep, B4 gain--> G(s) --> y --B5 low-pass--> y_f
+ *   --/sensor_gain + B6 noise (one draw, sigma of noise_std and noise_density)--> B7 ADC --> y_s
+ * The constants that depend on h (creep, sensor pole, noise sigma) are kept for the
+ * last h exactly, as the Python does.
  */
 #include <math.h>
 #include <stdint.h>
@@ -53,6 +62,7 @@
 #include "numerics.h"
 #include "boucwen.h"
 #include "noise.h"
+#include "bench.h"
 #include "PiezoAxis_vars.h"
 
 #define PA_TIME_SCALE 1e-4   /* s, the unit of scaled time (nanopos.linear.TIME_SCALE) */
@@ -77,6 +87,12 @@ typedef struct {
     NoiseTables ztab;          /* the ziggurat's tables (constants) */
     NoisePcg rng;              /* numpy's default_rng(noise_seed) */
     double u_applied;
+    /* bench effects: constants built at initialisation */
+    int bench_on, amp_on, creep_on;
+    double dac_q, adc_q, amp_w, amp_r, i_scale, gain;
+    /* ... the ones of the last h (0: none yet), and the states */
+    double bench_h, a_c, a_s, sig;
+    double creep, y_f;
 } PiezoAxis;
 
 /* ---- helpers ---------------------------------------------------------------- */
@@ -153,6 +169,46 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         return fail(log, "sensor_gain", v->sensor_gain, "must be > 0");
     if (!(v->u_max > 0.0))
         return fail(log, "u_max", v->u_max, "must be > 0");
+    /* the bench parameters (PlantParams.__post_init__) */
+    {
+        const int bits[2] = {v->dac_bits, v->adc_bits};
+        static const char *const bn[2] = {"dac_bits", "adc_bits"};
+        const char *pos[] = {"adc_range", "amp_gain"};
+        const double posv[] = {v->adc_range, v->amp_gain};
+        const char *nn[] = {"amp_bw", "amp_slew", "amp_i_max", "c_stack", "creep_gain", "creep_tau",
+                            "sensor_bw", "noise_density"};
+        const double nnv[] = {v->amp_bw, v->amp_slew, v->amp_i_max, v->c_stack, v->creep_gain,
+                              v->creep_tau, v->sensor_bw, v->noise_density};
+        for (i = 0; i < 2; i++)
+            if (bits[i] < 0 || bits[i] > 32) {
+                model_log(log, MODEL_ERROR, "parameter %s = %d must be an integer in [0, 32] (0: off)",
+                          bn[i], bits[i]);
+                return MODEL_ERROR;
+            }
+        for (i = 0; i < 2; i++) {
+            if (!isfinite(posv[i])) return fail(log, pos[i], posv[i], "is not finite");
+            if (!(posv[i] > 0.0)) return fail(log, pos[i], posv[i], "must be > 0");
+        }
+        for (i = 0; i < 8; i++) {
+            if (!isfinite(nnv[i])) return fail(log, nn[i], nnv[i], "is not finite");
+            if (nnv[i] < 0.0) return fail(log, nn[i], nnv[i], "must be >= 0 (0: off)");
+        }
+        if (!isfinite(v->gain_error)) return fail(log, "gain_error", v->gain_error, "is not finite");
+        if (!(v->gain_error > -1.0)) return fail(log, "gain_error", v->gain_error, "must be > -1");
+    }
+    /* PiezoAxisPlant.__init__ */
+    m->dac_q = v->dac_bits ? 2.0 * v->u_max / ldexp(1.0, v->dac_bits) : 0.0;
+    m->adc_q = v->adc_bits ? 2.0 * v->adc_range / ldexp(1.0, v->adc_bits) : 0.0;
+    m->amp_w = 2.0 * 3.141592653589793 * v->amp_bw;
+    m->amp_r = bench_rate_limit(v->amp_slew, v->amp_i_max, v->c_stack, v->amp_gain);
+    m->amp_on = m->amp_w > 0.0 || isfinite(m->amp_r);
+    m->i_scale = v->c_stack * v->amp_gain;
+    m->creep_on = v->creep_gain > 0.0 && v->creep_tau > 0.0;
+    m->gain = 1.0 + v->gain_error;
+    m->bench_on = v->dac_bits != 0 || v->adc_bits != 0 || v->amp_bw != 0.0 || v->amp_slew != 0.0 ||
+                  v->amp_i_max != 0.0 || v->c_stack != 0.0 || v->creep_gain != 0.0 ||
+                  v->creep_tau != 0.0 || v->gain_error != 0.0 || v->sensor_bw != 0.0 ||
+                  v->noise_density != 0.0;
     bwp.d = v->d;
     bwp.a1 = v->a1;
     bwp.a2 = v->a2;
@@ -330,6 +386,12 @@ static int initialize(void *mp, double t0, const ModelLog *log)
     noise_tables(&m->ztab);
     noise_seed(&m->rng, (uint64_t)v->noise_seed);
     m->u_applied = 0.0;
+    m->bench_h = 0.0;
+    m->creep = 0.0;
+    m->y_f = 0.0;
+    v->v_amp = 0.0;
+    v->i_amp = 0.0;
+    v->limited = 0;
     v->H = 0.0;
     v->saturated = 0;
     v->y = 0.0;
@@ -349,6 +411,80 @@ static void discretise(PiezoAxis *m, double h)
         m->gam[i] = cplx_div(cplx_sub(lam, cplx(1.0, 0.0)), cplx_scale(m->pole[i], PA_TIME_SCALE));
     }
     m->h_cached = h;
+}
+
+/* ---- one step with the bench effects (PiezoAxisPlant._step_bench) ---------- */
+static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
+{
+    PiezoAxisVars *v = &m->v;
+    double u = v->u, dist = v->disturbance, H, y, ys, v0, v1, mean, drive, creep, y_f;
+    int sat = v->saturated, lim = 0, i;
+    BwState bws = m->bws;
+    NoisePcg rng = m->rng;  /* everything advances copies: a discarded step keeps the state */
+    Cplx z[PA_MAXORD];
+    if (m->bench_h != h) {  /* PiezoAxisPlant._bench_consts */
+        m->a_c = m->creep_on ? exp(-h / v->creep_tau) : 0.0;
+        m->a_s = v->sensor_bw > 0.0 ? exp(-2.0 * 3.141592653589793 * v->sensor_bw * h) : 0.0;
+        m->sig = bench_noise_sigma(v->noise_std, v->noise_density, v->sensor_bw, v->sensor_gain, h);
+        m->bench_h = h;
+    }
+    if (m->dac_q > 0.0) u = bench_quantise(u, m->dac_q);  /* B1 */
+    if (u > v->u_max) {
+        u = v->u_max;
+        sat += 1;
+    } else if (u < -v->u_max) {
+        u = -v->u_max;
+        sat += 1;
+    }
+    v0 = v->v_amp;
+    if (m->amp_on)  /* B2 */
+        bench_amplifier_step(v0, u, h, m->amp_w, m->amp_r, &v1, &mean, &lim);
+    else
+        v1 = mean = u;
+    H = v->hysteresis ? bw_apply(&bws, &m->bw, mean) : m->bw.p.d * mean;
+    drive = H;
+    creep = m->creep;
+    if (m->creep_on) {  /* B3 */
+        creep = m->a_c * creep + (1.0 - m->a_c) * H;
+        drive = drive + v->creep_gain * creep;
+    }
+    drive = m->gain * drive;  /* B4 */
+    y = dist;
+    for (i = 0; i < m->nblk; i++) {
+        Cplx zi = cplx_add(cplx_mul(m->lam[i], m->z[i]), cplx_scale(m->gam[i], drive));
+        z[i] = zi;
+        y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
+    }
+    y_f = v->sensor_bw > 0.0 ? m->a_s * m->y_f + (1.0 - m->a_s) * y : y;  /* B5 */
+    ys = y_f / v->sensor_gain;
+    if (m->sig > 0.0) ys += m->sig * noise_normal(&rng, &m->ztab);  /* B6 */
+    if (m->adc_q > 0.0) {  /* B7 */
+        const double r = v->adc_range;
+        double c = ys < -r ? -r : ys;  /* min(max(ys, -r), r) */
+        c = r < c ? r : c;
+        ys = bench_quantise(c, m->adc_q);
+    }
+    if (!isfinite(y) || !isfinite(ys) || !isfinite(H) || !isfinite(y_f)) {
+        model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
+                  "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
+                  t, v->u, dist, y, ys);
+        return MODEL_DISCARD;
+    }
+    /* commit */
+    memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
+    m->bws = bws;
+    m->rng = rng;
+    m->u_applied = u;
+    m->creep = creep;
+    m->y_f = y_f;
+    v->saturated = sat;
+    v->limited += lim;
+    v->v_amp = v1;
+    v->i_amp = m->i_scale * (v1 - v0) / h;
+    v->H = H;
+    v->y = y;
+    v->y_s = ys;
+    return MODEL_OK;
 }
 
 /* ---- one step [t, t + h] with u and disturbance held ---------------------- */
@@ -373,6 +509,7 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
     }
     if (!(m->h_cached > 0.0 && fabs(h - m->h_cached) <= PA_H_RTOL * m->h_cached))
         discretise(m, h);
+    if (m->bench_on) return do_step_bench(m, t, h, log);
     /* amplifier clamp, counted in `saturated` */
     if (u > v->u_max) {
         u = v->u_max;
