@@ -95,3 +95,33 @@ def test_bad_bench_parameters_are_errors_naming_them(name, value, text):
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_fmu("PiezoAxis"), "bad", {name: value})
     assert text in str(exc.value)
+
+
+def test_bench_sources_under_address_and_undefined_sanitizers(tmp_path):
+    """The shipped C sources with every bench effect (and extreme settings: 1-bit and
+    32-bit converters, fast creep, gain_error -0.999) on pseudo-random inputs and steps:
+    no sanitizer report, no OK with a non-finite output, bad step sizes discarded with
+    the model struct unchanged (tests/native_bench_stress.c)."""
+    import shutil
+    import subprocess
+    import zipfile
+    from pathlib import Path
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no gcc")
+    src = tmp_path / "sources"
+    src.mkdir()
+    with zipfile.ZipFile(native_fmu("PiezoAxis")) as z:
+        for n in z.namelist():
+            if n.startswith("sources/") and not n.endswith("/"):
+                (src / Path(n).name).write_bytes(z.read(n))
+    exe = tmp_path / "stress"
+    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
+                    "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))),
+                    str(Path(__file__).parent / "native_bench_stress.c"), "-lm", "-o", str(exe)],
+                   check=True)
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert run.stdout.count("20000 steps") == 6, run.stdout
