@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""Native FMUs versus pythonfmu FMUs on every case of the four scenario files, at
-the cases' full durations (tests/test_native_agreement.py runs 200 steps each).
+"""Native FMUs versus pythonfmu FMUs on every case of the scenario files of
+tests/test_native_agreement.py (SCENARIOS), at the cases' full durations (the test runs
+200 steps each).
 
     python benchmarks/native_agreement.py [--steps N] [--only tracking ...]
 
