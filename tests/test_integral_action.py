@@ -82,3 +82,22 @@ def test_fmu_bit_for_bit_with_the_core(fmu_dir):
             assert f.get("u") == u, k
             ref.step(k * H, H)
             plant.step(u, 0.0, H)
+
+
+def test_integral_action_follows_the_step_size_rule():
+    # ulp-level jitter of h (a host's t_{k+1} - t_k) is the design step: no rebuild, and the
+    # result is the constant-step run's bit for bit, as without integral action
+    import numpy as np
+
+    from nanopos.control.gfntsmc import Gfntsmc
+
+    c = Gfntsmc.from_params(ki_e=2 * np.pi * 100, ki2_e=1e4)
+    d = Gfntsmc.from_params(ki_e=2 * np.pi * 100, ki2_e=1e4)
+    h = 5e-5
+    jittered = 0
+    for k in range(2000):
+        hj = (k + 1) * h - k * h
+        jittered += hj != h
+        y = np.sin(2 * np.pi * 50 * k * h)
+        assert c.step(y, 0.0, 0.1 * y, hj) == d.step(y, 0.0, 0.1 * y, h), k
+    assert jittered > 100 and len(c._builds) == 1

@@ -56,8 +56,9 @@ VARIABLES = [
     Port("y", "output", 0.0, "displacement", "um"),
     Port("H", "output", 0.0, "hysteresis output d*u - h (input of the linear part)", "um"),
     Port("saturated", "output", 0, "number of steps whose input was clamped to +/-u_max", kind="integer"),
-    Port("v_amp", "output", 0.0, "amplifier output referred to its input (stack voltage / amp_gain; "
-         "equals the clamped u when the amplifier model is off)", "V"),
+    Port("v_amp", "output", 0.0, "amplifier output referred to its input (stack voltage / amp_gain); "
+         "the clamped u when the amplifier model is off and another bench effect is on; 0 when every "
+         "bench effect is off (not computed)", "V"),
     Port("i_amp", "output", 0.0, "mean stack current over the last step, c_stack * amp_gain * dv_amp/dt "
          "(0 when c_stack = 0)", "A"),
     Port("limited", "output", 0, "number of steps in which the amplifier output moved at its slew/current "

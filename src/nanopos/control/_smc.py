@@ -294,7 +294,7 @@ class SmcBase:
         self._build(h)
         if len(builds) >= MAX_STEPS:
             del builds[next(k for k in builds if k != self.h_design)]
-        builds[h] = {k: self.__dict__[k] for k in self._BUILT}
+        builds[h] = {k: self.__dict__[k] for k in self._BUILT if k in self.__dict__}
         return h
 
     # generated functions cannot be pickled: leave them out and regenerate them on unpickling

@@ -163,6 +163,7 @@ class Gfntsmc(SmcBase):
         self._Sn = [0.0] * (n + 1)
 
     _GENERATED = SmcBase._GENERATED + ("_inner",)
+    _BUILT = SmcBase._BUILT + ("_inner",)  # with integral action: the kernel of that step size
 
     # ---- integral action on the tracking error (ki_e > 0) ------------------------------
     # The law tracks the shifted reference r = y_ref + x_I with dr/dt = dy_ref + ki_e e + x_2,
@@ -186,7 +187,7 @@ class Gfntsmc(SmcBase):
         if h != self.h:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"step size h = {h!r} s must be finite and > 0")
-            self._build(h)
+            h = self._use_step(h)  # the step-size rule of nanopos.control.stepsize, as without
         e = y_ref - self.sensor_gain * y_s
         dxi = self.ki_e * e + self.x_2
         u = self._inner(y_ref + self.x_i, dy_ref + dxi, y_s, h)
