@@ -70,7 +70,7 @@ def model_name(script: Path) -> str:
     """The FMU's model name = the slave class defined in the script."""
     text = script.read_text()
     for line in text.splitlines():
-        if line.startswith("class ") and ("(NanoposSlave)" in line or "(ControllerSlave)" in line):
+        if line.startswith("class ") and re.search(r"\((\w+\.)?(NanoposSlave|ControllerSlave)\)", line):
             return line.split()[1].split("(")[0]
     raise ValueError(f"{script}: no class deriving from NanoposSlave or ControllerSlave")
 

@@ -120,20 +120,26 @@ class _Count:
 
 def test_bad_status_names_fmu_call_and_time_and_frees_all(fmu_dir, monkeypatch):
     cnt = _Count(monkeypatch)
-    # offset + 4*A*c overflows to inf once 4e307*c > 1.798e308 - 1.7e308, first at the
-    # sample t = 4.9 ms (c = 0.245) of a 50 Hz triangle: the plant's input u = inf is
-    # answered with fmi2Discard at that step
-    comps = {"ref": (fmu_dir / "ScanReference.fmu", dict(frequency=50.0, amplitude=1e307,
-                                                          offset=1.7e308)),
-             "plant": (fmu_dir / "PiezoAxis.fmu", {})}
+    # a PID whose gain KP = 1.7e308 makes u = KP*e + ... overflow once the tracking error
+    # e = y_ref/5 passes about 1 V of a 50 Hz, 10 um triangle: the controller refuses that
+    # step with fmi2Discard (it never outputs inf); the step is found from the cores
+    KP = 1.7e308
+    comps = {"ref": (fmu_dir / "ScanReference.fmu", {}),
+             "ctrl": (fmu_dir / "PidController.fmu", dict(KP=KP))}
+    ref, pid = make_core("ScanReference"), make_core("PidController", KP=KP)
+    k = 0
+    while np.isfinite(pid.step(*ref.value(k * H), 0.0, H)):
+        k += 1
+    assert 20 < k < 100  # the overflow comes at a step of its own, not at the first
     with pytest.raises(FmiError) as ei:
-        cosimulate(comps, [("ref.y_ref", "plant.u")], 0.0, 0.01, H, ["plant.y"])
+        cosimulate(comps, [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref")], 0.0, 0.01, H,
+                   ["ctrl.u"])
     msg = str(ei.value)
-    assert "'plant'" in msg and "PiezoAxis.fmu" in msg and "fmi2DoStep" in msg
-    assert "Discard" in msg and "input u = inf" in msg
+    assert "'ctrl'" in msg and "PidController.fmu" in msg and "fmi2DoStep" in msg
+    assert "Discard" in msg and "output u would be inf" in msg
     t_fail = float(msg.split("at t = ")[1].split(" s")[0])
-    assert abs(t_fail - 0.0049) < 1e-9  # the step that received inf, to printed precision
-    assert sorted(cnt.freed) == ["plant", "ref"]
+    assert abs(t_fail - k * H) < 1e-9  # the step that overflowed, to printed precision
+    assert sorted(cnt.freed) == ["ctrl", "ref"]
 
 
 def test_failing_instantiation_frees_the_others(fmu_dir, monkeypatch):

@@ -9,25 +9,28 @@ derivatives beyond ``dy_ref`` are taken as zero (exact between the corners of
 triangle and raster scans).
 """
 
-from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos.cosim.slave import ControllerSlave, odd, one_of, positive
+# Modules only, no class or function imported by name: pythonfmu's binary runs this
+# file again at every fmi2Instantiate and leaks a little for every class it finds in
+# the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
+from nanopos.control import gfntsmc as _core
+from nanopos.cosim import slave as _slave
 
 CHECKS = {
-    "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),
-    "delay_steps": one_of(0, 1), "alpha": positive, "beta": positive, "phi1": positive,
-    "phi2": positive, "phi3": positive, "e_scale": positive, "kf_qv": positive, "kf_qw": positive,
-    "kf_r": positive, "sensor_gain": positive, "d": positive, "u_max": positive,
-    **{f"p{i}": odd for i in range(9)}, **{f"q{i}": odd for i in range(9)},
-    **{f"lam{i}": odd for i in range(1, 5)},
+    "preset": _slave.one_of(0, 1), "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2),
+    "delay_steps": _slave.one_of(0, 1), "alpha": _slave.positive, "beta": _slave.positive, "phi1": _slave.positive,
+    "phi2": _slave.positive, "phi3": _slave.positive, "e_scale": _slave.positive, "kf_qv": _slave.positive, "kf_qw": _slave.positive,
+    "kf_r": _slave.positive, "sensor_gain": _slave.positive, "d": _slave.positive, "u_max": _slave.positive,
+    **{f"p{i}": _slave.odd for i in range(9)}, **{f"q{i}": _slave.odd for i in range(9)},
+    **{f"lam{i}": _slave.odd for i in range(1, 5)},
 }
 
 
-class GfntsmcController(ControllerSlave):
+class GfntsmcController(_slave.ControllerSlave):
     description = ("GFNTSMC (recursive non-singular fast terminal manifold, double-power reaching law, "
                    "order n design model, Kalman phase observer, stable inversion of B) with inverse "
                    "Bouc-Wen feedforward; presets tuned (0, default) and paper (1).")
 
-    core_class = Gfntsmc
+    core_class = _core.Gfntsmc
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -38,4 +41,4 @@ class GfntsmcController(ControllerSlave):
                       getter=lambda j=j: self.core.s[j - 1] if self.core is not None else 0.0)
         self.port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
                   getter=lambda: self.core.ds_last if self.core is not None else 0.0)
-        self.params_from_specs(PARAM_SPECS, CHECKS)
+        self.params_from_specs(_core.PARAM_SPECS, CHECKS)

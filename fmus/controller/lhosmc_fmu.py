@@ -8,25 +8,28 @@ the command held over ``[t, t + h]``.  Reference derivatives beyond ``dy_ref``
 are taken as zero.
 """
 
-from nanopos.control.lhosmc import PARAM_SPECS, Lhosmc
-from nanopos.cosim.slave import ControllerSlave, nonneg, one_of, positive
+# Modules only, no class or function imported by name: pythonfmu's binary runs this
+# file again at every fmi2Instantiate and leaks a little for every class it finds in
+# the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
+from nanopos.control import lhosmc as _core
+from nanopos.cosim import slave as _slave
 
 CHECKS = {
-    "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2), "delay_steps": one_of(0, 1),
-    "beta": positive, "phi1": positive, "k_sw": nonneg, "bl": positive, "e_scale": positive,
-    "kf_qv": positive, "kf_qw": positive, "kf_r": positive, "sensor_gain": positive, "d": positive,
-    "u_max": positive,
+    "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2), "delay_steps": _slave.one_of(0, 1),
+    "beta": _slave.positive, "phi1": _slave.positive, "k_sw": _slave.nonneg, "bl": _slave.positive, "e_scale": _slave.positive,
+    "kf_qv": _slave.positive, "kf_qw": _slave.positive, "kf_r": _slave.positive, "sensor_gain": _slave.positive, "d": _slave.positive,
+    "u_max": _slave.positive,
 }
 
 
-class LhosmcController(ControllerSlave):
+class LhosmcController(_slave.ControllerSlave):
     description = ("LHOSMC: linear high-order sliding surface (1 + beta s)^(n-1) e, equivalent control, "
                    "boundary-layer switching, Kalman phase observer, stable inversion of B, inverse "
                    "Bouc-Wen feedforward.")
 
-    core_class = Lhosmc
+    core_class = _core.Lhosmc
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.controller_ports("higher derivatives taken as 0")
-        self.params_from_specs(PARAM_SPECS, CHECKS)
+        self.params_from_specs(_core.PARAM_SPECS, CHECKS)

@@ -6,14 +6,17 @@ Outputs are valid at t0 after initialisation; after ``doStep(t, h)`` they are
 the values at ``t + h``, computed from the absolute time (never accumulated).
 """
 
+# Modules only, no class or function imported by name: pythonfmu's binary runs this
+# file again at every fmi2Instantiate and leaks a little for every class it finds in
+# the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
+from nanopos.cosim import slave as _slave
 from nanopos.physics import reference as _ref
-from nanopos.cosim.slave import NanoposSlave
 
 WAVEFORMS = _ref.WAVEFORMS
 _CODES = ", ".join(f"{v} {k}" for k, v in WAVEFORMS.items())
 
 
-class ScanReference(NanoposSlave):
+class ScanReference(_slave.NanoposSlave):
     description = "Scan reference for a nanopositioner axis: triangle, sine, raster staircase or ramp."
 
     def __init__(self, **kwargs):
@@ -25,12 +28,14 @@ class ScanReference(NanoposSlave):
         d = _ref.ScanReference.PARAM_DEFAULTS
         self.param("waveform", d["waveform"], f"waveform code: {_CODES}", kind="integer",
                    check=lambda v: None if v in WAVEFORMS.values() else f"must be one of {_CODES}")
-        self.param("frequency", d["frequency"], "fundamental frequency", "Hz",
-                   lambda v: None if v > 0 else "must be > 0")
-        self.param("amplitude", d["amplitude"], "half the peak-to-peak span", "um",
-                   lambda v: None if v >= 0 else "must be >= 0")
-        self.param("offset", d["offset"], "constant added to the waveform", "um")
-        self.param("phase", d["phase"], "phase advance [rad]", "1")
+        # finite ranges: no valid set overflows (dy_ref = 4 amplitude frequency <= 4e12 um/s)
+        self.param("frequency", d["frequency"], "fundamental frequency (at most 1 MHz)", "Hz",
+                   _slave.bounded(0.0, 1e6, lo_open=True))
+        self.param("amplitude", d["amplitude"], "half the peak-to-peak span (at most 1e6 um)", "um",
+                   _slave.bounded(0.0, 1e6))
+        self.param("offset", d["offset"], "constant added to the waveform (|offset| <= 1e6 um)", "um",
+                   _slave.bounded(-1e6, 1e6))
+        self.param("phase", d["phase"], "phase advance [rad] (|phase| <= 1e6)", "1", _slave.bounded(-1e6, 1e6))
         self.param("steps", d["steps"], "number of staircase levels", kind="integer",
                    check=lambda v: None if v >= 2 else "must be >= 2")
 
@@ -41,7 +46,7 @@ class ScanReference(NanoposSlave):
         self.core = core
         self._copy_out()
 
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+    def on_setup_experiment(self, start_time):
         self._t0 = start_time
 
     def _copy_out(self):

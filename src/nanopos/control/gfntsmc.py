@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 
 from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function, integer, lit, merge, num, odd
-from .jets import jspow, signed_pow
+from .jets import TINY, jspow, signed_pow
 
 __all__ = ["Gfntsmc", "PRESETS"]
 
@@ -172,7 +172,7 @@ class Gfntsmc(SmcBase):
         (coefficients ``(r+1) j - k``, ``e_scale * k!`` and the gains as exact
         literals), for the regular case only: it hands over to ``_law_ref`` (which
         then takes the singular branch of ``jspow`` or raises the divergence guard
-        with its message) when a jet's leading coefficient is 0 or not a number, an
+        with its message) when a jet's leading coefficient is 0, subnormal or not a number, an
         ``|s_j|`` exceeds the bound or a power overflows, and for the linear copy.
         """
         n, T, es, alpha = self.n, self.T, self.e_scale, self.alpha
@@ -194,8 +194,8 @@ class Gfntsmc(SmcBase):
             r = self.r[j - 1]
             r1 = r + 1.0
             ln += [f"    c = {S[0]}",
-                   "    if c > 0.0:", f"        p0 = c ** {lit(r)}",
-                   "    elif c < 0.0:", f"        p0 = -((-c) ** {lit(r)})",
+                   f"    if c >= {lit(TINY)}:", f"        p0 = c ** {lit(r)}",
+                   f"    elif c <= {lit(-TINY)}:", f"        p0 = -((-c) ** {lit(r)})",
                    "    else:", "        return ref(z, yd, dyd)",
                    "    inv = 1.0 / c"]
             for k in range(1, L):

@@ -29,7 +29,11 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["jet", "jadd", "jscale", "jaxpy", "jmul", "jspow", "jshift", "signed_pow", "derivatives"]
+__all__ = ["jet", "jadd", "jscale", "jaxpy", "jmul", "jspow", "jshift", "signed_pow", "derivatives", "TINY"]
+
+#: the smallest normal double: a leading coefficient below it in magnitude (a subnormal)
+#: is taken as 0 by :func:`jspow` (its reciprocal overflows to inf and 0 * inf is NaN)
+TINY = 2.2250738585072014e-308
 
 
 def jet(values, L: int | None = None) -> list[float]:
@@ -107,7 +111,7 @@ def jspow(a, r: float, out, L: int, integer: int = 0):
     ``integer``: if non-zero, r equals this odd integer and ``[x]^r = x^r``.
     """
     c0 = a[0]
-    if c0 != 0.0:
+    if c0 >= TINY or c0 <= -TINY:
         p0 = signed_pow(c0, r)
         out[0] = p0
         inv = 1.0 / c0
@@ -118,8 +122,8 @@ def jspow(a, r: float, out, L: int, integer: int = 0):
                 acc += (r1 * j - k) * a[j] * out[k - j]
             out[k] = acc * inv / k
         return out
-    # c0 == 0: its own branch
-    m = 0
+    # c0 == 0 (or subnormal, taken as 0): its own branch
+    m = 1
     while m < L and a[m] == 0.0:
         m += 1
     for k in range(L):

@@ -5,17 +5,35 @@ Thin by design: a slave declares its ports and parameters with
 in :meth:`build_core` when initialisation ends, and moves values in
 :meth:`step_core`.  No physics or control maths lives here.
 
-Error policy (pythonfmu can only return two error statuses from Python):
+Every Python method that pythonfmu 0.7.0's binary calls for an FMI function
+(``setup_experiment``, ``enter/exit_initialization_mode``, ``do_step``,
+``terminate``, ``get_*``/``set_*``, ``_get_fmu_state``/``_set_fmu_state``) goes
+through one guarded path, :func:`fmi_entry`: the FMI 2.0 state machine is
+checked first, and any exception leaves as :class:`FmuFatal` after a message at
+error level and the reference-count compensation that the binary needs.  The
+two class-level hooks it calls for fmi2SerializeFMUstate / fmi2DeSerializeFMUstate
+never raise (they run without an instance to compensate for): a state that cannot
+be read becomes an *invalid state* that fmi2SetFMUstate refuses with its reason.
 
-* **fmi2Discard** (``do_step`` returns False): a bad *input* at a step (a
-  non-finite value) or a step size that is not positive and finite.  The
-  state is left untouched, so the importer may fix the input and retry.
-* **fmi2Fatal** (a raised exception): a bad *parameter* (non-finite, out of
-  range, breaks a constraint of the control law), a fixed parameter set after
-  initialisation, an unknown value reference, or an internal divergence guard.
-  The instance cannot go on.
+Error policy (README "FMU error policy").  pythonfmu lets Python return three
+statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
+(any exception); fmi2Error is never reachable from Python.  Hence:
 
-Either way a message at error level names the variable and the value.
+* **fmi2Discard** (``do_step`` returns False), the FMU's state untouched: a doStep
+  that is not allowed in the current state, a communication point that is not
+  finite or is not the end of the last step, a step size that is not finite and
+  positive, a non-finite input, or a step that would give a non-finite output,
+  overflow or that the core cannot take (a ValueError, e.g. no discrete design
+  for that step size).  The instance stays in stepComplete: fix the cause and step again.
+* **fmi2Fatal** (a raised exception): every other refused call: a function that
+  the FMI 2.0 state machine forbids in the current state, a bad parameter, a
+  fixed parameter set after initialisation, an unknown value reference or one of
+  the wrong type, an FMU state that is not a state of this FMU in this phase and
+  structure, an internal divergence guard.  The instance is in state *fatal*
+  afterwards and answers every later call with fmi2Fatal; free it (or reset it).
+
+Every refusal logs a message at error level naming the call, the state, the
+variable and the value.
 """
 
 from __future__ import annotations
@@ -23,14 +41,18 @@ from __future__ import annotations
 import copy
 import ctypes
 import functools
+import hashlib
+import json
 import math
 import operator
+import sys
+from abc import ABCMeta
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Boolean, Integer, Real
+from pythonfmu.variables import Boolean, Integer, Real, String
 
 _getattr = getattr
 _setattr = setattr
@@ -75,6 +97,15 @@ def odd(v):
     return None if v > 0 and v % 2 == 1 else "must be a positive odd integer"
 
 
+def bounded(lo, hi, lo_open=False):
+    """lo <= v <= hi (lo < v <= hi with lo_open): the finite range of a parameter,
+    chosen so that no valid parameter set can overflow the model."""
+    def check(v):
+        ok = (lo < v if lo_open else lo <= v) and v <= hi
+        return None if ok else f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    return check
+
+
 def one_of(*vals):
     def check(v):
         return None if v in vals else f"must be one of {vals}"
@@ -91,8 +122,142 @@ class StatelessCore:
         pass
 
 
-class NanoposSlave(Fmi2Slave):
-    """Base slave: declared ports/parameters, units, validation, state."""
+# ---- the FMI 2.0 Co-Simulation state machine (FMI 2.0.4, section 4.2.4) ----------------
+INSTANTIATED = "instantiated"
+INIT = "initializationMode"
+STEP = "stepComplete"
+TERMINATED = "terminated"
+FATAL = "fatal"
+#: states in which the standard allows each function that reaches Python.  stepFailed
+#: never arises: our fmi2Discard leaves the state as it was before the step (stepComplete).
+ALLOWED = {
+    "fmi2SetupExperiment": (INSTANTIATED,),
+    "fmi2EnterInitializationMode": (INSTANTIATED,),
+    "fmi2ExitInitializationMode": (INIT,),
+    "fmi2DoStep": (STEP,),
+    "fmi2Terminate": (STEP,),
+    "fmi2Get": (INIT, STEP, TERMINATED),
+    "fmi2GetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
+    "fmi2SetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
+}
+#: fmi2Set*: a parameter (variability fixed, initial exact) before the end of
+#: initialisation; an input from instantiation on (the standard's table lists inputs
+#: for initialisation mode and stepComplete; importers such as fmpy set their start
+#: values right after fmi2Instantiate, which changes nothing an input could break)
+SET_PARAMETER = (INSTANTIATED, INIT)
+SET_INPUT = (INSTANTIATED, INIT, STEP)
+
+#: doStep: |currentCommunicationPoint - (last t + h)| <= T_RTOL * max(|last t + h|, h).
+#: A master that computes t0 + k*h, or adds h to its last t, lands within a few ulps
+#: (2**-52 relative) of our last t + h; 1e-9 accepts that with a margin of 10**6 and
+#: still refuses a skipped or repeated step (an error of h) up to t = 10**9 h.
+T_RTOL = 1e-9
+
+
+def fmi_entry(call: str):
+    """The guarded path of one FMI function (see the module docstring)."""
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def entry(self, *args):
+            self._call = call
+            try:
+                if self._phase == FATAL:
+                    self.fail(f"{call}: not allowed in state fatal (an earlier call failed: "
+                              f"{self._fatal_reason}); free or reset the instance")
+                return fn(self, *args)
+            except FmuFatal:
+                self._keep_alive_through_fatal()
+                raise
+            except BaseException as exc:  # noqa: BLE001 - nothing else may reach the binary
+                try:
+                    self.fail(f"{call}: {type(exc).__name__}: {exc}")
+                except FmuFatal:
+                    pass
+                self._keep_alive_through_fatal()
+                raise FmuFatal(f"{call}: {type(exc).__name__}: {exc}") from None
+        return entry
+    return deco
+
+
+class _SlaveMeta(ABCMeta):
+    """Metaclass of the slaves: a class statement run again in the module that
+    already defines the class gives back that class.
+
+    pythonfmu 0.7.0's binary (``findClass``) executes the FMU script's source once
+    more at every fmi2Instantiate, in the module's namespace with fresh locals, and
+    keeps the list of the resulting class's MRO for ever: without this, every
+    instance left one new class object behind (about 2 kB, plus its functions).
+
+    The same function releases the module's namespace dict once more than it holds
+    it (a borrowed reference passed to ``Py_DECREF``); the class objects it used to
+    leak held the dict alive.  Returning the existing class, we take that one
+    reference back here, once per execution of the class statement, i.e. once per
+    ``findClass`` (one slave class per FMU script: ``build_fmus.model_name``).
+    """
+
+    def __new__(mcls, name, bases, ns, **kwargs):
+        mod = sys.modules.get(ns.get("__module__", ""))
+        old = mod.__dict__.get(name) if mod is not None else None
+        if (isinstance(old, mcls) and ns.get("__qualname__") == name == old.__qualname__
+                and old.__module__ == ns.get("__module__")):
+            cell = ns.get("__classcell__")  # zero-argument super() in the body: point it at old
+            if cell is not None:
+                cell.cell_contents = old
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(mod.__dict__))
+            return old
+        return super().__new__(mcls, name, bases, ns, **kwargs)
+
+
+    def __repr__(cls):
+        # the same short string every time: the binary's findClass takes (and never
+        # releases) the repr of every class of the slave's MRO at each fmi2Instantiate
+        r = cls.__dict__.get("_repr_cache")
+        if r is None:
+            r = f"<slave class {cls.__qualname__}>"
+            type.__setattr__(cls, "_repr_cache", r)
+        return r
+
+
+def _drop_leaked_path_entry():
+    """Remove sys.path[0], the copy of the resource folder that pythonfmu 0.7.0's
+    binary has just put there, and release the reference the binary keeps on it.
+
+    The binary creates the string (``PyUnicode_FromString``) and inserts it
+    (``PyList_Insert``, which takes a reference of its own) without releasing its
+    creation reference: each fmi2Instantiate left one string (about 80 bytes) and
+    one more sys.path entry behind.  The reference is released only when the count
+    shows exactly that unowned reference (list, binary, ``s``, getrefcount's argument),
+    so a binary without the fault is left alone."""
+    s = sys.path[0]
+    if sys.getrefcount(s) == 4:
+        del sys.path[0]
+        ctypes.pythonapi.Py_DecRef(ctypes.py_object(s))
+    else:
+        del sys.path[0]
+
+
+def _shape(x):
+    """The structure of a (JSON-like) state: the same shape means the same layout."""
+    if isinstance(x, dict):
+        return ("d", tuple(sorted((str(k), _shape(v)) for k, v in x.items())))
+    if isinstance(x, (list, tuple)):
+        return ("l", tuple(_shape(v) for v in x))
+    if isinstance(x, bool) or x is None:
+        return type(x).__name__
+    if isinstance(x, (int, float)):
+        return "n"
+    if isinstance(x, str):
+        return ("s", x)  # names inside a state (e.g. the noise generator's) must match
+    return type(x).__name__
+
+
+def _invalid_state(reason: str) -> dict:
+    return {"__invalid__": reason}
+
+
+class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
+    """Base slave: declared ports/parameters, units, validation, state machine, state."""
 
     author = "nanopos-fmu developers"
     license = "MIT"
@@ -104,12 +269,26 @@ class NanoposSlave(Fmi2Slave):
         self._units: dict[str, str] = {}
         self._fixed: set[str] = set()
         self._checks: dict[str, object] = {}
+        self._kinds: dict[str, str] = {}
         self._inputs: list[str] = []
+        self._outputs: list[str] = []
         self._plain: set[str] = set()
         self._get_plans: dict = {}
         self._set_plans: dict = {}
-        self._initialised = False
+        self._phase = INSTANTIATED
+        self._call = "fmi2Instantiate"  # the FMI function being answered (for messages)
+        self._fatal_reason = ""
+        self._describing = False  # to_xml reads the start values before any FMI call
+        self._t_start = 0.0
+        self._t_next = 0.0  # the communication point the next doStep must give
+        self._core_params: dict | None = None  # the parameters the core was built from
         self.core = None
+        # pythonfmu's binary puts the resource folder in front of sys.path at every
+        # fmi2Instantiate: keep one entry per folder (a host that instantiates 10,000
+        # times would otherwise search 10,000 folders at each later import)
+        res = kwargs.get("resources")
+        if res and sys.path[:1] == [res] and res in sys.path[1:]:
+            _drop_leaked_path_entry()
 
     # ---- declarations --------------------------------------------------------
     def _register(self, var, unit, getter=None):
@@ -147,6 +326,9 @@ class NanoposSlave(Fmi2Slave):
         if cz == Fmi2Causality.input:
             self._inputs.append(name)
             var.setter = self._input_setter(name)
+        else:
+            self._outputs.append(name)
+        self._kinds[name] = kind
         self._register(var, unit, getter)
 
     def _input_setter(self, name):
@@ -169,69 +351,92 @@ class NanoposSlave(Fmi2Slave):
             raise ValueError(f"param kind {kind!r}")
         self._fixed.add(name)
         self._checks[name] = check
+        self._kinds[name] = kind
         var.setter = self._param_setter(name, kind)
         self._register(var, unit)
 
+    def _param_error(self, name, kind, v):
+        """What is wrong with value v of parameter ``name`` (None: valid)."""
+        if kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            return f"parameter {name} = {v!r} is not a number"
+        if kind == "integer" and not (isinstance(v, int) and not isinstance(v, bool)):
+            return f"parameter {name} = {v!r} is not an integer"
+        if kind == "boolean" and not isinstance(v, (bool, int)):
+            return f"parameter {name} = {v!r} is not a boolean"
+        if kind == "real" and not math.isfinite(v):
+            return f"parameter {name} = {v!r} is not finite"
+        check = self._checks.get(name)
+        if check is not None:
+            msg = check(v)
+            if msg:
+                return f"parameter {name} = {v!r}: {msg}"
+        return None
+
     def _param_setter(self, name, kind):
         def setter(v):
-            if self._initialised:
-                self.fail(f"parameter {name} is fixed: cannot set it to {v!r} after initialisation")
-            if kind == "real" and not math.isfinite(v):
-                self.fail(f"parameter {name} = {v!r} is not finite")
-            check = self._checks.get(name)
-            if check is not None:
-                msg = check(v)
-                if msg:
-                    self.fail(f"parameter {name} = {v!r}: {msg}")
-            setattr(self, name, v)
+            if self._phase not in SET_PARAMETER:
+                self.fail(f"parameter {name} is fixed: cannot set it to {v!r} in state {self._phase} "
+                          f"(only before fmi2ExitInitializationMode)")
+            msg = self._param_error(name, kind, v)
+            if msg:
+                self.fail(msg)
+            setattr(self, name, bool(v) if kind == "boolean" else v)
         return setter
 
     # ---- errors --------------------------------------------------------------
     def fail(self, msg: str):
-        """Log at error level and raise (pythonfmu answers fmi2Fatal)."""
-        self.log(f"[{self.instance_name}] {msg}", Fmi2Status.error)
-        self._keep_alive_through_fatal()
+        """Log at error level, enter state fatal and raise (pythonfmu answers fmi2Fatal).
+
+        Only the guarded path (:func:`fmi_entry`) compensates the binary's reference
+        counts, once per exception that reaches it."""
+        if not msg.startswith("fmi2"):  # name the call the message answers
+            msg = f"{self._call}: {msg}"
+        if self._phase != FATAL:
+            self._fatal_reason = msg
+        self._phase = FATAL
+        self._error(msg)
         raise FmuFatal(msg)
+
+    def _error(self, msg: str):
+        self.log(f"[{self.instance_name}] {msg}", Fmi2Status.error)
+
+    def _discard(self, msg: str) -> bool:
+        """Log at error level and answer fmi2Discard (do_step only), state untouched."""
+        self._error(msg)
+        return False
 
     def _keep_alive_through_fatal(self):
         """Work around a reference-count bug of pythonfmu 0.7.0's binary.
 
         When a Python exception reaches it, the binary releases its references to
-        the slave instance, the slave class and the log queue, and releases them
-        again when the instance is freed.  Without one extra reference each, the
-        objects are freed while still in use and the host process crashes later
-        (in the garbage collector).  The cost is one leaked instance per fatal
-        error, which ends that instance anyway.
-        """
+        the slave instance, the slave class and the log queue (``cleanPyObject``),
+        and releases them again when the instance is freed.  One extra reference
+        each per exception that reaches it keeps the counts right: the objects are
+        freed with the instance, not while still in use (the host process would
+        crash later, in the garbage collector)."""
         for obj in (self, type(self), self.log_queue):
             ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
-    def _guard(self, what, fn):
-        """Run fn; any exception other than our own becomes a logged fatal error."""
-        try:
-            return fn()
-        except FmuFatal:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            self.fail(f"{what}: {type(exc).__name__}: {exc}")
+    def _refuse(self, call: str, allowed):
+        self.fail(f"{call}: not allowed in state {self._phase} (allowed in: {', '.join(allowed)})")
 
-    def _vars_for(self, vrs):
-        for vr in vrs:
-            if vr not in self.vars:
-                self.fail(f"unknown value reference {vr}")
+    def _check_phase(self, call: str, key: str | None = None):
+        allowed = ALLOWED[key or call]
+        if self._phase not in allowed and not self._describing:
+            self._refuse(call, allowed)
 
     # fmi2GetReal / fmi2SetReal run several times per step, always with the same value
     # references: each distinct tuple of references gets a plan (a list of bound
     # accessors) the first time, validated then; later calls only look the plan up.
     def _plan(self, kind, key):
         """Validate one tuple of value references and build the function that
-        serves it: ``get() -> list`` or ``set(values)``."""
+        serves it: ``get() -> list`` or ``(allowed states, set(values))``."""
         settable = (Fmi2Causality.input, Fmi2Causality.parameter)
         vars_ = []
         for vr in key:
             var = self.vars.get(vr)
             if var is None:
-                self.fail(f"unknown value reference {vr}")
+                self.fail(f"fmi2{kind}Real: unknown value reference {vr}")
             if not isinstance(var, Real):
                 self.fail(f"fmi2{kind}Real: value reference {vr} ({var.name}) is not a Real variable")
             if kind == "Set" and (var.causality not in settable or var.setter is None):
@@ -249,62 +454,99 @@ class NanoposSlave(Fmi2Slave):
                 fn = lambda: list(many(self))  # noqa: E731
             else:
                 getters = [v.getter for v in vars_]
-                fn = lambda: [g() for g in getters]  # noqa: E731
+                fn = lambda: [float(g()) for g in getters]  # noqa: E731
             self._get_plans[key] = fn
+            return fn
+        inputs = all(v.causality == Fmi2Causality.input for v in vars_)
+        params = all(v.causality == Fmi2Causality.parameter for v in vars_)
+        allowed = SET_INPUT if inputs else (SET_PARAMETER if params else ())
+        if inputs and plain:
+            update = self.__dict__.update  # inputs are plain attributes, checked at the step
+            fn = lambda values: update(zip(names, values, strict=True))  # noqa: E731
         else:
-            if all(v.causality == Fmi2Causality.input for v in vars_) and plain:
-                update = self.__dict__.update  # inputs are plain attributes, checked at the step
-                fn = lambda values: update(zip(names, values, strict=True))  # noqa: E731
-            else:
-                setters = [v.setter for v in vars_]
+            setters = [v.setter for v in vars_]
 
-                def fn(values):
-                    for setter, v in zip(setters, values, strict=True):
-                        setter(v)
-            self._set_plans[key] = fn
-        return fn
+            def fn(values):
+                for setter, v in zip(setters, values, strict=True):
+                    setter(v)
+        plan = (allowed or (INIT,), fn, names)
+        self._set_plans[key] = plan
+        return plan
 
+    @fmi_entry("fmi2SetReal")
     def set_real(self, vrs, values):
         key = tuple(vrs)
-        fn = self._set_plans.get(key) or self._plan("Set", key)
-        try:
-            fn(values)
-        except FmuFatal:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a setter that breaks
-            self.fail(f"fmi2SetReal({list(vrs)}): {type(exc).__name__}: {exc}")
+        allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
+        if self._phase not in allowed:
+            what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values))
+            self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
+                      f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
+        fn(values)
 
+    @fmi_entry("fmi2GetReal")
     def get_real(self, vrs):
+        if self._phase not in ALLOWED["fmi2Get"] and not self._describing:
+            self._refuse("fmi2GetReal", ALLOWED["fmi2Get"])
         key = tuple(vrs)
         fn = self._get_plans.get(key) or self._plan("Get", key)
-        try:
-            return fn()
-        except Exception as exc:  # noqa: BLE001
-            self.fail(f"fmi2GetReal({list(vrs)}): {type(exc).__name__}: {exc}")
+        return fn()
 
+    def _typed_vars(self, call, vrs, cls):
+        out = []
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                self.fail(f"{call}: unknown value reference {vr}")
+            if not isinstance(var, cls):
+                self.fail(f"{call}: value reference {vr} ({var.name}) is not a {cls.__name__} variable")
+            out.append(var)
+        return out
+
+    def _set_typed(self, call, vrs, values, cls):
+        vars_ = self._typed_vars(call, vrs, cls)
+        for var, v in zip(vars_, values, strict=True):
+            if var.causality == Fmi2Causality.parameter:
+                allowed = SET_PARAMETER
+            elif var.causality == Fmi2Causality.input:
+                allowed = SET_INPUT
+            else:
+                self.fail(f"{call}: {var.name} (value reference {var.value_reference}) is not settable "
+                          f"(causality {var.causality.name})")
+            if self._phase not in allowed:
+                self.fail(f"{call}({var.name} = {v!r}): not allowed in state {self._phase} "
+                          f"(allowed in: {', '.join(allowed)})")
+            if var.setter is None:
+                self.fail(f"{call}: {var.name} is not settable")
+            var.setter(v)
+
+    def _get_typed(self, call, vrs, cls, conv):
+        if self._phase not in ALLOWED["fmi2Get"] and not self._describing:
+            self._refuse(call, ALLOWED["fmi2Get"])
+        return [conv(v.getter()) for v in self._typed_vars(call, vrs, cls)]
+
+    @fmi_entry("fmi2SetInteger")
     def set_integer(self, vrs, values):
-        self._vars_for(vrs)
-        self._guard("fmi2SetInteger", lambda: super(NanoposSlave, self).set_integer(vrs, values))
+        self._set_typed("fmi2SetInteger", vrs, values, Integer)
 
+    @fmi_entry("fmi2SetBoolean")
     def set_boolean(self, vrs, values):
-        self._vars_for(vrs)
-        self._guard("fmi2SetBoolean", lambda: super(NanoposSlave, self).set_boolean(vrs, values))
+        self._set_typed("fmi2SetBoolean", vrs, values, Boolean)
 
+    @fmi_entry("fmi2SetString")
     def set_string(self, vrs, values):
-        self._vars_for(vrs)
-        self._guard("fmi2SetString", lambda: super(NanoposSlave, self).set_string(vrs, values))
+        self._set_typed("fmi2SetString", vrs, values, String)
 
+    @fmi_entry("fmi2GetInteger")
     def get_integer(self, vrs):
-        self._vars_for(vrs)
-        return self._guard("fmi2GetInteger", lambda: super(NanoposSlave, self).get_integer(vrs))
+        return self._get_typed("fmi2GetInteger", vrs, Integer, int)
 
+    @fmi_entry("fmi2GetBoolean")
     def get_boolean(self, vrs):
-        self._vars_for(vrs)
-        return self._guard("fmi2GetBoolean", lambda: super(NanoposSlave, self).get_boolean(vrs))
+        return self._get_typed("fmi2GetBoolean", vrs, Boolean, bool)
 
+    @fmi_entry("fmi2GetString")
     def get_string(self, vrs):
-        self._vars_for(vrs)
-        return self._guard("fmi2GetString", lambda: super(NanoposSlave, self).get_string(vrs))
+        return self._get_typed("fmi2GetString", vrs, String, str)
 
     # ---- lifecycle -----------------------------------------------------------
     def build_core(self):  # pragma: no cover - abstract
@@ -313,41 +555,117 @@ class NanoposSlave(Fmi2Slave):
     def step_core(self, t: float, h: float):  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def on_setup_experiment(self, start_time: float):
+        """Hook: the start time given by fmi2SetupExperiment (default: nothing to do)."""
+
+    def _param_values(self) -> dict:
+        return {n: getattr(self, n) for n in sorted(self._fixed)}
+
+    def _nonfinite_output(self):
+        """(name, value) of the first output that is not finite, else None."""
+        isfinite = math.isfinite
+        for name in self._outputs:
+            v = self.vars_by_name[name].getter()
+            if not isfinite(v):
+                return name, v
+        return None
+
+    @functools.cached_property
+    def vars_by_name(self):
+        return {v.name: v for v in self.vars.values()}
+
+    @fmi_entry("fmi2SetupExperiment")
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._check_phase("fmi2SetupExperiment")
+        if not math.isfinite(start_time):
+            self.fail(f"fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
+        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
+            self.fail(f"fmi2SetupExperiment: stopTime = {stop_time!r} s must be finite and >= "
+                      f"startTime = {start_time!r} s")
+        if tolerance is not None and not (tolerance > 0.0):
+            self.fail(f"fmi2SetupExperiment: tolerance = {tolerance!r} must be > 0")
+        self._t_start = float(start_time)
+        self.on_setup_experiment(self._t_start)
+
+    @fmi_entry("fmi2EnterInitializationMode")
+    def enter_initialization_mode(self):
+        self._check_phase("fmi2EnterInitializationMode")
+        self._phase = INIT
+
+    @fmi_entry("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
+        self._check_phase("fmi2ExitInitializationMode")
         try:
             self.build_core()
         except FmuFatal:
             raise
         except Exception as exc:  # noqa: BLE001 - every failure must go through fail()
-            self.fail(f"invalid parameters: {exc}")
-        self._initialised = True
+            self.fail(f"fmi2ExitInitializationMode: invalid parameters: {exc}")
+        self._core_params = self._param_values()
+        bad = self._nonfinite_output()
+        if bad:
+            self.fail(f"fmi2ExitInitializationMode: output {bad[0]} = {bad[1]!r} at t0 is not finite: "
+                      f"the parameters overflow")
+        self._t_next = self._t_start
+        self._phase = STEP
 
+    @fmi_entry("fmi2Terminate")
+    def terminate(self):
+        self._check_phase("fmi2Terminate")
+        self._phase = TERMINATED
+
+    @fmi_entry("fmi2DoStep")
     def do_step(self, current_time, step_size):
+        where = f"fmi2DoStep(t = {current_time!r} s, h = {step_size!r} s)"
+        if self._phase != STEP:
+            return self._discard(f"[{where}] not allowed in state {self._phase} (allowed in: {STEP})")
+        if not math.isfinite(current_time):
+            return self._discard(f"[{where}] current communication point t = {current_time!r} s "
+                                 f"is not finite")
         if not 0.0 < step_size < math.inf:  # also false for NaN
-            self.log(f"[{self.instance_name}] step size = {step_size!r} s must be finite and > 0",
-                     Fmi2Status.error)
-            return False
+            return self._discard(f"[{where}] step size = {step_size!r} s must be finite and > 0")
+        tn = self._t_next
+        if abs(current_time - tn) > T_RTOL * max(abs(tn), step_size):
+            return self._discard(f"[{where}] current communication point t = {current_time!r} s must "
+                                 f"be the end of the last step, {tn!r} s (relative tolerance {T_RTOL:g})")
         isfinite = math.isfinite
         for name in self._inputs:
             v = _getattr(self, name)
             if not isfinite(v):
-                self.log(f"[{self.instance_name}] input {name} = {v!r} is not finite "
-                         f"(t = {current_time!r} s)", Fmi2Status.error)
-                return False
-        if self.core is None:
-            self.fail("do_step before initialisation")
+                return self._discard(f"[{where}] input {name} = {v!r} is not finite "
+                                     f"(t = {current_time!r} s)")
+        core = self.core
+        snap = core.get_state()  # restored if the step is refused
+        outs = [_getattr(self, n) for n in self._outputs]
+        why = None
         try:
             self.step_core(current_time, step_size)
         except FmuInputError as exc:
-            self.log(f"[{self.instance_name}] {exc} (t = {current_time!r} s)", Fmi2Status.error)
-            return False
+            why = str(exc)
+        except (OverflowError, ZeroDivisionError, FloatingPointError) as exc:
+            why = f"the step overflows ({type(exc).__name__}: {exc})"
         except FmuFatal:
             raise
+        except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
+            why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
         except Exception as exc:  # noqa: BLE001 - divergence guards, internal errors
-            self.fail(f"{type(exc).__name__}: {exc} (t = {current_time!r} s)")
-        return True
+            self.fail(f"{where}: {type(exc).__name__}: {exc} (t = {current_time!r} s)")
+        if why is None:
+            bad = self._nonfinite_output()
+            if bad is None:
+                self._t_next = current_time + step_size
+                return True
+            why = f"output {bad[0]} would be {bad[1]!r}"
+        try:
+            core.set_state(snap)
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"{where}: {why}; the state before the step could not be restored: "
+                      f"{type(exc).__name__}: {exc}")
+        for n, v in zip(self._outputs, outs, strict=True):
+            _setattr(self, n, v)
+        return self._discard(f"[{where}] {why} (t = {current_time!r} s): step refused, state untouched")
 
-    # ---- FMU state: every port/parameter plus the core's internal state ------
+    # ---- FMU state: every port/parameter, the core's internal state, times, phase ----
     def core_state(self):
         return self.core.get_state() if self.core is not None else None
 
@@ -355,25 +673,121 @@ class NanoposSlave(Fmi2Slave):
         if st is not None:
             self.core.set_state(st)
 
-    def _get_fmu_state(self):
-        state = {name: getattr(self, name) for name in
-                 (v.name for v in self.vars.values())}
-        state["__core__"] = copy.deepcopy(self.core_state())
-        state["__initialised__"] = self._initialised
-        return state
+    @classmethod
+    def _signature(cls, self) -> str:
+        sig = getattr(cls, "_sig_cache", None)
+        if sig is None or sig[0] is not cls:
+            text = "|".join(f"{vr}:{type(v).__name__}:{v.causality.name}:{v.name}"
+                            for vr, v in self.vars.items())
+            sig = (cls, hashlib.sha256(text.encode()).hexdigest()[:16])
+            cls._sig_cache = sig
+        return sig[1]
 
+    @fmi_entry("fmi2GetFMUstate")
+    def _get_fmu_state(self):
+        self._check_phase("fmi2GetFMUstate")
+        return {
+            "__fmu__": type(self).__name__,
+            "__signature__": self._signature(self),
+            "__phase__": self._phase,
+            "__time__": [self._t_start, self._t_next],
+            "__vars__": {v.name: _getattr(self, v.name) for v in self.vars.values()},
+            "__core__": copy.deepcopy(self.core_state()),
+        }
+
+    def _state_error(self, state) -> str | None:
+        """Why ``state`` cannot be restored into this instance now (None: it can)."""
+        me = type(self).__name__
+        if not isinstance(state, dict):
+            return f"not an FMU state of {me} (a {type(state).__name__})"
+        if "__invalid__" in state:
+            return str(state["__invalid__"])
+        if state.get("__fmu__") != me:
+            return f"a state of {state.get('__fmu__')!r}, not of {me}"
+        if state.get("__signature__") != self._signature(self):
+            return f"a state of another build of {me} (other variables)"
+        phase = state.get("__phase__")
+        if phase != self._phase:
+            return (f"a state taken in state {phase}, restored in state {self._phase}: "
+                    f"another lifecycle phase")
+        vals = state.get("__vars__")
+        if not isinstance(vals, dict) or set(vals) != set(self.vars_by_name):
+            return "its variables are not those of this FMU"
+        times = state.get("__time__")
+        if not (isinstance(times, list) and len(times) == 2
+                and all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+                        for t in times)):
+            return f"its times {times!r} are not two finite numbers"
+        for name, v in vals.items():
+            kind = self._kinds[name]
+            if name in self._fixed:
+                msg = self._param_error(name, kind, v)
+                if msg:
+                    return msg
+            elif kind == "integer" and not (isinstance(v, int) and not isinstance(v, bool)):
+                return f"its {name} = {v!r} is not an integer"
+            elif kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
+                return f"its {name} = {v!r} is not a number"
+        has_core = self._phase in (STEP, TERMINATED)
+        if has_core and _shape(state.get("__core__")) != _shape(self.core_state()):
+            return "another structure: its internal state has another layout than this instance's"
+        if not has_core and state.get("__core__") is not None:
+            return "it carries an internal state before initialisation"
+        return None
+
+    @fmi_entry("fmi2SetFMUstate")
     def _set_fmu_state(self, state):
-        for name, value in state.items():
-            if not name.startswith("__"):
-                setattr(self, name, value)
-        self._initialised = state["__initialised__"]
-        if self._initialised and self.core is None:
-            self.build_core()
-        self.set_core_state(copy.deepcopy(state["__core__"]))
+        self._check_phase("fmi2SetFMUstate")
+        why = self._state_error(state)
+        if why:
+            self.fail(f"fmi2SetFMUstate: state refused: {why}")
+        vals = state["__vars__"]
+        if self._phase in (STEP, TERMINATED):
+            params = {n: vals[n] for n in sorted(self._fixed)}
+            if params != self._core_params:  # the state's parameters: rebuild the core from them
+                for n, v in params.items():
+                    setattr(self, n, v)
+                try:
+                    self.build_core()
+                except Exception as exc:  # noqa: BLE001
+                    self.fail(f"fmi2SetFMUstate: state refused: its parameters do not build: {exc}")
+                self._core_params = params
+                if _shape(state["__core__"]) != _shape(self.core_state()):
+                    self.fail("fmi2SetFMUstate: state refused: its internal state does not match the "
+                              "core built from its parameters")
+            self.set_core_state(copy.deepcopy(state["__core__"]))
+        for name, v in vals.items():  # outputs readable at once, as they were
+            setattr(self, name, v)
+        self._t_start, self._t_next = float(state["__time__"][0]), float(state["__time__"][1])
+
+    # serialisation: called by the binary on the class, without an instance: never raise
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        try:
+            return json.dumps(state, allow_nan=True).encode("utf-8")
+        except BaseException as exc:  # noqa: BLE001
+            reason = f"fmi2SerializeFMUstate was given no FMU state of this FMU ({type(exc).__name__})"
+            return json.dumps(_invalid_state(reason)).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data) -> dict:
+        try:
+            state = json.loads(bytes(data).decode("utf-8"))
+            if isinstance(state, dict):
+                return state
+            return _invalid_state(f"fmi2DeSerializeFMUstate: the bytes hold a {type(state).__name__}, "
+                                  f"not an FMU state")
+        except BaseException as exc:  # noqa: BLE001
+            return _invalid_state(f"fmi2DeSerializeFMUstate: the {len(data)} bytes are not a serialised "
+                                  f"FMU state ({type(exc).__name__}: {str(exc)[:80]})")
 
     # ---- model description: units ------------------------------------------
     def to_xml(self, model_options=None):
-        root = super().to_xml(model_options or {})
+        self._describing = True  # the builder reads start values through get_*
+        try:
+            root = super().to_xml(model_options or {})
+        finally:
+            self._describing = False
         used = sorted(set(self._units.values()))
         if used:
             ud = Element("UnitDefinitions")
