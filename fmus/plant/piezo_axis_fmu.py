@@ -6,7 +6,8 @@ Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are
 Parameter ranges: besides the physical constraints, every parameter has a finite
 range (``bounded``) wide enough for any real stage and narrow enough that no
 valid set can overflow the model (a 1e308 mode frequency or Bouc-Wen
-coefficient would give inf/NaN outputs).  ``eps`` must keep the plant stable:
+coefficient would give inf/NaN outputs); the Bouc-Wen coefficients must also keep
+h bounded: a2 > |a3| and a1/(a2 - |a3|) <= 1e6 um.  ``eps`` must keep the plant stable:
 for the reference modes and delay that is -0.1456 < eps < 42.39 (the poles of
 the scaled denominator cross the imaginary axis there; ``tests/test_fmu_state.py``
 finds the window again); fmi2ExitInitializationMode refuses an unstable set,
@@ -60,6 +61,15 @@ class PiezoAxis(_slave.NanoposSlave):
         self.param("u_max", 10.0, "amplifier input clamp", "V", _b(0.0, 1e4, lo_open=True))
 
     def build_core(self):
+        # every region of the Bouc-Wen ODE dh/dv = s*a1 - (a2 +/- a3)*h contracts, toward
+        # |h| <= a1/(a2 - |a3|) <= 1e6 um: h stays bounded whatever the input
+        # (a2 + a3 > 0 alone lets |h| grow like exp((|a3| - a2) v) and overflow)
+        if not self.a2 > abs(self.a3):
+            raise ValueError(f"Bouc-Wen a2 = {self.a2!r} must exceed |a3| = {abs(self.a3)!r} "
+                             f"(else h grows exponentially and overflows)")
+        if self.a1 > 1e6 * (self.a2 - abs(self.a3)):
+            raise ValueError(f"Bouc-Wen a1/(a2 - |a3|) = {self.a1 / (self.a2 - abs(self.a3)):g} um "
+                             f"(the bound of |h|) must be <= 1e6 um")
         cls = _plant.PiezoAxisPlant
         self.core = cls.from_params(**{k: getattr(self, k) for k in cls.PARAM_DEFAULTS})
         self._copy_out()

@@ -22,14 +22,17 @@ statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
 * **fmi2Discard** (``do_step`` returns False), the FMU's state untouched: a doStep
   that is not allowed in the current state, a communication point that is not
   finite or is not the end of the last step, a step size that is not finite and
-  positive, a non-finite input, or a step that would give a non-finite output,
+  positive, a non-finite input, or a step that would give a non-finite output
+  or internal state,
   overflow or that the core cannot take (a ValueError, e.g. no discrete design
-  for that step size).  The instance stays in stepComplete: fix the cause and step again.
+  for that step size, or an ArithmeticError other than a divergence guard, e.g.
+  an ill-posed Bouc-Wen inversion).  The instance stays in stepComplete: fix the cause and step again.
 * **fmi2Fatal** (a raised exception): every other refused call: a function that
   the FMI 2.0 state machine forbids in the current state, a bad parameter, a
   fixed parameter set after initialisation, an unknown value reference or one of
   the wrong type, an FMU state that is not a state of this FMU in this phase and
-  structure, an internal divergence guard.  The instance is in state *fatal*
+  structure, a divergence guard of the core (an ArithmeticError naming a
+  "divergence guard": the loop diverges).  The instance is in state *fatal*
   afterwards and answers every later call with fmi2Fatal; free it (or reset it).
 
 Every refusal logs a message at error level naming the call, the state, the
@@ -181,33 +184,47 @@ def fmi_entry(call: str):
 
 
 class _SlaveMeta(ABCMeta):
-    """Metaclass of the slaves: a class statement run again in the module that
-    already defines the class gives back that class.
+    """Metaclass of the slaves: what pythonfmu 0.7.0's ``findClass`` sees.
 
-    pythonfmu 0.7.0's binary (``findClass``) executes the FMU script's source once
-    more at every fmi2Instantiate, in the module's namespace with fresh locals, and
-    keeps the list of the resulting class's MRO for ever: without this, every
-    instance left one new class object behind (about 2 kB, plus its functions).
+    At every fmi2Instantiate the binary executes the FMU script's source once more, in
+    the module's namespace with fresh locals, looks at every class that lands in those
+    locals, keeps (for ever) the list of each one's MRO and the ``repr`` of each MRO
+    entry, then takes the slave class by name from the *module*.  Without help every
+    instance left a new class object behind (about 2 kB, plus its functions).
 
-    The same function releases the module's namespace dict once more than it holds
-    it (a borrowed reference passed to ``Py_DECREF``); the class objects it used to
-    leak held the dict alive.  Returning the existing class, we take that one
-    reference back here, once per execution of the class statement, i.e. once per
-    ``findClass`` (one slave class per FMU script: ``build_fmus.model_name``).
+    So the class statement run again in the module that already defines the class
+    gives back a *stand-in*: a class of the same name deriving from ``Fmi2Slave``
+    only (the shortest MRO the binary accepts, four entries), made once.  The binary
+    finds it in the locals, then the real class in the module.  The FMU scripts import
+    modules only, so that the stand-in is the one class in those locals.
+
+    The same function releases the module's namespace dict once more than it holds it
+    (a borrowed reference passed to ``Py_DECREF``); the class objects it used to leak
+    held the dict alive.  We take that one reference back here, once per execution of
+    the class statement, i.e. once per ``findClass`` (one slave class per FMU script:
+    ``build_fmus.model_name``).  The leak left: about 0.7 kB per fmi2Instantiate, the
+    binary's own (the MRO list and reprs of ``Fmi2Slave``, ``ABC``, ``object``).
     """
 
     def __new__(mcls, name, bases, ns, **kwargs):
-        mod = sys.modules.get(ns.get("__module__", ""))
-        old = mod.__dict__.get(name) if mod is not None else None
-        if (isinstance(old, mcls) and ns.get("__qualname__") == name == old.__qualname__
-                and old.__module__ == ns.get("__module__")):
-            cell = ns.get("__classcell__")  # zero-argument super() in the body: point it at old
+        # findClass's execution: module-level code whose globals are the namespace of the
+        # module that already defines the class, with locals of their own
+        frame = sys._getframe(1)
+        g = frame.f_globals
+        old = g.get(name)
+        if (frame.f_locals is not g and isinstance(old, mcls) and old.__module__ == g.get("__name__")
+                and ns.get("__qualname__") == name == old.__qualname__):
+            stub = old.__dict__.get("_findclass_stand_in")
+            if stub is None:
+                stub = super().__new__(mcls, name, (Fmi2Slave,), {"__module__": old.__module__,
+                                                                 "__qualname__": name})
+                type.__setattr__(old, "_findclass_stand_in", stub)
+            cell = ns.get("__classcell__")  # zero-argument super() in the body: the stand-in
             if cell is not None:
-                cell.cell_contents = old
-            ctypes.pythonapi.Py_IncRef(ctypes.py_object(mod.__dict__))
-            return old
+                cell.cell_contents = stub
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))
+            return stub
         return super().__new__(mcls, name, bases, ns, **kwargs)
-
 
     def __repr__(cls):
         # the same short string every time: the binary's findClass takes (and never
@@ -217,6 +234,20 @@ class _SlaveMeta(ABCMeta):
             r = f"<slave class {cls.__qualname__}>"
             type.__setattr__(cls, "_repr_cache", r)
         return r
+
+
+def _all_finite(x) -> bool:
+    """Every float in a (JSON-like) core state is finite."""
+    if isinstance(x, float):
+        return x - x == 0.0  # nan for inf and nan
+    if isinstance(x, (list, tuple)):
+        try:
+            return all(map(math.isfinite, x))
+        except (TypeError, OverflowError):  # nested, or integers beyond the float range
+            return all(_all_finite(v) for v in x)
+    if isinstance(x, dict):
+        return all(_all_finite(v) for v in x.values())
+    return True  # integers, strings, booleans, None
 
 
 def _drop_leaked_path_entry():
@@ -282,6 +313,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._t_start = 0.0
         self._t_next = 0.0  # the communication point the next doStep must give
         self._core_params: dict | None = None  # the parameters the core was built from
+        self._snap = None  # the core's state after the last step (what a refused step restores)
         self.core = None
         # pythonfmu's binary puts the resource folder in front of sys.path at every
         # fmi2Instantiate: keep one entry per folder (a host that instantiates 10,000
@@ -607,6 +639,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             self.fail(f"fmi2ExitInitializationMode: output {bad[0]} = {bad[1]!r} at t0 is not finite: "
                       f"the parameters overflow")
         self._t_next = self._t_start
+        self._snap = self.core.get_state()
         self._phase = STEP
 
     @fmi_entry("fmi2Terminate")
@@ -635,7 +668,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 return self._discard(f"[{where}] input {name} = {v!r} is not finite "
                                      f"(t = {current_time!r} s)")
         core = self.core
-        snap = core.get_state()  # restored if the step is refused
+        snap = self._snap  # the state after the last step: restored if this one is refused
         outs = [_getattr(self, n) for n in self._outputs]
         why = None
         try:
@@ -646,6 +679,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             why = f"the step overflows ({type(exc).__name__}: {exc})"
         except FmuFatal:
             raise
+        except ArithmeticError as exc:
+            if "divergence guard" in str(exc):  # the loop diverges: the instance cannot go on
+                self.fail(f"{where}: {type(exc).__name__}: {exc} (t = {current_time!r} s)")
+            why = f"the core cannot take this step ({type(exc).__name__}: {exc})"  # e.g. ill-posed
         except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
             why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
         except Exception as exc:  # noqa: BLE001 - divergence guards, internal errors
@@ -653,11 +690,17 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         if why is None:
             bad = self._nonfinite_output()
             if bad is None:
-                self._t_next = current_time + step_size
-                return True
-            why = f"output {bad[0]} would be {bad[1]!r}"
+                new = core.get_state()
+                if _all_finite(new):
+                    self._snap = new
+                    self._t_next = current_time + step_size
+                    return True
+                why = "the internal state would not be finite"
+            else:
+                why = f"output {bad[0]} would be {bad[1]!r}"
         try:
             core.set_state(snap)
+            self._snap = core.get_state()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"{where}: {why}; the state before the step could not be restored: "
                       f"{type(exc).__name__}: {exc}")
@@ -756,6 +799,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                     self.fail("fmi2SetFMUstate: state refused: its internal state does not match the "
                               "core built from its parameters")
             self.set_core_state(copy.deepcopy(state["__core__"]))
+            self._snap = self.core.get_state()
         for name, v in vals.items():  # outputs readable at once, as they were
             setattr(self, name, v)
         self._t_start, self._t_next = float(state["__time__"][0]), float(state["__time__"][1])

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""The long FMI fuzz campaign: random call sequences against every project FMU.
+
+    python benchmarks/fmi_fuzz.py                          # 10,000 lifecycles, seed 1
+    python benchmarks/fmi_fuzz.py --lifecycles 2000 --seed 7 --batch 200
+
+Lifecycles (tests/fmi_fuzz_engine.py: fmi2Instantiate, usually an initialisation, up to
+40 random operations, fmi2FreeInstance; each on an FMU drawn at random, FMU states
+shared across instances and FMUs of a batch) run in child processes of ``--batch``
+lifecycles.  A child that dies by a signal is a *crash*, one that prints nothing for
+``--stall`` seconds a *hang* (killed); either way the campaign goes on with the next
+lifecycle in a new child.  Every call is judged by the FMU error policy (README "FMU
+error policy"): a status the policy does not allow, a missing error message, a
+non-finite output with fmi2OK, outputs changed by a Discard or not restored by
+fmi2SetFMUstate are *policy violations*.  Printed: attempted / crashed / hung / policy
+violations, calls and steps made, the first violations, wall time.  Exit status 0 only
+when nothing crashed, hung or broke the policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import selectors
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ENGINE = ROOT / "tests" / "fmi_fuzz_engine.py"
+
+
+def run_batch(fmus, seed, first, count, stall):
+    """Run lifecycles first .. first+count-1 in one child; returns (next lifecycle to run,
+    outcome, violations, calls, steps) with outcome 'done', 'crash' or 'hang'."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
+    p = subprocess.Popen([sys.executable, str(ENGINE), str(seed), str(first), str(count), *map(str, fmus)],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    current, viol, calls, steps = first - 1, [], 0, 0
+    buf = ""
+    outcome = None
+    while outcome is None:
+        if not sel.select(timeout=stall):
+            p.kill()
+            p.wait()
+            outcome = "hang"
+            break
+        chunk = os.read(p.stdout.fileno(), 65536).decode("utf-8", "replace")
+        if not chunk:
+            p.wait()
+            outcome = "done" if p.returncode == 0 and calls else "crash"
+            break
+        buf += chunk
+        *lines, buf = buf.split("\n")
+        for line in lines:
+            if line.startswith("start "):
+                current = int(line.split()[1])
+            elif line.startswith("violation "):
+                viol.append(json.loads(line[len("violation "):]))
+            elif line.startswith("done "):
+                calls, steps = int(line.split()[1]), int(line.split()[2])
+    sel.close()
+    if outcome == "done":
+        return first + count, outcome, viol, calls, steps, p.returncode
+    return current + 1, outcome, viol, calls, steps, p.returncode
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lifecycles", type=int, default=10_000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--batch", type=int, default=250, help="lifecycles per child process")
+    ap.add_argument("--stall", type=float, default=120.0, help="seconds without output = a hang")
+    ap.add_argument("--only", nargs="*", help="model names (default: every FMU)")
+    ap.add_argument("--dest", type=Path, default=None, help="FMU folder (default build/fmus, built if stale)")
+    args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    import build_fmus
+
+    built = build_fmus.ensure_built(args.dest or build_fmus.DEFAULT_DEST)
+    fmus = [p for n, p in sorted(built.items()) if not args.only or n in args.only]
+    t0 = time.perf_counter()
+    k, end = 0, args.lifecycles
+    crashed, hung, violations, calls, steps = [], [], [], 0, 0
+    while k < end:
+        n = min(args.batch, end - k)
+        nxt, outcome, viol, c, s, rc = run_batch(fmus, args.seed, k, n, args.stall)
+        violations += viol
+        calls += c
+        steps += s
+        if outcome == "crash":
+            crashed.append((nxt - 1, rc))
+            print(f"  crash in lifecycle {nxt - 1} (exit {rc})", flush=True)
+        elif outcome == "hang":
+            hung.append(nxt - 1)
+            print(f"  hang in lifecycle {nxt - 1}", flush=True)
+        k = max(nxt, k + 1) if outcome != "done" else nxt
+        print(f"  {k}/{end} lifecycles, {len(violations)} violations, {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    dt = time.perf_counter() - t0
+    print(f"FMUs: {', '.join(Path(p).stem for p in fmus)}; seed {args.seed}")
+    print(f"attempted {end} lifecycles ({calls} FMI calls judged, {steps} doStep calls; calls and steps "
+          f"of crashed batches not counted)")
+    print(f"crashed {len(crashed)}  hung {len(hung)}  policy violations {len(violations)}  ({dt:.0f} s)")
+    if violations:
+        kinds = collections.Counter((v["model"], v["why"][:100]) for v in violations)
+        for (model, why), cnt in kinds.most_common(10):
+            print(f"  {cnt:5d}  {model}: {why}")
+        print("first: " + json.dumps(violations[0])[:1500])
+    for lc, rc in crashed[:10]:
+        print(f"  crashed: lifecycle {lc}, exit {rc} (its operations again, without the batch's "
+              f"earlier states: python tests/fmi_fuzz_engine.py {args.seed} {lc} 1 <FMUs>)")
+    return 0 if not (crashed or hung or violations) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
