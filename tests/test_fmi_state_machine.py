@@ -243,3 +243,42 @@ def test_setup_experiment_start_time_is_the_first_communication_point(fmu_dir):
         finally:
             g.free()
     gc.collect()  # a reference-count fault would surface here
+
+
+RESOURCE_CHILD = """
+import ctypes, os, sys
+import fmpy.fmi2 as F
+from nanopos.cosim.fmi_host import extracted
+md, unzip = extracted(sys.argv[1])
+unzip = str(unzip)
+res = {"null": None, "empty": b"", "wrong": b"file:///nonexistent/resources",
+       "path": (unzip + "/resources").encode(), "uri": ("file://" + unzip + "/resources").encode()}[sys.argv[2]]
+f = F.FMU2Slave(guid=md.guid, unzipDirectory=unzip, instanceName="r",
+                modelIdentifier=md.coSimulation.modelIdentifier)
+cb = F.fmi2CallbackFunctions()
+cb.logger = F.fmi2CallbackLoggerTYPE(lambda *a: None)
+cb.allocateMemory = F.fmi2CallbackAllocateMemoryTYPE(F.calloc)
+cb.freeMemory = F.fmi2CallbackFreeMemoryTYPE(F.free)
+c = f.fmi2Instantiate(b"r", 1, md.guid.encode(), res, ctypes.byref(cb), 0, 0)
+print("instantiated", bool(c), flush=True)
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize("location,survives", [("null", False), ("empty", False), ("wrong", False),
+                                               ("path", True), ("uri", True)])
+def test_what_pythonfmu_crashes_on_before_our_code(fmu_dir, location, survives):
+    """docs/drop-in.md "What crashes before our code": pythonfmu 0.7.0's fmi2Instantiate
+    with a resource location that is NULL, empty or wrong kills the host before any of
+    our Python runs.  Should a pythonfmu release fix it, this test says so."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(fmu_dir.parents[1] / "src")}
+    p = subprocess.run([sys.executable, "-c", RESOURCE_CHILD, str(fmu_dir / "PidController.fmu"), location],
+                       capture_output=True, text=True, timeout=120, env=env)
+    if survives:
+        assert p.returncode == 0 and "instantiated True" in p.stdout, p.stderr[-2000:]
+    else:
+        assert p.returncode in (-6, -11, 134, 139), (p.returncode, p.stdout, p.stderr[-2000:])
