@@ -17,7 +17,9 @@ every call, which statuses the policy allows (README "FMU error policy"):
   finite or not the end of the last step (relative tolerance 1e-9), a step size that
   is not finite and positive, a non-finite input; otherwise OK, or Discard (a step that
   would give a non-finite output), or fatal naming a divergence guard;
-* a parameter value: OK or Fatal (the oracle does not know every constraint);
+* fmi2Set* of an input: OK from instantiation on; of an output: Fatal; of a parameter:
+  Fatal after initialisation, before it OK or Fatal (the oracle does not know every
+  constraint), Fatal for a non-finite Real;
 * fmi2SetFMUstate: Fatal for a state of another FMU or of another phase, OK or Fatal
   (another structure) for a state of the same FMU and phase.
 
@@ -177,7 +179,7 @@ class Fuzzer:
                          raw.logs[n:])
             orc.phase = DEAD
             return None
-        for v, x in zip(orc.outputs, vals):
+        for v, x in zip(orc.outputs, vals, strict=False):
             if isinstance(x, float) and not math.isfinite(x):
                 self.violate(op, f"output {v.name} = {x!r} with fmi2OK after {what}", raw)
         return vals
@@ -268,7 +270,8 @@ class Fuzzer:
                 orc.inputs_finite = meta["inputs_finite"]
                 if meta["outputs"] is not None:
                     now = self._outputs(raw, orc)
-                    if now is None or any(not _same(a, b) for a, b in zip(now, meta["outputs"])):
+                    want = meta["outputs"]
+                    if now is None or any(not _same(a, b) for a, b in zip(now, want, strict=False)):
                         self.violate(op, f"outputs after fmi2SetFMUstate {now} differ from those when "
                                      f"the state was taken {meta['outputs']}", raw)
             else:
@@ -351,7 +354,7 @@ class Fuzzer:
             self._check_outputs(op, raw, orc, f"fmi2DoStep(t={t!r}, h={h!r})")
         elif st == DISCARD and before is not None:
             after = self._outputs(raw, orc)
-            if after is None or any(not _same(a, b) for a, b in zip(after, before)):
+            if after is None or any(not _same(a, b) for a, b in zip(after, before, strict=False)):
                 self.violate(op, f"a Discard changed the outputs: {before} -> {after}", raw)
         elif st == FATAL:
             orc.phase = DEAD
@@ -423,7 +426,7 @@ class Fuzzer:
         if st != OK:
             orc.phase = DEAD
         elif orc.phase in (STEP, TERM):
-            for v, a in zip(vs, vals):
+            for v, a in zip(vs, vals, strict=False):
                 if v.causality == "output" and isinstance(a, float) and not math.isfinite(a):
                     self.violate(op, f"output {v.name} = {a!r} with fmi2OK", raw)
 

@@ -252,7 +252,8 @@ from nanopos.cosim.fmi_host import extracted
 md, unzip = extracted(sys.argv[1])
 unzip = str(unzip)
 res = {"null": None, "empty": b"", "wrong": b"file:///nonexistent/resources",
-       "path": (unzip + "/resources").encode(), "uri": ("file://" + unzip + "/resources").encode()}[sys.argv[2]]
+       "path": (unzip + "/resources").encode(),
+       "uri": ("file://" + unzip + "/resources").encode()}[sys.argv[2]]
 f = F.FMU2Slave(guid=md.guid, unzipDirectory=unzip, instanceName="r",
                 modelIdentifier=md.coSimulation.modelIdentifier)
 cb = F.fmi2CallbackFunctions()

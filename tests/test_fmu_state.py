@@ -258,7 +258,7 @@ def test_ppfi_with_a_tiny_step_never_gives_nan(fmu_dir):
         st, _ = f.call(f.fmu.doStep, H, 1e-300, True)
         assert st in (OK, DISCARD)
         t = H + 1e-300 if st == OK else H
-        for k in range(10):
+        for _ in range(10):
             f.fmu.doStep(t, H)  # raises unless OK
             t += H
             assert math.isfinite(f.fmu.getReal([vr["u"]])[0])

@@ -50,7 +50,7 @@ CHILD = textwrap.dedent("""
     def lifecycle(init, params, ops):
         seq = []
         if init:
-            seq = [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0)] + params + [("exit", 0, 0.0, 0.0)]
+            seq = [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0), *params, ("exit", 0, 0.0, 0.0)]
         n0 = len(fz.violations)
         fz.run_lifecycle(0, seq + ops)
         assert not fz.violations[n0:], fz.violations[n0:]

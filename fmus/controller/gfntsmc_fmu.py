@@ -15,11 +15,12 @@ triangle and raster scans).
 from nanopos.control import gfntsmc as _core
 from nanopos.cosim import slave as _slave
 
+_pos = _slave.positive
 CHECKS = {
-    "preset": _slave.one_of(0, 1), "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2),
-    "delay_steps": _slave.one_of(0, 1), "alpha": _slave.positive, "beta": _slave.positive, "phi1": _slave.positive,
-    "phi2": _slave.positive, "phi3": _slave.positive, "e_scale": _slave.positive, "kf_qv": _slave.positive, "kf_qw": _slave.positive,
-    "kf_r": _slave.positive, "sensor_gain": _slave.positive, "d": _slave.positive, "u_max": _slave.positive,
+    "preset": _slave.one_of(0, 1), "design_modes": _slave.one_of(1, 2, 3, 4),
+    "design_delay": _slave.one_of(0, 1, 2), "delay_steps": _slave.one_of(0, 1),
+    **{k: _pos for k in ("alpha", "beta", "phi1", "phi2", "phi3", "e_scale", "kf_qv", "kf_qw", "kf_r",
+                         "sensor_gain", "d", "u_max")},
     **{f"p{i}": _slave.odd for i in range(9)}, **{f"q{i}": _slave.odd for i in range(9)},
     **{f"lam{i}": _slave.odd for i in range(1, 5)},
 }

@@ -15,10 +15,10 @@ from nanopos.control import lhosmc as _core
 from nanopos.cosim import slave as _slave
 
 CHECKS = {
-    "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2), "delay_steps": _slave.one_of(0, 1),
-    "beta": _slave.positive, "phi1": _slave.positive, "k_sw": _slave.nonneg, "bl": _slave.positive, "e_scale": _slave.positive,
-    "kf_qv": _slave.positive, "kf_qw": _slave.positive, "kf_r": _slave.positive, "sensor_gain": _slave.positive, "d": _slave.positive,
-    "u_max": _slave.positive,
+    "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2),
+    "delay_steps": _slave.one_of(0, 1), "k_sw": _slave.nonneg,
+    **{k: _slave.positive for k in ("beta", "phi1", "bl", "e_scale", "kf_qv", "kf_qw", "kf_r", "sensor_gain",
+                                    "d", "u_max")},
 }
 
 

@@ -35,7 +35,8 @@ class ScanReference(_slave.NanoposSlave):
                    _slave.bounded(0.0, 1e6))
         self.param("offset", d["offset"], "constant added to the waveform (|offset| <= 1e6 um)", "um",
                    _slave.bounded(-1e6, 1e6))
-        self.param("phase", d["phase"], "phase advance [rad] (|phase| <= 1e6)", "1", _slave.bounded(-1e6, 1e6))
+        self.param("phase", d["phase"], "phase advance [rad] (|phase| <= 1e6)", "1",
+                   _slave.bounded(-1e6, 1e6))
         self.param("steps", d["steps"], "number of staircase levels", kind="integer",
                    check=lambda v: None if v >= 2 else "must be >= 2")
 

@@ -510,7 +510,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         key = tuple(vrs)
         allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
         if self._phase not in allowed:
-            what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values))
+            what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
             self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
                       f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
         fn(values)
