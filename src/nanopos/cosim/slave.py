@@ -258,14 +258,12 @@ def _drop_leaked_path_entry():
     (``PyList_Insert``, which takes a reference of its own) without releasing its
     creation reference: each fmi2Instantiate left one string (about 80 bytes) and
     one more sys.path entry behind.  The reference is released only when the count
-    shows exactly that unowned reference (list, binary, ``s``, getrefcount's argument),
-    so a binary without the fault is left alone."""
+    shows exactly that unowned reference (list, binary, ``s``, getrefcount's argument):
+    a binary without the fault, or an entry someone else put there, is left alone."""
     s = sys.path[0]
     if sys.getrefcount(s) == 4:
         del sys.path[0]
         ctypes.pythonapi.Py_DecRef(ctypes.py_object(s))
-    else:
-        del sys.path[0]
 
 
 def _shape(x):
