@@ -37,3 +37,18 @@ def test_instantiate_free_cycle_keeps_under_1_kb(fmu_dir, model):
           f"RSS {rss:.0f} B/cycle")
     assert traced < 1024, r
     assert rss < 4096, r
+
+
+def test_a_script_importing_a_slave_class_by_name_still_instantiates(tmp_path):
+    """The benchmark's floor FMUs import NanoposSlave by name: findClass then sees two
+    slave classes and must still pick the FMU's own, at every fmi2Instantiate."""
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    root = Path(__file__).resolve().parents[1]
+    script = root / "benchmarks" / "fmus" / "floor_reference_fmu.py"
+    assert "import NanoposSlave" in script.read_text()
+    (fmu,) = build_fmus.build_all(tmp_path, scripts=[script], quiet=True)
+    for i in range(3):
+        with FmuInstance(fmu, f"floor{i}") as f:
+            f.do_step(0.0, 5e-5)
+            assert f.get("y_ref") == 0.0

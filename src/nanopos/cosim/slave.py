@@ -196,7 +196,9 @@ class _SlaveMeta(ABCMeta):
     gives back a *stand-in*: a class of the same name deriving from ``Fmi2Slave``
     only (the shortest MRO the binary accepts, four entries), made once.  The binary
     finds it in the locals, then the real class in the module.  The FMU scripts import
-    modules only, so that the stand-in is the one class in those locals.
+    modules only, so that the stand-in is the one class in those locals (with another
+    slave class there, e.g. an imported base, the binary must rank the real class's
+    deeper MRO first: it gets the real class).
 
     The same function releases the module's namespace dict once more than it holds it
     (a borrowed reference passed to ``Py_DECREF``); the class objects it used to leak
@@ -214,6 +216,16 @@ class _SlaveMeta(ABCMeta):
         old = g.get(name)
         if (frame.f_locals is not g and isinstance(old, mcls) and old.__module__ == g.get("__name__")
                 and ns.get("__qualname__") == name == old.__qualname__):
+            if any(isinstance(v, type) and issubclass(v, Fmi2Slave) for v in frame.f_locals.values()):
+                # another slave class in the namespace (a script importing e.g. NanoposSlave
+                # by name): findClass takes the one with Fmi2Slave deepest in its MRO, so it
+                # must see the real class; it leaks the MROs of both (the scripts of this
+                # project import modules only)
+                cell = ns.get("__classcell__")
+                if cell is not None:
+                    cell.cell_contents = old
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))
+                return old
             stub = old.__dict__.get("_findclass_stand_in")
             if stub is None:
                 stub = super().__new__(mcls, name, (Fmi2Slave,), {"__module__": old.__module__,
