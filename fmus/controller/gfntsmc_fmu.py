@@ -39,7 +39,8 @@ class GfntsmcController(_slave.ControllerSlave):
         # diagnostics are read from the core only when an importer asks for them
         for j in range(1, 10):
             self.port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
-                      getter=lambda j=j: self.core.s[j - 1] if self.core is not None else 0.0)
+                      getter=lambda j=j: self.core.s[j - 1] if self.core is not None else 0.0,
+                      in_core_state=True)
         self.port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
-                  getter=lambda: self.core.ds_last if self.core is not None else 0.0)
+                  getter=lambda: self.core.ds_last if self.core is not None else 0.0, in_core_state=True)
         self.params_from_specs(_core.PARAM_SPECS, CHECKS)

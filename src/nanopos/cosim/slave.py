@@ -45,6 +45,7 @@ import copy
 import ctypes
 import functools
 import hashlib
+import itertools
 import json
 import math
 import operator
@@ -59,6 +60,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 _getattr = getattr
 _setattr = setattr
+_chain = itertools.chain.from_iterable
 
 UNITS = {
     # name: (kg, m, s, A, K, mol, cd, rad, factor)
@@ -165,7 +167,7 @@ def fmi_entry(call: str):
         def entry(self, *args):
             self._call = call
             try:
-                if self._phase == FATAL:
+                if self._phase is FATAL:
                     self.fail(f"{call}: not allowed in state fatal (an earlier call failed: "
                               f"{self._fatal_reason}); free or reset the instance")
                 return fn(self, *args)
@@ -249,17 +251,33 @@ class _SlaveMeta(ABCMeta):
 
 
 def _all_finite(x) -> bool:
-    """Every float in a (JSON-like) core state is finite."""
+    """Every float in a (JSON-like) core state is finite (plain loops: it runs every step)."""
     if isinstance(x, float):
         return x - x == 0.0  # nan for inf and nan
-    if isinstance(x, (list, tuple)):
-        try:
-            return all(map(math.isfinite, x))
-        except (TypeError, OverflowError):  # nested, or integers beyond the float range
-            return all(_all_finite(v) for v in x)
     if isinstance(x, dict):
-        return all(_all_finite(v) for v in x.values())
-    return True  # integers, strings, booleans, None
+        x = x.values()
+    elif not isinstance(x, (list, tuple)):
+        return True  # integers, strings, booleans, None
+    isfinite = math.isfinite
+    for v in x:
+        if isinstance(v, float):
+            if v - v != 0.0:
+                return False
+        elif isinstance(v, (list, tuple)):
+            try:  # the sum is finite when every term is (and fast); else look term by term
+                t = sum(v)
+                if not t - t == 0.0 and not all(map(isfinite, v)):
+                    return False
+            except (TypeError, OverflowError):  # nested, or integers beyond the float range
+                try:  # a list of pairs (e.g. complex modal states as [re, im])
+                    if not all(map(isfinite, _chain(v))):
+                        return False
+                except (TypeError, OverflowError):
+                    if not _all_finite(v):
+                        return False
+        elif isinstance(v, dict) and not _all_finite(v):
+            return False
+    return True
 
 
 def _drop_leaked_path_entry():
@@ -313,6 +331,8 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._kinds: dict[str, str] = {}
         self._inputs: list[str] = []
         self._outputs: list[str] = []
+        self._checked_outputs: list[str] = []  # outputs read for the finiteness check of a step
+        self._plain_outputs: list[str] = []  # outputs kept as attributes (saved for a refused step)
         self._plain: set[str] = set()
         self._get_plans: dict = {}
         self._set_plans: dict = {}
@@ -346,11 +366,14 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 raise KeyError(f"unit {unit!r} is not in UNITS")
             self._units[var.name] = unit
 
-    def port(self, name, causality, start, description, unit=None, kind="real", getter=None):
+    def port(self, name, causality, start, description, unit=None, kind="real", getter=None,
+             in_core_state=False):
         """Declare an input or output (outputs are initial=exact: valid at t0).
 
         ``getter`` (optional, no arguments) reads an output straight from the
-        core instead of from an attribute copied at each step.
+        core instead of from an attribute copied at each step.  ``in_core_state``:
+        the value is part of the core's ``get_state()``, whose finiteness every step
+        checks anyway (the output is then not read again for that check).
         """
         setattr(self, name, start)
         cz = Fmi2Causality.input if causality == "input" else Fmi2Causality.output
@@ -370,6 +393,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             var.setter = self._input_setter(name)
         else:
             self._outputs.append(name)
+            if not in_core_state:
+                self._checked_outputs.append(name)
+            if getter is None:
+                self._plain_outputs.append(name)
         self._kinds[name] = kind
         self._register(var, unit, getter)
 
@@ -603,13 +630,26 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     def _param_values(self) -> dict:
         return {n: getattr(self, n) for n in sorted(self._fixed)}
 
+    @functools.cached_property
+    def _checked_plain(self):
+        """The outputs a step checks that are plain attributes."""
+        return [n for n in self._checked_outputs if n in self._plain]
+
+    @functools.cached_property
+    def _checked_getters(self):
+        """(name, getter) of the outputs a step checks that are read through a getter."""
+        return [(n, self.vars_by_name[n].getter) for n in self._checked_outputs if n not in self._plain]
+
     def _nonfinite_output(self):
         """(name, value) of the first output that is not finite, else None."""
-        isfinite = math.isfinite
-        for name in self._outputs:
-            v = self.vars_by_name[name].getter()
-            if not isfinite(v):
-                return name, v
+        for n in self._checked_plain:
+            v = getattr(self, n)
+            if not math.isfinite(v):
+                return n, v
+        for n, g in self._checked_getters:
+            v = g()
+            if not math.isfinite(v):
+                return n, v
         return None
 
     @functools.cached_property
@@ -659,27 +699,31 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
 
     @fmi_entry("fmi2DoStep")
     def do_step(self, current_time, step_size):
-        where = f"fmi2DoStep(t = {current_time!r} s, h = {step_size!r} s)"
+        # the checks first, cheap; messages are built only for a refusal (the hot path)
         if self._phase != STEP:
-            return self._discard(f"[{where}] not allowed in state {self._phase} (allowed in: {STEP})")
-        if not math.isfinite(current_time):
-            return self._discard(f"[{where}] current communication point t = {current_time!r} s "
-                                 f"is not finite")
+            return self._step_refused(current_time, step_size,
+                                      f"not allowed in state {self._phase} (allowed in: {STEP})")
+        if not current_time - current_time == 0.0:  # nan for inf and nan
+            return self._step_refused(current_time, step_size, f"current communication point t = "
+                                      f"{current_time!r} s is not finite")
         if not 0.0 < step_size < math.inf:  # also false for NaN
-            return self._discard(f"[{where}] step size = {step_size!r} s must be finite and > 0")
+            return self._step_refused(current_time, step_size,
+                                      f"step size = {step_size!r} s must be finite and > 0")
         tn = self._t_next
-        if abs(current_time - tn) > T_RTOL * max(abs(tn), step_size):
-            return self._discard(f"[{where}] current communication point t = {current_time!r} s must "
-                                 f"be the end of the last step, {tn!r} s (relative tolerance {T_RTOL:g})")
-        isfinite = math.isfinite
+        d = current_time - tn
+        if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
+            return self._step_refused(current_time, step_size, f"current communication point t = "
+                                      f"{current_time!r} s must be the end of the last step, {tn!r} s "
+                                      f"(relative tolerance {T_RTOL:g})")
+        d = self.__dict__
         for name in self._inputs:
-            v = _getattr(self, name)
-            if not isfinite(v):
-                return self._discard(f"[{where}] input {name} = {v!r} is not finite "
-                                     f"(t = {current_time!r} s)")
+            v = d[name]
+            if not v - v == 0.0:
+                return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
+                                          f"(t = {current_time!r} s)")
         core = self.core
-        snap = self._snap  # the state after the last step: restored if this one is refused
-        outs = [_getattr(self, n) for n in self._outputs]
+        plain_outs = self._plain_outputs
+        outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
         why = None
         try:
             self.step_core(current_time, step_size)
@@ -691,32 +735,48 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             raise
         except ArithmeticError as exc:
             if "divergence guard" in str(exc):  # the loop diverges: the instance cannot go on
-                self.fail(f"{where}: {type(exc).__name__}: {exc} (t = {current_time!r} s)")
+                self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
+                          f"(t = {current_time!r} s)")
             why = f"the core cannot take this step ({type(exc).__name__}: {exc})"  # e.g. ill-posed
         except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
             why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
-        except Exception as exc:  # noqa: BLE001 - divergence guards, internal errors
-            self.fail(f"{where}: {type(exc).__name__}: {exc} (t = {current_time!r} s)")
+        except Exception as exc:  # noqa: BLE001 - internal errors
+            self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
+                      f"(t = {current_time!r} s)")
         if why is None:
-            bad = self._nonfinite_output()
+            for n in self._checked_plain:  # the outputs kept as attributes, then the others
+                v = d[n]
+                if not v - v == 0.0:
+                    bad = (n, v)
+                    break
+            else:
+                bad = self._nonfinite_output() if self._checked_getters else None
             if bad is None:
                 new = core.get_state()
                 if _all_finite(new):
-                    self._snap = new
+                    self._snap = new  # the state after this step: restored if the next is refused
                     self._t_next = current_time + step_size
                     return True
                 why = "the internal state would not be finite"
             else:
                 why = f"output {bad[0]} would be {bad[1]!r}"
         try:
-            core.set_state(snap)
+            core.set_state(self._snap)
             self._snap = core.get_state()
         except Exception as exc:  # noqa: BLE001
-            self.fail(f"{where}: {why}; the state before the step could not be restored: "
-                      f"{type(exc).__name__}: {exc}")
-        for n, v in zip(self._outputs, outs, strict=True):
+            self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
+                      f"not be restored: {type(exc).__name__}: {exc}")
+        for n, v in zip(plain_outs, outs, strict=True):
             _setattr(self, n, v)
-        return self._discard(f"[{where}] {why} (t = {current_time!r} s): step refused, state untouched")
+        return self._step_refused(current_time, step_size,
+                                  f"{why} (t = {current_time!r} s): step refused, state untouched")
+
+    @staticmethod
+    def _where(t, h):
+        return f"fmi2DoStep(t = {t!r} s, h = {h!r} s)"
+
+    def _step_refused(self, t, h, why):
+        return self._discard(f"[{self._where(t, h)}] {why}")
 
     # ---- FMU state: every port/parameter, the core's internal state, times, phase ----
     def core_state(self):
