@@ -264,20 +264,60 @@ def _all_finite(x) -> bool:
             if v - v != 0.0:
                 return False
         elif isinstance(v, (list, tuple)):
+            if v and isinstance(v[0], (list, tuple)):  # e.g. complex modal states as [re, im]
+                try:
+                    t = sum(_chain(v))
+                    if not t - t == 0.0 and not all(map(isfinite, _chain(v))):
+                        return False
+                    continue
+                except (TypeError, OverflowError):
+                    pass
             try:  # the sum is finite when every term is (and fast); else look term by term
                 t = sum(v)
                 if not t - t == 0.0 and not all(map(isfinite, v)):
                     return False
-            except (TypeError, OverflowError):  # nested, or integers beyond the float range
-                try:  # a list of pairs (e.g. complex modal states as [re, im])
-                    if not all(map(isfinite, _chain(v))):
-                        return False
-                except (TypeError, OverflowError):
-                    if not _all_finite(v):
-                        return False
+            except (TypeError, OverflowError):  # mixed, or integers beyond the float range
+                if not _all_finite(v):
+                    return False
         elif isinstance(v, dict) and not _all_finite(v):
             return False
     return True
+
+
+_CHECKERS: dict = {}
+
+
+def _finite_checker(st):
+    """A function ``check(s) -> bool`` for states laid out like ``st``: True when the sum
+    of every float in it is finite (then every float is).  One generated expression
+    instead of a walk: it runs every step.  A non-finite sum (a non-finite float, or
+    finite ones that overflow together) or another layout is for :func:`_all_finite`."""
+    terms = []
+
+    def walk(x, expr):
+        if isinstance(x, float):
+            terms.append(expr)
+        elif isinstance(x, dict):
+            for k, v in x.items():
+                walk(v, f"{expr}[{k!r}]")
+        elif isinstance(x, (list, tuple)):
+            if all(isinstance(v, float) for v in x):
+                terms.append(f"sum({expr})")
+            elif all(isinstance(v, (list, tuple)) and all(isinstance(w, float) for w in v) for v in x):
+                terms.append(f"sum(_chain({expr}))")
+            else:
+                for i, v in enumerate(x):
+                    walk(v, f"{expr}[{i}]")
+        # integers, strings, booleans, None: always finite
+
+    walk(st, "s")
+    src = "def check(s):\n    t = " + (" + ".join(terms) or "0.0") + "\n    return t - t == 0.0\n"
+    fn = _CHECKERS.get(src)
+    if fn is None:
+        ns = {"_chain": _chain}
+        exec(compile(src, "<nanopos state check>", "exec"), ns)  # noqa: S102 - our own source
+        fn = _CHECKERS[src] = ns["check"]
+    return fn
 
 
 def _drop_leaked_path_entry():
@@ -344,6 +384,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._t_next = 0.0  # the communication point the next doStep must give
         self._core_params: dict | None = None  # the parameters the core was built from
         self._snap = None  # the core's state after the last step (what a refused step restores)
+        self._state_check = None  # the finiteness check of that state (_finite_checker)
         self.core = None
         # pythonfmu's binary puts the resource folder in front of sys.path at every
         # fmi2Instantiate: keep one entry per folder (a host that instantiates 10,000
@@ -690,6 +731,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                       f"the parameters overflow")
         self._t_next = self._t_start
         self._snap = self.core.get_state()
+        self._state_check = None
         self._phase = STEP
 
     @fmi_entry("fmi2Terminate")
@@ -753,7 +795,15 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 bad = self._nonfinite_output() if self._checked_getters else None
             if bad is None:
                 new = core.get_state()
-                if _all_finite(new):
+                chk = self._state_check
+                if chk is None:
+                    chk = self._state_check = _finite_checker(new)
+                try:
+                    ok = chk(new)
+                except Exception:  # noqa: BLE001 - another layout: look again, term by term
+                    ok = False
+                    self._state_check = None
+                if ok or _all_finite(new):
                     self._snap = new  # the state after this step: restored if the next is refused
                     self._t_next = current_time + step_size
                     return True
@@ -870,6 +920,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                               "core built from its parameters")
             self.set_core_state(copy.deepcopy(state["__core__"]))
             self._snap = self.core.get_state()
+            self._state_check = None
         for name, v in vals.items():  # outputs readable at once, as they were
             setattr(self, name, v)
         self._t_start, self._t_next = float(state["__time__"][0]), float(state["__time__"][1])

@@ -105,6 +105,8 @@ class PiezoAxisPlant:
         self.z = [0j] * len(self.linear.modal_step(5e-5)[0])  # complex modal states
         self.bw.reset()
         self.rng = np.random.default_rng(int(self.params.noise_seed))
+        # the generator only moves with noise: its state read once (the read costs ~2 us)
+        self._rng_still = self.rng.bit_generator.state
         self.u_applied = 0.0
         self.H = 0.0
         self.disturbance = 0.0
@@ -156,7 +158,7 @@ class PiezoAxisPlant:
         return {
             "z": [[zi.real, zi.imag] for zi in self.z],
             "bw": list(self.bw.get_state()),
-            "rng": self.rng.bit_generator.state,
+            "rng": self.rng.bit_generator.state if self.params.noise_std > 0.0 else self._rng_still,
             "u_applied": self.u_applied,
             "H": self.H,
             "disturbance": self.disturbance,
@@ -169,6 +171,7 @@ class PiezoAxisPlant:
         self.z = [complex(re, im) for re, im in st["z"]]
         self.bw.set_state(st["bw"])
         self.rng.bit_generator.state = st["rng"]
+        self._rng_still = self.rng.bit_generator.state
         self.u_applied = st["u_applied"]
         self.H = st["H"]
         self.disturbance = st["disturbance"]
