@@ -149,6 +149,7 @@ ALLOWED = {
 #: initialisation; an input from instantiation on (the standard's table lists inputs
 #: for initialisation mode and stepComplete; importers such as fmpy set their start
 #: values right after fmi2Instantiate, which changes nothing an input could break)
+_GET = frozenset(ALLOWED["fmi2Get"])
 SET_PARAMETER = (INSTANTIATED, INIT)
 SET_INPUT = (INSTANTIATED, INIT, STEP)
 
@@ -160,7 +161,10 @@ T_RTOL = 1e-9
 
 
 def fmi_entry(call: str):
-    """The guarded path of one FMI function (see the module docstring)."""
+    """The guarded path of one FMI function (see the module docstring): the call's name
+    noted for the messages, state fatal answered, any exception through
+    :meth:`NanoposSlave._escape`.  fmi2GetReal, fmi2SetReal and fmi2DoStep, called
+    several times per step, run the same lines inline."""
 
     def deco(fn):
         @functools.wraps(fn)
@@ -168,19 +172,10 @@ def fmi_entry(call: str):
             self._call = call
             try:
                 if self._phase is FATAL:
-                    self.fail(f"{call}: not allowed in state fatal (an earlier call failed: "
-                              f"{self._fatal_reason}); free or reset the instance")
+                    self._dead()
                 return fn(self, *args)
-            except FmuFatal:
-                self._keep_alive_through_fatal()
-                raise
             except BaseException as exc:  # noqa: BLE001 - nothing else may reach the binary
-                try:
-                    self.fail(f"{call}: {type(exc).__name__}: {exc}")
-                except FmuFatal:
-                    pass
-                self._keep_alive_through_fatal()
-                raise FmuFatal(f"{call}: {type(exc).__name__}: {exc}") from None
+                self._escape(exc)
         return entry
     return deco
 
@@ -515,6 +510,24 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._error(msg)
         return False
 
+    def _escape(self, exc):
+        """The only way out of our code into pythonfmu's binary when something went wrong:
+        an exception other than our own is logged (and the instance enters state fatal),
+        the binary's reference counts are compensated once, FmuFatal is raised."""
+        if not isinstance(exc, FmuFatal):
+            text = f"{self._call}: {type(exc).__name__}: {exc}"
+            try:
+                self.fail(text)
+            except FmuFatal:
+                pass
+            exc = FmuFatal(text)
+        self._keep_alive_through_fatal()
+        raise exc
+
+    def _dead(self):
+        self.fail(f"{self._call}: not allowed in state fatal (an earlier call failed: "
+                  f"{self._fatal_reason}); free or reset the instance")
+
     def _keep_alive_through_fatal(self):
         """Work around a reference-count bug of pythonfmu 0.7.0's binary.
 
@@ -583,23 +596,33 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._set_plans[key] = plan
         return plan
 
-    @fmi_entry("fmi2SetReal")
-    def set_real(self, vrs, values):
-        key = tuple(vrs)
-        allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
-        if self._phase not in allowed:
-            what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
-            self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
-                      f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
-        fn(values)
+    def set_real(self, vrs, values):  # guarded inline: the lines of fmi_entry
+        self._call = "fmi2SetReal"
+        try:
+            key = tuple(vrs)
+            allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
+            if self._phase not in allowed:
+                if self._phase is FATAL:
+                    self._dead()
+                what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
+                self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
+                          f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
+            fn(values)
+        except BaseException as exc:  # noqa: BLE001
+            self._escape(exc)
 
-    @fmi_entry("fmi2GetReal")
-    def get_real(self, vrs):
-        if self._phase not in ALLOWED["fmi2Get"] and not self._describing:
-            self._refuse("fmi2GetReal", ALLOWED["fmi2Get"])
-        key = tuple(vrs)
-        fn = self._get_plans.get(key) or self._plan("Get", key)
-        return fn()
+    def get_real(self, vrs):  # guarded inline: the lines of fmi_entry
+        self._call = "fmi2GetReal"
+        try:
+            if self._phase not in _GET and not self._describing:
+                if self._phase is FATAL:
+                    self._dead()
+                self._refuse("fmi2GetReal", _GET)
+            key = tuple(vrs)
+            fn = self._get_plans.get(key) or self._plan("Get", key)
+            return fn()
+        except BaseException as exc:  # noqa: BLE001
+            self._escape(exc)
 
     def _typed_vars(self, call, vrs, cls):
         out = []
@@ -739,87 +762,92 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._check_phase("fmi2Terminate")
         self._phase = TERMINATED
 
-    @fmi_entry("fmi2DoStep")
-    def do_step(self, current_time, step_size):
-        # the checks first, cheap; messages are built only for a refusal (the hot path)
-        if self._phase != STEP:
-            return self._step_refused(current_time, step_size,
-                                      f"not allowed in state {self._phase} (allowed in: {STEP})")
-        if not current_time - current_time == 0.0:  # nan for inf and nan
-            return self._step_refused(current_time, step_size, f"current communication point t = "
-                                      f"{current_time!r} s is not finite")
-        if not 0.0 < step_size < math.inf:  # also false for NaN
-            return self._step_refused(current_time, step_size,
-                                      f"step size = {step_size!r} s must be finite and > 0")
-        tn = self._t_next
-        d = current_time - tn
-        if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
-            return self._step_refused(current_time, step_size, f"current communication point t = "
-                                      f"{current_time!r} s must be the end of the last step, {tn!r} s "
-                                      f"(relative tolerance {T_RTOL:g})")
-        d = self.__dict__
-        for name in self._inputs:
-            v = d[name]
-            if not v - v == 0.0:
-                return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
-                                          f"(t = {current_time!r} s)")
-        core = self.core
-        plain_outs = self._plain_outputs
-        outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
-        why = None
+    def do_step(self, current_time, step_size):  # guarded inline: the lines of fmi_entry
+        self._call = "fmi2DoStep"
         try:
-            self.step_core(current_time, step_size)
-        except FmuInputError as exc:
-            why = str(exc)
-        except (OverflowError, ZeroDivisionError, FloatingPointError) as exc:
-            why = f"the step overflows ({type(exc).__name__}: {exc})"
-        except FmuFatal:
-            raise
-        except ArithmeticError as exc:
-            if "divergence guard" in str(exc):  # the loop diverges: the instance cannot go on
+            # the checks first, cheap; messages are built only for a refusal (the hot path)
+            if self._phase is not STEP:
+                if self._phase is FATAL:
+                    self._dead()
+                return self._step_refused(current_time, step_size,
+                                          f"not allowed in state {self._phase} (allowed in: {STEP})")
+            if not current_time - current_time == 0.0:  # nan for inf and nan
+                return self._step_refused(current_time, step_size, f"current communication point t = "
+                                          f"{current_time!r} s is not finite")
+            if not 0.0 < step_size < math.inf:  # also false for NaN
+                return self._step_refused(current_time, step_size,
+                                          f"step size = {step_size!r} s must be finite and > 0")
+            tn = self._t_next
+            d = current_time - tn
+            if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
+                return self._step_refused(current_time, step_size, f"current communication point t = "
+                                          f"{current_time!r} s must be the end of the last step, {tn!r} s "
+                                          f"(relative tolerance {T_RTOL:g})")
+            d = self.__dict__
+            for name in self._inputs:
+                v = d[name]
+                if not v - v == 0.0:
+                    return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
+                                              f"(t = {current_time!r} s)")
+            core = self.core
+            plain_outs = self._plain_outputs
+            outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
+            why = None
+            try:
+                self.step_core(current_time, step_size)
+            except FmuInputError as exc:
+                why = str(exc)
+            except (OverflowError, ZeroDivisionError, FloatingPointError) as exc:
+                why = f"the step overflows ({type(exc).__name__}: {exc})"
+            except FmuFatal:
+                raise
+            except ArithmeticError as exc:
+                if "divergence guard" in str(exc):  # the loop diverges: the instance cannot go on
+                    self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
+                              f"(t = {current_time!r} s)")
+                why = f"the core cannot take this step ({type(exc).__name__}: {exc})"  # e.g. ill-posed
+            except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
+                why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
+            except Exception as exc:  # noqa: BLE001 - internal errors
                 self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
                           f"(t = {current_time!r} s)")
-            why = f"the core cannot take this step ({type(exc).__name__}: {exc})"  # e.g. ill-posed
-        except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
-            why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
-        except Exception as exc:  # noqa: BLE001 - internal errors
-            self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
-                      f"(t = {current_time!r} s)")
-        if why is None:
-            for n in self._checked_plain:  # the outputs kept as attributes, then the others
-                v = d[n]
-                if not v - v == 0.0:
-                    bad = (n, v)
-                    break
-            else:
-                bad = self._nonfinite_output() if self._checked_getters else None
-            if bad is None:
-                new = core.get_state()
-                chk = self._state_check
-                if chk is None:
-                    chk = self._state_check = _finite_checker(new)
-                try:
-                    ok = chk(new)
-                except Exception:  # noqa: BLE001 - another layout: look again, term by term
-                    ok = False
-                    self._state_check = None
-                if ok or _all_finite(new):
-                    self._snap = new  # the state after this step: restored if the next is refused
-                    self._t_next = current_time + step_size
-                    return True
-                why = "the internal state would not be finite"
-            else:
-                why = f"output {bad[0]} would be {bad[1]!r}"
-        try:
-            core.set_state(self._snap)
-            self._snap = core.get_state()
-        except Exception as exc:  # noqa: BLE001
-            self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
-                      f"not be restored: {type(exc).__name__}: {exc}")
-        for n, v in zip(plain_outs, outs, strict=True):
-            _setattr(self, n, v)
-        return self._step_refused(current_time, step_size,
-                                  f"{why} (t = {current_time!r} s): step refused, state untouched")
+            if why is None:
+                for n in self._checked_plain:  # the outputs kept as attributes, then the others
+                    v = d[n]
+                    if not v - v == 0.0:
+                        bad = (n, v)
+                        break
+                else:
+                    bad = self._nonfinite_output() if self._checked_getters else None
+                if bad is None:
+                    new = core.get_state()
+                    chk = self._state_check
+                    if chk is None:
+                        chk = self._state_check = _finite_checker(new)
+                    try:
+                        ok = chk(new)
+                    except Exception:  # noqa: BLE001 - another layout: look again, term by term
+                        ok = False
+                        self._state_check = None
+                    if ok or _all_finite(new):
+                        self._snap = new  # the state after this step: restored if the next is refused
+                        self._t_next = current_time + step_size
+                        return True
+                    why = "the internal state would not be finite"
+                else:
+                    why = f"output {bad[0]} would be {bad[1]!r}"
+            try:
+                core.set_state(self._snap)
+                self._snap = core.get_state()
+            except Exception as exc:  # noqa: BLE001
+                self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
+                          f"not be restored: {type(exc).__name__}: {exc}")
+            for n, v in zip(plain_outs, outs, strict=True):
+                _setattr(self, n, v)
+            return self._step_refused(current_time, step_size,
+                                      f"{why} (t = {current_time!r} s): step refused, state untouched")
+        except BaseException as exc:  # noqa: BLE001
+            self._escape(exc)
 
     @staticmethod
     def _where(t, h):
