@@ -184,14 +184,13 @@ def test_run_writes_results_folder(tmp_path, fmu_dir):
 
 @pytest.mark.fmu
 def test_failed_case_is_reported_and_exit_3(tmp_path, fmu_dir):
-    # a reference whose slope overflows to inf: the controller answers fmi2Discard; the
-    # case is recorded as failed with the FMU's message, the run goes on
+    # a PID gain that makes u = KP*e overflow once the error passes about 1 V: the
+    # controller refuses that step with fmi2Discard (it never outputs inf); the case is
+    # recorded as failed with the FMU's message, the run goes on
     import json
 
     text = (BASE.replace('name = "bad"', 'name = "failing"')
-            .replace("params = { frequency = 200.0, amplitude = 10.0 }",
-                     "params = { frequency = 50.0, amplitude = 1e307, offset = 1.7e308 }")
-            .replace('"ref.frequency" = [100.0, 200.0]', '"ctrl.KP" = [1.5]'))
+            .replace('"ref.frequency" = [100.0, 200.0]', '"ctrl.KP" = [1.7e308]'))
     path = tmp_path / "failing.toml"
     path.write_text(text)
     out = tmp_path / "results"
@@ -199,7 +198,6 @@ def test_failed_case_is_reported_and_exit_3(tmp_path, fmu_dir):
     meta = json.loads((out / "failing" / "metrics.json").read_text())
     (case,) = meta["cases"]
     assert case["status"] == "failed"
-    # dy_ref = 4*A*f overflows first: the controller discards its first step
-    assert "FMU instance 'KP1.5.ctrl' (PidController.fmu)" in case["error"]
-    assert "fmi2DoStep" in case["error"] and "dy_ref = inf" in case["error"]
+    assert "(PidController.fmu)" in case["error"] and ".ctrl'" in case["error"]
+    assert "fmi2DoStep" in case["error"] and "output u would be -inf" in case["error"]
     assert "failed" in (out / "failing" / "report.md").read_text()
