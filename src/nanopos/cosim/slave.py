@@ -8,9 +8,11 @@ in :meth:`build_core` when initialisation ends, and moves values in
 Every Python method that pythonfmu 0.7.0's binary calls for an FMI function
 (``setup_experiment``, ``enter/exit_initialization_mode``, ``do_step``,
 ``terminate``, ``get_*``/``set_*``, ``_get_fmu_state``/``_set_fmu_state``) goes
-through one guarded path, :func:`fmi_entry`: the FMI 2.0 state machine is
-checked first, and any exception leaves as :class:`FmuFatal` after a message at
-error level and the reference-count compensation that the binary needs.  The
+through one guarded path, :func:`fmi_entry` (written inline in the three calls
+of every step, ``get_real``, ``set_real``, ``do_step``): the FMI 2.0 state machine
+is checked first, and any exception leaves through :meth:`NanoposSlave._escape` as
+:class:`FmuFatal` after a message at error level and the reference-count
+compensation that the binary needs.  The
 two class-level hooks it calls for fmi2SerializeFMUstate / fmi2DeSerializeFMUstate
 never raise (they run without an instance to compensate for): a state that cannot
 be read becomes an *invalid state* that fmi2SetFMUstate refuses with its reason.
@@ -22,11 +24,11 @@ statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
 * **fmi2Discard** (``do_step`` returns False), the FMU's state untouched: a doStep
   that is not allowed in the current state, a communication point that is not
   finite or is not the end of the last step, a step size that is not finite and
-  positive, a non-finite input, or a step that would give a non-finite output
-  or internal state,
-  overflow or that the core cannot take (a ValueError, e.g. no discrete design
-  for that step size, or an ArithmeticError other than a divergence guard, e.g.
-  an ill-posed Bouc-Wen inversion).  The instance stays in stepComplete: fix the cause and step again.
+  positive, a non-finite input, or a step that would give a non-finite output or
+  internal state, that overflows or that the core cannot take (a ValueError, e.g.
+  no discrete design for that step size, or an ArithmeticError other than a
+  divergence guard, e.g. an ill-posed Bouc-Wen inversion).  The instance stays in
+  stepComplete: fix the cause and step again.
 * **fmi2Fatal** (a raised exception): every other refused call: a function that
   the FMI 2.0 state machine forbids in the current state, a bad parameter, a
   fixed parameter set after initialisation, an unknown value reference or one of
