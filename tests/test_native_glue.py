@@ -359,14 +359,14 @@ def test_ppfi_tiny_step_is_discarded_not_poisoning_later_steps():
 
 
 def test_scan_reference_overflowing_amplitude_is_refused(ref_lib):
+    # the declared range (bounded: amplitude in [0, 1e6] um) refuses it where it is set,
+    # so no valid parameter set reaches an overflowing initialisation
     r = Raw(ref_lib)
     assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
-    assert r.set_real(amplitude=1e308) == OK
-    assert r.ExitInitializationMode() == ERROR
-    assert "amplitude = 1e+308" in r.messages() or "amplitude = 1.0000000000000000e+308" in r.messages()
-    assert r.DoStep(0.0, H, 1) == ERROR  # error state
-    assert r.Reset() == OK
-    r.start()
+    assert r.set_real(amplitude=1e308) == ERROR
+    assert "parameter amplitude = 1e+308: must be in [0.0, 1000000.0]" in r.last(), r.last()
+    assert r.ExitInitializationMode() == OK  # the refused value was not stored
+    assert r.get_real("amplitude") == (OK, [10.0])  # the start value
     assert r.DoStep(0.0, H, 1) == OK
     r.free()
 
@@ -401,8 +401,13 @@ def test_a_bad_parameter_value_is_refused_naming_it_and_the_value(pid):
 @pytest.mark.parametrize("model,name,bad,good,why", [
     ("ScanReference", "waveform", 7, 3, r"must be one of \(0, 1, 2, 3\)"),
     ("ScanReference", "steps", 1, 2, "must be >= 2"),
-    ("ScanReference", "frequency", 0.0, 1.0, "must be > 0"),
-    ("PiezoAxis", "eps", -1.0, -0.5, "must be > -1"),
+    ("ScanReference", "frequency", 0.0, 1.0, r"must be in \(0.0, 1000000.0\]"),
+    ("ScanReference", "amplitude", 2e6, 0.0, r"must be in \[0.0, 1000000.0\]"),
+    ("PiezoAxis", "f1", 2e7, 1e7, r"must be in \(0.0, 10000000.0\]"),
+    ("PiezoAxis", "tau", 1e-300, 0.0, r"must be 0 or in \[1e-09, 0.01\]"),
+    ("PiezoAxis", "tau", 0.02, 1e-9, r"must be 0 or in \[1e-09, 0.01\]"),
+    ("PiezoAxis", "sensor_gain", 1e-7, 1e6, r"must be in \[1e-06, 1000000.0\]"),
+    ("PiezoAxis", "eps", -1.0, -0.5, r"must be in \(-1.0, 1000.0\]"),
     ("PiezoAxis", "noise_seed", -3, 0, "must be >= 0"),
     ("GfntsmcController", "p0", 2, 3, "must be a positive odd integer"),
     ("GfntsmcController", "design_modes", 5, 4, r"must be one of \(1, 2, 3, 4\)"),
@@ -416,11 +421,44 @@ def test_declared_checks_act_in_both_twins_where_the_value_is_set(model, name, b
     assert re.search(rf"parameter {name} = {bad!r}: {why}", r.last()), r.last()
     assert r.set_param(name, good) == OK
     r.free()
-    # the pythonfmu twin refuses the same value at the same call (its answer is Fatal)
+    # the pythonfmu twin refuses the same value at the same call in the same words (its
+    # answer is Fatal)
     from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
-    with pytest.raises(FmiError, match=name):
+    with pytest.raises(FmiError, match=rf"parameter {name} = {bad!r}: {why}"):
         FmuInstance(python_fmu(model), "twin", params={name: bad})
+
+
+@pytest.mark.parametrize("params,why", [
+    (dict(a2=-999.0, a3=1e3, u_max=1e4),
+     r"parameter a3 = 1000.0 must be <= a2 = -999.0 \(Bouc-Wen: else \|h\| grows exponentially"),
+    (dict(a2=0.1, a3=0.9), r"parameter a3 = 0.9 must be <= a2 = 0.1 "),
+    (dict(a1=1e3, a2=5e-4, a3=4e-4),
+     r"parameter a1 = 1000.0: a1/\(a2 \+ a3\) = 1111111.11111\d* um \(the bound of \|h\|\) must be <= "
+     r"1000000.0 um"),
+])
+def test_bouc_wen_coefficients_together_are_refused_by_both_twins(params, why):
+    """Each value within its declared range, together they let h grow without bound:
+    both twins refuse them at fmi2ExitInitializationMode, in the same words
+    (piezo_axis_fmu.check_bouc_wen, PiezoAxis/model.c check_bouc_wen)."""
+    lib = NativeLib(native_fmu("PiezoAxis"))
+    r = Raw(lib)
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
+    assert r.set_real(**params) == OK
+    assert r.ExitInitializationMode() == ERROR
+    assert re.search(why, r.messages()), r.messages()
+    r.free()
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    with pytest.raises(FmiError, match=why):
+        FmuInstance(python_fmu("PiezoAxis"), "twin", params=params)
+    # the boundaries' valid sides initialise in both (a2 = a3: |h| <= a1/(a2 + a3) still)
+    ok = dict(a1=1e3, a2=5e-4, a3=5e-4)
+    r = Raw(lib)
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
+    assert r.set_real(**ok) == OK and r.ExitInitializationMode() == OK
+    r.free()
+    FmuInstance(python_fmu("PiezoAxis"), "twin", params=ok).free()
 
 
 def test_value_references_types_and_causalities_are_checked(pid):

@@ -9,25 +9,20 @@ derivatives beyond ``dy_ref`` are taken as zero (exact between the corners of
 triangle and raster scans).
 """
 
-from nanopos.control.gfntsmc import PARAM_SPECS, Gfntsmc
-from nanopos.cosim.slave import (
-    ControllerSlave,
-    Port,
-    controller_ports,
-    nonneg,
-    odd,
-    one_of,
-    params_from_specs,
-    positive,
-)
+# Modules only, no class or function imported by name: pythonfmu's binary runs this
+# file again at every fmi2Instantiate and leaks a little for every class it finds in
+# the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
+from nanopos.control import gfntsmc as _core
+from nanopos.cosim import slave as _slave
 
+_pos = _slave.positive
 CHECKS = {
-    "preset": one_of(0, 1), "design_modes": one_of(1, 2, 3, 4), "design_delay": one_of(0, 1, 2),
-    "delay_steps": one_of(0, 1), "alpha": positive, "beta": positive, "phi1": positive,
-    "phi2": positive, "phi3": positive, "e_scale": positive, "kf_qv": positive, "kf_qw": positive,
-    "kf_r": positive, "sensor_gain": positive, "d": positive, "u_max": positive,
-    **{f"p{i}": odd for i in range(9)}, **{f"q{i}": odd for i in range(9)},
-    **{f"lam{i}": odd for i in range(1, 5)}, "ki_e": nonneg, "ki2_e": nonneg,
+    "preset": _slave.one_of(0, 1), "design_modes": _slave.one_of(1, 2, 3, 4),
+    "design_delay": _slave.one_of(0, 1, 2), "delay_steps": _slave.one_of(0, 1),
+    **{k: _pos for k in ("alpha", "beta", "phi1", "phi2", "phi3", "e_scale", "kf_qv", "kf_qw", "kf_r",
+                         "sensor_gain", "d", "u_max")},
+    **{f"p{i}": _slave.odd for i in range(9)}, **{f"q{i}": _slave.odd for i in range(9)},
+    **{f"lam{i}": _slave.odd for i in range(1, 5)}, "ki_e": _slave.nonneg, "ki2_e": _slave.nonneg,
 }
 
 
@@ -38,21 +33,23 @@ def _s(j):
 #: the ports and parameters, in value-reference order (the native twin is generated from them);
 #: the diagnostics are read from the core only when an importer asks for them
 VARIABLES = [
-    *controller_ports("higher derivatives taken as 0"),
-    *[Port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)", getter=_s(j))
+    *_slave.controller_ports("higher derivatives taken as 0"),
+    *[_slave.Port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
+                  getter=_s(j), in_core_state=True)
       for j in range(1, 10)],
-    Port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
-         getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0),
-    *params_from_specs(Gfntsmc, PARAM_SPECS, CHECKS),
+    _slave.Port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
+                getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0,
+                in_core_state=True),
+    *_slave.params_from_specs(_core.Gfntsmc, _core.PARAM_SPECS, CHECKS),
 ]
 
 
-class GfntsmcController(ControllerSlave):
+class GfntsmcController(_slave.ControllerSlave):
     description = ("GFNTSMC (recursive non-singular fast terminal manifold, double-power reaching law, "
                    "order n design model, Kalman phase observer, stable inversion of B) with inverse "
                    "Bouc-Wen feedforward; presets tuned (0, default) and paper (1).")
 
-    core_class = Gfntsmc
+    core_class = _core.Gfntsmc
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -94,6 +94,38 @@ static int fail(const ModelLog *log, const char *name, double v, const char *wha
     return MODEL_ERROR;
 }
 
+/* ---- the Bouc-Wen coefficients together (piezo_axis_fmu.check_bouc_wen) ---- */
+#define PA_H_BOUND 1e6   /* um: the largest bound of |h|, a1/(a2 + a3), accepted */
+
+/* Per unit of input travel, dh/dv = s*a1 - k*h with k = a2 + a3 moving h away from 0
+ * and k = a2 - a3 moving it toward 0.  With a2 + a3 > 0 (bw_model_init's check, in its
+ * words) and a3 <= a2, |h| <= a1/(a2 + a3) whatever the input; with a3 > a2, |h| grows
+ * exponentially on every move back toward 0.  MODEL_ERROR (logged, naming the parameter
+ * and its value, in the Python twin's words) for a3 > a2 or a bound above PA_H_BOUND. */
+static int check_bouc_wen(const PiezoAxisVars *v, const ModelLog *log)
+{
+    char r1[40], r2[40], r3[40];
+    double k_away = v->a2 + v->a3;
+    if (!(k_away > 0.0))
+        return MODEL_OK;  /* refused by bw_model_init, naming a2 + a3 */
+    if (!(v->a3 <= v->a2)) {
+        num_repr(v->a3, r1, sizeof r1);
+        num_repr(v->a2, r2, sizeof r2);
+        model_log(log, MODEL_ERROR, "parameter a3 = %s must be <= a2 = %s (Bouc-Wen: else |h| grows "
+                  "exponentially on every move back toward 0 and overflows)", r1, r2);
+        return MODEL_ERROR;
+    }
+    if (v->a1 > PA_H_BOUND * k_away) {
+        num_repr(v->a1, r1, sizeof r1);
+        num_repr(v->a1 / k_away, r2, sizeof r2);
+        num_repr(PA_H_BOUND, r3, sizeof r3);
+        model_log(log, MODEL_ERROR, "parameter a1 = %s: a1/(a2 + a3) = %s um (the bound of |h|) "
+                  "must be <= %s um", r1, r2, r3);
+        return MODEL_ERROR;
+    }
+    return MODEL_OK;
+}
+
 /* ---- initialisation ------------------------------------------------------ */
 static int initialize(void *mp, double t0, const ModelLog *log)
 {
@@ -153,6 +185,8 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         return fail(log, "sensor_gain", v->sensor_gain, "must be > 0");
     if (!(v->u_max > 0.0))
         return fail(log, "u_max", v->u_max, "must be > 0");
+    if (check_bouc_wen(v, log) != MODEL_OK)
+        return MODEL_ERROR;
     bwp.d = v->d;
     bwp.a1 = v->a1;
     bwp.a2 = v->a2;

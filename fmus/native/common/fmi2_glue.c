@@ -300,6 +300,24 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
         snprintf(buf, n, "must be in [%s, %s]", a, b);
         return buf;
     }
+    case CHECK_INTERVAL: {
+        char b[40];
+        int lo_open = v->args[2] != 0.0, hi_open = v->args[3] != 0.0;
+        if ((lo_open ? x > v->args[0] : x >= v->args[0]) && (hi_open ? x < v->args[1] : x <= v->args[1]))
+            return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be in %c%s, %s%c", lo_open ? '(' : '[', a, b, hi_open ? ')' : ']');
+        return buf;
+    }
+    case CHECK_ZERO_OR_IN_RANGE: {
+        char b[40];
+        if (x == 0.0 || (x >= v->args[0] && x <= v->args[1])) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be 0 or in [%s, %s]", a, b);
+        return buf;
+    }
     }
     return "has an unknown check";
 }

@@ -20,10 +20,13 @@ typedef enum { VV_CONSTANT, VV_FIXED, VV_TUNABLE, VV_DISCRETE, VV_CONTINUOUS } V
  *   ODD       a positive odd integer
  *   ONE_OF    v equals one of args[0..n_args-1]
  *   GREATER   v > args[0]    AT_LEAST  v >= args[0]
- *   IN_RANGE  args[0] <= v <= args[1]  */
+ *   IN_RANGE  args[0] <= v <= args[1]
+ *   INTERVAL  args[0] <(=) v <(=) args[1]: the lower end excluded when args[2] != 0,
+ *             the upper end when args[3] != 0
+ *   ZERO_OR_IN_RANGE  v == 0 or args[0] <= v <= args[1]  */
 typedef enum {
     CHECK_NONE, CHECK_POSITIVE, CHECK_NONNEG, CHECK_ODD, CHECK_ONE_OF, CHECK_GREATER, CHECK_AT_LEAST,
-    CHECK_IN_RANGE
+    CHECK_IN_RANGE, CHECK_INTERVAL, CHECK_ZERO_OR_IN_RANGE
 } VarCheck;
 
 typedef struct VarInfo {
