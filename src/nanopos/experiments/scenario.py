@@ -432,8 +432,8 @@ def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
                 m, p = cc[comp]
                 if what == "model":
                     cc[comp] = (v, p)
-                elif what == "preset":
-                    presets[comp] = (k, v)
+                elif what == "preset" and isinstance(v, str):  # a named set; a number: the
+                    presets[comp] = (k, v)                      # model's own parameter (GFNTSMC's)
                 else:
                     p[what] = v
             for comp, (k, v) in presets.items():  # a swept preset lies under the explicit params
