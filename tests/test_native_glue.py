@@ -429,6 +429,33 @@ def test_declared_checks_act_in_both_twins_where_the_value_is_set(model, name, b
         FmuInstance(python_fmu(model), "twin", params={name: bad})
 
 
+def test_the_glue_knows_every_declared_check_kind():
+    import codegen
+
+    from nanopos.cosim.slave import Check
+
+    assert codegen.CHECKS == ("none", *Check.KINDS)
+
+
+@pytest.mark.parametrize("model,name,value", [
+    ("PiezoAxis", "f1", 1e7),  # (0, 1e7]: the closed end
+    ("PiezoAxis", "noise_std", 1e3), ("PiezoAxis", "u_max", 1e4),
+    ("PiezoAxis", "tau", 1e-2), ("PiezoAxis", "tau", 1e-9), ("PiezoAxis", "tau", 0.0),
+    ("PiezoAxis", "sensor_gain", 1e-6),  # [1e-6, 1e6]
+    ("ScanReference", "frequency", 1e6), ("ScanReference", "offset", -1e6),
+])
+def test_declared_range_ends_are_accepted_by_both_twins(model, name, value):
+    lib = NativeLib(native_fmu(model))
+    r = Raw(lib)
+    assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK
+    assert r.set_param(name, value) == OK, r.last()
+    r.free()
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    with FmuInstance(python_fmu(model), "twin", params={name: value}) as f:
+        assert f.get(name) == value
+
+
 @pytest.mark.parametrize("params,why", [
     (dict(a2=-999.0, a3=1e3, u_max=1e4),
      r"parameter a3 = 1000.0 must be <= a2 = -999.0 \(Bouc-Wen: else \|h\| grows exponentially"),
