@@ -545,9 +545,6 @@ def _native_log_text(f: FmuInstance) -> str:
     (dict(a1=1.0, a2=0.5, a3=-0.5), "a2 + a3 = 0.0 must be > 0"),
     (dict(eps=-0.5), "eps = -0.5 makes the plant unstable"),
     (dict(f2=716.0, zeta2=0.02), "repeated poles"),
-    (dict(f4=1e200), "f4"),
-    (dict(tau=1e-300), "tau"),
-    (dict(d=1e308, u_max=1e10), "not finite"),
 ])
 def test_parameters_refused_at_initialisation(native_plant, python_plant, params, text):
     """What only initialisation can check (combinations, stability, overflow):
@@ -560,6 +557,21 @@ def test_parameters_refused_at_initialisation(native_plant, python_plant, params
         with pytest.raises(FmiError) as exc_py:
             FmuInstance(python_plant, "bad", params)
         assert text in str(exc_py.value)
+
+
+@pytest.mark.parametrize("params,text", [
+    (dict(f4=1e200), "parameter f4 = 1e+200: must be in (0.0, 10000000.0]"),
+    (dict(tau=1e-300), "parameter tau = 1e-300: must be 0 or in [1e-09, 0.01]"),
+    (dict(d=1e308, u_max=1e10), "parameter d = 1e+308: must be in (0.0, 1000.0]"),
+])
+def test_overflowing_parameters_are_refused_where_set(native_plant, python_plant, params, text):
+    """Values that would overflow the model at initialisation (a 1e200 Hz mode, a
+    1e-300 s delay, H = d u_max beyond the doubles) lie outside the declared ranges:
+    both twins refuse them at fmi2SetReal, in the same words."""
+    for plant in (native_plant, python_plant):
+        with pytest.raises(FmiError) as exc:
+            FmuInstance(plant, "bad", params)
+        assert text in str(exc.value), (plant, str(exc.value))
 
 
 @pytest.mark.parametrize("name,value,text", [
@@ -584,16 +596,19 @@ def _model_bytes(serialized: bytes) -> bytes:
 
 
 def test_non_finite_output_is_discarded_and_state_kept(native_plant):
-    """sensor_gain = 1e-310 is > 0 but y / sensor_gain overflows once |y| > 0.018 um:
-    that step answers fmi2Discard with a message naming the step and leaves every
-    output and the model's whole state as it was (its bytes in the serialized
-    FMU state are identical)."""
-    f = FmuInstance(native_plant, "ovf", dict(sensor_gain=1e-310))
+    """Valid parameters cannot overflow (declared ranges), a finite input can: after 20
+    steps an output disturbance of 1e308 um with sensor_gain = 1e-6 um/V makes y_s =
+    y / sensor_gain overflow: that step answers fmi2Discard with a message naming the
+    step and leaves every output and the model's whole state as it was (its bytes in
+    the serialized FMU state are identical)."""
+    f = FmuInstance(native_plant, "ovf", dict(sensor_gain=1e-6))
     fmu = f.fmu
     try:
         f.set("u", 5.0)
         t = 0.0
         for k in range(200):
+            if k == 20:
+                f.set("disturbance", 1e308)
             before = bytes(fmu.serializeFMUstate(fmu.getFMUstate()))
             outs = (f.get("y"), f.get("y_s"), f.get("H"), f.get("saturated"))
             n = len(f.logs)
