@@ -447,12 +447,40 @@ static void discretise(PiezoAxis *m, double h)
     m->h_cached = h;
 }
 
+/* the amplifier clamp to +/-u_max, counted in *sat */
+static double clamp_counted(double u, double u_max, int *sat)
+{
+    if (u > u_max) {
+        *sat += 1;
+        return u_max;
+    }
+    if (u < -u_max) {
+        *sat += 1;
+        return -u_max;
+    }
+    return u;
+}
+
+/* Eq. 1 in modal form with the drive H held: z+ = lam z + gam H into z (not committed),
+ * returns y = sum Re(c z+) + disturbance */
+static double modal_update(const PiezoAxis *m, double H, double dist, Cplx *z)
+{
+    double y = dist;
+    int i;
+    for (i = 0; i < m->nblk; i++) {
+        Cplx zi = cplx_add(cplx_mul(m->lam[i], m->z[i]), cplx_scale(m->gam[i], H));
+        z[i] = zi;
+        y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
+    }
+    return y;
+}
+
 /* ---- one step with the bench effects (PiezoAxisPlant._step_bench) ---------- */
 static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
 {
     PiezoAxisVars *v = &m->v;
     double u = v->u, dist = v->disturbance, H, y, ys, v0, v1, mean, drive, creep, y_f;
-    int sat = v->saturated, lim = 0, i;
+    int sat = v->saturated, lim = 0;
     BwState bws = m->bws;
     NoisePcg rng = m->rng;  /* everything advances copies: a discarded step keeps the state */
     Cplx z[PA_MAXORD];
@@ -463,13 +491,7 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
         m->bench_h = h;
     }
     if (m->dac_q > 0.0) u = bench_quantise(u, m->dac_q);  /* B1 */
-    if (u > v->u_max) {
-        u = v->u_max;
-        sat += 1;
-    } else if (u < -v->u_max) {
-        u = -v->u_max;
-        sat += 1;
-    }
+    u = clamp_counted(u, v->u_max, &sat);
     v0 = v->v_amp;
     if (m->amp_on)  /* B2 */
         bench_amplifier_step(v0, u, h, m->amp_w, m->amp_r, &v1, &mean, &lim);
@@ -483,12 +505,7 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
         drive = drive + v->creep_gain * creep;
     }
     drive = m->gain * drive;  /* B4 */
-    y = dist;
-    for (i = 0; i < m->nblk; i++) {
-        Cplx zi = cplx_add(cplx_mul(m->lam[i], m->z[i]), cplx_scale(m->gam[i], drive));
-        z[i] = zi;
-        y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
-    }
+    y = modal_update(m, drive, dist, z);
     y_f = v->sensor_bw > 0.0 ? m->a_s * m->y_f + (1.0 - m->a_s) * y : y;  /* B5 */
     ys = y_f / v->sensor_gain;
     if (m->sig > 0.0) ys += m->sig * noise_normal(&rng, &m->ztab);  /* B6 */
@@ -527,7 +544,7 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
     PiezoAxis *m = (PiezoAxis *)mp;
     PiezoAxisVars *v = &m->v;
     double u = v->u, dist = v->disturbance, H, y, ys;
-    int sat = v->saturated, i;
+    int sat = v->saturated;
     BwState bws = m->bws;
     NoisePcg rng = m->rng;  /* the draw advances a copy: a discarded step keeps the state */
     Cplx z[PA_MAXORD];
@@ -545,22 +562,10 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
         discretise(m, h);
     if (m->bench_on) return do_step_bench(m, t, h, log);
     /* amplifier clamp, counted in `saturated` */
-    if (u > v->u_max) {
-        u = v->u_max;
-        sat += 1;
-    } else if (u < -v->u_max) {
-        u = -v->u_max;
-        sat += 1;
-    }
+    u = clamp_counted(u, v->u_max, &sat);
     /* Eq. 2: H = d u - h, the Bouc-Wen state moved exactly along the input jump */
     H = v->hysteresis ? bw_apply(&bws, &m->bw, u) : m->bw.p.d * u;
-    /* Eq. 1 in modal form: z+ = lam z + gam H, y = sum Re(c z) + disturbance */
-    y = dist;
-    for (i = 0; i < m->nblk; i++) {
-        Cplx zi = cplx_add(cplx_mul(m->lam[i], m->z[i]), cplx_scale(m->gam[i], H));
-        z[i] = zi;
-        y += m->cw[i].re * zi.re - m->cw[i].im * zi.im;
-    }
+    y = modal_update(m, H, dist, z);  /* Eq. 1 in modal form */
     ys = y / v->sensor_gain;
     if (v->noise_std > 0.0)
         ys += v->noise_std * noise_normal(&rng, &m->ztab);
