@@ -23,6 +23,10 @@ CHECKS = {
                          "sensor_gain", "d", "u_max")},
     **{f"p{i}": _slave.odd for i in range(9)}, **{f"q{i}": _slave.odd for i in range(9)},
     **{f"lam{i}": _slave.odd for i in range(1, 5)}, "ki_e": _slave.nonneg, "ki2_e": _slave.nonneg,
+    # repetitive control; the period's length in samples (rc_lead + 2 rc_order + 2 to 8192)
+    # is checked by the core at initialisation, where the step size is known
+    "rc_period": _slave.zero_or_in_range(1e-4, 10.0), "rc_gain": _slave.bounded(0.0, 2.0, True, True),
+    "rc_lead": _slave.in_range(0, 64), "rc_order": _slave.in_range(0, 128),
 }
 
 

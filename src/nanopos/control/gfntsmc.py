@@ -73,12 +73,27 @@ PAPER = {
 
 PRESETS = {0: TUNED, 1: PAPER}
 
+#: repetitive control (off by default; docs/fair.md "Repetitive control")
+RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 4}
+#: longest learned period in samples (the native twin keeps its buffers in the instance)
+RC_MAX = 8192
+#: highest order of the learning filter, and the longest lead
+RC_ORDER_MAX = 128
+RC_LEAD_MAX = 64
+
 #: (description, unit, kind) of every FMU parameter of GfntsmcController.fmu
 PARAM_SPECS = {
     "ki_e": ("integral action on the tracking error: the law tracks y_ref + x_I, dx_I/dt = ki_e "
              "(y_ref - y) (0: off)", "1/s", "real"),
     "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", None,
               "real"),
+    "rc_period": ("repetitive control: period of the scan it learns (0: off); the law tracks "
+                  "y_ref + c, c learned from the error one period earlier", "s", "real"),
+    "rc_gain": ("repetitive control: learning gain gamma (0 < gamma < 2)", "1", "real"),
+    "rc_lead": ("repetitive control: phase lead m in samples (the loop delay from c to y)", None,
+                "integer"),
+    "rc_order": ("repetitive control: order K of the zero-phase binomial filter Q of the learned "
+                 "correction (2K + 1 taps, |Q| = cos(pi f h)^(2K); 0: none)", None, "integer"),
     "preset": ("0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
                "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
                None, "integer"),
@@ -94,6 +109,11 @@ PARAM_SPECS = {
 LAW_KEYS = tuple(TUNED)
 
 
+def rc_taps(K: int) -> tuple:
+    """The 2K + 1 weights binom(2K, i) / 4^K of the learning filter (exact integers, one division)."""
+    return tuple(math.comb(2 * K, i) / 4.0 ** K for i in range(2 * K + 1))
+
+
 class Gfntsmc(SmcBase):
     """GFNTSMC core (registry name ``GfntsmcController``).
 
@@ -103,7 +123,7 @@ class Gfntsmc(SmcBase):
     feedforward, Bouc-Wen model, sensor gain and clamp stay as given.
     """
 
-    PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON, "ki_e": 0.0, "ki2_e": 0.0}
+    PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON, "ki_e": 0.0, "ki2_e": 0.0, **RC_DEFAULTS}
 
     @classmethod
     def from_params(cls, **kw) -> "Gfntsmc":
@@ -134,6 +154,19 @@ class Gfntsmc(SmcBase):
         self.ki_e = num("ki_e", p["ki_e"], 0.0, strict=False)
         self.ki2_e = num("ki2_e", p["ki2_e"], 0.0, strict=False)
         self._integral = self.ki_e > 0.0 or self.ki2_e > 0.0
+        self.rc_period = num("rc_period", p["rc_period"], 0.0, strict=False)
+        self.rc_gain = num("rc_gain", p["rc_gain"], 0.0)
+        if not self.rc_gain < 2.0:
+            raise ValueError(f"parameter rc_gain = {p['rc_gain']!r} must be > 0 and < 2")
+        self.rc_lead = integer("rc_lead", p["rc_lead"])
+        if not 0 <= self.rc_lead <= RC_LEAD_MAX:
+            raise ValueError(f"parameter rc_lead = {p['rc_lead']!r} must be 0..{RC_LEAD_MAX}")
+        self.rc_order = integer("rc_order", p["rc_order"])
+        if not 0 <= self.rc_order <= RC_ORDER_MAX:
+            raise ValueError(f"parameter rc_order = {p['rc_order']!r} must be 0..{RC_ORDER_MAX}")
+        self.rc_taps = rc_taps(self.rc_order)
+        self._rc = self.rc_period > 0.0
+        self._rc_n = 0
         self._setup(p)
         self._set_exponents(p)
         self._alloc()
@@ -172,36 +205,112 @@ class Gfntsmc(SmcBase):
     # makes the loop follow ramps without a velocity lag (a DC-gain error of the plant is a
     # ramp disturbance on a triangle).  The shift also passes through the inverse Bouc-Wen
     # feedforward, so the integrators correct a DC-gain error where the drive is made.
+    #
+    # ---- repetitive control (rc_period > 0) ----------------------------------------------
+    # A plug-in repetitive controller on the reference: the law (and the inverse Bouc-Wen
+    # feedforward) track r = y_ref + x_I + c[k], with c a table of N = round(rc_period / h)
+    # samples played once per period, and its slope dr/dt += (c[k+1] - c[k]) / h (c is a
+    # piecewise-linear signal: the one-step prediction of r is then c[k+1] exactly).  After
+    # step k's command, with e(k) the measured error and j = k - m (mod N) the phase whose
+    # correction e(k) answers (m = rc_lead, the loop's delay in samples), K = rc_order:
+    #     R[j] = c[j] + gamma e(k),   c[j-K] = sum_i w_i R[j-2K+i]   (i = 0..2K, mod N)
+    # with w_i = binom(2K, i) / 4^K: c <- Q (c + gamma z^m e) once per period, Q the
+    # zero-phase binomial low-pass, |Q| = cos(pi f h)^(2K) <= 1.  The learning converges where
+    # |Q (1 - gamma z^m T)| < 1 (T: from r to y), and Q's leak bounds what it cannot learn
+    # (noise, content above Q's band).  The first m steps learn nothing.  c and R start at 0;
+    # a change of step size that changes N restarts them.
     def reset(self) -> None:
         super().reset()
         self.x_i = 0.0
         self.x_2 = 0.0
+        self._rc_reset()
+
+    def _rc_samples(self, h: float) -> int:
+        n = round(self.rc_period / h)
+        lo = self.rc_lead + 2 * self.rc_order + 2
+        if not lo <= n <= RC_MAX:
+            raise ValueError(
+                f"parameter rc_period = {self.rc_period!r} s is {n} samples of h = {h!r} s: "
+                f"repetitive control needs rc_lead + 2 rc_order + 2 = {lo} to {RC_MAX} samples")
+        return n
+
+    def _rc_reset(self) -> None:
+        if not self._rc:
+            return
+        self._rc_n = self._rc_samples(self.h)
+        self.rc_c = [0.0] * self._rc_n
+        self.rc_r = [0.0] * self._rc_n
+        self.rc_p = 0  # phase of the step being taken
+        self.rc_k = 0  # steps taken before learning starts (up to rc_lead)
 
     def _build(self, h: float) -> None:
         super()._build(h)
-        if self._integral:
+        if self._integral or self._rc:
             self._inner = self.step  # the generated kernel of this h
-            self.step = self._step_integral
+            self.step = self._step_outer
 
-    def _step_integral(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+    def _step_outer(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
         if h != self.h:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"step size h = {h!r} s must be finite and > 0")
             h = self._use_step(h)  # the step-size rule of nanopos.control.stepsize, as without
+            if self._rc and self._rc_samples(h) != self._rc_n:
+                self._rc_reset()
         e = y_ref - self.sensor_gain * y_s
         dxi = self.ki_e * e + self.x_2
-        u = self._inner(y_ref + self.x_i, dy_ref + dxi, y_s, h)
+        r = y_ref + self.x_i
+        dr = dy_ref + dxi
+        if self._rc:
+            c = self.rc_c
+            p = self.rc_p
+            c0 = c[p]
+            r += c0
+            dr += (c[p + 1 if p + 1 < self._rc_n else 0] - c0) / h
+        u = self._inner(r, dr, y_s, h)
         self.x_i += h * dxi
         self.x_2 += h * self.ki2_e * e
+        if self._rc:
+            self._rc_learn(e)
         return u
 
+    def _rc_learn(self, e: float) -> None:
+        N = self._rc_n
+        m = self.rc_lead
+        p = self.rc_p
+        self.rc_p = p + 1 if p + 1 < N else 0
+        if self.rc_k < m:
+            self.rc_k += 1
+            return
+        c, R = self.rc_c, self.rc_r
+        j = p - m if p >= m else p - m + N
+        R[j] = c[j] + self.rc_gain * e
+        K = self.rc_order
+        i = j - 2 * K
+        if i < 0:
+            i += N
+        acc = 0.0
+        for w in self.rc_taps:
+            acc += w * R[i]
+            i = i + 1 if i + 1 < N else 0
+        i = j - K
+        c[i if i >= 0 else i + N] = acc
+
     def get_state(self) -> dict:
-        return {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
+        st = {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
+        if self._rc:
+            st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "p": self.rc_p, "k": self.rc_k}
+        return st
 
     def set_state(self, st: dict) -> None:
         super().set_state(st)
         self.x_i = float(st.get("x_i", 0.0))
         self.x_2 = float(st.get("x_2", 0.0))
+        if self._rc:
+            rc = st["rc"]
+            self._rc_n = len(rc["c"])
+            self.rc_c = [float(v) for v in rc["c"]]
+            self.rc_r = [float(v) for v in rc["r"]]
+            self.rc_p, self.rc_k = int(rc["p"]), int(rc["k"])
 
     def _state_vec(self) -> np.ndarray:
         v = super()._state_vec()
@@ -219,7 +328,8 @@ class Gfntsmc(SmcBase):
                 self.x_2 = float(v[N + 1])
 
     def _linear_copy(self) -> "Gfntsmc":
-        lin = Gfntsmc(**{**self.params, "preset": 0, "feedforward": False})
+        # the loop without the learning table (its convergence: docs/fair.md)
+        lin = Gfntsmc(**{**self.params, "preset": 0, "feedforward": False, "rc_period": 0.0})
         lin._linear = True
         return lin
 

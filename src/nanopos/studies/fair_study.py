@@ -52,12 +52,12 @@ def _times(f, h, transient_periods=2, min_transient=0.04, measure_periods=3):
 
 def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
                  amplitude: float = 10.0, h: float = H_DEFAULT, ref_params: dict | None = None,
-                 keep: bool = False) -> dict:
+                 keep: bool = False, transient_periods: int = 2) -> dict:
     """One closed loop on a triangle; metrics over the measured window (see module doc).
 
     ``status`` is ``"ok"``, or ``"failed"`` with ``error`` (an exception of a core, or a
     non-finite / runaway response: |e| above the amplitude)."""
-    n, a = _times(f, h)
+    n, a = _times(f, h, transient_periods)
     ref = {"waveform": 0, "frequency": f, "amplitude": amplitude, **(ref_params or {})}
     comps = {"ref": ("ScanReference", ref), "ctrl": (model, dict(ctrl_params)),
              "plant": ("PiezoAxis", dict(plant_params))}
@@ -87,10 +87,12 @@ def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
 
 
 def evaluate(params: dict, case: dict) -> dict:
-    """The tuner's unit of work: ``case = {"model", "plant", "frequency", ["amplitude"], ["ref"]}``
-    (``ref``: further ScanReference parameters, e.g. ``corner_time``)."""
+    """The tuner's unit of work: ``case = {"model", "plant", "frequency", ["amplitude"], ["ref"],
+    ["transient_periods"]}`` (``ref``: further ScanReference parameters, e.g. ``corner_time``;
+    ``transient_periods``: periods discarded before the three measured, default 2)."""
     return run_triangle(case["model"], params, case["plant"], case["frequency"],
-                        case.get("amplitude", 10.0), ref_params=case.get("ref"))
+                        case.get("amplitude", 10.0), ref_params=case.get("ref"),
+                        transient_periods=case.get("transient_periods", 2))
 
 
 def member_axis(plant_params: dict):
