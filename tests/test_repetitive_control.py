@@ -1,0 +1,168 @@
+"""GFNTSMC's optional repetitive control (rc_period > 0; default off; control/gfntsmc.py):
+off leaves the controller bit for bit as it was; the update is the documented recursion;
+the tables round-trip through the state and a pickle; bad values are refused with the
+parameter named; the convergence factor of studies.rc_study predicts which designs learn
+and which diverge; and on the eps = 20 % plant the learning removes what the law and the
+integral action leave."""
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, Gfntsmc, rc_taps
+from nanopos.physics.plant import PiezoAxisPlant, PlantParams
+from nanopos.physics.reference import ScanReference
+from nanopos.studies import rc_study
+from nanopos.studies.fair_study import run_triangle
+
+H = 5e-5
+F = 50.0
+RC = {"rc_period": 1.0 / F}
+
+
+def _loop(ctrl, n=2000, f=F, seed=4, eps=0.0):
+    ref = ScanReference(frequency=f)
+    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=seed, eps=eps))
+    out = []
+    for k in range(n):
+        u = ctrl.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
+        ref.step(k * H, H)
+        plant.step(u, 0.0, H)
+        out.append(u)
+    return np.array(out)
+
+
+def test_off_is_bit_for_bit_the_published_law():
+    np.testing.assert_array_equal(_loop(Gfntsmc()), _loop(Gfntsmc(rc_period=0.0, rc_gain=1.5)))
+    assert not hasattr(Gfntsmc(), "_inner")
+
+
+def test_taps_are_the_normalised_binomials():
+    assert rc_taps(0) == (1.0,)
+    assert rc_taps(1) == (0.25, 0.5, 0.25)
+    for K in (4, 32, 128):
+        w = np.array(rc_taps(K))
+        assert len(w) == 2 * K + 1 and abs(w.sum() - 1.0) < 1e-14 and np.all(w == w[::-1])
+
+
+def test_the_update_is_the_documented_recursion():
+    # an independent re-implementation of the docstring's recursion, fed the same errors
+    c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6)
+    N, m, K, g = c._rc_n, 3, 2, 0.6
+    assert N == 400
+    cc, R = np.zeros(N), np.zeros(N)
+    w = np.array(rc_taps(K))
+    rng = np.random.default_rng(1)
+    for k in range(3 * N + 7):
+        y_ref, y_s = float(rng.normal()), float(rng.normal())
+        e = y_ref - c.sensor_gain * y_s
+        c.step(y_ref, 0.0, y_s, H)
+        if k >= m:
+            j = (k - m) % N
+            R[j] = cc[j] + g * e
+            cc[(j - K) % N] = float(np.dot(w, R[(j - 2 * K + np.arange(2 * K + 1)) % N]))
+        if k % 97 == 0:
+            np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
+    assert np.count_nonzero(cc) > N // 2
+
+
+def test_state_and_pickle_round_trip_include_the_tables():
+    c = Gfntsmc(**RC)
+    _loop(c, 900)
+    st = c.get_state()
+    assert any(st["rc"]["c"]) and st["rc"]["p"] == 900 % 400
+    a = [c.step(1.0, 0.0, 0.19, H) for _ in range(50)]
+    c.set_state(st)
+    assert [c.step(1.0, 0.0, 0.19, H) for _ in range(50)] == a
+    c.set_state(st)
+    d = pickle.loads(pickle.dumps(c))
+    assert [d.step(1.0, 0.0, 0.19, H) for _ in range(50)] == a
+
+
+@pytest.mark.parametrize("params,needle", [
+    ({"rc_gain": 0.0}, "rc_gain"), ({"rc_gain": 2.0}, "rc_gain"), ({"rc_lead": -1}, "rc_lead"),
+    ({"rc_lead": 65}, "rc_lead"), ({"rc_order": 129}, "rc_order"), ({"rc_period": -0.01}, "rc_period"),
+    ({"rc_period": 1.0}, "rc_period = 1.0 s is 20000 samples"),         # longer than RC_MAX
+    ({"rc_period": 0.01, "rc_order": 128}, "rc_period = 0.01 s is 200 samples"),  # shorter than the filter
+])
+def test_bad_values_are_refused_naming_the_parameter(params, needle):
+    with pytest.raises(ValueError, match=needle):
+        Gfntsmc(**{**RC, **params})
+
+
+def test_longest_period_is_accepted():
+    assert Gfntsmc(rc_period=RC_MAX * H)._rc_n == RC_MAX
+
+
+def test_a_new_rate_restarts_the_tables_and_ulp_jitter_does_not():
+    c = Gfntsmc(**RC)
+    _loop(c, 500)
+    assert any(c.rc_c)
+    hj = 501 * H - 500 * H  # ulp-level jitter: the same step, tables kept
+    c.step(0.0, 0.0, 0.0, hj)
+    assert any(c.rc_c) and c._rc_n == 400
+    c.step(0.0, 0.0, 0.0, 2 * H)  # another rate: 200 samples per period, learning restarts
+    assert c._rc_n == 200 and not any(c.rc_c[:150])
+
+
+def test_convergence_factor_predicts_learning_and_divergence():
+    # rho = |Q| |1 - gamma z^m T| from the measured learning response, exact plant.
+    # The default design has rho < 1 everywhere and its error settles; (order 1, lead 3,
+    # gain 0.5) has rho > 1 near 2.4 kHz (measured 1.19) and its error grows by two decades
+    # until the clamp bounds it.
+    f = rc_study.probe_frequencies(n=24)
+    T = rc_study.learning_response({}, {}, f)
+    d = RC_DEFAULTS
+    assert rc_study.rho(T, f, d["rc_gain"], d["rc_lead"], d["rc_order"]).max() < 0.9
+    assert rc_study.rho(T, f, 0.5, 3, 1).max() > 1.05
+
+    def per_period(**rc):
+        r = run_triangle("GfntsmcController", {"feedforward": True, **RC, **rc}, {}, F,
+                         transient_periods=27, keep=True)["result"]
+        e = r["plant.y"] - r["ref.y_ref"]
+        return np.sqrt(np.mean(e[: 30 * 400].reshape(30, 400) ** 2, axis=1))
+
+    good = per_period()
+    assert good[-1] < 0.5 * good[0] and abs(good[-1] / good[-5] - 1.0) < 0.02
+    bad = per_period(rc_gain=0.5, rc_lead=3, rc_order=1)
+    # grows from ~24 nm (period 3) to micrometres, where the clamp and the power terms bound it
+    assert bad[-5:].min() > 10.0 * bad[3]
+
+
+def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_not():
+    # exact plant, 50 Hz, 10 periods to learn then 3 measured (experiments/robust_rc.py):
+    # measured RMS law 28 / 132 nm, ki 28 / 72 nm, rc 10.4 / 10.2 nm at eps 0 / 20 %.
+    # Bounds: rc within 10 % over eps and below half the law's nominal error; the
+    # integral action still more than 2x apart (what it cannot reach).
+    def rms(eps, **ctrl):
+        r = run_triangle("GfntsmcController", {"feedforward": True, **ctrl}, {"eps": eps}, F,
+                         transient_periods=10)
+        assert r["status"] == "ok"
+        return r["rms"]
+
+    law0 = rms(0.0)
+    rc0, rc20 = rms(0.0, **RC), rms(0.2, **RC)
+    assert abs(rc20 / rc0 - 1.0) < 0.10 and rc0 < 0.5 * law0
+    assert rms(0.2, ki_e=2 * math.pi * 100) > 2.0 * rms(0.0, ki_e=2 * math.pi * 100)
+
+
+@pytest.mark.fmu
+def test_fmu_bit_for_bit_with_the_core(fmu_dir):
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    params = {**RC, "rc_order": 3}
+    core = Gfntsmc.from_params(**params)
+    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=4))
+    ref = ScanReference(frequency=F)
+    with FmuInstance(fmu_dir / "GfntsmcController.fmu", "rc", params) as f:
+        for k in range(1000):
+            for name, v in (("y_ref", ref.y_ref), ("dy_ref", ref.dy_ref), ("y_s", plant.y_s)):
+                f.set(name, v)
+            f.do_step(k * H, H)
+            u = core.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
+            assert f.get("u") == u, k
+            ref.step(k * H, H)
+            plant.step(u, 0.0, H)
