@@ -104,6 +104,47 @@ def make_settling_report(folder, meta, summary: list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def is_robust_rc(meta) -> bool:
+    return meta.get("scenario") == "robust_rc"
+
+
+RC_VARIANTS = (("law", "the law"), ("ki", "integral action"), ("rc", "repetitive control"))
+RC_TARGET = 0.10
+
+
+def make_robust_rc_report(folder, meta, summary: list) -> str:
+    """scenarios/robust_rc.toml: RMS over eps per plant and variant, the spread (largest
+    |RMS(eps) / RMS(0) - 1|), the nominal change against the law, and the verdict."""
+    lines = list(summary)
+    cells = {}
+    for c in meta["cases"]:
+        v = c.get("vars", {})
+        key = (v.get("plant.param_set", "exact"), c.get("group"))
+        cells.setdefault(key, {})[v.get("plant.eps", 0.0)] = (
+            c.get("rms_error_um") if c.get("status") == "ok" else math.nan)
+    eps = sorted({e for d in cells.values() for e in d})
+    lines += ["## Robustness over eps (RMS error [nm])", "",
+              f"Target (issue: robustness that holds): the spread within {RC_TARGET:.0%} and the nominal "
+              f"error (eps = 0) no more than {RC_TARGET:.0%} above the law's. The bench ensemble and the "
+              "tuned designs: `python -m nanopos.experiments.robust_rc`.", "",
+              "| plant | variant | " + " | ".join(f"eps {100 * e:g} %" for e in eps)
+              + " | spread | nominal vs law | meets |",
+              "|---|---|" + "---|" * len(eps) + "---|---|---|"]
+    for pl in ROBUST_PLANTS:
+        for g, name in RC_VARIANTS:
+            d = cells.get((pl, g))
+            if not d:
+                continue
+            r0 = d.get(0.0, math.nan)
+            spread = max(abs(d[e] / r0 - 1.0) for e in eps if e in d) if r0 == r0 and r0 else math.nan
+            law0 = cells.get((pl, "law"), {}).get(0.0, math.nan)
+            nom = r0 / law0 - 1.0 if law0 == law0 and law0 else math.nan
+            ok = spread <= RC_TARGET and nom <= RC_TARGET
+            lines.append(f"| {pl} | {name} | " + " | ".join(f"{1e3 * d.get(e, math.nan):.1f}" for e in eps)
+                         + f" | {100 * spread:.0f} % | {100 * nom:+.0f} % | {'yes' if ok else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
 def is_freqresp(meta) -> bool:
     return any(c.get("group") == "freqresp" for c in meta.get("cases", []))
 

@@ -572,9 +572,11 @@ def make_report(folder) -> str:
     from .fair_report import (
         is_fair,
         is_freqresp,
+        is_robust_rc,
         is_settling,
         make_fair_report,
         make_freqresp_report,
+        make_robust_rc_report,
         make_settling_report,
     )
 
@@ -582,6 +584,8 @@ def make_report(folder) -> str:
         return make_fair_report(folder, meta, _summary(meta))
     if is_settling(meta):  # scenarios/settling.toml
         return make_settling_report(folder, meta, _summary(meta))
+    if is_robust_rc(meta):  # scenarios/robust_rc.toml
+        return make_robust_rc_report(folder, meta, _summary(meta))
     if is_freqresp(meta):  # scenarios/freqresp.toml
         return make_freqresp_report(folder, meta, _summary(meta))
     lines = _summary(meta)

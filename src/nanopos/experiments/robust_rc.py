@@ -1,6 +1,6 @@
 """Robustness of GFNTSMC with and without its outer loops (issue: "robustness that holds").
 
-``python -m nanopos.experiments.robust_rc [--members 20] [--jobs 2] [--out results/robust_rc]``
+``python -m nanopos.experiments.robust_rc [--members 20] [--jobs 2] [--out results/robust_rc_ensemble]``
 
 For each GFNTSMC design -- ``shipped`` (the package defaults), ``tuned``
 (``scenarios/tuned``), ``tuned_corners`` (``scenarios/tuned_corners``, on 0.5 ms
@@ -167,7 +167,7 @@ def main(argv=None) -> int:
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--members", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "robust_rc")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "robust_rc_ensemble")
     ap.add_argument("--designs", nargs="*", default=None, help="subset of shipped, tuned, tuned_corners")
     ap.add_argument("--rc-gain", type=float, help="rc_gain of the rc variant (default: the FMU default)")
     ap.add_argument("--rc-lead", type=int, help="rc_lead of the rc variant")
