@@ -134,7 +134,7 @@ def test_convergence_factor_predicts_learning_and_divergence():
 
 def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_not():
     # exact plant, 50 Hz, 10 periods to learn then 3 measured (experiments/robust_rc.py):
-    # measured RMS law 28 / 132 nm, ki 28 / 72 nm, rc 10.4 / 10.2 nm at eps 0 / 20 %.
+    # measured RMS law 28 / 132 nm, ki 28 / 72 nm, rc 12.9 / 12.8 nm at eps 0 / 20 %.
     # Bounds: rc within 10 % over eps and below half the law's nominal error; the
     # integral action still more than 2x apart (what it cannot reach).
     def rms(eps, **ctrl):

@@ -74,7 +74,7 @@ PAPER = {
 PRESETS = {0: TUNED, 1: PAPER}
 
 #: repetitive control (off by default; docs/fair.md "Repetitive control")
-RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 4}
+RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 8}
 #: longest learned period in samples (the native twin keeps its buffers in the instance)
 RC_MAX = 8192
 #: highest order of the learning filter, and the longest lead

@@ -148,8 +148,8 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
           f"(ki_e = 2 pi 100 1/s); `rc` (rc_period = 1/f, "
           + ", ".join(f"{k} = {v}" for k, v in rcp.items()) + ").", "",
           "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread | mismatch spread | "
-          "bench RMS eps 0 / 20 % [nm] | spread | ensemble median / max [nm] | max dev | nominal change exact / bench | chatter max | meets |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "bench RMS eps 0 / 20 % [nm] | spread | ensemble median / max [nm] | max dev | nominal change exact / bench | chatter max | amp-limited steps max | meets |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summ:
         ln.append(
             f"| {s['design']} | {s['frequency']:g} | {s['variant']} | "
@@ -157,7 +157,7 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
             f"{_pct(s['mismatch_spread'])} | {1e3 * s['bench_rms0']:.1f} / {1e3 * s['bench_rms20']:.1f} | "
             f"{_pct(s['bench_spread'])} | {1e3 * s['ensemble_rms_median']:.1f} / {1e3 * s['ensemble_rms_max']:.1f} | "
             f"{_pct(s['ensemble_dev_max'])} | {_pct(s['exact_nominal_change'])} / {_pct(s['bench_nominal_change'])} | "
-            f"{100 * s['chatter_max']:.2f} % | {'yes' if s['meets_target'] else 'no'}"
+            f"{100 * s['chatter_max']:.2f} % | {s['limited_max']} | {'yes' if s['meets_target'] else 'no'}"
             + (f" (failed: {', '.join(s['failed'])})" if s["failed"] else "") + " |")
     return "\n".join(ln) + "\n"
 
