@@ -64,6 +64,7 @@ def test_campaign_summary_applies_the_target(tmp_path):
     law = next(s for s in summ if s["variant"] == "law")
     assert not law["meets_target"]  # the law alone: +369 % on the exact plant
     assert "| shipped | 50 | rc |" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "learning.png").stat().st_size > 10000
 
 
 def test_bad_arguments_are_named(capsys):

@@ -162,6 +162,48 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
     return "\n".join(ln) + "\n"
 
 
+def learning_curves(periods: int = 20, rc: dict | None = None) -> dict:
+    """RMS error per period [um] of the shipped GFNTSMC, law / ki / rc, on the exact plant at
+    eps 0 and 20 % and on the bench plant at eps 0 and 20 %, 50 Hz."""
+    f = 50.0
+    spp = round(1.0 / (f * 5e-5))
+    out = {}
+    for pname, pl in (("exact", {}), ("exact eps 20 %", {"eps": 0.2}), ("bench", dict(bench.BENCH)),
+                      ("bench eps 20 %", {**bench.BENCH, "eps": 0.2})):
+        for variant in ("law", "ki", "rc"):
+            r = run_triangle("GfntsmcController", _variant({"feedforward": True}, variant, f, rc), pl, f,
+                             transient_periods=periods - 3, keep=True)
+            e = r["result"]["plant.y"] - r["result"]["ref.y_ref"]
+            e = e[: periods * spp].reshape(periods, spp)
+            out[(pname, variant)] = np.sqrt(np.mean(e * e, axis=1))
+    return out
+
+
+def plot_learning(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({p for p, _ in curves}, key=lambda p: [k[0] for k in curves].index(p))
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.4), sharey=True)
+    for ax, pname in zip(axes, names):
+        for variant, style in (("law", "-"), ("ki", "--"), ("rc", "-")):
+            y = 1e3 * curves[(pname, variant)]
+            ax.semilogy(np.arange(1, len(y) + 1), y, style, marker="o" if variant == "rc" else None,
+                        ms=3, label={"law": "law", "ki": "integral action", "rc": "repetitive control"}[variant])
+        ax.axvspan(len(y) - 2.5, len(y) + 0.5, color="0.9", zorder=0)
+        ax.set_title(pname, fontsize=10)
+        ax.set_xlabel("period (50 Hz)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("RMS error per period [nm]")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("shipped GFNTSMC + ff: error per period (shaded: the three measured periods)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m nanopos.experiments.robust_rc",
                                  description=__doc__.split("\n\n")[0])
@@ -192,6 +234,11 @@ def main(argv=None) -> int:
     (a.out / "runs.json").write_text(json.dumps(rows, indent=1, default=float))
     (a.out / "summary.json").write_text(json.dumps(summ, indent=1, default=float))
     text = report(summ, a.members, dt, rc)
+    if not a.designs or "shipped" in a.designs:
+        plot_learning(learning_curves(TRANSIENT + 3, rc), a.out / "learning.png")
+        text += ("\n![error per period](learning.png)\n\n`learning.png`: RMS error per period of the "
+                 "shipped GFNTSMC, law / integral action / repetitive control, from the start of the scan "
+                 "(the shaded periods are the measured ones).\n")
     (a.out / "report.md").write_text(text)
     print(text)
     print(f"wrote {a.out}/report.md, summary.json, runs.json ({len(rows)} runs, {dt:.0f} s)")

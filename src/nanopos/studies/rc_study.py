@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 
@@ -105,10 +107,20 @@ def main(argv=None) -> int:
     ap.add_argument("--members", type=int, default=6)
     ap.add_argument("--points", type=int, default=40)
     ap.add_argument("--search", action="store_true", help="also print the best (lead, gain) per order")
+    ap.add_argument("--params", type=Path, default=None,
+                    help="a tuned parameter file (scenarios/tuned*/GfntsmcController.toml): its [params] "
+                         "are the loop's (default: the shipped GFNTSMC)")
     a = ap.parse_args(argv)
+    ctrl = {}
+    if a.params is not None:
+        try:
+            ctrl = dict(tomllib.loads(a.params.read_text())["params"])
+        except (OSError, KeyError, tomllib.TOMLDecodeError) as exc:
+            ap.error(f"--params {a.params}: {exc}")
     f = probe_frequencies(n=a.points)
-    Ts = {name: learning_response({}, p, f) for name, p in standard_plant_set(a.members).items()}
-    print(f"learning response T (|T| / phase deg) of the shipped GFNTSMC, {len(f)} frequencies")
+    Ts = {name: learning_response(ctrl, p, f) for name, p in standard_plant_set(a.members).items()}
+    what = a.params or "the shipped GFNTSMC"
+    print(f"learning response T (|T| / phase deg) of {what}, {len(f)} frequencies")
     sel = [i for i, x in enumerate(f) if i % max(1, len(f) // 10) == 0]
     print(f"{'plant':18s}" + "".join(f"{f[i]:>12.0f}" for i in sel))
     for name, T in Ts.items():
