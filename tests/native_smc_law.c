@@ -11,7 +11,8 @@
 
 void *shim_new(void)
 {
-    static union { double d; char bytes[1 << 16]; } store;  /* one instance per test process */
+    /* one instance per test process (GfntsmcController: 167 KiB, its repetitive-control tables) */
+    static union { double d; char bytes[1 << 18]; } store;
     if (MODEL_INTERFACE.size > sizeof store.bytes) return NULL;
     MODEL_INTERFACE.set_defaults(store.bytes);
     return store.bytes;

@@ -19,9 +19,33 @@
  * Integral action (ki_e, ki2_e >= 0; both 0: off, the law as above): the law tracks
  * y_ref + x_I with the slope dy_ref + dx_I, e = y_ref - sensor_gain*y_s [um],
  *     dx_I = ki_e e + x_2,   x_I <- x_I + h dx_I,   x_2 <- x_2 + h ki2_e e
- * (forward Euler: step k uses x_I(k), x_2(k); Gfntsmc._step_integral).
+ * (forward Euler: step k uses x_I(k), x_2(k); Gfntsmc._step_outer).
+ *
+ * Repetitive control (rc_period > 0; 0: off): a learned correction c, a table of
+ * N = round(rc_period / h) samples (half to even, as Python's round) replayed once per
+ * period, is added to the reference the law and the feedforward see.  At step k, phase
+ * p = k mod N:
+ *     r  = y_ref + x_I + c[p],   dr/dt = dy_ref + dx_I + (c[p+1 mod N] - c[p]) / h
+ * (c read as a piecewise-linear signal: the one-step prediction of r meets c[p+1]), with
+ * h the step as run (the snapped step of stepsize.h, known before the call through
+ * smc_step_size).  After a successful step, with e the measured error of that step,
+ * m = rc_lead (the loop's delay in samples) and K = rc_order, the learning update:
+ *     j = p - m mod N,   R[j] = c[j] + gamma e,   c[j - K mod N] = sum_i w_i R[j - 2K + i mod N]
+ *     (i = 0..2K, summed from i = 0, starting from 0.0),   w_i = binom(2K, i) / 4^K
+ * i.e. c <- Q (c + gamma z^m e) once per period, Q the zero-phase binomial low-pass of
+ * 2K + 1 taps (|Q| = cos(pi f h)^(2K) <= 1), gamma = rc_gain in (0, 2).  The first m steps
+ * after a (re)start learn nothing (no error answers them yet).  The learning converges
+ * where |Q (1 - gamma z^m T)| < 1 (T: the loop from r to y); Q's leak bounds what cannot be
+ * learned (noise, content beyond Q's band).  c and R start at 0; a new step size whose N
+ * differs restarts them.  N must lie in rc_lead + 2 rc_order + 2 .. RC_MAX (at
+ * initialisation for the design step: an error; at a new step size: the step is
+ * discarded).  The taps are binom(2K, i) rounded once to double (exact integers,
+ * correctly rounded, half to even), divided by 4^K (exact): Python's
+ * math.comb(2K, i) / 4.0 ** K (gfntsmc.py rc_taps) bit for bit.  The tables live in the
+ * instance (the FMU state is a byte copy of it).
  */
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -38,6 +62,11 @@ typedef struct {
     double a[SMC_NMAX]; /* design model a~_k (scaled) */
 } GfLaw;
 
+#define RC_MAX 8192                /* longest learned period in samples (gfntsmc.py RC_MAX) */
+#define RC_ORDER_MAX 128           /* highest order K of the learning filter */
+#define RC_LEAD_MAX 64             /* longest phase lead m */
+#define RC_TAPS (2 * RC_ORDER_MAX + 1)
+
 typedef struct {
     GfntsmcControllerVars v;
     Smc smc;
@@ -45,6 +74,14 @@ typedef struct {
     double x_i, x_2;               /* the integrators of the integral action */
     StepWarn warn;                 /* the step-size warning (stepsize.h) */
     GfLaw law;
+    /* repetitive control (header) */
+    int rc;                        /* rc_period > 0 */
+    int rc_n;                      /* N: samples per period at the current step size */
+    int rc_p;                      /* phase of the step being taken, 0..N-1 */
+    int rc_k;                      /* steps taken since the (re)start, up to rc_lead */
+    double rc_w[RC_TAPS];          /* the 2K + 1 taps w_i */
+    double rc_c[RC_MAX];           /* learned correction c (N used) */
+    double rc_r[RC_MAX];           /* c + gamma e before the filter (N used) */
 } GfntsmcController;
 
 /* preset 1 ("paper"): the Section 4.1 set on the nominal 10th-order model (n = 10) */
@@ -129,6 +166,109 @@ static int gf_law(const void *ctx, int n, const double *z, double yd, double dyd
     for (int k = 0; k < n; k++) V += g->a[k] * z[k];
     *Vout = V;
     return SMC_OK;
+}
+
+/* ---- repetitive control ---------------------------------------------------------------- */
+/* unsigned integers below 2^288 as nine 32-bit limbs, least significant first: binom(2K, i)
+ * <= binom(256, 128) < 2^252, times (2K - i) <= 256 during the recurrence < 2^260 */
+#define BIG_LIMBS 9
+
+/* a <- a * f / d, exact (the caller knows d divides a * f); f, d <= 2^16 */
+static void big_mul_div(uint32_t *a, uint32_t f, uint32_t d)
+{
+    uint64_t carry = 0;
+    for (int i = 0; i < BIG_LIMBS; i++) {
+        uint64_t x = (uint64_t)a[i] * f + carry;
+        a[i] = (uint32_t)x;
+        carry = x >> 32;
+    }
+    uint64_t rem = 0;
+    for (int i = BIG_LIMBS - 1; i >= 0; i--) {
+        uint64_t x = (rem << 32) | a[i];
+        a[i] = (uint32_t)(x / d);
+        rem = x % d;
+    }
+}
+
+static int big_bit(const uint32_t *a, int b) { return (int)((a[b / 32] >> (b % 32)) & 1u); }
+
+/* the double nearest to a, ties to even (CPython's int -> float conversion) */
+static double big_to_double(const uint32_t *a)
+{
+    int bits = 32 * BIG_LIMBS;
+    while (bits > 0 && !big_bit(a, bits - 1)) bits--;
+    if (bits == 0) return 0.0;
+    int shift = bits > 53 ? bits - 53 : 0;
+    uint64_t mant = 0;
+    for (int b = bits - 1; b >= shift; b--) mant = (mant << 1) | (uint64_t)big_bit(a, b);
+    if (shift > 0 && big_bit(a, shift - 1)) {  /* at least half an ulp below the kept bits */
+        int sticky = 0;
+        for (int b = shift - 2; b >= 0 && !sticky; b--) sticky = big_bit(a, b);
+        if (sticky || (mant & 1u)) mant++;      /* above half, or a tie to the even neighbour */
+    }
+    return ldexp((double)mant, shift);          /* mant <= 2^53: exact */
+}
+
+/* w_i = binom(2K, i) / 4^K, i = 0..2K (gfntsmc.py rc_taps): each binomial exact, rounded
+ * once to double, then divided by 4^K = 2^(2K) (exact) */
+static void rc_binomial_taps(int K, double *w)
+{
+    uint32_t b[BIG_LIMBS] = {1u};
+    const double four_k = ldexp(1.0, 2 * K);
+    for (int i = 0; i <= 2 * K; i++) {
+        w[i] = big_to_double(b) / four_k;
+        if (i < 2 * K) big_mul_div(b, (uint32_t)(2 * K - i), (uint32_t)(i + 1));
+    }
+}
+
+/* N = round(rc_period / h) (half to even) and its range (Gfntsmc._rc_samples): 0, or 1
+ * with the message in msg (SMC_MSG) */
+static int rc_samples(const GfntsmcController *g, double h, int *n, char *msg)
+{
+    char b1[32], b2[32];
+    const double q = nearbyint(g->v.rc_period / h);  /* default rounding mode: half to even */
+    const int lo = g->v.rc_lead + 2 * g->v.rc_order + 2;
+    if (!((double)lo <= q && q <= (double)RC_MAX)) {
+        snprintf(msg, SMC_MSG, "parameter rc_period = %s s is %.0f samples of h = %s s: repetitive "
+                 "control needs rc_lead + 2 rc_order + 2 = %d to %d samples", smc_repr(g->v.rc_period, b1),
+                 q, smc_repr(h, b2), lo, RC_MAX);
+        return 1;
+    }
+    *n = (int)q;
+    return 0;
+}
+
+/* Gfntsmc._rc_reset: empty tables of N samples, phase 0, nothing learned */
+static void rc_restart(GfntsmcController *g, int n)
+{
+    g->rc_n = n;
+    memset(g->rc_c, 0, sizeof g->rc_c);
+    memset(g->rc_r, 0, sizeof g->rc_r);
+    g->rc_p = 0;
+    g->rc_k = 0;
+}
+
+/* Gfntsmc._rc_learn: after the step of phase p with measured error e (header) */
+static void rc_learn(GfntsmcController *g, double e)
+{
+    const int N = g->rc_n, m = g->v.rc_lead, K = g->v.rc_order, p = g->rc_p;
+    g->rc_p = p + 1 < N ? p + 1 : 0;
+    if (g->rc_k < m) {
+        g->rc_k++;
+        return;
+    }
+    double *c = g->rc_c, *R = g->rc_r;
+    const int j = p >= m ? p - m : p - m + N;
+    R[j] = c[j] + g->v.rc_gain * e;
+    int i = j - 2 * K;
+    if (i < 0) i += N;
+    double acc = 0.0;
+    for (int t = 0; t <= 2 * K; t++) {
+        acc += g->rc_w[t] * R[i];
+        i = i + 1 < N ? i + 1 : 0;
+    }
+    i = j - K;
+    c[i >= 0 ? i : i + N] = acc;
 }
 
 static int fail(const ModelLog *log, const char *what)
@@ -272,6 +412,38 @@ static int initialize(void *p, double t0, const ModelLog *log)
         g->integral = v->ki_e > 0.0 || v->ki2_e > 0.0;
         g->x_i = g->x_2 = 0.0;
     }
+    /* repetitive control: the checks of Gfntsmc.__init__ (the glue refuses these values
+     * where they are set; here for a model driven without it) */
+    if (!isfinite(v->rc_period)) {
+        snprintf(m, sizeof m, "parameter rc_period = %s is not finite", smc_repr(v->rc_period, b));
+        return fail(log, m);
+    }
+    if (!(v->rc_period >= 0.0)) {
+        snprintf(m, sizeof m, "parameter rc_period = %s must be >= 0.0", smc_repr(v->rc_period, b));
+        return fail(log, m);
+    }
+    if (!isfinite(v->rc_gain)) {
+        snprintf(m, sizeof m, "parameter rc_gain = %s is not finite", smc_repr(v->rc_gain, b));
+        return fail(log, m);
+    }
+    if (!(v->rc_gain > 0.0)) {
+        snprintf(m, sizeof m, "parameter rc_gain = %s must be > 0.0", smc_repr(v->rc_gain, b));
+        return fail(log, m);
+    }
+    if (!(v->rc_gain < 2.0)) {
+        snprintf(m, sizeof m, "parameter rc_gain = %s must be > 0 and < 2", smc_repr(v->rc_gain, b));
+        return fail(log, m);
+    }
+    if (v->rc_lead < 0 || v->rc_lead > RC_LEAD_MAX) {
+        snprintf(m, sizeof m, "parameter rc_lead = %d must be 0..%d", v->rc_lead, RC_LEAD_MAX);
+        return fail(log, m);
+    }
+    if (v->rc_order < 0 || v->rc_order > RC_ORDER_MAX) {
+        snprintf(m, sizeof m, "parameter rc_order = %d must be 0..%d", v->rc_order, RC_ORDER_MAX);
+        return fail(log, m);
+    }
+    g->rc = v->rc_period > 0.0;
+    rc_binomial_taps(v->rc_order, g->rc_w);
     SmcParams sp;
     sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
     sp.feedforward = v->feedforward ? 1 : 0;
@@ -280,6 +452,13 @@ static int initialize(void *p, double t0, const ModelLog *log)
     sp.sensor_gain = v->sensor_gain; sp.u_max = v->u_max;
     sp.bw.d = v->d; sp.bw.a1 = v->a1; sp.bw.a2 = v->a2; sp.bw.a3 = v->a3;
     if (smc_init(&g->smc, &sp, 5e-5, m)) return fail(log, m);  /* SmcBase h_design */
+    if (g->rc) {  /* Gfntsmc._rc_reset at the design step (SmcBase._setup's reset) */
+        int nrc = 0;
+        if (rc_samples(g, g->smc.h, &nrc, m)) return fail(log, m);
+        rc_restart(g, nrc);
+    } else {
+        rc_restart(g, 0);
+    }
     /* exponents (Gfntsmc._set_exponents) */
     GfLaw *law = &g->law;
     int n = g->smc.n;
@@ -323,11 +502,35 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     GfntsmcControllerVars *v = &g->v;
     char m[SMC_MSG], b[32];
     double e = 0.0, dxi = 0.0, yr = v->y_ref, dyr = v->dy_ref;
-    if (g->integral) {  /* the shifted reference (header) */
+    const int outer = g->integral || g->rc;  /* Gfntsmc._step_outer (else the plain kernel) */
+    if (outer) {  /* the shifted reference (header) */
         e = v->y_ref - v->sensor_gain * v->y_s;
         dxi = v->ki_e * e + g->x_2;
         yr = v->y_ref + g->x_i;
         dyr = v->dy_ref + dxi;
+    }
+    int rc_new = -1;  /* >= 0: the tables restart with this N once the step has succeeded */
+    if (g->rc) {
+        const double hs = smc_step_size(&g->smc, h);  /* the step as smc_step will run it */
+        if (isfinite(hs) && hs > 0.0) {  /* else smc_step refuses the step */
+            if (h != g->smc.h) {  /* another step size: its N (Gfntsmc._step_outer) */
+                int nrc = 0;
+                if (rc_samples(g, hs, &nrc, m)) {
+                    model_log(log, MODEL_DISCARD, "fmi2DoStep: %s (t = %s s)", m, smc_repr(t, b));
+                    return MODEL_DISCARD;
+                }
+                if (nrc != g->rc_n) rc_new = nrc;
+            }
+            /* the tables as this step reads them: all zero (phase 0) after a restart */
+            double c0 = 0.0, c1 = 0.0;
+            if (rc_new < 0) {
+                const int p0 = g->rc_p;
+                c0 = g->rc_c[p0];
+                c1 = g->rc_c[p0 + 1 < g->rc_n ? p0 + 1 : 0];
+            }
+            yr += c0;
+            dyr += (c1 - c0) / hs;
+        }
     }
     int rc = smc_step(&g->smc, yr, dyr, v->y_s, h, gf_law, g, m);
     if (rc == SMC_EBUILD) {
@@ -338,10 +541,14 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
         model_log(log, MODEL_ERROR, "%s (t = %s s)", m, smc_repr(t, b));
         return MODEL_ERROR;
     }
-    if (g->integral) {
+    if (outer) {
         const double hk = g->smc.h;  /* the step as run (stepsize.h) */
         g->x_i += hk * dxi;
         g->x_2 += hk * v->ki2_e * e;
+    }
+    if (g->rc) {
+        if (rc_new >= 0) rc_restart(g, rc_new);
+        rc_learn(g, e);
     }
     const double *s = g->smc.s;
     v->u = g->smc.u;

@@ -389,6 +389,19 @@ static double affine(const double *row, const double *x, int n, int has_first, d
     return acc;
 }
 
+/* smc_step's choice of the step below and use_step's search above, side-effect free */
+double smc_step_size(const Smc *c, double h)
+{
+    if (h == c->h) return c->h;
+    if (!(isfinite(h) && h > 0.0)) return h;
+    if (!(fabs(h - c->h) > STEP_RTOL * c->h)) return c->h;
+    for (int i = 0; i < c->nkept; i++) {
+        double k = c->kept[i].h;
+        if (fabs(h - k) <= STEP_RTOL * k) return k;
+    }
+    return h;
+}
+
 int smc_step(Smc *c, double y_ref, double dy_ref, double y_s, double h,
              SmcLaw law, const void *law_ctx, char *msg)
 {

@@ -99,6 +99,11 @@ void smc_reset(Smc *c);
  * (only the step-size cache may have been rebuilt). */
 int smc_step(Smc *c, double y_ref, double dy_ref, double y_s, double h,
              SmcLaw law, const void *law_ctx, char *msg);
+/* the step size smc_step(c, .., h, ..) runs as, without building or changing anything:
+ * the current step when h is within STEP_RTOL of it, else the first kept step within
+ * STEP_RTOL of h, else h itself (then built).  For a model that needs h before the call
+ * (the repetitive control's slope).  Not finite or not > 0: h (smc_step refuses it). */
+double smc_step_size(const Smc *c, double h);
 
 /* shortest text that reads back as x (Python's repr of a float); buf >= 32 chars */
 const char *smc_repr(double x, char *buf);
