@@ -11,9 +11,10 @@ the block "repetitive control") in the native twin (fmus/native/GfntsmcControlle
   difference is carried, not amplified: measured max |dy| ~1.4e-14 um, max |du| ~8e-14 V
   over 2000 steps (five 50 Hz periods).  Each case also shows that the learning acts: the
   loop with rc_period = 0 differs from it by far more than the bar.
-* The taps binom(2K, i) / 4^K against Python's rc_taps bit for bit for K up to 128 (where
-  binom(256, 128) ~ 5.8e75 is not exact in double and a Pascal triangle in double differs
-  from Python's correctly rounded conversion in 145 of the 257 taps).
+* The taps binom(2K, i) / 4^K against Python's rc_taps bit for bit for every K up to 128
+  (binom(256, 128) ~ 5.8e75 is not exact in double: a Pascal triangle in double differs
+  from Python's correctly rounded conversion in 145 of the 257 taps of K = 128, and 67
+  binomials of K <= 128 are exact ties, rounded to even).
 * Bad values: a period out of the table's range at initialisation (fmi2Error naming
   rc_period, its samples and the range; N rounded half to even at the ends of the range),
   out-of-range gains, leads and orders refused where they are set, and a new step size
@@ -85,6 +86,26 @@ def test_repetitive_control_with_another_rate_matches_the_twin():
     assert max(abs(a[0] - b[0]) for a, b in zip(const[600:], rows[1][0][600:], strict=True)) > 1e-4
 
 
+def test_ulp_jitter_of_h_gives_the_constant_step_run_bit_for_bit():
+    """The host's h = t_{k+1} - t_k off by ulps is the design step exactly (stepsize.h),
+    in the learning's slope (c[p+1] - c[p]) / h too: open loop (inputs independent of the
+    outputs), the same outputs bit for bit."""
+
+    def run(jitter):
+        with FmuInstance(native_fmu(GF), "jitter", {"rc_period": 0.01}) as f:
+            rows = []
+            for k in range(900):
+                yr, dyr = triangle(k * H, 100.0)
+                f.set("y_ref", yr)
+                f.set("dy_ref", dyr)
+                f.set("y_s", (0.97 * yr + 0.05 * math.sin(2 * math.pi * 300.0 * k * H)) / 5.0)
+                f.do_step(k * H, H * (1.0 + ((k % 5) - 2) * 2.2e-16) if jitter else H)
+                rows.append([f.get(n) for n in GF_OUT])
+        return rows
+
+    assert run(True) == run(False)
+
+
 # ---- the taps ---------------------------------------------------------------------------------
 def test_pascal_triangle_in_double_would_not_do():
     """Why the native taps are built from exact integers: in double, the row 2K = 256 of
@@ -95,12 +116,26 @@ def test_pascal_triangle_in_double_would_not_do():
     assert sum(b / 4.0 ** 128 != w for b, w in zip(row, rc_taps(128), strict=True)) > 100
 
 
-@pytest.mark.parametrize("K", [0, 1, 2, 4, 26, 27, 64, 100, 127, 128])
-def test_taps_bit_for_bit_with_rc_taps(host_plain, K):
-    run = subprocess.run([str(host_plain), "taps", str(K)], capture_output=True, text=True, timeout=60,
-                         check=True)
-    got = [float.fromhex(x) for x in run.stdout.split()]
-    assert got == list(rc_taps(K))
+def _ties(K: int) -> list[int]:
+    """The i whose binom(2K, i) lies exactly half-way between two doubles."""
+    out = []
+    for i in range(2 * K + 1):
+        b = math.comb(2 * K, i)
+        s = b.bit_length() - 53
+        if s > 0 and b & ((1 << s) - 1) == 1 << (s - 1):
+            out.append(i)
+    return out
+
+
+def test_taps_bit_for_bit_with_rc_taps(host_plain):
+    """Every order K = 0..128; 67 of those binomials are exact ties between two doubles
+    (the first at K = 29), where only ties to even gives Python's value."""
+    assert sum(len(_ties(K)) for K in range(129)) == 67 and _ties(30) == [25, 35]
+    for K in range(129):
+        run = subprocess.run([str(host_plain), "taps", str(K)], capture_output=True, text=True, timeout=60,
+                             check=True)
+        got = [float.fromhex(x) for x in run.stdout.split()]
+        assert got == list(rc_taps(K)), K
 
 
 # ---- bad values -------------------------------------------------------------------------------
