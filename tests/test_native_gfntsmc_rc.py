@@ -202,6 +202,21 @@ def test_out_of_range_values_are_refused_where_set(name, value):
     assert name in str(exc.value)
 
 
+@pytest.mark.parametrize("name,value", [("rc_gain", 0.0), ("rc_gain", 2.0), ("rc_gain", math.nan),
+                                        ("rc_lead", -1), ("rc_lead", 65), ("rc_order", 129),
+                                        ("rc_order", -1), ("rc_period", -0.01), ("rc_period", math.inf)])
+def test_the_model_checks_them_again_with_the_cores_message(host_plain, name, value):
+    """Driven without the glue (model.h directly), initialize refuses the same values with
+    the Python core's own message."""
+    from nanopos.control.gfntsmc import Gfntsmc
+
+    with pytest.raises(ValueError) as exc:
+        Gfntsmc(**{name: value})
+    run = subprocess.run([str(host_plain), "init", name, repr(value)], capture_output=True, text=True,
+                         timeout=60, check=True)
+    assert run.stdout.strip() == f"2 invalid parameters: {exc.value}"
+
+
 def test_a_step_size_whose_period_does_not_fit_is_discarded_state_untouched():
     """h = 1e-6 s makes rc_period = 0.02 s 20000 samples: fmi2Discard naming rc_period and
     the samples, the instance as before (restored, the run goes on as if the step had not
@@ -301,6 +316,7 @@ HOST_C = r"""
 /* C host of the repetitive-control tests (tests/test_native_gfntsmc_rc.py): the model
  * contract called directly, model.c included for its internals.
  *   host taps K   prints w_0..w_2K of rc_binomial_taps (C99 %a, exact)
+ *   host init NAME VALUE   sets one parameter, initialises, prints the answer and message
  *   host loops    closes the loop over a crude plant (one 716 Hz mode, one sample of delay)
  *                 for every design below: ulp jitter of h, h -> 1.2 h (N changes, the tables
  *                 restart), a step size whose N does not fit (discarded, the instance
@@ -452,6 +468,15 @@ int main(int argc, char **argv)
         return 0;
     }
     if (argc == 2 && strcmp(argv[1], "loops") == 0) return loops();
+    if (argc == 4 && strcmp(argv[1], "init") == 0) {  /* one parameter set, then initialize */
+        static union { double d; char bytes[sizeof(GfntsmcController)]; } store;
+        ModelLog log = {sink, NULL};
+        MODEL_INTERFACE.set_defaults(store.bytes);
+        set(store.bytes, argv[2], strtod(argv[3], NULL));
+        int rc = MODEL_INTERFACE.initialize(store.bytes, 0.0, &log);
+        printf("%d %s\n", rc, rc == MODEL_OK ? "" : last_msg);
+        return 0;
+    }
     return 2;
 }
 """

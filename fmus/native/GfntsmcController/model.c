@@ -79,6 +79,8 @@ typedef struct {
     int rc_n;                      /* N: samples per period at the current step size */
     int rc_p;                      /* phase of the step being taken, 0..N-1 */
     int rc_k;                      /* steps taken since the (re)start, up to rc_lead */
+    int rc_m, rc_K;                /* rc_lead, rc_order as initialised */
+    double rc_period, rc_gamma;    /* rc_period [s], rc_gain as initialised */
     double rc_w[RC_TAPS];          /* the 2K + 1 taps w_i */
     double rc_c[RC_MAX];           /* learned correction c (N used) */
     double rc_r[RC_MAX];           /* c + gamma e before the filter (N used) */
@@ -226,11 +228,11 @@ static void rc_binomial_taps(int K, double *w)
 static int rc_samples(const GfntsmcController *g, double h, int *n, char *msg)
 {
     char b1[32], b2[32];
-    const double q = nearbyint(g->v.rc_period / h);  /* default rounding mode: half to even */
-    const int lo = g->v.rc_lead + 2 * g->v.rc_order + 2;
+    const double q = nearbyint(g->rc_period / h);  /* default rounding mode: half to even */
+    const int lo = g->rc_m + 2 * g->rc_K + 2;
     if (!((double)lo <= q && q <= (double)RC_MAX)) {
         snprintf(msg, SMC_MSG, "parameter rc_period = %s s is %.0f samples of h = %s s: repetitive "
-                 "control needs rc_lead + 2 rc_order + 2 = %d to %d samples", smc_repr(g->v.rc_period, b1),
+                 "control needs rc_lead + 2 rc_order + 2 = %d to %d samples", smc_repr(g->rc_period, b1),
                  q, smc_repr(h, b2), lo, RC_MAX);
         return 1;
     }
@@ -251,7 +253,7 @@ static void rc_restart(GfntsmcController *g, int n)
 /* Gfntsmc._rc_learn: after the step of phase p with measured error e (header) */
 static void rc_learn(GfntsmcController *g, double e)
 {
-    const int N = g->rc_n, m = g->v.rc_lead, K = g->v.rc_order, p = g->rc_p;
+    const int N = g->rc_n, m = g->rc_m, K = g->rc_K, p = g->rc_p;
     g->rc_p = p + 1 < N ? p + 1 : 0;
     if (g->rc_k < m) {
         g->rc_k++;
@@ -259,7 +261,7 @@ static void rc_learn(GfntsmcController *g, double e)
     }
     double *c = g->rc_c, *R = g->rc_r;
     const int j = p >= m ? p - m : p - m + N;
-    R[j] = c[j] + g->v.rc_gain * e;
+    R[j] = c[j] + g->rc_gamma * e;
     int i = j - 2 * K;
     if (i < 0) i += N;
     double acc = 0.0;
@@ -443,7 +445,11 @@ static int initialize(void *p, double t0, const ModelLog *log)
         return fail(log, m);
     }
     g->rc = v->rc_period > 0.0;
-    rc_binomial_taps(v->rc_order, g->rc_w);
+    g->rc_m = v->rc_lead;
+    g->rc_K = v->rc_order;
+    g->rc_period = v->rc_period;
+    g->rc_gamma = v->rc_gain;
+    rc_binomial_taps(g->rc_K, g->rc_w);
     SmcParams sp;
     sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
     sp.feedforward = v->feedforward ? 1 : 0;
