@@ -8,9 +8,13 @@ the block "repetitive control") in the native twin (fmus/native/GfntsmcControlle
   they differ by without it, the rounding of the observer's initialisation maths (~1e-14
   relative).  The table c integrates the error once per period, but through a contraction
   (|Q (1 - gamma z^m T)| < 1 where it learns, |Q| <= 1 where it does not), so that
-  difference is carried, not amplified: measured max |dy| ~1.4e-14 um, max |du| ~8e-14 V
-  over 2000 steps (five 50 Hz periods).  Each case also shows that the learning acts: the
-  loop with rc_period = 0 differs from it by far more than the bar.
+  difference is carried, not amplified: measured over the 2000 steps of each case below,
+  max |dy| 1.4e-14 to 1.1e-13 um and every output within 8e-15 to 1.4e-13 of its range.
+  Each case also shows that the learning acts: the loop with rc_period = 0 differs from it
+  by 0.27 to 2.4 um, far more than the bar.  (A learning loop that diverges, e.g. rc_order
+  0 over 20 periods of 100 Hz, or delay_steps = 0 without feedforward at 200 Hz with
+  rc_lead = 2, parts the twins exponentially from rounding on, like any unstable loop:
+  such cases are not a test of the arithmetic and are left out.)
 * The taps binom(2K, i) / 4^K against Python's rc_taps bit for bit for every K up to 128
   (binom(256, 128) ~ 5.8e75 is not exact in double: a Pascal triangle in double differs
   from Python's correctly rounded conversion in 145 of the 257 taps of K = 128, and 67
