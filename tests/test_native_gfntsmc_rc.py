@@ -54,10 +54,11 @@ GF = "GfntsmcController"
 @pytest.mark.parametrize("params,f,plant", [
     ({"rc_period": 1.0 / 50.0}, 50.0, NOISY),                       # defaults: N = 400
     ({"rc_period": 1.0 / 200.0}, 200.0, NOISY),                     # N = 100
-    # K = 0 and 1 hardly filter: there the learning grows slowly at high frequencies
-    # (|1 - gamma z^m T| > 1 there; measured |u| 4.2 -> 6.9 V over the five periods at K = 0,
-    # and 20 periods of 100 Hz run away to 300 V, where any rounding difference grows
-    # exponentially): five periods of 50 Hz, where it stays small
+    # K = 0 and 1 hardly filter: the learning then grows slowly at high frequencies
+    # (|1 - gamma z^m T| > 1 there; measured |u| 4.2 -> 6.9 V over the five periods at K = 0;
+    # 20 periods of 100 Hz run away, |u| to 80 V at K = 0 and 330 V at K = 1, gamma = 1.2,
+    # and any rounding difference grows exponentially): five periods of 50 Hz, where it
+    # stays small
     ({"rc_period": 1.0 / 50.0, "rc_order": 0}, 50.0, NOISY),        # no filter: one tap
     ({"rc_period": 1.0 / 50.0, "rc_order": 1, "rc_gain": 1.2}, 50.0, NOISY),
     ({"rc_period": 1.0 / 100.0, "rc_lead": 0}, 100.0, None),
