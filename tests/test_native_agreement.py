@@ -1,7 +1,9 @@
 """Every case of the scenario files tracking.toml, robustness.toml,
 tracking_mismatch.toml, gfntsmc_paper_preset.toml, tracking_bench.toml (the bench
-plant: DAC, amplifier, creep, gain error, sensor, noise density, ADC), settling.toml
-and fair.toml, run through our master on
+plant: DAC, amplifier, creep, gain error, sensor, noise density, ADC), settling.toml,
+fair.toml and robust_rc.toml (repetitive control: the learning's first 200 steps here; its
+learned periods in tests/test_native_gfntsmc_rc.py and the full run of
+benchmarks/native_agreement.py), run through our master on
 the native FMUs and on the pythonfmu FMUs: every recorded signal agrees to
 1e-9 (um for positions, V for volts; the issue's bound) at every step.
 
@@ -31,7 +33,7 @@ from nanopos.experiments.scenario import load_scenario
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["tracking", "robustness", "tracking_mismatch", "gfntsmc_paper_preset", "tracking_bench",
-             "settling", "fair"]
+             "settling", "fair", "robust_rc"]
 CI_STEPS = 200
 TOL = 1e-9
 NOISE_OFF = False

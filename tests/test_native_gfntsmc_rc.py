@@ -43,7 +43,7 @@ from test_gfntsmc import triangle
 from test_native_gfntsmc_integral import KI, STIFF
 from test_native_smc import GF_OUT, NOISY, closed_loop, compare
 
-from nanopos.control.gfntsmc import RC_MAX, rc_taps
+from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, rc_taps
 from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
 pytestmark = pytest.mark.fmu
@@ -150,11 +150,14 @@ def _init_error(fmu, params) -> str:
     return str(exc.value)
 
 
+LO_DEFAULT = RC_DEFAULTS["rc_lead"] + 2 * RC_DEFAULTS["rc_order"] + 2  # shortest period at the defaults
+
+
 @pytest.mark.parametrize("params,samples,lo", [
-    ({"rc_period": 1.0}, 20000, 12),                                   # too long for the table
+    ({"rc_period": 1.0}, 20000, LO_DEFAULT),                           # too long for the table
     ({"rc_period": 1.0 / 200.0, "rc_order": 128}, 100, 260),            # too short for the filter
     ({"rc_period": 259 * H, "rc_order": 128}, 259, 260),                # one sample short
-    ({"rc_period": (RC_MAX + 1) * H}, RC_MAX + 1, 12),                  # one sample long
+    ({"rc_period": (RC_MAX + 1) * H}, RC_MAX + 1, LO_DEFAULT),          # one sample long
 ], ids=["1s", "K=128@200Hz", "lo-1", "max+1"])
 def test_a_period_out_of_range_is_an_error_at_initialisation(params, samples, lo):
     for fmu in (native_fmu(GF), python_fmu(GF)):  # the oracle refuses it too
