@@ -305,3 +305,20 @@ def compare_twins(model: str, params: dict, n: int, **kw) -> tuple[list[str], np
     outs_n, b = run_twin(native_fmu(model), params, n, **kw)
     assert outs_p == outs_n
     return outs_p, a, b
+
+
+def open_loop(f, k0: int, steps: int, freq: float, sensor, outputs, h: float = H) -> list:
+    """Drive a controller FMU instance ``f`` open loop from step ``k0`` for ``steps`` steps:
+    the triangle of ``freq`` Hz (tests/test_gfntsmc.triangle) as y_ref / dy_ref and
+    ``sensor(k, y_ref)`` as y_s (inputs independent of the outputs); the rows of ``outputs``."""
+    from test_gfntsmc import triangle
+
+    rows = []
+    for k in range(k0, k0 + steps):
+        yr, dyr = triangle(k * h, freq)
+        f.set("y_ref", yr)
+        f.set("dy_ref", dyr)
+        f.set("y_s", sensor(k, yr))
+        f.do_step(k * h, h)
+        rows.append([f.get(n) for n in outputs])
+    return rows

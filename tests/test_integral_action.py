@@ -7,28 +7,20 @@ import math
 
 import numpy as np
 import pytest
+from core_loops import assert_fmu_equals_core, closed_loop_u
 
 from nanopos.control.gfntsmc import Gfntsmc
 from nanopos.physics.linear import linear_axis
-from nanopos.physics.plant import PiezoAxisPlant, PlantParams
-from nanopos.physics.reference import ScanReference
 from nanopos.studies.analysis import max_abs_pole
 from nanopos.studies.fair_study import run_triangle
 
 H = 5e-5
 KI = 2 * math.pi * 100.0
+F_LOOP = 100.0
 
 
-def _loop(ctrl, n=2000, f=100.0, seed=4):
-    ref = ScanReference(frequency=f)
-    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=seed))
-    out = []
-    for k in range(n):
-        u = ctrl.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
-        ref.step(k * H, H)
-        plant.step(u, 0.0, H)
-        out.append(u)
-    return np.array(out)
+def _loop(ctrl, n=2000, f=F_LOOP, seed=4, eps=0.0):
+    return closed_loop_u(ctrl, n, f, seed, eps)
 
 
 def test_off_is_bit_for_bit_the_published_law():
@@ -67,21 +59,9 @@ def test_integral_action_removes_most_of_the_eps_velocity_lag():
 
 @pytest.mark.fmu
 def test_fmu_bit_for_bit_with_the_core(fmu_dir):
-    from nanopos.cosim.fmi_host import FmuInstance
-
     params = {"ki_e": KI, "ki2_e": 2e4}
     core = Gfntsmc.from_params(**params)
-    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=4))
-    ref = ScanReference(frequency=100.0)
-    with FmuInstance(fmu_dir / "GfntsmcController.fmu", "ki", params) as f:
-        for k in range(800):
-            for name, v in (("y_ref", ref.y_ref), ("dy_ref", ref.dy_ref), ("y_s", plant.y_s)):
-                f.set(name, v)
-            f.do_step(k * H, H)
-            u = core.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
-            assert f.get("u") == u, k
-            ref.step(k * H, H)
-            plant.step(u, 0.0, H)
+    assert_fmu_equals_core(fmu_dir / "GfntsmcController.fmu", core, params, 800, 100.0)
 
 
 def test_integral_action_follows_the_step_size_rule():

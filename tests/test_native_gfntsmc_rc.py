@@ -38,7 +38,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from native_helpers import DISCARD, ERROR, OK, H, NativeLib, Raw, native_fmu, python_fmu
+from native_helpers import DISCARD, ERROR, OK, H, NativeLib, Raw, native_fmu, open_loop, python_fmu
 from test_gfntsmc import triangle
 from test_native_gfntsmc_integral import KI, STIFF
 from test_native_smc import GF_OUT, NOISY, closed_loop, compare
@@ -263,17 +263,10 @@ def test_fmu_state_round_trip_carries_the_tables():
 
     def session(params, restore):
         with FmuInstance(native_fmu(GF), "state", params) as f:
-            def run(k0, steps):
-                rows = []
-                for k in range(k0, k0 + steps):
-                    yr, dyr = triangle(k * H, 100.0)
-                    f.set("y_ref", yr)
-                    f.set("dy_ref", dyr)
-                    # open loop, inputs independent of the outputs: a sensor with a periodic error
-                    f.set("y_s", (yr + 0.05 * math.sin(2 * math.pi * 300.0 * k * H)) / 5.0)
-                    f.do_step(k * H, H)
-                    rows.append([f.get(n) for n in GF_OUT])
-                return rows
+            def run(k0, steps):  # a sensor with a periodic error
+                return open_loop(f, k0, steps, 100.0,
+                                 lambda k, yr: (yr + 0.05 * math.sin(2 * math.pi * 300.0 * k * H)) / 5.0,
+                                 GF_OUT)
 
             run(0, 700)  # 3.5 periods of N = 200
             fmu = f.fmu
@@ -300,15 +293,7 @@ def test_fmu_state_round_trip_carries_the_tables():
 def test_in_memory_fmu_state_restores_the_tables():
     with FmuInstance(native_fmu(GF), "state", {"rc_period": 0.005}) as f:
         def run(k0, steps):
-            out = []
-            for k in range(k0, k0 + steps):
-                yr, dyr = triangle(k * H, 200.0)
-                f.set("y_ref", yr)
-                f.set("dy_ref", dyr)
-                f.set("y_s", 0.98 * yr / 5.0)
-                f.do_step(k * H, H)
-                out.append(f.get("u"))
-            return out
+            return open_loop(f, k0, steps, 200.0, lambda k, yr: 0.98 * yr / 5.0, ["u"])
 
         run(0, 450)
         st = f.fmu.getFMUstate()

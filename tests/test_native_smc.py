@@ -34,6 +34,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from native_helpers import open_loop
 from test_gfntsmc import H, triangle
 
 from nanopos.control import jets
@@ -418,17 +419,9 @@ def test_fmu_state_round_trip_is_bit_exact(native_dir, model):
     Bouc-Wen copy and the step-size cache are all in the state)."""
     outputs = GF_OUT if model == "GfntsmcController" else LH_OUT
     with FmuInstance(native_dir / f"{model}.fmu", "state", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}) as f:
-        def run(k0, steps):
-            rows = []
-            for k in range(k0, k0 + steps):
-                yr, dyr = triangle(k * H, 100.0)
-                f.set("y_ref", yr)
-                f.set("dy_ref", dyr)
-                # open loop, inputs independent of the outputs: a tracking sensor with an error
-                f.set("y_s", (yr + 0.05 * math.sin(0.01 * k)) / 5.0)
-                f.do_step(k * H, H)
-                rows.append([f.get(n) for n in outputs])
-            return rows
+        def run(k0, steps):  # a tracking sensor with an error
+            return open_loop(f, k0, steps, 100.0, lambda k, yr: (yr + 0.05 * math.sin(0.01 * k)) / 5.0,
+                             outputs)
 
         run(0, 500)
         fmu = f.fmu

@@ -10,28 +10,20 @@ import pickle
 
 import numpy as np
 import pytest
+from core_loops import assert_fmu_equals_core, closed_loop_u
 
 from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, Gfntsmc, rc_taps
-from nanopos.physics.plant import PiezoAxisPlant, PlantParams
-from nanopos.physics.reference import ScanReference
 from nanopos.studies import rc_study
 from nanopos.studies.fair_study import run_triangle
 
 H = 5e-5
 F = 50.0
 RC = {"rc_period": 1.0 / F}
+F_LOOP = F
 
 
-def _loop(ctrl, n=2000, f=F, seed=4, eps=0.0):
-    ref = ScanReference(frequency=f)
-    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=seed, eps=eps))
-    out = []
-    for k in range(n):
-        u = ctrl.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
-        ref.step(k * H, H)
-        plant.step(u, 0.0, H)
-        out.append(u)
-    return np.array(out)
+def _loop(ctrl, n=2000, f=F_LOOP, seed=4, eps=0.0):
+    return closed_loop_u(ctrl, n, f, seed, eps)
 
 
 def test_off_is_bit_for_bit_the_published_law():
@@ -151,18 +143,5 @@ def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_n
 
 @pytest.mark.fmu
 def test_fmu_bit_for_bit_with_the_core(fmu_dir):
-    from nanopos.cosim.fmi_host import FmuInstance
-
     params = {**RC, "rc_order": 3}
-    core = Gfntsmc.from_params(**params)
-    plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=4))
-    ref = ScanReference(frequency=F)
-    with FmuInstance(fmu_dir / "GfntsmcController.fmu", "rc", params) as f:
-        for k in range(1000):
-            for name, v in (("y_ref", ref.y_ref), ("dy_ref", ref.dy_ref), ("y_s", plant.y_s)):
-                f.set(name, v)
-            f.do_step(k * H, H)
-            u = core.step(ref.y_ref, ref.dy_ref, plant.y_s, H)
-            assert f.get("u") == u, k
-            ref.step(k * H, H)
-            plant.step(u, 0.0, H)
+    assert_fmu_equals_core(fmu_dir / "GfntsmcController.fmu", Gfntsmc.from_params(**params), params, 1000, F)

@@ -31,7 +31,8 @@ def test_robust_rc_report_rows_are_the_runs_numbers(tmp_path, fmu_dir):
         r0, r20 = rms[(g, 0.0)], rms[(g, 0.2)]
         spread = abs(r20 / r0 - 1.0)
         nom = r0 / rms[("law", 0.0)] - 1.0
-        row = f"| exact | {name} | {1e3 * r0:.1f} | {1e3 * r20:.1f} | {100 * spread:.0f} % | {100 * nom:+.0f} % |"
+        row = (f"| exact | {name} | {1e3 * r0:.1f} | {1e3 * r20:.1f} | {100 * spread:.0f} % | "
+               f"{100 * nom:+.0f} % |")
         assert row in rep, row
         ok = spread <= 0.10 and nom <= 0.10
         line = next(ln for ln in rep.splitlines() if ln.startswith(f"| exact | {name} |"))

@@ -26,10 +26,10 @@ import argparse
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from ..physics import bench
 from ..studies.fair_study import run_triangle
@@ -148,15 +148,18 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
           f"(ki_e = 2 pi 100 1/s); `rc` (rc_period = 1/f, "
           + ", ".join(f"{k} = {v}" for k, v in rcp.items()) + ").", "",
           "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread | mismatch spread | "
-          "bench RMS eps 0 / 20 % [nm] | spread | ensemble median / max [nm] | max dev | nominal change exact / bench | chatter max | amp-limited steps max | meets |",
+          "bench RMS eps 0 / 20 % [nm] | spread | ensemble median / max [nm] | max dev | "
+          "nominal change exact / bench | chatter max | amp-limited steps max | meets |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summ:
         ln.append(
             f"| {s['design']} | {s['frequency']:g} | {s['variant']} | "
             f"{1e3 * s['exact_rms0']:.1f} / {1e3 * s['exact_rms20']:.1f} | {_pct(s['exact_spread'])} | "
             f"{_pct(s['mismatch_spread'])} | {1e3 * s['bench_rms0']:.1f} / {1e3 * s['bench_rms20']:.1f} | "
-            f"{_pct(s['bench_spread'])} | {1e3 * s['ensemble_rms_median']:.1f} / {1e3 * s['ensemble_rms_max']:.1f} | "
-            f"{_pct(s['ensemble_dev_max'])} | {_pct(s['exact_nominal_change'])} / {_pct(s['bench_nominal_change'])} | "
+            f"{_pct(s['bench_spread'])} | "
+            f"{1e3 * s['ensemble_rms_median']:.1f} / {1e3 * s['ensemble_rms_max']:.1f} | "
+            f"{_pct(s['ensemble_dev_max'])} | "
+            f"{_pct(s['exact_nominal_change'])} / {_pct(s['bench_nominal_change'])} | "
             f"{100 * s['chatter_max']:.2f} % | {s['limited_max']} | {'yes' if s['meets_target'] else 'no'}"
             + (f" (failed: {', '.join(s['failed'])})" if s["failed"] else "") + " |")
     return "\n".join(ln) + "\n"
@@ -187,11 +190,12 @@ def plot_learning(curves: dict, path: Path) -> None:
 
     names = sorted({p for p, _ in curves}, key=lambda p: [k[0] for k in curves].index(p))
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.4), sharey=True)
-    for ax, pname in zip(axes, names):
+    for ax, pname in zip(axes, names, strict=True):
+        labels = {"law": "law", "ki": "integral action", "rc": "repetitive control"}
         for variant, style in (("law", "-"), ("ki", "--"), ("rc", "-")):
             y = 1e3 * curves[(pname, variant)]
             ax.semilogy(np.arange(1, len(y) + 1), y, style, marker="o" if variant == "rc" else None,
-                        ms=3, label={"law": "law", "ki": "integral action", "rc": "repetitive control"}[variant])
+                        ms=3, label=labels[variant])
         ax.axvspan(len(y) - 2.5, len(y) + 0.5, color="0.9", zorder=0)
         ax.set_title(pname, fontsize=10)
         ax.set_xlabel("period (50 Hz)")

@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from ..cosim.registry import make_core
 from ..physics import bench
@@ -100,7 +100,8 @@ def standard_plant_set(members: int = 6, seed: int = 0) -> dict:
 def main(argv=None) -> int:
     from ..control.gfntsmc import RC_DEFAULTS
 
-    ap = argparse.ArgumentParser(prog="python -m nanopos.studies.rc_study", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m nanopos.studies.rc_study",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--gain", type=float, default=RC_DEFAULTS["rc_gain"])
     ap.add_argument("--lead", type=int, default=RC_DEFAULTS["rc_lead"])
     ap.add_argument("--order", type=int, default=RC_DEFAULTS["rc_order"])
@@ -124,7 +125,7 @@ def main(argv=None) -> int:
     sel = [i for i, x in enumerate(f) if i % max(1, len(f) // 10) == 0]
     print(f"{'plant':18s}" + "".join(f"{f[i]:>12.0f}" for i in sel))
     for name, T in Ts.items():
-        print(f"{name:18s}" + "".join(f"{abs(T[i]):7.3f}/{math.degrees(math.atan2(T[i].imag, T[i].real)):4.0f}" for i in sel))
+        print(f"{name:18s}" + "".join(f"{abs(T[i]):7.3f}/{math.degrees(np.angle(T[i])):4.0f}" for i in sel))
     r = {name: rho(T, f, a.gain, a.lead, a.order) for name, T in Ts.items()}
     worst = max(float(v.max()) for v in r.values())
     print(f"\ndesign gain {a.gain}, lead {a.lead}, order {a.order}: worst rho {worst:.3f}")
