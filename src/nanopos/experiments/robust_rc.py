@@ -33,6 +33,7 @@ import tomllib
 
 from ..physics import bench
 from ..studies.fair_study import run_triangle
+from .fair_report import RC_TARGET
 from .runner import task_pool
 
 __all__ = ["designs", "cases", "summarise", "main"]
@@ -41,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[3]
 TRANSIENT = 10
 EPS = (0.0, 0.05, 0.10, 0.20)
 KI = 2.0 * math.pi * 100.0
-TARGET = 0.10
+TARGET = RC_TARGET  # the 10 %, the same bar as the scenario report's
 
 
 def designs(root: Path = ROOT) -> dict:

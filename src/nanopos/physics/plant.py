@@ -175,25 +175,35 @@ class PiezoAxisPlant:
         p = self.params
         if self.bench_on:
             return self._step_bench(u, disturbance, h, lam, gam, c)
-        if u > p.u_max:
-            u = p.u_max
+        u = self._clamp(u)
+        self.H = self.bw.apply(u) if p.hysteresis else p.bouc_wen.d * u
+        self._modal(self.H, disturbance, lam, gam, c)
+        self.y_s = self._sense(self.y)
+        return self.y_s
+
+    def _clamp(self, u: float) -> float:
+        """The +/-u_max clamp of the applied input, counted (plain and bench step)."""
+        u_max = self.params.u_max
+        if u > u_max:
+            u = u_max
             self.saturated += 1
-        elif u < -p.u_max:
-            u = -p.u_max
+        elif u < -u_max:
+            u = -u_max
             self.saturated += 1
         self.u_applied = u
-        self.H = self.bw.apply(u) if p.hysteresis else p.bouc_wen.d * u
-        H = self.H
+        return u
+
+    def _modal(self, drive: float, disturbance: float, lam, gam, c) -> float:
+        """The exact ZOH step of the modal states for the held ``drive``; sets y."""
         z = self.z
         y = disturbance
         for i in range(len(z)):
-            zi = lam[i] * z[i] + gam[i] * H
+            zi = lam[i] * z[i] + gam[i] * drive
             z[i] = zi
             y += (c[i] * zi).real
         self.disturbance = disturbance
         self.y = y
-        self.y_s = self._sense(self.y)
-        return self.y_s
+        return y
 
     def _bench_consts(self, h):
         if self._h_cache != h:
@@ -211,13 +221,7 @@ class PiezoAxisPlant:
         a_c, a_s, sig = self._bench_consts(h)
         if self.dac_q > 0.0:  # B1
             u = _bench.quantise(u, self.dac_q)
-        if u > p.u_max:
-            u = p.u_max
-            self.saturated += 1
-        elif u < -p.u_max:
-            u = -p.u_max
-            self.saturated += 1
-        self.u_applied = u
+        u = self._clamp(u)
         v0 = self.v_amp
         if self.amp_on:  # B2
             v1, m, lim = _bench.amplifier_step(v0, u, h, self.amp_w, self.amp_r)
@@ -232,14 +236,7 @@ class PiezoAxisPlant:
             self.creep = a_c * self.creep + (1.0 - a_c) * self.H
             drive = drive + b["creep_gain"] * self.creep
         drive = self.gain * drive  # B4
-        z = self.z
-        y = disturbance
-        for i in range(len(z)):
-            zi = lam[i] * z[i] + gam[i] * drive
-            z[i] = zi
-            y += (c[i] * zi).real
-        self.disturbance = disturbance
-        self.y = y
+        y = self._modal(drive, disturbance, lam, gam, c)
         if b["sensor_bw"] > 0.0:  # B5
             self.y_f = a_s * self.y_f + (1.0 - a_s) * y
         else:
