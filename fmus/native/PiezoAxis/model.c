@@ -475,6 +475,30 @@ static double modal_update(const PiezoAxis *m, double H, double dist, Cplx *z)
     return y;
 }
 
+/* a step whose outputs are not finite is discarded, the state kept (both steps) */
+static int discard_nonfinite(const ModelLog *log, double t, double u, double dist, double y, double ys)
+{
+    model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
+              "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
+              t, u, dist, y, ys);
+    return MODEL_DISCARD;
+}
+
+/* commit what both steps advance on copies: modal states, Bouc-Wen, noise, clamp, outputs */
+static void commit_step(PiezoAxis *m, const Cplx *z, const BwState *bws, const NoisePcg *rng,
+                        double u, int sat, double H, double y, double ys)
+{
+    PiezoAxisVars *v = &m->v;
+    memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
+    m->bws = *bws;
+    m->rng = *rng;
+    m->u_applied = u;
+    v->saturated = sat;
+    v->H = H;
+    v->y = y;
+    v->y_s = ys;
+}
+
 /* ---- one step with the bench effects (PiezoAxisPlant._step_bench) ---------- */
 static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
 {
@@ -515,26 +539,14 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
         c = r < c ? r : c;
         ys = bench_quantise(c, m->adc_q);
     }
-    if (!isfinite(y) || !isfinite(ys) || !isfinite(H) || !isfinite(y_f)) {
-        model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
-                  "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
-                  t, v->u, dist, y, ys);
-        return MODEL_DISCARD;
-    }
-    /* commit */
-    memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
-    m->bws = bws;
-    m->rng = rng;
-    m->u_applied = u;
+    if (!isfinite(y) || !isfinite(ys) || !isfinite(H) || !isfinite(y_f))
+        return discard_nonfinite(log, t, v->u, dist, y, ys);
+    commit_step(m, z, &bws, &rng, u, sat, H, y, ys);
     m->creep = creep;
     m->y_f = y_f;
-    v->saturated = sat;
     v->limited += lim;
     v->v_amp = v1;
     v->i_amp = m->i_scale * (v1 - v0) / h;
-    v->H = H;
-    v->y = y;
-    v->y_s = ys;
     return MODEL_OK;
 }
 
@@ -569,21 +581,9 @@ static int do_step(void *mp, double t, double h, const ModelLog *log)
     ys = y / v->sensor_gain;
     if (v->noise_std > 0.0)
         ys += v->noise_std * noise_normal(&rng, &m->ztab);
-    if (!isfinite(y) || !isfinite(ys) || !isfinite(H)) {
-        model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V, disturbance = %.17g um "
-                  "gives a non-finite output (y = %.17g um, y_s = %.17g V): step discarded, state kept",
-                  t, v->u, dist, y, ys);
-        return MODEL_DISCARD;
-    }
-    /* commit */
-    memcpy(m->z, z, sizeof(Cplx) * (size_t)m->nblk);
-    m->bws = bws;
-    m->rng = rng;
-    m->u_applied = u;
-    v->saturated = sat;
-    v->H = H;
-    v->y = y;
-    v->y_s = ys;
+    if (!isfinite(y) || !isfinite(ys) || !isfinite(H))
+        return discard_nonfinite(log, t, v->u, dist, y, ys);
+    commit_step(m, z, &bws, &rng, u, sat, H, y, ys);
     return MODEL_OK;
 }
 
