@@ -18,7 +18,7 @@ in the same order), medians over the repeats:
   is native) and with the Python step loop (``fast_loop=False``), and the
   ratio pythonfmu / native per step;
 * with ``--importers``: the PID and GFNTSMC loops under libcosim and ecos
-  (the runners of tests/dropin_helpers.py, in fresh processes), pythonfmu
+  (the runners of tests/helpers/dropin_helpers.py, in fresh processes), pythonfmu
   beside native; per-step cost from two run lengths (setup cancels out).
 
 For each it prints microseconds per 50 us step, the real-time factor
@@ -78,7 +78,7 @@ def run_fmi(components: dict, seconds: float, fast_loop=None, clock=time.perf_co
 
 def importer_worker(importer: str, kind: str, ctrl: str, n: int) -> None:
     """(in a fresh process) one loop under libcosim or ecos; prints the wall seconds."""
-    sys.path.insert(0, str(ROOT / "tests"))
+    sys.path.insert(0, str(ROOT / "tests" / "helpers"))
     import dropin_helpers as dh
 
     fmus = build_fmus.expected_fmus() if kind == "pythonfmu" else build_fmus.expected_native_fmus()

@@ -4,7 +4,7 @@
     python benchmarks/fmi_fuzz.py                          # 10,000 lifecycles, seed 1
     python benchmarks/fmi_fuzz.py --lifecycles 2000 --seed 7 --batch 200
 
-Lifecycles (tests/fmi_fuzz_engine.py: fmi2Instantiate, usually an initialisation, up to
+Lifecycles (tests/helpers/fmi_fuzz_engine.py: fmi2Instantiate, usually an initialisation, up to
 40 random operations, fmi2FreeInstance; each on an FMU drawn at random, FMU states
 shared across instances and FMUs of a batch) run in child processes of ``--batch``
 lifecycles.  A child that dies by a signal is a *crash*, one that prints nothing for
@@ -30,13 +30,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ENGINE = ROOT / "tests" / "fmi_fuzz_engine.py"
+ENGINE = ROOT / "tests" / "helpers" / "fmi_fuzz_engine.py"
 
 
 def run_batch(fmus, seed, first, count, stall):
     """Run lifecycles first .. first+count-1 in one child; returns (next lifecycle to run,
     outcome, violations, calls, steps) with outcome 'done', 'crash' or 'hang'."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests" / "helpers")])}
     p = subprocess.Popen([sys.executable, str(ENGINE), str(seed), str(first), str(count), *map(str, fmus)],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     sel = selectors.DefaultSelector()
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         print("first: " + json.dumps(violations[0])[:1500])
     for lc, rc in crashed[:10]:
         print(f"  crashed: lifecycle {lc}, exit {rc} (its operations again, without the batch's "
-              f"earlier states: python tests/fmi_fuzz_engine.py {args.seed} {lc} 1 <FMUs>)")
+              f"earlier states: python tests/helpers/fmi_fuzz_engine.py {args.seed} {lc} 1 <FMUs>)")
     return 0 if not (crashed or hung or violations) else 1
 
 

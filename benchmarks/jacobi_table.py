@@ -15,7 +15,7 @@ Bouc-Wen feedforward, LHOSMC, PPF-I and PID without; 25/50/100/200 Hz triangles,
 * ``jacobi_master``: our master, Jacobi, plant ``tau = 0`` (the SSP packages' default
   set ``jacobi``, nanopos.cosim.ssp.COUPLING_SETS);
 * ``libcosim``, ``ecos``: the same Jacobi loop under the two importers (each run in a
-  fresh process, tests/dropin_helpers.py), plant ``tau = 0``.
+  fresh process, tests/helpers/dropin_helpers.py), plant ``tau = 0``.
 
 Errors ``e = y - y_ref`` [um] over the measured window: MAX and RMS; ``ratio`` = importer /
 Gauss-Seidel.  Writes the JSON that ``nanopos report results/tracking``
@@ -38,7 +38,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "helpers"))
 
 import build_fmus  # noqa: E402
 import dropin_helpers as dh  # noqa: E402

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Native FMUs versus pythonfmu FMUs on every case of the scenario files of
-tests/test_native_agreement.py (SCENARIOS), at the cases' full durations (the test runs
+tests/native/test_native_agreement.py (SCENARIOS), at the cases' full durations (the test runs
 200 steps each).
 
     python benchmarks/native_agreement.py [--steps N] [--only tracking ...]
@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests"), str(ROOT / "src")]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "helpers"), str(ROOT / "src")]
 
 from test_native_agreement import SCENARIOS, TOL, compare_case  # noqa: E402
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "helpers"))
 
 from nanopos.control.gfntsmc import Gfntsmc  # noqa: E402
 from nanopos.control.lhosmc import Lhosmc  # noqa: E402

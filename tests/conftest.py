@@ -8,8 +8,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+TESTS = Path(__file__).resolve().parent
+# tests/ is grouped by layer (physics, control, cosim, native, experiments, studies); the
+# shared helper modules live in tests/helpers/.  Both stay importable by module name from any
+# test file (``import native_helpers``, ``from test_gfntsmc import triangle``): test file
+# basenames are unique across the folders.
+LAYERS = ("helpers", "physics", "control", "cosim", "native", "experiments", "studies")
+for _p in [ROOT, *(TESTS / name for name in LAYERS)]:
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
 import build_fmus  # noqa: E402
 

@@ -214,3 +214,10 @@ def test_two_fmus_one_after_the_other_in_one_process(fmu_dir):
     assert int(n) == 201
     assert 0.5 < float(y_end) < 6.0  # 1 V through d = 3.2 um/V and the loop, 10 ms after the jump
     assert float(u_end) > 0.0  # y_ref = 1 um, y_s = 0: the PID pushes up
+
+
+def test_test_files_have_unique_basenames():
+    """tests/ is grouped by layer and every folder is on sys.path (tests/conftest.py), so a
+    test module is known by its basename alone: two files of one name would shadow each other."""
+    names = [p.name for p in (ROOT / "tests").rglob("*.py")]
+    assert sorted(n for n in set(names) if names.count(n) > 1 and n != "conftest.py") == []

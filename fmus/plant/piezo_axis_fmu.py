@@ -11,7 +11,7 @@ h bounded: a3 <= a2 (with a2 + a3 > 0) and a1/(a2 + a3) <= 1e6 um (``check_bouc_
 fmi2ExitInitializationMode; the native twin applies the same).  ``eps`` must keep the
 plant stable: for the reference modes and delay that is -0.1456 < eps < 42.39 (the
 poles of the scaled denominator cross the imaginary axis there;
-``tests/test_fmu_state.py`` finds the window again); fmi2ExitInitializationMode
+``tests/cosim/test_fmu_state.py`` finds the window again); fmi2ExitInitializationMode
 refuses an unstable set, naming eps and the unstable poles.
 """
 

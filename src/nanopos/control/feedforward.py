@@ -14,7 +14,7 @@ Speed (per-step hot path).  ``command`` runs the same Newton iteration as
 test) and ``applied`` the same exact move as :func:`nanopos.physics.hysteresis.bw_move`,
 operation for operation, with the parameter-only constants (``a2 +/- a3``,
 ``+/-a1/k``, ``-k``) computed once: the results are bit-identical to those
-functions (``tests/test_control_fast_paths.py``).  ``command_apply`` fuses the
+functions (``tests/control/test_control_fast_paths.py``).  ``command_apply`` fuses the
 two and reuses the last Newton move when the clamp does not act.
 """
 

@@ -23,7 +23,7 @@ Why ``STEP_RTOL = 1e-9``:
 * what it can change: versus the constant-step run, nothing (the controller computes
   exactly the constant-step arithmetic; what remains is the plant's and the
   reference's own use of the host's times, a few 1e-13 um in 0.1 s: tested in
-  tests/test_jitter.py).  Versus a controller rebuilt for the host's exact ``h`` it
+  tests/cosim/test_jitter.py).  Versus a controller rebuilt for the host's exact ``h`` it
   differs by ``K * |h/h_0 - 1|`` with ``K`` the sensitivity of the loop to a relative
   change of the controller's step, measured ``K <= 6.4`` (V or um per unit, all four
   controllers, ``python benchmarks/jitter_speed.py`` prints it): for the jitter hosts

@@ -12,7 +12,7 @@
   max |S| and the |T| peak.
 
 Chatter share: the energy of ``u - mean(u)`` above 5 kHz over its energy above 0 Hz, in
-the measured window (the definition of ``tests/test_gfntsmc.py``).
+the measured window (the definition of ``tests/control/test_gfntsmc.py``).
 """
 
 from __future__ import annotations

@@ -1,0 +1,490 @@
+"""Random FMI 2.0 call sequences against the project's FMUs, judged by the FMU error policy.
+
+One *lifecycle* = fmi2Instantiate, a sequence of operations, fmi2FreeInstance.  An
+operation is a tuple ``(name, i, x, y)``: ``name`` one of :data:`OPS`, ``i`` an integer
+that picks a variable, a state, a variant, and ``x``, ``y`` two floats (values, times,
+step sizes).  The same tuples come from ``random.Random`` (benchmarks/fmi_fuzz.py, the
+long campaign) or from hypothesis strategies (tests/cosim/test_fuzz_fmi.py), and run in a
+process of their own: a crash of the host is then a dead child, counted by the parent.
+
+The oracle (:class:`Oracle`) follows each instance through the FMI 2.0 state machine
+(instantiated, initializationMode, stepComplete, terminated, fatal) and states, for
+every call, which statuses the policy allows (README "FMU error policy"):
+
+* a call the state machine forbids: fmi2Fatal (fmi2DoStep: fmi2Discard), then every
+  later call fmi2Fatal until fmi2Reset or fmi2FreeInstance;
+* fmi2DoStep in stepComplete: fmi2Discard for a communication point that is not
+  finite or not the end of the last step (relative tolerance 1e-9), a step size that
+  is not finite and positive, a non-finite input; otherwise OK, or Discard (a step that
+  would give a non-finite output), or fatal naming a divergence guard;
+* fmi2Set* of an input: OK from instantiation on; of an output: Fatal; of a parameter:
+  Fatal after initialisation, before it OK or Fatal (the oracle does not know every
+  constraint), Fatal for a non-finite Real;
+* fmi2SetFMUstate: Fatal for a state of another FMU or of another phase, OK or Fatal
+  (another structure) for a state of the same FMU and phase.
+
+Checked besides the status: a message at error level naming the call for every status
+other than OK; no non-finite output with fmi2OK; outputs unchanged by a Discard;
+outputs after fmi2SetFMUstate equal to those when the state was taken.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import random
+import sys
+
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from nanopos.cosim.fmi_host import extracted
+
+try:
+    from fmpy import calloc, free
+except ImportError:  # pragma: no cover
+    from fmpy.fmi2 import calloc, free
+
+OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+H = 5e-5
+INST, INIT, STEP, TERM, DEAD = "instantiated", "initializationMode", "stepComplete", "terminated", "fatal"
+
+#: operations, repeated to weight them (stepping and inputs dominate a real run)
+OPS = (["doStep"] * 10 + ["setInput"] * 6 + ["getReal"] * 3 + ["setParam"] * 3 + ["getInteger", "getBoolean"]
+       + ["setupExperiment", "enter", "exit"] * 2 + ["terminate", "reset"]
+       + ["getState"] * 2 + ["setState"] * 2 + ["serialize", "deserialize", "freeState"]
+       + ["badVr", "setOutput", "setInteger", "setBoolean"])
+
+#: values worth trying beside random floats
+SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.5, 3.0, 1e-3, 12.0, 5e-324, -5e-324, 1e-310, 2.2250738585072014e-308,
+           1e-300, 1e300, -1e308, 1e308, 1.7976931348623157e308, math.inf, -math.inf, math.nan, 5e-5, 1e-6]
+
+
+class Raw:
+    """One instance through fmpy's FMU2Slave: every call returns its status; logs kept."""
+
+    def __init__(self, path, name):
+        self.md, unzip = extracted(path)
+        self.model = self.md.coSimulation.modelIdentifier
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.logs: list[tuple[int, str]] = []
+
+        def logger(env, inst, status, category, message):
+            self.logs.append((int(status), message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._cb = cb
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model,
+                             instanceName=name)
+        self.fmu.instantiate(callbacks=cb, loggingOn=True)
+        self.live = True
+
+    def call(self, fn, *args):
+        """(status, result) of one FMI call."""
+        try:
+            return OK, fn(*args)
+        except Exception as exc:  # fmpy's FMICallException carries the status
+            st = getattr(exc, "status", None)
+            if st is None:
+                raise
+            return int(st), None
+
+    def free(self):
+        if self.live:
+            self.live = False
+            self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded
+
+
+class Oracle:
+    """What the policy allows for each call, following one instance's state."""
+
+    def __init__(self, raw: Raw):
+        self.raw = raw
+        vs = raw.md.modelVariables
+        self.inputs = [v for v in vs if v.causality == "input"]
+        self.outputs = [v for v in vs if v.causality == "output"]
+        self.params = [v for v in vs if v.causality == "parameter"]
+        self.reals = [v for v in vs if v.type == "Real"]
+        self.ints = [v for v in vs if v.type == "Integer"]
+        self.bools = [v for v in vs if v.type == "Boolean"]
+        self.reset()
+
+    def reset(self):
+        self.phase = INST
+        self.t_next = 0.0
+        self.t_start = 0.0
+        self.inputs_finite = True
+        self.input_values = {v.name: float(v.start or 0.0) for v in self.inputs}
+
+
+class Fuzzer:
+    """Runs lifecycles; ``violations`` collects what broke the policy."""
+
+    def __init__(self, fmus: dict, max_states: int = 6):
+        self.fmus = dict(fmus)  # model name -> path
+        self.names = sorted(self.fmus)
+        self.pool: list[tuple[object, dict]] = []  # (state, meta) shared by all instances
+        self.blobs: list[tuple[bytes, dict]] = []
+        self.max_states = max_states
+        self.violations: list[dict] = []
+        self.calls = 0
+        self.steps = 0
+        self.lifecycle = 0
+
+    # ---- bookkeeping ----------------------------------------------------------
+    def violate(self, op, why, raw=None, logs=None):
+        self.violations.append({"lifecycle": self.lifecycle, "op": repr(op)[:200], "why": why,
+                                "logs": [m[:300] for _, m in (logs or [])][-4:],
+                                "model": raw.model if raw else None})
+
+    def expect(self, op, st, allowed, raw, n_logs, call_name, need_words=None):
+        logs = raw.logs[n_logs:]
+        self.calls += 1
+        if st not in allowed:
+            self.violate(op, f"{call_name}: status {st}, the policy allows {sorted(allowed)}", raw, logs)
+            return
+        if st != OK:
+            errs = [m for s, m in logs if s >= ERROR]
+            if not any(call_name in m for m in errs):
+                self.violate(op, f"{call_name}: status {st} without an error message naming the call",
+                             raw, logs)
+            elif need_words and st == FATAL and not any(w in m for m in errs for w in need_words):
+                self.violate(op, f"{call_name}: fatal without a message naming {need_words}", raw, logs)
+
+    def _outputs(self, raw, orc):
+        """Output values (as the FMU answers them) or None if not readable now."""
+        out = []
+        for v in orc.outputs:
+            fn = raw.fmu.getReal if v.type == "Real" else raw.fmu.getInteger
+            st, val = raw.call(fn, [v.valueReference])
+            if st != OK:
+                return None
+            out.append(val[0])
+        return out
+
+    def _check_outputs(self, op, raw, orc, what):
+        """Every output finite with fmi2OK (in stepComplete / terminated)."""
+        n = len(raw.logs)
+        vals = self._outputs(raw, orc)
+        if vals is None:
+            self.violate(op, f"outputs not readable with OK in state {orc.phase} after {what}", raw,
+                         raw.logs[n:])
+            orc.phase = DEAD
+            return None
+        for v, x in zip(orc.outputs, vals, strict=False):
+            if isinstance(x, float) and not math.isfinite(x):
+                self.violate(op, f"output {v.name} = {x!r} with fmi2OK after {what}", raw)
+        return vals
+
+    # ---- one lifecycle --------------------------------------------------------
+    def run_lifecycle(self, model_index: int, ops):
+        name = self.names[model_index % len(self.names)]
+        raw = Raw(self.fmus[name], f"fz{self.lifecycle}")
+        orc = Oracle(raw)
+        try:
+            for op in ops:
+                self.apply(raw, orc, op)
+        finally:
+            raw.free()
+            self.lifecycle += 1
+        if self.lifecycle % 16 == 0:
+            gc.collect()  # a reference-count fault surfaces here, in this lifecycle's process
+
+    def _add_state(self, state, meta, raw):
+        self.pool.append((state, meta))
+        while len(self.pool) > self.max_states:
+            old, _ = self.pool.pop(0)
+            raw.call(raw.fmu.freeFMUstate, old)  # any live instance releases a state
+
+    def apply(self, raw: Raw, orc: Oracle, op):
+        kind, i, x, y = op
+        f = raw.fmu
+        n = len(raw.logs)
+        dead = orc.phase == DEAD
+        fat = {FATAL}
+        if kind == "setupExperiment":
+            t0 = x if i % 3 == 0 else 0.0
+            st, _ = raw.call(f.setupExperiment, None, t0, None)
+            ok = orc.phase == INST and math.isfinite(t0)
+            self.expect(op, st, {OK} if ok else fat, raw, n, "fmi2SetupExperiment")
+            if st == OK:
+                orc.t_start = orc.t_next = t0
+            elif not dead:
+                orc.phase = DEAD
+        elif kind == "enter":
+            st, _ = raw.call(f.enterInitializationMode)
+            self.expect(op, st, {OK} if orc.phase == INST else fat, raw, n, "fmi2EnterInitializationMode")
+            orc.phase = INIT if st == OK else DEAD
+        elif kind == "exit":
+            st, _ = raw.call(f.exitInitializationMode)
+            self.expect(op, st, {OK, FATAL} if orc.phase == INIT else fat, raw, n,
+                        "fmi2ExitInitializationMode")
+            if st == OK:
+                orc.phase = STEP
+                orc.t_next = orc.t_start
+                self._check_outputs(op, raw, orc, "fmi2ExitInitializationMode")
+            else:
+                orc.phase = DEAD
+        elif kind == "terminate":
+            st, _ = raw.call(f.terminate)
+            self.expect(op, st, {OK} if orc.phase == STEP else fat, raw, n, "fmi2Terminate")
+            orc.phase = TERM if st == OK else DEAD
+        elif kind == "reset":
+            st, _ = raw.call(f.reset)
+            self.expect(op, st, {OK}, raw, n, "fmi2Reset")
+            orc.reset()
+        elif kind == "doStep":
+            self._do_step(raw, orc, op)
+        elif kind in ("setInput", "setParam", "setOutput", "setInteger", "setBoolean"):
+            self._set(raw, orc, op)
+        elif kind in ("getReal", "getInteger", "getBoolean", "badVr"):
+            self._get(raw, orc, op)
+        elif kind == "getState":
+            st, state = raw.call(f.getFMUstate)
+            self.expect(op, st, fat if dead else {OK}, raw, n, "fmi2GetFMUstate")
+            if st == OK:
+                outs = self._outputs(raw, orc) if orc.phase in (STEP, TERM) else None
+                self._add_state(state, {"model": raw.model, "phase": orc.phase, "t_next": orc.t_next,
+                                        "t_start": orc.t_start, "outputs": outs, "owner": raw,
+                                        "inputs_finite": orc.inputs_finite}, raw)
+            elif not dead:
+                orc.phase = DEAD
+        elif kind == "setState":
+            if not self.pool:
+                return
+            state, meta = self.pool[i % len(self.pool)]
+            st, _ = raw.call(f.setFMUstate, state)
+            same = meta.get("model") == raw.model and meta.get("phase") == orc.phase
+            allowed = fat if dead or not same else {OK, FATAL}
+            self.expect(op, st, allowed, raw, n, "fmi2SetFMUstate")
+            if st == OK:
+                orc.t_next, orc.t_start = meta["t_next"], meta["t_start"]
+                orc.inputs_finite = meta["inputs_finite"]
+                if meta["outputs"] is not None:
+                    now = self._outputs(raw, orc)
+                    want = meta["outputs"]
+                    if now is None or any(not _same(a, b) for a, b in zip(now, want, strict=False)):
+                        self.violate(op, f"outputs after fmi2SetFMUstate {now} differ from those when "
+                                     f"the state was taken {meta['outputs']}", raw)
+            else:
+                orc.phase = DEAD
+        elif kind == "serialize":
+            if not self.pool:
+                return
+            state, meta = self.pool[i % len(self.pool)]
+            st, blob = raw.call(f.serializeFMUstate, state)
+            self.expect(op, st, {OK}, raw, n, "fmi2SerializeFMUstate")  # class level: always OK
+            if st == OK:
+                self.blobs.append((bytes(blob), dict(meta)))
+                del self.blobs[:-6]
+        elif kind == "deserialize":
+            if not self.blobs:
+                blob, meta = b"", {"model": None}
+            else:
+                blob, meta = self.blobs[i % len(self.blobs)]
+                meta = dict(meta)
+            variant = (i // 7) % 5
+            if variant == 1:  # truncated
+                blob, meta = blob[: len(blob) // 2], {"model": None}
+            elif variant == 2:  # garbage
+                rnd = random.Random(i)
+                blob, meta = bytes(rnd.randrange(256) for _ in range(1 + i % 200)), {"model": None}
+            elif variant == 3:  # valid JSON, not a state
+                blob, meta = b'{"__fmu__": "' + raw.model.encode() + b'", "x": [1, 2]}', {"model": None}
+            st, state = raw.call(f.deSerializeFMUstate, blob)
+            self.expect(op, st, {OK}, raw, n, "fmi2DeSerializeFMUstate")  # class level: always OK
+            if st == OK:
+                meta["owner"] = raw
+                meta.setdefault("phase", None)
+                self._add_state(state, meta, raw)
+        elif kind == "freeState":
+            if not self.pool:
+                return
+            state, meta = self.pool.pop(i % len(self.pool))
+            st, _ = raw.call(f.freeFMUstate, state)
+            self.expect(op, st, {OK}, raw, n, "fmi2FreeFMUstate")
+        else:  # pragma: no cover
+            raise ValueError(kind)
+
+    def _do_step(self, raw, orc, op):
+        _, i, x, y = op
+        f = raw.fmu
+        mode = i % 10
+        tn = orc.t_next
+        h = H if (i // 10) % 3 else y
+        if mode <= 5:
+            t = tn
+        elif mode == 6:
+            t = x
+        elif mode == 7:
+            t = tn - abs(h if math.isfinite(h) else H)  # backwards
+        elif mode == 8:
+            t = tn * (1.0 + 1e-12) if tn else 1e-300  # within the tolerance: valid
+        else:
+            t = tn + 10 * H  # a skipped stretch
+        valid_time = math.isfinite(t) and abs(t - tn) <= 1e-9 * max(abs(tn), h if h > 0 else 0.0)
+        valid = (orc.phase == STEP and valid_time and 0.0 < h < math.inf and orc.inputs_finite)
+        before = self._outputs(raw, orc) if orc.phase == STEP else None
+        n = len(raw.logs)
+        st, _ = raw.call(f.doStep, t, h, True)
+        self.steps += 1
+        if orc.phase == DEAD:
+            allowed = {FATAL}
+        elif orc.phase != STEP:
+            allowed = {DISCARD}
+        elif valid:
+            allowed = {OK, DISCARD, FATAL}
+        elif math.isfinite(t) and 0.0 < h < math.inf and orc.inputs_finite and abs(t - tn) <= 1e-8 * max(
+                abs(tn), h):
+            allowed = {OK, DISCARD, FATAL}  # at the edge of the tolerance: either answer is right
+        else:
+            allowed = {DISCARD}
+        self.expect(op, st, allowed, raw, n, "fmi2DoStep",
+                    need_words=("divergence guard",) if orc.phase == STEP else None)
+        if st == OK:
+            orc.t_next = t + h
+            self._check_outputs(op, raw, orc, f"fmi2DoStep(t={t!r}, h={h!r})")
+        elif st == DISCARD and before is not None:
+            after = self._outputs(raw, orc)
+            if after is None or any(not _same(a, b) for a, b in zip(after, before, strict=False)):
+                self.violate(op, f"a Discard changed the outputs: {before} -> {after}", raw)
+        elif st == FATAL:
+            orc.phase = DEAD
+
+    def _set(self, raw, orc, op):
+        kind, i, x, y = op
+        f = raw.fmu
+        n = len(raw.logs)
+        if kind == "setInput":
+            if not orc.inputs:
+                return
+            v = orc.inputs[i % len(orc.inputs)]
+            val = x if (i // 5) % 3 == 0 else float(y if math.isfinite(y) and abs(y) < 1e3 else 1.0)
+        elif kind == "setParam":
+            ps = [p for p in orc.params if p.type == "Real"]
+            v = ps[i % len(ps)]
+            val = x if (i // 3) % 2 == 0 else float(v.start) * (1.0 + 0.01 * (i % 7))
+        elif kind == "setOutput":
+            outs = [o for o in orc.outputs if o.type == "Real"]
+            v = outs[i % len(outs)]
+            val = x
+        elif kind == "setInteger":
+            if not orc.ints:
+                return
+            v = orc.ints[i % len(orc.ints)]
+            val = int(v.start or 0) if i % 2 else (i % 9) - 2
+        else:
+            if not orc.bools:
+                return
+            v = orc.bools[i % len(orc.bools)]
+            val = bool(i % 2)
+        call = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}[v.type]
+        fn = {"Real": f.setReal, "Integer": f.setInteger, "Boolean": f.setBoolean}[v.type]
+        st, _ = raw.call(fn, [v.valueReference], [val])
+        if orc.phase == DEAD or v.causality == "output":
+            allowed = {FATAL}
+        elif v.causality == "input":
+            allowed = {OK} if orc.phase in (INST, INIT, STEP) else {FATAL}
+        else:  # parameter: before the end of initialisation, if the value is valid
+            allowed = {OK, FATAL} if orc.phase in (INST, INIT) else {FATAL}
+            if v.type == "Real" and not math.isfinite(val):
+                allowed = {FATAL}
+        self.expect(op, st, allowed, raw, n, call)
+        if st == OK and v.causality == "input":
+            orc.input_values[v.name] = val
+            orc.inputs_finite = all(math.isfinite(a) for a in orc.input_values.values())
+        elif st != OK:
+            orc.phase = DEAD
+
+    def _get(self, raw, orc, op):
+        kind, i, x, y = op
+        f = raw.fmu
+        n = len(raw.logs)
+        readable = orc.phase in (INIT, STEP, TERM)
+        if kind == "badVr":
+            vr = 10_000 + i % 1000
+            st, _ = raw.call(f.getReal if i % 2 else f.setReal, [vr], *([] if i % 2 else [[1.0]]))
+            self.expect(op, st, {FATAL}, raw, n, "fmi2GetReal" if i % 2 else "fmi2SetReal")
+            orc.phase = DEAD
+            return
+        pool = {"getReal": orc.reals, "getInteger": orc.ints, "getBoolean": orc.bools}[kind]
+        if not pool:
+            return
+        vs = [pool[(i + k) % len(pool)] for k in range(1 + i % 3)]
+        fn = {"getReal": f.getReal, "getInteger": f.getInteger, "getBoolean": f.getBoolean}[kind]
+        st, vals = raw.call(fn, [v.valueReference for v in vs])
+        self.expect(op, st, {OK} if readable and orc.phase != DEAD else {FATAL}, raw, n,
+                    "fmi2" + kind[0].upper() + kind[1:])
+        if st != OK:
+            orc.phase = DEAD
+        elif orc.phase in (STEP, TERM):
+            for v, a in zip(vs, vals, strict=False):
+                if v.causality == "output" and isinstance(a, float) and not math.isfinite(a):
+                    self.violate(op, f"output {v.name} = {a!r} with fmi2OK", raw)
+
+
+def _same(a, b) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+# ---- random operations (the long campaign) ------------------------------------------
+def random_value(rnd: random.Random) -> float:
+    r = rnd.random()
+    if r < 0.5:
+        return rnd.choice(SPECIAL)
+    if r < 0.8:
+        return rnd.uniform(-20.0, 20.0)
+    return math.ldexp(rnd.uniform(-1.0, 1.0), rnd.randint(-1074, 1023))
+
+
+def random_lifecycle(rnd: random.Random, max_ops: int = 40):
+    """A lifecycle that usually gets to stepping: a prelude then random operations."""
+    ops = []
+    if rnd.random() < 0.8:
+        ops += [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0)]
+        ops += [("setParam", rnd.randrange(10**6), random_value(rnd), random_value(rnd))
+                for _ in range(rnd.randrange(3))]
+        ops += [("exit", 0, 0.0, 0.0)]
+    for _ in range(rnd.randrange(max_ops)):
+        ops.append((rnd.choice(OPS), rnd.randrange(10**6), random_value(rnd), random_value(rnd)))
+    return ops
+
+
+def main(argv=None) -> int:
+    """Child process: ``python fmi_fuzz_engine.py SEED FIRST COUNT FMU...``; prints
+    ``start k`` before lifecycle k, one ``violation {...}`` line per violation and a
+    final ``done calls steps`` line."""
+    import json
+
+    argv = sys.argv[1:] if argv is None else argv
+    seed, first, count = int(argv[0]), int(argv[1]), int(argv[2])
+    fmus = {}
+    for p in argv[3:]:
+        md, _ = extracted(p)
+        fmus[md.coSimulation.modelIdentifier] = p
+    fz = Fuzzer(fmus)
+    for k in range(first, first + count):
+        rnd = random.Random(seed * 1_000_003 + k)
+        fz.lifecycle = k
+        print(f"start {k}", flush=True)
+        n_viol = len(fz.violations)
+        fz.run_lifecycle(rnd.randrange(len(fmus)), random_lifecycle(rnd))
+        for v in fz.violations[n_viol:]:
+            print("violation " + json.dumps(v), flush=True)
+    print(f"done {fz.calls} {fz.steps}", flush=True)
+    sys.stdout.flush()
+    import os
+
+    os._exit(0)  # pythonfmu's binaries may abort in the exit handlers (docs/drop-in.md)
+
+
+if __name__ == "__main__":
+    main()
