@@ -109,7 +109,7 @@ def test_simulated_pulse_response_is_the_analysed_loop(name, eps):
 
 
 def test_predicted_instability_of_a_slow_derivative_filter_is_simulated():
-    """plant-model.md: a derivative filter as slow as 100 rad/s destabilises the PID.
+    """docs/plant-model.md: a derivative filter as slow as 100 rad/s destabilises the PID.
     The analysis finds the limit between 1e-5 s and 5e-5 s; the (unclamped) core loop
     grows at the predicted rate."""
     assert analyse(Pid(tau_d=1e-5), linear_axis()).stable

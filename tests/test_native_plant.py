@@ -9,7 +9,7 @@ Two parts:
   error where the algorithm differs (roots, expm, DARE);
 * the native ``PiezoAxis.fmu`` (built from the current sources into a temporary
   folder) against the pythonfmu ``PiezoAxis.fmu`` and the core
-  :class:`nanopos.plant.PiezoAxisPlant` over long random input sequences.
+  :class:`nanopos.physics.plant.PiezoAxisPlant` over long random input sequences.
 
 Sensor noise: the native FMU reproduces numpy's ``default_rng(seed)``
 (``fmus/native/common/noise.c``: SeedSequence and PCG64 bit for bit, the

@@ -4,7 +4,7 @@ common/smc.c, common/jets.c) against their Python oracle.
 * ``common/jets.c`` against ``nanopos.control.jets``: bit for bit (the same operations in
   the same order), including the c_0 = 0 branches, the overflow and the singular case.
 * Each native controller FMU against its pythonfmu twin, both through fmpy's FMU2Slave
-  (``nanopos.fmi_host.FmuInstance``), each in a closed loop with its own copy of the Python
+  (``nanopos.cosim.fmi_host.FmuInstance``), each in a closed loop with its own copy of the Python
   plant core (``PiezoAxisPlant``; with sensor noise both copies draw the same seeded
   sequence): every output at every step, the plant output y over the run.
 

@@ -1,7 +1,7 @@
 """PiezoAxis.fmu: one piezo nanopositioner axis (10th order + Bouc-Wen).
 
 Thin wrapper of :class:`nanopos.physics.plant.PiezoAxisPlant`; the equations are in
-``src/nanopos/plant.py``, ``linear.py`` and ``hysteresis.py``.
+``src/nanopos/physics/plant.py``, ``linear.py`` and ``hysteresis.py``.
 
 Parameter ranges: besides the physical constraints, every parameter of the plant model
 has a finite declared range (``bounded``) wide enough for any real stage and narrow

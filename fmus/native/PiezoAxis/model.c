@@ -1,8 +1,8 @@
 /* PiezoAxis: one axis of a piezo-driven flexure nanopositioner, native twin of
- * fmus/plant/piezo_axis_fmu.py (oracle: src/nanopos/plant.py, linear.py,
+ * fmus/plant/piezo_axis_fmu.py (oracle: src/nanopos/physics/plant.py, linear.py,
  * hysteresis.py).
  *
- * Signal chain (Hammerstein form, shared/design/plant-model.md):
+ * Signal chain (Hammerstein form, docs/plant-model.md):
  *
  *   u [V] --clamp +/-u_max--> Bouc-Wen (Eq. 2) --H [um]--> G(s) (Eq. 1) --> y [um] (+ disturbance)
  *         --> y_s = y / sensor_gain [V] (+ white noise, std noise_std [V])
@@ -65,7 +65,7 @@
 #include "bench.h"
 #include "PiezoAxis_vars.h"
 
-#define PA_TIME_SCALE 1e-4   /* s, the unit of scaled time (nanopos.linear.TIME_SCALE) */
+#define PA_TIME_SCALE 1e-4   /* s, the unit of scaled time (nanopos.physics.linear.TIME_SCALE) */
 #define PA_NMODES 4
 #define PA_MAXORD (2 * PA_NMODES + 2)
 #define PA_H_RTOL 1e-12      /* relative tolerance of the step-size cache */

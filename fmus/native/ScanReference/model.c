@@ -1,5 +1,5 @@
 /* ScanReference: the scan reference y_ref(t) [um] and its slope dy_ref(t) [um/s]
- * (nanopos.reference.ScanReference; the operations are the same, in the same
+ * (nanopos.physics.reference.ScanReference; the operations are the same, in the same
  * order, so the values agree with the Python bit for bit).
  *
  * Every value is computed from the absolute time t, never accumulated.  With

@@ -1,5 +1,5 @@
 /* What the two linear baselines (PidController, PpfiController) share: the
- * parameter checks of nanopos.params.finite and the optional inverse Bouc-Wen
+ * parameter checks of nanopos.physics.params.finite and the optional inverse Bouc-Wen
  * feedforward (nanopos.control._baseline.FeedforwardPart). */
 #ifndef NANOPOS_BASELINE_H
 #define NANOPOS_BASELINE_H

@@ -7,7 +7,7 @@
  *     dh/dv = s*a1 - k*h,   k = a2 + s*g*a3,
  * so the move is solved in closed form (an exponential approach to s*a1/k, a
  * straight line when k == 0) with at most one change of region when h crosses
- * zero.  The operations are those of nanopos.hysteresis.bw_move and of the
+ * zero.  The operations are those of nanopos.physics.hysteresis.bw_move and of the
  * constant-folded copy in nanopos.control.feedforward (bit-identical to each
  * other): the results agree with the Python to the last bit.
  */
@@ -33,10 +33,10 @@ typedef struct { BwParams p; BwDir dir[2]; } BwModel;
 int bw_model_init(BwModel *m, const BwParams *p, char *msg, size_t n);
 
 /* exact state after the input moves monotonically by du from state h0
- * (nanopos.hysteresis.bw_move); du == 0 returns h0 */
+ * (nanopos.physics.hysteresis.bw_move); du == 0 returns h0 */
 double bw_move(double h0, double du, const BwModel *m);
 
-/* a stateful element driven by a zero-order-held input (nanopos.hysteresis.BoucWen) */
+/* a stateful element driven by a zero-order-held input (nanopos.physics.hysteresis.BoucWen) */
 typedef struct { double u, h; } BwState;
 
 /* moves from the last input to u (when u differs) and returns H = d*u - h */

@@ -360,7 +360,7 @@ def _inferred(meta):
              "8000 Hz, damping 0.02 / 0.03 / 0.04 / 0.05, DC-gain shares 0.99203 / 0.005 / "
              "0.00203 / 0.00094, 50 us delay by a 2/2 Pade factor (10th order), unit DC gain, "
              "sensor 5 um/V, amplifier input clamp +/-10 V; Bouc-Wen d 3.2, a1 1.3, a2 0.6, "
-             "a3 0.05 are the paper's (`shared/design/plant-model.md`).",
+             "a3 0.05 are the paper's (docs/plant-model.md in the nanopos-fmu repository).",
              f"* **Amplitude** of the references: +/-{', '.join(f'{a:g}' for a in sorted(amps))} um "
              "(inferred: the paper does not state it)."]
     if diffs:

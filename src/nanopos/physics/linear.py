@@ -1,6 +1,6 @@
 """Linear dynamics of one nanopositioner axis: modes + Pade delay, 10th order.
 
-The reference plant (``shared/design/plant-model.md``, *inferred*; the paper
+The reference plant (``docs/plant-model.md``, *inferred*; the paper
 publishes no coefficients) is
 
     G(s) = P(s) * sum_i g_i * w_i^2 / (s^2 + 2*z_i*w_i*s + w_i^2)

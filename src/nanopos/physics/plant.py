@@ -1,6 +1,6 @@
 """The piezo nanopositioner axis: clamp -> Bouc-Wen -> G(s) -> sensor.
 
-Signal chain (Hammerstein form, ``shared/design/plant-model.md``)::
+Signal chain (Hammerstein form, ``docs/plant-model.md``)::
 
     u [V] --clamp +/-u_max--> Bouc-Wen --H [um]--> G(s) --> y [um] (+ disturbance)
           --> y_s = y / sensor_gain [V] (+ seeded white noise, std noise_std [V])

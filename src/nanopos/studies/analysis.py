@@ -350,7 +350,7 @@ def main(argv=None) -> int:
         except Exception:  # noqa: BLE001 - reported above already
             continue
         print(format_row(model, r))
-    # the facts plant-model.md records about the PID's derivative filter
+    # the facts docs/plant-model.md records about the PID's derivative filter
     try:
         from ..control.pid import Pid
 
