@@ -9,8 +9,8 @@ Lifecycles (tests/fmi_fuzz_engine.py: fmi2Instantiate, usually an initialisation
 shared across instances and FMUs of a batch) run in child processes of ``--batch``
 lifecycles.  A child that dies by a signal is a *crash*, one that prints nothing for
 ``--stall`` seconds a *hang* (killed); either way the campaign goes on with the next
-lifecycle in a new child.  Every call is judged by the FMU error policy (README "FMU
-error policy"): a status the policy does not allow, a missing error message, a
+lifecycle in a new child.  Every call is judged by the FMU error policy
+(docs/fmu-errors.md): a status the policy does not allow, a missing error message, a
 non-finite output with fmi2OK, outputs changed by a Discard or not restored by
 fmi2SetFMUstate are *policy violations*.  Printed: attempted / crashed / hung / policy
 violations, calls and steps made, the first violations, wall time.  Exit status 0 only

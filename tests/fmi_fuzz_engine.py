@@ -9,7 +9,7 @@ process of their own: a crash of the host is then a dead child, counted by the p
 
 The oracle (:class:`Oracle`) follows each instance through the FMI 2.0 state machine
 (instantiated, initializationMode, stepComplete, terminated, fatal) and states, for
-every call, which statuses the policy allows (README "FMU error policy"):
+every call, which statuses the policy allows (docs/fmu-errors.md):
 
 * a call the state machine forbids: fmi2Fatal (fmi2DoStep: fmi2Discard), then every
   later call fmi2Fatal until fmi2Reset or fmi2FreeInstance;

@@ -1,7 +1,7 @@
 """Bad input table: every case is answered by an FMI error status with a log message
 at error level naming the variable and the value, and the host goes on.
 
-Policy (nanopos.cosim.slave, README "FMU error policy"): a non-finite
+Policy (nanopos.cosim.slave, docs/fmu-errors.md): a non-finite
 input or a step size that is not finite and positive -> fmi2Discard (state
 untouched: the same instance steps on once the input is fixed); a bad parameter
 (non-finite, out of range, breaking a constraint of the law), a fixed parameter set

@@ -321,7 +321,7 @@ def test_gfntsmc_takes_subnormal_inputs(fmu_dir, preset, value):
 
 def test_eps_window_is_the_documented_one():
     """The stability window of eps for the reference modes and delay, found again by
-    bisection on the plant model: -0.1456 < eps < 42.39 (README, PiezoAxis parameter)."""
+    bisection on the plant model: -0.1456 < eps < 42.39 (docs/fmu-errors.md, PiezoAxis parameters)."""
     from nanopos.physics.linear import LinearAxis
 
     def stable(e):

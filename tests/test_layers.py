@@ -208,7 +208,7 @@ def test_two_fmus_one_after_the_other_in_one_process(fmu_dir):
         print(len(a), float(a['y'][-1]), float(b['u'][-1]))
     """)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    # pythonfmu 0.7.0 may abort at interpreter exit after the work is done (README): judge the output
+    # pythonfmu 0.7.0 may abort at interpreter exit after the work is done (docs/limitations.md): judge the output
     assert p.stdout.strip(), f"no output; exit {p.returncode}; stderr: {p.stderr[-2000:]}"
     n, y_end, u_end = p.stdout.split()
     assert int(n) == 201

@@ -791,8 +791,7 @@ for case in sc.cases:
                         dy={n: float(np.max(np.abs(a[n] - b[n]))) for n in a.dtype.names},
                         noise_seen=float(np.std(a["plant.y_s"] - a["plant.y"] / 5.0)))
 print(json.dumps(res))
-# the process loaded pythonfmu binaries: leave without their exit handlers (README, Known
-# limitations: about one exit in ten aborts with "corrupted double-linked list" after the work)
+# the process loaded pythonfmu binaries: leave without their exit handlers (docs/limitations.md: about one exit in ten aborts with "corrupted double-linked list" after the work)
 from nanopos.cosim.fmi_host import exit_process
 exit_process(0)
 """

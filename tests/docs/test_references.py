@@ -34,7 +34,8 @@ OUTSIDE = re.compile(r"(?<![\w-])(?:\.\./)*" + "shared" + r"/")
 
 
 def _tracked_texts():
-    out = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True)
+    cmd = ["git", "ls-files", "--cached", "--others", "--exclude-standard"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
     for rel in out.stdout.split():
         p = ROOT / rel
         if p == Path(__file__).resolve():
@@ -113,3 +114,35 @@ def test_every_repository_path_named_exists():
 def test_names_kept_out_of_the_check_are_still_used(name):
     """An entry of NOT_MODULES that no file uses any more is dropped, not kept."""
     assert any(m == name for _, _, m in _hits(DOTTED)), f"{name} is used nowhere: drop it from NOT_MODULES"
+
+
+MD_LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading."""
+    h = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return h.replace(" ", "-")
+
+
+def _anchors(md: Path) -> set[str]:
+    text = re.sub(r"```.*?```", "", md.read_text(), flags=re.S)
+    return {_slug(m) for m in re.findall(r"^#+\s+(.*)$", text, flags=re.M)}
+
+
+def test_every_relative_markdown_link_leads_somewhere():
+    bad = []
+    for rel, text in TEXTS.items():
+        if not rel.endswith(".md"):
+            continue
+        text = re.sub(r"```.*?```", "", text, flags=re.S)
+        for target in MD_LINK.findall(text):
+            if re.match(r"[a-z]+:", target):
+                continue  # https:, mailto: ...
+            path, _, anchor = target.partition("#")
+            dest = (ROOT / rel).parent / path if path else ROOT / rel
+            if not dest.exists():
+                bad.append(f"{rel}: {target} (no such file)")
+            elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
+                bad.append(f"{rel}: {target} (no such heading)")
+    assert not bad, "broken links:\n" + "\n".join(bad)

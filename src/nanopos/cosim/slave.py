@@ -17,7 +17,7 @@ two class-level hooks it calls for fmi2SerializeFMUstate / fmi2DeSerializeFMUsta
 never raise (they run without an instance to compensate for): a state that cannot
 be read becomes an *invalid state* that fmi2SetFMUstate refuses with its reason.
 
-Error policy (README "FMU error policy").  pythonfmu lets Python return three
+Error policy (docs/fmu-errors.md).  pythonfmu lets Python return three
 statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
 (any exception); fmi2Error is never reachable from Python.  Hence:
 
