@@ -103,6 +103,7 @@ class InverseBoucWen:
 
     @property
     def d(self) -> float:
+        """The model's Bouc-Wen slope d [um/V]."""
         return self.bw.p.d
 
     @property
@@ -111,6 +112,7 @@ class InverseBoucWen:
         return self.bw.h
 
     def reset(self) -> None:
+        """The model copy back at rest (u = 0, h = 0)."""
         self.bw.reset()
 
     def command_apply(self, H_target: float) -> tuple[float, float, float]:
@@ -190,7 +192,8 @@ class InverseBoucWen:
         return u
 
     def applied(self, u: float) -> float:
-        """Record the input really applied over the next step (clamped like the amplifier)."""
+        """Record the input ``u`` really applied over the next step (clamped like the
+        amplifier); returns the clamped value."""
         u_max = self.u_max
         u = min(max(u, -u_max), u_max)
         bw = self.bw
@@ -200,7 +203,9 @@ class InverseBoucWen:
         return u
 
     def get_state(self) -> list[float]:
+        """The model copy's state ``[u, h]``."""
         return list(self.bw.get_state())
 
     def set_state(self, st) -> None:
+        """Restore the model copy's state ``st`` read by :meth:`get_state`."""
         self.bw.set_state(st)

@@ -121,12 +121,17 @@ class Gfntsmc(SmcBase):
     defaults are the tuned design); ``preset`` 1 ("paper") replaces every law,
     design-model and observer parameter by the published set (Section 4.1);
     feedforward, Bouc-Wen model, sensor gain and clamp stay as given.
+
+    ``params``: keyword parameters named as in ``PARAM_DEFAULTS`` (the FMU's
+    parameters); those not given take their defaults.  A bad value raises a
+    ValueError naming the parameter.
     """
 
     PARAM_DEFAULTS = {"preset": 0, **TUNED, **_COMMON, "ki_e": 0.0, "ki2_e": 0.0, **RC_DEFAULTS}
 
     @classmethod
     def from_params(cls, **kw) -> "Gfntsmc":
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge("Gfntsmc", cls.PARAM_DEFAULTS, kw)
         return cls(**p)
 
@@ -220,6 +225,8 @@ class Gfntsmc(SmcBase):
     # (noise, content above Q's band).  The first m steps learn nothing.  c and R start at 0;
     # a change of step size that changes N restarts them.
     def reset(self) -> None:
+        """Back to the state after construction: the loop at rest, no integral, nothing
+        learned."""
         super().reset()
         self.x_i = 0.0
         self.x_2 = 0.0
@@ -296,12 +303,14 @@ class Gfntsmc(SmcBase):
         c[i if i >= 0 else i + N] = acc
 
     def get_state(self) -> dict:
+        """The internal state as a JSON-able value (what an FMU state stores)."""
         st = {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
         if self._rc:
             st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "p": self.rc_p, "k": self.rc_k}
         return st
 
     def set_state(self, st: dict) -> None:
+        """Restore the internal state ``st`` read by :meth:`get_state`."""
         super().set_state(st)
         self.x_i = float(st.get("x_i", 0.0))
         self.x_2 = float(st.get("x_2", 0.0))

@@ -44,12 +44,18 @@ PARAM_SPECS = {
 
 
 class Lhosmc(SmcBase):
-    """LHOSMC core (registry name ``LhosmcController``)."""
+    """LHOSMC core (registry name ``LhosmcController``).
+
+    ``params``: keyword parameters named as in ``PARAM_DEFAULTS`` (the FMU's
+    parameters); those not given take their defaults.  A bad value raises a
+    ValueError naming the parameter.
+    """
 
     PARAM_DEFAULTS = {**TUNED, "feedforward": True, "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0}
 
     @classmethod
     def from_params(cls, **kw) -> "Lhosmc":
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         return cls(**merge("Lhosmc", cls.PARAM_DEFAULTS, kw))
 
     def __init__(self, **params):

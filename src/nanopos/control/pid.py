@@ -40,7 +40,27 @@ __all__ = ["Pid"]
 
 
 class Pid:
-    """Discrete PID on sensor volts (see module docstring)."""
+    """Discrete PID on sensor volts (see module docstring).
+
+    Parameters
+    ----------
+    KP, KI, KD : float
+        Proportional [V/V], integral [1/s] and derivative [s] gains, >= 0 (the
+        published 1.5, 6500, 0.0005).
+    tau_d : float
+        Time constant [s] of the derivative filter ``KD*s/(tau_d*s + 1)``; 0 (as
+        published): unfiltered.
+    feedforward : bool
+        The exact inverse Bouc-Wen feedforward on (default off: the paper's law).
+    ff_scale : float
+        Weight of ``y_ref`` in the feedforward target ``H* = ff_scale*y_ref + d*u_fb``.
+    sensor_gain : float
+        Sensor sensitivity [um/V], > 0.
+    bouc_wen : BoucWenParams, optional
+        The controller's nominal Bouc-Wen model (default: the reference plant's).
+    u_max : float
+        Amplifier clamp [V] that the feedforward's model follows, > 0.
+    """
 
     #: FMU parameter names and defaults (PidController.fmu declares exactly these)
     PARAM_DEFAULTS = {
@@ -51,6 +71,7 @@ class Pid:
 
     @classmethod
     def from_params(cls, **kw) -> "Pid":
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("Pid", cls.PARAM_DEFAULTS, kw)
         return cls(KP=p["KP"], KI=p["KI"], KD=p["KD"], tau_d=p["tau_d"],
                    feedforward=p["feedforward"], ff_scale=p["ff_scale"], sensor_gain=p["sensor_gain"],
@@ -73,12 +94,15 @@ class Pid:
         self.reset()
 
     def reset(self) -> None:
+        """Back to the state after construction: the loop at rest."""
         self.I = 0.0
         self.e_prev = 0.0
         self.D = 0.0
         self.ff.reset()
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        """The command ``u`` [V] held over ``[t_k, t_k + h]`` from the samples at ``t_k``:
+        ``y_ref`` [um], ``y_s`` [V]; ``dy_ref`` is not used; ``h`` the step [s]."""
         if h != DESIGN_STEP:
             h = self._snap.memo.get(h) or self._snap(h)  # within STEP_RTOL of a known step: that step
         e = y_ref / self.sensor_gain - y_s
@@ -95,9 +119,11 @@ class Pid:
 
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:
+        """The internal state as a JSON-able value (what an FMU state stores)."""
         return {"I": self.I, "e_prev": self.e_prev, "D": self.D, "ff": self.ff.get_state()}
 
     def set_state(self, st: dict) -> None:
+        """Restore the internal state ``st`` read by :meth:`get_state`."""
         self.I = float(st["I"])
         self.e_prev = float(st["e_prev"])
         self.D = float(st["D"])
@@ -105,7 +131,8 @@ class Pid:
 
     # ---- linear analysis ----------------------------------------------------
     def linear_feedback_ss(self, h: float):
-        """``x+ = A x + B y_s``, ``u = C x + D y_s`` with y_ref = 0, feedforward off.
+        """``x+ = A x + B y_s``, ``u = C x + D y_s`` at the step ``h`` with y_ref = 0,
+        feedforward off.
 
         State ``x = [I_{k-1}, e_{k-1}]`` (unfiltered) or ``[I_{k-1}, e_{k-1}, D_{k-1}]``
         (tau_d > 0); ``e = -y_s``.

@@ -63,7 +63,8 @@ PPF_FF_SCALE = 1.0 - (BW_DEFAULTS["d"] / 5.0) * PPF_B0 / PPF_A0
 
 
 def tustin_ppf(b0: float, a1: float, a0: float, h: float):
-    """Tustin image of ``b0/(s^2 + a1 s + a0)``: (num, den) in z^-1, den[0] = 1."""
+    """Tustin image of ``b0/(s^2 + a1 s + a0)`` at the step ``h`` [s]: (num, den) in z^-1,
+    den[0] = 1."""
     c = 2.0 / h
     d0 = c * c + a1 * c + a0
     den = np.array([1.0, (2.0 * a0 - 2.0 * c * c) / d0, (c * c - a1 * c + a0) / d0])
@@ -72,7 +73,29 @@ def tustin_ppf(b0: float, a1: float, a0: float, h: float):
 
 
 class PpfI:
-    """Discrete PPF damping + integral tracking (see module docstring)."""
+    """Discrete PPF damping + integral tracking (see module docstring).
+
+    Parameters
+    ----------
+    ppf_b0, ppf_a1, ppf_a0 : float
+        ``C_PPF(s) = ppf_b0/(s^2 + ppf_a1*s + ppf_a0)`` (Eq. 25: 6.320e7, 11740,
+        4.855e7); ``ppf_b0 >= 0``, ``ppf_a1, ppf_a0 > 0``.
+    KI : float
+        Integral tracking gain [1/s], >= 0 (published 1490).
+    feedforward : bool
+        The exact inverse Bouc-Wen feedforward on (default off: the paper's law).
+    ff_scale : float
+        Weight of ``y_ref`` in the feedforward target ``H* = ff_scale*y_ref + d*u_fb``.
+    ppf_ref : float
+        Weight of the reference in the PPF's input ``y_s - ppf_ref*y_ref/sensor_gain``
+        (feedforward only).
+    sensor_gain : float
+        Sensor sensitivity [um/V], > 0.
+    bouc_wen : BoucWenParams, optional
+        The controller's nominal Bouc-Wen model (default: the reference plant's).
+    u_max : float
+        Amplifier clamp [V] that the feedforward's model follows, > 0.
+    """
 
     #: FMU parameter names and defaults (PpfiController.fmu declares exactly these)
     PARAM_DEFAULTS = {
@@ -83,6 +106,7 @@ class PpfI:
 
     @classmethod
     def from_params(cls, **kw) -> "PpfI":
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("PpfI", cls.PARAM_DEFAULTS, kw)
         return cls(ppf_b0=p["ppf_b0"], ppf_a1=p["ppf_a1"], ppf_a0=p["ppf_a0"], KI=p["KI"],
                    feedforward=p["feedforward"], ff_scale=p["ff_scale"], ppf_ref=p["ppf_ref"],
@@ -119,12 +143,15 @@ class PpfI:
         return self._num, self._den
 
     def reset(self) -> None:
+        """Back to the state after construction: the loop at rest."""
         self.s1 = 0.0  # direct form II transposed states of C_PPF
         self.s2 = 0.0
         self.I = 0.0
         self.ff.reset()
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        """The command ``u`` [V] held over ``[t_k, t_k + h]`` from the samples at ``t_k``:
+        ``y_ref`` [um], ``y_s`` [V]; ``dy_ref`` is not used; ``h`` the step [s]."""
         if h != self._h:
             h = self._snap.memo.get(h) or self._snap(h)  # within STEP_RTOL of a known step: that step
             if h != self._h:
@@ -143,9 +170,11 @@ class PpfI:
 
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:
+        """The internal state as a JSON-able value (what an FMU state stores)."""
         return {"s1": self.s1, "s2": self.s2, "I": self.I, "ff": self.ff.get_state()}
 
     def set_state(self, st: dict) -> None:
+        """Restore the internal state ``st`` read by :meth:`get_state`."""
         self.s1 = float(st["s1"])
         self.s2 = float(st["s2"])
         self.I = float(st["I"])
@@ -153,7 +182,8 @@ class PpfI:
 
     # ---- linear analysis ----------------------------------------------------
     def linear_feedback_ss(self, h: float):
-        """``x+ = A x + B y_s``, ``u = C x + D y_s`` with y_ref = 0, feedforward off.
+        """``x+ = A x + B y_s``, ``u = C x + D y_s`` at the step ``h`` with y_ref = 0,
+        feedforward off.
 
         State ``x = [s1, s2, I]`` (the DF-II-T states of C_PPF, the integral).
         """

@@ -82,8 +82,12 @@ class _Node:
 def simulate_cores(components: dict, connections, t_start: float, t_stop: float, h: float, record,
                    coupling: str = "gauss-seidel", order=None, extra_outputs=None) -> np.ndarray:
     """Like :func:`nanopos.cosim.master.cosimulate` with ``components = {name: (model, params)}``
-    (``model`` a registry name such as ``"PiezoAxis"``).  ``extra_outputs`` maps a
-    component to further output names read from its core (e.g. GFNTSMC diagnostics)."""
+    (``model`` a registry name such as ``"PiezoAxis"``), on the Python cores, no FMI.
+
+    ``connections``, ``t_start``, ``t_stop``, ``h``, ``record``, ``coupling`` and
+    ``order`` mean what they mean there, and the result has the same layout.
+    ``extra_outputs`` maps a component to further output names read from its core
+    (e.g. GFNTSMC diagnostics)."""
     n_steps = steps_of(t_start, t_stop, h)
     extra_outputs = extra_outputs or {}
     nodes = {n: _Node(m, p, t_start, extra_outputs.get(n, ())) for n, (m, p) in components.items()}

@@ -56,7 +56,9 @@ _DTYPES = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
 
 
 def split_name(dotted: str) -> tuple[str, str]:
-    """``"plant.y_s"`` -> ``("plant", "y_s")``."""
+    """Split the dotted name ``dotted`` of a variable: ``"plant.y_s"`` -> ``("plant", "y_s")``.
+
+    A ValueError names ``dotted`` when it is not ``component.variable``."""
     if not isinstance(dotted, str) or "." not in dotted:
         raise ValueError(f"{dotted!r} is not a dotted name 'component.variable'")
     comp, var = dotted.split(".", 1)
@@ -84,8 +86,10 @@ def steps_of(t_start: float, t_stop: float, h: float) -> int:
 def plan_connections(variables: dict, connections, record, coupling="gauss-seidel", order=None):
     """Check names and work out the data flow (shared with :mod:`nanopos.cosim.loop`).
 
-    ``variables`` maps component -> {variable name: (causality, type)}.
-    Returns ``(order, conns, record, fresh)`` with ``conns`` a list of
+    ``variables`` maps component -> {variable name: (causality, type)};
+    ``connections``, ``record``, ``coupling`` and ``order`` are those of
+    :func:`cosimulate`.  A ValueError names the first bad name.  Returns
+    ``(order, conns, record, fresh)`` with ``conns`` a list of
     ``(src, svar, dst, dvar)``, ``record`` a list of ``(comp, var)`` and
     ``fresh`` the set of connection indices whose destination takes the
     source's new output (Gauss-Seidel, source stepped earlier).

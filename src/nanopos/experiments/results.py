@@ -12,7 +12,8 @@ __all__ = ["write_csv", "read_csv", "case_metrics", "write_cases_table", "read_c
 
 
 def write_csv(path, result: np.ndarray) -> None:
-    """Write a structured array as CSV in fmpy.util.write_csv's layout (quoted header)."""
+    """Write the structured array ``result`` to the CSV file ``path`` in
+    fmpy.util.write_csv's layout (quoted header)."""
     names = result.dtype.names
     cols = np.column_stack([result[n].astype(np.float64) for n in names])
     fmt = ["%.17g"] * len(names)
@@ -21,7 +22,8 @@ def write_csv(path, result: np.ndarray) -> None:
 
 
 def read_csv(path) -> np.ndarray:
-    """Read a CSV written by :func:`write_csv` (or fmpy) into a structured array."""
+    """Read the CSV file ``path`` written by :func:`write_csv` (or fmpy) into a structured
+    array."""
     with open(path) as fh:
         names = [n.strip().strip('"') for n in fh.readline().strip().split(",")]
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
@@ -33,7 +35,12 @@ def read_csv(path) -> np.ndarray:
 
 def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
     """MAX / RMS error [um], control RMS / peak [V] and saturation count over the
-    measured window ``[t_measure, t_stop)`` (whole periods for periodic runs)."""
+    measured window ``[t_measure, t_stop)`` (whole periods for periodic runs).
+
+    ``res`` is the run's result (rows ``t_0 .. t_N`` at the communication ``step``
+    [s]), ``case`` its :class:`~nanopos.experiments.scenario.Case` (the window), and
+    ``metrics`` the scenario's metrics table (which signals are the error, the
+    control and the saturation count)."""
     a = int(round(case.t_measure / step))
     n = len(res) - 1  # rows 0..N
     out = {"window_s": [case.t_measure, case.t_stop], "window_samples": n - a}
@@ -77,9 +84,10 @@ def _column(values):
 
 
 def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict | None = None) -> None:
-    """``cases.parquet``: per case its index, id, group, sample, status, error, models,
+    """Write ``cases.parquet`` to ``path``: for each case of ``cases`` (the metrics dicts)
+    its index, id, group, sample, status, error, models,
     metrics (:data:`METRIC_COLUMNS`) and every component parameter as ``param.<comp>.<name>``;
-    the drawn parameter names and ``meta`` go into the schema metadata."""
+    the ``drawn`` parameter names and ``meta`` go into the schema metadata."""
     import json
 
     import pyarrow as pa
@@ -104,7 +112,7 @@ def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict |
 
 
 def read_cases_table(path):
-    """(pyarrow Table, drawn parameter names, meta) of a cases.parquet."""
+    """(pyarrow Table, drawn parameter names, meta) of the cases.parquet file ``path``."""
     import json
 
     import pyarrow.parquet as pq
@@ -116,7 +124,11 @@ def read_cases_table(path):
 
 # ---- metrics.json, checked -------------------------------------------------------
 class MetricsError(ValueError):
-    """A metrics.json that cannot be reported on: names the file and the key."""
+    """A metrics.json that cannot be reported on: names the file and the key.
+
+    The message reads ``"{file}: {key}: {msg}"``; ``file`` and ``key`` are kept as
+    attributes.
+    """
 
     def __init__(self, file, key, msg):
         self.file, self.key = str(file), key

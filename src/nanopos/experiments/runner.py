@@ -53,8 +53,9 @@ def fmu_paths(build: bool = True, kind: str = "pythonfmu") -> dict:
 
 
 def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
-    """Run one case of the validated scenario ``sc`` (a :class:`Scenario`, or a path
-    to load) through the FMUs, write its CSV into ``out_dir``, return its metrics
+    """Run case number ``case_index`` of the validated scenario ``sc`` (a
+    :class:`Scenario`, or a path to load) through the FMUs ``fmus`` (model name ->
+    FMU file), write its CSV into ``out_dir``, return its metrics
     (:func:`.case_run.run_one` does the work)."""
     from .case_run import case_context, run_one
 
@@ -97,8 +98,10 @@ def task_pool(jobs: int):
 
 
 def run_cases(sc, fmus, tmp, jobs, bar):
-    """Every case of ``sc`` on the local pool, CSVs into ``tmp``; the metrics in case
-    order.  (``nanopos run`` goes through :func:`.campaign.run_scenario`, which adds the
+    """Every case of ``sc`` on the local pool of ``jobs`` processes through the FMUs
+    ``fmus`` (model name -> FMU file), CSVs into ``tmp``, with a progress bar when
+    ``bar``; the metrics in case order.  (``nanopos run`` goes through
+    :func:`.campaign.run_scenario`, which adds the
     executors, the resume journal and the results folder.)"""
     from tqdm import tqdm
 
@@ -124,6 +127,9 @@ def run_cases(sc, fmus, tmp, jobs, bar):
 
 
 def metadata(sc, results, jobs):
+    """The ``metrics.json`` document of a run of the scenario ``sc``: the scenario's
+    settings, the plant's defaults, ``jobs`` (the number of worker processes) and
+    ``results``, the cases' metrics in case order."""
     from ..physics.plant import PiezoAxisPlant
 
     return {

@@ -71,7 +71,11 @@ _METRICS = {"error", "control", "saturation"}
 
 
 class ScenarioError(ValueError):
-    """A scenario file that cannot run: names file, key and value."""
+    """A scenario file that cannot run: names file, key and value.
+
+    The message reads ``"{file}: {key} = {value!r}: {msg}"``; ``file``, ``key`` and
+    ``value`` are kept as attributes.
+    """
 
     def __init__(self, file, key, value, msg):
         self.file, self.key, self.value = str(file), key, value
@@ -80,7 +84,16 @@ class ScenarioError(ValueError):
 
 @dataclass
 class Case:
-    """One run of a scenario."""
+    """One run of a scenario.
+
+    ``id`` names the case, ``group`` its sweep; ``vars`` maps the dotted sweep keys
+    to the values that distinguish it; ``components`` maps each component to
+    ``(model, params)``; the run lasts ``t_stop`` [s] and is measured from
+    ``t_measure`` [s]; ``period`` [s] is the reference's period when the run is
+    periodic (else None); ``record`` lists the dotted signals recorded; for a
+    Monte-Carlo case ``sample`` is the draw's index and ``drawn`` maps the dotted
+    keys to the drawn values (None and empty for a sweep case).
+    """
 
     id: str
     group: str
@@ -96,6 +109,19 @@ class Case:
 
 @dataclass
 class Scenario:
+    """A validated, expanded scenario file (:func:`load_scenario`).
+
+    ``path``, ``name`` and ``description`` of the file; the ``[run]`` table's
+    ``step`` [s], ``coupling`` and stepping ``order``; the ``connections`` as
+    ``(source, destination)`` dotted pairs; ``record`` and ``record_optional``
+    (recorded where the model has them) dotted signals; the ``metrics`` table
+    (``error``: [measured, reference], ``control``, ``saturation``); the expanded
+    ``cases`` (:class:`Case`); the parsed TOML as ``raw``; the ``check`` spec
+    (:class:`CheckSpec`), the ``montecarlo`` table (None without one), the
+    ``total_steps`` of all cases and the kind of FMU they run on, ``fmus``
+    (:data:`FMU_KINDS`).
+    """
+
     path: Path
     name: str
     description: str
@@ -126,7 +152,7 @@ def _split(file, key, value):
 
 
 def load_scenario(path, samples: int | None = None, force: bool = False) -> Scenario:
-    """Read, validate and expand a scenario file (no FMU is touched).
+    """Read, validate and expand the scenario file ``path`` (no FMU is touched).
 
     Checks the schema, types, ranges, model names and component names, and
     every case's parameters through the core class's ``from_params`` (the same
@@ -459,9 +485,10 @@ def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
 
 
 def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
-    """Check models, parameter names/types and port names against the FMUs'
-    model descriptions; fills each case's record (record + available
-    record_optional).  ``fmu_paths``: model name -> FMU file."""
+    """Check the models, parameter names/types and port names of the scenario ``sc``
+    against the FMUs' model descriptions; fills each case's record (record +
+    available record_optional).  ``fmu_paths``: model name -> FMU file.  A problem
+    raises :class:`ScenarioError`."""
     from ..cosim.fmi_host import extracted
 
     f = str(sc.path)
@@ -537,7 +564,15 @@ MAX_SHIFT_STEPS = 1000
 @dataclass
 class CheckSpec:
     """The validated ``[check]`` table: which signals are compared (None: every signal
-    of the reference), the default and per-signal tolerances, the metric factors."""
+    of the reference), the default and per-signal tolerances, the metric factors.
+
+    ``signals`` lists the compared dotted signals (None: all); ``default`` is the
+    :class:`SignalTolerance` of a signal without its own entry in ``per_signal``
+    (dotted signal -> tolerance); ``metrics`` maps a metric name to its factor: the
+    metric holds when ``|run| <= factor * |reference| + metric_abs``; ``store`` the
+    format of the reference's CSV files
+    (``"csv"`` or gzip-compressed ``"csv.gz"``).
+    """
 
     signals: list | None
     default: SignalTolerance
@@ -547,6 +582,7 @@ class CheckSpec:
     store: str = "csv"  # the reference's CSV files: "csv" or gzip-compressed "csv.gz"
 
     def tolerance(self, signal: str) -> SignalTolerance:
+        """The tolerance of the dotted ``signal``: its own, else the default."""
         return self.per_signal.get(signal, self.default)
 
 
@@ -961,7 +997,8 @@ def _corr_root(f, corr):
 
 
 def draw_sample(mc: dict, i: int) -> dict:
-    """The drawn parameters of sample ``i``: a function of (seed, i) alone, so the
+    """The drawn parameters of sample ``i`` of the validated ``[montecarlo]`` table
+    ``mc`` (:attr:`Scenario.montecarlo`): a function of (seed, i) alone, so the
     same seed gives the same cases whatever the number of samples, the executor,
     the workers or the order in which cases finish."""
     import numpy as np

@@ -145,7 +145,9 @@ def quantise(x: float, q: float) -> float:
 
 
 def rate_limit(amp_slew: float, amp_i_max: float, c_stack: float, amp_gain: float) -> float:
-    """Input-referred rate limit r [V/s] of B2 (``inf`` when no limit is set)."""
+    """Input-referred rate limit r [V/s] of B2 (``inf`` when no limit is set): the slew
+    limit ``amp_slew`` [V/s] and the current limit ``amp_i_max`` [A] into the stack
+    capacitance ``c_stack`` [F], the stricter one, divided by the gain ``amp_gain``."""
     r = math.inf
     if amp_slew > 0.0:
         r = amp_slew
@@ -158,7 +160,9 @@ def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[f
     """Exact step of B2: ``(v1, mean of v over the step, limited)`` (limited: 1 when the
     rate limit holds for the whole step).
 
-    ``w`` [rad/s] the lag's bandwidth (0: none), ``r`` [V/s] the rate limit (inf: none).
+    ``v0`` [V] the input-referred output at the start of the step, ``u`` [V] the input
+    held over it, ``h`` [s] the step, ``w`` [rad/s] the lag's bandwidth (0: none),
+    ``r`` [V/s] the rate limit (inf: none).
     """
     e0 = u - v0
     if e0 == 0.0:
@@ -188,7 +192,12 @@ def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[f
 
 def noise_sigma(noise_std: float, noise_density: float, sensor_bw: float, sensor_gain: float,
                 h: float) -> float:
-    """Standard deviation [V] of the per-step sensor noise draw (B6)."""
+    """Standard deviation [V] of the per-step sensor noise draw (B6).
+
+    ``noise_std`` [V] white noise plus the noise density ``noise_density``
+    [um/sqrt(Hz)] over the sensor's band (``sensor_bw`` [Hz], first order; 0: the
+    Nyquist band of the step ``h`` [s]), referred to volts by ``sensor_gain`` [um/V].
+    """
     if noise_density <= 0.0:
         return noise_std
     band = math.pi * sensor_bw / 2.0 if sensor_bw > 0.0 else 1.0 / (2.0 * h)

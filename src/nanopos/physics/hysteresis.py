@@ -59,7 +59,8 @@ class BoucWenParams:
         return self.a1 / (self.a2 + self.a3)
 
     def with_scale(self, **factors: float) -> "BoucWenParams":
-        """A copy with each named parameter multiplied by its factor."""
+        """A copy with each parameter named in ``factors`` (d, a1, a2, a3) multiplied by
+        its factor."""
         vals = {k: getattr(self, k) * factors.get(k, 1.0) for k in ("d", "a1", "a2", "a3")}
         return BoucWenParams(**vals)
 
@@ -73,7 +74,8 @@ def _region_move(h0: float, s: float, k: float, a1: float, v: float) -> float:
 
 
 def bw_move(h0: float, du: float, p: BoucWenParams) -> float:
-    """Exact state after the input moves monotonically by ``du`` [V].
+    """Exact state after the input moves monotonically by ``du`` [V] from the state ``h0``
+    [um], for the parameters ``p``.
 
     With v = |du| the travelled distance and s = sign(du),
     ``dh/dv = s*a1 - a2*h - s*a3*|h|``.  On the region with sign(h) = g this is
@@ -109,7 +111,8 @@ class BoucWen:
     """Stateful Bouc-Wen element driven by a zero-order-held input.
 
     ``apply(u)`` moves the input from the last value to ``u`` (one exact
-    monotone move) and returns ``H = d*u - h`` [um].
+    monotone move) and returns ``H = d*u - h`` [um].  ``params``: the model
+    (default: the paper's); ``u0`` [V] and ``h0`` [um]: the initial input and state.
     """
 
     __slots__ = ("p", "u", "h")
@@ -120,10 +123,12 @@ class BoucWen:
         self.h = float(h0)
 
     def reset(self, u0: float = 0.0, h0: float = 0.0) -> None:
+        """Set the input to ``u0`` [V] and the state to ``h0`` [um]."""
         self.u = float(u0)
         self.h = float(h0)
 
     def apply(self, u: float) -> float:
+        """Move the input to ``u`` [V] (one exact monotone move); returns ``H`` [um]."""
         if u != self.u:
             self.h = bw_move(self.h, u - self.u, self.p)
             self.u = u
@@ -134,9 +139,11 @@ class BoucWen:
         return self.p.d * u - bw_move(self.h, u - self.u, self.p)
 
     def get_state(self) -> tuple[float, float]:
+        """``(u, h)``: the last input [V] and the state [um]."""
         return (self.u, self.h)
 
     def set_state(self, state: tuple[float, float]) -> None:
+        """Restore ``state = (u, h)`` read by :meth:`get_state`."""
         self.u, self.h = float(state[0]), float(state[1])
 
 
@@ -146,7 +153,9 @@ def bw_inverse(bw: BoucWen, H_target: float, tol: float = 1e-12, max_iter: int =
     Solves ``d*u - h(u) = H_target`` by Newton iterations on the exact move
     (``dH/du = d - dh/du`` is at least ``d - a1 - (a2+a3)*|h| ... > 0`` for the
     reference parameters: d = 3.2 exceeds the steepest dh/du, 2.4), starting
-    from the value that ignores the change of h.  Does not change ``bw``.
+    from the value that ignores the change of h.  Does not change ``bw``.  Stops when
+    the residual is within ``tol * (1 + |H_target|)`` or after ``max_iter`` iterations;
+    an ill-posed inverse (dH/du <= 0) raises ArithmeticError.
     """
     p = bw.p
     u0, h0 = bw.u, bw.h

@@ -47,7 +47,10 @@ TIME_SCALE = 1e-4  # s: the unit of scaled time used for every polynomial
 
 @dataclass(frozen=True)
 class Mode:
-    """One second-order mode ``g * w^2 / (s^2 + 2 z w s + w^2)``, w = 2*pi*f."""
+    """One second-order mode ``gain * w^2 / (s^2 + 2 zeta w s + w^2)``, w = 2*pi*f_hz.
+
+    ``f_hz`` [Hz] > 0, ``zeta`` > 0 (a stable mode), ``gain`` its share of the DC gain.
+    """
 
     f_hz: float
     zeta: float
@@ -65,6 +68,7 @@ class Mode:
 
     @property
     def w(self) -> float:
+        """Angular frequency [rad/s]."""
         return 2.0 * math.pi * self.f_hz
 
 
@@ -160,6 +164,7 @@ class LinearAxis:
         return self.a * T ** (n - np.arange(n))
 
     def b_scaled(self, T: float = TIME_SCALE) -> np.ndarray:
+        """b_k in the time unit T [s]: ``b_k * T**(n-k)`` (ascending)."""
         n = self.order
         return self.b * T ** (n - np.arange(len(self.b)))
 
@@ -253,12 +258,13 @@ class LinearAxis:
 
     # ---- frequency domain ---------------------------------------------------
     def freqresp(self, f_hz) -> np.ndarray:
-        """G(j 2 pi f) from the scaled-time polynomials."""
+        """G(j 2 pi f) at the frequencies ``f_hz`` [Hz], from the scaled-time polynomials."""
         sig = 1j * 2.0 * math.pi * np.asarray(f_hz, float) * TIME_SCALE
         return np.polyval(self.num_scaled, sig) / np.polyval(self.den_scaled, sig)
 
     def freqresp_ss(self, f_hz) -> np.ndarray:
-        """G(j 2 pi f) from the modal realisation (independent of the polynomials)."""
+        """G(j 2 pi f) at the frequencies ``f_hz`` [Hz], from the modal realisation
+        (independent of the polynomials)."""
         f = np.atleast_1d(np.asarray(f_hz, float))
         out = np.empty(f.shape, complex)
         n = self.order
@@ -268,6 +274,7 @@ class LinearAxis:
 
     @property
     def dc_gain(self) -> float:
+        """G(0) [um/um]: the sum of the modes' shares over 1 + eps (1 for the reference plant)."""
         return float((self.num_scaled[-1] / self.den_scaled[-1]).real)
 
 

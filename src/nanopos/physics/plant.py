@@ -40,7 +40,17 @@ def _finite(name: str, v: float) -> float:
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Parameters of the true axis (defaults: the reference plant)."""
+    """Parameters of the true axis (defaults: the reference plant, docs/plant-model.md).
+
+    ``modes``: the modal table of ``G(s)`` (:class:`~nanopos.physics.linear.Mode`);
+    ``tau`` [s]: the delay of the 2/2 Pade factor (0: none); ``eps``: every a_k times
+    (1 + eps), paper Section 4.3; ``bouc_wen``: the hysteresis
+    (:class:`~nanopos.physics.hysteresis.BoucWenParams`), off when ``hysteresis`` is
+    False (then H = d*u); ``sensor_gain`` [um/V]; ``u_max`` [V]: the amplifier input
+    clamp; ``noise_std`` [V] and ``noise_seed``: the white sensor noise on y_s;
+    ``bench``: the bench effects (:data:`nanopos.physics.bench.BENCH_DEFAULTS`, every
+    default 0 = off).  A bad value raises a ValueError naming it.
+    """
 
     modes: tuple[Mode, ...] = REFERENCE_MODES
     tau: float = REFERENCE_DELAY  # s
@@ -85,14 +95,17 @@ class PlantParams:
         object.__setattr__(self, "bench", b)
 
     def with_first_mode(self, df_rel: float = 0.0, dzeta_rel: float = 0.0) -> "PlantParams":
-        """Copy with the first mode's frequency and damping scaled by 1 + df, 1 + dz."""
+        """Copy with the first mode's frequency and damping scaled by ``1 + df_rel`` and
+        ``1 + dzeta_rel``."""
         m0 = self.modes[0]
         m0 = Mode(m0.f_hz * (1.0 + df_rel), m0.zeta * (1.0 + dzeta_rel), m0.gain)
         return replace(self, modes=(m0,) + tuple(self.modes[1:]))
 
 
 class PiezoAxisPlant:
-    """Exact sampled-data simulator of one axis (no FMI)."""
+    """Exact sampled-data simulator of one axis (no FMI) with the parameters ``params``
+    (:class:`PlantParams`; default: the reference plant).  See the module docstring
+    for the signal chain and the stepping semantics."""
 
     #: FMU parameter names and defaults (PiezoAxis.fmu declares exactly these)
     PARAM_DEFAULTS = {
@@ -106,7 +119,7 @@ class PiezoAxisPlant:
 
     @classmethod
     def from_params(cls, **kw) -> "PiezoAxisPlant":
-        """Build from flat FMU-style parameters (names of ``PARAM_DEFAULTS``)."""
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("plant", cls.PARAM_DEFAULTS, kw)
         n = len(REFERENCE_MODES)
         modes = tuple(Mode(p[f"f{i}"], p[f"zeta{i}"], p[f"g{i}"]) for i in range(1, n + 1))
@@ -137,6 +150,8 @@ class PiezoAxisPlant:
         self.reset()
 
     def reset(self) -> None:
+        """Back to rest: zero states and outputs, the noise generator reseeded (``y_s`` at
+        rest carries its first noise draw)."""
         self.z = [0j] * len(self.linear.modal_step(5e-5)[0])  # complex modal states
         self.bw.reset()
         self.rng = np.random.default_rng(int(self.params.noise_seed))
@@ -252,6 +267,7 @@ class PiezoAxisPlant:
 
     # ---- state for FMU get/set state --------------------------------------
     def get_state(self) -> dict:
+        """The internal state as a JSON-able dict (what an FMU state stores)."""
         return {
             "z": [[zi.real, zi.imag] for zi in self.z],
             "bw": list(self.bw.get_state()),
@@ -266,6 +282,7 @@ class PiezoAxisPlant:
         }
 
     def set_state(self, st: dict) -> None:
+        """Restore the internal state ``st`` read by :meth:`get_state`."""
         self.z = [complex(re, im) for re, im in st["z"]]
         self.bw.set_state(st["bw"])
         self.rng.bit_generator.state = st["rng"]

@@ -83,6 +83,9 @@ class ScanReference:
         Number of levels of the staircase (>= 2).
     t0 : float
         Start time [s] (the outputs after construction are the values at t0).
+    corner_time : float
+        Triangle only: the corners rounded over this time [s] (jerk-limited; 0: sharp;
+        at most ``1/(2 frequency)``).
     """
 
     PARAM_DEFAULTS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0, "offset": 0.0,
@@ -90,6 +93,7 @@ class ScanReference:
 
     @classmethod
     def from_params(cls, **kw) -> "ScanReference":
+        """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         return cls(**merge_params("ScanReference", cls.PARAM_DEFAULTS, kw))
 
     def __init__(self, waveform=0, frequency=50.0, amplitude=10.0, offset=0.0, phase=0.0,
@@ -119,6 +123,7 @@ class ScanReference:
 
     # ---- sampled-data interface ----------------------------------------------
     def reset(self, t0: float = 0.0) -> None:
+        """The outputs become the values at ``t0`` [s]."""
         self.y_ref, self.dy_ref = self.value(t0)
 
     def step(self, t: float, h: float) -> None:
@@ -126,14 +131,17 @@ class ScanReference:
         self.y_ref, self.dy_ref = self.value(t + h)
 
     def get_state(self):
+        """``[y_ref, dy_ref]``, the current outputs."""
         return [self.y_ref, self.dy_ref]
 
     def set_state(self, st) -> None:
+        """Restore the outputs ``st`` read by :meth:`get_state`."""
         self.y_ref, self.dy_ref = float(st[0]), float(st[1])
 
     # ---- the waveform ----------------------------------------------------------
     def cycle_position(self, t: float) -> float:
-        """Position in the cycle, c in [0, 1), snapped onto corners (see module doc)."""
+        """Position in the cycle at the time ``t`` [s], c in [0, 1), snapped onto corners
+        (see module doc)."""
         x = self.frequency * t + self._phase_cycles
         c = x - math.floor(x)
         if self.waveform == 0:
