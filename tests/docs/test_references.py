@@ -33,10 +33,20 @@ REPO_PATH = re.compile(r"(?<![\w/.-])((?:src|fmus|tests|benchmarks|scenarios|che
 OUTSIDE = re.compile(r"(?<![\w-])(?:\.\./)*" + "shared" + r"/")
 
 
-def _tracked_texts():
+def _repo_files() -> list[str]:
+    """The repository's files: git's list (tracked and new, not ignored), or without git
+    every file outside the build, result and environment folders."""
     cmd = ["git", "ls-files", "--cached", "--others", "--exclude-standard"]
-    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
-    for rel in out.stdout.split():
+    try:
+        return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        skip = {".git", "build", "results", ".venv", "__pycache__", ".pytest_cache", ".ruff_cache"}
+        return [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
+                if p.is_file() and not skip & set(p.relative_to(ROOT).parts)]
+
+
+def _tracked_texts():
+    for rel in _repo_files():
         p = ROOT / rel
         if p == Path(__file__).resolve():
             continue  # this file names the exceptions
