@@ -3,7 +3,8 @@ python-control's docstrings_test.py: every public function and class has a
 docstring, and every parameter of its signature is named in it.
 
 Public: the names of a module's ``__all__``; of a class, its methods and properties
-whose names do not start with ``_``, and its constructor.  A constructor's
+whose names do not start with ``_`` (its own and those of this project's base
+classes, which the reference shows with it), and its constructor.  A constructor's
 parameters may be named in the class docstring or in ``__init__``'s; a dataclass's
 fields are its constructor's parameters.  ``self``/``cls`` need no mention.
 """
@@ -106,10 +107,15 @@ def public_objects():
 
 
 def problems() -> list[str]:
-    out = []
+    out, bases = [], {}
     for qual, obj in public_objects():
         out += problems_of_class(qual, obj) if inspect.isclass(obj) else problems_of_function(qual, obj)
-    return out
+        for base in getattr(obj, "__mro__", ())[1:]:
+            if _ours(base):
+                bases.setdefault(f"{base.__module__}.{base.__qualname__}", base)
+    for qual, base in bases.items():
+        out += problems_of_class(qual, base)
+    return sorted(set(out), key=out.index)
 
 
 def test_every_api_module_has_a_module_docstring():

@@ -313,6 +313,7 @@ class SmcBase:
 
     # ---- interface ------------------------------------------------------------------
     def reset(self) -> None:
+        """Back to the state after construction: observer, filter and model copy at rest."""
         self.xi = [0.0] * self.obs.N
         self.xf = [0.0] * self.filt.m
         self.z = [0.0] * self.n
@@ -322,15 +323,18 @@ class SmcBase:
         self.u = 0.0
 
     def diagnostics(self) -> dict:
+        """The last step's sliding variables ``s1..s9`` (0 beyond n - 1) and ``ds_last``."""
         d = {f"s{j}": self.s[j - 1] for j in range(1, 10)}
         d["ds_last"] = self.ds_last
         return d
 
     def get_state(self) -> dict:
+        """The internal state as a JSON-able dict (what an FMU state stores)."""
         return {"xi": list(self.xi), "xf": list(self.xf), "bw": self.ibw.get_state(),
                 "s": list(self.s), "ds_last": self.ds_last, "u": self.u, "h": self.h}
 
     def set_state(self, st: dict) -> None:
+        """Restore the internal state ``st`` read by :meth:`get_state`."""
         if st["h"] != self.h:
             self._use_step(st["h"])
         self.xi = [float(v) for v in st["xi"]]
@@ -352,7 +356,9 @@ class SmcBase:
         return self.step(y_ref, dy_ref, y_s, self.h)
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
-        """One sampled-data step (module docstring).  Instances run the generated
+        """One sampled-data step (module docstring): the command ``u`` [V] held over
+        ``[t_k, t_k + h]`` from the samples at ``t_k`` of ``y_ref`` [um], ``dy_ref``
+        [um/s] and ``y_s`` [V], ``h`` the step [s].  Instances run the generated
         ``step_kernel`` of their step size, the same computation as this method."""
         if h != self.h:
             if not (math.isfinite(h) and h > 0.0):
@@ -402,8 +408,8 @@ class SmcBase:
         raise NotImplementedError
 
     def linear_feedback_ss(self, h: float):
-        """Discrete LTI model of the linear version (reference 0, feedforward off):
-        ``x+ = A x + B y_s``, ``u = C x + D y_s`` (y_s [V], u [V]).
+        """Discrete LTI model of the linear version at the step ``h`` (reference 0,
+        feedforward off): ``x+ = A x + B y_s``, ``u = C x + D y_s`` (y_s [V], u [V]).
 
         Obtained by probing ``step`` of a linearised copy (alpha = 0, power terms
         off or linearised) with small basis states: the linear version is exactly
