@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from ..control import analysis
+from . import analysis
 from ..control.gfntsmc import PAPER, Gfntsmc
 from ..control.lhosmc import Lhosmc
 from ..physics.linear import linear_axis
