@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 
 from .executors import case_context, make_executor
+from .publish import publish, with_path
+from .records import CaseRecord, classify
 from .results import write_cases_table, write_csv
 
 __all__ = ["run_scenario", "ResumeError", "clean_stale", "pid_alive", "select_traced"]
@@ -111,11 +113,17 @@ class Journal:
         self._fh = open(self.dir / "journal.jsonl", "a")
 
     def add(self, i, info, trace):
-        if trace is not None:
-            write_csv(self.traces / info["csv"], trace)
+        where = self.dir / "journal.jsonl"
+        try:
+            if trace is not None:
+                where = self.traces / info["csv"]
+                write_csv(where, trace)
+                where = self.dir / "journal.jsonl"
+            self._fh.write(json.dumps({"index": i, "info": info}) + "\n")
+            self._fh.flush()
+        except OSError as exc:
+            raise with_path(exc, where) from None
         self.done[i] = info
-        self._fh.write(json.dumps({"index": i, "info": info}) + "\n")
-        self._fh.flush()
 
     def close(self):
         self._fh.close()
@@ -144,8 +152,16 @@ _COMPARE = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_
 
 
 def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None, traces=None,
-                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None):
-    """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``."""
+                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None,
+                 report=True, extra_meta=None):
+    """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``.
+
+    Each finished case is classified (:func:`.records.classify`: ``"diverged"`` where its
+    error exceeds the scan amplitude or it is clamped in more than 5 % of its measured
+    steps).  ``report=False``: no plots and no report.md (``nanopos check``);
+    ``extra_meta``: keys added to metrics.json.  A run whose cases all failed does not
+    replace an earlier results folder: it goes to ``out_root/<name>.failed/`` instead
+    (``folder`` says where)."""
     from tqdm import tqdm
 
     from .runner import metadata
@@ -169,10 +185,12 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     ex = None
     ok = False
     workers = jobs
+    where = journal.dir
     try:
         pb = tqdm(total=n, initial=n - len(todo), desc=sc.name, unit="case", disable=not bar)
 
         def done(i, info, trace):
+            info = classify(info)
             journal.add(i, info, trace)
             pb.update()
             if on_result is not None:
@@ -212,6 +230,8 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
         if ex is not None:
             ex.close()
             ex = None
+        results = [CaseRecord.from_dict(classify(r), f"case {i}").to_dict() for i, r in enumerate(results)]
+        where = tmp
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir()
@@ -232,28 +252,30 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
                 "samples": m["samples"], "seed": m["seed"], "draw": m["draw"], "names": m["names"],
                 "correlation": m["correlation"], "groups": m["groups"], "cases_file": "cases.parquet",
                 "n_cases": n,
-                "n_failed": sum(r["status"] != "ok" for r in results),
+                "n_failed": sum(r["status"] == "failed" for r in results),
+                "n_diverged": sum(r["status"] == "diverged" for r in results),
                 "traced": {cfg: {k: results[i]["id"] for k, i in d.items()} for cfg, d in traced.items()}}
             keep_ids = {results[i]["id"] for d in traced.values() for i in d.values()}
             meta["cases"] = [r for r in results if r["id"] in keep_ids or r["status"] != "ok" or r.get("csv")]
         meta["sum_case_wall_time_s"] = sum(r.get("wall_time_s", 0.0) for r in results)
+        meta.update(extra_meta or {})
         meta["elapsed_s"] = time.perf_counter() - t_start
         (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        from .montecarlo import make_plots, write_report
+        if report:
+            from .montecarlo import make_plots, write_report
 
-        make_plots(tmp, meta)
-        meta["elapsed_s"] = time.perf_counter() - t_start
-        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        write_report(tmp)
+            make_plots(tmp, meta)
+            meta["elapsed_s"] = time.perf_counter() - t_start
+            (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
+            write_report(tmp)
         final = out_root / sc.name
-        old = out_root / f".{sc.name}.old-{os.getpid()}"
-        if final.exists():
-            final.rename(old)
-        tmp.rename(final)
-        if old.exists():
-            shutil.rmtree(old)
+        if results and all(r["status"] == "failed" for r in results) and final.exists():
+            final = out_root / f"{sc.name}.failed"  # never a failed run over complete results
+        publish(tmp, final)
         ok = True
         return final, results, meta
+    except OSError as exc:  # a full disk or a file size limit names no file: the folder
+        raise with_path(exc, where) from None
     finally:
         if ex is not None:
             ex.close(kill=True)

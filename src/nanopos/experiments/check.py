@@ -36,7 +36,6 @@ import gzip
 import hashlib
 import json
 import math
-import os
 import platform
 import shutil
 import subprocess
@@ -48,8 +47,10 @@ from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
+from .publish import publish, staging
 from .results import read_csv
 from .scenario import FMU_KINDS, CheckSpec, ScenarioError, check_against_fmus, load_scenario
+from .scenario_schema import error_lines
 
 __all__ = ["CheckInputError", "SignalResult", "MetricResult", "CaseResult", "compare_signal",
            "compare_case", "compare_runs", "resolve_fmus", "run_scenario", "write_reference",
@@ -130,6 +131,8 @@ class CaseResult:
     signals: list = field(default_factory=list)
     metrics: list = field(default_factory=list)
     problems: list = field(default_factory=list)  # what prevented a comparison
+    notes: list = field(default_factory=list)  # what a passing case should still say
+    diverged: str | None = None  # why the run's case is "diverged" (records.divergence)
     wall_time_s: float = 0.0
     run_csv: Path | None = None
     ref_csv: Path | None = None
@@ -148,10 +151,13 @@ class CaseResult:
             w = ("" if worst is None else "; every sample equals the reference" if worst.diff == 0
                  else f"; worst {worst.signal} {worst.ratio:.2g} of its tolerance "
                       f"(diff {worst.diff:+.3g} at t = {worst.t:.6g} s)")
-            return f"PASS {self.id}: {len(self.signals)} signals, {len(self.metrics)} metrics{w}"
+            d = f" [diverged: {self.diverged}]" if self.diverged else ""
+            n = "".join(f" [{x}]" for x in self.notes)
+            return f"PASS {self.id}: {len(self.signals)} signals, {len(self.metrics)} metrics{w}{d}{n}"
         f = self.failures()
         more = f" (+{len(f) - 1} more)" if len(f) > 1 else ""
-        return f"FAIL {self.id}: {f[0]}{more}"
+        d = f" [diverged: {self.diverged}]" if self.diverged else ""
+        return f"FAIL {self.id}: {f[0]}{more}{d}"
 
 
 def compare_signal(name, t, x, r, tol) -> SignalResult:
@@ -208,9 +214,16 @@ def compare_case(case_id, run: dict | None, ref: dict | None, run_dir: Path, ref
         res.problems.append(f"the run has no case {case_id} (the reference has it: the scenario changed?)")
         return res
     res.wall_time_s = float(run.get("wall_time_s", 0.0))
-    if run.get("status", "ok") != "ok":
-        res.problems.append(f"the case failed to run: {run.get('error', run.get('status'))}")
+    status, ref_status = run.get("status", "ok"), ref.get("status", "ok")
+    if status == "failed":
+        res.problems.append(f"the case failed to run: {run.get('error', status)}")
         return res
+    # "diverged" is a verdict on the numbers (records.divergence), shown, never a check
+    # failure by itself: the signals and metrics decide, and equal signals give equal numbers
+    # (a reference stored before the rule says "ok" for a case the rule now calls diverged).
+    res.diverged = run.get("diverged") if status == "diverged" else None
+    if status != "diverged" and ref_status == "diverged":
+        res.notes.append("the reference case is diverged; the run is not")
     res.run_csv, res.ref_csv = run_dir / run["csv"], ref_dir / ref["csv"]
     a, b = _read(res.run_csv), _read(res.ref_csv)
     if a is None:
@@ -309,7 +322,7 @@ def _load_meta(d: Path, what: str) -> dict:
     if not isinstance(cases, list) or not all(isinstance(c, dict) and "id" in c for c in cases):
         raise CheckInputError(f"{p}: 'cases' must be a list of cases with an 'id'")
     for c in cases:
-        if c.get("status", "ok") == "ok" and "csv" not in c:
+        if c.get("status", "ok") != "failed" and "csv" not in c:
             raise CheckInputError(f"{p}: case {c['id']} names no csv")
         if what == "--reference" and not (Path(d) / c.get("csv", "")).is_file():
             raise CheckInputError(f"{p}: case {c['id']}: its CSV {Path(d) / c.get('csv', '?')} is missing")
@@ -426,32 +439,13 @@ def _fmu_provenance(fmus: dict, models) -> dict:
 
 def run_scenario(sc, fmus: dict, kind: str, out_root, jobs: int, bar: bool) -> Path:
     """Run every case of ``sc`` into ``<out_root>/<name>/`` (CSVs and metrics.json with the
-    FMUs' hashes; no plots or report), replacing that folder only when complete."""
-    from .runner import metadata, run_cases
+    FMUs' hashes; no plots or report) through :func:`.campaign.run_scenario`, which
+    replaces that folder only when complete."""
+    from .campaign import run_scenario as run
 
-    out_root = Path(out_root)
-    final = out_root / sc.name
-    tmp = out_root / f".{sc.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    t0 = time.perf_counter()
-    try:
-        results = run_cases(sc, fmus, tmp, jobs, bar)
-        meta = metadata(sc, results, jobs)
-        meta["elapsed_s"] = time.perf_counter() - t0
-        meta["fmus"] = _fmu_provenance(fmus, _models(sc))
-        meta["scenario_sha256"] = sha256(sc.path)
-        (tmp / "metrics.json").write_text(json.dumps(meta, indent=1))
-        old = out_root / f".{sc.name}.old-{os.getpid()}"
-        if final.exists():
-            final.rename(old)
-        tmp.rename(final)
-        if old.exists():
-            shutil.rmtree(old)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    final, _, _ = run(sc, fmus, out_root, jobs=jobs, traces=True, bar=bar, report=False,
+                      extra_meta={"fmus": _fmu_provenance(fmus, _models(sc)),
+                                  "scenario_sha256": sha256(sc.path)})
     return final
 
 
@@ -478,15 +472,11 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
     Replaces ``ref_dir`` only when complete.  Returns the written case ids."""
     run_dir, ref_dir = Path(run_dir), Path(ref_dir)
     meta = _load_meta(run_dir, "--results")
-    bad = [c["id"] for c in meta["cases"] if c.get("status", "ok") != "ok"]
+    bad = [c["id"] for c in meta["cases"] if c.get("status", "ok") == "failed"]
     if bad:
         raise CheckInputError(f"{run_dir}: case(s) {bad} failed to run; a reference needs a complete run")
     spec = sc.check
-    tmp = ref_dir.parent / f".{ref_dir.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    with staging(ref_dir) as tmp:
         cases = []
         for c in meta["cases"]:
             a = _read(run_dir / c["csv"])
@@ -506,7 +496,7 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
             cases.append(keep)
         if fmus is not None:
             fmu_block, fmu_note = _fmu_provenance(fmus, _models(sc)), "the FMUs of this run"
-        elif "fmus" in meta:
+        elif isinstance(meta.get("fmus"), dict):
             fmu_block, fmu_note = meta["fmus"], "the FMUs of this run"
         else:
             fmu_block, fmu_note = None, f"unknown: {run_dir} does not record its FMUs"
@@ -516,15 +506,7 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
                              "tool": _tool_version(),
                              "made_by": f"nanopos check {sc.path} --reference {ref_dir} --update"}}
         (tmp / "metrics.json").write_text(json.dumps(out, indent=1) + "\n")
-        old = ref_dir.parent / f".{ref_dir.name}.old-{os.getpid()}"
-        if ref_dir.exists():
-            ref_dir.rename(old)
-        tmp.rename(ref_dir)
-        if old.exists():
-            shutil.rmtree(old)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        publish(tmp, ref_dir)
     return [c["id"] for c in cases]
 
 
@@ -595,6 +577,12 @@ def _plot_case(r: CaseResult, png: Path, ref_name: str) -> Path | None:
     return png
 
 
+def _diverged_note(results) -> str:
+    d = [r.id for r in results if r.diverged]
+    return (f"; {len(d)} diverged (error above the scan amplitude or clamped in > 5 % of the steps: "
+            f"{', '.join(d[:5])}{' ...' if len(d) > 5 else ''})") if d else ""
+
+
 def write_check_md(results: list, run_dir, ref_dir, scenario: str, notes=(), plots: bool = True) -> Path:
     """``<run_dir>/check.md``: verdicts, the worst deviations, every failure, the plots."""
     run_dir = Path(run_dir)
@@ -604,7 +592,8 @@ def write_check_md(results: list, run_dir, ref_dir, scenario: str, notes=(), plo
     nfail = sum(not r.ok for r in results)
     out = [f"# nanopos check: {scenario}", "",
            f"Run `{run_dir}` against the reference `{ref_dir}`: "
-           f"**{len(results) - nfail} of {len(results)} cases hold, {nfail} fail.**", ""]
+           f"**{len(results) - nfail} of {len(results)} cases hold, {nfail} fail.**"
+           + _diverged_note(results), ""]
     out += [f"* {n}" for n in notes]
     if notes:
         out.append("")
@@ -661,6 +650,8 @@ def _notes(ref_meta: dict, run_meta: dict, sc) -> list:
         notes.append(f"the scenario file differs from the one the reference was made from (sha256 "
                      f"{sha256(sc.path)[:12]} vs {want[:12]})")
     rf, nf = prov.get("fmus") or {}, run_meta.get("fmus") or {}
+    # a `nanopos run` folder records only the kind ("pythonfmu"), not per-FMU hashes
+    rf, nf = (x if isinstance(x, dict) else {} for x in (rf, nf))
     changed = []
     for m in sorted(set(rf) & set(nf)):
         a, b = rf[m], nf[m]
@@ -699,7 +690,7 @@ def cmd_check(args) -> int:
             run_dir = Path(args.results)
             run_meta = _load_meta(run_dir, "--results")
     except (ScenarioError, CheckInputError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print("\n".join(error_lines(exc)), file=sys.stderr)
         return 2
     if args.results is None:
         run_dir = run_scenario(sc, fmus, kind, args.out, args.jobs, not args.quiet)
@@ -729,6 +720,7 @@ def cmd_check(args) -> int:
     for n in notes:
         print(f"note: {n}")
     nfail = sum(not r.ok for r in results)
-    print(f"{sc.name}: {len(results) - nfail} of {len(results)} cases hold, {nfail} fail "
+    print(f"{sc.name}: {len(results) - nfail} of {len(results)} cases hold, {nfail} fail"
+          + _diverged_note(results) + " "
           f"({elapsed:.1f} s) -> {md}" + (f", {args.junit}" if args.junit else ""))
     return 1 if nfail else 0

@@ -16,8 +16,11 @@ existing results folder is replaced only by a complete one.
 
 Exit codes: 0 all cases ran; 2 bad scenario or arguments, or a filesystem failure
 (one line naming the path and the cause); 3 some case failed (an FMU error or
-divergence: the results are still written, the failure is in metrics.json and the
-report); 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
+non-finite metrics) or diverged (its MAX error above the scan amplitude, or clamped in
+more than 5 % of its measured steps): the results are still written, the status is in
+metrics.json and the report; a run whose cases *all* failed goes to
+``<out>/<scenario>.failed/`` when ``<out>/<scenario>/`` holds earlier results, which it
+never replaces; 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
 folder left, earlier results kept; ``--resume`` continues); 1 any other error.
 """
 
@@ -32,6 +35,7 @@ from pathlib import Path
 
 from .runner import fmu_paths
 from .scenario import FMU_KINDS, ScenarioError, check_against_fmus, load_scenario
+from .scenario_schema import error_lines
 
 __all__ = ["main"]
 
@@ -115,7 +119,7 @@ def _run(args) -> int:
     try:
         sc, fmus = _validate(args.scenario, args.samples, args.force, args.fmus)
     except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print("\n".join(error_lines(exc)), file=sys.stderr)
         return 2
     executor = "dask" if args.scheduler else args.executor
     try:
@@ -125,14 +129,20 @@ def _run(args) -> int:
     except ResumeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
-    if failed:
-        shown = ", ".join(failed[:20]) + (f", ... ({len(failed) - 20} more)" if len(failed) > 20 else "")
-        print(f"{len(failed)} case(s) failed: {shown}", file=sys.stderr)
-        return 3
-    return 0
+    bad = False
+    for status, what in (("failed", "failed"), ("diverged", "diverged (error above the scan amplitude "
+                                                 "or clamped in > 5 % of the measured steps)")):
+        ids = [r["id"] for r in results if r["status"] == status]
+        if ids:
+            bad = True
+            shown = ", ".join(ids[:20]) + (f", ... ({len(ids) - 20} more)" if len(ids) > 20 else "")
+            print(f"{len(ids)} case(s) {what}: {shown}", file=sys.stderr)
+    if final.name.endswith(".failed"):
+        print(f"every case failed: the earlier complete results in {final.parent / sc.name} are kept; "
+              f"this run is in {final}", file=sys.stderr)
+    return 3 if bad else 0
 
 
 def _main_thread():
@@ -147,7 +157,7 @@ def cmd_validate(args) -> int:
     try:
         sc, _ = _validate(args.scenario, args.samples, args.force)
     except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print("\n".join(error_lines(exc)), file=sys.stderr)
         return 2
     print(f"{args.scenario}: valid, {len(sc.cases)} cases, {sc.total_steps} steps "
           f"(limits: {LIMITS['cases']} cases, {LIMITS['steps_per_case']} steps per case, "
@@ -197,6 +207,9 @@ def main(argv=None) -> int:
     the path and the cause."""
     try:
         return _main(argv)
+    except RecursionError:  # a guard: the scenario loader refuses deep nesting by itself
+        print("error: input nested too deeply to process (RecursionError)", file=sys.stderr)
+        return 2
     except OSError as exc:
         where = exc.filename if exc.filename is not None else ""
         cause = exc.strerror or str(exc)

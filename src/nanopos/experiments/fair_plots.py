@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import CaseRecord
 from .results import read_csv
 
 __all__ = ["make_fair_plots", "paper_preset_failure", "fig8_percent", "freqresp_points",
@@ -221,7 +222,7 @@ def make_fair_plots(folder, meta) -> list:
                 continue
             name = c["models"]["ctrl"].replace("Controller", "") + (" + integral" if c["group"] == "robust_ki"
                                                                       else "")
-            pl = c["vars"].get("plant.param_set", "exact")
+            pl = CaseRecord.from_dict(c).plant_set
             rows.setdefault((name, pl), []).append((float(c["params"]["plant"].get("eps", 0.0)),
                                                     c["max_error_um"], c["rms_error_um"]))
         out.append(fig8_percent(folder, rows))

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import CaseRecord
 from .results import read_csv
 
 __all__ = ["is_fair", "make_fair_report", "CLAIMS", "is_settling", "make_settling_report",
@@ -178,15 +179,20 @@ def is_fair(meta) -> bool:
 
 # ---- collecting -----------------------------------------------------------------
 def _model(c):
-    return c["models"].get("ctrl")
+    return CaseRecord.from_dict(c).controller[1]
 
 
 def _plant(c):
-    return c["vars"].get("plant.param_set", "exact")
+    """The *name* of the plant's parameter set (report._plant gives its parameters)."""
+    return CaseRecord.from_dict(c).plant_set
 
 
 def _ff(c):
-    return bool(c["params"]["ctrl"].get("feedforward", False))
+    return bool(CaseRecord.from_dict(c).feedforward)
+
+
+def _diverged(c):
+    return c is not None and c.get("status") == "diverged"
 
 
 def _u_figures(folder, c, step):
@@ -240,6 +246,8 @@ def _n(v, nd=3):
 def _err(c):
     if c is None:
         return "n/a"
+    if _diverged(c):
+        return f"diverged ({c['max_error_um']:.1f} / {c['rms_error_um']:.1f})"
     if c.get("status") != "ok":
         return "failed"
     return f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"
@@ -341,7 +349,7 @@ def _effort(idx):
         if c is None:
             return "n/a"
         if c.get("status") != "ok":
-            return "failed"
+            return "diverged" if _diverged(c) else "failed"
         s = f"{c['u_rms']:.2f} / {c['du_max']:.3f} / {100 * c['chatter']:.2f} %"
         if "limited" in c and c["params"]["plant"].get("amp_i_max", 0.0) > 0:
             s += f" / {c['limited']}"
@@ -423,20 +431,25 @@ def _verdicts(idx, worst_robust):
     def ok(c):
         return c is not None and c.get("status") == "ok"
 
+    def excluded(ids):
+        return (f"; excluded as diverged (not data): {', '.join(sorted(set(ids)))}") if ids else ""
+
     for pl in ROBUST_PLANTS:
         # C1
-        fails, compared = [], 0
+        fails, compared, div = [], 0, []
         for f in FREQS:
             g = idx.get(("fair", "GfntsmcController", pl, True, f))
             if g is None:
                 continue  # not in this run
             compared += 1
             if not ok(g):
-                fails.append(f"{f:g} Hz: GFNTSMC failed")
+                fails.append(f"{f:g} Hz: GFNTSMC {'diverged' if _diverged(g) else 'failed'}")
                 continue
             for m in ORDER[1:]:
                 for ff in (True, False):
                     o = idx.get(("fair", m, pl, ff, f))
+                    if _diverged(o):
+                        div.append(o["id"])
                     if ok(o):
                         for key, lab in (("rms_error_um", "RMS"), ("max_error_um", "MAX")):
                             if o[key] < g[key]:
@@ -447,9 +460,10 @@ def _verdicts(idx, worst_robust):
             lines.append(f"| C1 | {pl} | not run | - |")
         else:
             lines.append(f"| C1 | {pl} | {'holds' if not fails else '**fails**'} | "
-                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or best} |")
+                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or best}"
+                         f"{excluded(div)} |")
         # C2
-        parts, good = [], True
+        parts, good, div = [], True, []
         for f in (100.0, 200.0):
             g = idx.get(("fair", "GfntsmcController", pl, True, f))
             for ff in (False, True):
@@ -460,11 +474,13 @@ def _verdicts(idx, worst_robust):
                     r = g["rms_error_um"] / p["rms_error_um"]
                     good &= r < 0.5
                     parts.append(f"{f:g} Hz vs PPF-I ff {'on' if ff else 'off'}: {100 * r:.0f} %")
+                elif ok(g) and _diverged(p):
+                    div.append(p["id"])
                 else:
                     good = False
                     parts.append(f"{f:g} Hz: a run failed")
         lines.append(f"| C2 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
-                     f"{'; '.join(parts) or '-'} |")
+                     f"{'; '.join(parts) or '-'}{excluded(div)} |")
         # C3
         w = worst_robust.get(("GfntsmcController", pl))
         if w is None:

@@ -95,11 +95,15 @@ def _configs(rows):
 
 
 def config_stats(rows) -> dict:
-    """{config: {"label", "n", "n_failed", metric: {"p50": (v, lo, hi), ..., "max": v}, "worst": row}}"""
+    """{config: {"label", "n", "n_ok", "n_failed", "n_diverged", metric: {"p50": (v, lo, hi), ...,
+    "max": v}, "worst": row}}: the statistics over the ok cases; a diverged case (records.py:
+    error above the scan amplitude or clamped in > 5 % of its steps) is counted, not used."""
     out = {}
     for cfg, rs in _configs(rows).items():
         ok = [r for r in rs if r["status"] == "ok"]
-        st = {"label": _config_label(rs[0]), "n": len(rs), "n_ok": len(ok), "n_failed": len(rs) - len(ok)}
+        st = {"label": _config_label(rs[0]), "n": len(rs), "n_ok": len(ok),
+              "n_failed": sum(r["status"] == "failed" for r in rs),
+              "n_diverged": sum(r["status"] == "diverged" for r in rs)}
         for key, _ in ERRORS:
             x = np.array([r[key] for r in ok if r.get(key) is not None], dtype=float)
             d = {}
@@ -156,15 +160,19 @@ def mc_report(folder, meta) -> str:
     stats = config_stats(rows)
     sens = sensitivity(rows, drawn)
     n_ok = sum(r["status"] == "ok" for r in rows)
+    n_div = sum(r["status"] == "diverged" for r in rows)
     steps = sum(r.get("steps") or 0 for r in rows)
     lines = [f"# Monte-Carlo scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
              f"* file: `{meta['file']}`; {mc['samples']} samples, seed {mc['seed']}; {len(rows)} cases "
-             f"({n_ok} ok, {len(rows) - n_ok} failed), {steps} co-simulation steps",
+             f"({n_ok} ok, {n_div} diverged, {len(rows) - n_ok - n_div} failed), {steps} co-simulation steps",
              f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed, "
              f"{meta.get('executor', 'local')} executor, {meta['jobs']} worker(s); "
              f"{meta.get('sum_case_wall_time_s', 0.0):.1f} s summed over cases",
              "* per-case metrics and parameters: `cases.parquet`; traces (CSV) of the worst and the median "
              "case of each configuration (by MAX error)",
+             "* a case is *diverged* when its MAX error exceeds the scan amplitude or its command is "
+             "clamped in more than 5 % of its measured steps: counted per configuration, never in the "
+             "percentiles (its numbers describe a run away, not the tracking)",
              f"* percentiles over the configuration's ok cases, with percentile-bootstrap 95 % intervals "
              f"({BOOTSTRAP} resamples, seed {BOOTSTRAP_SEED}); with n cases the P99 rests on n/100 "
              "cases in the tail (fewer than 100 cases: it is near the max)", "",
@@ -177,13 +185,13 @@ def mc_report(folder, meta) -> str:
             ", ".join(f"`{q}`" for q in g["params"]) + f" with rho = {g['rho']:g}" for g in groups)]
     for key, lab in ERRORS:
         lines += ["", f"## {lab} error [um]", "",
-                  "| controller | feedforward | f (Hz) | ok | failed | P50 [95 % CI] | P95 [95 % CI] | "
-                  "P99 [95 % CI] | max |", "|---|---|---|---|---|---|---|---|---|"]
+                  "| controller | feedforward | f (Hz) | ok | diverged | failed | P50 [95 % CI] | "
+                  "P95 [95 % CI] | P99 [95 % CI] | max |", "|---|---|---|---|---|---|---|---|---|---|"]
         for st in sorted(stats.values(), key=lambda st: st["label"]):
             c, ff, f = st["label"]
             d = st[key]
-            lines.append(f"| {c} | {ff} | {f} | {st['n_ok']} | {st['n_failed']} | {_ci(d['p50'])} | "
-                         f"{_ci(d['p95'])} | {_ci(d['p99'])} | {_f(d['max'])} |")
+            lines.append(f"| {c} | {ff} | {f} | {st['n_ok']} | {st['n_diverged']} | {st['n_failed']} | "
+                         f"{_ci(d['p50'])} | {_ci(d['p95'])} | {_ci(d['p99'])} | {_f(d['max'])} |")
     lines += ["", "## Worst case of each configuration (MAX error)", ""]
     for st in sorted(stats.values(), key=lambda st: st["label"]):
         w = st["worst"]
@@ -204,16 +212,18 @@ def mc_report(folder, meta) -> str:
               "error on one parameter with the others varying; parameters drawn as one (rho = 1) show "
               "the same value.", ""]
     failed = [r for r in rows if r["status"] != "ok"]
-    lines += ["## Failed cases", ""]
+    lines += ["## Failed cases and diverged cases", ""]
     if not failed:
         lines += ["None.", ""]
     else:
-        lines += [f"{len(failed)} failed case(s) (all in `cases.parquet`, status and error columns):", "",
+        lines += [f"{len(failed) - n_div} failed and {n_div} diverged case(s) (all in `cases.parquet`, "
+                  "status, error and diverged columns):", "",
                   "| case | drawn parameters | message |", "|---|---|---|"]
         for r in failed[:100]:
             ps = ", ".join(f"{p.split('.', 1)[1]}={r.get('param.' + p):.4g}" for p in drawn
                            if r.get("param." + p) is not None)
-            msg = " ".join(str(r.get("error", "")).split())[:300].replace("|", "/")
+            why = r.get("error") if r["status"] == "failed" else f"diverged: {r.get('diverged')}"
+            msg = " ".join(str(why or "").split())[:300].replace("|", "/")
             lines.append(f"| `{r['id']}` | {ps} | {msg} |")
         if len(failed) > 100:
             lines.append(f"| ... | {len(failed) - 100} more | |")

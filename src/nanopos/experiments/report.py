@@ -19,6 +19,8 @@ import json
 import math
 from pathlib import Path
 
+from .records import CaseRecord
+
 __all__ = ["PAPER_TABLE1", "CONTROLLERS", "make_report", "write_report", "paper_configuration"]
 
 CONTROLLERS = ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
@@ -49,38 +51,37 @@ RATIO_BAND = 2.0
 
 
 # ---- helpers ------------------------------------------------------------------
+def _rec(case) -> CaseRecord:
+    return case if isinstance(case, CaseRecord) else CaseRecord.from_dict(case)
+
+
 def _ctrl(case):
-    for comp, m in case["models"].items():
-        if m in CONTROLLERS:
-            return comp, m
-    return None, None
+    return _rec(case).controller
 
 
 def _ff(case):
-    comp, m = _ctrl(case)
-    if comp is None:
-        return None
-    return bool(case["params"].get(comp, {}).get("feedforward", False))
+    return _rec(case).feedforward
 
 
 def _freq(case):
-    if case.get("frequency"):
-        return case["frequency"]
-    for comp, m in case["models"].items():
-        if m == "ScanReference":
-            return case["params"][comp].get("frequency", 50.0)
-    return None
+    return _rec(case).frequency_hz
 
 
 def _plant(case):
-    for comp, m in case["models"].items():
-        if m == "PiezoAxis":
-            return case["params"].get(comp, {})
-    return {}
+    """The plant's parameters (a dict; fair_report's tables key on the *name* of the set,
+    CaseRecord.plant_set)."""
+    return _rec(case).plant_params
 
 
 def _ok(c):
     return c.get("status") == "ok"
+
+
+def _bad(c):
+    """The cell of a case that is not ok: "failed", or "diverged" with its MAX error."""
+    if c.get("status") == "diverged":
+        return f"diverged ({_num(c.get('max_error_um'), 1)})"
+    return "failed"
 
 
 def _num(v, nd=3):
@@ -100,7 +101,7 @@ def _cell(c, key):
     if c is None:
         return "n/a"
     if not _ok(c):
-        return "failed"
+        return _bad(c)
     return _num(c.get(key))
 
 
@@ -134,6 +135,7 @@ def paper_configuration(cases, group=None):
 def _summary(meta):
     cases = meta["cases"]
     ok = sum(_ok(c) for c in cases)
+    div = [c for c in cases if c.get("status") == "diverged"]
     wall = [c.get("wall_time_s", 0.0) for c in cases]
     steps = sum(c.get("steps", 0) for c in cases)
     lines = [f"# Scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
@@ -141,7 +143,7 @@ def _summary(meta):
              f"({1 / meta['step_s'] / 1e3:g} kHz), coupling **{meta['coupling']}**, "
              f"order {' -> '.join(meta['order'])}; FMUs: **{meta.get('fmus', 'pythonfmu')}**"
              + (" (the C twins, build/fmus/native)" if meta.get("fmus") == "native" else " (Python)"),
-             f"* cases: {len(cases)} ({ok} ok, {len(cases) - ok} failed); "
+             f"* cases: {len(cases)} ({ok} ok, {len(div)} diverged, {len(cases) - ok - len(div)} failed); "
              f"{steps} co-simulation steps in all",
              f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed with {meta['jobs']} "
              f"worker(s); {sum(wall):.1f} s summed over cases"
@@ -149,7 +151,13 @@ def _summary(meta):
              "* errors `e = y - y_ref` [um] over the measured window (whole periods after the "
              "transient); control `u` [V] over the same window; saturation = steps clamped at "
              "the amplifier limit in the window.", ""]
-    failed = [c for c in cases if not _ok(c)]
+    failed = [c for c in cases if c.get("status") == "failed"]
+    if div:
+        lines += ["**Diverged cases** (they ran to the end, but the MAX error exceeds the scan amplitude "
+                  "or the command is clamped in more than 5 % of the measured steps: shown as "
+                  "`diverged (MAX)`, used by no ranking, ratio or finding):", ""]
+        lines += [f"* `{c['id']}`: {_short(c.get('diverged', '?'))}" for c in div]
+        lines.append("")
     if failed:
         lines += ["**Failed cases** (an FMU error or a divergence guard; shown as `failed`):", ""]
         lines += [f"* `{c['id']}`: {_short(c.get('error', '?'))}" for c in failed]
@@ -179,7 +187,7 @@ def _table1(meta, group=None):
                 if c is None:
                     cells.append(f"n/a / {paper:.2f}")
                 elif not _ok(c):
-                    cells.append(f"failed / {paper:.2f}")
+                    cells.append(f"{_bad(c)} / {paper:.2f}")
                 else:
                     r = c[key] / paper
                     ratios[(err, f, m)] = r
@@ -234,7 +242,7 @@ def _fair(meta, group=None):
             for f in freqs:
                 c = pairs.get((m, f), {}).get(ff)
                 row.append("n/a" if c is None else (
-                    "failed" if not _ok(c) else f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"))
+                    _bad(c) if not _ok(c) else f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"))
             if all(r == "n/a" for r in row):
                 continue
             lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row) + " |")
@@ -299,7 +307,7 @@ def _robustness(meta):
             for v in levels:
                 c = next((c for c in gc if _ctrl(c)[1] == m and _ff(c) == ff
                           and _plant(c).get(key, meta["plant_defaults"].get(key)) == v), None)
-                row.append("n/a" if c is None else ("failed" if not _ok(c) else
+                row.append("n/a" if c is None else (_bad(c) if not _ok(c) else
                            f"{c['max_error_um']:.3f} / {c['rms_error_um']:.3f}"))
                 rms.append(c["rms_error_um"] if c is not None and _ok(c) else None)
             ratio = rms[-1] / rms[0] if rms[0] and rms[-1] is not None else None
@@ -318,7 +326,7 @@ def _robustness(meta):
             for v in levels:
                 c = next((c for c in gc if _ctrl(c)[1] == m and _ff(c) == ff
                           and _plant(c).get(key, meta["plant_defaults"].get(key)) == v), None)
-                row.append("n/a" if c is None else ("failed" if not _ok(c) else
+                row.append("n/a" if c is None else (_bad(c) if not _ok(c) else
                            f"{c['u_rms_V']:.2f} / {c['u_peak_V']:.2f} / {c.get('saturation_count', 0)}"))
             lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row) + " |")
         lines.append("")

@@ -88,6 +88,7 @@ def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict |
     cols = {"case": list(range(len(cases))), "id": [c["id"] for c in cases],
             "group": [c.get("group") for c in cases], "sample": [c.get("sample") for c in cases],
             "status": [c.get("status") for c in cases], "error": [c.get("error") for c in cases],
+            "diverged": [c.get("diverged") for c in cases],
             "frequency": [c.get("frequency") for c in cases], "csv": [c.get("csv") for c in cases]}
     comps = sorted({n for c in cases for n in c.get("models", {})})
     for n in comps:
@@ -125,7 +126,6 @@ class MetricsError(ValueError):
 
 _META_KEYS = {"scenario": str, "file": str, "step_s": (int, float), "coupling": str, "order": list,
               "jobs": int, "cases": list}
-_CASE_KEYS = {"id": str, "status": str, "models": dict, "params": dict}
 
 
 def load_metrics(folder) -> dict:
@@ -149,16 +149,14 @@ def load_metrics(folder) -> dict:
             raise MetricsError(p, k, "missing")
         if not isinstance(meta[k], t) or isinstance(meta[k], bool):
             raise MetricsError(p, k, f"must be {t}, is {meta[k]!r:.80}")
+    from .records import CaseRecord
+
     for i, c in enumerate(meta["cases"]):
-        if not isinstance(c, dict):
-            raise MetricsError(p, f"cases[{i}]", "must be an object")
-        for k, t in _CASE_KEYS.items():
-            if not isinstance(c.get(k), t):
-                raise MetricsError(p, f"cases[{i}].{k}", "missing" if k not in c else f"must be {t.__name__}")
-        if c["status"] == "ok":
-            for k in ("max_error_um", "rms_error_um"):
-                if k in c and not isinstance(c[k], (int, float)):
-                    raise MetricsError(p, f"cases[{i}].{k}", f"must be a number, is {c[k]!r:.80}")
+        try:  # the typed record names the key: "cases[3].status: missing"
+            CaseRecord.from_dict(c, f"cases[{i}]")
+        except ValueError as exc:
+            key, _, msg = str(exc).partition(": ")
+            raise MetricsError(p, key, msg) from None
     if "montecarlo" in meta:
         mc = meta["montecarlo"]
         if not isinstance(mc, dict) or not isinstance(mc.get("cases_file"), str):
