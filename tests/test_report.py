@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from nanopos.experiments.cli import main
+from nanopos.experiments.records import classify
 from nanopos.experiments.report import CONTROLLERS, PAPER_FEEDFORWARD, PAPER_TABLE1, make_report
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -35,10 +36,13 @@ def test_table1_beside_paper_with_ratios(folder):
     for (err, f), row in PAPER_TABLE1.items():
         line = next(ln for ln in table.splitlines() if ln.startswith(f"| {err} | {f} |"))
         for m in CONTROLLERS:
-            c = _ours(meta, m, float(f))
+            c = classify(_ours(meta, m, float(f)))
             ours = c["max_error_um" if err == "MAX" else "rms_error_um"]
             cell = f"**{ours:.3f}** / {row[m]:.2f} ({ours / row[m]:.2f})"
+            if c["status"] == "diverged":  # shown, no ratio (PPF-I at 200 Hz: 11.6 um on +/-10 um)
+                cell = f"diverged ({ours:.1f}) / {row[m]:.2f} |"
             assert cell in line, (err, f, m, line)
+    assert "diverged (11.6) / 11.25" in table  # the one case of the stored run the rule flags
 
 
 def test_sections_present(folder):

@@ -508,7 +508,7 @@ def _verdicts(idx, worst_robust):
                 parts.append(f"{f:g} Hz {100 * g['chatter']:.2f} %")
             else:
                 good = False
-                parts.append(f"{f:g} Hz failed")
+                parts.append(f"{f:g} Hz {'diverged' if _diverged(g) else 'failed'}")
         lines.append(f"| C4 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
                      f"{', '.join(parts) or '-'} |")
     lines.append("| C5 | - | not tested in this run | the settling scenario is not part of fair.toml |")

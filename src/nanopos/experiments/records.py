@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-__all__ = ["CaseRecord", "STATUSES", "DIVERGED_CLAMP_SHARE", "divergence", "classify",
-           "CONTROLLER_MODELS"]
+__all__ = ["CaseRecord", "STATUSES", "DIVERGED_CLAMP_SHARE", "DIVERGED_ERROR_FACTOR", "divergence",
+           "classify", "CONTROLLER_MODELS"]
 
 STATUSES = ("ok", "diverged", "failed")
 #: A case clamped (``saturation_count``: steps with the plant input at +/-u_max) in more
@@ -35,6 +35,11 @@ STATUSES = ("ok", "diverged", "failed")
 #: their steps (the 7th, PPF-I at 200 Hz without feedforward, is not clamped but has a
 #: 14 um MAX error on a +/-10 um scan).
 DIVERGED_CLAMP_SHARE = 0.05
+#: A case whose MAX error exceeds this multiple of the scan amplitude is diverged (issue
+#: 23 item 7: the amplitude itself).  Note that this also flags a stable loop that lags
+#: a fast scan by more than its amplitude: PPF-I at 200 Hz without feedforward (11.6 um
+#: on +/-10 um on the exact plant, never clamped; the paper reports 11.25 um for it).
+DIVERGED_ERROR_FACTOR = 1.0
 CONTROLLER_MODELS = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
 _REFERENCE_AMPLITUDE_DEFAULT = 10.0  # ScanReference's default amplitude [um]
 
@@ -173,8 +178,10 @@ def divergence(rec: CaseRecord) -> str | None:
     why = []
     amp = rec.scan_amplitude_um
     if amp is not None and rec.max_error_um is not None and math.isfinite(rec.max_error_um) \
-            and rec.max_error_um > abs(amp):
-        why.append(f"MAX error {rec.max_error_um:.3g} um exceeds the scan amplitude {abs(amp):g} um")
+            and rec.max_error_um > DIVERGED_ERROR_FACTOR * abs(amp):
+        what = "the scan amplitude" if DIVERGED_ERROR_FACTOR == 1.0 \
+            else f"{DIVERGED_ERROR_FACTOR:g} x the scan amplitude"
+        why.append(f"MAX error {rec.max_error_um:.3g} um exceeds {what} {abs(amp):g} um")
     if rec.saturation_count is not None and rec.window_samples:
         share = rec.saturation_count / rec.window_samples
         if share > DIVERGED_CLAMP_SHARE:

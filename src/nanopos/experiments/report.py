@@ -19,7 +19,7 @@ import json
 import math
 from pathlib import Path
 
-from .records import CaseRecord
+from .records import CaseRecord, classify
 
 __all__ = ["PAPER_TABLE1", "CONTROLLERS", "make_report", "write_report", "paper_configuration"]
 
@@ -77,10 +77,13 @@ def _ok(c):
     return c.get("status") == "ok"
 
 
-def _bad(c):
-    """The cell of a case that is not ok: "failed", or "diverged" with its MAX error."""
+def _bad(c, key=None):
+    """The cell of a case that is not ok: "failed", or "diverged" with the cell's metric
+    (``key``; else MAX / RMS error) -- shown, never used."""
     if c.get("status") == "diverged":
-        return f"diverged ({_num(c.get('max_error_um'), 1)})"
+        if key is not None:
+            return f"diverged ({_num(c.get(key), 1)})"
+        return f"diverged ({_num(c.get('max_error_um'), 1)} / {_num(c.get('rms_error_um'), 1)})"
     return "failed"
 
 
@@ -101,7 +104,7 @@ def _cell(c, key):
     if c is None:
         return "n/a"
     if not _ok(c):
-        return _bad(c)
+        return _bad(c, key)
     return _num(c.get(key))
 
 
@@ -187,7 +190,7 @@ def _table1(meta, group=None):
                 if c is None:
                     cells.append(f"n/a / {paper:.2f}")
                 elif not _ok(c):
-                    cells.append(f"{_bad(c)} / {paper:.2f}")
+                    cells.append(f"{_bad(c, key)} / {paper:.2f}")
                 else:
                     r = c[key] / paper
                     ratios[(err, f, m)] = r
@@ -326,7 +329,7 @@ def _robustness(meta):
             for v in levels:
                 c = next((c for c in gc if _ctrl(c)[1] == m and _ff(c) == ff
                           and _plant(c).get(key, meta["plant_defaults"].get(key)) == v), None)
-                row.append("n/a" if c is None else (_bad(c) if not _ok(c) else
+                row.append("n/a" if c is None else (_bad(c, "u_rms_V") if not _ok(c) else
                            f"{c['u_rms_V']:.2f} / {c['u_peak_V']:.2f} / {c.get('saturation_count', 0)}"))
             lines.append(f"| {LABEL[m]} | {'on' if ff else 'off'} | " + " | ".join(row) + " |")
         lines.append("")
@@ -458,7 +461,12 @@ def _disagreements(meta, ratios, differs, gain, robust, diffs):
             items.append(f"* Robustness ({what}): **{LABEL[m]}** (ff {'on' if ff else 'off'}) RMS "
                          f"changes x{r:.2f} while the paper reports errors virtually unchanged. "
                          f"Likely: {why}.")
-    failed = [c["id"] for c in meta["cases"] if not _ok(c)]
+    div = [c["id"] for c in meta["cases"] if c.get("status") == "diverged"]
+    if div:
+        items.append(f"* {len(div)} case(s) diverged (error above the scan amplitude or clamped in more "
+                     "than 5 % of the steps; no ratio, ranking or gain above uses them): "
+                     + ", ".join(f"`{i}`" for i in div) + ".")
+    failed = [c["id"] for c in meta["cases"] if c.get("status") == "failed"]
     if failed:
         items.append(f"* {len(failed)} case(s) failed to run to the end: "
                      + ", ".join(f"`{i}`" for i in failed) + ".")
@@ -577,6 +585,8 @@ def _jacobi_importers(folder, meta=None):
 def make_report(folder) -> str:
     folder = Path(folder)
     meta = json.loads((folder / "metrics.json").read_text())
+    # a folder written before the diverged status existed is reported by today's rule
+    meta["cases"] = [classify(c) for c in meta["cases"]]
     from .fair_report import (
         is_fair,
         is_freqresp,
