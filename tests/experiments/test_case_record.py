@@ -92,3 +92,16 @@ def test_nanopos_check_runs_through_the_one_run_scenario(monkeypatch, tmp_path):
     assert check.run_scenario(Sc, {}, "pythonfmu", tmp_path, 1, False) == tmp_path / "x"
     assert seen["report"] is False and seen["traces"] is True
     assert seen["extra_meta"] == {"fmus": {"m": 1}, "scenario_sha256": "h"}
+
+
+def test_a_cases_parquet_row_is_the_same_record(tmp_path):
+    from nanopos.experiments.results import read_cases_table, write_cases_table
+
+    cases = json.loads(DATA.read_text())["cases"]
+    write_cases_table(tmp_path / "cases.parquet", cases)
+    t, _, _ = read_cases_table(tmp_path / "cases.parquet")
+    for c, row in zip(cases, t.to_pylist(), strict=True):
+        a, b = CaseRecord.from_dict(c), CaseRecord.from_row(row)
+        assert (b.id, b.controller, b.feedforward, b.frequency_hz, b.scan_amplitude_um, b.status) == \
+            (a.id, a.controller, a.feedforward, a.frequency_hz, a.scan_amplitude_um, a.status)
+        assert b.max_error_um == a.max_error_um and b.plant_params == a.plant_params

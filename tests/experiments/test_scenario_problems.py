@@ -77,3 +77,21 @@ def test_the_public_names_of_scenario_stay():
 
     assert s.Case is scenario_cases.Case and s.CheckSpec is scenario_check.CheckSpec
     assert s.draw_sample is scenario_montecarlo.draw_sample and s.LIMITS is scenario_schema.LIMITS
+
+
+def test_every_bad_draw_and_every_unknown_key_at_once(tmp_path):
+    text = (ROOT / "scenarios" / "montecarlo_ci.toml").read_text()
+    for old, new in (('"plant.f1" = { dist = "truncnormal"', '"plant.f1" = { dist = "gaussian"'),
+                     ('"plant.zeta1" = { dist = "lognormal", sigma = 0.25 }',
+                      '"plant.zeta1" = { dist = "lognormal", sigma = -0.25 }'),
+                     ("[montecarlo.draw]", '[montecarlo.draw]\n"plant.nope" = { dist = "normal", std = 1 }'),
+                     ("[metrics]", "[metrics]\nerrors = 1\nsaturations = 2")):
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    p = tmp_path / "mc.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioErrors) as ei:
+        load_scenario(p)
+    keys = [e.key for e in ei.value.problems]
+    assert keys == ["metrics.errors", "metrics.saturations", "montecarlo.draw.'plant.nope'",
+                    "montecarlo.draw.'plant.f1'.dist", "montecarlo.draw.'plant.zeta1'.sigma"], keys

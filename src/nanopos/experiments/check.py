@@ -490,7 +490,7 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
             csv = f"{c['id']}.{spec.store}"
             _write_signals(tmp / csv, a, ["time", *signals])
             keep = {k: c[k] for k in ("id", "group", "vars", "models", "t_stop", "t_measure", "period",
-                                      "steps", "status") if k in c}
+                                      "steps", "status", "diverged") if k in c}
             keep.update(csv=csv, signals=signals)
             keep["metrics"] = {k: c[k] for k in c if k.endswith(("_um", "_V")) or k.startswith("saturation_")}
             cases.append(keep)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import CaseRecord
+
 __all__ = ["write_report", "make_plots", "config_stats", "bootstrap_ci", "sensitivity", "mc_report",
            "mc_plots", "load_cases",
            "BOOTSTRAP", "BOOTSTRAP_SEED", "PERCENTILES"]
@@ -78,11 +80,11 @@ def bootstrap_ci(x, q, n_boot=BOOTSTRAP, seed=BOOTSTRAP_SEED, level=0.95):
 def _config_label(r):
     from .report import LABEL
 
-    ctrl = r.get("model.ctrl")
-    ff = r.get("param.ctrl.feedforward")
+    rec = CaseRecord.from_row(r)
+    _, ctrl = rec.controller
     f = r.get("frequency")
     if ctrl is not None and f is not None:
-        return (LABEL.get(ctrl, ctrl), "on" if ff else "off", f"{f:g}")
+        return (LABEL.get(ctrl, ctrl), "on" if rec.feedforward else "off", f"{f:g}")
     return (r.get("config") or r.get("group") or "?", "", "")
 
 

@@ -107,6 +107,25 @@ class CaseRecord:
         kw.setdefault("group", "main")
         return cls(**kw, extra={k: v for k, v in d.items() if k not in known})
 
+    @classmethod
+    def from_row(cls, row: dict) -> CaseRecord:
+        """A record from a ``cases.parquet`` row (``model.<comp>``, ``param.<comp>.<name>``
+        columns, :func:`.results.write_cases_table`); the metric columns as they are."""
+        models, params, other = {}, {}, {}
+        for k, v in row.items():
+            if k.startswith("model.") and v is not None:
+                models[k[6:]] = v
+            elif k.startswith("param.") and v is not None:
+                comp, name = k[6:].split(".", 1)
+                params.setdefault(comp, {})[name] = v
+            elif not k.startswith(("model.", "param.")) and k != "case":
+                other[k] = v
+        known = {f.name for f in fields(cls)} - {"extra", "models", "params"}
+        kw = {k: v for k, v in other.items() if k in known}
+        kw.setdefault("group", "main")
+        kw.setdefault("status", "ok")
+        return cls(models=models, params={c: params.get(c, {}) for c in models}, **kw)
+
     def to_dict(self) -> dict:
         """The ``metrics.json`` case: the always-present keys, then every other key that
         has a value, then the unknown keys read with it."""

@@ -1,8 +1,8 @@
 """Running a validated scenario's cases: where the FMUs are (built on demand), one
 case with its CSV (:func:`run_case`, around :func:`.case_run.run_one`, the unit of
-work of every executor), every case on the local pool with a progress bar
-(:func:`run_cases`) and the metadata of metrics.json.  ``nanopos run`` goes through
-:mod:`.campaign` (executors, resume journal, results folder)."""
+work of every executor) and the metadata of metrics.json.  Every run of a whole
+scenario (``nanopos run``, ``nanopos check``) goes through
+:func:`.campaign.run_scenario` (executors, resume journal, results folder)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 from .results import write_csv
 from .scenario import check_against_fmus, load_scenario
 
-__all__ = ["repo_root", "fmu_paths", "run_case", "run_cases", "metadata", "task_pool"]
+__all__ = ["repo_root", "fmu_paths", "run_case", "metadata", "task_pool"]
 
 
 def repo_root() -> Path:
@@ -94,33 +94,6 @@ def task_pool(jobs: int):
         return _Serial()
     return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
                                initializer=_pool_worker_init, initargs=(os.getpid(),))
-
-
-def run_cases(sc, fmus, tmp, jobs, bar):
-    """Every case of ``sc`` on the local pool, CSVs into ``tmp``; the metrics in case
-    order.  (``nanopos run`` goes through :func:`.campaign.run_scenario`, which adds the
-    executors, the resume journal and the results folder.)"""
-    from tqdm import tqdm
-
-    from .case_run import case_context
-    from .executors import LocalPool
-
-    results = [None] * len(sc.cases)
-    pb = tqdm(total=len(sc.cases), desc=sc.name, unit="case", disable=not bar)
-
-    def done(i, info, trace):
-        if trace is not None:
-            write_csv(Path(tmp) / info["csv"], trace)
-        results[i] = info
-        pb.update()
-
-    pool = LocalPool(fmus, jobs)
-    try:
-        pool.run(case_context(sc), dict(enumerate(sc.cases)), True, done)
-    finally:
-        pool.close()
-        pb.close()
-    return results
 
 
 def metadata(sc, results, jobs):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .scenario_schema import ScenarioError, _count, _names_list, _nonneg, _positive
+from .scenario_schema import ScenarioError, _count, _names_list, _nonneg, _positive, _unknown_keys
 
 
 @dataclass(frozen=True)
@@ -57,9 +57,7 @@ def _check(f, raw, record, record_opt) -> CheckSpec:
     chk = raw.get("check", {})
     if not isinstance(chk, dict):
         raise ScenarioError(f, "check", chk, "must be a table")
-    for k in chk:
-        if k not in _CHECK:
-            raise ScenarioError(f, f"check.{k}", chk[k], f"unknown key; allowed: {sorted(_CHECK)}")
+    _unknown_keys(f, chk, _CHECK, "check")
     known = list(record) + [r for r in record_opt if r not in record]
     signals = None
     if "signals" in chk:

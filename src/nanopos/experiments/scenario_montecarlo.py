@@ -7,7 +7,7 @@ import math
 
 from ..cosim.registry import core_class
 from .scenario_cases import Case, _case_times, _check_params_once, _default
-from .scenario_schema import ScenarioError, _count, _is_num, _split
+from .scenario_schema import Problems, ScenarioError, _count, _is_num, _split, _unknown_keys
 
 #: distribution -> (required keys, optional keys); every location key defaults to the
 #: parameter's base value (the component's params, else the model's default).
@@ -32,9 +32,7 @@ def _montecarlo(f, raw, base, samples_override):
         return None
     if not isinstance(mc, dict):
         raise ScenarioError(f, "montecarlo", mc, "must be a table")
-    for k in mc:
-        if k not in _MC:
-            raise ScenarioError(f, f"montecarlo.{k}", mc[k], f"unknown key; allowed: {sorted(_MC)}")
+    _unknown_keys(f, mc, _MC, "montecarlo")
     if samples_override is not None:
         samples = samples_override
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
@@ -49,18 +47,11 @@ def _montecarlo(f, raw, base, samples_override):
         raise ScenarioError(f, "montecarlo.draw", draw,
                             "missing or empty: a table of \"component.parameter\" = { dist = ... }")
     dists = {}
+    problems = Problems()
     for k, spec in draw.items():
-        key = f"montecarlo.draw.{k!r}"
-        comp, par = _split(f, key, k)
-        if comp not in base:
-            raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {list(base)}")
-        if par == "model":
-            raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
-        known = getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
-        if known is not None and par not in known:
-            raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; "
-                                f"parameters: {sorted(known)}")
-        dists[k] = _dist(f, key, spec, _base_value(base, comp, par))
+        with problems.collect():
+            dists[k] = _draw(f, k, spec, base)
+    problems.raise_all()
     names = list(dists)
     corr = [[float(i == j) for j in range(len(names))] for i in range(len(names))]
     groups = mc.get("correlate", [])
@@ -92,6 +83,21 @@ def _montecarlo(f, raw, base, samples_override):
     return {"samples": samples, "seed": seed, "draw": dists, "names": names,
             "correlation": corr, "root": root,
             "groups": [{"params": list(g["params"]), "rho": float(g["rho"])} for g in groups]}
+
+
+def _draw(f, k, spec, base) -> dict:
+    """One ``[montecarlo.draw]`` entry ``"comp.param" = { dist = ... }``."""
+    key = f"montecarlo.draw.{k!r}"
+    comp, par = _split(f, key, k)
+    if comp not in base:
+        raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {list(base)}")
+    if par == "model":
+        raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
+    known = getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
+    if known is not None and par not in known:
+        raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; "
+                            f"parameters: {sorted(known)}")
+    return _dist(f, key, spec, _base_value(base, comp, par))
 
 
 def _base_value(base, comp, par):

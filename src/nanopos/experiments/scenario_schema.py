@@ -101,6 +101,16 @@ def _safe_repr(value) -> str:
         return reprlib.Repr(maxlevel=3).repr(value)
 
 
+def _unknown_keys(f, table: dict, allowed, prefix: str):
+    """Every key of ``table`` not in ``allowed``, at once."""
+    p = Problems()
+    for k in table:
+        if k not in allowed:
+            with p.collect():
+                raise ScenarioError(f, f"{prefix}.{k}", table[k], f"unknown key; allowed: {sorted(allowed)}")
+    p.raise_all()
+
+
 def _is_num(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
@@ -375,9 +385,7 @@ def _metrics(f, raw, base, record) -> dict:
     met = raw.get("metrics", {})
     if not isinstance(met, dict):
         raise ScenarioError(f, "metrics", met, "must be a table")
-    for k in met:
-        if k not in _METRICS:
-            raise ScenarioError(f, f"metrics.{k}", met[k], f"unknown key; allowed: {sorted(_METRICS)}")
+    _unknown_keys(f, met, _METRICS, "metrics")
     metrics = {}
     if "error" in met:
         e = met["error"]
