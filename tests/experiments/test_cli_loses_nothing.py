@@ -181,18 +181,21 @@ def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch, fmu_dir):
 
 @pytest.mark.fmu
 def test_a_file_size_limit_names_the_file(tmp_path, fmu_dir):
-    # ulimit -f 200 kB: the native FMU binaries (<= 0.11 MB) extract, the 0.2 s trace (4,001
-    # rows, about 0.3 MB) does not; Python ignores SIGXFSZ, so the write raises EFBIG
+    # ulimit -f 448 kB: the FMU binaries (<= 0.35 MB each) extract, the 0.25 s trace of 8
+    # signals (5,001 rows, about 0.8 MB) does not; Python ignores SIGXFSZ, so the write
+    # raises EFBIG
     text = (BASE.replace('periods_of = "ref.frequency"\ntransient_periods = 1\nmeasure_periods = 1',
-                         "duration = 0.2\ntransient = 0.05"))
+                         "duration = 0.25\ntransient = 0.05")
+            .replace('"plant.saturated"]', '"plant.saturated", "plant.y_s", "ref.dy_ref", "plant.H", '
+                     '"plant.v_amp"]', 1))
     p = _write(tmp_path, text)
-    lim = 200 << 10
+    lim = 448 << 10
 
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim))
 
     r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(p), "--out",
-                        str(tmp_path / "out"), "--jobs", "1", "--quiet", "--fmus", "native"],
+                        str(tmp_path / "out"), "--jobs", "1", "--quiet"],
                        capture_output=True, text=True, timeout=300, cwd=ROOT, preexec_fn=limit)
     assert r.returncode == 2, r.stderr
     line = _one_error_line(r.stderr)
