@@ -52,7 +52,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scenario_cases import Case, _case_id, _cases, _check_steps, check_against_fmus
+from .scenario_cases import Case, _case_id, _cases, _check_steps, check_against_fmus  # noqa: F401
 from .scenario_check import (
     CHECK_DEFAULTS,
     CHECK_METRICS,
@@ -85,12 +85,24 @@ from .scenario_schema import (
 
 __all__ = ["ScenarioError", "ScenarioErrors", "Scenario", "Case", "load_scenario", "check_against_fmus",
            "CheckSpec", "SignalTolerance", "CHECK_DEFAULTS", "CHECK_METRICS", "CHECK_STORES",
-           "MAX_SHIFT_STEPS", "LIMITS", "INT32", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS", "RunSpec",
-           "_case_id"]
+           "MAX_SHIFT_STEPS", "LIMITS", "INT32", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS", "RunSpec"]
 
 
 @dataclass
 class Scenario:
+    """A validated, expanded scenario file (:func:`load_scenario`).
+
+    ``path``, ``name`` and ``description`` of the file; the ``[run]`` table's
+    ``step`` [s], ``coupling`` and stepping ``order``; the ``connections`` as
+    ``(source, destination)`` dotted pairs; ``record`` and ``record_optional``
+    (recorded where the model has them) dotted signals; the ``metrics`` table
+    (``error``: [measured, reference], ``control``, ``saturation``); the expanded
+    ``cases`` (:class:`Case`); the parsed TOML as ``raw``; the ``check`` spec
+    (:class:`CheckSpec`), the ``montecarlo`` table (None without one), the
+    ``total_steps`` of all cases and the kind of FMU they run on, ``fmus``
+    (:data:`FMU_KINDS`).
+    """
+
     path: Path
     name: str
     description: str
@@ -110,7 +122,7 @@ class Scenario:
 
 
 def load_scenario(path, samples: int | None = None, force: bool = False) -> Scenario:
-    """Read, validate and expand a scenario file (no FMU is touched).
+    """Read, validate and expand the scenario file ``path`` (no FMU is touched).
 
     Checks the schema, types, ranges, model names and component names, and
     every case's parameters through the core class's ``from_params`` (the same

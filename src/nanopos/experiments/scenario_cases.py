@@ -28,7 +28,16 @@ from .scenario_schema import (
 
 @dataclass
 class Case:
-    """One run of a scenario."""
+    """One run of a scenario.
+
+    ``id`` names the case, ``group`` its sweep; ``vars`` maps the dotted sweep keys
+    to the values that distinguish it; ``components`` maps each component to
+    ``(model, params)``; the run lasts ``t_stop`` [s] and is measured from
+    ``t_measure`` [s]; ``period`` [s] is the reference's period when the run is
+    periodic (else None); ``record`` lists the dotted signals recorded; for a
+    Monte-Carlo case ``sample`` is the draw's index and ``drawn`` maps the dotted
+    keys to the drawn values (None and empty for a sweep case).
+    """
 
     id: str
     group: str
@@ -141,9 +150,11 @@ def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
 
 
 def check_against_fmus(sc, fmu_paths: dict) -> None:
-    """Check models, parameter names/types and port names against the FMUs'
-    model descriptions; fills each case's record (record + available
-    record_optional).  ``fmu_paths``: model name -> FMU file."""
+    """Check the models, parameter names/types and port names of the scenario ``sc``
+    against the FMUs' model descriptions, and the checks the co-simulation master
+    makes before it instantiates an FMU; fills each case's record (record +
+    available record_optional).  ``fmu_paths``: model name -> FMU file.  A problem
+    raises :class:`ScenarioError`."""
     from ..cosim.fmi_host import extracted
 
     f = str(sc.path)
@@ -283,6 +294,8 @@ _SHORT = {"GfntsmcController": "gfntsmc", "LhosmcController": "lhosmc", "PpfiCon
 
 
 def _case_id(group, vars_):
+    """The id of the case of sweep ``group`` ("" for a single sweep) with the sweep
+    values ``vars_``: the short model names and ``<parameter><value>`` joined by _."""
     parts = [group] if group else []
     for k, v in vars_.items():
         comp, what = k.split(".", 1)

@@ -36,7 +36,15 @@ MAX_SHIFT_STEPS = 1000
 @dataclass
 class CheckSpec:
     """The validated ``[check]`` table: which signals are compared (None: every signal
-    of the reference), the default and per-signal tolerances, the metric factors."""
+    of the reference), the default and per-signal tolerances, the metric factors.
+
+    ``signals`` lists the compared dotted signals (None: all); ``default`` is the
+    :class:`SignalTolerance` of a signal without its own entry in ``per_signal``
+    (dotted signal -> tolerance); ``metrics`` maps a metric name to its factor: the
+    metric holds when ``|run| <= factor * |reference| + metric_abs``; ``store`` the
+    format of the reference's CSV files
+    (``"csv"`` or gzip-compressed ``"csv.gz"``).
+    """
 
     signals: list | None
     default: SignalTolerance
@@ -46,6 +54,7 @@ class CheckSpec:
     store: str = "csv"  # the reference's CSV files: "csv" or gzip-compressed "csv.gz"
 
     def tolerance(self, signal: str) -> SignalTolerance:
+        """The tolerance of the dotted ``signal``: its own, else the default."""
         return self.per_signal.get(signal, self.default)
 
 

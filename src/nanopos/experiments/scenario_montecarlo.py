@@ -180,7 +180,8 @@ def _corr_root(f, corr):
 
 
 def draw_sample(mc: dict, i: int) -> dict:
-    """The drawn parameters of sample ``i``: a function of (seed, i) alone, so the
+    """The drawn parameters of sample ``i`` of the validated ``[montecarlo]`` table
+    ``mc`` (:attr:`Scenario.montecarlo`): a function of (seed, i) alone, so the
     same seed gives the same cases whatever the number of samples, the executor,
     the workers or the order in which cases finish."""
     import numpy as np

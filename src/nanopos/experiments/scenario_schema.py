@@ -33,7 +33,11 @@ _METRICS = {"error", "control", "saturation"}
 
 
 class ScenarioError(ValueError):
-    """A scenario file that cannot run: names file, key and value."""
+    """A scenario file that cannot run: names file, key and value.
+
+    The message reads ``"{file}: {key} = {value!r}: {msg}"``; ``file``, ``key`` and
+    ``value`` are kept as attributes.
+    """
 
     def __init__(self, file, key, value, msg):
         self.file, self.key, self.value = str(file), key, value
@@ -53,6 +57,7 @@ class ScenarioErrors(ScenarioError):
                             + "\n".join(f"  {p}" for p in self.problems))
 
     def lines(self) -> list[str]:
+        """One message per problem, in order."""
         return [str(p) for p in self.problems]
 
 
@@ -301,8 +306,12 @@ def _connection(f, i, c, names, into) -> tuple:
 
 @dataclass
 class RunSpec:
-    """The validated ``[run]`` table: the step, the coupling, the order and how long
-    each case runs (whole periods of a parameter, or a duration)."""
+    """The validated ``[run]`` table: the ``step`` [s], the ``coupling``, the stepping
+    ``order`` and how long each case runs: whole periods of the parameter
+    ``periods_of`` ((component, parameter)), ``transient_periods`` discarded (and at
+    least ``min_transient`` [s]) then ``measure_periods`` measured; or a ``duration``
+    [s] of which the first ``transient`` [s] are discarded.  ``raw`` is the table as
+    read, ``fmus`` the kind of FMU (:data:`FMU_KINDS`)."""
 
     step: float
     coupling: str
