@@ -204,6 +204,16 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
 
 
 
+def _fmi2_type(t: str) -> str:
+    """A variable's type as the master's data-flow plan names it (FMI 2.0 names: an FMI
+    3.0 Float64 is a Real, an Int32 an Integer)."""
+    if t.startswith("Float"):
+        return "Real"
+    if t.startswith(("Int", "UInt")) and t != "Integer":
+        return "Integer"
+    return t
+
+
 def _as_the_master_would(f, sc, case, vs, where, planned):
     """The checks ``cosimulate`` makes before it instantiates an FMU (its data flow plan,
     the recorded types, the number of steps), made here so that ``nanopos validate``
@@ -214,7 +224,7 @@ def _as_the_master_would(f, sc, case, vs, where, planned):
     key = (tuple((c, m) for c, (m, _) in case.components.items()), tuple(case.record), case.t_stop)
     if key in planned:
         return
-    variables = {c: {n: (v.causality, v.type) for n, v in vs[c].items()} for c in case.components}
+    variables = {c: {n: (v.causality, _fmi2_type(v.type)) for n, v in vs[c].items()} for c in case.components}
     try:
         plan_connections(variables, sc.connections, case.record, sc.coupling, sc.order)
         for r in case.record:
