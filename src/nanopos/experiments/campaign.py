@@ -144,8 +144,15 @@ _COMPARE = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_
 
 
 def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None, traces=None,
-                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None):
-    """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``."""
+                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None, security=None,
+                 connect_timeout=None):
+    """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``.
+
+    ``security`` (a :class:`distributed.security.Security`, see ``cluster_security``) and
+    ``connect_timeout`` (seconds) go to the Dask executor."""
+    from .cluster_security import CONNECT_TIMEOUT_S
+
+    dask_opts = {"security": security, "timeout": connect_timeout or CONNECT_TIMEOUT_S}
     from tqdm import tqdm
 
     from .runner import metadata
@@ -180,7 +187,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
 
         try:
             if todo:
-                ex = make_executor(executor, fmus, jobs, scheduler)
+                ex = make_executor(executor, fmus, jobs, scheduler, **dask_opts)
                 if scheduler:  # the cluster's size, not --jobs
                     workers = len(ex.client.scheduler_info().get("workers", {}))
                 if on_executor is not None:
@@ -196,7 +203,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
             rerun = {}
             if want:
                 if ex is None:
-                    ex = make_executor(executor, fmus, jobs, scheduler)
+                    ex = make_executor(executor, fmus, jobs, scheduler, **dask_opts)
 
                 def keep(i, info, trace):
                     rerun[i] = (info, trace)

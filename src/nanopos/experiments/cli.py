@@ -2,6 +2,8 @@
 
     nanopos run scenarios/tracking.toml [--out results] [--jobs N] [--fmus native]
     nanopos run scenarios/montecarlo.toml [--samples N] [--executor dask | --scheduler ADDR] [--resume]
+    nanopos run scenarios/montecarlo.toml --scheduler tls://HOST:8786 --tls-ca-file ca.pem \
+        --tls-cert client.pem --tls-key client.key
     nanopos validate scenarios/tracking.toml [--force]
     nanopos report results/tracking
     nanopos check scenarios/tracking.toml --reference checks/tracking [--junit FILE] [--update]
@@ -19,6 +21,9 @@ Exit codes: 0 all cases ran; 2 bad scenario or arguments, or a filesystem failur
 divergence: the results are still written, the failure is in metrics.json and the
 report); 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
 folder left, earlier results kept; ``--resume`` continues); 1 any other error.
+A refused cluster (TLS asked for without certificates, a certificate file missing or
+unreadable, a refused TLS handshake, a scheduler not reachable within
+``--scheduler-timeout`` seconds) is exit 2 too, with one line naming the scheduler or file.
 """
 
 from __future__ import annotations
@@ -111,6 +116,7 @@ def cmd_run(args) -> int:
 
 def _run(args) -> int:
     from .campaign import ResumeError, run_scenario
+    from .cluster_security import EXIT_CLUSTER, ClusterError, TlsFiles, cluster_security, plain_tcp_warning
 
     try:
         sc, fmus = _validate(args.scenario, args.samples, args.force, args.fmus)
@@ -119,12 +125,24 @@ def _run(args) -> int:
         return 2
     executor = "dask" if args.scheduler else args.executor
     try:
+        security = cluster_security(args.scheduler, executor,
+                                    TlsFiles(args.tls_ca_file, args.tls_cert, args.tls_key))
+    except ClusterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CLUSTER
+    if args.scheduler and (warning := plain_tcp_warning(args.scheduler)):
+        print(warning, file=sys.stderr)
+    try:
         final, results, meta = run_scenario(
             sc, fmus, Path(args.out), executor=executor, jobs=args.jobs, scheduler=args.scheduler,
-            traces=True if args.traces else None, resume=args.resume, bar=not args.quiet, t_start=_T_START)
+            traces=True if args.traces else None, resume=args.resume, bar=not args.quiet, t_start=_T_START,
+            security=security, connect_timeout=args.scheduler_timeout)
     except ResumeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except ClusterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CLUSTER
     failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
@@ -225,7 +243,13 @@ def _main(argv=None) -> int:
     r.add_argument("--executor", choices=["local", "dask"], default="local",
                    help="local process pool (default) or a Dask LocalCluster of --jobs worker processes")
     r.add_argument("--scheduler", metavar="ADDRESS",
-                   help="submit to the Dask cluster at ADDRESS (e.g. tcp://127.0.0.1:8786)")
+                   help="submit to the Dask cluster at ADDRESS (e.g. tls://10.0.0.5:8786, tcp://127.0.0.1:8786)")
+    r.add_argument("--tls-ca-file", metavar="PEM",
+                   help="TLS: the CA certificate of the cluster (as dask scheduler/worker --tls-ca-file)")
+    r.add_argument("--tls-cert", metavar="PEM", help="TLS: this client's certificate (may hold its key)")
+    r.add_argument("--tls-key", metavar="PEM", help="TLS: this client's private key")
+    r.add_argument("--scheduler-timeout", metavar="SECONDS", type=float, default=None,
+                   help="seconds to wait for the scheduler (default: 20)")
     r.add_argument("--traces", action="store_true",
                    help="write every case's CSV (default: sweeps all, Monte-Carlo worst and median only)")
     r.add_argument("--resume", action="store_true",

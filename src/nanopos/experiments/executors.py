@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from .case_run import case_context, case_info, run_one
+from .cluster_security import CONNECT_TIMEOUT_S, connect
 
 __all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS"]
 
@@ -164,7 +165,8 @@ class DaskExecutor:
 
     kind = "dask"
 
-    def __init__(self, fmus: dict, jobs: int = 2, scheduler: str | None = None, quiet=True):
+    def __init__(self, fmus: dict, jobs: int = 2, scheduler: str | None = None, quiet=True,
+                 security=None, timeout: float = CONNECT_TIMEOUT_S):
         import logging
 
         from distributed import Client, LocalCluster
@@ -176,12 +178,13 @@ class DaskExecutor:
             logging.getLogger("distributed").setLevel(logging.ERROR)
         self.digest, blobs = _fmu_blobs(fmus)
         if scheduler:
-            self.client = Client(scheduler, timeout="20s")
+            self.client = connect(scheduler, security, timeout)
         else:
+            tls = {"protocol": "tls://", "security": security} if security is not None else {}
             self.cluster = LocalCluster(n_workers=jobs, processes=True, threads_per_worker=1,
                                         dashboard_address=None, silence_logs=logging.CRITICAL if quiet
-                                        else logging.WARNING, worker_class="distributed.Nanny")
-            self.client = Client(self.cluster)
+                                        else logging.WARNING, worker_class="distributed.Nanny", **tls)
+            self.client = Client(self.cluster, security=security)
         try:
             self.client.register_plugin(FmuFiles(self.digest, blobs))
             self._pids = self.worker_pids() if self.cluster is not None else []
@@ -243,9 +246,10 @@ class DaskExecutor:
                     pass
 
 
-def make_executor(kind: str, fmus: dict, jobs: int = 2, scheduler: str | None = None):
+def make_executor(kind: str, fmus: dict, jobs: int = 2, scheduler: str | None = None, security=None,
+                  timeout: float = CONNECT_TIMEOUT_S):
     if kind == "dask" or scheduler:
-        return DaskExecutor(fmus, jobs, scheduler)
+        return DaskExecutor(fmus, jobs, scheduler, security=security, timeout=timeout)
     if kind != "local":
         raise ValueError(f"executor {kind!r}: one of {EXECUTORS}")
     return LocalPool(fmus, jobs)
