@@ -153,7 +153,7 @@ _COMPARE = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_
 
 def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None, traces=None,
                  resume=False, bar=True, on_executor=None, on_result=None, t_start=None,
-                 report=True, extra_meta=None):
+                 report=True, extra_meta=None, security=None, connect_timeout=None):
     """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``.
 
     Each finished case is classified (:func:`.records.classify`: ``"diverged"`` where its
@@ -161,7 +161,11 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     steps).  ``report=False``: no plots and no report.md (``nanopos check``);
     ``extra_meta``: keys added to metrics.json.  A run whose cases all failed does not
     replace an earlier results folder: it goes to ``out_root/<name>.failed/`` instead
-    (``folder`` says where)."""
+    (``folder`` says where).  ``security`` (a :class:`distributed.security.Security`, see
+    :mod:`.cluster_security`) and ``connect_timeout`` (seconds) go to the Dask executor."""
+    from .cluster_security import CONNECT_TIMEOUT_S
+
+    dask_opts = {"security": security, "timeout": connect_timeout or CONNECT_TIMEOUT_S}
     from tqdm import tqdm
 
     from .runner import metadata
@@ -198,7 +202,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
 
         try:
             if todo:
-                ex = make_executor(executor, fmus, jobs, scheduler)
+                ex = make_executor(executor, fmus, jobs, scheduler, **dask_opts)
                 if scheduler:  # the cluster's size, not --jobs
                     workers = len(ex.client.scheduler_info().get("workers", {}))
                 if on_executor is not None:
@@ -214,7 +218,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
             rerun = {}
             if want:
                 if ex is None:
-                    ex = make_executor(executor, fmus, jobs, scheduler)
+                    ex = make_executor(executor, fmus, jobs, scheduler, **dask_opts)
 
                 def keep(i, info, trace):
                     rerun[i] = (info, trace)
