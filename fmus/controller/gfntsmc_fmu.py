@@ -27,6 +27,7 @@ CHECKS = {
     # is checked by the core at initialisation, where the step size is known
     "rc_period": _slave.zero_or_in_range(1e-4, 10.0), "rc_gain": _slave.bounded(0.0, 2.0, True, True),
     "rc_lead": _slave.in_range(0, 64), "rc_order": _slave.in_range(0, 128),
+    "rc_e_max": _pos, "rc_ref_tol": _pos,
 }
 
 

@@ -40,25 +40,60 @@ def test_taps_are_the_normalised_binomials():
 
 
 def test_the_update_is_the_documented_recursion():
-    # an independent re-implementation of the docstring's recursion, fed the same errors
-    c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6)
+    # an independent re-implementation of the docstring's recursion, fed the same errors: a
+    # reference periodic with rc_period (random samples repeated), learning from step N + m on,
+    # and no error added from a step with |e| > rc_e_max or |u| >= u_max
+    c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6, rc_e_max=1.5)
     N, m, K, g = c._rc_n, 3, 2, 0.6
     assert N == 400
     cc, R = np.zeros(N), np.zeros(N)
     w = np.array(rc_taps(K))
     rng = np.random.default_rng(1)
-    for k in range(3 * N + 7):
-        y_ref, y_s = float(rng.normal()), float(rng.normal())
+    Y = rng.normal(size=N)
+    gated = learned = 0
+    for k in range(4 * N + 7):
+        y_ref, y_s = float(Y[k % N]), float(0.2 * rng.normal())
         e = y_ref - c.sensor_gain * y_s
-        c.step(y_ref, 0.0, y_s, H)
-        if k >= m:
+        u = c.step(y_ref, 0.0, y_s, H)
+        if k >= N + m:
             j = (k - m) % N
-            R[j] = cc[j] + g * e
+            ok = abs(e) <= 1.5 and abs(u) < c.u_max
+            R[j] = cc[j] + g * e if ok else cc[j]
             cc[(j - K) % N] = float(np.dot(w, R[(j - 2 * K + np.arange(2 * K + 1)) % N]))
+            gated += not ok
+            learned += ok
         if k % 97 == 0:
             np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
+        if k < N + m:
+            assert not any(c.rc_c)  # one whole period of the reference first
     np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
     assert np.count_nonzero(cc) > N // 2
+    assert gated > 100 and learned > 100  # both branches taken
+
+
+def test_a_reference_that_does_not_repeat_drops_the_tables():
+    c = Gfntsmc(**RC)
+    N = c._rc_n
+    Y = np.sin(np.arange(N) * 2 * np.pi / N)
+    for k in range(3 * N):
+        c.step(float(Y[k % N]), 0.0, 0.0, H)
+    assert any(c.rc_c) and c.rc_k == N + c.rc_lead
+    st = c.get_state()
+    c.step(float(Y[(3 * N) % N]) + 0.011, 0.0, 0.0, H)  # beyond rc_ref_tol = 0.01 um
+    assert not any(c.rc_c) and not any(c.rc_r) and c.rc_k == 1 and c.rc_p == 1
+    c.set_state(st)
+    c.step(float(Y[(3 * N) % N]) + 0.009, 0.0, 0.0, H)  # within: the tables are kept
+    assert any(c.rc_c) and c.rc_k == N + c.rc_lead
+
+
+@pytest.mark.parametrize("f,near", [(150.0, "150.376 Hz (133 samples) or 149.254 Hz (134 samples)"),
+                                    (75.0, "75.188 Hz (266 samples) or 74.9064 Hz (267 samples)")])
+def test_a_period_between_two_samples_is_refused_naming_the_nearest(f, near):
+    with pytest.raises(ValueError, match=r"rc_period = .* s is 133\.3333 samples" if f == 150.0 else
+                       r"is 266\.6667 samples") as ei:
+        Gfntsmc(rc_period=1.0 / f)
+    assert near in str(ei.value)
+    assert Gfntsmc(rc_period=133 * H)._rc_n == 133  # 150.376 Hz has a table
 
 
 def test_state_and_pickle_round_trip_include_the_tables():
@@ -90,11 +125,16 @@ def test_longest_period_is_accepted():
 
 
 def test_a_new_rate_restarts_the_tables_and_ulp_jitter_does_not():
+    from nanopos.physics.reference import ScanReference
+
     c = Gfntsmc(**RC)
     _loop(c, 500)
     assert any(c.rc_c)
+    ref = ScanReference(frequency=F_LOOP)
+    for k in range(500):
+        ref.step(k * H, H)
     hj = 501 * H - 500 * H  # ulp-level jitter: the same step, tables kept
-    c.step(0.0, 0.0, 0.0, hj)
+    c.step(ref.y_ref, ref.dy_ref, 0.0, hj)  # the reference goes on repeating
     assert any(c.rc_c) and c._rc_n == 400
     c.step(0.0, 0.0, 0.0, 2 * H)  # another rate: 200 samples per period, learning restarts
     assert c._rc_n == 200 and not any(c.rc_c[:150])

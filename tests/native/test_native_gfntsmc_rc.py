@@ -32,6 +32,7 @@ the block "repetitive control") in the native twin (fmus/native/GfntsmcControlle
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import subprocess
 import zipfile
@@ -77,9 +78,9 @@ def test_repetitive_control_matches_the_twin(params, f, plant):
 
 
 def test_repetitive_control_with_another_rate_matches_the_twin():
-    """A third of the run at 1.2 h: N goes 200 -> 167 -> 200, each change restarts the
+    """A third of the run at 1.25 h: N goes 200 -> 160 -> 200, each change restarts the
     tables (in both twins), and the slope (c[p+1] - c[p]) / h uses the step as run."""
-    hs = lambda k: H if k < 600 or k >= 1200 else 1.2 * H  # noqa: E731
+    hs = lambda k: H if k < 600 or k >= 1200 else 1.25 * H  # noqa: E731
     params = {"rc_period": 1.0 / 100.0, "rc_order": 2}
     rows = [closed_loop(p(GF), params, 1800, 100.0, GF_OUT, NOISY, h_of=hs) for p in (python_fmu, native_fmu)]
     assert rows[0][1] is None and rows[1][1] is None, (rows[0][1], rows[1][1])
@@ -89,6 +90,19 @@ def test_repetitive_control_with_another_rate_matches_the_twin():
     const, _ = closed_loop(native_fmu(GF), params, 1800, 100.0, GF_OUT, NOISY)
     assert const[:600] == rows[1][0][:600]
     assert max(abs(a[0] - b[0]) for a, b in zip(const[600:], rows[1][0][600:], strict=True)) > 1e-4
+
+
+def test_a_rate_whose_period_falls_between_samples_is_refused_alike():
+    """At 1.2 h the 100 Hz period is 166.67 samples: both twins discard the step with the same
+    message naming the nearest frequencies that have a table, and keep their state."""
+    hs = lambda k: H if k < 600 else 1.2 * H  # noqa: E731
+    params = {"rc_period": 1.0 / 100.0, "rc_order": 2}
+    rows = [closed_loop(p(GF), params, 700, 100.0, GF_OUT, NOISY, h_of=hs) for p in (python_fmu, native_fmu)]
+    for r in rows:
+        assert r[1] is not None and r[1][0] == 600, r[1]
+        assert "166.6667 samples" in r[1][1]
+        assert "100.402 Hz (166 samples) or 99.8004 Hz (167 samples)" in r[1][1]
+    compare(rows[0][0], rows[1][0], GF_OUT)
 
 
 def test_ulp_jitter_of_h_gives_the_constant_step_run_bit_for_bit():
@@ -167,7 +181,7 @@ def test_a_period_out_of_range_is_an_error_at_initialisation(params, samples, lo
 
 
 def _half_period(k: int) -> float:
-    """A period whose quotient by H is exactly k + 1/2 in double (round: half to even)."""
+    """A period whose quotient by H is exactly k + 1/2 in double."""
     for j in range(1000):
         p = (k + 0.5) * H * (1.0 + j * 2.2e-16)
         if p / H == k + 0.5:
@@ -175,20 +189,17 @@ def _half_period(k: int) -> float:
     raise AssertionError(f"no period with {k}.5 samples")
 
 
-@pytest.mark.parametrize("k,params,ok", [
-    (259, {"rc_order": 128}, True),                 # 259.5 -> 260 = lo
-    (260, {"rc_order": 128, "rc_lead": 3}, False),  # 260.5 -> 260 < lo = 261 (half up: 261)
-    (RC_MAX, {}, True),                             # 8192.5 -> 8192 (half up: 8193)
-    (RC_MAX + 1, {}, False),                        # 8193.5 -> 8194
-])
-def test_samples_round_half_to_even_at_the_ends_of_the_range(k, params, ok):
-    p = {"rc_period": _half_period(k), **params}
-    for fmu in (native_fmu(GF), python_fmu(GF)):
-        if ok:
-            with FmuInstance(fmu, "edge", p) as f:
-                f.do_step(0.0, H)
-        else:
-            assert f"is {2 * ((k + 1) // 2)} samples" in _init_error(fmu, p)
+@pytest.mark.parametrize("k", [259, 2666, RC_MAX - 1])
+def test_a_period_between_two_samples_is_an_error_naming_the_nearest(k):
+    """k + 1/2 samples (the ends of the range included): both twins refuse it at
+    initialisation with the same text, naming the two nearest frequencies with a table."""
+    p = {"rc_period": _half_period(k), "rc_order": 128}
+    msgs = [_init_error(fmu, p) for fmu in (native_fmu(GF), python_fmu(GF))]
+    near = f"nearest: {1.0 / (k * H):.6g} Hz ({k} samples) or {1.0 / ((k + 1) * H):.6g} Hz ({k + 1} samples)"
+    for msg in msgs:
+        assert f"is {k}.5000 samples of h = 5e-05 s" in msg and near in msg, msg
+    same = [re.search(r"parameter rc_period = .*? samples\)", m).group(0) for m in msgs]
+    assert same[0] == same[1], same  # one text in both kinds
 
 
 @pytest.mark.parametrize("name,value", [("rc_gain", 0.0), ("rc_gain", 2.0), ("rc_lead", -1),
@@ -311,7 +322,7 @@ HOST_C = r"""
  *   host taps K   prints w_0..w_2K of rc_binomial_taps (C99 %a, exact)
  *   host init NAME VALUE   sets one parameter, initialises, prints the answer and message
  *   host loops    closes the loop over a crude plant (one 716 Hz mode, one sample of delay)
- *                 for every design below: ulp jitter of h, h -> 1.2 h (N changes, the tables
+ *                 for every design below: ulp jitter of h, h -> 1.25 h (N changes, the tables
  *                 restart), a step size whose N does not fit (discarded, the instance
  *                 unchanged byte for byte), bad step sizes, a byte copy of the instance
  *                 restored (the same commands again); checks that smc_step_size named the
@@ -349,11 +360,12 @@ static void plant_step(Plant *p, double u, double h)
     p->u_prev = u;
 }
 
-/* step k: ulp jitter of the design step for the first 2000 steps, then 1.2 times it */
+/* step k: ulp jitter of the design step for the first 2000 steps, then 1.25 times it (every
+ * design's period is a whole number of both steps) */
 static double h_of(int k)
 {
     const double h0 = 5e-5;
-    return k < 2000 ? h0 * (1.0 + ((k % 5) - 2) * 2.2e-16) : 1.2 * h0;
+    return k < 2000 ? h0 * (1.0 + ((k % 5) - 2) * 2.2e-16) : 1.25 * h0;
 }
 
 static void inputs(GfntsmcController *g, const Plant *p, double t)
@@ -368,9 +380,9 @@ static int loops(void)
 {
     static const Param DESIGNS[][6] = {
         {{"rc_period", 0.01}, {NULL, 0}},
-        {{"rc_period", 0.02}, {"rc_order", 128}, {"rc_lead", 64}, {NULL, 0}},
+        {{"rc_period", 0.02}, {"rc_order", 128}, {"rc_lead", 32}, {NULL, 0}},
         {{"rc_period", 0.005}, {"rc_order", 0}, {"rc_lead", 0}, {"ki_e", 600.0}, {NULL, 0}},
-        {{"rc_period", 0.4096}, {"rc_order", 1}, {NULL, 0}},
+        {{"rc_period", 0.32}, {"rc_order", 1}, {NULL, 0}},
         {{"rc_period", 0.01}, {"feedforward", 0}, {"rc_gain", 1.5}, {"rc_order", 6}, {NULL, 0}},
     };
     ModelLog log = {sink, NULL};
@@ -437,9 +449,10 @@ static int loops(void)
             plant_step(&pl, g->v.u, h);
             t += h;
         }
-        int n1 = (int)nearbyint(g->v.rc_period / (1.2 * h0));
+        int n1 = (int)nearbyint(g->v.rc_period / (1.25 * h0));
         if (g->rc_n != n1 || n0 == n1) {
-            printf("design %d: N = %d after the change of h, expected %d (was %d)\n", (int)d, g->rc_n, n1, n0);
+            printf("design %d: N = %d after the change of h, expected %d (was %d)\n", (int)d, g->rc_n, n1,
+                   n0);
             { status = 1; goto out; }
         }
         printf("design %d: N %d -> %d, %d steps, ran to the end\n", (int)d, n0, n1, k);

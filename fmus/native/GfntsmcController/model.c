@@ -33,11 +33,18 @@
  *     j = p - m mod N,   R[j] = c[j] + gamma e,   c[j - K mod N] = sum_i w_i R[j - 2K + i mod N]
  *     (i = 0..2K, summed from i = 0, starting from 0.0),   w_i = binom(2K, i) / 4^K
  * i.e. c <- Q (c + gamma z^m e) once per period, Q the zero-phase binomial low-pass of
- * 2K + 1 taps (|Q| = cos(pi f h)^(2K) <= 1), gamma = rc_gain in (0, 2).  The first m steps
- * after a (re)start learn nothing (no error answers them yet).  The learning converges
+ * 2K + 1 taps (|Q| = cos(pi f h)^(2K) <= 1), gamma = rc_gain in (0, 2).  The first N + m
+ * steps after a (re)start learn nothing (one whole period of the reference is seen first,
+ * and no error answers the first m).  The learning converges
  * where |Q (1 - gamma z^m T)| < 1 (T: the loop from r to y); Q's leak bounds what cannot be
  * learned (noise, content beyond Q's band).  c and R start at 0; a new step size whose N
- * differs restarts them.  N must lie in rc_lead + 2 rc_order + 2 .. RC_MAX (at
+ * differs restarts them.  Safety (Gfntsmc._step_outer): y_ref is kept one period back
+ * (table Y); a step whose y_ref differs from it by more than rc_ref_tol reads no
+ * correction and, once it has succeeded, drops c and R (phase kept, learning waits N + m
+ * steps again); a step whose |e| > rc_e_max or whose command reaches u_max adds no error
+ * (R[j] = c[j]: the filter only leaks c).  rc_period / h must be a whole number within
+ * RC_WHOLE_TOL (relative), else the message names the nearest frequencies that are.  N must
+ * lie in rc_lead + 2 rc_order + 2 .. RC_MAX (at
  * initialisation for the design step: an error; at a new step size: the step is
  * discarded).  The taps are binom(2K, i) rounded once to double (exact integers,
  * correctly rounded, half to even), divided by 4^K (exact): Python's
@@ -65,6 +72,7 @@ typedef struct {
 #define RC_MAX 8192                /* longest learned period in samples (gfntsmc.py RC_MAX) */
 #define RC_ORDER_MAX 128           /* highest order K of the learning filter */
 #define RC_LEAD_MAX 64             /* longest phase lead m */
+#define RC_WHOLE_TOL 1e-6          /* rc_period / h: a whole number within this (relative) */
 #define RC_TAPS (2 * RC_ORDER_MAX + 1)
 
 typedef struct {
@@ -78,12 +86,14 @@ typedef struct {
     int rc;                        /* rc_period > 0 */
     int rc_n;                      /* N: samples per period at the current step size */
     int rc_p;                      /* phase of the step being taken, 0..N-1 */
-    int rc_k;                      /* steps taken since the (re)start, up to rc_lead */
+    int rc_k;                      /* steps taken since the (re)start, up to N + rc_lead */
     int rc_m, rc_K;                /* rc_lead, rc_order as initialised */
     double rc_period, rc_gamma;    /* rc_period [s], rc_gain as initialised */
+    double rc_e_max, rc_ref_tol;   /* rc_e_max, rc_ref_tol [um] as initialised */
     double rc_w[RC_TAPS];          /* the 2K + 1 taps w_i */
     double rc_c[RC_MAX];           /* learned correction c (N used) */
     double rc_r[RC_MAX];           /* c + gamma e before the filter (N used) */
+    double rc_y[RC_MAX];           /* y_ref one period back (N used) */
 } GfntsmcController;
 
 /* preset 1 ("paper"): the Section 4.1 set on the nominal 10th-order model (n = 10) */
@@ -223,12 +233,20 @@ static void rc_binomial_taps(int K, double *w)
     }
 }
 
-/* N = round(rc_period / h) (half to even) and its range (Gfntsmc._rc_samples): 0, or 1
- * with the message in msg (SMC_MSG) */
+/* N = round(rc_period / h) (half to even), a whole number of steps, and its range
+ * (Gfntsmc._rc_samples): 0, or 1 with the message in msg (SMC_MSG) */
 static int rc_samples(const GfntsmcController *g, double h, int *n, char *msg)
 {
     char b1[32], b2[32];
-    const double q = nearbyint(g->rc_period / h);  /* default rounding mode: half to even */
+    const double x = g->rc_period / h;
+    const double q = nearbyint(x);  /* default rounding mode: half to even */
+    if (fabs(x - q) > RC_WHOLE_TOL * fmax(q, 1.0)) {
+        const double a = fmax(floor(x), 1.0), c = fmax(ceil(x), 1.0);
+        snprintf(msg, SMC_MSG, "parameter rc_period = %s s is %.4f samples of h = %s s: repetitive "
+                 "control needs a whole number; nearest: %.6g Hz (%.0f samples) or %.6g Hz (%.0f samples)",
+                 smc_repr(g->rc_period, b1), x, smc_repr(h, b2), 1.0 / (a * h), a, 1.0 / (c * h), c);
+        return 1;
+    }
     const int lo = g->rc_m + 2 * g->rc_K + 2;
     if (!((double)lo <= q && q <= (double)RC_MAX)) {
         snprintf(msg, SMC_MSG, "parameter rc_period = %s s is %.0f samples of h = %s s: repetitive "
@@ -246,22 +264,32 @@ static void rc_restart(GfntsmcController *g, int n)
     g->rc_n = n;
     memset(g->rc_c, 0, sizeof g->rc_c);
     memset(g->rc_r, 0, sizeof g->rc_r);
+    memset(g->rc_y, 0, sizeof g->rc_y);
     g->rc_p = 0;
     g->rc_k = 0;
 }
 
-/* Gfntsmc._rc_learn: after the step of phase p with measured error e (header) */
-static void rc_learn(GfntsmcController *g, double e)
+/* Gfntsmc._rc_restart: the reference did not repeat; drop what was learned, keep the phase */
+static void rc_drop(GfntsmcController *g)
+{
+    memset(g->rc_c, 0, sizeof g->rc_c);
+    memset(g->rc_r, 0, sizeof g->rc_r);
+    g->rc_k = 0;
+}
+
+/* Gfntsmc._rc_learn: after the step of phase p with measured error e; learn = 0: the error
+ * is not added (header) */
+static void rc_learn(GfntsmcController *g, double e, int learn)
 {
     const int N = g->rc_n, m = g->rc_m, K = g->rc_K, p = g->rc_p;
     g->rc_p = p + 1 < N ? p + 1 : 0;
-    if (g->rc_k < m) {
+    if (g->rc_k < N + m) {
         g->rc_k++;
         return;
     }
     double *c = g->rc_c, *R = g->rc_r;
     const int j = p >= m ? p - m : p - m + N;
-    R[j] = c[j] + g->rc_gamma * e;
+    R[j] = learn ? c[j] + g->rc_gamma * e : c[j];
     int i = j - 2 * K;
     if (i < 0) i += N;
     double acc = 0.0;
@@ -449,6 +477,8 @@ static int initialize(void *p, double t0, const ModelLog *log)
     g->rc_K = v->rc_order;
     g->rc_period = v->rc_period;
     g->rc_gamma = v->rc_gain;
+    g->rc_e_max = v->rc_e_max;
+    g->rc_ref_tol = v->rc_ref_tol;
     rc_binomial_taps(g->rc_K, g->rc_w);
     SmcParams sp;
     sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
@@ -516,6 +546,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
         dyr = v->dy_ref + dxi;
     }
     int rc_new = -1;  /* >= 0: the tables restart with this N once the step has succeeded */
+    int rc_drop_now = 0;  /* the reference did not repeat: no correction, drop after the step */
     if (g->rc) {
         const double hs = smc_step_size(&g->smc, h);  /* the step as smc_step will run it */
         if (isfinite(hs) && hs > 0.0) {  /* else smc_step refuses the step */
@@ -529,7 +560,9 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
             }
             /* the tables as this step reads them: all zero (phase 0) after a restart */
             double c0 = 0.0, c1 = 0.0;
-            if (rc_new < 0) {
+            if (rc_new < 0 && g->rc_k >= g->rc_n && fabs(v->y_ref - g->rc_y[g->rc_p]) > g->rc_ref_tol)
+                rc_drop_now = 1;
+            if (rc_new < 0 && !rc_drop_now) {
                 const int p0 = g->rc_p;
                 c0 = g->rc_c[p0];
                 c1 = g->rc_c[p0 + 1 < g->rc_n ? p0 + 1 : 0];
@@ -554,7 +587,9 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     }
     if (g->rc) {
         if (rc_new >= 0) rc_restart(g, rc_new);
-        rc_learn(g, e);
+        else if (rc_drop_now) rc_drop(g);
+        g->rc_y[g->rc_p] = v->y_ref;
+        rc_learn(g, e, fabs(e) <= g->rc_e_max && fabs(g->smc.u) < v->u_max);
     }
     const double *s = g->smc.s;
     v->u = g->smc.u;

@@ -74,7 +74,10 @@ PAPER = {
 PRESETS = {0: TUNED, 1: PAPER}
 
 #: repetitive control (off by default; docs/fair.md "Repetitive control")
-RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 8}
+RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 8, "rc_e_max": 5.0,
+               "rc_ref_tol": 0.01}
+#: how far rc_period / h may be from a whole number of samples (relative): importers' ulp jitter
+RC_WHOLE_TOL = 1e-6
 #: longest learned period in samples (the native twin keeps its buffers in the instance)
 RC_MAX = 8192
 #: highest order of the learning filter, and the longest lead
@@ -94,6 +97,11 @@ PARAM_SPECS = {
                 "integer"),
     "rc_order": ("repetitive control: order K of the zero-phase binomial filter Q of the learned "
                  "correction (2K + 1 taps, |Q| = cos(pi f h)^(2K); 0: none)", None, "integer"),
+    "rc_e_max": ("repetitive control: no learning from a step whose |error| exceeds this (nor from a "
+                 "step whose command reaches u_max)", "um", "real"),
+    "rc_ref_tol": ("repetitive control: the reference must repeat one rc_period later within this, "
+                   "else what was learned is dropped and learning waits for a whole period", "um",
+                   "real"),
     "preset": ("0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
                "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
                None, "integer"),
@@ -164,6 +172,8 @@ class Gfntsmc(SmcBase):
         self.rc_order = integer("rc_order", p["rc_order"])
         if not 0 <= self.rc_order <= RC_ORDER_MAX:
             raise ValueError(f"parameter rc_order = {p['rc_order']!r} must be 0..{RC_ORDER_MAX}")
+        self.rc_e_max = num("rc_e_max", p["rc_e_max"], 0.0)
+        self.rc_ref_tol = num("rc_ref_tol", p["rc_ref_tol"], 0.0)
         self.rc_taps = rc_taps(self.rc_order)
         self._rc = self.rc_period > 0.0
         self._rc_n = 0
@@ -217,8 +227,20 @@ class Gfntsmc(SmcBase):
     # with w_i = binom(2K, i) / 4^K: c <- Q (c + gamma z^m e) once per period, Q the
     # zero-phase binomial low-pass, |Q| = cos(pi f h)^(2K) <= 1.  The learning converges where
     # |Q (1 - gamma z^m T)| < 1 (T: from r to y), and Q's leak bounds what it cannot learn
-    # (noise, content above Q's band).  The first m steps learn nothing.  c and R start at 0;
-    # a change of step size that changes N restarts them.
+    # (noise, content above Q's band).  c and R start at 0; a change of step size that changes
+    # N restarts them.  N must be a whole number of steps (a period between two samples has no
+    # table: refused, naming the nearest frequencies that have one).
+    #
+    # What keeps the learning from making things worse (each the same in the native twin):
+    # * the reference must be periodic with rc_period: y_ref is kept one period back (table
+    #   Y) and a step whose y_ref differs from it by more than rc_ref_tol drops c and R and
+    #   restarts (a staircase, a frequency change, an abrupt start: nothing learned from one
+    #   period is replayed on another);
+    # * learning starts one whole period plus m steps after a (re)start: the first period
+    #   after an abrupt start is never learned;
+    # * a step whose |e| exceeds rc_e_max, or whose command reaches the clamp u_max, adds no
+    #   error to the table (R[j] = c[j]: the filter then only leaks c); a clamped or
+    #   current-limited loop cannot wind the table up.
     def reset(self) -> None:
         super().reset()
         self.x_i = 0.0
@@ -226,7 +248,14 @@ class Gfntsmc(SmcBase):
         self._rc_reset()
 
     def _rc_samples(self, h: float) -> int:
-        n = round(self.rc_period / h)
+        q = self.rc_period / h
+        n = round(q)
+        if abs(q - n) > RC_WHOLE_TOL * max(n, 1):
+            a, b = max(math.floor(q), 1), max(math.ceil(q), 1)
+            raise ValueError(
+                f"parameter rc_period = {self.rc_period!r} s is {q:.4f} samples of h = {h!r} s: repetitive "
+                f"control needs a whole number; nearest: {1.0 / (a * h):.6g} Hz ({a} samples) or "
+                f"{1.0 / (b * h):.6g} Hz ({b} samples)")
         lo = self.rc_lead + 2 * self.rc_order + 2
         if not lo <= n <= RC_MAX:
             raise ValueError(
@@ -240,8 +269,16 @@ class Gfntsmc(SmcBase):
         self._rc_n = self._rc_samples(self.h)
         self.rc_c = [0.0] * self._rc_n
         self.rc_r = [0.0] * self._rc_n
+        self.rc_y = [0.0] * self._rc_n  # y_ref one period back
         self.rc_p = 0  # phase of the step being taken
-        self.rc_k = 0  # steps taken before learning starts (up to rc_lead)
+        self.rc_k = 0  # steps since the (re)start, up to N + rc_lead (then learning)
+
+    def _rc_restart(self) -> None:
+        """The reference did not repeat: drop what was learned, keep the phase."""
+        n = self._rc_n
+        self.rc_c = [0.0] * n
+        self.rc_r = [0.0] * n
+        self.rc_k = 0
 
     def _build(self, h: float) -> None:
         super()._build(h)
@@ -260,30 +297,37 @@ class Gfntsmc(SmcBase):
         dxi = self.ki_e * e + self.x_2
         r = y_ref + self.x_i
         dr = dy_ref + dxi
+        drop = False
         if self._rc:
-            c = self.rc_c
             p = self.rc_p
-            c0 = c[p]
-            r += c0
-            dr += (c[p + 1 if p + 1 < self._rc_n else 0] - c0) / h
+            # not periodic with rc_period: this step reads no correction, the tables restart
+            drop = self.rc_k >= self._rc_n and abs(y_ref - self.rc_y[p]) > self.rc_ref_tol
+            if not drop:
+                c = self.rc_c
+                c0 = c[p]
+                r += c0
+                dr += (c[p + 1 if p + 1 < self._rc_n else 0] - c0) / h
         u = self._inner(r, dr, y_s, h)
         self.x_i += h * dxi
         self.x_2 += h * self.ki2_e * e
         if self._rc:
-            self._rc_learn(e)
+            if drop:
+                self._rc_restart()
+            self.rc_y[self.rc_p] = y_ref
+            self._rc_learn(e, abs(e) <= self.rc_e_max and abs(u) < self.u_max)
         return u
 
-    def _rc_learn(self, e: float) -> None:
+    def _rc_learn(self, e: float, learn: bool) -> None:
         N = self._rc_n
         m = self.rc_lead
         p = self.rc_p
         self.rc_p = p + 1 if p + 1 < N else 0
-        if self.rc_k < m:
+        if self.rc_k < N + m:
             self.rc_k += 1
             return
         c, R = self.rc_c, self.rc_r
         j = p - m if p >= m else p - m + N
-        R[j] = c[j] + self.rc_gain * e
+        R[j] = c[j] + self.rc_gain * e if learn else c[j]
         K = self.rc_order
         i = j - 2 * K
         if i < 0:
@@ -298,7 +342,8 @@ class Gfntsmc(SmcBase):
     def get_state(self) -> dict:
         st = {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
         if self._rc:
-            st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "p": self.rc_p, "k": self.rc_k}
+            st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "y": list(self.rc_y), "p": self.rc_p,
+                        "k": self.rc_k}
         return st
 
     def set_state(self, st: dict) -> None:
@@ -310,6 +355,7 @@ class Gfntsmc(SmcBase):
             self._rc_n = len(rc["c"])
             self.rc_c = [float(v) for v in rc["c"]]
             self.rc_r = [float(v) for v in rc["r"]]
+            self.rc_y = [float(v) for v in rc["y"]]
             self.rc_p, self.rc_k = int(rc["p"]), int(rc["k"])
 
     def _state_vec(self) -> np.ndarray:
