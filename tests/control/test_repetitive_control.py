@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from core_loops import assert_fmu_equals_core, closed_loop_u
 
-from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, Gfntsmc, rc_taps
+from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, RC_WATCH, Gfntsmc, rc_taps
 from nanopos.studies import rc_study
 from nanopos.studies.fair_study import run_triangle
 
@@ -42,17 +42,19 @@ def test_taps_are_the_normalised_binomials():
 def test_the_update_is_the_documented_recursion():
     # an independent re-implementation of the docstring's recursion, fed the same errors: a
     # reference periodic with rc_period (random samples repeated), learning from step N + m on,
-    # and no error added from a step with |e| > rc_e_max or |u| >= u_max
+    # and no error added from a step with |e| > rc_e_max or |u| >= u_max.  The measurement
+    # repeats too (open loop): every period's e^2 sums to the first's exactly, so the watch
+    # (test below) never switches the learning off here
     c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6, rc_e_max=1.5)
     N, m, K, g = c._rc_n, 3, 2, 0.6
     assert N == 400
     cc, R = np.zeros(N), np.zeros(N)
     w = np.array(rc_taps(K))
     rng = np.random.default_rng(1)
-    Y = rng.normal(size=N)
+    Y, Ys = rng.normal(size=N), 0.2 * rng.normal(size=N)
     gated = learned = 0
     for k in range(4 * N + 7):
-        y_ref, y_s = float(Y[k % N]), float(0.2 * rng.normal())
+        y_ref, y_s = float(Y[k % N]), float(Ys[k % N])
         e = y_ref - c.sensor_gain * y_s
         u = c.step(y_ref, 0.0, y_s, H)
         if k >= N + m:
@@ -69,6 +71,33 @@ def test_the_update_is_the_documented_recursion():
     np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
     assert np.count_nonzero(cc) > N // 2
     assert gated > 100 and learned > 100  # both branches taken
+    assert not c.rc_off
+
+
+def test_the_watch_switches_learning_off_once_a_period_is_worse_than_the_second():
+    c = Gfntsmc(**RC)
+    N = c._rc_n
+    Y = np.sin(np.arange(N) * 2 * np.pi / N)
+    second = 0.0
+    for k in range(3 * N):  # three periods of the same error: learning on, tables filling
+        e = 0.1 * Y[k % N]
+        c.step(float(Y[k % N]), 0.0, float((Y[k % N] - e) / c.sensor_gain), H)
+        second += e * e if N <= k < 2 * N else 0.0
+    assert any(c.rc_c) and not c.rc_off
+    acc = prev = 0.0
+    for k in range(3 * N, 4 * N):  # the error x 2.5, its sum of squares x 6.25: past RC_WATCH x the second
+        e = 0.25 * Y[k % N]
+        c.step(float(Y[k % N]), 0.0, float((Y[k % N] - e) / c.sensor_gain), H)
+        prev, acc = acc, acc + e * e
+        if c.rc_off:
+            break
+    assert c.rc_off and not any(c.rc_c) and not any(c.rc_r)
+    assert prev <= RC_WATCH * second < acc  # off at the first step whose running sum passes it
+    for k in range(k + 1, k + 41):  # the reference goes on repeating: off, nothing is learned
+        c.step(float(Y[k % N]), 0.0, 0.0, H)
+    assert c.rc_off and not any(c.rc_c)
+    c.step(5.0, 0.0, 0.0, H)  # a reference that does not repeat restarts the tables, and the watch
+    assert not c.rc_off and c.rc_k == 1
 
 
 def test_a_reference_that_does_not_repeat_drops_the_tables():
@@ -134,7 +163,7 @@ def test_a_new_rate_restarts_the_tables_and_ulp_jitter_does_not():
     for k in range(500):
         ref.step(k * H, H)
     hj = 501 * H - 500 * H  # ulp-level jitter: the same step, tables kept
-    c.step(ref.y_ref, ref.dy_ref, 0.0, hj)  # the reference goes on repeating
+    c.step(ref.y_ref, ref.dy_ref, ref.y_ref / c.sensor_gain, hj)  # the reference goes on repeating, e = 0
     assert any(c.rc_c) and c._rc_n == 400
     c.step(0.0, 0.0, 0.0, 2 * H)  # another rate: 200 samples per period, learning restarts
     assert c._rc_n == 200 and not any(c.rc_c[:150])
@@ -160,8 +189,12 @@ def test_convergence_factor_predicts_learning_and_divergence():
     good = per_period()
     assert good[-1] < 0.5 * good[0] and abs(good[-1] / good[-5] - 1.0) < 0.02
     bad = per_period(rc_gain=0.5, rc_lead=3, rc_order=1)
-    # grows from ~24 nm (period 3) to micrometres, where the clamp and the power terms bound it
-    assert bad[-5:].min() > 10.0 * bad[3]
+    law = per_period(rc_period=0.0)
+    # unwatched it grew from ~24 nm (period 3) to micrometres (the clamp and the power terms
+    # bound it); the watch (RC_WATCH) sees a period worse than the law's own, drops the
+    # tables and leaves the law alone: the error ends where the law's is
+    assert bad.max() > 1.2 * law[3:].max()  # it did start to run away
+    assert abs(bad[-5:].mean() / law[-5:].mean() - 1.0) < 0.05
 
 
 def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_not():

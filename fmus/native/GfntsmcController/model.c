@@ -42,7 +42,10 @@
  * (table Y); a step whose y_ref differs from it by more than rc_ref_tol reads no
  * correction and, once it has succeeded, drops c and R (phase kept, learning waits N + m
  * steps again); a step whose |e| > rc_e_max or whose command reaches u_max adds no error
- * (R[j] = c[j]: the filter only leaks c).  rc_period / h must be a whole number within
+ * (R[j] = c[j]: the filter only leaks c); e^2 is summed over each whole period since the
+ * (re)start (rc_watch): as soon as a later period's sum passes RC_WATCH times the second's (the
+ * law's own: no correction is read before the third period),
+ * c and R are dropped and learning stays off until the tables restart.  rc_period / h must be a whole number within
  * RC_WHOLE_TOL (relative), else the message names the nearest frequencies that are.  N must
  * lie in rc_lead + 2 rc_order + 2 .. RC_MAX (at
  * initialisation for the design step: an error; at a new step size: the step is
@@ -73,6 +76,7 @@ typedef struct {
 #define RC_ORDER_MAX 128           /* highest order K of the learning filter */
 #define RC_LEAD_MAX 64             /* longest phase lead m */
 #define RC_WHOLE_TOL 1e-6          /* rc_period / h: a whole number within this (relative) */
+#define RC_WATCH 1.25              /* learning off once a period's sum of e^2 passes this x the second */
 #define RC_TAPS (2 * RC_ORDER_MAX + 1)
 
 typedef struct {
@@ -94,6 +98,8 @@ typedef struct {
     double rc_c[RC_MAX];           /* learned correction c (N used) */
     double rc_r[RC_MAX];           /* c + gamma e before the filter (N used) */
     double rc_y[RC_MAX];           /* y_ref one period back (N used) */
+    int rc_q, rc_np, rc_off;       /* steps into the watched period, periods watched (to 2), off */
+    double rc_acc, rc_base;        /* sum of e^2 of the watched period, and of the first period */
 } GfntsmcController;
 
 /* preset 1 ("paper"): the Section 4.1 set on the nominal 10th-order model (n = 10) */
@@ -267,6 +273,8 @@ static void rc_restart(GfntsmcController *g, int n)
     memset(g->rc_y, 0, sizeof g->rc_y);
     g->rc_p = 0;
     g->rc_k = 0;
+    g->rc_q = g->rc_np = g->rc_off = 0;
+    g->rc_acc = g->rc_base = 0.0;
 }
 
 /* Gfntsmc._rc_restart: the reference did not repeat; drop what was learned, keep the phase */
@@ -275,6 +283,27 @@ static void rc_drop(GfntsmcController *g)
     memset(g->rc_c, 0, sizeof g->rc_c);
     memset(g->rc_r, 0, sizeof g->rc_r);
     g->rc_k = 0;
+    g->rc_q = g->rc_np = g->rc_off = 0;
+    g->rc_acc = g->rc_base = 0.0;
+}
+
+/* Gfntsmc._rc_watch: after the learning update, the period's mean square error against the
+ * first period's (header) */
+static void rc_watch(GfntsmcController *g, double e)
+{
+    const int N = g->rc_n;
+    g->rc_acc += e * e;
+    g->rc_q++;
+    if (g->rc_np >= 2 && !g->rc_off && g->rc_acc > RC_WATCH * g->rc_base) {  /* worse than the second */
+        memset(g->rc_c, 0, sizeof g->rc_c);
+        memset(g->rc_r, 0, sizeof g->rc_r);
+        g->rc_off = 1;
+    }
+    if (g->rc_q < N) return;
+    if (g->rc_np == 1) g->rc_base = g->rc_acc;  /* the second period's sum of e^2 (the law's own) */
+    g->rc_np = g->rc_np + 1 < 2 ? g->rc_np + 1 : 2;
+    g->rc_q = 0;
+    g->rc_acc = 0.0;
 }
 
 /* Gfntsmc._rc_learn: after the step of phase p with measured error e; learn = 0: the error
@@ -589,7 +618,8 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
         if (rc_new >= 0) rc_restart(g, rc_new);
         else if (rc_drop_now) rc_drop(g);
         g->rc_y[g->rc_p] = v->y_ref;
-        rc_learn(g, e, fabs(e) <= g->rc_e_max && fabs(g->smc.u) < v->u_max);
+        rc_learn(g, e, !g->rc_off && fabs(e) <= g->rc_e_max && fabs(g->smc.u) < v->u_max);
+        rc_watch(g, e);
     }
     const double *s = g->smc.s;
     v->u = g->smc.u;

@@ -78,6 +78,9 @@ RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 8, "r
                "rc_ref_tol": 0.01}
 #: how far rc_period / h may be from a whole number of samples (relative): importers' ulp jitter
 RC_WHOLE_TOL = 1e-6
+#: the watch: learning off once a period's sum of e^2 passes this times the first period's (the
+#: margin keeps sensor noise, a few % of a period's sum, from switching a learning that helps off)
+RC_WATCH = 1.25
 #: longest learned period in samples (the native twin keeps its buffers in the instance)
 RC_MAX = 8192
 #: highest order of the learning filter, and the longest lead
@@ -240,7 +243,13 @@ class Gfntsmc(SmcBase):
     #   after an abrupt start is never learned;
     # * a step whose |e| exceeds rc_e_max, or whose command reaches the clamp u_max, adds no
     #   error to the table (R[j] = c[j]: the filter then only leaks c); a clamped or
-    #   current-limited loop cannot wind the table up.
+    #   current-limited loop cannot wind the table up;
+    # * a watch on the outcome: e^2 is summed over each whole period since the (re)start; the
+    #   second period (learning has started, but no correction is read before the third) is
+    #   the law's own, past the start; as soon as a later period's sum passes RC_WATCH = 1.25
+    #   times it, the learning makes things worse (it does not converge on this loop:
+    #   |Q (1 - gamma z^m T)| > 1 somewhere): c and R are dropped at that step and learning
+    #   stays off until the tables restart (a new reference, a new step size, a reset).
     def reset(self) -> None:
         super().reset()
         self.x_i = 0.0
@@ -271,14 +280,40 @@ class Gfntsmc(SmcBase):
         self.rc_r = [0.0] * self._rc_n
         self.rc_y = [0.0] * self._rc_n  # y_ref one period back
         self.rc_p = 0  # phase of the step being taken
+        self._rc_watch_reset()
+
+    def _rc_watch_reset(self) -> None:
         self.rc_k = 0  # steps since the (re)start, up to N + rc_lead (then learning)
+        self.rc_q = 0  # steps into the watched period
+        self.rc_np = 0  # whole periods watched since the (re)start, up to 2
+        self.rc_acc = 0.0  # sum of e^2 over the watched period
+        self.rc_base = 0.0  # sum of e^2 over the second period (the law's own)
+        self.rc_off = False  # the learning made things worse: off until a restart
 
     def _rc_restart(self) -> None:
         """The reference did not repeat: drop what was learned, keep the phase."""
         n = self._rc_n
         self.rc_c = [0.0] * n
         self.rc_r = [0.0] * n
-        self.rc_k = 0
+        self._rc_watch_reset()
+
+    def _rc_watch(self, e: float) -> None:
+        """After the learning update of a step: the period's mean square error against the first's."""
+        N = self._rc_n
+        self.rc_acc += e * e
+        self.rc_q += 1
+        if self.rc_np >= 2 and not self.rc_off and self.rc_acc > RC_WATCH * self.rc_base:
+            # this period is already worse than the whole of the first: off at once
+            self.rc_c = [0.0] * N
+            self.rc_r = [0.0] * N
+            self.rc_off = True
+        if self.rc_q < N:
+            return
+        if self.rc_np == 1:
+            self.rc_base = self.rc_acc  # the second period's sum of e^2 (the law's own, no correction yet)
+        self.rc_np = min(self.rc_np + 1, 2)
+        self.rc_q = 0
+        self.rc_acc = 0.0
 
     def _build(self, h: float) -> None:
         super()._build(h)
@@ -314,7 +349,8 @@ class Gfntsmc(SmcBase):
             if drop:
                 self._rc_restart()
             self.rc_y[self.rc_p] = y_ref
-            self._rc_learn(e, abs(e) <= self.rc_e_max and abs(u) < self.u_max)
+            self._rc_learn(e, not self.rc_off and abs(e) <= self.rc_e_max and abs(u) < self.u_max)
+            self._rc_watch(e)
         return u
 
     def _rc_learn(self, e: float, learn: bool) -> None:
@@ -343,7 +379,8 @@ class Gfntsmc(SmcBase):
         st = {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
         if self._rc:
             st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "y": list(self.rc_y), "p": self.rc_p,
-                        "k": self.rc_k}
+                        "k": self.rc_k, "q": self.rc_q, "np": self.rc_np, "acc": self.rc_acc,
+                        "base": self.rc_base, "off": self.rc_off}
         return st
 
     def set_state(self, st: dict) -> None:
@@ -357,6 +394,8 @@ class Gfntsmc(SmcBase):
             self.rc_r = [float(v) for v in rc["r"]]
             self.rc_y = [float(v) for v in rc["y"]]
             self.rc_p, self.rc_k = int(rc["p"]), int(rc["k"])
+            self.rc_q, self.rc_np = int(rc["q"]), int(rc["np"])
+            self.rc_acc, self.rc_base, self.rc_off = float(rc["acc"]), float(rc["base"]), bool(rc["off"])
 
     def _state_vec(self) -> np.ndarray:
         v = super()._state_vec()
