@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from core_loops import assert_fmu_equals_core, closed_loop_u
 
-from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, Gfntsmc, rc_taps
+from nanopos.control.gfntsmc import RC_DEFAULTS, RC_MAX, RC_WATCH, Gfntsmc, rc_taps
 from nanopos.studies import rc_study
 from nanopos.studies.fair_study import run_triangle
 
@@ -40,25 +40,89 @@ def test_taps_are_the_normalised_binomials():
 
 
 def test_the_update_is_the_documented_recursion():
-    # an independent re-implementation of the docstring's recursion, fed the same errors
-    c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6)
+    # an independent re-implementation of the docstring's recursion, fed the same errors: a
+    # reference periodic with rc_period (random samples repeated), learning from step N + m on,
+    # and no error added from a step with |e| > rc_e_max or |u| >= u_max.  The measurement
+    # repeats too (open loop): every period's e^2 sums to the first's exactly, so the watch
+    # (test below) never switches the learning off here
+    c = Gfntsmc(**RC, rc_order=2, rc_lead=3, rc_gain=0.6, rc_e_max=1.5)
     N, m, K, g = c._rc_n, 3, 2, 0.6
     assert N == 400
     cc, R = np.zeros(N), np.zeros(N)
     w = np.array(rc_taps(K))
     rng = np.random.default_rng(1)
-    for k in range(3 * N + 7):
-        y_ref, y_s = float(rng.normal()), float(rng.normal())
+    Y, Ys = rng.normal(size=N), 0.2 * rng.normal(size=N)
+    gated = learned = 0
+    for k in range(4 * N + 7):
+        y_ref, y_s = float(Y[k % N]), float(Ys[k % N])
         e = y_ref - c.sensor_gain * y_s
-        c.step(y_ref, 0.0, y_s, H)
-        if k >= m:
+        u = c.step(y_ref, 0.0, y_s, H)
+        if k >= N + m:
             j = (k - m) % N
-            R[j] = cc[j] + g * e
+            ok = abs(e) <= 1.5 and abs(u) < c.u_max
+            R[j] = cc[j] + g * e if ok else cc[j]
             cc[(j - K) % N] = float(np.dot(w, R[(j - 2 * K + np.arange(2 * K + 1)) % N]))
+            gated += not ok
+            learned += ok
         if k % 97 == 0:
             np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
+        if k < N + m:
+            assert not any(c.rc_c)  # one whole period of the reference first
     np.testing.assert_allclose(c.rc_c, cc, rtol=1e-13, atol=1e-13)
     assert np.count_nonzero(cc) > N // 2
+    assert gated > 100 and learned > 100  # both branches taken
+    assert not c.rc_off
+
+
+def test_the_watch_switches_learning_off_once_a_period_is_worse_than_the_second():
+    c = Gfntsmc(**RC)
+    N = c._rc_n
+    Y = np.sin(np.arange(N) * 2 * np.pi / N)
+    second = 0.0
+    for k in range(3 * N):  # three periods of the same error: learning on, tables filling
+        e = 0.1 * Y[k % N]
+        c.step(float(Y[k % N]), 0.0, float((Y[k % N] - e) / c.sensor_gain), H)
+        second += e * e if N <= k < 2 * N else 0.0
+    assert any(c.rc_c) and not c.rc_off
+    acc = prev = 0.0
+    for k in range(3 * N, 4 * N):  # the error x 2.5, its sum of squares x 6.25: past RC_WATCH x the second
+        e = 0.25 * Y[k % N]
+        c.step(float(Y[k % N]), 0.0, float((Y[k % N] - e) / c.sensor_gain), H)
+        prev, acc = acc, acc + e * e
+        if c.rc_off:
+            break
+    assert c.rc_off and not any(c.rc_c) and not any(c.rc_r)
+    assert prev <= RC_WATCH * second < acc  # off at the first step whose running sum passes it
+    for k in range(k + 1, k + 41):  # the reference goes on repeating: off, nothing is learned
+        c.step(float(Y[k % N]), 0.0, 0.0, H)
+    assert c.rc_off and not any(c.rc_c)
+    c.step(5.0, 0.0, 0.0, H)  # a reference that does not repeat restarts the tables, and the watch
+    assert not c.rc_off and c.rc_k == 1
+
+
+def test_a_reference_that_does_not_repeat_drops_the_tables():
+    c = Gfntsmc(**RC)
+    N = c._rc_n
+    Y = np.sin(np.arange(N) * 2 * np.pi / N)
+    for k in range(3 * N):
+        c.step(float(Y[k % N]), 0.0, 0.0, H)
+    assert any(c.rc_c) and c.rc_k == N + c.rc_lead
+    st = c.get_state()
+    c.step(float(Y[(3 * N) % N]) + 0.011, 0.0, 0.0, H)  # beyond rc_ref_tol = 0.01 um
+    assert not any(c.rc_c) and not any(c.rc_r) and c.rc_k == 1 and c.rc_p == 1
+    c.set_state(st)
+    c.step(float(Y[(3 * N) % N]) + 0.009, 0.0, 0.0, H)  # within: the tables are kept
+    assert any(c.rc_c) and c.rc_k == N + c.rc_lead
+
+
+@pytest.mark.parametrize("f,near", [(150.0, "150.376 Hz (133 samples) or 149.254 Hz (134 samples)"),
+                                    (75.0, "75.188 Hz (266 samples) or 74.9064 Hz (267 samples)")])
+def test_a_period_between_two_samples_is_refused_naming_the_nearest(f, near):
+    with pytest.raises(ValueError, match=r"rc_period = .* s is 133\.3333 samples" if f == 150.0 else
+                       r"is 266\.6667 samples") as ei:
+        Gfntsmc(rc_period=1.0 / f)
+    assert near in str(ei.value)
+    assert Gfntsmc(rc_period=133 * H)._rc_n == 133  # 150.376 Hz has a table
 
 
 def test_state_and_pickle_round_trip_include_the_tables():
@@ -90,11 +154,16 @@ def test_longest_period_is_accepted():
 
 
 def test_a_new_rate_restarts_the_tables_and_ulp_jitter_does_not():
+    from nanopos.physics.reference import ScanReference
+
     c = Gfntsmc(**RC)
     _loop(c, 500)
     assert any(c.rc_c)
+    ref = ScanReference(frequency=F_LOOP)
+    for k in range(500):
+        ref.step(k * H, H)
     hj = 501 * H - 500 * H  # ulp-level jitter: the same step, tables kept
-    c.step(0.0, 0.0, 0.0, hj)
+    c.step(ref.y_ref, ref.dy_ref, ref.y_ref / c.sensor_gain, hj)  # the reference goes on repeating, e = 0
     assert any(c.rc_c) and c._rc_n == 400
     c.step(0.0, 0.0, 0.0, 2 * H)  # another rate: 200 samples per period, learning restarts
     assert c._rc_n == 200 and not any(c.rc_c[:150])
@@ -120,8 +189,12 @@ def test_convergence_factor_predicts_learning_and_divergence():
     good = per_period()
     assert good[-1] < 0.5 * good[0] and abs(good[-1] / good[-5] - 1.0) < 0.02
     bad = per_period(rc_gain=0.5, rc_lead=3, rc_order=1)
-    # grows from ~24 nm (period 3) to micrometres, where the clamp and the power terms bound it
-    assert bad[-5:].min() > 10.0 * bad[3]
+    law = per_period(rc_period=0.0)
+    # unwatched it grew from ~24 nm (period 3) to micrometres (the clamp and the power terms
+    # bound it); the watch (RC_WATCH) sees a period worse than the law's own, drops the
+    # tables and leaves the law alone: the error ends where the law's is
+    assert bad.max() > 1.2 * law[3:].max()  # it did start to run away
+    assert abs(bad[-5:].mean() / law[-5:].mean() - 1.0) < 0.05
 
 
 def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_not():
