@@ -19,7 +19,8 @@ After the pythonfmu FMUs, the native (C) twins of ``fmus/native/<Model>/`` are
 built with the system C compiler into ``<dest>/native/`` (fmus/native/build_native.py);
 without a C compiler that is said and skipped.  A native model that does not
 compile is reported (exit status 1) and its old FMU removed; the pythonfmu FMUs
-are built all the same.
+are built all the same.  The FMI 3.0 Co-Simulation twins of the native models go to
+``<dest>/fmi3/`` (fmus/native/build_fmi3.py, docs/fmi3.md) the same way.
 """
 
 from __future__ import annotations
@@ -203,6 +204,40 @@ def build_native(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet
     return True
 
 
+def _fmi3():
+    """fmus/native/build_fmi3.py as a module."""
+    if str(NATIVE) not in sys.path:
+        sys.path.insert(0, str(NATIVE))
+    import build_fmi3
+
+    return build_fmi3
+
+
+def expected_fmi3_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
+    """The FMI 3.0 twins a build puts into ``dest/fmi3`` (none without a C compiler)."""
+    bn = _native()
+    if bn.find_cc() is None:
+        return {}
+    return {m: Path(dest) / "fmi3" / f"{m}.fmu" for m in bn.models()}
+
+
+def build_fmi3(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False) -> bool:
+    """The FMI 3.0 twins of the native models into ``dest/fmi3``; False (after printing
+    why) when a model failed to build, whose old FMU is then removed."""
+    b3 = _fmi3()
+    dest = Path(dest)
+    try:
+        b3.build_all(dest / "fmi3", only=only, quiet=quiet)
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        for line in str(exc).splitlines():
+            model = line.split(":", 1)[0]
+            if model in _native().models():
+                (dest / "fmi3" / f"{model}.fmu").unlink(missing_ok=True)
+        return False
+    return True
+
+
 def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False,
               scripts: list[Path] | None = None, native: bool = True) -> list[Path]:
     """Build the project's FMUs (or the given ``scripts``, e.g. benchmark FMUs) into dest;
@@ -245,6 +280,7 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
         build_closed_loop_ssps(dest, quiet=quiet)
     if native and not scripts:
         build_native(dest, only=only, quiet=quiet)
+        build_fmi3(dest, only=only, quiet=quiet)
     if not only and not scripts:
         (dest / STAMP).write_text(sources_digest() + "\n")
     return built
@@ -279,6 +315,7 @@ def main(argv=None) -> int:
     with _locked(args.dest):
         build_all(args.dest, args.only, native=False)
         native_ok = build_native(args.dest, only=args.only)
+        native_ok = build_fmi3(args.dest, only=args.only) and native_ok
         if not args.only:
             (args.dest / STAMP).write_text(sources_digest() + "\n")
     return 0 if native_ok else 1

@@ -66,6 +66,7 @@ def find_cc() -> str | None:
 def source_files(model: str) -> list[Path]:
     """The hand-written sources of one native FMU (the generated table comes on top)."""
     common = sorted(COMMON.glob("*.c")) + sorted(COMMON.glob("*.h"))
+    common = [f for f in common if not f.name.startswith("fmi3")]  # the FMI 3.0 glue: build_fmi3.py
     own = sorted((HERE / model).glob("*.c")) + sorted((HERE / model).glob("*.h"))
     return common + own
 

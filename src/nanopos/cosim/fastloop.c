@@ -10,10 +10,17 @@
  * last step, record row N.  The first status worse than fmi2Warning stops the
  * loop and is reported with the step, the FMU and the call.
  *
+ * FMI 3.0 FMUs (build/fmus/fmi3, fmi_version = 3) are driven through the same steps
+ * with the FMI 3.0 calls (fmi3SetFloat64, fmi3DoStep, fmi3GetFloat64, fmi3GetInt32,
+ * fmi3GetBoolean: nValues = the number of value references, fmi3DoStep's flags
+ * into locals, the FMI 3.0 Booleans converted to the int row buffer).
+ *
  * Built by fmus/native/build_native.py next to the native FMUs
  * (build/fmus/native/libnanopos_loop.so); gcc -std=c99, no dependencies.
  */
+#include <stdbool.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <string.h>
 
 #if defined(_WIN32)
@@ -26,6 +33,13 @@ typedef int (*DoStepFn)(void *c, double t, double h, int no_set_state_prior);
 typedef int (*GetRealFn)(void *c, const unsigned int *vr, size_t n, double *value);
 typedef int (*SetRealFn)(void *c, const unsigned int *vr, size_t n, const double *value);
 typedef int (*GetIntFn)(void *c, const unsigned int *vr, size_t n, int *value);
+/* FMI 3.0 */
+typedef int (*DoStep3Fn)(void *c, double t, double h, bool no_set_state_prior, bool *event_handling_needed,
+                         bool *terminate_simulation, bool *early_return, double *last_successful_time);
+typedef int (*GetReal3Fn)(void *c, const uint32_t *vr, size_t n, double *value, size_t n_values);
+typedef int (*SetReal3Fn)(void *c, const uint32_t *vr, size_t n, const double *value, size_t n_values);
+typedef int (*GetInt3Fn)(void *c, const uint32_t *vr, size_t n, int32_t *value, size_t n_values);
+typedef int (*GetBool3Fn)(void *c, const uint32_t *vr, size_t n, bool *value, size_t n_values);
 
 /* one FMU of the loop; every array is owned by the caller */
 typedef struct LoopComp {
@@ -51,7 +65,58 @@ typedef struct LoopComp {
     const int *in_src;          /* per input: index of the source in the comps array */
     const int *in_idx;          /* its index among the source's outputs */
     const int *in_fresh;        /* 1: the source's current output, 0: the snapshot */
+    int fmi_version;            /* 3: the function pointers are FMI 3.0 ones; else FMI 2.0 */
 } LoopComp;
+
+/* the five calls, by the FMI version of the FMU (the pointers are cast back to the
+ * type of the function they were taken from) */
+static int call_set_real(const LoopComp *cp)
+{
+    if (cp->fmi_version == 3)
+        return ((SetReal3Fn)(void (*)(void))cp->set_real)(cp->c, cp->in_vr, cp->n_in, cp->in_val, cp->n_in);
+    return cp->set_real(cp->c, cp->in_vr, cp->n_in, cp->in_val);
+}
+
+static int call_do_step(const LoopComp *cp, double t, double h)
+{
+    if (cp->fmi_version == 3) {
+        bool event = false, terminate = false, early = false;
+        double last = t;
+        return ((DoStep3Fn)(void (*)(void))cp->do_step)(cp->c, t, h, true, &event, &terminate, &early, &last);
+    }
+    return cp->do_step(cp->c, t, h, 1);
+}
+
+static int call_get_real(const LoopComp *cp)
+{
+    if (cp->fmi_version == 3)
+        return ((GetReal3Fn)(void (*)(void))cp->get_real)(cp->c, cp->out_vr, cp->n_out, cp->cur, cp->n_out);
+    return cp->get_real(cp->c, cp->out_vr, cp->n_out, cp->cur);
+}
+
+static int call_get_integer(const LoopComp *cp)
+{
+    if (cp->fmi_version == 3) /* int32_t is int on every platform the FMUs are built for */
+        return ((GetInt3Fn)(void (*)(void))cp->get_integer)(cp->c, cp->int_vr, cp->n_int,
+                                                            (int32_t *)(void *)cp->int_val, cp->n_int);
+    return cp->get_integer(cp->c, cp->int_vr, cp->n_int, cp->int_val);
+}
+
+static int call_get_boolean(const LoopComp *cp)
+{
+    if (cp->fmi_version == 3) { /* FMI 3.0 Booleans are C bools: read in chunks, store as int */
+        bool buf[64];
+        size_t j0, j;
+        for (j0 = 0; j0 < cp->n_bool; j0 += 64) {
+            size_t n = cp->n_bool - j0 < 64 ? cp->n_bool - j0 : 64;
+            int st = ((GetBool3Fn)(void (*)(void))cp->get_boolean)(cp->c, cp->bool_vr + j0, n, buf, n);
+            if (st > 1) return st;
+            for (j = 0; j < n; j++) cp->bool_val[j0 + j] = buf[j] ? 1 : 0;
+        }
+        return 0;
+    }
+    return cp->get_boolean(cp->c, cp->bool_vr, cp->n_bool, cp->bool_val);
+}
 
 enum { CALL_SET_REAL = 0, CALL_DO_STEP = 1, CALL_GET_REAL = 2, CALL_GET_INTEGER = 3, CALL_GET_BOOLEAN = 4 };
 
@@ -93,21 +158,21 @@ LOOP_EXPORT int nanopos_run_loop(LoopComp *comps, int n_comps, const int *rec_co
                     const LoopComp *src = &comps[cp->in_src[j]];
                     cp->in_val[j] = (cp->in_fresh[j] ? src->cur : src->snap)[cp->in_idx[j]];
                 }
-                st = cp->set_real(cp->c, cp->in_vr, cp->n_in, cp->in_val);
+                st = call_set_real(cp);
                 if (st > 1) { *fail_call = CALL_SET_REAL; return st; }
             }
-            st = cp->do_step(cp->c, t, h, 1);
+            st = call_do_step(cp, t, h);
             if (st > 1) { *fail_call = CALL_DO_STEP; return st; }
             if (cp->n_out) {
-                st = cp->get_real(cp->c, cp->out_vr, cp->n_out, cp->cur);
+                st = call_get_real(cp);
                 if (st > 1) { *fail_call = CALL_GET_REAL; return st; }
             }
             if (cp->n_int) {
-                st = cp->get_integer(cp->c, cp->int_vr, cp->n_int, cp->int_val);
+                st = call_get_integer(cp);
                 if (st > 1) { *fail_call = CALL_GET_INTEGER; return st; }
             }
             if (cp->n_bool) {
-                st = cp->get_boolean(cp->c, cp->bool_vr, cp->n_bool, cp->bool_val);
+                st = call_get_boolean(cp);
                 if (st > 1) { *fail_call = CALL_GET_BOOLEAN; return st; }
             }
         }

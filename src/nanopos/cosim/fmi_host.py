@@ -1,4 +1,5 @@
-"""Importer side: one FMU instance driven through ``fmpy.fmi2.FMU2Slave``.
+"""Importer side: one FMU instance driven through ``fmpy.fmi2.FMU2Slave`` (an FMI 3.0
+Co-Simulation FMU, such as the native twins of ``build/fmus/fmi3``: ``fmpy.fmi3.FMU3Slave``).
 
 Used by the co-simulation master and the tests.  Value references are always
 looked up by name from the model description; each FMU archive is extracted
@@ -28,6 +29,19 @@ __all__ = ["FmuInstance", "extracted", "FmiError", "STATUS_NAMES", "exit_process
 log = logging.getLogger("nanopos.fmi")
 
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+
+#: FMI 3.0 variable types as the FMI 2.0 names the master and the tests speak of
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+
+
+def is_fmi3(md) -> bool:
+    """Is this model description an FMI 3.0 one?"""
+    return str(md.fmiVersion).startswith("3.")
+
+
+def type_name(v, fmi3: bool) -> str:
+    """The variable's type as FMI 2.0 names it (Float64 -> Real, Int32 -> Integer)."""
+    return FMI3_TYPES.get(v.type, v.type) if fmi3 else v.type
 
 _EXTRACTED: dict[str, tuple[float, object, str]] = {}
 _LIVE: "weakref.WeakSet[FmuInstance]" = weakref.WeakSet()
@@ -104,6 +118,10 @@ class FmuInstance:
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.logs: list[tuple[int, str]] = []
         self.time = start_time
+        self.fmi3 = is_fmi3(self.md)
+        if self.fmi3:
+            self._init_fmi3(instance_name, params, start_time, stop_time, logging_on)
+            return
 
         def _logger(env, name, status, category, message):
             msg = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
@@ -133,6 +151,35 @@ class FmuInstance:
             self.free()
             raise
 
+    def _init_fmi3(self, instance_name, params, start_time, stop_time, logging_on):
+        """The FMI 3.0 lifecycle up to step mode: fmi3InstantiateCoSimulation (no event mode,
+        no early return), fmi3EnterInitializationMode, the start values, fmi3ExitInitializationMode."""
+        from fmpy.fmi3 import FMU3Slave
+
+        def _log_message(env, status, category, message):
+            msg = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+            self.logs.append((int(status), msg))
+            log.log(logging.ERROR if status >= 2 else logging.INFO, "%s: %s", instance_name, msg)
+
+        self._log_message = _log_message
+        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self._live = False
+        self.call("instantiate", lambda: self.fmu.instantiate(loggingOn=logging_on,
+                                                              logMessage=_log_message))
+        self._live = True
+        _LIVE.add(self)
+        try:
+            self.call("enterInitializationMode", lambda: self.fmu.enterInitializationMode(
+                startTime=start_time, stopTime=stop_time))
+            for k, v in (params or {}).items():
+                self.set(k, v)
+            self.call("exitInitializationMode", self.fmu.exitInitializationMode)
+        except BaseException:
+            self.free()
+            raise
+
     # ---- errors ------------------------------------------------------------
     def call(self, what: str, fn):
         n_logs = len(self.logs)
@@ -154,11 +201,19 @@ class FmuInstance:
                            f"{sorted(self.vars)}") from None
 
     def type_of(self, name: str) -> str:
-        return self.vars[name].type
+        """Real, Integer, Boolean or String (an FMI 3.0 Float64 is a Real, an Int32 an Integer)."""
+        return type_name(self.vars[name], self.fmi3)
 
     def set(self, name: str, value) -> None:
         t = self.type_of(name) if name in self.vars else None
         vr = self.vr(name)
+        if self.fmi3:
+            fn = {"Real": (self.fmu.setFloat64, float), "Integer": (self.fmu.setInt32, int),
+                  "Boolean": (self.fmu.setBoolean, bool), "String": (self.fmu.setString, str)}.get(t)
+            if fn is None:
+                raise TypeError(f"{name}: unsupported type {t}")
+            self.call(f"{fn[0].__name__}({name}={value!r})", lambda: fn[0]([vr], [fn[1](value)]))
+            return
         if t == "Real":
             self.call(f"setReal({name}={value!r})", lambda: self.fmu.setReal([vr], [float(value)]))
         elif t == "Integer":
@@ -173,6 +228,10 @@ class FmuInstance:
     def get(self, name: str):
         t = self.type_of(name) if name in self.vars else None
         vr = self.vr(name)
+        if self.fmi3:
+            fn = {"Real": self.fmu.getFloat64, "Integer": self.fmu.getInt32, "Boolean": self.fmu.getBoolean,
+                  "String": self.fmu.getString}[t]
+            return self.call(f"{fn.__name__}({name})", lambda: fn([vr]))[0]
         if t == "Real":
             return self.call(f"getReal({name})", lambda: self.fmu.getReal([vr]))[0]
         if t == "Integer":
@@ -197,7 +256,10 @@ class FmuInstance:
                 # of the process.  A pythonfmu binary creates Python objects whose
                 # code lives in the library; unloading it (fmpy's freeLibrary) leaves
                 # them dangling and the garbage collector crashes on them later.
-                self.fmu.fmi2FreeInstance(self.fmu.component)
+                if self.fmi3:
+                    self.fmu.fmi3FreeInstance(self.fmu.component)
+                else:
+                    self.fmu.fmi2FreeInstance(self.fmu.component)
             except Exception:
                 pass
 

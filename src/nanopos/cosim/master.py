@@ -45,11 +45,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmi_host import STATUS_NAMES, FmiError, FmuInstance
+from .fmi_host import STATUS_NAMES, FmiError, FmuInstance, is_fmi3, type_name
 
 __all__ = ["cosimulate", "plan_connections", "split_name", "FmiError", "COUPLINGS"]
 
 COUPLINGS = ("gauss-seidel", "jacobi")
+
+#: the FMI calls of the hot loop, and the FMI 3.0 call behind each (docs/fmi3.md)
+FMI2_CALLS = ("fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2DoStep")
+FMI3_CALLS = {"fmi2GetReal": "fmi3GetFloat64", "fmi2SetReal": "fmi3SetFloat64",
+              "fmi2GetInteger": "fmi3GetInt32", "fmi2GetBoolean": "fmi3GetBoolean",
+              "fmi2DoStep": "fmi3DoStep"}
 
 _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
 _DTYPES = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
@@ -152,19 +158,37 @@ class _Comp:
         # which a pythonfmu binary takes straight back anyway) with prebuilt ctypes
         # arguments and no argtypes conversion: about 1 us less per FMI call.
         lib = ctypes.PyDLL(inst.fmu.dll._name)
+        self.fmi3 = inst.fmi3
         fns = {}
-        for name in ("fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2DoStep"):
+        for name in FMI3_CALLS.values() if self.fmi3 else FMI2_CALLS:
             f = getattr(lib, name)
             f.restype = ctypes.c_int
             fns[name] = f
         self.c = ctypes.c_void_p(inst.fmu.component)
-        self.getReal, self.setReal = fns["fmi2GetReal"], fns["fmi2SetReal"]
-        self.getInteger, self.getBoolean = fns["fmi2GetInteger"], fns["fmi2GetBoolean"]
-        self.doStep = fns["fmi2DoStep"]
+        if self.fmi3:
+            self._bind_fmi3(fns)
+        else:
+            self.getReal, self.setReal = fns["fmi2GetReal"], fns["fmi2SetReal"]
+            self.getInteger, self.getBoolean = fns["fmi2GetInteger"], fns["fmi2GetBoolean"]
+            self.doStep = fns["fmi2DoStep"]
         self.out_names: list[str] = []  # Real variables read each step
         self.int_names: list[str] = []
         self.bool_names: list[str] = []
         self.in_names: list[str] = []
+
+    def _bind_fmi3(self, fns):
+        """The FMI 3.0 calls behind the FMI 2.0 signatures the loop uses: nValues = the number of
+        value references (scalars), fmi3DoStep's four results into buffers of this FMU (the
+        native twins never ask for an event, a stop or an early return)."""
+        g, s = fns["fmi3GetFloat64"], fns["fmi3SetFloat64"]
+        gi, gb, ds = fns["fmi3GetInt32"], fns["fmi3GetBoolean"], fns["fmi3DoStep"]
+        self._step_out = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
+        out = [ctypes.byref(x) for x in self._step_out]
+        self.getReal = lambda c, vr, n, val: g(c, vr, n, val, n)
+        self.setReal = lambda c, vr, n, val: s(c, vr, n, val, n)
+        self.getInteger = lambda c, vr, n, val: gi(c, vr, n, val, n)
+        self.getBoolean = lambda c, vr, n, val: gb(c, vr, n, val, n)
+        self.doStep = lambda c, t, h, no_set: ds(c, t, h, ctypes.c_bool(bool(no_set.value)), *out)
 
     def finish(self):
         vr = self.inst.vr
@@ -179,7 +203,7 @@ class _Comp:
         self.int_vr = (ctypes.c_uint * len(self.int_names))(*[vr(n) for n in self.int_names])
         self.int_val = (ctypes.c_int * len(self.int_names))()
         self.bool_vr = (ctypes.c_uint * len(self.bool_names))(*[vr(n) for n in self.bool_names])
-        self.bool_val = (ctypes.c_int * len(self.bool_names))()
+        self.bool_val = ((ctypes.c_bool if self.fmi3 else ctypes.c_int) * len(self.bool_names))()
 
     def fail(self, what, status, t):
         said = "; ".join(m.strip() for s, m in self.inst.logs[-3:]) or "no log message"
@@ -190,26 +214,32 @@ class _Comp:
         if self.n_out:
             st = self.getReal(self.c, self.out_vr, self.n_out_arg, self.out_val)
             if st > 1:
-                raise self.fail(f"fmi2GetReal({', '.join(self.out_names)})", st, t)
+                raise self.fail(f"{self.call_name('fmi2GetReal')}({', '.join(self.out_names)})", st, t)
         return self.out_val[:]
+
+    def call_name(self, fmi2_name: str) -> str:
+        """The FMI function this FMU answers for the FMI 2.0 call (fmi2GetReal -> fmi3GetFloat64)."""
+        return FMI3_CALLS[fmi2_name] if self.fmi3 else fmi2_name
 
     def read_discrete(self, t):
         ints = bools = ()
         if self.int_names:
             st = self.getInteger(self.c, self.int_vr, self.n_int_arg, self.int_val)
             if st > 1:
-                raise self.fail(f"fmi2GetInteger({', '.join(self.int_names)})", st, t)
+                raise self.fail(f"{self.call_name('fmi2GetInteger')}({', '.join(self.int_names)})", st, t)
             ints = self.int_val[:]
         if self.bool_names:
             st = self.getBoolean(self.c, self.bool_vr, self.n_bool_arg, self.bool_val)
             if st > 1:
-                raise self.fail(f"fmi2GetBoolean({', '.join(self.bool_names)})", st, t)
+                raise self.fail(f"{self.call_name('fmi2GetBoolean')}({', '.join(self.bool_names)})", st, t)
             bools = self.bool_val[:]
         return ints, bools
 
 
 def _variables(md) -> dict:
-    return {v.name: (v.causality, v.type) for v in md.modelVariables}
+    """{name: (causality, type)}, the types as FMI 2.0 names them (an FMI 3.0 Float64 is a Real)."""
+    fmi3 = is_fmi3(md)
+    return {v.name: (v.causality, type_name(v, fmi3)) for v in md.modelVariables}
 
 
 def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: float, record,
@@ -384,14 +414,14 @@ def _run_loop(comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, 
                 st = set_real(c, in_vr, n_in_arg, in_val)
                 if st > 1:
                     pairs = ", ".join(f"{n}={v!r}" for n, v in zip(cp.in_names, values, strict=True))
-                    raise cp.fail(f"fmi2SetReal({pairs})", st, t)
+                    raise cp.fail(f"{cp.call_name('fmi2SetReal')}({pairs})", st, t)
             st = do_step(c, t_arg, h_arg, true_arg)
             if st > 1:
-                raise cp.fail(f"fmi2DoStep(t={t!r}, h={h!r})", st, t)
+                raise cp.fail(f"{cp.call_name('fmi2DoStep')}(t={t!r}, h={h!r})", st, t)
             if n_out:
                 st = get_real(c, out_vr, n_out_arg, out_val)
                 if st > 1:
-                    raise cp.fail(f"fmi2GetReal({', '.join(cp.out_names)})", st, t + h)
+                    raise cp.fail(f"{cp.call_name('fmi2GetReal')}({', '.join(cp.out_names)})", st, t + h)
                 cur[name] = out_val[:]
             if dsc:
                 disc[name] = cp.read_discrete(t + h)
@@ -405,6 +435,7 @@ def _run_loop(comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, 
 
 # ---- the step loop in C, for native FMUs ---------------------------------------------------
 NATIVE_TOOL = "nanopos-fmu fmus/native/build_native.py"  # generationTool of the native FMUs
+FMI3_TOOL = "nanopos-fmu fmus/native/build_fmi3.py"  # ... and of their FMI 3.0 twins
 LOOP_LIBRARY = "libnanopos_loop.so"
 _CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean")
 
@@ -416,12 +447,12 @@ class _LoopComp(ctypes.Structure):
                 ("get_boolean", _P), ("n_out", _S), ("out_vr", _U), ("cur", _D), ("snap", _D),
                 ("n_int", _S), ("int_vr", _U), ("int_val", _I), ("n_bool", _S), ("bool_vr", _U),
                 ("bool_val", _I), ("n_in", _S), ("in_vr", _U), ("in_val", _D), ("in_src", _I),
-                ("in_idx", _I), ("in_fresh", _I)]
+                ("in_idx", _I), ("in_fresh", _I), ("fmi_version", ctypes.c_int)]
 
 
 def _fast_loop_library(insts: dict):
     """The compiled step loop when every FMU is native and it was built, else None."""
-    if not insts or any(i.md.generationTool != NATIVE_TOOL for i in insts.values()):
+    if not insts or any(i.md.generationTool not in (NATIVE_TOOL, FMI3_TOOL) for i in insts.values()):
         return None
     lib_path = next(iter(insts.values())).path.resolve().parent / LOOP_LIBRARY
     if not lib_path.is_file():
@@ -457,7 +488,8 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
         lc.c = cp.c.value
         for field, fn in (("do_step", "fmi2DoStep"), ("get_real", "fmi2GetReal"), ("set_real", "fmi2SetReal"),
                           ("get_integer", "fmi2GetInteger"), ("get_boolean", "fmi2GetBoolean")):
-            setattr(lc, field, ctypes.cast(getattr(fns, fn), ctypes.c_void_p).value)
+            setattr(lc, field, ctypes.cast(getattr(fns, cp.call_name(fn)), ctypes.c_void_p).value)
+        lc.fmi_version = 3 if cp.fmi3 else 2
         cur = (ctypes.c_double * max(cp.n_out, 1))(*cp.read(t_start))
         snap = (ctypes.c_double * max(cp.n_out, 1))()
         ints0, bools0 = cp.read_discrete(t_start) if name in plan.has_discrete else ((), ())
@@ -488,11 +520,13 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
             call = _CALLS[fail_call.value]
             if call == "fmi2SetReal":
                 vals = arr[fail_comp.value].in_val
+                call = cp.call_name(call)
                 call += "(" + ", ".join(f"{n}={vals[j]!r}" for j, n in enumerate(cp.in_names)) + ")"
             elif call == "fmi2DoStep":
+                call = cp.call_name(call)
                 call += f"(t={t!r}, h={h!r})"
             else:
-                call += f"({', '.join(cp.out_names)})"
+                call = cp.call_name(call) + f"({', '.join(cp.out_names)})"
                 t += h
             raise cp.fail(call, st, t)
         if progress is not None:

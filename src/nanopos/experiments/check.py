@@ -350,14 +350,16 @@ def _tool_version() -> dict:
 # ---- FMUs and the run -------------------------------------------------------------------
 def resolve_fmus(kind: str, models) -> dict:
     """Model name -> FMU file of the given kind: ``pythonfmu`` (build/fmus, built when
-    missing or stale), ``native`` (build/fmus/native, as built) or a folder of FMUs."""
+    missing or stale), ``native`` (build/fmus/native, as built), ``fmi3`` (build/fmus/fmi3, the
+    FMI 3.0 twins, as built) or a folder of FMUs."""
     from .runner import fmu_paths, repo_root
 
     if kind == "pythonfmu":
         return {m: str(p) for m, p in fmu_paths(build=True).items()}
-    folder = repo_root() / "build" / "fmus" / "native" if kind == "native" else Path(kind)
+    folder = repo_root() / "build" / "fmus" / kind if kind in ("native", "fmi3") else Path(kind)
     if not folder.is_dir():
-        hint = " (build the native FMUs first: they go to build/fmus/native)" if kind == "native" else ""
+        hint = (f" (build the native FMUs first: they go to build/fmus/{kind})"
+                if kind in ("native", "fmi3") else "")
         raise CheckInputError(f"--fmus {kind}: no folder {folder}{hint}")
     have = {p.stem: str(p) for p in sorted(folder.glob("*.fmu"))}
     missing = sorted(set(models) - set(have))
@@ -380,8 +382,9 @@ def _models(sc) -> set:
 
 
 def fmu_kind(path) -> str:
-    """``pythonfmu`` or ``native`` from an FMU's modelDescription (its generationTool and
-    needsExecutionTool), else its generationTool."""
+    """``pythonfmu``, ``native`` or ``fmi3`` (a native FMI 3.0 twin) from an FMU's
+    modelDescription (its fmiVersion, generationTool and needsExecutionTool), else its
+    generationTool."""
     import re
     import zipfile
 
@@ -394,6 +397,8 @@ def fmu_kind(path) -> str:
     tool = tool.group(1) if tool else ""
     if tool.startswith("PythonFMU"):
         return "pythonfmu"
+    if tool.endswith("build_fmi3.py"):
+        return "fmi3"
     if "native" in tool or re.search(r'needsExecutionTool="false"', md):
         return "native"
     return tool or "unknown"
@@ -401,7 +406,7 @@ def fmu_kind(path) -> str:
 
 def content_sha256(path) -> str | None:
     """sha256 over an FMU's members (names and bytes, sorted) with the modelDescription's
-    per-build attributes (guid, generationDateAndTime) blanked: equal for two builds of
+    per-build attributes (guid, instantiationToken, generationDateAndTime) blanked: equal for two builds of
     the same sources, where the file's sha256 differs by the archive's timestamps."""
     import re
     import zipfile
@@ -412,7 +417,8 @@ def content_sha256(path) -> str | None:
             for name in sorted(z.namelist()):
                 data = z.read(name)
                 if name == "modelDescription.xml":
-                    data = re.sub(rb'(guid|generationDateAndTime)="[^"]*"', rb'\1=""', data)
+                    data = re.sub(rb'(guid|instantiationToken|generationDateAndTime)="[^"]*"', rb'\1=""',
+                                  data)
                 h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
     except (OSError, zipfile.BadZipFile):
         return None

@@ -1,6 +1,6 @@
 """``nanopos`` command line: run scenario files, regenerate reports.
 
-    nanopos run scenarios/tracking.toml [--out results] [--jobs N] [--fmus native]
+    nanopos run scenarios/tracking.toml [--out results] [--jobs N] [--fmus native|fmi3]
     nanopos run scenarios/montecarlo.toml [--samples N] [--executor dask | --scheduler ADDR] [--resume]
     nanopos validate scenarios/tracking.toml [--force]
     nanopos report results/tracking
@@ -257,7 +257,8 @@ def _check_parser(sub):
     c.add_argument("--update", action="store_true", help="write the reference run into --reference DIR")
     c.add_argument("--junit", metavar="FILE", help="also write a JUnit XML file (one testcase per case)")
     c.add_argument("--fmus", metavar="KIND",
-                   help="pythonfmu (default), native (build/fmus/native) or a folder of FMUs")
+                   help="pythonfmu (default), native (build/fmus/native), fmi3 (build/fmus/fmi3) "
+                        "or a folder of FMUs")
     c.add_argument("--out", default="results/check",
                    help="results root of the run (default: results/check, beside nanopos run's results)")
     c.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")

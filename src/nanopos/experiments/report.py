@@ -140,7 +140,9 @@ def _summary(meta):
              f"* file: `{meta['file']}`; communication step {meta['step_s'] * 1e6:g} us "
              f"({1 / meta['step_s'] / 1e3:g} kHz), coupling **{meta['coupling']}**, "
              f"order {' -> '.join(meta['order'])}; FMUs: **{meta.get('fmus', 'pythonfmu')}**"
-             + (" (the C twins, build/fmus/native)" if meta.get("fmus") == "native" else " (Python)"),
+             + {"native": " (the C twins, build/fmus/native)",
+                "fmi3": " (the C twins as FMI 3.0 Co-Simulation FMUs, build/fmus/fmi3)"}.get(
+                 meta.get("fmus"), " (Python)"),
              f"* cases: {len(cases)} ({ok} ok, {len(cases) - ok} failed); "
              f"{steps} co-simulation steps in all",
              f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed with {meta['jobs']} "

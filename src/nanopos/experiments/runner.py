@@ -27,7 +27,8 @@ def repo_root() -> Path:
 
 def fmu_paths(build: bool = True, kind: str = "pythonfmu") -> dict:
     """Model name -> FMU path in <root>/build/fmus (``kind = "pythonfmu"``) or
-    <root>/build/fmus/native (``"native"``, the C twins), building if missing or
+    <root>/build/fmus/native (``"native"``, the C twins) or <root>/build/fmus/fmi3
+    (``"fmi3"``, the C twins as FMI 3.0 Co-Simulation FMUs), building if missing or
     stale.  A native FMU that cannot be had (no C compiler, a model that did not
     build) is a RuntimeError naming it."""
     root = repo_root()
@@ -35,20 +36,22 @@ def fmu_paths(build: bool = True, kind: str = "pythonfmu") -> dict:
         sys.path.insert(0, str(root))
     import build_fmus
 
-    if kind not in ("pythonfmu", "native"):
-        raise ValueError(f"FMU kind {kind!r}: must be 'pythonfmu' or 'native'")
+    if kind not in ("pythonfmu", "native", "fmi3"):
+        raise ValueError(f"FMU kind {kind!r}: must be 'pythonfmu', 'native' or 'fmi3'")
     if build:
         fmus = build_fmus.ensure_built(build_fmus.DEFAULT_DEST)
     else:
         fmus = build_fmus.expected_fmus(build_fmus.DEFAULT_DEST)
     if kind == "pythonfmu":
         return fmus
-    native = build_fmus.expected_native_fmus(build_fmus.DEFAULT_DEST)
+    expected = build_fmus.expected_fmi3_fmus if kind == "fmi3" else build_fmus.expected_native_fmus
+    native = expected(build_fmus.DEFAULT_DEST)
+    what = "FMI 3.0 native" if kind == "fmi3" else "native"
     if not native:
-        raise RuntimeError("native FMUs requested but no C compiler was found (gcc, cc or $CC)")
+        raise RuntimeError(f"{what} FMUs requested but no C compiler was found (gcc, cc or $CC)")
     missing = [str(p) for p in native.values() if not p.exists()]
     if missing:
-        raise RuntimeError(f"native FMUs missing (see `python build_fmus.py`): {', '.join(missing)}")
+        raise RuntimeError(f"{what} FMUs missing (see `python build_fmus.py`): {', '.join(missing)}")
     return native
 
 

@@ -65,7 +65,7 @@ _TOP = {"name", "description", "connections", "record", "record_optional", "run"
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient", "fmus"}
 #: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
-FMU_KINDS = ("pythonfmu", "native")
+FMU_KINDS = ("pythonfmu", "native", "fmi3")
 _COMP = {"model", "params", "param_set"}
 _METRICS = {"error", "control", "saturation"}
 

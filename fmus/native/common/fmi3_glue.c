@@ -1,0 +1,1357 @@
+/* The FMI 3.0 Co-Simulation entry points of every native nanopos FMU.
+ *
+ * The FMI 3.0 twin of fmi2_glue.c: the same model (MODEL_INTERFACE, model.h) and the
+ * same generated variable table (MODEL_VARS, vartable.h), compiled into a second
+ * binary (build/fmus/fmi3/<Model>.fmu).  It owns
+ *   - the FMI 3.0 state machine of Co-Simulation (FMI 3.0, 4.2): instantiated,
+ *     initialization mode, step mode (event mode only when the importer asks for it
+ *     with eventModeUsed: the models have no events, so it is passed straight
+ *     through), terminated; every call checks the state it is allowed in and
+ *     answers fmi3Error otherwise, naming the call and the state; a refused call
+ *     changes nothing, so the instance stays usable;
+ *   - memory: FMI 3.0 has no memory callbacks, so the instance, its name, the model
+ *     and every FMU state come from calloc and go back to free (no globals, no
+ *     static mutable state);
+ *   - value references: fmi3Get/SetFloat64, Int32 and Boolean through the table
+ *     (Real, Integer and Boolean of the declaration), the independent variable
+ *     time one past the table; nValues must equal nValueReferences (every
+ *     variable is a scalar); every other type's functions answer fmi3OK for no
+ *     value reference and fmi3Error naming the variable's type otherwise;
+ *   - the step: the same checks and answers as fmi2DoStep (t must be the end of
+ *     the last step, non-finite Real inputs answer fmi3Discard with the state
+ *     untouched, no Real output is ever non-finite after an fmi3OK), with
+ *     lastSuccessfulTime the end of the step (its start after a discard);
+ *   - FMU states: the header of fmi2_glue.c with its own magic (a state of the
+ *     FMI 2.0 twin is refused) followed by a byte copy of the model struct;
+ *   - logging: every refusal through the importer's logMessage callback with the
+ *     call, the variable and the value (errors and discards always, the rest with
+ *     debug logging on and its category enabled, as the FMI 2.0 twin).
+ * The messages are the FMI 2.0 twin's with the fmi3 function names.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi3.h"
+#include "model.h"
+#include "vartable.h"
+
+extern const ModelInterface MODEL_INTERFACE;
+
+/* as fmi2_glue.c: t of fmi3DoStep must equal the end of the last step up to this
+ * fraction of max(|t_last|, h) (far above a master's rounding of t0 + k*h, far below
+ * one step) */
+#define TIME_RTOL 1e-9
+
+#define INSTANCE_MAGIC 0x4e504633u /* "NPF3" */
+#define STATE_MAGIC "NPFMU3S1"
+
+/* lifecycle states of FMI 3.0 Co-Simulation; S_STEP_FAILED is step mode after an
+ * fmi3Discard of fmi3DoStep (as the FMI 2.0 twin: read, terminate, restore a state or
+ * reset; no further step) */
+enum {
+    S_INSTANTIATED = 1 << 0,
+    S_INIT = 1 << 1,
+    S_STEP = 1 << 2,
+    S_STEP_FAILED = 1 << 3,
+    S_TERMINATED = 1 << 4,
+    S_ERROR = 1 << 5,
+    S_EVENT = 1 << 6
+};
+#define S_ANY (S_INSTANTIATED | S_INIT | S_STEP | S_STEP_FAILED | S_TERMINATED | S_ERROR | S_EVENT)
+
+enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL = 1 << 3 };
+#define CAT_ALL (CAT_WARNING | CAT_DISCARD | CAT_ERROR | CAT_FATAL)
+
+typedef struct Instance {
+    unsigned int magic;
+    int state;
+    char *name;
+    fmi3LogMessageCallback log_message;
+    fmi3InstanceEnvironment env;
+    int logging_on;
+    int categories;
+    int event_mode_used;
+    double t_start, t_stop, t_cur;
+    int stop_defined;
+    fmi3Status last_step_status;
+    ModelLog log;
+    void *model; /* MODEL_INTERFACE.size bytes, starting with the <Model>Vars struct */
+} Instance;
+
+typedef struct StateHeader {
+    char magic[8];
+    char model[48];
+    char guid[48];
+    uint64_t model_size;
+    uint64_t vars_size;
+    uint64_t checksum; /* over the header (this field 0) and the model bytes */
+    int32_t phase;
+    int32_t stop_defined;
+    int32_t last_step_status;
+    int32_t reserved;
+    double t_start, t_stop, t_cur;
+} StateHeader;
+
+/* the value reference of the independent variable time (one past the table) */
+#define VR_TIME ((fmi3ValueReference)MODEL_N_VARS)
+
+/* ---------------------------------------------------------------- helpers */
+
+static const char *state_name(int s)
+{
+    switch (s) {
+    case S_INSTANTIATED: return "instantiated";
+    case S_INIT: return "initialization mode";
+    case S_STEP: return "step mode";
+    case S_STEP_FAILED: return "step mode after fmi3Discard";
+    case S_TERMINATED: return "terminated";
+    case S_ERROR: return "error";
+    case S_EVENT: return "event mode";
+    default: return "unknown";
+    }
+}
+
+/* the FMI 3.0 type of a table row */
+static const char *type_name(VarType t)
+{
+    switch (t) {
+    case VT_REAL: return "Float64";
+    case VT_INTEGER: return "Int32";
+    case VT_BOOLEAN: return "Boolean";
+    default: return "String";
+    }
+}
+
+static const char *causality_name(VarCausality c)
+{
+    switch (c) {
+    case VC_PARAMETER: return "parameter";
+    case VC_CALCULATED_PARAMETER: return "calculatedParameter";
+    case VC_INPUT: return "input";
+    case VC_OUTPUT: return "output";
+    case VC_LOCAL: return "local";
+    default: return "independent";
+    }
+}
+
+/* as fmi2_glue.c: the shortest "%.*g" that reads back to the same double, Python's repr style */
+static void fmt_double(char *buf, size_t n, double x)
+{
+    int p;
+    for (p = 15; p <= 17; p++) {
+        snprintf(buf, n, "%.*g", p, x);
+        if (strtod(buf, NULL) == x || x != x) break;
+    }
+    if (isfinite(x) && strpbrk(buf, ".e") == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
+}
+
+static void vlog(Instance *inst, fmi3Status status, const char *fmt, va_list ap)
+{
+    char msg[1024];
+    int cat;
+    const char *cat_name;
+    if (inst->log_message == NULL) return;
+    switch (status) {
+    case fmi3OK: cat = 0; cat_name = "logAll"; break;
+    case fmi3Warning: cat = CAT_WARNING; cat_name = "logStatusWarning"; break;
+    case fmi3Discard: cat = CAT_DISCARD; cat_name = "logStatusDiscard"; break;
+    case fmi3Fatal: cat = CAT_FATAL; cat_name = "logStatusFatal"; break;
+    default: cat = CAT_ERROR; cat_name = "logStatusError"; break;
+    }
+    if (status < fmi3Discard && !(inst->logging_on && (cat == 0 || (inst->categories & cat))))
+        return;
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    /* FMI 3.0's logMessage takes the message as it is (no format, no varargs) */
+    inst->log_message(inst->env, status, cat_name, msg);
+}
+
+static void logf_(Instance *inst, fmi3Status status, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
+
+static void logf_(Instance *inst, fmi3Status status, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, status, fmt, ap);
+    va_end(ap);
+}
+
+static void model_write(void *ctx, int level, const char *message)
+{
+    Instance *inst = (Instance *)ctx;
+    fmi3Status st = level == MODEL_OK        ? fmi3OK
+                    : level == MODEL_WARNING ? fmi3Warning
+                    : level == MODEL_DISCARD ? fmi3Discard
+                                             : fmi3Error;
+    logf_(inst, st, "%s", message);
+}
+
+void model_log(const ModelLog *log, int level, const char *fmt, ...)
+{
+    char msg[1024];
+    va_list ap;
+    if (log == NULL || log->write == NULL) return;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    log->write(log->ctx, level, msg);
+}
+
+static Instance *as_instance(fmi3Instance c)
+{
+    Instance *inst = (Instance *)c;
+    if (inst == NULL || inst->magic != INSTANCE_MAGIC) return NULL;
+    return inst;
+}
+
+static int allowed(Instance *inst, const char *fn, int states)
+{
+    if (inst->state & states) return 1;
+    logf_(inst, fmi3Error, "%s: not allowed in state %s", fn, state_name(inst->state));
+    return 0;
+}
+
+#define ENTER(fn, states)                                         \
+    Instance *inst = as_instance(instance);                       \
+    if (inst == NULL) return fmi3Error;                           \
+    if (!allowed(inst, fn, states)) return fmi3Error
+
+static void *field(Instance *inst, const VarInfo *v)
+{
+    return (char *)inst->model + v->offset;
+}
+
+/* the table row of value reference vr, or NULL after logging (`type`: what the call
+ * reads or writes, as an FMI 3.0 type name) */
+static const VarInfo *lookup(Instance *inst, const char *fn, fmi3ValueReference vr, const char *type)
+{
+    const VarInfo *v;
+    if (vr == VR_TIME) {
+        if (strcmp(type, "Float64") == 0)
+            logf_(inst, fmi3Error, "%s: value reference %u (time) is the independent variable: not "
+                  "settable", fn, (unsigned)vr);
+        else
+            logf_(inst, fmi3Error, "%s: value reference %u (time) is a Float64 variable, not %s", fn,
+                  (unsigned)vr, type);
+        return NULL;
+    }
+    if (vr >= MODEL_N_VARS || MODEL_VARS[vr].vr != vr) {
+        logf_(inst, fmi3Error, "%s: unknown value reference %u", fn, (unsigned)vr);
+        return NULL;
+    }
+    v = &MODEL_VARS[vr];
+    if (strcmp(type_name(v->type), type) != 0) {
+        logf_(inst, fmi3Error, "%s: value reference %u (%s) is a %s variable, not %s", fn, (unsigned)vr,
+              v->name, type_name(v->type), type);
+        return NULL;
+    }
+    return v;
+}
+
+static void value_text(char *buf, size_t n, VarType type, double x)
+{
+    if (type == VT_REAL)
+        fmt_double(buf, n, x);
+    else if (type == VT_BOOLEAN)
+        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
+    else
+        snprintf(buf, n, "%d", (int)x);
+}
+
+/* as fmi2_glue.c: NULL when the declared check holds, else what the value must be */
+static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
+{
+    int i;
+    char a[40];
+    switch (v->check) {
+    case CHECK_NONE: return NULL;
+    case CHECK_POSITIVE: return x > 0 ? NULL : "must be > 0";
+    case CHECK_NONNEG: return x >= 0 ? NULL : "must be >= 0";
+    case CHECK_ODD:
+        return (x > 0 && x == floor(x) && fmod(x, 2.0) == 1.0) ? NULL : "must be a positive odd integer";
+    case CHECK_ONE_OF: {
+        size_t used;
+        for (i = 0; i < v->n_args; i++)
+            if (x == v->args[i]) return NULL;
+        snprintf(buf, n, "must be one of (");
+        for (i = 0; i < v->n_args; i++) {
+            used = strlen(buf);
+            value_text(a, sizeof a, v->type, v->args[i]);
+            snprintf(buf + used, n - used, "%s%s", i ? ", " : "", a);
+        }
+        used = strlen(buf);
+        snprintf(buf + used, n - used, ")");
+        return buf;
+    }
+    case CHECK_GREATER:
+        if (x > v->args[0]) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        snprintf(buf, n, "must be > %s", a);
+        return buf;
+    case CHECK_AT_LEAST:
+        if (x >= v->args[0]) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        snprintf(buf, n, "must be >= %s", a);
+        return buf;
+    case CHECK_IN_RANGE: {
+        char b[40];
+        if (x >= v->args[0] && x <= v->args[1]) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be in [%s, %s]", a, b);
+        return buf;
+    }
+    case CHECK_INTERVAL: {
+        char b[40];
+        int lo_open = v->args[2] != 0.0, hi_open = v->args[3] != 0.0;
+        if ((lo_open ? x > v->args[0] : x >= v->args[0]) && (hi_open ? x < v->args[1] : x <= v->args[1]))
+            return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be in %c%s, %s%c", lo_open ? '(' : '[', a, b, hi_open ? ')' : ']');
+        return buf;
+    }
+    case CHECK_ZERO_OR_IN_RANGE: {
+        char b[40];
+        if (x == 0.0 || (x >= v->args[0] && x <= v->args[1])) return NULL;
+        value_text(a, sizeof a, v->type, v->args[0]);
+        value_text(b, sizeof b, v->type, v->args[1]);
+        snprintf(buf, n, "must be 0 or in [%s, %s]", a, b);
+        return buf;
+    }
+    }
+    return "has an unknown check";
+}
+
+/* may variable v be set to x now?  Logs the refusal. */
+static int settable(Instance *inst, const char *fn, const VarInfo *v, double x)
+{
+    char buf[256], text[40];
+    const char *why;
+    if (v->causality == VC_INPUT) return 1; /* non-finite inputs: fmi3Discard at the step */
+    value_text(text, sizeof text, v->type, x);
+    if (v->causality != VC_PARAMETER) {
+        logf_(inst, fmi3Error, "%s: %s (value reference %u) is not settable (causality %s)", fn,
+              v->name, v->vr, causality_name(v->causality));
+        return 0;
+    }
+    if ((inst->state & (S_STEP | S_EVENT)) && v->variability != VV_TUNABLE) {
+        logf_(inst, fmi3Error, "%s: parameter %s is fixed: cannot set it to %s after initialisation",
+              fn, v->name, text);
+        return 0;
+    }
+    if (v->type == VT_REAL && !isfinite(x)) {
+        logf_(inst, fmi3Error, "%s: parameter %s = %s is not finite", fn, v->name, text);
+        return 0;
+    }
+    why = check_value(v, x, buf, sizeof buf);
+    if (why != NULL) {
+        logf_(inst, fmi3Error, "%s: parameter %s = %s: %s", fn, v->name, text, why);
+        return 0;
+    }
+    return 1;
+}
+
+#define GET_STATES (S_INIT | S_STEP | S_STEP_FAILED | S_TERMINATED | S_ERROR | S_EVENT)
+#define SET_STATES (S_INSTANTIATED | S_INIT | S_STEP | S_EVENT)
+
+/* NULL arrays, or nValues that is not nValueReferences: logs and answers 1 */
+static int bad_arrays(Instance *inst, const char *fn, const void *vr, size_t nvr, const void *value,
+                      size_t n_values)
+{
+    if (nvr > 0 && (vr == NULL || value == NULL)) {
+        logf_(inst, fmi3Error, "%s: NULL value reference or value array for %lu variables", fn,
+              (unsigned long)nvr);
+        return 1;
+    }
+    if (n_values != nvr) {
+        logf_(inst, fmi3Error, "%s: nValues = %lu must equal nValueReferences = %lu (every variable "
+              "is a scalar)", fn, (unsigned long)n_values, (unsigned long)nvr);
+        return 1;
+    }
+    return 0;
+}
+
+/* the first Real output that is not finite, or NULL */
+static const VarInfo *nonfinite_output(Instance *inst)
+{
+    size_t i;
+    for (i = 0; i < MODEL_N_VARS; i++) {
+        const VarInfo *v = &MODEL_VARS[i];
+        if (v->type == VT_REAL && v->causality == VC_OUTPUT && !isfinite(*(double *)field(inst, v)))
+            return v;
+    }
+    return NULL;
+}
+
+/* ------------------------------------------------------ common functions */
+
+const char *fmi3GetVersion(void) { return "3.0"; }
+
+fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
+                               const fmi3String categories[])
+{
+    static const char *const names[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
+                                        "logStatusFatal", "logAll"};
+    static const int bits[] = {CAT_WARNING, CAT_DISCARD, CAT_ERROR, CAT_FATAL, CAT_ALL};
+    size_t i;
+    int j, mask = 0;
+    ENTER("fmi3SetDebugLogging", S_ANY);
+    if (nCategories > 0 && categories == NULL) {
+        logf_(inst, fmi3Error, "fmi3SetDebugLogging: NULL categories for %lu categories",
+              (unsigned long)nCategories);
+        return fmi3Error;
+    }
+    for (i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (j = 0; j < 5 && categories[i] != NULL; j++)
+            if (strcmp(categories[i], names[j]) == 0) {
+                mask |= bits[j];
+                found = 1;
+            }
+        if (!found) {
+            logf_(inst, fmi3Error, "fmi3SetDebugLogging: unknown log category %s%s%s",
+                  categories[i] ? "\"" : "", categories[i] ? categories[i] : "NULL",
+                  categories[i] ? "\"" : "");
+            return fmi3Error;
+        }
+    }
+    inst->logging_on = loggingOn ? 1 : 0;
+    inst->categories = nCategories == 0 ? CAT_ALL : mask;
+    return fmi3OK;
+}
+
+/* an instance that logs through logMessage before anything is allocated */
+static void stack_instance(Instance *tmp, fmi3String name, fmi3InstanceEnvironment env,
+                           fmi3LogMessageCallback log_message)
+{
+    memset(tmp, 0, sizeof *tmp);
+    tmp->name = (char *)(name ? name : "");
+    tmp->log_message = log_message;
+    tmp->env = env;
+}
+
+fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
+                                          fmi3String resourcePath, fmi3Boolean visible,
+                                          fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+                                          fmi3LogMessageCallback logMessage)
+{
+    Instance tmp;
+    (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    stack_instance(&tmp, instanceName, instanceEnvironment, logMessage);
+    logf_(&tmp, fmi3Error, "fmi3InstantiateModelExchange: not supported (%s is Co-Simulation only)",
+          MODEL_INTERFACE.model_name);
+    return NULL;
+}
+
+fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
+                                               fmi3String resourcePath, fmi3Boolean visible,
+                                               fmi3Boolean loggingOn,
+                                               fmi3InstanceEnvironment instanceEnvironment,
+                                               fmi3LogMessageCallback logMessage,
+                                               fmi3ClockUpdateCallback clockUpdate,
+                                               fmi3LockPreemptionCallback lockPreemption,
+                                               fmi3UnlockPreemptionCallback unlockPreemption)
+{
+    Instance tmp;
+    (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
+    stack_instance(&tmp, instanceName, instanceEnvironment, logMessage);
+    logf_(&tmp, fmi3Error, "fmi3InstantiateScheduledExecution: not supported (%s is Co-Simulation only)",
+          MODEL_INTERFACE.model_name);
+    return NULL;
+}
+
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
+                                         fmi3String resourcePath, fmi3Boolean visible,
+                                         fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
+                                         fmi3Boolean earlyReturnAllowed,
+                                         const fmi3ValueReference requiredIntermediateVariables[],
+                                         size_t nRequiredIntermediateVariables,
+                                         fmi3InstanceEnvironment instanceEnvironment,
+                                         fmi3LogMessageCallback logMessage,
+                                         fmi3IntermediateUpdateCallback intermediateUpdate)
+{
+    Instance tmp, *inst;
+    const char *name = instanceName ? instanceName : "";
+    size_t len = strlen(name);
+    (void)resourcePath; /* the native models need no resources */
+    (void)visible;
+    (void)earlyReturnAllowed; /* the FMU never returns early */
+    (void)intermediateUpdate; /* providesIntermediateUpdate = false: never called */
+    stack_instance(&tmp, name, instanceEnvironment, logMessage);
+    if (instantiationToken == NULL || strcmp(instantiationToken, MODEL_GUID) != 0) {
+        logf_(&tmp, fmi3Error, "fmi3InstantiateCoSimulation: instantiationToken %s does not match %s's %s",
+              instantiationToken ? instantiationToken : "NULL", MODEL_INTERFACE.model_name, MODEL_GUID);
+        return NULL;
+    }
+    if (nRequiredIntermediateVariables > 0) {
+        logf_(&tmp, fmi3Error, "fmi3InstantiateCoSimulation: %lu required intermediate variables: "
+              "none can be provided (providesIntermediateUpdate = false)",
+              (unsigned long)nRequiredIntermediateVariables);
+        (void)requiredIntermediateVariables;
+        return NULL;
+    }
+    if (MODEL_INTERFACE.size < MODEL_VARS_SIZE) {
+        logf_(&tmp, fmi3Error, "fmi3InstantiateCoSimulation: model struct smaller than its variables");
+        return NULL;
+    }
+    inst = (Instance *)calloc(1, sizeof(Instance));
+    if (inst == NULL) {
+        logf_(&tmp, fmi3Error, "fmi3InstantiateCoSimulation: out of memory");
+        return NULL;
+    }
+    inst->name = (char *)calloc(len + 1, 1);
+    inst->model = calloc(1, MODEL_INTERFACE.size);
+    if (inst->name == NULL || inst->model == NULL) {
+        logf_(&tmp, fmi3Error, "fmi3InstantiateCoSimulation: out of memory");
+        free(inst->name);
+        free(inst->model);
+        free(inst);
+        return NULL;
+    }
+    memcpy(inst->name, name, len + 1);
+    inst->magic = INSTANCE_MAGIC;
+    inst->log_message = logMessage;
+    inst->env = instanceEnvironment;
+    inst->logging_on = loggingOn ? 1 : 0;
+    inst->categories = CAT_ALL;
+    inst->event_mode_used = eventModeUsed ? 1 : 0;
+    inst->log.write = model_write;
+    inst->log.ctx = inst;
+    inst->state = S_INSTANTIATED;
+    inst->last_step_status = fmi3OK;
+    MODEL_INTERFACE.set_defaults(inst->model);
+    return inst;
+}
+
+void fmi3FreeInstance(fmi3Instance instance)
+{
+    Instance *inst = as_instance(instance);
+    if (inst == NULL) return;
+    inst->magic = 0;
+    free(inst->model);
+    free(inst->name);
+    free(inst);
+}
+
+fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined,
+                                       fmi3Float64 tolerance, fmi3Float64 startTime,
+                                       fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
+{
+    char a[40], b[40];
+    ENTER("fmi3EnterInitializationMode", S_INSTANTIATED);
+    (void)toleranceDefined; /* the models are exact per step: no tolerance */
+    (void)tolerance;
+    fmt_double(a, sizeof a, startTime);
+    if (!isfinite(startTime)) {
+        logf_(inst, fmi3Error, "fmi3EnterInitializationMode: startTime = %s is not finite", a);
+        return fmi3Error;
+    }
+    if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
+        fmt_double(b, sizeof b, stopTime);
+        logf_(inst, fmi3Error, "fmi3EnterInitializationMode: stopTime = %s must be finite and >= "
+              "startTime = %s", b, a);
+        return fmi3Error;
+    }
+    inst->t_start = inst->t_cur = startTime;
+    inst->stop_defined = stopTimeDefined ? 1 : 0;
+    inst->t_stop = stopTimeDefined ? stopTime : 0.0;
+    inst->state = S_INIT;
+    return fmi3OK;
+}
+
+fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
+{
+    int rc;
+    const VarInfo *bad;
+    char a[40];
+    ENTER("fmi3ExitInitializationMode", S_INIT);
+    rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
+    if (rc != MODEL_OK) {
+        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: %s cannot be initialised with these "
+              "parameters (fmi3Reset to start again)", MODEL_INTERFACE.model_name);
+        inst->state = S_ERROR;
+        return fmi3Error;
+    }
+    bad = nonfinite_output(inst);
+    if (bad != NULL) {
+        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: output %s = %s is not finite", bad->name, a);
+        inst->state = S_ERROR;
+        return fmi3Error;
+    }
+    inst->t_cur = inst->t_start;
+    /* with eventModeUsed the importer expects event mode first (FMI 3.0, 4.2.2) */
+    inst->state = inst->event_mode_used ? S_EVENT : S_STEP;
+    return fmi3OK;
+}
+
+fmi3Status fmi3EnterEventMode(fmi3Instance instance)
+{
+    ENTER("fmi3EnterEventMode", S_STEP);
+    if (!inst->event_mode_used) {
+        logf_(inst, fmi3Error, "fmi3EnterEventMode: not allowed: the instance was created with "
+              "eventModeUsed = false");
+        return fmi3Error;
+    }
+    inst->state = S_EVENT;
+    return fmi3OK;
+}
+
+fmi3Status fmi3EnterStepMode(fmi3Instance instance)
+{
+    ENTER("fmi3EnterStepMode", S_EVENT);
+    inst->state = S_STEP;
+    return fmi3OK;
+}
+
+fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
+                                    fmi3Boolean *terminateSimulation,
+                                    fmi3Boolean *nominalsOfContinuousStatesChanged,
+                                    fmi3Boolean *valuesOfContinuousStatesChanged,
+                                    fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime)
+{
+    ENTER("fmi3UpdateDiscreteStates", S_EVENT);
+    /* the models have no events: nothing to update, no next event */
+    if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False;
+    if (terminateSimulation) *terminateSimulation = fmi3False;
+    if (nominalsOfContinuousStatesChanged) *nominalsOfContinuousStatesChanged = fmi3False;
+    if (valuesOfContinuousStatesChanged) *valuesOfContinuousStatesChanged = fmi3False;
+    if (nextEventTimeDefined) *nextEventTimeDefined = fmi3False;
+    if (nextEventTime) *nextEventTime = 0.0;
+    return fmi3OK;
+}
+
+fmi3Status fmi3Terminate(fmi3Instance instance)
+{
+    ENTER("fmi3Terminate", S_STEP | S_STEP_FAILED | S_EVENT);
+    inst->state = S_TERMINATED;
+    return fmi3OK;
+}
+
+fmi3Status fmi3Reset(fmi3Instance instance)
+{
+    ENTER("fmi3Reset", S_ANY);
+    MODEL_INTERFACE.set_defaults(inst->model);
+    inst->t_start = inst->t_cur = inst->t_stop = 0.0;
+    inst->stop_defined = 0;
+    inst->last_step_status = fmi3OK;
+    inst->state = S_INSTANTIATED;
+    return fmi3OK;
+}
+
+/* ------------------------------------------------------ get / set values */
+
+fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                          size_t nValueReferences, fmi3Float64 values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3GetFloat64", GET_STATES);
+    if (bad_arrays(inst, "fmi3GetFloat64", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++) { /* all or nothing: check every reference first */
+        if (valueReferences[i] == VR_TIME) continue;
+        if (lookup(inst, "fmi3GetFloat64", valueReferences[i], "Float64") == NULL) return fmi3Error;
+    }
+    for (i = 0; i < nValueReferences; i++)
+        values[i] = valueReferences[i] == VR_TIME ? inst->t_cur
+                                                  : *(const double *)field(inst, &MODEL_VARS[valueReferences[i]]);
+    return fmi3OK;
+}
+
+fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                        size_t nValueReferences, fmi3Int32 values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3GetInt32", GET_STATES);
+    if (bad_arrays(inst, "fmi3GetInt32", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        if (lookup(inst, "fmi3GetInt32", valueReferences[i], "Int32") == NULL) return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        values[i] = (fmi3Int32) * (const int *)field(inst, &MODEL_VARS[valueReferences[i]]);
+    return fmi3OK;
+}
+
+fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                          size_t nValueReferences, fmi3Boolean values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3GetBoolean", GET_STATES);
+    if (bad_arrays(inst, "fmi3GetBoolean", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        if (lookup(inst, "fmi3GetBoolean", valueReferences[i], "Boolean") == NULL) return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        values[i] = *(const int *)field(inst, &MODEL_VARS[valueReferences[i]]) ? fmi3True : fmi3False;
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                          size_t nValueReferences, const fmi3Float64 values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3SetFloat64", SET_STATES);
+    if (bad_arrays(inst, "fmi3SetFloat64", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++) {
+        const VarInfo *v = lookup(inst, "fmi3SetFloat64", valueReferences[i], "Float64");
+        if (v == NULL) return fmi3Error;
+        if (!settable(inst, "fmi3SetFloat64", v, values[i])) return fmi3Error;
+    }
+    for (i = 0; i < nValueReferences; i++) *(double *)field(inst, &MODEL_VARS[valueReferences[i]]) = values[i];
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                        size_t nValueReferences, const fmi3Int32 values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3SetInt32", SET_STATES);
+    if (bad_arrays(inst, "fmi3SetInt32", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++) {
+        const VarInfo *v = lookup(inst, "fmi3SetInt32", valueReferences[i], "Int32");
+        if (v == NULL) return fmi3Error;
+        if (!settable(inst, "fmi3SetInt32", v, (double)values[i])) return fmi3Error;
+    }
+    for (i = 0; i < nValueReferences; i++) *(int *)field(inst, &MODEL_VARS[valueReferences[i]]) = values[i];
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                          size_t nValueReferences, const fmi3Boolean values[], size_t nValues)
+{
+    size_t i;
+    ENTER("fmi3SetBoolean", SET_STATES);
+    if (bad_arrays(inst, "fmi3SetBoolean", valueReferences, nValueReferences, values, nValues))
+        return fmi3Error;
+    for (i = 0; i < nValueReferences; i++) {
+        const VarInfo *v = lookup(inst, "fmi3SetBoolean", valueReferences[i], "Boolean");
+        if (v == NULL) return fmi3Error;
+        if (!settable(inst, "fmi3SetBoolean", v, values[i] ? 1.0 : 0.0)) return fmi3Error;
+    }
+    for (i = 0; i < nValueReferences; i++)
+        *(int *)field(inst, &MODEL_VARS[valueReferences[i]]) = values[i] ? 1 : 0;
+    return fmi3OK;
+}
+
+/* the types no model has: fmi3OK for no variable, else fmi3Error naming the variable's type */
+static fmi3Status no_variables_of(Instance *inst, const char *fn, const char *type,
+                                  const fmi3ValueReference vr[], size_t nvr, int values_null,
+                                  size_t n_values, int check_n_values)
+{
+    size_t i;
+    if (nvr > 0 && (vr == NULL || values_null)) {
+        logf_(inst, fmi3Error, "%s: NULL value reference or value array for %lu variables", fn,
+              (unsigned long)nvr);
+        return fmi3Error;
+    }
+    if (check_n_values && n_values != nvr) {
+        logf_(inst, fmi3Error, "%s: nValues = %lu must equal nValueReferences = %lu (every variable "
+              "is a scalar)", fn, (unsigned long)n_values, (unsigned long)nvr);
+        return fmi3Error;
+    }
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] == VR_TIME) {
+            logf_(inst, fmi3Error, "%s: value reference %u (time) is a Float64 variable, not %s", fn,
+                  (unsigned)vr[i], type);
+            return fmi3Error;
+        }
+        if (lookup(inst, fn, vr[i], type) == NULL) return fmi3Error;
+    }
+    return fmi3OK;
+}
+
+#define NO_GETSET(T, N)                                                                               \
+    fmi3Status fmi3Get##N(fmi3Instance instance, const fmi3ValueReference valueReferences[],          \
+                          size_t nValueReferences, T values[], size_t nValues)                        \
+    {                                                                                                 \
+        ENTER("fmi3Get" #N, GET_STATES);                                                              \
+        return no_variables_of(inst, "fmi3Get" #N, #N, valueReferences, nValueReferences,             \
+                               values == NULL, nValues, 1);                                           \
+    }                                                                                                 \
+    fmi3Status fmi3Set##N(fmi3Instance instance, const fmi3ValueReference valueReferences[],          \
+                          size_t nValueReferences, const T values[], size_t nValues)                  \
+    {                                                                                                 \
+        ENTER("fmi3Set" #N, SET_STATES);                                                              \
+        return no_variables_of(inst, "fmi3Set" #N, #N, valueReferences, nValueReferences,             \
+                               values == NULL, nValues, 1);                                           \
+    }
+NO_GETSET(fmi3Float32, Float32)
+NO_GETSET(fmi3Int8, Int8)
+NO_GETSET(fmi3UInt8, UInt8)
+NO_GETSET(fmi3Int16, Int16)
+NO_GETSET(fmi3UInt16, UInt16)
+NO_GETSET(fmi3UInt32, UInt32)
+NO_GETSET(fmi3Int64, Int64)
+NO_GETSET(fmi3UInt64, UInt64)
+NO_GETSET(fmi3String, String)
+#undef NO_GETSET
+
+fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, size_t valueSizes[], fmi3Binary values[], size_t nValues)
+{
+    ENTER("fmi3GetBinary", GET_STATES);
+    return no_variables_of(inst, "fmi3GetBinary", "Binary", valueReferences, nValueReferences,
+                           values == NULL || valueSizes == NULL, nValues, 1);
+}
+
+fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, const size_t valueSizes[], const fmi3Binary values[],
+                         size_t nValues)
+{
+    ENTER("fmi3SetBinary", SET_STATES);
+    return no_variables_of(inst, "fmi3SetBinary", "Binary", valueReferences, nValueReferences,
+                           values == NULL || valueSizes == NULL, nValues, 1);
+}
+
+fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                        size_t nValueReferences, fmi3Clock values[])
+{
+    ENTER("fmi3GetClock", GET_STATES);
+    return no_variables_of(inst, "fmi3GetClock", "Clock", valueReferences, nValueReferences,
+                           values == NULL, 0, 0);
+}
+
+fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                        size_t nValueReferences, const fmi3Clock values[])
+{
+    ENTER("fmi3SetClock", SET_STATES);
+    return no_variables_of(inst, "fmi3SetClock", "Clock", valueReferences, nValueReferences,
+                           values == NULL, 0, 0);
+}
+
+/* ------------------------------------------------- variable dependencies */
+
+/* the ModelStructure: every output depends on no input (the outputs change in
+ * fmi3DoStep only, never when an input is set: no direct feedthrough) */
+static int is_output(fmi3ValueReference vr)
+{
+    return vr < MODEL_N_VARS && MODEL_VARS[vr].causality == VC_OUTPUT;
+}
+
+fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference,
+                                               size_t *nDependencies)
+{
+    ENTER("fmi3GetNumberOfVariableDependencies", GET_STATES);
+    if (nDependencies == NULL) {
+        logf_(inst, fmi3Error, "fmi3GetNumberOfVariableDependencies: NULL nDependencies pointer");
+        return fmi3Error;
+    }
+    if (!is_output(valueReference)) {
+        logf_(inst, fmi3Error, "fmi3GetNumberOfVariableDependencies: value reference %u is not an output "
+              "(the only unknowns of the ModelStructure)", (unsigned)valueReference);
+        return fmi3Error;
+    }
+    *nDependencies = 0;
+    return fmi3OK;
+}
+
+fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent,
+                                       size_t elementIndicesOfDependent[], fmi3ValueReference independents[],
+                                       size_t elementIndicesOfIndependents[],
+                                       fmi3DependencyKind dependencyKinds[], size_t nDependencies)
+{
+    ENTER("fmi3GetVariableDependencies", GET_STATES);
+    (void)elementIndicesOfDependent; (void)independents; (void)elementIndicesOfIndependents;
+    (void)dependencyKinds;
+    if (!is_output(dependent)) {
+        logf_(inst, fmi3Error, "fmi3GetVariableDependencies: value reference %u is not an output "
+              "(the only unknowns of the ModelStructure)", (unsigned)dependent);
+        return fmi3Error;
+    }
+    if (nDependencies != 0) {
+        logf_(inst, fmi3Error, "fmi3GetVariableDependencies: nDependencies = %lu, but output %s depends "
+              "on no variable (fmi3GetNumberOfVariableDependencies answers 0)", (unsigned long)nDependencies,
+              MODEL_VARS[dependent].name);
+        return fmi3Error;
+    }
+    return fmi3OK;
+}
+
+/* ------------------------------------------------------------ FMU states */
+
+static size_t state_bytes(void) { return sizeof(StateHeader) + MODEL_INTERFACE.size; }
+
+/* as fmi2_glue.c: 64-bit checksum (FNV-1a over 8-byte words, then the tail) */
+static uint64_t checksum(const unsigned char *p, size_t n, uint64_t h)
+{
+    size_t i = 0;
+    for (; i + 8 <= n; i += 8) {
+        uint64_t w;
+        memcpy(&w, p + i, 8);
+        h = (h ^ w) * 0x100000001b3ull;
+        h ^= h >> 29;
+    }
+    for (; i < n; i++) h = (h ^ p[i]) * 0x100000001b3ull;
+    return h;
+}
+
+static uint64_t state_checksum(const unsigned char *bytes)
+{
+    StateHeader hd;
+    memcpy(&hd, bytes, sizeof hd);
+    hd.checksum = 0;
+    return checksum(bytes + sizeof hd, MODEL_INTERFACE.size,
+                    checksum((const unsigned char *)&hd, sizeof hd, 0xcbf29ce484222325ull));
+}
+
+static int valid_state(Instance *inst, const char *fn, const unsigned char *bytes, size_t n)
+{
+    StateHeader hd;
+    if (bytes == NULL) {
+        logf_(inst, fmi3Error, "%s: NULL FMU state", fn);
+        return 0;
+    }
+    if (n < sizeof hd) {
+        logf_(inst, fmi3Error, "%s: %lu bytes are too few for an FMU state of %s (%lu bytes)", fn,
+              (unsigned long)n, MODEL_INTERFACE.model_name, (unsigned long)state_bytes());
+        return 0;
+    }
+    memcpy(&hd, bytes, sizeof hd);
+    if (memcmp(hd.magic, STATE_MAGIC, 8) != 0) {
+        logf_(inst, fmi3Error, "%s: not an FMU state of a nanopos native FMI 3.0 FMU", fn);
+        return 0;
+    }
+    hd.model[sizeof hd.model - 1] = '\0';
+    hd.guid[sizeof hd.guid - 1] = '\0';
+    if (strcmp(hd.model, MODEL_INTERFACE.model_name) != 0) {
+        logf_(inst, fmi3Error, "%s: the FMU state is one of %s, not of %s", fn, hd.model,
+              MODEL_INTERFACE.model_name);
+        return 0;
+    }
+    if (strcmp(hd.guid, MODEL_GUID) != 0 || hd.model_size != MODEL_INTERFACE.size ||
+        hd.vars_size != MODEL_VARS_SIZE) {
+        logf_(inst, fmi3Error, "%s: the FMU state is one of another build of %s (token %s, %llu bytes; "
+              "this one: token %s, %lu bytes)", fn, hd.model, hd.guid,
+              (unsigned long long)hd.model_size, MODEL_GUID, (unsigned long)MODEL_INTERFACE.size);
+        return 0;
+    }
+    if (n != state_bytes()) {
+        logf_(inst, fmi3Error, "%s: the FMU state has %lu bytes, expected %lu (truncated or padded)",
+              fn, (unsigned long)n, (unsigned long)state_bytes());
+        return 0;
+    }
+    if (state_checksum(bytes) != hd.checksum) {
+        logf_(inst, fmi3Error, "%s: the FMU state's checksum does not match its bytes (corrupted)", fn);
+        return 0;
+    }
+    if (!(hd.phase & S_ANY) || (hd.phase & (hd.phase - 1)) != 0) {
+        logf_(inst, fmi3Error, "%s: the FMU state has no valid lifecycle phase (%d)", fn, (int)hd.phase);
+        return 0;
+    }
+    return 1;
+}
+
+static void fill_state(Instance *inst, unsigned char *bytes)
+{
+    StateHeader hd;
+    memset(&hd, 0, sizeof hd);
+    memcpy(hd.magic, STATE_MAGIC, 8);
+    strncpy(hd.model, MODEL_INTERFACE.model_name, sizeof hd.model - 1);
+    strncpy(hd.guid, MODEL_GUID, sizeof hd.guid - 1);
+    hd.model_size = MODEL_INTERFACE.size;
+    hd.vars_size = MODEL_VARS_SIZE;
+    hd.phase = inst->state;
+    hd.stop_defined = inst->stop_defined;
+    hd.last_step_status = inst->last_step_status;
+    hd.t_start = inst->t_start;
+    hd.t_stop = inst->t_stop;
+    hd.t_cur = inst->t_cur;
+    memcpy(bytes, &hd, sizeof hd);
+    memcpy(bytes + sizeof hd, inst->model, MODEL_INTERFACE.size);
+    hd.checksum = state_checksum(bytes);
+    memcpy(bytes, &hd, sizeof hd);
+}
+
+static unsigned char *state_slot(Instance *inst, const char *fn, fmi3FMUState *slot)
+{
+    unsigned char *bytes;
+    if (slot == NULL) {
+        logf_(inst, fmi3Error, "%s: NULL pointer for the FMU state", fn);
+        return NULL;
+    }
+    if (*slot != NULL) {
+        bytes = (unsigned char *)*slot;
+        if (memcmp(bytes, STATE_MAGIC, 8) != 0 ||
+            strncmp(((StateHeader *)(void *)bytes)->model, MODEL_INTERFACE.model_name, 47) != 0 ||
+            ((StateHeader *)(void *)bytes)->model_size != MODEL_INTERFACE.size) {
+            logf_(inst, fmi3Error, "%s: *FMUState is neither NULL nor an FMU state of %s", fn,
+                  MODEL_INTERFACE.model_name);
+            return NULL;
+        }
+        return bytes;
+    }
+    bytes = (unsigned char *)calloc(1, state_bytes());
+    if (bytes == NULL) logf_(inst, fmi3Error, "%s: out of memory", fn);
+    return bytes;
+}
+
+#define STATE_STATES S_ANY
+
+fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    unsigned char *bytes;
+    ENTER("fmi3GetFMUState", STATE_STATES);
+    bytes = state_slot(inst, "fmi3GetFMUState", FMUState);
+    if (bytes == NULL) return fmi3Error;
+    fill_state(inst, bytes);
+    *FMUState = bytes;
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
+{
+    const unsigned char *bytes = (const unsigned char *)FMUState;
+    StateHeader hd;
+    ENTER("fmi3SetFMUState", STATE_STATES);
+    if (!valid_state(inst, "fmi3SetFMUState", bytes, bytes ? state_bytes() : 0)) return fmi3Error;
+    memcpy(&hd, bytes, sizeof hd);
+    /* as the FMI 2.0 twin: the whole FMU state, its lifecycle phase included (event mode
+       becomes step mode for an instance created without eventModeUsed) */
+    memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
+    inst->state = hd.phase;
+    if (inst->state == S_EVENT && !inst->event_mode_used) inst->state = S_STEP;
+    inst->stop_defined = hd.stop_defined;
+    inst->last_step_status = (fmi3Status)hd.last_step_status;
+    inst->t_start = hd.t_start;
+    inst->t_stop = hd.t_stop;
+    inst->t_cur = hd.t_cur;
+    return fmi3OK;
+}
+
+fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    ENTER("fmi3FreeFMUState", STATE_STATES);
+    if (FMUState == NULL) {
+        logf_(inst, fmi3Error, "fmi3FreeFMUState: NULL pointer for the FMU state");
+        return fmi3Error;
+    }
+    if (*FMUState == NULL) return fmi3OK;
+    if (memcmp(*FMUState, STATE_MAGIC, 8) != 0) {
+        logf_(inst, fmi3Error, "fmi3FreeFMUState: not an FMU state of a nanopos native FMI 3.0 FMU");
+        return fmi3Error;
+    }
+    memset(*FMUState, 0, 8);
+    free(*FMUState);
+    *FMUState = NULL;
+    return fmi3OK;
+}
+
+fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
+{
+    ENTER("fmi3SerializedFMUStateSize", STATE_STATES);
+    if (size == NULL) {
+        logf_(inst, fmi3Error, "fmi3SerializedFMUStateSize: NULL size pointer");
+        return fmi3Error;
+    }
+    if (!valid_state(inst, "fmi3SerializedFMUStateSize", (const unsigned char *)FMUState,
+                     FMUState ? state_bytes() : 0))
+        return fmi3Error;
+    *size = state_bytes();
+    return fmi3OK;
+}
+
+fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
+                                 size_t size)
+{
+    ENTER("fmi3SerializeFMUState", STATE_STATES);
+    if (!valid_state(inst, "fmi3SerializeFMUState", (const unsigned char *)FMUState,
+                     FMUState ? state_bytes() : 0))
+        return fmi3Error;
+    if (serializedState == NULL || size != state_bytes()) {
+        logf_(inst, fmi3Error, "fmi3SerializeFMUState: a buffer of %lu bytes is needed, got %lu%s",
+              (unsigned long)state_bytes(), (unsigned long)size, serializedState ? "" : " (NULL)");
+        return fmi3Error;
+    }
+    memcpy(serializedState, FMUState, size);
+    return fmi3OK;
+}
+
+fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
+                                   fmi3FMUState *FMUState)
+{
+    unsigned char *bytes;
+    ENTER("fmi3DeserializeFMUState", STATE_STATES);
+    if (!valid_state(inst, "fmi3DeserializeFMUState", (const unsigned char *)serializedState, size))
+        return fmi3Error;
+    bytes = state_slot(inst, "fmi3DeserializeFMUState", FMUState);
+    if (bytes == NULL) return fmi3Error;
+    memcpy(bytes, serializedState, size);
+    *FMUState = bytes;
+    return fmi3OK;
+}
+
+/* ---------------------------------------------------------------- stepping */
+
+fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
+                      fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                      fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation,
+                      fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime)
+{
+    const double t = currentCommunicationPoint, h = communicationStepSize;
+    char a[40], b[40];
+    size_t i;
+    int rc;
+    const VarInfo *bad;
+    ENTER("fmi3DoStep", S_STEP);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    /* never an event, never a request to stop, never early; NULL pointers are not written */
+    if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
+    if (terminateSimulation) *terminateSimulation = fmi3False;
+    if (earlyReturn) *earlyReturn = fmi3False;
+    if (lastSuccessfulTime) *lastSuccessfulTime = inst->t_cur;
+    if (!(h > 0.0 && isfinite(h))) {
+        fmt_double(a, sizeof a, h);
+        logf_(inst, fmi3Error, "fmi3DoStep: communicationStepSize = %s s must be finite and > 0", a);
+        return fmi3Error;
+    }
+    if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
+        fmt_double(a, sizeof a, t);
+        fmt_double(b, sizeof b, inst->t_cur);
+        logf_(inst, fmi3Error, "fmi3DoStep: currentCommunicationPoint = %s s is not the end of the "
+              "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
+        return fmi3Error;
+    }
+    for (i = 0; i < MODEL_N_VARS; i++) {
+        const VarInfo *v = &MODEL_VARS[i];
+        if (v->type == VT_REAL && v->causality == VC_INPUT) {
+            double x = *(const double *)field(inst, v);
+            if (!isfinite(x)) {
+                fmt_double(a, sizeof a, x);
+                fmt_double(b, sizeof b, t);
+                logf_(inst, fmi3Discard, "fmi3DoStep: input %s = %s is not finite (t = %s s)", v->name,
+                      a, b);
+                inst->state = S_STEP_FAILED;
+                inst->last_step_status = fmi3Discard;
+                return fmi3Discard;
+            }
+        }
+    }
+    rc = MODEL_INTERFACE.do_step(inst->model, t, h, &inst->log);
+    if (rc == MODEL_DISCARD) {
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi3Discard, "fmi3DoStep: step from t = %s s refused, the state is unchanged", b);
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi3Discard;
+        return fmi3Discard;
+    }
+    if (rc != MODEL_OK) {
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi3Error, "fmi3DoStep: the step from t = %s s failed", b);
+        inst->state = S_ERROR;
+        inst->last_step_status = fmi3Error;
+        return fmi3Error;
+    }
+    bad = nonfinite_output(inst);
+    if (bad != NULL) { /* a model that breaks its contract: never an fmi3OK with it */
+        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        fmt_double(b, sizeof b, t);
+        logf_(inst, fmi3Error, "fmi3DoStep: output %s = %s is not finite after the step from t = %s s",
+              bad->name, a, b);
+        inst->state = S_ERROR;
+        inst->last_step_status = fmi3Error;
+        return fmi3Error;
+    }
+    inst->t_cur = t + h;
+    inst->last_step_status = fmi3OK;
+    if (lastSuccessfulTime) *lastSuccessfulTime = inst->t_cur;
+    return fmi3OK;
+}
+
+/* ------------------------------------------------- not supported (by design) */
+
+#define REFUSE(fn, why)                                       \
+    do {                                                      \
+        Instance *inst = as_instance(instance);               \
+        if (inst == NULL) return fmi3Error;                   \
+        logf_(inst, fmi3Error, "%s: not supported (%s)", fn, why); \
+        return fmi3Error;                                     \
+    } while (0)
+
+fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                    size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[],
+                                    size_t nValues)
+{
+    (void)valueReferences; (void)nValueReferences; (void)orders; (void)values; (void)nValues;
+    REFUSE("fmi3GetOutputDerivatives", "maxOutputDerivativeOrder = 0");
+}
+
+fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[],
+                                        size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns,
+                                        const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[],
+                                        size_t nSensitivity)
+{
+    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed;
+    (void)sensitivity; (void)nSensitivity;
+    REFUSE("fmi3GetDirectionalDerivative", "providesDirectionalDerivatives = false");
+}
+
+fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[],
+                                    size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns,
+                                    const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[],
+                                    size_t nSensitivity)
+{
+    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed;
+    (void)sensitivity; (void)nSensitivity;
+    REFUSE("fmi3GetAdjointDerivative", "providesAdjointDerivatives = false");
+}
+
+fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance)
+{
+    REFUSE("fmi3EnterConfigurationMode", "the model has no structural parameters");
+}
+
+fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance)
+{
+    REFUSE("fmi3ExitConfigurationMode", "the model has no structural parameters");
+}
+
+#define NO_CLOCKS "the model has no clocks"
+
+fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                  size_t nValueReferences, fmi3Float64 intervals[],
+                                  fmi3IntervalQualifier qualifiers[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)intervals; (void)qualifiers;
+    REFUSE("fmi3GetIntervalDecimal", NO_CLOCKS);
+}
+
+fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                   size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[],
+                                   fmi3IntervalQualifier qualifiers[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions; (void)qualifiers;
+    REFUSE("fmi3GetIntervalFraction", NO_CLOCKS);
+}
+
+fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                               size_t nValueReferences, fmi3Float64 shifts[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)shifts;
+    REFUSE("fmi3GetShiftDecimal", NO_CLOCKS);
+}
+
+fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
+    REFUSE("fmi3GetShiftFraction", NO_CLOCKS);
+}
+
+fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                  size_t nValueReferences, const fmi3Float64 intervals[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)intervals;
+    REFUSE("fmi3SetIntervalDecimal", NO_CLOCKS);
+}
+
+fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                   size_t nValueReferences, const fmi3UInt64 counters[],
+                                   const fmi3UInt64 resolutions[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
+    REFUSE("fmi3SetIntervalFraction", NO_CLOCKS);
+}
+
+fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                               size_t nValueReferences, const fmi3Float64 shifts[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)shifts;
+    REFUSE("fmi3SetShiftDecimal", NO_CLOCKS);
+}
+
+fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                size_t nValueReferences, const fmi3UInt64 counters[],
+                                const fmi3UInt64 resolutions[])
+{
+    (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
+    REFUSE("fmi3SetShiftFraction", NO_CLOCKS);
+}
+
+fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance)
+{
+    REFUSE("fmi3EvaluateDiscreteStates", "providesEvaluateDiscreteStates = false");
+}
+
+fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference,
+                                      fmi3Float64 activationTime)
+{
+    (void)clockReference; (void)activationTime;
+    REFUSE("fmi3ActivateModelPartition", "no Scheduled Execution instance: Co-Simulation only");
+}
+
+#define NOT_ME "no Model Exchange instance: Co-Simulation only"
+
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
+{
+    REFUSE("fmi3EnterContinuousTimeMode", NOT_ME);
+}
+
+fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation)
+{
+    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
+    REFUSE("fmi3CompletedIntegratorStep", NOT_ME);
+}
+
+fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
+{
+    (void)time;
+    REFUSE("fmi3SetTime", NOT_ME);
+}
+
+fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
+                                   size_t nContinuousStates)
+{
+    (void)continuousStates; (void)nContinuousStates;
+    REFUSE("fmi3SetContinuousStates", NOT_ME);
+}
+
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
+                                             size_t nContinuousStates)
+{
+    (void)derivatives; (void)nContinuousStates;
+    REFUSE("fmi3GetContinuousStateDerivatives", NOT_ME);
+}
+
+fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators)
+{
+    (void)eventIndicators; (void)nEventIndicators;
+    REFUSE("fmi3GetEventIndicators", NOT_ME);
+}
+
+fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
+                                   size_t nContinuousStates)
+{
+    (void)continuousStates; (void)nContinuousStates;
+    REFUSE("fmi3GetContinuousStates", NOT_ME);
+}
+
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
+                                             size_t nContinuousStates)
+{
+    (void)nominals; (void)nContinuousStates;
+    REFUSE("fmi3GetNominalsOfContinuousStates", NOT_ME);
+}
+
+fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators)
+{
+    (void)nEventIndicators;
+    REFUSE("fmi3GetNumberOfEventIndicators", NOT_ME);
+}
+
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates)
+{
+    (void)nContinuousStates;
+    REFUSE("fmi3GetNumberOfContinuousStates", NOT_ME);
+}
