@@ -462,7 +462,7 @@ def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
     """Check models, parameter names/types and port names against the FMUs'
     model descriptions; fills each case's record (record + available
     record_optional).  ``fmu_paths``: model name -> FMU file."""
-    from ..cosim.fmi_host import extracted
+    from ..cosim.fmi_host import FMI3_TYPES, extracted
 
     f = str(sc.path)
     mds = {}
@@ -487,14 +487,15 @@ def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
                 if var is None or var.causality != "parameter":
                     known = sorted(n for n, x in vs[comp].items() if x.causality == "parameter")
                     raise ScenarioError(f, key, v, f"{model} has no parameter {p!r}; parameters: {known}")
-                if var.type == "Integer" and isinstance(v, int) and not isinstance(v, bool) \
+                vtype = FMI3_TYPES.get(var.type, var.type)  # an FMI 3.0 Float64 is a Real, Int32 an Integer
+                if vtype == "Integer" and isinstance(v, int) and not isinstance(v, bool) \
                         and not INT32[0] <= v <= INT32[1]:
                     raise ScenarioError(f, key, v, f"{model}.{p} is an FMI Integer (int32): "
                                         f"must be in [{INT32[0]}, {INT32[1]}]")
                 ok = {"Real": _is_num(v), "Integer": isinstance(v, int) and not isinstance(v, bool),
-                      "Boolean": isinstance(v, bool), "String": isinstance(v, str)}.get(var.type, False)
+                      "Boolean": isinstance(v, bool), "String": isinstance(v, str)}.get(vtype, False)
                 if not ok:
-                    raise ScenarioError(f, key, v, f"{model}.{p} is of type {var.type}")
+                    raise ScenarioError(f, key, v, f"{model}.{p} is of type {vtype}")
 
         for i, (s, d) in enumerate(sc.connections):
             _port(f, case, vs, s, ("output",), f"connections[{i}]{where}")
