@@ -3,6 +3,7 @@
 
     python benchmarks/fmi_fuzz.py                          # 10,000 lifecycles, seed 1
     python benchmarks/fmi_fuzz.py --lifecycles 2000 --seed 7 --batch 200
+    python benchmarks/fmi_fuzz.py --fmi3                   # the FMI 3.0 twins (build/fmus/fmi3)
 
 Lifecycles (tests/fmi_fuzz_engine.py: fmi2Instantiate, usually an initialisation, up to
 40 random operations, fmi2FreeInstance; each on an FMU drawn at random, FMU states
@@ -14,7 +15,9 @@ error policy"): a status the policy does not allow, a missing error message, a
 non-finite output with fmi2OK, outputs changed by a Discard or not restored by
 fmi2SetFMUstate are *policy violations*.  Printed: attempted / crashed / hung / policy
 violations, calls and steps made, the first violations, wall time.  Exit status 0 only
-when nothing crashed, hung or broke the policy.
+when nothing crashed, hung or broke the policy.  ``--fmi3``: the FMI 3.0 twins of the
+native FMUs instead, judged by the native policy (fmi_fuzz_engine.NativeFuzzer:
+fmi3Error for a forbidden call or a bad argument, the instance unchanged; docs/fmi3.md).
 """
 
 from __future__ import annotations
@@ -78,11 +81,14 @@ def main(argv=None) -> int:
     ap.add_argument("--stall", type=float, default=120.0, help="seconds without output = a hang")
     ap.add_argument("--only", nargs="*", help="model names (default: every FMU)")
     ap.add_argument("--dest", type=Path, default=None, help="FMU folder (default build/fmus, built if stale)")
+    ap.add_argument("--fmi3", action="store_true", help="the FMI 3.0 twins of the native FMUs (DEST/fmi3)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     import build_fmus
 
     built = build_fmus.ensure_built(args.dest or build_fmus.DEFAULT_DEST)
+    if args.fmi3:
+        built = build_fmus.expected_fmi3_fmus(args.dest or build_fmus.DEFAULT_DEST)
     fmus = [p for n, p in sorted(built.items()) if not args.only or n in args.only]
     t0 = time.perf_counter()
     k, end = 0, args.lifecycles

@@ -431,6 +431,379 @@ class Fuzzer:
                     self.violate(op, f"output {v.name} = {a!r} with fmi2OK", raw)
 
 
+# ---- the FMI 3.0 twins of the native FMUs (build/fmus/fmi3) -----------------------------
+class _Fmi3Calls:
+    """The calls the engine makes, by their FMI 2.0 names, on an ``fmpy.fmi3.FMU3Slave``:
+    setupExperiment keeps the start time for fmi3EnterInitializationMode (FMI 3.0 has no
+    such call: it is no FMI call here), the rest map one to one."""
+
+    def __init__(self, fmu):
+        self.fmu = fmu
+        self.t0 = 0.0
+
+    def setupExperiment(self, tolerance, startTime, stopTime):  # noqa: N802, N803 (fmpy's names)
+        self.t0 = startTime
+
+    def enterInitializationMode(self):  # noqa: N802
+        return self.fmu.enterInitializationMode(startTime=self.t0)
+
+    def exitInitializationMode(self):  # noqa: N802
+        return self.fmu.exitInitializationMode()
+
+    def terminate(self):
+        return self.fmu.terminate()
+
+    def reset(self):
+        self.t0 = 0.0
+        return self.fmu.reset()
+
+    def doStep(self, t, h, no_set=True):  # noqa: N802
+        return self.fmu.doStep(t, h, no_set)
+
+    def getReal(self, vr):  # noqa: N802
+        return self.fmu.getFloat64(vr)
+
+    def setReal(self, vr, values):  # noqa: N802
+        return self.fmu.setFloat64(vr, values)
+
+    def getInteger(self, vr):  # noqa: N802
+        return self.fmu.getInt32(vr)
+
+    def setInteger(self, vr, values):  # noqa: N802
+        return self.fmu.setInt32(vr, values)
+
+    def getBoolean(self, vr):  # noqa: N802
+        return self.fmu.getBoolean(vr)
+
+    def setBoolean(self, vr, values):  # noqa: N802
+        return self.fmu.setBoolean(vr, values)
+
+    def getFMUstate(self):  # noqa: N802
+        return self.fmu.getFMUState()
+
+    def setFMUstate(self, state):  # noqa: N802
+        return self.fmu.setFMUState(state)
+
+    def freeFMUstate(self, state):  # noqa: N802
+        return self.fmu.freeFMUState(state)
+
+    def serializeFMUstate(self, state):  # noqa: N802
+        return self.fmu.serializeFMUState(state)
+
+    def deSerializeFMUstate(self, blob):  # noqa: N802
+        return self.fmu.deserializeFMUState(blob)
+
+
+#: the FMI 3.0 function behind each call the engine names (the messages name these)
+FMI3_NAMES = {"fmi2EnterInitializationMode": "fmi3EnterInitializationMode",
+              "fmi2ExitInitializationMode": "fmi3ExitInitializationMode", "fmi2Terminate": "fmi3Terminate",
+              "fmi2Reset": "fmi3Reset", "fmi2DoStep": "fmi3DoStep", "fmi2GetReal": "fmi3GetFloat64",
+              "fmi2SetReal": "fmi3SetFloat64", "fmi2GetInteger": "fmi3GetInt32",
+              "fmi2SetInteger": "fmi3SetInt32",
+              "fmi2GetBoolean": "fmi3GetBoolean", "fmi2SetBoolean": "fmi3SetBoolean",
+              "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState",
+              "fmi2FreeFMUstate": "fmi3FreeFMUState", "fmi2SerializeFMUstate": "fmi3Serialize",
+              "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState"}
+_FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
+
+
+class Raw3(Raw):
+    """One instance of an FMI 3.0 FMU through fmpy's FMU3Slave (fmi3InstantiateCoSimulation,
+    no event mode); ``fmu`` answers the engine's calls (``_Fmi3Calls``)."""
+
+    def __init__(self, path, name):
+        import copy
+
+        from fmpy.fmi3 import FMU3Slave
+
+        md, unzip = extracted(path)
+        self.md = copy.copy(md)  # the oracle speaks FMI 2.0 type names (copies: md is shared)
+        self.md.modelVariables = [copy.copy(v) for v in md.modelVariables]
+        for v in self.md.modelVariables:
+            v.type = _FMI3_TYPES.get(v.type, v.type)
+        self.model = self.md.coSimulation.modelIdentifier
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.logs: list[tuple[int, str]] = []
+
+        def log_message(env, status, category, message):
+            self.logs.append((int(status), message.decode("utf-8", "replace")))
+
+        self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model,
+                               instanceName=name)
+        self.slave.instantiate(loggingOn=True, logMessage=log_message)
+        self.fmu = _Fmi3Calls(self.slave)
+        self.live = True
+
+    def free(self):
+        if self.live:
+            self.live = False
+            self.slave.fmi3FreeInstance(self.slave.component)  # the library stays loaded
+
+
+STEP_FAILED, ERRORED = "stepFailed", "error"
+
+
+class NativeFuzzer(Fuzzer):
+    """Random call sequences against the FMI 3.0 twins, judged by the native FMUs' policy
+    (docs/fmi3.md, the refusals of docs/drop-in.md): a call the state machine forbids or a bad
+    argument answers fmi3Error, logs the call, and changes nothing (the instance stays in its
+    state, never "dead"); fmi3DoStep answers fmi3Error for a communication point that is not
+    the end of the last step or a step size that is not finite and positive, fmi3Discard for a
+    non-finite input (the outputs unchanged, then only reads, states, terminate and reset); a
+    valid step fmi3OK, or fmi3Discard (the model refuses it, outputs unchanged) or fmi3Error
+    (the model fails: the error state); fmi3SetFMUState of a state of this model restores
+    it, its phase included (the outputs those when it was taken), another model's is refused."""
+
+    def run_lifecycle(self, model_index: int, ops):
+        name = self.names[model_index % len(self.names)]
+        raw = Raw3(self.fmus[name], f"fz{self.lifecycle}")
+        orc = Oracle(raw)
+        try:
+            for op in ops:
+                self.apply(raw, orc, op)
+        finally:
+            raw.free()
+            self.lifecycle += 1
+
+    def expect(self, op, st, allowed, raw, n_logs, call_name, need_words=None):
+        """The status is one the policy allows; every status but fmi3OK comes with a message
+        naming the call at its own level or worse (a discard is logged at fmi3Discard)."""
+        call_name = FMI3_NAMES.get(call_name, call_name)
+        logs = raw.logs[n_logs:]
+        self.calls += 1
+        if st not in allowed:
+            self.violate(op, f"{call_name}: status {st}, the policy allows {sorted(allowed)}", raw, logs)
+        elif st != OK and not any(call_name in m for s, m in logs if s >= min(st, ERROR)):
+            self.violate(op, f"{call_name}: status {st} without a message naming the call", raw, logs)
+
+    def _check_outputs(self, op, raw, orc, what):
+        phase = orc.phase
+        vals = super()._check_outputs(op, raw, orc, what)
+        if orc.phase == DEAD:  # no "dead" state here: the failure is recorded, the phase stays
+            orc.phase = phase
+        return vals
+
+    def apply(self, raw: Raw, orc: Oracle, op):  # noqa: C901 (one branch per operation, as Fuzzer.apply)
+        kind, i, x, y = op
+        f = raw.fmu
+        n = len(raw.logs)
+        err = {ERROR}
+        readable = (INIT, STEP, STEP_FAILED, TERM, ERRORED)
+        if kind == "setupExperiment":  # no FMI 3.0 call: the start time of the next initialisation
+            t0 = x if i % 3 == 0 else 0.0
+            f.setupExperiment(None, t0, None)
+            orc.t_pending = t0
+        elif kind == "enter":
+            t0 = getattr(orc, "t_pending", 0.0)
+            st, _ = raw.call(f.enterInitializationMode)
+            self.expect(op, st, {OK} if orc.phase == INST and math.isfinite(t0) else err, raw, n,
+                        "fmi2EnterInitializationMode")
+            if st == OK:
+                orc.phase, orc.t_start, orc.t_next = INIT, t0, t0
+        elif kind == "exit":
+            st, _ = raw.call(f.exitInitializationMode)
+            self.expect(op, st, {OK, ERROR} if orc.phase == INIT else err, raw, n,
+                        "fmi2ExitInitializationMode")
+            if st == OK:
+                orc.phase, orc.t_next = STEP, orc.t_start
+                self._check_outputs(op, raw, orc, "fmi3ExitInitializationMode")
+            elif orc.phase == INIT:
+                orc.phase = ERRORED
+        elif kind == "terminate":
+            st, _ = raw.call(f.terminate)
+            self.expect(op, st, {OK} if orc.phase in (STEP, STEP_FAILED) else err, raw, n, "fmi2Terminate")
+            if st == OK:
+                orc.phase = TERM
+        elif kind == "reset":
+            st, _ = raw.call(f.reset)
+            self.expect(op, st, {OK}, raw, n, "fmi2Reset")
+            orc.reset()
+            orc.t_pending = 0.0
+        elif kind == "doStep":
+            self._do_step(raw, orc, op)
+        elif kind in ("setInput", "setParam", "setOutput", "setInteger", "setBoolean"):
+            self._set(raw, orc, op)
+        elif kind == "badVr":
+            vr = 10_000 + i % 1000
+            st, _ = raw.call(f.getReal if i % 2 else f.setReal, [vr], *([] if i % 2 else [[1.0]]))
+            self.expect(op, st, err, raw, n, "fmi2GetReal" if i % 2 else "fmi2SetReal")
+        elif kind in ("getReal", "getInteger", "getBoolean"):
+            pool = {"getReal": orc.reals, "getInteger": orc.ints, "getBoolean": orc.bools}[kind]
+            if not pool:
+                return
+            vs = [pool[(i + k) % len(pool)] for k in range(1 + i % 3)]
+            fn = {"getReal": f.getReal, "getInteger": f.getInteger, "getBoolean": f.getBoolean}[kind]
+            st, vals = raw.call(fn, [v.valueReference for v in vs])
+            self.expect(op, st, {OK} if orc.phase in readable else err, raw, n,
+                        "fmi2" + kind[0].upper() + kind[1:])
+            if st == OK and orc.phase in (STEP, TERM):
+                for v, a in zip(vs, vals, strict=False):
+                    if v.causality == "output" and isinstance(a, float) and not math.isfinite(a):
+                        self.violate(op, f"output {v.name} = {a!r} with fmi3OK", raw)
+        elif kind == "getState":
+            st, state = raw.call(f.getFMUstate)
+            self.expect(op, st, {OK}, raw, n, "fmi2GetFMUstate")
+            if st == OK:
+                outs = self._outputs(raw, orc) if orc.phase in (STEP, STEP_FAILED, TERM) else None
+                self._add_state(state, {"model": raw.model, "phase": orc.phase, "t_next": orc.t_next,
+                                        "t_start": orc.t_start, "outputs": outs, "owner": raw,
+                                        "inputs_finite": orc.inputs_finite,
+                                        "input_values": dict(orc.input_values)}, raw)
+        elif kind == "setState":
+            if not self.pool:
+                return
+            state, meta = self.pool[i % len(self.pool)]
+            st, _ = raw.call(f.setFMUstate, state)
+            ours = meta.get("model") == raw.model and meta.get("phase") is not None
+            self.expect(op, st, {OK} if ours else err, raw, n, "fmi2SetFMUstate")
+            if st == OK:
+                orc.phase, orc.t_next, orc.t_start = meta["phase"], meta["t_next"], meta["t_start"]
+                orc.inputs_finite = meta["inputs_finite"]
+                orc.input_values = dict(meta["input_values"])
+                if meta["outputs"] is not None:
+                    now = self._outputs(raw, orc)
+                    want = meta["outputs"]
+                    if now is None or any(not _same(a, b) for a, b in zip(now, want, strict=False)):
+                        self.violate(op, f"outputs after fmi3SetFMUState {now} differ from those when "
+                                     f"the state was taken {meta['outputs']}", raw)
+        elif kind == "serialize":
+            if not self.pool:
+                return
+            state, meta = self.pool[i % len(self.pool)]
+            st, blob = raw.call(f.serializeFMUstate, state)
+            ours = meta.get("model") == raw.model and meta.get("phase") is not None
+            self.expect(op, st, {OK} if ours else err, raw, n, "fmi2SerializeFMUstate")
+            if st == OK:
+                self.blobs.append((bytes(blob), dict(meta)))
+                del self.blobs[:-6]
+        elif kind == "deserialize":
+            if not self.blobs:
+                blob, meta = b"", {"model": None}
+            else:
+                blob, meta = self.blobs[i % len(self.blobs)]
+                meta = dict(meta)
+            variant = (i // 7) % 5
+            if variant == 1:  # truncated
+                blob, meta = blob[: len(blob) // 2], {"model": None}
+            elif variant == 2:  # garbage
+                rnd = random.Random(i)
+                blob, meta = bytes(rnd.randrange(256) for _ in range(1 + i % 200)), {"model": None}
+            elif variant == 3:  # not a state
+                blob, meta = b'{"__fmu__": "' + raw.model.encode() + b'", "x": [1, 2]}', {"model": None}
+            st, state = raw.call(f.deSerializeFMUstate, blob)
+            ours = meta.get("model") == raw.model and meta.get("phase") is not None
+            self.expect(op, st, {OK} if ours else err, raw, n, "fmi2DeSerializeFMUstate")
+            if st == OK:
+                meta["owner"] = raw
+                self._add_state(state, meta, raw)
+        elif kind == "freeState":
+            if not self.pool:
+                return
+            state, meta = self.pool.pop(i % len(self.pool))
+            st, _ = raw.call(f.freeFMUstate, state)
+            self.expect(op, st, {OK}, raw, n, "fmi2FreeFMUstate")
+        else:  # pragma: no cover
+            raise ValueError(kind)
+
+    def _do_step(self, raw, orc, op):
+        _, i, x, y = op
+        f = raw.fmu
+        mode = i % 10
+        tn = orc.t_next
+        h = H if (i // 10) % 3 else y
+        if mode <= 5:
+            t = tn
+        elif mode == 6:
+            t = x
+        elif mode == 7:
+            t = tn - abs(h if math.isfinite(h) else H)
+        elif mode == 8:
+            t = tn * (1.0 + 1e-12) if tn else 1e-300
+        else:
+            t = tn + 10 * H
+        good_args = math.isfinite(t) and 0.0 < h < math.inf
+        tol = 1e-9 * max(abs(tn), h) if good_args else 0.0
+        before = self._outputs(raw, orc) if orc.phase == STEP else None
+        n = len(raw.logs)
+        st, _ = raw.call(f.doStep, t, h, True)
+        self.steps += 1
+        if orc.phase != STEP or not good_args or abs(t - tn) > 2 * tol:
+            allowed = {ERROR}
+        elif abs(t - tn) > 0.5 * tol:
+            allowed = {OK, DISCARD, ERROR}  # at the edge of the tolerance: either answer is right
+        elif not orc.inputs_finite:
+            allowed = {DISCARD}
+        else:
+            allowed = {OK, DISCARD, ERROR}
+        was = orc.phase
+        self.expect(op, st, allowed, raw, n, "fmi2DoStep")
+        if st == OK:
+            orc.t_next = t + h
+            self._check_outputs(op, raw, orc, f"fmi3DoStep(t={t!r}, h={h!r})")
+        elif st == DISCARD:
+            orc.phase = STEP_FAILED
+            after = self._outputs(raw, orc)
+            if before is not None and (after is None or any(not _same(a, b) for a, b in
+                                                            zip(after, before, strict=False))):
+                self.violate(op, f"a Discard changed the outputs: {before} -> {after}", raw)
+        elif was == STEP and allowed != {ERROR} and not any(
+                "not the end of the last step" in m for _, m in raw.logs[n:]):
+            orc.phase = ERRORED  # the model failed its step (not a refused communication point)
+
+    def _set(self, raw, orc, op):
+        kind, i, x, y = op
+        f = raw.fmu
+        n = len(raw.logs)
+        if kind == "setInput":
+            if not orc.inputs:
+                return
+            v = orc.inputs[i % len(orc.inputs)]
+            val = x if (i // 5) % 3 == 0 else float(y if math.isfinite(y) and abs(y) < 1e3 else 1.0)
+        elif kind == "setParam":
+            ps = [p for p in orc.params if p.type == "Real"]
+            v = ps[i % len(ps)]
+            val = x if (i // 3) % 2 == 0 else float(v.start) * (1.0 + 0.01 * (i % 7))
+        elif kind == "setOutput":
+            outs = [o for o in orc.outputs if o.type == "Real"]
+            v = outs[i % len(outs)]
+            val = x
+        elif kind == "setInteger":
+            if not orc.ints:
+                return
+            v = orc.ints[i % len(orc.ints)]
+            val = int(v.start or 0) if i % 2 else (i % 9) - 2
+        else:
+            if not orc.bools:
+                return
+            v = orc.bools[i % len(orc.bools)]
+            val = bool(i % 2)
+        call = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}[v.type]
+        fn = {"Real": f.setReal, "Integer": f.setInteger, "Boolean": f.setBoolean}[v.type]
+        st, _ = raw.call(fn, [v.valueReference], [val])
+        settable = orc.phase in (INST, INIT, STEP)
+        if v.causality == "output" or not settable:
+            allowed = {ERROR}
+        elif v.causality == "input":
+            allowed = {OK}
+        else:  # a fixed parameter: before the end of initialisation, if the value passes its check
+            allowed = {OK, ERROR} if orc.phase in (INST, INIT) else {ERROR}
+            if v.type == "Real" and not math.isfinite(val):
+                allowed = {ERROR}
+        self.expect(op, st, allowed, raw, n, call)
+        if st == OK and v.causality == "input":
+            orc.input_values[v.name] = val
+            orc.inputs_finite = all(math.isfinite(a) for a in orc.input_values.values())
+
+
+def fuzzer_for(fmus: dict, **kw) -> Fuzzer:
+    """The engine for these FMUs: ``NativeFuzzer`` for FMI 3.0 FMUs, ``Fuzzer`` (the pythonfmu
+    policy) for FMI 2.0 ones; the two kinds are not mixed in one run."""
+    fmi3 = {str(extracted(p)[0].fmiVersion).startswith("3.") for p in fmus.values()}
+    if len(fmi3) > 1:
+        raise ValueError("FMI 2.0 and FMI 3.0 FMUs in one fuzz run: run them separately")
+    return (NativeFuzzer if fmi3 == {True} else Fuzzer)(fmus, **kw)
+
+
 def _same(a, b) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
@@ -470,7 +843,7 @@ def main(argv=None) -> int:
     for p in argv[3:]:
         md, _ = extracted(p)
         fmus[md.coSimulation.modelIdentifier] = p
-    fz = Fuzzer(fmus)
+    fz = fuzzer_for(fmus)
     for k in range(first, first + count):
         rnd = random.Random(seed * 1_000_003 + k)
         fz.lifecycle = k
