@@ -204,10 +204,21 @@ BAD_INPUT = [
      lambda r: r.deserialize(r.serialize(r.get_state())[:100])[0], ERROR, ["100 bytes are too few"]),
     ("corrupted FMU state", "PidController", "init",
      lambda r: r.deserialize(_flip(r.serialize(r.get_state())))[0], ERROR, ["checksum does not match"]),
+    ("the FMU state passed where its address belongs (free)", "PidController", "init",
+     lambda r: _free_state_itself(r),
+     ERROR, ["the FMU state was passed where the address of a variable holding one belongs"]),
     ("FMU state of another model", "PidController", "init",
      lambda r: r.deserialize(_other_state(r))[0], ERROR, ["the FMU state is one of PiezoAxis, not of "
                                                            "PidController"]),
 ]
+
+
+def _free_state_itself(r) -> int:
+    """FreeFMUState(state) where FreeFMUState(&state) belongs (fmusim 0.0.x does this when it
+    writes --final-fmu-state-file): refused, not a crash (nothing is freed)."""
+    s = r.get_state()
+    wrong = ctypes.cast(s, ctypes.POINTER(ctypes.c_void_p))
+    return r.FreeFMUState(wrong) if isinstance(r, Raw3) else r.FreeFMUstate(wrong)
 
 
 def _flip(blob: bytes) -> bytes:

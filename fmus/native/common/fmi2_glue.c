@@ -774,12 +774,25 @@ static void fill_state(Instance *inst, unsigned char *bytes)
     memcpy(bytes, &hd, sizeof hd);
 }
 
+/* does p, which should be the address of the importer's fmi2FMUstate variable, point at one
+ * of our states instead (the state passed where its address belongs)?  Reading the
+ * 8 bytes a 64-bit pointer variable holds is valid either way. */
+static int is_state_itself(const void *p)
+{
+    return sizeof(void *) >= 8 && p != NULL && memcmp(p, STATE_MAGIC, 8) == 0;
+}
+
 /* *slot: NULL (a new state is allocated) or a state of ours to overwrite */
 static unsigned char *state_slot(Instance *inst, const char *fn, fmi2FMUstate *slot)
 {
     unsigned char *bytes;
     if (slot == NULL) {
         logf_(inst, fmi2Error, "%s: NULL pointer for the FMU state", fn);
+        return NULL;
+    }
+    if (is_state_itself(slot)) {
+        logf_(inst, fmi2Error, "%s: the FMU state was passed where the address of a variable holding "
+              "one belongs (pass &state)", fn);
         return NULL;
     }
     if (*slot != NULL) {
@@ -837,6 +850,11 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     ENTER("fmi2FreeFMUstate", STATE_STATES);
     if (FMUstate == NULL) {
         logf_(inst, fmi2Error, "fmi2FreeFMUstate: NULL pointer for the FMU state");
+        return fmi2Error;
+    }
+    if (is_state_itself(FMUstate)) { /* the state passed, not its address: refuse, free nothing */
+        logf_(inst, fmi2Error, "fmi2FreeFMUstate: the FMU state was passed where the address of a "
+              "variable holding one belongs (pass &state); nothing freed");
         return fmi2Error;
     }
     if (*FMUstate == NULL) return fmi2OK;

@@ -973,11 +973,24 @@ static void fill_state(Instance *inst, unsigned char *bytes)
     memcpy(bytes, &hd, sizeof hd);
 }
 
+/* does p, which should be the address of the importer's fmi3FMUState variable, point at one
+ * of our states instead (the state passed where its address belongs)?  Reading the
+ * 8 bytes a 64-bit pointer variable holds is valid either way. */
+static int is_state_itself(const void *p)
+{
+    return sizeof(void *) >= 8 && p != NULL && memcmp(p, STATE_MAGIC, 8) == 0;
+}
+
 static unsigned char *state_slot(Instance *inst, const char *fn, fmi3FMUState *slot)
 {
     unsigned char *bytes;
     if (slot == NULL) {
         logf_(inst, fmi3Error, "%s: NULL pointer for the FMU state", fn);
+        return NULL;
+    }
+    if (is_state_itself(slot)) {
+        logf_(inst, fmi3Error, "%s: the FMU state was passed where the address of a variable holding "
+              "one belongs (pass &state)", fn);
         return NULL;
     }
     if (*slot != NULL) {
@@ -1034,6 +1047,11 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
     ENTER("fmi3FreeFMUState", STATE_STATES);
     if (FMUState == NULL) {
         logf_(inst, fmi3Error, "fmi3FreeFMUState: NULL pointer for the FMU state");
+        return fmi3Error;
+    }
+    if (is_state_itself(FMUState)) { /* the state passed, not its address: refuse, free nothing */
+        logf_(inst, fmi3Error, "fmi3FreeFMUState: the FMU state was passed where the address of a "
+              "variable holding one belongs (pass &state); nothing freed");
         return fmi3Error;
     }
     if (*FMUState == NULL) return fmi3OK;
