@@ -188,7 +188,8 @@ class _Comp:
         self.setReal = lambda c, vr, n, val: s(c, vr, n, val, n)
         self.getInteger = lambda c, vr, n, val: gi(c, vr, n, val, n)
         self.getBoolean = lambda c, vr, n, val: gb(c, vr, n, val, n)
-        self.doStep = lambda c, t, h, no_set: ds(c, t, h, ctypes.c_bool(bool(no_set.value)), *out)
+        # no_set: the loop's c_int(1), passed as is (a C bool parameter reads the int 1 as true)
+        self.doStep = lambda c, t, h, no_set: ds(c, t, h, no_set, *out)
 
     def finish(self):
         vr = self.inst.vr
