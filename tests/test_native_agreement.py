@@ -182,7 +182,7 @@ def test_a_bad_fmus_key_exits_2(tmp_path, capsys):
     path = tmp_path / "mini_native.toml"
     path.write_text(MINI.format(fmus='fmus = "cpp"'))
     assert main(["validate", str(path)]) == 2
-    assert "run.fmus = 'cpp': must be one of ['pythonfmu', 'native']" in capsys.readouterr().err
+    assert "run.fmus = 'cpp': must be one of ['pythonfmu', 'native', 'fmi3']" in capsys.readouterr().err
 
 
 # ---- the master's step loop in C -------------------------------------------------------
