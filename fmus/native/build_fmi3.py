@@ -10,10 +10,12 @@ the same sources and the same declaration, with ``common/fmi3_glue.c`` (and
    variable table ``<Model>_vars.h`` / ``<Model>_vars.c`` is generated as for the FMI
    2.0 twin (``codegen.write``), with the FMI 3.0 instantiationToken
    (``codegen3.fmi3_token``);
-2. the C files are compiled for every platform asked for (``PLATFORMS``, by FMI 3.0
-   platform tuple: ``binaries/x86_64-linux/<Model>.so`` by default; the flags of the
-   FMI 2.0 build, ``-std=c99 -Wall -Wextra -Werror``, libc and libm only); the
-   library must export exactly the FMI 3.0 functions of ``fmi3.h``;
+2. the C files are compiled for every platform asked for (``Toolchain``s, by FMI 3.0
+   platform tuple: ``binaries/x86_64-linux/<Model>.so`` with the system compiler, and
+   ``binaries/x86_64-windows/<Model>.dll`` where mingw-w64 is installed, as the FMI 2.0
+   twins; the flags of the FMI 2.0 build, ``-std=c99 -Wall -Wextra -Werror``, libc and
+   libm only); each library must export exactly the FMI 3.0 functions of ``fmi3.h``; a
+   cross target that fails is named and left out, the FMU keeps its other binaries;
 3. ``modelDescription.xml`` (``codegen3.model_description``) and
    ``sources/buildDescription.xml`` are written from the declaration;
 4. the archive goes to ``<dest>/<Model>.fmu.part`` and is renamed;
@@ -60,7 +62,7 @@ class Toolchain:
     suffix: str  # ".so", ".dll", ".dylib"
     cflags: list[str] = field(default_factory=list)
     ldflags: list[str] = field(default_factory=list)
-    check_exports: bool = True  # nm can read the binary's dynamic symbols
+    required: bool = True  # False (a cross target): a failure is reported, the FMU built without it
 
 
 def linux64(cc: str | None = None) -> Toolchain | None:
@@ -72,9 +74,20 @@ def linux64(cc: str | None = None) -> Toolchain | None:
                      ["-Wl,--no-undefined", "-lm"])
 
 
+def win64() -> Toolchain | None:
+    """x86_64-windows with mingw-w64 where it is installed (as the FMI 2.0 twins' win64), or None."""
+    if not shutil.which(build_native.MINGW):
+        return None
+    return Toolchain("x86_64-windows", [build_native.MINGW], ".dll",
+                     [f for f in build_native.CFLAGS if f != "-fPIC"] + ["-shared"], ["-lm"], required=False)
+
+
 def default_platforms() -> list[Toolchain]:
-    tc = linux64()
-    return [tc] if tc else []
+    """x86_64-linux with the system compiler (required), and x86_64-windows where mingw-w64 is
+    installed (optional: a failure is reported and the FMU ships without it)."""
+    if linux64() is None:
+        return []
+    return [tc for tc in (linux64(), win64()) if tc is not None]
 
 
 def source_files(model: str) -> list[Path]:
@@ -94,6 +107,12 @@ def fmi3_functions() -> set[str]:
 
 
 def exported_symbols(lib: Path) -> set[str]:
+    """The functions a binary exports: ELF through ``nm -D``, a DLL through objdump's export table."""
+    if lib.suffix == ".dll":
+        objdump = shutil.which("x86_64-w64-mingw32-objdump") or "objdump"
+        out = build_native._run([objdump, "-p", str(lib)], "objdump")
+        table = out.split("[Ordinal/Name Pointer] Table", 1)[-1] if "[Ordinal/Name Pointer]" in out else ""
+        return set(re.findall(r"^\s*\[\s*\d+\]\s+(\w+)", table, re.M))
     out = build_native._run(["nm", "-D", "--defined-only", str(lib)], "nm")
     return {line.split()[-1] for line in out.splitlines() if line.strip() and line.split()[-2] in "TtWi"}
 
@@ -123,12 +142,18 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
     for tc in platforms:
         lib = work / "binaries" / tc.platform / f"{model}{tc.suffix}"
         lib.parent.mkdir(parents=True)
-        build_native._run([*tc.cc, *tc.cflags, "-I", str(srcdir), *[str(srcdir / c) for c in c_files],
-                           "-o", str(lib), *tc.ldflags], f"compiling {model} (FMI 3.0, {tc.platform})")
-        if tc.check_exports:
+        try:
+            build_native._run([*tc.cc, *tc.cflags, "-I", str(srcdir), *[str(srcdir / c) for c in c_files],
+                               "-o", str(lib), *tc.ldflags], f"compiling {model} (FMI 3.0, {tc.platform})")
             check_exports(lib)
             if tc.platform.endswith("-linux"):
                 build_native.check_symbols(lib)
+        except RuntimeError as exc:
+            if tc.required:
+                raise
+            shutil.rmtree(lib.parent)  # the FMU ships without this platform; the others stay
+            print(f"{model}: FMI 3.0 {tc.platform} binary not built: {build_native._short(str(exc), 8)}",
+                  file=sys.stderr)
     md = codegen3.model_description(info, variables, token, TOOL)
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"{model}.fmu"

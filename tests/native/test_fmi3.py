@@ -110,6 +110,23 @@ def test_the_library_exports_exactly_the_fmi3_functions(model):
     assert lib.dll.fmi3GetVersion() == b"3.0"
 
 
+def test_with_mingw_the_fmus_carry_a_win64_dll_exporting_the_fmi3_functions(tmp_path):
+    """As the FMI 2.0 twins: where mingw-w64 is installed, binaries/x86_64-windows/<Model>.dll
+    (built, not run here); it exports exactly the functions of fmi3.h."""
+    import shutil
+
+    import build_fmi3
+    import build_native
+
+    if not shutil.which(build_native.MINGW):
+        pytest.skip(f"{build_native.MINGW} is not installed: no win64 binaries are built")
+    with zipfile.ZipFile(fmi3_fmu("PidController")) as z:
+        name = "binaries/x86_64-windows/PidController.dll"
+        assert name in z.namelist(), "mingw-w64 is installed but the FMU has no win64 DLL"
+        z.extract(name, tmp_path)
+    assert build_fmi3.exported_symbols(tmp_path / name) == build_fmi3.fmi3_functions()
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_fmpy_fmi3_api_gives_the_fmi2_twins_outputs_bit_for_bit(model):
     params = {"noise_std": 0.0} if model == "PiezoAxis" else {}
