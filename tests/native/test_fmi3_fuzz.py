@@ -15,12 +15,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "helpers"))
 
 import native_helpers as nh  # noqa: E402
 from fmi_fuzz_engine import ERROR, INST, OK, NativeFuzzer, Raw3, fuzzer_for  # noqa: E402
 
 pytestmark = pytest.mark.fmu
-ENGINE = ROOT / "tests" / "fmi_fuzz_engine.py"
+# the engine is a helper module: tests/ now, tests/helpers/ after the regrouping
+ENGINE = next(p for p in (ROOT / "tests" / "helpers" / "fmi_fuzz_engine.py",
+                          ROOT / "tests" / "fmi_fuzz_engine.py") if p.exists())
 MODELS = ["GfntsmcController", "LhosmcController", "PidController", "PiezoAxis", "PpfiController",
           "ScanReference"]
 SEED = 20261219
@@ -33,7 +36,7 @@ def fmi3_fmus() -> dict:
 
 
 def test_random_fmi3_call_sequences_follow_the_native_policy():
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ENGINE.parent)])}
     p = subprocess.run([sys.executable, str(ENGINE), str(SEED), "0", str(LIFECYCLES),
                         *map(str, fmi3_fmus().values())], capture_output=True, text=True, env=env,
                        timeout=600)
