@@ -10,11 +10,22 @@
  *
  *   fmi3_loop N H REF_SO REF_TOKEN CTRL_SO CTRL_TOKEN PLANT_SO PLANT_TOKEN VRS
  *
- * VRS as for native_loop.  FMI 3.0 has no memory callbacks: leaks are what
+ * VRS as for native_loop.  Built for Windows too (mingw-w64: LoadLibrary in place of
+ * dlopen), to run the x86_64-windows DLLs under wine.  FMI 3.0 has no memory callbacks: leaks are what
  * AddressSanitizer's leak check reports.  Exit status: 0 on success, 2 on a bad
  * command line, 3 when a call answered something else than expected.
  */
+#if defined(_WIN32)
+#define WIN32_LEAN_AND_MEAN
+#include <windows.h>
+#undef ERROR /* wingdi.h's; the status enum below has its own */
+#define dlopen(path, flags) ((void *)LoadLibraryA(path))
+#define dlsym(lib, name) ((void *)GetProcAddress((HMODULE)(lib), name))
+#define dlclose(lib) FreeLibrary((HMODULE)(lib))
+#define dlerror() "LoadLibrary failed"
+#else
 #include <dlfcn.h>
+#endif
 #include <math.h>
 #include <stdarg.h>
 #include <stdbool.h>
