@@ -360,7 +360,7 @@ static int settable(Instance *inst, const char *fn, const VarInfo *v, double x)
 static int bad_arrays(Instance *inst, const char *fn, const void *vr, size_t nvr, const void *value)
 {
     if (nvr > 0 && (vr == NULL || value == NULL)) {
-        logf_(inst, fmi2Error, "%s: NULL value reference or value array for %zu variables", fn, nvr);
+        logf_(inst, fmi2Error, "%s: NULL value reference or value array for %lu variables", fn, (unsigned long)nvr);
         return 1;
     }
     return 0;
@@ -382,7 +382,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     int j, mask = 0;
     ENTER("fmi2SetDebugLogging", S_ANY);
     if (nCategories > 0 && categories == NULL) {
-        logf_(inst, fmi2Error, "fmi2SetDebugLogging: NULL categories for %zu categories", nCategories);
+        logf_(inst, fmi2Error, "fmi2SetDebugLogging: NULL categories for %lu categories",
+              (unsigned long)nCategories);
         return fmi2Error;
     }
     for (i = 0; i < nCategories; i++) {
@@ -714,8 +715,8 @@ static int valid_state(Instance *inst, const char *fn, const unsigned char *byte
         return 0;
     }
     if (n < sizeof hd) {
-        logf_(inst, fmi2Error, "%s: %zu bytes are too few for an FMU state of %s (%zu bytes)", fn, n,
-              MODEL_INTERFACE.model_name, state_bytes());
+        logf_(inst, fmi2Error, "%s: %lu bytes are too few for an FMU state of %s (%lu bytes)", fn,
+              (unsigned long)n, MODEL_INTERFACE.model_name, (unsigned long)state_bytes());
         return 0;
     }
     memcpy(&hd, bytes, sizeof hd);
@@ -733,13 +734,13 @@ static int valid_state(Instance *inst, const char *fn, const unsigned char *byte
     if (strcmp(hd.guid, MODEL_GUID) != 0 || hd.model_size != MODEL_INTERFACE.size ||
         hd.vars_size != MODEL_VARS_SIZE) {
         logf_(inst, fmi2Error, "%s: the FMU state is one of another build of %s (GUID %s, %llu bytes; "
-              "this one: GUID %s, %zu bytes)", fn, hd.model, hd.guid,
-              (unsigned long long)hd.model_size, MODEL_GUID, MODEL_INTERFACE.size);
+              "this one: GUID %s, %lu bytes)", fn, hd.model, hd.guid,
+              (unsigned long long)hd.model_size, MODEL_GUID, (unsigned long)MODEL_INTERFACE.size);
         return 0;
     }
     if (n != state_bytes()) {
-        logf_(inst, fmi2Error, "%s: the FMU state has %zu bytes, expected %zu (truncated or padded)",
-              fn, n, state_bytes());
+        logf_(inst, fmi2Error, "%s: the FMU state has %lu bytes, expected %lu (truncated or padded)",
+              fn, (unsigned long)n, (unsigned long)state_bytes());
         return 0;
     }
     if (state_checksum(bytes) != hd.checksum) {
@@ -890,8 +891,8 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
                      FMUstate ? state_bytes() : 0))
         return fmi2Error;
     if (serializedState == NULL || size != state_bytes()) {
-        logf_(inst, fmi2Error, "fmi2SerializeFMUstate: a buffer of %zu bytes is needed, got %zu%s",
-              state_bytes(), size, serializedState ? "" : " (NULL)");
+        logf_(inst, fmi2Error, "fmi2SerializeFMUstate: a buffer of %lu bytes is needed, got %lu%s",
+              (unsigned long)state_bytes(), (unsigned long)size, serializedState ? "" : " (NULL)");
         return fmi2Error;
     }
     memcpy(serializedState, FMUstate, size);
