@@ -218,7 +218,8 @@ def _variables(md) -> dict:
 
 def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: float, record,
                coupling: str = "gauss-seidel", order=None, *, progress=None,
-               instance_prefix: str = "", fast_loop: bool | None = None) -> np.ndarray:
+               instance_prefix: str = "", fast_loop: bool | None = None,
+               scales: dict | None = None) -> np.ndarray:
     """Co-simulate FMI 2.0 Co-Simulation FMUs at the fixed step ``h``.
 
     Parameters
@@ -250,6 +251,11 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
         loop runs in C (``fastloop.c``: the same calls in the same order, so the
         same results); ``None`` (default) uses it when it can, ``False`` never,
         ``True`` requires it.
+    scales : dict, optional
+        ``{component: {variable: factor}}``: unit conversions at an FMU's boundary
+        (a user FMU in other units, :mod:`nanopos.experiments.own_fmu`): an input is
+        set to the loop's value times ``factor``, an output is read as the FMU's value
+        times ``factor``.  Runs the Python step loop.
 
     Returns
     -------
@@ -281,7 +287,10 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
                                       start_time=t_start, stop_time=t_stop)
         comps = {n: _Comp(n, insts[n]) for n in components}
         plan = _plan_io(comps, variables, order, conns, rec, fresh)
-        lib = _fast_loop_library(insts) if fast_loop is not False else None
+        if scales:  # own-FMU hook (issue 26): unit conversions, in the Python loop only
+            from .scaled_io import apply_scales
+            apply_scales(comps, scales)
+        lib = _fast_loop_library(insts) if fast_loop is not False and not scales else None
         if fast_loop and lib is None:
             raise ValueError("fast_loop=True needs native FMUs only and the compiled step loop "
                              "(libnanopos_loop.so beside them, built by build_fmus.py)")

@@ -148,8 +148,10 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``."""
     from tqdm import tqdm
 
+    from .own_fmu import add_user_fmus
     from .runner import metadata
 
+    fmus = add_user_fmus(sc, fmus)  # own-FMU hook (issue 26): the user FMUs ride along (Dask ships them)
     t_start = time.perf_counter() if t_start is None else t_start
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)

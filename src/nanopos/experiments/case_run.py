@@ -7,13 +7,16 @@ from __future__ import annotations
 import math
 import time
 
+from . import own_fmu
+
 __all__ = ["case_context", "case_info", "run_one"]
 
 
 def case_context(sc) -> dict:
     """What every case of ``sc`` shares (small: shipped with each case)."""
     return {"step": sc.step, "connections": list(sc.connections), "coupling": sc.coupling,
-            "order": list(sc.order), "metrics": dict(sc.metrics)}
+            "order": list(sc.order), "metrics": dict(sc.metrics),
+            **own_fmu.context(sc)}  # own-FMU hook (issue 26): the user models' ports, units, timeouts
 
 
 def case_info(case, step) -> dict:
@@ -39,12 +42,17 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
     from .results import case_metrics
 
     logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
+    if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook (issue 26)
+        return own_fmu.run_isolated(ctx, case, fmus, traces)  # a child process, with a timeout
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()
     try:
-        res = cosimulate(comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record,
-                         coupling=ctx["coupling"], order=ctx["order"], instance_prefix=f"{case.id}.")
+        if own_fmu.uses_user_model(ctx, case):  # own-FMU hook (issue 26): its names and units
+            res = own_fmu.cosimulate_user(ctx, case, fmus)
+        else:
+            res = cosimulate(comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record,
+                             coupling=ctx["coupling"], order=ctx["order"], instance_prefix=f"{case.id}.")
     except Exception as exc:  # noqa: BLE001 - a failed case is a result, reported as such
         info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
                     wall_time_s=time.perf_counter() - t0)

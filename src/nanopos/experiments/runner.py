@@ -62,7 +62,9 @@ def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
     if not hasattr(sc, "cases"):
         sc = load_scenario(sc)
         check_against_fmus(sc, fmus)
-    info, trace = run_one(case_context(sc), sc.cases[case_index], fmus, traces=True)
+    from .own_fmu import add_user_fmus  # own-FMU hook (issue 26)
+
+    info, trace = run_one(case_context(sc), sc.cases[case_index], add_user_fmus(sc, fmus), traces=True)
     if trace is not None:
         write_csv(Path(out_dir) / info["csv"], trace)
     return info
@@ -117,7 +119,9 @@ def run_cases(sc, fmus, tmp, jobs, bar):
         results[i] = info
         pb.update()
 
-    pool = LocalPool(fmus, jobs)
+    from .own_fmu import add_user_fmus  # own-FMU hook (issue 26)
+
+    pool = LocalPool(add_user_fmus(sc, fmus), jobs)
     try:
         pool.run(case_context(sc), dict(enumerate(sc.cases)), True, done)
     finally:

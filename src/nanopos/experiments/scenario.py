@@ -61,7 +61,8 @@ __all__ = ["ScenarioError", "Scenario", "Case", "load_scenario", "check_against_
            "SignalTolerance", "CHECK_DEFAULTS", "LIMITS", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS"]
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
-        "metrics", "sweep", "check", "montecarlo", "tuned"}
+        "metrics", "sweep", "check", "montecarlo", "tuned",
+        "models"}  # own-FMU hook (issue 26): [models.<Name>] tables, own_fmu.py
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient", "fmus"}
 #: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
@@ -138,6 +139,7 @@ class Scenario:
     montecarlo: dict | None = None  # the validated [montecarlo] table (samples, seed, draw, ...)
     total_steps: int = 0
     fmus: str = "pythonfmu"  # which kind of FMU the cases run on (FMU_KINDS)
+    models: dict = field(default_factory=dict)  # own-FMU hook: [models] name -> own_fmu.UserModel
 
 
 def _is_num(v):
@@ -166,6 +168,18 @@ def load_scenario(path, samples: int | None = None, force: bool = False) -> Scen
     path = Path(path)
     f = str(path)
     raw = _read_toml(f, path)
+    from . import own_fmu  # own-FMU hook (issue 26): [models.X] names usable as models
+
+    models = own_fmu.parse_models(f, raw, path)
+    with own_fmu.declaring(models):
+        sc = _expand(path, f, raw, samples, force)
+    sc.models = models
+    own_fmu.check_models(sc)
+    return sc
+
+
+def _expand(path, f, raw, samples, force) -> Scenario:
+    """:func:`load_scenario` after the file is read (and its ``[models]`` declared)."""
     name, desc = _header(f, raw, path)
     base = _components(f, raw)
     conns = _connections(f, raw, base)
@@ -494,6 +508,12 @@ def check_against_fmus(sc: Scenario, fmu_paths: dict) -> None:
     f = str(sc.path)
     mds = {}
 
+    from . import own_fmu  # own-FMU hook (issue 26): user models, under the scenario's port names
+
+    fmu_paths = own_fmu.add_user_fmus(sc, fmu_paths)
+    for n, m in sc.models.items():
+        mds[n] = own_fmu.variables_view(m)
+
     def md_of(model, key):
         if model not in mds:
             p = fmu_paths.get(model)
@@ -669,17 +689,31 @@ def _normalise(cc):
 
 
 def _check_model(f, key, model):
+    from . import own_fmu  # own-FMU hook (issue 26): a [models.X] name is a model too
+
+    if own_fmu.is_user(model):
+        return
     if not isinstance(model, str) or model not in COMPONENTS:
-        raise ScenarioError(f, key, model, f"unknown model; one of {sorted(COMPONENTS)}")
+        raise ScenarioError(f, key, model, f"unknown model; one of {sorted(COMPONENTS)}"
+                            + (f" or the scenario's [models] {sorted(own_fmu.declared())}"
+                               if own_fmu.declared() else ""))
 
 
 def _default(model, param):
+    from . import own_fmu  # own-FMU hook (issue 26)
+
+    if own_fmu.is_user(model):
+        return own_fmu.default_of(model, param)
     cls = core_class(model)
     return getattr(cls, "PARAM_DEFAULTS", {}).get(param)
 
 
 def _check_params(f, comp, model, params, vars_):
     where = f" (case {vars_})" if vars_ else ""
+    from . import own_fmu  # own-FMU hook (issue 26): checked against its model description
+
+    if own_fmu.is_user(model):
+        return own_fmu.check_params(f, comp, model, params, vars_)
     try:
         cls = core_class(model)
     except ImportError as exc:

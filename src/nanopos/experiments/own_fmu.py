@@ -1,0 +1,489 @@
+"""The user's own FMUs in a scenario (issue 26): ``[models.<Name>]`` tables.
+
+A scenario may declare FMUs the project did not make and use their names wherever a
+built-in model name goes (``[components.c] model``, sweeps over ``c.model``)::
+
+    [models.MyCtrl]
+    fmu = "MyCtrl.fmu"                 # relative to the scenario file
+    ports = { y_ref = "r", dy_ref = "r_dot", y_s = "meas", u = "cmd" }  # our port = its variable
+    params = { kp = 2.0 }              # start values of its parameters (optional)
+    timeout_base_s = 30.0              # a case ends as failed after base + per_step * steps
+    timeout_per_step_s = 1e-3          #   seconds of wall time (optional, these defaults)
+
+What is checked before anything runs (:func:`parse_models` while the file is loaded,
+:func:`check_models` once the cases are expanded, :func:`variables_view` for the
+port checks of ``check_against_fmus``), each failure a one-line
+:class:`~.scenario.ScenarioError` naming file, key, value and what is allowed:
+the file exists and is an FMU (a zip with modelDescription.xml); FMI 2.0
+Co-Simulation; a binary for this platform; every mapped variable exists, is an
+input or output, and its declared unit converts to the loop's (:data:`PORT_UNITS`;
+m/mm/um/nm, V/mV/kV, ...: the values are scaled at the FMU's boundary) or the
+scenario is refused; a fixed-step FMU (``canHandleVariableCommunicationStepSize``
+false with a ``defaultExperiment stepSize``) whose step divides ``run.step``; the
+parameters exist with the right type.
+
+A case with a user FMU runs in a child process of its worker (:func:`run_isolated`):
+a crash, an abort or a hang of that FMU (bounded by the case's timeout) fails that
+case only, with a message naming the FMU, how its process ended and the simulated
+time reached; the other cases run on.  See docs/own-fmu.md.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import hashlib
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["UserModel", "PORT_UNITS", "parse_models", "check_models", "variables_view", "declared",
+           "is_user", "check_params", "default_of", "add_user_fmus", "context", "uses_user_model",
+           "cosimulate_user", "run_isolated", "unit_factor"]
+
+#: the unit of each port of the loop, as the built-in FMUs declare it
+PORT_UNITS = {"y_ref": "um", "dy_ref": "um/s", "y_s": "V", "u": "V", "y": "um", "H": "um",
+              "disturbance": "um", "v_amp": "V", "i_amp": "A"}
+_KEYS = {"fmu", "ports", "params", "timeout_base_s", "timeout_per_step_s"}
+TIMEOUT_BASE_S = 30.0  # child start (~1-2 s on a loaded machine) and instantiation, with margin
+TIMEOUT_PER_STEP_S = 1e-3  # 20x a pythonfmu loop's ~50 us per step: only a hang reaches it
+PROGRESS = "nanopos-progress "  # the child's progress lines on stdout
+
+
+@dataclass
+class UserModel:
+    """One ``[models.<name>]`` table, checked: the FMU file (absolute), ``ports`` (our port
+    name -> its variable), start values ``params``, the per-variable ``scales`` (its
+    variable -> factor applied at its boundary: an input gets ``ours * factor``, an output
+    reads ``its * factor``), the file's ``sha256``, the timeout terms and its variables."""
+
+    name: str
+    path: Path
+    ports: dict
+    params: dict
+    scales: dict
+    sha256: str
+    timeout_base_s: float = TIMEOUT_BASE_S
+    timeout_per_step_s: float = TIMEOUT_PER_STEP_S
+    variables: dict = field(default_factory=dict, repr=False)  # its name -> fmpy ScalarVariable
+    step_size: float | None = None  # defaultExperiment stepSize when it cannot vary the step
+    fmu_name: str = ""
+
+    def spec(self) -> dict:
+        """What a case needs of it (small, picklable: shipped with every case)."""
+        return {"fmu": self.fmu_name, "ports": dict(self.ports), "params": dict(self.params),
+                "scales": dict(self.scales), "sha256": self.sha256, "timeout_base_s": self.timeout_base_s,
+                "timeout_per_step_s": self.timeout_per_step_s}
+
+
+# ---- units ------------------------------------------------------------------------
+_PREFIX = {"": 1.0, "k": 1e3, "c": 1e-2, "m": 1e-3, "u": 1e-6, "\u00b5": 1e-6, "\u03bc": 1e-6,
+           "n": 1e-9, "p": 1e-12}
+_BASES = ("m/s", "V", "A", "m", "s")
+
+
+def _parse_unit(unit: str):
+    for base in _BASES:
+        if unit.endswith(base) and unit[: -len(base)] in _PREFIX:
+            return base, _PREFIX[unit[: -len(base)]]
+    return None
+
+
+def unit_factor(src: str, dst: str) -> float | None:
+    """The factor from a value in ``src`` to the same value in ``dst`` (``um`` -> ``m``:
+    1e-6), or None when the two cannot be converted (other quantities, unknown units)."""
+    if src == dst:
+        return 1.0
+    a, b = _parse_unit(src), _parse_unit(dst)
+    if a is None or b is None or a[0] != b[0]:
+        return None
+    return a[1] / b[1]
+
+
+def _unit_of(var) -> str | None:
+    u = getattr(var, "unit", None)
+    if not u and getattr(var, "declaredType", None) is not None:
+        u = getattr(var.declaredType, "unit", None)
+    return u or None
+
+
+# ---- the declared models while a scenario is loaded ---------------------------------
+_DECLARED: contextvars.ContextVar[dict | None] = contextvars.ContextVar("nanopos_user_models", default=None)
+
+
+class declaring:
+    """``with declaring(models):`` the scenario checks accept these model names."""
+
+    def __init__(self, models: dict):
+        self.models = models
+
+    def __enter__(self):
+        self._token = _DECLARED.set(self.models)
+        return self.models
+
+    def __exit__(self, *exc):
+        _DECLARED.reset(self._token)
+        return False
+
+
+def declared() -> dict:
+    """The user models of the scenario being loaded (empty outside ``load_scenario``)."""
+    return _DECLARED.get() or {}
+
+
+def is_user(model) -> bool:
+    return isinstance(model, str) and model in declared()
+
+
+def _err(f, key, value, msg):
+    from .scenario import ScenarioError
+
+    return ScenarioError(f, key, value, msg)
+
+
+# ---- parsing and checking ---------------------------------------------------------
+def parse_models(f, raw: dict, path: Path) -> dict:
+    """The checked ``[models]`` tables of the scenario file ``path`` (parsed TOML ``raw``):
+    name -> :class:`UserModel` (empty without a ``[models]`` table)."""
+    from ..cosim.registry import COMPONENTS
+
+    tab = raw.get("models")
+    if tab is None:
+        return {}
+    if not isinstance(tab, dict) or not tab:
+        raise _err(f, "models", tab, "must be tables [models.<Name>] with fmu (and ports, params)")
+    out = {}
+    for name, spec in tab.items():
+        key = f"models.{name}"
+        if not name or not all(c.isalnum() or c == "_" for c in name):
+            raise _err(f, key, name, "model names are letters, digits and _")
+        if name in COMPONENTS:
+            raise _err(f, key, name, f"is a built-in model; choose another name (built-in: "
+                       f"{sorted(COMPONENTS)})")
+        if not isinstance(spec, dict):
+            raise _err(f, key, spec, "must be a table with fmu (and ports, params)")
+        for k in spec:
+            if k not in _KEYS:
+                raise _err(f, f"{key}.{k}", spec[k], f"unknown key; allowed: {sorted(_KEYS)}")
+        out[name] = _parse_one(f, key, name, spec, path)
+    return out
+
+
+def _parse_one(f, key, name, spec, path) -> UserModel:
+    from fmpy import platform, read_model_description, sharedLibraryExtension
+
+    rel = spec.get("fmu")
+    if not isinstance(rel, str) or not rel:
+        raise _err(f, f"{key}.fmu", rel, "missing: the FMU file, relative to the scenario file")
+    fmu = (path.parent / rel).resolve()
+    if not fmu.is_file():
+        raise _err(f, f"{key}.fmu", rel, f"no such file ({fmu})")
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            names = set(z.namelist())
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise _err(f, f"{key}.fmu", rel, f"not an FMU: not a zip archive ({exc})") from None
+    if "modelDescription.xml" not in names:
+        raise _err(f, f"{key}.fmu", rel, "not an FMU: the archive has no modelDescription.xml")
+    try:
+        md = read_model_description(str(fmu), validate=True)
+    except Exception as exc:  # noqa: BLE001 - fmpy raises several kinds for a bad description
+        raise _err(f, f"{key}.fmu", rel, f"its modelDescription.xml is not valid: "
+                   f"{' '.join(str(exc).split())[:300]}") from None
+    if md.fmiVersion != "2.0":
+        raise _err(f, f"{key}.fmu", rel, f"FMI {md.fmiVersion}: the master runs FMI 2.0 Co-Simulation FMUs")
+    if md.coSimulation is None:
+        raise _err(f, f"{key}.fmu", rel, "not a Co-Simulation FMU (Model Exchange only): export it for "
+                   "Co-Simulation")
+    lib = f"binaries/{platform}/{md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
+    if lib not in names:
+        have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        raise _err(f, f"{key}.fmu", rel, f"no binary for this platform ({lib}); it has binaries for "
+                   f"{have or 'no platform'}")
+    variables = {v.name: v for v in md.modelVariables}
+    ports = spec.get("ports", {})
+    if not isinstance(ports, dict) or not all(isinstance(v, str) for v in ports.values()):
+        raise _err(f, f"{key}.ports", ports, "must be a table of our port = its variable name (strings)")
+    for ours, its in ports.items():
+        v = variables.get(its)
+        if v is None or v.causality not in ("input", "output"):
+            known = sorted(n for n, x in variables.items() if x.causality in ("input", "output"))
+            raise _err(f, f"{key}.ports.{ours}", its, f"{fmu.name} has no input or output {its!r}; "
+                       f"its inputs and outputs: {known}")
+    mapped = set(ports.values())
+    scales = {}
+    for its, v in variables.items():
+        ours = next((o for o, i in ports.items() if i == its), None)
+        if ours is None and its not in mapped:
+            ours = its if its not in ports else None
+        if ours is None or ours not in PORT_UNITS or v.causality not in ("input", "output"):
+            continue
+        unit = _unit_of(v)
+        if unit is None:
+            continue
+        loop = PORT_UNITS[ours]
+        fac = unit_factor(loop, unit) if v.causality == "input" else unit_factor(unit, loop)
+        if fac is None:
+            pk = f"{key}.ports.{ours}" if ours in ports else f"{key}.fmu"
+            raise _err(f, pk, its, f"{fmu.name}'s {v.causality} {its!r} is in {unit!r}, which does not "
+                       f"convert to the loop's {ours!r} in {loop!r} (allowed: the same quantity, "
+                       f"e.g. m/mm/um/nm or V/mV)")
+        if fac != 1.0:
+            scales[its] = fac
+    params = spec.get("params", {})
+    if not isinstance(params, dict):
+        raise _err(f, f"{key}.params", params, "must be a table of parameter = value")
+    _check_values(f, f"{key}.params", name, variables, params)
+    tb = _timeout(f, f"{key}.timeout_base_s", spec.get("timeout_base_s", TIMEOUT_BASE_S))
+    tp = _timeout(f, f"{key}.timeout_per_step_s", spec.get("timeout_per_step_s", TIMEOUT_PER_STEP_S))
+    cs = md.coSimulation
+    de = md.defaultExperiment
+    step = None if cs.canHandleVariableCommunicationStepSize or de is None else de.stepSize
+    digest = hashlib.sha256(fmu.read_bytes()).hexdigest()
+    return UserModel(name, fmu, dict(ports), dict(params), scales, digest, tb, tp, variables,
+                     float(step) if step else None, fmu.name)
+
+
+def _timeout(f, key, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise _err(f, key, v, "must be a number of seconds >= 0")
+    return float(v)
+
+
+def _check_values(f, key, model, variables, params, where=""):
+    for p, v in params.items():
+        var = variables.get(p)
+        if var is None or var.causality != "parameter":
+            known = sorted(n for n, x in variables.items() if x.causality == "parameter")
+            raise _err(f, f"{key}.{p}{where}", v, f"{model} has no parameter {p!r}; parameters: {known}")
+        num = isinstance(v, (int, float)) and not isinstance(v, bool)
+        ok = {"Real": num, "Integer": isinstance(v, int) and not isinstance(v, bool) and -2**31 <= v < 2**31,
+              "Boolean": isinstance(v, bool), "String": isinstance(v, str),
+              "Enumeration": isinstance(v, int) and not isinstance(v, bool)}.get(var.type, False)
+        if not ok:
+            raise _err(f, f"{key}.{p}{where}", v, f"{model}.{p} is an FMI {var.type}")
+
+
+def check_params(f, comp, model, params, vars_) -> None:
+    """``[components.<comp>] params`` of a user model (its own parameter names)."""
+    where = f" (case {vars_})" if vars_ else ""
+    m = declared()[model]
+    _check_values(f, f"components.{comp}.params", model, m.variables, params, where)
+
+
+def default_of(model, param):
+    """The start value of a user model's parameter (its ``params`` first), else None."""
+    m = declared()[model]
+    if param in m.params:
+        return m.params[param]
+    v = m.variables.get(param)
+    if v is None or v.start is None:
+        return None
+    try:
+        return float(v.start) if v.type == "Real" else v.start
+    except ValueError:
+        return v.start
+
+
+def variables_view(m: UserModel) -> dict:
+    """Its variables under the names the scenario uses: a mapped variable under our port
+    name, the others under their own (the view ``check_against_fmus`` checks ports on)."""
+    view = {n: v for n, v in m.variables.items() if n not in set(m.ports.values())}
+    for ours, its in m.ports.items():
+        view[ours] = m.variables[its]
+    return view
+
+
+def check_models(sc) -> None:
+    """What needs the expanded scenario ``sc``: a fixed-step user FMU's step divides
+    ``run.step``, every connected port of a user model is Real."""
+    f = str(sc.path)
+    used = {m for c in sc.cases for m, _ in c.components.values()}
+    for name, m in sc.models.items():
+        if name not in used or m.step_size is None:
+            continue
+        n = sc.step / m.step_size
+        if round(n) < 1 or abs(n - round(n)) > 1e-9 * n:
+            raise _err(f, f"models.{name}.fmu", m.fmu_name,
+                       f"a fixed-step FMU (canHandleVariableCommunicationStepSize false) with stepSize "
+                       f"{m.step_size!r} s: run.step = {sc.step!r} s must be a whole multiple of it")
+    for case in sc.cases:
+        for i, pair in enumerate(sc.connections):
+            for dotted in pair:
+                comp, var = dotted.split(".", 1)
+                model = case.components[comp][0]
+                if model in sc.models:
+                    v = variables_view(sc.models[model]).get(var)
+                    if v is not None and v.type != "Real":
+                        raise _err(f, f"connections[{i}]", dotted, f"{model}'s {v.name!r} is an FMI "
+                                   f"{v.type}: only Real variables are connected")
+
+
+# ---- the run ----------------------------------------------------------------------
+def add_user_fmus(sc, fmus: dict) -> dict:
+    """``fmus`` (model name -> FMU file) with the scenario's user models added."""
+    models = getattr(sc, "models", None) or {}
+    return {**fmus, **{n: str(m.path) for n, m in models.items()}} if models else fmus
+
+
+def context(sc) -> dict:
+    """The case-context entry of the user models (empty without any)."""
+    models = getattr(sc, "models", None) or {}
+    return {"user_models": {n: m.spec() for n, m in models.items()}} if models else {}
+
+
+def uses_user_model(ctx, case) -> bool:
+    um = ctx.get("user_models")
+    return bool(um) and any(m in um for m, _ in case.components.values())
+
+
+def _translate(ctx, case, fmus):
+    um = ctx["user_models"]
+    ports = {c: um[m]["ports"] for c, (m, _) in case.components.items() if m in um}
+
+    def its(dotted):
+        comp, var = dotted.split(".", 1)
+        return f"{comp}.{ports[comp].get(var, var)}" if comp in ports else dotted
+
+    comps, scales = {}, {}
+    for c, (m, p) in case.components.items():
+        if m in um:
+            comps[c] = (fmus[m], {**um[m]["params"], **p})
+            if um[m]["scales"]:
+                scales[c] = dict(um[m]["scales"])
+        else:
+            comps[c] = (fmus[m], p)
+    conns = [(its(a), its(b)) for a, b in ctx["connections"]]
+    record = [its(r) for r in case.record]
+    used = {d for pair in conns for d in pair} | set(record)
+    scales = {c: {v: x for v, x in fs.items() if f"{c}.{v}" in used} for c, fs in scales.items()}
+    scales = {c: fs for c, fs in scales.items() if fs}
+    back = {its(r): r for r in case.record}
+    return comps, conns, record, scales, back
+
+
+_PROGRESS_OUT = None  # the child's progress stream (stdout), None in a worker
+
+
+def cosimulate_user(ctx, case, fmus):
+    """The case through the master, with the user models' names and unit scales; the
+    result's fields under the scenario's names."""
+    from ..cosim.master import cosimulate
+
+    comps, conns, record, scales, back = _translate(ctx, case, fmus)
+    progress = None
+    if _PROGRESS_OUT is not None:
+        t0, h = 0.0, ctx["step"]
+
+        def progress(k, n):
+            _PROGRESS_OUT.write(f"{PROGRESS}{t0 + k * h!r}\n")
+            _PROGRESS_OUT.flush()
+
+    res = cosimulate(comps, conns, 0.0, case.t_stop, ctx["step"], record, coupling=ctx["coupling"],
+                     order=ctx["order"], instance_prefix=f"{case.id}.", progress=progress, scales=scales)
+    res.dtype.names = tuple(back.get(n, n) for n in res.dtype.names)
+    return res
+
+
+def case_timeout(ctx, case, steps: int) -> float:
+    um = ctx["user_models"]
+    return max(um[m]["timeout_base_s"] + um[m]["timeout_per_step_s"] * steps
+               for m, _ in case.components.values() if m in um)
+
+
+def run_isolated(ctx, case, fmus, traces):
+    """Run the case (it has a user FMU) in a child process: ``(info, trace)`` as
+    :func:`.case_run.run_one`; a child that crashes, aborts or outlives the case's
+    timeout makes the case ``failed`` with a message naming the FMU(s), how the child
+    ended and the last simulated time it reported (every 1000 steps)."""
+    from .case_run import case_info
+
+    info = case_info(case, ctx["step"])
+    um = ctx["user_models"]
+    users = sorted({m for m, _ in case.components.values() if m in um})
+    who = ", ".join(f"{m} ({um[m]['fmu']})" for m in users)
+    timeout = case_timeout(ctx, case, info["steps"])
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="nanopos-own-") as d:
+        inp, out = Path(d) / "case.pkl", Path(d) / "result.pkl"
+        with open(inp, "wb") as fh:
+            pickle.dump((dict(ctx, in_child=True), case, fmus, traces), fh)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
+                                             *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+        proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu", str(inp), str(out),
+                                 str(os.getpid())], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, env=env, start_new_session=True)
+        hung = False
+        try:
+            so, se = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            hung = True
+            proc.kill()
+            so, se = proc.communicate()
+        except BaseException:  # an interrupt of the parent: the child goes too
+            proc.kill()
+            proc.wait()
+            raise
+        rc = proc.returncode
+        if not hung and rc == 0 and out.is_file():
+            with open(out, "rb") as fh:
+                return pickle.load(fh)
+    wall = time.perf_counter() - t0
+    reached = [float(ln[len(PROGRESS):]) for ln in so.decode(errors="replace").splitlines()
+               if ln.startswith(PROGRESS)]
+    h, n = ctx["step"], info["steps"]
+    t_last = reached[-1] if reached else 0.0
+    upto = min(t_last + 1000 * h, n * h)
+    when = f"between t = {t_last:.6g} s and t = {upto:.6g} s simulated (of {n * h:.6g} s)"
+    tail = " ".join(se.decode(errors="replace").split())[-300:]
+    if hung:
+        what = (f"no result within the case's timeout of {timeout:.3g} s wall time (timeout_base_s + "
+                f"timeout_per_step_s x {n} steps): the process was killed; it hung {when}")
+    elif rc < 0:
+        try:
+            sig = signal.Signals(-rc).name
+        except ValueError:
+            sig = f"signal {-rc}"
+        what = f"its process was ended by {sig} {when}"
+    else:
+        what = f"its process exited with code {rc} without a result {when}"
+    info.update(status="failed", wall_time_s=wall,
+                error=f"user FMU {who}: {what}" + (f" [stderr: {tail}]" if tail else ""))
+    return info, None
+
+
+def _child_main(argv):
+    """The child: run the pickled case, write ``(info, trace)``, leave without finalisation."""
+    global _PROGRESS_OUT
+    inp, out, ppid = argv[0], argv[1], int(argv[2])
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .executors import _watch_parent
+
+    _watch_parent(ppid)
+    from .case_run import run_one
+
+    with open(inp, "rb") as fh:
+        ctx, case, fmus, traces = pickle.load(fh)
+    _PROGRESS_OUT = sys.stdout
+    result = run_one(ctx, case, fmus, traces)
+    tmp = out + ".part"
+    with open(tmp, "wb") as fh:
+        pickle.dump(result, fh)
+    os.replace(tmp, out)
+    from ..cosim import fmi_host
+
+    fmi_host._cleanup()
+    sys.stdout.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    _child_main(sys.argv[1:])
