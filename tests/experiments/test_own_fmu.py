@@ -164,9 +164,9 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     assert abort["status"] == hang["status"] == "failed"
     assert "CPid (CPid.fmu)" in abort["error"] and "SIGABRT" in abort["error"], abort["error"]
     assert "CPid (CPid.fmu)" in hang["error"] and "timeout" in hang["error"], hang["error"]
-    # the time: the last progress report (every 1000 steps = 0.05 s) is t = 0 in a 0.02 s case
+    # the time: the fmi2DoStep it was in, the first with t >= fail_at = 0.01 s (step 200)
     for c in (abort, hang):
-        assert re.search(r"between t = 0 s and t = 0\.02 s simulated", c["error"]), c["error"]
+        assert re.search(r"at t = 0\.01 s simulated \(in or after its fmi2DoStep", c["error"]), c["error"]
     # the C law in m and mV: y_ref scaled by 1e-6 and back by 1e6, cmd by 1e3 and back by
     # 1e-3: two roundings of at most one ulp each per sample, which the stable loop carries
     # but does not grow over 400 steps; 1e-12 relative of the signal's range is ~1e4 ulps

@@ -36,6 +36,7 @@ import math
 import os
 import pickle
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -372,12 +373,45 @@ def _translate(ctx, case, fmus):
 _PROGRESS_OUT = None  # the child's progress stream (stdout), None in a worker
 
 
+def _watch_do_step(users: set, clock_path: str):
+    """In the child only: every ``fmi2DoStep`` of a user FMU's instance first writes its
+    ``t`` into the 8-byte file ``clock_path`` (mapped in memory, ~0.3 us a step), so that
+    the parent can name the step a crash or hang happened in.  The Python step loop takes
+    ``doStep`` from the per-FMU data the master builds: wrapped there, nothing else changes
+    (the compiled loop of all-native runs does not call it: progress reports only)."""
+    import ctypes
+    import mmap
+
+    from ..cosim import master
+
+    fh = open(clock_path, "r+b")  # noqa: SIM115 - kept open for the child's life
+    mm = mmap.mmap(fh.fileno(), 8)
+    clock = (ctypes.c_double * 1).from_buffer(mm)
+    init = master._Comp.__init__
+
+    def patched(self, name, inst):
+        init(self, name, inst)
+        if name in users:
+            raw = self.doStep
+
+            def do_step(c, t_arg, h_arg, flag):
+                clock[0] = t_arg.value
+                return raw(c, t_arg, h_arg, flag)
+
+            self.doStep = do_step
+
+    master._Comp.__init__ = patched
+    _watch_do_step.keep = (fh, mm, clock)
+
+
 def cosimulate_user(ctx, case, fmus):
     """The case through the master, with the user models' names and unit scales; the
     result's fields under the scenario's names."""
     from ..cosim.master import cosimulate
 
     comps, conns, record, scales, back = _translate(ctx, case, fmus)
+    if ctx.get("clock"):
+        _watch_do_step({c for c, (m, _) in case.components.items() if m in ctx["user_models"]}, ctx["clock"])
     progress = None
     if _PROGRESS_OUT is not None:
         t0, h = 0.0, ctx["step"]
@@ -412,9 +446,10 @@ def run_isolated(ctx, case, fmus, traces):
     timeout = case_timeout(ctx, case, info["steps"])
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="nanopos-own-") as d:
-        inp, out = Path(d) / "case.pkl", Path(d) / "result.pkl"
+        inp, out, clock = Path(d) / "case.pkl", Path(d) / "result.pkl", Path(d) / "clock"
+        clock.write_bytes(struct.pack("d", -1.0))
         with open(inp, "wb") as fh:
-            pickle.dump((dict(ctx, in_child=True), case, fmus, traces), fh)
+            pickle.dump((dict(ctx, in_child=True, clock=str(clock)), case, fmus, traces), fh)
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                              *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
@@ -436,13 +471,19 @@ def run_isolated(ctx, case, fmus, traces):
         if not hung and rc == 0 and out.is_file():
             with open(out, "rb") as fh:
                 return pickle.load(fh)
+        t_step = struct.unpack("d", clock.read_bytes())[0]
     wall = time.perf_counter() - t0
     reached = [float(ln[len(PROGRESS):]) for ln in so.decode(errors="replace").splitlines()
                if ln.startswith(PROGRESS)]
     h, n = ctx["step"], info["steps"]
     t_last = reached[-1] if reached else 0.0
-    upto = min(t_last + 1000 * h, n * h)
-    when = f"between t = {t_last:.6g} s and t = {upto:.6g} s simulated (of {n * h:.6g} s)"
+    upto = min(t_last + 1000 * h, n * h)  # progress is reported every 1000 steps
+    if t_step >= 0:
+        when = (f"at t = {t_step:.9g} s simulated (in or after its fmi2DoStep(t = {t_step:.9g} s); "
+                f"the case runs to {n * h:.6g} s)")
+    else:  # no step of it recorded: in instantiation or initialisation, or the compiled loop
+        when = (f"before t = {upto:.6g} s simulated, with no fmi2DoStep of it recorded (last progress "
+                f"report t = {t_last:.6g} s; the case runs to {n * h:.6g} s)")
     tail = " ".join(se.decode(errors="replace").split())[-300:]
     if hung:
         what = (f"no result within the case's timeout of {timeout:.3g} s wall time (timeout_base_s + "
