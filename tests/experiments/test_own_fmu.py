@@ -168,12 +168,14 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     for c in (abort, hang):
         assert re.search(r"at t = 0\.01 s simulated \(in or after its fmi2DoStep", c["error"]), c["error"]
     # the C law in m and mV: y_ref scaled by 1e-6 and back by 1e6, cmd by 1e3 and back by
-    # 1e-3: two roundings of at most one ulp each per sample, which the stable loop carries
-    # but does not grow over 400 steps; 1e-12 relative of the signal's range is ~1e4 ulps
+    # 1e-3: a rounding of at most one ulp each per sample, which the stable loop carries
+    # (measured: 4.6e-16 of y's range, 2.0e-15 of u's over 400 steps).  1e-13 of the range
+    # leaves 50x for other compilers, while a gain off by 1e-9 already moves u by more.
     ta, tb = _trace(out / "own", ok_pid), _trace(out / "own", ok_c)
     for col in ("plant.y", "ctrl.u"):
         x, y = ta[col], tb[col]
-        assert np.max(np.abs(x - y)) <= 1e-12 * np.ptp(x), (col, np.max(np.abs(x - y)))
+        assert np.max(np.abs(x - y)) <= 1e-13 * np.ptp(x), (col, np.max(np.abs(x - y)))
+    assert ok_c["rms_error_um"] == pytest.approx(ok_pid["rms_error_um"], rel=1e-12)
 
 
 def test_mismatched_units_are_refused(foreign, tmp_path):
@@ -293,3 +295,28 @@ def test_dask_ships_a_user_fmu(foreign, tmp_path, fmu_dir):
     shutil.copy(foreign["CPid"], local)
     final2, res2 = _run(local / p.name, jobs=1)
     np.testing.assert_array_equal(_trace(final, info)["plant.y"], _trace(final2, res2["cpid"])["plant.y"])
+
+
+def test_example_scenario_validates_runs_and_checks(tmp_path, fmu_dir):
+    """scenarios/own_fmu/own_pid.toml with the C PID built beside it: ``nanopos validate``,
+    ``nanopos check --update`` then ``nanopos check`` against that reference (exit 0), and
+    the user controller's errors equal PidController's (same law, other units)."""
+    from foreign_fmus import build_c_pid
+
+    from nanopos.experiments.cli import main
+
+    shutil.copy(ROOT / "scenarios" / "own_fmu" / "own_pid.toml", tmp_path)
+    build_c_pid(tmp_path)
+    p = tmp_path / "own_pid.toml"
+    assert main(["validate", str(p)]) == 0
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    assert main(["check", str(p), "--reference", str(ref), "--update", "--out", str(out), "--quiet",
+                 "--no-plots"]) == 0
+    meta = json.loads((out / "own_pid" / "metrics.json").read_text())
+    res = {c["id"]: c for c in meta["cases"]}
+    assert sorted(res) == ["cpid_frequency100", "cpid_frequency50", "pid_frequency100", "pid_frequency50"]
+    for f in ("50", "100"):
+        a, b = res[f"pid_frequency{f}"], res[f"cpid_frequency{f}"]
+        assert a["status"] == b["status"] == "ok"
+        assert b["rms_error_um"] == pytest.approx(a["rms_error_um"], rel=1e-12)  # see the C test above
+    assert main(["check", str(p), "--reference", str(ref), "--out", str(out), "--quiet", "--no-plots"]) == 0
