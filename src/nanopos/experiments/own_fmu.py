@@ -35,6 +35,7 @@ import hashlib
 import math
 import os
 import pickle
+import shutil
 import signal
 import struct
 import subprocess
@@ -373,12 +374,16 @@ def _translate(ctx, case, fmus):
 _PROGRESS_OUT = None  # the child's progress stream (stdout), None in a worker
 
 
-def _watch_do_step(users: set, clock_path: str):
-    """In the child only: every ``fmi2DoStep`` of a user FMU's instance first writes its
-    ``t`` into the 8-byte file ``clock_path`` (mapped in memory, ~0.3 us a step), so that
-    the parent can name the step a crash or hang happened in.  The Python step loop takes
-    ``doStep`` from the per-FMU data the master builds: wrapped there, nothing else changes
-    (the compiled loop of all-native runs does not call it: progress reports only)."""
+_WATCHED: set = set()  # the child's components of user models in the case it runs
+
+
+def _watch_do_step(clock_path: str):
+    """In the child only, once: every ``fmi2DoStep`` of a user FMU's instance (a component
+    in :data:`_WATCHED`) first writes its ``t`` into the 8-byte file ``clock_path`` (mapped
+    in memory, ~0.3 us a step), so that the parent can name the step a crash or hang
+    happened in.  The Python step loop takes ``doStep`` from the per-FMU data the master
+    builds: wrapped there, nothing else changes (the compiled loop of all-native runs does
+    not call it: progress reports only)."""
     import ctypes
     import mmap
 
@@ -391,7 +396,7 @@ def _watch_do_step(users: set, clock_path: str):
 
     def patched(self, name, inst):
         init(self, name, inst)
-        if name in users:
+        if name in _WATCHED:
             raw = self.doStep
 
             def do_step(c, t_arg, h_arg, flag):
@@ -410,8 +415,8 @@ def cosimulate_user(ctx, case, fmus):
     from ..cosim.master import cosimulate
 
     comps, conns, record, scales, back = _translate(ctx, case, fmus)
-    if ctx.get("clock"):
-        _watch_do_step({c for c, (m, _) in case.components.items() if m in ctx["user_models"]}, ctx["clock"])
+    _WATCHED.clear()
+    _WATCHED.update(c for c, (m, _) in case.components.items() if m in ctx["user_models"])
     progress = None
     if _PROGRESS_OUT is not None:
         t0, h = 0.0, ctx["step"]
@@ -432,11 +437,109 @@ def case_timeout(ctx, case, steps: int) -> float:
                for m, _ in case.components.values() if m in um)
 
 
+class _Sandbox:
+    """The child process of a worker that runs its cases with user FMUs, one at a time
+    (``python -m nanopos.experiments.own_fmu DIR PPID``): a case is handed over as
+    ``DIR/case.pkl`` and the line ``RUN``; the child answers with ``DIR/result.pkl`` and the
+    line ``nanopos-done``, and reports progress lines meanwhile.  It is started on the
+    first such case and kept for the next ones (one Python start per worker, not per
+    case); a child that crashed or outlived a case's timeout is gone, and the next case
+    starts a new one.  Its stderr goes to ``DIR/stderr``."""
+
+    def __init__(self):
+        import selectors
+
+        self.dir = Path(tempfile.mkdtemp(prefix="nanopos-own-"))
+        self.clock = self.dir / "clock"
+        self.clock.write_bytes(struct.pack("d", -1.0))
+        self.err = open(self.dir / "stderr", "ab")  # noqa: SIM115 - the child's stderr, kept
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
+                                             *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+        self.proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu", str(self.dir),
+                                      str(os.getpid())], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self.err, env=env, start_new_session=True)
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.proc.stdout, selectors.EVENT_READ)
+
+    def run(self, payload, timeout: float):
+        """``("done", result)`` or ``(how, (rc, progress times, t of the last user step,
+        stderr tail))`` with ``how`` ``"hung"`` or ``"died"``."""
+        self.clock.write_bytes(struct.pack("d", -1.0))
+        err_at = self.err.tell()
+        out = self.dir / "result.pkl"
+        out.unlink(missing_ok=True)
+        with open(self.dir / "case.pkl", "wb") as fh:
+            pickle.dump(payload, fh)
+        reached, buf, how = [], b"", "died"
+        deadline = time.monotonic() + timeout
+        try:
+            self.proc.stdin.write(b"RUN\n")
+            self.proc.stdin.flush()
+        except OSError:  # the child is already gone
+            deadline = 0.0
+        fd = self.proc.stdout.fileno()
+        while deadline:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                how = "hung"
+                break
+            if not self.sel.select(left):
+                continue
+            data = os.read(fd, 65536)
+            if not data:
+                break
+            buf += data
+            *lines, buf = buf.split(b"\n")
+            for ln in lines:
+                if ln.startswith(PROGRESS.encode()):
+                    reached.append(float(ln[len(PROGRESS):]))
+                elif ln == b"nanopos-done" and out.is_file():
+                    with open(out, "rb") as fh:
+                        return "done", pickle.load(fh)
+        self.kill()
+        t_step = struct.unpack("d", self.clock.read_bytes())[0]
+        with open(self.dir / "stderr", "rb") as fh:
+            fh.seek(err_at)
+            tail = " ".join(fh.read().decode(errors="replace").split())[-300:]
+        return how, (self.proc.returncode, reached, t_step, tail)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+
+    def close(self):
+        self.kill()
+        self.err.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+_SANDBOX: _Sandbox | None = None
+
+
+def _sandbox() -> _Sandbox:
+    global _SANDBOX
+    if _SANDBOX is not None and not _SANDBOX.alive():
+        _SANDBOX.close()
+        _SANDBOX = None
+    if _SANDBOX is None:
+        import atexit
+
+        _SANDBOX = _Sandbox()
+        atexit.register(_SANDBOX.close)
+    return _SANDBOX
+
+
 def run_isolated(ctx, case, fmus, traces):
-    """Run the case (it has a user FMU) in a child process: ``(info, trace)`` as
-    :func:`.case_run.run_one`; a child that crashes, aborts or outlives the case's
+    """Run the case (it has a user FMU) in this worker's child process: ``(info, trace)``
+    as :func:`.case_run.run_one`; a child that crashes, aborts or outlives the case's
     timeout makes the case ``failed`` with a message naming the FMU(s), how the child
-    ended and the last simulated time it reported (every 1000 steps)."""
+    ended and the simulated time (that of the last ``fmi2DoStep`` a user FMU was given,
+    else the last progress report, every 1000 steps)."""
     from .case_run import case_info
 
     info = case_info(case, ctx["step"])
@@ -445,36 +548,12 @@ def run_isolated(ctx, case, fmus, traces):
     who = ", ".join(f"{m} ({um[m]['fmu']})" for m in users)
     timeout = case_timeout(ctx, case, info["steps"])
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="nanopos-own-") as d:
-        inp, out, clock = Path(d) / "case.pkl", Path(d) / "result.pkl", Path(d) / "clock"
-        clock.write_bytes(struct.pack("d", -1.0))
-        with open(inp, "wb") as fh:
-            pickle.dump((dict(ctx, in_child=True, clock=str(clock)), case, fmus, traces), fh)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
-                                             *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
-        proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu", str(inp), str(out),
-                                 str(os.getpid())], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, env=env, start_new_session=True)
-        hung = False
-        try:
-            so, se = proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            hung = True
-            proc.kill()
-            so, se = proc.communicate()
-        except BaseException:  # an interrupt of the parent: the child goes too
-            proc.kill()
-            proc.wait()
-            raise
-        rc = proc.returncode
-        if not hung and rc == 0 and out.is_file():
-            with open(out, "rb") as fh:
-                return pickle.load(fh)
-        t_step = struct.unpack("d", clock.read_bytes())[0]
+    box = _sandbox()
+    how, got = box.run((dict(ctx, in_child=True), case, fmus, traces), timeout)
+    if how == "done":
+        return got
+    rc, reached, t_step, tail = got
     wall = time.perf_counter() - t0
-    reached = [float(ln[len(PROGRESS):]) for ln in so.decode(errors="replace").splitlines()
-               if ln.startswith(PROGRESS)]
     h, n = ctx["step"], info["steps"]
     t_last = reached[-1] if reached else 0.0
     upto = min(t_last + 1000 * h, n * h)  # progress is reported every 1000 steps
@@ -484,11 +563,10 @@ def run_isolated(ctx, case, fmus, traces):
     else:  # no step of it recorded: in instantiation or initialisation, or the compiled loop
         when = (f"before t = {upto:.6g} s simulated, with no fmi2DoStep of it recorded (last progress "
                 f"report t = {t_last:.6g} s; the case runs to {n * h:.6g} s)")
-    tail = " ".join(se.decode(errors="replace").split())[-300:]
-    if hung:
+    if how == "hung":
         what = (f"no result within the case's timeout of {timeout:.3g} s wall time (timeout_base_s + "
                 f"timeout_per_step_s x {n} steps): the process was killed; it hung {when}")
-    elif rc < 0:
+    elif rc is not None and rc < 0:
         try:
             sig = signal.Signals(-rc).name
         except ValueError:
@@ -502,29 +580,36 @@ def run_isolated(ctx, case, fmus, traces):
 
 
 def _child_main(argv):
-    """The child: run the pickled case, write ``(info, trace)``, leave without finalisation."""
+    """The child: run each case handed over (``RUN`` lines on stdin) and answer; leave
+    without interpreter finalisation at the end of stdin."""
     global _PROGRESS_OUT
-    inp, out, ppid = argv[0], argv[1], int(argv[2])
+    d, ppid = Path(argv[0]), int(argv[1])
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from .executors import _watch_parent
 
     _watch_parent(ppid)
+    from ..cosim import fmi_host
     from .case_run import run_one
 
-    with open(inp, "rb") as fh:
-        ctx, case, fmus, traces = pickle.load(fh)
+    _watch_do_step(str(d / "clock"))
     _PROGRESS_OUT = sys.stdout
-    result = run_one(ctx, case, fmus, traces)
-    tmp = out + ".part"
-    with open(tmp, "wb") as fh:
-        pickle.dump(result, fh)
-    os.replace(tmp, out)
-    from ..cosim import fmi_host
-
+    for line in sys.stdin:
+        if line.strip() != "RUN":
+            continue
+        with open(d / "case.pkl", "rb") as fh:
+            ctx, case, fmus, traces = pickle.load(fh)
+        result = run_one(ctx, case, fmus, traces)
+        with open(d / "result.pkl.part", "wb") as fh:
+            pickle.dump(result, fh)
+        os.replace(d / "result.pkl.part", d / "result.pkl")
+        sys.stdout.write("\nnanopos-done\n")
+        sys.stdout.flush()
     fmi_host._cleanup()
     sys.stdout.flush()
     os._exit(0)
 
 
-if __name__ == "__main__":
-    _child_main(sys.argv[1:])
+if __name__ == "__main__":  # the package's module, not this __main__ copy: one set of globals
+    from nanopos.experiments.own_fmu import _child_main as _main
+
+    _main(sys.argv[1:])
