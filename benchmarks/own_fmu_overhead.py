@@ -5,7 +5,8 @@
 
 The project's own PidController.fmu is declared a second time as a user model (``[models.MyPid]``,
 the same file): its cases run in a child process per case with a timeout, the built-in ones in
-the worker.  Both sets go through the local pool in this process (``--jobs 1``), interleaved over the
+the worker.  The child is started on the first user case and kept (one per worker
+process): the first repeat shows its start, spread over ``--cases``.  Both sets go through the local pool in this process (``--jobs 1``), interleaved over the
 repeats; timed: the executor's run of the cases, traces included (no files, no report).
 Printed: wall time per case (median and minimum over the repeats) of each, the difference
 (the child's start, pickling and reading back) and whether the traces are equal (they must be:
@@ -109,7 +110,9 @@ def main() -> int:
     print(f"{args.cases} cases of {steps} steps, {args.fmus} FMUs, --jobs 1, {args.repeats} repeats "
           f"(wall time per case, s: the executor's run / cases)")
     for label, ts in times.items():
-        print(f"  {label:11s} median {statistics.median(ts):.3f}  min {min(ts):.3f}")
+        print(f"  {label:11s} median {statistics.median(ts):.3f}  min {min(ts):.3f}  "
+              f"(each repeat: {', '.join(f'{t:.3f}' for t in ts)})")
+    print("  (the first repeat of the user model includes the start of this process's child, once)")
     d_med = statistics.median(times["user model"]) - statistics.median(times["built-in"])
     d_min = min(times["user model"]) - min(times["built-in"])
     print(f"  isolation cost per case: median {d_med:.3f} s, of the minima {d_min:.3f} s")
