@@ -27,7 +27,7 @@ PORTS = '{ y_ref = "r", dy_ref = "r_dot", y_s = "meas", u = "cmd" }'
 
 
 def scenario(tmp: Path, models: str, sweeps: str, fmus: str = "pythonfmu", name: str = "own",
-             duration: float = 0.02) -> Path:
+             duration: float = 0.02, ctrl: str = "PidController") -> Path:
     """A short tracking scenario (a 100 Hz triangle, 400 steps) with the given [models]
     tables and [[sweep]] tables."""
     text = f'''
@@ -50,7 +50,7 @@ model = "ScanReference"
 params = {{ waveform = "triangle", amplitude = 10.0, frequency = 100.0 }}
 
 [components.ctrl]
-model = "PidController"
+model = "{ctrl}"
 
 [components.plant]
 model = "PiezoAxis"
@@ -320,3 +320,24 @@ def test_example_scenario_validates_runs_and_checks(tmp_path, fmu_dir):
         assert a["status"] == b["status"] == "ok"
         assert b["rms_error_um"] == pytest.approx(a["rms_error_um"], rel=1e-12)  # see the C test above
     assert main(["check", str(p), "--reference", str(ref), "--out", str(out), "--quiet", "--no-plots"]) == 0
+
+
+def test_montecarlo_draws_a_user_models_parameter(foreign, tmp_path, fmu_dir):
+    """[montecarlo.draw] on the C PID's own parameter name (Kp) and on the plant: the same
+    seed and table over PidController's KP draws the same values, and each sample of the
+    C PID reproduces PidController's (tolerance: the C test above)."""
+    shutil.copy(foreign["CPid"], tmp_path)
+    rows = {}
+    for ctrl, kp in (("CPid", "Kp"), ("PidController", "KP")):
+        mc = (f'[montecarlo]\nsamples = 3\nseed = 7\n[montecarlo.draw]\n'
+              f'"ctrl.{kp}" = {{ dist = "uniform", low = 1.2, high = 1.8 }}\n'
+              f'"plant.f1" = {{ dist = "truncnormal", rel_std = 0.03, clip = 3.0 }}\n')
+        p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\n', mc, fmus="native",
+                     name=f"mc_{ctrl}", ctrl=ctrl)
+        _, res = _run(p, jobs=2)
+        rows[ctrl] = sorted(res.values(), key=lambda r: r["sample"])
+    for a, b in zip(rows["PidController"], rows["CPid"], strict=True):
+        assert a["status"] == b["status"] == "ok", (a.get("error"), b.get("error"))
+        assert b["drawn"]["ctrl.Kp"] == a["drawn"]["ctrl.KP"]
+        assert b["rms_error_um"] == pytest.approx(a["rms_error_um"], rel=1e-12)
+    assert len({r["drawn"]["ctrl.Kp"] for r in rows["CPid"]}) == 3

@@ -47,8 +47,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["UserModel", "PORT_UNITS", "parse_models", "check_models", "variables_view", "declared",
-           "is_user", "check_params", "default_of", "add_user_fmus", "context", "uses_user_model",
-           "cosimulate_user", "run_isolated", "unit_factor"]
+           "is_user", "check_params", "default_of", "parameter_names", "add_user_fmus", "context",
+           "uses_user_model", "cosimulate_user", "run_isolated", "unit_factor"]
 
 #: the unit of each port of the loop, as the built-in FMUs declare it
 PORT_UNITS = {"y_ref": "um", "dy_ref": "um/s", "y_s": "V", "u": "V", "y": "um", "H": "um",
@@ -278,6 +278,11 @@ def check_params(f, comp, model, params, vars_) -> None:
     where = f" (case {vars_})" if vars_ else ""
     m = declared()[model]
     _check_values(f, f"components.{comp}.params", model, m.variables, params, where)
+
+
+def parameter_names(model) -> set:
+    """The parameter names of the user model ``model`` (causality parameter)."""
+    return {n for n, v in declared()[model].variables.items() if v.causality == "parameter"}
 
 
 def default_of(model, param):

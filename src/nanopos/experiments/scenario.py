@@ -913,7 +913,10 @@ def _montecarlo(f, raw, base, samples_override):
             raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {list(base)}")
         if par == "model":
             raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
-        known = getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
+        from . import own_fmu  # own-FMU hook (issue 26): a user model's parameters from its FMU
+
+        known = own_fmu.parameter_names(base[comp][0]) if own_fmu.is_user(base[comp][0]) else \
+            getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
         if known is not None and par not in known:
             raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; "
                                 f"parameters: {sorted(known)}")
