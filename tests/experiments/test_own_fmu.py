@@ -139,6 +139,11 @@ def test_pythonfmu_pid_under_other_names_reproduces_pid_controller(foreign_py, t
             assert b[k] == a[k]
     meta = json.loads((final / "metrics.json").read_text())
     assert [c["models"]["ctrl"] for c in meta["cases"]] == ["PidController", "ForeignPid"]
+    import hashlib
+
+    um = meta["user_models"]["ForeignPid"]
+    assert um["fmu"] == "ForeignPid.fmu" and um["ports"]["u"] == "cmd" and um["scales"] == {}
+    assert um["sha256"] == hashlib.sha256((tmp_path / "ForeignPid.fmu").read_bytes()).hexdigest()
 
 
 def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, tmp_path, fmu_dir):
@@ -160,6 +165,7 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     res = {c["id"]: c for c in meta["cases"]}
     ok_pid, ok_c = res["ok_pid"], res["ok_cpid"]
     assert ok_pid["status"] == ok_c["status"] == "ok", (ok_pid.get("error"), ok_c.get("error"))
+    assert meta["user_models"]["CPid"]["scales"] == {"r": 1e-6, "r_dot": 1e-6, "cmd": 1e-3}
     abort, hang = res["bad_cpid_mode1"], res["bad_cpid_mode2"]
     assert abort["status"] == hang["status"] == "failed"
     assert "CPid (CPid.fmu)" in abort["error"] and "SIGABRT" in abort["error"], abort["error"]

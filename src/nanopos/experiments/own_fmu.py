@@ -340,6 +340,18 @@ def add_user_fmus(sc, fmus: dict) -> dict:
     return {**fmus, **{n: str(m.path) for n, m in models.items()}} if models else fmus
 
 
+def metadata_entry(sc) -> dict:
+    """metrics.json's ``user_models``: per user model its file (as the scenario names it),
+    sha256, ports, start values and unit factors (empty without user models)."""
+    models = getattr(sc, "models", None) or {}
+    if not models:
+        return {}
+    raw = (getattr(sc, "raw", None) or {}).get("models", {})
+    return {"user_models": {n: {"fmu": raw.get(n, {}).get("fmu", m.fmu_name), "sha256": m.sha256,
+                                "ports": m.ports, "params": m.params, "scales": m.scales}
+                            for n, m in models.items()}}
+
+
 def context(sc) -> dict:
     """The case-context entry of the user models (empty without any)."""
     models = getattr(sc, "models", None) or {}

@@ -144,4 +144,11 @@ def metadata(sc, results, jobs):
         "metrics": sc.metrics, "jobs": jobs,
         "plant_defaults": PiezoAxisPlant.PARAM_DEFAULTS,
         "cases": results,
+        **_own_fmu_metadata(sc),  # own-FMU hook (issue 26): "user_models", when the scenario has any
     }
+
+
+def _own_fmu_metadata(sc) -> dict:
+    from .own_fmu import metadata_entry
+
+    return metadata_entry(sc)
