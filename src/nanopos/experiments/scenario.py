@@ -120,7 +120,8 @@ class Scenario:
     ``cases`` (:class:`Case`); the parsed TOML as ``raw``; the ``check`` spec
     (:class:`CheckSpec`), the ``montecarlo`` table (None without one), the
     ``total_steps`` of all cases and the kind of FMU they run on, ``fmus``
-    (:data:`FMU_KINDS`).
+    (:data:`FMU_KINDS`); the user's own FMUs of the ``[models]`` tables, ``models``
+    (name -> :class:`.own_fmu.UserModel`, docs/own-fmu.md).
     """
 
     path: Path
