@@ -184,7 +184,7 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     assert ok_c["rms_error_um"] == pytest.approx(ok_pid["rms_error_um"], rel=1e-12)
 
 
-def test_mismatched_units_are_refused(foreign, tmp_path):
+def test_mismatched_units_are_refused(foreign, tmp_path, capsys):
     shutil.copy(foreign["CPid_A"], tmp_path / "CPid.fmu")
     p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}',
                  '[[sweep]]\n"ctrl.model" = ["CPid"]')
@@ -193,6 +193,12 @@ def test_mismatched_units_are_refused(foreign, tmp_path):
     e = ei.value
     assert e.key == "models.CPid.ports.u" and e.value == "cmd"
     assert "'A'" in str(e) and "'V'" in str(e) and str(p) in str(e)
+    from nanopos.experiments.cli import main
+
+    capsys.readouterr()
+    assert main(["validate", str(p)]) == 2  # nothing runs: one line on stderr, exit 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: {p}: models.CPid.ports.u = 'cmd': "), err
 
 
 def _no_cs(t):
