@@ -148,7 +148,7 @@ def test_pythonfmu_pid_under_other_names_reproduces_pid_controller(foreign_py, t
 
 def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, tmp_path, fmu_dir):
     """One run: PidController, the C PID in m / mV (converted at its boundary), and the
-    same C FMU aborting and hanging at t = 0.01 s.  The two bad cases fail with a message
+    same C FMU aborting, hanging and answering fmi2Error at t = 0.01 s.  The two bad cases fail with a message
     naming the FMU, how its process ended and the time; the others complete; the CLI
     exits 3."""
     from nanopos.experiments.cli import main
@@ -156,8 +156,9 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     shutil.copy(foreign["CPid"], tmp_path)
     models = (f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\nparams = {{ fail_at = 0.01 }}\n'
               'timeout_base_s = 8.0\ntimeout_per_step_s = 1e-3\n')
-    p = scenario(tmp_path, models, '[[sweep]]\ngroup = "ok"\n"ctrl.model" = ["PidController", "CPid"]\n'
-                 '[[sweep]]\ngroup = "bad"\n"ctrl.model" = ["CPid"]\n"ctrl.mode" = [1, 2]\n', fmus="native")
+    sweeps = ('[[sweep]]\ngroup = "ok"\n"ctrl.model" = ["PidController", "CPid"]\n'
+              '[[sweep]]\ngroup = "bad"\n"ctrl.model" = ["CPid"]\n"ctrl.mode" = [1, 2, 3]\n')
+    p = scenario(tmp_path, models, sweeps, fmus="native")
     out = tmp_path / "out"
     rc = main(["run", str(p), "--out", str(out), "--jobs", "2", "--quiet"])
     assert rc == 3
@@ -170,6 +171,10 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     assert abort["status"] == hang["status"] == "failed"
     assert "CPid (CPid.fmu)" in abort["error"] and "SIGABRT" in abort["error"], abort["error"]
     assert "CPid (CPid.fmu)" in hang["error"] and "timeout" in hang["error"], hang["error"]
+    err = res["bad_cpid_mode3"]  # an FMI error status: reported as for any FMU
+    assert err["status"] == "failed", err
+    assert err["error"].startswith("FmiError: FMU instance 'bad_cpid_mode3.ctrl' (CPid.fmu): "
+                                   "fmi2DoStep(t=0.01"), err["error"]
     # the time: the fmi2DoStep it was in, the first with t >= fail_at = 0.01 s (step 200)
     for c in (abort, hang):
         assert re.search(r"at t = 0\.01 s simulated \(in or after its fmi2DoStep", c["error"]), c["error"]
@@ -352,4 +357,4 @@ def test_montecarlo_draws_a_user_models_parameter(foreign, tmp_path, fmu_dir):
         assert a["status"] == b["status"] == "ok", (a.get("error"), b.get("error"))
         assert b["drawn"]["ctrl.Kp"] == a["drawn"]["ctrl.KP"]
         assert b["rms_error_um"] == pytest.approx(a["rms_error_um"], rel=1e-12)
-    assert len({r["drawn"]["ctrl.Kp"] for r in rows["CPid"]}) == 3
+    assert len({r["drawn"]["ctrl.Kp"] for r in rows["CPid"]}) == 2

@@ -5,8 +5,8 @@
   ``cmd``; parameters ``Kp``, ``Ki``, ``Kd``, ``sens``).
 * :func:`build_c_pid`: the same law as a self-contained C FMI 2.0 Co-Simulation FMU (its
   own entry points, not the project's glue), in other units (``r`` in m, ``cmd`` in mV)
-  and with a ``mode`` parameter: 0 runs, 1 calls ``abort()`` and 2 loops forever at the
-  first step with ``t >= fail_at``.
+  and with a ``mode`` parameter: 0 runs, 1 calls ``abort()``, 2 loops forever and 3 answers
+  fmi2Error at the first step with ``t >= fail_at``.
 * :func:`repackage`: an FMU with its modelDescription edited (variables renamed, units or
   capabilities changed), the binary kept.
 """
@@ -141,6 +141,7 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     if (t >= p->x[FAIL_AT]) {
         if (p->i[MODE] == 1) abort();
         if (p->i[MODE] == 2) { volatile int spin = 1; while (spin) { } }
+        if (p->i[MODE] == 3) return ERR;
     }
     double *x = p->x;
     double e = x[R] * 1e6 / x[SENS] - x[MEAS];
