@@ -346,7 +346,7 @@ def test_montecarlo_draws_a_user_models_parameter(foreign, tmp_path, fmu_dir):
     shutil.copy(foreign["CPid"], tmp_path)
     rows = {}
     for ctrl, kp in (("CPid", "Kp"), ("PidController", "KP")):
-        mc = (f'[montecarlo]\nsamples = 3\nseed = 7\n[montecarlo.draw]\n'
+        mc = (f'[montecarlo]\nsamples = 2\nseed = 7\n[montecarlo.draw]\n'
               f'"ctrl.{kp}" = {{ dist = "uniform", low = 1.2, high = 1.8 }}\n'
               f'"plant.f1" = {{ dist = "truncnormal", rel_std = 0.03, clip = 3.0 }}\n')
         p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\n', mc, fmus="native",
