@@ -219,12 +219,11 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
             known = sorted(n for n, x in variables.items() if x.causality in ("input", "output"))
             raise _err(f, f"{key}.ports.{ours}", its, f"{fmu.name} has no input or output {its!r}; "
                        f"its inputs and outputs: {known}")
-    mapped = set(ports.values())
     scales = {}
+    rev = {i: o for o, i in ports.items()}  # its variable -> our port
     for its, v in variables.items():
-        ours = next((o for o, i in ports.items() if i == its), None)
-        if ours is None and its not in mapped:
-            ours = its if its not in ports else None
+        # a mapped variable is our port; an unmapped one keeps its name unless a mapping took it
+        ours = rev.get(its, its if its not in ports else None)
         if ours is None or ours not in PORT_UNITS or v.causality not in ("input", "output"):
             continue
         unit = _unit_of(v)
