@@ -65,7 +65,9 @@ def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
     if not hasattr(sc, "cases"):
         sc = load_scenario(sc)
         check_against_fmus(sc, fmus)
-    info, trace = run_one(case_context(sc), sc.cases[case_index], fmus, traces=True)
+    from .own_fmu import add_user_fmus  # own-FMU hook (issue 26)
+
+    info, trace = run_one(case_context(sc), sc.cases[case_index], add_user_fmus(sc, fmus), traces=True)
     if trace is not None:
         write_csv(Path(out_dir) / info["csv"], trace)
     return info
@@ -114,4 +116,11 @@ def metadata(sc, results, jobs):
         "metrics": sc.metrics, "jobs": jobs,
         "plant_defaults": PiezoAxisPlant.PARAM_DEFAULTS,
         "cases": results,
+        **_own_fmu_metadata(sc),  # own-FMU hook (issue 26): "user_models", when the scenario has any
     }
+
+
+def _own_fmu_metadata(sc) -> dict:
+    from .own_fmu import metadata_entry
+
+    return metadata_entry(sc)

@@ -49,7 +49,7 @@ this module loads a file through them and re-exports their public names.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .scenario_cases import Case, _case_id, _cases, _check_steps, check_against_fmus  # noqa: F401
@@ -100,7 +100,8 @@ class Scenario:
     ``cases`` (:class:`Case`); the parsed TOML as ``raw``; the ``check`` spec
     (:class:`CheckSpec`), the ``montecarlo`` table (None without one), the
     ``total_steps`` of all cases and the kind of FMU they run on, ``fmus``
-    (:data:`FMU_KINDS`).
+    (:data:`FMU_KINDS`); the user's own FMUs of the ``[models]`` tables, ``models``
+    (name -> :class:`.own_fmu.UserModel`, docs/own-fmu.md).
     """
 
     path: Path
@@ -119,6 +120,7 @@ class Scenario:
     montecarlo: dict | None = None  # the validated [montecarlo] table (samples, seed, draw, ...)
     total_steps: int = 0
     fmus: str = "pythonfmu"  # which kind of FMU the cases run on (FMU_KINDS)
+    models: dict = field(default_factory=dict)  # own-FMU hook: [models] name -> own_fmu.UserModel
 
 
 def load_scenario(path, samples: int | None = None, force: bool = False) -> Scenario:
@@ -141,6 +143,18 @@ def load_scenario(path, samples: int | None = None, force: bool = False) -> Scen
     path = Path(path)
     f = str(path)
     raw = _read_toml(f, path)  # unreadable: nothing else can be checked
+    from . import own_fmu  # own-FMU hook (issue 26): [models.X] names usable as models
+
+    models = own_fmu.parse_models(f, raw, path)
+    with own_fmu.declaring(models):
+        sc = _expand(path, f, raw, samples, force)
+    sc.models = models
+    own_fmu.check_models(sc)
+    return sc
+
+
+def _expand(path, f, raw, samples, force) -> Scenario:
+    """:func:`load_scenario` after the file is read (and its ``[models]`` declared)."""
     p = Problems()
     with p.collect():
         _top_keys(f, raw)

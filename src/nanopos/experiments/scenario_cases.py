@@ -160,6 +160,12 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
     f = str(sc.path)
     mds = {}
 
+    from . import own_fmu  # own-FMU hook (issue 26): user models, under the scenario's port names
+
+    fmu_paths = own_fmu.add_user_fmus(sc, fmu_paths)
+    for n, m in sc.models.items():
+        mds[n] = own_fmu.variables_view(m)
+
     def md_of(model, key):
         if model not in mds:
             p = fmu_paths.get(model)
@@ -265,12 +271,20 @@ def _normalise(cc):
 
 
 def _default(model, param):
+    from . import own_fmu  # own-FMU hook (issue 26)
+
+    if own_fmu.is_user(model):
+        return own_fmu.default_of(model, param)
     cls = core_class(model)
     return getattr(cls, "PARAM_DEFAULTS", {}).get(param)
 
 
 def _check_params(f, comp, model, params, vars_):
     where = f" (case {vars_})" if vars_ else ""
+    from . import own_fmu  # own-FMU hook (issue 26): checked against its model description
+
+    if own_fmu.is_user(model):
+        return own_fmu.check_params(f, comp, model, params, vars_)
     try:
         cls = core_class(model)
     except ImportError as exc:

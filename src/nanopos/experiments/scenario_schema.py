@@ -23,7 +23,8 @@ from ..cosim.master import COUPLINGS
 from ..cosim.registry import COMPONENTS
 
 _TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
-        "metrics", "sweep", "check", "montecarlo", "tuned"}
+        "metrics", "sweep", "check", "montecarlo", "tuned",
+        "models"}  # own-FMU hook (issue 26): [models.<Name>] tables, own_fmu.py
 _RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
         "min_transient", "duration", "transient", "fmus"}
 #: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
@@ -443,8 +444,14 @@ def _tuned(f, raw, base, path) -> tuple:
 
 
 def _check_model(f, key, model):
+    from . import own_fmu  # own-FMU hook (issue 26): a [models.X] name is a model too
+
+    if own_fmu.is_user(model):
+        return
     if not isinstance(model, str) or model not in COMPONENTS:
-        raise ScenarioError(f, key, model, f"unknown model; one of {sorted(COMPONENTS)}")
+        raise ScenarioError(f, key, model, f"unknown model; one of {sorted(COMPONENTS)}"
+                            + (f" or the scenario's [models] {sorted(own_fmu.declared())}"
+                               if own_fmu.declared() else ""))
 
 
 
