@@ -1,7 +1,8 @@
 """The package's layers, read from the modules' imports, and what each FMU carries.
 
-Layers (``nanopos/__init__.py``): physics 0 < control 1 < cosim 2 < studies 3 <
-experiments 4.  A module may import modules of its own layer or lower ones; the
+Layers (``nanopos/__init__.py``): declare -1 (the declaration language, standard
+library only) < physics 0 < control 1 < cosim 2 < studies 3 < experiments 4.  A module
+may import modules of its own layer or lower ones; the
 import graph of ``src/nanopos`` (imports inside functions included) has no cycle.
 Physics and control know nothing about FMI.
 """
@@ -19,7 +20,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src"
-RANK = {"physics": 0, "control": 1, "cosim": 2, "studies": 3, "experiments": 4}
+RANK = {"declare": -1, "physics": 0, "control": 1, "cosim": 2, "studies": 3, "experiments": 4}
 FMI_MODULES = {"fmpy", "pythonfmu", "ctypes", "matplotlib", "tqdm", "dask", "distributed"}
 
 
@@ -125,7 +126,7 @@ def test_the_cycle_check_sees_function_level_imports():
     assert "nanopos.experiments.cli" not in GRAPH["nanopos.experiments.plots"][0]
 
 
-@pytest.mark.parametrize("layer", ["physics", "control"])
+@pytest.mark.parametrize("layer", ["declare", "physics", "control"])
 def test_physics_and_control_know_nothing_about_fmi(layer):
     for m, (_, outer) in GRAPH.items():
         if _layer(m) == RANK[layer]:
@@ -153,22 +154,20 @@ def _fmu_modules(fmu: Path) -> tuple[str, set[str], str]:
     return pkg, mods, script
 
 
-BASE = {"__init__.py", "cosim/__init__.py", "cosim/slave.py", "physics/__init__.py",
-        "physics/params.py"}
+BASE = {"__init__.py", "declare.py", "cosim/__init__.py", "cosim/slave.py", "physics/__init__.py",
+        "physics/params.py", "cosim/declarations/__init__.py"}
+_D = "cosim/declarations/"
+_CTRL = {"physics/hysteresis.py", "control/__init__.py", "control/feedforward.py", "control/stepsize.py"}
 EXPECTED = {
-    "PiezoAxis": BASE | {"physics/plant.py", "physics/linear.py", "physics/hysteresis.py",
-                         "physics/bench.py"},
-    "ScanReference": BASE | {"physics/reference.py"},
-    "PidController": BASE | {"physics/hysteresis.py", "control/__init__.py", "control/pid.py",
-                             "control/_baseline.py", "control/feedforward.py", "control/stepsize.py"},
-    "PpfiController": BASE | {"physics/hysteresis.py", "control/__init__.py", "control/ppfi.py",
-                              "control/_baseline.py", "control/feedforward.py", "control/stepsize.py"},
-    "GfntsmcController": BASE | {"physics/hysteresis.py", "physics/linear.py", "control/__init__.py",
-                                 "control/gfntsmc.py", "control/_smc.py", "control/jets.py",
-                                 "control/observer.py", "control/feedforward.py", "control/stepsize.py"},
-    "LhosmcController": BASE | {"physics/hysteresis.py", "physics/linear.py", "control/__init__.py",
-                                "control/lhosmc.py", "control/_smc.py", "control/observer.py",
-                                "control/feedforward.py", "control/stepsize.py"},
+    "PiezoAxis": BASE | {_D + "piezo_axis.py", "physics/plant.py", "physics/linear.py",
+                         "physics/hysteresis.py", "physics/bench.py"},
+    "ScanReference": BASE | {_D + "scan_reference.py", "physics/reference.py"},
+    "PidController": BASE | _CTRL | {_D + "pid.py", "control/pid.py", "control/_baseline.py"},
+    "PpfiController": BASE | _CTRL | {_D + "ppfi.py", "control/ppfi.py", "control/_baseline.py"},
+    "GfntsmcController": BASE | _CTRL | {_D + "gfntsmc.py", "physics/linear.py", "control/gfntsmc.py",
+                                         "control/_smc.py", "control/jets.py", "control/observer.py"},
+    "LhosmcController": BASE | _CTRL | {_D + "lhosmc.py", "physics/linear.py", "control/lhosmc.py",
+                                        "control/_smc.py", "control/observer.py"},
 }
 
 

@@ -213,9 +213,10 @@ def test_out_of_range_values_are_refused_where_set(name, value):
 @pytest.mark.parametrize("name,value", [("rc_gain", 0.0), ("rc_gain", 2.0), ("rc_gain", math.nan),
                                         ("rc_lead", -1), ("rc_lead", 65), ("rc_order", 129),
                                         ("rc_order", -1), ("rc_period", -0.01), ("rc_period", math.inf)])
-def test_the_model_checks_them_again_with_the_cores_message(host_plain, name, value):
-    """Driven without the glue (model.h directly), initialize refuses the same values with
-    the Python core's own message."""
+def test_the_declared_checks_refuse_them_with_the_cores_message(host_plain, name, value):
+    """Driven without the glue's state machine (model.h directly), the declared checks
+    (vt_check_parameters, generated from the declaration the core applies too) refuse the
+    same values with the Python core's own message."""
     from nanopos.control.gfntsmc import Gfntsmc
 
     with pytest.raises(ValueError) as exc:
@@ -309,7 +310,8 @@ HOST_C = r"""
 /* C host of the repetitive-control tests (tests/test_native_gfntsmc_rc.py): the model
  * contract called directly, model.c included for its internals.
  *   host taps K   prints w_0..w_2K of rc_binomial_taps (C99 %a, exact)
- *   host init NAME VALUE   sets one parameter, initialises, prints the answer and message
+ *   host init NAME VALUE   sets one parameter, applies the declared checks, initialises,
+ *                 prints the answer and message
  *   host loops    closes the loop over a crude plant (one 716 Hz mode, one sample of delay)
  *                 for every design below: ulp jitter of h, h -> 1.2 h (N changes, the tables
  *                 restart), a step size whose N does not fit (discarded, the instance
@@ -466,6 +468,11 @@ int main(int argc, char **argv)
         ModelLog log = {sink, NULL};
         MODEL_INTERFACE.set_defaults(store.bytes);
         set(store.bytes, argv[2], strtod(argv[3], NULL));
+        char why[512];
+        if (vt_check_parameters(store.bytes, why, sizeof why) != NULL) {  /* the declared checks */
+            printf("%d invalid parameters: %s\n", MODEL_ERROR, why);
+            return 0;
+        }
         int rc = MODEL_INTERFACE.initialize(store.bytes, 0.0, &log);
         printf("%d %s\n", rc, rc == MODEL_OK ? "" : last_msg);
         return 0;

@@ -467,7 +467,7 @@ def test_declared_range_ends_are_accepted_by_both_twins(model, name, value):
 def test_bouc_wen_coefficients_together_are_refused_by_both_twins(params, why):
     """Each value within its declared range, together they let h grow without bound:
     both twins refuse them at fmi2ExitInitializationMode, in the same words
-    (piezo_axis_fmu.check_bouc_wen, PiezoAxis/model.c check_bouc_wen)."""
+    (the declared CONSTRAINTS of nanopos/cosim/declarations/piezo_axis.py)."""
     lib = NativeLib(native_fmu("PiezoAxis"))
     r = Raw(lib)
     assert r.SetupExperiment(0, 0.0, 0.0, 0, 0.0) == OK and r.EnterInitializationMode() == OK

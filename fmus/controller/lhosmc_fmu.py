@@ -13,26 +13,18 @@ are taken as zero.
 # the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
 from nanopos.control import lhosmc as _core
 from nanopos.cosim import slave as _slave
+from nanopos.cosim.declarations import lhosmc as _decl
 
-CHECKS = {
-    "design_modes": _slave.one_of(1, 2, 3, 4), "design_delay": _slave.one_of(0, 1, 2),
-    "delay_steps": _slave.one_of(0, 1), "k_sw": _slave.nonneg,
-    **{k: _slave.positive for k in ("beta", "phi1", "bl", "e_scale", "kf_qv", "kf_qw", "kf_r", "sensor_gain",
-                                    "d", "u_max")},
-}
-
-#: the ports and parameters, in value-reference order (the native twin is generated from them)
-VARIABLES = [*_slave.controller_ports("higher derivatives taken as 0"),
-             *_slave.params_from_specs(_core.Lhosmc, _core.PARAM_SPECS, CHECKS)]
+#: the declaration (nanopos.cosim.declarations): CHECKS, VARIABLES as there
+CHECKS = _decl.CHECKS
+VARIABLES = _decl.VARIABLES
 
 
 class LhosmcController(_slave.ControllerSlave):
-    description = ("LHOSMC: linear high-order sliding surface (1 + beta s)^(n-1) e, equivalent control, "
-                   "boundary-layer switching, Kalman phase observer, stable inversion of B, inverse "
-                   "Bouc-Wen feedforward.")
+    description = _decl.DESCRIPTION
 
     core_class = _core.Lhosmc
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.declare(VARIABLES)
+        self.declare(VARIABLES, _decl.CONSTRAINTS, _decl.PRESETS)

@@ -11,27 +11,14 @@ the output ``u`` is the command held over ``[t, t + h]``.
 # the file's namespace (nanopos.cosim.slave._SlaveMeta); the slave must be the only one.
 from nanopos.control import pid as _core
 from nanopos.cosim import slave as _slave
+from nanopos.cosim.declarations import pid as _decl
 
-_D = _core.Pid.PARAM_DEFAULTS
-#: the ports and parameters, in value-reference order (the native twin is generated from them)
-VARIABLES = [
-    *_slave.controller_ports("not used by the PID"),
-    _slave.Param("KP", _D["KP"], "proportional gain", "V/V", _slave.nonneg),
-    _slave.Param("KI", _D["KI"], "integral gain (backward difference)", "1/s", _slave.nonneg),
-    _slave.Param("KD", _D["KD"], "derivative gain (backward difference)", "s", _slave.nonneg),
-    _slave.Param("tau_d", _D["tau_d"], "derivative filter time constant, KD*s/(tau_d*s + 1); "
-                 "0 = unfiltered, as published", "s", _slave.nonneg),
-    _slave.Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
-                 "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)", kind="boolean"),
-    _slave.Param("ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H*", "1"),
-    *_slave.feedforward_model_params(_D),
-]
+#: the declaration (nanopos.cosim.declarations): VARIABLES as there
+VARIABLES = _decl.VARIABLES
 
 
 class PidController(_slave.ControllerSlave):
-    description = ("PID baseline (paper Sec. 4.2) on the error y_ref/sensor_gain - y_s in sensor volts, "
-                   "backward-difference I and D, optional derivative filter and inverse Bouc-Wen "
-                   "feedforward.")
+    description = _decl.DESCRIPTION
 
     core_class = _core.Pid
 

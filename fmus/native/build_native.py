@@ -125,6 +125,7 @@ def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -
     for f in source_files(model):
         digest.update(f.name.encode() + f.read_bytes())
     digest.update(script.read_bytes())
+    digest.update(repr((info["constraints"], info["presets"])).encode())  # the declared checks
     guid = codegen.model_guid(model, variables, digest.digest())
     work = tmp / model
     srcdir = work / "sources"
@@ -133,7 +134,7 @@ def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -
         if (srcdir / f.name).exists():
             raise ValueError(f"{model}: two source files named {f.name}")
         shutil.copyfile(f, srcdir / f.name)
-    codegen.write(model, variables, srcdir, guid)
+    codegen.write(model, variables, srcdir, guid, info["constraints"], info["presets"])
     c_files = sorted(p.name for p in srcdir.glob("*.c"))
 
     lib = work / "binaries" / "linux64" / f"{model}.so"

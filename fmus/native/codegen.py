@@ -14,9 +14,10 @@ For a model ``M`` it writes
   model's GUID.
 
 The variables come from the one declaration both twins are built from: the
-module-level ``VARIABLES`` list of the FMU script ``fmus/*/<name>_fmu.py``
-(``nanopos.cosim.slave.Port`` / ``Param``, with the parameter checks as
-``Check`` objects; ``read_declaration``), in value-reference order, so the two
+module-level ``VARIABLES`` list of ``nanopos.cosim.declarations.<name>`` for the FMU
+script ``fmus/*/<name>_fmu.py`` (``nanopos.declare.Port`` / ``Param``, with the
+parameter checks as ``Check`` objects; ``read_declaration``; no pythonfmu needed),
+in value-reference order, so the two
 twins share names, value references, causalities, variabilities, start values,
 units and checks.  The native modelDescription is written from the same list
 (``model_description``).  ``read_fmu`` reads the variables of a built FMU instead
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import importlib.util
+import importlib
 import re
 import sys
 import zipfile
@@ -90,20 +91,19 @@ def read_fmu(fmu: Path) -> tuple[ET.Element, list[Variable]]:
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _load_script(script: Path):
-    """Import an FMU script by path (with the project's src/ importable)."""
+def declaration_module(script: Path) -> str:
+    """The declaration module of an FMU script: ``fmus/<kind>/<name>_fmu.py`` is declared
+    by ``nanopos.cosim.declarations.<name>``."""
+    return f"nanopos.cosim.declarations.{Path(script).stem.removesuffix('_fmu')}"
+
+
+def _load_declaration(script: Path):
+    """Import the declaration of an FMU script (with the project's src/ importable); it
+    needs no pythonfmu."""
     src = str(ROOT / "src")
     if src not in sys.path:
         sys.path.insert(0, src)
-    name = f"_nanopos_decl_{script.stem}"
-    spec = importlib.util.spec_from_file_location(name, script)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.modules.pop(name, None)
-    return mod
+    return importlib.import_module(declaration_module(script))
 
 
 def _start_text(kind: str, value) -> str:
@@ -114,16 +114,19 @@ def _start_text(kind: str, value) -> str:
     return repr(float(value))
 
 
-def read_declaration(script: Path, model: str) -> tuple[dict, list[Variable]]:
-    """(model info, variables) of class ``model`` declared by the FMU script: the
-    module-level ``VARIABLES`` in value-reference order."""
-    mod = _load_script(Path(script))
-    cls = getattr(mod, model)
-    from nanopos.cosim import slave as sl
+def read_declaration(script: Path, model: str, module=None) -> tuple[dict, list[Variable]]:
+    """(model info, variables) of ``model`` as its declaration module declares them (the
+    module-level ``VARIABLES`` in value-reference order; ``module``: that module object,
+    default the one of ``script``, :func:`declaration_module`).  The info carries the
+    declared ``constraints`` and ``presets`` too."""
+    mod = module if module is not None else _load_declaration(Path(script))
+    from nanopos import declare as sl
 
+    if getattr(mod, "MODEL", model) != model:
+        raise ValueError(f"{script}: its declaration {mod.__name__} declares {mod.MODEL}, not {model}")
     decl = getattr(mod, "VARIABLES", None)
     if not decl:
-        raise ValueError(f"{script}: no module-level VARIABLES declaration")
+        raise ValueError(f"{mod.__name__}: no module-level VARIABLES declaration")
     out = []
     for vr, d in enumerate(decl):
         typ = {"real": "Real", "integer": "Integer", "boolean": "Boolean"}[d.kind]
@@ -140,10 +143,11 @@ def read_declaration(script: Path, model: str) -> tuple[dict, list[Variable]]:
         out.append(Variable(name=d.name, vr=vr, type=typ, causality=causality, variability=variability,
                             start=_start_text(d.kind, d.start), unit=d.unit, description=d.description,
                             initial=initial, check=check, check_args=args))
-    info = dict(model=model, description=getattr(cls, "description", ""),
-                author=getattr(cls, "author", ""), license=getattr(cls, "license", ""),
-                version=getattr(cls, "version", ""), default_experiment=sl.DEFAULT_EXPERIMENT,
-                units={u: sl.UNITS[u] for u in sorted({v.unit for v in out if v.unit})})
+    info = dict(model=model, description=getattr(mod, "DESCRIPTION", ""),
+                author=sl.AUTHOR, license=sl.LICENSE, version=sl.VERSION,
+                default_experiment=sl.DEFAULT_EXPERIMENT,
+                units={u: sl.UNITS[u] for u in sorted({v.unit for v in out if v.unit})},
+                constraints=list(getattr(mod, "CONSTRAINTS", ())), presets=getattr(mod, "PRESETS", None))
     return info, out
 
 
@@ -257,8 +261,85 @@ def model_guid(model: str, variables: list[Variable], salt: bytes = b"") -> str:
     return f"{{{x[0:8]}-{x[8:12]}-{x[12:16]}-{x[16:20]}-{x[20:32]}}}"
 
 
-def generate(model: str, variables: list[Variable], guid: str) -> tuple[str, str]:
-    """(<Model>_vars.h, <Model>_vars.c) source texts."""
+def _kinds(variables: list[Variable]) -> dict:
+    return {v.name: {"Real": "real", "Integer": "integer", "Boolean": "boolean"}[v.type] for v in variables}
+
+
+def _c_presets(model: str, variables: list[Variable], presets) -> list[str]:
+    """``<Model>Vars_presets``: the parameters as the model uses them (the declared preset
+    tables applied to a copy)."""
+    params = {v.name: v for v in variables if v.causality == "parameter"}
+    out = [f"void {model}Vars_presets(const {model}Vars *v, {model}Vars *out)", "{", "    *out = *v;"]
+    if presets is not None:
+        sel = params.get(presets.selector)
+        if sel is None or sel.type != "Integer":
+            raise ValueError(f"{model}: preset selector {presets.selector!r} is not an Integer parameter")
+        for code, table in sorted(presets.tables.items()):
+            out.append(f"    if (v->{presets.selector} == {int(code)}) {{")
+            for name, value in table.items():
+                var = params.get(name)
+                if var is None:
+                    raise ValueError(f"{model}: preset {code} sets {name!r}, not a parameter")
+                if name == presets.selector:
+                    raise ValueError(f"{model}: preset {code} sets its own selector {name!r}")
+                lit = c_start(Variable(name, 0, var.type, "parameter", "fixed", _preset_text(var, value)))
+                out.append(f"        out->{name} = {lit};")
+            out.append("    }")
+    out += ["}", ""]
+    return out
+
+
+def _preset_text(var: Variable, value) -> str:
+    if var.type == "Boolean":
+        return "true" if value else "false"
+    if var.type == "Integer":
+        if float(value) != int(value):
+            raise ValueError(f"preset value {value!r} of Integer parameter {var.name} is not an integer")
+        return str(int(value))
+    return repr(float(value))
+
+
+def _c_constraints(model: str, variables: list[Variable], constraints) -> list[str]:
+    """``model_constraints`` (vartable.h): the declared constraints in their order, on the
+    values after the presets, with the messages of nanopos.declare.Constraint."""
+    params = {v.name for v in variables if v.causality == "parameter"}
+    kinds = _kinds(variables)
+    for c in constraints:
+        missing = c.names() - params
+        if missing:
+            raise ValueError(f"{model}: constraint {c.expr!r} reads {sorted(missing)}, not parameters")
+    out = ["const char *model_constraints(const void *vars, char *buf, size_t n)", "{"]
+    if not constraints:
+        out += ["    (void)vars;", "    (void)buf;", "    (void)n;", "    return NULL;", "}", ""]
+        return out
+    out += [f"    {model}Vars e;", f"    {model}Vars_presets((const {model}Vars *)vars, &e);",
+            "    if (n == 0) return \"\";", "    buf[0] = '\\0';"]
+    for c in constraints:
+        cond, when, pieces = c.c_parts(lambda name: f"e.{name}", kinds)
+        test = f"!{cond}" if when is None else f"{when} && !{cond}"
+        out.append(f"    if ({test}) {{  /* {_c_comment(c.expr)} */")
+        for kind, text, spec in pieces:
+            if kind == "text":
+                out.append(f"        vt_append_text(buf, n, {c_string(text)});")
+            elif kind == "spec":
+                out.append(f"        vt_append_format(buf, n, {c_string('%' + spec)}, {text});")
+            else:
+                typ = "VT_REAL" if kind == "real" else "VT_INTEGER"
+                out.append(f"        vt_append_value(buf, n, {typ}, {text});")
+        out += ["        return buf;", "    }"]
+    out += ["    return NULL;", "}", ""]
+    return out
+
+
+def _c_comment(text: str) -> str:
+    return text.replace("*/", "* /")
+
+
+def generate(model: str, variables: list[Variable], guid: str, constraints=(),
+             presets=None) -> tuple[str, str]:
+    """(<Model>_vars.h, <Model>_vars.c) source texts: the struct, the start values, the
+    variable table, the preset tables (``<Model>Vars_presets``) and the constraints
+    (``model_constraints``) of the declaration."""
     check_variables(model, variables)
     guard = f"NANOPOS_{model.upper()}_VARS_H"
     h = [f"/* generated by fmus/native/codegen.py from the FMI variables of {model}: do not edit */",
@@ -270,6 +351,8 @@ def generate(model: str, variables: list[Variable], guid: str) -> tuple[str, str
     h += [f"}} {model}Vars;", "",
           "/* the start values of every variable */",
           f"void {model}Vars_defaults({model}Vars *v);", "",
+          "/* v with the declared preset tables applied (the parameters as the model uses them) */",
+          f"void {model}Vars_presets(const {model}Vars *v, {model}Vars *out);", "",
           "enum {"]
     h += [f"    {model}_VR_{v.name} = {v.vr}," for v in variables]
     h += [f"    {model}_N_VARS = {len(variables)}", "};", "", "#endif", ""]
@@ -289,6 +372,8 @@ def generate(model: str, variables: list[Variable], guid: str) -> tuple[str, str
     c += ["};", "", f"const size_t MODEL_N_VARS = {len(variables)};", "",
           f"/* the glue needs the model struct to start with {model}Vars */",
           f"const size_t MODEL_VARS_SIZE = sizeof({model}Vars);", ""]
+    c += _c_presets(model, variables, presets)
+    c += _c_constraints(model, variables, list(constraints))
     for v in variables:
         if len(v.check_args) > 8:
             raise ValueError(f"{model}: variable {v.name}: more than 8 check arguments")
@@ -299,10 +384,11 @@ def _snake(s: str) -> str:
     return re.sub(r"(?<!^)([A-Z])", r"_\1", s)
 
 
-def write(model: str, variables: list[Variable], outdir: Path, guid: str) -> list[Path]:
+def write(model: str, variables: list[Variable], outdir: Path, guid: str, constraints=(),
+          presets=None) -> list[Path]:
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    htext, ctext = generate(model, variables, guid)
+    htext, ctext = generate(model, variables, guid, constraints, presets)
     paths = [outdir / f"{model}_vars.h", outdir / f"{model}_vars.c"]
     paths[0].write_text(htext)
     paths[1].write_text(ctext)
@@ -316,8 +402,9 @@ def main(argv=None) -> int:
     ap.add_argument("outdir", type=Path)
     args = ap.parse_args(argv)
     model = args.model
-    _, variables = read_declaration(args.script, model)
-    for p in write(model, variables, args.outdir, model_guid(model, variables)):
+    info, variables = read_declaration(args.script, model)
+    for p in write(model, variables, args.outdir, model_guid(model, variables), info["constraints"],
+                   info["presets"]):
         print(p)
     return 0
 

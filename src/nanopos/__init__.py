@@ -4,6 +4,8 @@ The package is layered; a module imports only from its own layer or the layers
 below it, and no two modules import each other (``tests/test_layers.py``):
 
 ====  ===================  ==========================================================
+-1    ``declare``          the declaration language of the FMUs (ports, parameters,
+                           checks, constraints, presets); standard library only
 0     ``physics``          the axis (linear part, Bouc-Wen, plant) and the references;
                            numpy/scipy only
 1     ``control``          the controllers and the feedforward; numpy/scipy + physics

@@ -1,7 +1,7 @@
 /* GfntsmcController: global fast non-singular terminal sliding-mode control with the
  * inverse Bouc-Wen feedforward (the paper's Section 3), general design order n = 2..10.
  * Twin of src/nanopos/control/gfntsmc.py (the reference arithmetic _law_ref) and of
- * fmus/controller/gfntsmc_fmu.py (variables, presets, checks).
+ * nanopos/cosim/declarations/gfntsmc.py (variables; presets and checks declared in gfntsmc.py).
  *
  * Law, in scaled time tau = t/T with T = beta (so beta d/dt = d/dtau):
  *     s_0 = e = (y - y_d) / e_scale
@@ -85,22 +85,6 @@ typedef struct {
     double rc_c[RC_MAX];           /* learned correction c (N used) */
     double rc_r[RC_MAX];           /* c + gamma e before the filter (N used) */
 } GfntsmcController;
-
-/* preset 1 ("paper"): the Section 4.1 set on the nominal 10th-order model (n = 10) */
-typedef struct {
-    int design_modes, design_delay, delay_steps;
-    double alpha, beta;
-    int p[9], q[9];
-    double phi1, phi2, phi3;
-    int lam[4];
-    double e_scale, kf_qv, kf_qw, kf_r;
-} GfLawParams;
-
-static const GfLawParams PAPER = {
-    4, 2, 0, 0.005, 1e-4,
-    {129, 115, 103, 89, 77, 63, 51, 37, 25}, {13, 13, 13, 13, 13, 13, 13, 13, 13},
-    20.0, 20.0, 20.0, {3, 5, 9, 7}, 1.0, 0.05, 0.02, 1e-3,
-};
 
 static void set_defaults(void *p)
 {
@@ -273,231 +257,119 @@ static void rc_learn(GfntsmcController *g, double e)
     c[i >= 0 ? i : i + N] = acc;
 }
 
+/* ---- initialisation, step by step as Gfntsmc.__init__ builds the core --------------
+ * The parameters arrive checked: each one by its declared check (PARAM_CHECKS of
+ * nanopos/control/gfntsmc.py) when it was set, the exponents together by the declared
+ * constraints (model_constraints: lam1/lam2 < 1, lam3/lam4 > 1, the window of every used
+ * p_i/q_i) before initialize is called; the preset tables are generated from the same
+ * declaration (GfntsmcControllerVars_presets: preset 1 = gfntsmc.py PAPER). */
+
 static int fail(const ModelLog *log, const char *what)
 {
     model_log(log, MODEL_ERROR, "invalid parameters: %s", what);
     return MODEL_ERROR;
 }
 
-static int positive_real(const ModelLog *log, const char *name, double v)
+/* the integral action (Gfntsmc.__init__: ki_e, ki2_e; both 0: off) */
+static void integral_setup(GfntsmcController *g)
 {
-    char b[32], m[SMC_MSG];
-    if (!isfinite(v)) snprintf(m, sizeof m, "parameter %s = %s is not finite", name, smc_repr(v, b));
-    else if (!(v > 0.0)) snprintf(m, sizeof m, "parameter %s = %s must be > 0", name, smc_repr(v, b));
-    else return 0;
-    fail(log, m);
-    return 1;
+    const GfntsmcControllerVars *v = &g->v;
+    g->integral = v->ki_e > 0.0 || v->ki2_e > 0.0;
+    g->x_i = g->x_2 = 0.0;
 }
 
-static int odd_int(const ModelLog *log, const char *name, int v)
+/* the repetitive control's constants and taps (Gfntsmc.__init__, rc_taps) */
+static int rc_setup(GfntsmcController *g, const ModelLog *log)
 {
-    char m[SMC_MSG];
-    if (v > 0 && v % 2 == 1) return 0;
-    snprintf(m, sizeof m, "parameter %s = %d must be a positive odd integer", name, v);
-    fail(log, m);
-    return 1;
-}
-
-static int initialize(void *p, double t0, const ModelLog *log)
-{
-    GfntsmcController *g = (GfntsmcController *)p;
-    GfntsmcControllerVars *v = &g->v;
-    char m[SMC_MSG], b[32];
-    (void)t0;
-    if (v->preset != 0 && v->preset != 1) {
-        snprintf(m, sizeof m, "parameter preset = %d must be 0 (tuned) or 1 (paper)", v->preset);
-        return fail(log, m);
-    }
-    /* the checks the pythonfmu twin applies when a parameter is set (gfntsmc_fmu.py CHECKS),
-     * whatever the preset and the design order use */
-    {
-        const int pv[9] = {v->p0, v->p1, v->p2, v->p3, v->p4, v->p5, v->p6, v->p7, v->p8};
-        const int qv[9] = {v->q0, v->q1, v->q2, v->q3, v->q4, v->q5, v->q6, v->q7, v->q8};
-        static const char *const P9[9] = {"p0", "p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8"};
-        static const char *const Q9[9] = {"q0", "q1", "q2", "q3", "q4", "q5", "q6", "q7", "q8"};
-        for (int i = 0; i < 9; i++)
-            if (odd_int(log, P9[i], pv[i]) || odd_int(log, Q9[i], qv[i])) return MODEL_ERROR;
-        if (odd_int(log, "lam1", v->lam1) || odd_int(log, "lam2", v->lam2) ||
-            odd_int(log, "lam3", v->lam3) || odd_int(log, "lam4", v->lam4))
-            return MODEL_ERROR;
-        if (v->design_modes < 1 || v->design_modes > 4) {
-            snprintf(m, sizeof m, "parameter design_modes = %d must be one of (1, 2, 3, 4)", v->design_modes);
-            return fail(log, m);
-        }
-        if (v->design_delay < 0 || v->design_delay > 2) {
-            snprintf(m, sizeof m, "parameter design_delay = %d must be one of (0, 1, 2)", v->design_delay);
-            return fail(log, m);
-        }
-        if (v->delay_steps != 0 && v->delay_steps != 1) {
-            snprintf(m, sizeof m, "parameter delay_steps = %d must be one of (0, 1)", v->delay_steps);
-            return fail(log, m);
-        }
-        if (positive_real(log, "alpha", v->alpha) || positive_real(log, "beta", v->beta) ||
-            positive_real(log, "phi1", v->phi1) || positive_real(log, "phi2", v->phi2) ||
-            positive_real(log, "phi3", v->phi3) || positive_real(log, "e_scale", v->e_scale) ||
-            positive_real(log, "kf_qv", v->kf_qv) || positive_real(log, "kf_qw", v->kf_qw) ||
-            positive_real(log, "kf_r", v->kf_r))
-            return MODEL_ERROR;
-    }
-    GfLawParams L;
-    if (v->preset == 1) {
-        L = PAPER;  /* replaces every law, design-model and observer parameter */
-    } else {
-        L.design_modes = v->design_modes; L.design_delay = v->design_delay; L.delay_steps = v->delay_steps;
-        L.alpha = v->alpha; L.beta = v->beta;
-        int pp[9] = {v->p0, v->p1, v->p2, v->p3, v->p4, v->p5, v->p6, v->p7, v->p8};
-        int qq[9] = {v->q0, v->q1, v->q2, v->q3, v->q4, v->q5, v->q6, v->q7, v->q8};
-        memcpy(L.p, pp, sizeof pp);
-        memcpy(L.q, qq, sizeof qq);
-        L.phi1 = v->phi1; L.phi2 = v->phi2; L.phi3 = v->phi3;
-        L.lam[0] = v->lam1; L.lam[1] = v->lam2; L.lam[2] = v->lam3; L.lam[3] = v->lam4;
-        L.e_scale = v->e_scale; L.kf_qv = v->kf_qv; L.kf_qw = v->kf_qw; L.kf_r = v->kf_r;
-    }
-    /* the checks of Gfntsmc.__init__ and SmcBase._setup, in their order */
-    if (positive_real(log, "alpha", L.alpha) || positive_real(log, "beta", L.beta) ||
-        positive_real(log, "phi1", L.phi1) || positive_real(log, "phi2", L.phi2) ||
-        positive_real(log, "phi3", L.phi3))
-        return MODEL_ERROR;
-    static const char *const LAM[4] = {"lam1", "lam2", "lam3", "lam4"};
-    for (int i = 0; i < 4; i++)
-        if (odd_int(log, LAM[i], L.lam[i])) return MODEL_ERROR;
-    double rho1 = (double)L.lam[0] / (double)L.lam[1], rho2 = (double)L.lam[2] / (double)L.lam[3];
-    if (!(rho1 < 1.0)) {
-        snprintf(m, sizeof m, "parameters lam1/lam2 = %d/%d must be < 1 (paper Sec. 4.1)", L.lam[0], L.lam[1]);
-        return fail(log, m);
-    }
-    if (!(rho2 > 1.0)) {
-        snprintf(m, sizeof m, "parameters lam3/lam4 = %d/%d must be > 1 (paper Sec. 4.1)", L.lam[2], L.lam[3]);
-        return fail(log, m);
-    }
-    if (L.design_modes < 1 || L.design_modes > 4) {
-        snprintf(m, sizeof m, "parameter design_modes = %d must be 1..4", L.design_modes);
-        return fail(log, m);
-    }
-    if (L.design_delay < 0 || L.design_delay > 2) {
-        snprintf(m, sizeof m, "parameter design_delay = %d must be 0 (none), 1 (lag) or 2 (Pade)", L.design_delay);
-        return fail(log, m);
-    }
-    if (L.delay_steps != 0 && L.delay_steps != 1) {
-        snprintf(m, sizeof m, "parameter delay_steps = %d must be 0 or 1", L.delay_steps);
-        return fail(log, m);
-    }
-    if (positive_real(log, "e_scale", L.e_scale) || positive_real(log, "kf_qv", L.kf_qv) ||
-        positive_real(log, "kf_qw", L.kf_qw) || positive_real(log, "kf_r", L.kf_r) ||
-        positive_real(log, "sensor_gain", v->sensor_gain) || positive_real(log, "u_max", v->u_max) ||
-        positive_real(log, "d", v->d))
-        return MODEL_ERROR;
-    static const char *const BWN[3] = {"a1", "a2", "a3"};
-    const double bwv[3] = {v->a1, v->a2, v->a3};
-    for (int i = 0; i < 3; i++)
-        if (!isfinite(bwv[i])) {
-            snprintf(m, sizeof m, "parameter %s = %s is not finite", BWN[i], smc_repr(bwv[i], b));
-            return fail(log, m);
-        }
-    if (!(v->a1 >= 0.0)) {
-        snprintf(m, sizeof m, "parameter a1 = %s must be >= 0", smc_repr(v->a1, b));
-        return fail(log, m);
-    }
-    {
-        static const char *const KN[2] = {"ki_e", "ki2_e"};
-        const double kv[2] = {v->ki_e, v->ki2_e};
-        for (int i = 0; i < 2; i++) {
-            if (!isfinite(kv[i])) {
-                snprintf(m, sizeof m, "parameter %s = %s is not finite", KN[i], smc_repr(kv[i], b));
-                return fail(log, m);
-            }
-            if (!(kv[i] >= 0.0)) {
-                snprintf(m, sizeof m, "parameter %s = %s must be >= 0", KN[i], smc_repr(kv[i], b));
-                return fail(log, m);
-            }
-        }
-        g->integral = v->ki_e > 0.0 || v->ki2_e > 0.0;
-        g->x_i = g->x_2 = 0.0;
-    }
-    /* repetitive control: the checks of Gfntsmc.__init__ (the glue refuses these values
-     * where they are set; here for a model driven without it) */
-    if (!isfinite(v->rc_period)) {
-        snprintf(m, sizeof m, "parameter rc_period = %s is not finite", smc_repr(v->rc_period, b));
-        return fail(log, m);
-    }
-    if (!(v->rc_period >= 0.0)) {
-        snprintf(m, sizeof m, "parameter rc_period = %s must be >= 0.0", smc_repr(v->rc_period, b));
-        return fail(log, m);
-    }
-    if (!isfinite(v->rc_gain)) {
-        snprintf(m, sizeof m, "parameter rc_gain = %s is not finite", smc_repr(v->rc_gain, b));
-        return fail(log, m);
-    }
-    if (!(v->rc_gain > 0.0)) {
-        snprintf(m, sizeof m, "parameter rc_gain = %s must be > 0.0", smc_repr(v->rc_gain, b));
-        return fail(log, m);
-    }
-    if (!(v->rc_gain < 2.0)) {
-        snprintf(m, sizeof m, "parameter rc_gain = %s must be > 0 and < 2", smc_repr(v->rc_gain, b));
-        return fail(log, m);
-    }
-    if (v->rc_lead < 0 || v->rc_lead > RC_LEAD_MAX) {
-        snprintf(m, sizeof m, "parameter rc_lead = %d must be 0..%d", v->rc_lead, RC_LEAD_MAX);
-        return fail(log, m);
-    }
-    if (v->rc_order < 0 || v->rc_order > RC_ORDER_MAX) {
-        snprintf(m, sizeof m, "parameter rc_order = %d must be 0..%d", v->rc_order, RC_ORDER_MAX);
-        return fail(log, m);
-    }
+    const GfntsmcControllerVars *v = &g->v;
+    if (v->rc_lead < 0 || v->rc_lead > RC_LEAD_MAX || v->rc_order < 0 || v->rc_order > RC_ORDER_MAX)
+        return fail(log, "rc_lead or rc_order beyond the instance's tables (the declared checks "
+                    "were not applied)");  /* memory safety only: the declared checks refuse these */
     g->rc = v->rc_period > 0.0;
     g->rc_m = v->rc_lead;
     g->rc_K = v->rc_order;
     g->rc_period = v->rc_period;
     g->rc_gamma = v->rc_gain;
     rc_binomial_taps(g->rc_K, g->rc_w);
+    return MODEL_OK;
+}
+
+/* the design model, observer, stable inversion and feedforward (SmcBase._setup) from the
+ * parameters as used (L: after the presets) */
+static int smc_setup(GfntsmcController *g, const GfntsmcControllerVars *L, const ModelLog *log)
+{
+    const GfntsmcControllerVars *v = &g->v;
+    char m[SMC_MSG];
     SmcParams sp;
-    sp.design_modes = L.design_modes; sp.design_delay = L.design_delay; sp.delay_steps = L.delay_steps;
+    sp.design_modes = L->design_modes; sp.design_delay = L->design_delay; sp.delay_steps = L->delay_steps;
     sp.feedforward = v->feedforward ? 1 : 0;
-    sp.T = L.beta;
-    sp.e_scale = L.e_scale; sp.kf_qv = L.kf_qv; sp.kf_qw = L.kf_qw; sp.kf_r = L.kf_r;
+    sp.T = L->beta;
+    sp.e_scale = L->e_scale; sp.kf_qv = L->kf_qv; sp.kf_qw = L->kf_qw; sp.kf_r = L->kf_r;
     sp.sensor_gain = v->sensor_gain; sp.u_max = v->u_max;
     sp.bw.d = v->d; sp.bw.a1 = v->a1; sp.bw.a2 = v->a2; sp.bw.a3 = v->a3;
     if (smc_init(&g->smc, &sp, 5e-5, m)) return fail(log, m);  /* SmcBase h_design */
-    if (g->rc) {  /* Gfntsmc._rc_reset at the design step (SmcBase._setup's reset) */
-        int nrc = 0;
-        if (rc_samples(g, g->smc.h, &nrc, m)) return fail(log, m);
-        rc_restart(g, nrc);
-    } else {
-        rc_restart(g, 0);
-    }
-    /* exponents (Gfntsmc._set_exponents) */
+    return MODEL_OK;
+}
+
+/* the tables at the design step (Gfntsmc._rc_reset, called by SmcBase._setup's reset) */
+static int rc_reset(GfntsmcController *g, const ModelLog *log)
+{
+    char m[SMC_MSG];
+    int nrc = 0;
+    if (g->rc && rc_samples(g, g->smc.h, &nrc, m)) return fail(log, m);
+    rc_restart(g, nrc);
+    return MODEL_OK;
+}
+
+/* the manifold exponents and the law's constants (Gfntsmc._set_exponents) */
+static int set_exponents(GfntsmcController *g, const GfntsmcControllerVars *L, const ModelLog *log)
+{
+    const int pv[9] = {L->p0, L->p1, L->p2, L->p3, L->p4, L->p5, L->p6, L->p7, L->p8};
+    const int qv[9] = {L->q0, L->q1, L->q2, L->q3, L->q4, L->q5, L->q6, L->q7, L->q8};
     GfLaw *law = &g->law;
-    int n = g->smc.n;
-    if (n < 2 || n > 10) {
+    const int n = g->smc.n;
+    char m[SMC_MSG];
+    if (n < 2 || n > 10) {  /* the tables hold n <= 10 */
         snprintf(m, sizeof m, "design order n = %d must be 2..10", n);
         return fail(log, m);
     }
-    static const char *const PN[9] = {"p0", "p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8"};
-    static const char *const QN[9] = {"q0", "q1", "q2", "q3", "q4", "q5", "q6", "q7", "q8"};
     memset(law, 0, sizeof *law);
     for (int j = 1; j < n; j++) {
-        int i = j - 1 + 10 - n;  /* FMU index of the exponent of s_{j-1} */
-        if (odd_int(log, PN[i], L.p[i]) || odd_int(log, QN[i], L.q[i])) return MODEL_ERROR;
-        double r = (double)L.p[i] / (double)L.q[i];
-        if (!((double)(n - j) < r && r < (double)(n - j + 1))) {
-            snprintf(m, sizeof m, "parameters p%d/q%d = %d/%d = %.6g (exponent of s_%d, n = %d) must lie "
-                     "strictly between n-j = %d and n-j+1 = %d", i, i, L.p[i], L.q[i], r, j - 1, n, n - j, n - j + 1);
-            return fail(log, m);
-        }
-        law->r[j - 1] = r;
-        law->r_int[j - 1] = L.q[i] == 1 ? L.p[i] : 0;
+        const int i = j - 1 + 10 - n;  /* FMU index of the exponent of s_{j-1} */
+        law->r[j - 1] = (double)pv[i] / (double)qv[i];
+        law->r_int[j - 1] = qv[i] == 1 ? pv[i] : 0;
     }
     law->n = n;
-    law->T = L.beta;
-    law->e_scale = L.e_scale;
-    law->alpha = L.alpha;
-    law->phi1 = L.phi1; law->phi2 = L.phi2; law->phi3 = L.phi3;
-    law->rho1 = rho1; law->rho2 = rho2;
+    law->T = L->beta;
+    law->e_scale = L->e_scale;
+    law->alpha = L->alpha;
+    law->phi1 = L->phi1; law->phi2 = L->phi2; law->phi3 = L->phi3;
+    law->rho1 = (double)L->lam1 / (double)L->lam2;
+    law->rho2 = (double)L->lam3 / (double)L->lam4;
     memcpy(law->a, g->smc.a, sizeof law->a);
-    /* outputs valid at t0 */
+    return MODEL_OK;
+}
+
+/* the outputs valid at t0 */
+static void reset_outputs(GfntsmcControllerVars *v)
+{
     v->u = 0.0;
     v->s1 = v->s2 = v->s3 = v->s4 = v->s5 = v->s6 = v->s7 = v->s8 = v->s9 = 0.0;
     v->ds_last = 0.0;
+}
+
+static int initialize(void *p, double t0, const ModelLog *log)
+{
+    GfntsmcController *g = (GfntsmcController *)p;
+    GfntsmcControllerVars L;  /* the parameters as used: the preset tables applied */
+    (void)t0;
+    GfntsmcControllerVars_presets(&g->v, &L);
+    integral_setup(g);
+    if (rc_setup(g, log) != MODEL_OK) return MODEL_ERROR;
+    if (smc_setup(g, &L, log) != MODEL_OK) return MODEL_ERROR;
+    if (rc_reset(g, log) != MODEL_OK) return MODEL_ERROR;
+    if (set_exponents(g, &L, log) != MODEL_OK) return MODEL_ERROR;
+    reset_outputs(&g->v);
     return MODEL_OK;
 }
 

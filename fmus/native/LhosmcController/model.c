@@ -71,49 +71,14 @@ static int fail(const ModelLog *log, const char *what)
     return MODEL_ERROR;
 }
 
-/* finite and > lo (strict) or >= lo */
-static int bounded(const ModelLog *log, const char *name, double v, int strict)
-{
-    char b[32], m[SMC_MSG];
-    if (!isfinite(v)) snprintf(m, sizeof m, "parameter %s = %s is not finite", name, smc_repr(v, b));
-    else if (strict ? !(v > 0.0) : !(v >= 0.0))
-        snprintf(m, sizeof m, "parameter %s = %s must be %s 0", name, smc_repr(v, b), strict ? ">" : ">=");
-    else return 0;
-    fail(log, m);
-    return 1;
-}
-
 static int initialize(void *p, double t0, const ModelLog *log)
 {
     LhosmcController *g = (LhosmcController *)p;
     LhosmcControllerVars *v = &g->v;
-    char m[SMC_MSG], b[32];
+    char m[SMC_MSG];
     (void)t0;
-    if (bounded(log, "beta", v->beta, 1) || bounded(log, "phi1", v->phi1, 1) ||
-        bounded(log, "k_sw", v->k_sw, 0) || bounded(log, "bl", v->bl, 1))
-        return MODEL_ERROR;
-    if (v->design_modes < 1 || v->design_modes > 4) {
-        snprintf(m, sizeof m, "parameter design_modes = %d must be 1..4", v->design_modes);
-        return fail(log, m);
-    }
-    if (v->design_delay < 0 || v->design_delay > 2) {
-        snprintf(m, sizeof m, "parameter design_delay = %d must be 0 (none), 1 (lag) or 2 (Pade)", v->design_delay);
-        return fail(log, m);
-    }
-    if (v->delay_steps != 0 && v->delay_steps != 1) {
-        snprintf(m, sizeof m, "parameter delay_steps = %d must be 0 or 1", v->delay_steps);
-        return fail(log, m);
-    }
-    if (bounded(log, "e_scale", v->e_scale, 1) || bounded(log, "kf_qv", v->kf_qv, 1) ||
-        bounded(log, "kf_qw", v->kf_qw, 1) || bounded(log, "kf_r", v->kf_r, 1) ||
-        bounded(log, "sensor_gain", v->sensor_gain, 1) || bounded(log, "u_max", v->u_max, 1) ||
-        bounded(log, "d", v->d, 1) || bounded(log, "a1", v->a1, 0))
-        return MODEL_ERROR;
-    if (!isfinite(v->a2) || !isfinite(v->a3)) {
-        snprintf(m, sizeof m, "parameter %s = %s is not finite", isfinite(v->a2) ? "a3" : "a2",
-                 smc_repr(isfinite(v->a2) ? v->a3 : v->a2, b));
-        return fail(log, m);
-    }
+    /* the parameters arrive checked: each by its declared check (lhosmc.py PARAM_CHECKS) where
+     * it was set, the design order by the declared constraint (model_constraints) */
     SmcParams sp;
     sp.design_modes = v->design_modes; sp.design_delay = v->design_delay; sp.delay_steps = v->delay_steps;
     sp.feedforward = v->feedforward ? 1 : 0;

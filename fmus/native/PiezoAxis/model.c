@@ -102,135 +102,15 @@ static void set_defaults(void *p)
     PiezoAxisVars_defaults(&((PiezoAxis *)p)->v);
 }
 
-static int fail(const ModelLog *log, const char *name, double v, const char *what)
+/* ---- initialisation, step by step as the Python builds the plant ------------------
+ * The parameters arrive checked: each one by its declared check when it was set, the
+ * Bouc-Wen coefficients together by the declared constraints (model_constraints,
+ * nanopos/cosim/declarations/piezo_axis.py) before initialize is called. */
+
+/* the bench constants (PiezoAxisPlant.__init__, physics/bench.py) */
+static void bench_constants(PiezoAxis *m)
 {
-    char r[40];
-    num_repr(v, r, sizeof r);
-    model_log(log, MODEL_ERROR, "parameter %s = %s %s", name, r, what);
-    return MODEL_ERROR;
-}
-
-/* ---- the Bouc-Wen coefficients together (piezo_axis_fmu.check_bouc_wen) ---- */
-#define PA_H_BOUND 1e6   /* um: the largest bound of |h|, a1/(a2 + a3), accepted */
-
-/* Per unit of input travel, dh/dv = s*a1 - k*h with k = a2 + a3 moving h away from 0
- * and k = a2 - a3 moving it toward 0.  With a2 + a3 > 0 (bw_model_init's check, in its
- * words) and a3 <= a2, |h| <= a1/(a2 + a3) whatever the input; with a3 > a2, |h| grows
- * exponentially on every move back toward 0.  MODEL_ERROR (logged, naming the parameter
- * and its value, in the Python twin's words) for a3 > a2 or a bound above PA_H_BOUND. */
-static int check_bouc_wen(const PiezoAxisVars *v, const ModelLog *log)
-{
-    char r1[40], r2[40], r3[40];
-    double k_away = v->a2 + v->a3;
-    if (!(k_away > 0.0))
-        return MODEL_OK;  /* refused by bw_model_init, naming a2 + a3 */
-    if (!(v->a3 <= v->a2)) {
-        num_repr(v->a3, r1, sizeof r1);
-        num_repr(v->a2, r2, sizeof r2);
-        model_log(log, MODEL_ERROR, "parameter a3 = %s must be <= a2 = %s (Bouc-Wen: else |h| grows "
-                  "exponentially on every move back toward 0 and overflows)", r1, r2);
-        return MODEL_ERROR;
-    }
-    if (v->a1 > PA_H_BOUND * k_away) {
-        num_repr(v->a1, r1, sizeof r1);
-        num_repr(v->a1 / k_away, r2, sizeof r2);
-        num_repr(PA_H_BOUND, r3, sizeof r3);
-        model_log(log, MODEL_ERROR, "parameter a1 = %s: a1/(a2 + a3) = %s um (the bound of |h|) "
-                  "must be <= %s um", r1, r2, r3);
-        return MODEL_ERROR;
-    }
-    return MODEL_OK;
-}
-
-/* ---- initialisation ------------------------------------------------------ */
-static int initialize(void *mp, double t0, const ModelLog *log)
-{
-    PiezoAxis *m = (PiezoAxis *)mp;
-    PiezoAxisVars *v = &m->v;
-    const double T = PA_TIME_SCALE;
-    const double f[PA_NMODES] = {v->f1, v->f2, v->f3, v->f4};
-    const double zeta[PA_NMODES] = {v->zeta1, v->zeta2, v->zeta3, v->zeta4};
-    const double g[PA_NMODES] = {v->g1, v->g2, v->g3, v->g4};
-    static const char *const fn[PA_NMODES] = {"f1", "f2", "f3", "f4"};
-    static const char *const zn[PA_NMODES] = {"zeta1", "zeta2", "zeta3", "zeta4"};
-    static const char *const gn[PA_NMODES] = {"g1", "g2", "g3", "g4"};
-    double num[PA_MAXORD + 1], den[PA_MAXORD + 1], t1[PA_MAXORD + 1], t2[PA_MAXORD + 1];
-    double dpoly[PA_MAXORD];
-    int nnum = 1, nden = 1, i, j, k, rc, nlead;
-    Cplx sig[PA_MAXORD];
-    int idx[PA_MAXORD], done[PA_MAXORD];
-    double smax;
-    char msg[200], r1[40];
-    BwParams bwp;
-    (void)t0;
-
-    /* ---- parameter checks (names and values as in the Python's messages) ---- */
-    {
-        const char *names[] = {"eps", "noise_std", "tau", "d", "a1", "a2", "a3", "sensor_gain", "u_max"};
-        const double vals[] = {v->eps, v->noise_std, v->tau, v->d, v->a1, v->a2, v->a3,
-                               v->sensor_gain, v->u_max};
-        for (i = 0; i < (int)(sizeof vals / sizeof vals[0]); i++)
-            if (!isfinite(vals[i]))
-                return fail(log, names[i], vals[i], "is not finite");
-        for (i = 0; i < PA_NMODES; i++) {
-            if (!isfinite(f[i]))
-                return fail(log, fn[i], f[i], "is not finite");
-            if (!isfinite(zeta[i]))
-                return fail(log, zn[i], zeta[i], "is not finite");
-            if (!isfinite(g[i]))
-                return fail(log, gn[i], g[i], "is not finite");
-        }
-    }
-    if (!(v->eps > -1.0))
-        return fail(log, "eps", v->eps, "must be > -1");
-    if (v->noise_std < 0.0)
-        return fail(log, "noise_std", v->noise_std, "must be >= 0");
-    if (v->noise_seed < 0) {
-        model_log(log, MODEL_ERROR, "parameter noise_seed = %d must be >= 0", v->noise_seed);
-        return MODEL_ERROR;
-    }
-    if (v->tau < 0.0)
-        return fail(log, "tau", v->tau, "must be >= 0");
-    for (i = 0; i < PA_NMODES; i++) {
-        if (!(f[i] > 0.0))
-            return fail(log, fn[i], f[i], "must be > 0");
-        if (!(zeta[i] > 0.0))
-            return fail(log, zn[i], zeta[i], "must be > 0 (a stable mode)");
-    }
-    if (!(v->sensor_gain > 0.0))
-        return fail(log, "sensor_gain", v->sensor_gain, "must be > 0");
-    if (!(v->u_max > 0.0))
-        return fail(log, "u_max", v->u_max, "must be > 0");
-    if (check_bouc_wen(v, log) != MODEL_OK)
-        return MODEL_ERROR;
-    /* the bench parameters (PlantParams.__post_init__) */
-    {
-        const int bits[2] = {v->dac_bits, v->adc_bits};
-        static const char *const bn[2] = {"dac_bits", "adc_bits"};
-        const char *pos[] = {"adc_range", "amp_gain"};
-        const double posv[] = {v->adc_range, v->amp_gain};
-        const char *nn[] = {"amp_bw", "amp_slew", "amp_i_max", "c_stack", "creep_gain", "creep_tau",
-                            "sensor_bw", "noise_density"};
-        const double nnv[] = {v->amp_bw, v->amp_slew, v->amp_i_max, v->c_stack, v->creep_gain,
-                              v->creep_tau, v->sensor_bw, v->noise_density};
-        for (i = 0; i < 2; i++)
-            if (bits[i] < 0 || bits[i] > 32) {
-                model_log(log, MODEL_ERROR, "parameter %s = %d must be an integer in [0, 32] (0: off)",
-                          bn[i], bits[i]);
-                return MODEL_ERROR;
-            }
-        for (i = 0; i < 2; i++) {
-            if (!isfinite(posv[i])) return fail(log, pos[i], posv[i], "is not finite");
-            if (!(posv[i] > 0.0)) return fail(log, pos[i], posv[i], "must be > 0");
-        }
-        for (i = 0; i < 8; i++) {
-            if (!isfinite(nnv[i])) return fail(log, nn[i], nnv[i], "is not finite");
-            if (nnv[i] < 0.0) return fail(log, nn[i], nnv[i], "must be >= 0 (0: off)");
-        }
-        if (!isfinite(v->gain_error)) return fail(log, "gain_error", v->gain_error, "is not finite");
-        if (!(v->gain_error > -1.0)) return fail(log, "gain_error", v->gain_error, "must be > -1");
-    }
-    /* PiezoAxisPlant.__init__ */
+    const PiezoAxisVars *v = &m->v;
     m->dac_q = v->dac_bits ? 2.0 * v->u_max / ldexp(1.0, v->dac_bits) : 0.0;
     m->adc_q = v->adc_bits ? 2.0 * v->adc_range / ldexp(1.0, v->adc_bits) : 0.0;
     m->amp_w = 2.0 * 3.141592653589793 * v->amp_bw;
@@ -243,6 +123,14 @@ static int initialize(void *mp, double t0, const ModelLog *log)
                   v->amp_i_max != 0.0 || v->c_stack != 0.0 || v->creep_gain != 0.0 ||
                   v->creep_tau != 0.0 || v->gain_error != 0.0 || v->sensor_bw != 0.0 ||
                   v->noise_density != 0.0;
+}
+
+/* the Bouc-Wen model (BoucWen, physics/hysteresis.py) and the bound of |H| it gives */
+static int hysteresis_model(PiezoAxis *m, const ModelLog *log)
+{
+    const PiezoAxisVars *v = &m->v;
+    char msg[200];
+    BwParams bwp;
     bwp.d = v->d;
     bwp.a1 = v->a1;
     bwp.a2 = v->a2;
@@ -257,8 +145,21 @@ static int initialize(void *mp, double t0, const ModelLog *log)
                   "hysteresis output that is not finite", v->d, v->u_max, bw_h_bound(&m->bw));
         return MODEL_ERROR;
     }
+    return MODEL_OK;
+}
 
-    /* ---- the scaled-time polynomials N(sigma), D(sigma) (Eq. 1) ---- */
+/* the scaled-time polynomials N(sigma), D(sigma) of Eq. 1 (LinearAxis.__init__,
+ * physics/linear.py): the modes, the 2/2 Pade factor, leading zeros of N trimmed, every
+ * a_k times (1 + eps); lengths in *nnum, *nden */
+static int scaled_polynomials(const PiezoAxisVars *v, double *num, int *nnum, double *den, int *nden,
+                              const ModelLog *log)
+{
+    const double T = PA_TIME_SCALE;
+    const double f[PA_NMODES] = {v->f1, v->f2, v->f3, v->f4};
+    const double zeta[PA_NMODES] = {v->zeta1, v->zeta2, v->zeta3, v->zeta4};
+    const double g[PA_NMODES] = {v->g1, v->g2, v->g3, v->g4};
+    double t1[PA_MAXORD + 1], t2[PA_MAXORD + 1];
+    int nn = 1, nd = 1, i, j, k, nlead;
     num[0] = 0.0;
     den[0] = 1.0;
     for (i = 0; i < PA_NMODES; i++) {
@@ -272,8 +173,8 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         dm[2] = wt * wt;
         gw[0] = g[i] * wt * wt;
         /* num = polyadd(polymul(num, dm), polymul([g wt^2], den)) */
-        n1 = poly_mul(num, nnum, dm, 3, t1);
-        n2 = poly_mul(gw, 1, den, nden, t2);
+        n1 = poly_mul(num, nn, dm, 3, t1);
+        n2 = poly_mul(gw, 1, den, nd, t2);
         nmax = n1 > n2 ? n1 : n2;
         off1 = nmax - n1;
         off2 = nmax - n2;
@@ -282,9 +183,9 @@ static int initialize(void *mp, double t0, const ModelLog *log)
             double b = k >= off2 ? t2[k - off2] : 0.0;
             num[k] = (k >= off1 && k >= off2) ? a + b : (k >= off1 ? a : b);
         }
-        nnum = nmax;
-        nden = poly_mul(den, nden, dm, 3, t1);
-        memcpy(den, t1, sizeof(double) * (size_t)nden);
+        nn = nmax;
+        nd = poly_mul(den, nd, dm, 3, t1);
+        memcpy(den, t1, sizeof(double) * (size_t)nd);
     }
     if (v->tau > 0.0) {
         /* 2/2 Pade factor (1 - x/2 + x^2/12)/(1 + x/2 + x^2/12), x = s tau, monic in sigma */
@@ -296,36 +197,46 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         pd[0] = 1.0;
         pd[1] = 6.0 / tt;
         pd[2] = 12.0 / pow(tt, 2.0);
-        nnum = poly_mul(num, nnum, pn, 3, t1);
-        memcpy(num, t1, sizeof(double) * (size_t)nnum);
-        nden = poly_mul(den, nden, pd, 3, t1);
-        memcpy(den, t1, sizeof(double) * (size_t)nden);
+        nn = poly_mul(num, nn, pn, 3, t1);
+        memcpy(num, t1, sizeof(double) * (size_t)nn);
+        nd = poly_mul(den, nd, pd, 3, t1);
+        memcpy(den, t1, sizeof(double) * (size_t)nd);
     }
     /* np.trim_zeros(num, "f") */
-    for (nlead = 0; nlead < nnum && num[nlead] == 0.0; nlead++)
+    for (nlead = 0; nlead < nn && num[nlead] == 0.0; nlead++)
         ;
-    memmove(num, num + nlead, sizeof(double) * (size_t)(nnum - nlead));
-    nnum -= nlead;
-    for (k = 1; k < nden; k++)
+    memmove(num, num + nlead, sizeof(double) * (size_t)(nn - nlead));
+    nn -= nlead;
+    for (k = 1; k < nd; k++)
         den[k] *= 1.0 + v->eps;   /* Section 4.3: every a_k times (1 + eps) */
-    for (k = 0; k < nden; k++)
+    for (k = 0; k < nd; k++)
         if (!isfinite(den[k]))
             break;
-    for (j = 0; j < nnum && k == nden; j++)
+    for (j = 0; j < nn && k == nd; j++)
         if (!isfinite(num[j]))
             k = -1;
-    if (k != nden) {
+    if (k != nd) {
         model_log(log, MODEL_ERROR, "parameters f1..f4 = %g, %g, %g, %g Hz and tau = %g s give a plant "
                   "polynomial that is not finite", f[0], f[1], f[2], f[3], v->tau);
         return MODEL_ERROR;
     }
-    m->order = nden - 1;
+    *nnum = nn;
+    *nden = nd;
+    return MODEL_OK;
+}
 
-    /* ---- poles (roots of the scaled denominator) ---- */
-    rc = poly_roots(den, nden, sig);
+/* the poles sigma (roots of the scaled denominator): stable and distinct
+ * (LinearAxis.__init__) */
+static int plant_poles(const PiezoAxis *m, const double *den, int nden, Cplx *sig, const ModelLog *log)
+{
+    const PiezoAxisVars *v = &m->v;
+    const double T = PA_TIME_SCALE;
+    double smax;
+    char r1[40];
+    int i, j, rc = poly_roots(den, nden, sig);
     if (rc) {
         model_log(log, MODEL_ERROR, "the plant's poles could not be computed (code %d) for "
-                  "f1..f4 = %g, %g, %g, %g Hz, tau = %g s, eps = %g", rc, f[0], f[1], f[2], f[3],
+                  "f1..f4 = %g, %g, %g, %g Hz, tau = %g s, eps = %g", rc, v->f1, v->f2, v->f3, v->f4,
                   v->tau, v->eps);
         return MODEL_ERROR;
     }
@@ -351,11 +262,23 @@ static int initialize(void *mp, double t0, const ModelLog *log)
             if (i != j && cplx_abs(cplx_sub(sig[i], sig[j])) < 1e-6 * smax) {
                 model_log(log, MODEL_ERROR, "repeated poles (two closer than 1e-6 of the largest): "
                           "give distinct modes (f1..f4 = %g, %g, %g, %g Hz, zeta1..4 = %g, %g, %g, %g)",
-                          f[0], f[1], f[2], f[3], zeta[0], zeta[1], zeta[2], zeta[3]);
+                          v->f1, v->f2, v->f3, v->f4, v->zeta1, v->zeta2, v->zeta3, v->zeta4);
                 return MODEL_ERROR;
             }
+    return MODEL_OK;
+}
 
-    /* ---- modal blocks, ascending |sigma| (np.argsort, stable for short arrays) ---- */
+/* the modal blocks, ascending |sigma| (np.argsort, stable for short arrays): a real pole
+ * with its residue, a complex pair as the upper pole with twice its residue
+ * (LinearAxis._modal_realisation) */
+static int modal_realisation(PiezoAxis *m, const double *num, int nnum, const double *den, int nden,
+                             const Cplx *sig, const ModelLog *log)
+{
+    const PiezoAxisVars *v = &m->v;
+    const double T = PA_TIME_SCALE;
+    double dpoly[PA_MAXORD];
+    int idx[PA_MAXORD], done[PA_MAXORD];
+    int i, j, k;
     for (i = 0; i < m->order; i++) {
         idx[i] = i;
         done[i] = 0;
@@ -405,13 +328,19 @@ static int initialize(void *mp, double t0, const ModelLog *log)
         if (!(isfinite(m->pole[m->nblk].re) && isfinite(m->pole[m->nblk].im) &&
               isfinite(m->cw[m->nblk].re) && isfinite(m->cw[m->nblk].im))) {
             model_log(log, MODEL_ERROR, "the plant's modal form is not finite for f1..f4 = %g, %g, %g, "
-                      "%g Hz, tau = %g s, eps = %g", f[0], f[1], f[2], f[3], v->tau, v->eps);
+                      "%g Hz, tau = %g s, eps = %g", v->f1, v->f2, v->f3, v->f4, v->tau, v->eps);
             return MODEL_ERROR;
         }
         m->nblk++;
     }
+    return MODEL_OK;
+}
 
-    /* ---- states and the outputs at t0 (PiezoAxisPlant.reset) ---- */
+/* the states and the outputs at t0 (PiezoAxisPlant.reset) */
+static void reset_state(PiezoAxis *m)
+{
+    PiezoAxisVars *v = &m->v;
+    int i;
     m->h_cached = 0.0;
     for (i = 0; i < PA_MAXORD; i++)
         m->z[i] = cplx(0.0, 0.0);
@@ -432,6 +361,27 @@ static int initialize(void *mp, double t0, const ModelLog *log)
     v->y_s = 0.0 / v->sensor_gain;
     if (v->noise_std > 0.0)
         v->y_s += v->noise_std * noise_normal(&m->rng, &m->ztab);
+}
+
+/* PiezoAxisPlant.__init__ then reset: bench, hysteresis, linear part, states */
+static int initialize(void *mp, double t0, const ModelLog *log)
+{
+    PiezoAxis *m = (PiezoAxis *)mp;
+    double num[PA_MAXORD + 1], den[PA_MAXORD + 1];
+    Cplx sig[PA_MAXORD];
+    int nnum, nden;
+    (void)t0;
+    bench_constants(m);
+    if (hysteresis_model(m, log) != MODEL_OK)
+        return MODEL_ERROR;
+    if (scaled_polynomials(&m->v, num, &nnum, den, &nden, log) != MODEL_OK)
+        return MODEL_ERROR;
+    m->order = nden - 1;
+    if (plant_poles(m, den, nden, sig, log) != MODEL_OK)
+        return MODEL_ERROR;
+    if (modal_realisation(m, num, nnum, den, nden, sig, log) != MODEL_OK)
+        return MODEL_ERROR;
+    reset_state(m);
     return MODEL_OK;
 }
 

@@ -129,35 +129,8 @@ static int initialize(void *p, double t0, const ModelLog *log)
 {
     ScanReference *m = (ScanReference *)p;
     const ScanReferenceVars *v = &m->v;
-    if (v->waveform < 0 || v->waveform > 3) {
-        model_log(log, MODEL_ERROR, "parameter waveform = %d must be one of 0 (triangle), 1 (sine), "
-                  "2 (staircase), 3 (ramp)", v->waveform);
-        return MODEL_ERROR;
-    }
-    if (!(v->frequency > 0.0)) {
-        model_log(log, MODEL_ERROR, "parameter frequency = %.17g Hz must be finite and > 0", v->frequency);
-        return MODEL_ERROR;
-    }
-    if (!(v->amplitude >= 0.0)) {
-        model_log(log, MODEL_ERROR, "parameter amplitude = %.17g um must be finite and >= 0", v->amplitude);
-        return MODEL_ERROR;
-    }
-    if (v->steps < 2) {
-        model_log(log, MODEL_ERROR, "parameter steps = %d must be an integer >= 2", v->steps);
-        return MODEL_ERROR;
-    }
-    if (!(v->corner_time >= 0.0) || !isfinite(v->corner_time)) {
-        model_log(log, MODEL_ERROR, "parameter corner_time = %.17g s must be finite and >= 0",
-                  v->corner_time);
-        return MODEL_ERROR;
-    }
-    if (v->corner_time * v->frequency > 0.5) {
-        char b1[32], b2[32];
-        model_log(log, MODEL_ERROR, "parameter corner_time = %s s must be <= 1/(2 frequency) = %s s "
-                  "(corner windows may not overlap)", smc_repr(v->corner_time, b1),
-                  smc_repr(0.5 / v->frequency, b2));
-        return MODEL_ERROR;
-    }
+    /* the parameters arrive checked: each by its declared check where it was set, corner_time
+     * with frequency by the declared constraint (model_constraints, reference.py CONSTRAINTS) */
     /* the largest |y_ref| and |dy_ref| of any waveform must be finite */
     if (!isfinite(fabs(v->offset) + v->amplitude) || !isfinite(2.0 * PI * v->frequency * v->amplitude)
         || !isfinite(4.0 * v->amplitude * v->frequency)) {

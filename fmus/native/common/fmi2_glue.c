@@ -260,6 +260,26 @@ static void value_text(char *buf, size_t n, VarType type, double x)
         snprintf(buf, n, "%d", (int)x);
 }
 
+/* the generated constraint messages (vartable.h) */
+void vt_append_text(char *buf, size_t n, const char *text)
+{
+    size_t used = strlen(buf);
+    if (used < n) snprintf(buf + used, n - used, "%s", text);
+}
+
+void vt_append_value(char *buf, size_t n, VarType type, double x)
+{
+    char a[40];
+    value_text(a, sizeof a, type, x);
+    vt_append_text(buf, n, a);
+}
+
+void vt_append_format(char *buf, size_t n, const char *format, double x)
+{
+    size_t used = strlen(buf);
+    if (used < n) snprintf(buf + used, n - used, format, x);
+}
+
 /* NULL when the check holds, else what the value must be */
 static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
 {
@@ -323,6 +343,37 @@ static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
     }
     }
     return "has an unknown check";
+}
+
+/* the value of variable v in the model struct vars, as a double */
+static double var_value(const void *vars, const VarInfo *v)
+{
+    const char *p = (const char *)vars + v->offset;
+    return v->type == VT_REAL ? *(const double *)p : (double)*(const int *)p;
+}
+
+const char *vt_check_parameters(const void *vars, char *buf, size_t n)
+{
+    size_t i;
+    char text[40], what[256];
+    const char *why;
+    for (i = 0; i < MODEL_N_VARS; i++) {
+        const VarInfo *v = &MODEL_VARS[i];
+        double x;
+        if (v->causality != VC_PARAMETER) continue;
+        x = var_value(vars, v);
+        value_text(text, sizeof text, v->type, x);
+        if (v->type == VT_REAL && !isfinite(x)) {
+            snprintf(buf, n, "parameter %s = %s is not finite", v->name, text);
+            return buf;
+        }
+        why = check_value(v, x, what, sizeof what);
+        if (why != NULL) {
+            snprintf(buf, n, "parameter %s = %s: %s", v->name, text, why);
+            return buf;
+        }
+    }
+    return model_constraints(vars, buf, n);
 }
 
 /* may variable v be set to x now?  Logs the refusal (the value formatted only then). */
@@ -530,7 +581,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     int rc;
     const VarInfo *bad;
     char a[40];
+    char why[512];
     ENTER("fmi2ExitInitializationMode", S_INIT);
+    if (vt_check_parameters(inst->model, why, sizeof why) != NULL) { /* every declared check */
+        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: invalid parameters: %s", why);
+        inst->state = S_ERROR;
+        return fmi2Error;
+    }
     rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
     if (rc != MODEL_OK) {
         logf_(inst, fmi2Error, "fmi2ExitInitializationMode: %s cannot be initialised with these "

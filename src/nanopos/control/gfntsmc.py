@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 
+from .. import declare as _d
 from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function, integer, lit, merge, num, odd
 from .jets import TINY, jspow, signed_pow
 
@@ -108,6 +109,43 @@ PARAM_SPECS = {
 }
 LAW_KEYS = tuple(TUNED)
 
+# ---- the declared checks (nanopos.declare): this core and both FMU kinds apply them ----------
+_pos = _d.positive
+#: the check of each parameter (the FMUs: where it is set; the core: at construction)
+PARAM_CHECKS = {
+    "preset": _d.one_of(0, 1), "design_modes": _d.one_of(1, 2, 3, 4),
+    "design_delay": _d.one_of(0, 1, 2), "delay_steps": _d.one_of(0, 1),
+    **{k: _pos for k in ("alpha", "beta", "phi1", "phi2", "phi3", "e_scale", "kf_qv", "kf_qw", "kf_r",
+                         "sensor_gain", "d", "u_max")},
+    **{f"p{i}": _d.odd for i in range(9)}, **{f"q{i}": _d.odd for i in range(9)},
+    **{f"lam{i}": _d.odd for i in range(1, 5)}, "ki_e": _d.nonneg, "ki2_e": _d.nonneg,
+    # repetitive control; the period's length in samples (rc_lead + 2 rc_order + 2 to RC_MAX)
+    # is checked at initialisation, where the step size is known
+    "rc_period": _d.zero_or_in_range(1e-4, 10.0), "rc_gain": _d.bounded(0.0, 2.0, True, True),
+    "rc_lead": _d.in_range(0, RC_LEAD_MAX), "rc_order": _d.in_range(0, RC_ORDER_MAX),
+}
+#: the reaching-law exponents together (paper Sec. 4.1)
+LAM_CONSTRAINTS = [
+    _d.Constraint("lam1 / lam2 < 1", "parameters lam1/lam2 = {lam1}/{lam2} must be < 1 (paper Sec. 4.1)"),
+    _d.Constraint("lam3 / lam4 > 1", "parameters lam3/lam4 = {lam3}/{lam4} must be > 1 (paper Sec. 4.1)"),
+]
+#: the manifold exponents: for design order n = 2 design_modes + design_delay, s_{j-1}
+#: (j = 1..n-1) has the exponent p_i/q_i, i = j - 1 + 10 - n, which must lie strictly
+#: between n - j = 9 - i and n - j + 1 = 10 - i (used: i >= 10 - n)
+_N = "2 * design_modes + design_delay"
+EXPONENT_CONSTRAINTS = [
+    _d.Constraint(f"{9 - i} < p{i} / q{i} and p{i} / q{i} < {10 - i}",
+                  f"parameters p{i}/q{i} = {{p{i}}}/{{q{i}}} = {{p{i} / q{i}:.6g}} (exponent of "
+                  f"s_{{{_N} - {10 - i}!d}}, n = {{{_N}!d}}) must lie strictly between n-j = {9 - i} and "
+                  f"n-j+1 = {10 - i}", when=f"{_N} >= {10 - i}")
+    for i in range(9)
+]
+#: every constraint of the parameters together, in the order the core applies them
+CONSTRAINTS = LAM_CONSTRAINTS + EXPONENT_CONSTRAINTS
+#: the presets: preset 1 replaces the law, design-model and observer parameters by PAPER
+PRESET_TABLES = _d.Presets("preset", {1: PAPER})
+
+
 
 def rc_taps(K: int) -> tuple:
     """The 2K + 1 weights binom(2K, i) / 4^K of the learning filter (exact integers, one division)."""
@@ -133,20 +171,18 @@ class Gfntsmc(SmcBase):
     def __init__(self, **params):
         p = merge("Gfntsmc", self.PARAM_DEFAULTS, params)
         preset = integer("preset", p["preset"])
-        if preset not in PRESETS:
-            raise ValueError(f"parameter preset = {p['preset']!r} must be 0 (tuned) or 1 (paper)")
-        if preset == 1:
-            p.update(PAPER)
+        msg = PARAM_CHECKS["preset"](preset)
+        if msg:
+            raise ValueError(f"parameter preset = {p['preset']!r}: {msg}")
+        p = PRESET_TABLES.apply(p)
+        _d.check_values(PARAM_CHECKS, p)
         self.preset = preset
         self.params = p
         self.alpha = num("alpha", p["alpha"], 0.0)
         self.beta = num("beta", p["beta"], 0.0)
         self.phi = tuple(num(f"phi{i}", p[f"phi{i}"], 0.0) for i in (1, 2, 3))
         lam = [odd(f"lam{i}", p[f"lam{i}"]) for i in (1, 2, 3, 4)]
-        if not lam[0] / lam[1] < 1.0:
-            raise ValueError(f"parameters lam1/lam2 = {lam[0]}/{lam[1]} must be < 1 (paper Sec. 4.1)")
-        if not lam[2] / lam[3] > 1.0:
-            raise ValueError(f"parameters lam3/lam4 = {lam[2]}/{lam[3]} must be > 1 (paper Sec. 4.1)")
+        _d.constraint_error(LAM_CONSTRAINTS, {f"lam{i}": v for i, v in enumerate(lam, start=1)})
         self.rho1, self.rho2 = lam[0] / lam[1], lam[2] / lam[3]
         self.T = self.beta
         self._linear = False
@@ -156,14 +192,8 @@ class Gfntsmc(SmcBase):
         self._integral = self.ki_e > 0.0 or self.ki2_e > 0.0
         self.rc_period = num("rc_period", p["rc_period"], 0.0, strict=False)
         self.rc_gain = num("rc_gain", p["rc_gain"], 0.0)
-        if not self.rc_gain < 2.0:
-            raise ValueError(f"parameter rc_gain = {p['rc_gain']!r} must be > 0 and < 2")
-        self.rc_lead = integer("rc_lead", p["rc_lead"])
-        if not 0 <= self.rc_lead <= RC_LEAD_MAX:
-            raise ValueError(f"parameter rc_lead = {p['rc_lead']!r} must be 0..{RC_LEAD_MAX}")
+        self.rc_lead = integer("rc_lead", p["rc_lead"])  # in range: PARAM_CHECKS
         self.rc_order = integer("rc_order", p["rc_order"])
-        if not 0 <= self.rc_order <= RC_ORDER_MAX:
-            raise ValueError(f"parameter rc_order = {p['rc_order']!r} must be 0..{RC_ORDER_MAX}")
         self.rc_taps = rc_taps(self.rc_order)
         self._rc = self.rc_period > 0.0
         self._rc_n = 0
@@ -182,10 +212,9 @@ class Gfntsmc(SmcBase):
             i = j - 1 + 10 - n  # FMU index of the exponent of s_{j-1}
             pp, qq = odd(f"p{i}", p[f"p{i}"]), odd(f"q{i}", p[f"q{i}"])
             r = pp / qq
-            if not (n - j < r < n - j + 1):
-                raise ValueError(
-                    f"parameters p{i}/q{i} = {pp}/{qq} = {r:.6g} (exponent of s_{j - 1}, n = {n}) must lie "
-                    f"strictly between n-j = {n - j} and n-j+1 = {n - j + 1}")
+            _d.constraint_error(EXPONENT_CONSTRAINTS[i:i + 1], {
+                f"p{i}": pp, f"q{i}": qq, "design_modes": p["design_modes"],
+                "design_delay": p["design_delay"]})
             self.r.append(r)
             self.r_int.append(pp if qq == 1 else 0)
 

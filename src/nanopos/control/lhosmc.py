@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+from .. import declare as _d
 from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function, lit, merge, num
 
 __all__ = ["Lhosmc"]
@@ -42,6 +43,20 @@ PARAM_SPECS = {
     **COMMON_SPECS,
 }
 
+# ---- the declared checks (nanopos.declare): this core and both FMU kinds apply them ----------
+#: the check of each parameter (the FMUs: where it is set; the core: at construction)
+PARAM_CHECKS = {
+    "design_modes": _d.one_of(1, 2, 3, 4), "design_delay": _d.one_of(0, 1, 2),
+    "delay_steps": _d.one_of(0, 1), "k_sw": _d.nonneg,
+    **{k: _d.positive for k in ("beta", "phi1", "bl", "e_scale", "kf_qv", "kf_qw", "kf_r", "sensor_gain",
+                                "d", "u_max")},
+}
+_N = "2 * design_modes + design_delay"
+#: the design order n = 2 design_modes + design_delay (the law's tables hold n <= 10)
+CONSTRAINTS = [
+    _d.Constraint(f"2 <= {_N} and {_N} <= 10", f"design order n = {{{_N}!d}} must be 2..10"),
+]
+
 
 class Lhosmc(SmcBase):
     """LHOSMC core (registry name ``LhosmcController``)."""
@@ -54,6 +69,7 @@ class Lhosmc(SmcBase):
 
     def __init__(self, **params):
         p = merge("Lhosmc", self.PARAM_DEFAULTS, params)
+        _d.check_values(PARAM_CHECKS, p)
         self.params = p
         self.beta = num("beta", p["beta"], 0.0)
         self.phi1 = num("phi1", p["phi1"], 0.0)
@@ -63,8 +79,8 @@ class Lhosmc(SmcBase):
         self._linear = False
         self._setup(p)
         n = self.n
-        if not 2 <= n <= 10:
-            raise ValueError(f"design order n = {n} must be 2..10")
+        _d.constraint_error(CONSTRAINTS, {"design_modes": self.design_modes,
+                                          "design_delay": self.design_delay})
         self._binom = [float(math.comb(n - 1, k)) for k in range(n)]
         self._law = self._law_kernel().__get__(self)  # the hot path; the class _law is the reference
 

@@ -60,30 +60,38 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+# the declaration language (ports, parameters, checks, constraints, presets) lives in
+# nanopos.declare, importable without pythonfmu; its names stay importable from here
+from ..declare import (  # noqa: F401 - re-exported
+    AUTHOR,
+    DEFAULT_EXPERIMENT,
+    LICENSE,
+    UNITS,
+    VERSION,
+    Check,
+    Constraint,
+    Param,
+    Port,
+    Presets,
+    at_least,
+    bounded,
+    controller_ports,
+    feedforward_model_params,
+    first_violation,
+    greater,
+    in_range,
+    nonneg,
+    odd,
+    one_of,
+    param_error,
+    params_from_specs,
+    positive,
+    zero_or_in_range,
+)
+
 _getattr = getattr
 _setattr = setattr
 _chain = itertools.chain.from_iterable
-
-UNITS = {
-    # name: (kg, m, s, A, K, mol, cd, rad, factor)
-    "V": dict(kg=1, m=2, s=-3, A=-1),
-    "um": dict(m=1, factor=1e-6),
-    "um/s": dict(m=1, s=-1, factor=1e-6),
-    "s": dict(s=1),
-    "Hz": dict(s=-1),
-    "1/s": dict(s=-1),
-    "rad/s": dict(s=-1, rad=1),
-    "um/V": dict(kg=-1, m=-1, s=3, A=1, factor=1e-6),
-    "1/V": dict(kg=-1, m=-2, s=3, A=1),
-    "V/um": dict(kg=1, m=1, s=-3, A=-1, factor=1e6),
-    "V*s/um": dict(kg=1, m=1, s=-2, A=-1, factor=1e6),
-    "V/(um*s)": dict(kg=1, m=1, s=-4, A=-1, factor=1e6),
-    "V/V": dict(),
-    "V/s": dict(kg=1, m=2, s=-4, A=-1),
-    "A": dict(A=1),
-    "F": dict(kg=-1, m=-2, s=4, A=2),
-    "1": dict(),
-}
 
 
 class FmuInputError(ValueError):
@@ -92,136 +100,6 @@ class FmuInputError(ValueError):
 
 class FmuFatal(ValueError):
     """Raised (after logging) to make pythonfmu answer fmi2Fatal."""
-
-
-# ---- parameter checks: check(value) -> None when valid, else what is wrong ----------
-# Data, not lambdas: the native twins' code generator (fmus/native/codegen.py) reads
-# ``kind`` and ``args`` and the C glue applies the same test where the value is set.
-class Check:
-    """A declared parameter check: ``check(v)`` is None when v is valid, else what
-    is wrong.  ``kind`` is one of positive, nonneg, odd, one_of, greater, at_least,
-    in_range (args lo, hi: lo <= v <= hi), interval (args lo, hi, lo_open, hi_open: an
-    end excluded where its flag is true) and zero_or_in_range (args lo, hi: v == 0 or
-    lo <= v <= hi)."""
-
-    KINDS = ("positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range", "interval",
-             "zero_or_in_range")
-
-    def __init__(self, kind: str, *args):
-        if kind not in self.KINDS:
-            raise ValueError(f"check kind {kind!r}: must be one of {self.KINDS}")
-        self.kind, self.args = kind, tuple(args)
-
-    def __call__(self, v):
-        k, a = self.kind, self.args
-        if k == "positive":
-            return None if v > 0 else "must be > 0"
-        if k == "nonneg":
-            return None if v >= 0 else "must be >= 0"
-        if k == "odd":
-            return None if v > 0 and v % 2 == 1 else "must be a positive odd integer"
-        if k == "one_of":
-            return None if v in a else f"must be one of {a}"
-        if k == "greater":
-            return None if v > a[0] else f"must be > {a[0]!r}"
-        if k == "in_range":
-            return None if a[0] <= v <= a[1] else f"must be in [{a[0]!r}, {a[1]!r}]"
-        if k == "interval":
-            lo, hi, lo_open, hi_open = a
-            if (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi):
-                return None
-            return f"must be in {'(' if lo_open else '['}{lo!r}, {hi!r}{')' if hi_open else ']'}"
-        if k == "zero_or_in_range":
-            return None if v == 0 or a[0] <= v <= a[1] else f"must be 0 or in [{a[0]!r}, {a[1]!r}]"
-        return None if v >= a[0] else f"must be >= {a[0]!r}"
-
-    def __repr__(self):
-        return f"Check({self.kind!r}{''.join(', ' + repr(x) for x in self.args)})"
-
-
-positive = Check("positive")
-nonneg = Check("nonneg")
-odd = Check("odd")
-
-
-def one_of(*vals) -> Check:
-    return Check("one_of", *vals)
-
-
-def greater(x) -> Check:
-    return Check("greater", x)
-
-
-def at_least(x) -> Check:
-    return Check("at_least", x)
-
-
-def in_range(lo, hi) -> Check:
-    return Check("in_range", lo, hi)
-
-
-def bounded(lo, hi, lo_open=False, hi_open=False) -> Check:
-    """lo <= v <= hi, an end excluded with ``lo_open`` / ``hi_open``: the finite range of
-    a parameter, chosen so that no valid parameter set can overflow the model."""
-    if not (lo_open or hi_open):
-        return in_range(lo, hi)
-    return Check("interval", lo, hi, bool(lo_open), bool(hi_open))
-
-
-def zero_or_in_range(lo, hi) -> Check:
-    """v == 0 (the effect off) or lo <= v <= hi."""
-    return Check("zero_or_in_range", lo, hi)
-
-
-# ---- the declaration of an FMU's variables, as data ------------------------------------
-# One list per FMU script (module-level ``VARIABLES``): the pythonfmu slave registers it in
-# this order (value references 0, 1, 2, ...) and the native twin's
-# header, check table and modelDescription are generated from the same list.
-class _Decl:
-    # plain classes, not dataclasses: the FMU binary imports this module under a private
-    # name that need not be in sys.modules, which dataclasses require
-    __slots__ = ()
-
-    def __repr__(self):
-        return f"{type(self).__name__}({', '.join(f'{k}={getattr(self, k)!r}' for k in self.__slots__)})"
-
-    def __eq__(self, other):
-        return type(self) is type(other) and all(getattr(self, k) == getattr(other, k)
-                                                 for k in self.__slots__)
-
-    __hash__ = None
-
-
-class Port(_Decl):
-    """An input or output (outputs are initial=exact: valid at t0).  ``getter``
-    (optional, ``getter(slave) -> value``) reads an output from the core instead of
-    from an attribute copied at each step.  ``kind``: real or integer.  ``in_core_state``:
-    the value is part of the core's ``get_state()``, whose finiteness every step checks
-    (see :meth:`NanoposSlave.port`)."""
-
-    __slots__ = ("name", "causality", "start", "description", "unit", "kind", "getter", "in_core_state")
-
-    def __init__(self, name, causality, start, description, unit=None, kind="real", getter=None,
-                 in_core_state=False):
-        if causality not in ("input", "output"):
-            raise ValueError(f"port {name}: causality {causality!r} must be 'input' or 'output'")
-        self.name, self.causality, self.start, self.description = name, causality, start, description
-        self.unit, self.kind, self.getter, self.in_core_state = unit, kind, getter, in_core_state
-
-
-class Param(_Decl):
-    """A fixed parameter with an optional declared :class:`Check`; ``kind``: real,
-    integer or boolean."""
-
-    __slots__ = ("name", "start", "description", "unit", "check", "kind")
-
-    def __init__(self, name, start, description, unit=None, check=None, kind="real"):
-        self.name, self.start, self.description, self.unit = name, start, description, unit
-        self.check, self.kind = check, kind
-
-
-#: (startTime, stopTime, stepSize) of every FMU's DefaultExperiment
-DEFAULT_EXPERIMENT = (0.0, 0.1, 5e-5)
 
 
 class StatelessCore:
@@ -460,9 +338,9 @@ def _invalid_state(reason: str) -> dict:
 class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     """Base slave: declared ports/parameters, units, validation, state machine, state."""
 
-    author = "nanopos-fmu developers"
-    license = "MIT"
-    version = "0.1.0"
+    author = AUTHOR
+    license = LICENSE
+    version = VERSION
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -471,6 +349,8 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._units: dict[str, str] = {}
         self._fixed: set[str] = set()
         self._checks: dict[str, object] = {}
+        self._constraints: tuple = ()  # declared constraints (nanopos.declare.Constraint)
+        self._presets = None  # declared preset tables (nanopos.declare.Presets)
         self._kinds: dict[str, str] = {}
         self._inputs: list[str] = []
         self._outputs: list[str] = []
@@ -497,11 +377,14 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             _drop_leaked_path_entry()
 
     # ---- declarations --------------------------------------------------------
-    def declare(self, variables):
+    def declare(self, variables, constraints=(), presets=None):
         """Register every Port and Param of ``variables`` in order (a script's
         ``VARIABLES``; call it from the FMU class's own ``__init__``: pythonfmu 0.7.0's
         binary crashes at the second fmi2Instantiate of a class that inherits the
-        registering ``__init__``)."""
+        registering ``__init__``), with the declared :class:`Constraint` s and
+        :class:`Presets` (nanopos.declare) checked at fmi2ExitInitializationMode."""
+        self._constraints = tuple(constraints)
+        self._presets = presets
         for v in variables:
             if isinstance(v, Port):
                 getter = functools.partial(v.getter, self) if v.getter is not None else None
@@ -585,20 +468,16 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
 
     def _param_error(self, name, kind, v):
         """What is wrong with value v of parameter ``name`` (None: valid)."""
-        if kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
-            return f"parameter {name} = {v!r} is not a number"
-        if kind == "integer" and not (isinstance(v, int) and not isinstance(v, bool)):
-            return f"parameter {name} = {v!r} is not an integer"
-        if kind == "boolean" and not isinstance(v, (bool, int)):
-            return f"parameter {name} = {v!r} is not a boolean"
-        if kind == "real" and not math.isfinite(v):
-            return f"parameter {name} = {v!r} is not finite"
-        check = self._checks.get(name)
-        if check is not None:
-            msg = check(v)
-            if msg:
-                return f"parameter {name} = {v!r}: {msg}"
-        return None
+        return param_error(name, v, kind, self._checks.get(name))
+
+    def _constraint_error(self) -> str | None:
+        """The first declared constraint the parameters break (after the presets), else None."""
+        if not self._constraints:
+            return None
+        values = {n: getattr(self, n) for n in self._fixed}
+        if self._presets is not None:
+            values = self._presets.apply(values)
+        return first_violation(self._constraints, values, self._kinds)
 
     def _param_setter(self, name, kind):
         def setter(v):
@@ -864,6 +743,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     @fmi_entry("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
         self._check_phase("fmi2ExitInitializationMode")
+        why = self._constraint_error()
+        if why:
+            self.fail(f"fmi2ExitInitializationMode: invalid parameters: {why}")
         try:
             self.build_core()
         except FmuFatal:
@@ -1061,6 +943,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             if params != self._core_params:  # the state's parameters: rebuild the core from them
                 for n, v in params.items():
                     setattr(self, n, v)
+                why = self._constraint_error()
+                if why:
+                    self.fail(f"fmi2SetFMUstate: state refused: its parameters are invalid: {why}")
                 try:
                     self.build_core()
                 except Exception as exc:  # noqa: BLE001
@@ -1120,38 +1005,6 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             if unit:
                 sv.find("Real").set("unit", unit)
         return root
-
-
-def controller_ports(dy_ref_use: str) -> list:
-    """The ports every controller FMU has (first, so their value references are 0..3)."""
-    return [Port("y_ref", "input", 0.0, "reference position at t_k", "um"),
-            Port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s"),
-            Port("y_s", "input", 0.0, "sensor voltage at t_k", "V"),
-            Port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")]
-
-
-def feedforward_model_params(d: dict) -> list:
-    """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
-    (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
-    return [Param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                  positive),
-            Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive),
-            Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg),
-            Param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V"),
-            Param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V"),
-            Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                  positive)]
-
-
-def params_from_specs(core_class, specs: dict, checks: dict) -> list:
-    """Every parameter of ``core_class.PARAM_DEFAULTS`` from ``specs[name] = (description,
-    unit, kind)`` and ``checks[name]``."""
-    out = []
-    for name, default in core_class.PARAM_DEFAULTS.items():
-        desc, unit, kind = specs[name]
-        default = {"boolean": bool, "integer": int}.get(kind, float)(default)
-        out.append(Param(name, default, desc, unit, checks.get(name), kind))
-    return out
 
 
 class ControllerSlave(NanoposSlave):

@@ -47,12 +47,18 @@ from __future__ import annotations
 
 import math
 
+from .. import declare as _d
 from .params import merge_params
 
 __all__ = ["ScanReference", "WAVEFORMS"]
 
 #: waveform name -> integer code of the FMU parameter ``waveform``
 WAVEFORMS = {"triangle": 0, "sine": 1, "staircase": 2, "ramp": 3}
+#: the parameters together (nanopos.declare; this core and both FMU kinds apply them)
+CONSTRAINTS = [
+    _d.Constraint("corner_time * frequency <= 0.5", "parameter corner_time = {corner_time} s must be <= "
+                  "1/(2 frequency) = {0.5 / frequency} s (corner windows may not overlap)"),
+]
 
 _SNAP = 1e-9  # cycles: far above rounding of f*t (1e-12 at 1e4 cycles), far below one sample
 
@@ -111,9 +117,7 @@ class ScanReference:
         self.steps = int(steps)
         self.corner_time = _check("corner_time", corner_time, lambda v: v >= 0,
                                   "s must be finite and >= 0")
-        if self.corner_time * self.frequency > 0.5:
-            raise ValueError(f"corner_time = {corner_time!r} s must be <= 1/(2 frequency) = "
-                             f"{0.5 / self.frequency!r} s (corner windows may not overlap)")
+        _d.constraint_error(CONSTRAINTS, {"corner_time": self.corner_time, "frequency": self.frequency})
         self._phase_cycles = self.phase / (2.0 * math.pi)
         self.reset(t0)
 

@@ -1,0 +1,187 @@
+"""One declaration covers every check and preset (nanopos.declare), for both FMU kinds.
+
+* The declaration language and every FMU's declaration import without pythonfmu, and the
+  native code generator reads them so.
+* :class:`Constraint` evaluates and words its message as documented (IEEE division,
+  fields printed by kind), and refuses a malformed declaration with a clear error.
+* A declaration changed in a copy of the tree (a parameter's range and a constraint's
+  message) changes both kinds built from it: the pythonfmu FMU and the native twin refuse
+  with the new words.
+* The GFNTSMC constraints and preset table, declared once in the core's module, give the
+  core's message in both kinds, and apply to the values after the preset.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from native_helpers import native_fmu, python_fmu
+
+from nanopos import declare as d
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = sorted((ROOT / "fmus").glob("*/*_fmu.py"))
+
+
+def test_declarations_need_no_pythonfmu():
+    """pythonfmu made unimportable: the language, every declaration and the code generator
+    (the C text of every model) still work."""
+    code = textwrap.dedent(f"""
+        import sys
+        sys.modules["pythonfmu"] = None  # any import of it fails
+        sys.path[:0] = [{str(ROOT / 'src')!r}, {str(ROOT / 'fmus' / 'native')!r}, {str(ROOT)!r}]
+        import build_fmus, codegen
+        for script in build_fmus.fmu_scripts():
+            model = build_fmus.model_name(script)
+            info, variables = codegen.read_declaration(script, model)
+            h, c = codegen.generate(model, variables, "{{0}}", info["constraints"], info["presets"])
+            assert "model_constraints" in c and variables, model
+            print(model, len(variables), len(info["constraints"]))
+        assert "pythonfmu" not in {{m.split(".")[0] for m in sys.modules if sys.modules[m] is not None}}
+    """)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=ROOT)
+    assert run.returncode == 0, run.stderr
+    assert len(run.stdout.splitlines()) == len(SCRIPTS) == 6, run.stdout
+
+
+def test_a_constraint_evaluates_and_words_its_message():
+    c = d.Constraint("a3 <= a2", "a3 = {a3} must be <= a2 = {a2}; ratio {a3 / a2:.3g}, n = {2 * k!d}",
+                     when="a2 + a3 > 0")
+    kinds = {"a2": "real", "a3": "real", "k": "integer"}
+    assert c.error({"a2": 1.0, "a3": 0.5, "k": 3}, kinds) is None
+    assert c.error({"a2": -2.0, "a3": 1.0, "k": 3}, kinds) is None  # when does not hold: n/a
+    assert c.error({"a2": 0.1, "a3": 0.9, "k": 3}, kinds) == "a3 = 0.9 must be <= a2 = 0.1; ratio 9, n = 6"
+    assert c.names() == {"a2", "a3", "k"}
+    # an integer parameter prints as an integer, a real one as repr of the double
+    r = d.Constraint("p / q < 1", "p/q = {p}/{q} = {p / q}")
+    assert r.error({"p": 7, "q": 5}, {"p": "integer", "q": "integer"}) == "p/q = 7/5 = 1.4"
+    assert r.error({"p": 7.0, "q": 5.0}, {"p": "real", "q": "real"}) == "p/q = 7.0/5.0 = 1.4"
+    # division by zero as in C: inf or nan, never an exception; nan fails every comparison
+    assert r.error({"p": 1, "q": 0}, None) == "p/q = 1/0 = inf"
+    assert d.Constraint("x / y < 1 or x / y >= 1", "nan").error({"x": 0.0, "y": 0.0}) == "nan"
+    assert d.first_violation([c, r], {"a2": 1.0, "a3": 0.5, "k": 1, "p": 3, "q": 1}) == "p/q = 3/1 = 3.0"
+    with pytest.raises(ValueError, match="p/q = 3/1"):
+        d.constraint_error([r], {"p": 3, "q": 1})
+
+
+@pytest.mark.parametrize("expr,message,why", [
+    ("a2 + a3", "x", "is a number, not a condition"),
+    ("a2 <= f(a3)", "x", "is not a number, a parameter name"),
+    ("a2 <= a3 ** 2", "x", "is not a number, a parameter name"),
+    ("a2 <=", "x", "constraint expression 'a2 <='"),
+    ("a2 <= a3", "{a2 < 1}", "is a condition, not a number"),
+    ("a2 <= a3", "{a2!r}", "only !d is allowed"),
+    ("a2 <= a3", "{a2:>10}", "a spec like .6g only"),
+])
+def test_a_malformed_constraint_is_refused_at_once(expr, message, why):
+    with pytest.raises(ValueError, match=re.escape(why)):
+        d.Constraint(expr, message)
+
+
+def test_presets_replace_their_parameters_only():
+    p = d.Presets("preset", {1: {"alpha": 0.5, "n": 3}})
+    assert p.apply({"preset": 0, "alpha": 1.0, "n": 2, "x": 7}) == {"preset": 0, "alpha": 1.0, "n": 2, "x": 7}
+    assert p.apply({"preset": 1, "alpha": 1.0, "n": 2, "x": 7}) == {"preset": 1, "alpha": 0.5, "n": 3, "x": 7}
+
+
+# ---- a changed declaration changes both kinds ------------------------------------------------
+EDITS = [  # (old text, new text) in nanopos/cosim/declarations/piezo_axis.py
+    ('"V", _b(0.0, 1e3)),', '"V", _b(0.0, 5e2)),'),  # noise_std's range: [0, 1e3] -> [0, 500]
+    ('(Bouc-Wen: else |h| grows "', '(EDITED: else |h| grows "'),  # the a3 <= a2 message
+]
+
+
+@pytest.fixture(scope="module")
+def edited_piezo_axis(tmp_path_factory):
+    """Both kinds of PiezoAxis built from a copy of the tree whose declaration is edited."""
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc")
+    tree = tmp_path_factory.mktemp("edited")
+    shutil.copytree(ROOT / "src" / "nanopos", tree / "src" / "nanopos",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "fmus", tree / "fmus", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "build_fmus.py", tree)
+    decl = tree / "src" / "nanopos" / "cosim" / "declarations" / "piezo_axis.py"
+    text = decl.read_text()
+    for old, new in EDITS:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    decl.write_text(text)
+    out = tree / "out"
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": f"{tree / 'src'}:{tree}", "HOME": str(tree)}
+    run = subprocess.run([sys.executable, "build_fmus.py", "--only", "PiezoAxis", "--dest", str(out)],
+                         cwd=tree, env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return {"python": out / "PiezoAxis.fmu", "native": out / "native" / "PiezoAxis.fmu"}
+
+
+@pytest.mark.parametrize("kind", ["python", "native"])
+def test_an_edited_range_changes_both_kinds(edited_piezo_axis, kind):
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    with pytest.raises(FmiError, match=re.escape("parameter noise_std = 600.0: must be in [0.0, 500.0]")):
+        FmuInstance(edited_piezo_axis[kind], "edited", params={"noise_std": 600.0})
+    # the shipped declaration still accepts it
+    shipped = python_fmu("PiezoAxis") if kind == "python" else native_fmu("PiezoAxis")
+    FmuInstance(shipped, "shipped", params={"noise_std": 600.0}).free()
+
+
+@pytest.mark.parametrize("kind", ["python", "native"])
+def test_an_edited_constraint_message_changes_both_kinds(edited_piezo_axis, kind):
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    new = ("fmi2ExitInitializationMode: invalid parameters: parameter a3 = 0.9 must be <= a2 = 0.1 "
+           "(EDITED: else |h| grows exponentially on every move back toward 0 and overflows)")
+    with pytest.raises(FmiError, match=re.escape(new)):
+        FmuInstance(edited_piezo_axis[kind], "edited", params={"a2": 0.1, "a3": 0.9})
+
+
+# ---- GFNTSMC: constraints and the preset table, declared once in the core's module -----------
+GF = "GfntsmcController"
+
+
+def _core_message(params: dict) -> str:
+    from nanopos.control.gfntsmc import Gfntsmc
+
+    with pytest.raises(ValueError) as exc:
+        Gfntsmc(**params)
+    return str(exc.value)
+
+
+@pytest.mark.parametrize("params", [
+    {"lam1": 7, "lam2": 5}, {"lam3": 5, "lam4": 7}, {"p8": 5},
+    {"design_modes": 4, "design_delay": 2, "p0": 13, "q0": 1},  # n = 10 uses p0/q0
+])
+@pytest.mark.parametrize("kind", ["python", "native"])
+def test_gfntsmc_constraints_speak_the_cores_words_in_both_kinds(params, kind):
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    why = _core_message(params)
+    fmu = python_fmu(GF) if kind == "python" else native_fmu(GF)
+    with pytest.raises(FmiError, match=re.escape(f"invalid parameters: {why}")):
+        FmuInstance(fmu, "bad", params=params)
+
+
+@pytest.mark.parametrize("kind", ["python", "native"])
+def test_gfntsmc_constraints_see_the_values_after_the_preset(kind):
+    """preset 1 replaces lam1/lam2 (and the exponents) by the paper's: the broken values set
+    with it are not the ones used, in the core and in both kinds."""
+    from nanopos.control.gfntsmc import PAPER, Gfntsmc
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    params = {"preset": 1, "lam1": 7, "lam2": 5, "p0": 13, "q0": 1}
+    assert Gfntsmc(**params).n == 10 and PAPER["lam1"] / PAPER["lam2"] < 1.0
+    fmu = python_fmu(GF) if kind == "python" else native_fmu(GF)
+    f = FmuInstance(fmu, "paper", params=params)
+    try:
+        assert math.isfinite(f.get("u"))
+    finally:
+        f.free()
