@@ -155,7 +155,8 @@ def _fmu_modules(fmu: Path) -> tuple[str, set[str], str]:
 
 
 BASE = {"__init__.py", "declare.py", "cosim/__init__.py", "cosim/slave.py", "physics/__init__.py",
-        "physics/params.py", "cosim/declarations/__init__.py"}
+        "physics/params.py", "cosim/declarations/__init__.py", "cosim/fmi_states.py", "cosim/fmi_errors.py",
+        "cosim/fmu_state.py", "cosim/pythonfmu_fixes.py"}
 _D = "cosim/declarations/"
 _CTRL = {"physics/hysteresis.py", "control/__init__.py", "control/feedforward.py", "control/stepsize.py"}
 EXPECTED = {

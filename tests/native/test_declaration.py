@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -116,7 +117,9 @@ def edited_piezo_axis(tmp_path_factory):
         text = text.replace(old, new)
     decl.write_text(text)
     out = tree / "out"
-    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": f"{tree / 'src'}:{tree}", "HOME": str(tree)}
+    # the copy first on the path (its nanopos wins), then what this process was given
+    path = os.pathsep.join([str(tree / "src"), str(tree), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env = {**os.environ, "PYTHONPATH": path}
     run = subprocess.run([sys.executable, "build_fmus.py", "--only", "PiezoAxis", "--dest", str(out)],
                          cwd=tree, env=env, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -1,58 +1,30 @@
 """Shared FMI plumbing for every nanopos FMU (pythonfmu, FMI 2.0 Co-Simulation).
 
-Thin by design: a slave declares its ports and parameters with
-:meth:`NanoposSlave.port` / :meth:`NanoposSlave.param`, builds its core object
-in :meth:`build_core` when initialisation ends, and moves values in
-:meth:`step_core`.  No physics or control maths lives here.
+Thin by design: a slave declares its ports and parameters (a declaration of
+:mod:`nanopos.cosim.declarations`, through :meth:`NanoposSlave.declare`), builds its core
+object in :meth:`build_core` when initialisation ends, and moves values in
+:meth:`step_core`.  No physics or control maths lives here.  One concern per module:
 
-Every Python method that pythonfmu 0.7.0's binary calls for an FMI function
-(``setup_experiment``, ``enter/exit_initialization_mode``, ``do_step``,
-``terminate``, ``get_*``/``set_*``, ``_get_fmu_state``/``_set_fmu_state``) goes
-through one guarded path, :func:`fmi_entry` (written inline in the three calls
-of every step, ``get_real``, ``set_real``, ``do_step``): the FMI 2.0 state machine
-is checked first, and any exception leaves through :meth:`NanoposSlave._escape` as
-:class:`FmuFatal` after a message at error level and the reference-count
-compensation that the binary needs.  The
-two class-level hooks it calls for fmi2SerializeFMUstate / fmi2DeSerializeFMUstate
-never raise (they run without an instance to compensate for): a state that cannot
-be read becomes an *invalid state* that fmi2SetFMUstate refuses with its reason.
+* :mod:`nanopos.declare` - the declaration language (ports, parameters, checks,
+  constraints, presets, units);
+* :mod:`nanopos.cosim.fmi_states` - the state machine, one table of allowed calls per state;
+* :mod:`nanopos.cosim.fmi_errors` - the error policy and the guard of every FMI entry point
+  (:func:`fmi_entry`, written once);
+* :mod:`nanopos.cosim.fmu_state` - FMU states (get, set, serialise);
+* :mod:`nanopos.cosim.pythonfmu_fixes` - the workarounds of pythonfmu 0.7.0's binary;
+* this module - the slave base (variables, checks at fmi2Set*, lifecycle, the guarded
+  step, the model description's units) and :class:`ControllerSlave`.
 
-Error policy (README "FMU error policy").  pythonfmu lets Python return three
-statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
-(any exception); fmi2Error is never reachable from Python.  Hence:
-
-* **fmi2Discard** (``do_step`` returns False), the FMU's state untouched: a doStep
-  that is not allowed in the current state, a communication point that is not
-  finite or is not the end of the last step, a step size that is not finite and
-  positive, a non-finite input, or a step that would give a non-finite output or
-  internal state, that overflows or that the core cannot take (a ValueError, e.g.
-  no discrete design for that step size, or an ArithmeticError other than a
-  divergence guard, e.g. an ill-posed Bouc-Wen inversion).  The instance stays in
-  stepComplete: fix the cause and step again.
-* **fmi2Fatal** (a raised exception): every other refused call: a function that
-  the FMI 2.0 state machine forbids in the current state, a bad parameter, a
-  fixed parameter set after initialisation, an unknown value reference or one of
-  the wrong type, an FMU state that is not a state of this FMU in this phase and
-  structure, a divergence guard of the core (an ArithmeticError naming a
-  "divergence guard": the loop diverges).  The instance is in state *fatal*
-  afterwards and answers every later call with fmi2Fatal; free it (or reset it).
-
-Every refusal logs a message at error level naming the call, the state, the
-variable and the value.
+Every name these modules export stays importable from here.
 """
 
 from __future__ import annotations
 
-import copy
-import ctypes
 import functools
-import hashlib
 import itertools
-import json
 import math
 import operator
 import sys
-from abc import ABCMeta
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
@@ -73,6 +45,7 @@ from ..declare import (  # noqa: F401 - re-exported
     Param,
     Port,
     Presets,
+    _Decl,
     at_least,
     bounded,
     controller_ports,
@@ -88,18 +61,31 @@ from ..declare import (  # noqa: F401 - re-exported
     positive,
     zero_or_in_range,
 )
+from . import fmu_state as _fmu_state
+from .fmi_errors import FmuFatal, FmuInputError, discard_reason, fmi_entry  # noqa: F401 - re-exported
+from .fmi_states import (  # noqa: F401 - re-exported
+    ALLOWED,
+    CALLS,
+    FATAL,
+    INIT,
+    INSTANTIATED,
+    SET_INPUT,
+    SET_PARAMETER,
+    STATES,
+    STEP,
+    T_RTOL,
+    TERMINATED,
+)
+from .fmu_state import invalid_state as _invalid_state  # noqa: F401 - re-exported
+from .fmu_state import shape as _shape  # noqa: F401 - re-exported
+from .pythonfmu_fixes import SlaveMeta as _SlaveMeta
+from .pythonfmu_fixes import drop_leaked_path_entry as _drop_leaked_path_entry  # noqa: F401
+from .pythonfmu_fixes import keep_alive_through_fatal, keep_one_resources_entry
 
 _getattr = getattr
 _setattr = setattr
+_GET = frozenset(ALLOWED["fmi2Get"])
 _chain = itertools.chain.from_iterable
-
-
-class FmuInputError(ValueError):
-    """A bad input value at a step: answered with fmi2Discard."""
-
-
-class FmuFatal(ValueError):
-    """Raised (after logging) to make pythonfmu answer fmi2Fatal."""
 
 
 class StatelessCore:
@@ -110,124 +96,6 @@ class StatelessCore:
 
     def set_state(self, st):
         pass
-
-
-# ---- the FMI 2.0 Co-Simulation state machine (FMI 2.0.4, section 4.2.4) ----------------
-INSTANTIATED = "instantiated"
-INIT = "initializationMode"
-STEP = "stepComplete"
-TERMINATED = "terminated"
-FATAL = "fatal"
-#: states in which the standard allows each function that reaches Python.  stepFailed
-#: never arises: our fmi2Discard leaves the state as it was before the step (stepComplete).
-ALLOWED = {
-    "fmi2SetupExperiment": (INSTANTIATED,),
-    "fmi2EnterInitializationMode": (INSTANTIATED,),
-    "fmi2ExitInitializationMode": (INIT,),
-    "fmi2DoStep": (STEP,),
-    "fmi2Terminate": (STEP,),
-    "fmi2Get": (INIT, STEP, TERMINATED),
-    "fmi2GetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
-    "fmi2SetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
-}
-#: fmi2Set*: a parameter (variability fixed, initial exact) before the end of
-#: initialisation; an input from instantiation on (the standard's table lists inputs
-#: for initialisation mode and stepComplete; importers such as fmpy set their start
-#: values right after fmi2Instantiate, which changes nothing an input could break)
-_GET = frozenset(ALLOWED["fmi2Get"])
-SET_PARAMETER = (INSTANTIATED, INIT)
-SET_INPUT = (INSTANTIATED, INIT, STEP)
-
-#: doStep: |currentCommunicationPoint - (last t + h)| <= T_RTOL * max(|last t + h|, h).
-#: A master that computes t0 + k*h, or adds h to its last t, lands within a few ulps
-#: (2**-52 relative) of our last t + h; 1e-9 accepts that with a margin of 10**6 and
-#: still refuses a skipped or repeated step (an error of h) up to t = 10**9 h.
-T_RTOL = 1e-9
-
-
-def fmi_entry(call: str):
-    """The guarded path of one FMI function (see the module docstring): the call's name
-    noted for the messages, state fatal answered, any exception through
-    :meth:`NanoposSlave._escape`.  fmi2GetReal, fmi2SetReal and fmi2DoStep, called
-    several times per step, run the same lines inline."""
-
-    def deco(fn):
-        @functools.wraps(fn)
-        def entry(self, *args):
-            self._call = call
-            try:
-                if self._phase is FATAL:
-                    self._dead()
-                return fn(self, *args)
-            except BaseException as exc:  # noqa: BLE001 - nothing else may reach the binary
-                self._escape(exc)
-        return entry
-    return deco
-
-
-class _SlaveMeta(ABCMeta):
-    """Metaclass of the slaves: what pythonfmu 0.7.0's ``findClass`` sees.
-
-    At every fmi2Instantiate the binary executes the FMU script's source once more, in
-    the module's namespace with fresh locals, looks at every class that lands in those
-    locals, keeps (for ever) the list of each one's MRO and the ``repr`` of each MRO
-    entry, then takes the slave class by name from the *module*.  Without help every
-    instance left a new class object behind (about 2 kB, plus its functions).
-
-    So the class statement run again in the module that already defines the class
-    gives back a *stand-in*: a class of the same name deriving from ``Fmi2Slave``
-    only (the shortest MRO the binary accepts, four entries), made once.  The binary
-    finds it in the locals, then the real class in the module.  The FMU scripts import
-    modules only, so that the stand-in is the one class in those locals (with another
-    slave class there, e.g. an imported base, the binary must rank the real class's
-    deeper MRO first: it gets the real class).
-
-    The same function releases the module's namespace dict once more than it holds it
-    (a borrowed reference passed to ``Py_DECREF``); the class objects it used to leak
-    held the dict alive.  We take that one reference back here, once per execution of
-    the class statement, i.e. once per ``findClass`` (one slave class per FMU script:
-    ``build_fmus.model_name``).  The leak left: about 0.7 kB per fmi2Instantiate, the
-    binary's own (the MRO list and reprs of ``Fmi2Slave``, ``ABC``, ``object``).
-    """
-
-    def __new__(mcls, name, bases, ns, **kwargs):
-        # findClass's execution: module-level code whose globals are the namespace of the
-        # module that already defines the class, with locals of their own
-        frame = sys._getframe(1)
-        g = frame.f_globals
-        old = g.get(name)
-        if (frame.f_locals is not g and isinstance(old, mcls) and old.__module__ == g.get("__name__")
-                and ns.get("__qualname__") == name == old.__qualname__):
-            if any(isinstance(v, type) and issubclass(v, Fmi2Slave) for v in frame.f_locals.values()):
-                # another slave class in the namespace (a script importing e.g. NanoposSlave
-                # by name): findClass takes the one with Fmi2Slave deepest in its MRO, so it
-                # must see the real class; it leaks the MROs of both (the scripts of this
-                # project import modules only)
-                cell = ns.get("__classcell__")
-                if cell is not None:
-                    cell.cell_contents = old
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))
-                return old
-            stub = old.__dict__.get("_findclass_stand_in")
-            if stub is None:
-                stub = super().__new__(mcls, name, (Fmi2Slave,), {"__module__": old.__module__,
-                                                                 "__qualname__": name})
-                type.__setattr__(old, "_findclass_stand_in", stub)
-            cell = ns.get("__classcell__")  # zero-argument super() in the body: the stand-in
-            if cell is not None:
-                cell.cell_contents = stub
-            ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))
-            return stub
-        return super().__new__(mcls, name, bases, ns, **kwargs)
-
-    def __repr__(cls):
-        # the same short string every time: the binary's findClass takes (and never
-        # releases) the repr of every class of the slave's MRO at each fmi2Instantiate
-        r = cls.__dict__.get("_repr_cache")
-        if r is None:
-            r = f"<slave class {cls.__qualname__}>"
-            type.__setattr__(cls, "_repr_cache", r)
-        return r
 
 
 def _all_finite(x) -> bool:
@@ -300,41 +168,6 @@ def _finite_checker(st):
     return fn
 
 
-def _drop_leaked_path_entry():
-    """Remove sys.path[0], the copy of the resource folder that pythonfmu 0.7.0's
-    binary has just put there, and release the reference the binary keeps on it.
-
-    The binary creates the string (``PyUnicode_FromString``) and inserts it
-    (``PyList_Insert``, which takes a reference of its own) without releasing its
-    creation reference: each fmi2Instantiate left one string (about 80 bytes) and
-    one more sys.path entry behind.  The reference is released only when the count
-    shows exactly that unowned reference (list, binary, ``s``, getrefcount's argument):
-    a binary without the fault, or an entry someone else put there, is left alone."""
-    s = sys.path[0]
-    if sys.getrefcount(s) == 4:
-        del sys.path[0]
-        ctypes.pythonapi.Py_DecRef(ctypes.py_object(s))
-
-
-def _shape(x):
-    """The structure of a (JSON-like) state: the same shape means the same layout."""
-    if isinstance(x, dict):
-        return ("d", tuple(sorted((str(k), _shape(v)) for k, v in x.items())))
-    if isinstance(x, (list, tuple)):
-        return ("l", tuple(_shape(v) for v in x))
-    if isinstance(x, bool) or x is None:
-        return type(x).__name__
-    if isinstance(x, (int, float)):
-        return "n"
-    if isinstance(x, str):
-        return ("s", x)  # names inside a state (e.g. the noise generator's) must match
-    return type(x).__name__
-
-
-def _invalid_state(reason: str) -> dict:
-    return {"__invalid__": reason}
-
-
 class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     """Base slave: declared ports/parameters, units, validation, state machine, state."""
 
@@ -369,12 +202,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._snap = None  # the core's state after the last step (what a refused step restores)
         self._state_check = None  # the finiteness check of that state (_finite_checker)
         self.core = None
-        # pythonfmu's binary puts the resource folder in front of sys.path at every
-        # fmi2Instantiate: keep one entry per folder (a host that instantiates 10,000
-        # times would otherwise search 10,000 folders at each later import)
-        res = kwargs.get("resources")
-        if res and sys.path[:1] == [res] and res in sys.path[1:]:
-            _drop_leaked_path_entry()
+        keep_one_resources_entry(kwargs.get("resources"))  # pythonfmu_fixes
 
     # ---- declarations --------------------------------------------------------
     def declare(self, variables, constraints=(), presets=None):
@@ -531,16 +359,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                   f"{self._fatal_reason}); free or reset the instance")
 
     def _keep_alive_through_fatal(self):
-        """Work around a reference-count bug of pythonfmu 0.7.0's binary.
-
-        When a Python exception reaches it, the binary releases its references to
-        the slave instance, the slave class and the log queue (``cleanPyObject``),
-        and releases them again when the instance is freed.  One extra reference
-        each per exception that reaches it keeps the counts right: the objects are
-        freed with the instance, not while still in use (the host process would
-        crash later, in the garbage collector)."""
-        for obj in (self, type(self), self.log_queue):
-            ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+        keep_alive_through_fatal(self)  # pythonfmu_fixes
 
     def _refuse(self, call: str, allowed):
         self.fail(f"{call}: not allowed in state {self._phase} (allowed in: {', '.join(allowed)})")
@@ -598,33 +417,23 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._set_plans[key] = plan
         return plan
 
-    def set_real(self, vrs, values):  # guarded inline: the lines of fmi_entry
-        self._call = "fmi2SetReal"
-        try:
-            key = tuple(vrs)
-            allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
-            if self._phase not in allowed:
-                if self._phase is FATAL:
-                    self._dead()
-                what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
-                self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
-                          f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
-            fn(values)
-        except BaseException as exc:  # noqa: BLE001
-            self._escape(exc)
+    @fmi_entry("fmi2SetReal")
+    def set_real(self, vrs, values):
+        key = tuple(vrs)
+        allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
+        if self._phase not in allowed:
+            what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
+            self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
+                      f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
+        fn(values)
 
-    def get_real(self, vrs):  # guarded inline: the lines of fmi_entry
-        self._call = "fmi2GetReal"
-        try:
-            if self._phase not in _GET and not self._describing:
-                if self._phase is FATAL:
-                    self._dead()
-                self._refuse("fmi2GetReal", _GET)
-            key = tuple(vrs)
-            fn = self._get_plans.get(key) or self._plan("Get", key)
-            return fn()
-        except BaseException as exc:  # noqa: BLE001
-            self._escape(exc)
+    @fmi_entry("fmi2GetReal")
+    def get_real(self, vrs):
+        if self._phase not in _GET and not self._describing:
+            self._refuse("fmi2GetReal", _GET)
+        key = tuple(vrs)
+        fn = self._get_plans.get(key) or self._plan("Get", key)
+        return fn()
 
     def _typed_vars(self, call, vrs, cls):
         out = []
@@ -767,92 +576,78 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._check_phase("fmi2Terminate")
         self._phase = TERMINATED
 
-    def do_step(self, current_time, step_size):  # guarded inline: the lines of fmi_entry
-        self._call = "fmi2DoStep"
+    @fmi_entry("fmi2DoStep")
+    def do_step(self, current_time, step_size):
+        # the checks first, cheap; messages are built only for a refusal (the hot path)
+        if self._phase is not STEP:
+            return self._step_refused(current_time, step_size,
+                                      f"not allowed in state {self._phase} (allowed in: {STEP})")
+        if not current_time - current_time == 0.0:  # nan for inf and nan
+            return self._step_refused(current_time, step_size, f"current communication point t = "
+                                      f"{current_time!r} s is not finite")
+        if not 0.0 < step_size < math.inf:  # also false for NaN
+            return self._step_refused(current_time, step_size,
+                                      f"step size = {step_size!r} s must be finite and > 0")
+        tn = self._t_next
+        d = current_time - tn
+        if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
+            return self._step_refused(current_time, step_size, f"current communication point t = "
+                                      f"{current_time!r} s must be the end of the last step, {tn!r} s "
+                                      f"(relative tolerance {T_RTOL:g})")
+        d = self.__dict__
+        for name in self._inputs:
+            v = d[name]
+            if not v - v == 0.0:
+                return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
+                                          f"(t = {current_time!r} s)")
+        core = self.core
+        plain_outs = self._plain_outputs
+        outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
+        why = None
         try:
-            # the checks first, cheap; messages are built only for a refusal (the hot path)
-            if self._phase is not STEP:
-                if self._phase is FATAL:
-                    self._dead()
-                return self._step_refused(current_time, step_size,
-                                          f"not allowed in state {self._phase} (allowed in: {STEP})")
-            if not current_time - current_time == 0.0:  # nan for inf and nan
-                return self._step_refused(current_time, step_size, f"current communication point t = "
-                                          f"{current_time!r} s is not finite")
-            if not 0.0 < step_size < math.inf:  # also false for NaN
-                return self._step_refused(current_time, step_size,
-                                          f"step size = {step_size!r} s must be finite and > 0")
-            tn = self._t_next
-            d = current_time - tn
-            if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
-                return self._step_refused(current_time, step_size, f"current communication point t = "
-                                          f"{current_time!r} s must be the end of the last step, {tn!r} s "
-                                          f"(relative tolerance {T_RTOL:g})")
-            d = self.__dict__
-            for name in self._inputs:
-                v = d[name]
-                if not v - v == 0.0:
-                    return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
-                                              f"(t = {current_time!r} s)")
-            core = self.core
-            plain_outs = self._plain_outputs
-            outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
-            why = None
-            try:
-                self.step_core(current_time, step_size)
-            except FmuInputError as exc:
-                why = str(exc)
-            except (OverflowError, ZeroDivisionError, FloatingPointError) as exc:
-                why = f"the step overflows ({type(exc).__name__}: {exc})"
-            except FmuFatal:
-                raise
-            except ArithmeticError as exc:
-                if "divergence guard" in str(exc):  # the loop diverges: the instance cannot go on
-                    self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
-                              f"(t = {current_time!r} s)")
-                why = f"the core cannot take this step ({type(exc).__name__}: {exc})"  # e.g. ill-posed
-            except ValueError as exc:  # e.g. no discrete design for this step size (numpy, scipy)
-                why = f"the core cannot take this step ({type(exc).__name__}: {exc})"
-            except Exception as exc:  # noqa: BLE001 - internal errors
+            self.step_core(current_time, step_size)
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the error policy decides (fmi_errors)
+            why = discard_reason(exc)
+            if why is None:  # a divergence guard (the loop diverges) or an internal error
                 self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
                           f"(t = {current_time!r} s)")
-            if why is None:
-                for n in self._checked_plain:  # the outputs kept as attributes, then the others
-                    v = d[n]
-                    if not v - v == 0.0:
-                        bad = (n, v)
-                        break
-                else:
-                    bad = self._nonfinite_output() if self._checked_getters else None
-                if bad is None:
-                    new = core.get_state()
-                    chk = self._state_check
-                    if chk is None:
-                        chk = self._state_check = _finite_checker(new)
-                    try:
-                        ok = chk(new)
-                    except Exception:  # noqa: BLE001 - another layout: look again, term by term
-                        ok = False
-                        self._state_check = None
-                    if ok or _all_finite(new):
-                        self._snap = new  # the state after this step: restored if the next is refused
-                        self._t_next = current_time + step_size
-                        return True
-                    why = "the internal state would not be finite"
-                else:
-                    why = f"output {bad[0]} would be {bad[1]!r}"
-            try:
-                core.set_state(self._snap)
-                self._snap = core.get_state()
-            except Exception as exc:  # noqa: BLE001
-                self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
-                          f"not be restored: {type(exc).__name__}: {exc}")
-            for n, v in zip(plain_outs, outs, strict=True):
-                _setattr(self, n, v)
-            return self._step_refused(current_time, step_size,
-                                      f"{why} (t = {current_time!r} s): step refused, state untouched")
-        except BaseException as exc:  # noqa: BLE001
-            self._escape(exc)
+        if why is None:
+            for n in self._checked_plain:  # the outputs kept as attributes, then the others
+                v = d[n]
+                if not v - v == 0.0:
+                    bad = (n, v)
+                    break
+            else:
+                bad = self._nonfinite_output() if self._checked_getters else None
+            if bad is None:
+                new = core.get_state()
+                chk = self._state_check
+                if chk is None:
+                    chk = self._state_check = _finite_checker(new)
+                try:
+                    ok = chk(new)
+                except Exception:  # noqa: BLE001 - another layout: look again, term by term
+                    ok = False
+                    self._state_check = None
+                if ok or _all_finite(new):
+                    self._snap = new  # the state after this step: restored if the next is refused
+                    self._t_next = current_time + step_size
+                    return True
+                why = "the internal state would not be finite"
+            else:
+                why = f"output {bad[0]} would be {bad[1]!r}"
+        try:
+            core.set_state(self._snap)
+            self._snap = core.get_state()
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
+                      f"not be restored: {type(exc).__name__}: {exc}")
+        for n, v in zip(plain_outs, outs, strict=True):
+            _setattr(self, n, v)
+        return self._step_refused(current_time, step_size,
+                                  f"{why} (t = {current_time!r} s): step refused, state untouched")
 
     @staticmethod
     def _where(t, h):
@@ -871,116 +666,25 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
 
     @classmethod
     def _signature(cls, self) -> str:
-        sig = getattr(cls, "_sig_cache", None)
-        if sig is None or sig[0] is not cls:
-            text = "|".join(f"{vr}:{type(v).__name__}:{v.causality.name}:{v.name}"
-                            for vr, v in self.vars.items())
-            sig = (cls, hashlib.sha256(text.encode()).hexdigest()[:16])
-            cls._sig_cache = sig
-        return sig[1]
+        return _fmu_state.signature(self)
 
     @fmi_entry("fmi2GetFMUstate")
     def _get_fmu_state(self):
         self._check_phase("fmi2GetFMUstate")
-        return {
-            "__fmu__": type(self).__name__,
-            "__signature__": self._signature(self),
-            "__phase__": self._phase,
-            "__time__": [self._t_start, self._t_next],
-            "__vars__": {v.name: _getattr(self, v.name) for v in self.vars.values()},
-            "__core__": copy.deepcopy(self.core_state()),
-        }
+        return _fmu_state.take(self)
 
     def _state_error(self, state) -> str | None:
         """Why ``state`` cannot be restored into this instance now (None: it can)."""
-        me = type(self).__name__
-        if not isinstance(state, dict):
-            return f"not an FMU state of {me} (a {type(state).__name__})"
-        if "__invalid__" in state:
-            return str(state["__invalid__"])
-        if state.get("__fmu__") != me:
-            return f"a state of {state.get('__fmu__')!r}, not of {me}"
-        if state.get("__signature__") != self._signature(self):
-            return f"a state of another build of {me} (other variables)"
-        phase = state.get("__phase__")
-        if phase != self._phase:
-            return (f"a state taken in state {phase}, restored in state {self._phase}: "
-                    f"another lifecycle phase")
-        vals = state.get("__vars__")
-        if not isinstance(vals, dict) or set(vals) != set(self.vars_by_name):
-            return "its variables are not those of this FMU"
-        times = state.get("__time__")
-        if not (isinstance(times, list) and len(times) == 2
-                and all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
-                        for t in times)):
-            return f"its times {times!r} are not two finite numbers"
-        for name, v in vals.items():
-            kind = self._kinds[name]
-            if name in self._fixed:
-                msg = self._param_error(name, kind, v)
-                if msg:
-                    return msg
-            elif kind == "integer" and not (isinstance(v, int) and not isinstance(v, bool)):
-                return f"its {name} = {v!r} is not an integer"
-            elif kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
-                return f"its {name} = {v!r} is not a number"
-        has_core = self._phase in (STEP, TERMINATED)
-        if has_core and _shape(state.get("__core__")) != _shape(self.core_state()):
-            return "another structure: its internal state has another layout than this instance's"
-        if not has_core and state.get("__core__") is not None:
-            return "it carries an internal state before initialisation"
-        return None
+        return _fmu_state.refusal(self, state)
 
     @fmi_entry("fmi2SetFMUstate")
     def _set_fmu_state(self, state):
         self._check_phase("fmi2SetFMUstate")
-        why = self._state_error(state)
-        if why:
-            self.fail(f"fmi2SetFMUstate: state refused: {why}")
-        vals = state["__vars__"]
-        if self._phase in (STEP, TERMINATED):
-            params = {n: vals[n] for n in sorted(self._fixed)}
-            if params != self._core_params:  # the state's parameters: rebuild the core from them
-                for n, v in params.items():
-                    setattr(self, n, v)
-                why = self._constraint_error()
-                if why:
-                    self.fail(f"fmi2SetFMUstate: state refused: its parameters are invalid: {why}")
-                try:
-                    self.build_core()
-                except Exception as exc:  # noqa: BLE001
-                    self.fail(f"fmi2SetFMUstate: state refused: its parameters do not build: {exc}")
-                self._core_params = params
-                if _shape(state["__core__"]) != _shape(self.core_state()):
-                    self.fail("fmi2SetFMUstate: state refused: its internal state does not match the "
-                              "core built from its parameters")
-            self.set_core_state(copy.deepcopy(state["__core__"]))
-            self._snap = self.core.get_state()
-            self._state_check = None
-        for name, v in vals.items():  # outputs readable at once, as they were
-            setattr(self, name, v)
-        self._t_start, self._t_next = float(state["__time__"][0]), float(state["__time__"][1])
+        _fmu_state.restore(self, state)
 
     # serialisation: called by the binary on the class, without an instance: never raise
-    @staticmethod
-    def _fmu_state_to_bytes(state) -> bytes:
-        try:
-            return json.dumps(state, allow_nan=True).encode("utf-8")
-        except BaseException as exc:  # noqa: BLE001
-            reason = f"fmi2SerializeFMUstate was given no FMU state of this FMU ({type(exc).__name__})"
-            return json.dumps(_invalid_state(reason)).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(data) -> dict:
-        try:
-            state = json.loads(bytes(data).decode("utf-8"))
-            if isinstance(state, dict):
-                return state
-            return _invalid_state(f"fmi2DeSerializeFMUstate: the bytes hold a {type(state).__name__}, "
-                                  f"not an FMU state")
-        except BaseException as exc:  # noqa: BLE001
-            return _invalid_state(f"fmi2DeSerializeFMUstate: the {len(data)} bytes are not a serialised "
-                                  f"FMU state ({type(exc).__name__}: {str(exc)[:80]})")
+    _fmu_state_to_bytes = staticmethod(_fmu_state.to_bytes)
+    _fmu_state_from_bytes = staticmethod(_fmu_state.from_bytes)
 
     # ---- model description: units ------------------------------------------
     def to_xml(self, model_options=None):
