@@ -492,13 +492,18 @@ def _bare_kind(x: _Expr, kinds: dict | None):
 
 
 def _field_text(x: _Expr, spec: str, conv, values: dict, kinds: dict | None) -> str:
+    """One message field, as the C glue prints it too (vt_append_value, vt_append_format):
+    nan as "nan"; an integer field that is not an int32 value as a real."""
     v = x.value(values)
+    if math.isnan(v):
+        return "nan"
     if spec:
         return format(v, spec)
     kind = _bare_kind(x, kinds)
-    if conv == "d" or kind in ("integer", "boolean"):
+    as_int = -2147483648.0 <= v <= 2147483647.0
+    if as_int and (conv == "d" or kind in ("integer", "boolean")):
         return str(int(v))
-    if kind is None and isinstance(x.tree, ast.Name) and isinstance(values.get(x.tree.id), int):
+    if as_int and kind is None and isinstance(x.tree, ast.Name) and isinstance(values.get(x.tree.id), int):
         return str(values[x.tree.id])
     return repr(float(v))
 

@@ -188,3 +188,92 @@ def test_gfntsmc_constraints_see_the_values_after_the_preset(kind):
         assert math.isfinite(f.get("u"))
     finally:
         f.free()
+
+
+# ---- the constraint language in C and in Python, on the same values ---------------------------
+HOST = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "model.h"
+#include "vartable.h"
+#include "Fake_vars.h"
+
+typedef struct { FakeVars v; } Fake;
+static void set_defaults(void *m) { FakeVars_defaults(&((Fake *)m)->v); }
+static int initialize(void *m, double t0, const ModelLog *log) { (void)m; (void)t0; (void)log; return 0; }
+static int do_step(void *m, double t, double h, const ModelLog *log)
+{ (void)m; (void)t; (void)h; (void)log; return 0; }
+const ModelInterface MODEL_INTERFACE = {"Fake", sizeof(Fake), set_defaults, initialize, do_step};
+
+int main(void)
+{
+    Fake f;
+    char buf[512];
+    double x, y;
+    int k, sel;
+    set_defaults(&f);
+    while (scanf("%lf %lf %d %d", &x, &y, &k, &sel) == 4) {
+        const char *why;
+        f.v.x = x; f.v.y = y; f.v.k = k; f.v.sel = sel;
+        why = model_constraints(&f, buf, sizeof buf);
+        printf("%s\n", why == NULL ? "-" : why);
+    }
+    return 0;
+}
+"""
+FAKE_CONSTRAINTS = [
+    d.Constraint("x / y <= k", "x = {x}, y = {y}, x/y = {x / y}, k = {k}, x*y = {x * y:.6g}, 2k = {2 * k!d}",
+                 when="k >= -1000"),
+    d.Constraint("not (x > y) or k == 1 and -x < 3e5", "x = {x} > y = {y} with k = {k}: {x - y}"),
+    d.Constraint("x * 1e300 * 1e300 != y or sel == 0", "inf: {x * 1e300 * 1e300} {y / 0} {0 * (y / 0)}"),
+]
+
+
+def test_constraints_in_c_agree_with_python_value_for_value(tmp_path):
+    """A made-up model (x, y real; k, sel integer; a preset table switched by sel) through
+    codegen and the glue: model_constraints gives Python's verdict and message, character
+    for character, for 400 drawn values (ties, zeros, signed zeros, divisions by zero, huge
+    and tiny magnitudes).  |values| stay below 1e16: the glue prints a 17-digit double in
+    [1e16, 1e17) without an exponent where repr writes one (both read back to the same
+    double)."""
+    import random
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no gcc")
+    sys.path.insert(0, str(ROOT / "fmus" / "native"))
+    import codegen
+
+    variables = [codegen.Variable(name, vr, typ, "parameter", "fixed", start)
+                 for vr, (name, typ, start) in enumerate([("x", "Real", "1.0"), ("y", "Real", "2.0"),
+                                                          ("k", "Integer", "1"), ("sel", "Integer", "0")])]
+    presets = d.Presets("sel", {2: {"x": 0.5, "k": 3}})
+    h, c = codegen.generate("Fake", variables, "{0}", FAKE_CONSTRAINTS, presets)
+    (tmp_path / "Fake_vars.h").write_text(h)
+    (tmp_path / "Fake_vars.c").write_text(c)
+    (tmp_path / "host.c").write_text(HOST)
+    common = ROOT / "fmus" / "native" / "common"
+    exe = tmp_path / "host"
+    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{common}", f"-I{tmp_path}",
+                    str(tmp_path / "host.c"), str(tmp_path / "Fake_vars.c"), str(common / "fmi2_glue.c"),
+                    "-lm", "-o", str(exe)], check=True)
+    rng = random.Random(19)
+    pool = [0.0, -0.0, 1.0, -1.0, 2.0, 0.5, 3.0, 1e-300, -1e-300, 5e-324, 123456.789, 1e15, -9.999e15,
+            1e16, 12345678901234567.0, 1e300, 0.1, 1 / 3, 1e-5, 0.0001]
+    cases = []
+    for _ in range(400):
+        x = rng.choice(pool) if rng.random() < 0.5 else rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-12, 14)
+        y = rng.choice(pool) if rng.random() < 0.5 else rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-12, 14)
+        cases.append((x, y, rng.choice([-2000, -3, 0, 1, 2, 7, 2**30]), rng.choice([0, 1, 2])))
+    stdin = "".join(f"{x!r} {y!r} {k} {sel}\n" for x, y, k, sel in cases)
+    out = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, timeout=60,
+                         check=True).stdout.splitlines()
+    kinds = {"x": "real", "y": "real", "k": "integer", "sel": "integer"}
+    assert len(out) == len(cases)
+    broken = 0
+    for (x, y, k, sel), got in zip(cases, out, strict=True):
+        values = presets.apply({"x": x, "y": y, "k": k, "sel": sel})
+        want = d.first_violation(FAKE_CONSTRAINTS, values, kinds) or "-"
+        assert got == want, (x, y, k, sel)
+        broken += want != "-"
+    assert 50 < broken < 350  # both verdicts are exercised

@@ -1,7 +1,7 @@
 /* GfntsmcController: global fast non-singular terminal sliding-mode control with the
  * inverse Bouc-Wen feedforward (the paper's Section 3), general design order n = 2..10.
- * Twin of src/nanopos/control/gfntsmc.py (the reference arithmetic _law_ref) and of
- * nanopos/cosim/declarations/gfntsmc.py (variables; presets and checks declared in gfntsmc.py).
+ * Twin of src/nanopos/control/gfntsmc.py (the reference arithmetic _law_ref; the checks and
+ * the presets, declared there) and of src/nanopos/cosim/declarations/gfntsmc.py (the variables).
  *
  * Law, in scaled time tau = t/T with T = beta (so beta d/dt = d/dtau):
  *     s_0 = e = (y - y_d) / e_scale

@@ -1,6 +1,7 @@
 /* LhosmcController: linear high-order sliding-mode control (the paper's third
  * benchmark).  Twin of src/nanopos/control/lhosmc.py (the reference arithmetic
- * _law_ref) and fmus/controller/lhosmc_fmu.py (variables and checks).
+ * _law_ref; the checks, declared there) and src/nanopos/cosim/declarations/lhosmc.py
+ * (the variables).
  *
  * Linear high-order surface, equivalent control and a continuous switching term:
  *     s     = sum_{k=0}^{n-1} C(n-1, k) beta^k e^(k) = (1 + beta d/dt)^(n-1) e,  e = (y - y_d)/e_scale

@@ -127,16 +127,34 @@ static const char *causality_name(VarCausality c)
     }
 }
 
-/* the shortest "%.*g" text that reads back to the same double, written as Python's
-   repr writes it (a ".0" on integral values), so both twins' messages read alike */
+/* Python's repr of a double, so both twins' messages read alike: the fewest significant
+   digits that read back to the same double, fixed notation for decimal exponents -4..15
+   (with ".0" on integral values), else d.ddde+XX; "nan", "inf", "-inf" */
 static void fmt_double(char *buf, size_t n, double x)
 {
-    int p;
-    for (p = 15; p <= 17; p++) {
-        snprintf(buf, n, "%.*g", p, x);
-        if (strtod(buf, NULL) == x || x != x) break;
+    int p, e;
+    char m[40];
+    if (x != x) {
+        snprintf(buf, n, "nan");
+        return;
     }
-    if (isfinite(x) && strpbrk(buf, ".e") == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
+    if (isinf(x)) {
+        snprintf(buf, n, "%s", x > 0 ? "inf" : "-inf");
+        return;
+    }
+    for (p = 1; p < 17; p++) { /* %.16e always reads back */
+        snprintf(m, sizeof m, "%.*e", p - 1, x);
+        if (strtod(m, NULL) == x) break;
+    }
+    snprintf(m, sizeof m, "%.*e", p - 1, x);
+    e = atoi(strchr(m, 'e') + 1);
+    if (x != 0.0 && (e < -4 || e > 15)) {
+        snprintf(buf, n, "%s", m);
+        return;
+    }
+    if (x == 0.0) e = 0;
+    snprintf(buf, n, "%.*f", p - 1 - e > 0 ? p - 1 - e : 0, x);
+    if (strchr(buf, '.') == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
 }
 
 static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
@@ -267,9 +285,17 @@ void vt_append_text(char *buf, size_t n, const char *text)
     if (used < n) snprintf(buf + used, n - used, "%s", text);
 }
 
+/* as nanopos.declare prints a message field: an integer value as an integer (a value that is
+ * not an int32 as a real), a real as Python's repr of the double, NaN as "nan" whatever its
+ * sign bit */
 void vt_append_value(char *buf, size_t n, VarType type, double x)
 {
     char a[40];
+    if (x != x) {
+        vt_append_text(buf, n, "nan");
+        return;
+    }
+    if (type == VT_INTEGER && !(x >= -2147483648.0 && x <= 2147483647.0)) type = VT_REAL;
     value_text(a, sizeof a, type, x);
     vt_append_text(buf, n, a);
 }
@@ -277,6 +303,10 @@ void vt_append_value(char *buf, size_t n, VarType type, double x)
 void vt_append_format(char *buf, size_t n, const char *format, double x)
 {
     size_t used = strlen(buf);
+    if (x != x) {
+        vt_append_text(buf, n, "nan");
+        return;
+    }
     if (used < n) snprintf(buf + used, n - used, format, x);
 }
 
