@@ -3,7 +3,6 @@ computed from the runs' own numbers, and the campaign's summary applies the targ
 
 import json
 import math
-import re
 from pathlib import Path
 
 import pytest
@@ -27,18 +26,20 @@ def test_robust_rc_report_rows_are_the_runs_numbers(tmp_path, fmu_dir):
     rep = (out / "robust_rc" / "report.md").read_text()
     meta = json.loads((out / "robust_rc" / "metrics.json").read_text())
     rms = {(c["group"], c["vars"]["plant.eps"]): c["rms_error_um"] for c in meta["cases"]}
+    mx = {(c["group"], c["vars"]["plant.eps"]): c["max_error_um"] for c in meta["cases"]}
+    verdicts = {}
     for g, name in robust_rc_variants():
-        r0, r20 = rms[(g, 0.0)], rms[(g, 0.2)]
-        spread = abs(r20 / r0 - 1.0)
+        r0, r20, m0, m20 = rms[(g, 0.0)], rms[(g, 0.2)], mx[(g, 0.0)], mx[(g, 0.2)]
+        s_rms, s_max = abs(r20 / r0 - 1.0), abs(m20 / m0 - 1.0)
         nom = r0 / rms[("law", 0.0)] - 1.0
-        row = (f"| exact | {name} | {1e3 * r0:.1f} | {1e3 * r20:.1f} | {100 * spread:.0f} % | "
-               f"{100 * nom:+.0f} % |")
+        row = (f"| exact | {name} | {1e3 * r0:.1f} / {1e3 * m0:.0f} | {1e3 * r20:.1f} / {1e3 * m20:.0f} | "
+               f"{100 * s_rms:.0f} % / {100 * s_max:.0f} % | {100 * nom:+.0f} % |")
         assert row in rep, row
-        ok = spread <= 0.10 and nom <= 0.10
+        ok = s_rms <= 0.10 and s_max <= 0.10 and nom <= 0.10  # C3's rule: MAX and RMS within 10 %
         line = next(ln for ln in rep.splitlines() if ln.startswith(f"| exact | {name} |"))
         assert line.endswith("| yes |" if ok else "| no |")
-    # what the issue asks of the option: the repetitive-control row meets the target here
-    assert re.search(r"^\| exact \| repetitive control \|.*\| yes \|$", rep, re.M)
+        verdicts[g] = ok
+    assert not verdicts["law"]  # the law alone does not hold eps 20 % on the exact plant
 
 
 def robust_rc_variants():
@@ -59,7 +60,12 @@ def test_campaign_summary_applies_the_target(tmp_path):
                                         for e in robust_rc.EPS)
         dev = max(abs(r[f"ensemble/{i}"] / r["ensemble/0"] - 1.0) for i in (1, 2))
         assert math.isclose(s["ensemble_dev_max"], dev, rel_tol=1e-12)
+        mx = {x["plant"]: x["max"] for x in runs if x["variant"] == s["variant"]}
+        assert s["exact_max_spread"] == max(abs(mx[f"exact/eps{e:g}"] / mx["exact/eps0"] - 1.0)
+                                            for e in robust_rc.EPS)
         checks = [s["exact_spread"], s["mismatch_spread"], s["bench_spread"], s["ensemble_dev_max"],
+                  s["exact_max_spread"], s["mismatch_max_spread"], s["bench_max_spread"],
+                  s["ensemble_max_dev_max"],
                   s["exact_nominal_change"], s["mismatch_nominal_change"], s["bench_nominal_change"]]
         assert s["meets_target"] == (all(c <= 0.10 for c in checks) and not s["failed"])
     law = next(s for s in summ if s["variant"] == "law")

@@ -113,36 +113,49 @@ RC_VARIANTS = (("law", "the law"), ("ki", "integral action"), ("rc", "repetitive
 RC_TARGET = 0.10
 
 
+def _spread(d: dict, eps) -> float:
+    """Largest |x(eps) / x(0) - 1| over the eps of ``d`` (NaN when x(0) is not a number)."""
+    x0 = d.get(0.0, math.nan)
+    return max(abs(d[e] / x0 - 1.0) for e in eps if e in d) if x0 == x0 and x0 else math.nan
+
+
 def make_robust_rc_report(folder, meta, summary: list) -> str:
-    """scenarios/robust_rc.toml: RMS over eps per plant and variant, the spread (largest
-    |RMS(eps) / RMS(0) - 1|), the nominal change against the law, and the verdict."""
+    """scenarios/robust_rc.toml: RMS and MAX over eps per plant and variant, the spread of
+    each (largest |x(eps) / x(0) - 1|), the nominal change against the law, and the verdict
+    by C3's rule: MAX and RMS within 10 % of eps = 0, and the nominal RMS no more than 10 %
+    above the law's."""
     lines = list(summary)
-    cells = {}
+    rms, mx = {}, {}
     for c in meta["cases"]:
         v = c.get("vars", {})
         key = (v.get("plant.param_set", "exact"), c.get("group"))
-        cells.setdefault(key, {})[v.get("plant.eps", 0.0)] = (
-            c.get("rms_error_um") if c.get("status") == "ok" else math.nan)
-    eps = sorted({e for d in cells.values() for e in d})
-    lines += ["## Robustness over eps (RMS error [nm])", "",
-              f"Target (issue: robustness that holds): the spread within {RC_TARGET:.0%} and the nominal "
-              f"error (eps = 0) no more than {RC_TARGET:.0%} above the law's. The bench ensemble and the "
-              "tuned designs: `python -m nanopos.experiments.robust_rc`.", "",
+        ok = c.get("status") == "ok"
+        e = v.get("plant.eps", 0.0)
+        rms.setdefault(key, {})[e] = c.get("rms_error_um") if ok else math.nan
+        mx.setdefault(key, {})[e] = c.get("max_error_um") if ok else math.nan
+    eps = sorted({e for d in rms.values() for e in d})
+    lines += ["## Robustness over eps (RMS / MAX error [nm])", "",
+              f"Target (C3's rule, the same as the fair report's): MAX and RMS within {RC_TARGET:.0%} of "
+              f"eps = 0, and the nominal RMS (eps = 0) no more than {RC_TARGET:.0%} above the law's. A "
+              "case that failed or diverged counts as not met. The bench ensemble and the tuned designs: "
+              "`python -m nanopos.experiments.robust_rc`.", "",
               "| plant | variant | " + " | ".join(f"eps {100 * e:g} %" for e in eps)
-              + " | spread | nominal vs law | meets |",
+              + " | spread RMS / MAX | nominal vs law | meets |",
               "|---|---|" + "---|" * len(eps) + "---|---|---|"]
     for pl in ROBUST_PLANTS:
         for g, name in RC_VARIANTS:
-            d = cells.get((pl, g))
+            d, m = rms.get((pl, g)), mx.get((pl, g), {})
             if not d:
                 continue
+            s_rms, s_max = _spread(d, eps), _spread(m, eps)
+            law0 = rms.get((pl, "law"), {}).get(0.0, math.nan)
             r0 = d.get(0.0, math.nan)
-            spread = max(abs(d[e] / r0 - 1.0) for e in eps if e in d) if r0 == r0 and r0 else math.nan
-            law0 = cells.get((pl, "law"), {}).get(0.0, math.nan)
             nom = r0 / law0 - 1.0 if law0 == law0 and law0 else math.nan
-            ok = spread <= RC_TARGET and nom <= RC_TARGET
-            lines.append(f"| {pl} | {name} | " + " | ".join(f"{1e3 * d.get(e, math.nan):.1f}" for e in eps)
-                         + f" | {100 * spread:.0f} % | {100 * nom:+.0f} % | {'yes' if ok else 'no'} |")
+            ok = s_rms <= RC_TARGET and s_max <= RC_TARGET and nom <= RC_TARGET
+            cells = " | ".join(f"{1e3 * d.get(e, math.nan):.1f} / {1e3 * m.get(e, math.nan):.0f}"
+                              for e in eps)
+            lines.append(f"| {pl} | {name} | {cells} | {100 * s_rms:.0f} % / {100 * s_max:.0f} % | "
+                         f"{100 * nom:+.0f} % | {'yes' if ok else 'no'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -15,9 +15,10 @@ Bouc-Wen feedforward on
 measuring 3 periods after ``TRANSIENT`` periods (the learning's time: repetitive control
 converges in 4-6 periods here; the other variants are periodic long before).  Every run is
 ``studies.fair_study.run_triangle`` (the cores of the FMUs).  The verdict per design and
-frequency: the largest relative change of RMS over eps on each plant, the largest relative
-deviation of an ensemble member's RMS from the bench plant's, and the nominal loss (RMS at
-eps = 0 of the variant over the law's) -- the target is 10 % for each.
+frequency, by C3's rule (MAX and RMS within 10 %): the largest relative change of RMS and of
+MAX over eps on each plant, the largest relative deviation of an ensemble member's RMS and
+MAX from the bench plant's, and the nominal loss (RMS at eps = 0 of the variant over the
+law's) -- the target is 10 % for each.
 """
 
 from __future__ import annotations
@@ -104,6 +105,7 @@ def summarise(rows: list[dict]) -> list[dict]:
     out = []
     for (d, f, v), g in by.items():
         rms = {k: (x["rms"] if x["status"] == "ok" else math.nan) for k, x in g.items()}
+        mx = {k: (x["max"] if x["status"] == "ok" else math.nan) for k, x in g.items()}
         law = by[(d, f, "law")]
         s = {"design": d, "frequency": f, "variant": v,
              "failed": sorted(k for k, x in g.items() if x["status"] != "ok")}
@@ -112,6 +114,8 @@ def summarise(rows: list[dict]) -> list[dict]:
             s[f"{base}_rms0"] = r0
             s[f"{base}_rms20"] = rms[f"{base}/eps0.2"]
             s[f"{base}_spread"] = max(abs(_rel(rms[f"{base}/eps{e:g}"], r0)) for e in EPS)
+            m0 = mx[f"{base}/eps0"]
+            s[f"{base}_max_spread"] = max(abs(_rel(mx[f"{base}/eps{e:g}"], m0)) for e in EPS)
             l0 = law[f"{base}/eps0"]["rms"] if law[f"{base}/eps0"]["status"] == "ok" else math.nan
             s[f"{base}_nominal_change"] = _rel(r0, l0)
         ens = [rms[k] for k in rms if k.startswith("ensemble/")]
@@ -123,7 +127,12 @@ def summarise(rows: list[dict]) -> list[dict]:
         s["ensemble_dev_p95"] = float(np.percentile(dev, 95)) if len(dev) else math.nan
         s["chatter_max"] = max((x["chatter"] or 0.0) for x in g.values() if x["status"] == "ok")
         s["limited_max"] = max((x["limited"] or 0) for x in g.values() if x["status"] == "ok")
-        checks = [s[f"{b_}_spread"] for b_ in ("exact", "mismatch", "bench")] + [s["ensemble_dev_max"]]
+        mens = [mx[k] for k in mx if k.startswith("ensemble/")]
+        mdev = np.array([abs(_rel(x, mx["ensemble/0"])) for x in mens[1:]])
+        s["ensemble_max_dev_max"] = float(np.max(mdev)) if len(mdev) else math.nan
+        # C3's rule: MAX and RMS within 10 % (the spreads over eps and the ensemble deviations)
+        checks = [s[f"{b_}_{k}"] for b_ in ("exact", "mismatch", "bench") for k in ("spread", "max_spread")]
+        checks += [s["ensemble_dev_max"], s["ensemble_max_dev_max"]]
         loss = [s[f"{b_}_nominal_change"] for b_ in ("exact", "mismatch", "bench")]
         s["meets_target"] = bool(all(c <= TARGET for c in checks) and all(x <= TARGET for x in loss)
                                  and not s["failed"])
@@ -145,21 +154,24 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
           f"Triangles +/-10 um, inverse Bouc-Wen feedforward on, {TRANSIENT} periods of transient "
           "then 3 measured; every a_k x (1 + eps), eps 0-20 %, on the exact, mismatch and bench "
           f"plants, and an ensemble of {members} bench plants (member 0 = the bench plant). "
-          f"Target: every spread and the nominal change within {TARGET:.0%}. Variants: `law`; `ki` "
+          f"Target (C3's rule): every spread of RMS and of MAX, every ensemble deviation of RMS and of "
+          f"MAX, and the nominal change within {TARGET:.0%}. Variants: `law`; `ki` "
           f"(ki_e = 2 pi 100 1/s); `rc` (rc_period = 1/f, "
           + ", ".join(f"{k} = {v}" for k, v in rcp.items()) + ").", "",
-          "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread | mismatch spread | "
-          "bench RMS eps 0 / 20 % [nm] | spread | ensemble median / max [nm] | max dev | "
-          "nominal change exact / bench | chatter max | amp-limited steps max | meets |",
+          "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread RMS / MAX | mismatch spread "
+          "RMS / MAX | bench RMS eps 0 / 20 % [nm] | spread RMS / MAX | ensemble median / max [nm] | max dev "
+          "RMS / MAX | nominal change exact / bench | chatter max | amp-limited steps max | meets |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summ:
         ln.append(
             f"| {s['design']} | {s['frequency']:g} | {s['variant']} | "
-            f"{1e3 * s['exact_rms0']:.1f} / {1e3 * s['exact_rms20']:.1f} | {_pct(s['exact_spread'])} | "
-            f"{_pct(s['mismatch_spread'])} | {1e3 * s['bench_rms0']:.1f} / {1e3 * s['bench_rms20']:.1f} | "
-            f"{_pct(s['bench_spread'])} | "
+            f"{1e3 * s['exact_rms0']:.1f} / {1e3 * s['exact_rms20']:.1f} | "
+            f"{_pct(s['exact_spread'])} / {_pct(s['exact_max_spread'])} | "
+            f"{_pct(s['mismatch_spread'])} / {_pct(s['mismatch_max_spread'])} | "
+            f"{1e3 * s['bench_rms0']:.1f} / {1e3 * s['bench_rms20']:.1f} | "
+            f"{_pct(s['bench_spread'])} / {_pct(s['bench_max_spread'])} | "
             f"{1e3 * s['ensemble_rms_median']:.1f} / {1e3 * s['ensemble_rms_max']:.1f} | "
-            f"{_pct(s['ensemble_dev_max'])} | "
+            f"{_pct(s['ensemble_dev_max'])} / {_pct(s['ensemble_max_dev_max'])} | "
             f"{_pct(s['exact_nominal_change'])} / {_pct(s['bench_nominal_change'])} | "
             f"{100 * s['chatter_max']:.2f} % | {s['limited_max']} | {'yes' if s['meets_target'] else 'no'}"
             + (f" (failed: {', '.join(s['failed'])})" if s["failed"] else "") + " |")

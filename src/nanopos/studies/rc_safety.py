@@ -16,8 +16,10 @@ start).  The cases are the ones where unguarded learning was found to run away o
   with ``rc_period`` of 50 Hz, and an abrupt start (a 50 Hz triangle starting at its peak) on
   the bench plant, four noise seeds.
 
-Printed per case: RMS and MAX error over the measured window for the three variants, the ratio
-shipped / law, and whether each run stayed bounded (|e| below the amplitude, finite).
+Printed per case: RMS and MAX error over the measured window for the three variants (marked
+"diverged" where |e| reached the scan amplitude), the ratio shipped / law, and whether each run
+stayed bounded (|e| below the amplitude, finite).  The staircase's wrap from +A to -A is a jump
+of 2A: its |e| reaches the amplitude at every wrap for the law too, so its row is read by RMS.
 """
 
 from __future__ import annotations
@@ -141,7 +143,9 @@ def main(argv=None) -> int:
         r = run_case(c, a.periods)
 
         def fig(v):
-            return "diverged" if v["status"] != "ok" else f"{v['rms']:.4f} / {v['max']:.3f}"
+            if v.get("rms") is None or not math.isfinite(v["rms"]):
+                return "failed"
+            return f"{v['rms']:.4f} / {v['max']:.3f}" + ("" if v["status"] == "ok" else " (diverged)")
 
         ratio = (
             (r["rc"]["rms"] / r["law"]["rms"]) if r["rc"].get("rms") and r["law"].get("rms") else float("nan")
