@@ -346,11 +346,15 @@ def test_a_step_that_would_give_a_non_finite_output_is_discarded(pid_lib):
     r.free()
 
 
-def test_ppfi_tiny_step_is_discarded_not_poisoning_later_steps():
+def test_ppfi_tiny_step_is_held_not_poisoning_later_steps():
     lib = NativeLib(native_fmu("PpfiController"))
     a, b = running(lib, n=5), running(lib, n=5)
     s = a.get_state()
-    assert a.DoStep(5 * H, 1e-300, 1) == DISCARD  # (2/h)^2 overflows: the Python twin gives NaN ever after
+    u = a.get_real("u")
+    # (2/h)^2 would overflow (the Python twin once gave NaN ever after): a step this short
+    # is no sample (stepsize.h), u and the state held
+    assert a.DoStep(5 * H, 1e-300, 1) == OK
+    assert a.get_real("u") == u
     assert a.SetFMUstate(s) == OK
     step(a, 5), step(b, 5)
     assert a.get_real("u") == b.get_real("u") and math.isfinite(a.get_real("u")[1][0])

@@ -72,6 +72,7 @@ typedef struct {
     Smc smc;
     int integral;                  /* ki_e > 0 or ki2_e > 0 */
     double x_i, x_2;               /* the integrators of the integral action */
+    StepHold hold;                 /* steps too short to be a sample (stepsize.h) */
     StepWarn warn;                 /* the step-size warning (stepsize.h) */
     GfLaw law;
     /* repetitive control (header) */
@@ -506,6 +507,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     const double h_host = h; /* the step as the host passed it (h may be snapped) */
     GfntsmcController *g = (GfntsmcController *)p;
     GfntsmcControllerVars *v = &g->v;
+    if (step_held(&g->hold, t, h, g->smc.h_design, g->v.u, log)) return MODEL_OK; /* no sample */
     char m[SMC_MSG], b[32];
     double e = 0.0, dxi = 0.0, yr = v->y_ref, dyr = v->dy_ref;
     const int outer = g->integral || g->rc;  /* Gfntsmc._step_outer (else the plain kernel) */

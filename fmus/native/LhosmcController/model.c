@@ -27,6 +27,7 @@ typedef struct {
 typedef struct {
     LhosmcControllerVars v;
     Smc smc;
+    StepHold hold;                 /* steps too short to be a sample (stepsize.h) */
     StepWarn warn;                 /* the step-size warning (stepsize.h) */
     LhLaw law;
 } LhosmcController;
@@ -142,6 +143,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
 {
     const double h_host = h; /* the step as the host passed it (h may be snapped) */
     LhosmcController *g = (LhosmcController *)p;
+    if (step_held(&g->hold, t, h, g->smc.h_design, g->v.u, log)) return MODEL_OK; /* no sample */
     char m[SMC_MSG], b[32];
     int rc = smc_step(&g->smc, g->v.y_ref, g->v.dy_ref, g->v.y_s, h, lh_law, g, m);
     if (rc == SMC_EBUILD) {

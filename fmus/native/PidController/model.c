@@ -3,10 +3,14 @@
  * command agrees with the Python bit for bit).
  *
  *   e     = y_ref/sensor_gain - y_s                         [V]
- *   I_k   = I_{k-1} + h*e_k                                 (backward difference)
- *   D_k   = KD*(e_k - e_{k-1})/h                            (tau_d = 0, as published)
- *   D_k   = (tau_d*D_{k-1} + KD*(e_k - e_{k-1}))/(tau_d + h) (tau_d > 0)
+ *   I_k   = I_{k-1} + dt*e_k                                (backward difference)
+ *   D_k   = KD*(e_k - e_{k-1})/dt                           (tau_d = 0, as published)
+ *   D_k   = (tau_d*D_{k-1} + KD*(e_k - e_{k-1}))/(tau_d + dt) (tau_d > 0)
  *   u_fb  = KP*e_k + KI*I_k + D_k,   KP 1.5, KI 6500 1/s, KD 0.0005 s
+ * dt is the sample interval (the step sizes since the previous sample; the first
+ * sample's: its step); a step shorter than STEP_MIN_SAMPLE * 5e-5 s is no sample: u and
+ * the state are held and its time counts towards the next interval (stepsize.h;
+ * nanopos.control.pid).
  * and u = u_fb, or with the feedforward on the exact inverse Bouc-Wen command
  * of H* = ff_scale*y_ref + d*u_fb (baseline.h).  At initialisation I = 0,
  * e_{-1} = 0, D_{-1} = 0, u = 0.  dy_ref is not used.
@@ -25,6 +29,8 @@ typedef struct {
     PidControllerVars v;
     FfPart ff;
     double I, e_prev, D;
+    double since;                  /* s: from the last sample to the coming step (0: none yet) */
+    StepHold hold;                 /* steps too short to be a sample (stepsize.h) */
     StepSnap snap;                 /* the known step sizes (stepsize.h) */
     StepWarn warn;
 } PidController;
@@ -51,6 +57,7 @@ static int initialize(void *p, double t0, const ModelLog *log)
     m->I = 0.0;
     m->e_prev = 0.0;
     m->D = 0.0;
+    m->since = 0.0;
     step_snap_init(&m->snap, STEP_DESIGN);
     m->v.u = 0.0;
     return MODEL_OK;
@@ -63,15 +70,20 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     const PidControllerVars *v = &m->v;
     FfPart ff = m->ff; /* committed with the rest at the end */
     StepSnap snap = m->snap;
+    if (step_held(&m->hold, t, h, STEP_DESIGN, v->u, log)) {
+        if (m->since > 0.0) m->since += h; /* the time goes to the next sample interval */
+        return MODEL_OK;
+    }
     if (h != STEP_DESIGN) h = step_snap(&snap, h); /* within STEP_RTOL of a known step: that step */
+    const double dt = m->since > 0.0 ? m->since : h; /* the sample interval (the first: its step) */
     const double e = v->y_ref / v->sensor_gain - v->y_s;
-    const double I = m->I + h * e;
+    const double I = m->I + dt * e;
     const double de = e - m->e_prev;
     double D, u_fb, u;
     if (v->tau_d > 0.0)
-        D = (v->tau_d * m->D + v->KD * de) / (v->tau_d + h);
+        D = (v->tau_d * m->D + v->KD * de) / (v->tau_d + dt);
     else
-        D = v->KD * de / h;
+        D = v->KD * de / dt;
     u_fb = v->KP * e + v->KI * I + D;
     if (ff_output(&ff, v->y_ref, u_fb, &u, log) != MODEL_OK) return MODEL_DISCARD;
     if (!isfinite(u) || !isfinite(I) || !isfinite(D)) {
@@ -83,6 +95,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     m->I = I;
     m->e_prev = e;
     m->D = D;
+    m->since = h;
     m->ff = ff;
     m->snap = snap;
     m->v.u = u;

@@ -31,6 +31,7 @@ typedef struct {
     Tustin c;                      /* Tustin image of C_PPF at h_coeffs */
     double s1, s2, I;              /* DF-II-T states, the integral */
     StepSnap snap;                 /* the known step sizes (stepsize.h) */
+    StepHold hold;                 /* steps too short to be a sample (stepsize.h) */
     StepWarn warn;
 } PpfiController;
 
@@ -83,6 +84,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     const double h_host = h; /* the step as the host passed it (h may be snapped) */
     PpfiController *m = (PpfiController *)p;
     const PpfiControllerVars *v = &m->v;
+    if (step_held(&m->hold, t, h, STEP_DESIGN, m->v.u, log)) return MODEL_OK; /* no sample */
     const double sg = v->sensor_gain;
     /* everything into locals, committed at the end: a refused step changes nothing */
     StepSnap snap = m->snap;

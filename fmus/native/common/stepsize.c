@@ -45,3 +45,22 @@ void step_warn(StepWarn *w, double t, double h, double design, const ModelLog *l
               "designed loop. fmpy.simulate_fmu steps at output_interval: pass output_interval=%s",
               bt, bh, bh, 1.0 / h, bd, 1.0 / design, STEP_RTOL, bh, bd, bd);
 }
+
+int step_held(StepHold *s, double t, double h, double design, double u, const ModelLog *log)
+{
+    char bt[32], bh[32], bd[32], bu[32];
+    const double h_min = STEP_MIN_SAMPLE * design;
+    if (!(h < h_min)) return 0;
+    if (!s->warned) {
+        s->warned = 1;
+        smc_repr(t, bt);
+        smc_repr(h, bh);
+        smc_repr(design, bd);
+        smc_repr(u, bu);
+        model_log(log, MODEL_WARNING, "fmi2DoStep(t=%s, h=%s): step size h = %s s is shorter than this "
+                  "controller's shortest sample interval %g s (%g of its design step %s s): no sample, "
+                  "u = %s V and the state held (further such steps are not reported)",
+                  bt, bh, bh, h_min, STEP_MIN_SAMPLE, bd, bu);
+    }
+    return 1;
+}

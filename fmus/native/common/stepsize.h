@@ -19,6 +19,9 @@
 #define STEP_RTOL 1e-9        /* relative (above) */
 #define STEP_MAX 16           /* distinct step sizes a controller keeps */
 #define STEP_WARN_MAX 4       /* distinct step sizes the warning names */
+/* a step shorter than this fraction of a controller's design step is no sample: u and the
+ * state are held (MIN_SAMPLE_FRACTION of stepsize.py, which says why) */
+#define STEP_MIN_SAMPLE 1e-3
 
 /* StepSnap of stepsize.py: the known steps, the design step first */
 typedef struct {
@@ -42,5 +45,14 @@ typedef struct {
 
 /* logs through log at MODEL_WARNING when h is not the design step (the step still runs) */
 void step_warn(StepWarn *w, double t, double h, double design, const ModelLog *log);
+
+/* the rule for steps shorter than STEP_MIN_SAMPLE * design (the held steps of
+ * ControllerSlave.step_core): 1 when a step of h is no sample (the model then changes
+ * nothing and answers MODEL_OK), after a warning the first time; 0 for a sample */
+typedef struct {
+    int warned;
+} StepHold;
+
+int step_held(StepHold *s, double t, double h, double design, double u, const ModelLog *log);
 
 #endif

@@ -32,7 +32,7 @@ from ..physics.hysteresis import BoucWenParams
 from ..physics.params import BW_DEFAULTS, finite, merge_params  # noqa: F401 - BW_DEFAULTS re-exported
 from .feedforward import InverseBoucWen
 from .observer import DesignModel, InverseFilter, PhaseObserver
-from .stepsize import MAX_STEPS, STEP_RTOL
+from .stepsize import MAX_STEPS, MIN_SAMPLE_FRACTION, STEP_RTOL
 
 H_BOUND = 1e6  # um: |H*| beyond this (1 m; the stroke is 40 um) is divergence
 S_BOUND = 1e100  # |s_j|, |z~_k| beyond this is divergence (and would overflow the powers)
@@ -246,6 +246,7 @@ class SmcBase:
         self.u_max = num("u_max", p["u_max"], 0.0)
         self.feedforward = bool(p["feedforward"])
         self.h_design = num("h", p.get("h", 5e-5), 0.0)
+        self.h_min = MIN_SAMPLE_FRACTION * self.h_design  # shorter steps are no sample (stepsize.py)
         bw = BoucWenParams(*(num(k, p[k]) for k in ("d", "a1", "a2", "a3")))
         self.model = DesignModel(self.design_modes, self.design_delay, self.T)
         self.n = self.model.n

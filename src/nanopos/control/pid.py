@@ -6,14 +6,20 @@ Law (continuous design)::
     u   = KP*e + KI * int(e) dt + KD * de/dt             [V]   (amplifier input)
     KP = 1.5, KI = 6500 1/s, KD = 0.0005 s
 
-Discretisation (step h, sampled at t_k, output held over [t_k, t_k + h]):
-backward differences for both the integral and the derivative,
+Discretisation (sampled at t_k, output held over [t_k, t_k + h]): backward
+differences for both the integral and the derivative over the sample interval
+``dt_k = t_k - t_{k-1}`` (the sum of the step sizes since the previous sample; the
+first sample's is its step h; at a constant step dt = h),
 
-    I_k = I_{k-1} + h*e_k                (s -> (1 - z^-1)/h in 1/s)
-    D_k = KD*(e_k - e_{k-1})/h           (tau_d = 0, as published: unfiltered)
-    D_k = (tau_d*D_{k-1} + KD*(e_k - e_{k-1})) / (tau_d + h)   (tau_d > 0:
+    I_k = I_{k-1} + dt_k*e_k             (s -> (1 - z^-1)/h in 1/s)
+    D_k = KD*(e_k - e_{k-1})/dt_k        (tau_d = 0, as published: unfiltered)
+    D_k = (tau_d*D_{k-1} + KD*(e_k - e_{k-1})) / (tau_d + dt_k)   (tau_d > 0:
           KD*s/(tau_d*s + 1) with the same backward difference)
     u_fb,k = KP*e_k + KI*I_k + D_k
+
+A step shorter than ``h_min = MIN_SAMPLE_FRACTION * h_design`` (50 ns) is no sample
+(nanopos.control.stepsize): the command and the state are held and its time counts
+towards the next sample interval, so every interval is at least ``h_min``.
 
 At reset ``I = 0``, ``e_{-1} = 0``, ``D_{-1} = 0`` (the loop starts at rest;
 a reference that does not start at 0 gives a derivative kick KD*e_0/h).
@@ -34,7 +40,7 @@ import numpy as np
 
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
-from .stepsize import DESIGN_STEP, STEP_RTOL, StepSnap
+from .stepsize import DESIGN_STEP, MIN_SAMPLE_FRACTION, STEP_RTOL, StepSnap
 
 __all__ = ["Pid"]
 
@@ -70,37 +76,54 @@ class Pid:
         self.h_design = DESIGN_STEP
         self.step_rtol = STEP_RTOL
         self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step
+        self.h_min = MIN_SAMPLE_FRACTION * DESIGN_STEP  # shorter steps are no sample [s]
         self.reset()
 
     def reset(self) -> None:
         self.I = 0.0
         self.e_prev = 0.0
         self.D = 0.0
+        self.since = 0.0  # time from the last sample to the coming step [s] (0: no sample yet)
+        self.u = 0.0  # the last command (held by a step that is no sample)
         self.ff.reset()
 
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
+        if h < self.h_min:  # no sample (module docstring)
+            self.hold(h)
+            return self.u
         if h != DESIGN_STEP:
             h = self._snap.memo.get(h) or self._snap(h)  # within STEP_RTOL of a known step: that step
+        dt = self.since or h  # the sample interval (the first sample: its step)
         e = y_ref / self.sensor_gain - y_s
-        self.I += h * e
+        self.I += dt * e
         de = e - self.e_prev
         if self.tau_d > 0.0:
-            self.D = (self.tau_d * self.D + self.KD * de) / (self.tau_d + h)
+            self.D = (self.tau_d * self.D + self.KD * de) / (self.tau_d + dt)
         else:
-            self.D = self.KD * de / h
+            self.D = self.KD * de / dt
         self.e_prev = e
+        self.since = h
         u_fb = self.KP * e + self.KI * self.I + self.D
         ff = self.ff
-        return ff.output(y_ref, u_fb) if ff.enabled else u_fb
+        self.u = u = ff.output(y_ref, u_fb) if ff.enabled else u_fb
+        return u
+
+    def hold(self, h: float) -> None:
+        """A step of ``h`` that is no sample: its time goes to the next sample interval."""
+        if self.since:
+            self.since += h
 
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:
-        return {"I": self.I, "e_prev": self.e_prev, "D": self.D, "ff": self.ff.get_state()}
+        return {"I": self.I, "e_prev": self.e_prev, "D": self.D, "since": self.since, "u": self.u,
+                "ff": self.ff.get_state()}
 
     def set_state(self, st: dict) -> None:
         self.I = float(st["I"])
         self.e_prev = float(st["e_prev"])
         self.D = float(st["D"])
+        self.since = float(st["since"])
+        self.u = float(st["u"])
         self.ff.set_state(st["ff"])
 
     # ---- linear analysis ----------------------------------------------------

@@ -53,7 +53,7 @@ import numpy as np
 
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
-from .stepsize import DESIGN_STEP, STEP_RTOL, StepSnap
+from .stepsize import DESIGN_STEP, MIN_SAMPLE_FRACTION, STEP_RTOL, StepSnap
 
 __all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE"]
 
@@ -105,6 +105,7 @@ class PpfI:
         self._w_ref = self.ppf_ref if self.ff.enabled else 0.0
         self._h = None
         self.h_design = DESIGN_STEP
+        self.h_min = MIN_SAMPLE_FRACTION * DESIGN_STEP  # shorter steps are no sample (stepsize.py)
         self.step_rtol = STEP_RTOL
         self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step
         self.reset()

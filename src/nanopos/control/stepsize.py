@@ -35,17 +35,40 @@ Why ``STEP_RTOL = 1e-9``:
 A step further than ``STEP_RTOL`` from every known step is a different rate: the
 sliding-mode controllers build (and keep, up to ``MAX_STEPS`` sizes) a
 discretisation for it, and the FMUs log a warning (``nanopos.cosim.slave``).
+
+Short steps (``MIN_SAMPLE_FRACTION``).  Hosts end a run with a round-off-sized step
+(OMSimulator 3.0.0: h = 2.86e-15 s after 0.1 s at 20 kHz) or take a short step to reach
+an event.  A controller whose law divides by a time (the PID's backward differences)
+divides by the *sample interval*, the time since its previous sample, never by the
+coming step, and takes a sample only when that interval is at least
+``MIN_SAMPLE_FRACTION`` of its design step; a step that starts sooner after its last
+sample is held (no sample: the command and every state stay as they are, the time
+counts towards the next sample's interval).  Why ``1e-3``:
+
+* a sample interval 1000 times shorter than the design step (50 ns at 20 kHz, a
+  20 MHz host) is no sampling rate a 20 kHz controller is run at on purpose;
+* it bounds what one sample can do with a difference quotient: a jump ``dx`` of an
+  input (sensor noise, a host's event) gives at most ``1000 * KD * dx / h_design``,
+  where a zero interval would give an unbounded command;
+* a held step loses nothing of the time: the next sample's interval includes it.
+
+The round-off-sized last step itself starts a whole step after the last sample: it is
+a sample, with the design interval, and gives the command of a design step.
+The sliding-mode controllers and PPF-I divide by no time: a short step is a sample of
+their discretisation for that step (bounded as ``h -> 0``, tested in
+tests/cosim/test_short_steps.py).
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["DESIGN_STEP", "STEP_RTOL", "MAX_STEPS", "same_step", "StepSnap"]
+__all__ = ["DESIGN_STEP", "STEP_RTOL", "MAX_STEPS", "MIN_SAMPLE_FRACTION", "same_step", "StepSnap"]
 
 DESIGN_STEP = 5e-5  # s: 20 kHz, the sampling rate the controllers are designed and tuned for
 STEP_RTOL = 1e-9  # relative: see the module docstring
 MAX_STEPS = 16  # distinct step sizes a controller keeps a discretisation (or anchor) for
+MIN_SAMPLE_FRACTION = 1e-3  # shortest sample interval / design step (module docstring)
 
 
 def same_step(h: float, ref: float) -> bool:

@@ -1119,6 +1119,12 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             unit = self._units.get(sv.get("name"))
             if unit:
                 sv.find("Real").set("unit", unit)
+        # outputs change in fmi2DoStep only (never with an input set at the same
+        # communication point): no output depends directly on an input, dependencies=""
+        # (without the attribute it would depend on every input: an algebraic loop to
+        # importers; tests/cosim/test_output_dependencies.py)
+        for unk in root.iterfind("ModelStructure/Outputs/Unknown"):
+            unk.set("dependencies", "")
         return root
 
 
@@ -1170,9 +1176,22 @@ class ControllerSlave(NanoposSlave):
         self.u = 0.0
 
     def step_core(self, t, h):
+        core = self.core
+        if h < core.h_min:  # no sample (nanopos.control.stepsize): u and the core's state held
+            hold = getattr(core, "hold", None)
+            if hold is not None:
+                hold(h)  # the PID: the time goes to the next sample interval
+            if not self.__dict__.get("_held_warned"):
+                self._held_warned = True
+                self.log(f"[{self.instance_name}] fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s is "
+                         f"shorter than this controller's shortest sample interval {core.h_min:g} s "
+                         f"({core.h_min / core.h_design:g} of its design step {core.h_design!r} s): no "
+                         f"sample, u = {self.u!r} V and the state held (further such steps are not reported)",
+                         Fmi2Status.warning)
+            return
         if h != self._step_checked:
             self._check_step(t, h)
-        self.u = self.core.step(self.y_ref, self.dy_ref, self.y_s, h)
+        self.u = core.step(self.y_ref, self.dy_ref, self.y_s, h)
 
     _step_checked = None  # the last step size compared with the design step
     MAX_STEP_WARNINGS = 4  # distinct step sizes reported (then one line saying that more follow)
