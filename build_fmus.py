@@ -16,7 +16,8 @@ scipy.  A ``sources.sha256`` stamp in the destination records what was built,
 so that ``nanopos run`` can rebuild when the sources change.
 
 After the pythonfmu FMUs, the native (C) twins of ``fmus/native/<Model>/`` are
-built with the system C compiler into ``<dest>/native/`` (fmus/native/build_native.py);
+built with the system C compiler into ``<dest>/native/`` (fmus/native/build_native.py),
+with the four closed loops of those as SSP packages beside them;
 without a C compiler that is said and skipped.  A native model that does not
 compile is reported (exit status 1) and its old FMU removed; the pythonfmu FMUs
 are built all the same.
@@ -199,8 +200,24 @@ def build_native(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet
             model = line.split(":", 1)[0]
             if model in bn.models():
                 (dest / "native" / f"{model}.fmu").unlink(missing_ok=True)
+        _native_ssps(dest, only, quiet)
         return False
+    _native_ssps(dest, only, quiet)
     return True
+
+
+def _native_ssps(dest: Path, only, quiet: bool) -> None:
+    """The closed loops of the native FMUs as SSP packages in ``dest/native`` (those whose
+    three FMUs are there; no package outlives its controller's FMU)."""
+    if only:
+        return
+    from nanopos.cosim.ssp import CONTROLLERS, build_closed_loop_ssps
+
+    nat = Path(dest) / "native"
+    for ctrl in CONTROLLERS:
+        (nat / (ctrl.replace("Controller", "") + "Loop.ssp")).unlink(missing_ok=True)
+    if nat.is_dir():
+        build_closed_loop_ssps(nat, quiet=quiet)
 
 
 def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False,

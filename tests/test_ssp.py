@@ -12,11 +12,13 @@
   in Jacobi order to 1e-9 um (they start from the initial outputs); ecos applies the
   bound values only when their parameter set is named at init.
 * Every closed-loop package carries one parameter set per coupling
-  (nanopos.cosim.ssp.COUPLING_SETS): ``jacobi`` first (the default: libcosim applies
-  it unasked; plant tau = 0, the coupling's sample is the loop delay) and
-  ``gauss-seidel`` (every start value).  The references above use the set the importer
-  ran; with the default set the published PID tracks under the Jacobi importers as in
-  our Gauss-Seidel master, and with ``gauss-seidel`` it is the documented unstable case.
+  (nanopos.cosim.ssp.COUPLING_SETS): ``jacobi``, the one inline binding (the default:
+  libcosim and OMSimulator apply it unasked; plant tau = 0, the coupling's sample is the
+  loop delay) and ``gauss-seidel`` (every start value) as the unbound file
+  ``resources/gauss-seidel.ssv``; and OMSimulator's annotation (a fixed step of 5e-5 s).
+  The references above use the set the importer ran; with the default set the published
+  PID tracks under the Jacobi importers as in our Gauss-Seidel master, and with
+  ``gauss-seidel`` it is the documented unstable case.
 
 Print the figures with ``python -m pytest tests/test_ssp.py -s -q``.
 """
@@ -99,7 +101,7 @@ def test_ssp_package_content(fmu_dir, controller):
     assert list(sets) == list(COUPLING_SETS) == ["jacobi", "gauss-seidel"]  # jacobi first: the default
     for name, (fmu, _) in expected.items():
         n_bindings = len(comps[name].parameterBindings)
-        assert n_bindings == len(COUPLING_SETS), name
+        assert n_bindings == 1, name  # importers differ in which of several they apply
         params = fmu_parameters(fmu)
         for sname, over in COUPLING_SETS.items():
             bound = sets[sname][name]
@@ -112,7 +114,8 @@ def test_ssp_package_content(fmu_dir, controller):
                     assert bound[k] == want, (sname, name, k)
                 else:
                     assert int(bound[k]) == int(want), (sname, name, k)
-    assert "parameter sets (the first is the default): jacobi, gauss-seidel" in ssd.system.description
+    assert ("parameter set jacobi bound (the default); not bound: gauss-seidel "
+            "(resources/gauss-seidel.ssv)") in ssd.system.description
     # the two sets differ in the plant's delay only
     assert float(sets["jacobi"]["plant"]["tau"]) == 0.0
     assert float(sets["gauss-seidel"]["plant"]["tau"]) == 5e-5
@@ -170,13 +173,20 @@ def test_bound_parameter_values_are_applied(fmu_dir, tmp_path, runner):
 
 
 @pytest.mark.parametrize("runner", ["run_fmpy_ssp", "run_ecos_ssp"])
-def test_the_gauss_seidel_set_is_applied_when_named(fmu_dir, runner):
+def test_the_gauss_seidel_set_is_applied_when_named(fmu_dir, tmp_path, runner):
     """fmpy and ecos run the set they are given: ``gauss-seidel`` is the default plant
     (tau = 50 us), under which the published PID in Jacobi order is the documented
-    unstable case (libcosimpy cannot name a set: it applies the first, ``jacobi``)."""
+    unstable case (libcosimpy cannot name a set: it applies the inline one, ``jacobi``).
+    fmpy is given the values of the package's ``resources/gauss-seidel.ssv``."""
     if "PidController" not in PRESENT:
         pytest.skip("PidController.fmu not built yet")
     ssp = ssp_of(fmu_dir, "PidController")
+    if runner == "run_ecos_ssp":
+        # ecos applies inline sets only: the package with the gauss-seidel set bound inline
+        # (write_ssp binds the first set; the shipped package binds jacobi)
+        comps, conns = closed_loop(fmu_dir, "PidController")
+        ssp = write_ssp(tmp_path / "gs.ssp", comps, conns, name="gs",
+                        parameter_sets={"gauss-seidel": COUPLING_SETS["gauss-seidel"]})
     got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD,
                            parameter_set="gauss-seidel")
     if runner == "run_fmpy_ssp":
@@ -211,3 +221,52 @@ def test_default_set_keeps_the_published_pid_loop_of_our_master(fmu_dir, runner)
     print(f"\n{runner} PidLoop.ssp (default set): max|e| {e_imp:.4f} um; "
           f"our Gauss-Seidel master: {e_gs:.4f} um")
     assert abs(e_imp / e_gs - 1.0) < 0.10
+
+
+@pytest.mark.parametrize("kind", ["pythonfmu", "native"])
+@pytest.mark.parametrize("controller", PRESENT)
+def test_packages_carry_what_omsimulator_needs(fmu_dir, kind, controller):
+    """Both kinds of package (build/fmus/ and build/fmus/native/): OMSimulator's annotation
+    as the system's first annotation (OMSimulator 3.0.0 reads the first ssc:Annotation and
+    aborts at import without it), a fixed-step master at 5e-5 s; one inline binding per
+    component; the Gauss-Seidel set as an SSV file valid against the SSP 1.0 schema; FMUs
+    whose outputs declare no direct dependency (tests/cosim/test_output_dependencies.py)."""
+    import io
+    import os
+    from xml.etree import ElementTree as ET
+
+    import fmpy.ssp
+    from lxml import etree
+
+    from nanopos.cosim.ssp import NS, ssv_name
+
+    d = fmu_dir if kind == "pythonfmu" else fmu_dir / "native"
+    ssp = ssp_of(d, controller)
+    if kind == "native" and not ssp.exists() and not build_fmus.expected_native_fmus():
+        pytest.skip("no C compiler: native FMUs are not built")
+    assert ssp.exists(), f"build_fmus.py did not write {ssp}"
+    read_ssd(str(ssp))  # schema-valid
+    with zipfile.ZipFile(ssp) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+        ssv = zf.read(ssv_name("gauss-seidel"))
+        inner = {}
+        for n in zf.namelist():
+            if n.endswith(".fmu"):
+                with zipfile.ZipFile(io.BytesIO(zf.read(n))) as fz:
+                    inner[n] = ET.fromstring(fz.read("modelDescription.xml"))
+    system = root.find("ssd:System", NS)
+    anns = system.findall("ssd:Annotations/ssc:Annotation", NS)
+    assert anns and anns[0].get("type") == "org.openmodelica"
+    fsm = anns[0].find("oms:Annotations/oms:SimulationInformation/oms:FixedStepMaster", NS)
+    assert fsm is not None and fsm.get("description") == "oms-ma"
+    assert float(fsm.get("stepSize")) == H
+    assert list(system)[-1].tag == f"{{{NS['ssd']}}}Annotations"  # last in ssd:System (schema order)
+    for comp in system.iterfind("ssd:Elements/ssd:Component", NS):
+        assert len(comp.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)) == 1
+    schema_dir = os.path.join(os.path.dirname(fmpy.ssp.__file__), "schema")
+    schema = etree.XMLSchema(etree.parse(os.path.join(schema_dir, "SystemStructureParameterValues.xsd")))
+    assert schema.validate(etree.fromstring(ssv)), schema.error_log
+    assert parameter_sets_of(ssp)["gauss-seidel"]["plant"]["tau"] == "5e-05"
+    for n, md in inner.items():
+        unknowns = md.findall("ModelStructure/Outputs/Unknown")
+        assert unknowns and all(u.get("dependencies") == "" for u in unknowns), n

@@ -200,7 +200,8 @@ def model_description(info: dict, variables: list[Variable], guid: str, c_files:
     outs = ET.SubElement(ms, "Outputs")
     for i, v in enumerate(variables, start=1):
         if v.causality == "output":
-            ET.SubElement(outs, "Unknown", index=str(i))
+            # outputs change in fmi2DoStep only: no direct dependency on an input
+            ET.SubElement(outs, "Unknown", index=str(i), dependencies="")
     ET.indent(root, space="\t")
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
 
