@@ -12,9 +12,10 @@ Two parts:
 1. **The 8 packages as built** (``build/fmus/*Loop.ssp``, pythonfmu FMUs, and
    ``build/fmus/native/*Loop.ssp``, the native twins): each run by OMSimulator as it is
    (its annotation: fixed step 5e-5 s; its default experiment: 0.1 s; its inline set:
-   ``jacobi``).  Per package: the exit status, the rows, the last step OMSimulator made,
+   ``jacobi``).  Per package: the exit status, the rows,
    the largest |u|, and the largest |y - y_ours| against our master in Jacobi order with the
-   same set (nanopos.cosim.ssp).
+   same set (nanopos.cosim.ssp), and the steps our controllers held as no sample (the
+   round-off-sized last step, from their warnings in OMSimulator's log).
 2. **Table 1** (the cases of ``benchmarks/jacobi_table.py``: ``scenarios/tracking.toml``'s
    paper configuration, 25/50/100/200 Hz, its windows): per case and kind a package of the
    case's values (the ``jacobi`` set: plant tau = 0) written with ``write_ssp`` from the built
@@ -85,8 +86,9 @@ def run_omsimulator(exe, ssp, stop_time: float, timeout: float, env: dict | None
         cmd = omsimulator_command(exe, Path(ssp).resolve(), res, stop_time, Path(tmp) / "temp")
         t0 = time.perf_counter()
         p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout)
-        out = {"rc": p.returncode, "wall_s": time.perf_counter() - t0,
-               "log": (p.stdout + p.stderr).strip().splitlines()[-12:]}
+        text = p.stdout + p.stderr
+        out = {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "held_steps_s": held_steps(text),
+               "log": text.strip().splitlines()[-12:]}
         out["result"] = read_result(res) if res.exists() else None
     return out
 
@@ -121,6 +123,14 @@ def on_grid(t: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
         last[int(k[i])] = i
     ks = np.array(sorted(last), dtype=np.int64)
     return ks, np.array([last[int(x)] for x in ks], dtype=np.int64)
+
+
+def held_steps(log: str) -> list[float]:
+    """The step sizes our controllers report as no sample (the round-off-sized last step:
+    OMSimulator's CSV prints 12 digits, so that step's end is not a distinct time there)."""
+    import re
+
+    return [float(m) for m in re.findall(r"step size h = (\S+) s is shorter than this controller", log)]
 
 
 def last_step(t: np.ndarray) -> float:
@@ -175,9 +185,11 @@ def format_packages(packages: list[dict]) -> list[str]:
         if p["rc"] != 0 or p.get("rows", 0) == 0:
             out.append(f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}: " + " | ".join(p["log"][-3:]))
             continue
-        out.append(f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}, {p['rows']} rows, last step "
-                   f"{p['last_step_s']:.3g} s, max|u| {p['max_abs_u_V']:.3f} V, max|y - ours (Jacobi)| "
-                   f"{p['max_dy_vs_jacobi_master_um']:.1e} um, {p['wall_s']:.1f} s")
+        held = ", ".join(f"{h:.3g}" for h in p.get("held_steps_s", [])) or "none"
+        out.append(f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}, {p['rows']} rows to t = "
+                   f"{p['t_end_s']:.6g} s, steps held (no sample): {held} s, max|u| "
+                   f"{p['max_abs_u_V']:.3f} V, max|y - ours (Jacobi)| {p['max_dy_vs_jacobi_master_um']:.1e} "
+                   f"um, {p['wall_s']:.1f} s")
     return out
 
 
@@ -206,13 +218,13 @@ def run_packages(exe, kinds, controllers, timeout, env) -> list[dict]:
                 out.append({"kind": kind, "package": name, "rc": None, "log": ["not built"]})
                 continue
             r = run_omsimulator(exe, ssp, N_PACKAGE * H, timeout, env)
-            rec = {"kind": kind, "package": name, "rc": r["rc"], "wall_s": r["wall_s"], "log": r["log"]}
+            rec = {"kind": kind, "package": name, "rc": r["rc"], "wall_s": r["wall_s"], "log": r["log"],
+                   "held_steps_s": r["held_steps_s"]}
             res = r["result"]
             if res is not None and len(res["time"]):
                 comps, conns = closed_loop(d, ctrl, plant_params=coupling_plant_params(DEFAULT_SET))
                 ours = cosimulate(comps, conns, 0.0, N_PACKAGE * H, H, ["plant.y"], coupling="jacobi")
                 rec.update(rows=int(len(res["time"])), t_end_s=float(res["time"][-1]),
-                           last_step_s=last_step(res["time"]),
                            max_abs_u_V=float(np.max(np.abs(res["ctrl.u"]))),
                            max_dy_vs_jacobi_master_um=max_dy(res, H, ours["plant.y"]))
             out.append(rec)
@@ -252,7 +264,7 @@ def run_table(exe, kinds, controllers, freqs, importers, scenario, timeout, env)
                 jac["plant"] = (comps["plant"][0], coupling_plant_params("jacobi", comps["plant"][1]))
                 jm = cosimulate(jac, conns, 0.0, case.t_stop, h, ["plant.y"], coupling="jacobi")
                 e["max_dy_vs_jacobi_master_um"] = max_dy(r["result"], h, jm["plant.y"])
-                e["last_step_s"] = last_step(r["result"]["time"])
+                e["held_steps_s"] = r["held_steps_s"]
                 e["wall_s"] = r["wall_s"]
                 for k in ("max_error_um", "rms_error_um"):
                     e[k.replace("_error_um", "_ratio")] = e[k] / cell["gauss_seidel"][k]

@@ -83,12 +83,16 @@ def test_table_rows(ot):
     assert row.startswith("PidController        50 Hz  GS   0.500 /  0.250")
     assert "omsimulator_pythonfmu   0.550 /  0.300 (1.100, 1.200) [vs our Jacobi 1.5e-12 um]" in row
     assert "ecos -" in row and "omsimulator_native FAILED (exit 134)" in row
+    log = ("warning: ... (logStatusWarning): fmi2DoStep(t=0.09999999999999715, h=2.858824288409778e-15): "
+           "step size h = 2.858824288409778e-15 s is shorter than this controller's shortest sample ...")
+    assert ot.held_steps(log) == [2.858824288409778e-15]
     pk = ot.format_packages([{"kind": "native", "package": "PidLoop.ssp", "rc": 0, "rows": 2002,
-                              "last_step_s": 2.86e-15, "max_abs_u_V": 3.2, "wall_s": 1.0,
+                              "t_end_s": 0.1, "held_steps_s": ot.held_steps(log), "max_abs_u_V": 3.2,
+                              "wall_s": 1.0,
                               "max_dy_vs_jacobi_master_um": 0.0, "log": []},
                              {"kind": "native", "package": "PpfiLoop.ssp", "rc": 134,
                               "log": ["[NewSystem] internal error"]}])
-    assert "2002 rows, last step 2.86e-15 s, max|u| 3.200 V" in pk[0]
+    assert "2002 rows to t = 0.1 s, steps held (no sample): 2.86e-15 s, max|u| 3.200 V" in pk[0]
     assert pk[1].endswith("exit 134: [NewSystem] internal error")
 
 
