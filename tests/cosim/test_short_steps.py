@@ -67,11 +67,12 @@ def check_short_steps(fmu):
     w = held_warnings(logs)
     assert len(w) == 1 and "h = 2.86e-15 s" in w[0] and "5e-08 s" in w[0], logs
     # a run that goes on after it is the design-step run shifted by 2.86e-15 s: the inputs
-    # (smooth) move by 2.86e-15 * 4e4 V/s at most, the command as much times the loop's
-    # gain (< 1e3 V/V, PID KD/h = 10 the largest of the four): within 1e-7 V
+    # (smooth) move by at most 2.86e-15 s * 3.1e3 um/s (y_ref's slope) = 9e-12 um, and the
+    # command follows them with a gain of about 1 V/um over these 20 steps (measured:
+    # 4.2e-13 V PID, 5.3e-13 V PPF-I, 7.7e-12 V GFNTSMC and LHOSMC): 1e-10 V leaves a factor 10
     u2, _ = run(fmu, [H] * n + [ROUND_OFF] + [H] * 20)
     assert np.array_equal(u2[:n], base[:n])
-    assert np.max(np.abs(u2[n + 1:] - base[n:n + 20])) < 1e-7
+    assert np.max(np.abs(u2[n + 1:] - base[n:n + 20])) < 1e-10
     # a sensor jump during the held step changes nothing: the step takes no sample
     u3, _ = run(fmu, [H] * n + [ROUND_OFF] + [H] * 20, jump={n: 1e-3})
     assert np.array_equal(u3, u2)
