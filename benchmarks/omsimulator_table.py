@@ -175,6 +175,8 @@ def format_row(cell: dict, columns) -> str:
              f"({e['max_error_um'] / gs['max_error_um']:.3f}, {e['rms_error_um'] / gs['rms_error_um']:.3f})")
         if "max_dy_vs_jacobi_master_um" in e:
             s += f" [vs our Jacobi {e['max_dy_vs_jacobi_master_um']:.1e} um]"
+        if e.get("rc") not in (0, None):
+            s += f" (exit {e['rc']} after a complete result)"
         parts.append(s)
     return "  ".join(parts)
 
@@ -256,14 +258,18 @@ def run_table(exe, kinds, controllers, freqs, importers, scenario, timeout, env)
                                 parameter_sets={"jacobi": COUPLING_SETS["jacobi"]})
                 r = run_omsimulator(exe, ssp, case.t_stop, timeout, env)
                 col = f"omsimulator_{kind}"
-                if r["rc"] != 0 or r["result"] is None:
+                res = r["result"]
+                if res is None or not len(res["time"]) or res["time"][-1] < case.t_stop - h / 2:
                     cell[col] = {"error": f"exit {r['rc']}", "log": r["log"]}
                     continue
-                e = window_errors(r["result"], h, a, n)
+                # a complete result counts whatever the exit status: pythonfmu 0.7.0's binary
+                # can abort at process exit after the work is done (docs/drop-in.md); kept in "rc"
+                e = window_errors(res, h, a, n)
+                e["rc"] = r["rc"]
                 jac = dict(comps)
                 jac["plant"] = (comps["plant"][0], coupling_plant_params("jacobi", comps["plant"][1]))
                 jm = cosimulate(jac, conns, 0.0, case.t_stop, h, ["plant.y"], coupling="jacobi")
-                e["max_dy_vs_jacobi_master_um"] = max_dy(r["result"], h, jm["plant.y"])
+                e["max_dy_vs_jacobi_master_um"] = max_dy(res, h, jm["plant.y"])
                 e["held_steps_s"] = r["held_steps_s"]
                 e["wall_s"] = r["wall_s"]
                 for k in ("max_error_um", "rms_error_um"):

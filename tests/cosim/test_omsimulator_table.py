@@ -76,13 +76,17 @@ def test_table_rows(ot):
             "jacobi_master": {"max_error_um": 0.51, "rms_error_um": 0.25},
             "omsimulator_pythonfmu": {"max_error_um": 0.55, "rms_error_um": 0.3,
                                       "max_dy_vs_jacobi_master_um": 1.5e-12},
-            "omsimulator_native": {"error": "exit 134", "log": []}}
+            "omsimulator_native": {"error": "exit 134", "log": []},
+            "ecos": {"max_error_um": 0.5, "rms_error_um": 0.25, "rc": -6}}
     cols = ot.table_columns(["ecos"], ["pythonfmu", "native"])
     assert cols == ["jacobi_master", "ecos", "omsimulator_pythonfmu", "omsimulator_native"]
     row = ot.format_row(cell, cols)
     assert row.startswith("PidController        50 Hz  GS   0.500 /  0.250")
     assert "omsimulator_pythonfmu   0.550 /  0.300 (1.100, 1.200) [vs our Jacobi 1.5e-12 um]" in row
-    assert "ecos -" in row and "omsimulator_native FAILED (exit 134)" in row
+    assert "ecos   0.500 /  0.250 (1.000, 1.000) (exit -6 after a complete result)" in row
+    assert "omsimulator_native FAILED (exit 134)" in row
+    del cell["ecos"]
+    assert "ecos -" in ot.format_row(cell, cols)
     log = ("warning: ... (logStatusWarning): fmi2DoStep(t=0.09999999999999715, h=2.858824288409778e-15): "
            "step size h = 2.858824288409778e-15 s is shorter than this controller's shortest sample ...")
     assert ot.held_steps(log) == [2.858824288409778e-15]
