@@ -25,7 +25,7 @@ Two parts:
 
 The pythonfmu FMUs need the importer's process to have libpython loaded globally and
 PYTHONHOME / PYTHONPATH set (docs/drop-in.md): the script sets them for OMSimulator from
-the Python that runs it.  Takes about 10 minutes with both kinds and no other importer.
+the Python that runs it.  Takes about 5 minutes here with both kinds and no other importer.
 """
 
 from __future__ import annotations
