@@ -1174,6 +1174,7 @@ class ControllerSlave(NanoposSlave):
         cls = self.core_class
         self.core = cls.from_params(**{k: getattr(self, k) for k in cls.PARAM_DEFAULTS})
         self.u = 0.0
+        self._held_warned = False  # the first step that is no sample is reported (step_core)
 
     def step_core(self, t, h):
         core = self.core
