@@ -5,6 +5,10 @@ and the same commands, bit for bit, on a run with such steps."""
 from __future__ import annotations
 
 import math
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
 
 import native_helpers as nh
 import numpy as np
@@ -88,3 +92,50 @@ def test_native_short_steps_and_rates_equal_python(model):
 def test_native_round_off_step_is_held(model):
     u, _ = run(nh.native_fmu(model), [H] * 300 + [ROUND_OFF])
     assert u[-1] == u[-2] and abs(u[-1]) < 10.0
+
+
+C_HOST = Path(__file__).resolve().parents[1] / "c_host" / "native_loop.c"
+SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
+            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+
+
+def _san_lib(model: str, tmp: Path) -> Path:
+    d = tmp / model
+    with zipfile.ZipFile(nh.native_fmu(model)) as z:
+        z.extractall(d)
+    so = d / f"{model}_san.so"
+    src = sorted((d / "sources").glob("*.c"))
+    r = subprocess.run(["gcc", "-std=c99", "-O1", *SAN, "-fPIC", "-shared", "-I", str(d / "sources"),
+                        *map(str, src), "-o", str(so), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return so
+
+
+@pytest.mark.parametrize("controller", ["PidController"])
+def test_held_steps_under_sanitizers(tmp_path, controller):
+    """The C host of tests/c_host/native_loop.c, host and FMUs built from the FMUs' sources
+    with ASan and UBSan, stepping the loop at 10 ns: every controller step is held (the
+    warning path included, the host logs everything), the command stays at its start
+    value 0 V, no sanitizer report.  The PID only: the rule is one function of
+    stepsize.c for all four (LhosmcController passed too, measured; its instrumented
+    build takes about a minute here)."""
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc")
+    exe = tmp_path / "native_loop"
+    r = subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", *SAN, "-Wall", "-Wextra",
+                        "-Werror", "-o", str(exe), str(C_HOST), "-ldl", "-lm"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    models = {"ref": "ScanReference", "ctrl": controller, "plant": "PiezoAxis"}
+    libs = {k: _san_lib(m, tmp_path) for k, m in models.items()}
+    guids = {k: nh.NativeLib(nh.native_fmu(m)).guid for k, m in models.items()}
+    vrs = ",".join(str(nh.NativeLib(nh.native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
+    n = 200
+    r = subprocess.run(["env", "-i", str(exe), str(n), repr(1e-8), str(libs["ref"]), guids["ref"],
+                        str(libs["ctrl"]), guids["ctrl"], str(libs["plant"]), guids["plant"], vrs],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
+    rows = [[float(x) for x in line.split()] for line in r.stdout.splitlines()]
+    assert len(rows) == n and all(row[2] == 0.0 for row in rows)  # [t, y_ref, u, y]: u held
