@@ -38,25 +38,27 @@ discretisation for it, and the FMUs log a warning (``nanopos.cosim.slave``).
 
 Short steps (``MIN_SAMPLE_FRACTION``).  Hosts end a run with a round-off-sized step
 (OMSimulator 3.0.0: h = 2.86e-15 s after 0.1 s at 20 kHz) or take a short step to reach
-an event.  A controller whose law divides by a time (the PID's backward differences)
-divides by the *sample interval*, the time since its previous sample, never by the
-coming step, and takes a sample only when that interval is at least
-``MIN_SAMPLE_FRACTION`` of its design step; a step that starts sooner after its last
-sample is held (no sample: the command and every state stay as they are, the time
-counts towards the next sample's interval).  Why ``1e-3``:
+an event.  Rule (every controller, both kinds): a step shorter than
+``MIN_SAMPLE_FRACTION`` of the controller's design step is no sample: the FMU answers
+fmi2OK, the command and every state stay exactly as they are, no input is read, and the
+first such step is logged as a warning (``ControllerSlave.step_core``; the native twins:
+``step_held`` in fmus/native/common/stepsize.c).  Why ``1e-3``:
 
-* a sample interval 1000 times shorter than the design step (50 ns at 20 kHz, a
-  20 MHz host) is no sampling rate a 20 kHz controller is run at on purpose;
-* it bounds what one sample can do with a difference quotient: a jump ``dx`` of an
-  input (sensor noise, a host's event) gives at most ``1000 * KD * dx / h_design``,
-  where a zero interval would give an unbounded command;
-* a held step loses nothing of the time: the next sample's interval includes it.
+* a step 1000 times shorter than the design step (50 ns at 20 kHz, a 20 MHz host) is no
+  sampling rate a 20 kHz controller is run at on purpose;
+* round-off remainders are far below it (at most ``N * ulp(t)``: 7e-9 s after a million
+  steps at t = 50 s);
+* every sample interval is then at least 50 ns: the PID, whose law divides by the time
+  since its previous sample (nanopos.control.pid; held steps count into it), turns a
+  jump ``dx`` of an input into at most ``KD * dx / 50 ns``, where dividing by the
+  coming step (the law before) gave 3.5e11 V at h = 2.86e-15 s;
+* what a held step changes in the loop: the controller's command is that of the last
+  sample for up to 50 ns longer (tested: after OMSimulator's 2.86e-15 s the run goes
+  on as the design-step run to 7.7e-12 V).
 
-The round-off-sized last step itself starts a whole step after the last sample: it is
-a sample, with the design interval, and gives the command of a design step.
-The sliding-mode controllers and PPF-I divide by no time: a short step is a sample of
-their discretisation for that step (bounded as ``h -> 0``, tested in
-tests/cosim/test_short_steps.py).
+A host that steps only below it gets the held command throughout (and the warning).
+Steps of 50 ns and more are samples: PPF-I and the sliding-mode controllers run their
+discretisation for that step (another rate, warned about above).
 """
 
 from __future__ import annotations
