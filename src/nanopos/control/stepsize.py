@@ -35,17 +35,42 @@ Why ``STEP_RTOL = 1e-9``:
 A step further than ``STEP_RTOL`` from every known step is a different rate: the
 sliding-mode controllers build (and keep, up to ``MAX_STEPS`` sizes) a
 discretisation for it, and the FMUs log a warning (``nanopos.cosim.slave``).
+
+Short steps (``MIN_SAMPLE_FRACTION``).  Hosts end a run with a round-off-sized step
+(OMSimulator 3.0.0: h = 2.86e-15 s after 0.1 s at 20 kHz) or take a short step to reach
+an event.  Rule (every controller, both kinds): a step shorter than
+``MIN_SAMPLE_FRACTION`` of the controller's design step is no sample: the FMU answers
+fmi2OK, the command and every state stay exactly as they are, no input is read, and the
+first such step is logged as a warning (``ControllerSlave.step_core``; the native twins:
+``step_held`` in fmus/native/common/stepsize.c).  Why ``1e-3``:
+
+* a step 1000 times shorter than the design step (50 ns at 20 kHz, a 20 MHz host) is no
+  sampling rate a 20 kHz controller is run at on purpose;
+* round-off remainders are far below it (at most ``N * ulp(t)``: 7e-9 s after a million
+  steps at t = 50 s);
+* every sample interval is then at least 50 ns: the PID, whose law divides by the time
+  since its previous sample (nanopos.control.pid; held steps count into it), turns a
+  jump ``dx`` of an input into at most ``KD * dx / 50 ns``, where dividing by the
+  coming step (the law before) gave 3.5e11 V at h = 2.86e-15 s;
+* what a held step changes in the loop: the controller's command is that of the last
+  sample for up to 50 ns longer (tested: after OMSimulator's 2.86e-15 s the run goes
+  on as the design-step run to 7.7e-12 V).
+
+A host that steps only below it gets the held command throughout (and the warning).
+Steps of 50 ns and more are samples: PPF-I and the sliding-mode controllers run their
+discretisation for that step (another rate, warned about above).
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["DESIGN_STEP", "STEP_RTOL", "MAX_STEPS", "same_step", "StepSnap"]
+__all__ = ["DESIGN_STEP", "STEP_RTOL", "MAX_STEPS", "MIN_SAMPLE_FRACTION", "same_step", "StepSnap"]
 
 DESIGN_STEP = 5e-5  # s: 20 kHz, the sampling rate the controllers are designed and tuned for
 STEP_RTOL = 1e-9  # relative: see the module docstring
 MAX_STEPS = 16  # distinct step sizes a controller keeps a discretisation (or anchor) for
+MIN_SAMPLE_FRACTION = 1e-3  # shortest sample interval / design step (module docstring)
 
 
 def same_step(h: float, ref: float) -> bool:
