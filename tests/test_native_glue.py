@@ -593,7 +593,8 @@ def test_foreign_truncated_and_garbage_states_are_refused(pid_lib, ref_lib):
     foreign = ref.get_state()
     u = pid.get_real("u")
 
-    assert pid.SetFMUstate(foreign) == ERROR and "one of ScanReference, not of PidController" in pid.last()
+    # a state of another native FMU is not in this library's table: refused unread
+    assert pid.SetFMUstate(foreign) == ERROR and "not a live FMU state of PidController" in pid.last()
     assert pid.SetFMUstate(None) == ERROR and "NULL" in pid.last()
     st, _ = pid.deserialize(ref.serialize(foreign))
     assert st == ERROR and "ScanReference" in pid.last()

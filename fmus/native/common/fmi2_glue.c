@@ -7,12 +7,17 @@
  *     it is allowed in and answers fmi2Error otherwise, naming the call and the
  *     state; a refused call changes nothing, so the instance stays usable;
  *   - memory: every byte through the importer's allocateMemory / freeMemory
- *     (no globals, no static mutable state);
+ *     (the one static mutable datum is the handle table's fixed bucket array,
+ *     handles.c: a foreign pointer comes with no instance to hold it);
  *   - value references: fmi2Get... / fmi2Set... through the table (type, causality,
  *     variability and the declared check of a parameter);
  *   - the step: t must equal the last t + h (relative tolerance TIME_RTOL),
  *     non-finite Real inputs answer fmi2Discard with the state untouched, and
  *     no Real output is ever non-finite after an fmi2OK;
+ *   - pointers: every instance and FMU state handed out is in the library's
+ *     table (handles.h) until it is freed; any other pointer (another FMU's
+ *     instance or state, a freed one, a foreign block) is refused with fmi2Error
+ *     before anything is read at it;
  *   - FMU states: a header (magic, model name, GUID, sizes, lifecycle phase,
  *     time, checksum) followed by a byte copy of the model struct; a state of
  *     another model or build, truncated or corrupted is refused, a valid one
@@ -28,6 +33,7 @@
 #include <string.h>
 
 #include "fmi2.h"
+#include "handles.h"
 #include "model.h"
 #include "vartable.h"
 
@@ -39,7 +45,6 @@ extern const ModelInterface MODEL_INTERFACE;
  * steps), far below one step (1e-9 of h at t = 0). */
 #define TIME_RTOL 1e-9
 
-#define INSTANCE_MAGIC 0x4e50464du /* "NPFM" */
 #define STATE_MAGIC "NPFMUS01"
 
 /* lifecycle states of FMI 2.0 Co-Simulation (stepInProgress and stepCanceled
@@ -59,7 +64,7 @@ enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL
 #define CAT_ALL (CAT_WARNING | CAT_DISCARD | CAT_ERROR | CAT_FATAL)
 
 typedef struct Instance {
-    unsigned int magic;
+    HandleNode node; /* first: the instance's entry in the handle table */
     int state;
     char *name;
     fmi2CallbackLogger logger;
@@ -74,6 +79,17 @@ typedef struct Instance {
     ModelLog log;
     void *model; /* MODEL_INTERFACE.size bytes, starting with the <Model>Vars struct */
 } Instance;
+
+/* An FMU state as handed out: the box (the table entry and the free function of
+   the instance that allocated it), then the state's bytes: the header, then the
+   model struct's bytes.  The bytes alone are what fmi2SerializeFMUstate writes. */
+typedef struct StateBox {
+    HandleNode node;
+    fmi2CallbackFreeMemory free_memory;
+    double align; /* the bytes after the box start 8-byte aligned */
+} StateBox;
+
+#define BOX_BYTES(box) ((unsigned char *)(box) + sizeof(StateBox))
 
 /* the header of an FMU state; the model struct's bytes follow it */
 typedef struct StateHeader {
@@ -206,12 +222,11 @@ void model_log(const ModelLog *log, int level, const char *fmt, ...)
     log->write(log->ctx, level, msg);
 }
 
-/* the instance behind c, or NULL (nothing can be logged without one) */
+/* the instance behind c if this library handed it out and has not freed it, else
+   NULL (nothing is read at c; nothing can be logged without a logger) */
 static Instance *as_instance(fmi2Component c)
 {
-    Instance *inst = (Instance *)c;
-    if (inst == NULL || inst->magic != INSTANCE_MAGIC) return NULL;
-    return inst;
+    return handle_known(c, HANDLE_INSTANCE) ? (Instance *)c : NULL;
 }
 
 /* is call `fn` allowed in the instance's state?  Logs and answers 0 if not. */
@@ -459,7 +474,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     memcpy(inst->name, name, len + 1);
-    inst->magic = INSTANCE_MAGIC;
     inst->logging_on = loggingOn ? 1 : 0;
     inst->categories = CAT_ALL;
     inst->log.write = model_write;
@@ -467,16 +481,16 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->state = S_INSTANTIATED;
     inst->last_step_status = fmi2OK;
     MODEL_INTERFACE.set_defaults(inst->model);
+    handle_add(&inst->node, HANDLE_INSTANCE);
     return inst;
 }
 
 void fmi2FreeInstance(fmi2Component c)
 {
-    Instance *inst = as_instance(c);
+    Instance *inst = (Instance *)c;
     fmi2CallbackFreeMemory f;
-    if (inst == NULL) return;
+    if (!handle_remove(c, HANDLE_INSTANCE)) return; /* not ours, or freed already */
     f = inst->free_memory;
-    inst->magic = 0;
     f(inst->model);
     f(inst->name);
     f(inst);
@@ -774,49 +788,72 @@ static void fill_state(Instance *inst, unsigned char *bytes)
     memcpy(bytes, &hd, sizeof hd);
 }
 
-/* *slot: NULL (a new state is allocated) or a state of ours to overwrite */
-static unsigned char *state_slot(Instance *inst, const char *fn, fmi2FMUstate *slot)
+/* the box of FMU state s if this library handed it out and has not freed it, else
+   NULL after logging (nothing is read at s) */
+static StateBox *known_state(Instance *inst, const char *fn, const void *s)
 {
-    unsigned char *bytes;
+    if (s == NULL) {
+        logf_(inst, fmi2Error, "%s: NULL FMU state", fn);
+        return NULL;
+    }
+    if (!handle_known(s, HANDLE_STATE)) {
+        logf_(inst, fmi2Error, "%s: %p is not a live FMU state of %s (freed already, of another FMU, "
+              "or never handed out)", fn, s, MODEL_INTERFACE.model_name);
+        return NULL;
+    }
+    return (StateBox *)s;
+}
+
+/* *slot: NULL (a new state is allocated and entered in the table) or a live state
+   of ours to overwrite */
+static StateBox *state_slot(Instance *inst, const char *fn, fmi2FMUstate *slot)
+{
+    StateBox *box;
     if (slot == NULL) {
         logf_(inst, fmi2Error, "%s: NULL pointer for the FMU state", fn);
         return NULL;
     }
     if (*slot != NULL) {
-        bytes = (unsigned char *)*slot;
-        if (memcmp(bytes, STATE_MAGIC, 8) != 0 ||
-            strncmp(((StateHeader *)(void *)bytes)->model, MODEL_INTERFACE.model_name, 47) != 0 ||
-            ((StateHeader *)(void *)bytes)->model_size != MODEL_INTERFACE.size) {
-            logf_(inst, fmi2Error, "%s: *FMUstate is neither NULL nor an FMU state of %s", fn,
-                  MODEL_INTERFACE.model_name);
+        if (!handle_known(*slot, HANDLE_STATE)) {
+            logf_(inst, fmi2Error, "%s: *FMUstate = %p is neither NULL nor a live FMU state of %s", fn,
+                  *slot, MODEL_INTERFACE.model_name);
             return NULL;
         }
-        return bytes;
+        return (StateBox *)*slot;
     }
-    bytes = (unsigned char *)inst->allocate(1, state_bytes());
-    if (bytes == NULL) logf_(inst, fmi2Error, "%s: out of memory", fn);
-    return bytes;
+    box = (StateBox *)inst->allocate(1, sizeof(StateBox) + state_bytes());
+    if (box == NULL) {
+        logf_(inst, fmi2Error, "%s: out of memory", fn);
+        return NULL;
+    }
+    box->free_memory = inst->free_memory;
+    handle_add(&box->node, HANDLE_STATE);
+    return box;
 }
 
 #define STATE_STATES (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    unsigned char *bytes;
+    StateBox *box;
     ENTER("fmi2GetFMUstate", STATE_STATES);
-    bytes = state_slot(inst, "fmi2GetFMUstate", FMUstate);
-    if (bytes == NULL) return fmi2Error;
-    fill_state(inst, bytes);
-    *FMUstate = bytes;
+    box = state_slot(inst, "fmi2GetFMUstate", FMUstate);
+    if (box == NULL) return fmi2Error;
+    fill_state(inst, BOX_BYTES(box));
+    *FMUstate = box;
     return fmi2OK;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    const unsigned char *bytes = (const unsigned char *)FMUstate;
+    const StateBox *box;
+    const unsigned char *bytes;
     StateHeader hd;
     ENTER("fmi2SetFMUstate", STATE_STATES);
-    if (!valid_state(inst, "fmi2SetFMUstate", bytes, bytes ? state_bytes() : 0)) return fmi2Error;
+    box = known_state(inst, "fmi2SetFMUstate", FMUstate);
+    if (box == NULL) return fmi2Error;
+    bytes = BOX_BYTES(box);
+    if (!valid_state(inst, "fmi2SetFMUstate", bytes, state_bytes())) return fmi2Error;
     memcpy(&hd, bytes, sizeof hd);
     /* the state is the whole FMU state, its lifecycle phase included: the
        instance continues in the phase the state was taken in (a state taken
@@ -834,31 +871,34 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
+    StateBox *box;
     ENTER("fmi2FreeFMUstate", STATE_STATES);
     if (FMUstate == NULL) {
         logf_(inst, fmi2Error, "fmi2FreeFMUstate: NULL pointer for the FMU state");
         return fmi2Error;
     }
     if (*FMUstate == NULL) return fmi2OK;
-    if (memcmp(*FMUstate, STATE_MAGIC, 8) != 0) {
-        logf_(inst, fmi2Error, "fmi2FreeFMUstate: not an FMU state of a nanopos native FMU");
+    if (!handle_remove(*FMUstate, HANDLE_STATE)) {
+        logf_(inst, fmi2Error, "fmi2FreeFMUstate: %p is not a live FMU state of %s (freed already, of "
+              "another FMU, or never handed out)", *FMUstate, MODEL_INTERFACE.model_name);
         return fmi2Error;
     }
-    memset(*FMUstate, 0, 8);
-    inst->free_memory(*FMUstate);
+    box = (StateBox *)*FMUstate;
+    box->free_memory(box); /* the allocating instance's callback: it may be freed by now */
     *FMUstate = NULL;
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
 {
+    const StateBox *box;
     ENTER("fmi2SerializedFMUstateSize", STATE_STATES);
     if (size == NULL) {
         logf_(inst, fmi2Error, "fmi2SerializedFMUstateSize: NULL size pointer");
         return fmi2Error;
     }
-    if (!valid_state(inst, "fmi2SerializedFMUstateSize", (const unsigned char *)FMUstate,
-                     FMUstate ? state_bytes() : 0))
+    box = known_state(inst, "fmi2SerializedFMUstateSize", FMUstate);
+    if (box == NULL || !valid_state(inst, "fmi2SerializedFMUstateSize", BOX_BYTES(box), state_bytes()))
         return fmi2Error;
     *size = state_bytes();
     return fmi2OK;
@@ -867,30 +907,31 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
                                  size_t size)
 {
+    const StateBox *box;
     ENTER("fmi2SerializeFMUstate", STATE_STATES);
-    if (!valid_state(inst, "fmi2SerializeFMUstate", (const unsigned char *)FMUstate,
-                     FMUstate ? state_bytes() : 0))
+    box = known_state(inst, "fmi2SerializeFMUstate", FMUstate);
+    if (box == NULL || !valid_state(inst, "fmi2SerializeFMUstate", BOX_BYTES(box), state_bytes()))
         return fmi2Error;
     if (serializedState == NULL || size != state_bytes()) {
         logf_(inst, fmi2Error, "fmi2SerializeFMUstate: a buffer of %zu bytes is needed, got %zu%s",
               state_bytes(), size, serializedState ? "" : " (NULL)");
         return fmi2Error;
     }
-    memcpy(serializedState, FMUstate, size);
+    memcpy(serializedState, BOX_BYTES(box), size);
     return fmi2OK;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate)
 {
-    unsigned char *bytes;
+    StateBox *box;
     ENTER("fmi2DeSerializeFMUstate", STATE_STATES);
     if (!valid_state(inst, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size))
         return fmi2Error;
-    bytes = state_slot(inst, "fmi2DeSerializeFMUstate", FMUstate);
-    if (bytes == NULL) return fmi2Error;
-    memcpy(bytes, serializedState, size);
-    *FMUstate = bytes;
+    box = state_slot(inst, "fmi2DeSerializeFMUstate", FMUstate);
+    if (box == NULL) return fmi2Error;
+    memcpy(BOX_BYTES(box), serializedState, size);
+    *FMUstate = box;
     return fmi2OK;
 }
 
