@@ -138,7 +138,7 @@ static int gf_law(const void *ctx, int n, const double *z, double yd, double dyd
                 snprintf(msg, SMC_MSG, "[x]^%s at x = 0 (s_%d) has no finite derivative of order %d: "
                          "the exponent must exceed the derivative order", smc_repr(g->r[j - 1], b1), j - 1,
                          L - 1);
-                return SMC_DIVERGED;
+                return SMC_REFUSED; /* the pythonfmu twin: an ArithmeticError, fmi2Discard */
             }
             for (int k = 0; k < L; k++) Sn[k] = S[k] + alpha * P[k] + (k + 1) * S[k + 1];
         } else {
@@ -156,9 +156,9 @@ static int gf_law(const void *ctx, int n, const double *z, double yd, double dyd
     double R = S[1];  /* ds_{n-1}/dtau with e^(n) = 0 */
     double q1 = jet_signed_pow(sl, g->rho1), q2 = jet_signed_pow(sl, g->rho2);
     if ((isinf(q1) || isinf(q2)) && isfinite(sl)) {  /* Python's OverflowError of x ** r */
-        snprintf(msg, SMC_MSG, "divergence guard: [s_%d]^(lam3/lam4) overflows (s_%d = %s)", n - 1, n - 1,
-                 smc_repr(sl, b1));
-        return SMC_DIVERGED;
+        snprintf(msg, SMC_MSG, "the step overflows: [s_%d]^(lam3/lam4) (s_%d = %s): step refused, "
+                 "state untouched", n - 1, n - 1, smc_repr(sl, b1));
+        return SMC_REFUSED; /* the pythonfmu twin: OverflowError, fmi2Discard */
     }
     double reach = g->phi1 * sl + g->phi2 * q1 + g->phi3 * q2;
     double target = -T * reach;  /* ds_{n-1}/dtau demanded by Eq. 15 */
@@ -539,7 +539,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
         }
     }
     int rc = smc_step(&g->smc, yr, dyr, v->y_s, h, gf_law, g, m);
-    if (rc == SMC_EBUILD) {
+    if (rc == SMC_EBUILD || rc == SMC_REFUSED) {
         model_log(log, MODEL_DISCARD, "%s (t = %s s)", m, smc_repr(t, b));
         return MODEL_DISCARD;
     }

@@ -144,7 +144,7 @@ static int do_step(void *p, double t, double h, const ModelLog *log)
     LhosmcController *g = (LhosmcController *)p;
     char m[SMC_MSG], b[32];
     int rc = smc_step(&g->smc, g->v.y_ref, g->v.dy_ref, g->v.y_s, h, lh_law, g, m);
-    if (rc == SMC_EBUILD) {
+    if (rc == SMC_EBUILD || rc == SMC_REFUSED) {
         model_log(log, MODEL_DISCARD, "%s (t = %s s)", m, smc_repr(t, b));
         return MODEL_DISCARD;
     }

@@ -503,16 +503,16 @@ static void commit_step(PiezoAxis *m, const Cplx *z, const BwState *bws, const N
 static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
 {
     PiezoAxisVars *v = &m->v;
-    double u = v->u, dist = v->disturbance, H, y, ys, v0, v1, mean, drive, creep, y_f;
+    double u = v->u, dist = v->disturbance, H, y, ys, v0, v1, mean, drive, creep, y_f, i_amp;
+    double a_c = m->a_c, a_s = m->a_s, sig = m->sig;
     int sat = v->saturated, lim = 0;
     BwState bws = m->bws;
     NoisePcg rng = m->rng;  /* everything advances copies: a discarded step keeps the state */
     Cplx z[PA_MAXORD];
-    if (m->bench_h != h) {  /* PiezoAxisPlant._bench_consts */
-        m->a_c = m->creep_on ? exp(-h / v->creep_tau) : 0.0;
-        m->a_s = v->sensor_bw > 0.0 ? exp(-2.0 * 3.141592653589793 * v->sensor_bw * h) : 0.0;
-        m->sig = bench_noise_sigma(v->noise_std, v->noise_density, v->sensor_bw, v->sensor_gain, h);
-        m->bench_h = h;
+    if (m->bench_h != h) {  /* PiezoAxisPlant._bench_consts (kept only with the step) */
+        a_c = m->creep_on ? exp(-h / v->creep_tau) : 0.0;
+        a_s = v->sensor_bw > 0.0 ? exp(-2.0 * 3.141592653589793 * v->sensor_bw * h) : 0.0;
+        sig = bench_noise_sigma(v->noise_std, v->noise_density, v->sensor_bw, v->sensor_gain, h);
     }
     if (m->dac_q > 0.0) u = bench_quantise(u, m->dac_q);  /* B1 */
     u = clamp_counted(u, v->u_max, &sat);
@@ -525,14 +525,14 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
     drive = H;
     creep = m->creep;
     if (m->creep_on) {  /* B3 */
-        creep = m->a_c * creep + (1.0 - m->a_c) * H;
+        creep = a_c * creep + (1.0 - a_c) * H;
         drive = drive + v->creep_gain * creep;
     }
     drive = m->gain * drive;  /* B4 */
     y = modal_update(m, drive, dist, z);
-    y_f = v->sensor_bw > 0.0 ? m->a_s * m->y_f + (1.0 - m->a_s) * y : y;  /* B5 */
+    y_f = v->sensor_bw > 0.0 ? a_s * m->y_f + (1.0 - a_s) * y : y;  /* B5 */
     ys = y_f / v->sensor_gain;
-    if (m->sig > 0.0) ys += m->sig * noise_normal(&rng, &m->ztab);  /* B6 */
+    if (sig > 0.0) ys += sig * noise_normal(&rng, &m->ztab);  /* B6 */
     if (m->adc_q > 0.0) {  /* B7 */
         const double r = v->adc_range;
         double c = ys < -r ? -r : ys;  /* min(max(ys, -r), r) */
@@ -541,12 +541,23 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
     }
     if (!isfinite(y) || !isfinite(ys) || !isfinite(H) || !isfinite(y_f))
         return discard_nonfinite(log, t, v->u, dist, y, ys);
+    i_amp = m->i_scale * (v1 - v0) / h;  /* C dv/dt: overflows for c_stack near its bound */
+    if (!isfinite(i_amp) || !isfinite(v1)) {
+        model_log(log, MODEL_DISCARD, "the step from t = %.17g s with u = %.17g V gives a non-finite "
+                  "amplifier output (v_amp = %.17g V, i_amp = %.17g A): step discarded, state kept",
+                  t, v->u, v1, i_amp);
+        return MODEL_DISCARD;
+    }
     commit_step(m, z, &bws, &rng, u, sat, H, y, ys);
+    m->a_c = a_c;
+    m->a_s = a_s;
+    m->sig = sig;
+    m->bench_h = h;
     m->creep = creep;
     m->y_f = y_f;
     v->limited += lim;
     v->v_amp = v1;
-    v->i_amp = m->i_scale * (v1 - v0) / h;
+    v->i_amp = i_amp;
     return MODEL_OK;
 }
 

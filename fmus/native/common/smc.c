@@ -191,6 +191,12 @@ int smc_build(Smc *c, double h, char *msg)
         snprintf(msg, SMC_MSG, "observer discretisation failed for h = %s s", smc_repr(h, b1));
         return SMC_EBUILD;
     }
+    for (int i = 0; i < n1 * n1; i++)
+        if (!isfinite(E[i])) { /* a huge h: the pythonfmu twin's scipy refuses (ValueError), Discard */
+            snprintf(msg, SMC_MSG, "the core cannot take this step: the observer's discretisation for "
+                     "h = %s s is not finite", smc_repr(h, b1));
+            return SMC_EBUILD;
+        }
     int N = n + 1 + ds;
     double F[SMC_NOBS * SMC_NOBS], G[SMC_NOBS], Cv[SMC_NOBS];
     memset(F, 0, sizeof F);
@@ -459,7 +465,7 @@ int smc_step(Smc *c, double y_ref, double dy_ref, double y_s, double h,
             char b2[32];
             snprintf(msg, SMC_MSG, "Bouc-Wen inverse is ill-posed here: dH/du = %s <= 0 (h = %s)",
                      smc_repr(slope, b1), smc_repr(h_at, b2));
-            return SMC_DIVERGED;
+            return SMC_REFUSED; /* fmi2Discard, as the pythonfmu twin: the state is kept */
         }
     } else {
         double d = c->p.bw.d, umax = c->p.u_max;

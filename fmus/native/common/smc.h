@@ -38,7 +38,8 @@
 #define SMC_H_BOUND 1e6            /* um: |H*| beyond this (1 m; the stroke is 40 um) */
 #define SMC_MSG 256
 
-enum { SMC_OK = 0, SMC_DIVERGED = 1, SMC_EBUILD = 2 };
+/* SMC_REFUSED: this step cannot be taken (an ill-posed Bouc-Wen inversion), the state kept */
+enum { SMC_OK = 0, SMC_DIVERGED = 1, SMC_EBUILD = 2, SMC_REFUSED = 3 };
 
 /* the parameters both controllers share (after the preset is applied) */
 typedef struct {
