@@ -30,6 +30,7 @@ outputs after fmi2SetFMUstate equal to those when the state was taken.
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import math
 import random
@@ -53,6 +54,9 @@ except ImportError:  # pragma: no cover
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 H = 5e-5
 INST, INIT, STEP, TERM, DEAD = "instantiated", "initializationMode", "stepComplete", "terminated", "fatal"
+FAILED = "stepFailed"
+RUNNING = (STEP, FAILED)  # phases whose FMU states restore into one another
+NATIVE_TOOL = "nanopos-fmu fmus/native/build_native.py"  # the native twins' generationTool
 
 #: operations, repeated to weight them (stepping and inputs dominate a real run)
 OPS = (["doStep"] * 10 + ["setInput"] * 6 + ["getReal"] * 3 + ["setParam"] * 3 + ["getInteger", "getBoolean"]
@@ -71,6 +75,10 @@ class Raw:
     def __init__(self, path, name):
         self.md, unzip = extracted(path)
         self.model = self.md.coSimulation.modelIdentifier
+        #: the kind: a native twin refuses with fmi2Error, a pythonfmu FMU with fmi2Fatal (its
+        #: binary cannot answer Error); docs/drop-in.md "One error table"
+        self.native = (self.md.generationTool or "").startswith(NATIVE_TOOL)
+        self.refused = ERROR if self.native else FATAL
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.logs: list[tuple[int, str]] = []
 
@@ -138,6 +146,7 @@ class Fuzzer:
         self.calls = 0
         self.steps = 0
         self.lifecycle = 0
+        self.last_status = None
 
     # ---- bookkeeping ----------------------------------------------------------
     def violate(self, op, why, raw=None, logs=None):
@@ -148,15 +157,18 @@ class Fuzzer:
     def expect(self, op, st, allowed, raw, n_logs, call_name, need_words=None):
         logs = raw.logs[n_logs:]
         self.calls += 1
+        self.last_status = st
         if st not in allowed:
             self.violate(op, f"{call_name}: status {st}, the policy allows {sorted(allowed)}", raw, logs)
             return
         if st != OK:
-            errs = [m for s, m in logs if s >= ERROR]
+            # pythonfmu logs every refusal at error level; the native glue logs a Discard at
+            # its own level (fmi2Discard), every other refusal at fmi2Error
+            errs = [m for s, m in logs if s >= (DISCARD if raw.native and st == DISCARD else ERROR)]
             if not any(call_name in m for m in errs):
                 self.violate(op, f"{call_name}: status {st} without an error message naming the call",
                              raw, logs)
-            elif need_words and st == FATAL and not any(w in m for m in errs for w in need_words):
+            elif need_words and st == raw.refused and not any(w in m for m in errs for w in need_words):
                 self.violate(op, f"{call_name}: fatal without a message naming {need_words}", raw, logs)
 
     def _outputs(self, raw, orc):
@@ -192,6 +204,8 @@ class Fuzzer:
         try:
             for op in ops:
                 self.apply(raw, orc, op)
+                if raw.native and orc.phase == DEAD:
+                    break  # the glue goes on after a refusal: the oracle follows pythonfmu's fatal
         finally:
             raw.free()
             self.lifecycle += 1
@@ -202,14 +216,17 @@ class Fuzzer:
         self.pool.append((state, meta))
         while len(self.pool) > self.max_states:
             old, _ = self.pool.pop(0)
-            raw.call(raw.fmu.freeFMUstate, old)  # any live instance releases a state
+            if old is not None:
+                raw.call(raw.fmu.freeFMUstate, old)  # any live instance releases a state
 
     def apply(self, raw: Raw, orc: Oracle, op):
         kind, i, x, y = op
         f = raw.fmu
         n = len(raw.logs)
         dead = orc.phase == DEAD
-        fat = {FATAL}
+        R = raw.refused
+        fat = {R}
+        self.last_status = None
         if kind == "setupExperiment":
             t0 = x if i % 3 == 0 else 0.0
             st, _ = raw.call(f.setupExperiment, None, t0, None)
@@ -225,7 +242,7 @@ class Fuzzer:
             orc.phase = INIT if st == OK else DEAD
         elif kind == "exit":
             st, _ = raw.call(f.exitInitializationMode)
-            self.expect(op, st, {OK, FATAL} if orc.phase == INIT else fat, raw, n,
+            self.expect(op, st, {OK, R} if orc.phase == INIT else fat, raw, n,
                         "fmi2ExitInitializationMode")
             if st == OK:
                 orc.phase = STEP
@@ -235,7 +252,7 @@ class Fuzzer:
                 orc.phase = DEAD
         elif kind == "terminate":
             st, _ = raw.call(f.terminate)
-            self.expect(op, st, {OK} if orc.phase == STEP else fat, raw, n, "fmi2Terminate")
+            self.expect(op, st, {OK} if orc.phase in RUNNING else fat, raw, n, "fmi2Terminate")
             orc.phase = TERM if st == OK else DEAD
         elif kind == "reset":
             st, _ = raw.call(f.reset)
@@ -251,7 +268,7 @@ class Fuzzer:
             st, state = raw.call(f.getFMUstate)
             self.expect(op, st, fat if dead else {OK}, raw, n, "fmi2GetFMUstate")
             if st == OK:
-                outs = self._outputs(raw, orc) if orc.phase in (STEP, TERM) else None
+                outs = self._outputs(raw, orc) if orc.phase in (STEP, FAILED, TERM) else None
                 self._add_state(state, {"model": raw.model, "phase": orc.phase, "t_next": orc.t_next,
                                         "t_start": orc.t_start, "outputs": outs, "owner": raw,
                                         "inputs_finite": orc.inputs_finite}, raw)
@@ -262,10 +279,14 @@ class Fuzzer:
                 return
             state, meta = self.pool[i % len(self.pool)]
             st, _ = raw.call(f.setFMUstate, state)
-            same = meta.get("model") == raw.model and meta.get("phase") == orc.phase
-            allowed = fat if dead or not same else {OK, FATAL}
+            phase = meta.get("phase")
+            same = meta.get("model") == raw.model and (phase == orc.phase or (phase in RUNNING and orc.phase
+                                                                              in RUNNING))
+            allowed = fat if dead or not same else {OK, R}
             self.expect(op, st, allowed, raw, n, "fmi2SetFMUstate")
             if st == OK:
+                if orc.phase in RUNNING:
+                    orc.phase = phase  # the instance takes the state's running phase
                 orc.t_next, orc.t_start = meta["t_next"], meta["t_start"]
                 orc.inputs_finite = meta["inputs_finite"]
                 if meta["outputs"] is not None:
@@ -281,7 +302,10 @@ class Fuzzer:
                 return
             state, meta = self.pool[i % len(self.pool)]
             st, blob = raw.call(f.serializeFMUstate, state)
-            self.expect(op, st, {OK}, raw, n, "fmi2SerializeFMUstate")  # class level: always OK
+            # pythonfmu: class level, always OK; native: a state this library does not hold
+            # (of another FMU, freed, a placeholder) is refused, by fmi2SerializedFMUstateSize
+            # (fmpy asks the size first) or fmi2SerializeFMUstate
+            self.expect(op, st, {OK, R} if raw.native else {OK}, raw, n, "fmi2Serialize")
             if st == OK:
                 self.blobs.append((bytes(blob), dict(meta)))
                 del self.blobs[:-6]
@@ -300,7 +324,10 @@ class Fuzzer:
             elif variant == 3:  # valid JSON, not a state
                 blob, meta = b'{"__fmu__": "' + raw.model.encode() + b'", "x": [1, 2]}', {"model": None}
             st, state = raw.call(f.deSerializeFMUstate, blob)
-            self.expect(op, st, {OK}, raw, n, "fmi2DeSerializeFMUstate")  # class level: always OK
+            # pythonfmu: class level, always OK (fmi2SetFMUstate refuses the bytes); native:
+            # bytes that are no state of this FMU are refused here
+            self.expect(op, st, {OK, R} if raw.native and meta.get("model") != raw.model else {OK}, raw, n,
+                        "fmi2DeSerializeFMUstate")
             if st == OK:
                 meta["owner"] = raw
                 meta.setdefault("phase", None)
@@ -309,14 +336,17 @@ class Fuzzer:
             if not self.pool:
                 return
             state, meta = self.pool.pop(i % len(self.pool))
-            st, _ = raw.call(f.freeFMUstate, state)
-            self.expect(op, st, {OK}, raw, n, "fmi2FreeFMUstate")
+            st, _ = raw.call(f.freeFMUstate, state if state is not None else ctypes.c_void_p())
+            # native: only a state of this library is freed (another FMU's is refused, unread)
+            mine = meta.get("model") == raw.model or state is None
+            self.expect(op, st, {OK} if mine or not raw.native else {R}, raw, n, "fmi2FreeFMUstate")
         else:  # pragma: no cover
             raise ValueError(kind)
 
     def _do_step(self, raw, orc, op):
         _, i, x, y = op
         f = raw.fmu
+        R = raw.refused
         mode = i % 10
         tn = orc.t_next
         h = H if (i // 10) % 3 else y
@@ -333,18 +363,19 @@ class Fuzzer:
         valid_time = math.isfinite(t) and abs(t - tn) <= 1e-9 * max(abs(tn), h if h > 0 else 0.0)
         valid = (orc.phase == STEP and valid_time and 0.0 < h < math.inf and orc.inputs_finite)
         before = self._outputs(raw, orc) if orc.phase == STEP else None
+        was = orc.phase
         n = len(raw.logs)
         st, _ = raw.call(f.doStep, t, h, True)
         self.steps += 1
         if orc.phase == DEAD:
-            allowed = {FATAL}
+            allowed = {R}
         elif orc.phase != STEP:
             allowed = {DISCARD}
         elif valid:
-            allowed = {OK, DISCARD, FATAL}
+            allowed = {OK, DISCARD, R}
         elif math.isfinite(t) and 0.0 < h < math.inf and orc.inputs_finite and abs(t - tn) <= 1e-8 * max(
                 abs(tn), h):
-            allowed = {OK, DISCARD, FATAL}  # at the edge of the tolerance: either answer is right
+            allowed = {OK, DISCARD, R}  # at the edge of the tolerance: either answer is right
         else:
             allowed = {DISCARD}
         self.expect(op, st, allowed, raw, n, "fmi2DoStep",
@@ -352,16 +383,19 @@ class Fuzzer:
         if st == OK:
             orc.t_next = t + h
             self._check_outputs(op, raw, orc, f"fmi2DoStep(t={t!r}, h={h!r})")
-        elif st == DISCARD and before is not None:
+        elif st == DISCARD and was == STEP:
+            orc.phase = FAILED  # FMI 2.0: fmi2Discard -> stepFailed, the values untouched
+        if st == DISCARD and before is not None:
             after = self._outputs(raw, orc)
             if after is None or any(not _same(a, b) for a, b in zip(after, before, strict=False)):
                 self.violate(op, f"a Discard changed the outputs: {before} -> {after}", raw)
-        elif st == FATAL:
+        elif st == R:
             orc.phase = DEAD
 
     def _set(self, raw, orc, op):
         kind, i, x, y = op
         f = raw.fmu
+        R = raw.refused
         n = len(raw.logs)
         if kind == "setInput":
             if not orc.inputs:
@@ -390,13 +424,13 @@ class Fuzzer:
         fn = {"Real": f.setReal, "Integer": f.setInteger, "Boolean": f.setBoolean}[v.type]
         st, _ = raw.call(fn, [v.valueReference], [val])
         if orc.phase == DEAD or v.causality == "output":
-            allowed = {FATAL}
+            allowed = {R}
         elif v.causality == "input":
-            allowed = {OK} if orc.phase in (INST, INIT, STEP) else {FATAL}
+            allowed = {OK} if orc.phase in (INST, INIT, STEP) else {R}
         else:  # parameter: before the end of initialisation, if the value is valid
-            allowed = {OK, FATAL} if orc.phase in (INST, INIT) else {FATAL}
+            allowed = {OK, R} if orc.phase in (INST, INIT) else {R}
             if v.type == "Real" and not math.isfinite(val):
-                allowed = {FATAL}
+                allowed = {R}
         self.expect(op, st, allowed, raw, n, call)
         if st == OK and v.causality == "input":
             orc.input_values[v.name] = val
@@ -407,12 +441,13 @@ class Fuzzer:
     def _get(self, raw, orc, op):
         kind, i, x, y = op
         f = raw.fmu
+        R = raw.refused
         n = len(raw.logs)
-        readable = orc.phase in (INIT, STEP, TERM)
+        readable = orc.phase in (INIT, STEP, FAILED, TERM)
         if kind == "badVr":
             vr = 10_000 + i % 1000
             st, _ = raw.call(f.getReal if i % 2 else f.setReal, [vr], *([] if i % 2 else [[1.0]]))
-            self.expect(op, st, {FATAL}, raw, n, "fmi2GetReal" if i % 2 else "fmi2SetReal")
+            self.expect(op, st, {R}, raw, n, "fmi2GetReal" if i % 2 else "fmi2SetReal")
             orc.phase = DEAD
             return
         pool = {"getReal": orc.reals, "getInteger": orc.ints, "getBoolean": orc.bools}[kind]
@@ -421,14 +456,108 @@ class Fuzzer:
         vs = [pool[(i + k) % len(pool)] for k in range(1 + i % 3)]
         fn = {"getReal": f.getReal, "getInteger": f.getInteger, "getBoolean": f.getBoolean}[kind]
         st, vals = raw.call(fn, [v.valueReference for v in vs])
-        self.expect(op, st, {OK} if readable and orc.phase != DEAD else {FATAL}, raw, n,
+        self.expect(op, st, {OK} if readable and orc.phase != DEAD else {R}, raw, n,
                     "fmi2" + kind[0].upper() + kind[1:])
         if st != OK:
             orc.phase = DEAD
-        elif orc.phase in (STEP, TERM):
+        elif orc.phase in (STEP, FAILED, TERM):
             for v, a in zip(vs, vals, strict=False):
                 if v.causality == "output" and isinstance(a, float) and not math.isfinite(a):
                     self.violate(op, f"output {v.name} = {a!r} with fmi2OK", raw)
+
+
+#: marginal values the kinds decide differently for a numerical reason (see also
+#: tests/native/test_parameter_extremes.py KNOWN_EDGE): (operation, the native twin's
+#: status class, words of its message) where the pythonfmu FMU answers fmi2OK.  Counted
+#: and printed, never silent; each is a decision left open (docs/drop-in.md).
+KNOWN_EDGES = [
+    # kf_r below ~1.5e-154: kf_r**2 underflows to 0, the native Riccati solver needs R > 0
+    ("exit", "refused", "the Riccati equation has no stabilising solution"),
+    # an undamped mode (zeta ~ 1e-300): the rounding of the native eigenvalue says unstable
+    ("exit", "refused", "makes the plant unstable: a pole with Re >= 0"),
+    # a double pole (zeta = 1): native refuses poles closer than 1e-6 relative, the
+    # pythonfmu plant 1e-9 (a double root splits by ~1e-8 in floating point)
+    ("exit", "refused", "repeated poles (two closer than 1e-6 of the largest)"),
+    # h near DBL_MAX: the native modal discretisation gives inf * 0 = NaN, numpy 0
+    ("doStep", DISCARD, "gives a non-finite output"),
+]
+
+
+class Twin:
+    """Both kinds of one FMU on the same call sequences (docs/drop-in.md "One error
+    table"): each lifecycle runs op by op on a pythonfmu instance and on its native twin,
+    each judged by the oracle above, and the two statuses of every call must be equal,
+    fmi2Error of the native twin standing for fmi2Fatal of the pythonfmu one (its binary
+    cannot answer Error).  The comparison of a lifecycle ends with its first refusal
+    (after it pythonfmu answers fmi2Fatal to everything, the native twin goes on as if
+    the call had not been made).  One documented difference is not counted: the
+    pythonfmu FMU serialises and deserialises on the class, without an instance, so it
+    answers fmi2OK to bytes or states that are none of its own, which the native twin
+    refuses there; the pythonfmu refusal comes at fmi2SetFMUstate.  FMU states are kept
+    per model (a state of another FMU is the harness's and the oracle's subject)."""
+
+    def __init__(self, pairs: dict):
+        self.pairs = dict(pairs)  # model name -> (pythonfmu path, native path)
+        self.names = sorted(self.pairs)
+        self.py = Fuzzer({m: p for m, (p, _) in self.pairs.items()})
+        self.nat = Fuzzer({m: q for m, (_, q) in self.pairs.items()})
+        self._pools = {m: ([], [], [], []) for m in self.names}
+        self.differences: list[dict] = []
+        self.compared = 0
+        self.documented = 0
+        self.known: dict[str, int] = {}
+        self.lifecycle = 0
+
+    @property
+    def violations(self):
+        return self.py.violations + self.nat.violations + self.differences
+
+    def run_lifecycle(self, model_index: int, ops):
+        name = self.names[model_index % len(self.names)]
+        self.py.pool, self.py.blobs, self.nat.pool, self.nat.blobs = self._pools[name]
+        self.py.lifecycle = self.nat.lifecycle = self.lifecycle
+        rp = Raw(self.pairs[name][0], f"tp{self.lifecycle}")
+        rn = Raw(self.pairs[name][1], f"tn{self.lifecycle}")
+        op_, on_ = Oracle(rp), Oracle(rn)
+        try:
+            for op in ops:
+                self.py.apply(rp, op_, op)
+                self.nat.apply(rn, on_, op)
+                sp, sn = self.py.last_status, self.nat.last_status
+                # keep the native pools aligned with the pythonfmu ones: where the native
+                # twin refused what pythonfmu's class-level hook took, a placeholder
+                if op[0] == "deserialize" and sp == OK and sn != OK:
+                    self.nat._add_state(None, {"model": None, "phase": None, "owner": rn}, rn)
+                elif op[0] == "serialize" and sp == OK and sn != OK:
+                    self.nat.blobs.append((b"", {"model": None}))
+                    del self.nat.blobs[:-6]
+                if sp is None and sn is None:
+                    continue
+                cp = "refused" if sp in (ERROR, FATAL) else sp
+                cn = "refused" if sn in (ERROR, FATAL) else sn
+                self.compared += 1
+                if cp == cn:
+                    if cp == "refused":
+                        break
+                    continue
+                if op[0] in ("serialize", "deserialize") and cp == OK and cn == "refused":
+                    self.documented += 1
+                    continue
+                edge = next((w for k, c, w in KNOWN_EDGES if k == op[0] and cp == OK and cn == c
+                             and any(w in m for _, m in rn.logs[-3:])), None)
+                if edge is not None:
+                    self.known[edge] = self.known.get(edge, 0) + 1
+                    break
+                self.differences.append({"lifecycle": self.lifecycle, "model": name, "op": repr(op)[:200],
+                                         "why": f"pythonfmu answered {sp}, native {sn}",
+                                         "logs": [m[:300] for _, m in (rp.logs[-2:] + rn.logs[-2:])]})
+                break
+        finally:
+            rp.free()
+            rn.free()
+            self.lifecycle += 1
+        if self.lifecycle % 16 == 0:
+            gc.collect()
 
 
 def _same(a, b) -> bool:
@@ -466,11 +595,16 @@ def main(argv=None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     seed, first, count = int(argv[0]), int(argv[1]), int(argv[2])
+    twin = argv[3:4] == ["--twin"]
+    paths = argv[4:] if twin else argv[3:]
     fmus = {}
-    for p in argv[3:]:
+    for p in paths:
         md, _ = extracted(p)
-        fmus[md.coSimulation.modelIdentifier] = p
-    fz = Fuzzer(fmus)
+        fmus.setdefault(md.coSimulation.modelIdentifier, []).append(p)
+    if twin:  # pairs: the pythonfmu FMU, then its native twin
+        fz = Twin({m: tuple(ps) for m, ps in fmus.items()})
+    else:
+        fz = Fuzzer({m: ps[0] for m, ps in fmus.items()})
     for k in range(first, first + count):
         rnd = random.Random(seed * 1_000_003 + k)
         fz.lifecycle = k
@@ -479,7 +613,12 @@ def main(argv=None) -> int:
         fz.run_lifecycle(rnd.randrange(len(fmus)), random_lifecycle(rnd))
         for v in fz.violations[n_viol:]:
             print("violation " + json.dumps(v), flush=True)
-    print(f"done {fz.calls} {fz.steps}", flush=True)
+    if twin:
+        calls, steps = fz.py.calls + fz.nat.calls, fz.py.steps + fz.nat.steps
+        print(f"twin {fz.compared} {fz.documented} {json.dumps(fz.known)}", flush=True)
+    else:
+        calls, steps = fz.calls, fz.steps
+    print(f"done {calls} {steps}", flush=True)
     sys.stdout.flush()
     import os
 

@@ -178,6 +178,7 @@ def test_bad_input_gets_an_error_status_and_a_message(fmu_dir, case):
         else:
             f.fmu.enterInitializationMode()
             f.fmu.exitInitializationMode()
+            saved = f.fmu.getFMUstate()
             if kind == "input":
                 assert f.status(f.setter(name, value)) == 0  # checked at the step
                 st = f.status(f.fmu.doStep, 0.0, H)
@@ -202,7 +203,10 @@ def test_bad_input_gets_an_error_status_and_a_message(fmu_dir, case):
         assert name in text, text
         assert _value_text(value) in text, text
         if expected == DISCARD:
-            # the state was left untouched: a good input / step goes on from t = 0
+            # the values were left untouched and the instance is in stepFailed (FMI 2.0):
+            # the state taken before restored, a good input / step goes on from t = 0
+            assert f.status(f.fmu.doStep, 0.0, H) == DISCARD
+            assert f.status(f.fmu.setFMUstate, saved) == 0
             if kind == "input":
                 assert f.status(f.setter(name, 0.0)) == 0
             assert f.status(f.fmu.doStep, 0.0, H) == 0

@@ -171,6 +171,7 @@ def test_do_step_time_must_continue_the_last_step(fmu_dir, model):
         _drive(g, 0, 20)
         tn = 20 * H  # the end of the last step
         bad = [math.nan, math.inf, -math.inf, tn - H, tn + H, 0.0, tn * (1 + 3e-9), -tn]
+        saved = f.fmu.getFMUstate()
         for t in bad:
             before = _outputs(f)
             n = len(f.logs)
@@ -178,6 +179,10 @@ def test_do_step_time_must_continue_the_last_step(fmu_dir, model):
             msg = " ".join(m for s, m in f.logs[n:] if s >= ERROR)
             assert "fmi2DoStep" in msg and repr(t) in msg, msg
             assert _outputs(f) == before  # state untouched
+            # stepFailed (FMI 2.0): no step until a state taken before is restored
+            assert f.call(f.fmu.doStep, tn, H, True)[0] == DISCARD
+            assert f.call(f.fmu.setFMUstate, saved)[0] == OK
+        f.fmu.freeFMUstate(saved)
         # within the tolerance (a master computing t = k*h or t += h): accepted
         ins = [v for v in f.vars.values() if v.causality == "input"]
         for x in (f, g):
@@ -200,9 +205,13 @@ def test_bad_step_sizes_are_discarded(fmu_dir, h):
     f = _stepping(fmu_dir, "PidController")
     try:
         n = len(f.logs)
+        saved = f.fmu.getFMUstate()
         assert f.call(f.fmu.doStep, 0.0, h, True)[0] == DISCARD
         assert any(repr(h) in m and "step size" in m for _, m in f.logs[n:])
+        assert f.call(f.fmu.doStep, 0.0, H, True)[0] == DISCARD  # stepFailed (FMI 2.0)
+        assert f.call(f.fmu.setFMUstate, saved)[0] == OK  # the state before: back to stepComplete
         assert f.call(f.fmu.doStep, 0.0, H, True)[0] == OK  # the same step, fixed, goes on
+        f.fmu.freeFMUstate(saved)
     finally:
         f.free()
 
@@ -230,7 +239,10 @@ def test_setup_experiment_start_time_is_the_first_communication_point(fmu_dir):
         assert f.call(f.fmu.setupExperiment, None, 2.5, None)[0] == OK
         f.fmu.enterInitializationMode()
         f.fmu.exitInitializationMode()
+        saved = f.fmu.getFMUstate()
         assert f.call(f.fmu.doStep, 0.0, H, True)[0] == DISCARD  # not the start time
+        f.fmu.setFMUstate(saved)  # out of stepFailed
+        f.fmu.freeFMUstate(saved)
         assert f.call(f.fmu.doStep, 2.5, H, True)[0] == OK
         assert f.call(f.fmu.doStep, 2.5 + H, H, True)[0] == OK
     finally:

@@ -227,6 +227,7 @@ def test_a_step_that_would_overflow_is_discarded_state_untouched(fmu_dir, model,
                 x.fmu.setReal([v.valueReference for v in ins], [stimulus(v.name, k) for v in ins])
                 x.fmu.doStep(k * H, H)  # raises unless OK
         before = f.fmu.getReal(outs)
+        saved = f.fmu.getFMUstate()
         for name, v in inputs.items():
             f.fmu.setReal([vr[name]], [v])
         n = len(f.logs)
@@ -238,6 +239,8 @@ def test_a_step_that_would_overflow_is_discarded_state_untouched(fmu_dir, model,
         assert st == DISCARD, text
         assert "would be" in text or "overflows" in text or "would not be finite" in text, text
         assert f.fmu.getReal(outs) == before
+        f.fmu.setFMUstate(saved)  # out of stepFailed (FMI 2.0), the inputs as before too
+        f.fmu.freeFMUstate(saved)
         for k in range(20, 40):  # untouched: it goes on exactly like the instance that never saw it
             for x in (f, g):
                 x.fmu.setReal([v.valueReference for v in ins], [stimulus(v.name, k) for v in ins])
@@ -255,8 +258,12 @@ def test_ppfi_with_a_tiny_step_never_gives_nan(fmu_dir):
         vr = {v.name: v.valueReference for v in f.vars.values()}
         f.fmu.setReal([vr["y_ref"], vr["y_s"]], [1.0, 0.1])
         f.fmu.doStep(0.0, H)
+        saved = f.fmu.getFMUstate()
         st, _ = f.call(f.fmu.doStep, H, 1e-300, True)
         assert st in (OK, DISCARD)
+        if st == DISCARD:
+            f.fmu.setFMUstate(saved)  # out of stepFailed (FMI 2.0)
+        f.fmu.freeFMUstate(saved)
         t = H + 1e-300 if st == OK else H
         for _ in range(10):
             f.fmu.doStep(t, H)  # raises unless OK

@@ -114,3 +114,57 @@ def test_the_oracle_flags_changed_outputs_after_a_restore(fmu_dir):
     meta["phase"] = "stepComplete"
     fz.run_lifecycle(0, seq[:3] + [("doStep", 0, 0.0, 0.0), ("setState", len(fz.pool) - 1, 0.0, 0.0)])
     assert any("differ from those when the state was taken" in v["why"] for v in fz.violations)
+
+
+# ---- both kinds on the same call sequences ---------------------------------------------
+TWIN_LIFECYCLES = 120  # over the six FMU pairs: about 10 s on this machine
+TWIN_SEED = 20261219
+
+
+def test_both_kinds_answer_every_call_alike(fmu_dir):
+    """The same random lifecycles (``fmi_fuzz_engine.random_lifecycle``, the long
+    campaign's generator) on each pythonfmu FMU and its native twin, op by op: both judged
+    by the oracle, and equal statuses for every call (fmi2Error native = fmi2Fatal
+    pythonfmu) up to the first refusal of each lifecycle (docs/drop-in.md "One error
+    table"), in a child process."""
+    import build_fmus as bf
+
+    native = bf.expected_native_fmus(fmu_dir)
+    if not native:
+        pytest.skip("no C compiler: native FMUs are not built")
+    pairs = [str(p) for m in MODELS for p in (fmu_dir / f"{m}.fmu", native[m])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS.parent / "src"), str(TESTS)])}
+    p = subprocess.run([sys.executable, str(TESTS / "fmi_fuzz_engine.py"), str(TWIN_SEED), "0",
+                        str(TWIN_LIFECYCLES), "--twin", *pairs], capture_output=True, text=True,
+                       timeout=600, env=env)
+    assert p.returncode == 0, f"the twin host died (exit {p.returncode}): {p.stderr[-4000:]}"
+    viol = [x for x in p.stdout.splitlines() if x.startswith("violation ")]
+    assert not viol, "\n".join(v[:1500] for v in viol[:10])
+    twin = next(x for x in p.stdout.splitlines() if x.startswith("twin ")).split(maxsplit=3)
+    compared, documented = int(twin[1]), int(twin[2])
+    print(f"\ntwin: {TWIN_LIFECYCLES} lifecycles, {compared} calls compared, {documented} documented "
+          f"differences (class-level serialisation), known edges {twin[3]}")
+    assert compared >= 3 * TWIN_LIFECYCLES  # the lifecycles did run: most reach stepping
+
+
+def test_the_twin_comparison_flags_a_status_that_differs(fmu_dir, monkeypatch):
+    """A native twin answering fmi2Error where pythonfmu answers fmi2Discard (as the
+    native glue did for a bad communication point before the error table) is reported."""
+    import build_fmus as bf
+    import fmi_fuzz_engine as fe
+
+    native = bf.expected_native_fmus(fmu_dir)
+    if not native:
+        pytest.skip("no C compiler: native FMUs are not built")
+    call = fe.Raw.call
+
+    def old_glue(self, fn, *args):
+        st, res = call(self, fn, *args)
+        return (fe.ERROR if self.native and st == fe.DISCARD else st), res
+
+    monkeypatch.setattr(fe.Raw, "call", old_glue)
+    tw = fe.Twin({"PidController": (fmu_dir / "PidController.fmu", native["PidController"])})
+    seq = [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0), ("exit", 0, 0.0, 0.0),
+           ("doStep", 0, 0.0, 0.0), ("doStep", 9, 0.0, 0.0)]  # mode 9: a skipped stretch
+    tw.run_lifecycle(0, seq)
+    assert [d["why"] for d in tw.differences] == ["pythonfmu answered 2, native 3"]

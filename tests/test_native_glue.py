@@ -247,7 +247,9 @@ def test_a_forbidden_call_answers_error_and_changes_nothing(pid_lib, state, call
     r = Raw(pid_lib)
     _to_state(r, state)
     n = len(r.logs)
-    assert forbidden(r, call) == ERROR
+    # fmi2DoStep outside stepComplete: fmi2Discard, as every refused step (docs/drop-in.md
+    # "One error table"); every other forbidden call fmi2Error
+    assert forbidden(r, call) == (DISCARD if call == "DoStep" else ERROR)
     msg = r.logs[n][2] if len(r.logs) > n else ""
     assert f"fmi2{call}" in msg and state in msg, msg
     # the instance goes on as if the call had not been made
@@ -288,13 +290,20 @@ def test_lifecycle_with_reset_repeats_bit_for_bit(pid_lib):
     (0.0, NAN, "communicationStepSize"), (0.0, INF, "communicationStepSize"),
 ])
 def test_bad_step_times_are_refused_and_change_nothing(pid_lib, t, h, what):
+    """fmi2Discard, the values untouched, the instance in stepFailed (FMI 2.0): a state
+    taken before the step brings it back, and it goes on as if the call had not been made."""
     a, b = running(pid_lib, n=10), running(pid_lib, n=10)
     assert a.set_real(y_ref=1.0, y_s=0.1) == OK
+    saved = a.get_state()
+    u = a.get_real("u")
     t_ = 10 * H + t if math.isfinite(t) and what == "currentCommunicationPoint" else t
     if what == "communicationStepSize":
         t_ = 10 * H
-    assert a.DoStep(t_, h, 1) == ERROR
+    assert a.DoStep(t_, h, 1) == DISCARD
     assert what in a.last()
+    assert a.get_real("u") == u
+    assert a.DoStep(10 * H, H, 1) == DISCARD and "step failed" in a.last()
+    assert a.SetFMUstate(saved) == OK and a.free_state(saved) == OK
     step(a, 10)
     step(b, 10)
     assert a.get_real("u") == b.get_real("u")
@@ -326,7 +335,7 @@ def test_a_non_finite_input_is_discarded_with_the_state_untouched(pid_lib, value
     st = ctypes.c_int()
     assert a.GetStatus(0, ctypes.byref(st)) == OK and st.value == DISCARD
     # step failed: FMI 2.0 allows only terminate, get, state restore, reset, free
-    assert a.DoStep(10 * H, H, 1) == ERROR and "step failed" in a.last()
+    assert a.DoStep(10 * H, H, 1) == DISCARD and "step failed" in a.last()
     assert a.set_real(y_s=0.1) == ERROR
     assert a.SetFMUstate(saved) == OK  # back to the state before the discarded step
     step(a, 10)
@@ -545,8 +554,8 @@ def test_state_round_trips_bit_for_bit(pid_lib, params):
     assert a.SetFMUstate(s) == OK
     assert _outputs(a, 50, 100) == first
     data = a.serialize(s)
-    # into a fresh instance: everything restored, outputs readable at once, same future
-    b = Raw(pid_lib)
+    # into another running instance: everything restored, outputs readable at once, same future
+    b = running(pid_lib, dict(KP=3.0), n=3)
     st, s2 = b.deserialize(data)
     assert st == OK and b.SetFMUstate(s2) == OK
     assert a.SetFMUstate(s) == OK
@@ -573,17 +582,26 @@ def test_get_state_into_an_existing_state_overwrites_it(pid_lib):
     a.free()
 
 
-def test_a_state_taken_before_initialisation_does_not_let_a_running_instance_go_on(pid_lib):
+def test_a_state_of_another_lifecycle_phase_is_refused_both_ways(pid_lib):
+    """FMI 2.0 has no state-machine transition for fmi2SetFMUstate: a state restores into
+    its own phase only (the pythonfmu twin: the same, fmi2Fatal), the running phases
+    stepComplete / stepFailed / error into one another."""
     a = Raw(pid_lib)
-    s = a.get_state()
+    early = a.get_state()
     a.start()
     step(a, 0)
-    assert a.SetFMUstate(s) == OK
-    assert a.DoStep(H, H, 1) == ERROR and "instantiated" in a.last()
-    a.start()  # the instance is back before initialisation: it can be initialised again
-    step(a, 0)
-    a.free_state(s)
-    a.free()
+    running_state = a.get_state()
+    u = a.get_real("u")
+    assert a.SetFMUstate(early) == ERROR and "another lifecycle phase" in a.last()
+    b = Raw(pid_lib)  # instantiated
+    assert b.SetFMUstate(running_state) == ERROR and "another lifecycle phase" in b.last()
+    step(a, 1)  # nothing of that touched a
+    assert a.Terminate() == OK
+    assert a.SetFMUstate(running_state) == ERROR and "terminated" in a.last()
+    for x in (early, running_state):
+        a.free_state(x)
+    assert a.get_real("u")[0] == OK and u[0] == OK
+    a.free(), b.free()
 
 
 def test_foreign_truncated_and_garbage_states_are_refused(pid_lib, ref_lib):

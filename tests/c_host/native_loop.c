@@ -140,7 +140,7 @@ static void misuse(Fmu *f, const char *guid, VR out_vr, VR in_vr)
     c = f->instantiate("misuse", 1, guid, NULL, &CB, 0, 0);
     if (c == NULL) die("%s: instantiate failed", f->name);
     EXPECT(f->get_real(c, &out_vr, 1, &x), ERROR);
-    EXPECT(f->do_step(c, 0.0, 5e-5, 1), ERROR);
+    EXPECT(f->do_step(c, 0.0, 5e-5, 1), DISCARD); /* every refused step: Discard */
     EXPECT(f->terminate(c), ERROR);
     EXPECT(f->exit_(c), ERROR);
     EXPECT(f->set_state(c, NULL), ERROR);
@@ -151,19 +151,25 @@ static void misuse(Fmu *f, const char *guid, VR out_vr, VR in_vr)
     EXPECT(f->setup(c, 0, 0.0, 0.0, 0, 0.0), ERROR);
     EXPECT(f->exit_(c), OK);
     EXPECT(f->enter(c), ERROR);
-    EXPECT(f->do_step(c, nan_, 5e-5, 1), ERROR);
-    EXPECT(f->do_step(c, 1.0, 5e-5, 1), ERROR);
-    EXPECT(f->do_step(c, 0.0, -5e-5, 1), ERROR);
     EXPECT(f->get_state(c, &s), OK);
+    /* a bad t or h: Discard, then stepFailed (FMI 2.0) until the state is restored */
+    EXPECT(f->do_step(c, nan_, 5e-5, 1), DISCARD);
+    EXPECT(f->do_step(c, 0.0, 5e-5, 1), DISCARD);
+    EXPECT(f->set_state(c, s), OK);
+    EXPECT(f->do_step(c, 1.0, 5e-5, 1), DISCARD);
+    EXPECT(f->set_state(c, s), OK);
+    EXPECT(f->do_step(c, 0.0, -5e-5, 1), DISCARD);
+    EXPECT(f->set_state(c, s), OK);
     if (in_vr != (VR)-1) {
         EXPECT(f->set_real(c, &in_vr, 1, &nan_), OK);
         EXPECT(f->do_step(c, 0.0, 5e-5, 1), DISCARD);
-        EXPECT(f->do_step(c, 0.0, 5e-5, 1), ERROR);
+        EXPECT(f->do_step(c, 0.0, 5e-5, 1), DISCARD);
+        EXPECT(f->set_real(c, &in_vr, 1, &nan_), ERROR); /* no input in stepFailed */
         EXPECT(f->set_state(c, s), OK);
     }
     EXPECT(f->do_step(c, 0.0, 5e-5, 1), OK);
     EXPECT(f->terminate(c), OK);
-    EXPECT(f->do_step(c, 5e-5, 5e-5, 1), ERROR);
+    EXPECT(f->do_step(c, 5e-5, 5e-5, 1), DISCARD);
     EXPECT(f->reset(c), OK);
     EXPECT(f->free_state(c, &s), OK);
     f->free_instance(c);

@@ -591,8 +591,17 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     if (bad_arrays(inst, "fmi2GetReal", vr, nvr, value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
         const VarInfo *v = lookup(inst, "fmi2GetReal", vr[i], VT_REAL);
+        double x;
         if (v == NULL) return fmi2Error;
-        value[i] = *(const double *)field(inst, v);
+        x = *(const double *)field(inst, v);
+        if (v->causality == VC_OUTPUT && !isfinite(x)) { /* never with fmi2OK, whatever the state */
+            char a[40];
+            fmt_double(a, sizeof a, x);
+            logf_(inst, fmi2Error, "fmi2GetReal: output %s = %s is not finite (state %s)", v->name, a,
+                  state_name(inst->state));
+            return fmi2Error;
+        }
+        value[i] = x;
     }
     return fmi2OK;
 }
@@ -855,10 +864,18 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     bytes = BOX_BYTES(box);
     if (!valid_state(inst, "fmi2SetFMUstate", bytes, state_bytes())) return fmi2Error;
     memcpy(&hd, bytes, sizeof hd);
-    /* the state is the whole FMU state, its lifecycle phase included: the
-       instance continues in the phase the state was taken in (a state taken
-       before initialisation puts a running instance back before it; a running
-       state makes a fresh instance a running one, its outputs readable at once) */
+    /* FMI 2.0's state machine has no transition for fmi2SetFMUstate: a state restores
+       into an instance of its own phase only, except that the running phases restore
+       into one another (a state taken before a refused step brings a stepFailed or
+       error instance back; the instance takes the state's phase), as in the pythonfmu
+       twin (docs/drop-in.md "One error table") */
+    if (hd.phase != inst->state &&
+        !((hd.phase & (S_STEP_COMPLETE | S_STEP_FAILED)) &&
+          (inst->state & (S_STEP_COMPLETE | S_STEP_FAILED | S_ERROR)))) {
+        logf_(inst, fmi2Error, "fmi2SetFMUstate: a state taken in state %s, restored in state %s: "
+              "another lifecycle phase", state_name(hd.phase), state_name(inst->state));
+        return fmi2Error;
+    }
     memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
     inst->state = hd.phase;
     inst->stop_defined = hd.stop_defined;
@@ -976,19 +993,32 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     size_t i;
     int rc;
     const VarInfo *bad;
-    ENTER("fmi2DoStep", S_STEP_COMPLETE);
+    Instance *inst = as_instance(c);
     (void)noSetFMUStatePriorToCurrentPoint;
+    if (inst == NULL) return fmi2Error;
+    /* every refused step is an fmi2Discard with everything untouched, as in the pythonfmu
+       twin (docs/drop-in.md "One error table"): outside stepComplete the state stays,
+       from stepComplete the instance goes to stepFailed (FMI 2.0) */
+    if (inst->state != S_STEP_COMPLETE) {
+        logf_(inst, fmi2Discard, "fmi2DoStep: not allowed in state %s (allowed in: step complete)",
+              state_name(inst->state));
+        return fmi2Discard;
+    }
     if (!(h > 0.0 && isfinite(h))) {
         fmt_double(a, sizeof a, h);
-        logf_(inst, fmi2Error, "fmi2DoStep: communicationStepSize = %s s must be finite and > 0", a);
-        return fmi2Error;
+        logf_(inst, fmi2Discard, "fmi2DoStep: communicationStepSize = %s s must be finite and > 0", a);
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi2Discard;
+        return fmi2Discard;
     }
     if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
         fmt_double(a, sizeof a, t);
         fmt_double(b, sizeof b, inst->t_cur);
-        logf_(inst, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %s s is not the end of the "
+        logf_(inst, fmi2Discard, "fmi2DoStep: currentCommunicationPoint = %s s is not the end of the "
               "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
-        return fmi2Error;
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi2Discard;
+        return fmi2Discard;
     }
     for (i = 0; i < MODEL_N_VARS; i++) {
         const VarInfo *v = &MODEL_VARS[i];

@@ -27,8 +27,10 @@ statuses: fmi2OK, fmi2Discard (only ``do_step`` returning False) and fmi2Fatal
   positive, a non-finite input, or a step that would give a non-finite output or
   internal state, that overflows or that the core cannot take (a ValueError, e.g.
   no discrete design for that step size, or an ArithmeticError other than a
-  divergence guard, e.g. an ill-posed Bouc-Wen inversion).  The instance stays in
-  stepComplete: fix the cause and step again.
+  divergence guard, e.g. an ill-posed Bouc-Wen inversion).  From stepComplete the
+  instance goes to stepFailed (FMI 2.0): terminate, get, restore an FMU state taken
+  before (which brings stepComplete back), reset or free it; the native twins answer
+  the same (docs/drop-in.md "One error table").
 * **fmi2Fatal** (a raised exception): every other refused call: a function that
   the FMI 2.0 state machine forbids in the current state, a bad parameter, a
   fixed parameter set after initialisation, an unknown value reference or one of
@@ -239,19 +241,24 @@ INSTANTIATED = "instantiated"
 INIT = "initializationMode"
 STEP = "stepComplete"
 TERMINATED = "terminated"
+STEP_FAILED = "stepFailed"
 FATAL = "fatal"
-#: states in which the standard allows each function that reaches Python.  stepFailed
-#: never arises: our fmi2Discard leaves the state as it was before the step (stepComplete).
+#: states in which the standard allows each function that reaches Python.  An
+#: fmi2Discard of fmi2DoStep in stepComplete leaves the FMU's values untouched and the
+#: instance in stepFailed (FMI 2.0: then terminate, get, an FMU state restored, reset).
 ALLOWED = {
     "fmi2SetupExperiment": (INSTANTIATED,),
     "fmi2EnterInitializationMode": (INSTANTIATED,),
     "fmi2ExitInitializationMode": (INIT,),
     "fmi2DoStep": (STEP,),
-    "fmi2Terminate": (STEP,),
-    "fmi2Get": (INIT, STEP, TERMINATED),
-    "fmi2GetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
-    "fmi2SetFMUstate": (INSTANTIATED, INIT, STEP, TERMINATED),
+    "fmi2Terminate": (STEP, STEP_FAILED),
+    "fmi2Get": (INIT, STEP, STEP_FAILED, TERMINATED),
+    "fmi2GetFMUstate": (INSTANTIATED, INIT, STEP, STEP_FAILED, TERMINATED),
+    "fmi2SetFMUstate": (INSTANTIATED, INIT, STEP, STEP_FAILED, TERMINATED),
 }
+#: phases whose FMU states restore into one another (the instance takes the state's):
+#: a state taken before a refused step brings a stepFailed instance back (FMI 2.0)
+RUNNING = (STEP, STEP_FAILED)
 #: fmi2Set*: a parameter (variability fixed, initial exact) before the end of
 #: initialisation; an input from instantiation on (the standard's table lists inputs
 #: for initialisation mode and stepComplete; importers such as fmpy set their start
@@ -977,6 +984,8 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         return f"fmi2DoStep(t = {t!r} s, h = {h!r} s)"
 
     def _step_refused(self, t, h, why):
+        if self._phase is STEP:  # FMI 2.0: fmi2Discard -> stepFailed (values untouched)
+            self._phase = STEP_FAILED
         return self._discard(f"[{self._where(t, h)}] {why}")
 
     # ---- FMU state: every port/parameter, the core's internal state, times, phase ----
@@ -1021,7 +1030,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         if state.get("__signature__") != self._signature(self):
             return f"a state of another build of {me} (other variables)"
         phase = state.get("__phase__")
-        if phase != self._phase:
+        if phase != self._phase and not (phase in RUNNING and self._phase in RUNNING):
             return (f"a state taken in state {phase}, restored in state {self._phase}: "
                     f"another lifecycle phase")
         vals = state.get("__vars__")
@@ -1042,7 +1051,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 return f"its {name} = {v!r} is not an integer"
             elif kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
                 return f"its {name} = {v!r} is not a number"
-        has_core = self._phase in (STEP, TERMINATED)
+        has_core = self._phase in (STEP, STEP_FAILED, TERMINATED)
         if has_core and _shape(state.get("__core__")) != _shape(self.core_state()):
             return "another structure: its internal state has another layout than this instance's"
         if not has_core and state.get("__core__") is not None:
@@ -1056,7 +1065,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         if why:
             self.fail(f"fmi2SetFMUstate: state refused: {why}")
         vals = state["__vars__"]
-        if self._phase in (STEP, TERMINATED):
+        if self._phase in RUNNING:
+            self._phase = STEP if state["__phase__"] == STEP else STEP_FAILED
+        if self._phase in (STEP, STEP_FAILED, TERMINATED):
             params = {n: vals[n] for n in sorted(self._fixed)}
             if params != self._core_params:  # the state's parameters: rebuild the core from them
                 for n, v in params.items():
