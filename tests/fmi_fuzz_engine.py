@@ -205,7 +205,9 @@ class Fuzzer:
             for op in ops:
                 self.apply(raw, orc, op)
                 if raw.native and orc.phase == DEAD:
-                    break  # the glue goes on after a refusal: the oracle follows pythonfmu's fatal
+                    # the glue goes on after a refusal, the oracle follows pythonfmu's fatal:
+                    # start again from fmi2Reset (which must answer OK) and go on
+                    self.apply(raw, orc, ("reset", 0, 0.0, 0.0))
         finally:
             raw.free()
             self.lifecycle += 1
@@ -480,21 +482,25 @@ KNOWN_EDGES = [
     ("exit", "refused", "repeated poles (two closer than 1e-6 of the largest)"),
     # h near DBL_MAX: the native modal discretisation gives inf * 0 = NaN, numpy 0
     ("doStep", DISCARD, "gives a non-finite output"),
+    # a step size of ~1e-73 s: the observer's F is the identity to rounding; scipy's
+    # Riccati solver still finds a solution, the native one does not (fmi2Discard)
+    ("doStep", DISCARD, "the Riccati equation has no stabilising solution"),
 ]
 
 
 class Twin:
-    """Both kinds of one FMU on the same call sequences (docs/drop-in.md "One error
-    table"): each lifecycle runs op by op on a pythonfmu instance and on its native twin,
-    each judged by the oracle above, and the two statuses of every call must be equal,
+    """Both kinds of one FMU on the same call sequences (docs/drop-in.md "One error table"):
+    each lifecycle runs op by op on a pythonfmu instance and on its native twin, each
+    judged by the oracle above, and the two statuses of every call must be equal,
     fmi2Error of the native twin standing for fmi2Fatal of the pythonfmu one (its binary
-    cannot answer Error).  The comparison of a lifecycle ends with its first refusal
-    (after it pythonfmu answers fmi2Fatal to everything, the native twin goes on as if
-    the call had not been made).  One documented difference is not counted: the
-    pythonfmu FMU serialises and deserialises on the class, without an instance, so it
-    answers fmi2OK to bytes or states that are none of its own, which the native twin
-    refuses there; the pythonfmu refusal comes at fmi2SetFMUstate.  FMU states are kept
-    per model (a state of another FMU is the harness's and the oracle's subject)."""
+    cannot answer Error). After a refusal (pythonfmu then answers fmi2Fatal to
+    everything, the native twin goes on as if the call had not been made) both start
+    again from fmi2Reset, judged too, and the comparison goes on. One documented
+    difference is not counted: the pythonfmu FMU serialises and deserialises on the
+    class, without an instance, so it answers fmi2OK to bytes or states that are none of
+    its own, which the native twin refuses there; the pythonfmu refusal comes at
+    fmi2SetFMUstate. FMU states are kept per model (a state of another FMU is the
+    harness's and the oracle's subject)."""
 
     def __init__(self, pairs: dict):
         self.pairs = dict(pairs)  # model name -> (pythonfmu path, native path)
@@ -511,6 +517,11 @@ class Twin:
     @property
     def violations(self):
         return self.py.violations + self.nat.violations + self.differences
+
+    def _reset(self, rp, op_, rn, on_):
+        reset = ("reset", 0, 0.0, 0.0)
+        self.py.apply(rp, op_, reset)
+        self.nat.apply(rn, on_, reset)
 
     def run_lifecycle(self, model_index: int, ops):
         name = self.names[model_index % len(self.names)]
@@ -537,8 +548,8 @@ class Twin:
                 cn = "refused" if sn in (ERROR, FATAL) else sn
                 self.compared += 1
                 if cp == cn:
-                    if cp == "refused":
-                        break
+                    if cp == "refused":  # both start again from fmi2Reset (judged) and go on
+                        self._reset(rp, op_, rn, on_)
                     continue
                 if op[0] in ("serialize", "deserialize") and cp == OK and cn == "refused":
                     self.documented += 1
@@ -547,7 +558,8 @@ class Twin:
                              and any(w in m for _, m in rn.logs[-3:])), None)
                 if edge is not None:
                     self.known[edge] = self.known.get(edge, 0) + 1
-                    break
+                    self._reset(rp, op_, rn, on_)
+                    continue
                 self.differences.append({"lifecycle": self.lifecycle, "model": name, "op": repr(op)[:200],
                                          "why": f"pythonfmu answered {sp}, native {sn}",
                                          "logs": [m[:300] for _, m in (rp.logs[-2:] + rn.logs[-2:])]})

@@ -125,8 +125,8 @@ def test_both_kinds_answer_every_call_alike(fmu_dir):
     """The same random lifecycles (``fmi_fuzz_engine.random_lifecycle``, the long
     campaign's generator) on each pythonfmu FMU and its native twin, op by op: both judged
     by the oracle, and equal statuses for every call (fmi2Error native = fmi2Fatal
-    pythonfmu) up to the first refusal of each lifecycle (docs/drop-in.md "One error
-    table"), in a child process."""
+    pythonfmu; after a refusal both start again from fmi2Reset; docs/drop-in.md "One
+    error table"), in a child process."""
     import build_fmus as bf
 
     native = bf.expected_native_fmus(fmu_dir)

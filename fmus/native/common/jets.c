@@ -42,7 +42,9 @@ void jet_shift(const double *a, double *out, int L)
 int jet_spow(const double *a, double r, double *out, int L, int integer)
 {
     double c0 = a[0];
-    if (c0 != 0.0) {  /* true for NaN too, as in the Python */
+    /* jets.py TINY: a subnormal leading coefficient is taken as 0 (its reciprocal
+       overflows, 0 * inf is NaN); a NaN one takes the zero branch too, as in the Python */
+    if (c0 >= 2.2250738585072014e-308 || c0 <= -2.2250738585072014e-308) {
         double p0 = jet_signed_pow(c0, r);
         /* x ** r of a finite x that overflows raises OverflowError in Python */
         if (isinf(p0) && isfinite(c0)) return JET_OVERFLOW;
@@ -56,8 +58,8 @@ int jet_spow(const double *a, double r, double *out, int L, int integer)
         }
         return JET_OK;
     }
-    /* c0 == 0: its own branch */
-    int m = 0;
+    /* c0 == 0 (or subnormal, or NaN): its own branch */
+    int m = 1; /* the first non-zero Taylor order above the (zero or subnormal) c0 */
     while (m < L && a[m] == 0.0) m++;
     for (int k = 0; k < L; k++) out[k] = 0.0;
     if (m == L) return JET_OK;  /* identically zero up to the order needed */

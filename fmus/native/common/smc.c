@@ -224,6 +224,12 @@ int smc_build(Smc *c, double h, char *msg)
         }
     Q[n * N + n] += qw * qw;
     double R = r * r;
+    for (int i = 0; i < N * N; i++)
+        if (!isfinite(Q[i]) || !isfinite(At[i])) { /* the twin's scipy: ValueError, Discard */
+            snprintf(msg, SMC_MSG, "the core cannot take this step: the observer's noise model for "
+                     "h = %s s is not finite", smc_repr(h, b1));
+            return SMC_EBUILD;
+        }
     if (dare_solve(N, 1, At, Cv, Q, &R, P) != NUM_OK) {
         char b2[32], b3[32], b4[32];
         snprintf(msg, SMC_MSG, "observer: the Riccati equation has no stabilising solution for h = %s s "
