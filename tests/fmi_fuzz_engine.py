@@ -8,8 +8,11 @@ long campaign) or from hypothesis strategies (tests/test_fuzz_fmi.py), and run i
 process of their own: a crash of the host is then a dead child, counted by the parent.
 
 The oracle (:class:`Oracle`) follows each instance through the FMI 2.0 state machine
-(instantiated, initializationMode, stepComplete, terminated, fatal) and states, for
-every call, which statuses the policy allows (README "FMU error policy"):
+(instantiated, initializationMode, stepComplete, stepFailed, terminated, fatal) and
+states, for every call, which statuses the policy allows (README "FMU error policy",
+docs/drop-in.md "One error table"; "Fatal" below is fmi2Error for a native twin, whose
+lifecycle goes on from fmi2Reset after it, and every fmi2Discard of fmi2DoStep in
+stepComplete leads to stepFailed, where a state taken in stepComplete brings it back):
 
 * a call the state machine forbids: fmi2Fatal (fmi2DoStep: fmi2Discard), then every
   later call fmi2Fatal until fmi2Reset or fmi2FreeInstance;
@@ -20,8 +23,11 @@ every call, which statuses the policy allows (README "FMU error policy"):
 * fmi2Set* of an input: OK from instantiation on; of an output: Fatal; of a parameter:
   Fatal after initialisation, before it OK or Fatal (the oracle does not know every
   constraint), Fatal for a non-finite Real;
-* fmi2SetFMUstate: Fatal for a state of another FMU or of another phase, OK or Fatal
-  (another structure) for a state of the same FMU and phase.
+* fmi2SetFMUstate: Fatal for a state of another FMU or of another phase (stepComplete
+  and stepFailed restore into one another), OK or Fatal (another structure) for a state
+  of the same FMU and phase.
+
+:class:`Twin` runs both kinds of one FMU op by op and compares their statuses.
 
 Checked besides the status: a message at error level naming the call for every status
 other than OK; no non-finite output with fmi2OK; outputs unchanged by a Discard;
