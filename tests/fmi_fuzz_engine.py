@@ -475,22 +475,27 @@ class Fuzzer:
 
 
 #: marginal values the kinds decide differently for a numerical reason (see also
-#: tests/native/test_parameter_extremes.py KNOWN_EDGE): (operation, the native twin's
-#: status class, words of its message) where the pythonfmu FMU answers fmi2OK.  Counted
-#: and printed, never silent; each is a decision left open (docs/drop-in.md).
+#: tests/native/test_parameter_extremes.py KNOWN_EDGE): (operation, the pythonfmu FMU's
+#: status class, the native twin's, words of one of their messages).  Counted and
+#: printed, never silent; each is a decision left open (docs/drop-in.md).
 KNOWN_EDGES = [
     # kf_r below ~1.5e-154: kf_r**2 underflows to 0, the native Riccati solver needs R > 0
-    ("exit", "refused", "the Riccati equation has no stabilising solution"),
+    ("exit", OK, "refused", "the Riccati equation has no stabilising solution"),
     # an undamped mode (zeta ~ 1e-300): the rounding of the native eigenvalue says unstable
-    ("exit", "refused", "makes the plant unstable: a pole with Re >= 0"),
+    ("exit", OK, "refused", "makes the plant unstable: a pole with Re >= 0"),
     # a double pole (zeta = 1): native refuses poles closer than 1e-6 relative, the
     # pythonfmu plant 1e-9 (a double root splits by ~1e-8 in floating point)
-    ("exit", "refused", "repeated poles (two closer than 1e-6 of the largest)"),
+    ("exit", OK, "refused", "repeated poles (two closer than 1e-6 of the largest)"),
     # h near DBL_MAX: the native modal discretisation gives inf * 0 = NaN, numpy 0
-    ("doStep", DISCARD, "gives a non-finite output"),
+    ("doStep", OK, DISCARD, "gives a non-finite output"),
     # a step size of ~1e-73 s: the observer's F is the identity to rounding; scipy's
     # Riccati solver still finds a solution, the native one does not (fmi2Discard)
-    ("doStep", DISCARD, "the Riccati equation has no stabilising solution"),
+    ("doStep", OK, DISCARD, "the Riccati equation has no stabilising solution"),
+    # a controller step of ~1e272 s: scipy's observer build overflows (ValueError, Discard),
+    # the native balanced matrix exponential does not: it steps, or meets its divergence
+    # guard (the loop at that step diverges)
+    ("doStep", DISCARD, OK, "array must not contain infs or NaNs"),
+    ("doStep", DISCARD, "refused", "array must not contain infs or NaNs"),
 ]
 
 
@@ -560,8 +565,8 @@ class Twin:
                 if op[0] in ("serialize", "deserialize") and cp == OK and cn == "refused":
                     self.documented += 1
                     continue
-                edge = next((w for k, c, w in KNOWN_EDGES if k == op[0] and cp == OK and cn == c
-                             and any(w in m for _, m in rn.logs[-3:])), None)
+                edge = next((w for k, a, b, w in KNOWN_EDGES if k == op[0] and cp == a and cn == b
+                             and any(w in m for _, m in rp.logs[-3:] + rn.logs[-3:])), None)
                 if edge is not None:
                     self.known[edge] = self.known.get(edge, 0) + 1
                     self._reset(rp, op_, rn, on_)
