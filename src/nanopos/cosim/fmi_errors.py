@@ -10,8 +10,9 @@ returning False) and fmi2Fatal (any exception); fmi2Error is never reachable fro
   input, or a step that would give a non-finite output or internal state, that overflows
   or that the core cannot take (:func:`discard_reason`: a ValueError, e.g. no discrete
   design for that step size, or an ArithmeticError other than a divergence guard, e.g. an
-  ill-posed Bouc-Wen inversion).  The instance stays in stepComplete: fix the cause and
-  step again.
+  ill-posed Bouc-Wen inversion).  From stepComplete the instance goes to stepFailed (FMI
+  2.0): terminate, get, restore an FMU state taken before (which brings stepComplete back),
+  reset or free it; the native twins answer the same (docs/drop-in.md "One error table").
 * **fmi2Fatal** (a raised exception): every other refused call: a function that the FMI
   2.0 state machine forbids in the current state (:mod:`nanopos.cosim.fmi_states`), a bad
   parameter, a fixed parameter set after initialisation, an unknown value reference or

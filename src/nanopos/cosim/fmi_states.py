@@ -2,9 +2,10 @@
 
 One table, :data:`CALLS`: the FMI functions that reach Python allowed in each state (as
 the Reference-FMUs' ``fmi2Functions.c`` masks).  :data:`ALLOWED` reads it the other way
-round (function -> states, in the order of :data:`STATES`, for the messages).  stepFailed
-never arises: our fmi2Discard leaves the state as it was before the step (stepComplete).
-Imports nothing.
+round (function -> states, in the order of :data:`STATES`, for the messages).  An
+fmi2Discard of fmi2DoStep in stepComplete leaves the FMU's values untouched and the instance
+in stepFailed (FMI 2.0: then terminate, get, an FMU state restored, reset), as the native
+twins do (docs/drop-in.md "One error table").  Imports nothing.
 """
 
 from __future__ import annotations
@@ -13,9 +14,13 @@ INSTANTIATED = "instantiated"
 INIT = "initializationMode"
 STEP = "stepComplete"
 TERMINATED = "terminated"
+STEP_FAILED = "stepFailed"
 FATAL = "fatal"
 #: the states, in lifecycle order
-STATES = (INSTANTIATED, INIT, STEP, TERMINATED, FATAL)
+STATES = (INSTANTIATED, INIT, STEP, STEP_FAILED, TERMINATED, FATAL)
+#: phases whose FMU states restore into one another (the instance takes the state's):
+#: a state taken before a refused step brings a stepFailed instance back (FMI 2.0)
+RUNNING = (STEP, STEP_FAILED)
 
 #: fmi2Set* is two rows: a parameter (variability fixed, initial exact) before the end of
 #: initialisation; an input from instantiation on (the standard's table lists inputs for
@@ -32,6 +37,7 @@ CALLS = {
                      SET_PARAMETER_CALL, SET_INPUT_CALL}),
     STEP: frozenset({"fmi2DoStep", "fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate",
                      SET_INPUT_CALL}),
+    STEP_FAILED: frozenset({"fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate"}),
     TERMINATED: frozenset({"fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate"}),
     FATAL: frozenset(),
 }

@@ -14,7 +14,7 @@ import hashlib
 import json
 import math
 
-from .fmi_states import STEP, TERMINATED
+from .fmi_states import RUNNING, STEP, STEP_FAILED, TERMINATED
 
 
 def shape(x):
@@ -72,7 +72,7 @@ def refusal(slave, state) -> str | None:
     if state.get("__signature__") != signature(slave):
         return f"a state of another build of {me} (other variables)"
     phase = state.get("__phase__")
-    if phase != slave._phase:
+    if phase != slave._phase and not (phase in RUNNING and slave._phase in RUNNING):
         return (f"a state taken in state {phase}, restored in state {slave._phase}: "
                 f"another lifecycle phase")
     vals = state.get("__vars__")
@@ -93,7 +93,7 @@ def refusal(slave, state) -> str | None:
             return f"its {name} = {v!r} is not an integer"
         elif kind == "real" and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
             return f"its {name} = {v!r} is not a number"
-    has_core = slave._phase in (STEP, TERMINATED)
+    has_core = slave._phase in (STEP, STEP_FAILED, TERMINATED)
     if has_core and shape(state.get("__core__")) != shape(slave.core_state()):
         return "another structure: its internal state has another layout than this instance's"
     if not has_core and state.get("__core__") is not None:
@@ -108,7 +108,9 @@ def restore(slave, state) -> None:
     if why:
         slave.fail(f"fmi2SetFMUstate: state refused: {why}")
     vals = state["__vars__"]
-    if slave._phase in (STEP, TERMINATED):
+    if slave._phase in RUNNING:  # the instance takes the state's phase (stepFailed -> stepComplete)
+        slave._phase = STEP if state["__phase__"] == STEP else STEP_FAILED
+    if slave._phase in (STEP, STEP_FAILED, TERMINATED):
         params = {n: vals[n] for n in sorted(slave._fixed)}
         if params != slave._core_params:  # the state's parameters: rebuild the core from them
             for n, v in params.items():

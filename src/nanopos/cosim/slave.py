@@ -69,6 +69,8 @@ from .fmi_states import (  # noqa: F401 - re-exported
     FATAL,
     INIT,
     INSTANTIATED,
+    RUNNING,
+    STEP_FAILED,
     SET_INPUT,
     SET_PARAMETER,
     STATES,
@@ -654,6 +656,8 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         return f"fmi2DoStep(t = {t!r} s, h = {h!r} s)"
 
     def _step_refused(self, t, h, why):
+        if self._phase is STEP:  # FMI 2.0: fmi2Discard -> stepFailed (values untouched)
+            self._phase = STEP_FAILED
         return self._discard(f"[{self._where(t, h)}] {why}")
 
     # ---- FMU state: every port/parameter, the core's internal state, times, phase ----
