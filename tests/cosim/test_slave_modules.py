@@ -29,10 +29,11 @@ def test_one_table_of_allowed_calls_per_state():
         "fmi2EnterInitializationMode": (st.INSTANTIATED,),
         "fmi2ExitInitializationMode": (st.INIT,),
         "fmi2DoStep": (st.STEP,),
-        "fmi2Terminate": (st.STEP,),
-        "fmi2Get": (st.INIT, st.STEP, st.TERMINATED),
-        "fmi2GetFMUstate": (st.INSTANTIATED, st.INIT, st.STEP, st.TERMINATED),
-        "fmi2SetFMUstate": (st.INSTANTIATED, st.INIT, st.STEP, st.TERMINATED),
+        # stepFailed (after an fmi2Discard of fmi2DoStep): terminate, get, FMU states
+        "fmi2Terminate": (st.STEP, st.STEP_FAILED),
+        "fmi2Get": (st.INIT, st.STEP, st.STEP_FAILED, st.TERMINATED),
+        "fmi2GetFMUstate": (st.INSTANTIATED, st.INIT, st.STEP, st.STEP_FAILED, st.TERMINATED),
+        "fmi2SetFMUstate": (st.INSTANTIATED, st.INIT, st.STEP, st.STEP_FAILED, st.TERMINATED),
     }
     assert st.ALLOWED == expected
     assert st.SET_PARAMETER == (st.INSTANTIATED, st.INIT)

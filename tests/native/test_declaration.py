@@ -256,7 +256,7 @@ def test_constraints_in_c_agree_with_python_value_for_value(tmp_path):
     exe = tmp_path / "host"
     subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{common}", f"-I{tmp_path}",
                     str(tmp_path / "host.c"), str(tmp_path / "Fake_vars.c"), str(common / "fmi2_glue.c"),
-                    "-lm", "-o", str(exe)], check=True)
+                    str(common / "handles.c"), "-lm", "-o", str(exe)], check=True)
     rng = random.Random(19)
     pool = [0.0, -0.0, 1.0, -1.0, 2.0, 0.5, 3.0, 1e-300, -1e-300, 5e-324, 123456.789, 1e15, -9.999e15,
             1e16, 12345678901234567.0, 1e300, 0.1, 1 / 3, 1e-5, 0.0001]

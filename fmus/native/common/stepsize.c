@@ -50,7 +50,7 @@ int step_held(StepHold *s, double t, double h, double design, double u, const Mo
 {
     char bt[32], bh[32], bd[32], bu[32];
     const double h_min = STEP_MIN_SAMPLE * design;
-    if (!(h < h_min)) return 0;
+    if (!(h > 0.0 && h < h_min)) return 0;  /* h <= 0 or NaN: not a short step (refused elsewhere) */
     if (!s->warned) {
         s->warned = 1;
         smc_repr(t, bt);

@@ -112,7 +112,7 @@ class Pid:
     def step(self, y_ref: float, dy_ref: float, y_s: float, h: float) -> float:
         """The command ``u`` [V] held over ``[t_k, t_k + h]`` from the samples at ``t_k``:
         ``y_ref`` [um], ``y_s`` [V]; ``dy_ref`` is not used; ``h`` the step [s]."""
-        if h < self.h_min:  # no sample (module docstring)
+        if 0.0 < h < self.h_min:  # no sample (module docstring); h <= 0 is refused as before
             self.hold(h)
             return self.u
         if h != DESIGN_STEP:

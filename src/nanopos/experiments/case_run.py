@@ -43,7 +43,7 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
 
     logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
     if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook (issue 26)
-        return own_fmu.run_isolated(ctx, case, fmus, traces)  # a child process, with a timeout
+        return own_fmu.run_isolated(ctx, case, fmus, traces, case_info(case, ctx["step"]))  # a child, timed
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()

@@ -145,7 +145,7 @@ def is_user(model) -> bool:
 
 
 def _err(f, key, value, msg):
-    from .scenario import ScenarioError
+    from .scenario_errors import ScenarioError
 
     return ScenarioError(f, key, value, msg)
 
@@ -455,7 +455,7 @@ def case_timeout(ctx, case, steps: int) -> float:
 
 class _Sandbox:
     """The child process of a worker that runs its cases with user FMUs, one at a time
-    (``python -m nanopos.experiments.own_fmu DIR PPID``): a case is handed over as
+    (``python -m nanopos.experiments.own_fmu_child DIR PPID``): a case is handed over as
     ``DIR/case.pkl`` and the line ``RUN``; the child answers with ``DIR/result.pkl`` and the
     line ``nanopos-done``, and reports progress lines meanwhile.  It is started on the
     first such case and kept for the next ones (one Python start per worker, not per
@@ -472,8 +472,9 @@ class _Sandbox:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                              *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
-        self.proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu", str(self.dir),
-                                      str(os.getpid())], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu_child",
+                                      str(self.dir), str(os.getpid())],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.err, env=env, start_new_session=True)
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.proc.stdout, selectors.EVENT_READ)
@@ -550,15 +551,13 @@ def _sandbox() -> _Sandbox:
     return _SANDBOX
 
 
-def run_isolated(ctx, case, fmus, traces):
+def run_isolated(ctx, case, fmus, traces, info):
     """Run the case (it has a user FMU) in this worker's child process: ``(info, trace)``
-    as :func:`.case_run.run_one`; a child that crashes, aborts or outlives the case's
-    timeout makes the case ``failed`` with a message naming the FMU(s), how the child
+    as :func:`.case_run.run_one` (``info``: the case's record, ``case_run.case_info``); a
+    child that crashes, aborts or outlives the case's timeout makes the case ``failed`` with a message naming the FMU(s), how the child
     ended and the simulated time (that of the last ``fmi2DoStep`` a user FMU was given,
     else the last progress report, every 1000 steps)."""
-    from .case_run import case_info
-
-    info = case_info(case, ctx["step"])
+    info = dict(info)  # the case's record (case_run.case_info), filled here on a failure
     um = ctx["user_models"]
     users = sorted({m for m, _ in case.components.values() if m in um})
     who = ", ".join(f"{m} ({um[m]['fmu']})" for m in users)
@@ -593,39 +592,3 @@ def run_isolated(ctx, case, fmus, traces):
     info.update(status="failed", wall_time_s=wall,
                 error=f"user FMU {who}: {what}" + (f" [stderr: {tail}]" if tail else ""))
     return info, None
-
-
-def _child_main(argv):
-    """The child: run each case handed over (``RUN`` lines on stdin) and answer; leave
-    without interpreter finalisation at the end of stdin."""
-    global _PROGRESS_OUT
-    d, ppid = Path(argv[0]), int(argv[1])
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from .executors import _watch_parent
-
-    _watch_parent(ppid)
-    from ..cosim import fmi_host
-    from .case_run import run_one
-
-    _watch_do_step(str(d / "clock"))
-    _PROGRESS_OUT = sys.stdout
-    for line in sys.stdin:
-        if line.strip() != "RUN":
-            continue
-        with open(d / "case.pkl", "rb") as fh:
-            ctx, case, fmus, traces = pickle.load(fh)
-        result = run_one(ctx, case, fmus, traces)
-        with open(d / "result.pkl.part", "wb") as fh:
-            pickle.dump(result, fh)
-        os.replace(d / "result.pkl.part", d / "result.pkl")
-        sys.stdout.write("\nnanopos-done\n")
-        sys.stdout.flush()
-    fmi_host._cleanup()
-    sys.stdout.flush()
-    os._exit(0)
-
-
-if __name__ == "__main__":  # the package's module, not this __main__ copy: one set of globals
-    from nanopos.experiments.own_fmu import _child_main as _main
-
-    _main(sys.argv[1:])
