@@ -7,6 +7,9 @@
 #include <string.h>
 
 #include "model.c"
+#if defined(__GNUC__)
+#pragma GCC visibility pop /* model.c hides what follows it (fmu_visibility.h): the shim is this library's interface */
+#endif
 #include "vartable.h"
 
 void *shim_new(void)

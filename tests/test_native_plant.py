@@ -90,7 +90,8 @@ def lib(tmp_path_factory):
     out = tmp_path_factory.mktemp("native_common") / "libcommon.so"
     src = [str(COMMON / f) for f in ("numerics.c", "boucwen.c", "feedforward.c")]
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-o", str(out), *src, "-lm"], check=True, capture_output=True, text=True)
+                    "-DNANOPOS_EXPORT_ALL", "-o", str(out), *src, "-lm"], check=True, capture_output=True,
+                   text=True)
     L = C.CDLL(str(out))
     for name in ("cplx_mul", "cplx_div", "cplx_div_np", "cplx_exp"):
         f = getattr(L, name)
@@ -403,7 +404,8 @@ def native_plant(fmu_dir, tmp_path_factory):
         pytest.skip("no C compiler (gcc) on this machine")
     dest = tmp_path_factory.mktemp("native_fmus")
     r = subprocess.run([sys.executable, str(NATIVE / "build_native.py"), "--src", str(fmu_dir),
-                        "--dest", str(dest), "--only", "PiezoAxis"], capture_output=True, text=True)
+                        "--dest", str(dest), "--only", "PiezoAxis", "--platforms", "linux64"],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     return dest / "PiezoAxis.fmu"
 
@@ -705,7 +707,8 @@ def noise_lib(tmp_path_factory):
         pytest.skip("no C compiler (gcc) on this machine")
     out = tmp_path_factory.mktemp("native_noise") / "libnoise.so"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-o", str(out), str(COMMON / "noise.c"), "-lm"], check=True, capture_output=True, text=True)
+                    "-DNANOPOS_EXPORT_ALL", "-o", str(out), str(COMMON / "noise.c"), "-lm"], check=True,
+                   capture_output=True, text=True)
     L = C.CDLL(str(out))
     L.noise_seed.argtypes = [C.POINTER(NoisePcg), C.c_uint64]
     L.noise_tables.argtypes = [C.POINTER(NoiseTables)]

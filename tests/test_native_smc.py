@@ -59,7 +59,7 @@ def cjets(tmp_path_factory):
         pytest.skip("no C compiler")
     so = tmp_path_factory.mktemp("jets") / "libjets.so"
     subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    str(COMMON / "jets.c"), "-o", str(so), "-lm"], check=True)
+                    "-DNANOPOS_EXPORT_ALL", str(COMMON / "jets.c"), "-o", str(so), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
     D = ctypes.POINTER(ctypes.c_double)
     lib.jet_spow.argtypes = [D, ctypes.c_double, D, ctypes.c_int, ctypes.c_int]

@@ -44,6 +44,7 @@
  * math.comb(2K, i) / 4.0 ** K (gfntsmc.py rc_taps) bit for bit.  The tables live in the
  * instance (the FMU state is a byte copy of it).
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>

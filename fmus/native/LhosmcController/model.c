@@ -9,6 +9,7 @@
  * observer, stable inversion of B and inverse Bouc-Wen feedforward: common/smc.h).
  * Reference derivatives beyond dy_ref are taken as zero.
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>

@@ -13,6 +13,7 @@
  * A step h within STEP_RTOL of a step already used is that step (stepsize.h); a step
  * other than the design step 5e-5 s is warned about once (the step still runs).
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <string.h>
 

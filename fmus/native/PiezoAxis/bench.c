@@ -1,4 +1,5 @@
 /* See bench.h; the equations are written out in src/nanopos/physics/bench.py. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "bench.h"
 
 #include <math.h>

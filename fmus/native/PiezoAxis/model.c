@@ -54,6 +54,7 @@
  * The constants that depend on h (creep, sensor pole, noise sigma) are kept for the
  * last h exactly, as the Python does.
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>

@@ -23,6 +23,7 @@
  * Needs T f <= 1/2 (the windows of two corners do not overlap).  The powers are
  * libm's pow, as Python's ** on floats.
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <string.h>
 

@@ -1,4 +1,5 @@
 /* See baseline.h. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "baseline.h"
 
 #include <math.h>

@@ -1,4 +1,5 @@
 /* Bouc-Wen hysteresis (paper Eq. 2), exact move along one input jump: see boucwen.h. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "boucwen.h"
 #include "numerics.h"
 

@@ -1,6 +1,7 @@
 /* Inverse Bouc-Wen feedforward (paper Eq. 4): see feedforward.h.  The
  * operations are those of InverseBoucWen.command_apply in
  * src/nanopos/control/feedforward.py, in the same order. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "feedforward.h"
 
 #include <math.h>

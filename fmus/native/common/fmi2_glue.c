@@ -20,6 +20,7 @@
  * Every refusal goes to the importer's logger with the call, the variable and
  * the value.
  */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -172,7 +173,9 @@ static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
 }
 
 static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
-#if defined(__GNUC__)
+#if defined(__MINGW32__) /* mingw-w64's C99 printf (fmu_visibility.h): %zu is checked as C99 */
+    __attribute__((format(gnu_printf, 3, 4)))
+#elif defined(__GNUC__)
     __attribute__((format(printf, 3, 4)))
 #endif
     ;

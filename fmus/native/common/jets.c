@@ -1,4 +1,5 @@
 /* Truncated Taylor series arithmetic: see jets.h (twin of src/nanopos/control/jets.py). */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "jets.h"
 
 #include <math.h>

@@ -29,7 +29,9 @@ typedef struct ModelLog {
 
 /* printf-style helper, defined in the glue */
 void model_log(const ModelLog *log, int level, const char *fmt, ...)
-#if defined(__GNUC__)
+#if defined(__MINGW32__) /* mingw-w64's C99 printf (fmu_visibility.h): %zu is checked as C99 */
+    __attribute__((format(gnu_printf, 3, 4)))
+#elif defined(__GNUC__)
     __attribute__((format(printf, 3, 4)))
 #endif
     ;

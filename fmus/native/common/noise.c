@@ -1,4 +1,5 @@
 /* numpy-compatible Gaussian noise: see noise.h. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "noise.h"
 
 #include <math.h>

@@ -1,4 +1,5 @@
 /* Small dense numerics for the native models: see numerics.h. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "numerics.h"
 
 #include <math.h>

@@ -1,5 +1,6 @@
 /* The sampled-data machinery both sliding-mode controllers share: see smc.h.
  * Twin of src/nanopos/control/_smc.py and observer.py. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "smc.h"
 
 #include <math.h>

@@ -1,4 +1,5 @@
 /* See stepsize.h. */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "stepsize.h"
 
 #include <math.h>
