@@ -1,6 +1,7 @@
 """Build the native (C) twins of the project's FMUs.
 
     python fmus/native/build_native.py [--src build/fmus] [--dest build/fmus/native] [--only M ...]
+                                       [--platforms linux64 win64 darwin64]
 
 Every folder ``fmus/native/<Model>/`` with a ``model.c`` is one FMU.  For each:
 
@@ -8,12 +9,16 @@ Every folder ``fmus/native/<Model>/`` with a ``model.c`` is one FMU.  For each:
    from (the ``VARIABLES`` of its script ``fmus/*/*_fmu.py``,
    ``codegen.read_declaration``) and ``<Model>_vars.h`` / ``<Model>_vars.c``
    are generated (``codegen.py``);
-2. ``common/*.c``, the model and the generated table are compiled into
-   ``binaries/linux64/<Model>.so`` with ``gcc -std=c99 -Wall -Wextra -Werror
-   -O2 -fPIC -shared`` and ``-lm`` only (only the ``fmi2*`` functions are
-   exported); ``nm -D --undefined-only`` must name libc/libm symbols only;
-   where ``x86_64-w64-mingw32-gcc`` is installed a ``binaries/win64/<Model>.dll``
-   is added;
+2. ``common/*.c``, the model and the generated table are compiled, with ``-std=c99 -Wall
+   -Wextra -Werror -O2`` and ``-ffp-contract=off``, by zig's C compiler (the ``ziglang``
+   wheel; ``PLATFORMS``) into ``binaries/linux64/<Model>.so`` (glibc 2.17 at most,
+   ``-lm`` only: ``nm -D --undefined-only`` must name libc/libm symbols only and
+   ``objdump -T`` no GLIBC version above 2.17), ``binaries/win64/<Model>.dll`` and
+   ``binaries/darwin64/<Model>.dylib`` (x86_64 + arm64, joined by ``llvm-lipo``).
+   Every C file includes ``fmu_visibility.h`` first: only the ``fmi2*`` functions are
+   exported, whoever compiles the sources.  A platform whose toolchain is missing is
+   named and skipped; a failing cross-build is named and left out of that FMU only.
+   Without the ziglang wheel, linux64 is built with the system compiler (said so);
 3. the modelDescription is written from the same declaration
    (``codegen.model_description``: ``needsExecutionTool="false"``, memory
    through the callbacks, ``<SourceFiles>`` listing every C file, which the
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import os
 import re
 import shutil
@@ -34,6 +40,7 @@ import sys
 import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -43,7 +50,10 @@ sys.path.insert(0, str(HERE))
 import codegen  # noqa: E402
 
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-fvisibility=hidden"]
-MINGW = "x86_64-w64-mingw32-gcc"
+# the cross builds: no fused multiply-add anywhere (aarch64 has it and clang would contract
+# a*b + c by default), so that every platform computes the same IEEE operations
+CROSS_CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fvisibility=hidden",
+                "-ffp-contract=off", "-s"]
 TOOL = "nanopos-fmu fmus/native/build_native.py"  # generationTool (the master recognises native FMUs by it)
 LOOP_SOURCE = ROOT / "src" / "nanopos" / "cosim" / "fastloop.c"
 LOOP_LIBRARY = "libnanopos_loop.so"
@@ -61,6 +71,86 @@ def find_cc() -> str | None:
         if cc and shutil.which(cc):
             return cc
     return None
+
+
+@dataclass(frozen=True)
+class Platform:
+    """One FMI 2.0 binaries/ folder and how it is built with zig's C compiler (the ``ziglang``
+    wheel, a dependency of the project): one zig target per architecture; more than one
+    are joined into a universal binary with ``llvm-lipo``."""
+
+    name: str  # the folder under binaries/
+    suffix: str  # .so, .dll, .dylib
+    targets: tuple[str, ...]
+    flags: tuple[str, ...] = ()
+
+
+PLATFORMS = {
+    # glibc 2.17 (RHEL/CentOS 7, manylinux2014): the oldest glibc zig links against here
+    "linux64": Platform("linux64", ".so", ("x86_64-linux-gnu.2.17",),
+                        ("-fPIC", "-Wl,--no-undefined", "-lm")),
+    "win64": Platform("win64", ".dll", ("x86_64-windows-gnu",)),
+    "darwin64": Platform("darwin64", ".dylib", ("x86_64-macos", "aarch64-macos"), ("-fPIC",)),
+}
+DEFAULT_PLATFORMS = tuple(PLATFORMS)
+GLIBC_FLOOR = (2, 17)
+
+
+def zig_cc() -> list[str] | None:
+    """The command of zig's C compiler (``python -m ziglang cc``), None without the wheel."""
+    if importlib.util.find_spec("ziglang") is None:
+        return None
+    return [sys.executable, "-m", "ziglang", "cc"]
+
+
+def find_lipo() -> str | None:
+    """llvm-lipo (Debian's llvm), to join the darwin64 slices into a universal binary."""
+    for name in ("llvm-lipo", "lipo"):
+        if shutil.which(name):
+            return shutil.which(name)
+    found = sorted(Path("/usr/lib").glob("llvm-*/bin/llvm-lipo"))
+    return str(found[-1]) if found else None
+
+
+def missing_toolchain(platform: str) -> str | None:
+    """Why ``platform`` cannot be built here (the tool to install), None when it can."""
+    if platform not in PLATFORMS:
+        raise ValueError(f"unknown platform {platform!r} (known: {', '.join(PLATFORMS)})")
+    if zig_cc() is None:
+        if platform == "linux64":
+            return None  # built with the system C compiler instead (say so)
+        return "zig's C compiler (pip install ziglang) is not installed"
+    if len(PLATFORMS[platform].targets) > 1 and find_lipo() is None:
+        return "llvm-lipo (apt-get install llvm) is not installed to join " + \
+            " and ".join(PLATFORMS[platform].targets) + " into a universal binary"
+    return None
+
+
+def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str], out: Path,
+                     cc: str) -> None:
+    """``out`` = the library of ``model`` for ``platform`` from ``srcdir``; a failure names the
+    platform and the zig target (RuntimeError)."""
+    plat = PLATFORMS[platform]
+    sources = [str(srcdir / c) for c in c_files]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    zig = zig_cc()
+    if zig is None:  # linux64 only (missing_toolchain): the system compiler, this glibc
+        _run([cc, *CFLAGS, "-shared", "-I", str(srcdir), *sources, "-o", str(out),
+              "-Wl,--no-undefined", "-lm"], f"compiling {model} ({platform}, {cc})")
+        return
+    with tempfile.TemporaryDirectory(prefix=f"{model}_{platform}_") as scratch:
+        slices = []
+        for target in plat.targets:  # in a scratch folder: the linker's side files stay there
+            lib = Path(scratch) / target / out.name
+            lib.parent.mkdir()
+            _run([*zig, "-target", target, *CROSS_CFLAGS, "-shared", "-I", str(srcdir), *sources,
+                  *plat.flags, "-o", str(lib)], f"compiling {model} ({platform}, zig target {target})")
+            slices.append(lib)
+        if len(slices) > 1:
+            _run([find_lipo(), "-create", *map(str, slices), "-output", str(out)],
+                 f"joining {model} ({platform}: {', '.join(plat.targets)}) with llvm-lipo")
+        else:
+            shutil.copyfile(slices[0], out)
 
 
 def source_files(model: str) -> list[Path]:
@@ -105,6 +195,21 @@ def check_symbols(lib: Path) -> None:
         raise RuntimeError(f"{lib.name} depends on {other} (libc and libm only)")
 
 
+def glibc_versions(lib: Path) -> set[tuple[int, ...]]:
+    """The GLIBC_x.y symbol versions an ELF library needs (``objdump -T``)."""
+    out = _run(["objdump", "-T", str(lib)], "objdump -T")
+    return {tuple(int(x) for x in v.split(".")) for v in re.findall(r"\bGLIBC_([0-9.]+[0-9])\b", out)}
+
+
+def check_glibc(lib: Path) -> None:
+    if not shutil.which("objdump"):
+        return
+    newer = sorted(v for v in glibc_versions(lib) if v > GLIBC_FLOOR)
+    if newer:
+        raise RuntimeError(f"{lib.name} needs glibc " + ", ".join(".".join(map(str, v)) for v in newer)
+                           + " (at most 2.17 is allowed)")
+
+
 def fmu_script(model: str) -> Path:
     """The FMU script that declares ``model`` (its class), fmus/*/*_fmu.py."""
     if str(ROOT) not in sys.path:
@@ -118,7 +223,10 @@ def fmu_script(model: str) -> Path:
                             "needs its pythonfmu twin's declaration)")
 
 
-def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -> Path:
+def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False,
+              platforms: tuple[str, ...] = ("linux64",), skipped: dict | None = None) -> Path:
+    """One native FMU with a binary for each of ``platforms`` (linux64 first and required);
+    a cross-build that fails is named in ``skipped[platform]`` and left out of this FMU."""
     script = fmu_script(model)
     info, variables = codegen.read_declaration(script, model)
     digest = hashlib.sha256()
@@ -137,15 +245,20 @@ def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -
     c_files = sorted(p.name for p in srcdir.glob("*.c"))
 
     lib = work / "binaries" / "linux64" / f"{model}.so"
-    lib.parent.mkdir(parents=True)
-    _run([cc, *CFLAGS, "-shared", "-I", str(srcdir), *[str(srcdir / c) for c in c_files],
-          "-o", str(lib), "-Wl,--no-undefined", "-lm"], f"compiling {model}")
+    compile_platform("linux64", model, srcdir, c_files, lib, cc)
     check_symbols(lib)
-    if shutil.which(MINGW):
-        dll = work / "binaries" / "win64" / f"{model}.dll"
-        dll.parent.mkdir(parents=True)
-        _run([MINGW, *[f for f in CFLAGS if f != "-fPIC"], "-shared", "-I", str(srcdir),
-              *[str(srcdir / c) for c in c_files], "-o", str(dll), "-lm"], f"compiling {model} (win64)")
+    if zig_cc() is not None:
+        check_glibc(lib)
+    for platform in platforms:
+        if platform == "linux64":
+            continue
+        out = work / "binaries" / platform / f"{model}{PLATFORMS[platform].suffix}"
+        try:
+            compile_platform(platform, model, srcdir, c_files, out, cc)
+        except RuntimeError as exc:  # this platform only: the FMU keeps the others
+            shutil.rmtree(out.parent, ignore_errors=True)
+            if skipped is not None:
+                skipped[platform] = _short(str(exc), 12)
 
     md = codegen.model_description(info, variables, guid, c_files, TOOL)
     dest.mkdir(parents=True, exist_ok=True)
@@ -163,26 +276,44 @@ def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False) -
 
 
 def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
-              quiet: bool = False) -> list[Path]:
+              quiet: bool = False, platforms: tuple[str, ...] | None = None) -> list[Path]:
     """Build every native FMU (or ``only``) into ``dest`` (``src``, the pythonfmu build folder, is
-    not read: the variables come from the FMU scripts); raise after trying all when one fails.
-    Without a C compiler: say so and build nothing."""
+    not read: the variables come from the FMU scripts) with binaries for ``platforms`` (default
+    every one of PLATFORMS; linux64 is always built); raise after trying all when one fails.
+    Without a C compiler: say so and build nothing.  A platform whose toolchain is missing is
+    named and skipped, a cross-build that fails is named (platform, zig target) and left out of
+    that FMU: neither fails the build nor touches the other platforms' binaries."""
     cc = find_cc()
     if cc is None:
         print("no C compiler found (gcc, cc or $CC): native FMUs not built", file=sys.stderr)
         return []
-    if not shutil.which(MINGW) and not quiet:
-        print(f"{MINGW} not found: no win64 binaries in the native FMUs")
+    wanted = ("linux64",) + tuple(p for p in (platforms or DEFAULT_PLATFORMS) if p != "linux64")
+    cross = []
+    for p in wanted:
+        why = missing_toolchain(p)
+        if p == "linux64" and zig_cc() is None:
+            print("zig's C compiler (pip install ziglang) is not installed: linux64 built with "
+                  f"{cc}, needing this machine's glibc", file=sys.stderr)
+        elif why:
+            print(f"{p}: {why}: no binaries/{p} in the native FMUs", file=sys.stderr)
+        elif p != "linux64":
+            cross.append(p)
     built, failed = [], []
+    skipped: dict[str, dict[str, str]] = {}
     todo = [m for m in models() if not only or m in only]
     with tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp, \
-            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # gcc runs in parallel
-        jobs = {m: pool.submit(build_one, m, Path(dest), cc, Path(tmp), quiet) for m in todo}
+            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # compilers run in parallel
+        jobs = {m: pool.submit(build_one, m, Path(dest), cc, Path(tmp), quiet, ("linux64", *cross),
+                               skipped.setdefault(m, {})) for m in todo}
         for model, job in jobs.items():
             try:
                 built.append(job.result())
             except (RuntimeError, ValueError, FileNotFoundError) as exc:
                 failed.append(f"{model}: {_short(str(exc))}")
+    for model, plats in skipped.items():
+        for p, why in plats.items():
+            print(f"{p} cross-build of {model} failed: {model}.fmu has no binaries/{p}\n{why}",
+                  file=sys.stderr)
     try:
         built.append(build_loop_library(Path(dest), cc, quiet))
     except RuntimeError as exc:
@@ -218,9 +349,11 @@ def main(argv=None) -> int:
                          "--dest derives from it: the variables come from the FMU scripts")
     ap.add_argument("--dest", type=Path, default=None, help="output folder (default SRC/native)")
     ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
+    ap.add_argument("--platforms", nargs="*", choices=list(PLATFORMS), default=list(DEFAULT_PLATFORMS),
+                    help="binaries/ folders to build (default: all; linux64 is always built)")
     args = ap.parse_args(argv)
     try:
-        build_all(args.src, args.dest or args.src / "native", args.only)
+        build_all(args.src, args.dest or args.src / "native", args.only, platforms=tuple(args.platforms))
     except RuntimeError as exc:
         print(exc, file=sys.stderr)
         return 1

@@ -14,15 +14,38 @@
  * VRS: the value references, comma separated, of ref.y_ref, ref.dy_ref,
  * ctrl.y_ref, ctrl.dy_ref, ctrl.y_s, ctrl.u, plant.u, plant.y_s, plant.y (the
  * test reads them by name from the modelDescriptions).
+ * NATIVE_LOOP_RTLD_GLOBAL=1 loads the libraries with RTLD_GLOBAL.  On Windows
+ * (_WIN32) LoadLibrary stands for dlopen.
  * Exit status: 0 on success, 2 on a bad command line, 3 when a call answered
  * something else than expected (the message says which).
  */
-#include <dlfcn.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#if defined(_WIN32)
+/* the same host for the win64 DLLs (cross-compiled, run under wine in the tests) */
+#define WIN32_LEAN_AND_MEAN
+#define NOGDI /* wingdi.h defines ERROR */
+#include <windows.h>
+#define RTLD_NOW 0
+#define RTLD_LOCAL 0
+#define RTLD_GLOBAL 0
+static void *dlopen(const char *path, int flags) { (void)flags; return (void *)LoadLibraryA(path); }
+static void *dlsym(void *dl, const char *name)
+{
+    FARPROC p = GetProcAddress((HMODULE)dl, name);
+    void *q;
+    memcpy(&q, &p, sizeof q);
+    return q;
+}
+static int dlclose(void *dl) { return FreeLibrary((HMODULE)dl) ? 0 : 1; }
+static const char *dlerror(void) { return "LoadLibraryA failed"; }
+#else
+#include <dlfcn.h>
+#endif
 
 typedef void *Comp;
 typedef void *State;
@@ -100,7 +123,10 @@ static void *sym(Fmu *f, const char *name)
 static void load(Fmu *f, const char *name, const char *so)
 {
     f->name = name;
-    f->dl = dlopen(so, RTLD_NOW | RTLD_LOCAL);
+    /* NATIVE_LOOP_RTLD_GLOBAL=1: every FMU's symbols in the global scope (as some tools
+     * load them): libraries that export their internals would bind each other's */
+    const char *global = getenv("NATIVE_LOOP_RTLD_GLOBAL");
+    f->dl = dlopen(so, RTLD_NOW | (global && strcmp(global, "1") == 0 ? RTLD_GLOBAL : RTLD_LOCAL));
     if (f->dl == NULL) die("dlopen %s: %s", so, dlerror());
     *(void **)&f->instantiate = sym(f, "fmi2Instantiate");
     *(void **)&f->free_instance = sym(f, "fmi2FreeInstance");
