@@ -16,8 +16,8 @@ scipy.  A ``sources.sha256`` stamp in the destination records what was built,
 so that ``nanopos run`` can rebuild when the sources change.
 
 After the pythonfmu FMUs, the native (C) twins of ``fmus/native/<Model>/`` are
-built with the system C compiler into ``<dest>/native/`` (fmus/native/build_native.py);
-without a C compiler that is said and skipped.  A native model that does not
+built into ``<dest>/native/`` for linux64, win64 and darwin64 (zig's C compiler;
+fmus/native/build_native.py); without a C compiler that is said and skipped.  A native model that does not
 compile is reported (exit status 1) and its old FMU removed; the pythonfmu FMUs
 are built all the same.
 """
@@ -174,6 +174,68 @@ def stage_fmu_sources(script: Path, tmp: Path, digest: str) -> tuple[Path, Path]
     return tmp / private, staged
 
 
+def settle_model_description(fmu: Path, script: Path, model: str) -> str:
+    """Rewrite what pythonfmu 0.7.0 writes untrustworthily in ``fmu``'s modelDescription.xml
+    (in place) and return the GUID:
+
+    * every Real start as ``repr`` of the declared double (pythonfmu writes 15 significant
+      digits: 471.238898038469 for 471.23889803846896); a start that is not the declared one
+      to 1e-14 is an error naming the variable;
+    * the GUID (pythonfmu: a new time-based uuid1 every build) derived from the archive:
+      sha256 of the description without its GUID and date and of every other file, so the
+      same sources and declaration give the same GUID.
+
+    pythonfmu 0.7.0's binary passes ``instance_name``, ``resources`` and ``visible`` to the
+    slave at fmi2Instantiate, not the GUID it was given: the slave cannot refuse a wrong
+    one (docs/drop-in.md)."""
+    import zipfile
+    from xml.etree import ElementTree as ET
+
+    _native()
+    import codegen
+
+    try:
+        _, variables = codegen.read_declaration(script, model)
+    except ValueError as exc:  # a script without a VARIABLES list (benchmarks): the GUID only
+        if "no module-level VARIABLES" not in str(exc):
+            raise
+        variables = []
+    starts = {v.name: v.start for v in variables if v.type == "Real"}
+    with zipfile.ZipFile(fmu) as z:
+        entries = [(info, z.read(info)) for info in z.infolist()]
+    md = next(data for info, data in entries if info.filename == "modelDescription.xml")
+    root = ET.fromstring(md)
+    for sv in root.iter("ScalarVariable"):
+        real, name = sv.find("Real"), sv.get("name")
+        if real is None or real.get("start") is None or name not in starts:
+            continue
+        written, declared = float(real.get("start")), float(starts[name])
+        if abs(written - declared) > 1e-14 * abs(declared):
+            raise ValueError(f"{fmu.name}: {name}: start {real.get('start')} in the modelDescription, "
+                             f"{starts[name]} declared")
+        real.set("start", starts[name])
+    h = hashlib.sha256(model.encode())
+    date = root.get("generationDateAndTime")
+    root.set("guid", "")
+    root.attrib.pop("generationDateAndTime", None)
+    h.update(ET.tostring(root))
+    for info, data in sorted(entries, key=lambda e: e[0].filename):
+        if info.filename != "modelDescription.xml":
+            h.update(info.filename.encode() + b"\0" + hashlib.sha256(data).digest())
+    x = h.hexdigest()
+    guid = f"{{{x[0:8]}-{x[8:12]}-{x[12:16]}-{x[16:20]}-{x[20:32]}}}"
+    root.set("guid", guid)
+    if date:
+        root.set("generationDateAndTime", date)
+    text = b'<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
+    part = fmu.with_suffix(".settled")
+    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+        for info, data in entries:
+            z.writestr(info, text if info.filename == "modelDescription.xml" else data)
+    os.replace(part, fmu)
+    return guid
+
+
 def expected_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
     return {model_name(s): Path(dest) / f"{model_name(s)}.fmu" for s in fmu_scripts()}
 
@@ -227,6 +289,7 @@ def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: b
                     pkg, staged = stage_fmu_sources(script, stage, digest)
                     tmp_fmu = Path(tmp) / f"{name}.fmu"
                     FmuBuilder.build_FMU(staged, dest=tmp_fmu, project_files=[pkg], **OPTIONS)
+                    settle_model_description(tmp_fmu, script, name)
                 finally:
                     sys.path.remove(str(stage))
                 out = dest / f"{name}.fmu"

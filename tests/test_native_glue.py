@@ -103,15 +103,13 @@ def test_archive_has_binary_sources_and_description(model):
 @pytest.mark.parametrize("model", MODELS)
 def test_same_variables_as_the_pythonfmu_twin(model):
     """Both modelDescriptions come from the script's VARIABLES: the same name, value
-    reference, type, causality, variability, initial, unit, description and start.
-    Starts to 1e-14 relative: pythonfmu writes 15 significant digits (phi3 =
-    471.238898038469 for 471.23889803846896), the native one the shortest exact repr."""
+    reference, type, causality, variability, initial, unit, description and start (the
+    start exactly: both write the shortest exact repr; build_fmus.settle_model_description
+    rewrites pythonfmu's 15 significant digits)."""
     nat, py = model_variables(native_fmu(model)), model_variables(python_fmu(model))
     assert [v["name"] for v in nat] == [v["name"] for v in py]
     for a, b in zip(nat, py, strict=True):
-        sa, sb = a.pop("start"), b.pop("start")
         assert a == b
-        assert sa == pytest.approx(sb, rel=1e-14, abs=0.0), a["name"]
 
 
 @pytest.mark.parametrize("model", MODELS)

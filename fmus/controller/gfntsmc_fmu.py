@@ -39,10 +39,10 @@ def _s(j):
 VARIABLES = [
     *_slave.controller_ports("higher derivatives taken as 0"),
     *[_slave.Port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
-                  getter=_s(j), in_core_state=True)
+                  unit="1", getter=_s(j), in_core_state=True)
       for j in range(1, 10)],
     _slave.Port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
-                getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0,
+                unit="1/s", getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0,
                 in_core_state=True),
     *_slave.params_from_specs(_core.Gfntsmc, _core.PARAM_SPECS, CHECKS),
 ]

@@ -17,10 +17,11 @@ _D = _core.PpfI.PARAM_DEFAULTS
 #: the ports and parameters, in value-reference order (the native twin is generated from them)
 VARIABLES = [
     *_slave.controller_ports("not used by PPF-I"),
-    _slave.Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", None, _slave.nonneg),
+    _slave.Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", "1/s2",
+                 _slave.nonneg),
     _slave.Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s",
                  _slave.positive),
-    _slave.Param("ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", None,
+    _slave.Param("ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", "1/s2",
                  _slave.positive),
     _slave.Param("KI", _D["KI"], "integral tracking gain (backward difference)", "1/s", _slave.nonneg),
     _slave.Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "

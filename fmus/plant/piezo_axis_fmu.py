@@ -68,7 +68,7 @@ def _bench_params() -> list:
         _slave.Param("sensor_bw", d["sensor_bw"], "sensor bandwidth, first order (0: ideal)", "Hz",
                      _slave.nonneg),
         _slave.Param("noise_density", d["noise_density"], "sensor noise density [um/sqrt(Hz)] over its "
-                     "bandwidth (0: none; adds to noise_std)", None, _slave.nonneg),
+                     "bandwidth (0: none; adds to noise_std)", "um/sqrt(Hz)", _slave.nonneg),
     ]
 
 

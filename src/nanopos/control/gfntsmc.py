@@ -85,7 +85,7 @@ RC_LEAD_MAX = 64
 PARAM_SPECS = {
     "ki_e": ("integral action on the tracking error: the law tracks y_ref + x_I, dx_I/dt = ki_e "
              "(y_ref - y) (0: off)", "1/s", "real"),
-    "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", None,
+    "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", "1/s2",
               "real"),
     "rc_period": ("repetitive control: period of the scan it learns (0: off); the law tracks "
                   "y_ref + c, c learned from the error one period earlier", "s", "real"),
@@ -101,8 +101,8 @@ PARAM_SPECS = {
     **{f"p{i}": (f"numerator of the exponent p{i}/q{i} (paper index, n = 10; order n uses p(10-n)..p8)",
                  None, "integer") for i in range(9)},
     **{f"q{i}": (f"denominator of the exponent p{i}/q{i}", None, "integer") for i in range(9)},
-    "phi2": ("reaching-law gain of [s]^(lam1/lam2)", None, "real"),
-    "phi3": ("reaching-law gain of [s]^(lam3/lam4)", None, "real"),
+    "phi2": ("reaching-law gain of [s]^(lam1/lam2)", "1/s", "real"),  # s is dimensionless, as phi1
+    "phi3": ("reaching-law gain of [s]^(lam3/lam4)", "1/s", "real"),
     **{f"lam{i}": (f"reaching-law exponent integer lambda_{i} (odd)", None, "integer") for i in range(1, 5)},
     **COMMON_SPECS,
 }

@@ -83,6 +83,8 @@ UNITS = {
     "A": dict(A=1),
     "F": dict(kg=-1, m=-2, s=4, A=2),
     "1": dict(),
+    "1/s2": dict(s=-2),
+    "um/sqrt(Hz)": dict(),  # m s^(1/2): no integer exponents for a BaseUnit, the name only
 }
 
 
