@@ -28,6 +28,7 @@
  *     debug logging on and its category enabled, as the FMI 2.0 twin).
  * The messages are the FMI 2.0 twin's with the fmi3 function names.
  */
+#include "fmu_visibility.h" /* first: only the fmi3* functions (FMI3_EXPORT) are exported */
 #include <math.h>
 #include <stdarg.h>
 #include <stdint.h>

@@ -1,4 +1,5 @@
 /* The pointer table of one native FMU library (handles.h). */
+#include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include "handles.h"
 
 #include <stdint.h>

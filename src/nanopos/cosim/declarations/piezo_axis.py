@@ -56,7 +56,7 @@ def _bench_params() -> list:
         _d.Param("sensor_bw", d["sensor_bw"], "sensor bandwidth, first order (0: ideal)", "Hz",
                      _d.nonneg),
         _d.Param("noise_density", d["noise_density"], "sensor noise density [um/sqrt(Hz)] over its "
-                     "bandwidth (0: none; adds to noise_std)", None, _d.nonneg),
+                     "bandwidth (0: none; adds to noise_std)", "um/sqrt(Hz)", _d.nonneg),
     ]
 
 
