@@ -10,10 +10,16 @@
  * last step, record row N.  The first status worse than fmi2Warning stops the
  * loop and is reported with the step, the FMU and the call.
  *
+ * Also here: the memory callbacks the native case runner (nanopos.cosim.native_run)
+ * hands to the FMUs, plain calloc/free that count their calls, so that a host can
+ * check that no allocation happens while the loop steps (the counters are process
+ * wide and not atomic: one case at a time per process, as in every executor).
+ *
  * Built by fmus/native/build_native.py next to the native FMUs
  * (build/fmus/native/libnanopos_loop.so); gcc -std=c99, no dependencies.
  */
 #include <stddef.h>
+#include <stdlib.h>
 #include <string.h>
 
 #if defined(_WIN32)
@@ -114,4 +120,26 @@ LOOP_EXPORT int nanopos_run_loop(LoopComp *comps, int n_comps, const int *rec_co
     }
     if (last) record(comps, rec_comp, rec_kind, rec_idx, n_rec, rows + (size_t)k_end * (size_t)n_rec);
     return 0;
+}
+
+/* ---- counting memory callbacks (fmi2CallbackAllocateMemory / fmi2CallbackFreeMemory) ---- */
+static unsigned long n_allocs = 0, n_frees = 0;
+
+LOOP_EXPORT void *nanopos_loop_calloc(size_t n, size_t size)
+{
+    n_allocs++;
+    return calloc(n, size);
+}
+
+LOOP_EXPORT void nanopos_loop_free(void *p)
+{
+    if (p != NULL) n_frees++;
+    free(p);
+}
+
+/* the calls to nanopos_loop_calloc / nanopos_loop_free (non-NULL) so far in this process */
+LOOP_EXPORT void nanopos_loop_alloc_counts(unsigned long *allocs, unsigned long *frees)
+{
+    *allocs = n_allocs;
+    *frees = n_frees;
 }

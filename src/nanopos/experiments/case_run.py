@@ -7,7 +7,12 @@ from __future__ import annotations
 import math
 import time
 
-__all__ = ["case_context", "case_info", "run_one"]
+__all__ = ["case_context", "case_info", "run_one", "FAST_NATIVE"]
+
+#: native FMUs with the compiled loop run through :func:`nanopos.cosim.native_run.simulate_native`
+#: (the master's FMI calls without its per-case binding cost; bit-identical results); False:
+#: always :func:`nanopos.cosim.master.cosimulate` (the benchmarks compare the two)
+FAST_NATIVE = True
 
 
 def case_context(sc) -> dict:
@@ -40,6 +45,11 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
 
     logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
+    if FAST_NATIVE:
+        from ..cosim.native_run import native_loop_available, simulate_native
+
+        if native_loop_available([p for p, _ in comps.values()]):
+            cosimulate = simulate_native  # noqa: F811 - the same contract, less per case
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()
     try:
