@@ -26,7 +26,9 @@ their messages are the master's.  :data:`STATS` counts fast runs and fallbacks.
 
 Real-time readiness: the stepping loop allocates nothing; :func:`alloc_counts` gives
 the process's calls of the counting allocator, and :data:`STATS` ``["loop_allocs"]``
-the calls made while the last loop stepped (tests/native/test_native_no_alloc.py).
+the calls made while the last loop stepped (tests/native/test_native_no_alloc.py);
+``["loop_s"]`` the time spent in the stepping loop so far (the benchmarks' "share of time
+in stepping").
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import ctypes
 import os
 import pathlib
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +55,7 @@ from .master import (
 
 __all__ = ["simulate_native", "native_loop_available", "NativeFmu", "alloc_counts", "STATS"]
 
-STATS = {"fast": 0, "fallback": 0, "loop_allocs": None}
+STATS = {"fast": 0, "fallback": 0, "loop_allocs": None, "loop_s": 0.0}
 
 _C = ctypes
 _P, _U, _D, _I, _S = _C.c_void_p, _C.c_uint, _C.c_double, _C.c_int, _C.c_size_t
@@ -357,9 +360,11 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
         fail_step, fail_comp, fail_call = _C.c_long(), _I(), _I()
         a0, f0 = _C.c_ulong(), _C.c_ulong()
         loop.counts(_C.byref(a0), _C.byref(f0))
+        t0 = time.perf_counter()
         st = loop.run(arr, len(plan.order), plan.rec_comp, plan.rec_kind, plan.rec_idx, plan.n_rec,
                       t_start, h, 0, n_steps, 1, rows.ctypes.data_as(_C.POINTER(_D)), _C.byref(fail_step),
                       _C.byref(fail_comp), _C.byref(fail_call))
+        STATS["loop_s"] += time.perf_counter() - t0
         a1, f1 = _C.c_ulong(), _C.c_ulong()
         loop.counts(_C.byref(a1), _C.byref(f1))
         STATS["loop_allocs"] = (a1.value - a0.value) + (f1.value - f0.value)

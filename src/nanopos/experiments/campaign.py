@@ -29,9 +29,19 @@ from pathlib import Path
 from .executors import case_context, make_executor
 from .results import write_cases_table, write_csv
 
-__all__ = ["run_scenario", "ResumeError", "clean_stale", "pid_alive", "select_traced"]
+__all__ = ["run_scenario", "ResumeError", "clean_stale", "pid_alive", "select_traced", "remove_active_tmp"]
 
 _STALE = re.compile(r"^\.(?P<name>.+)\.(tmp|old)-(?P<pid>\d+)$")
+
+
+_ACTIVE_TMP: set = set()  # the temporary results folders of the runs in progress in this process
+
+
+def remove_active_tmp():
+    """Remove the temporary results folders of the runs in progress (an interrupt's
+    watchdog, which cannot wait for the run's own ``finally``); journals are kept."""
+    for p in list(_ACTIVE_TMP):
+        shutil.rmtree(p, ignore_errors=True)
 
 
 class ResumeError(RuntimeError):
@@ -166,6 +176,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     ctx = case_context(sc)
     todo = {i: sc.cases[i] for i in range(n) if i not in journal.done}
     tmp = out_root / f".{sc.name}.tmp-{os.getpid()}"
+    _ACTIVE_TMP.add(tmp)
     ex = None
     ok = False
     workers = jobs
@@ -258,6 +269,7 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
         if ex is not None:
             ex.close(kill=True)
         shutil.rmtree(tmp, ignore_errors=True)
+        _ACTIVE_TMP.discard(tmp)
         if ok:
             journal.remove()
         else:

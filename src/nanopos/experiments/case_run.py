@@ -5,14 +5,16 @@ request, the recorded trace; the caller writes the CSV)."""
 from __future__ import annotations
 
 import math
+import os
 import time
 
-__all__ = ["case_context", "case_info", "run_one", "FAST_NATIVE"]
+__all__ = ["case_context", "case_info", "run_one", "run_batch", "FAST_NATIVE"]
 
 #: native FMUs with the compiled loop run through :func:`nanopos.cosim.native_run.simulate_native`
-#: (the master's FMI calls without its per-case binding cost; bit-identical results); False:
-#: always :func:`nanopos.cosim.master.cosimulate` (the benchmarks compare the two)
-FAST_NATIVE = True
+#: (the master's FMI calls without its per-case binding cost; bit-identical results); False
+#: (or ``NANOPOS_FAST_NATIVE=0`` in the environment of the worker processes): always
+#: :func:`nanopos.cosim.master.cosimulate` (benchmarks/sweep_scaling.py compares the two)
+FAST_NATIVE = os.environ.get("NANOPOS_FAST_NATIVE", "1") != "0"
 
 
 def case_context(sc) -> dict:
@@ -70,3 +72,12 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
         info["csv"] = f"{case.id}.csv"
         return info, res
     return info, None
+
+
+def run_batch(ctx: dict, batch, fmus: dict, traces: bool):
+    """Run the cases ``batch = [(index, case), ...]`` one after the other (one task of an
+    executor); returns ``([(index, info, trace or None), ...], elapsed_s)``, the elapsed
+    time measured around the whole batch (the per-case cost the batch size follows)."""
+    t0 = time.perf_counter()
+    out = [(i, *run_one(ctx, case, fmus, traces)) for i, case in batch]
+    return out, time.perf_counter() - t0

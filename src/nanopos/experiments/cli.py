@@ -17,8 +17,11 @@ existing results folder is replaced only by a complete one.
 Exit codes: 0 all cases ran; 2 bad scenario or arguments, or a filesystem failure
 (one line naming the path and the cause); 3 some case failed (an FMU error or
 divergence: the results are still written, the failure is in metrics.json and the
-report); 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
-folder left, earlier results kept; ``--resume`` continues); 1 any other error.
+report); 4 the Dask scheduler was lost mid-run (one line naming it; the finished cases
+are in the journal, ``--resume`` continues); 130 / 143 interrupted by SIGINT / SIGTERM
+(workers ended, no temporary folder left, earlier results kept; ``--resume``
+continues; the run ends within 2 s of the signal, see :func:`_arm_deadline`); 1 any
+other error.
 """
 
 from __future__ import annotations
@@ -54,7 +57,51 @@ class Terminated(BaseException):
 
 
 def _on_sigterm(signum, frame):
+    _arm_deadline(143, "terminated")
     raise Terminated()
+
+
+def _on_sigint(signum, frame):
+    _arm_deadline(130, "interrupted")
+    raise KeyboardInterrupt()
+
+
+#: after SIGINT / SIGTERM the run's own cleanup (workers killed, temporary folders removed)
+#: has this long; then a watchdog thread does it the hard way and exits (issue 22 D6)
+DEADLINE_S = 1.2
+
+
+def _arm_deadline(status: int, what: str):
+    """Start (once) the watchdog that ends the process ``DEADLINE_S`` after a signal
+    whatever the main thread is doing (waiting on a worker pool's threads, a Dask
+    cluster's shutdown): every descendant process SIGKILLed, the run's temporary folders
+    removed (the resume journal kept), the usual message, exit ``status``."""
+    import threading
+
+    if getattr(_arm_deadline, "armed", False) or not _AS_PROGRAM:
+        return
+    _arm_deadline.armed = True
+    out = getattr(_arm_deadline, "out", "results")
+
+    def fire():
+        time.sleep(DEADLINE_S)
+        from .campaign import remove_active_tmp
+        from .executors import kill_descendants
+
+        try:
+            kill_descendants()
+            remove_active_tmp()
+            remove = getattr(_run_tmpdir, "remove_dir", None)
+            if remove is not None:
+                remove()
+            if not getattr(_arm_deadline, "said", False):
+                print(f"\n{what}: earlier results kept; `--resume` continues from the journal in {out}",
+                      file=sys.stderr)
+            sys.stderr.flush()
+        finally:
+            os._exit(status)
+
+    threading.Thread(target=fire, name="nanopos-deadline", daemon=True).start()
 
 
 def _run_tmpdir():
@@ -83,6 +130,7 @@ def _run_tmpdir():
 
     atexit.register(_remove)
     _run_tmpdir.remove = _remove
+    _run_tmpdir.remove_dir = lambda: shutil.rmtree(d, ignore_errors=True)
     return d
 
 
@@ -93,24 +141,43 @@ def cmd_run(args) -> int:
         print(f"error: --jobs = {args.jobs} must be >= 1", file=sys.stderr)
         return 2
     _run_tmpdir()
-    prev = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    _arm_deadline.out = args.out
+    main = _main_thread()
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
+    prev_int = signal.signal(signal.SIGINT, _on_sigint) if main else None
     try:
         return _run(args)
     except KeyboardInterrupt:
+        _end_workers()
+        _arm_deadline.said = True
         print(f"\ninterrupted: earlier results kept; `--resume` continues from the journal in {args.out}",
               file=sys.stderr)
         return 130
     except Terminated:
+        _end_workers()
+        _arm_deadline.said = True
         print(f"terminated: earlier results kept; `--resume` continues from the journal in {args.out}",
               file=sys.stderr)
         return 143
     finally:
         if prev is not None:
             signal.signal(signal.SIGTERM, prev)
+        if prev_int is not None:
+            signal.signal(signal.SIGINT, prev_int)
+
+
+def _end_workers():
+    """After an interrupt: no worker process outlives the run (the executors' close
+    killed theirs; this catches one being spawned at that moment, Dask's nannies)."""
+    from .executors import kill_descendants, resource_tracker_pid
+
+    if _AS_PROGRAM:  # never from main() called in another program (its own children are its own)
+        kill_descendants(keep=[resource_tracker_pid()])
 
 
 def _run(args) -> int:
     from .campaign import ResumeError, run_scenario
+    from .executors import SchedulerLost
 
     try:
         sc, fmus = _validate(args.scenario, args.samples, args.force, args.fmus)
@@ -125,6 +192,10 @@ def _run(args) -> int:
     except ResumeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except SchedulerLost as exc:
+        print(f"error: {exc}; the finished cases are kept in the journal in {args.out}, "
+              "`--resume` continues", file=sys.stderr)
+        return 4
     failed = [r["id"] for r in results if r["status"] != "ok"]
     print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
@@ -187,6 +258,7 @@ def cmd_report(args) -> int:
 
 
 _T_START = time.perf_counter()
+_AS_PROGRAM = False  # True in the `nanopos` command (console_main): the process is the run's own
 
 
 _STALE_TMP = __import__("re").compile(r"^nanopos-(?P<pid>\d+)$")
@@ -277,6 +349,8 @@ def console_main():
     extracted FMUs are removed first (the exit may skip the atexit handlers)."""
     from ..cosim.fmi_host import exit_process
 
+    global _AS_PROGRAM
+    _AS_PROGRAM = True
     try:
         rc = main()
     except KeyboardInterrupt:  # outside a run (e.g. while building the FMUs)
@@ -284,7 +358,7 @@ def console_main():
     remove = getattr(_run_tmpdir, "remove", None)
     if remove is not None:
         remove()
-    exit_process(rc)
+    exit_process(rc)  # after an interrupt the watchdog (_arm_deadline) bounds this exit too
 
 
 if __name__ == "__main__":

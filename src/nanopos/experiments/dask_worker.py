@@ -4,8 +4,8 @@ that the plugin and the task share this module's state).
 :class:`FmuFiles` is a worker plugin carrying the FMU files' bytes: at setup on each
 worker (and on every worker that joins later, e.g. one restarted after a loss) it
 writes them into the worker's local directory and points FMU extraction there;
-:func:`dask_case` runs one case with those files.  No filesystem shared with the
-submitting machine is needed.
+:func:`dask_batch` runs a batch of cases (:func:`dask_case` one case) with those
+files.  No filesystem shared with the submitting machine is needed.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .case_run import run_one
+from .case_run import run_batch, run_one
 
-__all__ = ["FmuFiles", "dask_case"]
+__all__ = ["FmuFiles", "dask_case", "dask_batch"]
 
 _WORKER_FMUS: dict[str, dict] = {}  # digest -> {model: path} on this worker
 
@@ -58,3 +58,10 @@ def dask_case(ctx, case, digest, traces):
     if fmus is None:
         raise RuntimeError(f"the nanopos FMU plugin {digest} is not set up on this worker")
     return run_one(ctx, case, fmus, traces)
+
+
+def dask_batch(ctx, batch, digest, traces):
+    fmus = _WORKER_FMUS.get(digest)
+    if fmus is None:
+        raise RuntimeError(f"the nanopos FMU plugin {digest} is not set up on this worker")
+    return run_batch(ctx, batch, fmus, traces)
