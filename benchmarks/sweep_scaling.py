@@ -2,6 +2,15 @@
 """Sweep throughput: cases per second for the local process pool and for Dask.
 
     python benchmarks/sweep_scaling.py [--samples 4] [--repeats 2] [--fmus pythonfmu|native]
+    python benchmarks/sweep_scaling.py --fmus native            # 1,250 samples = 20,000 cases
+
+With ``--fmus native`` (issue 24) it first measures, in this process and side by side
+on the same ``--baseline-cases`` cases, the cost of one case on the path of before
+(``nanopos.cosim.master.cosimulate`` through fmpy, ``NANOPOS_FAST_NATIVE=0``) and on
+the native case runner (``nanopos.cosim.native_run``): per case the total, the time
+in the stepping loop and the rest (the per-case overhead), and the share of time in
+stepping.  Then the throughput of "today's" executor path (the local pool, 2 workers,
+one case per task, the master) on those cases beside the batched one, and their ratio.
 
 Runs the first ``--samples`` plants of scenarios/montecarlo.toml (16 cases each:
 4 controllers x feedforward on/off x 50 / 200 Hz, 2000 / 1100 steps) with
@@ -41,8 +50,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from nanopos.experiments import case_run  # noqa: E402
 from nanopos.experiments.case_run import case_context  # noqa: E402
-from nanopos.experiments.executors import DaskExecutor, LocalPool  # noqa: E402
+from nanopos.experiments.executors import Batches, DaskExecutor, LocalPool  # noqa: E402
 from nanopos.experiments.runner import fmu_paths  # noqa: E402
 from nanopos.experiments.scenario import FMU_KINDS, check_against_fmus, load_scenario  # noqa: E402
 
@@ -94,15 +104,58 @@ def timed(ex, ctx, cases):
     return dt, done.count("ok")
 
 
+def in_process(ctx, cases, fmus, fast: bool) -> dict:
+    """Per-case cost in this process (CPU time, less disturbed by the other work of a
+    shared machine than wall time): total, in the stepping loop (native runner only)."""
+    from nanopos.cosim import native_run
+    from nanopos.experiments.case_run import run_one
+
+    case_run.FAST_NATIVE = fast
+    try:
+        run_one(ctx, cases[0], fmus, False)  # bindings, plans, extraction: once per process
+        loop0 = native_run.STATS["loop_s"]
+        c0, w0 = time.process_time(), time.perf_counter()
+        for c in cases:
+            run_one(ctx, c, fmus, False)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        loop = native_run.STATS["loop_s"] - loop0
+    finally:
+        case_run.FAST_NATIVE = True
+    n = len(cases)
+    return {"cpu_ms": 1e3 * cpu / n, "wall_ms": 1e3 * wall / n, "loop_ms": 1e3 * loop / n if fast else None}
+
+
+def baseline(ctx, cases, fmus, sc_step):
+    """Side by side, in this process: the case cost before (master through fmpy) and now."""
+    old = in_process(ctx, cases, fmus, fast=False)
+    new = in_process(ctx, cases, fmus, fast=True)
+    steps = sum(round(c.t_stop / sc_step) for c in cases) / len(cases)
+    print(f"\nper case, in this process ({len(cases)} cases, {steps:.0f} steps each on average; CPU time):")
+    print(f"  before (master via fmpy):   {old['cpu_ms']:6.2f} ms   (wall {old['wall_ms']:6.2f} ms)")
+    print(f"  native case runner:         {new['cpu_ms']:6.2f} ms   (wall {new['wall_ms']:6.2f} ms), "
+          f"of which {new['loop_ms']:.2f} ms in the stepping loop (wall)")
+    over = new["wall_ms"] - new["loop_ms"]
+    print(f"  per-case overhead now: {over:.2f} ms (wall, outside the stepping loop); share of time in "
+          f"stepping {100 * new['loop_ms'] / new['wall_ms']:.0f} %; per case "
+          f"{old['cpu_ms'] / new['cpu_ms']:.1f}x less CPU")
+    return old, new
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--samples", type=int, default=4, help="plants of montecarlo.toml (16 cases each)")
+    ap.add_argument("--samples", type=int, default=None,
+                    help="plants of montecarlo.toml (16 cases each; default 4, with --fmus native 1250)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--fmus", default="pythonfmu", choices=FMU_KINDS, help="FMU kind (default pythonfmu)")
+    ap.add_argument("--baseline-cases", type=int, default=1600,
+                    help="native: cases of the side-by-side comparison with the path of before "
+                         "(default 1600)")
     args = ap.parse_args(argv)
+    if args.samples is None:
+        args.samples = 1250 if args.fmus == "native" else 4
 
     fmus = _fmus(args.fmus)
-    sc = load_scenario(ROOT / "scenarios" / "montecarlo.toml", samples=args.samples)
+    sc = load_scenario(ROOT / "scenarios" / "montecarlo.toml", samples=args.samples, force=True)
     check_against_fmus(sc, fmus)
     ctx = case_context(sc)
     cases = dict(enumerate(sc.cases))
@@ -112,6 +165,31 @@ def main(argv=None):
     print(f"{n} cases ({steps} steps) of scenarios/montecarlo.toml, FMU kind {args.fmus}, "
           f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
           "(1/5/15 min)")
+
+    before = None
+    if args.fmus == "native":
+        nb = min(args.baseline_cases, n)
+        sub = sc.cases[:nb]
+        baseline(ctx, sub[: max(16, nb // 4)], fmus, sc.step)
+        # today's executor path: one case per task, the master (its workers get NANOPOS_FAST_NATIVE=0)
+        os.environ["NANOPOS_FAST_NATIVE"] = "0"
+        try:
+            old_pool = LocalPool(fmus, 2, in_process=False, batch_s=0)
+            timed(old_pool, ctx, {0: sc.cases[0], 1: sc.cases[1]})
+        finally:
+            del os.environ["NANOPOS_FAST_NATIVE"]
+        new_pool = LocalPool(fmus, 2, in_process=False)
+        timed(new_pool, ctx, {0: sc.cases[0], 1: sc.cases[1]})
+        try:
+            t_old = min(timed(old_pool, ctx, dict(enumerate(sub)))[0] for _ in range(args.repeats))
+            t_new = min(timed(new_pool, ctx, dict(enumerate(sub)))[0] for _ in range(args.repeats))
+        finally:
+            old_pool.close()
+            new_pool.close()
+        before = nb / t_old
+        print(f"\nlocal pool, 2 workers, the same {nb} cases: before (one case per task, master via fmpy) "
+              f"{before:.0f} cases/s ({t_old:.2f} s), now (batched, native case runner) {nb / t_new:.0f} "
+              f"cases/s ({t_new:.2f} s): {t_old / t_new:.1f}x (target >= 5x)")
 
     configs = [("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
     execs, startup = {}, {}
@@ -163,10 +241,19 @@ def main(argv=None):
     print(f"no-op tasks on 2 workers: Dask {sched_rate:.0f} tasks/s, local pool {pool_rate:.0f} tasks/s: "
           f"dispatch {1e3 / sched_rate:.2f} vs {1e3 / pool_rate:.2f} ms per case")
     e2 = s_dask / 2.0
-    print(f"projection (rate(N) = min(N x {rate[('dask', 1)]:.2f} x {e2:.2f}, {sched_rate:.0f})):")
-    for nw in (1, 2, 4, 8, 16, 32, 64, 128):
-        r = min(nw * rate[("dask", 1)] * e2 if nw > 1 else rate[("dask", 1)], sched_rate)
-        print(f"  {nw:4d} workers: {r:8.1f} cases/s, 10,000 cases in {10000 / r / 60:6.1f} min")
+    case_s = 1.0 / rate[("dask", 1)]  # one worker's cost of a case, Dask path included
+    batch = max(1, min(int(Batches.TARGET_S / case_s), Batches.MAX_SIZE))
+    cap = sched_rate * batch
+    print(f"batches: {batch} cases per task at {1e3 * case_s:.2f} ms per case (Batches.TARGET_S = "
+          f"{Batches.TARGET_S} s of work per task): the scheduler's cap is {sched_rate:.0f} tasks/s x "
+          f"{batch} = {cap:.0f} cases/s (one case per task: {sched_rate:.0f} cases/s)")
+    print(f"projection (rate(N) = min(N x {rate[('dask', 1)]:.2f} x {e2:.2f}, {cap:.0f})):")
+    for nw in (1, 2, 4, 8, 16, 32, 64, 128, 256):
+        r = min(nw * rate[("dask", 1)] * e2 if nw > 1 else rate[("dask", 1)], cap)
+        print(f"  {nw:4d} workers: {r:9.1f} cases/s, 100,000 cases in {100000 / r / 60:7.2f} min")
+    if before is not None:
+        print(f"\nthroughput on the native FMUs, 2 workers: local pool {rate[('local', 2)]:.0f} cases/s, "
+              f"{rate[('local', 2)] / before:.1f}x the path of before ({before:.0f} cases/s)")
     return 0
 
 
