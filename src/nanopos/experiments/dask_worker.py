@@ -16,9 +16,12 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from ..cosim.master import LOOP_LIBRARY
 from .case_run import run_batch, run_one
 
-__all__ = ["FmuFiles", "dask_case", "dask_batch"]
+__all__ = ["FmuFiles", "dask_case", "dask_batch", "LOOP_KEY"]
+
+LOOP_KEY = "__nanopos_loop__"  # the compiled step loop among the blobs (native FMUs)
 
 _WORKER_FMUS: dict[str, dict] = {}  # digest -> {model: path} on this worker
 
@@ -38,10 +41,11 @@ class FmuFiles(WorkerPlugin):
         (d / "tmp").mkdir(parents=True, exist_ok=True)
         paths = {}
         for m, b in self.blobs.items():
-            p = d / f"{m}.fmu"
+            p = d / (LOOP_LIBRARY if m == LOOP_KEY else f"{m}.fmu")
             if not p.is_file() or p.stat().st_size != len(b):
                 p.write_bytes(b)
-            paths[m] = str(p)
+            if m != LOOP_KEY:
+                paths[m] = str(p)
         tempfile.tempdir = str(d / "tmp")  # extracted FMUs go beside them
         _WORKER_FMUS[self.digest] = paths
 

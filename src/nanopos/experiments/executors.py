@@ -262,7 +262,17 @@ class Batches:
 
 # ---- Dask -------------------------------------------------------------------------
 def _fmu_blobs(fmus: dict) -> tuple[str, dict]:
+    """The FMU files' bytes by model name and their digest; with native FMUs also the
+    compiled step loop beside them (key :data:`.dask_worker.LOOP_KEY`), so that a worker
+    runs the native case runner like a local one (without it: the master's Python loop,
+    the same results ~100x slower per step)."""
+    from ..cosim.master import LOOP_LIBRARY
+    from .dask_worker import LOOP_KEY
+
     blobs = {m: Path(p).read_bytes() for m, p in sorted(fmus.items())}
+    dirs = {Path(p).resolve().parent for p in fmus.values()}
+    if len(dirs) == 1 and (next(iter(dirs)) / LOOP_LIBRARY).is_file():
+        blobs[LOOP_KEY] = (next(iter(dirs)) / LOOP_LIBRARY).read_bytes()
     h = hashlib.sha256()
     for m, b in blobs.items():
         h.update(m.encode() + b"\0" + hashlib.sha256(b).digest())
