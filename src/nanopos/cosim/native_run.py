@@ -53,7 +53,7 @@ from .master import (
     steps_of,
 )
 
-__all__ = ["simulate_native", "native_loop_available", "NativeFmu", "alloc_counts", "STATS"]
+__all__ = ["simulate_native", "native_loop_available", "NativeFmu", "Columns", "alloc_counts", "STATS"]
 
 STATS = {"fast": 0, "fallback": 0, "loop_allocs": None, "loop_s": 0.0}
 
@@ -295,15 +295,39 @@ def _free(f: NativeFmu, c):
     f.fn["fmi2FreeInstance"](c)
 
 
+class Columns:
+    """The recorded signals of a run as read-only column views of the loop's rows, by
+    dotted name (``"plant.y"``, ``"time"``), with the types of the result array
+    (Integer as int64, Boolean as bool, cast like :func:`~nanopos.cosim.master._result_array`):
+    what the metrics read, without building the structured array."""
+
+    def __init__(self, rows, rec, variables, t_start, h):
+        self._rows, self._t0, self._h = rows, t_start, h
+        self._idx = {f"{c}.{v}": (j, variables[c][v][1]) for j, (c, v) in enumerate(rec)}
+
+    def __len__(self):
+        return len(self._rows)
+
+    def __getitem__(self, name):
+        if name == "time":
+            return self._t0 + np.arange(len(self._rows)) * self._h
+        j, typ = self._idx[name]
+        col = self._rows[:, j]
+        return col if typ == "Real" else col.astype(_DTYPES[typ])
+
+
 def simulate_native(components: dict, connections, t_start: float, t_stop: float, h: float, record,
-                    coupling: str = "gauss-seidel", order=None, *, instance_prefix: str = "") -> np.ndarray:
+                    coupling: str = "gauss-seidel", order=None, *, instance_prefix: str = "",
+                    columns: bool = False):
     """:func:`~nanopos.cosim.master.cosimulate` for native FMUs (see the module docstring);
-    anything but a clean run is re-run through the master for its error."""
+    anything but a clean run is re-run through the master for its error.  ``columns``:
+    return a :class:`Columns` view instead of the structured array (after a fallback,
+    the master's array, which reads the same)."""
     from .master import cosimulate
 
     try:
         return _simulate(components, connections, t_start, t_stop, h, record, coupling, order,
-                         instance_prefix)
+                         instance_prefix, columns)
     except _Failed:
         pass
     except (ValueError, KeyError, TypeError, OSError):
@@ -313,7 +337,7 @@ def simulate_native(components: dict, connections, t_start: float, t_stop: float
                       instance_prefix=instance_prefix)
 
 
-def _simulate(components, connections, t_start, t_stop, h, record, coupling, order, prefix):
+def _simulate(components, connections, t_start, t_stop, h, record, coupling, order, prefix, columns=False):
     n_steps = steps_of(t_start, t_stop, h)
     fmus = {}
     for name, spec in components.items():
@@ -373,4 +397,6 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
         for name, c in live.items():
             _free(fmus[name], c)
     STATS["fast"] += 1
+    if columns:
+        return Columns(rows[:, :plan.n_rec], plan.rec, plan.variables, t_start, h)
     return _result_array(rows[:, :plan.n_rec], plan.rec, plan.variables, t_start, h, n_steps + 1)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from functools import partial
 
 __all__ = ["case_context", "case_info", "run_one", "run_batch", "FAST_NATIVE"]
 
@@ -51,7 +52,8 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
         from ..cosim.native_run import native_loop_available, simulate_native
 
         if native_loop_available([p for p, _ in comps.values()]):
-            cosimulate = simulate_native  # noqa: F811 - the same contract, less per case
+            # the same contract, less per case; metrics only: column views, no result array
+            cosimulate = partial(simulate_native, columns=not traces)  # noqa: F811
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()
     try:
