@@ -5,11 +5,19 @@ request, the recorded trace; the caller writes the CSV)."""
 from __future__ import annotations
 
 import math
+import os
 import time
+from functools import partial
 
 from . import own_fmu
 
-__all__ = ["case_context", "case_info", "run_one"]
+__all__ = ["case_context", "case_info", "run_one", "run_batch", "FAST_NATIVE"]
+
+#: native FMUs with the compiled loop run through :func:`nanopos.cosim.native_run.simulate_native`
+#: (the master's FMI calls without its per-case binding cost; bit-identical results); False
+#: (or ``NANOPOS_FAST_NATIVE=0`` in the environment of the worker processes): always
+#: :func:`nanopos.cosim.master.cosimulate` (benchmarks/sweep_scaling.py compares the two)
+FAST_NATIVE = os.environ.get("NANOPOS_FAST_NATIVE", "1") != "0"
 
 
 def case_context(sc) -> dict:
@@ -45,6 +53,12 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
     if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook (issue 26)
         return own_fmu.run_isolated(ctx, case, fmus, traces, case_info(case, ctx["step"]))  # a child, timed
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
+    if FAST_NATIVE:
+        from ..cosim.native_run import native_loop_available, simulate_native
+
+        if native_loop_available([p for p, _ in comps.values()]):
+            # the same contract, less per case; metrics only: column views, no result array
+            cosimulate = partial(simulate_native, columns=not traces)  # noqa: F811
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()
     try:
@@ -68,3 +82,12 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
         info["csv"] = f"{case.id}.csv"
         return info, res
     return info, None
+
+
+def run_batch(ctx: dict, batch, fmus: dict, traces: bool):
+    """Run the cases ``batch = [(index, case), ...]`` one after the other (one task of an
+    executor); returns ``([(index, info, trace or None), ...], elapsed_s)``, the elapsed
+    time measured around the whole batch (the per-case cost the batch size follows)."""
+    t0 = time.perf_counter()
+    out = [(i, *run_one(ctx, case, fmus, traces)) for i, case in batch]
+    return out, time.perf_counter() - t0

@@ -22,10 +22,12 @@ non-finite metrics) or diverged (its MAX error above the scan amplitude, or clam
 more than 5 % of its measured steps): the results are still written, the status is in
 metrics.json and the report; a run whose cases *all* failed goes to
 ``<out>/<scenario>.failed/`` when ``<out>/<scenario>/`` holds earlier results, which it
-never replaces; 130 / 143 interrupted by SIGINT / SIGTERM (workers ended, no temporary
-folder left, earlier results kept; ``--resume`` continues); 1 any other error.
-A refused cluster (TLS asked for without certificates, a certificate file missing or
-unreadable, a refused TLS handshake, a scheduler not reachable within
+never replaces; 4 the Dask scheduler was lost mid-run (one line naming it; the finished
+cases are in the journal, ``--resume`` continues); 130 / 143 interrupted by SIGINT /
+SIGTERM (workers ended, no temporary folder left, earlier results kept; ``--resume``
+continues; the run ends within 2 s of the signal, see :func:`_arm_deadline`); 1 any
+other error.  A refused cluster (TLS asked for without certificates, a certificate file
+missing or unreadable, a refused TLS handshake, a scheduler not reachable within
 ``--scheduler-timeout`` seconds) is exit 2 too, with one line naming the scheduler or file.
 """
 
@@ -63,7 +65,51 @@ class Terminated(BaseException):
 
 
 def _on_sigterm(signum, frame):
+    _arm_deadline(143, "terminated")
     raise Terminated()
+
+
+def _on_sigint(signum, frame):
+    _arm_deadline(130, "interrupted")
+    raise KeyboardInterrupt()
+
+
+#: after SIGINT / SIGTERM the run's own cleanup (workers killed, temporary folders removed)
+#: has this long; then a watchdog thread does it the hard way and exits (issue 22 D6)
+DEADLINE_S = 1.2
+
+
+def _arm_deadline(status: int, what: str):
+    """Start (once) the watchdog that ends the process ``DEADLINE_S`` after a signal
+    whatever the main thread is doing (waiting on a worker pool's threads, a Dask
+    cluster's shutdown): every descendant process SIGKILLed, the run's temporary folders
+    removed (the resume journal kept), the usual message, exit ``status``."""
+    import threading
+
+    if getattr(_arm_deadline, "armed", False) or not _AS_PROGRAM:
+        return
+    _arm_deadline.armed = True
+    out = getattr(_arm_deadline, "out", "results")
+
+    def fire():
+        time.sleep(DEADLINE_S)
+        from .campaign import remove_active_tmp
+        from .executors import kill_descendants
+
+        try:
+            kill_descendants()
+            remove_active_tmp()
+            remove = getattr(_run_tmpdir, "remove_dir", None)
+            if remove is not None:
+                remove()
+            if not getattr(_arm_deadline, "said", False):
+                print(f"\n{what}: earlier results kept; `--resume` continues from the journal in {out}",
+                      file=sys.stderr)
+            sys.stderr.flush()
+        finally:
+            os._exit(status)
+
+    threading.Thread(target=fire, name="nanopos-deadline", daemon=True).start()
 
 
 def _run_tmpdir():
@@ -92,6 +138,7 @@ def _run_tmpdir():
 
     atexit.register(_remove)
     _run_tmpdir.remove = _remove
+    _run_tmpdir.remove_dir = lambda: shutil.rmtree(d, ignore_errors=True)
     return d
 
 
@@ -102,25 +149,44 @@ def cmd_run(args) -> int:
         print(f"error: --jobs = {args.jobs} must be >= 1", file=sys.stderr)
         return 2
     _run_tmpdir()
-    prev = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    _arm_deadline.out = args.out
+    main = _main_thread()
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
+    prev_int = signal.signal(signal.SIGINT, _on_sigint) if main else None
     try:
         return _run(args)
     except KeyboardInterrupt:
+        _end_workers()
+        _arm_deadline.said = True
         print(f"\ninterrupted: earlier results kept; `--resume` continues from the journal in {args.out}",
               file=sys.stderr)
         return 130
     except Terminated:
+        _end_workers()
+        _arm_deadline.said = True
         print(f"terminated: earlier results kept; `--resume` continues from the journal in {args.out}",
               file=sys.stderr)
         return 143
     finally:
         if prev is not None:
             signal.signal(signal.SIGTERM, prev)
+        if prev_int is not None:
+            signal.signal(signal.SIGINT, prev_int)
+
+
+def _end_workers():
+    """After an interrupt: no worker process outlives the run (the executors' close
+    killed theirs; this catches one being spawned at that moment, Dask's nannies)."""
+    from .executors import kill_descendants, resource_tracker_pid
+
+    if _AS_PROGRAM:  # never from main() called in another program (its own children are its own)
+        kill_descendants(keep=[resource_tracker_pid()])
 
 
 def _run(args) -> int:
     from .campaign import ResumeError, run_scenario
     from .cluster_security import EXIT_CLUSTER, ClusterError, TlsFiles, cluster_security, plain_tcp_warning
+    from .executors import SchedulerLost
 
     try:
         sc, fmus = _validate(args.scenario, args.samples, args.force, args.fmus)
@@ -147,6 +213,10 @@ def _run(args) -> int:
     except ClusterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CLUSTER
+    except SchedulerLost as exc:
+        print(f"error: {exc}; the finished cases are kept in the journal in {args.out}, "
+              "`--resume` continues", file=sys.stderr)
+        return 4
     print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
           f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
     bad = False
@@ -215,6 +285,7 @@ def cmd_report(args) -> int:
 
 
 _T_START = time.perf_counter()
+_AS_PROGRAM = False  # True in the `nanopos` command (console_main): the process is the run's own
 
 
 _STALE_TMP = __import__("re").compile(r"^nanopos-(?P<pid>\d+)$")
@@ -315,6 +386,8 @@ def console_main():
     extracted FMUs are removed first (the exit may skip the atexit handlers)."""
     from ..cosim.fmi_host import exit_process
 
+    global _AS_PROGRAM
+    _AS_PROGRAM = True
     try:
         rc = main()
     except KeyboardInterrupt:  # outside a run (e.g. while building the FMUs)
@@ -322,7 +395,7 @@ def console_main():
     remove = getattr(_run_tmpdir, "remove", None)
     if remove is not None:
         remove()
-    exit_process(rc)
+    exit_process(rc)  # after an interrupt the watchdog (_arm_deadline) bounds this exit too
 
 
 if __name__ == "__main__":

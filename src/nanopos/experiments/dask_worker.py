@@ -4,8 +4,8 @@ that the plugin and the task share this module's state).
 :class:`FmuFiles` is a worker plugin carrying the FMU files' bytes: at setup on each
 worker (and on every worker that joins later, e.g. one restarted after a loss) it
 writes them into the worker's local directory and points FMU extraction there;
-:func:`dask_case` runs one case with those files.  No filesystem shared with the
-submitting machine is needed.
+:func:`dask_batch` runs a batch of cases (:func:`dask_case` one case) with those
+files.  No filesystem shared with the submitting machine is needed.
 """
 
 from __future__ import annotations
@@ -16,9 +16,12 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .case_run import run_one
+from ..cosim.master import LOOP_LIBRARY
+from .case_run import run_batch, run_one
 
-__all__ = ["FmuFiles", "dask_case"]
+__all__ = ["FmuFiles", "dask_case", "dask_batch", "LOOP_KEY"]
+
+LOOP_KEY = "__nanopos_loop__"  # the compiled step loop among the blobs (native FMUs)
 
 _WORKER_FMUS: dict[str, dict] = {}  # digest -> {model: path} on this worker
 
@@ -38,10 +41,11 @@ class FmuFiles(WorkerPlugin):
         (d / "tmp").mkdir(parents=True, exist_ok=True)
         paths = {}
         for m, b in self.blobs.items():
-            p = d / f"{m}.fmu"
+            p = d / (LOOP_LIBRARY if m == LOOP_KEY else f"{m}.fmu")
             if not p.is_file() or p.stat().st_size != len(b):
                 p.write_bytes(b)
-            paths[m] = str(p)
+            if m != LOOP_KEY:
+                paths[m] = str(p)
         tempfile.tempdir = str(d / "tmp")  # extracted FMUs go beside them
         _WORKER_FMUS[self.digest] = paths
 
@@ -58,3 +62,10 @@ def dask_case(ctx, case, digest, traces):
     if fmus is None:
         raise RuntimeError(f"the nanopos FMU plugin {digest} is not set up on this worker")
     return run_one(ctx, case, fmus, traces)
+
+
+def dask_batch(ctx, batch, digest, traces):
+    fmus = _WORKER_FMUS.get(digest)
+    if fmus is None:
+        raise RuntimeError(f"the nanopos FMU plugin {digest} is not set up on this worker")
+    return run_batch(ctx, batch, fmus, traces)
