@@ -187,7 +187,7 @@ def _step(r, t, h):
 #: (what, model, action(raw) -> status, status, words both messages name); the action runs
 #: on an initialised instance (step mode / step complete) unless it says otherwise
 BAD_INPUT = [
-    ("step before initialisation", "PidController", "fresh", lambda r: _step(r, 0.0, H), ERROR,
+    ("step before initialisation", "PidController", "fresh", lambda r: _step(r, 0.0, H), DISCARD,
      ["DoStep", "not allowed in state instantiated"]),
     ("terminate before initialisation", "PidController", "fresh", lambda r: r.Terminate(), ERROR,
      ["Terminate", "not allowed in state instantiated"]),
@@ -208,14 +208,14 @@ BAD_INPUT = [
      lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H))[1], DISCARD,
      ["DoStep: input y_s = nan is not finite (t = 0.0 s)"]),
     ("a step after the discard", "PidController", "init",
-     lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H), _step(r, 0.0, H))[2], ERROR,
+     lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H), _step(r, 0.0, H))[2], DISCARD,
      ["DoStep: not allowed in state step"]),
-    ("step size 0", "PidController", "init", lambda r: _step(r, 0.0, 0.0), ERROR,
+    ("step size 0", "PidController", "init", lambda r: _step(r, 0.0, 0.0), DISCARD,
      ["communicationStepSize = 0.0 s must be finite and > 0"]),
-    ("step size NaN", "PidController", "init", lambda r: _step(r, 0.0, float("nan")), ERROR,
+    ("step size NaN", "PidController", "init", lambda r: _step(r, 0.0, float("nan")), DISCARD,
      ["communicationStepSize = nan s must be finite and > 0"]),
     ("communication point not the end of the last step", "PidController", "init",
-     lambda r: _step(r, 1e-3, H), ERROR,
+     lambda r: _step(r, 1e-3, H), DISCARD,
      ["currentCommunicationPoint = 0.001 s is not the end of the last step, 0.0 s"]),
     ("truncated FMU state", "PidController", "init",
      lambda r: r.deserialize(r.serialize(r.get_state())[:100])[0], ERROR, ["100 bytes are too few"]),

@@ -1122,8 +1122,17 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     size_t i;
     int rc;
     const VarInfo *bad;
-    ENTER("fmi3DoStep", S_STEP);
+    Instance *inst = as_instance(instance);
     (void)noSetFMUStatePriorToCurrentPoint;
+    if (inst == NULL) return fmi3Error;
+    /* every refused step is an fmi3Discard with everything untouched, as in the FMI 2.0 twin
+       and the pythonfmu FMUs (docs/drop-in.md "One error table"): outside step mode the
+       state stays, from step mode the instance goes to step mode after fmi3Discard */
+    if (inst->state != S_STEP) {
+        logf_(inst, fmi3Discard, "fmi3DoStep: not allowed in state %s (allowed in: step mode)",
+              state_name(inst->state));
+        return fmi3Discard;
+    }
     /* never an event, never a request to stop, never early; NULL pointers are not written */
     if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
@@ -1131,15 +1140,19 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (lastSuccessfulTime) *lastSuccessfulTime = inst->t_cur;
     if (!(h > 0.0 && isfinite(h))) {
         fmt_double(a, sizeof a, h);
-        logf_(inst, fmi3Error, "fmi3DoStep: communicationStepSize = %s s must be finite and > 0", a);
-        return fmi3Error;
+        logf_(inst, fmi3Discard, "fmi3DoStep: communicationStepSize = %s s must be finite and > 0", a);
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi3Discard;
+        return fmi3Discard;
     }
     if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
         fmt_double(a, sizeof a, t);
         fmt_double(b, sizeof b, inst->t_cur);
-        logf_(inst, fmi3Error, "fmi3DoStep: currentCommunicationPoint = %s s is not the end of the "
+        logf_(inst, fmi3Discard, "fmi3DoStep: currentCommunicationPoint = %s s is not the end of the "
               "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
-        return fmi3Error;
+        inst->state = S_STEP_FAILED;
+        inst->last_step_status = fmi3Discard;
+        return fmi3Discard;
     }
     for (i = 0; i < MODEL_N_VARS; i++) {
         const VarInfo *v = &MODEL_VARS[i];
