@@ -65,8 +65,18 @@ class Toolchain:
     required: bool = True  # False (a cross target): a failure is reported, the FMU built without it
 
 
+#: the FMI 3.0 platform tuples of the FMI 2.0 twins' platforms (build_native.PLATFORMS):
+#: one binaries/ folder per architecture (FMI 3.0 has no universal binary)
+ZIG_TARGETS = {  # FMI 3.0 tuple: (FMI 2.0 platform, zig target, link flags, required)
+    "x86_64-linux": ("linux64", "x86_64-linux-gnu.2.17", ["-fPIC", "-Wl,--no-undefined", "-lm"], True),
+    "x86_64-windows": ("win64", "x86_64-windows-gnu", [], False),
+    "x86_64-darwin": ("darwin64", "x86_64-macos", ["-fPIC"], False),
+    "aarch64-darwin": ("darwin64", "aarch64-macos", ["-fPIC"], False),
+}
+
+
 def linux64(cc: str | None = None) -> Toolchain | None:
-    """x86_64-linux with the system C compiler (as the FMI 2.0 twins), or None without one."""
+    """x86_64-linux with the system C compiler (this machine's glibc), or None without one."""
     cc = cc or build_native.find_cc()
     if cc is None:
         return None
@@ -74,20 +84,28 @@ def linux64(cc: str | None = None) -> Toolchain | None:
                      ["-Wl,--no-undefined", "-lm"])
 
 
-def win64() -> Toolchain | None:
-    """x86_64-windows with mingw-w64 where it is installed (as the FMI 2.0 twins' win64), or None."""
-    if not shutil.which(build_native.MINGW):
+def zig(platform: str) -> Toolchain | None:
+    """``platform`` (a key of :data:`ZIG_TARGETS`) with zig's C compiler, as the FMI 2.0 twins
+    are built (build_native.compile_platform); None without the ziglang wheel."""
+    cc = build_native.zig_cc()
+    if cc is None:
         return None
-    return Toolchain("x86_64-windows", [build_native.MINGW], ".dll",
-                     [f for f in build_native.CFLAGS if f != "-fPIC"] + ["-shared"], ["-lm"], required=False)
+    _, target, ldflags, required = ZIG_TARGETS[platform]
+    suffix = {"linux": ".so", "windows": ".dll", "darwin": ".dylib"}[platform.split("-", 1)[1]]
+    return Toolchain(platform, [*cc, "-target", target], suffix, build_native.CROSS_CFLAGS + ["-shared"],
+                     ldflags, required=required)
 
 
-def default_platforms() -> list[Toolchain]:
-    """x86_64-linux with the system compiler (required), and x86_64-windows where mingw-w64 is
-    installed (optional: a failure is reported and the FMU ships without it)."""
-    if linux64() is None:
-        return []
-    return [tc for tc in (linux64(), win64()) if tc is not None]
+def default_platforms(names=None) -> list[Toolchain]:
+    """The FMI 3.0 twins of the FMI 2.0 twins' platforms (``names``: build_native platform
+    names, default all): zig's C compiler for each, x86_64-linux required, the others
+    optional (a failure is reported and the FMU ships without that binary); without the
+    wheel x86_64-linux with the system compiler only."""
+    names = set(names or build_native.DEFAULT_PLATFORMS)
+    if build_native.zig_cc() is None:
+        tc = linux64()
+        return [tc] if tc is not None and "linux64" in names else []
+    return [zig(p) for p, (plat, *_rest) in ZIG_TARGETS.items() if plat in names]
 
 
 def source_files(model: str) -> list[Path]:
@@ -108,6 +126,14 @@ def fmi3_functions() -> set[str]:
 
 def exported_symbols(lib: Path) -> set[str]:
     """The functions a binary exports: ELF through ``nm -D``, a DLL through objdump's export table."""
+    if lib.suffix == ".dylib":  # Mach-O: llvm-nm (Debian's llvm, beside llvm-lipo)
+        lipo = build_native.find_lipo()
+        nm = shutil.which("llvm-nm") or (str(Path(lipo).with_name("llvm-nm")) if lipo else None)
+        if nm is None or not Path(nm).exists():
+            raise RuntimeError(f"{lib.name}: llvm-nm is not installed to read its exports (apt-get install llvm)")
+        out = build_native._run([nm, "-g", "--defined-only", str(lib)], "llvm-nm")
+        return {ln.split()[-1].lstrip("_") for ln in out.splitlines()
+                if ln.strip() and ln.split()[-2] in "TtWi" and not ln.split()[-1].startswith("__")}
     if lib.suffix == ".dll":
         objdump = shutil.which("x86_64-w64-mingw32-objdump") or "objdump"
         out = build_native._run([objdump, "-p", str(lib)], "objdump")
@@ -145,6 +171,9 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
         try:
             build_native._run([*tc.cc, *tc.cflags, "-I", str(srcdir), *[str(srcdir / c) for c in c_files],
                                "-o", str(lib), *tc.ldflags], f"compiling {model} (FMI 3.0, {tc.platform})")
+            for side in lib.parent.iterdir():  # a linker's side files (a DLL's import .lib) stay out
+                if side != lib:
+                    side.unlink()
             check_exports(lib)
             if tc.platform.endswith("-linux"):
                 build_native.check_symbols(lib)

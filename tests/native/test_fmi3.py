@@ -110,20 +110,23 @@ def test_the_library_exports_exactly_the_fmi3_functions(model):
     assert lib.dll.fmi3GetVersion() == b"3.0"
 
 
-def test_with_mingw_the_fmus_carry_a_win64_dll_exporting_the_fmi3_functions(tmp_path):
-    """As the FMI 2.0 twins: where mingw-w64 is installed, binaries/x86_64-windows/<Model>.dll
-    (built, not run here); it exports exactly the functions of fmi3.h."""
-    import shutil
-
+@pytest.mark.parametrize("platform", ["x86_64-linux", "x86_64-windows", "x86_64-darwin", "aarch64-darwin"])
+def test_the_fmus_carry_every_platform_exporting_the_fmi3_functions(tmp_path, platform):
+    """The platforms of the FMI 2.0 twins (zig's C compiler; FMI 3.0 has one folder per
+    architecture): each binary exports exactly the functions of fmi3.h (the Windows and macOS
+    ones are built, not run here).  Without the ziglang wheel only x86_64-linux is built."""
     import build_fmi3
     import build_native
 
-    if not shutil.which(build_native.MINGW):
-        pytest.skip(f"{build_native.MINGW} is not installed: no win64 binaries are built")
+    if build_native.zig_cc() is None and platform != "x86_64-linux":
+        pytest.skip("the ziglang wheel is not installed: x86_64-linux only")
+    suffix = {"linux": ".so", "windows": ".dll", "darwin": ".dylib"}[platform.split("-", 1)[1]]
+    name = f"binaries/{platform}/PidController{suffix}"
     with zipfile.ZipFile(fmi3_fmu("PidController")) as z:
-        name = "binaries/x86_64-windows/PidController.dll"
-        assert name in z.namelist(), "mingw-w64 is installed but the FMU has no win64 DLL"
+        assert name in z.namelist(), f"the FMU has no {platform} binary"
         z.extract(name, tmp_path)
+    if suffix == ".dylib" and build_native.find_lipo() is None:
+        pytest.skip("llvm (llvm-nm) is not installed to read a Mach-O export table")
     assert build_fmi3.exported_symbols(tmp_path / name) == build_fmi3.fmi3_functions()
 
 
