@@ -202,6 +202,10 @@ def settle_model_description(fmu: Path, script: Path, model: str) -> str:
         if "no module-level VARIABLES" not in str(exc):
             raise
         variables = []
+    except ModuleNotFoundError as exc:  # a script with no declaration module (benchmarks' floor FMUs)
+        if exc.name != codegen.declaration_module(script):
+            raise
+        variables = []
     starts = {v.name: v.start for v in variables if v.type == "Real"}
     with zipfile.ZipFile(fmu) as z:
         entries = [(info, z.read(info)) for info in z.infolist()]

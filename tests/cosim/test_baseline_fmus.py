@@ -80,10 +80,15 @@ def test_non_finite_input_is_discarded_and_state_kept(fmu_dir, model):
         f.set("y_ref", 1.0)
         f.do_step(0.0, H)
         core.step(1.0, 0.0, 0.0, H)
+        st = f.fmu.getFMUstate()
         f.set("y_s", math.nan)
         with pytest.raises(FmiError, match="discard"):
             f.do_step(H, H)
         assert any("y_s" in m and "nan" in m for _, m in f.logs)
+        # FMI 2.0: the discarded step leaves the instance in stepFailed, its values untouched;
+        # the state taken before brings stepComplete back (docs/drop-in.md "One error table")
+        f.fmu.setFMUstate(st)
+        f.fmu.freeFMUstate(st)
         f.set("y_s", 0.1)
         f.do_step(H, H)
         assert f.get("u") == core.step(1.0, 0.0, 0.1, H)

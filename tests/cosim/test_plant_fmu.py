@@ -81,11 +81,15 @@ def _log_names(f, *words):
 @pytest.mark.parametrize("name,value", [("u", math.nan), ("u", math.inf), ("disturbance", -math.inf)])
 def test_non_finite_input_is_discarded_with_a_message(plant_fmu, name, value):
     with FmuInstance(plant_fmu, "bad_input") as f:
+        st = f.fmu.getFMUstate()
         f.set(name, value)
         with pytest.raises(FmiError, match="discard"):
             f.do_step(0.0, H)
         assert _log_names(f, name, repr(value))
-        # the state is untouched: a corrected input steps on normally
+        # the state is untouched (FMI 2.0: the instance is in stepFailed): the state taken
+        # before brings stepComplete back, and a corrected input steps on normally
+        f.fmu.setFMUstate(st)
+        f.fmu.freeFMUstate(st)
         f.set(name, 0.0)
         f.do_step(0.0, H)
         assert f.get("y") == 0.0

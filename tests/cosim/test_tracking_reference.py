@@ -50,7 +50,14 @@ def test_one_period_200hz_tracks(checked, ctrl):
     _, _, run = checked
     cases = json.loads((run / "metrics.json").read_text())["cases"]
     case = next(c for c in cases if c["models"]["ctrl"] == ctrl)
-    assert case["status"] == "ok"
+    if case["status"] == "diverged":
+        # the amplitude rule (records.divergence): a MAX error above the scan amplitude is
+        # "diverged" even for a loop that lags without running away, as PPF-I at 200 Hz does
+        # without feedforward (Table 1 has 11.25 um for it too); never for being clamped here
+        assert ctrl == "PpfiController", case
+        assert "exceeds the scan amplitude" in case["diverged"] and "clamped" not in case["diverged"]
+    else:
+        assert case["status"] == "ok", case
     res = read_csv(run / case["csv"])
     assert len(res) == 101
     e = res["plant.y"] - res["ref.y_ref"]

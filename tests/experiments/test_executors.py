@@ -159,4 +159,4 @@ def test_failed_cases_reported_and_run_goes_on(tmp_path):
     assert len(rows) == 4 and {r["param.ctrl.preset"] for r in failed} == {1}
     assert all(r["error"] and r["param.plant.f1"] for r in failed)
     rep = (d / "report.md").read_text()
-    assert "2 failed case(s)" in rep and all(f"`{r['id']}`" in rep for r in failed)
+    assert "2 failed and 0 diverged case(s)" in rep and all(f"`{r['id']}`" in rep for r in failed)

@@ -770,10 +770,15 @@ class NativeFuzzer(Fuzzer):
         n = len(raw.logs)
         st, _ = raw.call(f.doStep, t, h, True)
         self.steps += 1
-        if orc.phase != STEP or not good_args or abs(t - tn) > 2 * tol:
-            allowed = {ERROR}
+        # every refused step is fmi3Discard with everything untouched (docs/drop-in.md "One
+        # error table"): outside step mode the state stays, from step mode it goes to step mode
+        # after fmi3Discard
+        if orc.phase != STEP:
+            allowed = {DISCARD}
+        elif not good_args or abs(t - tn) > 2 * tol:
+            allowed = {DISCARD}
         elif abs(t - tn) > 0.5 * tol:
-            allowed = {OK, DISCARD, ERROR}  # at the edge of the tolerance: either answer is right
+            allowed = {OK, DISCARD}  # at the edge of the tolerance: either answer is right
         elif not orc.inputs_finite:
             allowed = {DISCARD}
         else:
@@ -783,7 +788,7 @@ class NativeFuzzer(Fuzzer):
         if st == OK:
             orc.t_next = t + h
             self._check_outputs(op, raw, orc, f"fmi3DoStep(t={t!r}, h={h!r})")
-        elif st == DISCARD:
+        elif st == DISCARD and was == STEP:
             orc.phase = STEP_FAILED
             after = self._outputs(raw, orc)
             if before is not None and (after is None or any(not _same(a, b) for a, b in

@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "tests" / "helpers"))
 
 import native_helpers as nh  # noqa: E402
-from fmi_fuzz_engine import ERROR, INST, OK, NativeFuzzer, Raw3, fuzzer_for  # noqa: E402
+from fmi_fuzz_engine import DISCARD, ERROR, INST, OK, NativeFuzzer, Raw3, fuzzer_for  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 # the engine is a helper module: tests/ now, tests/helpers/ after the regrouping
@@ -63,7 +63,7 @@ def test_the_oracle_flags_a_wrong_status():
 
     fz = Wrong({"PidController": fmi3_fmus()["PidController"]})
     fz.run_lifecycle(0, START + [("doStep", 10, 0.0, 0.0)])  # i = 10: h = 50 us
-    assert [v["why"] for v in fz.violations] == [f"fmi3DoStep: status {OK}, the policy allows [{ERROR}]"]
+    assert [v["why"] for v in fz.violations] == [f"fmi3DoStep: status {OK}, the policy allows [{DISCARD}]"]
 
 
 def test_the_oracle_flags_a_missing_message():

@@ -47,12 +47,16 @@ def _strip(meta: dict) -> list:
 
 def test_run_on_fmi3_gives_the_native_metrics_and_says_so(built, tmp_path):
     """``[run] fmus = "fmi3"`` in the file (``--fmus fmi3`` is the check's below)."""
+    # exit 3: PPF-I at 200 Hz without feedforward is "diverged" by the amplitude rule (its MAX
+    # error 11.6 um on a +/-10 um scan; records.divergence), in both kinds alike
     assert main(["run", str(SCENARIO), "--fmus", "native", "--out", str(tmp_path / "nat"), "--jobs", "1",
-                 "--quiet"]) == 0
+                 "--quiet"]) == 3
     sc = tmp_path / "tracking200.toml"
     sc.write_text(SCENARIO.read_text().replace("[run]\n", '[run]\nfmus = "fmi3"\n', 1))
-    assert main(["run", str(sc), "--out", str(tmp_path / "f3"), "--jobs", "1", "--quiet"]) == 0
+    assert main(["run", str(sc), "--out", str(tmp_path / "f3"), "--jobs", "1", "--quiet"]) == 3
     nat, f3 = _metrics(tmp_path / "nat"), _metrics(tmp_path / "f3")
+    assert [c["status"] for c in nat["cases"]].count("diverged") == 1
+    assert all(c["status"] in ("ok", "diverged") for c in nat["cases"] + f3["cases"])
     assert f3["fmus"] == "fmi3" and nat["fmus"] == "native"
     assert len(f3["cases"]) == 4
     assert _strip(f3) == _strip(nat)

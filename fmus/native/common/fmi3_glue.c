@@ -1128,16 +1128,16 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     /* every refused step is an fmi3Discard with everything untouched, as in the FMI 2.0 twin
        and the pythonfmu FMUs (docs/drop-in.md "One error table"): outside step mode the
        state stays, from step mode the instance goes to step mode after fmi3Discard */
-    if (inst->state != S_STEP) {
-        logf_(inst, fmi3Discard, "fmi3DoStep: not allowed in state %s (allowed in: step mode)",
-              state_name(inst->state));
-        return fmi3Discard;
-    }
     /* never an event, never a request to stop, never early; NULL pointers are not written */
     if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
     if (earlyReturn) *earlyReturn = fmi3False;
     if (lastSuccessfulTime) *lastSuccessfulTime = inst->t_cur;
+    if (inst->state != S_STEP) {
+        logf_(inst, fmi3Discard, "fmi3DoStep: not allowed in state %s (allowed in: step mode)",
+              state_name(inst->state));
+        return fmi3Discard;
+    }
     if (!(h > 0.0 && isfinite(h))) {
         fmt_double(a, sizeof a, h);
         logf_(inst, fmi3Discard, "fmi3DoStep: communicationStepSize = %s s must be finite and > 0", a);

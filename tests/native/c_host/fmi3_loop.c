@@ -126,7 +126,10 @@ static int do_step(Fmu *f, Comp c, double t, double h)
     int st = f->do_step_(c, t, h, true, &ev, &term, &early, &last);
     if (st <= DISCARD && (ev || term || early)) die("%s: fmi3DoStep set a flag", f->name);
     if (st == OK && last != t + h) die("%s: lastSuccessfulTime %.17g after a step to %.17g", f->name, last, t + h);
-    if (st == DISCARD && last != t) die("%s: lastSuccessfulTime %.17g after a discard at %.17g", f->name, last, t);
+    /* after a discard lastSuccessfulTime is where the FMU stands: t for a step it refused at
+       the right communication point, the end of its last step for a refused call at another t */
+    if (st == DISCARD && !(isfinite(last) && (!isfinite(t) || last <= t)))
+        die("%s: lastSuccessfulTime %.17g after a discard at %.17g", f->name, last, t);
     return st;
 }
 
@@ -149,7 +152,7 @@ static void misuse(Fmu *f, const char *token, VR out_vr, VR in_vr)
     c = f->instantiate("misuse", token, NULL, false, false, false, false, NULL, 0, NULL, log_message, NULL);
     if (c == NULL) die("%s: instantiate failed", f->name);
     EXPECT(f->get_real(c, &out_vr, 1, &x), ERROR);
-    EXPECT(do_step(f, c, 0.0, 5e-5), ERROR);
+    EXPECT(do_step(f, c, 0.0, 5e-5), DISCARD);  /* every refused step: fmi3Discard, untouched */
     EXPECT(f->terminate(c), ERROR);
     EXPECT(f->exit_(c), ERROR);
     EXPECT(f->set_state(c, NULL), ERROR);
@@ -160,19 +163,22 @@ static void misuse(Fmu *f, const char *token, VR out_vr, VR in_vr)
     EXPECT(f->enter(c, false, 0.0, 0.0, false, 0.0), ERROR);
     EXPECT(f->exit_(c), OK);
     EXPECT(f->get_real_n(c, twice, 2, two, 1), ERROR);
-    EXPECT(do_step(f, c, nan_, 5e-5), ERROR);
-    EXPECT(do_step(f, c, 1.0, 5e-5), ERROR);
-    EXPECT(do_step(f, c, 0.0, -5e-5), ERROR);
     EXPECT(f->get_state(c, &s), OK);
+    EXPECT(do_step(f, c, nan_, 5e-5), DISCARD);  /* then step mode after fmi3Discard */
+    EXPECT(f->set_state(c, s), OK);               /* the state taken before: step mode again */
+    EXPECT(do_step(f, c, 1.0, 5e-5), DISCARD);
+    EXPECT(f->set_state(c, s), OK);
+    EXPECT(do_step(f, c, 0.0, -5e-5), DISCARD);
+    EXPECT(f->set_state(c, s), OK);
     if (in_vr != (VR)-1) {
         EXPECT(f->set_real(c, &in_vr, 1, &nan_), OK);
         EXPECT(do_step(f, c, 0.0, 5e-5), DISCARD);
-        EXPECT(do_step(f, c, 0.0, 5e-5), ERROR);
+        EXPECT(do_step(f, c, 0.0, 5e-5), DISCARD);  /* not allowed after the discard: refused alike */
         EXPECT(f->set_state(c, s), OK);
     }
     EXPECT(do_step(f, c, 0.0, 5e-5), OK);
     EXPECT(f->terminate(c), OK);
-    EXPECT(do_step(f, c, 5e-5, 5e-5), ERROR);
+    EXPECT(do_step(f, c, 5e-5, 5e-5), DISCARD);
     EXPECT(f->reset(c), OK);
     EXPECT(f->free_state(c, &s), OK);
     f->free_instance(c);
