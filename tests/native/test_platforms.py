@@ -3,7 +3,7 @@ docs/drop-in.md, "Platforms"):
 
 * linux64: no glibc symbol version newer than 2.17 (``objdump -T``);
 * win64: the DLL exports exactly the fmi2 functions and needs only the Windows system
-  libraries; tests/c_host/native_loop.c, cross-compiled for Windows, runs every FMU under
+  libraries; tests/native/c_host/native_loop.c, cross-compiled for Windows, runs every FMU under
   wine and prints what the Linux host prints with the linux64 binaries: t and y_ref bit
   for bit, u and y to a few ulp (the C runtimes' libm differ; WINE_ABS says how much);
 * darwin64: a universal Mach-O library (x86_64 + arm64) exporting exactly the fmi2
@@ -37,7 +37,7 @@ import build_native  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 MODELS = build_native.models()
-C_HOST = ROOT / "tests" / "c_host" / "native_loop.c"
+C_HOST = ROOT / "tests" / "native" / "c_host" / "native_loop.c"
 FMI2_H = ROOT / "fmus" / "native" / "common" / "fmi2.h"
 H = 5e-5
 N = 2000  # 0.1 s at 20 kHz: every controller acts on a full scan period's start
