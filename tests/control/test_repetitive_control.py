@@ -93,8 +93,8 @@ def test_the_watch_switches_learning_off_once_a_period_is_worse_than_the_second(
             break
     assert c.rc_off and not any(c.rc_c) and not any(c.rc_r)
     assert prev <= RC_WATCH * second < acc  # off at the first step whose running sum passes it
-    for k in range(k + 1, k + 41):  # the reference goes on repeating: off, nothing is learned
-        c.step(float(Y[k % N]), 0.0, 0.0, H)
+    for j in range(k + 1, k + 41):  # the reference goes on repeating: off, nothing is learned
+        c.step(float(Y[j % N]), 0.0, 0.0, H)
     assert c.rc_off and not any(c.rc_c)
     c.step(5.0, 0.0, 0.0, H)  # a reference that does not repeat restarts the tables, and the watch
     assert not c.rc_off and c.rc_k == 1

@@ -482,7 +482,7 @@ def test_native_vs_pythonfmu(native_plant, python_plant, params):
     fa = FmuInstance(native_plant, "native", params)
     fb = FmuInstance(python_plant, "python", params)
     try:
-        def step_b(u, dist, h, t=[0.0]):
+        def step_b(u, dist, h, t=[0.0]):  # noqa: B006 - t: the closure's own clock, one list per call of the test
             fb.set("u", u)
             fb.set("disturbance", dist)
             fb.do_step(t[0], h)
@@ -674,7 +674,7 @@ def test_native_vs_pythonfmu_with_noise(native_plant, python_plant, params):
         assert fa.get("y_s") == pytest.approx(fb.get("y_s"), rel=1e-13, abs=0.0)  # the draw at t0
         assert fa.get("y_s") != 0.0
 
-        def step_b(u, dist, h, t=[0.0]):
+        def step_b(u, dist, h, t=[0.0]):  # noqa: B006 - t: the closure's own clock, one list per call of the test
             fb.set("u", u)
             fb.set("disturbance", dist)
             fb.do_step(t[0], h)
@@ -866,7 +866,7 @@ def test_random_plants_vs_core(native_plant):
             continue  # the oracle's pairing defect
         fa = FmuInstance(native_plant, "random", kw)
 
-        def step_b(u, dist, h):
+        def step_b(u, dist, h, core=core):  # this iteration's core
             core.step(u, dist, h)
             return core.y, core.y_s, core.H, core.saturated
 

@@ -192,11 +192,11 @@ def closed_loop(path, params, steps, f=50.0, outputs=GF_OUT, plant=None, h_of=No
 
 def compare(rows_py, rows_c, outputs):
     assert len(rows_c) == len(rows_py)
-    dy = max((abs(a[0] - b[0]) for a, b in zip(rows_py, rows_c)), default=0.0)
+    dy = max((abs(a[0] - b[0]) for a, b in zip(rows_py, rows_c, strict=False)), default=0.0)
     assert dy <= Y_TOL, dy
     for j, name in enumerate(outputs, 1):
         scale = max([1.0] + [abs(a[j]) for a in rows_py])
-        for k, (a, b) in enumerate(zip(rows_py, rows_c)):
+        for k, (a, b) in enumerate(zip(rows_py, rows_c, strict=False)):
             assert abs(a[j] - b[j]) <= REL_TOL * scale, (name, k, a[j], b[j], scale)
     return dy
 
@@ -272,7 +272,7 @@ def test_recorded_inputs_step_for_step(fmu_dir, native_dir):
         for k in range(2000):
             yr, dyr = triangle(k * H, 100.0)
             inputs.append((yr, dyr, pl.y_s))
-            for n, v in zip(("y_ref", "dy_ref", "y_s"), inputs[-1]):
+            for n, v in zip(("y_ref", "dy_ref", "y_s"), inputs[-1], strict=False):
                 fmu.set(n, v)
             fmu.do_step(k * H, H)
             pl.step(fmu.get("u"), 0.0, H)
@@ -281,12 +281,12 @@ def test_recorded_inputs_step_for_step(fmu_dir, native_dir):
         rows = []
         with FmuInstance(path, "replay", {}) as fmu:
             for k, inp in enumerate(inputs):
-                for n, v in zip(("y_ref", "dy_ref", "y_s"), inp):
+                for n, v in zip(("y_ref", "dy_ref", "y_s"), inp, strict=False):
                     fmu.set(n, v)
                 fmu.do_step(k * H, H)
                 rows.append([fmu.get(n) for n in GF_OUT])
         outs.append(rows)
-    du = max(abs(a[0] - b[0]) for a, b in zip(*outs))
+    du = max(abs(a[0] - b[0]) for a, b in zip(*outs, strict=False))
     # u of the same inputs: rounding of the observer gains only (measured ~1e-13 V)
     assert du <= 1e-11, du
 
@@ -301,8 +301,8 @@ def test_step_size_jitter_uses_the_cached_design(native_dir):
     jit, e2 = closed_loop(path, {}, 1500, h_of=lambda k: jitter[k % len(jitter)])
     other, e3 = closed_loop(path, {}, 1500, h_of=lambda k: H if k < 500 else 2 * H)
     assert e1 is e2 is e3 is None
-    assert max(abs(a[0] - b[0]) for a, b in zip(const, jit)) <= 1e-12
-    assert max(abs(a[0] - b[0]) for a, b in zip(const, other)) > 1e-6
+    assert max(abs(a[0] - b[0]) for a, b in zip(const, jit, strict=False)) <= 1e-12
+    assert max(abs(a[0] - b[0]) for a, b in zip(const, other, strict=False)) > 1e-6
 
 
 def test_jittered_h_matches_the_pythonfmu_twin(fmu_dir, native_dir):
@@ -409,7 +409,7 @@ def test_every_parameter_off_its_default_matches_the_twin(fmu_dir, native_dir, m
     assert err_py is None and err_c is None, (err_py, err_c)
     compare(rows_py, rows_c, outputs)
     base, _ = closed_loop(native_dir / f"{model}.fmu", {}, 2000, 200.0, outputs, NOISY)
-    assert max(abs(a[1] - b[1]) for a, b in zip(base, rows_c)) > 1e-3  # the parameters act
+    assert max(abs(a[1] - b[1]) for a, b in zip(base, rows_c, strict=False)) > 1e-3  # the parameters act
 
 
 @pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
@@ -575,7 +575,7 @@ def test_design_model_coefficients(native_dir, model, tmp_path):
                 lib.shim_set(m, k.encode(), float(v))
             assert lib.shim_init(m) == 0
             a_c = _c_design_a(lib, m, core.n)
-            for x, y in zip(a_c, core._a):
+            for x, y in zip(a_c, core._a, strict=False):
                 worst = max(worst, abs(x - y) / abs(y))
     assert worst <= 4.5e-16, worst  # 2 ulp (measured: 1.8e-16, one ulp)
 

@@ -70,11 +70,11 @@ from .fmi_states import (  # noqa: F401 - re-exported
     INIT,
     INSTANTIATED,
     RUNNING,
-    STEP_FAILED,
     SET_INPUT,
     SET_PARAMETER,
     STATES,
     STEP,
+    STEP_FAILED,
     T_RTOL,
     TERMINATED,
 )

@@ -18,11 +18,11 @@ import time
 
 import numpy as np
 
-from . import analysis
 from ..control.gfntsmc import PAPER, Gfntsmc
 from ..control.lhosmc import Lhosmc
 from ..physics.linear import linear_axis
 from ..physics.plant import PiezoAxisPlant
+from . import analysis
 from .baseline_study import bench_plant_params, exact_plant_params, run_triangle
 
 H = 5e-5
