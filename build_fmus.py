@@ -217,8 +217,10 @@ def settle_model_description(fmu: Path, script: Path, model: str) -> str:
             continue
         written, declared = float(real.get("start")), float(starts[name])
         if abs(written - declared) > 1e-14 * abs(declared):
-            raise ValueError(f"{fmu.name}: {name}: start {real.get('start')} in the modelDescription, "
-                             f"{starts[name]} declared")
+            raise ValueError(
+                f"{fmu.name}: {name}: start {real.get('start')} in the modelDescription, "
+                f"{starts[name]} declared"
+            )
         real.set("start", starts[name])
     h = hashlib.sha256(model.encode())
     date = root.get("generationDateAndTime")
@@ -321,8 +323,13 @@ def _native_ssps(dest: Path, only, quiet: bool) -> None:
         build_closed_loop_ssps(nat, quiet=quiet)
 
 
-def build_all(dest: Path = DEFAULT_DEST, only: list[str] | None = None, quiet: bool = False,
-              scripts: list[Path] | None = None, native: bool = True) -> list[Path]:
+def build_all(
+    dest: Path = DEFAULT_DEST,
+    only: list[str] | None = None,
+    quiet: bool = False,
+    scripts: list[Path] | None = None,
+    native: bool = True,
+) -> list[Path]:
     """Build the project's FMUs (or the given ``scripts``, e.g. benchmark FMUs) into dest;
     ``native``: also the native twins (``build_native``; a failure there is printed)."""
     from pythonfmu.builder import FmuBuilder

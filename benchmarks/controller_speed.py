@@ -62,6 +62,7 @@ def load_before(commit: str, dest: Path):
     def make(model, **kw):
         mod, cls = registry.COMPONENTS[model].replace("nanopos.", "nanopos_before.", 1).split(":")
         return getattr(importlib.import_module(mod), cls).from_params(**kw)
+
     return make
 
 
@@ -87,7 +88,7 @@ def time_core(c, rows, block):
     tot, us = 0.0, []
     for i in range(0, len(rows), block):
         c.reset()
-        chunk = rows[i:i + block]
+        chunk = rows[i : i + block]
         step = c.step  # after reset: an instance may carry its own step
         t0 = time.perf_counter()
         for r, dr, ys in chunk:
@@ -119,13 +120,17 @@ def main(argv=None) -> int:
                 b.append(tb)
                 af.append(ta)
                 same[name] = ub == ua
-    print(f"us per step, median (min) of {a.repeats} interleaved repeats; before = {a.before}, "
-          "after = working tree")
+    print(
+        f"us per step, median (min) of {a.repeats} interleaved repeats; before = {a.before}, "
+        "after = working tree"
+    )
     print(f"{'controller':16s} {'before':>17s} {'after':>17s} {'speed-up':>9s}  same u")
     for name, (_, _, _, _, b, af) in data.items():
         mb, ma = statistics.median(b) * 1e6, statistics.median(af) * 1e6
-        print(f"{name:16s} {mb:8.2f} ({min(b) * 1e6:6.2f}) {ma:8.2f} ({min(af) * 1e6:6.2f}) "
-              f"{mb / ma:8.1f}x  {'yes' if same[name] else 'NO'}")
+        print(
+            f"{name:16s} {mb:8.2f} ({min(b) * 1e6:6.2f}) {ma:8.2f} ({min(af) * 1e6:6.2f}) "
+            f"{mb / ma:8.1f}x  {'yes' if same[name] else 'NO'}"
+        )
     p = make_core("PiezoAxis")
     t0 = time.perf_counter()
     for _ in range(a.steps):

@@ -50,8 +50,12 @@ from nanopos.cosim.registry import make_core  # noqa: E402
 
 H = 5e-5
 CONTROLLERS = ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
-LOOP = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"),
-        ("plant.y_s", "ctrl.y_s"), ("ctrl.u", "plant.u")]
+LOOP = [
+    ("ref.y_ref", "ctrl.y_ref"),
+    ("ref.dy_ref", "ctrl.dy_ref"),
+    ("plant.y_s", "ctrl.y_s"),
+    ("ctrl.u", "plant.u"),
+]
 RECORD = ["plant.y", "ref.y_ref", "ctrl.u"]
 REF_PARAMS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0}  # 0 = triangle
 FLOOR_DIR = ROOT / "build" / "bench_fmus"
@@ -65,14 +69,16 @@ def floor_fmus() -> dict[str, Path]:
 
 
 def components_fmi(fmus: dict, ctrl: str) -> dict:
-    return {"ref": (fmus["ScanReference"], dict(REF_PARAMS)), "ctrl": (fmus[ctrl], {}),
-            "plant": (fmus["PiezoAxis"], {})}
+    return {
+        "ref": (fmus["ScanReference"], dict(REF_PARAMS)),
+        "ctrl": (fmus[ctrl], {}),
+        "plant": (fmus["PiezoAxis"], {}),
+    }
 
 
 def run_fmi(components: dict, seconds: float, fast_loop=None, clock=time.perf_counter) -> float:
     t = clock()
-    cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"],
-               fast_loop=fast_loop)
+    cosimulate(components, LOOP, 0.0, seconds, H, RECORD, order=["ref", "ctrl", "plant"], fast_loop=fast_loop)
     return clock() - t
 
 
@@ -118,8 +124,12 @@ def importer_step_cost(importer: str, kind: str, ctrl: str, n: int) -> float:
     steps, nothing recorded; a fresh process)."""
     import subprocess
 
-    p = subprocess.run([sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
-                       capture_output=True, text=True, timeout=1800)
+    p = subprocess.run(
+        [sys.executable, __file__, "--worker", importer, kind, ctrl, str(n)],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     if p.returncode != 0:
         raise RuntimeError(f"{importer}/{kind}/{ctrl}: exit {p.returncode}: {p.stderr[-2000:]}")
     return float(p.stdout.split()[-1]) / n
@@ -182,8 +192,11 @@ def main(argv=None) -> int:
         print("some native FMUs are missing (python build_fmus.py says why): native rows skipped")
         native = {}
     floor = floor_fmus()
-    floor_comps = {"ref": (floor["FloorReference"], {}), "ctrl": (floor["FloorController"], {}),
-                   "plant": (floor["FloorPlant"], {})}
+    floor_comps = {
+        "ref": (floor["FloorReference"], {}),
+        "ctrl": (floor["FloorController"], {}),
+        "plant": (floor["FloorPlant"], {}),
+    }
     steps = round(args.seconds / H)
     wall: dict[str, list[float]] = {"FMI floor": []}
     for c in CONTROLLERS:
@@ -200,42 +213,56 @@ def main(argv=None) -> int:
             if native:
                 wall[f"{c} (native, C loop)"].append(run_fmi(components_fmi(native, c), args.seconds, True))
                 wall[f"{c} (native, Python loop)"].append(
-                    run_fmi(components_fmi(native, c), args.seconds, False))
+                    run_fmi(components_fmi(native, c), args.seconds, False)
+                )
     med = {k: statistics.median(v) for k, v in wall.items()}
     floor_t = med["FMI floor"]
-    print(f"{steps} steps of {H * 1e6:.0f} us ({args.seconds:g} s simulated), median of "
-          f"{args.repeats} interleaved repeats\n")
+    print(
+        f"{steps} steps of {H * 1e6:.0f} us ({args.seconds:g} s simulated), median of "
+        f"{args.repeats} interleaved repeats\n"
+    )
     print(f"{'configuration':34s} {'us/step':>9s} {'RTF':>7s} {'/floor':>7s}")
     for k, v in med.items():
         print(f"{k:34s} {v / steps * 1e6:9.1f} {v / args.seconds:7.3f} {v / floor_t:7.2f}")
 
     if native:
         print("\npythonfmu FMUs / native FMUs under our master, per step (issue target: >= 10x)")
-        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'native Py':>10s} "
-              f"{'ratio':>7s}")
+        print(
+            f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'native Py':>10s} "
+            f"{'ratio':>7s}"
+        )
         for c in CONTROLLERS:
             p_, n_, q_ = (med[f"{c} (FMI)"], med[f"{c} (native, C loop)"], med[f"{c} (native, Python loop)"])
-            print(f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
-                  f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}")
+            print(
+                f"{c:22s} {p_ / steps * 1e6:10.2f} {n_ / steps * 1e6:10.2f} {p_ / n_:7.1f} "
+                f"{q_ / steps * 1e6:10.2f} {p_ / q_:7.1f}"
+            )
     if native:
-        print("\nmarginal CPU time per step, (T(3 s) - T(1 s)) / 40000 steps (CPU time of the calling "
-              "thread: "
-              "no instantiation or setup, which the table above includes, and no waiting for the "
-              "shared cores), median of the repeats")
+        print(
+            "\nmarginal CPU time per step, (T(3 s) - T(1 s)) / 40000 steps (CPU time of the calling "
+            "thread: "
+            "no instantiation or setup, which the table above includes, and no waiting for the "
+            "shared cores), median of the repeats"
+        )
         print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s}")
         for c in ("PidController", "GfntsmcController"):
             marg = {}
             for kind, f, fast in (("py", fmus, None), ("nat", native, True)):
                 cpu = time.thread_time
                 comps = components_fmi(f, c)
-                d = [run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu)
-                     for _ in range(args.repeats)]
+                d = [
+                    run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu)
+                    for _ in range(args.repeats)
+                ]
                 marg[kind] = statistics.median(d) / round(2.0 / H)
-            print(f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} "
-                  f"{marg['py'] / marg['nat']:7.1f}")
+            print(
+                f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} {marg['py'] / marg['nat']:7.1f}"
+            )
     if native and args.importers:
-        print("\nunder other importers (us/step, the importer stepping the loop by itself in one call: "
-              "2000 steps pythonfmu / 20000 native; issue target >= 50x)")
+        print(
+            "\nunder other importers (us/step, the importer stepping the loop by itself in one call: "
+            "2000 steps pythonfmu / 20000 native; issue target >= 50x)"
+        )
         print(f"{'importer':10s} {'loop':22s} {'pythonfmu':>10s} {'native':>10s} {'ratio':>7s}")
         for imp in ("libcosim", "ecos"):
             for c in ("PidController", "GfntsmcController"):
@@ -247,17 +274,22 @@ def main(argv=None) -> int:
                     continue
                 print(f"{imp:10s} {c:22s} {p_ * 1e6:10.1f} {n_ * 1e6:10.2f} {p_ / n_:7.0f}")
 
-    print("\nwhere the time goes under the master (us/step): core maths timed alone, "
-          "rest = master + FMI + pythonfmu")
-    print(f"{'loop':22s} {'total':>8s} {'ctrl':>8s} {'plant':>8s} {'ref':>8s} {'rest':>8s} "
-          f"{'maths/floor':>12s}")
+    print(
+        "\nwhere the time goes under the master (us/step): core maths timed alone, "
+        "rest = master + FMI + pythonfmu"
+    )
+    print(
+        f"{'loop':22s} {'total':>8s} {'ctrl':>8s} {'plant':>8s} {'ref':>8s} {'rest':>8s} {'maths/floor':>12s}"
+    )
     for c in CONTROLLERS:
         cost = component_costs(c, args.seconds)
         tot = med[f"{c} (FMI)"]
         maths = cost["controller"] + cost["plant"] + cost["reference"]
         us = {k: v / steps * 1e6 for k, v in cost.items()}
-        print(f"{c:22s} {tot / steps * 1e6:8.1f} {us['controller']:8.1f} {us['plant']:8.1f} "
-              f"{us['reference']:8.1f} {(tot - maths) / steps * 1e6:8.1f} {maths / floor_t:12.2f}")
+        print(
+            f"{c:22s} {tot / steps * 1e6:8.1f} {us['controller']:8.1f} {us['plant']:8.1f} "
+            f"{us['reference']:8.1f} {(tot - maths) / steps * 1e6:8.1f} {maths / floor_t:12.2f}"
+        )
 
     if not args.no_scaling:
         print("\nscaling with simulated time (GfntsmcController loop under the master)")
@@ -275,8 +307,10 @@ def main(argv=None) -> int:
                 list(pool.map(_case, [(fmus, "PidController", 1.0)] * n))
                 w = time.perf_counter() - t
                 base = base or w
-                print(f"  {n} case(s): wall {w:6.2f} s  ratio to 1 case {w / base:5.2f}  "
-                      f"per case {w / n:5.2f} s")
+                print(
+                    f"  {n} case(s): wall {w:6.2f} s  ratio to 1 case {w / base:5.2f}  "
+                    f"per case {w / n:5.2f} s"
+                )
     return 0
 
 

@@ -33,13 +33,21 @@ H = 5e-5
 
 def loop(kind: str, ctrl: str, steps: int, fast: bool):
     d = ROOT / "build" / "fmus" / kind
-    comps = {"ref": (d / "ScanReference.fmu", {}), "ctrl": (d / f"{ctrl}.fmu", {}),
-             "plant": (d / "PiezoAxis.fmu", {})}
-    conns = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"), ("plant.y_s", "ctrl.y_s"),
-             ("ctrl.u", "plant.u")]
+    comps = {
+        "ref": (d / "ScanReference.fmu", {}),
+        "ctrl": (d / f"{ctrl}.fmu", {}),
+        "plant": (d / "PiezoAxis.fmu", {}),
+    }
+    conns = [
+        ("ref.y_ref", "ctrl.y_ref"),
+        ("ref.dy_ref", "ctrl.dy_ref"),
+        ("plant.y_s", "ctrl.y_s"),
+        ("ctrl.u", "plant.u"),
+    ]
     t = time.perf_counter()
-    r = cosimulate(comps, conns, 0.0, steps * H, H, ["plant.y", "ctrl.u"], order=["ref", "ctrl", "plant"],
-                   fast_loop=fast)
+    r = cosimulate(
+        comps, conns, 0.0, steps * H, H, ["plant.y", "ctrl.u"], order=["ref", "ctrl", "plant"], fast_loop=fast
+    )
     return r, time.perf_counter() - t
 
 
@@ -52,12 +60,17 @@ def main(argv=None) -> int:
     import build_fmus
 
     build_fmus.ensure_built()
-    print(f"{args.controller} loop, {args.steps} and {2 * args.steps} steps of 50 us, "
-          f"median of {args.repeats} alternating runs")
-    print("per step = (wall(2N) - wall(N)) / N; setup = wall(N) - N * per step "
-          "(instantiation, initialisation)")
-    print(f"{'step loop':>10} {'FMI 2.0 us/step':>16} {'FMI 3.0 us/step':>16} {'ratio':>7} "
-          f"{'FMI 2.0 setup ms':>17} {'FMI 3.0 setup ms':>17}  bit-identical")
+    print(
+        f"{args.controller} loop, {args.steps} and {2 * args.steps} steps of 50 us, "
+        f"median of {args.repeats} alternating runs"
+    )
+    print(
+        "per step = (wall(2N) - wall(N)) / N; setup = wall(N) - N * per step (instantiation, initialisation)"
+    )
+    print(
+        f"{'step loop':>10} {'FMI 2.0 us/step':>16} {'FMI 3.0 us/step':>16} {'ratio':>7} "
+        f"{'FMI 2.0 setup ms':>17} {'FMI 3.0 setup ms':>17}  bit-identical"
+    )
     n = args.steps
     for fast, name in ((True, "C"), (False, "Python")):
         per = {"native": [], "fmi3": []}

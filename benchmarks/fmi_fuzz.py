@@ -49,9 +49,21 @@ def run_batch(fmus, seed, first, count, stall, twin=False):
     """Run lifecycles first .. first+count-1 in one child; returns (next lifecycle to run,
     outcome, violations, calls, steps) with outcome 'done', 'crash' or 'hang'."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests" / "helpers")])}
-    p = subprocess.Popen([sys.executable, str(ENGINE), str(seed), str(first), str(count),
-                          *(["--twin"] if twin else []), *map(str, fmus)],
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            str(ENGINE),
+            str(seed),
+            str(first),
+            str(count),
+            *(["--twin"] if twin else []),
+            *map(str, fmus),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
     sel = selectors.DefaultSelector()
     sel.register(p.stdout, selectors.EVENT_READ)
     current, viol, calls, steps = first - 1, [], 0, 0
@@ -75,7 +87,7 @@ def run_batch(fmus, seed, first, count, stall, twin=False):
             if line.startswith("start "):
                 current = int(line.split()[1])
             elif line.startswith("violation "):
-                viol.append(json.loads(line[len("violation "):]))
+                viol.append(json.loads(line[len("violation ") :]))
             elif line.startswith("twin "):
                 parts = line.split(maxsplit=3)
                 compared = [int(parts[1]), int(parts[2]), json.loads(parts[3])]
@@ -111,16 +123,23 @@ def campaign(kind, fmus, args) -> bool:
             hung.append(nxt - 1)
             print(f"  hang in lifecycle {nxt - 1}", flush=True)
         k = max(nxt, k + 1) if outcome != "done" else nxt
-        print(f"  [{kind}] {k}/{end} lifecycles, {len(violations)} violations, "
-              f"{time.perf_counter() - t0:.0f} s", flush=True)
+        print(
+            f"  [{kind}] {k}/{end} lifecycles, {len(violations)} violations, "
+            f"{time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
     dt = time.perf_counter() - t0
     names = sorted({Path(p).stem for p in fmus})
     print(f"== {kind}: FMUs {', '.join(names)}; seed {args.seed}")
-    print(f"attempted {end} lifecycles ({calls} FMI calls judged, {steps} doStep calls; calls and steps "
-          f"of crashed batches not counted)")
+    print(
+        f"attempted {end} lifecycles ({calls} FMI calls judged, {steps} doStep calls; calls and steps "
+        f"of crashed batches not counted)"
+    )
     if kind == "twin":
-        print(f"calls compared between the kinds: {compared}; documented differences (class-level "
-              f"serialisation of pythonfmu) {documented}; known marginal edges {dict(known)}")
+        print(
+            f"calls compared between the kinds: {compared}; documented differences (class-level "
+            f"serialisation of pythonfmu) {documented}; known marginal edges {dict(known)}"
+        )
     print(f"crashed {len(crashed)}  hung {len(hung)}  policy violations {len(violations)}  ({dt:.0f} s)")
     if violations:
         kinds = collections.Counter((v["model"], v["why"][:100]) for v in violations)
@@ -128,9 +147,11 @@ def campaign(kind, fmus, args) -> bool:
             print(f"  {cnt:5d}  {model}: {why}")
         print("first: " + json.dumps(violations[0])[:1500])
     for lc, rc in crashed[:10]:
-        print(f"  crashed: lifecycle {lc}, exit {rc} (its operations again, without the batch's "
-              f"earlier states: python tests/fmi_fuzz_engine.py {args.seed} {lc} 1 "
-              f"{'--twin ' if kind == 'twin' else ''}<FMUs>)")
+        print(
+            f"  crashed: lifecycle {lc}, exit {rc} (its operations again, without the batch's "
+            f"earlier states: python tests/fmi_fuzz_engine.py {args.seed} {lc} 1 "
+            f"{'--twin ' if kind == 'twin' else ''}<FMUs>)"
+        )
     return not (crashed or hung or violations)
 
 
@@ -148,9 +169,11 @@ def sanitizers(native: dict, rounds: int) -> bool:
         r = san_build.run_harness(exe, libs, rounds, timeout=3600)
     report = [x for x in r.stderr.splitlines() if "ERROR: AddressSanitizer" in x or "runtime error" in x]
     last = (r.stdout.strip().splitlines() or ["(no output)"])[-1]
-    print(f"== sanitizers: {len(libs)} native FMUs rebuilt from sources/ with -fsanitize=address,undefined "
-          f"({t1 - t0:.0f} s); harness, {rounds} lifecycles per thread x 4 threads per FMU: {last}; "
-          f"exit {r.returncode}; sanitizer reports {len(report)} ({time.perf_counter() - t1:.0f} s)")
+    print(
+        f"== sanitizers: {len(libs)} native FMUs rebuilt from sources/ with -fsanitize=address,undefined "
+        f"({t1 - t0:.0f} s); harness, {rounds} lifecycles per thread x 4 threads per FMU: {last}; "
+        f"exit {r.returncode}; sanitizer reports {len(report)} ({time.perf_counter() - t1:.0f} s)"
+    )
     for line in report[:5]:
         print("  " + line)
     return r.returncode == 0 and not report
@@ -163,13 +186,26 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=250, help="lifecycles per child process")
     ap.add_argument("--stall", type=float, default=120.0, help="seconds without output = a hang")
     ap.add_argument("--only", nargs="*", help="model names (default: every FMU)")
-    ap.add_argument("--kinds", nargs="*", choices=["pythonfmu", "native", "twin", "fmi3"],
-                    default=["pythonfmu", "native", "twin"], help="which campaigns (default all three)")
-    ap.add_argument("--sanitizers", type=int, default=0, metavar="N",
-                    help="then the C harness under ASan+UBSan, N lifecycles per thread (0: not run)")
+    ap.add_argument(
+        "--kinds",
+        nargs="*",
+        choices=["pythonfmu", "native", "twin", "fmi3"],
+        default=["pythonfmu", "native", "twin"],
+        help="which campaigns (default all three)",
+    )
+    ap.add_argument(
+        "--sanitizers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="then the C harness under ASan+UBSan, N lifecycles per thread (0: not run)",
+    )
     ap.add_argument("--dest", type=Path, default=None, help="FMU folder (default build/fmus, built if stale)")
-    ap.add_argument("--fmi3", action="store_true", help="the FMI 3.0 twins of the native FMUs (DEST/fmi3): "
-                    "the same as --kinds fmi3")
+    ap.add_argument(
+        "--fmi3",
+        action="store_true",
+        help="the FMI 3.0 twins of the native FMUs (DEST/fmi3): the same as --kinds fmi3",
+    )
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     import build_fmus
@@ -185,8 +221,12 @@ def main(argv=None) -> int:
             print(f"== {kind}: no native FMUs (no C compiler): skipped")
             continue
         fmi3 = [p for n, p in sorted(build_fmus.expected_fmi3_fmus(dest).items()) if n in py and p.exists()]
-        fmus = {"pythonfmu": list(py.values()), "native": list(native.values()),
-                "twin": [p for n in sorted(native) for p in (py[n], native[n])], "fmi3": fmi3}[kind]
+        fmus = {
+            "pythonfmu": list(py.values()),
+            "native": list(native.values()),
+            "twin": [p for n in sorted(native) for p in (py[n], native[n])],
+            "fmi3": fmi3,
+        }[kind]
         ok = campaign(kind, fmus, args) and ok
     if args.sanitizers and native:
         ok = sanitizers(native, args.sanitizers) and ok

@@ -85,9 +85,13 @@ os._exit(0)
 
 def measure(fmu: Path, n: int, n_traced: int, timeout: float = 3600.0) -> dict:
     env_path = str(ROOT / "src")
-    p = subprocess.run([sys.executable, "-c", CHILD, str(fmu), str(n), str(n_traced)],
-                       capture_output=True, text=True, timeout=timeout,
-                       env={**__import__("os").environ, "PYTHONPATH": env_path})
+    p = subprocess.run(
+        [sys.executable, "-c", CHILD, str(fmu), str(n), str(n_traced)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**__import__("os").environ, "PYTHONPATH": env_path},
+    )
     lines = [x for x in p.stdout.splitlines() if x.startswith("{")]
     if p.returncode != 0 or not lines:
         return {"error": f"exit {p.returncode}: {p.stderr[-500:]}"}
@@ -104,8 +108,10 @@ def main(argv=None) -> int:
     import build_fmus
 
     fmus = build_fmus.ensure_built()
-    print(f"{'FMU':<20} {'cycles':>7} {'RSS growth':>12} {'per cycle':>10}   {'traced':>7} "
-          f"{'per cycle':>10} {'blocks/cycle':>12}")
+    print(
+        f"{'FMU':<20} {'cycles':>7} {'RSS growth':>12} {'per cycle':>10}   {'traced':>7} "
+        f"{'per cycle':>10} {'blocks/cycle':>12}"
+    )
     worst = 0.0
     for name, path in sorted(fmus.items()):
         if args.only and name not in args.only:
@@ -118,8 +124,11 @@ def main(argv=None) -> int:
         per = r["rss_kb"] * 1024 / r["n"]
         tper = r["traced_bytes"] / r["n_traced"]
         worst = max(worst, per, tper)
-        print(f"{name:<20} {r['n']:>7} {r['rss_kb'] / 1024:>9.2f} MB {per:>8.0f} B   {r['n_traced']:>7} "
-              f"{tper:>8.0f} B {r['traced_blocks'] / r['n_traced']:>12.2f}", flush=True)
+        print(
+            f"{name:<20} {r['n']:>7} {r['rss_kb'] / 1024:>9.2f} MB {per:>8.0f} B   {r['n_traced']:>7} "
+            f"{tper:>8.0f} B {r['traced_blocks'] / r['n_traced']:>12.2f}",
+            flush=True,
+        )
     print(f"worst: {worst:.0f} B per cycle ({'under' if worst < 1024 else 'OVER'} 1 kB)")
     return 0 if worst < 1024 else 1
 

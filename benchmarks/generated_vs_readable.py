@@ -74,8 +74,10 @@ def main(argv=None) -> int:
             tr.append((time.perf_counter() - t0) / a.steps * 1e6)
             if ug != ur:
                 raise SystemExit(f"{name}: the readable and the generated paths differ")
-        print(f"{name:10} {statistics.median(tg):11.2f} (min {min(tg):5.2f}) "
-              f"{statistics.median(tr):11.2f} (min {min(tr):5.2f}) {min(tr) / min(tg):12.2f}")
+        print(
+            f"{name:10} {statistics.median(tg):11.2f} (min {min(tg):5.2f}) "
+            f"{statistics.median(tr):11.2f} (min {min(tr):5.2f}) {min(tr) / min(tg):12.2f}"
+        )
     return 0
 
 

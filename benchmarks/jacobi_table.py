@@ -89,10 +89,16 @@ def run(scenario, controllers, freqs, importers, timeout):
         n = int(round(case.t_stop / h))
         a = int(round(case.t_measure / h))
         base = {k: (fmus[m], dict(p)) for k, (m, p) in case.components.items()}
-        cell = {"controller": model, "feedforward": PAPER_FEEDFORWARD[model], "frequency": f,
-                "case": case.id, "window_s": [case.t_measure, case.t_stop]}
-        gs = cosimulate(base, conns, 0.0, case.t_stop, h, RECORD, coupling="gauss-seidel",
-                        order=["ref", "ctrl", "plant"])
+        cell = {
+            "controller": model,
+            "feedforward": PAPER_FEEDFORWARD[model],
+            "frequency": f,
+            "case": case.id,
+            "window_s": [case.t_measure, case.t_stop],
+        }
+        gs = cosimulate(
+            base, conns, 0.0, case.t_stop, h, RECORD, coupling="gauss-seidel", order=["ref", "ctrl", "plant"]
+        )
         cell["gauss_seidel"] = _errors(gs["plant.y"][a:n], gs["ref.y_ref"][a:n])
         jac = dict(base)
         jac["plant"] = (base["plant"][0], coupling_plant_params("jacobi", base["plant"][1]))
@@ -101,9 +107,16 @@ def run(scenario, controllers, freqs, importers, timeout):
         for imp in importers:
             t0 = time.perf_counter()
             # importer rows: after the k-th step, i.e. master rows 1..n
-            rows = dh.in_subprocess(f"run_{imp}", timeout=timeout, components=jac, connections=conns,
-                                    n_steps=n, h=h, record=RECORD)
-            e = _errors(rows[a - 1:n - 1, 0], rows[a - 1:n - 1, 1])
+            rows = dh.in_subprocess(
+                f"run_{imp}",
+                timeout=timeout,
+                components=jac,
+                connections=conns,
+                n_steps=n,
+                h=h,
+                record=RECORD,
+            )
+            e = _errors(rows[a - 1 : n - 1, 0], rows[a - 1 : n - 1, 1])
             e["max_dy_vs_jacobi_master_um"] = float(np.max(np.abs(rows[:, 0] - jm["plant.y"][1:])))
             e["wall_s"] = time.perf_counter() - t0
             for k in ("max_error_um", "rms_error_um"):
@@ -111,22 +124,30 @@ def run(scenario, controllers, freqs, importers, timeout):
             cell[imp] = e
         cells.append(cell)
         print(_row(cell, importers), flush=True)
-    return {"generated_by": "python benchmarks/jacobi_table.py", "scenario": str(scenario),
-            "scenario_name": sc.name,
-            "step_s": h, "setting": {"coupling": "jacobi", "sets": COUPLING_SETS},
-            "importers": {"libcosim": _version("libcosimpy"), "ecos": _version("ecospy")},
-            "cells": cells}
+    return {
+        "generated_by": "python benchmarks/jacobi_table.py",
+        "scenario": str(scenario),
+        "scenario_name": sc.name,
+        "step_s": h,
+        "setting": {"coupling": "jacobi", "sets": COUPLING_SETS},
+        "importers": {"libcosim": _version("libcosimpy"), "ecos": _version("ecospy")},
+        "cells": cells,
+    }
 
 
 def _row(c, importers):
     gs = c["gauss_seidel"]
-    parts = [f"{c['controller']:18s} {c['frequency']:4d} Hz  GS {gs['max_error_um']:7.3f} / "
-             f"{gs['rms_error_um']:6.3f}"]
+    parts = [
+        f"{c['controller']:18s} {c['frequency']:4d} Hz  GS {gs['max_error_um']:7.3f} / "
+        f"{gs['rms_error_um']:6.3f}"
+    ]
     for imp in importers:
         e = c[imp]
-        parts.append(f"{imp} {e['max_error_um']:7.3f} / {e['rms_error_um']:6.3f} "
-                     f"({e['max_ratio']:.3f}, {e['rms_ratio']:.3f}; vs our Jacobi "
-                     f"{e['max_dy_vs_jacobi_master_um']:.1e} um)")
+        parts.append(
+            f"{imp} {e['max_error_um']:7.3f} / {e['rms_error_um']:6.3f} "
+            f"({e['max_ratio']:.3f}, {e['rms_ratio']:.3f}; vs our Jacobi "
+            f"{e['max_dy_vs_jacobi_master_um']:.1e} um)"
+        )
     return "  ".join(parts)
 
 
@@ -143,8 +164,9 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(data, indent=1) + "\n")
-    worst = max(abs(c[i][k] - 1.0) for c in data["cells"] for i in a.importers
-                for k in ("max_ratio", "rms_ratio"))
+    worst = max(
+        abs(c[i][k] - 1.0) for c in data["cells"] for i in a.importers for k in ("max_ratio", "rms_ratio")
+    )
     print(f"wrote {out}; largest |importer/Gauss-Seidel - 1| over the cells: {worst:.3f}")
     return 0
 

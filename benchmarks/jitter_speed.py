@@ -41,8 +41,12 @@ from nanopos.cosim.registry import make_core  # noqa: E402
 
 H = 5e-5
 CONTROLLERS = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
-LABEL = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
-         "PidController": "PID"}
+LABEL = {
+    "GfntsmcController": "GFNTSMC",
+    "LhosmcController": "LHOSMC",
+    "PpfiController": "PPF-I",
+    "PidController": "PID",
+}
 REF = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0}
 
 
@@ -103,8 +107,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     n = a.steps
     steps_c, steps_j = [H] * n, jittered(n)
-    print(f"{n} steps; jittered: {sum(h != H for h in steps_j)} differ from 5e-5, "
-          f"{len(set(steps_j))} distinct values; {a.repeats} repeats; us per step, median (min)")
+    print(
+        f"{n} steps; jittered: {sum(h != H for h in steps_j)} differ from 5e-5, "
+        f"{len(set(steps_j))} distinct values; {a.repeats} repeats; us per step, median (min)"
+    )
 
     before = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -116,8 +122,10 @@ def main(argv=None) -> int:
             print(f"(no 'before' column: {type(exc).__name__}: {exc})")
         fmus = ROOT / "build" / "fmus"
         use_fmu = not a.no_fmu and all((fmus / f"{c}.fmu").exists() for c in CONTROLLERS)
-        head = (f"{'controller':10s} | {'core, const h':>16s} | {'core, jittered':>16s} | ratio | "
-                f"{'before, jittered':>16s} | ratio")
+        head = (
+            f"{'controller':10s} | {'core, const h':>16s} | {'core, jittered':>16s} | ratio | "
+            f"{'before, jittered':>16s} | ratio"
+        )
         if use_fmu:
             head += f" | {'FMU, const h':>16s} | {'FMU, jittered':>16s} | ratio"
         print(head)
@@ -134,10 +142,12 @@ def main(argv=None) -> int:
                     res["fc"].append(time_fmu(fmus / f"{model}.fmu", rows, steps_c))
                     res["fj"].append(time_fmu(fmus / f"{model}.fmu", rows, steps_j))
             med = {k: statistics.median(v) for k, v in res.items() if v}
-            line = (f"{LABEL[model]:10s} | {fmt(res['c'])} | {fmt(res['j'])} | "
-                    f"{med['j'] / med['c']:4.2f}x | ")
-            line += (f"{fmt(res['bj'])} | {med['bj'] / med['bc']:4.1f}x" if before is not None
-                     else f"{'-':>16s} |    -")
+            line = f"{LABEL[model]:10s} | {fmt(res['c'])} | {fmt(res['j'])} | {med['j'] / med['c']:4.2f}x | "
+            line += (
+                f"{fmt(res['bj'])} | {med['bj'] / med['bc']:4.1f}x"
+                if before is not None
+                else f"{'-':>16s} |    -"
+            )
             if use_fmu:
                 line += f" | {fmt(res['fc'])} | {fmt(res['fj'])} | {med['fj'] / med['fc']:4.2f}x"
             print(line, flush=True)

@@ -44,15 +44,19 @@ def main(argv=None) -> int:
             n += 1
             if ea is not None:
                 same = type(ea) is type(eb)
-                print(f"{name:22s} {case.id:40s} both failed ({'same' if same else 'different'} error type)"
-                      f"\n{'':24s}pythonfmu: {str(ea)[:160]}\n{'':24s}native:    {str(eb)[:160]}")
+                print(
+                    f"{name:22s} {case.id:40s} both failed ({'same' if same else 'different'} error type)"
+                    f"\n{'':24s}pythonfmu: {str(ea)[:160]}\n{'':24s}native:    {str(eb)[:160]}"
+                )
                 continue
             worst = max(worst, dy)
             flag = "" if dy <= TOL else "  > 1e-9"
             bad += dy > TOL
             print(f"{name:22s} {case.id:40s} max |dy| = {dy:.3g}{flag}")
-    print(f"{n} cases compared in {time.perf_counter() - t0:.0f} s; worst max |dy| = {worst:.3g}; "
-          f"{bad} over 1e-9 or failing in one kind only")
+    print(
+        f"{n} cases compared in {time.perf_counter() - t0:.0f} s; worst max |dy| = {worst:.3g}; "
+        f"{bad} over 1e-9 or failing in one kind only"
+    )
     return 1 if bad else 0
 
 

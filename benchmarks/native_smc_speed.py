@@ -101,8 +101,12 @@ int main(int argc, char **argv) {
 DESIGNS = [
     ("GFNTSMC tuned (n = 2)", "GfntsmcController", Gfntsmc, {}),
     ("LHOSMC tuned (n = 2)", "LhosmcController", Lhosmc, {}),
-    ("GFNTSMC n = 6 (2 modes + Pade, 1/B~ order 4)", "GfntsmcController", Gfntsmc,
-     {"design_modes": 2, "design_delay": 2, "delay_steps": 0}),
+    (
+        "GFNTSMC n = 6 (2 modes + Pade, 1/B~ order 4)",
+        "GfntsmcController",
+        Gfntsmc,
+        {"design_modes": 2, "design_delay": 2, "delay_steps": 0},
+    ),
 ]
 
 
@@ -161,12 +165,27 @@ def main(argv=None) -> int:
                         (src / Path(n).name).write_bytes(z.read(n))
             (src / "host_main.c").write_text(HOST)
             exe = tmp / f"host_{model}"
-            subprocess.run([cc, "-std=c99", "-O2", f"-I{src}", *map(str, sorted(src.glob("*.c"))),
-                            "-lm", "-o", str(exe)], check=True)
+            subprocess.run(
+                [
+                    cc,
+                    "-std=c99",
+                    "-O2",
+                    f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))),
+                    "-lm",
+                    "-o",
+                    str(exe),
+                ],
+                check=True,
+            )
             hosts[model] = exe
-        print(f"{args.steps} steps per run, best of {args.repeats} runs (a shared machine: the least disturbed), ns per step")
-        print(f"{'design':48s} {'C const h':>10s} {'C jitter':>10s} {'C rebuild':>10s} "
-              f"{'Python':>10s} {'Py/C':>6s} {'rebuild/const':>13s}")
+        print(
+            f"{args.steps} steps per run, best of {args.repeats} runs (a shared machine: the least disturbed), ns per step"
+        )
+        print(
+            f"{'design':48s} {'C const h':>10s} {'C jitter':>10s} {'C rebuild':>10s} "
+            f"{'Python':>10s} {'Py/C':>6s} {'rebuild/const':>13s}"
+        )
         for label, model, cls, params in DESIGNS:
             rows = record(cls, params, args.steps)
             data = tmp / "inputs.bin"
@@ -174,12 +193,18 @@ def main(argv=None) -> int:
             kv = [f"{k}={float(v)!r}" for k, v in params.items()]
             c = []
             for mode in (0, 1, 2):
-                run = subprocess.run([str(hosts[model]), str(data), str(mode), str(args.repeats), *kv],
-                                     capture_output=True, text=True, check=True)
+                run = subprocess.run(
+                    [str(hosts[model]), str(data), str(mode), str(args.repeats), *kv],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                )
                 c.append(min(float(x) for x in run.stdout.split()))
             py = python_ns(cls, params, rows, max(1, args.repeats // 2))
-            print(f"{label:48s} {c[0]:10.1f} {c[1]:10.1f} {c[2]:10.1f} {py:10.1f} {py / c[0]:6.0f} "
-                  f"{c[2] / c[0]:13.0f}")
+            print(
+                f"{label:48s} {c[0]:10.1f} {c[1]:10.1f} {c[2]:10.1f} {py:10.1f} {py / c[0]:6.0f} "
+                f"{c[2] / c[0]:13.0f}"
+            )
     return 0
 
 

@@ -100,8 +100,12 @@ int main(int argc, char **argv) {
 }
 """
 
-CASES = [("constant h", 0, 0.0), ("h with ulp jitter", 1, 0.0), ("h alternating 1e-9 (rebuild)", 2, 0.0),
-         ("constant h, sensor noise", 0, 2e-4)]
+CASES = [
+    ("constant h", 0, 0.0),
+    ("h with ulp jitter", 1, 0.0),
+    ("h alternating 1e-9 (rebuild)", 2, 0.0),
+    ("constant h, sensor noise", 0, 2e-4),
+]
 
 
 def triangle(t, f=50.0, A=10.0):
@@ -122,8 +126,19 @@ def inputs(steps):
 
 def callgrind_ir(exe, args, tmp):
     out = tmp / "cg.out"
-    subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--toggle-collect=run_steps",
-                    str(exe), *args], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [
+            "valgrind",
+            "--tool=callgrind",
+            f"--callgrind-out-file={out}",
+            "--toggle-collect=run_steps",
+            str(exe),
+            *args,
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     for line in out.read_text().splitlines():
         m = re.match(r"(?:summary|totals):\s+(\d+)", line)
         if m:
@@ -157,17 +172,27 @@ def main(argv=None) -> int:
                     (src / Path(n).name).write_bytes(z.read(n))
         (src / "host_main.c").write_text(HOST)
         exe = tmp / "host"
-        subprocess.run([cc, "-std=c99", "-O2", f"-I{src}", *map(str, sorted(src.glob("*.c"))), "-lm",
-                        "-o", str(exe)], check=True)
+        subprocess.run(
+            [cc, "-std=c99", "-O2", f"-I{src}", *map(str, sorted(src.glob("*.c"))), "-lm", "-o", str(exe)],
+            check=True,
+        )
         data = tmp / "u.bin"
         data.write_bytes(struct.pack(f"{len(u)}d", *u))
         print(f"native PiezoAxis do_step, {args.steps} steps per run (wall: median of {args.repeats} runs)")
         print(f"{'case':32s} {'instr/step':>11s} {'ns/step':>9s}")
         for label, mode, noise in CASES:
-            run = subprocess.run([str(exe), str(data), str(mode), str(args.repeats), repr(noise)],
-                                 capture_output=True, text=True, check=True)
+            run = subprocess.run(
+                [str(exe), str(data), str(mode), str(args.repeats), repr(noise)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             ns = statistics.median(float(x) for x in run.stdout.split())
-            ir = callgrind_ir(exe, [str(data), str(mode), "1", repr(noise)], tmp) / args.steps if use_cg else None
+            ir = (
+                callgrind_ir(exe, [str(data), str(mode), "1", repr(noise)], tmp) / args.steps
+                if use_cg
+                else None
+            )
             irs = "-" if ir is None else f"{ir:.0f}"
             print(f"{label:32s} {irs:>11s} {ns:9.1f}")
         times = []

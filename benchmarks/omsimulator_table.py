@@ -63,20 +63,29 @@ def python_env(base: dict | None = None) -> dict:
     name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
     lib = Path(libdir) / name
     if not lib.is_file():
-        raise FileNotFoundError(f"libpython not found at {lib} (sysconfig LIBDIR/INSTSONAME): "
-                                "a Python built with --enable-shared is needed for the pythonfmu FMUs")
+        raise FileNotFoundError(
+            f"libpython not found at {lib} (sysconfig LIBDIR/INSTSONAME): "
+            "a Python built with --enable-shared is needed for the pythonfmu FMUs"
+        )
     env["LD_PRELOAD"] = " ".join(x for x in (str(lib), env.get("LD_PRELOAD", "")) if x)
     env["PYTHONHOME"] = sys.base_prefix
     env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and Path(p).is_dir())
     return env
 
 
-def omsimulator_command(exe: str | Path, ssp: str | Path, result: str | Path, stop_time: float,
-                        temp_dir: str | Path) -> list[str]:
+def omsimulator_command(
+    exe: str | Path, ssp: str | Path, result: str | Path, stop_time: float, temp_dir: str | Path
+) -> list[str]:
     """OMSimulator's command line for one package: its step and master from the package's
     annotation, results to a CSV file, one row per communication point."""
-    return [str(exe), f"--resultFile={result}", f"--stopTime={stop_time!r}", f"--tempDir={temp_dir}",
-            "--suppressPath=true", str(ssp)]
+    return [
+        str(exe),
+        f"--resultFile={result}",
+        f"--stopTime={stop_time!r}",
+        f"--tempDir={temp_dir}",
+        "--suppressPath=true",
+        str(ssp),
+    ]
 
 
 def run_omsimulator(exe, ssp, stop_time: float, timeout: float, env: dict | None = None) -> dict:
@@ -87,8 +96,12 @@ def run_omsimulator(exe, ssp, stop_time: float, timeout: float, env: dict | None
         t0 = time.perf_counter()
         p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout)
         text = p.stdout + p.stderr
-        out = {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "held_steps_s": held_steps(text),
-               "log": text.strip().splitlines()[-12:]}
+        out = {
+            "rc": p.returncode,
+            "wall_s": time.perf_counter() - t0,
+            "held_steps_s": held_steps(text),
+            "log": text.strip().splitlines()[-12:],
+        }
         out["result"] = read_result(res) if res.exists() else None
     return out
 
@@ -147,8 +160,12 @@ def window_errors(res: dict, h: float, a: int, n: int) -> dict:
     if not np.any(sel):
         raise ValueError(f"no result rows at communication points {a}..{n - 1}")
     e = res["plant.y"][rows[sel]] - res["ref.y_ref"][rows[sel]]
-    return {"max_error_um": float(np.max(np.abs(e))), "rms_error_um": float(np.sqrt(np.mean(e * e))),
-            "points": int(np.sum(sel)), "points_expected": int(n - a)}
+    return {
+        "max_error_um": float(np.max(np.abs(e))),
+        "rms_error_um": float(np.sqrt(np.mean(e * e))),
+        "points": int(np.sum(sel)),
+        "points_expected": int(n - a),
+    }
 
 
 def max_dy(res: dict, h: float, y_ours: np.ndarray) -> float:
@@ -161,8 +178,10 @@ def max_dy(res: dict, h: float, y_ours: np.ndarray) -> float:
 # ---- the table ---------------------------------------------------------------------------
 def format_row(cell: dict, columns) -> str:
     gs = cell["gauss_seidel"]
-    parts = [f"{cell['controller']:18s} {cell['frequency']:4d} Hz  GS {gs['max_error_um']:7.3f} / "
-             f"{gs['rms_error_um']:6.3f}"]
+    parts = [
+        f"{cell['controller']:18s} {cell['frequency']:4d} Hz  GS {gs['max_error_um']:7.3f} / "
+        f"{gs['rms_error_um']:6.3f}"
+    ]
     for col in columns:
         e = cell.get(col)
         if e is None:
@@ -171,8 +190,10 @@ def format_row(cell: dict, columns) -> str:
         if "error" in e:
             parts.append(f"{col} FAILED ({e['error']})")
             continue
-        s = (f"{col} {e['max_error_um']:7.3f} / {e['rms_error_um']:6.3f} "
-             f"({e['max_error_um'] / gs['max_error_um']:.3f}, {e['rms_error_um'] / gs['rms_error_um']:.3f})")
+        s = (
+            f"{col} {e['max_error_um']:7.3f} / {e['rms_error_um']:6.3f} "
+            f"({e['max_error_um'] / gs['max_error_um']:.3f}, {e['rms_error_um'] / gs['rms_error_um']:.3f})"
+        )
         if "max_dy_vs_jacobi_master_um" in e:
             s += f" [vs our Jacobi {e['max_dy_vs_jacobi_master_um']:.1e} um]"
         if e.get("rc") not in (0, None):
@@ -188,10 +209,12 @@ def format_packages(packages: list[dict]) -> list[str]:
             out.append(f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}: " + " | ".join(p["log"][-3:]))
             continue
         held = ", ".join(f"{h:.3g}" for h in p.get("held_steps_s", [])) or "none"
-        out.append(f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}, {p['rows']} rows to t = "
-                   f"{p['t_end_s']:.6g} s, steps held (no sample): {held} s, max|u| "
-                   f"{p['max_abs_u_V']:.3f} V, max|y - ours (Jacobi)| {p['max_dy_vs_jacobi_master_um']:.1e} "
-                   f"um, {p['wall_s']:.1f} s")
+        out.append(
+            f"{p['kind']:9s} {p['package']:16s} exit {p['rc']}, {p['rows']} rows to t = "
+            f"{p['t_end_s']:.6g} s, steps held (no sample): {held} s, max|u| "
+            f"{p['max_abs_u_V']:.3f} V, max|y - ours (Jacobi)| {p['max_dy_vs_jacobi_master_um']:.1e} "
+            f"um, {p['wall_s']:.1f} s"
+        )
     return out
 
 
@@ -220,15 +243,24 @@ def run_packages(exe, kinds, controllers, timeout, env) -> list[dict]:
                 out.append({"kind": kind, "package": name, "rc": None, "log": ["not built"]})
                 continue
             r = run_omsimulator(exe, ssp, N_PACKAGE * H, timeout, env)
-            rec = {"kind": kind, "package": name, "rc": r["rc"], "wall_s": r["wall_s"], "log": r["log"],
-                   "held_steps_s": r["held_steps_s"]}
+            rec = {
+                "kind": kind,
+                "package": name,
+                "rc": r["rc"],
+                "wall_s": r["wall_s"],
+                "log": r["log"],
+                "held_steps_s": r["held_steps_s"],
+            }
             res = r["result"]
             if res is not None and len(res["time"]):
                 comps, conns = closed_loop(d, ctrl, plant_params=coupling_plant_params(DEFAULT_SET))
                 ours = cosimulate(comps, conns, 0.0, N_PACKAGE * H, H, ["plant.y"], coupling="jacobi")
-                rec.update(rows=int(len(res["time"])), t_end_s=float(res["time"][-1]),
-                           max_abs_u_V=float(np.max(np.abs(res["ctrl.u"]))),
-                           max_dy_vs_jacobi_master_um=max_dy(res, H, ours["plant.y"]))
+                rec.update(
+                    rows=int(len(res["time"])),
+                    t_end_s=float(res["time"][-1]),
+                    max_abs_u_V=float(np.max(np.abs(res["ctrl.u"]))),
+                    max_dy_vs_jacobi_master_um=max_dy(res, H, ours["plant.y"]),
+                )
             out.append(rec)
             print(format_packages([rec])[0], flush=True)
     return out
@@ -253,9 +285,15 @@ def run_table(exe, kinds, controllers, freqs, importers, scenario, timeout, env)
             for kind in kinds:
                 d = kind_dir(kind)
                 comps = {k: (d / f"{m}.fmu", dict(p)) for k, (m, p) in case.components.items()}
-                ssp = write_ssp(Path(tmp) / f"{case.id}_{kind}.ssp", comps, conns, name="Table1",
-                                step_size=h, stop_time=case.t_stop,
-                                parameter_sets={"jacobi": COUPLING_SETS["jacobi"]})
+                ssp = write_ssp(
+                    Path(tmp) / f"{case.id}_{kind}.ssp",
+                    comps,
+                    conns,
+                    name="Table1",
+                    step_size=h,
+                    stop_time=case.t_stop,
+                    parameter_sets={"jacobi": COUPLING_SETS["jacobi"]},
+                )
                 r = run_omsimulator(exe, ssp, case.t_stop, timeout, env)
                 col = f"omsimulator_{kind}"
                 res = r["result"]
@@ -294,8 +332,13 @@ def main(argv=None) -> int:
     ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     ap.add_argument("--controllers", nargs="+", default=CONTROLLERS)
     ap.add_argument("--freqs", nargs="+", type=int, default=[25, 50, 100, 200])
-    ap.add_argument("--importers", nargs="*", default=[], choices=["libcosim", "ecos"],
-                    help="also run these (as benchmarks/jacobi_table.py; default: none)")
+    ap.add_argument(
+        "--importers",
+        nargs="*",
+        default=[],
+        choices=["libcosim", "ecos"],
+        help="also run these (as benchmarks/jacobi_table.py; default: none)",
+    )
     ap.add_argument("--no-table", action="store_true", help="only the 8 packages as built")
     ap.add_argument("--timeout", type=float, default=900.0)
     a = ap.parse_args(argv)
@@ -310,8 +353,9 @@ def main(argv=None) -> int:
     print(f"OMSimulator: {data['omsimulator']}")
     data["packages"] = run_packages(exe, a.kinds, a.controllers, a.timeout, env)
     if not a.no_table:
-        data["table"] = run_table(exe, a.kinds, a.controllers, a.freqs, a.importers, a.scenario,
-                                  a.timeout, env)
+        data["table"] = run_table(
+            exe, a.kinds, a.controllers, a.freqs, a.importers, a.scenario, a.timeout, env
+        )
         print("\nTable 1 (MAX / RMS of e [um], ratio to our Gauss-Seidel master):")
         for cell in data["table"]["cells"]:
             print(format_row(cell, table_columns(a.importers, a.kinds)))

@@ -80,10 +80,22 @@ def main() -> int:
         tmp = Path(tmp)
         shutil.copy(fmus["PidController"], tmp / "MyPid.fmu")
         files = {
-            "built-in": SCENARIO.format(name="builtin", models="", duration=args.duration, fmus=args.fmus,
-                                        ctrl="PidController", freqs=freqs),
-            "user model": SCENARIO.format(name="user", models='[models.MyPid]\nfmu = "MyPid.fmu"\n',
-                                          duration=args.duration, fmus=args.fmus, ctrl="MyPid", freqs=freqs),
+            "built-in": SCENARIO.format(
+                name="builtin",
+                models="",
+                duration=args.duration,
+                fmus=args.fmus,
+                ctrl="PidController",
+                freqs=freqs,
+            ),
+            "user model": SCENARIO.format(
+                name="user",
+                models='[models.MyPid]\nfmu = "MyPid.fmu"\n',
+                duration=args.duration,
+                fmus=args.fmus,
+                ctrl="MyPid",
+                freqs=freqs,
+            ),
         }
         finals = {}
         for _ in range(args.repeats):
@@ -95,8 +107,12 @@ def main() -> int:
                 got = {}
                 pool = LocalPool(add_user_fmus(sc, fmus), 1)
                 t0 = time.perf_counter()
-                pool.run(case_context(sc), dict(enumerate(sc.cases)), True,
-                         lambda i, info, trace, got=got: got.__setitem__(i, (info, trace)))
+                pool.run(
+                    case_context(sc),
+                    dict(enumerate(sc.cases)),
+                    True,
+                    lambda i, info, trace, got=got: got.__setitem__(i, (info, trace)),
+                )
                 times[label].append((time.perf_counter() - t0) / len(sc.cases))
                 pool.close()
                 bad = [info["id"] for info, _ in got.values() if info["status"] != "ok"]
@@ -107,11 +123,15 @@ def main() -> int:
             for ta, tb in zip(finals["built-in"], finals["user model"], strict=True):
                 equal &= all((ta[c] == tb[c]).all() for c in ("plant.y", "ctrl.u"))
     steps = round(args.duration / 5e-5)
-    print(f"{args.cases} cases of {steps} steps, {args.fmus} FMUs, --jobs 1, {args.repeats} repeats "
-          f"(wall time per case, s: the executor's run / cases)")
+    print(
+        f"{args.cases} cases of {steps} steps, {args.fmus} FMUs, --jobs 1, {args.repeats} repeats "
+        f"(wall time per case, s: the executor's run / cases)"
+    )
     for label, ts in times.items():
-        print(f"  {label:11s} median {statistics.median(ts):.3f}  min {min(ts):.3f}  "
-              f"(each repeat: {', '.join(f'{t:.3f}' for t in ts)})")
+        print(
+            f"  {label:11s} median {statistics.median(ts):.3f}  min {min(ts):.3f}  "
+            f"(each repeat: {', '.join(f'{t:.3f}' for t in ts)})"
+        )
     print("  (the first repeat of the user model includes the start of this process's child, once)")
     d_med = statistics.median(times["user model"]) - statistics.median(times["built-in"])
     d_min = min(times["user model"]) - min(times["built-in"])

@@ -34,8 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _export(rev: str, dest: Path) -> str:
     """``rev``'s src/nanopos as package ``nanopos_rev`` under dest; its name."""
-    data = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src/nanopos"], check=True,
-                          capture_output=True).stdout
+    data = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", rev, "src/nanopos"], check=True, capture_output=True
+    ).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tar:
         tar.extractall(dest, filter="data")
     (dest / "src" / "nanopos").rename(dest / "nanopos_rev")
@@ -55,7 +56,8 @@ def _slave(pkg: str, name: str):
 
         def build_core(self):
             core = ref.ScanReference.from_params(
-                **{k: getattr(self, k) for k in ref.ScanReference.PARAM_DEFAULTS})
+                **{k: getattr(self, k) for k in ref.ScanReference.PARAM_DEFAULTS}
+            )
             core.reset(0.0)
             self.core = core
             self.y_ref, self.dy_ref = core.y_ref, core.dy_ref

@@ -30,8 +30,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 PROBE = ROOT / "tests" / "native" / "step_probe.c"
 CONTROLLERS = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
-VRS = (("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
-       ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"))
+VRS = (
+    ("ref", "y_ref"),
+    ("ref", "dy_ref"),
+    ("ctrl", "y_ref"),
+    ("ctrl", "dy_ref"),
+    ("ctrl", "y_s"),
+    ("ctrl", "u"),
+    ("plant", "u"),
+    ("plant", "y_s"),
+)
 
 
 def build_probe(out_dir: Path) -> Path:
@@ -40,8 +48,12 @@ def build_probe(out_dir: Path) -> Path:
     if gcc is None:
         raise RuntimeError("no gcc: the step probe cannot be compiled")
     exe = Path(out_dir) / "step_probe"
-    subprocess.run([gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", str(PROBE), "-o", str(exe),
-                    "-ldl"], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", str(PROBE), "-o", str(exe), "-ldl"],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return exe
 
 
@@ -64,8 +76,11 @@ def probe(exe: Path, fmus: dict, controller: str, steps: int, warmup: int, h: fl
     """Run the probe on ``controller`` (native FMU paths in ``fmus`` by model name); returns
     ``{"setup_allocs": n, "step_allocs": (mallocs, frees, callback calls),
     "ctrl_doStep_ns": (p50, p99, p99.99, max, mean), "plant_doStep_ns": (...)}``."""
-    comps = {"ref": _fmu(fmus["ScanReference"]), "ctrl": _fmu(fmus[controller]),
-             "plant": _fmu(fmus["PiezoAxis"])}
+    comps = {
+        "ref": _fmu(fmus["ScanReference"]),
+        "ctrl": _fmu(fmus[controller]),
+        "plant": _fmu(fmus["PiezoAxis"]),
+    }
     vr = {c: {v.name: v.valueReference for v in md.modelVariables} for c, (md, _) in comps.items()}
     vrs = ",".join(str(vr[c][v]) for c, v in VRS)
     args = [str(exe), str(steps), str(warmup), repr(h)]
@@ -93,10 +108,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     fmus = {m: str(p) for m, p in fmu_paths(kind="native").items()}
     load0 = os.getloadavg()
-    print(f"native doStep cost, {args.steps} steps at 20 kHz after {args.warmup} warm-up steps, "
-          f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} (1 min)")
-    print(f"{'controller':18s} {'p50 ns':>8s} {'p99 ns':>8s} {'p99.99 ns':>10s} {'max ns':>9s} "
-          f"{'mean ns':>8s}   plant p50/p99/p99.99 ns   heap allocations while stepping")
+    print(
+        f"native doStep cost, {args.steps} steps at 20 kHz after {args.warmup} warm-up steps, "
+        f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} (1 min)"
+    )
+    print(
+        f"{'controller':18s} {'p50 ns':>8s} {'p99 ns':>8s} {'p99.99 ns':>10s} {'max ns':>9s} "
+        f"{'mean ns':>8s}   plant p50/p99/p99.99 ns   heap allocations while stepping"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         exe = build_probe(Path(tmp))
         for c in CONTROLLERS:
@@ -104,11 +123,15 @@ def main(argv=None):
             p50, p99, p9999, mx, mean = r["ctrl_doStep_ns"]
             q = r["plant_doStep_ns"]
             a = r["step_allocs"]
-            print(f"{c:18s} {p50:8d} {p99:8d} {p9999:10d} {mx:9d} {mean:8.1f}   {q[0]:6d} / {q[1]:6d} / "
-                  f"{q[2]:7d}      {a[0]} malloc-family, {a[1]} free, {a[2]} callback")
+            print(
+                f"{c:18s} {p50:8d} {p99:8d} {p9999:10d} {mx:9d} {mean:8.1f}   {q[0]:6d} / {q[1]:6d} / "
+                f"{q[2]:7d}      {a[0]} malloc-family, {a[1]} free, {a[2]} callback"
+            )
     load1 = os.getloadavg()
-    print(f"load average after: {load1[0]:.2f} (the tail percentiles include what other work on the "
-          "machine takes from the core)")
+    print(
+        f"load average after: {load1[0]:.2f} (the tail percentiles include what other work on the "
+        "machine takes from the core)"
+    )
     return 0
 
 

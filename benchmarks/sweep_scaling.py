@@ -132,24 +132,35 @@ def baseline(ctx, cases, fmus, sc_step):
     steps = sum(round(c.t_stop / sc_step) for c in cases) / len(cases)
     print(f"\nper case, in this process ({len(cases)} cases, {steps:.0f} steps each on average; CPU time):")
     print(f"  before (master via fmpy):   {old['cpu_ms']:6.2f} ms   (wall {old['wall_ms']:6.2f} ms)")
-    print(f"  native case runner:         {new['cpu_ms']:6.2f} ms   (wall {new['wall_ms']:6.2f} ms), "
-          f"of which {new['loop_ms']:.2f} ms in the stepping loop (wall)")
+    print(
+        f"  native case runner:         {new['cpu_ms']:6.2f} ms   (wall {new['wall_ms']:6.2f} ms), "
+        f"of which {new['loop_ms']:.2f} ms in the stepping loop (wall)"
+    )
     over = new["wall_ms"] - new["loop_ms"]
-    print(f"  per-case overhead now: {over:.2f} ms (wall, outside the stepping loop); share of time in "
-          f"stepping {100 * new['loop_ms'] / new['wall_ms']:.0f} %; per case "
-          f"{old['cpu_ms'] / new['cpu_ms']:.1f}x less CPU")
+    print(
+        f"  per-case overhead now: {over:.2f} ms (wall, outside the stepping loop); share of time in "
+        f"stepping {100 * new['loop_ms'] / new['wall_ms']:.0f} %; per case "
+        f"{old['cpu_ms'] / new['cpu_ms']:.1f}x less CPU"
+    )
     return old, new
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--samples", type=int, default=None,
-                    help="plants of montecarlo.toml (16 cases each; default 4, with --fmus native 1250)")
+    ap.add_argument(
+        "--samples",
+        type=int,
+        default=None,
+        help="plants of montecarlo.toml (16 cases each; default 4, with --fmus native 1250)",
+    )
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--fmus", default="pythonfmu", choices=FMU_KINDS, help="FMU kind (default pythonfmu)")
-    ap.add_argument("--baseline-cases", type=int, default=1600,
-                    help="native: cases of the side-by-side comparison with the path of before "
-                         "(default 1600)")
+    ap.add_argument(
+        "--baseline-cases",
+        type=int,
+        default=1600,
+        help="native: cases of the side-by-side comparison with the path of before (default 1600)",
+    )
     args = ap.parse_args(argv)
     if args.samples is None:
         args.samples = 1250 if args.fmus == "native" else 4
@@ -162,9 +173,11 @@ def main(argv=None):
     n = len(cases)
     steps = sum(round(c.t_stop / sc.step) for c in sc.cases)
     load0 = os.getloadavg()
-    print(f"{n} cases ({steps} steps) of scenarios/montecarlo.toml, FMU kind {args.fmus}, "
-          f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
-          "(1/5/15 min)")
+    print(
+        f"{n} cases ({steps} steps) of scenarios/montecarlo.toml, FMU kind {args.fmus}, "
+        f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
+        "(1/5/15 min)"
+    )
 
     before = None
     if args.fmus == "native":
@@ -187,9 +200,11 @@ def main(argv=None):
             old_pool.close()
             new_pool.close()
         before = nb / t_old
-        print(f"\nlocal pool, 2 workers, the same {nb} cases: before (one case per task, master via fmpy) "
-              f"{before:.0f} cases/s ({t_old:.2f} s), now (batched, native case runner) {nb / t_new:.0f} "
-              f"cases/s ({t_new:.2f} s): {t_old / t_new:.1f}x (target >= 5x)")
+        print(
+            f"\nlocal pool, 2 workers, the same {nb} cases: before (one case per task, master via fmpy) "
+            f"{before:.0f} cases/s ({t_old:.2f} s), now (batched, native case runner) {nb / t_new:.0f} "
+            f"cases/s ({t_new:.2f} s): {t_old / t_new:.1f}x (target >= 5x)"
+        )
 
     configs = [("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
     execs, startup = {}, {}
@@ -230,30 +245,45 @@ def main(argv=None):
     s_dask = rate[("dask", 2)] / rate[("dask", 1)]
     overhead = 1.0 / rate[("dask", 1)] - 1.0 / rate[("local", 1)]
     ceiling = machine_ceiling()
-    print(f"\nspeed-up 2 vs 1 worker: local pool {s_local:.2f}x, Dask {s_dask:.2f}x "
-          f"(near-linear target >= 1.7x on an idle machine); the machine's own 2-process ceiling "
-          f"now (pure CPU loop, no FMU): {ceiling:.2f}x")
-    print(f"load average after: {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}"
-          + ("  <- machine loaded by other work: the speed-ups are not those of an idle machine"
-             if max(load0[0], load1[0]) > 0.5 * (os.cpu_count() or 1) + 1.0 else ""))
-    print(f"Dask per-case overhead (1 worker): {1e3 * overhead:+.1f} ms per case "
-          f"({100 * overhead * rate[('local', 1)]:+.1f} % of a case)")
-    print(f"no-op tasks on 2 workers: Dask {sched_rate:.0f} tasks/s, local pool {pool_rate:.0f} tasks/s: "
-          f"dispatch {1e3 / sched_rate:.2f} vs {1e3 / pool_rate:.2f} ms per case")
+    print(
+        f"\nspeed-up 2 vs 1 worker: local pool {s_local:.2f}x, Dask {s_dask:.2f}x "
+        f"(near-linear target >= 1.7x on an idle machine); the machine's own 2-process ceiling "
+        f"now (pure CPU loop, no FMU): {ceiling:.2f}x"
+    )
+    print(
+        f"load average after: {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}"
+        + (
+            "  <- machine loaded by other work: the speed-ups are not those of an idle machine"
+            if max(load0[0], load1[0]) > 0.5 * (os.cpu_count() or 1) + 1.0
+            else ""
+        )
+    )
+    print(
+        f"Dask per-case overhead (1 worker): {1e3 * overhead:+.1f} ms per case "
+        f"({100 * overhead * rate[('local', 1)]:+.1f} % of a case)"
+    )
+    print(
+        f"no-op tasks on 2 workers: Dask {sched_rate:.0f} tasks/s, local pool {pool_rate:.0f} tasks/s: "
+        f"dispatch {1e3 / sched_rate:.2f} vs {1e3 / pool_rate:.2f} ms per case"
+    )
     e2 = s_dask / 2.0
     case_s = 1.0 / rate[("dask", 1)]  # one worker's cost of a case, Dask path included
     batch = max(1, min(int(Batches.TARGET_S / case_s), Batches.MAX_SIZE))
     cap = sched_rate * batch
-    print(f"batches: {batch} cases per task at {1e3 * case_s:.2f} ms per case (Batches.TARGET_S = "
-          f"{Batches.TARGET_S} s of work per task): the scheduler's cap is {sched_rate:.0f} tasks/s x "
-          f"{batch} = {cap:.0f} cases/s (one case per task: {sched_rate:.0f} cases/s)")
+    print(
+        f"batches: {batch} cases per task at {1e3 * case_s:.2f} ms per case (Batches.TARGET_S = "
+        f"{Batches.TARGET_S} s of work per task): the scheduler's cap is {sched_rate:.0f} tasks/s x "
+        f"{batch} = {cap:.0f} cases/s (one case per task: {sched_rate:.0f} cases/s)"
+    )
     print(f"projection (rate(N) = min(N x {rate[('dask', 1)]:.2f} x {e2:.2f}, {cap:.0f})):")
     for nw in (1, 2, 4, 8, 16, 32, 64, 128, 256):
         r = min(nw * rate[("dask", 1)] * e2 if nw > 1 else rate[("dask", 1)], cap)
         print(f"  {nw:4d} workers: {r:9.1f} cases/s, 100,000 cases in {100000 / r / 60:7.2f} min")
     if before is not None:
-        print(f"\nthroughput on the native FMUs, 2 workers: local pool {rate[('local', 2)]:.0f} cases/s, "
-              f"{rate[('local', 2)] / before:.1f}x the path of before ({before:.0f} cases/s)")
+        print(
+            f"\nthroughput on the native FMUs, 2 workers: local pool {rate[('local', 2)]:.0f} cases/s, "
+            f"{rate[('local', 2)] / before:.1f}x the path of before ({before:.0f} cases/s)"
+        )
     return 0
 
 

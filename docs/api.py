@@ -52,8 +52,9 @@ def build(out: Path) -> Path:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "build" / "api",
-                    help="output folder (default build/api)")
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "build" / "api", help="output folder (default build/api)"
+    )
     args = ap.parse_args(argv)
     index = build(args.out)
     print(index)

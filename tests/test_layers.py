@@ -79,8 +79,12 @@ def test_every_module_is_in_a_layer():
 
 
 def test_no_module_imports_a_higher_layer():
-    bad = [(m, t) for m, (inner, _) in GRAPH.items() for t in inner
-           if _layer(m) is not None and _layer(t) is not None and _layer(t) > _layer(m)]
+    bad = [
+        (m, t)
+        for m, (inner, _) in GRAPH.items()
+        for t in inner
+        if _layer(m) is not None and _layer(t) is not None and _layer(t) > _layer(m)
+    ]
     assert not bad, f"imports upwards (module -> imported): {bad}"
 
 
@@ -149,26 +153,54 @@ def _fmu_modules(fmu: Path) -> tuple[str, set[str], str]:
     pkgs = {n.split("/")[1] for n in names if n.startswith("resources/_nanopos_")}
     assert len(pkgs) == 1, f"{fmu.name}: private packages {pkgs}"
     (pkg,) = pkgs
-    mods = {n[len(f"resources/{pkg}/"):] for n in names
-            if n.startswith(f"resources/{pkg}/") and n.endswith(".py")}
+    mods = {
+        n[len(f"resources/{pkg}/") :]
+        for n in names
+        if n.startswith(f"resources/{pkg}/") and n.endswith(".py")
+    }
     return pkg, mods, script
 
 
-BASE = {"__init__.py", "declare.py", "cosim/__init__.py", "cosim/slave.py", "physics/__init__.py",
-        "physics/params.py", "cosim/declarations/__init__.py", "cosim/fmi_states.py", "cosim/fmi_errors.py",
-        "cosim/fmu_state.py", "cosim/pythonfmu_fixes.py"}
+BASE = {
+    "__init__.py",
+    "declare.py",
+    "cosim/__init__.py",
+    "cosim/slave.py",
+    "physics/__init__.py",
+    "physics/params.py",
+    "cosim/declarations/__init__.py",
+    "cosim/fmi_states.py",
+    "cosim/fmi_errors.py",
+    "cosim/fmu_state.py",
+    "cosim/pythonfmu_fixes.py",
+}
 _D = "cosim/declarations/"
 _CTRL = {"physics/hysteresis.py", "control/__init__.py", "control/feedforward.py", "control/stepsize.py"}
 EXPECTED = {
-    "PiezoAxis": BASE | {_D + "piezo_axis.py", "physics/plant.py", "physics/linear.py",
-                         "physics/hysteresis.py", "physics/bench.py"},
+    "PiezoAxis": BASE
+    | {
+        _D + "piezo_axis.py",
+        "physics/plant.py",
+        "physics/linear.py",
+        "physics/hysteresis.py",
+        "physics/bench.py",
+    },
     "ScanReference": BASE | {_D + "scan_reference.py", "physics/reference.py"},
     "PidController": BASE | _CTRL | {_D + "pid.py", "control/pid.py", "control/_baseline.py"},
     "PpfiController": BASE | _CTRL | {_D + "ppfi.py", "control/ppfi.py", "control/_baseline.py"},
-    "GfntsmcController": BASE | _CTRL | {_D + "gfntsmc.py", "physics/linear.py", "control/gfntsmc.py",
-                                         "control/_smc.py", "control/jets.py", "control/observer.py"},
-    "LhosmcController": BASE | _CTRL | {_D + "lhosmc.py", "physics/linear.py", "control/lhosmc.py",
-                                        "control/_smc.py", "control/observer.py"},
+    "GfntsmcController": BASE
+    | _CTRL
+    | {
+        _D + "gfntsmc.py",
+        "physics/linear.py",
+        "control/gfntsmc.py",
+        "control/_smc.py",
+        "control/jets.py",
+        "control/observer.py",
+    },
+    "LhosmcController": BASE
+    | _CTRL
+    | {_D + "lhosmc.py", "physics/linear.py", "control/lhosmc.py", "control/_smc.py", "control/observer.py"},
 }
 
 
@@ -176,8 +208,9 @@ EXPECTED = {
 @pytest.mark.parametrize("model", sorted(EXPECTED))
 def test_each_fmu_carries_only_what_it_imports(fmu_dir, model):
     pkg, mods, script = _fmu_modules(fmu_dir / f"{model}.fmu")
-    assert mods == EXPECTED[model], (f"{model}: extra {sorted(mods - EXPECTED[model])}, "
-                                     f"missing {sorted(EXPECTED[model] - mods)}")
+    assert mods == EXPECTED[model], (
+        f"{model}: extra {sorted(mods - EXPECTED[model])}, missing {sorted(EXPECTED[model] - mods)}"
+    )
     assert pkg.startswith("_nanopos_") and script != "nanopos"
 
 
@@ -197,7 +230,7 @@ def test_two_fmus_one_after_the_other_in_one_process(fmu_dir):
     package into the one interpreter), then the plant again: all three run."""
     code = textwrap.dedent(f"""
         import fmpy, numpy as np
-        plant, pid = {str(fmu_dir / 'PiezoAxis.fmu')!r}, {str(fmu_dir / 'PidController.fmu')!r}
+        plant, pid = {str(fmu_dir / "PiezoAxis.fmu")!r}, {str(fmu_dir / "PidController.fmu")!r}
         a = fmpy.simulate_fmu(plant, stop_time=0.01, output_interval=5e-5,
                               start_values={{'u': 1.0}}, output=['y'])
         b = fmpy.simulate_fmu(pid, stop_time=0.01, output_interval=5e-5,

@@ -80,8 +80,9 @@ def linux64(cc: str | None = None) -> Toolchain | None:
     cc = cc or build_native.find_cc()
     if cc is None:
         return None
-    return Toolchain("x86_64-linux", [cc], ".so", build_native.CFLAGS + ["-shared"],
-                     ["-Wl,--no-undefined", "-lm"])
+    return Toolchain(
+        "x86_64-linux", [cc], ".so", build_native.CFLAGS + ["-shared"], ["-Wl,--no-undefined", "-lm"]
+    )
 
 
 def zig(platform: str) -> Toolchain | None:
@@ -92,8 +93,14 @@ def zig(platform: str) -> Toolchain | None:
         return None
     _, target, ldflags, required = ZIG_TARGETS[platform]
     suffix = {"linux": ".so", "windows": ".dll", "darwin": ".dylib"}[platform.split("-", 1)[1]]
-    return Toolchain(platform, [*cc, "-target", target], suffix, build_native.CROSS_CFLAGS + ["-shared"],
-                     ldflags, required=required)
+    return Toolchain(
+        platform,
+        [*cc, "-target", target],
+        suffix,
+        build_native.CROSS_CFLAGS + ["-shared"],
+        ldflags,
+        required=required,
+    )
 
 
 def default_platforms(names=None) -> list[Toolchain]:
@@ -130,10 +137,15 @@ def exported_symbols(lib: Path) -> set[str]:
         lipo = build_native.find_lipo()
         nm = shutil.which("llvm-nm") or (str(Path(lipo).with_name("llvm-nm")) if lipo else None)
         if nm is None or not Path(nm).exists():
-            raise RuntimeError(f"{lib.name}: llvm-nm is not installed to read its exports (apt-get install llvm)")
+            raise RuntimeError(
+                f"{lib.name}: llvm-nm is not installed to read its exports (apt-get install llvm)"
+            )
         out = build_native._run([nm, "-g", "--defined-only", str(lib)], "llvm-nm")
-        return {ln.split()[-1].lstrip("_") for ln in out.splitlines()
-                if ln.strip() and ln.split()[-2] in "TtWi" and not ln.split()[-1].startswith("__")}
+        return {
+            ln.split()[-1].lstrip("_")
+            for ln in out.splitlines()
+            if ln.strip() and ln.split()[-2] in "TtWi" and not ln.split()[-1].startswith("__")
+        }
     if lib.suffix == ".dll":
         objdump = shutil.which("x86_64-w64-mingw32-objdump") or "objdump"
         out = build_native._run([objdump, "-p", str(lib)], "objdump")
@@ -169,8 +181,19 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
         lib = work / "binaries" / tc.platform / f"{model}{tc.suffix}"
         lib.parent.mkdir(parents=True)
         try:
-            build_native._run([*tc.cc, *tc.cflags, "-I", str(srcdir), *[str(srcdir / c) for c in c_files],
-                               "-o", str(lib), *tc.ldflags], f"compiling {model} (FMI 3.0, {tc.platform})")
+            build_native._run(
+                [
+                    *tc.cc,
+                    *tc.cflags,
+                    "-I",
+                    str(srcdir),
+                    *[str(srcdir / c) for c in c_files],
+                    "-o",
+                    str(lib),
+                    *tc.ldflags,
+                ],
+                f"compiling {model} (FMI 3.0, {tc.platform})",
+            )
             for side in lib.parent.iterdir():  # a linker's side files (a DLL's import .lib) stay out
                 if side != lib:
                     side.unlink()
@@ -181,8 +204,10 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
             if tc.required:
                 raise
             shutil.rmtree(lib.parent)  # the FMU ships without this platform; the others stay
-            print(f"{model}: FMI 3.0 {tc.platform} binary not built: {build_native._short(str(exc), 8)}",
-                  file=sys.stderr)
+            print(
+                f"{model}: FMI 3.0 {tc.platform} binary not built: {build_native._short(str(exc), 8)}",
+                file=sys.stderr,
+            )
     md = codegen3.model_description(info, variables, token, TOOL)
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"{model}.fmu"
@@ -198,8 +223,9 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
     return out
 
 
-def build_all(dest: Path, only: list[str] | None = None, quiet: bool = False,
-              platforms: list[Toolchain] | None = None) -> list[Path]:
+def build_all(
+    dest: Path, only: list[str] | None = None, quiet: bool = False, platforms: list[Toolchain] | None = None
+) -> list[Path]:
     """Build the FMI 3.0 twin of every native model (or ``only``) into ``dest`` for
     ``platforms`` (default: x86_64-linux with the system compiler); raise after trying
     all when one fails.  Without a toolchain: say so and build nothing."""
@@ -209,8 +235,10 @@ def build_all(dest: Path, only: list[str] | None = None, quiet: bool = False,
         return []
     built, failed = [], []
     todo = [m for m in build_native.models() if not only or m in only]
-    with tempfile.TemporaryDirectory(prefix="nanopos_fmi3_") as tmp, \
-            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+    with (
+        tempfile.TemporaryDirectory(prefix="nanopos_fmi3_") as tmp,
+        ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool,
+    ):
         jobs = {m: pool.submit(build_one, m, Path(dest), platforms, Path(tmp), quiet) for m in todo}
         for model, job in jobs.items():
             try:

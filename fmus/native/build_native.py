@@ -52,8 +52,16 @@ import codegen  # noqa: E402
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-fvisibility=hidden"]
 # the cross builds: no fused multiply-add anywhere (aarch64 has it and clang would contract
 # a*b + c by default), so that every platform computes the same IEEE operations
-CROSS_CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fvisibility=hidden",
-                "-ffp-contract=off", "-s"]
+CROSS_CFLAGS = [
+    "-std=c99",
+    "-Wall",
+    "-Wextra",
+    "-Werror",
+    "-O2",
+    "-fvisibility=hidden",
+    "-ffp-contract=off",
+    "-s",
+]
 TOOL = "nanopos-fmu fmus/native/build_native.py"  # generationTool (the master recognises native FMUs by it)
 LOOP_SOURCE = ROOT / "src" / "nanopos" / "cosim" / "fastloop.c"
 LOOP_LIBRARY = "libnanopos_loop.so"
@@ -87,8 +95,7 @@ class Platform:
 
 PLATFORMS = {
     # glibc 2.17 (RHEL/CentOS 7, manylinux2014): the oldest glibc zig links against here
-    "linux64": Platform("linux64", ".so", ("x86_64-linux-gnu.2.17",),
-                        ("-fPIC", "-Wl,--no-undefined", "-lm")),
+    "linux64": Platform("linux64", ".so", ("x86_64-linux-gnu.2.17",), ("-fPIC", "-Wl,--no-undefined", "-lm")),
     "win64": Platform("win64", ".dll", ("x86_64-windows-gnu",)),
     "darwin64": Platform("darwin64", ".dylib", ("x86_64-macos", "aarch64-macos"), ("-fPIC",)),
 }
@@ -121,13 +128,15 @@ def missing_toolchain(platform: str) -> str | None:
             return None  # built with the system C compiler instead (say so)
         return "zig's C compiler (pip install ziglang) is not installed"
     if len(PLATFORMS[platform].targets) > 1 and find_lipo() is None:
-        return "llvm-lipo (apt-get install llvm) is not installed to join " + \
-            " and ".join(PLATFORMS[platform].targets) + " into a universal binary"
+        return (
+            "llvm-lipo (apt-get install llvm) is not installed to join "
+            + " and ".join(PLATFORMS[platform].targets)
+            + " into a universal binary"
+        )
     return None
 
 
-def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str], out: Path,
-                     cc: str) -> None:
+def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str], out: Path, cc: str) -> None:
     """``out`` = the library of ``model`` for ``platform`` from ``srcdir``; a failure names the
     platform and the zig target (RuntimeError)."""
     plat = PLATFORMS[platform]
@@ -135,20 +144,49 @@ def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str]
     out.parent.mkdir(parents=True, exist_ok=True)
     zig = zig_cc()
     if zig is None:  # linux64 only (missing_toolchain): the system compiler, this glibc
-        _run([cc, *CFLAGS, "-shared", "-I", str(srcdir), *sources, "-o", str(out),
-              "-Wl,--no-undefined", "-lm"], f"compiling {model} ({platform}, {cc})")
+        _run(
+            [
+                cc,
+                *CFLAGS,
+                "-shared",
+                "-I",
+                str(srcdir),
+                *sources,
+                "-o",
+                str(out),
+                "-Wl,--no-undefined",
+                "-lm",
+            ],
+            f"compiling {model} ({platform}, {cc})",
+        )
         return
     with tempfile.TemporaryDirectory(prefix=f"{model}_{platform}_") as scratch:
         slices = []
         for target in plat.targets:  # in a scratch folder: the linker's side files stay there
             lib = Path(scratch) / target / out.name
             lib.parent.mkdir()
-            _run([*zig, "-target", target, *CROSS_CFLAGS, "-shared", "-I", str(srcdir), *sources,
-                  *plat.flags, "-o", str(lib)], f"compiling {model} ({platform}, zig target {target})")
+            _run(
+                [
+                    *zig,
+                    "-target",
+                    target,
+                    *CROSS_CFLAGS,
+                    "-shared",
+                    "-I",
+                    str(srcdir),
+                    *sources,
+                    *plat.flags,
+                    "-o",
+                    str(lib),
+                ],
+                f"compiling {model} ({platform}, zig target {target})",
+            )
             slices.append(lib)
         if len(slices) > 1:
-            _run([find_lipo(), "-create", *map(str, slices), "-output", str(out)],
-                 f"joining {model} ({platform}: {', '.join(plat.targets)}) with llvm-lipo")
+            _run(
+                [find_lipo(), "-create", *map(str, slices), "-output", str(out)],
+                f"joining {model} ({platform}: {', '.join(plat.targets)}) with llvm-lipo",
+            )
         else:
             shutil.copyfile(slices[0], out)
 
@@ -207,8 +245,11 @@ def check_glibc(lib: Path) -> None:
         return
     newer = sorted(v for v in glibc_versions(lib) if v > GLIBC_FLOOR)
     if newer:
-        raise RuntimeError(f"{lib.name} needs glibc " + ", ".join(".".join(map(str, v)) for v in newer)
-                           + " (at most 2.17 is allowed)")
+        raise RuntimeError(
+            f"{lib.name} needs glibc "
+            + ", ".join(".".join(map(str, v)) for v in newer)
+            + " (at most 2.17 is allowed)"
+        )
 
 
 def fmu_script(model: str) -> Path:
@@ -220,12 +261,21 @@ def fmu_script(model: str) -> Path:
     for script in build_fmus.fmu_scripts():
         if build_fmus.model_name(script) == model:
             return script
-    raise FileNotFoundError(f"no fmus/*/*_fmu.py declares {model} (the folder fmus/native/{model} "
-                            "needs its pythonfmu twin's declaration)")
+    raise FileNotFoundError(
+        f"no fmus/*/*_fmu.py declares {model} (the folder fmus/native/{model} "
+        "needs its pythonfmu twin's declaration)"
+    )
 
 
-def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False,
-              platforms: tuple[str, ...] = ("linux64",), skipped: dict | None = None) -> Path:
+def build_one(
+    model: str,
+    dest: Path,
+    cc: str,
+    tmp: Path,
+    quiet: bool = False,
+    platforms: tuple[str, ...] = ("linux64",),
+    skipped: dict | None = None,
+) -> Path:
     """One native FMU with a binary for each of ``platforms`` (linux64 first and required);
     a cross-build that fails is named in ``skipped[platform]`` and left out of this FMU."""
     script = fmu_script(model)
@@ -277,8 +327,13 @@ def build_one(model: str, dest: Path, cc: str, tmp: Path, quiet: bool = False,
     return out
 
 
-def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
-              quiet: bool = False, platforms: tuple[str, ...] | None = None) -> list[Path]:
+def build_all(
+    src: Path | None,
+    dest: Path,
+    only: list[str] | None = None,
+    quiet: bool = False,
+    platforms: tuple[str, ...] | None = None,
+) -> list[Path]:
     """Build every native FMU (or ``only``) into ``dest`` (``src``, the pythonfmu build folder, is
     not read: the variables come from the FMU scripts) with binaries for ``platforms`` (default
     every one of PLATFORMS; linux64 is always built); raise after trying all when one fails.
@@ -294,8 +349,11 @@ def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
     for p in wanted:
         why = missing_toolchain(p)
         if p == "linux64" and zig_cc() is None:
-            print("zig's C compiler (pip install ziglang) is not installed: linux64 built with "
-                  f"{cc}, needing this machine's glibc", file=sys.stderr)
+            print(
+                "zig's C compiler (pip install ziglang) is not installed: linux64 built with "
+                f"{cc}, needing this machine's glibc",
+                file=sys.stderr,
+            )
         elif why:
             print(f"{p}: {why}: no binaries/{p} in the native FMUs", file=sys.stderr)
         elif p != "linux64":
@@ -303,10 +361,16 @@ def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
     built, failed = [], []
     skipped: dict[str, dict[str, str]] = {}
     todo = [m for m in models() if not only or m in only]
-    with tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp, \
-            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # compilers run in parallel
-        jobs = {m: pool.submit(build_one, m, Path(dest), cc, Path(tmp), quiet, ("linux64", *cross),
-                               skipped.setdefault(m, {})) for m in todo}
+    with (
+        tempfile.TemporaryDirectory(prefix="nanopos_native_") as tmp,
+        ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool,
+    ):  # compilers run in parallel
+        jobs = {
+            m: pool.submit(
+                build_one, m, Path(dest), cc, Path(tmp), quiet, ("linux64", *cross), skipped.setdefault(m, {})
+            )
+            for m in todo
+        }
         for model, job in jobs.items():
             try:
                 built.append(job.result())
@@ -314,8 +378,9 @@ def build_all(src: Path | None, dest: Path, only: list[str] | None = None,
                 failed.append(f"{model}: {_short(str(exc))}")
     for model, plats in skipped.items():
         for p, why in plats.items():
-            print(f"{p} cross-build of {model} failed: {model}.fmu has no binaries/{p}\n{why}",
-                  file=sys.stderr)
+            print(
+                f"{p} cross-build of {model} failed: {model}.fmu has no binaries/{p}\n{why}", file=sys.stderr
+            )
     try:
         built.append(build_loop_library(Path(dest), cc, quiet))
     except RuntimeError as exc:
@@ -331,8 +396,10 @@ def build_loop_library(dest: Path, cc: str, quiet: bool = False) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / LOOP_LIBRARY
     part = dest / (LOOP_LIBRARY + ".part")
-    _run([cc, *CFLAGS, "-shared", str(LOOP_SOURCE), "-o", str(part), "-Wl,--no-undefined"],
-         "compiling the step loop")
+    _run(
+        [cc, *CFLAGS, "-shared", str(LOOP_SOURCE), "-o", str(part), "-Wl,--no-undefined"],
+        "compiling the step loop",
+    )
     os.replace(part, out)
     if not quiet:
         print(f"built {out}")
@@ -346,13 +413,22 @@ def _short(text: str, lines: int = 25) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--src", type=Path, default=ROOT / "build" / "fmus",
-                    help="folder of the pythonfmu twins (default build/fmus); only the default of "
-                         "--dest derives from it: the variables come from the FMU scripts")
+    ap.add_argument(
+        "--src",
+        type=Path,
+        default=ROOT / "build" / "fmus",
+        help="folder of the pythonfmu twins (default build/fmus); only the default of "
+        "--dest derives from it: the variables come from the FMU scripts",
+    )
     ap.add_argument("--dest", type=Path, default=None, help="output folder (default SRC/native)")
     ap.add_argument("--only", nargs="*", help="model names to build (default: all)")
-    ap.add_argument("--platforms", nargs="*", choices=list(PLATFORMS), default=list(DEFAULT_PLATFORMS),
-                    help="binaries/ folders to build (default: all; linux64 is always built)")
+    ap.add_argument(
+        "--platforms",
+        nargs="*",
+        choices=list(PLATFORMS),
+        default=list(DEFAULT_PLATFORMS),
+        help="binaries/ folders to build (default: all; linux64 is always built)",
+    )
     args = ap.parse_args(argv)
     try:
         build_all(args.src, args.dest or args.src / "native", args.only, platforms=tuple(args.platforms))

@@ -42,11 +42,23 @@ C_TYPES = {"Real": "double", "Integer": "int", "Boolean": "int"}
 CAUSALITIES = ("parameter", "calculatedParameter", "input", "output", "local", "independent")
 VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
 # the parameter checks the glue applies at fmi2Set* (vartable.h: VarCheck)
-CHECKS = ("none", "positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range", "interval",
-          "zero_or_in_range")
-C_KEYWORDS = set("""auto break case char const continue default do double else enum extern float for goto
+CHECKS = (
+    "none",
+    "positive",
+    "nonneg",
+    "odd",
+    "one_of",
+    "greater",
+    "at_least",
+    "in_range",
+    "interval",
+    "zero_or_in_range",
+)
+C_KEYWORDS = set(
+    """auto break case char const continue default do double else enum extern float for goto
 if inline int long register restrict return short signed sizeof static struct switch typedef union
-unsigned void volatile while _Bool _Complex _Imaginary I""".split())
+unsigned void volatile while _Bool _Complex _Imaginary I""".split()
+)
 
 
 @dataclass
@@ -71,11 +83,19 @@ def parse_model_description(xml: str | bytes) -> tuple[ET.Element, list[Variable
         typ = next((c for c in sv if c.tag in TYPES), None)
         if typ is None:
             raise ValueError(f"variable {sv.get('name')!r} has no type element")
-        out.append(Variable(
-            name=sv.get("name"), vr=int(sv.get("valueReference")), type=typ.tag,
-            causality=sv.get("causality", "local"), variability=sv.get("variability", "continuous"),
-            start=typ.get("start"), unit=typ.get("unit"), description=sv.get("description", ""),
-            initial=sv.get("initial")))
+        out.append(
+            Variable(
+                name=sv.get("name"),
+                vr=int(sv.get("valueReference")),
+                type=typ.tag,
+                causality=sv.get("causality", "local"),
+                variability=sv.get("variability", "continuous"),
+                start=typ.get("start"),
+                unit=typ.get("unit"),
+                description=sv.get("description", ""),
+                initial=sv.get("initial"),
+            )
+        )
     return root, out
 
 
@@ -140,40 +160,75 @@ def read_declaration(script: Path, model: str, module=None) -> tuple[dict, list[
             if c is not None and not isinstance(c, sl.Check):
                 raise ValueError(f"{script}: parameter {d.name}: check {c!r} is not a Check object")
             check, args = (c.kind, tuple(float(a) for a in c.args)) if c is not None else ("none", ())
-        out.append(Variable(name=d.name, vr=vr, type=typ, causality=causality, variability=variability,
-                            start=_start_text(d.kind, d.start), unit=d.unit, description=d.description,
-                            initial=initial, check=check, check_args=args))
-    info = dict(model=model, description=getattr(mod, "DESCRIPTION", ""),
-                author=sl.AUTHOR, license=sl.LICENSE, version=sl.VERSION,
-                default_experiment=sl.DEFAULT_EXPERIMENT,
-                units={u: sl.UNITS[u] for u in sorted({v.unit for v in out if v.unit})},
-                constraints=list(getattr(mod, "CONSTRAINTS", ())), presets=getattr(mod, "PRESETS", None))
+        out.append(
+            Variable(
+                name=d.name,
+                vr=vr,
+                type=typ,
+                causality=causality,
+                variability=variability,
+                start=_start_text(d.kind, d.start),
+                unit=d.unit,
+                description=d.description,
+                initial=initial,
+                check=check,
+                check_args=args,
+            )
+        )
+    info = dict(
+        model=model,
+        description=getattr(mod, "DESCRIPTION", ""),
+        author=sl.AUTHOR,
+        license=sl.LICENSE,
+        version=sl.VERSION,
+        default_experiment=sl.DEFAULT_EXPERIMENT,
+        units={u: sl.UNITS[u] for u in sorted({v.unit for v in out if v.unit})},
+        constraints=list(getattr(mod, "CONSTRAINTS", ())),
+        presets=getattr(mod, "PRESETS", None),
+    )
     return info, out
 
 
-LOG_CATEGORIES = [("logStatusWarning", "Log messages with fmi2Warning status."),
-                  ("logStatusDiscard", "Log messages with fmi2Discard status."),
-                  ("logStatusError", "Log messages with fmi2Error status."),
-                  ("logStatusFatal", "Log messages with fmi2Fatal status."),
-                  ("logAll", "Log all messages.")]
+LOG_CATEGORIES = [
+    ("logStatusWarning", "Log messages with fmi2Warning status."),
+    ("logStatusDiscard", "Log messages with fmi2Discard status."),
+    ("logStatusError", "Log messages with fmi2Error status."),
+    ("logStatusFatal", "Log messages with fmi2Fatal status."),
+    ("logAll", "Log all messages."),
+]
 
 
-def model_description(info: dict, variables: list[Variable], guid: str, c_files: list[str],
-                      tool: str) -> bytes:
+def model_description(
+    info: dict, variables: list[Variable], guid: str, c_files: list[str], tool: str
+) -> bytes:
     """The native FMU's modelDescription.xml, from the declaration."""
-    root = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=info["model"], guid=guid,
-                      description=info["description"], author=info["author"], license=info["license"],
-                      version=info["version"], generationTool=tool,
-                      variableNamingConvention="structured", numberOfEventIndicators="0")
+    root = ET.Element(
+        "fmiModelDescription",
+        fmiVersion="2.0",
+        modelName=info["model"],
+        guid=guid,
+        description=info["description"],
+        author=info["author"],
+        license=info["license"],
+        version=info["version"],
+        generationTool=tool,
+        variableNamingConvention="structured",
+        numberOfEventIndicators="0",
+    )
     cs = ET.SubElement(root, "CoSimulation")
-    for key, val in (("modelIdentifier", info["model"]), ("needsExecutionTool", "false"),
-                     ("canHandleVariableCommunicationStepSize", "true"),
-                     ("canInterpolateInputs", "false"), ("maxOutputDerivativeOrder", "0"),
-                     ("canRunAsynchronuously", "false"),
-                     ("canBeInstantiatedOnlyOncePerProcess", "false"),
-                     ("canNotUseMemoryManagementFunctions", "false"),
-                     ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
-                     ("providesDirectionalDerivative", "false")):
+    for key, val in (
+        ("modelIdentifier", info["model"]),
+        ("needsExecutionTool", "false"),
+        ("canHandleVariableCommunicationStepSize", "true"),
+        ("canInterpolateInputs", "false"),
+        ("maxOutputDerivativeOrder", "0"),
+        ("canRunAsynchronuously", "false"),
+        ("canBeInstantiatedOnlyOncePerProcess", "false"),
+        ("canNotUseMemoryManagementFunctions", "false"),
+        ("canGetAndSetFMUstate", "true"),
+        ("canSerializeFMUstate", "true"),
+        ("providesDirectionalDerivative", "false"),
+    ):
         cs.set(key, val)
     sf = ET.SubElement(cs, "SourceFiles")
     for name in c_files:
@@ -183,8 +238,9 @@ def model_description(info: dict, variables: list[Variable], guid: str, c_files:
         for name, base in info["units"].items():
             u = ET.SubElement(ud, "Unit", name=name)
             if base:
-                ET.SubElement(u, "BaseUnit", **{k: repr(v) if isinstance(v, float) else str(v)
-                                                for k, v in base.items()})
+                ET.SubElement(
+                    u, "BaseUnit", **{k: repr(v) if isinstance(v, float) else str(v) for k, v in base.items()}
+                )
     lc = ET.SubElement(root, "LogCategories")
     for name, desc in LOG_CATEGORIES:
         ET.SubElement(lc, "Category", name=name, description=desc)
@@ -192,8 +248,13 @@ def model_description(info: dict, variables: list[Variable], guid: str, c_files:
     ET.SubElement(root, "DefaultExperiment", startTime=repr(t0), stopTime=repr(t1), stepSize=repr(dt))
     mv = ET.SubElement(root, "ModelVariables")
     for v in variables:
-        attrs = dict(name=v.name, valueReference=str(v.vr), description=v.description,
-                     causality=v.causality, variability=v.variability)
+        attrs = dict(
+            name=v.name,
+            valueReference=str(v.vr),
+            description=v.description,
+            causality=v.causality,
+            variability=v.variability,
+        )
         if v.initial:
             attrs["initial"] = v.initial
         sv = ET.SubElement(mv, "ScalarVariable", **attrs)
@@ -218,13 +279,16 @@ def check_variables(model: str, variables: list[Variable]) -> None:
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", v.name) or v.name in C_KEYWORDS:
             raise ValueError(f"{model}: variable name {v.name!r} cannot be a C struct field")
         if v.vr != i:
-            raise ValueError(f"{model}: variable {v.name!r} has value reference {v.vr}, expected {i} "
-                             "(the glue indexes the table by value reference)")
+            raise ValueError(
+                f"{model}: variable {v.name!r} has value reference {v.vr}, expected {i} "
+                "(the glue indexes the table by value reference)"
+            )
         if v.type not in C_TYPES:
             raise ValueError(f"{model}: variable {v.name!r} of type {v.type} is not supported")
         if v.causality not in CAUSALITIES or v.variability not in VARIABILITIES:
-            raise ValueError(f"{model}: variable {v.name!r}: causality {v.causality!r} / "
-                             f"variability {v.variability!r}")
+            raise ValueError(
+                f"{model}: variable {v.name!r}: causality {v.causality!r} / variability {v.variability!r}"
+            )
         if v.check not in CHECKS:
             raise ValueError(f"{model}: variable {v.name!r}: unknown check {v.check!r}")
 
@@ -238,7 +302,7 @@ def c_start(v: Variable) -> str:
         return text if any(ch in text for ch in ".en") else text + ".0"
     if v.type == "Integer":
         n = int(v.start) if v.start is not None else 0
-        if not -2**31 <= n < 2**31:
+        if not -(2**31) <= n < 2**31:
             raise ValueError(f"variable {v.name}: start {n} is not an int32")
         return str(n)
     s = (v.start or "false").strip().lower()
@@ -255,8 +319,11 @@ def model_guid(model: str, variables: list[Variable], salt: bytes = b"") -> str:
     """A GUID (8-4-4-4-12 hex) that changes with the variables and the given sources digest."""
     h = hashlib.sha256(model.encode())
     for v in variables:
-        h.update(repr((v.name, v.vr, v.type, v.causality, v.variability, v.start, v.unit,
-                       v.check, v.check_args)).encode())
+        h.update(
+            repr(
+                (v.name, v.vr, v.type, v.causality, v.variability, v.start, v.unit, v.check, v.check_args)
+            ).encode()
+        )
     h.update(salt)
     x = h.hexdigest()
     return f"{{{x[0:8]}-{x[8:12]}-{x[12:16]}-{x[16:20]}-{x[20:32]}}}"
@@ -313,8 +380,12 @@ def _c_constraints(model: str, variables: list[Variable], constraints) -> list[s
     if not constraints:
         out += ["    (void)vars;", "    (void)buf;", "    (void)n;", "    return NULL;", "}", ""]
         return out
-    out += [f"    {model}Vars e;", f"    {model}Vars_presets((const {model}Vars *)vars, &e);",
-            "    if (n == 0) return \"\";", "    buf[0] = '\\0';"]
+    out += [
+        f"    {model}Vars e;",
+        f"    {model}Vars_presets((const {model}Vars *)vars, &e);",
+        '    if (n == 0) return "";',
+        "    buf[0] = '\\0';",
+    ]
     for c in constraints:
         cond, when, pieces = c.c_parts(lambda name: f"e.{name}", kinds)
         test = f"!{cond}" if when is None else f"{when} && !{cond}"
@@ -336,44 +407,70 @@ def _c_comment(text: str) -> str:
     return text.replace("*/", "* /")
 
 
-def generate(model: str, variables: list[Variable], guid: str, constraints=(),
-             presets=None) -> tuple[str, str]:
+def generate(
+    model: str, variables: list[Variable], guid: str, constraints=(), presets=None
+) -> tuple[str, str]:
     """(<Model>_vars.h, <Model>_vars.c) source texts: the struct, the start values, the
     variable table, the preset tables (``<Model>Vars_presets``) and the constraints
     (``model_constraints``) of the declaration."""
     check_variables(model, variables)
     guard = f"NANOPOS_{model.upper()}_VARS_H"
-    h = [f"/* generated by fmus/native/codegen.py from the FMI variables of {model}: do not edit */",
-         f"#ifndef {guard}", f"#define {guard}", "",
-         "typedef struct {"]
+    h = [
+        f"/* generated by fmus/native/codegen.py from the FMI variables of {model}: do not edit */",
+        f"#ifndef {guard}",
+        f"#define {guard}",
+        "",
+        "typedef struct {",
+    ]
     for v in variables:
-        h.append(f"    {C_TYPES[v.type]} {v.name};  /* vr {v.vr}, {v.causality} {v.type}"
-                 + (f" [{v.unit}]" if v.unit else "") + " */")
-    h += [f"}} {model}Vars;", "",
-          "/* the start values of every variable */",
-          f"void {model}Vars_defaults({model}Vars *v);", "",
-          "/* v with the declared preset tables applied (the parameters as the model uses them) */",
-          f"void {model}Vars_presets(const {model}Vars *v, {model}Vars *out);", "",
-          "enum {"]
+        h.append(
+            f"    {C_TYPES[v.type]} {v.name};  /* vr {v.vr}, {v.causality} {v.type}"
+            + (f" [{v.unit}]" if v.unit else "")
+            + " */"
+        )
+    h += [
+        f"}} {model}Vars;",
+        "",
+        "/* the start values of every variable */",
+        f"void {model}Vars_defaults({model}Vars *v);",
+        "",
+        "/* v with the declared preset tables applied (the parameters as the model uses them) */",
+        f"void {model}Vars_presets(const {model}Vars *v, {model}Vars *out);",
+        "",
+        "enum {",
+    ]
     h += [f"    {model}_VR_{v.name} = {v.vr}," for v in variables]
     h += [f"    {model}_N_VARS = {len(variables)}", "};", "", "#endif", ""]
 
-    c = [f"/* generated by fmus/native/codegen.py from the FMI variables of {model}: do not edit */",
-         '#include "fmu_visibility.h"', "#include <stddef.h>", '#include "vartable.h"',
-         f'#include "{model}_vars.h"', "",
-         f"void {model}Vars_defaults({model}Vars *v)", "{"]
+    c = [
+        f"/* generated by fmus/native/codegen.py from the FMI variables of {model}: do not edit */",
+        '#include "fmu_visibility.h"',
+        "#include <stddef.h>",
+        '#include "vartable.h"',
+        f'#include "{model}_vars.h"',
+        "",
+        f"void {model}Vars_defaults({model}Vars *v)",
+        "{",
+    ]
     c += [f"    v->{v.name} = {c_start(v)};" for v in variables]
-    c += ["}", "", f"const char MODEL_GUID[] = {c_string(guid)};", "",
-          "const VarInfo MODEL_VARS[] = {"]
+    c += ["}", "", f"const char MODEL_GUID[] = {c_string(guid)};", "", "const VarInfo MODEL_VARS[] = {"]
     for v in variables:
         args = ", ".join(repr(float(a)) for a in v.check_args) or "0.0"
-        c.append(f"    {{{c_string(v.name)}, {v.vr}u, VT_{v.type.upper()}, "
-                 f"VC_{_snake(v.causality).upper()}, VV_{v.variability.upper()}, "
-                 f"offsetof({model}Vars, {v.name}), CHECK_{v.check.upper()}, {len(v.check_args)}, "
-                 f"{{{args}}}}},")
-    c += ["};", "", f"const size_t MODEL_N_VARS = {len(variables)};", "",
-          f"/* the glue needs the model struct to start with {model}Vars */",
-          f"const size_t MODEL_VARS_SIZE = sizeof({model}Vars);", ""]
+        c.append(
+            f"    {{{c_string(v.name)}, {v.vr}u, VT_{v.type.upper()}, "
+            f"VC_{_snake(v.causality).upper()}, VV_{v.variability.upper()}, "
+            f"offsetof({model}Vars, {v.name}), CHECK_{v.check.upper()}, {len(v.check_args)}, "
+            f"{{{args}}}}},"
+        )
+    c += [
+        "};",
+        "",
+        f"const size_t MODEL_N_VARS = {len(variables)};",
+        "",
+        f"/* the glue needs the model struct to start with {model}Vars */",
+        f"const size_t MODEL_VARS_SIZE = sizeof({model}Vars);",
+        "",
+    ]
     c += _c_presets(model, variables, presets)
     c += _c_constraints(model, variables, list(constraints))
     for v in variables:
@@ -386,8 +483,9 @@ def _snake(s: str) -> str:
     return re.sub(r"(?<!^)([A-Z])", r"_\1", s)
 
 
-def write(model: str, variables: list[Variable], outdir: Path, guid: str, constraints=(),
-          presets=None) -> list[Path]:
+def write(
+    model: str, variables: list[Variable], outdir: Path, guid: str, constraints=(), presets=None
+) -> list[Path]:
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     htext, ctext = generate(model, variables, guid, constraints, presets)
@@ -405,8 +503,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     model = args.model
     info, variables = read_declaration(args.script, model)
-    for p in write(model, variables, args.outdir, model_guid(model, variables), info["constraints"],
-                   info["presets"]):
+    for p in write(
+        model, variables, args.outdir, model_guid(model, variables), info["constraints"], info["presets"]
+    ):
         print(p)
     return 0
 

@@ -33,20 +33,28 @@ import codegen
 
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
-LOG_CATEGORIES = [("logStatusWarning", "Log messages with fmi3Warning status."),
-                  ("logStatusDiscard", "Log messages with fmi3Discard status."),
-                  ("logStatusError", "Log messages with fmi3Error status."),
-                  ("logStatusFatal", "Log messages with fmi3Fatal status."),
-                  ("logAll", "Log all messages.")]
+LOG_CATEGORIES = [
+    ("logStatusWarning", "Log messages with fmi3Warning status."),
+    ("logStatusDiscard", "Log messages with fmi3Discard status."),
+    ("logStatusError", "Log messages with fmi3Error status."),
+    ("logStatusFatal", "Log messages with fmi3Fatal status."),
+    ("logAll", "Log all messages."),
+]
 
-CO_SIMULATION = (("needsExecutionTool", "false"),
-                 ("canBeInstantiatedOnlyOncePerProcess", "false"),
-                 ("canGetAndSetFMUState", "true"), ("canSerializeFMUState", "true"),
-                 ("providesDirectionalDerivatives", "false"), ("providesAdjointDerivatives", "false"),
-                 ("canHandleVariableCommunicationStepSize", "true"),
-                 ("maxOutputDerivativeOrder", "0"), ("providesIntermediateUpdate", "false"),
-                 ("mightReturnEarlyFromDoStep", "false"),
-                 ("canReturnEarlyAfterIntermediateUpdate", "false"), ("hasEventMode", "false"))
+CO_SIMULATION = (
+    ("needsExecutionTool", "false"),
+    ("canBeInstantiatedOnlyOncePerProcess", "false"),
+    ("canGetAndSetFMUState", "true"),
+    ("canSerializeFMUState", "true"),
+    ("providesDirectionalDerivatives", "false"),
+    ("providesAdjointDerivatives", "false"),
+    ("canHandleVariableCommunicationStepSize", "true"),
+    ("maxOutputDerivativeOrder", "0"),
+    ("providesIntermediateUpdate", "false"),
+    ("mightReturnEarlyFromDoStep", "false"),
+    ("canReturnEarlyAfterIntermediateUpdate", "false"),
+    ("hasEventMode", "false"),
+)
 
 
 def fmi3_token(model: str, variables: list[codegen.Variable], sources_digest: bytes) -> str:
@@ -65,12 +73,22 @@ def model_description(info: dict, variables: list[codegen.Variable], token: str,
     """The native FMU's FMI 3.0 modelDescription.xml, from the declaration."""
     codegen.check_variables(info["model"], variables)
     if any(v.name == "time" for v in variables):
-        raise ValueError(f"{info['model']}: a declared variable is named 'time', the name of the "
-                         "FMI 3.0 independent variable")
-    root = ET.Element("fmiModelDescription", fmiVersion="3.0", modelName=info["model"],
-                      instantiationToken=token, description=info["description"], author=info["author"],
-                      version=info["version"], license=info["license"], generationTool=tool,
-                      variableNamingConvention="structured")
+        raise ValueError(
+            f"{info['model']}: a declared variable is named 'time', the name of the "
+            "FMI 3.0 independent variable"
+        )
+    root = ET.Element(
+        "fmiModelDescription",
+        fmiVersion="3.0",
+        modelName=info["model"],
+        instantiationToken=token,
+        description=info["description"],
+        author=info["author"],
+        version=info["version"],
+        license=info["license"],
+        generationTool=tool,
+        variableNamingConvention="structured",
+    )
     cs = ET.SubElement(root, "CoSimulation", modelIdentifier=info["model"])
     for key, val in CO_SIMULATION:
         cs.set(key, val)
@@ -81,8 +99,9 @@ def model_description(info: dict, variables: list[codegen.Variable], token: str,
         u = ET.SubElement(ud, "Unit", name=name)
         base = units[name]
         if base:
-            ET.SubElement(u, "BaseUnit", **{k: repr(v) if isinstance(v, float) else str(v)
-                                            for k, v in base.items()})
+            ET.SubElement(
+                u, "BaseUnit", **{k: repr(v) if isinstance(v, float) else str(v) for k, v in base.items()}
+            )
     lc = ET.SubElement(root, "LogCategories")
     for name, desc in LOG_CATEGORIES:
         ET.SubElement(lc, "Category", name=name, description=desc)
@@ -90,17 +109,29 @@ def model_description(info: dict, variables: list[codegen.Variable], token: str,
     ET.SubElement(root, "DefaultExperiment", startTime=repr(t0), stopTime=repr(t1), stepSize=repr(dt))
     mv = ET.SubElement(root, "ModelVariables")
     for v in variables:
-        attrs = dict(name=v.name, valueReference=str(v.vr), description=v.description,
-                     causality=v.causality, variability=v.variability)
+        attrs = dict(
+            name=v.name,
+            valueReference=str(v.vr),
+            description=v.description,
+            causality=v.causality,
+            variability=v.variability,
+        )
         if v.initial:
             attrs["initial"] = v.initial
         attrs["start"] = v.start
         if v.unit:
             attrs["unit"] = v.unit
         ET.SubElement(mv, FMI3_TYPES[v.type], **attrs)
-    ET.SubElement(mv, "Float64", name="time", valueReference=str(time_vr(variables)),
-                  description="Simulation time", causality="independent", variability="continuous",
-                  unit="s")
+    ET.SubElement(
+        mv,
+        "Float64",
+        name="time",
+        valueReference=str(time_vr(variables)),
+        description="Simulation time",
+        causality="independent",
+        variability="continuous",
+        unit="s",
+    )
     ms = ET.SubElement(root, "ModelStructure")
     for v in variables:
         if v.causality == "output":

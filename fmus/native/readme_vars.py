@@ -65,12 +65,20 @@ def _cell(s) -> str:
 def table(model: str) -> str:
     """The Markdown table of ``model``'s variables, in value-reference order."""
     _info, variables = codegen.read_declaration(build_native.fmu_script(model), model)
-    rows = ["| Variable | Start | Unit | Causality | Variability | Allowed | Description |",
-            "|:---|---:|:---|:---|:---|:---|:---|"]
+    rows = [
+        "| Variable | Start | Unit | Causality | Variability | Allowed | Description |",
+        "|:---|---:|:---|:---|:---|:---|:---|",
+    ]
     for v in variables:
         start = "" if v.causality in ("output", "local") else v.start
-        rows.append("| " + " | ".join(_cell(c) for c in (f"`{v.name}`", start, v.unit, v.causality,
-                                                         v.variability, allowed(v), v.description)) + " |")
+        rows.append(
+            "| "
+            + " | ".join(
+                _cell(c)
+                for c in (f"`{v.name}`", start, v.unit, v.causality, v.variability, allowed(v), v.description)
+            )
+            + " |"
+        )
     return "\n".join(rows)
 
 

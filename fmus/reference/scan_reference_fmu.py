@@ -28,7 +28,8 @@ class ScanReference(_slave.NanoposSlave):
 
     def build_core(self):
         core = _ref.ScanReference.from_params(
-            **{k: getattr(self, k) for k in _ref.ScanReference.PARAM_DEFAULTS})
+            **{k: getattr(self, k) for k in _ref.ScanReference.PARAM_DEFAULTS}
+        )
         core.reset(self._t0)
         self.core = core
         self._copy_out()

@@ -35,10 +35,32 @@ import re
 import string
 
 __all__ = [
-    "UNITS", "Check", "positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range",
-    "bounded", "zero_or_in_range", "Port", "Param", "Constraint", "Presets", "DEFAULT_EXPERIMENT",
-    "AUTHOR", "LICENSE", "VERSION", "controller_ports", "feedforward_model_params",
-    "params_from_specs", "param_error", "check_values", "first_violation", "constraint_error",
+    "UNITS",
+    "Check",
+    "positive",
+    "nonneg",
+    "odd",
+    "one_of",
+    "greater",
+    "at_least",
+    "in_range",
+    "bounded",
+    "zero_or_in_range",
+    "Port",
+    "Param",
+    "Constraint",
+    "Presets",
+    "DEFAULT_EXPERIMENT",
+    "AUTHOR",
+    "LICENSE",
+    "VERSION",
+    "controller_ports",
+    "feedforward_model_params",
+    "params_from_specs",
+    "param_error",
+    "check_values",
+    "first_violation",
+    "constraint_error",
 ]
 
 #: the model information every FMU of the project states in its modelDescription
@@ -70,7 +92,6 @@ UNITS = {
 }
 
 
-
 # ---- parameter checks: check(value) -> None when valid, else what is wrong ----------
 # Data, not lambdas: the native twins' code generator (fmus/native/codegen.py) reads
 # ``kind`` and ``args`` and the C glue applies the same test where the value is set.
@@ -81,8 +102,17 @@ class Check:
     end excluded where its flag is true) and zero_or_in_range (args lo, hi: v == 0 or
     lo <= v <= hi)."""
 
-    KINDS = ("positive", "nonneg", "odd", "one_of", "greater", "at_least", "in_range", "interval",
-             "zero_or_in_range")
+    KINDS = (
+        "positive",
+        "nonneg",
+        "odd",
+        "one_of",
+        "greater",
+        "at_least",
+        "in_range",
+        "interval",
+        "zero_or_in_range",
+    )
 
     def __init__(self, kind: str, *args):
         if kind not in self.KINDS:
@@ -163,8 +193,9 @@ class _Decl:
         return f"{type(self).__name__}({', '.join(f'{k}={getattr(self, k)!r}' for k in self.__slots__)})"
 
     def __eq__(self, other):
-        return type(self) is type(other) and all(getattr(self, k) == getattr(other, k)
-                                                 for k in self.__slots__)
+        return type(self) is type(other) and all(
+            getattr(self, k) == getattr(other, k) for k in self.__slots__
+        )
 
     __hash__ = None
 
@@ -178,8 +209,9 @@ class Port(_Decl):
 
     __slots__ = ("name", "causality", "start", "description", "unit", "kind", "getter", "in_core_state")
 
-    def __init__(self, name, causality, start, description, unit=None, kind="real", getter=None,
-                 in_core_state=False):
+    def __init__(
+        self, name, causality, start, description, unit=None, kind="real", getter=None, in_core_state=False
+    ):
         if causality not in ("input", "output"):
             raise ValueError(f"port {name}: causality {causality!r} must be 'input' or 'output'")
         self.name, self.causality, self.start, self.description = name, causality, start, description
@@ -201,26 +233,27 @@ class Param(_Decl):
 DEFAULT_EXPERIMENT = (0.0, 0.1, 5e-5)
 
 
-
 def controller_ports(dy_ref_use: str) -> list:
     """The ports every controller FMU has (first, so their value references are 0..3)."""
-    return [Port("y_ref", "input", 0.0, "reference position at t_k", "um"),
-            Port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s"),
-            Port("y_s", "input", 0.0, "sensor voltage at t_k", "V"),
-            Port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V")]
+    return [
+        Port("y_ref", "input", 0.0, "reference position at t_k", "um"),
+        Port("dy_ref", "input", 0.0, f"reference velocity at t_k ({dy_ref_use})", "um/s"),
+        Port("y_s", "input", 0.0, "sensor voltage at t_k", "V"),
+        Port("u", "output", 0.0, "amplifier input command held over [t_k, t_k + h]", "V"),
+    ]
 
 
 def feedforward_model_params(d: dict) -> list:
     """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
     (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
-    return [Param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V",
-                  positive),
-            Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive),
-            Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg),
-            Param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V"),
-            Param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V"),
-            Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V",
-                  positive)]
+    return [
+        Param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V", positive),
+        Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive),
+        Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg),
+        Param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V"),
+        Param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V"),
+        Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V", positive),
+    ]
 
 
 def params_from_specs(core_class, specs: dict, checks: dict) -> list:
@@ -232,7 +265,6 @@ def params_from_specs(core_class, specs: dict, checks: dict) -> list:
         default = {"boolean": bool, "integer": int}.get(kind, float)(default)
         out.append(Param(name, default, desc, unit, checks.get(name), kind))
     return out
-
 
 
 def param_error(name: str, v, kind: str = "real", check=None) -> str | None:
@@ -272,9 +304,14 @@ def check_values(checks: dict, values: dict) -> None:
 
 
 # ---- checks of several parameters together -------------------------------------------------
-_CMP = {ast.Lt: ("<", lambda a, b: a < b), ast.LtE: ("<=", lambda a, b: a <= b),
-        ast.Gt: (">", lambda a, b: a > b), ast.GtE: (">=", lambda a, b: a >= b),
-        ast.Eq: ("==", lambda a, b: a == b), ast.NotEq: ("!=", lambda a, b: a != b)}
+_CMP = {
+    ast.Lt: ("<", lambda a, b: a < b),
+    ast.LtE: ("<=", lambda a, b: a <= b),
+    ast.Gt: (">", lambda a, b: a > b),
+    ast.GtE: (">=", lambda a, b: a >= b),
+    ast.Eq: ("==", lambda a, b: a == b),
+    ast.NotEq: ("!=", lambda a, b: a != b),
+}
 _ARITH = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _SPEC = re.compile(r"\.\d{1,2}[efg]")
 
@@ -330,8 +367,10 @@ class _Expr:
             return False
         if isinstance(n, ast.Constant) and type(n.value) in (int, float):
             return False
-        raise ValueError(f"constraint expression {self.text!r}: {ast.unparse(n)!r} is not a number, "
-                         "a parameter name, + - * /, a comparison, and, or, not")
+        raise ValueError(
+            f"constraint expression {self.text!r}: {ast.unparse(n)!r} is not a number, "
+            "a parameter name, + - * /, a comparison, and, or, not"
+        )
 
     def value(self, env: dict):
         return self._eval(self.tree, env)

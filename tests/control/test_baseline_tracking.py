@@ -12,8 +12,10 @@ from nanopos.studies.baseline_study import exact_plant_params, run_triangle
 @pytest.fixture(scope="module")
 def rms():
     runs = {
-        "pid": Pid(), "pid_ff": Pid(feedforward=True),
-        "ppfi": PpfI(), "ppfi_ff": PpfI(feedforward=True),
+        "pid": Pid(),
+        "pid_ff": Pid(feedforward=True),
+        "ppfi": PpfI(),
+        "ppfi_ff": PpfI(feedforward=True),
         "ppfi_scaled": PpfI(feedforward=True, ppf_ref=0.0, ff_scale=PPF_FF_SCALE),
         "ppfi_full": PpfI(feedforward=True, ppf_ref=0.0, ff_scale=1.0),
     }

@@ -20,8 +20,12 @@ from nanopos.physics.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_mo
 from nanopos.physics.plant import PiezoAxisPlant
 
 H = 5e-5
-BW_SETS = [BoucWenParams(), BoucWenParams(3.52, 1.17, 0.66, 0.045), BoucWenParams(3.2, 0.0, 0.6, 0.05),
-           BoucWenParams(3.2, 1.3, 0.05, 0.6)]
+BW_SETS = [
+    BoucWenParams(),
+    BoucWenParams(3.52, 1.17, 0.66, 0.045),
+    BoucWenParams(3.2, 0.0, 0.6, 0.05),
+    BoucWenParams(3.2, 1.3, 0.05, 0.6),
+]
 
 
 @pytest.mark.parametrize("p", BW_SETS)
@@ -66,8 +70,15 @@ def _law_both(ctrl, z, yd, dyd):
     return out
 
 
-GFN_DESIGNS = [{}, {"design_delay": 1}, {"design_modes": 2}, {"design_modes": 2, "design_delay": 2},
-               {"design_modes": 3, "design_delay": 1}, {"design_modes": 4, "design_delay": 2}, {"preset": 1}]
+GFN_DESIGNS = [
+    {},
+    {"design_delay": 1},
+    {"design_modes": 2},
+    {"design_modes": 2, "design_delay": 2},
+    {"design_modes": 3, "design_delay": 1},
+    {"design_modes": 4, "design_delay": 2},
+    {"preset": 1},
+]
 
 
 @pytest.mark.parametrize("kw", GFN_DESIGNS)
@@ -85,8 +96,10 @@ def test_gfntsmc_law_kernel_equals_the_jet_law(kw):
         assert fast == ref, (z, yd, dyd)
 
 
-@pytest.mark.parametrize("kw", [{}, {"design_delay": 2}, {"design_modes": 2, "design_delay": 2},
-                                {"design_modes": 4, "design_delay": 2}])
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"design_delay": 2}, {"design_modes": 2, "design_delay": 2}, {"design_modes": 4, "design_delay": 2}],
+)
 def test_lhosmc_law_kernel_equals_the_loop_law(kw):
     ctrl = Lhosmc(**kw)
     rng = np.random.default_rng(ctrl.n + 100)
@@ -117,8 +130,15 @@ def _check_kernels(ctrl, seed=5):
             assert ctrl._filt(x, V) == (Hs, _matvec(ctrl._fPhi, x, ctrl._fGam, V))
 
 
-@pytest.mark.parametrize("cls,kw", [(Gfntsmc, {}), (Gfntsmc, {"preset": 1}), (Lhosmc, {}),
-                                    (Lhosmc, {"design_modes": 2, "design_delay": 2, "delay_steps": 0})])
+@pytest.mark.parametrize(
+    "cls,kw",
+    [
+        (Gfntsmc, {}),
+        (Gfntsmc, {"preset": 1}),
+        (Lhosmc, {}),
+        (Lhosmc, {"design_modes": 2, "design_delay": 2, "delay_steps": 0}),
+    ],
+)
 def test_observer_and_filter_kernels_equal_the_list_loops(cls, kw):
     _check_kernels(cls(**kw))
 
@@ -132,9 +152,14 @@ def test_kernels_follow_a_new_step_size():
     _check_kernels(ctrl, seed=6)
 
 
-LOOPS = [(Gfntsmc, {}), (Gfntsmc, {"feedforward": False}), (Gfntsmc, {"preset": 1}),
-         (Gfntsmc, {"design_modes": 2, "design_delay": 1, "delay_steps": 0}),
-         (Lhosmc, {}), (Lhosmc, {"design_modes": 2, "design_delay": 2, "delay_steps": 0})]
+LOOPS = [
+    (Gfntsmc, {}),
+    (Gfntsmc, {"feedforward": False}),
+    (Gfntsmc, {"preset": 1}),
+    (Gfntsmc, {"design_modes": 2, "design_delay": 1, "delay_steps": 0}),
+    (Lhosmc, {}),
+    (Lhosmc, {"design_modes": 2, "design_delay": 2, "delay_steps": 0}),
+]
 
 
 @pytest.mark.parametrize("cls,kw", LOOPS)

@@ -26,8 +26,9 @@ def triangle(t, f, A=10.0):
 
 def bench_plant():
     """Bouc-Wen parameters each off by 10 %, first mode -3 % / +50 % damping, 0.2 mV (1 nm) noise."""
-    p = PlantParams(bouc_wen=BoucWenParams().with_scale(d=1.1, a1=0.9, a2=1.1, a3=0.9),
-                    noise_std=2e-4, noise_seed=3).with_first_mode(-0.03, 0.5)
+    p = PlantParams(
+        bouc_wen=BoucWenParams().with_scale(d=1.1, a1=0.9, a2=1.1, a3=0.9), noise_std=2e-4, noise_seed=3
+    ).with_first_mode(-0.03, 0.5)
     return PiezoAxisPlant(p)
 
 
@@ -42,8 +43,8 @@ def core_loop(ctrl, plant, f=50.0, periods=3, skip=1):
         us.append(u)
         plant.step(u, 0.0, H)
         errs.append(plant.y - triangle((k + 1) * H, f)[0])  # y(t_{k+1}) against y_d(t_{k+1})
-    e = np.array(errs[skip * n_per:]).reshape(-1, n_per)
-    return np.abs(e).max(axis=1), np.sqrt((e**2).mean(axis=1)), np.array(us[skip * n_per:])
+    e = np.array(errs[skip * n_per :]).reshape(-1, n_per)
+    return np.abs(e).max(axis=1), np.sqrt((e**2).mean(axis=1)), np.array(us[skip * n_per :])
 
 
 # ---- the law: ds_{n-1}/dt equals the reaching law ---------------------------------------------
@@ -121,28 +122,31 @@ def test_paper_preset_law_is_exact_too():
 
 
 # ---- parameter validation ---------------------------------------------------------------------
-@pytest.mark.parametrize("kw,words", [
-    (dict(p8=24), "p8 = 24"),
-    (dict(q8=12), "q8 = 12"),
-    (dict(p8=27), "p8/q8 = 27/13"),  # 2.08 is not in (1, 2) for n = 2
-    (dict(p8=11), "p8/q8 = 11/13"),  # 0.85 < 1
-    (dict(design_modes=2, p7=51), "p7/q7 = 51/13"),  # n = 4: s_0's exponent must lie in (3, 4)
-    (dict(alpha=0.0), "alpha = 0.0"),
-    (dict(beta=-1e-4), "beta = -0.0001"),
-    (dict(phi1=0.0), "phi1 = 0.0"),
-    (dict(phi2=-1.0), "phi2 = -1.0"),
-    (dict(phi3=math.nan), "phi3 = nan"),
-    (dict(lam1=7, lam2=5), "lam1/lam2 = 7/5"),
-    (dict(lam3=5, lam4=7), "lam3/lam4 = 5/7"),
-    (dict(lam2=4), "lam2 = 4"),
-    (dict(preset=2), "preset = 2"),
-    (dict(design_modes=5), "design_modes = 5"),
-    (dict(design_delay=3), "design_delay = 3"),
-    (dict(delay_steps=2), "delay_steps = 2"),
-    (dict(kf_r=0.0), "kf_r = 0.0"),
-    (dict(e_scale=-1.0), "e_scale = -1.0"),
-    (dict(gamma=1.0), "unknown Gfntsmc parameter"),
-])
+@pytest.mark.parametrize(
+    "kw,words",
+    [
+        (dict(p8=24), "p8 = 24"),
+        (dict(q8=12), "q8 = 12"),
+        (dict(p8=27), "p8/q8 = 27/13"),  # 2.08 is not in (1, 2) for n = 2
+        (dict(p8=11), "p8/q8 = 11/13"),  # 0.85 < 1
+        (dict(design_modes=2, p7=51), "p7/q7 = 51/13"),  # n = 4: s_0's exponent must lie in (3, 4)
+        (dict(alpha=0.0), "alpha = 0.0"),
+        (dict(beta=-1e-4), "beta = -0.0001"),
+        (dict(phi1=0.0), "phi1 = 0.0"),
+        (dict(phi2=-1.0), "phi2 = -1.0"),
+        (dict(phi3=math.nan), "phi3 = nan"),
+        (dict(lam1=7, lam2=5), "lam1/lam2 = 7/5"),
+        (dict(lam3=5, lam4=7), "lam3/lam4 = 5/7"),
+        (dict(lam2=4), "lam2 = 4"),
+        (dict(preset=2), "preset = 2"),
+        (dict(design_modes=5), "design_modes = 5"),
+        (dict(design_delay=3), "design_delay = 3"),
+        (dict(delay_steps=2), "delay_steps = 2"),
+        (dict(kf_r=0.0), "kf_r = 0.0"),
+        (dict(e_scale=-1.0), "e_scale = -1.0"),
+        (dict(gamma=1.0), "unknown Gfntsmc parameter"),
+    ],
+)
 def test_validation_names_the_violated_constraint(kw, words):
     with pytest.raises(ValueError) as info:
         Gfntsmc.from_params(**kw)
@@ -158,7 +162,8 @@ def test_presets():
     zu = p.model.zeros_unstable
     assert len(zu) == 2
     assert np.sort_complex(zu) == pytest.approx(
-        np.sort_complex(np.array([3 + 1j * math.sqrt(3), 3 - 1j * math.sqrt(3)]) / REFERENCE_DELAY), rel=1e-9)
+        np.sort_complex(np.array([3 + 1j * math.sqrt(3), 3 - 1j * math.sqrt(3)]) / REFERENCE_DELAY), rel=1e-9
+    )
 
 
 # ---- state, diagnostics, linear model ---------------------------------------------------------

@@ -13,15 +13,18 @@ from nanopos.physics.plant import PiezoAxisPlant, PlantParams
 from nanopos.studies import analysis
 
 
-@pytest.mark.parametrize("kw,words", [
-    (dict(bl=0.0), "bl = 0.0"),
-    (dict(k_sw=-1.0), "k_sw = -1.0"),
-    (dict(beta=0.0), "beta = 0.0"),
-    (dict(phi1=-5.0), "phi1 = -5.0"),
-    (dict(design_delay=7), "design_delay = 7"),
-    (dict(kf_qw=math.inf), "kf_qw = inf"),
-    (dict(alpha=1.0), "unknown Lhosmc parameter"),
-])
+@pytest.mark.parametrize(
+    "kw,words",
+    [
+        (dict(bl=0.0), "bl = 0.0"),
+        (dict(k_sw=-1.0), "k_sw = -1.0"),
+        (dict(beta=0.0), "beta = 0.0"),
+        (dict(phi1=-5.0), "phi1 = -5.0"),
+        (dict(design_delay=7), "design_delay = 7"),
+        (dict(kf_qw=math.inf), "kf_qw = inf"),
+        (dict(alpha=1.0), "unknown Lhosmc parameter"),
+    ],
+)
 def test_validation_names_the_parameter(kw, words):
     with pytest.raises(ValueError) as info:
         Lhosmc.from_params(**kw)

@@ -115,11 +115,17 @@ def test_a_reference_that_does_not_repeat_drops_the_tables():
     assert any(c.rc_c) and c.rc_k == N + c.rc_lead
 
 
-@pytest.mark.parametrize("f,near", [(150.0, "150.376 Hz (133 samples) or 149.254 Hz (134 samples)"),
-                                    (75.0, "75.188 Hz (266 samples) or 74.9064 Hz (267 samples)")])
+@pytest.mark.parametrize(
+    "f,near",
+    [
+        (150.0, "150.376 Hz (133 samples) or 149.254 Hz (134 samples)"),
+        (75.0, "75.188 Hz (266 samples) or 74.9064 Hz (267 samples)"),
+    ],
+)
 def test_a_period_between_two_samples_is_refused_naming_the_nearest(f, near):
-    with pytest.raises(ValueError, match=r"rc_period = .* s is 133\.3333 samples" if f == 150.0 else
-                       r"is 266\.6667 samples") as ei:
+    with pytest.raises(
+        ValueError, match=r"rc_period = .* s is 133\.3333 samples" if f == 150.0 else r"is 266\.6667 samples"
+    ) as ei:
         Gfntsmc(rc_period=1.0 / f)
     assert near in str(ei.value)
     assert Gfntsmc(rc_period=133 * H)._rc_n == 133  # 150.376 Hz has a table
@@ -138,12 +144,22 @@ def test_state_and_pickle_round_trip_include_the_tables():
     assert [d.step(1.0, 0.0, 0.19, H) for _ in range(50)] == a
 
 
-@pytest.mark.parametrize("params,needle", [
-    ({"rc_gain": 0.0}, "rc_gain"), ({"rc_gain": 2.0}, "rc_gain"), ({"rc_lead": -1}, "rc_lead"),
-    ({"rc_lead": 65}, "rc_lead"), ({"rc_order": 129}, "rc_order"), ({"rc_period": -0.01}, "rc_period"),
-    ({"rc_period": 1.0}, "rc_period = 1.0 s is 20000 samples"),         # longer than RC_MAX
-    ({"rc_period": 0.01, "rc_order": 128}, "rc_period = 0.01 s is 200 samples"),  # shorter than the filter
-])
+@pytest.mark.parametrize(
+    "params,needle",
+    [
+        ({"rc_gain": 0.0}, "rc_gain"),
+        ({"rc_gain": 2.0}, "rc_gain"),
+        ({"rc_lead": -1}, "rc_lead"),
+        ({"rc_lead": 65}, "rc_lead"),
+        ({"rc_order": 129}, "rc_order"),
+        ({"rc_period": -0.01}, "rc_period"),
+        ({"rc_period": 1.0}, "rc_period = 1.0 s is 20000 samples"),  # longer than RC_MAX
+        (
+            {"rc_period": 0.01, "rc_order": 128},
+            "rc_period = 0.01 s is 200 samples",
+        ),  # shorter than the filter
+    ],
+)
 def test_bad_values_are_refused_naming_the_parameter(params, needle):
     with pytest.raises(ValueError, match=needle):
         Gfntsmc(**{**RC, **params})
@@ -181,8 +197,9 @@ def test_convergence_factor_predicts_learning_and_divergence():
     assert rc_study.rho(T, f, 0.5, 3, 1).max() > 1.05
 
     def per_period(**rc):
-        r = run_triangle("GfntsmcController", {"feedforward": True, **RC, **rc}, {}, F,
-                         transient_periods=27, keep=True)["result"]
+        r = run_triangle(
+            "GfntsmcController", {"feedforward": True, **RC, **rc}, {}, F, transient_periods=27, keep=True
+        )["result"]
         e = r["plant.y"] - r["ref.y_ref"]
         return np.sqrt(np.mean(e[: 30 * 400].reshape(30, 400) ** 2, axis=1))
 
@@ -203,8 +220,9 @@ def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_n
     # Bounds: rc within 10 % over eps and below half the law's nominal error; the
     # integral action still more than 2x apart (what it cannot reach).
     def rms(eps, **ctrl):
-        r = run_triangle("GfntsmcController", {"feedforward": True, **ctrl}, {"eps": eps}, F,
-                         transient_periods=10)
+        r = run_triangle(
+            "GfntsmcController", {"feedforward": True, **ctrl}, {"eps": eps}, F, transient_periods=10
+        )
         assert r["status"] == "ok"
         return r["rms"]
 

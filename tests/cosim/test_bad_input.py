@@ -61,14 +61,14 @@ CASES = [
     ("GfntsmcController", "step", "step size", INF),
     ("LhosmcController", "step", "step size", 0.0),
     # GFNTSMC exponents against the paper's constraints (tuned preset: n = 2 uses p8/q8)
-    ("GfntsmcController", "param", "p8", 26),          # even p
-    ("GfntsmcController", "param", "q8", 12),          # even q
-    ("GfntsmcController", "param", "p8", 27),          # 27/13 > n-j+1 = 2
-    ("GfntsmcController", "param", "p8", 11),          # 11/13 < n-j = 1
+    ("GfntsmcController", "param", "p8", 26),  # even p
+    ("GfntsmcController", "param", "q8", 12),  # even q
+    ("GfntsmcController", "param", "p8", 27),  # 27/13 > n-j+1 = 2
+    ("GfntsmcController", "param", "p8", 11),  # 11/13 < n-j = 1
     ("GfntsmcController", "params", "p0", dict(design_modes=4, design_delay=2, p0=131)),  # n=10: 131/13 > 10
-    ("GfntsmcController", "params", "lam1", dict(lam1=7, lam2=5)),   # lam1/lam2 on the wrong side of 1
-    ("GfntsmcController", "params", "lam3", dict(lam3=5, lam4=7)),   # lam3/lam4 on the wrong side of 1
-    ("GfntsmcController", "param", "lam2", 4),         # even lambda
+    ("GfntsmcController", "params", "lam1", dict(lam1=7, lam2=5)),  # lam1/lam2 on the wrong side of 1
+    ("GfntsmcController", "params", "lam3", dict(lam3=5, lam4=7)),  # lam3/lam4 on the wrong side of 1
+    ("GfntsmcController", "param", "lam2", 4),  # even lambda
     # beta / alpha not positive
     ("GfntsmcController", "param", "alpha", 0.0),
     ("GfntsmcController", "param", "beta", -1e-4),
@@ -119,8 +119,12 @@ class RawInstance:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._cb = cb
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
         self.fmu.instantiate(callbacks=cb, loggingOn=True)
         self.fmu.setupExperiment(startTime=0.0)
 
@@ -225,5 +229,11 @@ def test_bad_input_gets_an_error_status_and_a_message(fmu_dir, case):
 
 def test_table_size():
     assert len(CASES) >= 25
-    assert {c[0] for c in CASES} >= {"PiezoAxis", "ScanReference", "PidController", "PpfiController",
-                                      "GfntsmcController", "LhosmcController"}
+    assert {c[0] for c in CASES} >= {
+        "PiezoAxis",
+        "ScanReference",
+        "PidController",
+        "PpfiController",
+        "GfntsmcController",
+        "LhosmcController",
+    }

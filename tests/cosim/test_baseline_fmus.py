@@ -56,10 +56,17 @@ def test_bit_for_bit_with_core_over_2000_steps(fmu_dir, model, params):
             assert f.get("u") == core.step(y_ref, dy_ref, ys, H), k
 
 
-@pytest.mark.parametrize("model,name,value", [
-    ("PidController", "KP", -1.0), ("PidController", "tau_d", -1e-3), ("PidController", "KI", math.nan),
-    ("PpfiController", "ppf_a0", 0.0), ("PpfiController", "KI", -5.0), ("PpfiController", "d", -3.2),
-])
+@pytest.mark.parametrize(
+    "model,name,value",
+    [
+        ("PidController", "KP", -1.0),
+        ("PidController", "tau_d", -1e-3),
+        ("PidController", "KI", math.nan),
+        ("PpfiController", "ppf_a0", 0.0),
+        ("PpfiController", "KI", -5.0),
+        ("PpfiController", "d", -3.2),
+    ],
+)
 def test_bad_parameter_is_fatal_with_a_message(fmu_dir, model, name, value):
     with pytest.raises(FmiError, match="fatal") as info:
         FmuInstance(fmu_dir / f"{model}.fmu", "bad_param", {name: value})
@@ -98,6 +105,7 @@ def test_non_finite_input_is_discarded_and_state_kept(fmu_dir, model):
 def test_fmu_state_roll_back(fmu_dir, model):
     ins = _inputs(300, 8)
     with FmuInstance(fmu_dir / f"{model}.fmu", "state", {"feedforward": True}) as f:
+
         def run(rows, k0):
             out = []
             for k, (a, b, c) in enumerate(rows, k0):
@@ -107,6 +115,7 @@ def test_fmu_state_roll_back(fmu_dir, model):
                 f.do_step(k * H, H)
                 out.append(f.get("u"))
             return out
+
         run(ins[:100], 0)
         st = f.fmu.getFMUstate()
         run1 = run(ins[100:], 100)

@@ -31,8 +31,15 @@ SI = {
     "Hz": (dict(s=-1), 1.0),
 }
 # port name -> unit, wherever the port appears
-PORT_UNITS = {"u": "V", "y_s": "V", "y": "um", "y_ref": "um", "dy_ref": "um/s", "H": "um",
-              "disturbance": "um"}
+PORT_UNITS = {
+    "u": "V",
+    "y_s": "V",
+    "y": "um",
+    "y_ref": "um",
+    "dy_ref": "um/s",
+    "H": "um",
+    "disturbance": "um",
+}
 
 
 def _md(fmu: Path) -> ET.Element:
@@ -46,8 +53,9 @@ def fmu(request, fmu_dir) -> Path:
 
 
 def test_fmpy_validate_cli_finds_no_problem(fmu):
-    out = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmu)],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(fmu)], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "No problems found" in out.stdout, out.stdout
 
@@ -67,9 +75,14 @@ def test_units_descriptions_default_experiment(fmu):
     declared = {}
     for u in md.find("UnitDefinitions"):
         bu = u.find("BaseUnit")
-        declared[u.get("name")] = ({k: int(v) for k, v in (bu.attrib if bu is not None else {}).items()
-                                    if k not in ("factor", "offset")},
-                                   float((bu.attrib if bu is not None else {}).get("factor", 1.0)))
+        declared[u.get("name")] = (
+            {
+                k: int(v)
+                for k, v in (bu.attrib if bu is not None else {}).items()
+                if k not in ("factor", "offset")
+            },
+            float((bu.attrib if bu is not None else {}).get("factor", 1.0)),
+        )
     for name, (exps, factor) in SI.items():
         if name in declared:
             assert declared[name][0] == exps, name

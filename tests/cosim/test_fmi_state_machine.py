@@ -278,8 +278,9 @@ os._exit(0)
 """
 
 
-@pytest.mark.parametrize("location,survives", [("null", False), ("empty", False), ("wrong", False),
-                                               ("path", True), ("uri", True)])
+@pytest.mark.parametrize(
+    "location,survives", [("null", False), ("empty", False), ("wrong", False), ("path", True), ("uri", True)]
+)
 def test_what_pythonfmu_crashes_on_before_our_code(fmu_dir, location, survives):
     """docs/drop-in.md "What crashes before our code": pythonfmu 0.7.0's fmi2Instantiate
     with a resource location that is NULL, empty or wrong kills the host before any of
@@ -289,8 +290,13 @@ def test_what_pythonfmu_crashes_on_before_our_code(fmu_dir, location, survives):
     import sys
 
     env = {**os.environ, "PYTHONPATH": str(fmu_dir.parents[1] / "src")}
-    p = subprocess.run([sys.executable, "-c", RESOURCE_CHILD, str(fmu_dir / "PidController.fmu"), location],
-                       capture_output=True, text=True, timeout=120, env=env)
+    p = subprocess.run(
+        [sys.executable, "-c", RESOURCE_CHILD, str(fmu_dir / "PidController.fmu"), location],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     if survives:
         assert p.returncode == 0 and "instantiated True" in p.stdout, p.stderr[-2000:]
     else:

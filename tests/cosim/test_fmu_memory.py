@@ -33,8 +33,10 @@ def test_instantiate_free_cycle_keeps_under_1_kb(fmu_dir, model):
     assert "error" not in r, r
     traced = r["traced_bytes"] / r["n_traced"]
     rss = r["rss_kb"] * 1024 / r["n"]
-    print(f"\n{model}: traced {traced:.0f} B/cycle ({r['traced_blocks'] / r['n_traced']:.1f} blocks), "
-          f"RSS {rss:.0f} B/cycle")
+    print(
+        f"\n{model}: traced {traced:.0f} B/cycle ({r['traced_blocks'] / r['n_traced']:.1f} blocks), "
+        f"RSS {rss:.0f} B/cycle"
+    )
     assert traced < 1024, r
     assert rss < 4096, r
 

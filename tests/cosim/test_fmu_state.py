@@ -57,8 +57,10 @@ def refused(f, fn, *args, words=()):
 # ---- restored states restore everything ---------------------------------------------
 def test_pid_state_restores_its_gains_and_computes_with_them(fmu_dir):
     """(Before: a KP = 1.1 state restored into KP = 1.4 reported 1.1 and computed with 1.4.)"""
-    with FmuInstance(fmu_dir / "PidController.fmu", "a", {"KP": 1.1}) as a, \
-            FmuInstance(fmu_dir / "PidController.fmu", "b", {"KP": 1.4}) as b:
+    with (
+        FmuInstance(fmu_dir / "PidController.fmu", "a", {"KP": 1.1}) as a,
+        FmuInstance(fmu_dir / "PidController.fmu", "b", {"KP": 1.4}) as b,
+    ):
         run(a, 0, 50)
         run(b, 0, 30, scale=-0.3)
         st = a.fmu.getFMUstate()
@@ -136,8 +138,12 @@ def test_state_of_another_phase_is_refused_both_ways(fmu_dir):
         s_early = early.fmu.getFMUstate()
         running.fmu.doStep(0.0, H)
         s_run = running.fmu.getFMUstate()
-        refused(running, running.fmu.setFMUstate, s_early,
-                words=("state instantiated", "state stepComplete", "another lifecycle phase"))
+        refused(
+            running,
+            running.fmu.setFMUstate,
+            s_early,
+            words=("state instantiated", "state stepComplete", "another lifecycle phase"),
+        )
         refused(early, early.fmu.setFMUstate, s_run, words=("another lifecycle phase",))
     finally:
         early.free()
@@ -172,9 +178,13 @@ def test_bytes_that_are_no_state_are_refused_and_the_host_survives(fmu_dir, kind
     try:
         a.fmu.doStep(0.0, H)
         blob = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
-        data = {"garbage": bytes(random.Random(1).randrange(256) for _ in range(300)),
-                "truncated": blob[: len(blob) // 2], "empty": b"", "json-list": b"[1, 2, 3]",
-                "tampered": blob.replace(b'"xi": [', b'"xi": [0.0, ', 1)}[kind]
+        data = {
+            "garbage": bytes(random.Random(1).randrange(256) for _ in range(300)),
+            "truncated": blob[: len(blob) // 2],
+            "empty": b"",
+            "json-list": b"[1, 2, 3]",
+            "tampered": blob.replace(b'"xi": [', b'"xi": [0.0, ', 1),
+        }[kind]
         assert data != blob
         st, s = a.call(a.fmu.deSerializeFMUstate, data)
         assert st == OK  # the binary asks the class, without an instance: refused at the set
@@ -208,12 +218,15 @@ def test_state_left_by_a_refused_tiny_step_restores(fmu_dir):
 
 
 # ---- never a non-finite output with fmi2OK -----------------------------------------------
-@pytest.mark.parametrize("model,inputs", [
-    ("PidController", {"y_s": -1e308}),
-    ("PidController", {"y_ref": 1.7e308, "y_s": -1.7e308}),
-    ("PpfiController", {"y_s": 1.7e308, "y_ref": -1.7e308}),
-    ("LhosmcController", {"y_s": 1e308}),
-])
+@pytest.mark.parametrize(
+    "model,inputs",
+    [
+        ("PidController", {"y_s": -1e308}),
+        ("PidController", {"y_ref": 1.7e308, "y_s": -1.7e308}),
+        ("PpfiController", {"y_s": 1.7e308, "y_ref": -1.7e308}),
+        ("LhosmcController", {"y_s": 1e308}),
+    ],
+)
 def test_a_step_that_would_overflow_is_discarded_state_untouched(fmu_dir, model, inputs):
     """(Before: PID with y_s = -1e308 answered OK with u = inf.)"""
     f = raw_stepping(fmu_dir, model, name="ovf")
@@ -273,33 +286,68 @@ def test_ppfi_with_a_tiny_step_never_gives_nan(fmu_dir):
         f.free()
 
 
-@pytest.mark.parametrize("model,params,word", [
-    ("ScanReference", {"amplitude": 1e308}, "amplitude"),
-    ("ScanReference", {"frequency": 1e308}, "frequency"),
-    ("PiezoAxis", {"a3": 1e308}, "a3"),
-    ("PiezoAxis", {"f1": 1e308}, "f1"),
-    ("PiezoAxis", {"tau": 1e-300}, "tau"),
-    ("PiezoAxis", {"a2": -999.0, "a3": 1e3, "u_max": 1e4}, "a2"),  # was: exp overflow in h
-    ("PiezoAxis", {"a1": 1e3, "a2": 5e-4, "a3": 4e-4}, "a1/(a2 + a3)"),  # |h| up to 1.1e6 um
-    ("PiezoAxis", {"eps": -0.15}, "eps"),
-    ("PiezoAxis", {"eps": 42.4}, "eps"),
-])
+@pytest.mark.parametrize(
+    "model,params,word",
+    [
+        ("ScanReference", {"amplitude": 1e308}, "amplitude"),
+        ("ScanReference", {"frequency": 1e308}, "frequency"),
+        ("PiezoAxis", {"a3": 1e308}, "a3"),
+        ("PiezoAxis", {"f1": 1e308}, "f1"),
+        ("PiezoAxis", {"tau": 1e-300}, "tau"),
+        ("PiezoAxis", {"a2": -999.0, "a3": 1e3, "u_max": 1e4}, "a2"),  # was: exp overflow in h
+        ("PiezoAxis", {"a1": 1e3, "a2": 5e-4, "a3": 4e-4}, "a1/(a2 + a3)"),  # |h| up to 1.1e6 um
+        ("PiezoAxis", {"eps": -0.15}, "eps"),
+        ("PiezoAxis", {"eps": 42.4}, "eps"),
+    ],
+)
 def test_parameters_that_would_overflow_are_refused(fmu_dir, model, params, word):
     with pytest.raises(FmiError, match="fatal") as ei:
         FmuInstance(fmu_dir / f"{model}.fmu", "big", params)
     assert word in str(ei.value)
 
 
-@pytest.mark.parametrize("model,params", [
-    ("ScanReference", dict(amplitude=1e6, frequency=1e6, offset=1e6, phase=1e6)),
-    ("ScanReference", dict(amplitude=1e6, frequency=1e6, offset=-1e6, waveform=1)),
-    ("PiezoAxis", dict(f1=1e7, zeta1=100.0, g1=1e3, d=1e3, a1=1e3, a2=1e3, a3=-999.99, sensor_gain=1e-6,
-                       u_max=1e4, noise_std=1e3, tau=1e-2)),
-    ("PiezoAxis", dict(f1=1e7, f2=1e7, f3=1e7, f4=1e7, zeta1=1e-3, d=1e-12, a1=1e3, a2=1.001e-3, a3=0.0,
-                       sensor_gain=1e6, u_max=1e4, tau=1e-9)),
-    ("PiezoAxis", dict(eps=-0.145)),
-    ("PiezoAxis", dict(eps=42.39)),
-])
+@pytest.mark.parametrize(
+    "model,params",
+    [
+        ("ScanReference", dict(amplitude=1e6, frequency=1e6, offset=1e6, phase=1e6)),
+        ("ScanReference", dict(amplitude=1e6, frequency=1e6, offset=-1e6, waveform=1)),
+        (
+            "PiezoAxis",
+            dict(
+                f1=1e7,
+                zeta1=100.0,
+                g1=1e3,
+                d=1e3,
+                a1=1e3,
+                a2=1e3,
+                a3=-999.99,
+                sensor_gain=1e-6,
+                u_max=1e4,
+                noise_std=1e3,
+                tau=1e-2,
+            ),
+        ),
+        (
+            "PiezoAxis",
+            dict(
+                f1=1e7,
+                f2=1e7,
+                f3=1e7,
+                f4=1e7,
+                zeta1=1e-3,
+                d=1e-12,
+                a1=1e3,
+                a2=1.001e-3,
+                a3=0.0,
+                sensor_gain=1e6,
+                u_max=1e4,
+                tau=1e-9,
+            ),
+        ),
+        ("PiezoAxis", dict(eps=-0.145)),
+        ("PiezoAxis", dict(eps=42.39)),
+    ],
+)
 def test_extreme_valid_parameters_give_finite_outputs(fmu_dir, model, params):
     with FmuInstance(fmu_dir / f"{model}.fmu", "corner", params) as f:
         outs = [n for n, v in f.vars.items() if v.causality == "output"]

@@ -73,8 +73,13 @@ def test_random_fmi_call_sequences_follow_the_policy(fmu_dir, model, tmp_path):
     script.write_text(CHILD.format(tests=str(TESTS)))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS.parents[1] / "src"), str(TESTS)])}
     try:
-        p = subprocess.run([sys.executable, str(script), str(fmu_dir / f"{model}.fmu"), str(EXAMPLES),
-                            str(FUZZ_SEED)], capture_output=True, text=True, timeout=600, env=env)
+        p = subprocess.run(
+            [sys.executable, str(script), str(fmu_dir / f"{model}.fmu"), str(EXAMPLES), str(FUZZ_SEED)],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env=env,
+        )
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"{model}: the fuzz batch hung (no end after 600 s): {str(exc.stdout)[-2000:]}")
     tail = (p.stdout[-3000:] + "\n" + p.stderr[-6000:]).strip()
@@ -105,8 +110,14 @@ def test_the_oracle_flags_a_wrong_status_and_a_missing_message(fmu_dir):
 def test_the_oracle_flags_changed_outputs_after_a_restore(fmu_dir):
     """A state whose recorded outputs are wrong must be reported."""
     fz = Fuzzer({"PiezoAxis": fmu_dir / "PiezoAxis.fmu"})
-    seq = [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0), ("exit", 0, 0.0, 0.0),
-           ("setInput", 0, 3.0, 3.0), ("doStep", 0, 0.0, 0.0), ("getState", 0, 0.0, 0.0)]
+    seq = [
+        ("setupExperiment", 1, 0.0, 0.0),
+        ("enter", 0, 0.0, 0.0),
+        ("exit", 0, 0.0, 0.0),
+        ("setInput", 0, 3.0, 3.0),
+        ("doStep", 0, 0.0, 0.0),
+        ("getState", 0, 0.0, 0.0),
+    ]
     fz.run_lifecycle(0, seq)
     assert not fz.violations
     state, meta = fz.pool[-1]
@@ -134,16 +145,30 @@ def test_both_kinds_answer_every_call_alike(fmu_dir):
         pytest.skip("no C compiler: native FMUs are not built")
     pairs = [str(p) for m in MODELS for p in (fmu_dir / f"{m}.fmu", native[m])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS.parent / "src"), str(TESTS)])}
-    p = subprocess.run([sys.executable, str(TESTS / "fmi_fuzz_engine.py"), str(TWIN_SEED), "0",
-                        str(TWIN_LIFECYCLES), "--twin", *pairs], capture_output=True, text=True,
-                       timeout=600, env=env)
+    p = subprocess.run(
+        [
+            sys.executable,
+            str(TESTS / "fmi_fuzz_engine.py"),
+            str(TWIN_SEED),
+            "0",
+            str(TWIN_LIFECYCLES),
+            "--twin",
+            *pairs,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert p.returncode == 0, f"the twin host died (exit {p.returncode}): {p.stderr[-4000:]}"
     viol = [x for x in p.stdout.splitlines() if x.startswith("violation ")]
     assert not viol, "\n".join(v[:1500] for v in viol[:10])
     twin = next(x for x in p.stdout.splitlines() if x.startswith("twin ")).split(maxsplit=3)
     compared, documented = int(twin[1]), int(twin[2])
-    print(f"\ntwin: {TWIN_LIFECYCLES} lifecycles, {compared} calls compared, {documented} documented "
-          f"differences (class-level serialisation), known edges {twin[3]}")
+    print(
+        f"\ntwin: {TWIN_LIFECYCLES} lifecycles, {compared} calls compared, {documented} documented "
+        f"differences (class-level serialisation), known edges {twin[3]}"
+    )
     assert compared >= 3 * TWIN_LIFECYCLES  # the lifecycles did run: most reach stepping
 
 
@@ -164,7 +189,12 @@ def test_the_twin_comparison_flags_a_status_that_differs(fmu_dir, monkeypatch):
 
     monkeypatch.setattr(fe.Raw, "call", old_glue)
     tw = fe.Twin({"PidController": (fmu_dir / "PidController.fmu", native["PidController"])})
-    seq = [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0), ("exit", 0, 0.0, 0.0),
-           ("doStep", 0, 0.0, 0.0), ("doStep", 9, 0.0, 0.0)]  # mode 9: a skipped stretch
+    seq = [
+        ("setupExperiment", 1, 0.0, 0.0),
+        ("enter", 0, 0.0, 0.0),
+        ("exit", 0, 0.0, 0.0),
+        ("doStep", 0, 0.0, 0.0),
+        ("doStep", 9, 0.0, 0.0),
+    ]  # mode 9: a skipped stretch
     tw.run_lifecycle(0, seq)
     assert [d["why"] for d in tw.differences] == ["pythonfmu answered 2, native 3"]

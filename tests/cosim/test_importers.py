@@ -101,8 +101,10 @@ def test_closed_loop_agrees_with_our_master(fmu_dir, references, controller, imp
     dy = float(np.max(np.abs(got[:, 0] - ref[:, 0])))
     du = float(np.max(np.abs(got[:, 1] - ref[:, 1])))
     version = _version("libcosimpy" if importer == "libcosim" else "ecospy")
-    print(f"\n{importer} {version} {controller}: max|dy| = {dy:.3e} um, max|du| = {du:.3e} V, "
-          f"|y| max {np.max(np.abs(ref[:, 0])):.3f} um over {N} steps")
+    print(
+        f"\n{importer} {version} {controller}: max|dy| = {dy:.3e} um, max|du| = {du:.3e} V, "
+        f"|y| max {np.max(np.abs(ref[:, 0])):.3f} um over {N} steps"
+    )
     # the loop really ran: the plant followed the reference (it moved by micrometres)
     assert np.max(np.abs(ref[:, 0])) > 1.0
     assert np.all(np.isfinite(got))
@@ -116,8 +118,10 @@ def test_importer_sets_parameters(fmu_dir, importer):
     why = _importer_available(importer)
     if why:
         pytest.skip(why)
-    comps = {"ref": (fmu_dir / "ScanReference.fmu", {"amplitude": 4.0, "frequency": 100.0}),
-             "plant": (fmu_dir / "PiezoAxis.fmu", {"sensor_gain": 2.5, "eps": 0.1})}
+    comps = {
+        "ref": (fmu_dir / "ScanReference.fmu", {"amplitude": 4.0, "frequency": 100.0}),
+        "plant": (fmu_dir / "PiezoAxis.fmu", {"sensor_gain": 2.5, "eps": 0.1}),
+    }
     # open loop: the reference drives the amplifier input directly
     conns = [("ref.y_ref", "plant.u")]
     func = {"libcosim": "run_libcosim", "ecos": "run_ecos"}[importer]
@@ -139,7 +143,7 @@ def test_published_pid_is_unstable_under_jacobi(fmu_dir):
     err = {}
     for coupling in ("gauss-seidel", "jacobi"):
         r = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling=coupling)
-        err[coupling] = float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2:]))
+        err[coupling] = float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2 :]))
     print(f"\npublished PID, max |e| over the 2nd half: {err}")
     # thresholds far from both measured values (0.94 and 70.5 um): a tracking loop stays
     # within half the +/-10 um amplitude, an unstable one leaves twice the amplitude
@@ -147,7 +151,7 @@ def test_published_pid_is_unstable_under_jacobi(fmu_dir):
     assert err["jacobi"] > 20.0
     comps, conns = closed_loop(fmu_dir, "PidController", ctrl_params=JACOBI_PID)
     r = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling="jacobi")
-    assert float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2:])) < 5.0  # scaled: tracks
+    assert float(np.max(np.abs(r["plant.y"] - r["ref.y_ref"])[N // 2 :])) < 5.0  # scaled: tracks
 
 
 @pytest.mark.parametrize("importer", ["libcosim", "ecos"])

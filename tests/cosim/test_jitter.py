@@ -165,9 +165,16 @@ def _master(fmu_dir, controller, n):
     from nanopos.cosim.ssp import closed_loop
 
     comps, conns = closed_loop(fmu_dir, controller, ref_params=REF)
-    return cosimulate(comps, conns, 0.0, n * H, H,
-                      ["ref.y_ref", "ref.dy_ref", "plant.y_s", "plant.y", "ctrl.u"],
-                      coupling="gauss-seidel", order=["ref", "ctrl", "plant"])
+    return cosimulate(
+        comps,
+        conns,
+        0.0,
+        n * H,
+        H,
+        ["ref.y_ref", "ref.dy_ref", "plant.y_s", "plant.y", "ctrl.u"],
+        coupling="gauss-seidel",
+        order=["ref", "ctrl", "plant"],
+    )
 
 
 def _gs_loop(fmu_dir, controller, times, steps):
@@ -215,14 +222,18 @@ def test_fmu_loop_with_jittered_steps_equals_the_constant_step_loop(fmu_dir, con
         assert acc_t[k] == t
         t += H
     y_c, u_c, _ = _gs_loop(fmu_dir, controller, acc_t, [H] * n)
-    cases = (("multiplied", [k * H for k in range(n)], mult, m["plant.y"], m["ctrl.u"]),
-             ("accumulated", acc_t, acc, y_c, u_c))
+    cases = (
+        ("multiplied", [k * H for k in range(n)], mult, m["plant.y"], m["ctrl.u"]),
+        ("accumulated", acc_t, acc, y_c, u_c),
+    )
     for kind, times, steps, y_ref, u_ref in cases:
         y, u, warnings = _gs_loop(fmu_dir, controller, times, steps)
         dy = float(np.max(np.abs(y - y_ref)))
         du = float(np.max(np.abs(u - u_ref)))
-        print(f"\n{controller} {kind}: {sum(h != H for h in steps)} of {n} steps off 5e-5 "
-              f"({len(set(steps))} values): max|dy| {dy:.1e} um, max|du| {du:.1e} V")
+        print(
+            f"\n{controller} {kind}: {sum(h != H for h in steps)} of {n} steps off 5e-5 "
+            f"({len(set(steps))} values): max|dy| {dy:.1e} um, max|du| {du:.1e} V"
+        )
         assert dy <= TOL and du <= TOL
         assert warnings == []  # ulp-level differences are the design step: nothing to say
 
@@ -251,12 +262,18 @@ _SIMULATE = textwrap.dedent("""
 
 
 def _simulate_fmu(spec):
-    p = subprocess.run([sys.executable, "-c", _SIMULATE], input=json.dumps(spec), stdout=subprocess.PIPE,
-                       text=True, timeout=600, stderr=subprocess.STDOUT)
+    p = subprocess.run(
+        [sys.executable, "-c", _SIMULATE],
+        input=json.dumps(spec),
+        stdout=subprocess.PIPE,
+        text=True,
+        timeout=600,
+        stderr=subprocess.STDOUT,
+    )
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
     # pythonfmu 0.7.0 may abort at interpreter exit after the work is done (docs/drop-in.md)
     assert lines, f"no result; exit {p.returncode}\noutput: {p.stdout[-3000:]}"
-    return json.loads(lines[-1][len("RESULT "):]), p.stdout
+    return json.loads(lines[-1][len("RESULT ") :]), p.stdout
 
 
 def _logs_of(stdout, controller):
@@ -270,9 +287,15 @@ def test_simulate_fmu_at_20khz_equals_the_constant_step_master(fmu_dir):
     spec, masters = {}, {}
     for c in CONTROLLERS:
         m = masters[c] = _master(fmu_dir, c, n)
-        spec[c] = {"fmu": str(fmu_dir / f"{c}.fmu"), "t": m["time"].tolist(),
-                   "y_ref": m["ref.y_ref"].tolist(), "dy_ref": m["ref.dy_ref"].tolist(),
-                   "y_s": m["plant.y_s"].tolist(), "stop": n * H, "interval": H}
+        spec[c] = {
+            "fmu": str(fmu_dir / f"{c}.fmu"),
+            "t": m["time"].tolist(),
+            "y_ref": m["ref.y_ref"].tolist(),
+            "dy_ref": m["ref.dy_ref"].tolist(),
+            "y_s": m["plant.y_s"].tolist(),
+            "stop": n * H,
+            "interval": H,
+        }
     res, stdout = _simulate_fmu(spec)
     for c in CONTROLLERS:
         r, m = res[c], masters[c]
@@ -292,9 +315,15 @@ def test_simulate_fmu_default_interval_warns_once_naming_the_step(fmu_dir):
     spec = {}
     for c in ("GfntsmcController", "PidController"):
         m = _master(fmu_dir, c, n)
-        spec[c] = {"fmu": str(fmu_dir / f"{c}.fmu"), "t": m["time"].tolist(),
-                   "y_ref": m["ref.y_ref"].tolist(), "dy_ref": m["ref.dy_ref"].tolist(),
-                   "y_s": m["plant.y_s"].tolist(), "stop": 0.1, "interval": None}
+        spec[c] = {
+            "fmu": str(fmu_dir / f"{c}.fmu"),
+            "t": m["time"].tolist(),
+            "y_ref": m["ref.y_ref"].tolist(),
+            "dy_ref": m["ref.dy_ref"].tolist(),
+            "y_s": m["plant.y_s"].tolist(),
+            "stop": 0.1,
+            "interval": None,
+        }
     res, stdout = _simulate_fmu(spec)
     for c in spec:
         logs = _logs_of(stdout, c)

@@ -193,13 +193,13 @@ RSS_SCRIPT = textwrap.dedent("""
 """)
 
 
-
 def test_500_instantiate_free_cycles_do_not_grow_memory(model, tmp_path):
     name, fmu = model
     script = tmp_path / "rss.py"
     script.write_text(RSS_SCRIPT)
-    out = subprocess.run([sys.executable, str(script), str(fmu), "500", "10"], capture_output=True, text=True,
-                         timeout=300)
+    out = subprocess.run(
+        [sys.executable, str(script), str(fmu), "500", "10"], capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     line = [x for x in out.stdout.splitlines() if x.startswith("RSS")][-1]
     print(f"\n{name}: {line}")

@@ -13,21 +13,30 @@ from nanopos.physics.plant import PiezoAxisPlant
 
 pytestmark = pytest.mark.fmu
 H = 5e-5
-LOOP = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"), ("plant.y_s", "ctrl.y_s"),
-        ("ctrl.u", "plant.u")]
+LOOP = [
+    ("ref.y_ref", "ctrl.y_ref"),
+    ("ref.dy_ref", "ctrl.dy_ref"),
+    ("plant.y_s", "ctrl.y_s"),
+    ("ctrl.u", "plant.u"),
+]
 REC = ["ref.y_ref", "ref.dy_ref", "plant.y", "plant.y_s", "plant.H", "ctrl.u", "plant.saturated"]
 CONTROLLERS = ["PidController", "PpfiController", "GfntsmcController", "LhosmcController"]
 
 
 def _fmus(fmu_dir, ctrl, ctrl_params, plant_params, ref_params):
-    return {"ref": (fmu_dir / "ScanReference.fmu", ref_params),
-            "ctrl": (fmu_dir / f"{ctrl}.fmu", ctrl_params),
-            "plant": (fmu_dir / "PiezoAxis.fmu", plant_params)}
+    return {
+        "ref": (fmu_dir / "ScanReference.fmu", ref_params),
+        "ctrl": (fmu_dir / f"{ctrl}.fmu", ctrl_params),
+        "plant": (fmu_dir / "PiezoAxis.fmu", plant_params),
+    }
 
 
 def _cores(ctrl, ctrl_params, plant_params, ref_params):
-    return {"ref": ("ScanReference", ref_params), "ctrl": (ctrl, ctrl_params),
-            "plant": ("PiezoAxis", plant_params)}
+    return {
+        "ref": ("ScanReference", ref_params),
+        "ctrl": (ctrl, ctrl_params),
+        "plant": ("PiezoAxis", plant_params),
+    }
 
 
 def _need(fmu_dir, ctrl):
@@ -44,10 +53,26 @@ def test_master_equals_core_loop_over_1000_steps(fmu_dir, ctrl, coupling):
     ref = dict(frequency=100.0, amplitude=10.0)
     plant = dict(noise_std=2e-4, noise_seed=3, f1=700.0, eps=0.05)
     ctrl_p = dict(feedforward=True)
-    a = cosimulate(_fmus(fmu_dir, ctrl, ctrl_p, plant, ref), LOOP, 0.0, 1000 * H, H, REC,
-                   coupling=coupling, order=["ref", "ctrl", "plant"])
-    b = simulate_cores(_cores(ctrl, ctrl_p, plant, ref), LOOP, 0.0, 1000 * H, H, REC,
-                       coupling=coupling, order=["ref", "ctrl", "plant"])
+    a = cosimulate(
+        _fmus(fmu_dir, ctrl, ctrl_p, plant, ref),
+        LOOP,
+        0.0,
+        1000 * H,
+        H,
+        REC,
+        coupling=coupling,
+        order=["ref", "ctrl", "plant"],
+    )
+    b = simulate_cores(
+        _cores(ctrl, ctrl_p, plant, ref),
+        LOOP,
+        0.0,
+        1000 * H,
+        H,
+        REC,
+        coupling=coupling,
+        order=["ref", "ctrl", "plant"],
+    )
     assert a.dtype.names == b.dtype.names and a.dtype.names[0] == "time"
     assert len(a) == 1001
     assert np.array_equal(a["time"], np.arange(1001) * H)  # t0 + k*h, not accumulated
@@ -63,8 +88,15 @@ def test_gauss_seidel_is_the_sampled_data_loop(fmu_dir):
     # at t_k the controller reads y_s(t_k), y_ref(t_k); its u_k is held by the plant
     # over [t_k, t_k+h] (row k+1 of ctrl.u).  Replay the recorded inputs through fresh
     # cores: both must be reproduced exactly.
-    res = cosimulate(_fmus(fmu_dir, "PidController", {}, {}, dict(frequency=200.0)), LOOP,
-                     0.0, 400 * H, H, REC, order=["ref", "ctrl", "plant"])
+    res = cosimulate(
+        _fmus(fmu_dir, "PidController", {}, {}, dict(frequency=200.0)),
+        LOOP,
+        0.0,
+        400 * H,
+        H,
+        REC,
+        order=["ref", "ctrl", "plant"],
+    )
     ctrl = make_core("PidController")
     plant = PiezoAxisPlant.from_params()
     for k in range(400):
@@ -124,16 +156,16 @@ def test_bad_status_names_fmu_call_and_time_and_frees_all(fmu_dir, monkeypatch):
     # e = y_ref/5 passes about 1 V of a 50 Hz, 10 um triangle: the controller refuses that
     # step with fmi2Discard (it never outputs inf); the step is found from the cores
     KP = 1.7e308
-    comps = {"ref": (fmu_dir / "ScanReference.fmu", {}),
-             "ctrl": (fmu_dir / "PidController.fmu", dict(KP=KP))}
+    comps = {"ref": (fmu_dir / "ScanReference.fmu", {}), "ctrl": (fmu_dir / "PidController.fmu", dict(KP=KP))}
     ref, pid = make_core("ScanReference"), make_core("PidController", KP=KP)
     k = 0
     while np.isfinite(pid.step(*ref.value(k * H), 0.0, H)):
         k += 1
     assert 20 < k < 100  # the overflow comes at a step of its own, not at the first
     with pytest.raises(FmiError) as ei:
-        cosimulate(comps, [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref")], 0.0, 0.01, H,
-                   ["ctrl.u"])
+        cosimulate(
+            comps, [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref")], 0.0, 0.01, H, ["ctrl.u"]
+        )
     msg = str(ei.value)
     assert "'ctrl'" in msg and "PidController.fmu" in msg and "fmi2DoStep" in msg
     assert "Discard" in msg and "output u would be inf" in msg
@@ -144,24 +176,26 @@ def test_bad_status_names_fmu_call_and_time_and_frees_all(fmu_dir, monkeypatch):
 
 def test_failing_instantiation_frees_the_others(fmu_dir, monkeypatch):
     cnt = _Count(monkeypatch)
-    comps = {"ref": (fmu_dir / "ScanReference.fmu", {}),
-             "plant": (fmu_dir / "PiezoAxis.fmu", dict(eps=-2.0))}
+    comps = {"ref": (fmu_dir / "ScanReference.fmu", {}), "plant": (fmu_dir / "PiezoAxis.fmu", dict(eps=-2.0))}
     with pytest.raises(FmiError, match="eps"):
         cosimulate(comps, [("ref.y_ref", "plant.u")], 0.0, 0.001, H, ["plant.y"])
     assert "ref" in cnt.freed
 
 
-@pytest.mark.parametrize("conns, record, kw, word", [
-    ([("ref.y_ref", "plant.uu")], ["plant.y"], {}, "no variable 'uu'"),
-    ([("ref.y_ref", "plantx.u")], ["plant.y"], {}, "no component 'plantx'"),
-    ([("plant.u", "ref.y_ref")], ["plant.y"], {}, "causality"),
-    ([("ref.y_ref", "plant.u"), ("ref.dy_ref", "plant.u")], ["plant.y"], {}, "connected twice"),
-    ([("ref.y_ref", "plant.u")], ["plant.z"], {}, "no variable 'z'"),
-    ([("ref.y_ref", "plant.u")], ["plant.y"], dict(coupling="gs"), "coupling"),
-    ([("ref.y_ref", "plant.u")], ["plant.y"], dict(order=["plant"]), "order"),
-    ([("ref.y_ref", "plant.u")], ["plant.y"], dict(h=0.0), "step"),
-    ([("ref.y_ref", "plant.u")], ["plant.y"], dict(h=3e-5), "whole number"),
-])
+@pytest.mark.parametrize(
+    "conns, record, kw, word",
+    [
+        ([("ref.y_ref", "plant.uu")], ["plant.y"], {}, "no variable 'uu'"),
+        ([("ref.y_ref", "plantx.u")], ["plant.y"], {}, "no component 'plantx'"),
+        ([("plant.u", "ref.y_ref")], ["plant.y"], {}, "causality"),
+        ([("ref.y_ref", "plant.u"), ("ref.dy_ref", "plant.u")], ["plant.y"], {}, "connected twice"),
+        ([("ref.y_ref", "plant.u")], ["plant.z"], {}, "no variable 'z'"),
+        ([("ref.y_ref", "plant.u")], ["plant.y"], dict(coupling="gs"), "coupling"),
+        ([("ref.y_ref", "plant.u")], ["plant.y"], dict(order=["plant"]), "order"),
+        ([("ref.y_ref", "plant.u")], ["plant.y"], dict(h=0.0), "step"),
+        ([("ref.y_ref", "plant.u")], ["plant.y"], dict(h=3e-5), "whole number"),
+    ],
+)
 def test_bad_arguments_fail_before_any_instance(fmu_dir, monkeypatch, conns, record, kw, word):
     cnt = _Count(monkeypatch)
     comps = {"ref": (fmu_dir / "ScanReference.fmu", {}), "plant": (fmu_dir / "PiezoAxis.fmu", {})}

@@ -29,8 +29,11 @@ def setup(fmu_dir):
 
 def _args(case, fmus, ctx):
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
-    return (comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record), \
-        {"coupling": ctx["coupling"], "order": ctx["order"], "instance_prefix": f"{case.id}."}
+    return (comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record), {
+        "coupling": ctx["coupling"],
+        "order": ctx["order"],
+        "instance_prefix": f"{case.id}.",
+    }
 
 
 def test_every_case_bit_identical_to_the_master(setup):

@@ -53,7 +53,7 @@ def test_read_result_and_grid(ot, tmp_path):
     e = ot.window_errors(res, H, 40, 100)
     want = y[40:100] - r[40:100]
     assert e["max_error_um"] == np.max(np.abs(want))
-    assert e["rms_error_um"] == pytest.approx(np.sqrt(np.mean(want ** 2)), rel=1e-15)
+    assert e["rms_error_um"] == pytest.approx(np.sqrt(np.mean(want**2)), rel=1e-15)
     assert e["points"] == e["points_expected"] == 60
     assert ot.max_dy(res, H, y) == 0.0
     assert ot.max_dy(res, H, y + 1e-3) == pytest.approx(1e-3)
@@ -72,12 +72,19 @@ def test_read_result_refuses_other_files(ot, tmp_path):
 
 def test_table_rows(ot):
     gs = {"max_error_um": 0.5, "rms_error_um": 0.25}
-    cell = {"controller": "PidController", "frequency": 50, "gauss_seidel": gs,
-            "jacobi_master": {"max_error_um": 0.51, "rms_error_um": 0.25},
-            "omsimulator_pythonfmu": {"max_error_um": 0.55, "rms_error_um": 0.3,
-                                      "max_dy_vs_jacobi_master_um": 1.5e-12},
-            "omsimulator_native": {"error": "exit 134", "log": []},
-            "ecos": {"max_error_um": 0.5, "rms_error_um": 0.25, "rc": -6}}
+    cell = {
+        "controller": "PidController",
+        "frequency": 50,
+        "gauss_seidel": gs,
+        "jacobi_master": {"max_error_um": 0.51, "rms_error_um": 0.25},
+        "omsimulator_pythonfmu": {
+            "max_error_um": 0.55,
+            "rms_error_um": 0.3,
+            "max_dy_vs_jacobi_master_um": 1.5e-12,
+        },
+        "omsimulator_native": {"error": "exit 134", "log": []},
+        "ecos": {"max_error_um": 0.5, "rms_error_um": 0.25, "rc": -6},
+    }
     cols = ot.table_columns(["ecos"], ["pythonfmu", "native"])
     assert cols == ["jacobi_master", "ecos", "omsimulator_pythonfmu", "omsimulator_native"]
     row = ot.format_row(cell, cols)
@@ -87,22 +94,36 @@ def test_table_rows(ot):
     assert "omsimulator_native FAILED (exit 134)" in row
     del cell["ecos"]
     assert "ecos -" in ot.format_row(cell, cols)
-    log = ("warning: ... (logStatusWarning): fmi2DoStep(t=0.09999999999999715, h=2.858824288409778e-15): "
-           "step size h = 2.858824288409778e-15 s is shorter than this controller's shortest sample ...")
+    log = (
+        "warning: ... (logStatusWarning): fmi2DoStep(t=0.09999999999999715, h=2.858824288409778e-15): "
+        "step size h = 2.858824288409778e-15 s is shorter than this controller's shortest sample ..."
+    )
     assert ot.held_steps(log) == [2.858824288409778e-15]
-    pk = ot.format_packages([{"kind": "native", "package": "PidLoop.ssp", "rc": 0, "rows": 2002,
-                              "t_end_s": 0.1, "held_steps_s": ot.held_steps(log), "max_abs_u_V": 3.2,
-                              "wall_s": 1.0,
-                              "max_dy_vs_jacobi_master_um": 0.0, "log": []},
-                             {"kind": "native", "package": "PpfiLoop.ssp", "rc": 134,
-                              "log": ["[NewSystem] internal error"]}])
+    pk = ot.format_packages(
+        [
+            {
+                "kind": "native",
+                "package": "PidLoop.ssp",
+                "rc": 0,
+                "rows": 2002,
+                "t_end_s": 0.1,
+                "held_steps_s": ot.held_steps(log),
+                "max_abs_u_V": 3.2,
+                "wall_s": 1.0,
+                "max_dy_vs_jacobi_master_um": 0.0,
+                "log": [],
+            },
+            {"kind": "native", "package": "PpfiLoop.ssp", "rc": 134, "log": ["[NewSystem] internal error"]},
+        ]
+    )
     assert "2002 rows to t = 0.1 s, steps held (no sample): 2.86e-15 s, max|u| 3.200 V" in pk[0]
     assert pk[1].endswith("exit 134: [NewSystem] internal error")
 
 
 def test_command_and_environment(ot, tmp_path):
-    cmd = ot.omsimulator_command("/opt/oms/bin/OMSimulator", tmp_path / "a.ssp", tmp_path / "r.csv", 0.1,
-                                 tmp_path / "tmp")
+    cmd = ot.omsimulator_command(
+        "/opt/oms/bin/OMSimulator", tmp_path / "a.ssp", tmp_path / "r.csv", 0.1, tmp_path / "tmp"
+    )
     assert cmd[0] == "/opt/oms/bin/OMSimulator" and cmd[-1] == str(tmp_path / "a.ssp")
     assert f"--resultFile={tmp_path / 'r.csv'}" in cmd and "--stopTime=0.1" in cmd
     env = ot.python_env({"PATH": "/usr/bin"})

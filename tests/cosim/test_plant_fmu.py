@@ -103,8 +103,9 @@ def test_bad_step_size_is_discarded(plant_fmu, h):
         assert _log_names(f, "step size", repr(h))
 
 
-@pytest.mark.parametrize("name,value", [("eps", math.nan), ("noise_std", -1e-3), ("f1", 0.0),
-                                        ("eps", -0.995), ("u_max", -1.0)])
+@pytest.mark.parametrize(
+    "name,value", [("eps", math.nan), ("noise_std", -1e-3), ("f1", 0.0), ("eps", -0.995), ("u_max", -1.0)]
+)
 def test_bad_parameter_is_fatal_with_a_message(plant_fmu, name, value):
     with pytest.raises(FmiError, match="fatal") as info:
         FmuInstance(plant_fmu, "bad_param", {name: value})
@@ -149,7 +150,8 @@ def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
     import textwrap
 
     script = tmp_path / "many_fatal.py"
-    script.write_text(textwrap.dedent(f"""
+    script.write_text(
+        textwrap.dedent(f"""
         import gc, math
         from nanopos.cosim.fmi_host import FmiError, FmuInstance, exit_process
         for i in range(40):
@@ -164,7 +166,8 @@ def test_host_survives_many_fatal_errors(plant_fmu, tmp_path):
         gc.collect()
         print("alive")
         exit_process(0)  # pythonfmu's own exit handlers abort ~1 exit in 10 (docs/drop-in.md)
-    """))
+    """)
+    )
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "alive" in out.stdout

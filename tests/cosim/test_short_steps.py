@@ -32,8 +32,11 @@ WARNING = 1  # fmi2Warning
 
 def inputs(t: float) -> dict:
     w = 2 * math.pi * 50.0
-    return {"y_ref": 10.0 * math.sin(w * t), "dy_ref": 10.0 * w * math.cos(w * t),
-            "y_s": 10.0 * math.sin(w * (t - 2 * H)) / 5.0}
+    return {
+        "y_ref": 10.0 * math.sin(w * t),
+        "dy_ref": 10.0 * w * math.cos(w * t),
+        "y_s": 10.0 * math.sin(w * (t - 2 * H)) / 5.0,
+    }
 
 
 def run(fmu, hs, jump: dict | None = None):
@@ -72,13 +75,13 @@ def check_short_steps(fmu):
     # 4.2e-13 V PID, 5.3e-13 V PPF-I, 7.7e-12 V GFNTSMC and LHOSMC): 1e-10 V leaves a factor 10
     u2, _ = run(fmu, [H] * n + [ROUND_OFF] + [H] * 20)
     assert np.array_equal(u2[:n], base[:n])
-    assert np.max(np.abs(u2[n + 1:] - base[n:n + 20])) < 1e-10
+    assert np.max(np.abs(u2[n + 1 :] - base[n : n + 20])) < 1e-10
     # a sensor jump during the held step changes nothing: the step takes no sample
     u3, _ = run(fmu, [H] * n + [ROUND_OFF] + [H] * 20, jump={n: 1e-3})
     assert np.array_equal(u3, u2)
     # many short steps in a row: every one held (once reported); the next design step samples
     u4, logs4 = run(fmu, [H] * n + [1e-8] * 50 + [H] * 5)
-    assert np.all(u4[n:n + 50] == base[n - 1])
+    assert np.all(u4[n : n + 50] == base[n - 1])
     assert len(held_warnings(logs4)) == 1
     assert np.all(np.isfinite(u4)) and np.max(np.abs(u4)) <= 1.01 * np.max(np.abs(base))
     # 50.1 ns is a sample; 49.9 ns is not (the shortest sample interval: 1e-3 * 5e-5 s)

@@ -79,10 +79,23 @@ def test_slave_still_exports_its_names():
 def test_every_fmi_entry_point_is_guarded():
     from nanopos.cosim import slave
 
-    for name in ("set_real", "get_real", "do_step", "set_integer", "set_boolean", "set_string",
-                 "get_integer", "get_boolean", "get_string", "setup_experiment",
-                 "enter_initialization_mode", "exit_initialization_mode", "terminate",
-                 "_get_fmu_state", "_set_fmu_state"):
+    for name in (
+        "set_real",
+        "get_real",
+        "do_step",
+        "set_integer",
+        "set_boolean",
+        "set_string",
+        "get_integer",
+        "get_boolean",
+        "get_string",
+        "setup_experiment",
+        "enter_initialization_mode",
+        "exit_initialization_mode",
+        "terminate",
+        "_get_fmu_state",
+        "_set_fmu_state",
+    ):
         fn = getattr(slave.NanoposSlave, name)
         assert fn.__code__.co_filename.startswith("<fmi_entry "), name
         assert fn.__wrapped__.__name__ == name
@@ -94,8 +107,21 @@ def test_the_guard_benchmark_runs():
     import subprocess
     import sys
 
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "slave_guard.py"), "--rev", "HEAD",
-                          "--calls", "200", "--repeats", "2"], capture_output=True, text=True, timeout=120,
-                         cwd=ROOT)
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "slave_guard.py"),
+            "--rev",
+            "HEAD",
+            "--calls",
+            "200",
+            "--repeats",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert run.returncode == 0, run.stderr
     assert "ratio this / HEAD:" in run.stdout, run.stdout

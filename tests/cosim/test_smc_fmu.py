@@ -21,12 +21,18 @@ def test_validate_has_zero_problems(fmu_dir, model):
     assert validate_fmu(str(fmu_dir / f"{model}.fmu")) == []
 
 
-@pytest.mark.parametrize("model,params,steps", [
-    ("GfntsmcController", {}, 1500),
-    ("GfntsmcController", {"feedforward": False, "design_delay": 1, "p8": 19, "alpha": 0.5},
-     600),  # n = 3 (first-order lag), a non-default exponent, no feedforward
-    ("LhosmcController", {}, 1500),
-])
+@pytest.mark.parametrize(
+    "model,params,steps",
+    [
+        ("GfntsmcController", {}, 1500),
+        (
+            "GfntsmcController",
+            {"feedforward": False, "design_delay": 1, "p8": 19, "alpha": 0.5},
+            600,
+        ),  # n = 3 (first-order lag), a non-default exponent, no feedforward
+        ("LhosmcController", {}, 1500),
+    ],
+)
 def test_bit_for_bit_with_the_core_in_a_closed_loop(fmu_dir, model, params, steps):
     core = FMUS[model].from_params(**params)
     plant = PiezoAxisPlant(PlantParams(noise_std=2e-4, noise_seed=4))  # noise: inputs not smooth
@@ -58,15 +64,18 @@ def test_paper_preset_runs_until_its_divergence_guard_gives_fatal(fmu_dir):
         assert any("divergence guard" in m for _, m in f.logs)
 
 
-@pytest.mark.parametrize("model,name,value,words", [
-    ("GfntsmcController", "p8", 24, "p8 = 24"),  # single-value check at fmi2SetInteger
-    ("GfntsmcController", "beta", -1e-4, "beta = -0.0001"),
-    ("GfntsmcController", "preset", 3, "preset = 3"),
-    ("GfntsmcController", "lam1", 7, "lam1/lam2 = 7/5"),  # constraint checked in build_core
-    ("GfntsmcController", "p8", 27, "p8/q8 = 27/13"),
-    ("LhosmcController", "bl", 0.0, "bl = 0.0"),
-    ("LhosmcController", "design_modes", 9, "design_modes = 9"),
-])
+@pytest.mark.parametrize(
+    "model,name,value,words",
+    [
+        ("GfntsmcController", "p8", 24, "p8 = 24"),  # single-value check at fmi2SetInteger
+        ("GfntsmcController", "beta", -1e-4, "beta = -0.0001"),
+        ("GfntsmcController", "preset", 3, "preset = 3"),
+        ("GfntsmcController", "lam1", 7, "lam1/lam2 = 7/5"),  # constraint checked in build_core
+        ("GfntsmcController", "p8", 27, "p8/q8 = 27/13"),
+        ("LhosmcController", "bl", 0.0, "bl = 0.0"),
+        ("LhosmcController", "design_modes", 9, "design_modes = 9"),
+    ],
+)
 def test_bad_parameter_is_fatal_and_named(fmu_dir, model, name, value, words):
     with pytest.raises(FmiError, match="fatal") as info:
         FmuInstance(fmu_dir / f"{model}.fmu", "bad", {name: value})

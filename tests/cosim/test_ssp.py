@@ -94,8 +94,10 @@ def test_ssp_package_content(fmu_dir, controller):
         for name, (fmu, _) in expected.items():
             assert comps[name].source == f"resources/{fmu.name}"
             assert zf.read(comps[name].source) == fmu.read_bytes(), f"{fmu.name} inside differs"
-    conns = {(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
-             for c in ssd.system.connections}
+    conns = {
+        (f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
+        for c in ssd.system.connections
+    }
     assert conns == set(LOOP_CONNECTIONS)
     sets = parameter_sets_of(ssp)
     assert list(sets) == list(COUPLING_SETS) == ["jacobi", "gauss-seidel"]  # jacobi first: the default
@@ -114,8 +116,9 @@ def test_ssp_package_content(fmu_dir, controller):
                     assert bound[k] == want, (sname, name, k)
                 else:
                     assert int(bound[k]) == int(want), (sname, name, k)
-    assert ("parameter set jacobi bound (the default); not bound: gauss-seidel "
-            "(resources/gauss-seidel.ssv)") in ssd.system.description
+    assert (
+        "parameter set jacobi bound (the default); not bound: gauss-seidel (resources/gauss-seidel.ssv)"
+    ) in ssd.system.description
     # the two sets differ in the plant's delay only
     assert float(sets["jacobi"]["plant"]["tau"]) == 0.0
     assert float(sets["gauss-seidel"]["plant"]["tau"]) == 5e-5
@@ -130,8 +133,10 @@ def test_simulate_ssp_agrees_with_jacobi(fmu_dir, controller):
     master = master_jacobi(comps, conns)
     dz, ok_z = _agree(got, zero_start, controller)
     dm, ok_m = _agree(got, master, controller)
-    print(f"\nsimulate_ssp {ssp.name}: max|dy| vs our Jacobi loop (zero start) {dz:.2e} um, "
-          f"vs our master (Jacobi) {dm:.2e} um")
+    print(
+        f"\nsimulate_ssp {ssp.name}: max|dy| vs our Jacobi loop (zero start) {dz:.2e} um, "
+        f"vs our master (Jacobi) {dm:.2e} um"
+    )
     assert ok_z
     if controller in USES_DY_REF:
         # the zero start is a real difference for a controller that reads dy_ref
@@ -159,8 +164,11 @@ def test_bound_parameter_values_are_applied(fmu_dir, tmp_path, runner):
     at 0.6 x the published gains (stable in Jacobi coupling), a plant with eps = 0.1."""
     if "PidController" not in PRESENT:
         pytest.skip("PidController.fmu not built yet")
-    params = dict(ref_params={"frequency": 100.0, "amplitude": 5.0},
-                  ctrl_params={"KP": 0.9, "KI": 3900.0, "KD": 3e-4}, plant_params={"eps": 0.1})
+    params = dict(
+        ref_params={"frequency": 100.0, "amplitude": 5.0},
+        ctrl_params={"KP": 0.9, "KI": 3900.0, "KD": 3e-4},
+        plant_params={"eps": 0.1},
+    )
     comps, conns = closed_loop(fmu_dir, "PidController", **params)
     ssp = write_ssp(tmp_path / "custom.ssp", comps, conns, name="custom")
     got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD)
@@ -185,13 +193,18 @@ def test_the_gauss_seidel_set_is_applied_when_named(fmu_dir, tmp_path, runner):
         # ecos applies inline sets only: the package with the gauss-seidel set bound inline
         # (write_ssp binds the first set; the shipped package binds jacobi)
         comps, conns = closed_loop(fmu_dir, "PidController")
-        ssp = write_ssp(tmp_path / "gs.ssp", comps, conns, name="gs",
-                        parameter_sets={"gauss-seidel": COUPLING_SETS["gauss-seidel"]})
-    got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD,
-                           parameter_set="gauss-seidel")
+        ssp = write_ssp(
+            tmp_path / "gs.ssp",
+            comps,
+            conns,
+            name="gs",
+            parameter_sets={"gauss-seidel": COUPLING_SETS["gauss-seidel"]},
+        )
+    got = dh.in_subprocess(runner, ssp_path=ssp, n_steps=N, h=H, record=RECORD, parameter_set="gauss-seidel")
     if runner == "run_fmpy_ssp":
-        ref = dh.jacobi_loop(*loop_of(fmu_dir, "PidController", "gauss-seidel"), N, H, RECORD,
-                             first_inputs="zero")
+        ref = dh.jacobi_loop(
+            *loop_of(fmu_dir, "PidController", "gauss-seidel"), N, H, RECORD, first_inputs="zero"
+        )
     else:
         ref = master_jacobi(*loop_of(fmu_dir, "PidController", "gauss-seidel"))
     dy, ok = _agree(got, ref, "PidController", "gauss-seidel")
@@ -216,10 +229,11 @@ def test_default_set_keeps_the_published_pid_loop_of_our_master(fmu_dir, runner)
     assert ok, dy
     comps, conns = closed_loop(fmu_dir, "PidController")
     gs = cosimulate(comps, conns, 0.0, N * H, H, rec, coupling="gauss-seidel")
-    e_gs = np.max(np.abs(gs["plant.y"][N // 2:N] - gs["ref.y_ref"][N // 2:N]))
-    e_imp = np.max(np.abs(got[N // 2 - 1:N - 1, 0] - got[N // 2 - 1:N - 1, 1]))
-    print(f"\n{runner} PidLoop.ssp (default set): max|e| {e_imp:.4f} um; "
-          f"our Gauss-Seidel master: {e_gs:.4f} um")
+    e_gs = np.max(np.abs(gs["plant.y"][N // 2 : N] - gs["ref.y_ref"][N // 2 : N]))
+    e_imp = np.max(np.abs(got[N // 2 - 1 : N - 1, 0] - got[N // 2 - 1 : N - 1, 1]))
+    print(
+        f"\n{runner} PidLoop.ssp (default set): max|e| {e_imp:.4f} um; our Gauss-Seidel master: {e_gs:.4f} um"
+    )
     assert abs(e_imp / e_gs - 1.0) < 0.10
 
 

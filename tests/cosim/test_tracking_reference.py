@@ -29,8 +29,21 @@ CONTROLLERS = {"GfntsmcController", "LhosmcController", "PpfiController", "PidCo
 def checked(fmu_dir, tmp_path_factory):
     """The check's exit code, its JUnit file and the run's folder."""
     out = tmp_path_factory.mktemp("tracking200")
-    rc = main(["check", str(SCENARIO), "--reference", str(REFERENCE), "--out", str(out), "--jobs", "1",
-               "--quiet", "--junit", str(out / "junit.xml")])
+    rc = main(
+        [
+            "check",
+            str(SCENARIO),
+            "--reference",
+            str(REFERENCE),
+            "--out",
+            str(out),
+            "--jobs",
+            "1",
+            "--quiet",
+            "--junit",
+            str(out / "junit.xml"),
+        ]
+    )
     return rc, out / "junit.xml", out / "tracking200"
 
 
@@ -41,8 +54,10 @@ def test_matches_stored_reference(checked, capsys):
     assert 'tests="4" failures="0"' in text
     meta = json.loads((REFERENCE / "metrics.json").read_text())
     assert {c["models"]["ctrl"] for c in meta["cases"]} == CONTROLLERS
-    assert all(c["signals"] == ["ref.y_ref", "plant.y", "plant.y_s", "ctrl.u"] and c["steps"] == 100
-               for c in meta["cases"])
+    assert all(
+        c["signals"] == ["ref.y_ref", "plant.y", "plant.y_s", "ctrl.u"] and c["steps"] == 100
+        for c in meta["cases"]
+    )
 
 
 @pytest.mark.parametrize("ctrl", sorted(CONTROLLERS))

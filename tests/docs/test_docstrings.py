@@ -78,8 +78,10 @@ def problems_of_class(qual: str, cls) -> list[str]:
     if init is not None or is_dataclass:
         init_doc = (init.__doc__ or "") if init is not None and not is_dataclass else ""
         ctor = cls if is_dataclass else init
-        out += [f"{qual}(): parameter {p!r} named neither in the class nor in __init__'s docstring"
-                for p in _missing_params(ctor, doc + "\n" + init_doc)]
+        out += [
+            f"{qual}(): parameter {p!r} named neither in the class nor in __init__'s docstring"
+            for p in _missing_params(ctor, doc + "\n" + init_doc)
+        ]
     for name, member in vars(cls).items():
         if name.startswith("_"):
             continue
@@ -158,12 +160,15 @@ class _Record:
     b: float = 0.0
 
 
-@pytest.mark.parametrize(("qual", "obj", "expected"), [
-    ("f", _undocumented, ["f: no docstring"]),
-    ("D", _Record, ["D: no docstring"]),
-    ("f", _half, ["f: parameter 'b' not named in the docstring"]),
-    ("C", _Bare, ["C: no docstring"]),
-])
+@pytest.mark.parametrize(
+    ("qual", "obj", "expected"),
+    [
+        ("f", _undocumented, ["f: no docstring"]),
+        ("D", _Record, ["D: no docstring"]),
+        ("f", _half, ["f: parameter 'b' not named in the docstring"]),
+        ("C", _Bare, ["C: no docstring"]),
+    ],
+)
 def test_the_checker_finds_missing_text(qual, obj, expected):
     check = problems_of_class if inspect.isclass(obj) else problems_of_function
     assert check(qual, obj) == expected
@@ -173,7 +178,8 @@ def test_the_checker_reads_dataclass_fields_as_parameters(monkeypatch):
     monkeypatch.setattr(_Record, "__doc__", "A record of a.")
     monkeypatch.setattr(_Record, "__module__", "nanopos_fake")
     assert problems_of_class("D", _Record) == [
-        "D(): parameter 'b' named neither in the class nor in __init__'s docstring"]
+        "D(): parameter 'b' named neither in the class nor in __init__'s docstring"
+    ]
 
 
 def test_the_checker_looks_into_methods_and_constructors(monkeypatch):

@@ -19,8 +19,14 @@ MODELS = build_native.models()
 
 
 def test_every_native_model_is_listed():
-    assert {"PiezoAxis", "ScanReference", "GfntsmcController", "LhosmcController", "PpfiController",
-            "PidController"} <= set(MODELS)
+    assert {
+        "PiezoAxis",
+        "ScanReference",
+        "GfntsmcController",
+        "LhosmcController",
+        "PpfiController",
+        "PidController",
+    } <= set(MODELS)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -29,7 +35,8 @@ def test_readme_table_is_the_declaration(model):
     assert readme.is_file(), f"{readme.relative_to(ROOT)} is missing"
     assert readme_vars.rendered(readme, model) == readme.read_text(), (
         f"{readme.relative_to(ROOT)}: the variable table differs from the declaration; "
-        "run python fmus/native/readme_vars.py")
+        "run python fmus/native/readme_vars.py"
+    )
 
 
 @pytest.mark.parametrize("model", MODELS)

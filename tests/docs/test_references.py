@@ -41,8 +41,11 @@ def _repo_files() -> list[str]:
         return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     except (OSError, subprocess.CalledProcessError):
         skip = {".git", "build", "results", ".venv", "__pycache__", ".pytest_cache", ".ruff_cache"}
-        return [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
-                if p.is_file() and not skip & set(p.relative_to(ROOT).parts)]
+        return [
+            str(p.relative_to(ROOT))
+            for p in ROOT.rglob("*")
+            if p.is_file() and not skip & set(p.relative_to(ROOT).parts)
+        ]
 
 
 def _tracked_texts():

@@ -37,11 +37,14 @@ def test_plant_params_and_plant_set_are_two_questions():
     assert CaseRecord.from_dict({**c, "vars": {}}).plant_set == "exact"
 
 
-@pytest.mark.parametrize("change, key", [
-    ({"status": "fine"}, "cases[0].status"),
-    ({"max_error_um": "1.0"}, "cases[0].max_error_um"),
-    ({"models": []}, "cases[0].models"),
-])
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"status": "fine"}, "cases[0].status"),
+        ({"max_error_um": "1.0"}, "cases[0].max_error_um"),
+        ({"models": []}, "cases[0].models"),
+    ],
+)
 def test_a_bad_case_is_named_by_key(tmp_path, change, key):
     meta = json.loads(DATA.read_text())
     meta["cases"][0].update(change)
@@ -102,6 +105,12 @@ def test_a_cases_parquet_row_is_the_same_record(tmp_path):
     t, _, _ = read_cases_table(tmp_path / "cases.parquet")
     for c, row in zip(cases, t.to_pylist(), strict=True):
         a, b = CaseRecord.from_dict(c), CaseRecord.from_row(row)
-        assert (b.id, b.controller, b.feedforward, b.frequency_hz, b.scan_amplitude_um, b.status) == \
-            (a.id, a.controller, a.feedforward, a.frequency_hz, a.scan_amplitude_um, a.status)
+        assert (b.id, b.controller, b.feedforward, b.frequency_hz, b.scan_amplitude_um, b.status) == (
+            a.id,
+            a.controller,
+            a.feedforward,
+            a.frequency_hz,
+            a.scan_amplitude_um,
+            a.status,
+        )
         assert b.max_error_um == a.max_error_um and b.plant_params == a.plant_params

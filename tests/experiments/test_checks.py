@@ -30,7 +30,7 @@ from nanopos.experiments.scenario import SignalTolerance
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[2]
 
-PID = '''
+PID = """
 name = "pidcheck"
 connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
                "ctrl.u -> plant.u"]
@@ -58,7 +58,7 @@ control = "ctrl.u"
 
 [check]
 {check}
-'''
+"""
 KP = 1.5  # PidController's default
 SIGNALS = ["ref.y_ref", "plant.y", "ctrl.u"]
 TOL = 1e-9  # the defaults: abs 1e-9 + rel 1e-9 x |reference|
@@ -81,8 +81,20 @@ def ref(tmp_path_factory, fmu_dir):
     """A reference run of the PID case at its default KP (and the results it came from)."""
     d = tmp_path_factory.mktemp("pidref")
     sc = _scenario(d)
-    rc = main(["check", str(sc), "--reference", str(d / "ref"), "--update", "--out", str(d / "res"),
-               "--jobs", "1", "--quiet"])
+    rc = main(
+        [
+            "check",
+            str(sc),
+            "--reference",
+            str(d / "ref"),
+            "--update",
+            "--out",
+            str(d / "res"),
+            "--jobs",
+            "1",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     return d / "ref"
 
@@ -98,8 +110,12 @@ def _deviations(run_csv, ref_csv):
         if bad.any():
             first = int(np.flatnonzero(bad)[0])
             worst = int(np.argmax(np.abs(d) / (TOL + TOL * np.abs(b[s]))))
-            out[s] = (float(b["time"][first]), float(b["time"][worst]), float(d[worst]),
-                      float(np.max(np.abs(d))))
+            out[s] = (
+                float(b["time"][first]),
+                float(b["time"][worst]),
+                float(d[worst]),
+                float(np.max(np.abs(d))),
+            )
     return out
 
 
@@ -188,9 +204,11 @@ def test_tolerance_just_above_the_deviation_passes_just_below_fails(ref, tmp_pat
     factors = "\n".join(f"{m} = {max(1.0, r * 1.001)!r}" for m, r in ratios.items())
 
     def table(scale_u):
-        return (f'[check.signal."plant.y"]\nabs = {dev["plant.y"][3] * 1.01!r}\nrel = 0.0\n'
-                f'[check.signal."ctrl.u"]\nabs = {dev["ctrl.u"][3] * scale_u!r}\nrel = 0.0\n'
-                f"[check.metrics]\n{factors}\n")
+        return (
+            f'[check.signal."plant.y"]\nabs = {dev["plant.y"][3] * 1.01!r}\nrel = 0.0\n'
+            f'[check.signal."ctrl.u"]\nabs = {dev["ctrl.u"][3] * scale_u!r}\nrel = 0.0\n'
+            f"[check.metrics]\n{factors}\n"
+        )
 
     sc = _scenario(tmp_path, kp=KP * 1.05, check=table(1.01))
     capsys.readouterr()
@@ -264,24 +282,37 @@ def test_missing_and_new_cases_fail(ref, tmp_path, capsys):
 
 
 # ---- bad input ----------------------------------------------------------------------------
-@pytest.mark.parametrize("what, check, extra, message", [
-    ("no reference", "", ["--reference", "{tmp}/nothing"], "no metrics.json"),
-    ("no results", "", ["--reference", "{ref}", "--results", "{tmp}/nothing"], "--results"),
-    ("unknown key", "tolerance = 1.0", ["--reference", "{ref}"], "check.tolerance"),
-    ("negative abs", "abs = -1e-9", ["--reference", "{ref}"], "check.abs = -1e-09"),
-    ("shift not an integer", '[check.signal."plant.y"]\nshift_steps = 1.5',
-     ["--reference", "{ref}"], 'check.signal."plant.y".shift_steps = 1.5'),
-    ("signal not recorded", 'signals = ["plant.H"]', ["--reference", "{ref}"], "check.signals[0]"),
-    ("metric unknown", "[check.metrics]\nmean_error_um = 1.1", ["--reference", "{ref}"],
-     "check.metrics.mean_error_um"),
-    ("bad fmus kind", "", ["--reference", "{ref}", "--fmus", "wasm"], "--fmus 'wasm'"),
-    ("jobs", "", ["--reference", "{ref}", "--jobs", "0"], "--jobs = 0"),
-])
+@pytest.mark.parametrize(
+    "what, check, extra, message",
+    [
+        ("no reference", "", ["--reference", "{tmp}/nothing"], "no metrics.json"),
+        ("no results", "", ["--reference", "{ref}", "--results", "{tmp}/nothing"], "--results"),
+        ("unknown key", "tolerance = 1.0", ["--reference", "{ref}"], "check.tolerance"),
+        ("negative abs", "abs = -1e-9", ["--reference", "{ref}"], "check.abs = -1e-09"),
+        (
+            "shift not an integer",
+            '[check.signal."plant.y"]\nshift_steps = 1.5',
+            ["--reference", "{ref}"],
+            'check.signal."plant.y".shift_steps = 1.5',
+        ),
+        ("signal not recorded", 'signals = ["plant.H"]', ["--reference", "{ref}"], "check.signals[0]"),
+        (
+            "metric unknown",
+            "[check.metrics]\nmean_error_um = 1.1",
+            ["--reference", "{ref}"],
+            "check.metrics.mean_error_um",
+        ),
+        ("bad fmus kind", "", ["--reference", "{ref}", "--fmus", "wasm"], "--fmus 'wasm'"),
+        ("jobs", "", ["--reference", "{ref}", "--jobs", "0"], "--jobs = 0"),
+    ],
+)
 def test_bad_input_exits_2(ref, tmp_path, capsys, what, check, extra, message):
     sc = _scenario(tmp_path, check=check)
     args = [a.format(tmp=tmp_path, ref=ref) for a in extra]
-    rc = main(["check", str(sc), *args, "--out", str(tmp_path / "res"), "--quiet"]
-              + ([] if "--jobs" in args else ["--jobs", "1"]))
+    rc = main(
+        ["check", str(sc), *args, "--out", str(tmp_path / "res"), "--quiet"]
+        + ([] if "--jobs" in args else ["--jobs", "1"])
+    )
     err = capsys.readouterr().err
     assert rc == 2, what
     assert err.startswith("error: ") and message in err, err
@@ -304,8 +335,9 @@ def test_reference_of_another_scenario_or_signal_is_bad_input(ref, tmp_path, cap
     shutil.copytree(ref, thin)
     a = read_csv(thin / "case.csv")
     write_csv(thin / "case.csv", a[["time", "plant.y"]])
-    rc = main(["check", str(_scenario(tmp_path, check='signals = ["ctrl.u"]')), "--reference", str(thin),
-               "--quiet"])
+    rc = main(
+        ["check", str(_scenario(tmp_path, check='signals = ["ctrl.u"]')), "--reference", str(thin), "--quiet"]
+    )
     assert rc == 2 and "has no signal 'ctrl.u'" in capsys.readouterr().err
 
 
@@ -330,10 +362,20 @@ def test_damaged_reference_csv_is_bad_input(ref, tmp_path, capsys, damage):
 def test_update_refuses_a_failed_run(tmp_path, capsys, fmu_dir):
     res = tmp_path / "res" / "pidcheck"
     res.mkdir(parents=True)
-    (res / "metrics.json").write_text(json.dumps({"cases": [{"id": "case", "status": "failed",
-                                                            "error": "FmiError: boom"}]}))
-    rc = main(["check", str(_scenario(tmp_path)), "--reference", str(tmp_path / "ref"), "--update",
-               "--results", str(res)])
+    (res / "metrics.json").write_text(
+        json.dumps({"cases": [{"id": "case", "status": "failed", "error": "FmiError: boom"}]})
+    )
+    rc = main(
+        [
+            "check",
+            str(_scenario(tmp_path)),
+            "--reference",
+            str(tmp_path / "ref"),
+            "--update",
+            "--results",
+            str(res),
+        ]
+    )
     assert rc == 2 and "failed to run" in capsys.readouterr().err and not (tmp_path / "ref").exists()
 
 
@@ -352,11 +394,23 @@ def test_reference_provenance(ref):
 
 # ---- the shipped checks ----------------------------------------------------------------------
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["tracking", "robustness"])
 def test_shipped_experiment_checks(fmu_dir, tmp_path, capsys, name):
-    rc = main(["check", str(ROOT / "scenarios" / f"{name}.toml"), "--reference", str(ROOT / "checks" / name),
-               "--out", str(tmp_path), "--jobs", "2", "--quiet"])
+    rc = main(
+        [
+            "check",
+            str(ROOT / "scenarios" / f"{name}.toml"),
+            "--reference",
+            str(ROOT / "checks" / name),
+            "--out",
+            str(tmp_path),
+            "--jobs",
+            "2",
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0, out
     n = len(json.loads((ROOT / "checks" / name / "metrics.json").read_text())["cases"])
@@ -375,27 +429,58 @@ def test_native_run_against_pythonfmu_reference(fmu_dir, tmp_path, capsys):
         pytest.skip(f"no native FMUs: {NATIVE} does not exist (built on the native branch)")
     have = {p.stem for p in NATIVE.glob("*.fmu")}
     need = {"ScanReference", "PiezoAxis"}
-    ctrls = [m for m in ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
-             if m in have]
+    ctrls = [
+        m for m in ("GfntsmcController", "LhosmcController", "PpfiController", "PidController") if m in have
+    ]
     if not need <= have or not ctrls:
         pytest.skip(f"{NATIVE} lacks {sorted(need - have) or 'every controller'} (has {sorted(have)})")
     sc_file = ROOT / "checks" / "tracking200.toml"
     ref = ROOT / "checks" / "tracking200"
     if len(ctrls) < 4:  # the native controllers there are: a pythonfmu reference of those cases
         text = sc_file.read_text()
-        sweeps = "".join(f'\n[[sweep]]\ngroup = "{"paper" if m == "GfntsmcController" else "baseline"}"\n'
-                         f'"ctrl.model" = ["{m}"]\n'
-                         f'"ctrl.feedforward" = [{str(m == "GfntsmcController").lower()}]\n'
-                         for m in ctrls)
+        sweeps = "".join(
+            f'\n[[sweep]]\ngroup = "{"paper" if m == "GfntsmcController" else "baseline"}"\n'
+            f'"ctrl.model" = ["{m}"]\n'
+            f'"ctrl.feedforward" = [{str(m == "GfntsmcController").lower()}]\n'
+            for m in ctrls
+        )
         head, tail = text.split("[[sweep]]", 1)
         sc_file = tmp_path / "tracking200.toml"
         sc_file.write_text(head + sweeps + "\n[check]" + tail.split("[check]", 1)[1])
         ref = tmp_path / "ref"
-        assert main(["check", str(sc_file), "--reference", str(ref), "--update",
-                     "--out", str(tmp_path / "py"), "--jobs", "1", "--quiet"]) == 0
+        assert (
+            main(
+                [
+                    "check",
+                    str(sc_file),
+                    "--reference",
+                    str(ref),
+                    "--update",
+                    "--out",
+                    str(tmp_path / "py"),
+                    "--jobs",
+                    "1",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
     capsys.readouterr()
-    rc = main(["check", str(sc_file), "--reference", str(ref), "--fmus", "native",
-               "--out", str(tmp_path / "nat"), "--jobs", "1", "--quiet"])
+    rc = main(
+        [
+            "check",
+            str(sc_file),
+            "--reference",
+            str(ref),
+            "--fmus",
+            "native",
+            "--out",
+            str(tmp_path / "nat"),
+            "--jobs",
+            "1",
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "a native FMU against a reference made with a pythonfmu FMU" in out
@@ -409,10 +494,27 @@ def test_exit_code_through_the_command(ref, tmp_path):
 
     sc = _scenario(tmp_path, kp=KP * 1.05)
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
-    p = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "check", str(sc),
-                        "--reference", str(ref), "--out", str(tmp_path / "res"), "--jobs", "1", "--quiet",
-                        "--no-plots"],
-                       capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "check",
+            str(sc),
+            "--reference",
+            str(ref),
+            "--out",
+            str(tmp_path / "res"),
+            "--jobs",
+            "1",
+            "--quiet",
+            "--no-plots",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert p.returncode == 1, p.stdout + p.stderr
     assert "FAIL case: plant.y at t = " in p.stdout and "0 of 1 cases hold, 1 fail" in p.stdout
     assert not (tmp_path / "res" / "pidcheck" / "check").exists()  # --no-plots
@@ -424,8 +526,9 @@ def test_update_is_reproducible_and_gz_reads_back(ref, tmp_path):
     run = ref.parent / "res" / "pidcheck"
     sc = _scenario(tmp_path, check='store = "csv.gz"')
     for d in ("a", "b"):
-        assert main(["check", str(sc), "--reference", str(tmp_path / d), "--update",
-                     "--results", str(run)]) == 0
+        assert (
+            main(["check", str(sc), "--reference", str(tmp_path / d), "--update", "--results", str(run)]) == 0
+        )
     a, b = (tmp_path / "a" / "case.csv.gz").read_bytes(), (tmp_path / "b" / "case.csv.gz").read_bytes()
     assert a == b
     assert main(["check", str(sc), "--reference", str(tmp_path / "a"), "--results", str(run)]) == 0

@@ -16,7 +16,7 @@ from nanopos.experiments.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 
-BASE = '''
+BASE = """
 name = "small"
 connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
                "ctrl.u -> plant.u"]
@@ -43,7 +43,7 @@ model = "PiezoAxis"
 error = ["plant.y", "ref.y_ref"]
 control = "ctrl.u"
 saturation = "plant.saturated"
-'''
+"""
 
 
 def _write(tmp_path, text, name="s.toml"):
@@ -61,9 +61,11 @@ def _one_error_line(err):
 # ---- D3: nesting ------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["array", "inline_table", "dotted_table"])
 def test_2000_deep_nesting_is_one_line_exit_2(tmp_path, capsys, kind):
-    deep = {"array": "x = " + "[" * 2000 + "]" * 2000,
-            "inline_table": "x = " + "{a = " * 2000 + "1" + "}" * 2000,
-            "dotted_table": "[" + ".".join(["a"] * 2000) + "]\nq = 1"}[kind]
+    deep = {
+        "array": "x = " + "[" * 2000 + "]" * 2000,
+        "inline_table": "x = " + "{a = " * 2000 + "1" + "}" * 2000,
+        "dotted_table": "[" + ".".join(["a"] * 2000) + "]\nq = 1",
+    }[kind]
     p = _write(tmp_path, BASE + "\n" + deep + "\n" if kind != "dotted_table" else deep + "\n" + BASE)
     for cmd in ("validate", "run"):
         rc = main([cmd, str(p), "--out", str(tmp_path / "out")] if cmd == "run" else [cmd, str(p)])
@@ -74,8 +76,13 @@ def test_2000_deep_nesting_is_one_line_exit_2(tmp_path, capsys, kind):
 
 def test_deep_nesting_through_the_console_script_has_no_traceback(tmp_path):
     p = _write(tmp_path, "x = " + "[" * 2000 + "]" * 2000 + "\n" + BASE)
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "validate", str(p)],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "nanopos.experiments.cli", "validate", str(p)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
 
 
@@ -140,8 +147,13 @@ def test_a_fifo_is_named_as_such_and_never_read(tmp_path):
     fifo = tmp_path / "pipe.toml"
     os.mkfifo(fifo)
     # a subprocess with a timeout: opening a FIFO for reading would block for ever
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "validate", str(fifo)],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "nanopos.experiments.cli", "validate", str(fifo)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert r.returncode == 2, r.stderr
     line = _one_error_line(r.stderr)
     assert str(fifo) in line and "a FIFO (named pipe), not a scenario file" in line, line
@@ -184,19 +196,37 @@ def test_a_file_size_limit_names_the_file(tmp_path, fmu_dir):
     # ulimit -f 448 kB: the FMU binaries (<= 0.35 MB each) extract, the 0.25 s trace of 8
     # signals (5,001 rows, about 0.8 MB) does not; Python ignores SIGXFSZ, so the write
     # raises EFBIG
-    text = (BASE.replace('periods_of = "ref.frequency"\ntransient_periods = 1\nmeasure_periods = 1',
-                         "duration = 0.25\ntransient = 0.05")
-            .replace('"plant.saturated"]', '"plant.saturated", "plant.y_s", "ref.dy_ref", "plant.H", '
-                     '"plant.v_amp"]', 1))
+    text = BASE.replace(
+        'periods_of = "ref.frequency"\ntransient_periods = 1\nmeasure_periods = 1',
+        "duration = 0.25\ntransient = 0.05",
+    ).replace(
+        '"plant.saturated"]', '"plant.saturated", "plant.y_s", "ref.dy_ref", "plant.H", "plant.v_amp"]', 1
+    )
     p = _write(tmp_path, text)
     lim = 448 << 10
 
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim))
 
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(p), "--out",
-                        str(tmp_path / "out"), "--jobs", "1", "--quiet"],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT, preexec_fn=limit)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "run",
+            str(p),
+            "--out",
+            str(tmp_path / "out"),
+            "--jobs",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        preexec_fn=limit,
+    )
     assert r.returncode == 2, r.stderr
     line = _one_error_line(r.stderr)
     want = tmp_path / "out" / ".small.resume" / "traces" / "case.csv"

@@ -30,8 +30,18 @@ from nanopos.experiments.scenario import check_against_fmus, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 MC_CI = ROOT / "scenarios" / "montecarlo_ci.toml"
-KEYS = ("id", "status", "max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V",
-        "saturation_count", "params", "drawn")
+KEYS = (
+    "id",
+    "status",
+    "max_error_um",
+    "rms_error_um",
+    "mean_error_um",
+    "u_rms_V",
+    "u_peak_V",
+    "saturation_count",
+    "params",
+    "drawn",
+)
 SAMPLES = 1  # 4 cases: GFNTSMC and PID x feedforward on/off on one drawn plant
 
 
@@ -45,12 +55,17 @@ def _make_ca(folder: Path, name: str):
     key = ec.generate_private_key(ec.SECP256R1())
     subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
     now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject)
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=1))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-            .sign(key, hashes.SHA256()))
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .sign(key, hashes.SHA256())
+    )
     path = folder / f"{name}.pem"
     path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
     return key, cert, path
@@ -64,21 +79,33 @@ def _make_leaf(folder: Path, name: str, ca_key, ca_cert):
 
     key = ec.generate_private_key(ec.SECP256R1())
     now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
-            .issuer_name(ca_cert.subject).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=1))
-            .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
-                                                        x509.DNSName("localhost")]), critical=False)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                  ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+        .issuer_name(ca_cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(
+            x509.SubjectAlternativeName(
+                [x509.IPAddress(ipaddress.ip_address("127.0.0.1")), x509.DNSName("localhost")]
+            ),
+            critical=False,
+        )
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+            critical=False,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     crt, pem = folder / f"{name}.crt", folder / f"{name}.key"
     crt.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    pem.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                      serialization.NoEncryption()))
+    pem.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+        )
+    )
     return crt, pem
 
 
@@ -89,8 +116,14 @@ def certs(tmp_path_factory):
     crt, key = _make_leaf(d, "node", ca_key, ca_cert)
     other_key, other_cert, other_ca = _make_ca(d, "other-ca")
     other_crt, other_pem = _make_leaf(d, "stranger", other_key, other_cert)
-    return {"ca": ca, "cert": crt, "key": key, "other_ca": other_ca, "other_cert": other_crt,
-            "other_key": other_pem}
+    return {
+        "ca": ca,
+        "cert": crt,
+        "key": key,
+        "other_ca": other_ca,
+        "other_cert": other_crt,
+        "other_key": other_pem,
+    }
 
 
 # ---- a TLS scheduler and worker on 127.0.0.1 ---------------------------------------------------
@@ -119,10 +152,28 @@ def tls_cluster(certs, tmp_path_factory):
     d = tmp_path_factory.mktemp("cluster")
     sfile = d / "scheduler.json"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")])}
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--protocol", "tls",
-                               "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sfile), *_tls_args(certs)],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_scheduler",
+                "--protocol",
+                "tls",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(sfile),
+                *_tls_args(certs),
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         t0 = time.monotonic()
         while not sfile.is_file() or not sfile.read_text().strip():
@@ -131,10 +182,27 @@ def tls_cluster(certs, tmp_path_factory):
             time.sleep(0.2)
         addr = json.loads(sfile.read_text())["address"]
         assert addr.startswith("tls://127.0.0.1:")
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr,
-                                       "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                                       "--local-directory", str(d / "worker"), *_tls_args(certs)],
-                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_worker",
+                    addr,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(d / "worker"),
+                    *_tls_args(certs),
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         sec = cluster_security(addr, "dask", _files(certs))
         with connect(addr, sec) as c:
             c.wait_for_workers(1, timeout=60)
@@ -167,8 +235,14 @@ def _same(a, b):
 
 def _cli(*args, timeout=180):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "nanopos.experiments.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=ROOT,
+    )
 
 
 def _one_line_error(r, *words):
@@ -198,9 +272,13 @@ def test_tls_from_dask_configuration(tls_cluster, certs, reference, tmp_path):
     import dask.config
 
     sc, fmus = _scenario()
-    with dask.config.set({"distributed.comm.tls.ca-file": str(certs["ca"]),
-                          "distributed.comm.tls.client.cert": str(certs["cert"]),
-                          "distributed.comm.tls.client.key": str(certs["key"])}):
+    with dask.config.set(
+        {
+            "distributed.comm.tls.ca-file": str(certs["ca"]),
+            "distributed.comm.tls.client.cert": str(certs["cert"]),
+            "distributed.comm.tls.client.key": str(certs["key"]),
+        }
+    ):
         sec = cluster_security(tls_cluster, "dask")
     _, res, _ = run_scenario(sc, fmus, tmp_path, scheduler=tls_cluster, security=sec, bar=False)
     _same(res, reference)
@@ -210,16 +288,41 @@ def test_tls_from_dask_configuration(tls_cluster, certs, reference, tmp_path):
 @pytest.mark.slow
 def test_cli_tls_run_and_wrong_ca_refused(tls_cluster, certs, tmp_path):
     out = tmp_path / "out"
-    r = _cli("run", MC_CI, "--samples", SAMPLES, "--scheduler", tls_cluster, *_tls_args(certs),
-             "--out", out, "--quiet")
+    r = _cli(
+        "run",
+        MC_CI,
+        "--samples",
+        SAMPLES,
+        "--scheduler",
+        tls_cluster,
+        *_tls_args(certs),
+        "--out",
+        out,
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "montecarlo_ci" / "cases.parquet").is_file()
     before = sorted(p.name for p in (out / "montecarlo_ci").iterdir())
     # a client whose certificate another CA signed, trusting that CA: the handshake is refused
-    r = _cli("run", MC_CI, "--samples", SAMPLES, "--scheduler", tls_cluster,
-             "--tls-ca-file", certs["other_ca"], "--tls-cert", certs["other_cert"],
-             "--tls-key", certs["other_key"], "--scheduler-timeout", 5,
-             "--out", out, "--quiet")
+    r = _cli(
+        "run",
+        MC_CI,
+        "--samples",
+        SAMPLES,
+        "--scheduler",
+        tls_cluster,
+        "--tls-ca-file",
+        certs["other_ca"],
+        "--tls-cert",
+        certs["other_cert"],
+        "--tls-key",
+        certs["other_key"],
+        "--scheduler-timeout",
+        5,
+        "--out",
+        out,
+        "--quiet",
+    )
     _one_line_error(r, tls_cluster, "TLS handshake failed")
     assert sorted(p.name for p in (out / "montecarlo_ci").iterdir()) == before  # earlier results kept
 
@@ -230,8 +333,16 @@ def test_local_dask_cluster_with_tls(certs, reference, tmp_path):
     sc, fmus = _scenario()
     sec = cluster_security(None, "dask", _files(certs))
     seen = []
-    _, res, meta = run_scenario(sc, fmus, tmp_path, executor="dask", jobs=1, security=sec, bar=False,
-                                on_executor=lambda ex: seen.append(ex.client.scheduler.address))
+    _, res, meta = run_scenario(
+        sc,
+        fmus,
+        tmp_path,
+        executor="dask",
+        jobs=1,
+        security=sec,
+        bar=False,
+        on_executor=lambda ex: seen.append(ex.client.scheduler.address),
+    )
     assert seen[0].startswith("tls://")
     _same(res, reference)
 
@@ -247,19 +358,43 @@ def test_tls_address_without_certificates_refused():
     import dask.config
     import distributed  # noqa: F401 - loads Dask's distributed.* configuration
 
-    with dask.config.set({"distributed.comm.tls.ca-file": None, "distributed.comm.tls.client.cert": None,
-                          "distributed.comm.tls.client.key": None}):
+    with dask.config.set(
+        {
+            "distributed.comm.tls.ca-file": None,
+            "distributed.comm.tls.client.cert": None,
+            "distributed.comm.tls.client.key": None,
+        }
+    ):
         with pytest.raises(ClusterError, match=r"TLS needs --tls-ca-file and --tls-cert"):
             cluster_security("tls://127.0.0.1:8786", "dask")
 
 
 def test_cli_tls_address_without_certificates(tmp_path):
     env_clean = {k: v for k, v in os.environ.items() if not k.startswith("DASK_DISTRIBUTED__COMM__TLS")}
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC_CI), "--samples", "1",
-                        "--scheduler", "tls://127.0.0.1:1", "--out", str(tmp_path), "--quiet"],
-                       capture_output=True, text=True, timeout=180, cwd=ROOT,
-                       env={**env_clean, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"),
-                                                                       os.environ.get("PYTHONPATH", "")])})
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "run",
+            str(MC_CI),
+            "--samples",
+            "1",
+            "--scheduler",
+            "tls://127.0.0.1:1",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=ROOT,
+        env={
+            **env_clean,
+            "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
+        },
+    )
     _one_line_error(r, "tls://127.0.0.1:1", "--tls-ca-file")
     assert not (tmp_path / "montecarlo_ci").exists()
 

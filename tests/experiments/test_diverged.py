@@ -16,11 +16,18 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _info(max_error=1.0, clamped=0, window=300, amplitude=10.0, status="ok"):
-    return {"id": "c", "group": "g", "vars": {}, "status": status,
-            "models": {"ref": "ScanReference", "ctrl": "PidController", "plant": "PiezoAxis"},
-            "params": {"ref": {"amplitude": amplitude}, "ctrl": {}, "plant": {}},
-            "window_samples": window, "max_error_um": max_error, "rms_error_um": max_error / 2,
-            "saturation_count": clamped}
+    return {
+        "id": "c",
+        "group": "g",
+        "vars": {},
+        "status": status,
+        "models": {"ref": "ScanReference", "ctrl": "PidController", "plant": "PiezoAxis"},
+        "params": {"ref": {"amplitude": amplitude}, "ctrl": {}, "plant": {}},
+        "window_samples": window,
+        "max_error_um": max_error,
+        "rms_error_um": max_error / 2,
+        "saturation_count": clamped,
+    }
 
 
 def test_the_two_rules_and_their_bounds():
@@ -35,15 +42,25 @@ def test_the_two_rules_and_their_bounds():
     assert classify(_info(max_error=2.0, amplitude=1.0))["status"] == "diverged"  # the case's amplitude
     assert classify(_info(max_error=1e3, status="failed"))["status"] == "failed"  # failed stays failed
     assert classify(classify(_info(clamped=100))) == classify(_info(clamped=100))  # idempotent
-    assert divergence(CaseRecord.from_dict({**_info(max_error=50.0), "models": {"c": "PidController"}})) \
-        is None  # no scan reference: no amplitude rule
+    assert (
+        divergence(CaseRecord.from_dict({**_info(max_error=50.0), "models": {"c": "PidController"}})) is None
+    )  # no scan reference: no amplitude rule
 
 
 def test_monte_carlo_statistics_count_diverged_cases_and_leave_them_out():
-    rows = [{"id": f"s{i:05d}_main", "group": "main", "status": s, "max_error_um": e,
-             "rms_error_um": e and e / 2, "model.ctrl": "PidController", "param.ctrl.feedforward": False,
-             "frequency": 50.0}
-            for i, (s, e) in enumerate([("ok", 1.0), ("ok", 2.0), ("diverged", 90.0), ("failed", None)])]
+    rows = [
+        {
+            "id": f"s{i:05d}_main",
+            "group": "main",
+            "status": s,
+            "max_error_um": e,
+            "rms_error_um": e and e / 2,
+            "model.ctrl": "PidController",
+            "param.ctrl.feedforward": False,
+            "frequency": 50.0,
+        }
+        for i, (s, e) in enumerate([("ok", 1.0), ("ok", 2.0), ("diverged", 90.0), ("failed", None)])
+    ]
     (st,) = montecarlo.config_stats(rows).values()
     assert (st["n_ok"], st["n_diverged"], st["n_failed"]) == (2, 1, 1)
     assert st["max_error_um"]["max"] == 2.0 and st["worst"]["max_error_um"] == 2.0
@@ -53,12 +70,19 @@ def test_verdicts_exclude_diverged_cases_and_say_so(monkeypatch):
     monkeypatch.setattr(fair_report, "_c6", lambda: "| C6 | - | skipped | - |")
 
     def case(m, status, e):
-        return {"id": f"{m}_{status}", "status": status, "max_error_um": e, "rms_error_um": e / 2,
-                "chatter": 0.0}
+        return {
+            "id": f"{m}_{status}",
+            "status": status,
+            "max_error_um": e,
+            "rms_error_um": e / 2,
+            "chatter": 0.0,
+        }
 
-    idx = {("fair", "GfntsmcController", "bench", True, 200.0): case("GfntsmcController", "ok", 3.0),
-           ("fair", "PidController", "bench", True, 200.0): case("PidController", "diverged", 0.5),
-           ("fair", "PpfiController", "bench", False, 200.0): case("PpfiController", "diverged", 0.1)}
+    idx = {
+        ("fair", "GfntsmcController", "bench", True, 200.0): case("GfntsmcController", "ok", 3.0),
+        ("fair", "PidController", "bench", True, 200.0): case("PidController", "diverged", 0.5),
+        ("fair", "PpfiController", "bench", False, 200.0): case("PpfiController", "diverged", 0.1),
+    }
     text = "\n".join(fair_report._verdicts(idx, {}))
     c1 = next(ln for ln in text.splitlines() if ln.startswith("| C1 | bench"))
     # PID's 0.5 um (a run away that happens to cross small) would break C1: it is no data

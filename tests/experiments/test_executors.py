@@ -17,8 +17,18 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
 MC_CI = ROOT / "scenarios" / "montecarlo_ci.toml"
-KEYS = ("id", "status", "max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V",
-        "saturation_count", "params", "drawn")
+KEYS = (
+    "id",
+    "status",
+    "max_error_um",
+    "rms_error_um",
+    "mean_error_um",
+    "u_rms_V",
+    "u_peak_V",
+    "saturation_count",
+    "params",
+    "drawn",
+)
 
 
 def _scenario(samples=None):
@@ -46,8 +56,15 @@ def reference(tmp_path_factory):
 def test_dask_local_cluster_same_results(tmp_path, reference):
     sc, fmus = _scenario(samples=4)
     seen = []
-    final, res, meta = run_scenario(sc, fmus, tmp_path, executor="dask", jobs=2, bar=False,
-                                    on_executor=lambda ex: seen.append(ex.worker_pids()))
+    final, res, meta = run_scenario(
+        sc,
+        fmus,
+        tmp_path,
+        executor="dask",
+        jobs=2,
+        bar=False,
+        on_executor=lambda ex: seen.append(ex.worker_pids()),
+    )
     assert meta["executor"] == "dask"
     assert len(seen[0]) == 2 and os.getpid() not in seen[0]  # two worker processes
     _same(res, reference)
@@ -73,11 +90,17 @@ def test_worker_killed_mid_run(tmp_path, reference, executor):
 def test_existing_cluster_gets_the_fmus(tmp_path, reference):
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=1, processes=True, threads_per_worker=1, dashboard_address=None,
-                      local_directory=str(tmp_path / "workers")) as cluster:
+    with LocalCluster(
+        n_workers=1,
+        processes=True,
+        threads_per_worker=1,
+        dashboard_address=None,
+        local_directory=str(tmp_path / "workers"),
+    ) as cluster:
         sc, fmus = _scenario(samples=4)
-        _, res, meta = run_scenario(sc, fmus, tmp_path / "out", scheduler=cluster.scheduler_address,
-                                    bar=False)
+        _, res, meta = run_scenario(
+            sc, fmus, tmp_path / "out", scheduler=cluster.scheduler_address, bar=False
+        )
         assert meta["scheduler"] == cluster.scheduler_address
         assert meta["jobs"] == 1  # the cluster's workers
         with Client(cluster) as c:  # the plugin's files were in the worker's own folder
@@ -104,8 +127,16 @@ def test_resume_computes_only_missing_cases(tmp_path, reference, executor):
     assert not (tmp_path / sc.name).exists()
     assert not list(tmp_path.glob(f".{sc.name}.tmp-*"))
     computed = []
-    _, res, _ = run_scenario(sc, fmus, tmp_path, executor=executor, jobs=2, bar=False, resume=True,
-                             on_result=lambda i, *a: computed.append(i))
+    _, res, _ = run_scenario(
+        sc,
+        fmus,
+        tmp_path,
+        executor=executor,
+        jobs=2,
+        bar=False,
+        resume=True,
+        on_result=lambda i, *a: computed.append(i),
+    )
     assert len(computed) == len(sc.cases) - n_stop
     _same(res, reference)
     assert not journal.parent.exists()
@@ -123,8 +154,10 @@ def test_cli_dask_run_equals_local(tmp_path, reference):
     from nanopos.experiments.cli import main
     from nanopos.experiments.results import read_cases_table
 
-    assert main(["run", str(MC_CI), "--samples", "4", "--executor", "dask", "--out", str(tmp_path),
-                 "--quiet"]) == 0
+    assert (
+        main(["run", str(MC_CI), "--samples", "4", "--executor", "dask", "--out", str(tmp_path), "--quiet"])
+        == 0
+    )
     rows = read_cases_table(tmp_path / "montecarlo_ci" / "cases.parquet")[0].to_pylist()
     assert [r["id"] for r in rows] == [r["id"] for r in reference]
     for r, ref in zip(rows, reference, strict=True):
@@ -148,8 +181,11 @@ def test_failed_cases_reported_and_run_goes_on(tmp_path):
     a = text.index('"ctrl.model"')
     b = text.index("[montecarlo]")
     # preset 1 (the paper's GFNTSMC parameters) trips the controller's divergence guard here
-    text = text[:a] + ('"ctrl.model" = ["GfntsmcController"]\n"ctrl.preset" = [0, 1]\n'
-                       '"ref.frequency" = [200.0]\n\n') + text[b:]
+    text = (
+        text[:a]
+        + ('"ctrl.model" = ["GfntsmcController"]\n"ctrl.preset" = [0, 1]\n"ref.frequency" = [200.0]\n\n')
+        + text[b:]
+    )
     p = tmp_path / "mc_fail.toml"
     p.write_text(text.replace('name = "montecarlo_ci"', 'name = "mc_fail"'))
     assert main(["run", str(p), "--samples", "2", "--out", str(tmp_path / "out"), "--quiet"]) == 3

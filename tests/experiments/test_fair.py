@@ -15,8 +15,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _tuned_dir(d: Path):
     d.mkdir()
-    (d / "PidController.toml").write_text("[params]\nKP = 1.2\nKI = 5000.0\nKD = 0.0004\n"
-                                          "tau_d = 1e-06\nfeedforward = true\n")
+    (d / "PidController.toml").write_text(
+        "[params]\nKP = 1.2\nKI = 5000.0\nKD = 0.0004\ntau_d = 1e-06\nfeedforward = true\n"
+    )
     (d / "GfntsmcController.toml").write_text("[params]\nalpha = 0.3\nfeedforward = true\n")
 
 
@@ -47,7 +48,7 @@ def test_bad_tuned_table_is_named(tmp_path):
         load_scenario(f)
 
 
-REDUCED = '''
+REDUCED = """
 name = "fair"
 connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
                "ctrl.u -> plant.u"]
@@ -86,7 +87,7 @@ group = "robust"
 "plant.param_set" = ["exact"]
 "plant.eps" = [0.0, 0.2]
 "ref.frequency" = [50.0]
-'''
+"""
 
 
 @pytest.mark.fmu

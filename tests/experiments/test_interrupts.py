@@ -50,8 +50,19 @@ def _start(tmp_path, *extra, samples=300):
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir(exist_ok=True)
     env = dict(os.environ, TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT / "src"))
-    cmd = [sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC_CI), "--samples", str(samples),
-           "--out", str(tmp_path / "out"), "--quiet", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "nanopos.experiments.cli",
+        "run",
+        str(MC_CI),
+        "--samples",
+        str(samples),
+        "--out",
+        str(tmp_path / "out"),
+        "--quiet",
+        *extra,
+    ]
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     journal = tmp_path / "out" / ".montecarlo_ci.resume" / "journal.jsonl"
     t0 = time.time()
@@ -125,9 +136,25 @@ def test_parent_killed_then_next_run_cleans(tmp_path, executor):
     stale.mkdir()
     env = dict(os.environ, TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT / "src"))
     n_done = len(journal.read_text().splitlines()) - 1
-    r = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC_CI), "--samples", "15",
-                        "--out", str(tmp_path / "out"), "--quiet", "--resume"], env=env, capture_output=True,
-                       text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "run",
+            str(MC_CI),
+            "--samples",
+            "15",
+            "--out",
+            str(tmp_path / "out"),
+            "--quiet",
+            "--resume",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     assert not stale.exists() and not (tmpdir / f"nanopos-{p.pid}").exists()
     assert list(tmpdir.iterdir()) == []

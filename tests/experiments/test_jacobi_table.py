@@ -53,8 +53,9 @@ def _check(data):
             assert e["max_dy_vs_jacobi_master_um"] <= AGREE_UM, (c["case"], imp)
             assert abs(e["max_ratio"] - 1.0) <= CELL_TOL, (c["case"], imp, e["max_ratio"])
             assert abs(e["rms_ratio"] - 1.0) <= CELL_TOL, (c["case"], imp, e["rms_ratio"])
-            assert e["max_ratio"] == pytest.approx(c["jacobi_master"]["max_error_um"] / gs["max_error_um"],
-                                                   rel=1e-6)
+            assert e["max_ratio"] == pytest.approx(
+                c["jacobi_master"]["max_error_um"] / gs["max_error_um"], rel=1e-6
+            )
 
 
 @pytest.mark.fmu
@@ -62,12 +63,16 @@ def test_jacobi_table_ci_cells(tmp_path):
     """Two cells: GFNTSMC at 100 Hz (the largest difference) and the published PID at
     50 Hz (unstable under Jacobi with the default plant, test_importers.py)."""
     mod = _script()
-    data = mod.run(ROOT / "scenarios" / "tracking.toml", ["GfntsmcController"], [100], ["libcosim", "ecos"],
-                   600)
-    data["cells"] += mod.run(ROOT / "scenarios" / "tracking.toml", ["PidController"], [50],
-                             ["libcosim", "ecos"], 600)["cells"]
-    assert [(c["controller"], c["frequency"]) for c in data["cells"]] == [("GfntsmcController", 100),
-                                                                         ("PidController", 50)]
+    data = mod.run(
+        ROOT / "scenarios" / "tracking.toml", ["GfntsmcController"], [100], ["libcosim", "ecos"], 600
+    )
+    data["cells"] += mod.run(
+        ROOT / "scenarios" / "tracking.toml", ["PidController"], [50], ["libcosim", "ecos"], 600
+    )["cells"]
+    assert [(c["controller"], c["frequency"]) for c in data["cells"]] == [
+        ("GfntsmcController", 100),
+        ("PidController", 50),
+    ]
     _check(data)
     pid = data["cells"][1]
     assert pid["libcosim"]["max_error_um"] < 1.0  # tracks (70 um with the default plant)
@@ -90,12 +95,30 @@ def _synthetic(meta, scale=1.0):
     cells = []
     for (m, f), c in sorted(paper_configuration(meta["cases"]).items()):
         gs = {"max_error_um": c["max_error_um"] * scale, "rms_error_um": c["rms_error_um"] * scale}
-        imp = {"max_error_um": gs["max_error_um"] * 1.02, "rms_error_um": gs["rms_error_um"] * 1.001,
-               "max_ratio": 1.02, "rms_ratio": 1.001, "max_dy_vs_jacobi_master_um": 2e-11}
-        cells.append({"controller": m, "feedforward": True, "frequency": f, "case": c["id"],
-                      "gauss_seidel": gs, "jacobi_master": gs, "libcosim": imp, "ecos": dict(imp)})
-    return {"generated_by": "python benchmarks/jacobi_table.py", "scenario_name": meta["scenario"],
-            "cells": cells}
+        imp = {
+            "max_error_um": gs["max_error_um"] * 1.02,
+            "rms_error_um": gs["rms_error_um"] * 1.001,
+            "max_ratio": 1.02,
+            "rms_ratio": 1.001,
+            "max_dy_vs_jacobi_master_um": 2e-11,
+        }
+        cells.append(
+            {
+                "controller": m,
+                "feedforward": True,
+                "frequency": f,
+                "case": c["id"],
+                "gauss_seidel": gs,
+                "jacobi_master": gs,
+                "libcosim": imp,
+                "ecos": dict(imp),
+            }
+        )
+    return {
+        "generated_by": "python benchmarks/jacobi_table.py",
+        "scenario_name": meta["scenario"],
+        "cells": cells,
+    }
 
 
 @pytest.fixture
@@ -171,13 +194,26 @@ def test_jacobi_setting_in_process_keeps_table1():
             spp = round(1 / f / h)
             n, a = (n_t + 3) * spp, n_t * spp
             err = {}
-            for key, coupling, plant in (("gauss-seidel", "gauss-seidel", {}),
-                                         ("jacobi", "jacobi", coupling_plant_params("jacobi")),
-                                         ("jacobi-default", "jacobi", {})):
-                comps = {"ref": ("ScanReference", {"waveform": 0, "amplitude": 10.0, "frequency": f}),
-                         "ctrl": (m, {"feedforward": ff}), "plant": ("PiezoAxis", plant)}
-                r = simulate_cores(comps, list(LOOP_CONNECTIONS), 0.0, n * h, h, rec,
-                                   coupling=coupling, order=["ref", "ctrl", "plant"])
+            for key, coupling, plant in (
+                ("gauss-seidel", "gauss-seidel", {}),
+                ("jacobi", "jacobi", coupling_plant_params("jacobi")),
+                ("jacobi-default", "jacobi", {}),
+            ):
+                comps = {
+                    "ref": ("ScanReference", {"waveform": 0, "amplitude": 10.0, "frequency": f}),
+                    "ctrl": (m, {"feedforward": ff}),
+                    "plant": ("PiezoAxis", plant),
+                }
+                r = simulate_cores(
+                    comps,
+                    list(LOOP_CONNECTIONS),
+                    0.0,
+                    n * h,
+                    h,
+                    rec,
+                    coupling=coupling,
+                    order=["ref", "ctrl", "plant"],
+                )
                 e = r["plant.y"][a:n] - r["ref.y_ref"][a:n]
                 err[key] = (float(abs(e).max()), float((e * e).mean() ** 0.5))
             for i in (0, 1):

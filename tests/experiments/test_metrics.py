@@ -11,8 +11,13 @@ H = 5e-5
 
 
 def _result(n_rows):
-    dt = [("time", float), ("plant.y", float), ("ref.y_ref", float), ("ctrl.u", float),
-          ("plant.saturated", np.int64)]
+    dt = [
+        ("time", float),
+        ("plant.y", float),
+        ("ref.y_ref", float),
+        ("ctrl.u", float),
+        ("plant.saturated", np.int64),
+    ]
     r = np.zeros(n_rows, dtype=dt)
     r["time"] = np.arange(n_rows) * H
     return r
@@ -26,14 +31,15 @@ def test_window_is_whole_periods_after_transient():
     r["ref.y_ref"] = np.sin(2 * np.pi * f * t)
     e = np.where(np.arange(n + 1) < a, 5.0, 0.2 * np.sin(2 * np.pi * f * t))
     r["plant.y"] = r["ref.y_ref"] + e
-    r["ctrl.u"][a + 1:] = 2.0  # the commands u_a .. u_{n-1} sit in rows a+1 .. n
+    r["ctrl.u"][a + 1 :] = 2.0  # the commands u_a .. u_{n-1} sit in rows a+1 .. n
     r["ctrl.u"][: a + 1] = 9.0
     sat = np.zeros(n + 1, int)
     sat[1:] = np.cumsum(np.arange(n) % 7 == 0)  # clamped at steps 0, 7, 14, ...
     r["plant.saturated"] = sat
     case = Case("c", "g", {}, {}, t_stop=n * H, t_measure=a * H, period=1 / f)
-    m = case_metrics(r, case, {"error": ["plant.y", "ref.y_ref"], "control": "ctrl.u",
-                               "saturation": "plant.saturated"}, H)
+    m = case_metrics(
+        r, case, {"error": ["plant.y", "ref.y_ref"], "control": "ctrl.u", "saturation": "plant.saturated"}, H
+    )
     assert m["window_samples"] == 2 * period_steps
     # mean of sin^2 over whole periods of uniform samples is exactly 1/2 (to rounding)
     assert m["rms_error_um"] == pytest.approx(0.2 / np.sqrt(2), rel=1e-12)

@@ -18,7 +18,7 @@ MC_CI = ROOT / "scenarios" / "montecarlo_ci.toml"
 
 def _mc_text(draw, extra=""):
     base = MC_CI.read_text()
-    head = base[:base.index("[montecarlo]")]
+    head = base[: base.index("[montecarlo]")]
     return head + f"[montecarlo]\nsamples = 4\nseed = 7\n{extra}\n[montecarlo.draw]\n{draw}\n"
 
 
@@ -39,15 +39,16 @@ def test_shipped_montecarlo_expands():
 def test_same_seed_same_cases_whatever_the_count():
     a = load_scenario(MC, samples=5)
     b = load_scenario(MC, samples=50)
-    for ca, cb in zip(a.cases, b.cases[:len(a.cases)], strict=True):
+    for ca, cb in zip(a.cases, b.cases[: len(a.cases)], strict=True):
         assert ca.id == cb.id and ca.components == cb.components
     # every configuration of one sample runs on the same plant
     plants = {json.dumps(c.components["plant"][1], sort_keys=True) for c in a.cases if c.sample == 0}
     assert len(plants) == 1
     # another seed, other plants
     raw = MC.read_text().replace("seed = 20261215", "seed = 1")
-    assert draw_sample(load_scenario(MC, samples=1).montecarlo, 0) != \
-        draw_sample(_load_text(raw).montecarlo, 0)
+    assert draw_sample(load_scenario(MC, samples=1).montecarlo, 0) != draw_sample(
+        _load_text(raw).montecarlo, 0
+    )
 
 
 def _load_text(text):
@@ -64,13 +65,13 @@ def _load_text(text):
 def test_distributions_and_correlations(tmp_path):
     # 4000 draws: sample moments within ~5 standard errors (se of a mean = std/sqrt(n) = 1.6 %
     # of std; of a std ~ 1.1 %; of a correlation ~ (1 - rho^2)/sqrt(n) = 0.012 at rho = 0.5)
-    draw = '''"plant.f1" = { dist = "normal", mean = 700.0, std = 10.0 }
+    draw = """"plant.f1" = { dist = "normal", mean = 700.0, std = 10.0 }
 "plant.f2" = { dist = "truncnormal", mean = 2200.0, std = 100.0, low = 2150.0, high = 2400.0 }
 "plant.zeta1" = { dist = "lognormal", median = 0.02, sigma = 0.3 }
 "plant.d" = { dist = "uniform", low = 3.0, high = 3.4 }
 "plant.a1" = { dist = "normal", rel_std = 0.05 }
 "plant.noise_seed" = { dist = "seed" }
-'''
+"""
     extra = ""
     text = _mc_text(draw, extra) + '[[montecarlo.correlate]]\nparams = ["plant.f1", "plant.a1"]\nrho = 0.5\n'
     sc = load_scenario(_write(tmp_path, text))
@@ -89,7 +90,7 @@ def test_distributions_and_correlations(tmp_path):
     r = np.corrcoef(col["plant.f1"], col["plant.a1"])[0, 1]
     assert abs(r - 0.5) < 5 * 0.75 / np.sqrt(n)
     seeds = col["plant.noise_seed"]
-    assert seeds.dtype.kind == "i" and seeds.min() >= 0 and seeds.max() < 2 ** 31 and len(set(seeds)) > n - 5
+    assert seeds.dtype.kind == "i" and seeds.min() >= 0 and seeds.max() < 2**31 and len(set(seeds)) > n - 5
 
 
 def test_grouped_draw_is_one_factor():
@@ -102,16 +103,19 @@ def test_grouped_draw_is_one_factor():
         assert max(ratios) - min(ratios) < 1e-12
 
 
-@pytest.mark.parametrize("draw, key", [
-    ('"plant.f1" = { dist = "gauss", std = 1.0 }', "montecarlo.draw.'plant.f1'.dist"),
-    ('"plant.f1" = { dist = "normal" }', "montecarlo.draw.'plant.f1'.std"),
-    ('"plant.f1" = { dist = "normal", std = 1.0, rel_std = 0.1 }', "montecarlo.draw.'plant.f1'.std"),
-    ('"plant.zeta1" = { dist = "lognormal", sigma = -1.0 }', "montecarlo.draw.'plant.zeta1'.sigma"),
-    ('"plant.d" = { dist = "uniform", low = 2.0, high = 1.0 }', "montecarlo.draw.'plant.d'.low"),
-    ('"plant.x9" = { dist = "normal", std = 1.0 }', "montecarlo.draw.'plant.x9'"),
-    ('"nope.f1" = { dist = "normal", std = 1.0 }', "montecarlo.draw.'nope.f1'"),
-    ('"plant.zeta1" = { dist = "normal", mean = 0.0, std = 1.0 }', "montecarlo.draw (sample"),
-])
+@pytest.mark.parametrize(
+    "draw, key",
+    [
+        ('"plant.f1" = { dist = "gauss", std = 1.0 }', "montecarlo.draw.'plant.f1'.dist"),
+        ('"plant.f1" = { dist = "normal" }', "montecarlo.draw.'plant.f1'.std"),
+        ('"plant.f1" = { dist = "normal", std = 1.0, rel_std = 0.1 }', "montecarlo.draw.'plant.f1'.std"),
+        ('"plant.zeta1" = { dist = "lognormal", sigma = -1.0 }', "montecarlo.draw.'plant.zeta1'.sigma"),
+        ('"plant.d" = { dist = "uniform", low = 2.0, high = 1.0 }', "montecarlo.draw.'plant.d'.low"),
+        ('"plant.x9" = { dist = "normal", std = 1.0 }', "montecarlo.draw.'plant.x9'"),
+        ('"nope.f1" = { dist = "normal", std = 1.0 }', "montecarlo.draw.'nope.f1'"),
+        ('"plant.zeta1" = { dist = "normal", mean = 0.0, std = 1.0 }', "montecarlo.draw (sample"),
+    ],
+)
 def test_bad_draws_name_the_key(tmp_path, draw, key):
     with pytest.raises(ScenarioError) as ei:
         load_scenario(_write(tmp_path, _mc_text(draw)))
@@ -134,7 +138,7 @@ def test_bounds_without_expanding(tmp_path, capsys):
 
     text = (ROOT / "scenarios" / "robustness.toml").read_text()
     big = ", ".join(f"{0.001 * i:.3f}" for i in range(1000))
-    text = text[:text.index("[[sweep]]")] + f'[[sweep]]\n"plant.eps" = [{big}]\n"ref.amplitude" = [{big}]\n'
+    text = text[: text.index("[[sweep]]")] + f'[[sweep]]\n"plant.eps" = [{big}]\n"ref.amplitude" = [{big}]\n'
     p = _write(tmp_path, text, "big.toml")
     t0 = time.perf_counter()
     assert main(["validate", str(p)]) == 2
@@ -151,13 +155,19 @@ def _base():
     return mod.BASE
 
 
-@pytest.mark.parametrize("old, new, key", [
-    ("periods_of = \"ref.frequency\"\ntransient_periods = 1\nmeasure_periods = 1",
-     "duration = 1e9", "run.duration"),
-    ("measure_periods = 1", "measure_periods = 100000000000", "run.measure_periods"),
-    ("measure_periods = 1", "measure_periods = 60000", "run.measure_periods"),  # 1.2e7 steps at 200 Hz
-    ("measure_periods = 1", "measure_periods = 1\nmin_transient = 1e5", "run.min_transient"),
-])
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        (
+            'periods_of = "ref.frequency"\ntransient_periods = 1\nmeasure_periods = 1',
+            "duration = 1e9",
+            "run.duration",
+        ),
+        ("measure_periods = 1", "measure_periods = 100000000000", "run.measure_periods"),
+        ("measure_periods = 1", "measure_periods = 60000", "run.measure_periods"),  # 1.2e7 steps at 200 Hz
+        ("measure_periods = 1", "measure_periods = 1\nmin_transient = 1e5", "run.min_transient"),
+    ],
+)
 def test_unbounded_runs_refused_unless_forced(tmp_path, capsys, old, new, key):
     text = _base().replace(old, new)
     assert old in _base()
@@ -168,8 +178,13 @@ def test_unbounded_runs_refused_unless_forced(tmp_path, capsys, old, new, key):
 
 
 def test_int32_parameters(tmp_path, capsys):
-    for v, ok in ((2 ** 31 - 1, True), (2 ** 31, False), (2 ** 32, False), (2 ** 63 - 1, False),
-                  (-(2 ** 31) - 1, False)):
+    for v, ok in (
+        (2**31 - 1, True),
+        (2**31, False),
+        (2**32, False),
+        (2**63 - 1, False),
+        (-(2**31) - 1, False),
+    ):
         text = _base().replace("params = { eps = 0.0 }", f"params = {{ eps = 0.0, noise_seed = {v} }}")
         p = _write(tmp_path, text, "seed.toml")
         assert main(["validate", str(p)]) == (0 if ok else 2), v
@@ -196,8 +211,10 @@ def test_campaign_local_pool(tmp_path):
     csvs = sorted(p.name for p in d.glob("*.csv"))
     want = sorted({f"{v}.csv" for t in traced.values() for v in t.values()})
     assert csvs == want  # only the worst and median traces
-    worst = {cfg: max((r for r in rows if r["id"].endswith(cfg)), key=lambda r: r["max_error_um"])["id"]
-             for cfg in traced}
+    worst = {
+        cfg: max((r for r in rows if r["id"].endswith(cfg)), key=lambda r: r["max_error_um"])["id"]
+        for cfg in traced
+    }
     assert {cfg: t["worst"] for cfg, t in traced.items()} == worst
     rep = (d / "report.md").read_text()
     for s in ("P50 [95 % CI]", "Worst case", "Sensitivity", "Failed cases"):

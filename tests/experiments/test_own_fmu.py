@@ -26,8 +26,15 @@ pytestmark = pytest.mark.fmu
 PORTS = '{ y_ref = "r", dy_ref = "r_dot", y_s = "meas", u = "cmd" }'
 
 
-def scenario(tmp: Path, models: str, sweeps: str, fmus: str = "pythonfmu", name: str = "own",
-             duration: float = 0.02, ctrl: str = "PidController") -> Path:
+def scenario(
+    tmp: Path,
+    models: str,
+    sweeps: str,
+    fmus: str = "pythonfmu",
+    name: str = "own",
+    duration: float = 0.02,
+    ctrl: str = "PidController",
+) -> Path:
     """A short tracking scenario (a 100 Hz triangle, 400 steps) with the given [models]
     tables and [[sweep]] tables."""
     text = f'''
@@ -85,8 +92,9 @@ def _run(path, executor="local", jobs=2):
     sc = load_scenario(path)
     fmus = {m: str(p) for m, p in fmu_paths(build=True, kind=sc.fmus).items()}
     check_against_fmus(sc, fmus)
-    final, results, meta = run_scenario(sc, fmus, path.parent / "out", executor=executor, jobs=jobs,
-                                        bar=False)
+    final, results, meta = run_scenario(
+        sc, fmus, path.parent / "out", executor=executor, jobs=jobs, bar=False
+    )
     return final, {r["id"]: r for r in results}
 
 
@@ -122,9 +130,12 @@ def test_pythonfmu_pid_under_other_names_reproduces_pid_controller(foreign_py, t
     swept beside PidController: the same IEEE operations in the same order on the same
     samples, so the traces are equal to the last bit."""
     shutil.copy(foreign_py, tmp_path)
-    p = scenario(tmp_path, f'[models.ForeignPid]\nfmu = "ForeignPid.fmu"\nports = {PORTS}\n'
-                 'params = { Kp = 1.5, Ki = 6500.0, Kd = 0.0005, sens = 5.0 }',
-                 '[[sweep]]\n"ctrl.model" = ["PidController", "ForeignPid"]')
+    p = scenario(
+        tmp_path,
+        f'[models.ForeignPid]\nfmu = "ForeignPid.fmu"\nports = {PORTS}\n'
+        "params = { Kp = 1.5, Ki = 6500.0, Kd = 0.0005, sens = 5.0 }",
+        '[[sweep]]\n"ctrl.model" = ["PidController", "ForeignPid"]',
+    )
     final, res = _run(p, jobs=2)
     assert set(res) == {"pid", "foreignpid"}, res.keys()
     a, b = res["pid"], res["foreignpid"]
@@ -154,10 +165,14 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     from nanopos.experiments.cli import main
 
     shutil.copy(foreign["CPid"], tmp_path)
-    models = (f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\nparams = {{ fail_at = 0.01 }}\n'
-              'timeout_base_s = 8.0\ntimeout_per_step_s = 1e-3\n')
-    sweeps = ('[[sweep]]\ngroup = "ok"\n"ctrl.model" = ["PidController", "CPid"]\n'
-              '[[sweep]]\ngroup = "bad"\n"ctrl.model" = ["CPid"]\n"ctrl.mode" = [1, 2, 3]\n')
+    models = (
+        f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\nparams = {{ fail_at = 0.01 }}\n'
+        "timeout_base_s = 8.0\ntimeout_per_step_s = 1e-3\n"
+    )
+    sweeps = (
+        '[[sweep]]\ngroup = "ok"\n"ctrl.model" = ["PidController", "CPid"]\n'
+        '[[sweep]]\ngroup = "bad"\n"ctrl.model" = ["CPid"]\n"ctrl.mode" = [1, 2, 3]\n'
+    )
     p = scenario(tmp_path, models, sweeps, fmus="native")
     out = tmp_path / "out"
     rc = main(["run", str(p), "--out", str(out), "--jobs", "2", "--quiet"])
@@ -173,8 +188,9 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
     assert "CPid (CPid.fmu)" in hang["error"] and "timeout" in hang["error"], hang["error"]
     err = res["bad_cpid_mode3"]  # an FMI error status: reported as for any FMU
     assert err["status"] == "failed", err
-    assert err["error"].startswith("FmiError: FMU instance 'bad_cpid_mode3.ctrl' (CPid.fmu): "
-                                   "fmi2DoStep(t=0.01"), err["error"]
+    assert err["error"].startswith(
+        "FmiError: FMU instance 'bad_cpid_mode3.ctrl' (CPid.fmu): fmi2DoStep(t=0.01"
+    ), err["error"]
     # the time: the fmi2DoStep it was in, the first with t >= fail_at = 0.01 s (step 200)
     for c in (abort, hang):
         assert re.search(r"at t = 0\.01 s simulated \(in or after its fmi2DoStep", c["error"]), c["error"]
@@ -191,8 +207,9 @@ def test_c_fmu_in_other_units_and_crash_and_hang_fail_only_their_cases(foreign, 
 
 def test_mismatched_units_are_refused(foreign, tmp_path, capsys):
     shutil.copy(foreign["CPid_A"], tmp_path / "CPid.fmu")
-    p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}',
-                 '[[sweep]]\n"ctrl.model" = ["CPid"]')
+    p = scenario(
+        tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}', '[[sweep]]\n"ctrl.model" = ["CPid"]'
+    )
     with pytest.raises(ScenarioError) as ei:
         load_scenario(p)
     e = ei.value
@@ -207,8 +224,10 @@ def test_mismatched_units_are_refused(foreign, tmp_path, capsys):
 
 
 def _no_cs(t):
-    return t.replace('<CoSimulation modelIdentifier="CPid" canHandleVariableCommunicationStepSize="true"/>',
-                     '<ModelExchange modelIdentifier="CPid"/>')
+    return t.replace(
+        '<CoSimulation modelIdentifier="CPid" canHandleVariableCommunicationStepSize="true"/>',
+        '<ModelExchange modelIdentifier="CPid"/>',
+    )
 
 
 def _fixed_step(t):
@@ -236,23 +255,36 @@ def test_bad_user_fmus_are_refused_before_running(foreign, tmp_path, case):
         target.write_text("not an archive")
     elif isinstance(how, dict):
         repackage(foreign["CPid"], target, **how)
-    p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}',
-                 '[[sweep]]\n"ctrl.model" = ["CPid"]')
+    p = scenario(
+        tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}', '[[sweep]]\n"ctrl.model" = ["CPid"]'
+    )
     with pytest.raises(ScenarioError) as ei:
         load_scenario(p)
     assert ei.value.key == key and msg in str(ei.value), str(ei.value)
 
 
-@pytest.mark.parametrize("models, key, msg", [
-    ('[models.PidController]\nfmu = "CPid.fmu"', "models.PidController", "is a built-in model"),
-    ('[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + '\nparams = { kp = 2.0 }', "models.CPid.params.kp",
-     "no parameter 'kp'"),
-    ('[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + '\nparams = { mode = 1.5 }',
-     "models.CPid.params.mode", "FMI Integer"),
-    ('[models.CPid]\nfmu = "CPid.fmu"\nport = 1', "models.CPid.port", "unknown key"),
-    ('[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + '\ntimeout_base_s = -1',
-     "models.CPid.timeout_base_s", ">= 0"),
-])
+@pytest.mark.parametrize(
+    "models, key, msg",
+    [
+        ('[models.PidController]\nfmu = "CPid.fmu"', "models.PidController", "is a built-in model"),
+        (
+            '[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + "\nparams = { kp = 2.0 }",
+            "models.CPid.params.kp",
+            "no parameter 'kp'",
+        ),
+        (
+            '[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + "\nparams = { mode = 1.5 }",
+            "models.CPid.params.mode",
+            "FMI Integer",
+        ),
+        ('[models.CPid]\nfmu = "CPid.fmu"\nport = 1', "models.CPid.port", "unknown key"),
+        (
+            '[models.CPid]\nfmu = "CPid.fmu"\nports = ' + PORTS + "\ntimeout_base_s = -1",
+            "models.CPid.timeout_base_s",
+            ">= 0",
+        ),
+    ],
+)
 def test_bad_models_tables(foreign, tmp_path, models, key, msg):
     shutil.copy(foreign["CPid"], tmp_path)
     p = scenario(tmp_path, models, '[[sweep]]\n"ctrl.model" = ["PidController"]')
@@ -272,8 +304,11 @@ def test_user_model_params_and_ports_checked_in_cases(foreign, tmp_path, fmu_dir
     with pytest.raises(ScenarioError, match=r"CPid has no output 'y_ref'|CPid has no input 'y_ref'"):
         check_against_fmus(sc, {f.stem: str(f) for f in fmu_dir.glob("*.fmu")})
     p = scenario(tmp_path, m, '[[sweep]]\n"ctrl.model" = ["GfntsmcController", "CPid", "Nope"]')
-    with pytest.raises(ScenarioError, match=r"unknown model; one of .* or the scenario's \[models\] "
-                                            r"\['CPid'\]"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"unknown model; one of .* or the scenario's \[models\] "
+        r"\['CPid'\]",
+    ):
         load_scenario(p)
 
 
@@ -284,10 +319,12 @@ def test_user_plant_repackaged_piezo_axis(tmp_path, fmu_dir):
     names = {"u": "drive", "y_s": "sense", "y": "pos", "saturated": "sat"}
     repackage(fmu_dir / "native" / "PiezoAxis.fmu", tmp_path / "MyStage.fmu", rename=names)
     ports = "{ " + ", ".join(f'{k} = "{v}"' for k, v in names.items()) + " }"
-    p = scenario(tmp_path, f'[models.MyStage]\nfmu = "MyStage.fmu"\nports = {ports}\n'
-                 'params = { u_max = 8.0 }',
-                 '[[sweep]]\n"plant.model" = ["PiezoAxis", "MyStage"]\n"plant.u_max" = [8.0]',
-                 fmus="native")
+    p = scenario(
+        tmp_path,
+        f'[models.MyStage]\nfmu = "MyStage.fmu"\nports = {ports}\nparams = {{ u_max = 8.0 }}',
+        '[[sweep]]\n"plant.model" = ["PiezoAxis", "MyStage"]\n"plant.u_max" = [8.0]',
+        fmus="native",
+    )
     final, res = _run(p, jobs=2)
     a, b = res["plant_u_max8"], res["mystage_u_max8"]
     assert a["status"] == b["status"] == "ok", (a.get("error"), b.get("error"))
@@ -301,8 +338,13 @@ def test_dask_ships_a_user_fmu(foreign, tmp_path, fmu_dir):
     the C PID case runs there and equals the local run."""
     pytest.importorskip("distributed")
     shutil.copy(foreign["CPid"], tmp_path)
-    p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}',
-                 '[[sweep]]\n"ctrl.model" = ["CPid"]', fmus="native", name="own_dask")
+    p = scenario(
+        tmp_path,
+        f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}',
+        '[[sweep]]\n"ctrl.model" = ["CPid"]',
+        fmus="native",
+        name="own_dask",
+    )
     final, res = _run(p, executor="dask", jobs=1)
     info = res["cpid"]
     assert info["status"] == "ok", info.get("error")
@@ -327,8 +369,12 @@ def test_example_scenario_validates_runs_and_checks(tmp_path, fmu_dir):
     p = tmp_path / "own_pid.toml"
     assert main(["validate", str(p)]) == 0
     ref, out = tmp_path / "ref", tmp_path / "out"
-    assert main(["check", str(p), "--reference", str(ref), "--update", "--out", str(out), "--quiet",
-                 "--no-plots"]) == 0
+    assert (
+        main(
+            ["check", str(p), "--reference", str(ref), "--update", "--out", str(out), "--quiet", "--no-plots"]
+        )
+        == 0
+    )
     meta = json.loads((out / "own_pid" / "metrics.json").read_text())
     res = {c["id"]: c for c in meta["cases"]}
     assert sorted(res) == ["cpid_frequency100", "cpid_frequency50", "pid_frequency100", "pid_frequency50"]
@@ -346,11 +392,19 @@ def test_montecarlo_draws_a_user_models_parameter(foreign, tmp_path, fmu_dir):
     shutil.copy(foreign["CPid"], tmp_path)
     rows = {}
     for ctrl, kp in (("CPid", "Kp"), ("PidController", "KP")):
-        mc = (f'[montecarlo]\nsamples = 2\nseed = 7\n[montecarlo.draw]\n'
-              f'"ctrl.{kp}" = {{ dist = "uniform", low = 1.2, high = 1.8 }}\n'
-              f'"plant.f1" = {{ dist = "truncnormal", rel_std = 0.03, clip = 3.0 }}\n')
-        p = scenario(tmp_path, f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\n', mc, fmus="native",
-                     name=f"mc_{ctrl}", ctrl=ctrl)
+        mc = (
+            f"[montecarlo]\nsamples = 2\nseed = 7\n[montecarlo.draw]\n"
+            f'"ctrl.{kp}" = {{ dist = "uniform", low = 1.2, high = 1.8 }}\n'
+            f'"plant.f1" = {{ dist = "truncnormal", rel_std = 0.03, clip = 3.0 }}\n'
+        )
+        p = scenario(
+            tmp_path,
+            f'[models.CPid]\nfmu = "CPid.fmu"\nports = {PORTS}\n',
+            mc,
+            fmus="native",
+            name=f"mc_{ctrl}",
+            ctrl=ctrl,
+        )
         _, res = _run(p, jobs=2)
         rows[ctrl] = sorted(res.values(), key=lambda r: r["sample"])
     for a, b in zip(rows["PidController"], rows["CPid"], strict=True):

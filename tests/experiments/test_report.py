@@ -23,8 +23,11 @@ def folder(tmp_path):
 
 def _ours(meta, model, f):
     for c in meta["cases"]:
-        if (c["models"]["ctrl"] == model and c["frequency"] == f
-                and c["params"]["ctrl"].get("feedforward") == PAPER_FEEDFORWARD[model]):
+        if (
+            c["models"]["ctrl"] == model
+            and c["frequency"] == f
+            and c["params"]["ctrl"].get("feedforward") == PAPER_FEEDFORWARD[model]
+        ):
             return c
     raise KeyError((model, f))
 
@@ -47,8 +50,12 @@ def test_table1_beside_paper_with_ratios(folder):
 
 def test_sections_present(folder):
     text = make_report(folder)
-    for head in ("## Controller ranking per frequency", "## Fair comparison",
-                 "## What is inferred", "## Where we disagree with the paper"):
+    for head in (
+        "## Controller ranking per frequency",
+        "## Fair comparison",
+        "## What is inferred",
+        "## Where we disagree with the paper",
+    ):
         assert head in text
     assert "+/-10 um" in text  # the inferred amplitude is stated, from the case parameters
     # the PID of the stored run is > 2x better than the paper's everywhere: reported as such

@@ -26,12 +26,22 @@ def _bad(tmp_path, *edits):
 # loader reads the tables
 FIVE = [
     ("[run]", "durations = 3\n\n[run]", "durations", "3", "unknown key; allowed:"),
-    ('model = "ScanReference"', 'model = "NoSuchReference"', "components.ref.model", "'NoSuchReference'",
-     "unknown model; one of"),
-    ('"ctrl.u -> plant.u",', '"ctrl.u -> plant.u", "ref.y_ref -> plant.u",', "connections[4]",
-     "'ref.y_ref -> plant.u'", "is connected twice"),
+    (
+        'model = "ScanReference"',
+        'model = "NoSuchReference"',
+        "components.ref.model",
+        "'NoSuchReference'",
+        "unknown model; one of",
+    ),
+    (
+        '"ctrl.u -> plant.u",',
+        '"ctrl.u -> plant.u", "ref.y_ref -> plant.u",',
+        "connections[4]",
+        "'ref.y_ref -> plant.u'",
+        "is connected twice",
+    ),
     ("step = 5e-5", "step = 0.0", "run.step", "0.0", "must be a number > 0"),
-    ("coupling = \"gauss-seidel\"", "coupling = \"gauss\"", "run.coupling", "'gauss'", "must be one of"),
+    ('coupling = "gauss-seidel"', 'coupling = "gauss"', "run.coupling", "'gauss'", "must be one of"),
 ]
 
 
@@ -69,9 +79,23 @@ def test_a_single_problem_is_a_plain_scenario_error(tmp_path):
 def test_the_public_names_of_scenario_stay():
     import nanopos.experiments.scenario as s
 
-    for n in ("ScenarioError", "Scenario", "Case", "load_scenario", "check_against_fmus", "CheckSpec",
-              "SignalTolerance", "CHECK_DEFAULTS", "LIMITS", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS",
-              "INT32", "RunSpec", "_case_id"):
+    for n in (
+        "ScenarioError",
+        "Scenario",
+        "Case",
+        "load_scenario",
+        "check_against_fmus",
+        "CheckSpec",
+        "SignalTolerance",
+        "CHECK_DEFAULTS",
+        "LIMITS",
+        "DISTRIBUTIONS",
+        "draw_sample",
+        "FMU_KINDS",
+        "INT32",
+        "RunSpec",
+        "_case_id",
+    ):
         assert hasattr(s, n), n
     from nanopos.experiments import scenario_cases, scenario_check, scenario_montecarlo, scenario_schema
 
@@ -81,11 +105,15 @@ def test_the_public_names_of_scenario_stay():
 
 def test_every_bad_draw_and_every_unknown_key_at_once(tmp_path):
     text = (ROOT / "scenarios" / "montecarlo_ci.toml").read_text()
-    for old, new in (('"plant.f1" = { dist = "truncnormal"', '"plant.f1" = { dist = "gaussian"'),
-                     ('"plant.zeta1" = { dist = "lognormal", sigma = 0.25 }',
-                      '"plant.zeta1" = { dist = "lognormal", sigma = -0.25 }'),
-                     ("[montecarlo.draw]", '[montecarlo.draw]\n"plant.nope" = { dist = "normal", std = 1 }'),
-                     ("[metrics]", "[metrics]\nerrors = 1\nsaturations = 2")):
+    for old, new in (
+        ('"plant.f1" = { dist = "truncnormal"', '"plant.f1" = { dist = "gaussian"'),
+        (
+            '"plant.zeta1" = { dist = "lognormal", sigma = 0.25 }',
+            '"plant.zeta1" = { dist = "lognormal", sigma = -0.25 }',
+        ),
+        ("[montecarlo.draw]", '[montecarlo.draw]\n"plant.nope" = { dist = "normal", std = 1 }'),
+        ("[metrics]", "[metrics]\nerrors = 1\nsaturations = 2"),
+    ):
         assert old in text, old
         text = text.replace(old, new, 1)
     p = tmp_path / "mc.toml"
@@ -93,5 +121,10 @@ def test_every_bad_draw_and_every_unknown_key_at_once(tmp_path):
     with pytest.raises(ScenarioErrors) as ei:
         load_scenario(p)
     keys = [e.key for e in ei.value.problems]
-    assert keys == ["metrics.errors", "metrics.saturations", "montecarlo.draw.'plant.nope'",
-                    "montecarlo.draw.'plant.f1'.dist", "montecarlo.draw.'plant.zeta1'.sigma"], keys
+    assert keys == [
+        "metrics.errors",
+        "metrics.saturations",
+        "montecarlo.draw.'plant.nope'",
+        "montecarlo.draw.'plant.f1'.dist",
+        "montecarlo.draw.'plant.zeta1'.sigma",
+    ], keys

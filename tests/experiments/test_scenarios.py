@@ -11,7 +11,7 @@ from nanopos.experiments.scenario import ScenarioError, check_against_fmus, load
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
 
-BASE = '''
+BASE = """
 name = "bad"
 connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
                "ctrl.u -> plant.u"]
@@ -44,37 +44,87 @@ saturation = "plant.saturated"
 
 [[sweep]]
 "ref.frequency" = [100.0, 200.0]
-'''
+"""
 
 # (id, text replaced, replacement, key named in the message, value named in the message)
 MALFORMED = [
-    ("unknown_controller", 'model = "PidController"', 'model = "FooController"',
-     "components.ctrl.model", "'FooController'"),
+    (
+        "unknown_controller",
+        'model = "PidController"',
+        'model = "FooController"',
+        "components.ctrl.model",
+        "'FooController'",
+    ),
     ("missing_step", "step = 5e-5\n", "", "run.step", "None"),
     ("step_wrong_type", "step = 5e-5", 'step = "fast"', "run.step", "'fast'"),
     ("step_not_positive", "step = 5e-5", "step = 0.0", "run.step", "0.0"),
     ("step_negative", "step = 5e-5", "step = -5e-5", "run.step", "-5e-05"),
-    ("negative_frequency", '"ref.frequency" = [100.0, 200.0]', '"ref.frequency" = [100.0, -25.0]',
-     "components.ref.params.frequency", "-25.0"),
+    (
+        "negative_frequency",
+        '"ref.frequency" = [100.0, 200.0]',
+        '"ref.frequency" = [100.0, -25.0]',
+        "components.ref.params.frequency",
+        "-25.0",
+    ),
     ("unknown_port", '"ctrl.u -> plant.u"', '"ctrl.uu -> plant.u"', "connections[3]", "'ctrl.uu'"),
-    ("unknown_record_port", 'record = ["ref.y_ref",', 'record = ["plant.z", "ref.y_ref",', "record[0]",
-     "'plant.z'"),
-    ("unknown_component", '"ctrl.u -> plant.u"', '"ctl.u -> plant.u"', "connections[3]",
-     "'ctl.u -> plant.u'"),
+    (
+        "unknown_record_port",
+        'record = ["ref.y_ref",',
+        'record = ["plant.z", "ref.y_ref",',
+        "record[0]",
+        "'plant.z'",
+    ),
+    (
+        "unknown_component",
+        '"ctrl.u -> plant.u"',
+        '"ctl.u -> plant.u"',
+        "connections[3]",
+        "'ctl.u -> plant.u'",
+    ),
     ("bad_coupling", 'coupling = "gauss-seidel"', 'coupling = "gauss"', "run.coupling", "'gauss'"),
     ("unknown_top_key", 'name = "bad"', 'name = "bad"\ndurations = 3', "durations", "3"),
-    ("unknown_parameter", "params = { eps = 0.0 }", "params = { epsilon = 0.1 }",
-     "components.plant.params.epsilon", "0.1"),
-    ("parameter_wrong_type", "feedforward = false", 'feedforward = "yes"',
-     "components.ctrl.params.feedforward", "'yes'"),
-    ("plant_parameter_out_of_range", "params = { eps = 0.0 }", "params = { eps = -2.0 }",
-     "components.plant.params.eps", "-2.0"),
-    ("empty_sweep", '"ref.frequency" = [100.0, 200.0]', '"ref.frequency" = []',
-     "sweep[0].'ref.frequency'", "[]"),
-    ("period_not_whole_steps", '"ref.frequency" = [100.0, 200.0]', '"ref.frequency" = [30.0]',
-     "components.ref.params.frequency", "30.0"),
-    ("order_incomplete", 'order = ["ref", "ctrl", "plant"]', 'order = ["ref", "ctrl"]', "run.order",
-     "['ref', 'ctrl']"),
+    (
+        "unknown_parameter",
+        "params = { eps = 0.0 }",
+        "params = { epsilon = 0.1 }",
+        "components.plant.params.epsilon",
+        "0.1",
+    ),
+    (
+        "parameter_wrong_type",
+        "feedforward = false",
+        'feedforward = "yes"',
+        "components.ctrl.params.feedforward",
+        "'yes'",
+    ),
+    (
+        "plant_parameter_out_of_range",
+        "params = { eps = 0.0 }",
+        "params = { eps = -2.0 }",
+        "components.plant.params.eps",
+        "-2.0",
+    ),
+    (
+        "empty_sweep",
+        '"ref.frequency" = [100.0, 200.0]',
+        '"ref.frequency" = []',
+        "sweep[0].'ref.frequency'",
+        "[]",
+    ),
+    (
+        "period_not_whole_steps",
+        '"ref.frequency" = [100.0, 200.0]',
+        '"ref.frequency" = [30.0]',
+        "components.ref.params.frequency",
+        "30.0",
+    ),
+    (
+        "order_incomplete",
+        'order = ["ref", "ctrl", "plant"]',
+        'order = ["ref", "ctrl"]',
+        "run.order",
+        "['ref', 'ctrl']",
+    ),
     ("measure_periods_zero", "measure_periods = 1", "measure_periods = 0", "run.measure_periods", "0"),
     ("toml_syntax", "[run]", "[run", "(syntax)", "'toml_syntax.toml'"),
 ]
@@ -115,7 +165,8 @@ def test_expansion_of_sweeps():
 @pytest.mark.fmu
 @pytest.mark.parametrize("name, old, new, key, value", MALFORMED, ids=[m[0] for m in MALFORMED])
 def test_malformed_exit_2_name_file_key_value_and_keep_results(
-        tmp_path, capsys, fmu_dir, name, old, new, key, value):
+    tmp_path, capsys, fmu_dir, name, old, new, key, value
+):
     assert old in BASE
     path = tmp_path / f"{name}.toml"
     path.write_text(BASE.replace(old, new, 1))
@@ -156,8 +207,12 @@ def test_console_script_runs_and_exits_2(tmp_path, fmu_dir):
 
     path = tmp_path / "bad.toml"
     path.write_text(BASE.replace("step = 5e-5", "step = 0"))
-    p = subprocess.run([sys.executable, "-m", "nanopos.experiments.cli", "run", str(path), "--out",
-                        str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "nanopos.experiments.cli", "run", str(path), "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2 and "run.step" in p.stderr
     assert not (tmp_path / "r").exists()
 
@@ -191,8 +246,9 @@ def test_failed_case_is_reported_and_exit_3(tmp_path, fmu_dir):
     # recorded as failed with the FMU's message, the run goes on
     import json
 
-    text = (BASE.replace('name = "bad"', 'name = "failing"')
-            .replace('"ref.frequency" = [100.0, 200.0]', '"ctrl.KP" = [1.7e308]'))
+    text = BASE.replace('name = "bad"', 'name = "failing"').replace(
+        '"ref.frequency" = [100.0, 200.0]', '"ctrl.KP" = [1.7e308]'
+    )
     path = tmp_path / "failing.toml"
     path.write_text(text)
     out = tmp_path / "results"

@@ -39,14 +39,42 @@ def _cluster(tmp_path, env, tag=1):
     port = _port()
     addr = f"tcp://127.0.0.1:{port}"
     slog, wlog = tmp_path / f"scheduler{tag}.log", tmp_path / f"worker{tag}.log"
-    sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                              "--port", str(port), "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
-                             stderr=open(slog, "w"), start_new_session=True)
+    sched = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "distributed.cli.dask_scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-dashboard",
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(slog, "w"),
+        start_new_session=True,
+    )
     _wait_for(slog, "Scheduler at", sched)
-    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr, "--nworkers", "1",
-                               "--nthreads", "1", "--no-dashboard", "--local-directory", str(tmp_path / "w")],
-                              env=env, stdout=subprocess.DEVNULL, stderr=open(wlog, "w"),
-                              start_new_session=True)
+    worker = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "distributed.cli.dask_worker",
+            addr,
+            "--nworkers",
+            "1",
+            "--nthreads",
+            "1",
+            "--no-dashboard",
+            "--local-directory",
+            str(tmp_path / "w"),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(wlog, "w"),
+        start_new_session=True,
+    )
     _wait_for(wlog, "Registered to", worker)
     return addr, sched, worker
 
@@ -63,8 +91,22 @@ def test_scheduler_killed_mid_run_one_line_exit_4(tmp_path, fmu_dir):
     out = tmp_path / "out"
     addr, sched, worker = _cluster(tmp_path, env)
     try:
-        cmd = [sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC), "--samples", "60", "--fmus",
-               "native", "--out", str(out), "--quiet", "--scheduler", addr]
+        cmd = [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "run",
+            str(MC),
+            "--samples",
+            "60",
+            "--fmus",
+            "native",
+            "--out",
+            str(out),
+            "--quiet",
+            "--scheduler",
+            addr,
+        ]
         run = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         journal = out / ".montecarlo.resume" / "journal.jsonl"
         t_start = t0 = time.time()

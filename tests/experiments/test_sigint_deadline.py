@@ -54,10 +54,25 @@ def test_sigint_to_the_pid_ends_the_run_within_2_s(tmp_path, fmu_dir, kind):
         tmpdir.mkdir()
         out = tmp_path / f"out{r}"
         env = dict(os.environ, TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT / "src"))
-        cmd = [sys.executable, "-m", "nanopos.experiments.cli", "run", str(MC),
-               "--samples", str(SAMPLES[kind]), "--fmus", kind, "--out", str(out), "--quiet", "--jobs", "2"]
-        p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True)  # its own group: the signal reaches the pid alone
+        cmd = [
+            sys.executable,
+            "-m",
+            "nanopos.experiments.cli",
+            "run",
+            str(MC),
+            "--samples",
+            str(SAMPLES[kind]),
+            "--fmus",
+            kind,
+            "--out",
+            str(out),
+            "--quiet",
+            "--jobs",
+            "2",
+        ]
+        p = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )  # its own group: the signal reaches the pid alone
         journal = out / ".montecarlo.resume" / "journal.jsonl"
         t0 = time.time()
         while time.time() - t0 < 180:

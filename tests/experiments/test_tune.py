@@ -56,8 +56,20 @@ def test_constraints_reject_the_published_ppfi_margin():
 
 
 def test_tiny_budget_run_writes_params_plot_and_history(tmp_path):
-    rc = tune.main(["--models", "PidController", "--trials", "3", "--members", "2", "--jobs", "1",
-                    "--out", str(tmp_path)])
+    rc = tune.main(
+        [
+            "--models",
+            "PidController",
+            "--trials",
+            "3",
+            "--members",
+            "2",
+            "--jobs",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     params = tune.read_params(tmp_path / "PidController.toml")
     assert set(params) >= {"KP", "KI", "KD", "tau_d", "feedforward"}

@@ -40,8 +40,9 @@ def _md_vars(path):
 
 
 # ---- the reference: a small Jacobi loop over nanopos.cosim.fmi_host.FmuInstance -----------------
-def jacobi_loop(components: dict, connections, n_steps: int, h: float, record,
-                first_inputs: str = "outputs") -> np.ndarray:
+def jacobi_loop(
+    components: dict, connections, n_steps: int, h: float, record, first_inputs: str = "outputs"
+) -> np.ndarray:
     """Jacobi coupling: at every step all inputs are set from the outputs at t_k, then
     every FMU steps.  ``first_inputs="zero"`` gives the first step zero inputs instead
     of the outputs at t_0 (what fmpy's ``simulate_ssp`` does)."""
@@ -87,15 +88,22 @@ def run_libcosim(components: dict, connections, n_steps: int, h: float, record) 
         mvars[name] = _md_vars(path)
         for k, val in params.items():
             v = mvars[name][k]
-            setter = {"Real": ex.real_initial_value, "Integer": ex.integer_initial_value,
-                      "Boolean": ex.boolean_initial_value}[v.type]
-            if not setter(idx[name], v.valueReference, type(0.0 if v.type == "Real" else
-                                                             0 if v.type == "Integer" else True)(val)):
+            setter = {
+                "Real": ex.real_initial_value,
+                "Integer": ex.integer_initial_value,
+                "Boolean": ex.boolean_initial_value,
+            }[v.type]
+            if not setter(
+                idx[name],
+                v.valueReference,
+                type(0.0 if v.type == "Real" else 0 if v.type == "Integer" else True)(val),
+            ):
                 raise RuntimeError(f"libcosim refused {name}.{k} = {val!r}")
     for o, i in connections:
         (a, va), (b, vb) = _split(o), _split(i)
-        rc = ex.connect_real_variables(idx[a], mvars[a][va].valueReference,
-                                       idx[b], mvars[b][vb].valueReference)
+        rc = ex.connect_real_variables(
+            idx[a], mvars[a][va].valueReference, idx[b], mvars[b][vb].valueReference
+        )
         if rc != 0:
             raise RuntimeError(f"libcosim could not connect {o} -> {i}")
     return _libcosim_record(ex, idx, mvars, n_steps, record)
@@ -216,8 +224,13 @@ def run_fmpy_ssp(ssp_path, n_steps: int, h: float, record, parameter_set: str | 
 
     # simulate_ssp accumulates time (t += h) and steps while t < stop: stop half a step
     # past the last wanted communication point gives exactly n_steps steps
-    res = simulate_ssp(str(ssp_path), start_time=0.0, stop_time=(n_steps - 0.5) * h, step_size=h,
-                       parameter_set=ssp_parameter_set(ssp_path, parameter_set))
+    res = simulate_ssp(
+        str(ssp_path),
+        start_time=0.0,
+        stop_time=(n_steps - 0.5) * h,
+        step_size=h,
+        parameter_set=ssp_parameter_set(ssp_path, parameter_set),
+    )
     if len(res) != n_steps:
         raise RuntimeError(f"simulate_ssp made {len(res)} steps, wanted {n_steps}")
     return np.column_stack([res[r] for r in record])
@@ -278,11 +291,18 @@ def in_subprocess(func: str, timeout: float = 300, **kwargs) -> np.ndarray:
         args.write_bytes(pickle.dumps(kwargs))
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(HERE), str(ROOT / "src"), env.get("PYTHONPATH", "")])
-        p = subprocess.run([sys.executable, str(Path(__file__).resolve()), func, str(args), str(out)],
-                           capture_output=True, text=True, timeout=timeout, env=env)
+        p = subprocess.run(
+            [sys.executable, str(Path(__file__).resolve()), func, str(args), str(out)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+        )
         if p.returncode != 0 or not out.exists():
-            raise RuntimeError(f"{func} in a subprocess: exit code {p.returncode}\n"
-                               f"stdout: {p.stdout[-3000:]}\nstderr: {p.stderr[-3000:]}")
+            raise RuntimeError(
+                f"{func} in a subprocess: exit code {p.returncode}\n"
+                f"stdout: {p.stdout[-3000:]}\nstderr: {p.stderr[-3000:]}"
+            )
         return np.load(out)
 
 

@@ -15,24 +15,44 @@ OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 PLATFORM = "x86_64-linux"
 
 LOG_MESSAGE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
-INTERMEDIATE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_double, ctypes.c_bool, ctypes.c_bool,
-                                ctypes.c_bool, ctypes.c_bool, ctypes.POINTER(ctypes.c_bool),
-                                ctypes.POINTER(ctypes.c_double))
+INTERMEDIATE = ctypes.CFUNCTYPE(
+    None,
+    ctypes.c_void_p,
+    ctypes.c_double,
+    ctypes.c_bool,
+    ctypes.c_bool,
+    ctypes.c_bool,
+    ctypes.c_bool,
+    ctypes.POINTER(ctypes.c_bool),
+    ctypes.POINTER(ctypes.c_double),
+)
 
-_D, _I, _U, _S, _P, _B, _Bo = (ctypes.c_double, ctypes.c_int, ctypes.c_uint32, ctypes.c_size_t,
-                               ctypes.c_void_p, ctypes.c_char_p, ctypes.c_bool)
+_D, _I, _U, _S, _P, _B, _Bo = (
+    ctypes.c_double,
+    ctypes.c_int,
+    ctypes.c_uint32,
+    ctypes.c_size_t,
+    ctypes.c_void_p,
+    ctypes.c_char_p,
+    ctypes.c_bool,
+)
 _VR = ctypes.POINTER(ctypes.c_uint32)
 _PBo = ctypes.POINTER(ctypes.c_bool)
 SIGNATURES = {
     "fmi3GetVersion": (_B, []),
     "fmi3SetDebugLogging": (_I, [_P, _Bo, _S, ctypes.POINTER(_B)]),
-    "fmi3InstantiateCoSimulation": (_P, [_B, _B, _B, _Bo, _Bo, _Bo, _Bo, _VR, _S, _P, LOG_MESSAGE,
-                                         INTERMEDIATE]),
+    "fmi3InstantiateCoSimulation": (
+        _P,
+        [_B, _B, _B, _Bo, _Bo, _Bo, _Bo, _VR, _S, _P, LOG_MESSAGE, INTERMEDIATE],
+    ),
     "fmi3InstantiateModelExchange": (_P, [_B, _B, _B, _Bo, _Bo, _P, LOG_MESSAGE]),
     "fmi3FreeInstance": (None, [_P]),
     "fmi3EnterInitializationMode": (_I, [_P, _Bo, _D, _D, _Bo, _D]),
-    "fmi3ExitInitializationMode": (_I, [_P]), "fmi3EnterEventMode": (_I, [_P]),
-    "fmi3EnterStepMode": (_I, [_P]), "fmi3Terminate": (_I, [_P]), "fmi3Reset": (_I, [_P]),
+    "fmi3ExitInitializationMode": (_I, [_P]),
+    "fmi3EnterEventMode": (_I, [_P]),
+    "fmi3EnterStepMode": (_I, [_P]),
+    "fmi3Terminate": (_I, [_P]),
+    "fmi3Reset": (_I, [_P]),
     "fmi3GetFloat64": (_I, [_P, _VR, _S, ctypes.POINTER(_D), _S]),
     "fmi3SetFloat64": (_I, [_P, _VR, _S, ctypes.POINTER(_D), _S]),
     "fmi3GetInt32": (_I, [_P, _VR, _S, ctypes.POINTER(ctypes.c_int32), _S]),
@@ -41,7 +61,8 @@ SIGNATURES = {
     "fmi3SetBoolean": (_I, [_P, _VR, _S, _PBo, _S]),
     "fmi3GetFloat32": (_I, [_P, _VR, _S, ctypes.POINTER(ctypes.c_float), _S]),
     "fmi3GetString": (_I, [_P, _VR, _S, ctypes.POINTER(_B), _S]),
-    "fmi3GetFMUState": (_I, [_P, ctypes.POINTER(_P)]), "fmi3SetFMUState": (_I, [_P, _P]),
+    "fmi3GetFMUState": (_I, [_P, ctypes.POINTER(_P)]),
+    "fmi3SetFMUState": (_I, [_P, _P]),
     "fmi3FreeFMUState": (_I, [_P, ctypes.POINTER(_P)]),
     "fmi3SerializedFMUStateSize": (_I, [_P, _P, ctypes.POINTER(_S)]),
     "fmi3SerializeFMUState": (_I, [_P, _P, ctypes.c_char_p, _S]),
@@ -50,10 +71,14 @@ SIGNATURES = {
     "fmi3DoStep": (_I, [_P, _D, _D, _Bo, _PBo, _PBo, _PBo, ctypes.POINTER(_D)]),
     "fmi3UpdateDiscreteStates": (_I, [_P, _PBo, _PBo, _PBo, _PBo, _PBo, ctypes.POINTER(_D)]),
     "fmi3GetOutputDerivatives": (_I, [_P, _VR, _S, ctypes.POINTER(ctypes.c_int32), ctypes.POINTER(_D), _S]),
-    "fmi3GetDirectionalDerivative": (_I, [_P, _VR, _S, _VR, _S, ctypes.POINTER(_D), _S,
-                                          ctypes.POINTER(_D), _S]),
-    "fmi3EnterConfigurationMode": (_I, [_P]), "fmi3EnterContinuousTimeMode": (_I, [_P]),
-    "fmi3SetTime": (_I, [_P, _D]), "fmi3ActivateModelPartition": (_I, [_P, _U, _D]),
+    "fmi3GetDirectionalDerivative": (
+        _I,
+        [_P, _VR, _S, _VR, _S, ctypes.POINTER(_D), _S, ctypes.POINTER(_D), _S],
+    ),
+    "fmi3EnterConfigurationMode": (_I, [_P]),
+    "fmi3EnterContinuousTimeMode": (_I, [_P]),
+    "fmi3SetTime": (_I, [_P, _D]),
+    "fmi3ActivateModelPartition": (_I, [_P, _U, _D]),
 }
 
 
@@ -81,8 +106,15 @@ class Raw3:
     """One instance driven call by call: methods answer the fmi3Status (an int); ``logs``
     keeps (status, category, message)."""
 
-    def __init__(self, lib: Fmi3Lib, name: str = "raw3", token: str | None = None,
-                 logging_on: bool = False, event_mode: bool = False, instantiate: bool = True):
+    def __init__(
+        self,
+        lib: Fmi3Lib,
+        name: str = "raw3",
+        token: str | None = None,
+        logging_on: bool = False,
+        event_mode: bool = False,
+        instantiate: bool = True,
+    ):
         self.lib = lib
         self.logs: list[tuple[int, str, str]] = []
 
@@ -94,8 +126,19 @@ class Raw3:
         self.c = None
         if instantiate:
             self.c = lib.dll.fmi3InstantiateCoSimulation(
-                name.encode(), (token or lib.token).encode(), b"", False, logging_on, event_mode, False,
-                None, 0, None, self._cb, self._iu)
+                name.encode(),
+                (token or lib.token).encode(),
+                b"",
+                False,
+                logging_on,
+                event_mode,
+                False,
+                None,
+                0,
+                None,
+                self._cb,
+                self._iu,
+            )
 
     def __getattr__(self, fn: str):
         """``raw.DoStep(t, h, ...)`` is ``fmi3DoStep(c, t, h, ...)``."""

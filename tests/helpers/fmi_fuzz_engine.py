@@ -65,14 +65,45 @@ RUNNING = (STEP, FAILED)  # phases whose FMU states restore into one another
 NATIVE_TOOL = "nanopos-fmu fmus/native/build_native.py"  # the native twins' generationTool
 
 #: operations, repeated to weight them (stepping and inputs dominate a real run)
-OPS = (["doStep"] * 10 + ["setInput"] * 6 + ["getReal"] * 3 + ["setParam"] * 3 + ["getInteger", "getBoolean"]
-       + ["setupExperiment", "enter", "exit"] * 2 + ["terminate", "reset"]
-       + ["getState"] * 2 + ["setState"] * 2 + ["serialize", "deserialize", "freeState"]
-       + ["badVr", "setOutput", "setInteger", "setBoolean"])
+OPS = (
+    ["doStep"] * 10
+    + ["setInput"] * 6
+    + ["getReal"] * 3
+    + ["setParam"] * 3
+    + ["getInteger", "getBoolean"]
+    + ["setupExperiment", "enter", "exit"] * 2
+    + ["terminate", "reset"]
+    + ["getState"] * 2
+    + ["setState"] * 2
+    + ["serialize", "deserialize", "freeState"]
+    + ["badVr", "setOutput", "setInteger", "setBoolean"]
+)
 
 #: values worth trying beside random floats
-SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.5, 3.0, 1e-3, 12.0, 5e-324, -5e-324, 1e-310, 2.2250738585072014e-308,
-           1e-300, 1e300, -1e308, 1e308, 1.7976931348623157e308, math.inf, -math.inf, math.nan, 5e-5, 1e-6]
+SPECIAL = [
+    0.0,
+    -0.0,
+    1.0,
+    -1.0,
+    0.5,
+    3.0,
+    1e-3,
+    12.0,
+    5e-324,
+    -5e-324,
+    1e-310,
+    2.2250738585072014e-308,
+    1e-300,
+    1e300,
+    -1e308,
+    1e308,
+    1.7976931348623157e308,
+    math.inf,
+    -math.inf,
+    math.nan,
+    5e-5,
+    1e-6,
+]
 
 
 class Raw:
@@ -96,8 +127,9 @@ class Raw:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._cb = cb
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model,
-                             instanceName=name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model, instanceName=name
+        )
         self.fmu.instantiate(callbacks=cb, loggingOn=True)
         self.live = True
 
@@ -156,9 +188,15 @@ class Fuzzer:
 
     # ---- bookkeeping ----------------------------------------------------------
     def violate(self, op, why, raw=None, logs=None):
-        self.violations.append({"lifecycle": self.lifecycle, "op": repr(op)[:200], "why": why,
-                                "logs": [m[:300] for _, m in (logs or [])][-4:],
-                                "model": raw.model if raw else None})
+        self.violations.append(
+            {
+                "lifecycle": self.lifecycle,
+                "op": repr(op)[:200],
+                "why": why,
+                "logs": [m[:300] for _, m in (logs or [])][-4:],
+                "model": raw.model if raw else None,
+            }
+        )
 
     def expect(self, op, st, allowed, raw, n_logs, call_name, need_words=None):
         logs = raw.logs[n_logs:]
@@ -172,8 +210,9 @@ class Fuzzer:
             # its own level (fmi2Discard), every other refusal at fmi2Error
             errs = [m for s, m in logs if s >= (DISCARD if raw.native and st == DISCARD else ERROR)]
             if not any(call_name in m for m in errs):
-                self.violate(op, f"{call_name}: status {st} without an error message naming the call",
-                             raw, logs)
+                self.violate(
+                    op, f"{call_name}: status {st} without an error message naming the call", raw, logs
+                )
             elif need_words and st == raw.refused and not any(w in m for m in errs for w in need_words):
                 self.violate(op, f"{call_name}: fatal without a message naming {need_words}", raw, logs)
 
@@ -193,8 +232,9 @@ class Fuzzer:
         n = len(raw.logs)
         vals = self._outputs(raw, orc)
         if vals is None:
-            self.violate(op, f"outputs not readable with OK in state {orc.phase} after {what}", raw,
-                         raw.logs[n:])
+            self.violate(
+                op, f"outputs not readable with OK in state {orc.phase} after {what}", raw, raw.logs[n:]
+            )
             orc.phase = DEAD
             return None
         for v, x in zip(orc.outputs, vals, strict=False):
@@ -250,8 +290,7 @@ class Fuzzer:
             orc.phase = INIT if st == OK else DEAD
         elif kind == "exit":
             st, _ = raw.call(f.exitInitializationMode)
-            self.expect(op, st, {OK, R} if orc.phase == INIT else fat, raw, n,
-                        "fmi2ExitInitializationMode")
+            self.expect(op, st, {OK, R} if orc.phase == INIT else fat, raw, n, "fmi2ExitInitializationMode")
             if st == OK:
                 orc.phase = STEP
                 orc.t_next = orc.t_start
@@ -277,9 +316,19 @@ class Fuzzer:
             self.expect(op, st, fat if dead else {OK}, raw, n, "fmi2GetFMUstate")
             if st == OK:
                 outs = self._outputs(raw, orc) if orc.phase in (STEP, FAILED, TERM) else None
-                self._add_state(state, {"model": raw.model, "phase": orc.phase, "t_next": orc.t_next,
-                                        "t_start": orc.t_start, "outputs": outs, "owner": raw,
-                                        "inputs_finite": orc.inputs_finite}, raw)
+                self._add_state(
+                    state,
+                    {
+                        "model": raw.model,
+                        "phase": orc.phase,
+                        "t_next": orc.t_next,
+                        "t_start": orc.t_start,
+                        "outputs": outs,
+                        "owner": raw,
+                        "inputs_finite": orc.inputs_finite,
+                    },
+                    raw,
+                )
             elif not dead:
                 orc.phase = DEAD
         elif kind == "setState":
@@ -288,8 +337,9 @@ class Fuzzer:
             state, meta = self.pool[i % len(self.pool)]
             st, _ = raw.call(f.setFMUstate, state)
             phase = meta.get("phase")
-            same = meta.get("model") == raw.model and (phase == orc.phase or (phase in RUNNING and orc.phase
-                                                                              in RUNNING))
+            same = meta.get("model") == raw.model and (
+                phase == orc.phase or (phase in RUNNING and orc.phase in RUNNING)
+            )
             allowed = fat if dead or not same else {OK, R}
             self.expect(op, st, allowed, raw, n, "fmi2SetFMUstate")
             if st == OK:
@@ -301,8 +351,12 @@ class Fuzzer:
                     now = self._outputs(raw, orc)
                     want = meta["outputs"]
                     if now is None or any(not _same(a, b) for a, b in zip(now, want, strict=False)):
-                        self.violate(op, f"outputs after fmi2SetFMUstate {now} differ from those when "
-                                     f"the state was taken {meta['outputs']}", raw)
+                        self.violate(
+                            op,
+                            f"outputs after fmi2SetFMUstate {now} differ from those when "
+                            f"the state was taken {meta['outputs']}",
+                            raw,
+                        )
             else:
                 orc.phase = DEAD
         elif kind == "serialize":
@@ -334,8 +388,14 @@ class Fuzzer:
             st, state = raw.call(f.deSerializeFMUstate, blob)
             # pythonfmu: class level, always OK (fmi2SetFMUstate refuses the bytes); native:
             # bytes that are no state of this FMU are refused here
-            self.expect(op, st, {OK, R} if raw.native and meta.get("model") != raw.model else {OK}, raw, n,
-                        "fmi2DeSerializeFMUstate")
+            self.expect(
+                op,
+                st,
+                {OK, R} if raw.native and meta.get("model") != raw.model else {OK},
+                raw,
+                n,
+                "fmi2DeSerializeFMUstate",
+            )
             if st == OK:
                 meta["owner"] = raw
                 meta.setdefault("phase", None)
@@ -369,7 +429,7 @@ class Fuzzer:
         else:
             t = tn + 10 * H  # a skipped stretch
         valid_time = math.isfinite(t) and abs(t - tn) <= 1e-9 * max(abs(tn), h if h > 0 else 0.0)
-        valid = (orc.phase == STEP and valid_time and 0.0 < h < math.inf and orc.inputs_finite)
+        valid = orc.phase == STEP and valid_time and 0.0 < h < math.inf and orc.inputs_finite
         before = self._outputs(raw, orc) if orc.phase == STEP else None
         was = orc.phase
         n = len(raw.logs)
@@ -381,13 +441,24 @@ class Fuzzer:
             allowed = {DISCARD}
         elif valid:
             allowed = {OK, DISCARD, R}
-        elif math.isfinite(t) and 0.0 < h < math.inf and orc.inputs_finite and abs(t - tn) <= 1e-8 * max(
-                abs(tn), h):
+        elif (
+            math.isfinite(t)
+            and 0.0 < h < math.inf
+            and orc.inputs_finite
+            and abs(t - tn) <= 1e-8 * max(abs(tn), h)
+        ):
             allowed = {OK, DISCARD, R}  # at the edge of the tolerance: either answer is right
         else:
             allowed = {DISCARD}
-        self.expect(op, st, allowed, raw, n, "fmi2DoStep",
-                    need_words=("divergence guard",) if orc.phase == STEP else None)
+        self.expect(
+            op,
+            st,
+            allowed,
+            raw,
+            n,
+            "fmi2DoStep",
+            need_words=("divergence guard",) if orc.phase == STEP else None,
+        )
         if st == OK:
             orc.t_next = t + h
             self._check_outputs(op, raw, orc, f"fmi2DoStep(t={t!r}, h={h!r})")
@@ -464,8 +535,14 @@ class Fuzzer:
         vs = [pool[(i + k) % len(pool)] for k in range(1 + i % 3)]
         fn = {"getReal": f.getReal, "getInteger": f.getInteger, "getBoolean": f.getBoolean}[kind]
         st, vals = raw.call(fn, [v.valueReference for v in vs])
-        self.expect(op, st, {OK} if readable and orc.phase != DEAD else {R}, raw, n,
-                    "fmi2" + kind[0].upper() + kind[1:])
+        self.expect(
+            op,
+            st,
+            {OK} if readable and orc.phase != DEAD else {R},
+            raw,
+            n,
+            "fmi2" + kind[0].upper() + kind[1:],
+        )
         if st != OK:
             orc.phase = DEAD
         elif orc.phase in (STEP, FAILED, TERM):
@@ -538,15 +615,24 @@ class _Fmi3Calls:
 
 
 #: the FMI 3.0 function behind each call the engine names (the messages name these)
-FMI3_NAMES = {"fmi2EnterInitializationMode": "fmi3EnterInitializationMode",
-              "fmi2ExitInitializationMode": "fmi3ExitInitializationMode", "fmi2Terminate": "fmi3Terminate",
-              "fmi2Reset": "fmi3Reset", "fmi2DoStep": "fmi3DoStep", "fmi2GetReal": "fmi3GetFloat64",
-              "fmi2SetReal": "fmi3SetFloat64", "fmi2GetInteger": "fmi3GetInt32",
-              "fmi2SetInteger": "fmi3SetInt32",
-              "fmi2GetBoolean": "fmi3GetBoolean", "fmi2SetBoolean": "fmi3SetBoolean",
-              "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState",
-              "fmi2FreeFMUstate": "fmi3FreeFMUState", "fmi2SerializeFMUstate": "fmi3Serialize",
-              "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState"}
+FMI3_NAMES = {
+    "fmi2EnterInitializationMode": "fmi3EnterInitializationMode",
+    "fmi2ExitInitializationMode": "fmi3ExitInitializationMode",
+    "fmi2Terminate": "fmi3Terminate",
+    "fmi2Reset": "fmi3Reset",
+    "fmi2DoStep": "fmi3DoStep",
+    "fmi2GetReal": "fmi3GetFloat64",
+    "fmi2SetReal": "fmi3SetFloat64",
+    "fmi2GetInteger": "fmi3GetInt32",
+    "fmi2SetInteger": "fmi3SetInt32",
+    "fmi2GetBoolean": "fmi3GetBoolean",
+    "fmi2SetBoolean": "fmi3SetBoolean",
+    "fmi2GetFMUstate": "fmi3GetFMUState",
+    "fmi2SetFMUstate": "fmi3SetFMUState",
+    "fmi2FreeFMUstate": "fmi3FreeFMUState",
+    "fmi2SerializeFMUstate": "fmi3Serialize",
+    "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState",
+}
 _FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
 
 
@@ -571,8 +657,9 @@ class Raw3(Raw):
         def log_message(env, status, category, message):
             self.logs.append((int(status), message.decode("utf-8", "replace")))
 
-        self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model,
-                               instanceName=name)
+        self.slave = FMU3Slave(
+            guid=self.md.guid, unzipDirectory=unzip, modelIdentifier=self.model, instanceName=name
+        )
         self.slave.instantiate(loggingOn=True, logMessage=log_message)
         self.fmu = _Fmi3Calls(self.slave)
         self.live = True
@@ -639,14 +726,21 @@ class NativeFuzzer(Fuzzer):
         elif kind == "enter":
             t0 = getattr(orc, "t_pending", 0.0)
             st, _ = raw.call(f.enterInitializationMode)
-            self.expect(op, st, {OK} if orc.phase == INST and math.isfinite(t0) else err, raw, n,
-                        "fmi2EnterInitializationMode")
+            self.expect(
+                op,
+                st,
+                {OK} if orc.phase == INST and math.isfinite(t0) else err,
+                raw,
+                n,
+                "fmi2EnterInitializationMode",
+            )
             if st == OK:
                 orc.phase, orc.t_start, orc.t_next = INIT, t0, t0
         elif kind == "exit":
             st, _ = raw.call(f.exitInitializationMode)
-            self.expect(op, st, {OK, ERROR} if orc.phase == INIT else err, raw, n,
-                        "fmi2ExitInitializationMode")
+            self.expect(
+                op, st, {OK, ERROR} if orc.phase == INIT else err, raw, n, "fmi2ExitInitializationMode"
+            )
             if st == OK:
                 orc.phase, orc.t_next = STEP, orc.t_start
                 self._check_outputs(op, raw, orc, "fmi3ExitInitializationMode")
@@ -677,8 +771,9 @@ class NativeFuzzer(Fuzzer):
             vs = [pool[(i + k) % len(pool)] for k in range(1 + i % 3)]
             fn = {"getReal": f.getReal, "getInteger": f.getInteger, "getBoolean": f.getBoolean}[kind]
             st, vals = raw.call(fn, [v.valueReference for v in vs])
-            self.expect(op, st, {OK} if orc.phase in readable else err, raw, n,
-                        "fmi2" + kind[0].upper() + kind[1:])
+            self.expect(
+                op, st, {OK} if orc.phase in readable else err, raw, n, "fmi2" + kind[0].upper() + kind[1:]
+            )
             if st == OK and orc.phase in (STEP, TERM):
                 for v, a in zip(vs, vals, strict=False):
                     if v.causality == "output" and isinstance(a, float) and not math.isfinite(a):
@@ -688,10 +783,20 @@ class NativeFuzzer(Fuzzer):
             self.expect(op, st, {OK}, raw, n, "fmi2GetFMUstate")
             if st == OK:
                 outs = self._outputs(raw, orc) if orc.phase in (STEP, STEP_FAILED, TERM) else None
-                self._add_state(state, {"model": raw.model, "phase": orc.phase, "t_next": orc.t_next,
-                                        "t_start": orc.t_start, "outputs": outs, "owner": raw,
-                                        "inputs_finite": orc.inputs_finite,
-                                        "input_values": dict(orc.input_values)}, raw)
+                self._add_state(
+                    state,
+                    {
+                        "model": raw.model,
+                        "phase": orc.phase,
+                        "t_next": orc.t_next,
+                        "t_start": orc.t_start,
+                        "outputs": outs,
+                        "owner": raw,
+                        "inputs_finite": orc.inputs_finite,
+                        "input_values": dict(orc.input_values),
+                    },
+                    raw,
+                )
         elif kind == "setState":
             if not self.pool:
                 return
@@ -707,8 +812,12 @@ class NativeFuzzer(Fuzzer):
                     now = self._outputs(raw, orc)
                     want = meta["outputs"]
                     if now is None or any(not _same(a, b) for a, b in zip(now, want, strict=False)):
-                        self.violate(op, f"outputs after fmi3SetFMUState {now} differ from those when "
-                                     f"the state was taken {meta['outputs']}", raw)
+                        self.violate(
+                            op,
+                            f"outputs after fmi3SetFMUState {now} differ from those when "
+                            f"the state was taken {meta['outputs']}",
+                            raw,
+                        )
         elif kind == "serialize":
             if not self.pool:
                 return
@@ -791,11 +900,15 @@ class NativeFuzzer(Fuzzer):
         elif st == DISCARD and was == STEP:
             orc.phase = STEP_FAILED
             after = self._outputs(raw, orc)
-            if before is not None and (after is None or any(not _same(a, b) for a, b in
-                                                            zip(after, before, strict=False))):
+            if before is not None and (
+                after is None or any(not _same(a, b) for a, b in zip(after, before, strict=False))
+            ):
                 self.violate(op, f"a Discard changed the outputs: {before} -> {after}", raw)
-        elif was == STEP and allowed != {ERROR} and not any(
-                "not the end of the last step" in m for _, m in raw.logs[n:]):
+        elif (
+            was == STEP
+            and allowed != {ERROR}
+            and not any("not the end of the last step" in m for _, m in raw.logs[n:])
+        ):
             orc.phase = ERRORED  # the model failed its step (not a refused communication point)
 
     def _set(self, raw, orc, op):
@@ -943,15 +1056,30 @@ class Twin:
                 if op[0] in ("serialize", "deserialize") and cp == OK and cn == "refused":
                     self.documented += 1
                     continue
-                edge = next((w for k, a, b, w in KNOWN_EDGES if k == op[0] and cp == a and cn == b
-                             and any(w in m for _, m in rp.logs[-3:] + rn.logs[-3:])), None)
+                edge = next(
+                    (
+                        w
+                        for k, a, b, w in KNOWN_EDGES
+                        if k == op[0]
+                        and cp == a
+                        and cn == b
+                        and any(w in m for _, m in rp.logs[-3:] + rn.logs[-3:])
+                    ),
+                    None,
+                )
                 if edge is not None:
                     self.known[edge] = self.known.get(edge, 0) + 1
                     self._reset(rp, op_, rn, on_)
                     continue
-                self.differences.append({"lifecycle": self.lifecycle, "model": name, "op": repr(op)[:200],
-                                         "why": f"pythonfmu answered {sp}, native {sn}",
-                                         "logs": [m[:300] for _, m in (rp.logs[-2:] + rn.logs[-2:])]})
+                self.differences.append(
+                    {
+                        "lifecycle": self.lifecycle,
+                        "model": name,
+                        "op": repr(op)[:200],
+                        "why": f"pythonfmu answered {sp}, native {sn}",
+                        "logs": [m[:300] for _, m in (rp.logs[-2:] + rn.logs[-2:])],
+                    }
+                )
                 break
         finally:
             rp.free()
@@ -980,8 +1108,10 @@ def random_lifecycle(rnd: random.Random, max_ops: int = 40):
     ops = []
     if rnd.random() < 0.8:
         ops += [("setupExperiment", 1, 0.0, 0.0), ("enter", 0, 0.0, 0.0)]
-        ops += [("setParam", rnd.randrange(10**6), random_value(rnd), random_value(rnd))
-                for _ in range(rnd.randrange(3))]
+        ops += [
+            ("setParam", rnd.randrange(10**6), random_value(rnd), random_value(rnd))
+            for _ in range(rnd.randrange(3))
+        ]
         ops += [("exit", 0, 0.0, 0.0)]
     for _ in range(rnd.randrange(max_ops)):
         ops.append((rnd.choice(OPS), rnd.randrange(10**6), random_value(rnd), random_value(rnd)))

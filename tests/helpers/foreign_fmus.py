@@ -57,7 +57,7 @@ class ForeignPid(Fmi2Slave):
         return True
 '''
 
-C_PID = r'''
+C_PID = r"""
 /* A foreign FMI 2.0 Co-Simulation PID: r [m], r_dot [m/s], meas [V] in, cmd [mV] out. */
 #include <math.h>
 #include <signal.h>
@@ -175,9 +175,9 @@ STUB(fmi2GetRealStatus, fmi2Component c, int s, fmi2Real *v)
 STUB(fmi2GetIntegerStatus, fmi2Component c, int s, fmi2Integer *v)
 STUB(fmi2GetBooleanStatus, fmi2Component c, int s, fmi2Boolean *v)
 STUB(fmi2GetStringStatus, fmi2Component c, int s, fmi2String *v)
-'''
+"""
 
-C_MD = '''<?xml version="1.0" encoding="UTF-8"?>
+C_MD = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="CPid" guid="{guid}" generationTool="a test of nanopos-fmu"
   variableNamingConvention="flat" numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="CPid" canHandleVariableCommunicationStepSize="true"/>
@@ -189,15 +189,22 @@ C_MD = '''<?xml version="1.0" encoding="UTF-8"?>
     <Outputs><Unknown index="4"/></Outputs>
   </ModelStructure>
 </fmiModelDescription>
-'''
+"""
 
 
 #: the C PID's variables: name, value reference, causality, type, start, unit
-C_VARS = [("r", 0, "input", "Real", "0", "m"), ("r_dot", 1, "input", "Real", "0", "m/s"),
-          ("meas", 2, "input", "Real", "0", "V"), ("cmd", 3, "output", "Real", "0", "{cmd_unit}"),
-          ("Kp", 4, "parameter", "Real", "1.5", None), ("Ki", 5, "parameter", "Real", "6500", None),
-          ("Kd", 6, "parameter", "Real", "0.0005", None), ("sens", 7, "parameter", "Real", "5", None),
-          ("fail_at", 8, "parameter", "Real", "1e300", None), ("mode", 0, "parameter", "Integer", "0", None)]
+C_VARS = [
+    ("r", 0, "input", "Real", "0", "m"),
+    ("r_dot", 1, "input", "Real", "0", "m/s"),
+    ("meas", 2, "input", "Real", "0", "V"),
+    ("cmd", 3, "output", "Real", "0", "{cmd_unit}"),
+    ("Kp", 4, "parameter", "Real", "1.5", None),
+    ("Ki", 5, "parameter", "Real", "6500", None),
+    ("Kd", 6, "parameter", "Real", "0.0005", None),
+    ("sens", 7, "parameter", "Real", "5", None),
+    ("fail_at", 8, "parameter", "Real", "1e300", None),
+    ("mode", 0, "parameter", "Integer", "0", None),
+]
 
 
 def _c_variables(cmd_unit: str) -> str:
@@ -206,8 +213,10 @@ def _c_variables(cmd_unit: str) -> str:
         var = "continuous" if caus in ("input", "output") else "tunable"
         init = ' initial="exact"' if caus == "output" else ""
         u = f' unit="{unit.format(cmd_unit=cmd_unit)}"' if unit else ""
-        rows.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="{caus}" '
-                    f'variability="{var}"{init}><{typ} start="{start}"{u}/></ScalarVariable>\n')
+        rows.append(
+            f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="{caus}" '
+            f'variability="{var}"{init}><{typ} start="{start}"{u}/></ScalarVariable>\n'
+        )
     return "".join(rows)
 
 
@@ -221,8 +230,9 @@ def build_pythonfmu_pid(dest: Path) -> Path:
     script.write_text(PY_PID)
     sys.path.insert(0, str(src))  # the builder imports the script to describe it
     try:
-        FmuBuilder.build_FMU(script, dest=dest, needsExecutionTool=True,
-                             canHandleVariableCommunicationStepSize=True)
+        FmuBuilder.build_FMU(
+            script, dest=dest, needsExecutionTool=True, canHandleVariableCommunicationStepSize=True
+        )
     finally:
         sys.path.remove(str(src))
     return dest / "ForeignPid.fmu"
@@ -240,10 +250,27 @@ def build_c_pid(dest: Path, cmd_unit: str = "mV") -> Path:
 def _build_c_pid(cc, work: Path, dest: Path, cmd_unit: str) -> Path:
     (work / "binaries" / "linux64").mkdir(parents=True, exist_ok=True)
     (work / "cpid.c").write_text(C_PID)
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter", "-O2",
-                    "-ffp-contract=off", "-fPIC", "-shared", "-fvisibility=hidden", "-o",
-                    str(work / "binaries" / "linux64" / "CPid.so"), str(work / "cpid.c"), "-lm"],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-Wno-unused-parameter",
+            "-O2",
+            "-ffp-contract=off",
+            "-fPIC",
+            "-shared",
+            "-fvisibility=hidden",
+            "-o",
+            str(work / "binaries" / "linux64" / "CPid.so"),
+            str(work / "cpid.c"),
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+    )
     units = "".join(f'<Unit name="{u}"/>' for u in sorted({"m", "m/s", "V", cmd_unit}))
     md = C_MD.format(guid="{" + str(uuid.uuid4()) + "}", units=units, variables=_c_variables(cmd_unit))
     out = dest / ("CPid.fmu" if cmd_unit == "mV" else f"CPid_{cmd_unit}.fmu")

@@ -69,24 +69,39 @@ def model_variables(fmu: Path) -> list[dict]:
     out = []
     for sv in root.find("ModelVariables"):
         typ = next(c for c in sv if c.tag in ("Real", "Integer", "Boolean", "String"))
-        out.append(dict(name=sv.get("name"), vr=int(sv.get("valueReference")), type=typ.tag,
-                        causality=sv.get("causality"), variability=sv.get("variability"),
-                        start=_start(typ.tag, typ.get("start")), unit=typ.get("unit"),
-                        initial=sv.get("initial"), description=sv.get("description")))
+        out.append(
+            dict(
+                name=sv.get("name"),
+                vr=int(sv.get("valueReference")),
+                type=typ.tag,
+                causality=sv.get("causality"),
+                variability=sv.get("variability"),
+                start=_start(typ.tag, typ.get("start")),
+                unit=typ.get("unit"),
+                initial=sv.get("initial"),
+                description=sv.get("description"),
+            )
+        )
     return out
 
 
 # ---- raw binding ---------------------------------------------------------------------
-LOGGER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
-                          ctypes.c_char_p)
+LOGGER = ctypes.CFUNCTYPE(
+    None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p
+)
 ALLOC = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t)
 FREE = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 STEP_FINISHED = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int)
 
 
 class Callbacks(ctypes.Structure):
-    _fields_ = [("logger", LOGGER), ("allocateMemory", ALLOC), ("freeMemory", FREE),
-                ("stepFinished", STEP_FINISHED), ("componentEnvironment", ctypes.c_void_p)]
+    _fields_ = [
+        ("logger", LOGGER),
+        ("allocateMemory", ALLOC),
+        ("freeMemory", FREE),
+        ("stepFinished", STEP_FINISHED),
+        ("componentEnvironment", ctypes.c_void_p),
+    ]
 
 
 _libc = ctypes.CDLL(None)
@@ -94,17 +109,26 @@ _libc.calloc.restype = ctypes.c_void_p
 _libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
 _libc.free.argtypes = [ctypes.c_void_p]
 
-_D, _I, _U, _S, _P, _B = (ctypes.c_double, ctypes.c_int, ctypes.c_uint, ctypes.c_size_t, ctypes.c_void_p,
-                          ctypes.c_char_p)
+_D, _I, _U, _S, _P, _B = (
+    ctypes.c_double,
+    ctypes.c_int,
+    ctypes.c_uint,
+    ctypes.c_size_t,
+    ctypes.c_void_p,
+    ctypes.c_char_p,
+)
 _VR = ctypes.POINTER(ctypes.c_uint)
 SIGNATURES = {
-    "fmi2GetTypesPlatform": (_B, []), "fmi2GetVersion": (_B, []),
+    "fmi2GetTypesPlatform": (_B, []),
+    "fmi2GetVersion": (_B, []),
     "fmi2SetDebugLogging": (_I, [_P, _I, _S, ctypes.POINTER(_B)]),
     "fmi2Instantiate": (_P, [_B, _I, _B, _B, ctypes.c_void_p, _I, _I]),
     "fmi2FreeInstance": (None, [_P]),
     "fmi2SetupExperiment": (_I, [_P, _I, _D, _D, _I, _D]),
-    "fmi2EnterInitializationMode": (_I, [_P]), "fmi2ExitInitializationMode": (_I, [_P]),
-    "fmi2Terminate": (_I, [_P]), "fmi2Reset": (_I, [_P]),
+    "fmi2EnterInitializationMode": (_I, [_P]),
+    "fmi2ExitInitializationMode": (_I, [_P]),
+    "fmi2Terminate": (_I, [_P]),
+    "fmi2Reset": (_I, [_P]),
     "fmi2GetReal": (_I, [_P, _VR, _S, ctypes.POINTER(_D)]),
     "fmi2GetInteger": (_I, [_P, _VR, _S, ctypes.POINTER(_I)]),
     "fmi2GetBoolean": (_I, [_P, _VR, _S, ctypes.POINTER(_I)]),
@@ -113,7 +137,8 @@ SIGNATURES = {
     "fmi2SetInteger": (_I, [_P, _VR, _S, ctypes.POINTER(_I)]),
     "fmi2SetBoolean": (_I, [_P, _VR, _S, ctypes.POINTER(_I)]),
     "fmi2SetString": (_I, [_P, _VR, _S, ctypes.POINTER(_B)]),
-    "fmi2GetFMUstate": (_I, [_P, ctypes.POINTER(_P)]), "fmi2SetFMUstate": (_I, [_P, _P]),
+    "fmi2GetFMUstate": (_I, [_P, ctypes.POINTER(_P)]),
+    "fmi2SetFMUstate": (_I, [_P, _P]),
     "fmi2FreeFMUstate": (_I, [_P, ctypes.POINTER(_P)]),
     "fmi2SerializedFMUstateSize": (_I, [_P, _P, ctypes.POINTER(_S)]),
     "fmi2SerializeFMUstate": (_I, [_P, _P, ctypes.c_char_p, _S]),
@@ -121,7 +146,8 @@ SIGNATURES = {
     "fmi2GetDirectionalDerivative": (_I, [_P, _VR, _S, _VR, _S, ctypes.POINTER(_D), ctypes.POINTER(_D)]),
     "fmi2SetRealInputDerivatives": (_I, [_P, _VR, _S, ctypes.POINTER(_I), ctypes.POINTER(_D)]),
     "fmi2GetRealOutputDerivatives": (_I, [_P, _VR, _S, ctypes.POINTER(_I), ctypes.POINTER(_D)]),
-    "fmi2DoStep": (_I, [_P, _D, _D, _I]), "fmi2CancelStep": (_I, [_P]),
+    "fmi2DoStep": (_I, [_P, _D, _D, _I]),
+    "fmi2CancelStep": (_I, [_P]),
     "fmi2GetStatus": (_I, [_P, _I, ctypes.POINTER(_I)]),
     "fmi2GetRealStatus": (_I, [_P, _I, ctypes.POINTER(_D)]),
     "fmi2GetIntegerStatus": (_I, [_P, _I, ctypes.POINTER(_I)]),
@@ -154,8 +180,15 @@ class Raw:
     (an int); ``logs`` keeps (status, category, message); ``outstanding`` counts the
     blocks allocated through the callbacks and not freed yet."""
 
-    def __init__(self, lib: NativeLib, name: str = "raw", guid: str | None = None,
-                 fmu_type: int = CO_SIMULATION, logging_on: bool = False, instantiate: bool = True):
+    def __init__(
+        self,
+        lib: NativeLib,
+        name: str = "raw",
+        guid: str | None = None,
+        fmu_type: int = CO_SIMULATION,
+        logging_on: bool = False,
+        instantiate: bool = True,
+    ):
         self.lib = lib
         self.logs: list[tuple[int, str, str]] = []
         self.outstanding = 0
@@ -181,8 +214,15 @@ class Raw:
         self.callbacks = Callbacks(*self._cb_refs, None)
         self.c = None
         if instantiate:
-            self.c = lib.dll.fmi2Instantiate(name.encode(), fmu_type, (guid or lib.guid).encode(), b"",
-                                             ctypes.byref(self.callbacks), 0, int(logging_on))
+            self.c = lib.dll.fmi2Instantiate(
+                name.encode(),
+                fmu_type,
+                (guid or lib.guid).encode(),
+                b"",
+                ctypes.byref(self.callbacks),
+                0,
+                int(logging_on),
+            )
 
     def __getattr__(self, fn: str):
         """``raw.DoStep(t, h, 1)`` is ``fmi2DoStep(c, t, h, 1)``."""
@@ -280,8 +320,9 @@ def stimulus(name: str, k: int) -> float:
     raise KeyError(name)
 
 
-def run_twin(fmu: Path, params: dict, n: int, h: float = H, t0: float = 0.0,
-             inputs=stimulus, hs=None) -> tuple[list[str], np.ndarray]:
+def run_twin(
+    fmu: Path, params: dict, n: int, h: float = H, t0: float = 0.0, inputs=stimulus, hs=None
+) -> tuple[list[str], np.ndarray]:
     """(output names, rows): the outputs after initialisation, then after each of n steps
     of size h (or ``hs[k]``) with ``inputs(name, k)`` set before step k (through FMU2Slave)."""
     with FmuInstance(fmu, "twin", params=params, start_time=t0) as f:

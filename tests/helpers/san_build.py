@@ -31,8 +31,22 @@ def _cc(args: list[str]) -> None:
 
 def build_harness(tmp: Path) -> Path:
     exe = Path(tmp) / "handles_harness"
-    _cc(["-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-Werror", *SAN, "-pthread",
-         f"-I{COMMON}", str(HARNESS), "-o", str(exe), "-ldl"])
+    _cc(
+        [
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *SAN,
+            "-pthread",
+            f"-I{COMMON}",
+            str(HARNESS),
+            "-o",
+            str(exe),
+            "-ldl",
+        ]
+    )
     return exe
 
 
@@ -46,8 +60,23 @@ def build_sanitized(fmu: Path, tmp: Path, replace: dict[str, str] | None = None)
     for name, text in (replace or {}).items():
         (src / name).write_text(text)
     so = d / f"{Path(fmu).stem}_san.so"
-    _cc(["-std=c99", "-Wall", "-Wextra", "-Werror", *SAN, "-fPIC", "-shared", "-I", str(src),
-         *map(str, sorted(src.glob("*.c"))), "-o", str(so), "-lm"])
+    _cc(
+        [
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *SAN,
+            "-fPIC",
+            "-shared",
+            "-I",
+            str(src),
+            *map(str, sorted(src.glob("*.c"))),
+            "-o",
+            str(so),
+            "-lm",
+        ]
+    )
     return so
 
 

@@ -54,12 +54,17 @@ def host(tmp_path_factory, fmu_dir):
         pytest.skip("no gcc on this machine: the C host cannot be compiled")
     lib = libpython()
     if lib is None:
-        pytest.skip("this Python has no shared libpython (built without --enable-shared): "
-                    "pythonfmu FMUs cannot be hosted outside a Python process with it")
+        pytest.skip(
+            "this Python has no shared libpython (built without --enable-shared): "
+            "pythonfmu FMUs cannot be hosted outside a Python process with it"
+        )
     tmp = tmp_path_factory.mktemp("c_host")
     exe = tmp / "pid_loop"
-    out = subprocess.run([gcc, "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(SRC), "-ldl"],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [gcc, "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(SRC), "-ldl"],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
     dirs = []
     for m in LOOP:
@@ -72,8 +77,13 @@ def host(tmp_path_factory, fmu_dir):
 
 def run_host(host, n=N, lib=None, env=None):
     exe, default_lib, dirs = host
-    return subprocess.run([str(exe), str(lib or default_lib), str(n), repr(H), *dirs],
-                          capture_output=True, text=True, timeout=300, env=env or host_env())
+    return subprocess.run(
+        [str(exe), str(lib or default_lib), str(n), repr(H), *dirs],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env or host_env(),
+    )
 
 
 def test_c_host_runs_the_pid_loop_like_our_master(host, fmu_dir):
@@ -85,11 +95,14 @@ def test_c_host_runs_the_pid_loop_like_our_master(host, fmu_dir):
     assert int(vals["steps"]) == N
     y_c = float(vals["y_final"])
     comps, conns = closed_loop(fmu_dir, "PidController")
-    res = cosimulate(comps, conns, 0.0, N * H, H, ["plant.y"], coupling="gauss-seidel",
-                     order=["ref", "ctrl", "plant"])
+    res = cosimulate(
+        comps, conns, 0.0, N * H, H, ["plant.y"], coupling="gauss-seidel", order=["ref", "ctrl", "plant"]
+    )
     y_m = float(res["plant.y"][-1])
-    print(f"\nC host y(0.1 s) = {y_c!r} um, our master (Gauss-Seidel) {y_m!r} um, "
-          f"difference {abs(y_c - y_m):.1e} um; max|y| {vals['max_abs_y']} um")
+    print(
+        f"\nC host y(0.1 s) = {y_c!r} um, our master (Gauss-Seidel) {y_m!r} um, "
+        f"difference {abs(y_c - y_m):.1e} um; max|y| {vals['max_abs_y']} um"
+    )
     assert float(vals["max_abs_y"]) > 5.0  # it tracked the +/-10 um triangle
     # the same FMI calls with the same numbers in the same order: bit for bit, and in
     # any case within the picometre asked of every importer

@@ -37,7 +37,7 @@ def test_declarations_need_no_pythonfmu():
     code = textwrap.dedent(f"""
         import sys
         sys.modules["pythonfmu"] = None  # any import of it fails
-        sys.path[:0] = [{str(ROOT / 'src')!r}, {str(ROOT / 'fmus' / 'native')!r}, {str(ROOT)!r}]
+        sys.path[:0] = [{str(ROOT / "src")!r}, {str(ROOT / "fmus" / "native")!r}, {str(ROOT)!r}]
         import build_fmus, codegen
         for script in build_fmus.fmu_scripts():
             model = build_fmus.model_name(script)
@@ -47,15 +47,15 @@ def test_declarations_need_no_pythonfmu():
             print(model, len(variables), len(info["constraints"]))
         assert "pythonfmu" not in {{m.split(".")[0] for m in sys.modules if sys.modules[m] is not None}}
     """)
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         cwd=ROOT)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert run.returncode == 0, run.stderr
     assert len(run.stdout.splitlines()) == len(SCRIPTS) == 6, run.stdout
 
 
 def test_a_constraint_evaluates_and_words_its_message():
-    c = d.Constraint("a3 <= a2", "a3 = {a3} must be <= a2 = {a2}; ratio {a3 / a2:.3g}, n = {2 * k!d}",
-                     when="a2 + a3 > 0")
+    c = d.Constraint(
+        "a3 <= a2", "a3 = {a3} must be <= a2 = {a2}; ratio {a3 / a2:.3g}, n = {2 * k!d}", when="a2 + a3 > 0"
+    )
     kinds = {"a2": "real", "a3": "real", "k": "integer"}
     assert c.error({"a2": 1.0, "a3": 0.5, "k": 3}, kinds) is None
     assert c.error({"a2": -2.0, "a3": 1.0, "k": 3}, kinds) is None  # when does not hold: n/a
@@ -73,15 +73,18 @@ def test_a_constraint_evaluates_and_words_its_message():
         d.constraint_error([r], {"p": 3, "q": 1})
 
 
-@pytest.mark.parametrize("expr,message,why", [
-    ("a2 + a3", "x", "is a number, not a condition"),
-    ("a2 <= f(a3)", "x", "is not a number, a parameter name"),
-    ("a2 <= a3 ** 2", "x", "is not a number, a parameter name"),
-    ("a2 <=", "x", "constraint expression 'a2 <='"),
-    ("a2 <= a3", "{a2 < 1}", "is a condition, not a number"),
-    ("a2 <= a3", "{a2!r}", "only !d is allowed"),
-    ("a2 <= a3", "{a2:>10}", "a spec like .6g only"),
-])
+@pytest.mark.parametrize(
+    "expr,message,why",
+    [
+        ("a2 + a3", "x", "is a number, not a condition"),
+        ("a2 <= f(a3)", "x", "is not a number, a parameter name"),
+        ("a2 <= a3 ** 2", "x", "is not a number, a parameter name"),
+        ("a2 <=", "x", "constraint expression 'a2 <='"),
+        ("a2 <= a3", "{a2 < 1}", "is a condition, not a number"),
+        ("a2 <= a3", "{a2!r}", "only !d is allowed"),
+        ("a2 <= a3", "{a2:>10}", "a spec like .6g only"),
+    ],
+)
 def test_a_malformed_constraint_is_refused_at_once(expr, message, why):
     with pytest.raises(ValueError, match=re.escape(why)):
         d.Constraint(expr, message)
@@ -106,8 +109,9 @@ def edited_piezo_axis(tmp_path_factory):
     if shutil.which("gcc") is None:
         pytest.skip("no gcc")
     tree = tmp_path_factory.mktemp("edited")
-    shutil.copytree(ROOT / "src" / "nanopos", tree / "src" / "nanopos",
-                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(
+        ROOT / "src" / "nanopos", tree / "src" / "nanopos", ignore=shutil.ignore_patterns("__pycache__")
+    )
     shutil.copytree(ROOT / "fmus", tree / "fmus", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(ROOT / "build_fmus.py", tree)
     decl = tree / "src" / "nanopos" / "cosim" / "declarations" / "piezo_axis.py"
@@ -120,8 +124,14 @@ def edited_piezo_axis(tmp_path_factory):
     # the copy first on the path (its nanopos wins), then what this process was given
     path = os.pathsep.join([str(tree / "src"), str(tree), *filter(None, [os.environ.get("PYTHONPATH")])])
     env = {**os.environ, "PYTHONPATH": path}
-    run = subprocess.run([sys.executable, "build_fmus.py", "--only", "PiezoAxis", "--dest", str(out)],
-                         cwd=tree, env=env, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [sys.executable, "build_fmus.py", "--only", "PiezoAxis", "--dest", str(out)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     return {"python": out / "PiezoAxis.fmu", "native": out / "native" / "PiezoAxis.fmu"}
 
@@ -141,8 +151,10 @@ def test_an_edited_range_changes_both_kinds(edited_piezo_axis, kind):
 def test_an_edited_constraint_message_changes_both_kinds(edited_piezo_axis, kind):
     from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
-    new = ("fmi2ExitInitializationMode: invalid parameters: parameter a3 = 0.9 must be <= a2 = 0.1 "
-           "(EDITED: else |h| grows exponentially on every move back toward 0 and overflows)")
+    new = (
+        "fmi2ExitInitializationMode: invalid parameters: parameter a3 = 0.9 must be <= a2 = 0.1 "
+        "(EDITED: else |h| grows exponentially on every move back toward 0 and overflows)"
+    )
     with pytest.raises(FmiError, match=re.escape(new)):
         FmuInstance(edited_piezo_axis[kind], "edited", params={"a2": 0.1, "a3": 0.9})
 
@@ -159,10 +171,15 @@ def _core_message(params: dict) -> str:
     return str(exc.value)
 
 
-@pytest.mark.parametrize("params", [
-    {"lam1": 7, "lam2": 5}, {"lam3": 5, "lam4": 7}, {"p8": 5},
-    {"design_modes": 4, "design_delay": 2, "p0": 13, "q0": 1},  # n = 10 uses p0/q0
-])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"lam1": 7, "lam2": 5},
+        {"lam3": 5, "lam4": 7},
+        {"p8": 5},
+        {"design_modes": 4, "design_delay": 2, "p0": 13, "q0": 1},  # n = 10 uses p0/q0
+    ],
+)
 @pytest.mark.parametrize("kind", ["python", "native"])
 def test_gfntsmc_constraints_speak_the_cores_words_in_both_kinds(params, kind):
     from nanopos.cosim.fmi_host import FmiError, FmuInstance
@@ -222,8 +239,11 @@ int main(void)
 }
 """
 FAKE_CONSTRAINTS = [
-    d.Constraint("x / y <= k", "x = {x}, y = {y}, x/y = {x / y}, k = {k}, x*y = {x * y:.6g}, 2k = {2 * k!d}",
-                 when="k >= -1000"),
+    d.Constraint(
+        "x / y <= k",
+        "x = {x}, y = {y}, x/y = {x / y}, k = {k}, x*y = {x * y:.6g}, 2k = {2 * k!d}",
+        when="k >= -1000",
+    ),
     d.Constraint("not (x > y) or k == 1 and -x < 3e5", "x = {x} > y = {y} with k = {k}: {x - y}"),
     d.Constraint("x * 1e300 * 1e300 != y or sel == 0", "inf: {x * 1e300 * 1e300} {y / 0} {0 * (y / 0)}"),
 ]
@@ -244,9 +264,12 @@ def test_constraints_in_c_agree_with_python_value_for_value(tmp_path):
     sys.path.insert(0, str(ROOT / "fmus" / "native"))
     import codegen
 
-    variables = [codegen.Variable(name, vr, typ, "parameter", "fixed", start)
-                 for vr, (name, typ, start) in enumerate([("x", "Real", "1.0"), ("y", "Real", "2.0"),
-                                                          ("k", "Integer", "1"), ("sel", "Integer", "0")])]
+    variables = [
+        codegen.Variable(name, vr, typ, "parameter", "fixed", start)
+        for vr, (name, typ, start) in enumerate(
+            [("x", "Real", "1.0"), ("y", "Real", "2.0"), ("k", "Integer", "1"), ("sel", "Integer", "0")]
+        )
+    ]
     presets = d.Presets("sel", {2: {"x": 0.5, "k": 3}})
     h, c = codegen.generate("Fake", variables, "{0}", FAKE_CONSTRAINTS, presets)
     (tmp_path / "Fake_vars.h").write_text(h)
@@ -254,20 +277,57 @@ def test_constraints_in_c_agree_with_python_value_for_value(tmp_path):
     (tmp_path / "host.c").write_text(HOST)
     common = ROOT / "fmus" / "native" / "common"
     exe = tmp_path / "host"
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{common}", f"-I{tmp_path}",
-                    str(tmp_path / "host.c"), str(tmp_path / "Fake_vars.c"), str(common / "fmi2_glue.c"),
-                    str(common / "handles.c"), "-lm", "-o", str(exe)], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            f"-I{common}",
+            f"-I{tmp_path}",
+            str(tmp_path / "host.c"),
+            str(tmp_path / "Fake_vars.c"),
+            str(common / "fmi2_glue.c"),
+            str(common / "handles.c"),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     rng = random.Random(19)
-    pool = [0.0, -0.0, 1.0, -1.0, 2.0, 0.5, 3.0, 1e-300, -1e-300, 5e-324, 123456.789, 1e15, -9.999e15,
-            1e16, 12345678901234567.0, 1e300, 0.1, 1 / 3, 1e-5, 0.0001]
+    pool = [
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        2.0,
+        0.5,
+        3.0,
+        1e-300,
+        -1e-300,
+        5e-324,
+        123456.789,
+        1e15,
+        -9.999e15,
+        1e16,
+        12345678901234567.0,
+        1e300,
+        0.1,
+        1 / 3,
+        1e-5,
+        0.0001,
+    ]
     cases = []
     for _ in range(400):
         x = rng.choice(pool) if rng.random() < 0.5 else rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-12, 14)
         y = rng.choice(pool) if rng.random() < 0.5 else rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-12, 14)
         cases.append((x, y, rng.choice([-2000, -3, 0, 1, 2, 7, 2**30]), rng.choice([0, 1, 2])))
     stdin = "".join(f"{x!r} {y!r} {k} {sel}\n" for x, y, k, sel in cases)
-    out = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, timeout=60,
-                         check=True).stdout.splitlines()
+    out = subprocess.run(
+        [str(exe)], input=stdin, capture_output=True, text=True, timeout=60, check=True
+    ).stdout.splitlines()
     kinds = {"x": "real", "y": "real", "k": "integer", "sel": "integer"}
     assert len(out) == len(cases)
     broken = 0

@@ -40,8 +40,14 @@ from fmi3_raw import DISCARD, ERROR, OK, Fmi3Lib, Raw3  # noqa: E402
 from nanopos.cosim.master import cosimulate  # noqa: E402
 
 pytestmark = pytest.mark.fmu
-MODELS = ["GfntsmcController", "LhosmcController", "PidController", "PiezoAxis", "PpfiController",
-          "ScanReference"]
+MODELS = [
+    "GfntsmcController",
+    "LhosmcController",
+    "PidController",
+    "PiezoAxis",
+    "PpfiController",
+    "ScanReference",
+]
 CONTROLLERS = ["PidController", "GfntsmcController", "LhosmcController", "PpfiController"]
 H = 5e-5
 
@@ -88,8 +94,12 @@ def test_the_variables_are_the_fmi2_twins(model):
             assert e.get(key) == v[key], (v["name"], key)
         assert nh._start(v["type"], e.get("start")) == v["start"], v["name"]
     t = v3[-1]
-    assert (t.tag, t.get("name"), t.get("causality"), t.get("valueReference")) == \
-        ("Float64", "time", "independent", str(len(v2)))
+    assert (t.tag, t.get("name"), t.get("causality"), t.get("valueReference")) == (
+        "Float64",
+        "time",
+        "independent",
+        str(len(v2)),
+    )
     outs = [(o.get("valueReference"), o.get("dependencies")) for o in r3.find("ModelStructure")]
     assert outs == [(str(v["vr"]), "") for v in v2 if v["causality"] == "output"]
     cs = r3.find("CoSimulation")
@@ -142,12 +152,28 @@ def test_fmpy_fmi3_api_gives_the_fmi2_twins_outputs_bit_for_bit(model):
 
 def _loop(kind: str, ctrl: str, coupling: str, fast: bool):
     d = build_fmus.DEFAULT_DEST / kind
-    comps = {"ref": (d / "ScanReference.fmu", {"frequency": 100.0}), "ctrl": (d / f"{ctrl}.fmu", {}),
-             "plant": (d / "PiezoAxis.fmu", {})}
-    conns = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"), ("plant.y_s", "ctrl.y_s"),
-             ("ctrl.u", "plant.u")]
-    return cosimulate(comps, conns, 0.0, 0.02, H, ["plant.y", "ctrl.u", "ref.y_ref", "plant.saturated"],
-                      coupling=coupling, order=["ref", "ctrl", "plant"], fast_loop=fast)
+    comps = {
+        "ref": (d / "ScanReference.fmu", {"frequency": 100.0}),
+        "ctrl": (d / f"{ctrl}.fmu", {}),
+        "plant": (d / "PiezoAxis.fmu", {}),
+    }
+    conns = [
+        ("ref.y_ref", "ctrl.y_ref"),
+        ("ref.dy_ref", "ctrl.dy_ref"),
+        ("plant.y_s", "ctrl.y_s"),
+        ("ctrl.u", "plant.u"),
+    ]
+    return cosimulate(
+        comps,
+        conns,
+        0.0,
+        0.02,
+        H,
+        ["plant.y", "ctrl.u", "ref.y_ref", "plant.saturated"],
+        coupling=coupling,
+        order=["ref", "ctrl", "plant"],
+        fast_loop=fast,
+    )
 
 
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
@@ -190,46 +216,143 @@ def _step(r, t, h):
 #: (what, model, action(raw) -> status, status, words both messages name); the action runs
 #: on an initialised instance (step mode / step complete) unless it says otherwise
 BAD_INPUT = [
-    ("step before initialisation", "PidController", "fresh", lambda r: _step(r, 0.0, H), DISCARD,
-     ["DoStep", "not allowed in state instantiated"]),
-    ("terminate before initialisation", "PidController", "fresh", lambda r: r.Terminate(), ERROR,
-     ["Terminate", "not allowed in state instantiated"]),
+    (
+        "step before initialisation",
+        "PidController",
+        "fresh",
+        lambda r: _step(r, 0.0, H),
+        DISCARD,
+        ["DoStep", "not allowed in state instantiated"],
+    ),
+    (
+        "terminate before initialisation",
+        "PidController",
+        "fresh",
+        lambda r: r.Terminate(),
+        ERROR,
+        ["Terminate", "not allowed in state instantiated"],
+    ),
     ("unknown value reference", "PidController", "init", _bad_vr, ERROR, ["unknown value reference 99999"]),
-    ("set an output", "PidController", "init", lambda r: r.set_real(u=1.0), ERROR,
-     ["u (value reference", "is not settable (causality output)"]),
-    ("set a fixed parameter after initialisation", "PidController", "init", lambda r: r.set_real(KP=1.0),
-     ERROR, ["parameter KP is fixed: cannot set it to 1.0 after initialisation"]),
-    ("parameter outside its range", "PidController", "fresh", lambda r: r.set_real(KP=-1.0), ERROR,
-     ["parameter KP = -1.0: must be >= 0"]),
-    ("non-finite parameter", "PidController", "fresh", lambda r: r.set_real(KP=float("inf")), ERROR,
-     ["parameter KP = inf is not finite"]),
-    ("Integer parameter not one of its values", "ScanReference", "fresh", lambda r: r.set_integer(waveform=7),
-     ERROR, ["parameter waveform = 7: must be one of (0, 1, 2, 3)"]),
-    ("parameter outside an interval", "PiezoAxis", "fresh", lambda r: r.set_real(eps=-1.0), ERROR,
-     ["parameter eps = -1.0: must be in (-1.0, 1000.0]"]),
-    ("non-finite input, then a step", "PidController", "init",
-     lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H))[1], DISCARD,
-     ["DoStep: input y_s = nan is not finite (t = 0.0 s)"]),
-    ("a step after the discard", "PidController", "init",
-     lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H), _step(r, 0.0, H))[2], DISCARD,
-     ["DoStep: not allowed in state step"]),
-    ("step size 0", "PidController", "init", lambda r: _step(r, 0.0, 0.0), DISCARD,
-     ["communicationStepSize = 0.0 s must be finite and > 0"]),
-    ("step size NaN", "PidController", "init", lambda r: _step(r, 0.0, float("nan")), DISCARD,
-     ["communicationStepSize = nan s must be finite and > 0"]),
-    ("communication point not the end of the last step", "PidController", "init",
-     lambda r: _step(r, 1e-3, H), DISCARD,
-     ["currentCommunicationPoint = 0.001 s is not the end of the last step, 0.0 s"]),
-    ("truncated FMU state", "PidController", "init",
-     lambda r: r.deserialize(r.serialize(r.get_state())[:100])[0], ERROR, ["100 bytes are too few"]),
-    ("corrupted FMU state", "PidController", "init",
-     lambda r: r.deserialize(_flip(r.serialize(r.get_state())))[0], ERROR, ["checksum does not match"]),
-    ("the FMU state passed where its address belongs (free)", "PidController", "init",
-     lambda r: _free_state_itself(r),
-     ERROR, ["the FMU state was passed where the address of a variable holding one belongs"]),
-    ("FMU state of another model", "PidController", "init",
-     lambda r: r.deserialize(_other_state(r))[0], ERROR, ["the FMU state is one of PiezoAxis, not of "
-                                                           "PidController"]),
+    (
+        "set an output",
+        "PidController",
+        "init",
+        lambda r: r.set_real(u=1.0),
+        ERROR,
+        ["u (value reference", "is not settable (causality output)"],
+    ),
+    (
+        "set a fixed parameter after initialisation",
+        "PidController",
+        "init",
+        lambda r: r.set_real(KP=1.0),
+        ERROR,
+        ["parameter KP is fixed: cannot set it to 1.0 after initialisation"],
+    ),
+    (
+        "parameter outside its range",
+        "PidController",
+        "fresh",
+        lambda r: r.set_real(KP=-1.0),
+        ERROR,
+        ["parameter KP = -1.0: must be >= 0"],
+    ),
+    (
+        "non-finite parameter",
+        "PidController",
+        "fresh",
+        lambda r: r.set_real(KP=float("inf")),
+        ERROR,
+        ["parameter KP = inf is not finite"],
+    ),
+    (
+        "Integer parameter not one of its values",
+        "ScanReference",
+        "fresh",
+        lambda r: r.set_integer(waveform=7),
+        ERROR,
+        ["parameter waveform = 7: must be one of (0, 1, 2, 3)"],
+    ),
+    (
+        "parameter outside an interval",
+        "PiezoAxis",
+        "fresh",
+        lambda r: r.set_real(eps=-1.0),
+        ERROR,
+        ["parameter eps = -1.0: must be in (-1.0, 1000.0]"],
+    ),
+    (
+        "non-finite input, then a step",
+        "PidController",
+        "init",
+        lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H))[1],
+        DISCARD,
+        ["DoStep: input y_s = nan is not finite (t = 0.0 s)"],
+    ),
+    (
+        "a step after the discard",
+        "PidController",
+        "init",
+        lambda r: (r.set_real(y_s=float("nan")), _step(r, 0.0, H), _step(r, 0.0, H))[2],
+        DISCARD,
+        ["DoStep: not allowed in state step"],
+    ),
+    (
+        "step size 0",
+        "PidController",
+        "init",
+        lambda r: _step(r, 0.0, 0.0),
+        DISCARD,
+        ["communicationStepSize = 0.0 s must be finite and > 0"],
+    ),
+    (
+        "step size NaN",
+        "PidController",
+        "init",
+        lambda r: _step(r, 0.0, float("nan")),
+        DISCARD,
+        ["communicationStepSize = nan s must be finite and > 0"],
+    ),
+    (
+        "communication point not the end of the last step",
+        "PidController",
+        "init",
+        lambda r: _step(r, 1e-3, H),
+        DISCARD,
+        ["currentCommunicationPoint = 0.001 s is not the end of the last step, 0.0 s"],
+    ),
+    (
+        "truncated FMU state",
+        "PidController",
+        "init",
+        lambda r: r.deserialize(r.serialize(r.get_state())[:100])[0],
+        ERROR,
+        ["100 bytes are too few"],
+    ),
+    (
+        "corrupted FMU state",
+        "PidController",
+        "init",
+        lambda r: r.deserialize(_flip(r.serialize(r.get_state())))[0],
+        ERROR,
+        ["checksum does not match"],
+    ),
+    (
+        "the FMU state passed where its address belongs (free)",
+        "PidController",
+        "init",
+        lambda r: _free_state_itself(r),
+        ERROR,
+        ["the FMU state was passed where the address of a variable holding one belongs"],
+    ),
+    (
+        "FMU state of another model",
+        "PidController",
+        "init",
+        lambda r: r.deserialize(_other_state(r))[0],
+        ERROR,
+        ["the FMU state is one of PiezoAxis, not of PidController"],
+    ),
 ]
 
 
@@ -310,8 +433,9 @@ def test_fmi3_only_refusals():
         s2.free()
         assert r3.deserialize(blob2)[0] == ERROR
         assert "not an FMU state of a nanopos native FMI 3.0 FMU" in r3.last()
-        me = r3.lib.dll.fmi3InstantiateModelExchange(b"me", r3.lib.token.encode(), b"", False, False, None,
-                                                     r3._cb)
+        me = r3.lib.dll.fmi3InstantiateModelExchange(
+            b"me", r3.lib.token.encode(), b"", False, False, None, r3._cb
+        )
         assert me is None and "Co-Simulation only" in r3.last()
     finally:
         r3.free()

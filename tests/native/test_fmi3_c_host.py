@@ -26,8 +26,17 @@ from fmi3_raw import Fmi3Lib  # noqa: E402
 pytestmark = pytest.mark.fmu
 C_HOST = ROOT / "tests" / "native" / "c_host" / "fmi3_loop.c"
 SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
-LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
-            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+LOOP_VRS = [
+    ("ref", "y_ref"),
+    ("ref", "dy_ref"),
+    ("ctrl", "y_ref"),
+    ("ctrl", "dy_ref"),
+    ("ctrl", "y_s"),
+    ("ctrl", "u"),
+    ("plant", "u"),
+    ("plant", "y_s"),
+    ("plant", "y"),
+]
 H = 5e-5
 
 
@@ -42,9 +51,25 @@ def san_host(tmp_path_factory):
         pytest.skip("no gcc")
     tmp = tmp_path_factory.mktemp("fmi3_c_host")
     exe = tmp / "fmi3_loop"
-    r = subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", *SAN, "-Wall", "-Wextra",
-                        "-Werror", "-o", str(exe), str(C_HOST), "-ldl", "-lm"], capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-O1",
+            *SAN,
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST),
+            "-ldl",
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     libs = {}
     for model in ("ScanReference", "GfntsmcController", "PiezoAxis"):
@@ -53,8 +78,24 @@ def san_host(tmp_path_factory):
             z.extractall(d)
         so = d / f"{model}_san.so"
         src = sorted((d / "sources").glob("*.c"))
-        r = subprocess.run(["gcc", "-std=c99", "-O1", *SAN, "-fPIC", "-shared", "-I", str(d / "sources"),
-                            *map(str, src), "-o", str(so), "-lm"], capture_output=True, text=True)
+        r = subprocess.run(
+            [
+                "gcc",
+                "-std=c99",
+                "-O1",
+                *SAN,
+                "-fPIC",
+                "-shared",
+                "-I",
+                str(d / "sources"),
+                *map(str, src),
+                "-o",
+                str(so),
+                "-lm",
+            ],
+            capture_output=True,
+            text=True,
+        )
         assert r.returncode == 0, r.stderr
         libs[model] = so
     return exe, libs
@@ -92,10 +133,26 @@ def test_fmi3_c_host_under_sanitizers_gives_the_fmi2_loop(san_host, controller):
     tokens = {k: Fmi3Lib(fmi3_fmu(m)).token for k, m in models.items()}
     vrs = ",".join(str(Fmi3Lib(fmi3_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
     n = 400
-    r = subprocess.run(["env", "-i", "ASAN_OPTIONS=detect_leaks=1", str(exe), str(n), repr(H),
-                        str(libs["ScanReference"]), tokens["ref"], str(libs[controller]), tokens["ctrl"],
-                        str(libs["PiezoAxis"]), tokens["plant"], vrs],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            "env",
+            "-i",
+            "ASAN_OPTIONS=detect_leaks=1",
+            str(exe),
+            str(n),
+            repr(H),
+            str(libs["ScanReference"]),
+            tokens["ref"],
+            str(libs[controller]),
+            tokens["ctrl"],
+            str(libs["PiezoAxis"]),
+            tokens["plant"],
+            vrs,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-4000:]
     assert "runtime error" not in r.stderr and "Sanitizer" not in r.stderr
     rows = [[float(x) for x in line.split()] for line in r.stdout.splitlines()]

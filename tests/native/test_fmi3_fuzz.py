@@ -22,10 +22,19 @@ from fmi_fuzz_engine import DISCARD, ERROR, INST, OK, NativeFuzzer, Raw3, fuzzer
 
 pytestmark = pytest.mark.fmu
 # the engine is a helper module: tests/ now, tests/helpers/ after the regrouping
-ENGINE = next(p for p in (ROOT / "tests" / "helpers" / "fmi_fuzz_engine.py",
-                          ROOT / "tests" / "fmi_fuzz_engine.py") if p.exists())
-MODELS = ["GfntsmcController", "LhosmcController", "PidController", "PiezoAxis", "PpfiController",
-          "ScanReference"]
+ENGINE = next(
+    p
+    for p in (ROOT / "tests" / "helpers" / "fmi_fuzz_engine.py", ROOT / "tests" / "fmi_fuzz_engine.py")
+    if p.exists()
+)
+MODELS = [
+    "GfntsmcController",
+    "LhosmcController",
+    "PidController",
+    "PiezoAxis",
+    "PpfiController",
+    "ScanReference",
+]
 SEED = 20261219
 LIFECYCLES = 150  # about 3000 calls over the six FMUs, a few seconds
 
@@ -37,9 +46,13 @@ def fmi3_fmus() -> dict:
 
 def test_random_fmi3_call_sequences_follow_the_native_policy():
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ENGINE.parent)])}
-    p = subprocess.run([sys.executable, str(ENGINE), str(SEED), "0", str(LIFECYCLES),
-                        *map(str, fmi3_fmus().values())], capture_output=True, text=True, env=env,
-                       timeout=600)
+    p = subprocess.run(
+        [sys.executable, str(ENGINE), str(SEED), "0", str(LIFECYCLES), *map(str, fmi3_fmus().values())],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert p.returncode == 0, f"the child died (status {p.returncode}): {p.stderr[-3000:]}"
     lines = p.stdout.splitlines()
     violations = [x for x in lines if x.startswith("violation ")]
@@ -82,5 +95,6 @@ def test_the_oracle_flags_a_missing_message():
         fz.run_lifecycle(0, START + [("badVr", 1, 0.0, 0.0)])
     finally:
         fmi_fuzz_engine.Raw3 = saved
-    assert [v["why"] for v in fz.violations] == [f"fmi3GetFloat64: status {ERROR} without a message naming "
-                                                 "the call"]
+    assert [v["why"] for v in fz.violations] == [
+        f"fmi3GetFloat64: status {ERROR} without a message naming the call"
+    ]

@@ -40,8 +40,9 @@ def _strip(meta: dict) -> list:
     """The per-case results without timings and file names."""
     out = []
     for c in meta["cases"]:
-        out.append({k: v for k, v in c.items()
-                    if not any(w in k for w in ("time", "csv", "file", "per_step"))})
+        out.append(
+            {k: v for k, v in c.items() if not any(w in k for w in ("time", "csv", "file", "per_step"))}
+        )
     return out
 
 
@@ -49,8 +50,22 @@ def test_run_on_fmi3_gives_the_native_metrics_and_says_so(built, tmp_path):
     """``[run] fmus = "fmi3"`` in the file (``--fmus fmi3`` is the check's below)."""
     # exit 3: PPF-I at 200 Hz without feedforward is "diverged" by the amplitude rule (its MAX
     # error 11.6 um on a +/-10 um scan; records.divergence), in both kinds alike
-    assert main(["run", str(SCENARIO), "--fmus", "native", "--out", str(tmp_path / "nat"), "--jobs", "1",
-                 "--quiet"]) == 3
+    assert (
+        main(
+            [
+                "run",
+                str(SCENARIO),
+                "--fmus",
+                "native",
+                "--out",
+                str(tmp_path / "nat"),
+                "--jobs",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 3
+    )
     sc = tmp_path / "tracking200.toml"
     sc.write_text(SCENARIO.read_text().replace("[run]\n", '[run]\nfmus = "fmi3"\n', 1))
     assert main(["run", str(sc), "--out", str(tmp_path / "f3"), "--jobs", "1", "--quiet"]) == 3
@@ -68,8 +83,21 @@ def test_check_accepts_the_fmi3_twins(built, tmp_path, capsys):
     """The shipped reference (pythonfmu) and its tolerance hold for the FMI 3.0 twins as they
     hold for the FMI 2.0 ones (the same arithmetic bit for bit, tests/native/test_fmi3.py)."""
     capsys.readouterr()
-    rc = main(["check", str(SCENARIO), "--reference", str(ROOT / "checks" / "tracking200"), "--fmus", "fmi3",
-               "--out", str(tmp_path / "chk"), "--jobs", "1", "--quiet"])
+    rc = main(
+        [
+            "check",
+            str(SCENARIO),
+            "--reference",
+            str(ROOT / "checks" / "tracking200"),
+            "--fmus",
+            "fmi3",
+            "--out",
+            str(tmp_path / "chk"),
+            "--jobs",
+            "1",
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "a fmi3 FMU against a reference made with a pythonfmu FMU" in out

@@ -53,8 +53,9 @@ def test_pythonfmu_builds_of_the_same_sources_have_the_same_guid(fmu_dir, tmp_pa
 def test_the_pythonfmu_guid_follows_every_shipped_file(fmu_dir, tmp_path):
     same, changed = tmp_path / "same.fmu", tmp_path / "changed.fmu"
     shutil.copyfile(fmu_dir / "PidController.fmu", same)
-    guid = build_fmus.settle_model_description(same, ROOT / "fmus" / "controller" / "pid_fmu.py",
-                                               "PidController")
+    guid = build_fmus.settle_model_description(
+        same, ROOT / "fmus" / "controller" / "pid_fmu.py", "PidController"
+    )
     assert guid == description(fmu_dir / "PidController.fmu").get("guid")  # idempotent
     with zipfile.ZipFile(same) as src, zipfile.ZipFile(changed, "w") as dst:
         for info in src.infolist():
@@ -62,17 +63,33 @@ def test_the_pythonfmu_guid_follows_every_shipped_file(fmu_dir, tmp_path):
             if info.filename == "resources/slavemodule.txt":
                 data += b"\n"
             dst.writestr(info, data)
-    assert build_fmus.settle_model_description(changed, ROOT / "fmus" / "controller" / "pid_fmu.py",
-                                               "PidController") != guid
+    assert (
+        build_fmus.settle_model_description(
+            changed, ROOT / "fmus" / "controller" / "pid_fmu.py", "PidController"
+        )
+        != guid
+    )
 
 
 def test_native_builds_of_the_same_sources_have_the_same_guid(fmu_dir, tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "fmus" / "native" / "build_native.py"), "--dest",
-                        str(tmp_path), "--only", "PidController", "--platforms", "linux64"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "fmus" / "native" / "build_native.py"),
+            "--dest",
+            str(tmp_path),
+            "--only",
+            "PidController",
+            "--platforms",
+            "linux64",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
-    assert description(tmp_path / "PidController.fmu").get("guid") == \
-        description(fmu_dir / "native" / "PidController.fmu").get("guid")
+    assert description(tmp_path / "PidController.fmu").get("guid") == description(
+        fmu_dir / "native" / "PidController.fmu"
+    ).get("guid")
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -95,9 +112,13 @@ def test_every_real_has_a_defined_unit(fmu_dir, model):
     for kind, fmu in both(fmu_dir, model).items():
         root = description(fmu)
         defined = {u.get("name") for u in root.iter("Unit")}
-        missing = [sv.get("name") for sv in root.iter("ScalarVariable")
-                   if sv.find("Real") is not None and not sv.find("Real").get("unit")]
+        missing = [
+            sv.get("name")
+            for sv in root.iter("ScalarVariable")
+            if sv.find("Real") is not None and not sv.find("Real").get("unit")
+        ]
         assert not missing, (kind, missing)
-        used = {sv.find("Real").get("unit") for sv in root.iter("ScalarVariable")
-                if sv.find("Real") is not None}
+        used = {
+            sv.find("Real").get("unit") for sv in root.iter("ScalarVariable") if sv.find("Real") is not None
+        }
         assert used <= defined, (kind, used - defined)

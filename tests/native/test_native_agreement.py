@@ -32,8 +32,16 @@ from nanopos.experiments.scenario import load_scenario
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[2]
-SCENARIOS = ["tracking", "robustness", "tracking_mismatch", "gfntsmc_paper_preset", "tracking_bench",
-             "settling", "fair", "robust_rc"]
+SCENARIOS = [
+    "tracking",
+    "robustness",
+    "tracking_mismatch",
+    "gfntsmc_paper_preset",
+    "tracking_bench",
+    "settling",
+    "fair",
+    "robust_rc",
+]
 CI_STEPS = 200
 TOL = 1e-9
 NOISE_OFF = False
@@ -47,8 +55,7 @@ NOISE_OFF = False
 # rounding (~1e-13, tests/native/test_native_smc.py) by ~3e7 within 180 steps: ctrl.u differs by
 # 3e-6 V (7e-9 of |u|).  A property of that loop, not of the port.
 KNOWN_OVER_BAR = {
-    "tracking_bench-gfntsmc_frequency200_feedforward0":
-        "GFNTSMC without feedforward winds up on the bench plant: ctrl.u 3e-6 V apart (y 2e-13 um)",
+    "tracking_bench-gfntsmc_frequency200_feedforward0": "GFNTSMC without feedforward winds up on the bench plant: ctrl.u 3e-6 V apart (y 2e-13 um)",
 }
 
 
@@ -58,8 +65,9 @@ def _cases():
         sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
         for i, c in enumerate(sc.cases):
             cid = f"{name}-{c.id}"
-            marks = ([pytest.mark.xfail(strict=True, reason=KNOWN_OVER_BAR[cid])]
-                     if cid in KNOWN_OVER_BAR else [])
+            marks = (
+                [pytest.mark.xfail(strict=True, reason=KNOWN_OVER_BAR[cid])] if cid in KNOWN_OVER_BAR else []
+            )
             out.append(pytest.param(sc, i, id=cid, marks=marks))
     return out
 
@@ -74,8 +82,17 @@ def run_kind(sc, case, kind: str, n_steps: int | None):
         comps[comp] = (str(path), params)
     t_stop = case.t_stop if n_steps is None else min(case.t_stop, n_steps * sc.step)
     try:
-        res = cosimulate(comps, sc.connections, 0.0, t_stop, sc.step, case.record,
-                         coupling=sc.coupling, order=sc.order, instance_prefix=f"{kind}.")
+        res = cosimulate(
+            comps,
+            sc.connections,
+            0.0,
+            t_stop,
+            sc.step,
+            case.record,
+            coupling=sc.coupling,
+            order=sc.order,
+            instance_prefix=f"{kind}.",
+        )
         return res, None
     except Exception as exc:  # noqa: BLE001 - compared between the kinds
         return None, exc
@@ -110,7 +127,7 @@ def test_native_loop_agrees_with_pythonfmu_loop(sc, i):
 
 
 # ---- nanopos run on the native FMUs ------------------------------------------------------
-MINI = '''
+MINI = """
 name = "mini_native"
 connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
                "ctrl.u -> plant.u"]
@@ -136,7 +153,7 @@ model = "PiezoAxis"
 error = ["plant.y", "ref.y_ref"]
 control = "ctrl.u"
 saturation = "plant.saturated"
-'''
+"""
 
 
 @pytest.mark.parametrize("how", ["key", "option", "default"])
@@ -186,21 +203,29 @@ def test_a_bad_fmus_key_exits_2(tmp_path, capsys):
 
 
 # ---- the master's step loop in C -------------------------------------------------------
-LOOP = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"), ("plant.y_s", "ctrl.y_s"),
-        ("ctrl.u", "plant.u")]
+LOOP = [
+    ("ref.y_ref", "ctrl.y_ref"),
+    ("ref.dy_ref", "ctrl.dy_ref"),
+    ("plant.y_s", "ctrl.y_s"),
+    ("ctrl.u", "plant.u"),
+]
 
 
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
 @pytest.mark.parametrize("ctrl", ["PidController", "GfntsmcController"])
 def test_c_step_loop_gives_the_python_loops_result_bit_for_bit(ctrl, coupling):
-    comps = {"ref": (str(native_fmu("ScanReference")), {"frequency": 100.0}),
-             "ctrl": (str(native_fmu(ctrl)), {}), "plant": (str(native_fmu("PiezoAxis")), {})}
+    comps = {
+        "ref": (str(native_fmu("ScanReference")), {"frequency": 100.0}),
+        "ctrl": (str(native_fmu(ctrl)), {}),
+        "plant": (str(native_fmu("PiezoAxis")), {}),
+    }
     record = ["plant.y", "ref.y_ref", "ctrl.u", "plant.saturated", "plant.H"]
     kw = dict(coupling=coupling, order=["ref", "ctrl", "plant"])
     a = cosimulate(comps, LOOP, 0.0, 0.02, 5e-5, record, fast_loop=False, **kw)
     seen = []
-    b = cosimulate(comps, LOOP, 0.0, 0.02, 5e-5, record, fast_loop=True,
-                   progress=lambda k, n: seen.append(k), **kw)
+    b = cosimulate(
+        comps, LOOP, 0.0, 0.02, 5e-5, record, fast_loop=True, progress=lambda k, n: seen.append(k), **kw
+    )
     for name in a.dtype.names:
         assert np.array_equal(a[name], b[name]), name
     assert seen == [400]
@@ -211,21 +236,27 @@ def test_c_step_loop_reports_a_failing_call_like_the_python_loop():
 
     # KP*e overflows once |e| > 1.8 V (y_ref/5 grows past it after ~2 ms): the controller
     # answers fmi2Discard at that step
-    comps = {"ref": (str(native_fmu("ScanReference")), {"frequency": 50.0}),
-             "ctrl": (str(native_fmu("PidController")), {"KP": 1e308, "KI": 0.0, "KD": 0.0}),
-             "plant": (str(native_fmu("PiezoAxis")), {})}
+    comps = {
+        "ref": (str(native_fmu("ScanReference")), {"frequency": 50.0}),
+        "ctrl": (str(native_fmu("PidController")), {"KP": 1e308, "KI": 0.0, "KD": 0.0}),
+        "plant": (str(native_fmu("PiezoAxis")), {}),
+    }
     msgs = []
     for fast in (False, True):
         with pytest.raises(FmiError) as ei:
-            cosimulate(comps, LOOP, 0.0, 0.01, 5e-5, ["plant.y"], order=["ref", "ctrl", "plant"],
-                       fast_loop=fast)
+            cosimulate(
+                comps, LOOP, 0.0, 0.01, 5e-5, ["plant.y"], order=["ref", "ctrl", "plant"], fast_loop=fast
+            )
         msgs.append(str(ei.value).split(" [")[0])
     assert msgs[0] == msgs[1]
     assert "fmi2DoStep(t=" in msgs[0] and "returned Discard" in msgs[0], msgs[0]
 
 
 def test_fast_loop_true_refuses_pythonfmu_fmus():
-    comps = {"ref": (str(python_fmu("ScanReference")), {}), "ctrl": (str(python_fmu("PidController")), {}),
-             "plant": (str(python_fmu("PiezoAxis")), {})}
+    comps = {
+        "ref": (str(python_fmu("ScanReference")), {}),
+        "ctrl": (str(python_fmu("PidController")), {}),
+        "plant": (str(python_fmu("PiezoAxis")), {}),
+    }
     with pytest.raises(ValueError, match="native FMUs only"):
         cosimulate(comps, LOOP, 0.0, 0.001, 5e-5, ["plant.y"], fast_loop=True)

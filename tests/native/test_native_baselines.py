@@ -25,17 +25,22 @@ def _same(outs, a, b):
     for j, name in enumerate(outs):
         diff = np.abs(a[:, j] - b[:, j])
         assert np.array_equal(a[:, j], b[:, j]), (
-            f"{name}: max |dy| = {diff.max():.3g} at row {int(diff.argmax())}")
+            f"{name}: max |dy| = {diff.max():.3g} at row {int(diff.argmax())}"
+        )
 
 
-@pytest.mark.parametrize("params", [
-    {},
-    dict(waveform=0, frequency=123.0, amplitude=7.5, offset=0.3, phase=0.7),
-    dict(waveform=1, frequency=80.0, amplitude=3.0, phase=-1.2),
-    dict(waveform=2, frequency=37.0, amplitude=5.0, steps=5, offset=-2.0),
-    dict(waveform=3, frequency=250.0, amplitude=1.5, steps=3),
-    dict(waveform=0, frequency=200.0, amplitude=0.0),
-], ids=["defaults", "triangle", "sine", "staircase", "ramp", "zero-amplitude"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},
+        dict(waveform=0, frequency=123.0, amplitude=7.5, offset=0.3, phase=0.7),
+        dict(waveform=1, frequency=80.0, amplitude=3.0, phase=-1.2),
+        dict(waveform=2, frequency=37.0, amplitude=5.0, steps=5, offset=-2.0),
+        dict(waveform=3, frequency=250.0, amplitude=1.5, steps=3),
+        dict(waveform=0, frequency=200.0, amplitude=0.0),
+    ],
+    ids=["defaults", "triangle", "sine", "staircase", "ramp", "zero-amplitude"],
+)
 def test_scan_reference_matches_its_twin(params):
     _same(*compare_twins("ScanReference", params, N))
 
@@ -47,25 +52,33 @@ def test_scan_reference_start_time_is_honoured():
     assert a[0, 0] == pytest.approx(10.0 * math.sin(2 * math.pi * 50.0 * 0.0123), abs=1e-12)
 
 
-@pytest.mark.parametrize("params", [
-    {},
-    dict(KP=1.2, KI=4000.0, KD=0.0002),
-    dict(tau_d=2e-4),
-    dict(feedforward=True),
-    dict(feedforward=True, ff_scale=0.5, d=3.0, a1=1.1, a2=0.5, a3=0.1, u_max=6.0),
-    dict(KP=0.0, KI=0.0, KD=0.0),
-], ids=["published", "gains", "filtered-D", "feedforward", "feedforward-model", "zero-gains"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},
+        dict(KP=1.2, KI=4000.0, KD=0.0002),
+        dict(tau_d=2e-4),
+        dict(feedforward=True),
+        dict(feedforward=True, ff_scale=0.5, d=3.0, a1=1.1, a2=0.5, a3=0.1, u_max=6.0),
+        dict(KP=0.0, KI=0.0, KD=0.0),
+    ],
+    ids=["published", "gains", "filtered-D", "feedforward", "feedforward-model", "zero-gains"],
+)
 def test_pid_matches_its_twin(params):
     _same(*compare_twins("PidController", params, N))
 
 
-@pytest.mark.parametrize("params", [
-    {},
-    dict(KI=1200.0, ppf_b0=5e7),
-    dict(feedforward=True),
-    dict(feedforward=True, ppf_ref=0.0, ff_scale=0.1668),
-    dict(feedforward=True, sensor_gain=4.0, u_max=3.0),
-], ids=["published", "gains", "feedforward", "feedforward-ppf-on-y_s", "feedforward-clamp"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},
+        dict(KI=1200.0, ppf_b0=5e7),
+        dict(feedforward=True),
+        dict(feedforward=True, ppf_ref=0.0, ff_scale=0.1668),
+        dict(feedforward=True, sensor_gain=4.0, u_max=3.0),
+    ],
+    ids=["published", "gains", "feedforward", "feedforward-ppf-on-y_s", "feedforward-clamp"],
+)
 def test_ppfi_matches_its_twin(params):
     _same(*compare_twins("PpfiController", params, N))
 
@@ -74,17 +87,20 @@ def test_ppfi_matches_its_twin(params):
 def test_variable_step_sizes_match(model):
     # the step size changes every few steps (PPF-I rediscretises, PID divides by h)
     hs = [H, H, 2.5e-5, 2.5e-5, 1e-4, H * (1 + 2e-16)] * 100
-    _same(*compare_twins(model, dict(feedforward=True) if model != "ScanReference" else {},
-                         len(hs), hs=hs))
+    _same(*compare_twins(model, dict(feedforward=True) if model != "ScanReference" else {}, len(hs), hs=hs))
 
 
-@pytest.mark.parametrize("params", [
-    dict(corner_time=1e-3),
-    dict(corner_time=2.5e-4, frequency=123.0, amplitude=7.5, offset=0.3, phase=0.7),
-    dict(corner_time=0.01, frequency=50.0),             # the largest: T f = 1/2, windows touch
-    dict(corner_time=3.3e-4, frequency=250.0, phase=-1.2),
-    dict(corner_time=1e-3, waveform=1),                 # not a triangle: no effect
-], ids=["1ms", "offset-phase", "T=1/(2f)", "250Hz", "sine-ignores-it"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        dict(corner_time=1e-3),
+        dict(corner_time=2.5e-4, frequency=123.0, amplitude=7.5, offset=0.3, phase=0.7),
+        dict(corner_time=0.01, frequency=50.0),  # the largest: T f = 1/2, windows touch
+        dict(corner_time=3.3e-4, frequency=250.0, phase=-1.2),
+        dict(corner_time=1e-3, waveform=1),  # not a triangle: no effect
+    ],
+    ids=["1ms", "offset-phase", "T=1/(2f)", "250Hz", "sine-ignores-it"],
+)
 def test_scan_reference_rounded_corners_match_the_twin(params):
     """corner_time (physics/reference.py): bit-identical, samples inside and on the edges
     of the corner windows (5 periods at 20 kHz)."""

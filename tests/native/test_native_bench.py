@@ -30,10 +30,10 @@ CASES = {
     "dac": dict(dac_bits=10),
     "adc": dict(adc_bits=12, adc_range=5.0),
     "amp-lag": dict(amp_bw=2e3, c_stack=1.6e-6),
-    "amp-slew-only": dict(amp_slew=2e5),                      # w = 0: the ramp-then-hold branch
+    "amp-slew-only": dict(amp_slew=2e5),  # w = 0: the ramp-then-hold branch
     "amp-current-only": dict(amp_i_max=0.3, c_stack=1.6e-6),
     "amp-lag-and-limit": dict(amp_bw=20e3, amp_i_max=0.3, c_stack=1.6e-6, amp_gain=30.0),
-    "c_stack-only": dict(c_stack=1.6e-6),                      # i_amp of the ideal amplifier
+    "c_stack-only": dict(c_stack=1.6e-6),  # i_amp of the ideal amplifier
     "creep": dict(creep_gain=0.02, creep_tau=0.005),
     "gain-error": dict(gain_error=0.05),
     "gain-error-negative": dict(gain_error=-0.1, hysteresis=False),
@@ -84,13 +84,16 @@ def test_bench_effects_match_the_twin(name):
         assert max(abs(r[OUTS.index("i_amp")]) for r in b) > 0.0
 
 
-@pytest.mark.parametrize("name,value,text", [
-    ("adc_range", 0.0, "adc_range = 0"),
-    ("amp_gain", -1.0, "amp_gain = -1"),
-    ("creep_tau", -1.0, "creep_tau = -1"),
-    ("gain_error", -1.0, "gain_error = -1"),
-    ("dac_bits", 33, "dac_bits = 33"),
-])
+@pytest.mark.parametrize(
+    "name,value,text",
+    [
+        ("adc_range", 0.0, "adc_range = 0"),
+        ("amp_gain", -1.0, "amp_gain = -1"),
+        ("creep_tau", -1.0, "creep_tau = -1"),
+        ("gain_error", -1.0, "gain_error = -1"),
+        ("dac_bits", 33, "dac_bits = 33"),
+    ],
+)
 def test_bad_bench_parameters_are_errors_naming_them(name, value, text):
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_fmu("PiezoAxis"), "bad", {name: value})
@@ -117,11 +120,26 @@ def test_bench_sources_under_address_and_undefined_sanitizers(tmp_path):
             if n.startswith("sources/") and not n.endswith("/"):
                 (src / Path(n).name).write_bytes(z.read(n))
     exe = tmp_path / "stress"
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
-                    "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{src}",
-                    *map(str, sorted(src.glob("*.c"))),
-                    str(Path(__file__).parent / "native_bench_stress.c"), "-lm", "-o", str(exe)],
-                   check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O1",
+            "-g",
+            "-fsanitize=address,undefined",
+            "-fno-sanitize-recover=all",
+            f"-I{src}",
+            *map(str, sorted(src.glob("*.c"))),
+            str(Path(__file__).parent / "native_bench_stress.c"),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     assert run.stdout.count("20000 steps") == 6, run.stdout

@@ -52,22 +52,29 @@ GF = "GfntsmcController"
 
 
 # ---- closed loops: native against pythonfmu ----------------------------------------------------
-@pytest.mark.parametrize("params,f,plant", [
-    ({"rc_period": 1.0 / 50.0}, 50.0, NOISY),                       # defaults: N = 400
-    ({"rc_period": 1.0 / 200.0}, 200.0, NOISY),                     # N = 100
-    # K = 0 and 1 hardly filter: the learning then grows slowly at high frequencies
-    # (|1 - gamma z^m T| > 1 there; measured |u| 4.2 -> 6.9 V over the five periods at K = 0;
-    # 20 periods of 100 Hz run away, |u| to 80 V at K = 0 and 330 V at K = 1, gamma = 1.2,
-    # and any rounding difference grows exponentially): five periods of 50 Hz, where it
-    # stays small
-    ({"rc_period": 1.0 / 50.0, "rc_order": 0}, 50.0, NOISY),        # no filter: one tap
-    ({"rc_period": 1.0 / 50.0, "rc_order": 1, "rc_gain": 1.2}, 50.0, NOISY),
-    ({"rc_period": 1.0 / 100.0, "rc_lead": 0}, 100.0, None),
-    ({"rc_period": 1.0 / 100.0, "ki_e": KI, "ki2_e": 1e4}, 100.0, STIFF),
-    ({"rc_period": 1.0 / 200.0, "feedforward": False}, 200.0, NOISY),
-    ({"rc_period": 1.0 / 50.0, "design_modes": 2, "design_delay": 2, "rc_order": 16,
-      "rc_lead": 5}, 50.0, None),
-], ids=["50Hz", "200Hz", "K=0", "K=1", "m=0", "ki_e", "no-ff", "n=6"])
+@pytest.mark.parametrize(
+    "params,f,plant",
+    [
+        ({"rc_period": 1.0 / 50.0}, 50.0, NOISY),  # defaults: N = 400
+        ({"rc_period": 1.0 / 200.0}, 200.0, NOISY),  # N = 100
+        # K = 0 and 1 hardly filter: the learning then grows slowly at high frequencies
+        # (|1 - gamma z^m T| > 1 there; measured |u| 4.2 -> 6.9 V over the five periods at K = 0;
+        # 20 periods of 100 Hz run away, |u| to 80 V at K = 0 and 330 V at K = 1, gamma = 1.2,
+        # and any rounding difference grows exponentially): five periods of 50 Hz, where it
+        # stays small
+        ({"rc_period": 1.0 / 50.0, "rc_order": 0}, 50.0, NOISY),  # no filter: one tap
+        ({"rc_period": 1.0 / 50.0, "rc_order": 1, "rc_gain": 1.2}, 50.0, NOISY),
+        ({"rc_period": 1.0 / 100.0, "rc_lead": 0}, 100.0, None),
+        ({"rc_period": 1.0 / 100.0, "ki_e": KI, "ki2_e": 1e4}, 100.0, STIFF),
+        ({"rc_period": 1.0 / 200.0, "feedforward": False}, 200.0, NOISY),
+        (
+            {"rc_period": 1.0 / 50.0, "design_modes": 2, "design_delay": 2, "rc_order": 16, "rc_lead": 5},
+            50.0,
+            None,
+        ),
+    ],
+    ids=["50Hz", "200Hz", "K=0", "K=1", "m=0", "ki_e", "no-ff", "n=6"],
+)
 def test_repetitive_control_matches_the_twin(params, f, plant):
     rows_py, err_py = closed_loop(python_fmu(GF), params, 2000, f, GF_OUT, plant)
     rows_c, err_c = closed_loop(native_fmu(GF), params, 2000, f, GF_OUT, plant)
@@ -132,7 +139,7 @@ def test_pascal_triangle_in_double_would_not_do():
     row = [1.0]
     for _ in range(256):
         row = [1.0] + [row[i] + row[i + 1] for i in range(len(row) - 1)] + [1.0]
-    assert sum(b / 4.0 ** 128 != w for b, w in zip(row, rc_taps(128), strict=True)) > 100
+    assert sum(b / 4.0**128 != w for b, w in zip(row, rc_taps(128), strict=True)) > 100
 
 
 def _ties(K: int) -> list[int]:
@@ -151,8 +158,9 @@ def test_taps_bit_for_bit_with_rc_taps(host_plain):
     (the first at K = 29), where only ties to even gives Python's value."""
     assert sum(len(_ties(K)) for K in range(129)) == 67 and _ties(30) == [25, 35]
     for K in range(129):
-        run = subprocess.run([str(host_plain), "taps", str(K)], capture_output=True, text=True, timeout=60,
-                             check=True)
+        run = subprocess.run(
+            [str(host_plain), "taps", str(K)], capture_output=True, text=True, timeout=60, check=True
+        )
         got = [float.fromhex(x) for x in run.stdout.split()]
         assert got == list(rc_taps(K)), K
 
@@ -167,12 +175,16 @@ def _init_error(fmu, params) -> str:
 LO_DEFAULT = RC_DEFAULTS["rc_lead"] + 2 * RC_DEFAULTS["rc_order"] + 2  # shortest period at the defaults
 
 
-@pytest.mark.parametrize("params,samples,lo", [
-    ({"rc_period": 1.0}, 20000, LO_DEFAULT),                           # too long for the table
-    ({"rc_period": 1.0 / 200.0, "rc_order": 128}, 100, 260),            # too short for the filter
-    ({"rc_period": 259 * H, "rc_order": 128}, 259, 260),                # one sample short
-    ({"rc_period": (RC_MAX + 1) * H}, RC_MAX + 1, LO_DEFAULT),          # one sample long
-], ids=["1s", "K=128@200Hz", "lo-1", "max+1"])
+@pytest.mark.parametrize(
+    "params,samples,lo",
+    [
+        ({"rc_period": 1.0}, 20000, LO_DEFAULT),  # too long for the table
+        ({"rc_period": 1.0 / 200.0, "rc_order": 128}, 100, 260),  # too short for the filter
+        ({"rc_period": 259 * H, "rc_order": 128}, 259, 260),  # one sample short
+        ({"rc_period": (RC_MAX + 1) * H}, RC_MAX + 1, LO_DEFAULT),  # one sample long
+    ],
+    ids=["1s", "K=128@200Hz", "lo-1", "max+1"],
+)
 def test_a_period_out_of_range_is_an_error_at_initialisation(params, samples, lo):
     for fmu in (native_fmu(GF), python_fmu(GF)):  # the oracle refuses it too
         msg = _init_error(fmu, params)
@@ -202,9 +214,19 @@ def test_a_period_between_two_samples_is_an_error_naming_the_nearest(k):
     assert same[0] == same[1], same  # one text in both kinds
 
 
-@pytest.mark.parametrize("name,value", [("rc_gain", 0.0), ("rc_gain", 2.0), ("rc_lead", -1),
-                                        ("rc_lead", 65), ("rc_order", 129), ("rc_order", -1),
-                                        ("rc_period", -0.01), ("rc_period", 11.0)])
+@pytest.mark.parametrize(
+    "name,value",
+    [
+        ("rc_gain", 0.0),
+        ("rc_gain", 2.0),
+        ("rc_lead", -1),
+        ("rc_lead", 65),
+        ("rc_order", 129),
+        ("rc_order", -1),
+        ("rc_period", -0.01),
+        ("rc_period", 11.0),
+    ],
+)
 def test_out_of_range_values_are_refused_where_set(name, value):
     raw = Raw(NativeLib(native_fmu(GF)))
     try:
@@ -221,9 +243,20 @@ def test_out_of_range_values_are_refused_where_set(name, value):
     assert name in str(exc.value)
 
 
-@pytest.mark.parametrize("name,value", [("rc_gain", 0.0), ("rc_gain", 2.0), ("rc_gain", math.nan),
-                                        ("rc_lead", -1), ("rc_lead", 65), ("rc_order", 129),
-                                        ("rc_order", -1), ("rc_period", -0.01), ("rc_period", math.inf)])
+@pytest.mark.parametrize(
+    "name,value",
+    [
+        ("rc_gain", 0.0),
+        ("rc_gain", 2.0),
+        ("rc_gain", math.nan),
+        ("rc_lead", -1),
+        ("rc_lead", 65),
+        ("rc_order", 129),
+        ("rc_order", -1),
+        ("rc_period", -0.01),
+        ("rc_period", math.inf),
+    ],
+)
 def test_the_declared_checks_refuse_them_with_the_cores_message(host_plain, name, value):
     """Driven without the glue's state machine (model.h directly), the declared checks
     (vt_check_parameters, generated from the declaration the core applies too) refuse the
@@ -232,8 +265,9 @@ def test_the_declared_checks_refuse_them_with_the_cores_message(host_plain, name
 
     with pytest.raises(ValueError) as exc:
         Gfntsmc(**{name: value})
-    run = subprocess.run([str(host_plain), "init", name, repr(value)], capture_output=True, text=True,
-                         timeout=60, check=True)
+    run = subprocess.run(
+        [str(host_plain), "init", name, repr(value)], capture_output=True, text=True, timeout=60, check=True
+    )
     assert run.stdout.strip() == f"2 invalid parameters: {exc.value}"
 
 
@@ -275,10 +309,16 @@ def test_fmu_state_round_trip_carries_the_tables():
 
     def session(params, restore):
         with FmuInstance(native_fmu(GF), "state", params) as f:
+
             def run(k0, steps):  # a sensor with a periodic error
-                return open_loop(f, k0, steps, 100.0,
-                                 lambda k, yr: (yr + 0.05 * math.sin(2 * math.pi * 300.0 * k * H)) / 5.0,
-                                 GF_OUT)
+                return open_loop(
+                    f,
+                    k0,
+                    steps,
+                    100.0,
+                    lambda k, yr: (yr + 0.05 * math.sin(2 * math.pi * 300.0 * k * H)) / 5.0,
+                    GF_OUT,
+                )
 
             run(0, 700)  # 3.5 periods of N = 200
             fmu = f.fmu
@@ -304,6 +344,7 @@ def test_fmu_state_round_trip_carries_the_tables():
 
 def test_in_memory_fmu_state_restores_the_tables():
     with FmuInstance(native_fmu(GF), "state", {"rc_period": 0.005}) as f:
+
         def run(k0, steps):
             return open_loop(f, k0, steps, 200.0, lambda k, yr: 0.98 * yr / 5.0, ["u"])
 
@@ -510,8 +551,23 @@ def _host(tmp_path_factory, name, flags):
     host.write_text(HOST_C)
     exe = d / "host"
     c_files = [str(p) for p in sorted(src.glob("*.c")) if p.name != "model.c"]
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *flags, f"-I{src}", *c_files, str(host),
-                    "-lm", "-o", str(exe)], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *flags,
+            f"-I{src}",
+            *c_files,
+            str(host),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     return exe
 
 
@@ -526,8 +582,11 @@ def _check_loops(run):
 
 
 def test_rc_loops_under_address_and_undefined_sanitizers(tmp_path_factory):
-    exe = _host(tmp_path_factory, "rc_san", ["-O1", "-g", "-fsanitize=address,undefined",
-                                             "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"])
+    exe = _host(
+        tmp_path_factory,
+        "rc_san",
+        ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"],
+    )
     run = subprocess.run([str(exe), "loops"], capture_output=True, text=True, timeout=300)
     _check_loops(run)
     assert "runtime error" not in run.stderr and "Sanitizer" not in run.stderr, run.stderr
@@ -537,7 +596,11 @@ def test_rc_loops_under_valgrind(host_plain):
     vg = shutil.which("valgrind")
     if vg is None:
         pytest.skip("valgrind not installed")
-    run = subprocess.run([vg, "-q", "--error-exitcode=9", "--leak-check=full", str(host_plain), "loops"],
-                         capture_output=True, text=True, timeout=900)
+    run = subprocess.run(
+        [vg, "-q", "--error-exitcode=9", "--leak-check=full", str(host_plain), "loops"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     _check_loops(run)
     assert run.stderr == "", run.stderr

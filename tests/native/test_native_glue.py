@@ -95,7 +95,7 @@ def test_archive_has_binary_sources_and_description(model):
     assert cs.get("needsExecutionTool") == "false"
     assert cs.get("canGetAndSetFMUstate") == "true" and cs.get("canSerializeFMUstate") == "true"
     listed = sorted(f.get("name") for f in cs.find("SourceFiles"))
-    shipped = sorted(n[len("sources/"):] for n in names if n.startswith("sources/") and n.endswith(".c"))
+    shipped = sorted(n[len("sources/") :] for n in names if n.startswith("sources/") and n.endswith(".c"))
     assert listed == shipped and "fmi2_glue.c" in listed and f"{model}_vars.c" in listed
     assert not any(n.startswith("resources/") for n in names)  # no Python inside
 
@@ -120,11 +120,14 @@ def test_binary_needs_libc_and_libm_only(model, tmp_path):
     undefined = build_native.undefined_symbols(lib)
     assert undefined and not [s for s in undefined if re.search(r"^_?Py|python", s, re.I)]
     if shutil.which("objdump"):
-        needed = re.findall(r"NEEDED\s+(\S+)", subprocess.run(["objdump", "-p", str(lib)],
-                                                              capture_output=True, text=True).stdout)
+        needed = re.findall(
+            r"NEEDED\s+(\S+)",
+            subprocess.run(["objdump", "-p", str(lib)], capture_output=True, text=True).stdout,
+        )
         assert needed and all(re.match(r"lib(c|m)\.so", n) for n in needed), needed
-    exported = subprocess.run(["nm", "-D", "--defined-only", str(lib)], capture_output=True,
-                              text=True).stdout.split()
+    exported = subprocess.run(
+        ["nm", "-D", "--defined-only", str(lib)], capture_output=True, text=True
+    ).stdout.split()
     funcs = sorted(s for s in exported if s.startswith("fmi2"))
     assert funcs == sorted(SIGNATURES)  # the 34 FMI 2.0 Co-Simulation functions, only those global
     assert "MODEL_INTERFACE" not in exported and "model_log" not in exported
@@ -132,8 +135,12 @@ def test_binary_needs_libc_and_libm_only(model, tmp_path):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_fmpy_validate_finds_no_problem(model):
-    r = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(native_fmu(model))],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(native_fmu(model))],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0 and "No problems found" in r.stdout, r.stdout + r.stderr
 
 
@@ -142,8 +149,9 @@ def test_fmutool_check_finds_no_error(model):
     exe = shutil.which("fmutool") or str(Path(sys.executable).with_name("fmutool"))
     if not Path(exe).exists():
         pytest.skip("fmutool is not installed")
-    r = subprocess.run([exe, "-input", str(native_fmu(model)), "-check"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [exe, "-input", str(native_fmu(model)), "-check"], capture_output=True, text=True, timeout=120
+    )
     out = r.stdout + r.stderr
     assert r.returncode == 0, out
     assert "No semantic error" in out and "compliant with FMI-2.0" in out, out
@@ -157,8 +165,22 @@ def test_shipped_sources_compile_into_a_working_binary(tmp_path):
         z.extractall(tmp_path)
     src = tmp_path / "sources"
     out = tmp_path / "binaries" / "linux64" / "PidController.so"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-I", str(src),
-                    *map(str, sorted(src.glob("*.c"))), "-o", str(out), "-lm"], check=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            "-I",
+            str(src),
+            *map(str, sorted(src.glob("*.c"))),
+            "-o",
+            str(out),
+            "-lm",
+        ],
+        check=True,
+    )
     lib = NativeLib.__new__(NativeLib)
     ref = NativeLib(fmu)
     lib.md, lib.guid, lib.model, lib.vars, lib.dir = ref.md, ref.guid, ref.model, ref.vars, tmp_path
@@ -180,8 +202,7 @@ def test_instantiate_refuses_bad_arguments_without_crashing(pid_lib):
     assert pid_lib.dll.fmi2Instantiate(b"x", 1, pid_lib.guid.encode(), b"", None, 0, 0) is None
     assert pid_lib.dll.fmi2Instantiate(b"x", 1, None, None, ctypes.byref(me.callbacks), 0, 0) is None
     # a missing or empty resource location is fine (the native models need no resources)
-    c = pid_lib.dll.fmi2Instantiate(None, 1, pid_lib.guid.encode(), None, ctypes.byref(me.callbacks),
-                                    0, 0)
+    c = pid_lib.dll.fmi2Instantiate(None, 1, pid_lib.guid.encode(), None, ctypes.byref(me.callbacks), 0, 0)
     assert c
     pid_lib.dll.fmi2FreeInstance(c)
     assert me.outstanding == 0
@@ -217,14 +238,25 @@ def forbidden(r, call: str):
 
 
 FORBIDDEN = {
-    "instantiated": ["ExitInitializationMode", "Terminate", "DoStep", "GetReal", "GetStatus",
-                     "CancelStep"],
-    "initialization mode": ["SetupExperiment", "EnterInitializationMode", "Terminate", "DoStep",
-                            "GetStatus", "CancelStep"],
-    "step complete": ["SetupExperiment", "EnterInitializationMode", "ExitInitializationMode",
-                      "CancelStep"],
-    "terminated": ["SetupExperiment", "EnterInitializationMode", "ExitInitializationMode",
-                   "Terminate", "DoStep", "SetReal", "CancelStep"],
+    "instantiated": ["ExitInitializationMode", "Terminate", "DoStep", "GetReal", "GetStatus", "CancelStep"],
+    "initialization mode": [
+        "SetupExperiment",
+        "EnterInitializationMode",
+        "Terminate",
+        "DoStep",
+        "GetStatus",
+        "CancelStep",
+    ],
+    "step complete": ["SetupExperiment", "EnterInitializationMode", "ExitInitializationMode", "CancelStep"],
+    "terminated": [
+        "SetupExperiment",
+        "EnterInitializationMode",
+        "ExitInitializationMode",
+        "Terminate",
+        "DoStep",
+        "SetReal",
+        "CancelStep",
+    ],
 }
 
 
@@ -280,13 +312,20 @@ def test_lifecycle_with_reset_repeats_bit_for_bit(pid_lib):
     assert r.outstanding == 0
 
 
-@pytest.mark.parametrize("t,h,what", [
-    (NAN, H, "currentCommunicationPoint"), (INF, H, "currentCommunicationPoint"),
-    (-H, H, "currentCommunicationPoint"), (2 * H, H, "currentCommunicationPoint"),
-    (1e-6 * H, H, "currentCommunicationPoint"),
-    (0.0, 0.0, "communicationStepSize"), (0.0, -H, "communicationStepSize"),
-    (0.0, NAN, "communicationStepSize"), (0.0, INF, "communicationStepSize"),
-])
+@pytest.mark.parametrize(
+    "t,h,what",
+    [
+        (NAN, H, "currentCommunicationPoint"),
+        (INF, H, "currentCommunicationPoint"),
+        (-H, H, "currentCommunicationPoint"),
+        (2 * H, H, "currentCommunicationPoint"),
+        (1e-6 * H, H, "currentCommunicationPoint"),
+        (0.0, 0.0, "communicationStepSize"),
+        (0.0, -H, "communicationStepSize"),
+        (0.0, NAN, "communicationStepSize"),
+        (0.0, INF, "communicationStepSize"),
+    ],
+)
 def test_bad_step_times_are_refused_and_change_nothing(pid_lib, t, h, what):
     """fmi2Discard, the values untouched, the instance in stepFailed (FMI 2.0): a state
     taken before the step brings it back, and it goes on as if the call had not been made."""
@@ -409,21 +448,24 @@ def test_a_bad_parameter_value_is_refused_naming_it_and_the_value(pid):
     assert pid.get_real("KP") == (OK, [1.5])
 
 
-@pytest.mark.parametrize("model,name,bad,good,why", [
-    ("ScanReference", "waveform", 7, 3, r"must be one of \(0, 1, 2, 3\)"),
-    ("ScanReference", "steps", 1, 2, "must be >= 2"),
-    ("ScanReference", "frequency", 0.0, 1.0, r"must be in \(0.0, 1000000.0\]"),
-    ("ScanReference", "amplitude", 2e6, 0.0, r"must be in \[0.0, 1000000.0\]"),
-    ("PiezoAxis", "f1", 2e7, 1e7, r"must be in \(0.0, 10000000.0\]"),
-    ("PiezoAxis", "tau", 1e-300, 0.0, r"must be 0 or in \[1e-09, 0.01\]"),
-    ("PiezoAxis", "tau", 0.02, 1e-9, r"must be 0 or in \[1e-09, 0.01\]"),
-    ("PiezoAxis", "sensor_gain", 1e-7, 1e6, r"must be in \[1e-06, 1000000.0\]"),
-    ("PiezoAxis", "eps", -1.0, -0.5, r"must be in \(-1.0, 1000.0\]"),
-    ("PiezoAxis", "noise_seed", -3, 0, "must be >= 0"),
-    ("GfntsmcController", "p0", 2, 3, "must be a positive odd integer"),
-    ("GfntsmcController", "design_modes", 5, 4, r"must be one of \(1, 2, 3, 4\)"),
-    ("PpfiController", "ppf_a1", 0.0, 1.0, "must be > 0"),
-])
+@pytest.mark.parametrize(
+    "model,name,bad,good,why",
+    [
+        ("ScanReference", "waveform", 7, 3, r"must be one of \(0, 1, 2, 3\)"),
+        ("ScanReference", "steps", 1, 2, "must be >= 2"),
+        ("ScanReference", "frequency", 0.0, 1.0, r"must be in \(0.0, 1000000.0\]"),
+        ("ScanReference", "amplitude", 2e6, 0.0, r"must be in \[0.0, 1000000.0\]"),
+        ("PiezoAxis", "f1", 2e7, 1e7, r"must be in \(0.0, 10000000.0\]"),
+        ("PiezoAxis", "tau", 1e-300, 0.0, r"must be 0 or in \[1e-09, 0.01\]"),
+        ("PiezoAxis", "tau", 0.02, 1e-9, r"must be 0 or in \[1e-09, 0.01\]"),
+        ("PiezoAxis", "sensor_gain", 1e-7, 1e6, r"must be in \[1e-06, 1000000.0\]"),
+        ("PiezoAxis", "eps", -1.0, -0.5, r"must be in \(-1.0, 1000.0\]"),
+        ("PiezoAxis", "noise_seed", -3, 0, "must be >= 0"),
+        ("GfntsmcController", "p0", 2, 3, "must be a positive odd integer"),
+        ("GfntsmcController", "design_modes", 5, 4, r"must be one of \(1, 2, 3, 4\)"),
+        ("PpfiController", "ppf_a1", 0.0, 1.0, "must be > 0"),
+    ],
+)
 def test_declared_checks_act_in_both_twins_where_the_value_is_set(model, name, bad, good, why):
     lib = NativeLib(native_fmu(model))
     r = Raw(lib)
@@ -448,13 +490,20 @@ def test_the_glue_knows_every_declared_check_kind():
     assert codegen.CHECKS == ("none", *Check.KINDS)
 
 
-@pytest.mark.parametrize("model,name,value", [
-    ("PiezoAxis", "f1", 1e7),  # (0, 1e7]: the closed end
-    ("PiezoAxis", "noise_std", 1e3), ("PiezoAxis", "u_max", 1e4),
-    ("PiezoAxis", "tau", 1e-2), ("PiezoAxis", "tau", 1e-9), ("PiezoAxis", "tau", 0.0),
-    ("PiezoAxis", "sensor_gain", 1e-6),  # [1e-6, 1e6]
-    ("ScanReference", "frequency", 1e6), ("ScanReference", "offset", -1e6),
-])
+@pytest.mark.parametrize(
+    "model,name,value",
+    [
+        ("PiezoAxis", "f1", 1e7),  # (0, 1e7]: the closed end
+        ("PiezoAxis", "noise_std", 1e3),
+        ("PiezoAxis", "u_max", 1e4),
+        ("PiezoAxis", "tau", 1e-2),
+        ("PiezoAxis", "tau", 1e-9),
+        ("PiezoAxis", "tau", 0.0),
+        ("PiezoAxis", "sensor_gain", 1e-6),  # [1e-6, 1e6]
+        ("ScanReference", "frequency", 1e6),
+        ("ScanReference", "offset", -1e6),
+    ],
+)
 def test_declared_range_ends_are_accepted_by_both_twins(model, name, value):
     lib = NativeLib(native_fmu(model))
     r = Raw(lib)
@@ -467,14 +516,21 @@ def test_declared_range_ends_are_accepted_by_both_twins(model, name, value):
         assert f.get(name) == value
 
 
-@pytest.mark.parametrize("params,why", [
-    (dict(a2=-999.0, a3=1e3, u_max=1e4),
-     r"parameter a3 = 1000.0 must be <= a2 = -999.0 \(Bouc-Wen: else \|h\| grows exponentially"),
-    (dict(a2=0.1, a3=0.9), r"parameter a3 = 0.9 must be <= a2 = 0.1 "),
-    (dict(a1=1e3, a2=5e-4, a3=4e-4),
-     r"parameter a1 = 1000.0: a1/\(a2 \+ a3\) = 1111111.11111\d* um \(the bound of \|h\|\) must be <= "
-     r"1000000.0 um"),
-])
+@pytest.mark.parametrize(
+    "params,why",
+    [
+        (
+            dict(a2=-999.0, a3=1e3, u_max=1e4),
+            r"parameter a3 = 1000.0 must be <= a2 = -999.0 \(Bouc-Wen: else \|h\| grows exponentially",
+        ),
+        (dict(a2=0.1, a3=0.9), r"parameter a3 = 0.9 must be <= a2 = 0.1 "),
+        (
+            dict(a1=1e3, a2=5e-4, a3=4e-4),
+            r"parameter a1 = 1000.0: a1/\(a2 \+ a3\) = 1111111.11111\d* um \(the bound of \|h\|\) must be <= "
+            r"1000000.0 um",
+        ),
+    ],
+)
 def test_bouc_wen_coefficients_together_are_refused_by_both_twins(params, why):
     """Each value within its declared range, together they let h grow without bound:
     both twins refuse them at fmi2ExitInitializationMode, in the same words
@@ -618,9 +674,13 @@ def test_foreign_truncated_and_garbage_states_are_refused(pid_lib, ref_lib):
     assert pid.SetFMUstate(None) == ERROR and "NULL" in pid.last()
     st, _ = pid.deserialize(ref.serialize(foreign))
     assert st == ERROR and "ScanReference" in pid.last()
-    for bad, why in [(good[:-1], "truncated"), (good[:100], "too few|truncated"), (b"", "too few"),
-                     (good + b"\0", "padded"),
-                     (bytes(random.Random(1).randrange(256) for _ in range(len(good))), "not an FMU state")]:
+    for bad, why in [
+        (good[:-1], "truncated"),
+        (good[:100], "too few|truncated"),
+        (b"", "too few"),
+        (good + b"\0", "padded"),
+        (bytes(random.Random(1).randrange(256) for _ in range(len(good))), "not an FMU state"),
+    ]:
         st, _ = pid.deserialize(bad)
         assert st == ERROR and re.search(why, pid.last()), (why, pid.last())
     flipped = bytearray(good)
@@ -690,9 +750,18 @@ def test_no_memory_growth_over_10000_instantiate_free_cycles():
     32-byte heap chunk per cycle, would add 320 kB; the loop itself allocates nothing
     that lives on (the allocation count is checked exactly, too)."""
     fmu = native_fmu("PidController")
-    r = subprocess.run([sys.executable, "-c", RSS_SCRIPT.format(tests=str(Path(__file__).resolve().parents[1] / "helpers"),
-                                                              fmu=str(fmu), n=10_000)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            RSS_SCRIPT.format(
+                tests=str(Path(__file__).resolve().parents[1] / "helpers"), fmu=str(fmu), n=10_000
+            ),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     growth, outstanding = map(int, r.stdout.split())
     print(f"RSS growth over 10,000 cycles: {growth} bytes")
@@ -703,8 +772,17 @@ def test_no_memory_growth_over_10000_instantiate_free_cycles():
 # ---- a C host under AddressSanitizer and UndefinedBehaviorSanitizer --------------------
 C_HOST = Path(__file__).parent / "c_host" / "native_loop.c"
 SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
-LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
-            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+LOOP_VRS = [
+    ("ref", "y_ref"),
+    ("ref", "dy_ref"),
+    ("ctrl", "y_ref"),
+    ("ctrl", "dy_ref"),
+    ("ctrl", "y_s"),
+    ("ctrl", "u"),
+    ("plant", "u"),
+    ("plant", "y_s"),
+    ("plant", "y"),
+]
 
 
 @pytest.fixture(scope="module")
@@ -715,9 +793,25 @@ def san_host(tmp_path_factory):
         pytest.skip("no gcc")
     tmp = tmp_path_factory.mktemp("native_c_host")
     exe = tmp / "native_loop"
-    r = subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", *SAN, "-Wall", "-Wextra",
-                        "-Werror", "-o", str(exe), str(C_HOST), "-ldl", "-lm"], capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-O1",
+            *SAN,
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST),
+            "-ldl",
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     libs = {}
     for model in ("ScanReference", "PidController", "PpfiController", "PiezoAxis"):
@@ -726,8 +820,24 @@ def san_host(tmp_path_factory):
             z.extractall(d)
         so = d / f"{model}_san.so"
         src = sorted((d / "sources").glob("*.c"))
-        r = subprocess.run(["gcc", "-std=c99", "-O1", *SAN, "-fPIC", "-shared", "-I", str(d / "sources"),
-                            *map(str, src), "-o", str(so), "-lm"], capture_output=True, text=True)
+        r = subprocess.run(
+            [
+                "gcc",
+                "-std=c99",
+                "-O1",
+                *SAN,
+                "-fPIC",
+                "-shared",
+                "-I",
+                str(d / "sources"),
+                *map(str, src),
+                "-o",
+                str(so),
+                "-lm",
+            ],
+            capture_output=True,
+            text=True,
+        )
         assert r.returncode == 0, r.stderr
         libs[model] = so
     return exe, libs
@@ -764,9 +874,25 @@ def test_c_host_under_sanitizers_runs_the_loop_with_an_empty_environment(san_hos
     guids = {k: NativeLib(native_fmu(m)).guid for k, m in models.items()}
     vrs = ",".join(str(NativeLib(native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
     n = 400
-    r = subprocess.run(["env", "-i", str(exe), str(n), repr(H), str(libs["ScanReference"]), guids["ref"],
-                        str(libs[controller]), guids["ctrl"], str(libs["PiezoAxis"]), guids["plant"], vrs],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            "env",
+            "-i",
+            str(exe),
+            str(n),
+            repr(H),
+            str(libs["ScanReference"]),
+            guids["ref"],
+            str(libs[controller]),
+            guids["ctrl"],
+            str(libs["PiezoAxis"]),
+            guids["plant"],
+            vrs,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-4000:]
     assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
     rows = [[float(x) for x in line.split()] for line in r.stdout.splitlines()]
@@ -777,18 +903,36 @@ def test_c_host_under_sanitizers_runs_the_loop_with_an_empty_environment(san_hos
     assert max(abs(row[3]) for row in rows) > 1.0  # the plant did move
 
 
-@pytest.mark.parametrize("runs", [pytest.param(5, id="5"),
-                                  pytest.param(100, id="100", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "runs", [pytest.param(5, id="5"), pytest.param(100, id="100", marks=pytest.mark.slow)]
+)
 def test_host_processes_exit_cleanly(san_host, runs):
     """Every host process ends with status 0 (the pythonfmu FMUs abort at exit now and then)."""
     exe, libs = san_host
     models = {"ref": "ScanReference", "ctrl": "PidController", "plant": "PiezoAxis"}
     guids = {k: NativeLib(native_fmu(m)).guid for k, m in models.items()}
     vrs = ",".join(str(NativeLib(native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
-    codes = [subprocess.run(["env", "-i", str(exe), "40", repr(H), str(libs["ScanReference"]), guids["ref"],
-                             str(libs["PidController"]), guids["ctrl"], str(libs["PiezoAxis"]),
-                             guids["plant"], vrs], capture_output=True, timeout=120).returncode
-             for _ in range(runs)]
+    codes = [
+        subprocess.run(
+            [
+                "env",
+                "-i",
+                str(exe),
+                "40",
+                repr(H),
+                str(libs["ScanReference"]),
+                guids["ref"],
+                str(libs["PidController"]),
+                guids["ctrl"],
+                str(libs["PiezoAxis"]),
+                guids["plant"],
+                vrs,
+            ],
+            capture_output=True,
+            timeout=120,
+        ).returncode
+        for _ in range(runs)
+    ]
     assert codes == [0] * runs
 
 
@@ -798,8 +942,9 @@ JACOBI_PID = {"KP": 1.5 * 0.6, "KI": 6500.0 * 0.6, "KD": 5e-4 * 0.6}  # see test
 
 
 @pytest.mark.parametrize("importer", ["libcosim", "ecos"])
-@pytest.mark.parametrize("controller", ["GfntsmcController", "LhosmcController", "PpfiController",
-                                        "PidController"])
+@pytest.mark.parametrize(
+    "controller", ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
+)
 def test_native_loops_under_libcosim_and_ecos_agree_with_our_master(importer, controller):
     """Both importers couple in Jacobi order; our master runs the same loop the same way.
     1e-9 um: what may differ is the time each passes to fmi2DoStep (integer ns, an
@@ -817,8 +962,9 @@ def test_native_loops_under_libcosim_and_ecos_agree_with_our_master(importer, co
     except importlib.metadata.PackageNotFoundError:
         pytest.skip(f"{dist} is not installed")
     native_fmu(controller)
-    comps, conns = closed_loop(native_dir(), controller,
-                               ctrl_params=JACOBI_PID if controller == "PidController" else None)
+    comps, conns = closed_loop(
+        native_dir(), controller, ctrl_params=JACOBI_PID if controller == "PidController" else None
+    )
     comps = {k: (str(p), v) for k, (p, v) in comps.items()}
     record = ["plant.y", "ctrl.u"]
     res = cosimulate(comps, conns, 0.0, IMPORTER_N * H, H, record, coupling="jacobi")

@@ -24,8 +24,14 @@ import pytest
 from native_helpers import native_fmu
 from san_build import build_all, build_sanitized, guid, run_harness
 
-MODELS = ["PiezoAxis", "ScanReference", "GfntsmcController", "LhosmcController", "PpfiController",
-          "PidController"]
+MODELS = [
+    "PiezoAxis",
+    "ScanReference",
+    "GfntsmcController",
+    "LhosmcController",
+    "PpfiController",
+    "PidController",
+]
 ROUNDS = 30  # lifecycles per thread and library: 4 x 30 x 6 in all, a few seconds under ASan
 
 # a table that knows every pointer: what the glue did before it had one
@@ -53,7 +59,7 @@ def test_every_native_fmu_refuses_pointers_it_does_not_know_unread(sanitized):
     out = r.stdout + r.stderr
     assert "AddressSanitizer" not in out and "runtime error" not in out, out[-6000:]
     assert r.returncode == 0, out[-6000:]
-    assert [line.endswith(": ok") for line in r.stdout.splitlines()[:len(MODELS)]] == [True] * len(MODELS)
+    assert [line.endswith(": ok") for line in r.stdout.splitlines()[: len(MODELS)]] == [True] * len(MODELS)
     m = re.search(r"cases (\d+) failures (\d+) outstanding (-?\d+)", r.stdout)
     assert m, r.stdout
     cases, failures, outstanding = map(int, m.groups())
@@ -68,8 +74,10 @@ def test_the_harness_finds_reads_of_unknown_pointers(sanitized):
     """With a table that knows everything, the first freed instance is read: ASan reports
     a heap-use-after-free and the host dies (the harness is not blind)."""
     exe, libs, tmp = sanitized
-    broken = (build_sanitized(native_fmu("PidController"), tmp / "broken", {"handles.c": ALL_KNOWN}),
-              guid(native_fmu("PidController")))
+    broken = (
+        build_sanitized(native_fmu("PidController"), tmp / "broken", {"handles.c": ALL_KNOWN}),
+        guid(native_fmu("PidController")),
+    )
     r = run_harness(exe, [broken, libs[MODELS.index("ScanReference")]], rounds=1)
     assert r.returncode != 0
     report = [x for x in r.stderr.splitlines() if "ERROR: AddressSanitizer" in x]

@@ -25,8 +25,22 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from step_latency import CONTROLLERS, build_probe, fmu_library, probe  # noqa: E402
 
-ALLOCATORS = {"malloc", "calloc", "realloc", "free", "posix_memalign", "aligned_alloc", "memalign", "valloc",
-              "pvalloc", "reallocarray", "strdup", "strndup", "_Znwm", "_Znam"}
+ALLOCATORS = {
+    "malloc",
+    "calloc",
+    "realloc",
+    "free",
+    "posix_memalign",
+    "aligned_alloc",
+    "memalign",
+    "valloc",
+    "pvalloc",
+    "reallocarray",
+    "strdup",
+    "strndup",
+    "_Znwm",
+    "_Znam",
+}
 
 pytestmark = pytest.mark.fmu
 

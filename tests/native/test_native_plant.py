@@ -89,9 +89,26 @@ def lib(tmp_path_factory):
         pytest.skip("no C compiler (gcc) on this machine")
     out = tmp_path_factory.mktemp("native_common") / "libcommon.so"
     src = [str(COMMON / f) for f in ("numerics.c", "boucwen.c", "feedforward.c")]
-    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-DNANOPOS_EXPORT_ALL", "-o", str(out), *src, "-lm"], check=True, capture_output=True,
-                   text=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            "-DNANOPOS_EXPORT_ALL",
+            "-o",
+            str(out),
+            *src,
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     L = C.CDLL(str(out))
     for name in ("cplx_mul", "cplx_div", "cplx_div_np", "cplx_exp"):
         f = getattr(L, name)
@@ -145,7 +162,9 @@ def test_complex_scalars_are_cpython_and_numpy_bit_for_bit(lib):
         x = float(rng.normal() * 10.0 ** rng.integers(-6, 6))
         assert _bits(_py(lib.cplx_mul(_cx(a), _cx(b)))) == _bits(a * b)
         assert _bits(_py(lib.cplx_div(_cx(a), _cx(b)))) == _bits(a / b)
-        assert _bits(_py(lib.cplx_div_np(_cx(a), _cx(b)))) == _bits(complex(np.complex128(a) / np.complex128(b)))
+        assert _bits(_py(lib.cplx_div_np(_cx(a), _cx(b)))) == _bits(
+            complex(np.complex128(a) / np.complex128(b))
+        )
         assert _bits(_py(lib.cplx_scale(_cx(a), x))) == _bits(a * x)
         e = complex(a.real * 1e-6, a.imag)  # keep exp(re) finite
         assert _bits(_py(lib.cplx_exp(_cx(e)))) == _bits(cmath.exp(e))
@@ -153,8 +172,26 @@ def test_complex_scalars_are_cpython_and_numpy_bit_for_bit(lib):
 
 def test_num_repr_is_python_repr(lib):
     rng = np.random.default_rng(4)
-    vals = [0.0, -0.0, 1.0, 5.0, 3.2, 1e-05, 1e-4, 0.0001234, 1e16, 1.5e16, 123456789012345.6, 1e300,
-            -2.5e-300, 5e-324, float("inf"), float("-inf"), float("nan"), 0.1 + 0.2]
+    vals = [
+        0.0,
+        -0.0,
+        1.0,
+        5.0,
+        3.2,
+        1e-05,
+        1e-4,
+        0.0001234,
+        1e16,
+        1.5e16,
+        123456789012345.6,
+        1e300,
+        -2.5e-300,
+        5e-324,
+        float("inf"),
+        float("-inf"),
+        float("nan"),
+        0.1 + 0.2,
+    ]
     vals += list(rng.normal(0, 1, 300) * 10.0 ** rng.integers(-30, 30, 300))
     buf = C.create_string_buffer(64)
     for v in vals:
@@ -273,8 +310,12 @@ def test_zoh_of_the_plant_realisation(lib):
     n = len(B)
     for h in (1e-6, 5e-5, 2e-4, 1e-3):
         Phi, Gam = np.zeros((n, n)), np.zeros(n)
-        assert lib.zoh_discretise(n, 1, _ptr(np.ascontiguousarray(A)), _ptr(np.ascontiguousarray(B)), h,
-                                  _ptr(Phi), _ptr(Gam)) == 0
+        assert (
+            lib.zoh_discretise(
+                n, 1, _ptr(np.ascontiguousarray(A)), _ptr(np.ascontiguousarray(B)), h, _ptr(Phi), _ptr(Gam)
+            )
+            == 0
+        )
         P0, G0 = ax.discretise(h)
         assert np.abs(Phi - P0).max() <= 1e-13 * max(1.0, np.abs(P0).max())
         assert np.abs(Gam - G0).max() <= 1e-13 * np.abs(G0).max()
@@ -310,8 +351,14 @@ def test_dare_matches_scipy_on_the_observer(lib, n_modes, delay, delay_steps):
 
 
 # -- Bouc-Wen
-BW_CASES = [BoucWenParams(), BoucWenParams(a2=0.3, a3=0.3), BoucWenParams(a2=0.05, a3=0.05),
-            BoucWenParams(a1=0.0), BoucWenParams(a2=-0.2, a3=0.3), BoucWenParams(d=2.0, a1=0.7, a2=0.1, a3=0.9)]
+BW_CASES = [
+    BoucWenParams(),
+    BoucWenParams(a2=0.3, a3=0.3),
+    BoucWenParams(a2=0.05, a3=0.05),
+    BoucWenParams(a1=0.0),
+    BoucWenParams(a2=-0.2, a3=0.3),
+    BoucWenParams(d=2.0, a1=0.7, a2=0.1, a3=0.9),
+]
 
 
 def _bw_model(lib, p: BoucWenParams) -> BwModel:
@@ -340,12 +387,15 @@ def test_bw_move_a2_equal_a3_crossing(lib, h0, du):
     assert math.isfinite(got) and got == bw_move(h0, du, p)
 
 
-@pytest.mark.parametrize("kw,text", [
-    (dict(d=0.0), "Bouc-Wen parameter d = 0.0 must be > 0"),
-    (dict(a1=-1.0), "Bouc-Wen parameter a1 = -1.0 must be >= 0"),
-    (dict(a2=-0.6, a3=0.0), "Bouc-Wen parameters a2 + a3 = -0.6 must be > 0 (otherwise h is unbounded)"),
-    (dict(d=float("inf")), "Bouc-Wen parameter d = inf is not finite"),
-])
+@pytest.mark.parametrize(
+    "kw,text",
+    [
+        (dict(d=0.0), "Bouc-Wen parameter d = 0.0 must be > 0"),
+        (dict(a1=-1.0), "Bouc-Wen parameter a1 = -1.0 must be >= 0"),
+        (dict(a2=-0.6, a3=0.0), "Bouc-Wen parameters a2 + a3 = -0.6 must be > 0 (otherwise h is unbounded)"),
+        (dict(d=float("inf")), "Bouc-Wen parameter d = inf is not finite"),
+    ],
+)
 def test_bw_params_refused_like_python(lib, kw, text):
     vals = {"d": 3.2, "a1": 1.3, "a2": 0.6, "a3": 0.05, **kw}
     with pytest.raises(ValueError) as exc:
@@ -355,9 +405,16 @@ def test_bw_params_refused_like_python(lib, kw, text):
     assert msg.value.decode() == str(exc.value) == text
 
 
-@pytest.mark.parametrize("p,u_max", [(BoucWenParams(), 10.0), (BoucWenParams(a2=0.3, a3=0.3), 3.0),
-                                     (BoucWenParams(d=2.5, a1=1.0), 5.0), (BoucWenParams(a1=0.0), 10.0)],
-                         ids=str)
+@pytest.mark.parametrize(
+    "p,u_max",
+    [
+        (BoucWenParams(), 10.0),
+        (BoucWenParams(a2=0.3, a3=0.3), 3.0),
+        (BoucWenParams(d=2.5, a1=1.0), 5.0),
+        (BoucWenParams(a1=0.0), 10.0),
+    ],
+    ids=str,
+)
 def test_feedforward_bit_for_bit(lib, p, u_max):
     """ibw_command_apply vs InverseBoucWen.command_apply: u, the clamped u, H and
     the model state, every call; ibw_command leaves the state alone."""
@@ -403,9 +460,22 @@ def native_plant(fmu_dir, tmp_path_factory):
     if shutil.which("gcc") is None:
         pytest.skip("no C compiler (gcc) on this machine")
     dest = tmp_path_factory.mktemp("native_fmus")
-    r = subprocess.run([sys.executable, str(NATIVE / "build_native.py"), "--src", str(fmu_dir),
-                        "--dest", str(dest), "--only", "PiezoAxis", "--platforms", "linux64"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(NATIVE / "build_native.py"),
+            "--src",
+            str(fmu_dir),
+            "--dest",
+            str(dest),
+            "--only",
+            "PiezoAxis",
+            "--platforms",
+            "linux64",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     return dest / "PiezoAxis.fmu"
 
@@ -476,12 +546,15 @@ def _compare(fa: FmuInstance, step_b, rows):
     return worst, ybig
 
 
-@pytest.mark.parametrize("params", CASES, ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "default")
+@pytest.mark.parametrize(
+    "params", CASES, ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "default"
+)
 def test_native_vs_pythonfmu(native_plant, python_plant, params):
     rows = _inputs(3000, seed=len(str(params)))
     fa = FmuInstance(native_plant, "native", params)
     fb = FmuInstance(python_plant, "python", params)
     try:
+
         def step_b(u, dist, h, t=[0.0]):  # noqa: B006 - t: the closure's own clock, one list per call of the test
             fb.set("u", u)
             fb.set("disturbance", dist)
@@ -522,6 +595,7 @@ def test_step_size_cache_tolerance(native_plant):
     """h within 1e-12 relative of the cached h reuses the discretisation (the
     documented tolerance), a larger change rebuilds it: stepping 1000 times with
     h (1 + 1e-13) equals stepping with h exactly, with h (1 + 1e-9) it does not."""
+
     def run(hh):
         f = FmuInstance(native_plant, "cache", {})
         try:
@@ -542,12 +616,15 @@ def _native_log_text(f: FmuInstance) -> str:
     return " | ".join(m for _, m in f.logs)
 
 
-@pytest.mark.parametrize("params,text", [
-    (dict(a2=-0.6, a3=0.0), "Bouc-Wen parameters a2 + a3 = -0.6 must be > 0"),
-    (dict(a1=1.0, a2=0.5, a3=-0.5), "a2 + a3 = 0.0 must be > 0"),
-    (dict(eps=-0.5), "eps = -0.5 makes the plant unstable"),
-    (dict(f2=716.0, zeta2=0.02), "repeated poles"),
-])
+@pytest.mark.parametrize(
+    "params,text",
+    [
+        (dict(a2=-0.6, a3=0.0), "Bouc-Wen parameters a2 + a3 = -0.6 must be > 0"),
+        (dict(a1=1.0, a2=0.5, a3=-0.5), "a2 + a3 = 0.0 must be > 0"),
+        (dict(eps=-0.5), "eps = -0.5 makes the plant unstable"),
+        (dict(f2=716.0, zeta2=0.02), "repeated poles"),
+    ],
+)
 def test_parameters_refused_at_initialisation(native_plant, python_plant, params, text):
     """What only initialisation can check (combinations, stability, overflow):
     fmi2ExitInitializationMode fails with a message naming the parameter and value."""
@@ -561,11 +638,14 @@ def test_parameters_refused_at_initialisation(native_plant, python_plant, params
         assert text in str(exc_py.value)
 
 
-@pytest.mark.parametrize("params,text", [
-    (dict(f4=1e200), "parameter f4 = 1e+200: must be in (0.0, 10000000.0]"),
-    (dict(tau=1e-300), "parameter tau = 1e-300: must be 0 or in [1e-09, 0.01]"),
-    (dict(d=1e308, u_max=1e10), "parameter d = 1e+308: must be in (0.0, 1000.0]"),
-])
+@pytest.mark.parametrize(
+    "params,text",
+    [
+        (dict(f4=1e200), "parameter f4 = 1e+200: must be in (0.0, 10000000.0]"),
+        (dict(tau=1e-300), "parameter tau = 1e-300: must be 0 or in [1e-09, 0.01]"),
+        (dict(d=1e308, u_max=1e10), "parameter d = 1e+308: must be in (0.0, 1000.0]"),
+    ],
+)
 def test_overflowing_parameters_are_refused_where_set(native_plant, python_plant, params, text):
     """Values that would overflow the model at initialisation (a 1e200 Hz mode, a
     1e-300 s delay, H = d u_max beyond the doubles) lie outside the declared ranges:
@@ -576,11 +656,22 @@ def test_overflowing_parameters_are_refused_where_set(native_plant, python_plant
         assert text in str(exc.value), (plant, str(exc.value))
 
 
-@pytest.mark.parametrize("name,value,text", [
-    ("f1", -1.0, "f1"), ("zeta3", 0.0, "zeta3"), ("eps", -1.0, "eps"), ("tau", -1e-6, "tau"),
-    ("noise_std", -0.1, "noise_std"), ("sensor_gain", 0.0, "sensor_gain"), ("u_max", -1.0, "u_max"),
-    ("d", 0.0, "d"), ("a1", -0.1, "a1"), ("g2", float("nan"), "g2"), ("noise_seed", -3, "noise_seed"),
-])
+@pytest.mark.parametrize(
+    "name,value,text",
+    [
+        ("f1", -1.0, "f1"),
+        ("zeta3", 0.0, "zeta3"),
+        ("eps", -1.0, "eps"),
+        ("tau", -1e-6, "tau"),
+        ("noise_std", -0.1, "noise_std"),
+        ("sensor_gain", 0.0, "sensor_gain"),
+        ("u_max", -1.0, "u_max"),
+        ("d", 0.0, "d"),
+        ("a1", -0.1, "a1"),
+        ("g2", float("nan"), "g2"),
+        ("noise_seed", -3, "noise_seed"),
+    ],
+)
 def test_parameters_refused_when_set(native_plant, name, value, text):
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_plant, "bad", {name: value})
@@ -706,9 +797,26 @@ def noise_lib(tmp_path_factory):
     if shutil.which("gcc") is None:
         pytest.skip("no C compiler (gcc) on this machine")
     out = tmp_path_factory.mktemp("native_noise") / "libnoise.so"
-    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-DNANOPOS_EXPORT_ALL", "-o", str(out), str(COMMON / "noise.c"), "-lm"], check=True,
-                   capture_output=True, text=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            "-DNANOPOS_EXPORT_ALL",
+            "-o",
+            str(out),
+            str(COMMON / "noise.c"),
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     L = C.CDLL(str(out))
     L.noise_seed.argtypes = [C.POINTER(NoisePcg), C.c_uint64]
     L.noise_tables.argtypes = [C.POINTER(NoiseTables)]
@@ -808,9 +916,25 @@ def mismatch_runs(fmu_dir, native_plant):
     import json
     import os
 
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests" / "helpers"), str(ROOT)]))
-    r = subprocess.run([sys.executable, "-c", _MISMATCH_RUNNER, str(ROOT), str(fmu_dir), str(native_plant),
-                        str(MISMATCH_STEPS)], capture_output=True, text=True, env=env, timeout=1800)
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests" / "helpers"), str(ROOT)]),
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _MISMATCH_RUNNER,
+            str(ROOT),
+            str(fmu_dir),
+            str(native_plant),
+            str(MISMATCH_STEPS),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=1800,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -851,10 +975,17 @@ def test_random_plants_vs_core(native_plant):
     for trial in range(60):
         kw = {f"f{i}": float(rng.uniform(300, 10000)) for i in range(1, 5)}
         kw.update({f"zeta{i}": float(rng.uniform(0.005, 0.5)) for i in range(1, 5)})
-        kw.update(g1=float(rng.uniform(-0.5, 1.5)), g2=float(rng.uniform(-0.5, 1)), g3=float(rng.uniform(0, 1)),
-                  g4=float(rng.choice([0.0, 0.01])), tau=float(rng.choice([0.0, rng.uniform(1e-6, 2e-4)])),
-                  eps=float(rng.uniform(-0.3, 0.5)), hysteresis=bool(rng.random() < 0.5),
-                  noise_std=float(rng.choice([0.0, 1e-3])), noise_seed=int(rng.integers(0, 1000)))
+        kw.update(
+            g1=float(rng.uniform(-0.5, 1.5)),
+            g2=float(rng.uniform(-0.5, 1)),
+            g3=float(rng.uniform(0, 1)),
+            g4=float(rng.choice([0.0, 0.01])),
+            tau=float(rng.choice([0.0, rng.uniform(1e-6, 2e-4)])),
+            eps=float(rng.uniform(-0.3, 0.5)),
+            hysteresis=bool(rng.random() < 0.5),
+            noise_std=float(rng.choice([0.0, 1e-3])),
+            noise_seed=int(rng.integers(0, 1000)),
+        )
         try:
             core = PiezoAxisPlant.from_params(**kw)
         except ValueError:

@@ -58,8 +58,24 @@ def cjets(tmp_path_factory):
     if cc is None:
         pytest.skip("no C compiler")
     so = tmp_path_factory.mktemp("jets") / "libjets.so"
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-DNANOPOS_EXPORT_ALL", str(COMMON / "jets.c"), "-o", str(so), "-lm"], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            "-DNANOPOS_EXPORT_ALL",
+            str(COMMON / "jets.c"),
+            "-o",
+            str(so),
+            "-lm",
+        ],
+        check=True,
+    )
     lib = ctypes.CDLL(str(so))
     D = ctypes.POINTER(ctypes.c_double)
     lib.jet_spow.argtypes = [D, ctypes.c_double, D, ctypes.c_int, ctypes.c_int]
@@ -210,22 +226,31 @@ def guard_of(message):
 NOISY = PlantParams(noise_std=2e-4, noise_seed=4)  # 1 nm sensor noise: inputs not smooth
 
 
-@pytest.mark.parametrize("model,params,f,steps,plant", [
-    ("GfntsmcController", {}, 50.0, 4000, None),                      # tuned preset (default)
-    ("GfntsmcController", {}, 200.0, 2000, NOISY),
-    ("GfntsmcController", {"feedforward": False}, 100.0, 2000, None),
-    ("LhosmcController", {}, 50.0, 4000, None),
-    ("LhosmcController", {}, 200.0, 2000, NOISY),
-    ("LhosmcController", {"feedforward": False}, 100.0, 2000, None),
-    # general design order: n = 3 (lag, exponents p7/q7, p8/q8 with a non-default p8),
-    # n = 4 (Pade, p6..p8), n = 6 (two modes and the Pade factor: a 4th-order inverse filter)
-    ("GfntsmcController", {"design_delay": 1, "p8": 19, "alpha": 0.5, "feedforward": False}, 100.0, 2000, None),
-    ("GfntsmcController", {"design_delay": 2}, 50.0, 2000, None),
-    ("GfntsmcController", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}, 50.0, 2000, NOISY),
-    ("LhosmcController", {"design_delay": 1}, 50.0, 2000, None),
-    ("LhosmcController", {"design_modes": 2, "design_delay": 1, "delay_steps": 0}, 50.0, 2000, None),
-    ("LhosmcController", {"design_modes": 4, "design_delay": 2}, 50.0, 2000, None),  # n = 10
-])
+@pytest.mark.parametrize(
+    "model,params,f,steps,plant",
+    [
+        ("GfntsmcController", {}, 50.0, 4000, None),  # tuned preset (default)
+        ("GfntsmcController", {}, 200.0, 2000, NOISY),
+        ("GfntsmcController", {"feedforward": False}, 100.0, 2000, None),
+        ("LhosmcController", {}, 50.0, 4000, None),
+        ("LhosmcController", {}, 200.0, 2000, NOISY),
+        ("LhosmcController", {"feedforward": False}, 100.0, 2000, None),
+        # general design order: n = 3 (lag, exponents p7/q7, p8/q8 with a non-default p8),
+        # n = 4 (Pade, p6..p8), n = 6 (two modes and the Pade factor: a 4th-order inverse filter)
+        (
+            "GfntsmcController",
+            {"design_delay": 1, "p8": 19, "alpha": 0.5, "feedforward": False},
+            100.0,
+            2000,
+            None,
+        ),
+        ("GfntsmcController", {"design_delay": 2}, 50.0, 2000, None),
+        ("GfntsmcController", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}, 50.0, 2000, NOISY),
+        ("LhosmcController", {"design_delay": 1}, 50.0, 2000, None),
+        ("LhosmcController", {"design_modes": 2, "design_delay": 1, "delay_steps": 0}, 50.0, 2000, None),
+        ("LhosmcController", {"design_modes": 4, "design_delay": 2}, 50.0, 2000, None),  # n = 10
+    ],
+)
 def test_closed_loop_matches_the_pythonfmu_twin(fmu_dir, native_dir, model, params, f, steps, plant):
     outputs = GF_OUT if model == "GfntsmcController" else LH_OUT
     rows_py, err_py = closed_loop(fmu_dir / f"{model}.fmu", params, steps, f, outputs, plant)
@@ -236,12 +261,15 @@ def test_closed_loop_matches_the_pythonfmu_twin(fmu_dir, native_dir, model, para
         assert any(r[2] != 0.0 for r in rows_c)
 
 
-@pytest.mark.parametrize("model,params", [
-    ("GfntsmcController", {"preset": 1}),                      # the paper's Sec. 4.1 set, n = 10
-    ("GfntsmcController", {"design_modes": 3}),                # n = 6 without delay model: s_4 guard
-    ("GfntsmcController", {"design_modes": 2, "design_delay": 1}),
-    ("LhosmcController", {"design_modes": 2}),
-])
+@pytest.mark.parametrize(
+    "model,params",
+    [
+        ("GfntsmcController", {"preset": 1}),  # the paper's Sec. 4.1 set, n = 10
+        ("GfntsmcController", {"design_modes": 3}),  # n = 6 without delay model: s_4 guard
+        ("GfntsmcController", {"design_modes": 2, "design_delay": 1}),
+        ("LhosmcController", {"design_modes": 2}),
+    ],
+)
 def test_diverging_designs_diverge_the_same_way(fmu_dir, native_dir, model, params):
     """Same guard, same step; the native FMU answers fmi2Error with the guard's message and
     never returns a non-finite output with fmi2OK (closed_loop checks every output)."""
@@ -310,32 +338,44 @@ def test_jittered_h_matches_the_pythonfmu_twin(fmu_dir, native_dir):
     results agree to the bar."""
     jitter = [H * (1.0 + d * 2.2e-16) for d in (0, 1, -1, 2, -2, 3)]
     for model, outputs in (("GfntsmcController", GF_OUT), ("LhosmcController", LH_OUT)):
-        rows = [closed_loop(d / f"{model}.fmu", {}, 1000, 100.0, outputs,
-                            h_of=lambda k: jitter[k % len(jitter)]) for d in (fmu_dir, native_dir)]
+        rows = [
+            closed_loop(d / f"{model}.fmu", {}, 1000, 100.0, outputs, h_of=lambda k: jitter[k % len(jitter)])
+            for d in (fmu_dir, native_dir)
+        ]
         assert rows[0][1] is None and rows[1][1] is None
         compare(rows[0][0], rows[1][0], outputs)
 
 
-@pytest.mark.parametrize("model,params,words", [
-    ("GfntsmcController", {"lam1": 5, "lam2": 3}, "lam1/lam2 = 5/3"),
-    ("GfntsmcController", {"lam3": 7, "lam4": 9}, "lam3/lam4 = 7/9"),
-    ("GfntsmcController", {"p8": 27}, "p8/q8 = 27/13"),                     # 2.08 not in (1, 2)
-    ("GfntsmcController", {"design_delay": 1, "p7": 25}, "p7/q7 = 25/13"),  # n = 3: s_0 needs (2, 3)
-    ("GfntsmcController", {"a2": -0.05, "a3": 0.05}, "a2"),                 # a2 + a3 > 0
-    ("LhosmcController", {"a2": -0.05, "a3": 0.05}, "a2"),
-])
+@pytest.mark.parametrize(
+    "model,params,words",
+    [
+        ("GfntsmcController", {"lam1": 5, "lam2": 3}, "lam1/lam2 = 5/3"),
+        ("GfntsmcController", {"lam3": 7, "lam4": 9}, "lam3/lam4 = 7/9"),
+        ("GfntsmcController", {"p8": 27}, "p8/q8 = 27/13"),  # 2.08 not in (1, 2)
+        ("GfntsmcController", {"design_delay": 1, "p7": 25}, "p7/q7 = 25/13"),  # n = 3: s_0 needs (2, 3)
+        ("GfntsmcController", {"a2": -0.05, "a3": 0.05}, "a2"),  # a2 + a3 > 0
+        ("LhosmcController", {"a2": -0.05, "a3": 0.05}, "a2"),
+    ],
+)
 def test_parameter_relations_are_checked_at_initialisation(native_dir, model, params, words):
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_dir / f"{model}.fmu", "bad", params)
     assert words in str(exc.value)
 
 
-@pytest.mark.parametrize("model,name,value", [
-    ("GfntsmcController", "preset", 3), ("GfntsmcController", "alpha", 0.0),
-    ("GfntsmcController", "q3", 4), ("GfntsmcController", "kf_r", -1.0),
-    ("GfntsmcController", "design_modes", 5), ("LhosmcController", "bl", 0.0),
-    ("LhosmcController", "k_sw", -1.0), ("LhosmcController", "delay_steps", 2),
-])
+@pytest.mark.parametrize(
+    "model,name,value",
+    [
+        ("GfntsmcController", "preset", 3),
+        ("GfntsmcController", "alpha", 0.0),
+        ("GfntsmcController", "q3", 4),
+        ("GfntsmcController", "kf_r", -1.0),
+        ("GfntsmcController", "design_modes", 5),
+        ("LhosmcController", "bl", 0.0),
+        ("LhosmcController", "k_sw", -1.0),
+        ("LhosmcController", "delay_steps", 2),
+    ],
+)
 def test_bad_parameter_values_are_errors_naming_them(native_dir, model, name, value):
     with pytest.raises(FmiError) as exc:
         FmuInstance(native_dir / f"{model}.fmu", "bad", {name: value})
@@ -356,9 +396,23 @@ def _stress_binary(native_dir, model, tmp_path, flags):
                 (src / Path(n).name).parent.mkdir(parents=True, exist_ok=True)
                 (src / Path(n).name).write_bytes(z.read(n))
     exe = tmp_path / "stress"
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *flags, f"-I{src}",
-                    *map(str, sorted(src.glob("*.c"))), str(ROOT / "tests" / "native" / "native_smc_stress.c"),
-                    "-lm", "-o", str(exe)], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *flags,
+            f"-I{src}",
+            *map(str, sorted(src.glob("*.c"))),
+            str(ROOT / "tests" / "native" / "native_smc_stress.c"),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     return exe
 
 
@@ -367,8 +421,12 @@ def test_shipped_sources_under_address_and_undefined_sanitizers(native_dir, mode
     """Every design order, the paper preset, jittered and changed h, bad step sizes and the
     divergence guards: no sanitizer report, no OK with a non-finite output, a failing step
     leaves the model struct unchanged (native_smc_stress.c)."""
-    exe = _stress_binary(native_dir, model, tmp_path,
-                         ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"])
+    exe = _stress_binary(
+        native_dir,
+        model,
+        tmp_path,
+        ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"],
+    )
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "ran to the end" in run.stdout and "divergence guard" in run.stdout  # both paths taken
@@ -380,21 +438,44 @@ def test_shipped_sources_under_valgrind(native_dir, model, tmp_path):
     if vg is None:
         pytest.skip("valgrind not installed")
     exe = _stress_binary(native_dir, model, tmp_path, ["-O2", "-g"])
-    run = subprocess.run([vg, "-q", "--error-exitcode=9", "--leak-check=full", str(exe)],
-                         capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [vg, "-q", "--error-exitcode=9", "--leak-check=full", str(exe)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
 
 
 # ---- every parameter honoured, FMU state --------------------------------------------------
 OFF_DEFAULT = {
-    "GfntsmcController": {"alpha": 0.3, "beta": 1.0 / (2.0 * math.pi * 1800.0), "p8": 23, "q8": 13,
-                          "phi1": 2.0 * math.pi * 1300.0, "phi2": 60.0, "phi3": 300.0,
-                          "lam1": 1, "lam2": 3, "lam3": 5, "lam4": 3},
-    "LhosmcController": {"beta": 1.0 / (2.0 * math.pi * 1800.0), "phi1": 7000.0, "k_sw": 1500.0,
-                         "bl": 0.5},
+    "GfntsmcController": {
+        "alpha": 0.3,
+        "beta": 1.0 / (2.0 * math.pi * 1800.0),
+        "p8": 23,
+        "q8": 13,
+        "phi1": 2.0 * math.pi * 1300.0,
+        "phi2": 60.0,
+        "phi3": 300.0,
+        "lam1": 1,
+        "lam2": 3,
+        "lam3": 5,
+        "lam4": 3,
+    },
+    "LhosmcController": {"beta": 1.0 / (2.0 * math.pi * 1800.0), "phi1": 7000.0, "k_sw": 1500.0, "bl": 0.5},
 }
-OFF_COMMON = {"e_scale": 0.5, "kf_qv": 0.02, "kf_qw": 0.004, "kf_r": 0.05, "sensor_gain": 4.8,
-              "d": 3.0, "a1": 1.2, "a2": 0.5, "a3": 0.07, "u_max": 8.0}
+OFF_COMMON = {
+    "e_scale": 0.5,
+    "kf_qv": 0.02,
+    "kf_qw": 0.004,
+    "kf_r": 0.05,
+    "sensor_gain": 4.8,
+    "d": 3.0,
+    "a1": 1.2,
+    "a2": 0.5,
+    "a3": 0.07,
+    "u_max": 8.0,
+}
 
 
 @pytest.mark.parametrize("model", ["GfntsmcController", "LhosmcController"])
@@ -418,10 +499,14 @@ def test_fmu_state_round_trip_is_bit_exact(native_dir, model):
     bit for bit (the observer, the inverse filter -- n = 6, a 4th-order 1/B~ --, the
     Bouc-Wen copy and the step-size cache are all in the state)."""
     outputs = GF_OUT if model == "GfntsmcController" else LH_OUT
-    with FmuInstance(native_dir / f"{model}.fmu", "state", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}) as f:
+    with FmuInstance(
+        native_dir / f"{model}.fmu", "state", {"design_modes": 2, "design_delay": 2, "delay_steps": 0}
+    ) as f:
+
         def run(k0, steps):  # a tracking sensor with an error
-            return open_loop(f, k0, steps, 100.0, lambda k, yr: (yr + 0.05 * math.sin(0.01 * k)) / 5.0,
-                             outputs)
+            return open_loop(
+                f, k0, steps, 100.0, lambda k, yr: (yr + 0.05 * math.sin(0.01 * k)) / 5.0, outputs
+            )
 
         run(0, 500)
         fmu = f.fmu
@@ -462,17 +547,34 @@ def _build_law_lib(native_dir, model, tmp_path):
     law = "gf_law" if model == "GfntsmcController" else "lh_law"
     so = tmp_path / "liblaw.so"
     c_files = [str(p) for p in sorted(src.glob("*.c")) if p.name != "model.c"]
-    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    f"-DLAW={law}", f"-DMODEL_STRUCT={model}", f"-I{src}", *c_files,
-                    str(ROOT / "tests" / "native" / "native_smc_law.c"), "-lm", "-o", str(so)], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            f"-DLAW={law}",
+            f"-DMODEL_STRUCT={model}",
+            f"-I{src}",
+            *c_files,
+            str(ROOT / "tests" / "native" / "native_smc_law.c"),
+            "-lm",
+            "-o",
+            str(so),
+        ],
+        check=True,
+    )
     lib = ctypes.CDLL(str(so))
     D = ctypes.POINTER(ctypes.c_double)
     lib.shim_new.restype = ctypes.c_void_p
     lib.shim_set.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_double]
     lib.shim_init.argtypes = [ctypes.c_void_p]
     lib.shim_n.argtypes = [ctypes.c_void_p]
-    lib.shim_law.argtypes = [ctypes.c_void_p, D, ctypes.c_double, ctypes.c_double, D, D, D,
-                             ctypes.c_char_p]
+    lib.shim_law.argtypes = [ctypes.c_void_p, D, ctypes.c_double, ctypes.c_double, D, D, D, ctypes.c_char_p]
     lib.shim_a.argtypes = [ctypes.c_void_p, D]
     return lib
 
@@ -484,12 +586,25 @@ def _c_design_a(lib, m, n):
 
 
 LAW_DESIGNS = {
-    "GfntsmcController": [{}, {"design_delay": 1}, {"design_delay": 2}, {"design_modes": 2, "design_delay": 1},
-                          {"design_modes": 2, "design_delay": 2}, {"design_modes": 4, "design_delay": 2},
-                          {"preset": 1}, {"p8": 23, "q8": 13, "alpha": 1.5}, {"design_delay": 1, "p7": 33, "q7": 13},
-                          {"e_scale": 0.3, "lam1": 1, "lam2": 3, "lam3": 5, "lam4": 3}],
-    "LhosmcController": [{}, {"design_delay": 2}, {"design_modes": 4, "design_delay": 2},
-                         {"e_scale": 0.3, "bl": 0.2, "k_sw": 3000.0}, {"k_sw": 0.0}],
+    "GfntsmcController": [
+        {},
+        {"design_delay": 1},
+        {"design_delay": 2},
+        {"design_modes": 2, "design_delay": 1},
+        {"design_modes": 2, "design_delay": 2},
+        {"design_modes": 4, "design_delay": 2},
+        {"preset": 1},
+        {"p8": 23, "q8": 13, "alpha": 1.5},
+        {"design_delay": 1, "p7": 33, "q7": 13},
+        {"e_scale": 0.3, "lam1": 1, "lam2": 3, "lam3": 5, "lam4": 3},
+    ],
+    "LhosmcController": [
+        {},
+        {"design_delay": 2},
+        {"design_modes": 4, "design_delay": 2},
+        {"e_scale": 0.3, "bl": 0.2, "k_sw": 3000.0},
+        {"k_sw": 0.0},
+    ],
 }
 
 
@@ -593,8 +708,13 @@ def test_observer_and_inverse_filter_match_the_python_design(native_dir, model, 
     from nanopos.control.lhosmc import Lhosmc
 
     lib = _law_lib(native_dir, model, tmp_path)
-    lib.shim_observer.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(ctypes.c_int),
-                                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)]
+    lib.shim_observer.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_double,
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.POINTER(ctypes.c_double),
+    ]
     cls = Gfntsmc if model == "GfntsmcController" else Lhosmc
     worst = {}
     for dm in (1, 2, 3, 4):
@@ -615,12 +735,20 @@ def test_observer_and_inverse_filter_match_the_python_design(native_dir, model, 
                     o, f = core.obs, core.filt
                     assert N == o.N and mf == f.m
                     vals = list(out)
-                    parts = [("F", o.F.ravel(), N * N), ("G", o.G, N), ("C", o.C, N), ("M", o.M, N),
-                             ("Phi", f.Phi.ravel(), mf * mf), ("Gam", f.Gam, mf), ("Cbar", f.Cbar, mf),
-                             ("Dbar", np.array([f.Dbar]), 1), ("btil", core.model.btil, mf + 1)]
+                    parts = [
+                        ("F", o.F.ravel(), N * N),
+                        ("G", o.G, N),
+                        ("C", o.C, N),
+                        ("M", o.M, N),
+                        ("Phi", f.Phi.ravel(), mf * mf),
+                        ("Gam", f.Gam, mf),
+                        ("Cbar", f.Cbar, mf),
+                        ("Dbar", np.array([f.Dbar]), 1),
+                        ("btil", core.model.btil, mf + 1),
+                    ]
                     k = 0
                     for name, ref, size in parts:
-                        got = np.array(vals[k:k + size])
+                        got = np.array(vals[k : k + size])
                         k += size
                         ref = np.asarray(ref, float)
                         if size:

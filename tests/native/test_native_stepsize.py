@@ -93,6 +93,7 @@ def test_smc_near_steps_are_the_known_step_bit_for_bit(model, outputs):
 
 def _refs(n):
     from test_native_smc import triangle
+
     return [triangle(k * H, 100.0) for k in range(n)]
 
 
@@ -101,8 +102,10 @@ def test_smc_twins_agree_with_many_rates(model, outputs):
     """20 rates (more than the 16 kept: the oldest non-design one is dropped and built
     again when it comes back), near steps in between: the twins agree to the bar."""
     hs = _schedule(1500)
-    rows = [closed_loop(p, {}, len(hs), 100.0, outputs, h_of=lambda k: hs[k])
-            for p in (python_fmu(model), native_fmu(model))]
+    rows = [
+        closed_loop(p, {}, len(hs), 100.0, outputs, h_of=lambda k: hs[k])
+        for p in (python_fmu(model), native_fmu(model))
+    ]
     assert rows[0][1] is None and rows[1][1] is None, (rows[0][1], rows[1][1])
     compare(rows[0][0], rows[1][0], outputs)
 

@@ -39,8 +39,14 @@ sys.path.insert(0, str(ROOT / "fmus" / "native"))
 import codegen  # noqa: E402
 
 pytestmark = pytest.mark.fmu
-MODELS = ["PiezoAxis", "ScanReference", "GfntsmcController", "LhosmcController", "PpfiController",
-          "PidController"]
+MODELS = [
+    "PiezoAxis",
+    "ScanReference",
+    "GfntsmcController",
+    "LhosmcController",
+    "PpfiController",
+    "PidController",
+]
 STEPS = 12  # enough for every effect to act (the bench amplifier, the noise, the observers)
 H = 5e-5
 MAX = sys.float_info.max
@@ -63,9 +69,15 @@ def extremes(v) -> list:
         return [False, True]
     if v.type == "Integer":
         lo, hi = I32
-        vals = {"none": [lo, hi], "positive": [1, hi], "nonneg": [0, hi], "odd": [1, hi],
-                "one_of": list(a), "greater": [math.floor(a[0]) + 1 if a else 1, hi],
-                "at_least": [math.ceil(a[0]) if a else 0, hi]}.get(v.check)
+        vals = {
+            "none": [lo, hi],
+            "positive": [1, hi],
+            "nonneg": [0, hi],
+            "odd": [1, hi],
+            "one_of": list(a),
+            "greater": [math.floor(a[0]) + 1 if a else 1, hi],
+            "at_least": [math.ceil(a[0]) if a else 0, hi],
+        }.get(v.check)
         if vals is None:
             vals = [math.ceil(a[0]), math.floor(a[1])] + ([0] if v.check == "zero_or_in_range" else [])
         return sorted({int(x) for x in vals})
@@ -87,8 +99,10 @@ def extremes(v) -> list:
     elif k == "in_range":
         vals = [a[0], a[1]]
     elif k == "interval":
-        vals = [math.nextafter(a[0], math.inf) if a[2] else a[0],
-                math.nextafter(a[1], -math.inf) if a[3] else a[1]]
+        vals = [
+            math.nextafter(a[0], math.inf) if a[2] else a[0],
+            math.nextafter(a[1], -math.inf) if a[3] else a[1],
+        ]
     elif k == "zero_or_in_range":
         vals = [0.0, a[0], a[1]]
     else:  # pragma: no cover
@@ -128,8 +142,11 @@ def _same(a, b) -> bool:
 def everything(raw: Raw) -> tuple[int, list]:
     """(status, every variable's value) as the FMU answers them now."""
     vals = []
-    for typ, fn in (("Real", raw.fmu.getReal), ("Integer", raw.fmu.getInteger),
-                    ("Boolean", raw.fmu.getBoolean)):
+    for typ, fn in (
+        ("Real", raw.fmu.getReal),
+        ("Integer", raw.fmu.getInteger),
+        ("Boolean", raw.fmu.getBoolean),
+    ):
         vrs = [v.valueReference for v in raw.md.modelVariables if v.type == typ]
         if vrs:
             st, got = raw.call(fn, vrs)
@@ -156,13 +173,15 @@ def model_bytes(raw: Raw) -> bytes | None:
         return None
     blob = bytes(raw.fmu.serializeFMUstate(s))
     raw.call(raw.fmu.freeFMUstate, s)
-    return blob[-int.from_bytes(blob[104:112], sys.byteorder):]
+    return blob[-int.from_bytes(blob[104:112], sys.byteorder) :]
 
 
 def inputs_at(raw: Raw, k: int) -> tuple[list[int], list[float]]:
     ins = [v for v in raw.md.modelVariables if v.causality == "input" and v.type == "Real"]
-    return ([v.valueReference for v in ins],
-            [float(v.start or 0.0) + 3.0 * math.sin(0.7 * k + i) for i, v in enumerate(ins)])
+    return (
+        [v.valueReference for v in ins],
+        [float(v.start or 0.0) + 3.0 * math.sin(0.7 * k + i) for i, v in enumerate(ins)],
+    )
 
 
 def run_case(raw: Raw, native: bool, name: str, value) -> tuple:
@@ -199,11 +218,14 @@ def run_case(raw: Raw, native: bool, name: str, value) -> tuple:
         if st != DISCARD:
             # the one other documented answer: a controller's divergence guard (the loop
             # diverges; fmi2Error native, fmi2Fatal pythonfmu, which cannot answer Error)
-            guard = st == (ERROR if native else FATAL) and any("divergence guard" in m
-                                                               for _, m in raw.logs[-3:])
+            guard = st == (ERROR if native else FATAL) and any(
+                "divergence guard" in m for _, m in raw.logs[-3:]
+            )
             if not guard:
-                problems.append(f"step {k}: status {st} (fmi2OK, fmi2Discard or a divergence guard "
-                                f"only); log: {[m for _, m in raw.logs[-2:]]}")
+                problems.append(
+                    f"step {k}: status {st} (fmi2OK, fmi2Discard or a divergence guard "
+                    f"only); log: {[m for _, m in raw.logs[-2:]]}"
+                )
         else:
             st1, after = everything(raw)
             if st1 != OK or not all(_same(a, b) for a, b in zip(before, after, strict=True)):
@@ -250,12 +272,15 @@ def test_every_parameter_at_its_extremes_steps_finite_or_discards_untouched(inst
             problems += [f"{'native' if native else 'pythonfmu'} {name} = {value!r}: {p}" for p in probs]
         edge = (model, name, value) in KNOWN_EDGE
         if (got[False] != got[True]) != edge:
-            differ.append(f"{name} = {value!r}: pythonfmu {got[False]}, native {got[True]}"
-                          + (" (listed in KNOWN_EDGE, now equal: delete it there)" if edge else ""))
+            differ.append(
+                f"{name} = {value!r}: pythonfmu {got[False]}, native {got[True]}"
+                + (" (listed in KNOWN_EDGE, now equal: delete it there)" if edge else "")
+            )
         o = got[True]
         counts["refused" if o[0] == "refused" else "discarded" if o[2] is not None else "stepped"] += 1
     n = sum(counts.values())
     print(f"\n{model}: {n} extreme values, {counts}")
     assert n > 0
-    assert not problems and not differ, "\n".join(problems[:40] + ["the kinds answer differently:"]
-                                                 + differ[:40])
+    assert not problems and not differ, "\n".join(
+        problems[:40] + ["the kinds answer differently:"] + differ[:40]
+    )

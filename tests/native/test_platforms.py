@@ -42,8 +42,17 @@ FMI2_H = ROOT / "fmus" / "native" / "common" / "fmi2.h"
 H = 5e-5
 N = 2000  # 0.1 s at 20 kHz: every controller acts on a full scan period's start
 CONTROLLERS = [m for m in MODELS if m.endswith("Controller")]
-LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
-            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+LOOP_VRS = [
+    ("ref", "y_ref"),
+    ("ref", "dy_ref"),
+    ("ctrl", "y_ref"),
+    ("ctrl", "dy_ref"),
+    ("ctrl", "y_s"),
+    ("ctrl", "u"),
+    ("plant", "u"),
+    ("plant", "y_s"),
+    ("plant", "y"),
+]
 IN_CI = os.environ.get("CI", "").lower() == "true"
 
 
@@ -91,8 +100,11 @@ def test_every_fmu_ships_linux64_win64_and_darwin64(native, model):
     assert not (IN_CI and missing), missing
     with zipfile.ZipFile(native / f"{model}.fmu") as z:
         binaries = sorted(n for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/"))
-    want = {"linux64": f"binaries/linux64/{model}.so", "win64": f"binaries/win64/{model}.dll",
-            "darwin64": f"binaries/darwin64/{model}.dylib"}
+    want = {
+        "linux64": f"binaries/linux64/{model}.so",
+        "win64": f"binaries/win64/{model}.dll",
+        "darwin64": f"binaries/darwin64/{model}.dylib",
+    }
     assert binaries == sorted(v for p, v in want.items() if p not in missing)
 
 
@@ -109,9 +121,11 @@ def test_linux64_needs_glibc_2_17_at_most(native, model, tmp_path):
 def test_win64_dll_exports_exactly_the_fmi2_functions(native, model, tmp_path):
     dll = extract(native / f"{model}.fmu", tmp_path) / "binaries" / "win64" / f"{model}.dll"
     out = subprocess.run(["objdump", "-p", str(dll)], capture_output=True, text=True, check=True).stdout
-    assert "pei-x86-64" in out or "PE32+" in subprocess.run(["file", str(dll)], capture_output=True,
-                                                              text=True).stdout
-    table = out[out.index("[Ordinal/Name Pointer] Table"):]
+    assert (
+        "pei-x86-64" in out
+        or "PE32+" in subprocess.run(["file", str(dll)], capture_output=True, text=True).stdout
+    )
+    table = out[out.index("[Ordinal/Name Pointer] Table") :]
     exported = set(re.findall(r"^\s*\[\s*\d+\]\s+(\S+)", table, re.M))
     assert exported == fmi2_functions()
     dlls = {d.lower() for d in re.findall(r"DLL Name:\s*(\S+)", out)}
@@ -133,16 +147,20 @@ def test_darwin64_is_a_universal_dylib_exporting_exactly_the_fmi2_functions(nati
     assert magic == FAT_MAGIC and n == 2
     arches = []
     for i in range(n):
-        cputype, _sub, offset, size, _align = struct.unpack(">iiIII", data[8 + 20 * i: 28 + 20 * i])
-        mh_magic, mh_cpu, _s, filetype = struct.unpack("<IiiI", data[offset: offset + 16])
+        cputype, _sub, offset, size, _align = struct.unpack(">iiIII", data[8 + 20 * i : 28 + 20 * i])
+        mh_magic, mh_cpu, _s, filetype = struct.unpack("<IiiI", data[offset : offset + 16])
         assert mh_magic == MH_MAGIC_64 and mh_cpu == cputype and filetype == MH_DYLIB
         assert offset + size <= len(data)
         arches.append(CPU[cputype])
     assert sorted(arches) == ["arm64", "x86_64"]
     nm = require("llvm-nm")
     for arch in arches:
-        out = subprocess.run([nm, "-g", "--defined-only", f"--arch={arch}", str(lib)], capture_output=True,
-                             text=True, check=True).stdout
+        out = subprocess.run(
+            [nm, "-g", "--defined-only", f"--arch={arch}", str(lib)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         names = {line.split()[-1] for line in out.splitlines() if line.strip()}
         # the two symbols ld64 defines in every dylib (the image's own header)
         names -= {"___dso_handle", "__mh_dylib_header"}
@@ -161,8 +179,17 @@ def loop_args(native: Path, controller: str, libs: dict[str, Path]) -> list[str]
     models = {"ref": "ScanReference", "ctrl": controller, "plant": "PiezoAxis"}
     info = {k: vr_map(native / f"{m}.fmu") for k, m in models.items()}
     vrs = ",".join(str(info[k][1][name]) for k, name in LOOP_VRS)
-    return [str(N), repr(H), str(libs["ref"]), info["ref"][0], str(libs["ctrl"]), info["ctrl"][0],
-            str(libs["plant"]), info["plant"][0], vrs]
+    return [
+        str(N),
+        repr(H),
+        str(libs["ref"]),
+        info["ref"][0],
+        str(libs["ctrl"]),
+        info["ctrl"][0],
+        str(libs["plant"]),
+        info["plant"][0],
+        vrs,
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -171,8 +198,23 @@ def linux_host(tmp_path_factory):
     if gcc is None:
         pytest.skip("no gcc")
     exe = tmp_path_factory.mktemp("linux_host") / "native_loop"
-    subprocess.run([gcc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-o", str(exe), str(C_HOST), "-ldl", "-lm"], check=True)
+    subprocess.run(
+        [
+            gcc,
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST),
+            "-ldl",
+            "-lm",
+        ],
+        check=True,
+    )
     return exe
 
 
@@ -183,14 +225,21 @@ def extracted(native, tmp_path_factory):
 
 
 def libs_of(extracted, controller, platform, suffix):
-    return {k: extracted[m] / "binaries" / platform / f"{m}{suffix}"
-            for k, m in (("ref", "ScanReference"), ("ctrl", controller), ("plant", "PiezoAxis"))}
+    return {
+        k: extracted[m] / "binaries" / platform / f"{m}{suffix}"
+        for k, m in (("ref", "ScanReference"), ("ctrl", controller), ("plant", "PiezoAxis"))
+    }
 
 
 def run_linux(linux_host, native, extracted, controller, env=None):
     libs = libs_of(extracted, controller, "linux64", ".so")
-    r = subprocess.run([str(linux_host), *loop_args(native, controller, libs)], capture_output=True,
-                       text=True, timeout=300, env=env)
+    r = subprocess.run(
+        [str(linux_host), *loop_args(native, controller, libs)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout
 
@@ -206,13 +255,21 @@ def wine(tmp_path_factory):
     prefix = tmp_path_factory.mktemp("wineprefix")
     env = dict(os.environ, WINEPREFIX=str(prefix), WINEDEBUG="-all", WINEDLLOVERRIDES="mscoree,mshtml=")
     # the prefix and wine's services first, on no pipe of ours (they outlive the call)
-    subprocess.run([exe, "wineboot", "-i"], env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL, timeout=600, check=False)
+    subprocess.run(
+        [exe, "wineboot", "-i"],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        timeout=600,
+        check=False,
+    )
     yield exe, env, prefix
     server = shutil.which("wineserver")
     if server:
-        subprocess.run([server, "-k"], env=env, check=False, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [server, "-k"], env=env, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
 
 
 @pytest.fixture(scope="module")
@@ -221,8 +278,23 @@ def windows_host(tmp_path_factory):
     if zig is None:
         pytest.fail("the ziglang wheel (a dependency) is not installed: no Windows host")
     exe = tmp_path_factory.mktemp("windows_host") / "native_loop.exe"
-    subprocess.run([*zig, "-target", "x86_64-windows-gnu", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-s", "-o", str(exe), str(C_HOST)], check=True)
+    subprocess.run(
+        [
+            *zig,
+            "-target",
+            "x86_64-windows-gnu",
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-s",
+            "-o",
+            str(exe),
+            str(C_HOST),
+        ],
+        check=True,
+    )
     return exe
 
 
@@ -245,16 +317,25 @@ def test_win64_dlls_under_wine_match_linux64(wine, windows_host, linux_host, nat
     libs = libs_of(extracted, controller, "win64", ".dll")
     out, err = prefix / f"{controller}.out", prefix / f"{controller}.err"
     with open(out, "wb") as fo, open(err, "wb") as fe:  # files, not pipes: wine's services keep them
-        rc = subprocess.run([wine_exe, str(windows_host), *loop_args(native, controller, libs)],
-                            stdin=subprocess.DEVNULL, stdout=fo, stderr=fe, timeout=600, env=env).returncode
+        rc = subprocess.run(
+            [wine_exe, str(windows_host), *loop_args(native, controller, libs)],
+            stdin=subprocess.DEVNULL,
+            stdout=fo,
+            stderr=fe,
+            timeout=600,
+            env=env,
+        ).returncode
     assert rc == 0, (out.read_text()[-2000:], err.read_text(errors="replace")[-3000:])
     windows = [[float(x) for x in row.split()] for row in out.read_text().splitlines()]
-    linux = [[float(x) for x in row.split()] for row in run_linux(linux_host, native, extracted,
-                                                                  controller).splitlines()]
+    linux = [
+        [float(x) for x in row.split()]
+        for row in run_linux(linux_host, native, extracted, controller).splitlines()
+    ]
     assert len(linux) == len(windows) == N
     assert [r[:2] for r in windows] == [r[:2] for r in linux]  # t, y_ref: bit for bit
-    worst = max(abs(a - b) for rw, rl in zip(windows, linux, strict=True)
-                for a, b in zip(rw[2:], rl[2:], strict=True))
+    worst = max(
+        abs(a - b) for rw, rl in zip(windows, linux, strict=True) for a, b in zip(rw[2:], rl[2:], strict=True)
+    )
     assert worst <= WINE_ABS, worst
     assert max(abs(r[3]) for r in linux) > 1.0  # the plant moved
 
@@ -275,8 +356,12 @@ def plain_builds(extracted, tmp_path_factory):
         so = d / m / "binaries" / "linux64" / f"{m}.so"
         so.parent.mkdir(parents=True)
         src = extracted[m] / "sources"
-        subprocess.run([cc, "-shared", "-fPIC", *[str(src / f) for f in files], "-o", str(so), "-lm"],
-                       check=True, capture_output=True, text=True)
+        subprocess.run(
+            [cc, "-shared", "-fPIC", *[str(src / f) for f in files], "-o", str(so), "-lm"],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         out[m] = d / m
     return out
 
@@ -284,25 +369,31 @@ def plain_builds(extracted, tmp_path_factory):
 @pytest.mark.parametrize("model", MODELS)
 def test_a_plain_build_of_the_sources_exports_only_the_fmi2_functions(plain_builds, model):
     so = plain_builds[model] / "binaries" / "linux64" / f"{model}.so"
-    out = subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True,
-                         check=True).stdout
+    out = subprocess.run(
+        ["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True, check=True
+    ).stdout
     names = {line.split()[-1] for line in out.splitlines() if line.strip()}
     assert names == fmi2_functions()
 
 
 @pytest.mark.parametrize("controller", ["PidController", "GfntsmcController"])
 def test_plain_builds_loaded_rtld_global_in_one_host_run_like_the_shipped_binaries(
-        plain_builds, linux_host, native, extracted, controller):
+    plain_builds, linux_host, native, extracted, controller
+):
     """Three FMUs from plain builds in one process, every symbol in the global scope: each
     instantiates with its own GUID and the loop equals the shipped -O2 binaries' bit for bit
     (the same IEEE operations at -O0; no contraction in ISO C mode)."""
     libs = libs_of(plain_builds, controller, "linux64", ".so")
     env = dict(os.environ, NATIVE_LOOP_RTLD_GLOBAL="1")
-    r = subprocess.run([str(linux_host), *loop_args(native, controller, libs)], capture_output=True,
-                       text=True, timeout=300, env=env)
+    r = subprocess.run(
+        [str(linux_host), *loop_args(native, controller, libs)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout == run_linux(linux_host, native, extracted, controller)
-
 
 
 @pytest.mark.parametrize("model", ["PidController", "PiezoAxis"])
@@ -316,17 +407,32 @@ def test_the_sources_build_with_mingw_gcc_under_werror(extracted, model, tmp_pat
     files = [f.get("name") for f in root.find("CoSimulation").find("SourceFiles")]
     dll = tmp_path / f"{model}.dll"
     src = extracted[model] / "sources"
-    r = subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-shared",
-                        *[str(src / f) for f in files], "-o", str(dll), "-lm"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            gcc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O2",
+            "-shared",
+            *[str(src / f) for f in files],
+            "-o",
+            str(dll),
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     out = subprocess.run(["objdump", "-p", str(dll)], capture_output=True, text=True, check=True).stdout
-    table = out[out.index("[Ordinal/Name Pointer] Table"):]
+    table = out[out.index("[Ordinal/Name Pointer] Table") :]
     assert set(re.findall(r"^\s*\[\s*\d+\]\s+(\S+)", table, re.M)) == fmi2_functions()
 
 
-def test_a_failing_cross_build_and_a_missing_toolchain_leave_the_other_platforms(monkeypatch, tmp_path,
-                                                                                    capsys):
+def test_a_failing_cross_build_and_a_missing_toolchain_leave_the_other_platforms(
+    monkeypatch, tmp_path, capsys
+):
     """win64 with a zig target that does not exist, darwin64 without llvm-lipo: the FMU is
     built with linux64, the build succeeds, and stderr names both (platform, target, tool)."""
     if build_native.zig_cc() is None:
@@ -334,8 +440,9 @@ def test_a_failing_cross_build_and_a_missing_toolchain_leave_the_other_platforms
     bogus = build_native.Platform("win64", ".dll", ("x86_64-nowhere-none",))
     monkeypatch.setitem(build_native.PLATFORMS, "win64", bogus)
     monkeypatch.setattr(build_native, "find_lipo", lambda: None)
-    (fmu, _loop) = build_native.build_all(None, tmp_path, only=["PidController"], quiet=True,
-                                          platforms=("linux64", "win64", "darwin64"))
+    (fmu, _loop) = build_native.build_all(
+        None, tmp_path, only=["PidController"], quiet=True, platforms=("linux64", "win64", "darwin64")
+    )
     err = capsys.readouterr().err
     with zipfile.ZipFile(fmu) as z:
         binaries = [n for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/")]

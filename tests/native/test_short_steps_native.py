@@ -25,8 +25,11 @@ WARNING = 1
 
 def inputs(t: float) -> dict:
     w = 2 * math.pi * 50.0
-    return {"y_ref": 10.0 * math.sin(w * t), "dy_ref": 10.0 * w * math.cos(w * t),
-            "y_s": 10.0 * math.sin(w * (t - 2 * H)) / 5.0}
+    return {
+        "y_ref": 10.0 * math.sin(w * t),
+        "dy_ref": 10.0 * w * math.cos(w * t),
+        "y_s": 10.0 * math.sin(w * (t - 2 * H)) / 5.0,
+    }
 
 
 def run(fmu, hs):
@@ -48,8 +51,9 @@ def run(fmu, hs):
 # between design steps
 HELD_ONLY = [H] * 200 + [ROUND_OFF] + [H] * 10 + [1e-8] * 30 + [H] * 5 + [4.99e-8] + [H] * 20
 # with the shortest sample (50.1 ns) and other rates (1 us, 20 us) among them
-WITH_RATES = ([H] * 200 + [ROUND_OFF] + [H] * 10 + [1e-6] + [H] * 5 + [1e-8] * 30
-              + [4.99e-8, 5.01e-8, 2e-5] + [H] * 20)
+WITH_RATES = (
+    [H] * 200 + [ROUND_OFF] + [H] * 10 + [1e-6] + [H] * 5 + [1e-8] * 30 + [4.99e-8, 5.01e-8, 2e-5] + [H] * 20
+)
 SMC = {"GfntsmcController", "LhosmcController"}
 # the sliding-mode twins build their observers with other algorithms (DARE by doubling,
 # the balanced matrix exponential: docs/gfntsmc.md section 9; Kalman gains apart by up to
@@ -96,8 +100,17 @@ def test_native_round_off_step_is_held(model):
 
 C_HOST = Path(__file__).resolve().parent / "c_host" / "native_loop.c"
 SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
-LOOP_VRS = [("ref", "y_ref"), ("ref", "dy_ref"), ("ctrl", "y_ref"), ("ctrl", "dy_ref"), ("ctrl", "y_s"),
-            ("ctrl", "u"), ("plant", "u"), ("plant", "y_s"), ("plant", "y")]
+LOOP_VRS = [
+    ("ref", "y_ref"),
+    ("ref", "dy_ref"),
+    ("ctrl", "y_ref"),
+    ("ctrl", "dy_ref"),
+    ("ctrl", "y_s"),
+    ("ctrl", "u"),
+    ("plant", "u"),
+    ("plant", "y_s"),
+    ("plant", "y"),
+]
 
 
 def _san_lib(model: str, tmp: Path) -> Path:
@@ -106,8 +119,24 @@ def _san_lib(model: str, tmp: Path) -> Path:
         z.extractall(d)
     so = d / f"{model}_san.so"
     src = sorted((d / "sources").glob("*.c"))
-    r = subprocess.run(["gcc", "-std=c99", "-O1", *SAN, "-fPIC", "-shared", "-I", str(d / "sources"),
-                        *map(str, src), "-o", str(so), "-lm"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-O1",
+            *SAN,
+            "-fPIC",
+            "-shared",
+            "-I",
+            str(d / "sources"),
+            *map(str, src),
+            "-o",
+            str(so),
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     return so
 
@@ -123,18 +152,50 @@ def test_held_steps_under_sanitizers(tmp_path, controller):
     if shutil.which("gcc") is None:
         pytest.skip("no gcc")
     exe = tmp_path / "native_loop"
-    r = subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", *SAN, "-Wall", "-Wextra",
-                        "-Werror", "-o", str(exe), str(C_HOST), "-ldl", "-lm"], capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-O1",
+            *SAN,
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST),
+            "-ldl",
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     models = {"ref": "ScanReference", "ctrl": controller, "plant": "PiezoAxis"}
     libs = {k: _san_lib(m, tmp_path) for k, m in models.items()}
     guids = {k: nh.NativeLib(nh.native_fmu(m)).guid for k, m in models.items()}
     vrs = ",".join(str(nh.NativeLib(nh.native_fmu(models[k])).vr(name)) for k, name in LOOP_VRS)
     n = 200
-    r = subprocess.run(["env", "-i", str(exe), str(n), repr(1e-8), str(libs["ref"]), guids["ref"],
-                        str(libs["ctrl"]), guids["ctrl"], str(libs["plant"]), guids["plant"], vrs],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            "env",
+            "-i",
+            str(exe),
+            str(n),
+            repr(1e-8),
+            str(libs["ref"]),
+            guids["ref"],
+            str(libs["ctrl"]),
+            guids["ctrl"],
+            str(libs["plant"]),
+            guids["plant"],
+            vrs,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-4000:]
     assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
     rows = [[float(x) for x in line.split()] for line in r.stdout.splitlines()]

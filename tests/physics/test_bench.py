@@ -31,8 +31,9 @@ def test_defaults_leave_the_plant_bit_for_bit_unchanged():
     # c_stack alone only reports the current: the displacement stays the same to the bit
     c = PiezoAxisPlant.from_params(noise_std=2e-4, noise_seed=4, c_stack=1e-6)
     assert c.bench_on
-    np.testing.assert_array_equal(_drive(PiezoAxisPlant.from_params(noise_std=2e-4, noise_seed=4), u),
-                                  _drive(c, u))
+    np.testing.assert_array_equal(
+        _drive(PiezoAxisPlant.from_params(noise_std=2e-4, noise_seed=4), u), _drive(c, u)
+    )
 
 
 def _fine(v0, u, h, w, r, n=200000):
@@ -50,7 +51,7 @@ def _fine(v0, u, h, w, r, n=200000):
         elif w > 0:
             E = math.exp(-w * dt)
             vn = u - (u - v) * E
-            acc += (u * dt - (u - v) * (1 - E) / w)
+            acc += u * dt - (u - v) * (1 - E) / w
         else:
             vn = u
             acc += u * dt
@@ -58,15 +59,18 @@ def _fine(v0, u, h, w, r, n=200000):
     return v, acc / h
 
 
-@pytest.mark.parametrize("v0,u,w,r", [
-    (0.0, 0.01, 2 * math.pi * 20e3, 1e4),     # small: linear from the start
-    (0.0, 5.0, 2 * math.pi * 20e3, 1e4),      # large: rate limited the whole step
-    (0.0, 0.6, 2 * math.pi * 20e3, 1e4),      # ramp, then the lag within the step
-    (1.0, -0.2, 2 * math.pi * 5e3, 3e4),      # downwards, ramp then lag
-    (0.0, 0.3, 0.0, 1e4),                     # no lag: ramp reaches u inside the step
-    (0.0, 3.0, 0.0, 1e4),                     # no lag: ramp the whole step
-    (0.2, -0.1, 2 * math.pi * 20e3, math.inf),  # no rate limit
-])
+@pytest.mark.parametrize(
+    "v0,u,w,r",
+    [
+        (0.0, 0.01, 2 * math.pi * 20e3, 1e4),  # small: linear from the start
+        (0.0, 5.0, 2 * math.pi * 20e3, 1e4),  # large: rate limited the whole step
+        (0.0, 0.6, 2 * math.pi * 20e3, 1e4),  # ramp, then the lag within the step
+        (1.0, -0.2, 2 * math.pi * 5e3, 3e4),  # downwards, ramp then lag
+        (0.0, 0.3, 0.0, 1e4),  # no lag: ramp reaches u inside the step
+        (0.0, 3.0, 0.0, 1e4),  # no lag: ramp the whole step
+        (0.2, -0.1, 2 * math.pi * 20e3, math.inf),  # no rate limit
+    ],
+)
 def test_amplifier_step_matches_a_fine_integration(v0, u, w, r):
     v1, m, _ = bench.amplifier_step(v0, u, H, w, r)
     fv, fm = _fine(v0, u, H, w, r)
@@ -99,12 +103,12 @@ def test_rate_limit_and_current():
 
 
 def test_quantisation_is_round_half_up_on_the_grid():
-    q = 2 * 10.0 / 2 ** 16
+    q = 2 * 10.0 / 2**16
     assert bench.quantise(0.5 * q, q) == q
     assert bench.quantise(-0.5 * q, q) == 0.0
     assert bench.quantise(0.49 * q, q) == 0.0
     p = PiezoAxisPlant.from_params(dac_bits=16, adc_bits=12, hysteresis=False)
-    qa = 20.0 / 2 ** 12
+    qa = 20.0 / 2**12
     for u in np.linspace(-3, 3, 37):
         p.step(float(u), 0.0, H)
         assert p.u_applied == pytest.approx(round(p.u_applied / q) * q, abs=1e-15)
@@ -147,8 +151,12 @@ def test_sensor_bandwidth_is_a_first_order_lag():
 
 
 def test_bad_bench_parameters_are_named():
-    for kw, name in (({"dac_bits": 40}, "dac_bits"), ({"amp_bw": -1.0}, "amp_bw"),
-                     ({"gain_error": -1.0}, "gain_error"), ({"c_stack": float("nan")}, "c_stack")):
+    for kw, name in (
+        ({"dac_bits": 40}, "dac_bits"),
+        ({"amp_bw": -1.0}, "amp_bw"),
+        ({"gain_error": -1.0}, "gain_error"),
+        ({"c_stack": float("nan")}, "c_stack"),
+    ):
         with pytest.raises(ValueError, match=name):
             PiezoAxisPlant.from_params(**kw)
 
@@ -199,6 +207,7 @@ def test_scenario_preset_applies_under_explicit_params(tmp_path):
     _, p = load_scenario(f).cases[0].components["plant"]
     assert p["amp_i_max"] == 0.0 and p["c_stack"] == bench.BENCH["c_stack"]
     f.write_text(txt.replace('param_set = "bench"', 'param_set = "bnch"'))
-    with pytest.raises(ScenarioError,
-                       match=r"components.plant.param_set = 'bnch'.*known: \['bench', 'exact', 'mismatch'\]"):
+    with pytest.raises(
+        ScenarioError, match=r"components.plant.param_set = 'bnch'.*known: \['bench', 'exact', 'mismatch'\]"
+    ):
         load_scenario(f)

@@ -2,7 +2,6 @@
 the corner windows, continuous value / slope / acceleration, bounded jerk, the peak cut of
 the formula, and the FMU equal to the core."""
 
-
 import numpy as np
 import pytest
 
@@ -17,8 +16,9 @@ def _sample(ref, ts):
 
 def test_default_is_the_sharp_triangle_bit_for_bit():
     ts = np.arange(0, 0.02, 1e-5)
-    np.testing.assert_array_equal(_sample(ScanReference(frequency=F), ts),
-                                  _sample(ScanReference(frequency=F, corner_time=0.0), ts))
+    np.testing.assert_array_equal(
+        _sample(ScanReference(frequency=F), ts), _sample(ScanReference(frequency=F, corner_time=0.0), ts)
+    )
 
 
 def test_outside_the_windows_it_is_the_sharp_triangle():

@@ -11,12 +11,19 @@ from nanopos.physics.hysteresis import BoucWen, BoucWenParams, bw_inverse, bw_mo
 P = BoucWenParams()
 
 
-@pytest.mark.parametrize("h0,du", [(0.0, 3.0), (1.5, -4.0), (-1.9, 5.0), (0.3, -0.1),
-                                   (-0.5, 0.2), (1.99, 2.0), (0.0, -0.7)])
+@pytest.mark.parametrize(
+    "h0,du", [(0.0, 3.0), (1.5, -4.0), (-1.9, 5.0), (0.3, -0.1), (-0.5, 0.2), (1.99, 2.0), (0.0, -0.7)]
+)
 def test_move_equals_ode_in_u(h0, du):
     s = math.copysign(1.0, du)
-    sol = solve_ivp(lambda v, h: [s * P.a1 - P.a2 * h[0] - s * P.a3 * abs(h[0])], (0, abs(du)), [h0],
-                    rtol=1e-12, atol=1e-14, max_step=abs(du) / 200)
+    sol = solve_ivp(
+        lambda v, h: [s * P.a1 - P.a2 * h[0] - s * P.a3 * abs(h[0])],
+        (0, abs(du)),
+        [h0],
+        rtol=1e-12,
+        atol=1e-14,
+        max_step=abs(du) / 200,
+    )
     assert bw_move(h0, du, P) == pytest.approx(sol.y[0, -1], abs=1e-10)
 
 
@@ -60,8 +67,15 @@ def test_inverse_is_exact(target):
     assert bw.apply(u) == pytest.approx(target, abs=1e-10)
 
 
-@pytest.mark.parametrize("kw,name", [(dict(d=0.0), "d"), (dict(a1=-1.0), "a1"),
-                                     (dict(a2=-0.6, a3=0.0), "a2 \\+ a3"), (dict(d=float("inf")), "d")])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        (dict(d=0.0), "d"),
+        (dict(a1=-1.0), "a1"),
+        (dict(a2=-0.6, a3=0.0), "a2 \\+ a3"),
+        (dict(d=float("inf")), "d"),
+    ],
+)
 def test_bad_params_are_named(kw, name):
     with pytest.raises(ValueError, match=name):
         BoucWenParams(**kw)
@@ -72,6 +86,12 @@ def test_move_with_a2_equal_a3_crosses_zero(h0, du):
     """a2 == a3 makes one region's rate constant zero (a straight line in u)."""
     p = BoucWenParams(a2=0.3, a3=0.3)
     s = math.copysign(1.0, du)
-    sol = solve_ivp(lambda v, h: [s * p.a1 - p.a2 * h[0] - s * p.a3 * abs(h[0])], (0, abs(du)), [h0],
-                    rtol=1e-12, atol=1e-14, max_step=abs(du) / 200)
+    sol = solve_ivp(
+        lambda v, h: [s * p.a1 - p.a2 * h[0] - s * p.a3 * abs(h[0])],
+        (0, abs(du)),
+        [h0],
+        rtol=1e-12,
+        atol=1e-14,
+        max_step=abs(du) / 200,
+    )
     assert bw_move(h0, du, p) == pytest.approx(sol.y[0, -1], abs=1e-10)

@@ -129,8 +129,16 @@ def test_noise_is_seeded_and_has_its_std():
     assert ya.std() == pytest.approx(2e-4, rel=0.03)  # 20000 samples: ~0.5 % sampling spread
 
 
-@pytest.mark.parametrize("kw", [dict(noise_std=-1.0), dict(u_max=0.0), dict(eps=float("nan")),
-                                dict(sensor_gain=-5.0), dict(noise_seed=-1)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(noise_std=-1.0),
+        dict(u_max=0.0),
+        dict(eps=float("nan")),
+        dict(sensor_gain=-5.0),
+        dict(noise_seed=-1),
+    ],
+)
 def test_bad_plant_parameters_are_named(kw):
     name = next(iter(kw))
     with pytest.raises(ValueError, match=name):

@@ -54,12 +54,17 @@ def test_sine_staircase_ramp_and_phase():
     assert rp.value(0.05)[0] == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("bad, word", [(dict(frequency=-50.0), "frequency"),
-                                       (dict(frequency=0.0), "frequency"),
-                                       (dict(amplitude=float("nan")), "amplitude"),
-                                       (dict(waveform=7), "waveform"),
-                                       (dict(waveform="square"), "waveform"),
-                                       (dict(steps=1), "steps")])
+@pytest.mark.parametrize(
+    "bad, word",
+    [
+        (dict(frequency=-50.0), "frequency"),
+        (dict(frequency=0.0), "frequency"),
+        (dict(amplitude=float("nan")), "amplitude"),
+        (dict(waveform=7), "waveform"),
+        (dict(waveform="square"), "waveform"),
+        (dict(steps=1), "steps"),
+    ],
+)
 def test_bad_parameters_name_the_parameter(bad, word):
     with pytest.raises(ValueError, match=word):
         ScanReference.from_params(**bad)

@@ -38,7 +38,6 @@ H_BOUND = 1e6  # um: |H*| beyond this (1 m; the stroke is 40 um) is divergence
 S_BOUND = 1e100  # |s_j|, |z~_k| beyond this is divergence (and would overflow the powers)
 
 
-
 def num(name: str, v, lo: float | None = None, strict: bool = True) -> float:
     """:func:`finite` with a strict lower bound by default."""
     return finite(name, v, lo, lo_strict=strict)
@@ -175,19 +174,23 @@ def step_kernel(F, G, C, M, n: int, delay_steps: int, h: float, filt: tuple | No
         if c != 0.0:
             innov += f" - {nm}" if c == 1.0 else f" - {lit(c)}*{nm}"
     z = [affine(F[i], fs) for i in range(n)] if delay_steps else fs[:n]
-    ln = ["def step(self, y_ref, dy_ref, y_s, h):",
-          f"    if h != {lit(h)}:",
-          "        return self._step_new_h(y_ref, dy_ref, y_s, h)",
-          f"    {', '.join(xs)}{',' if N == 1 else ''} = self.xi",
-          "    y = self.sensor_gain * y_s",
-          f"    innov = {innov}"]
+    ln = [
+        "def step(self, y_ref, dy_ref, y_s, h):",
+        f"    if h != {lit(h)}:",
+        "        return self._step_new_h(y_ref, dy_ref, y_s, h)",
+        f"    {', '.join(xs)}{',' if N == 1 else ''} = self.xi",
+        "    y = self.sensor_gain * y_s",
+        f"    innov = {innov}",
+    ]
     ln += [f"    f{i} = x{i} + {lit(M[i])}*innov" for i in range(N)]
     zn = [f"z{i}" for i in range(n)]
     ln += [f"    {zi} = {zx}" for zi, zx in zip(zn, z, strict=True)]
-    ln += [f"    self.z = z = [{', '.join(zn)}]",
-           f"    V = self._law(z, {'y_ref + dy_ref * h' if delay_steps else 'y_ref'}, dy_ref) - f{n}",
-           f"    if not {lit(-S_BOUND)} <= V <= {lit(S_BOUND)}:",
-           "        raise ArithmeticError(f'GFNTSMC divergence guard: V_c (scaled) = {V!r}')"]
+    ln += [
+        f"    self.z = z = [{', '.join(zn)}]",
+        f"    V = self._law(z, {'y_ref + dy_ref * h' if delay_steps else 'y_ref'}, dy_ref) - f{n}",
+        f"    if not {lit(-S_BOUND)} <= V <= {lit(S_BOUND)}:",
+        "        raise ArithmeticError(f'GFNTSMC divergence guard: V_c (scaled) = {V!r}')",
+    ]
     Phi, Gam, Cbar, Dbar = filt
     Dbar = float(Dbar)
     dv = None if Dbar == 0.0 else ("V" if Dbar == 1.0 else f"{lit(Dbar)}*V")
@@ -198,20 +201,24 @@ def step_kernel(F, G, C, M, n: int, delay_steps: int, h: float, filt: tuple | No
         for i in range(m):
             g = float(Gam[i])
             rows.append(affine(Phi[i], ws, None if g == 0.0 else ("V" if g == 1.0 else f"{lit(g)}*V")))
-        ln += [f"    {', '.join(ws)}{',' if m == 1 else ''} = self.xf",
-               f"    H = {affine(Cbar, ws, dv)}",
-               f"    self.xf = [{', '.join(rows)}]"]
+        ln += [
+            f"    {', '.join(ws)}{',' if m == 1 else ''} = self.xf",
+            f"    H = {affine(Cbar, ws, dv)}",
+            f"    self.xf = [{', '.join(rows)}]",
+        ]
     else:
         ln.append(f"    H = {dv or '0.0'}")
-    ln += [f"    if not abs(H) <= {lit(H_BOUND)}:",
-           f"        raise ArithmeticError(f'divergence guard: H* = {{H!r}} um exceeds {H_BOUND:g} um')",
-           "    if self.feedforward:",
-           "        u, u_app, H_app = self.ibw.command_apply(H)",
-           "    else:",
-           "        ibw = self.ibw",
-           "        u = H / ibw.d",
-           "        u_app = min(max(u, -self.u_max), self.u_max)",
-           "        H_app = ibw.d * u_app"]
+    ln += [
+        f"    if not abs(H) <= {lit(H_BOUND)}:",
+        f"        raise ArithmeticError(f'divergence guard: H* = {{H!r}} um exceeds {H_BOUND:g} um')",
+        "    if self.feedforward:",
+        "        u, u_app, H_app = self.ibw.command_apply(H)",
+        "    else:",
+        "        ibw = self.ibw",
+        "        u = H / ibw.d",
+        "        u_app = min(max(u, -self.u_max), self.u_max)",
+        "        H_app = ibw.d * u_app",
+    ]
     if Phi is None:
         ln.append(f"    V_app = H_app * {lit(btil0)}")
     else:
@@ -223,11 +230,14 @@ def step_kernel(F, G, C, M, n: int, delay_steps: int, h: float, filt: tuple | No
             rows.append(f"z{i}")  # the prediction F xf the law used (the same sum)
             continue
         rows.append(affine(F[i], fs, None if g == 0.0 else ("V_app" if g == 1.0 else f"{lit(g)}*V_app")))
-    ln += [f"    self.xi = [{', '.join(rows)}]",
-           "    if not isfinite(u):",
-           "        raise ArithmeticError(f'divergence guard: u = {u!r} V')",
-           "    self.u = u",
-           "    return u", ""]
+    ln += [
+        f"    self.xi = [{', '.join(rows)}]",
+        "    if not isfinite(u):",
+        "        raise ArithmeticError(f'divergence guard: u = {u!r} V')",
+        "    self.u = u",
+        "    return u",
+        "",
+    ]
     return compile_function("\n".join(ln), "step", {"isfinite": math.isfinite})
 
 
@@ -269,19 +279,37 @@ class SmcBase:
         self._fC, self._fD = (f.Cbar.tolist() if f.m else []), float(f.Dbar)
         self._a = self.model.a.tolist()
         # straight-line kernels of the same arithmetic (the per-step hot path)
-        self._pre, self._post = observer_kernels(self._F, self._G, self._C, self._M, self.n,
-                                                 self.delay_steps)
+        self._pre, self._post = observer_kernels(self._F, self._G, self._C, self._M, self.n, self.delay_steps)
         self._filt = filter_kernel(self._fPhi, self._fGam, self._fC, self._fD) if f.m else None
         self._btil0 = float(self.model.btil[0])
         # the whole step for this h in one generated function (instance attribute; the class
         # method ``SmcBase.step`` is the same computation on the kernels above)
         ff = (self._fPhi, self._fGam, self._fC, self._fD) if f.m else (None, None, None, self._fD)
-        self.step = step_kernel(self._F, self._G, self._C, self._M, self.n, self.delay_steps, h, ff,
-                                self._btil0).__get__(self)
+        self.step = step_kernel(
+            self._F, self._G, self._C, self._M, self.n, self.delay_steps, h, ff, self._btil0
+        ).__get__(self)
 
     #: what ``_build`` sets: one discretisation (kept per step size by ``_use_step``)
-    _BUILT = ("h", "obs", "filt", "_F", "_G", "_C", "_M", "_Fz", "_fPhi", "_fGam", "_fC", "_fD", "_a",
-              "_pre", "_post", "_filt", "_btil0", "step")
+    _BUILT = (
+        "h",
+        "obs",
+        "filt",
+        "_F",
+        "_G",
+        "_C",
+        "_M",
+        "_Fz",
+        "_fPhi",
+        "_fGam",
+        "_fC",
+        "_fD",
+        "_a",
+        "_pre",
+        "_post",
+        "_filt",
+        "_btil0",
+        "step",
+    )
 
     def _use_step(self, h: float) -> float:
         """Make the discretisation of ``h`` current and return its step size: a kept one
@@ -331,8 +359,15 @@ class SmcBase:
 
     def get_state(self) -> dict:
         """The internal state as a JSON-able dict (what an FMU state stores)."""
-        return {"xi": list(self.xi), "xf": list(self.xf), "bw": self.ibw.get_state(),
-                "s": list(self.s), "ds_last": self.ds_last, "u": self.u, "h": self.h}
+        return {
+            "xi": list(self.xi),
+            "xf": list(self.xf),
+            "bw": self.ibw.get_state(),
+            "s": list(self.s),
+            "ds_last": self.ds_last,
+            "u": self.u,
+            "h": self.h,
+        }
 
     def set_state(self, st: dict) -> None:
         """Restore the internal state ``st`` read by :meth:`get_state`."""
@@ -441,12 +476,23 @@ class SmcBase:
 
 #: (description, unit, kind) of the parameters both sliding-mode FMUs declare
 COMMON_SPECS = {
-    "design_modes": ("modes of the nominal plant in the design model (1..4, from 716 Hz up)", None,
-                     "integer"),
-    "design_delay": ("delay in the design model: 0 none, 1 first-order lag, 2 the 2/2 Pade factor "
-                     "(n = 2*design_modes + 0/1/2)", None, "integer"),
-    "delay_steps": ("1: observer models one sample of input delay and the law acts on its one-step "
-                    "prediction; 0: no prediction", None, "integer"),
+    "design_modes": (
+        "modes of the nominal plant in the design model (1..4, from 716 Hz up)",
+        None,
+        "integer",
+    ),
+    "design_delay": (
+        "delay in the design model: 0 none, 1 first-order lag, 2 the 2/2 Pade factor "
+        "(n = 2*design_modes + 0/1/2)",
+        None,
+        "integer",
+    ),
+    "delay_steps": (
+        "1: observer models one sample of input delay and the law acts on its one-step "
+        "prediction; 0: no prediction",
+        None,
+        "integer",
+    ),
     "beta": ("manifold coefficient of ds/dt (also the law's time unit)", "s", "real"),
     "phi1": ("linear reaching-law gain", "1/s", "real"),
     "e_scale": ("unit of the error in the law: e = (y - y_d)/e_scale", "um", "real"),

@@ -48,35 +48,67 @@ PAPER_P = (129, 115, 103, 89, 77, 63, 51, 37, 25)
 PAPER_Q = (13,) * 9
 
 _COMMON = {
-    "feedforward": True, "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+    "feedforward": True,
+    "sensor_gain": 5.0,
+    **BW_DEFAULTS,
+    "u_max": 10.0,
 }
 
 #: tuned (preset 0): n = 2 on the 716 Hz mode, one-sample prediction; see docs/gfntsmc.md
 TUNED = {
-    "design_modes": 1, "design_delay": 0, "delay_steps": 1,
-    "alpha": 0.2, "beta": 1.0 / (2.0 * math.pi * 2000.0),
-    **{f"p{i}": v for i, v in enumerate(PAPER_P)}, **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
-    "phi1": 2.0 * math.pi * 1500.0, "phi2": 0.005 * 2.0 * math.pi * 1500.0,
+    "design_modes": 1,
+    "design_delay": 0,
+    "delay_steps": 1,
+    "alpha": 0.2,
+    "beta": 1.0 / (2.0 * math.pi * 2000.0),
+    **{f"p{i}": v for i, v in enumerate(PAPER_P)},
+    **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
+    "phi1": 2.0 * math.pi * 1500.0,
+    "phi2": 0.005 * 2.0 * math.pi * 1500.0,
     "phi3": 0.05 * 2.0 * math.pi * 1500.0,
-    "lam1": 3, "lam2": 5, "lam3": 9, "lam4": 7,
-    "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
+    "lam1": 3,
+    "lam2": 5,
+    "lam3": 9,
+    "lam4": 7,
+    "e_scale": 1.0,
+    "kf_qv": 0.015,
+    "kf_qw": 0.003,
+    "kf_r": 0.03,
 }
 
 #: paper (preset 1): Section 4.1 numbers, n = 10 on the nominal 10th-order model
 PAPER = {
-    "design_modes": 4, "design_delay": 2, "delay_steps": 0,
-    "alpha": 0.005, "beta": 1e-4,
-    **{f"p{i}": v for i, v in enumerate(PAPER_P)}, **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
-    "phi1": 20.0, "phi2": 20.0, "phi3": 20.0,
-    "lam1": 3, "lam2": 5, "lam3": 9, "lam4": 7,
-    "e_scale": 1.0, "kf_qv": 0.05, "kf_qw": 0.02, "kf_r": 1e-3,
+    "design_modes": 4,
+    "design_delay": 2,
+    "delay_steps": 0,
+    "alpha": 0.005,
+    "beta": 1e-4,
+    **{f"p{i}": v for i, v in enumerate(PAPER_P)},
+    **{f"q{i}": v for i, v in enumerate(PAPER_Q)},
+    "phi1": 20.0,
+    "phi2": 20.0,
+    "phi3": 20.0,
+    "lam1": 3,
+    "lam2": 5,
+    "lam3": 9,
+    "lam4": 7,
+    "e_scale": 1.0,
+    "kf_qv": 0.05,
+    "kf_qw": 0.02,
+    "kf_r": 1e-3,
 }
 
 PRESETS = {0: TUNED, 1: PAPER}
 
 #: repetitive control (off by default; docs/fair.md "Repetitive control")
-RC_DEFAULTS = {"rc_period": 0.0, "rc_gain": 0.7, "rc_lead": 2, "rc_order": 8, "rc_e_max": 5.0,
-               "rc_ref_tol": 0.01}
+RC_DEFAULTS = {
+    "rc_period": 0.0,
+    "rc_gain": 0.7,
+    "rc_lead": 2,
+    "rc_order": 8,
+    "rc_e_max": 5.0,
+    "rc_ref_tol": 0.01,
+}
 #: how far rc_period / h may be from a whole number of samples (relative): importers' ulp jitter
 RC_WHOLE_TOL = 1e-6
 #: the watch: learning off once a period's sum of e^2 passes this times the first period's (the
@@ -90,28 +122,54 @@ RC_LEAD_MAX = 64
 
 #: (description, unit, kind) of every FMU parameter of GfntsmcController.fmu
 PARAM_SPECS = {
-    "ki_e": ("integral action on the tracking error: the law tracks y_ref + x_I, dx_I/dt = ki_e "
-             "(y_ref - y) (0: off)", "1/s", "real"),
-    "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", "1/s2",
-              "real"),
-    "rc_period": ("repetitive control: period of the scan it learns (0: off); the law tracks "
-                  "y_ref + c, c learned from the error one period earlier", "s", "real"),
+    "ki_e": (
+        "integral action on the tracking error: the law tracks y_ref + x_I, dx_I/dt = ki_e "
+        "(y_ref - y) (0: off)",
+        "1/s",
+        "real",
+    ),
+    "ki2_e": ("second integrator: dx_2/dt = ki2_e (y_ref - y) added to dx_I/dt (0: off)", "1/s2", "real"),
+    "rc_period": (
+        "repetitive control: period of the scan it learns (0: off); the law tracks "
+        "y_ref + c, c learned from the error one period earlier",
+        "s",
+        "real",
+    ),
     "rc_gain": ("repetitive control: learning gain gamma (0 < gamma < 2)", "1", "real"),
-    "rc_lead": ("repetitive control: phase lead m in samples (the loop delay from c to y)", None,
-                "integer"),
-    "rc_order": ("repetitive control: order K of the zero-phase binomial filter Q of the learned "
-                 "correction (2K + 1 taps, |Q| = cos(pi f h)^(2K); 0: none)", None, "integer"),
-    "rc_e_max": ("repetitive control: no learning from a step whose |error| exceeds this (nor from a "
-                 "step whose command reaches u_max)", "um", "real"),
-    "rc_ref_tol": ("repetitive control: the reference must repeat one rc_period later within this, "
-                   "else what was learned is dropped and learning waits for a whole period", "um",
-                   "real"),
-    "preset": ("0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
-               "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
-               None, "integer"),
+    "rc_lead": ("repetitive control: phase lead m in samples (the loop delay from c to y)", None, "integer"),
+    "rc_order": (
+        "repetitive control: order K of the zero-phase binomial filter Q of the learned "
+        "correction (2K + 1 taps, |Q| = cos(pi f h)^(2K); 0: none)",
+        None,
+        "integer",
+    ),
+    "rc_e_max": (
+        "repetitive control: no learning from a step whose |error| exceeds this (nor from a "
+        "step whose command reaches u_max)",
+        "um",
+        "real",
+    ),
+    "rc_ref_tol": (
+        "repetitive control: the reference must repeat one rc_period later within this, "
+        "else what was learned is dropped and learning waits for a whole period",
+        "um",
+        "real",
+    ),
+    "preset": (
+        "0 = tuned (the parameters as given; their defaults are the tuned design), 1 = paper "
+        "(Sec. 4.1 set, n = 10 on the nominal model; replaces every law/design/observer parameter)",
+        None,
+        "integer",
+    ),
     "alpha": ("fast-terminal coefficient of the manifold (Eq. 8)", "1", "real"),
-    **{f"p{i}": (f"numerator of the exponent p{i}/q{i} (paper index, n = 10; order n uses p(10-n)..p8)",
-                 None, "integer") for i in range(9)},
+    **{
+        f"p{i}": (
+            f"numerator of the exponent p{i}/q{i} (paper index, n = 10; order n uses p(10-n)..p8)",
+            None,
+            "integer",
+        )
+        for i in range(9)
+    },
     **{f"q{i}": (f"denominator of the exponent p{i}/q{i}", None, "integer") for i in range(9)},
     "phi2": ("reaching-law gain of [s]^(lam1/lam2)", "1/s", "real"),  # s is dimensionless, as phi1
     "phi3": ("reaching-law gain of [s]^(lam3/lam4)", "1/s", "real"),
@@ -124,17 +182,40 @@ LAW_KEYS = tuple(TUNED)
 _pos = _d.positive
 #: the check of each parameter (the FMUs: where it is set; the core: at construction)
 PARAM_CHECKS = {
-    "preset": _d.one_of(0, 1), "design_modes": _d.one_of(1, 2, 3, 4),
-    "design_delay": _d.one_of(0, 1, 2), "delay_steps": _d.one_of(0, 1),
-    **{k: _pos for k in ("alpha", "beta", "phi1", "phi2", "phi3", "e_scale", "kf_qv", "kf_qw", "kf_r",
-                         "sensor_gain", "d", "u_max")},
-    **{f"p{i}": _d.odd for i in range(9)}, **{f"q{i}": _d.odd for i in range(9)},
-    **{f"lam{i}": _d.odd for i in range(1, 5)}, "ki_e": _d.nonneg, "ki2_e": _d.nonneg,
+    "preset": _d.one_of(0, 1),
+    "design_modes": _d.one_of(1, 2, 3, 4),
+    "design_delay": _d.one_of(0, 1, 2),
+    "delay_steps": _d.one_of(0, 1),
+    **{
+        k: _pos
+        for k in (
+            "alpha",
+            "beta",
+            "phi1",
+            "phi2",
+            "phi3",
+            "e_scale",
+            "kf_qv",
+            "kf_qw",
+            "kf_r",
+            "sensor_gain",
+            "d",
+            "u_max",
+        )
+    },
+    **{f"p{i}": _d.odd for i in range(9)},
+    **{f"q{i}": _d.odd for i in range(9)},
+    **{f"lam{i}": _d.odd for i in range(1, 5)},
+    "ki_e": _d.nonneg,
+    "ki2_e": _d.nonneg,
     # repetitive control; the period's length in samples (rc_lead + 2 rc_order + 2 to RC_MAX)
     # is checked at initialisation, where the step size is known
-    "rc_period": _d.zero_or_in_range(1e-4, 10.0), "rc_gain": _d.bounded(0.0, 2.0, True, True),
-    "rc_lead": _d.in_range(0, RC_LEAD_MAX), "rc_order": _d.in_range(0, RC_ORDER_MAX),
-    "rc_e_max": _pos, "rc_ref_tol": _pos,
+    "rc_period": _d.zero_or_in_range(1e-4, 10.0),
+    "rc_gain": _d.bounded(0.0, 2.0, True, True),
+    "rc_lead": _d.in_range(0, RC_LEAD_MAX),
+    "rc_order": _d.in_range(0, RC_ORDER_MAX),
+    "rc_e_max": _pos,
+    "rc_ref_tol": _pos,
 }
 #: the reaching-law exponents together (paper Sec. 4.1)
 LAM_CONSTRAINTS = [
@@ -146,10 +227,13 @@ LAM_CONSTRAINTS = [
 #: between n - j = 9 - i and n - j + 1 = 10 - i (used: i >= 10 - n)
 _N = "2 * design_modes + design_delay"
 EXPONENT_CONSTRAINTS = [
-    _d.Constraint(f"{9 - i} < p{i} / q{i} and p{i} / q{i} < {10 - i}",
-                  f"parameters p{i}/q{i} = {{p{i}}}/{{q{i}}} = {{p{i} / q{i}:.6g}} (exponent of "
-                  f"s_{{{_N} - {10 - i}!d}}, n = {{{_N}!d}}) must lie strictly between n-j = {9 - i} and "
-                  f"n-j+1 = {10 - i}", when=f"{_N} >= {10 - i}")
+    _d.Constraint(
+        f"{9 - i} < p{i} / q{i} and p{i} / q{i} < {10 - i}",
+        f"parameters p{i}/q{i} = {{p{i}}}/{{q{i}}} = {{p{i} / q{i}:.6g}} (exponent of "
+        f"s_{{{_N} - {10 - i}!d}}, n = {{{_N}!d}}) must lie strictly between n-j = {9 - i} and "
+        f"n-j+1 = {10 - i}",
+        when=f"{_N} >= {10 - i}",
+    )
     for i in range(9)
 ]
 #: every constraint of the parameters together, in the order the core applies them
@@ -158,10 +242,9 @@ CONSTRAINTS = LAM_CONSTRAINTS + EXPONENT_CONSTRAINTS
 PRESET_TABLES = _d.Presets("preset", {1: PAPER})
 
 
-
 def rc_taps(K: int) -> tuple:
     """The 2K + 1 weights binom(2K, i) / 4^K of the learning filter (exact integers, one division)."""
-    return tuple(math.comb(2 * K, i) / 4.0 ** K for i in range(2 * K + 1))
+    return tuple(math.comb(2 * K, i) / 4.0**K for i in range(2 * K + 1))
 
 
 class Gfntsmc(SmcBase):
@@ -231,9 +314,15 @@ class Gfntsmc(SmcBase):
             i = j - 1 + 10 - n  # FMU index of the exponent of s_{j-1}
             pp, qq = odd(f"p{i}", p[f"p{i}"]), odd(f"q{i}", p[f"q{i}"])
             r = pp / qq
-            _d.constraint_error(EXPONENT_CONSTRAINTS[i:i + 1], {
-                f"p{i}": pp, f"q{i}": qq, "design_modes": p["design_modes"],
-                "design_delay": p["design_delay"]})
+            _d.constraint_error(
+                EXPONENT_CONSTRAINTS[i : i + 1],
+                {
+                    f"p{i}": pp,
+                    f"q{i}": qq,
+                    "design_modes": p["design_modes"],
+                    "design_delay": p["design_delay"],
+                },
+            )
             self.r.append(r)
             self.r_int.append(pp if qq == 1 else 0)
 
@@ -301,12 +390,14 @@ class Gfntsmc(SmcBase):
             raise ValueError(
                 f"parameter rc_period = {self.rc_period!r} s is {q:.4f} samples of h = {h!r} s: repetitive "
                 f"control needs a whole number; nearest: {1.0 / (a * h):.6g} Hz ({a} samples) or "
-                f"{1.0 / (b * h):.6g} Hz ({b} samples)")
+                f"{1.0 / (b * h):.6g} Hz ({b} samples)"
+            )
         lo = self.rc_lead + 2 * self.rc_order + 2
         if not lo <= n <= RC_MAX:
             raise ValueError(
                 f"parameter rc_period = {self.rc_period!r} s is {n} samples of h = {h!r} s: "
-                f"repetitive control needs rc_lead + 2 rc_order + 2 = {lo} to {RC_MAX} samples")
+                f"repetitive control needs rc_lead + 2 rc_order + 2 = {lo} to {RC_MAX} samples"
+            )
         return n
 
     def _rc_reset(self) -> None:
@@ -416,9 +507,18 @@ class Gfntsmc(SmcBase):
         """The internal state as a JSON-able value (what an FMU state stores)."""
         st = {**super().get_state(), "x_i": self.x_i, "x_2": self.x_2}
         if self._rc:
-            st["rc"] = {"c": list(self.rc_c), "r": list(self.rc_r), "y": list(self.rc_y), "p": self.rc_p,
-                        "k": self.rc_k, "q": self.rc_q, "np": self.rc_np, "acc": self.rc_acc,
-                        "base": self.rc_base, "off": self.rc_off}
+            st["rc"] = {
+                "c": list(self.rc_c),
+                "r": list(self.rc_r),
+                "y": list(self.rc_y),
+                "p": self.rc_p,
+                "k": self.rc_k,
+                "q": self.rc_q,
+                "np": self.rc_np,
+                "acc": self.rc_acc,
+                "base": self.rc_base,
+                "off": self.rc_off,
+            }
         return st
 
     def set_state(self, st: dict) -> None:
@@ -493,11 +593,16 @@ class Gfntsmc(SmcBase):
             L = n - j + 1
             r = self.r[j - 1]
             r1 = r + 1.0
-            ln += [f"    c = {S[0]}",
-                   f"    if c >= {lit(TINY)}:", f"        p0 = c ** {lit(r)}",
-                   f"    elif c <= {lit(-TINY)}:", f"        p0 = -((-c) ** {lit(r)})",
-                   "    else:", "        return ref(z, yd, dyd)",
-                   "    inv = 1.0 / c"]
+            ln += [
+                f"    c = {S[0]}",
+                f"    if c >= {lit(TINY)}:",
+                f"        p0 = c ** {lit(r)}",
+                f"    elif c <= {lit(-TINY)}:",
+                f"        p0 = -((-c) ** {lit(r)})",
+                "    else:",
+                "        return ref(z, yd, dyd)",
+                "    inv = 1.0 / c",
+            ]
             for k in range(1, L):
                 acc = " + ".join(f"{lit(r1 * jj - k)}*{S[jj]}*p{k - jj}" for jj in range(1, k + 1))
                 ln.append(f"    p{k} = ({acc}) * inv" + ("" if k == 1 else f" / {lit(k)}"))
@@ -506,27 +611,39 @@ class Gfntsmc(SmcBase):
                 nxt = S[k + 1] if k == 0 else f"{lit(k + 1)}*{S[k + 1]}"
                 ln.append(f"    b{k} = {S[k]} + {lit(alpha)}*p{k} + {nxt}")
                 Sn.append(f"b{k}")
-            ln += [f"    if not abs(b0) <= {lit(S_BOUND)}:", "        return ref(z, yd, dyd)",
-                   f"    s[{j - 1}] = b0"]
+            ln += [
+                f"    if not abs(b0) <= {lit(S_BOUND)}:",
+                "        return ref(z, yd, dyd)",
+                f"    s[{j - 1}] = b0",
+            ]
             # the next level reads this one: rename b -> a
-            ln += [f"    {', '.join(f'a{k}' for k in range(L))}{',' if L == 1 else ''} = "
-                   f"{', '.join(Sn)}"]
+            ln += [f"    {', '.join(f'a{k}' for k in range(L))}{',' if L == 1 else ''} = {', '.join(Sn)}"]
             S = [f"a{k}" for k in range(L)]
-        ln += ["    sl = a0",
-               "    if sl > 0.0:", f"        q1 = sl ** {lit(self.rho1)}",
-               f"        q2 = sl ** {lit(self.rho2)}",
-               "    elif sl < 0.0:", f"        q1 = -((-sl) ** {lit(self.rho1)})",
-               f"        q2 = -((-sl) ** {lit(self.rho2)})",
-               "    else:", "        q1 = q2 = 0.0",
-               f"    target = {lit(-T)} * ({lit(phi1)}*sl + {lit(phi2)}*q1 + {lit(phi3)}*q2)",
-               "    V = target - a1" if es == 1.0 else f"    V = {lit(es)}*(target - a1)"]
+        ln += [
+            "    sl = a0",
+            "    if sl > 0.0:",
+            f"        q1 = sl ** {lit(self.rho1)}",
+            f"        q2 = sl ** {lit(self.rho2)}",
+            "    elif sl < 0.0:",
+            f"        q1 = -((-sl) ** {lit(self.rho1)})",
+            f"        q2 = -((-sl) ** {lit(self.rho2)})",
+            "    else:",
+            "        q1 = q2 = 0.0",
+            f"    target = {lit(-T)} * ({lit(phi1)}*sl + {lit(phi2)}*q1 + {lit(phi3)}*q2)",
+            "    V = target - a1" if es == 1.0 else f"    V = {lit(es)}*(target - a1)",
+        ]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
         ln += [f"    self.ds_last = target / {lit(T)}", "    return V"]
         # an overflowing power raises here: the reference path raises the guard that names it
         # (and a guard raised by the reference path itself is raised again, identically)
-        src = ["def law(self, z, yd, dyd):", "    ref = self._law_ref",
-               "    if self._linear:", "        return ref(z, yd, dyd)", "    try:"]
+        src = [
+            "def law(self, z, yd, dyd):",
+            "    ref = self._law_ref",
+            "    if self._linear:",
+            "        return ref(z, yd, dyd)",
+            "    try:",
+        ]
         src += ["    " + x for x in ln]
         src += ["    except ArithmeticError:", "        return ref(z, yd, dyd)", ""]
         return compile_function("\n".join(src), "law")
@@ -557,7 +674,8 @@ class Gfntsmc(SmcBase):
                     jspow(S, self.r[j - 1], P, L, self.r_int[j - 1])
                 except OverflowError:
                     raise ArithmeticError(
-                        f"divergence guard: [s_{j - 1}]^r overflows (s_{j - 1} = {S[0]!r})") from None
+                        f"divergence guard: [s_{j - 1}]^r overflows (s_{j - 1} = {S[0]!r})"
+                    ) from None
                 for k in range(L):
                     Sn[k] = S[k] + alpha * P[k] + (k + 1) * S[k + 1]
             else:

@@ -142,7 +142,8 @@ def jspow(a, r: float, out, L: int, integer: int = 0):
         return out  # every coefficient needed lies below the order m*r: exactly 0
     raise ArithmeticError(
         f"[x]^{r!r} at x = 0 (first non-zero Taylor order {m}) has no finite derivative of "
-        f"order {L - 1}: the exponent must exceed the derivative order divided by {m}")
+        f"order {L - 1}: the exponent must exceed the derivative order divided by {m}"
+    )
 
 
 def frac(p: int, q: int) -> tuple[float, int]:

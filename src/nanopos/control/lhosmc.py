@@ -29,11 +29,18 @@ from ._smc import BW_DEFAULTS, COMMON_SPECS, S_BOUND, SmcBase, compile_function,
 __all__ = ["Lhosmc"]
 
 TUNED = {
-    "design_modes": 1, "design_delay": 0, "delay_steps": 1,
+    "design_modes": 1,
+    "design_delay": 0,
+    "delay_steps": 1,
     "beta": 1.0 / (2.0 * math.pi * 2000.0),
     # linear slope phi1 + k_sw/bl = 2*pi*1500 1/s: the same placed loop as the GFNTSMC tuned preset
-    "phi1": 2.0 * math.pi * 1500.0 - 1000.0, "k_sw": 1000.0, "bl": 1.0,
-    "e_scale": 1.0, "kf_qv": 0.015, "kf_qw": 0.003, "kf_r": 0.03,
+    "phi1": 2.0 * math.pi * 1500.0 - 1000.0,
+    "k_sw": 1000.0,
+    "bl": 1.0,
+    "e_scale": 1.0,
+    "kf_qv": 0.015,
+    "kf_qw": 0.003,
+    "kf_r": 0.03,
 }
 
 #: (description, unit, kind) of every FMU parameter of LhosmcController.fmu
@@ -46,10 +53,14 @@ PARAM_SPECS = {
 # ---- the declared checks (nanopos.declare): this core and both FMU kinds apply them ----------
 #: the check of each parameter (the FMUs: where it is set; the core: at construction)
 PARAM_CHECKS = {
-    "design_modes": _d.one_of(1, 2, 3, 4), "design_delay": _d.one_of(0, 1, 2),
-    "delay_steps": _d.one_of(0, 1), "k_sw": _d.nonneg,
-    **{k: _d.positive for k in ("beta", "phi1", "bl", "e_scale", "kf_qv", "kf_qw", "kf_r", "sensor_gain",
-                                "d", "u_max")},
+    "design_modes": _d.one_of(1, 2, 3, 4),
+    "design_delay": _d.one_of(0, 1, 2),
+    "delay_steps": _d.one_of(0, 1),
+    "k_sw": _d.nonneg,
+    **{
+        k: _d.positive
+        for k in ("beta", "phi1", "bl", "e_scale", "kf_qv", "kf_qw", "kf_r", "sensor_gain", "d", "u_max")
+    },
 }
 _N = "2 * design_modes + design_delay"
 #: the design order n = 2 design_modes + design_delay (the law's tables hold n <= 10)
@@ -85,8 +96,9 @@ class Lhosmc(SmcBase):
         self._linear = False
         self._setup(p)
         n = self.n
-        _d.constraint_error(CONSTRAINTS, {"design_modes": self.design_modes,
-                                          "design_delay": self.design_delay})
+        _d.constraint_error(
+            CONSTRAINTS, {"design_modes": self.design_modes, "design_delay": self.design_delay}
+        )
         self._binom = [float(math.comb(n - 1, k)) for k in range(n)]
         self._law = self._law_kernel().__get__(self)  # the hot path; the class _law is the reference
 
@@ -106,23 +118,32 @@ class Lhosmc(SmcBase):
         over to ``_law_ref`` (which raises the guard) when ``|s|`` is not within the bound,
         and for the linear copy."""
         n, T, es, cb = self.n, self.T, self.e_scale, self._binom
-        ln = ["def law(self, z, yd, dyd):",
-              "    if self._linear:", "        return self._law_ref(z, yd, dyd)",
-              f"    {', '.join(f'z{k}' for k in range(n))} = z"]
+        ln = [
+            "def law(self, z, yd, dyd):",
+            "    if self._linear:",
+            "        return self._law_ref(z, yd, dyd)",
+            f"    {', '.join(f'z{k}' for k in range(n))} = z",
+        ]
         for k in range(n):
             num_ = "(z0 - yd)" if k == 0 else (f"(z1 - {lit(T)}*dyd)" if k == 1 else f"z{k}")
             ln.append(f"    e{k} = {num_}" + ("" if es == 1.0 else f" / {lit(es)}"))  # x/1.0 == x
+
         def term(c, e):  # 1.0*x == x
             return e if c == 1.0 else f"{lit(c)}*{e}"
+
         s_ = " + ".join(term(cb[k], f"e{k}") for k in range(n))
         R = " + ".join(term(cb[k - 1], f"e{k}") for k in range(1, n))
-        ln += [f"    s = {s_}", f"    R = {R}",
-               f"    if not abs(s) <= {lit(S_BOUND)}:", "        return self._law_ref(z, yd, dyd)",
-               f"    self.s[{n - 2}] = s",
-               f"    x = s / {lit(self.bl)}",
-               f"    target = {lit(-T)} * ({lit(self.phi1)}*s + {lit(self.k_sw)}*"
-               "(x if -1.0 < x < 1.0 else (1.0 if x > 0 else -1.0)))",
-               "    V = target - R" if es == 1.0 else f"    V = {lit(es)}*(target - R)"]
+        ln += [
+            f"    s = {s_}",
+            f"    R = {R}",
+            f"    if not abs(s) <= {lit(S_BOUND)}:",
+            "        return self._law_ref(z, yd, dyd)",
+            f"    self.s[{n - 2}] = s",
+            f"    x = s / {lit(self.bl)}",
+            f"    target = {lit(-T)} * ({lit(self.phi1)}*s + {lit(self.k_sw)}*"
+            "(x if -1.0 < x < 1.0 else (1.0 if x > 0 else -1.0)))",
+            "    V = target - R" if es == 1.0 else f"    V = {lit(es)}*(target - R)",
+        ]
         for k, ak in enumerate(self._a):
             ln.append(f"    V += {lit(ak)}*z{k}")
         ln += [f"    self.ds_last = target / {lit(T)}", "    return V", ""]

@@ -57,8 +57,9 @@ __all__ = ["DesignModel", "PhaseObserver", "InverseFilter"]
 class DesignModel:
     """Scaled-time design model ``A(sigma) y = B(sigma) H`` with sigma = s*T."""
 
-    def __init__(self, n_modes: int, delay: int, T: float, modes=REFERENCE_MODES,
-                 tau: float = REFERENCE_DELAY):
+    def __init__(
+        self, n_modes: int, delay: int, T: float, modes=REFERENCE_MODES, tau: float = REFERENCE_DELAY
+    ):
         if n_modes not in (1, 2, 3, 4) or n_modes > len(modes):
             raise ValueError(f"parameter design_modes = {n_modes!r} must be 1..{len(modes)}")
         if delay not in (0, 1, 2):
@@ -125,11 +126,11 @@ class InverseFilter:
         M = np.zeros((2 * (m + 1), 2 * (m + 1)))
         M[:m, :m] = A
         M[:m, m] = B
-        M[: m + 1, m + 1:] = np.eye(m + 1)
+        M[: m + 1, m + 1 :] = np.eye(m + 1)
         E = scipy.linalg.expm(M * h_scaled)
         self.Phi = E[:m, :m].copy()
         self.Gam = E[:m, m].copy()
-        I1 = E[: m + 1, m + 1:] / h_scaled  # (1/h) * int_0^h exp(M s) ds
+        I1 = E[: m + 1, m + 1 :] / h_scaled  # (1/h) * int_0^h exp(M s) ds
         self.Cbar = C @ I1[:m, :m]
         self.Dbar = float(C @ I1[:m, m])
         self.gain = 1.0 / btil[0]

@@ -70,30 +70,54 @@ class Pid:
 
     #: FMU parameter names and defaults (PidController.fmu declares exactly these)
     PARAM_DEFAULTS = {
-        "KP": 1.5, "KI": 6500.0, "KD": 0.0005, "tau_d": 0.0,
-        "feedforward": False, "ff_scale": 1.0,
-        "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+        "KP": 1.5,
+        "KI": 6500.0,
+        "KD": 0.0005,
+        "tau_d": 0.0,
+        "feedforward": False,
+        "ff_scale": 1.0,
+        "sensor_gain": 5.0,
+        **BW_DEFAULTS,
+        "u_max": 10.0,
     }
 
     @classmethod
     def from_params(cls, **kw) -> "Pid":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("Pid", cls.PARAM_DEFAULTS, kw)
-        return cls(KP=p["KP"], KI=p["KI"], KD=p["KD"], tau_d=p["tau_d"],
-                   feedforward=p["feedforward"], ff_scale=p["ff_scale"], sensor_gain=p["sensor_gain"],
-                   bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]), u_max=p["u_max"])
+        return cls(
+            KP=p["KP"],
+            KI=p["KI"],
+            KD=p["KD"],
+            tau_d=p["tau_d"],
+            feedforward=p["feedforward"],
+            ff_scale=p["ff_scale"],
+            sensor_gain=p["sensor_gain"],
+            bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
+            u_max=p["u_max"],
+        )
 
-    def __init__(self, KP: float = 1.5, KI: float = 6500.0, KD: float = 0.0005, tau_d: float = 0.0,
-                 feedforward: bool = False, ff_scale: float = 1.0, sensor_gain: float = 5.0,
-                 bouc_wen: BoucWenParams | None = None, u_max: float = 10.0):
+    def __init__(
+        self,
+        KP: float = 1.5,
+        KI: float = 6500.0,
+        KD: float = 0.0005,
+        tau_d: float = 0.0,
+        feedforward: bool = False,
+        ff_scale: float = 1.0,
+        sensor_gain: float = 5.0,
+        bouc_wen: BoucWenParams | None = None,
+        u_max: float = 10.0,
+    ):
         self.KP = finite("KP", KP, 0.0)
         self.KI = finite("KI", KI, 0.0)
         self.KD = finite("KD", KD, 0.0)
         self.tau_d = finite("tau_d", tau_d, 0.0)
         self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
         u_max = finite("u_max", u_max, 0.0, lo_strict=True)
-        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain,
-                                  bouc_wen or BoucWenParams(), u_max)
+        self.ff = FeedforwardPart(
+            feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bouc_wen or BoucWenParams(), u_max
+        )
         self.h_design = DESIGN_STEP
         self.step_rtol = STEP_RTOL
         self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step
@@ -140,8 +164,14 @@ class Pid:
     # ---- state --------------------------------------------------------------
     def get_state(self) -> dict:
         """The internal state as a JSON-able value (what an FMU state stores)."""
-        return {"I": self.I, "e_prev": self.e_prev, "D": self.D, "since": self.since, "u": self.u,
-                "ff": self.ff.get_state()}
+        return {
+            "I": self.I,
+            "e_prev": self.e_prev,
+            "D": self.D,
+            "since": self.since,
+            "u": self.u,
+            "ff": self.ff.get_state(),
+        }
 
     def set_state(self, st: dict) -> None:
         """Restore the internal state ``st`` read by :meth:`get_state`."""

@@ -99,31 +99,57 @@ class PpfI:
 
     #: FMU parameter names and defaults (PpfiController.fmu declares exactly these)
     PARAM_DEFAULTS = {
-        "ppf_b0": PPF_B0, "ppf_a1": PPF_A1, "ppf_a0": PPF_A0, "KI": 1490.0,
-        "feedforward": False, "ff_scale": 1.0, "ppf_ref": 1.0,
-        "sensor_gain": 5.0, **BW_DEFAULTS, "u_max": 10.0,
+        "ppf_b0": PPF_B0,
+        "ppf_a1": PPF_A1,
+        "ppf_a0": PPF_A0,
+        "KI": 1490.0,
+        "feedforward": False,
+        "ff_scale": 1.0,
+        "ppf_ref": 1.0,
+        "sensor_gain": 5.0,
+        **BW_DEFAULTS,
+        "u_max": 10.0,
     }
 
     @classmethod
     def from_params(cls, **kw) -> "PpfI":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("PpfI", cls.PARAM_DEFAULTS, kw)
-        return cls(ppf_b0=p["ppf_b0"], ppf_a1=p["ppf_a1"], ppf_a0=p["ppf_a0"], KI=p["KI"],
-                   feedforward=p["feedforward"], ff_scale=p["ff_scale"], ppf_ref=p["ppf_ref"],
-                   sensor_gain=p["sensor_gain"],
-                   bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]), u_max=p["u_max"])
+        return cls(
+            ppf_b0=p["ppf_b0"],
+            ppf_a1=p["ppf_a1"],
+            ppf_a0=p["ppf_a0"],
+            KI=p["KI"],
+            feedforward=p["feedforward"],
+            ff_scale=p["ff_scale"],
+            ppf_ref=p["ppf_ref"],
+            sensor_gain=p["sensor_gain"],
+            bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
+            u_max=p["u_max"],
+        )
 
-    def __init__(self, ppf_b0: float = PPF_B0, ppf_a1: float = PPF_A1, ppf_a0: float = PPF_A0,
-                 KI: float = 1490.0, feedforward: bool = False, ff_scale: float = 1.0, ppf_ref: float = 1.0,
-                 sensor_gain: float = 5.0, bouc_wen: BoucWenParams | None = None, u_max: float = 10.0):
+    def __init__(
+        self,
+        ppf_b0: float = PPF_B0,
+        ppf_a1: float = PPF_A1,
+        ppf_a0: float = PPF_A0,
+        KI: float = 1490.0,
+        feedforward: bool = False,
+        ff_scale: float = 1.0,
+        ppf_ref: float = 1.0,
+        sensor_gain: float = 5.0,
+        bouc_wen: BoucWenParams | None = None,
+        u_max: float = 10.0,
+    ):
         self.ppf_b0 = finite("ppf_b0", ppf_b0, 0.0)
         self.ppf_a1 = finite("ppf_a1", ppf_a1, 0.0, lo_strict=True)  # a stable filter
         self.ppf_a0 = finite("ppf_a0", ppf_a0, 0.0, lo_strict=True)
         self.KI = finite("KI", KI, 0.0)
         self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
         u_max = finite("u_max", u_max, 0.0, lo_strict=True)
-        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain,
-                                  bouc_wen or BoucWenParams(), u_max)
+        self.ff = FeedforwardPart(
+            feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bouc_wen or BoucWenParams(), u_max
+        )
         # the PPF's reference weight acts only with the feedforward on (published law otherwise)
         self.ppf_ref = finite("ppf_ref", ppf_ref)
         self._w_ref = self.ppf_ref if self.ff.enabled else 0.0

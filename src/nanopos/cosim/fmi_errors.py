@@ -64,8 +64,12 @@ def _positional(fn) -> str:
         ps = list(inspect.signature(fn).parameters.values())[1:]
     except (TypeError, ValueError):
         return ", *args"
-    if all(p.kind is p.POSITIONAL_OR_KEYWORD and p.default is p.empty
-           and p.name not in ("call", "fn", "FATAL", "exc") for p in ps):
+    if all(
+        p.kind is p.POSITIONAL_OR_KEYWORD
+        and p.default is p.empty
+        and p.name not in ("call", "fn", "FATAL", "exc")
+        for p in ps
+    ):
         return "".join(f", {p.name}" for p in ps)
     return ", *args"
 
@@ -78,9 +82,12 @@ def fmi_entry(call: str):
 
     def deco(fn):
         ns = {"call": call, "fn": fn, "FATAL": FATAL}
-        exec(compile(_GUARD.format(params=_positional(fn)), f"<fmi_entry {call}>", "exec"),  # noqa: S102
-             ns)  # our own template
+        exec(
+            compile(_GUARD.format(params=_positional(fn)), f"<fmi_entry {call}>", "exec"),  # noqa: S102
+            ns,
+        )  # our own template
         return functools.wraps(fn)(ns["entry"])
+
     return deco
 
 

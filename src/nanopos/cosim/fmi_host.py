@@ -43,6 +43,7 @@ def type_name(v, fmi3: bool) -> str:
     """The variable's type as FMI 2.0 names it (Float64 -> Real, Int32 -> Integer)."""
     return FMI3_TYPES.get(v.type, v.type) if fmi3 else v.type
 
+
 _EXTRACTED: dict[str, tuple[float, object, str]] = {}
 _LIVE: "weakref.WeakSet[FmuInstance]" = weakref.WeakSet()
 
@@ -110,8 +111,15 @@ class FmiError(RuntimeError):
 class FmuInstance:
     """One co-simulation instance: instantiate, set parameters, initialise."""
 
-    def __init__(self, path: str | Path, instance_name: str, params: dict | None = None,
-                 start_time: float = 0.0, stop_time: float | None = None, logging_on: bool = True):
+    def __init__(
+        self,
+        path: str | Path,
+        instance_name: str,
+        params: dict | None = None,
+        start_time: float = 0.0,
+        stop_time: float | None = None,
+        logging_on: bool = True,
+    ):
         self.path = Path(path)
         self.name = instance_name
         self.md, self.dir = extracted(path)
@@ -133,16 +141,20 @@ class FmuInstance:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._callbacks = cb  # keep the ctypes callbacks alive
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
+        )
         self._live = False
         self.call("instantiate", lambda: self.fmu.instantiate(callbacks=cb, loggingOn=logging_on))
         self._live = True
         _LIVE.add(self)
         try:
-            self.call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time,
-                                                                          stopTime=stop_time))
+            self.call(
+                "setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time, stopTime=stop_time)
+            )
             self.call("enterInitializationMode", self.fmu.enterInitializationMode)
             for k, v in (params or {}).items():
                 self.set(k, v)
@@ -162,17 +174,21 @@ class FmuInstance:
             log.log(logging.ERROR if status >= 2 else logging.INFO, "%s: %s", instance_name, msg)
 
         self._log_message = _log_message
-        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+        self.fmu = FMU3Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
+        )
         self._live = False
-        self.call("instantiate", lambda: self.fmu.instantiate(loggingOn=logging_on,
-                                                              logMessage=_log_message))
+        self.call("instantiate", lambda: self.fmu.instantiate(loggingOn=logging_on, logMessage=_log_message))
         self._live = True
         _LIVE.add(self)
         try:
-            self.call("enterInitializationMode", lambda: self.fmu.enterInitializationMode(
-                startTime=start_time, stopTime=stop_time))
+            self.call(
+                "enterInitializationMode",
+                lambda: self.fmu.enterInitializationMode(startTime=start_time, stopTime=stop_time),
+            )
             for k, v in (params or {}).items():
                 self.set(k, v)
             self.call("exitInitializationMode", self.fmu.exitInitializationMode)
@@ -189,16 +205,17 @@ class FmuInstance:
             raise
         except Exception as exc:  # fmpy raises FMICallException on a bad status
             said = "; ".join(m.strip() for _, m in self.logs[n_logs:]) or "no log message"
-            raise FmiError(f"FMU instance {self.name!r} ({self.path.name}): {what} failed "
-                           f"at t = {self.time:.9g} s: {exc} [{said}]") from exc
+            raise FmiError(
+                f"FMU instance {self.name!r} ({self.path.name}): {what} failed "
+                f"at t = {self.time:.9g} s: {exc} [{said}]"
+            ) from exc
 
     # ---- values by name ------------------------------------------------------
     def vr(self, name: str) -> int:
         try:
             return self.vars[name].valueReference
         except KeyError:
-            raise KeyError(f"{self.path.name}: no variable named {name!r}; has "
-                           f"{sorted(self.vars)}") from None
+            raise KeyError(f"{self.path.name}: no variable named {name!r}; has {sorted(self.vars)}") from None
 
     def type_of(self, name: str) -> str:
         """Real, Integer, Boolean or String (an FMI 3.0 Float64 is a Real, an Int32 an Integer)."""
@@ -208,8 +225,12 @@ class FmuInstance:
         t = self.type_of(name) if name in self.vars else None
         vr = self.vr(name)
         if self.fmi3:
-            fn = {"Real": (self.fmu.setFloat64, float), "Integer": (self.fmu.setInt32, int),
-                  "Boolean": (self.fmu.setBoolean, bool), "String": (self.fmu.setString, str)}.get(t)
+            fn = {
+                "Real": (self.fmu.setFloat64, float),
+                "Integer": (self.fmu.setInt32, int),
+                "Boolean": (self.fmu.setBoolean, bool),
+                "String": (self.fmu.setString, str),
+            }.get(t)
             if fn is None:
                 raise TypeError(f"{name}: unsupported type {t}")
             self.call(f"{fn[0].__name__}({name}={value!r})", lambda: fn[0]([vr], [fn[1](value)]))
@@ -229,8 +250,12 @@ class FmuInstance:
         t = self.type_of(name) if name in self.vars else None
         vr = self.vr(name)
         if self.fmi3:
-            fn = {"Real": self.fmu.getFloat64, "Integer": self.fmu.getInt32, "Boolean": self.fmu.getBoolean,
-                  "String": self.fmu.getString}[t]
+            fn = {
+                "Real": self.fmu.getFloat64,
+                "Integer": self.fmu.getInt32,
+                "Boolean": self.fmu.getBoolean,
+                "String": self.fmu.getString,
+            }[t]
             return self.call(f"{fn.__name__}({name})", lambda: fn([vr]))[0]
         if t == "Real":
             return self.call(f"getReal({name})", lambda: self.fmu.getReal([vr]))[0]

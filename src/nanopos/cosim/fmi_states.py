@@ -31,12 +31,29 @@ SET_INPUT_CALL = "fmi2Set(input)"
 
 #: the functions allowed in each state; in state fatal none (every call answers fmi2Fatal)
 CALLS = {
-    INSTANTIATED: frozenset({"fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2GetFMUstate",
-                             "fmi2SetFMUstate", SET_PARAMETER_CALL, SET_INPUT_CALL}),
-    INIT: frozenset({"fmi2ExitInitializationMode", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate",
-                     SET_PARAMETER_CALL, SET_INPUT_CALL}),
-    STEP: frozenset({"fmi2DoStep", "fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate",
-                     SET_INPUT_CALL}),
+    INSTANTIATED: frozenset(
+        {
+            "fmi2SetupExperiment",
+            "fmi2EnterInitializationMode",
+            "fmi2GetFMUstate",
+            "fmi2SetFMUstate",
+            SET_PARAMETER_CALL,
+            SET_INPUT_CALL,
+        }
+    ),
+    INIT: frozenset(
+        {
+            "fmi2ExitInitializationMode",
+            "fmi2Get",
+            "fmi2GetFMUstate",
+            "fmi2SetFMUstate",
+            SET_PARAMETER_CALL,
+            SET_INPUT_CALL,
+        }
+    ),
+    STEP: frozenset(
+        {"fmi2DoStep", "fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate", SET_INPUT_CALL}
+    ),
     STEP_FAILED: frozenset({"fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate"}),
     TERMINATED: frozenset({"fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate"}),
     FATAL: frozenset(),
@@ -49,9 +66,19 @@ def allowed_in(call: str) -> tuple:
 
 
 #: function -> the states that allow it
-ALLOWED = {call: allowed_in(call)
-           for call in ("fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2ExitInitializationMode",
-                        "fmi2DoStep", "fmi2Terminate", "fmi2Get", "fmi2GetFMUstate", "fmi2SetFMUstate")}
+ALLOWED = {
+    call: allowed_in(call)
+    for call in (
+        "fmi2SetupExperiment",
+        "fmi2EnterInitializationMode",
+        "fmi2ExitInitializationMode",
+        "fmi2DoStep",
+        "fmi2Terminate",
+        "fmi2Get",
+        "fmi2GetFMUstate",
+        "fmi2SetFMUstate",
+    )
+}
 SET_PARAMETER = allowed_in(SET_PARAMETER_CALL)
 SET_INPUT = allowed_in(SET_INPUT_CALL)
 

@@ -41,8 +41,9 @@ def signature(slave) -> str:
     cls = type(slave)
     sig = getattr(cls, "_sig_cache", None)
     if sig is None or sig[0] is not cls:
-        text = "|".join(f"{vr}:{type(v).__name__}:{v.causality.name}:{v.name}"
-                        for vr, v in slave.vars.items())
+        text = "|".join(
+            f"{vr}:{type(v).__name__}:{v.causality.name}:{v.name}" for vr, v in slave.vars.items()
+        )
         sig = (cls, hashlib.sha256(text.encode()).hexdigest()[:16])
         cls._sig_cache = sig
     return sig[1]
@@ -73,15 +74,16 @@ def refusal(slave, state) -> str | None:
         return f"a state of another build of {me} (other variables)"
     phase = state.get("__phase__")
     if phase != slave._phase and not (phase in RUNNING and slave._phase in RUNNING):
-        return (f"a state taken in state {phase}, restored in state {slave._phase}: "
-                f"another lifecycle phase")
+        return f"a state taken in state {phase}, restored in state {slave._phase}: another lifecycle phase"
     vals = state.get("__vars__")
     if not isinstance(vals, dict) or set(vals) != set(slave.vars_by_name):
         return "its variables are not those of this FMU"
     times = state.get("__time__")
-    if not (isinstance(times, list) and len(times) == 2
-            and all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
-                    for t in times)):
+    if not (
+        isinstance(times, list)
+        and len(times) == 2
+        and all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in times)
+    ):
         return f"its times {times!r} are not two finite numbers"
     for name, v in vals.items():
         kind = slave._kinds[name]
@@ -124,8 +126,10 @@ def restore(slave, state) -> None:
                 slave.fail(f"fmi2SetFMUstate: state refused: its parameters do not build: {exc}")
             slave._core_params = params
             if shape(state["__core__"]) != shape(slave.core_state()):
-                slave.fail("fmi2SetFMUstate: state refused: its internal state does not match the "
-                          "core built from its parameters")
+                slave.fail(
+                    "fmi2SetFMUstate: state refused: its internal state does not match the "
+                    "core built from its parameters"
+                )
         slave.set_core_state(copy.deepcopy(state["__core__"]))
         slave._snap = slave.core.get_state()
         slave._state_check = None
@@ -151,8 +155,11 @@ def from_bytes(data) -> dict:
         state = json.loads(bytes(data).decode("utf-8"))
         if isinstance(state, dict):
             return state
-        return invalid_state(f"fmi2DeSerializeFMUstate: the bytes hold a {type(state).__name__}, "
-                              f"not an FMU state")
+        return invalid_state(
+            f"fmi2DeSerializeFMUstate: the bytes hold a {type(state).__name__}, not an FMU state"
+        )
     except BaseException as exc:  # noqa: BLE001
-        return invalid_state(f"fmi2DeSerializeFMUstate: the {len(data)} bytes are not a serialised "
-                              f"FMU state ({type(exc).__name__}: {str(exc)[:80]})")
+        return invalid_state(
+            f"fmi2DeSerializeFMUstate: the {len(data)} bytes are not a serialised "
+            f"FMU state ({type(exc).__name__}: {str(exc)[:80]})"
+        )

@@ -79,8 +79,17 @@ class _Node:
             self.u = c.step(v["y_ref"], v["dy_ref"], v["y_s"], h)
 
 
-def simulate_cores(components: dict, connections, t_start: float, t_stop: float, h: float, record,
-                   coupling: str = "gauss-seidel", order=None, extra_outputs=None) -> np.ndarray:
+def simulate_cores(
+    components: dict,
+    connections,
+    t_start: float,
+    t_stop: float,
+    h: float,
+    record,
+    coupling: str = "gauss-seidel",
+    order=None,
+    extra_outputs=None,
+) -> np.ndarray:
     """Like :func:`nanopos.cosim.master.cosimulate` with ``components = {name: (model, params)}``
     (``model`` a registry name such as ``"PiezoAxis"``), on the Python cores, no FMI.
 
@@ -120,7 +129,8 @@ def simulate_cores(components: dict, connections, t_start: float, t_stop: float,
     data[n_steps] = [cur[c][i] for c, i in rec_plan]
 
     dtype = [("time", np.float64)] + [
-        (f"{c}.{v}", np.int64 if variables[c][v][1] == "Integer" else np.float64) for c, v in rec]
+        (f"{c}.{v}", np.int64 if variables[c][v][1] == "Integer" else np.float64) for c, v in rec
+    ]
     out = np.empty(n_rows, dtype=dtype)
     out["time"] = t_start + np.arange(n_rows) * h
     for j, (c, v) in enumerate(rec):

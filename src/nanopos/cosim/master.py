@@ -53,9 +53,13 @@ COUPLINGS = ("gauss-seidel", "jacobi")
 
 #: the FMI calls of the hot loop, and the FMI 3.0 call behind each (docs/fmi3.md)
 FMI2_CALLS = ("fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2DoStep")
-FMI3_CALLS = {"fmi2GetReal": "fmi3GetFloat64", "fmi2SetReal": "fmi3SetFloat64",
-              "fmi2GetInteger": "fmi3GetInt32", "fmi2GetBoolean": "fmi3GetBoolean",
-              "fmi2DoStep": "fmi3DoStep"}
+FMI3_CALLS = {
+    "fmi2GetReal": "fmi3GetFloat64",
+    "fmi2SetReal": "fmi3SetFloat64",
+    "fmi2GetInteger": "fmi3GetInt32",
+    "fmi2GetBoolean": "fmi3GetBoolean",
+    "fmi2DoStep": "fmi3DoStep",
+}
 
 _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
 _DTYPES = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
@@ -84,8 +88,10 @@ def steps_of(t_start: float, t_stop: float, h: float) -> int:
         raise ValueError(f"t_stop = {t_stop!r} s must be > t_start = {t_start!r} s")
     n = round((t_stop - t_start) / h)
     if n < 1 or abs(t_start + n * h - t_stop) > 1e-9 * max(abs(t_stop), h):
-        raise ValueError(f"(t_stop - t_start) / h = {(t_stop - t_start) / h!r} is not a whole "
-                         f"number of steps (t_start {t_start!r}, t_stop {t_stop!r}, h {h!r})")
+        raise ValueError(
+            f"(t_stop - t_start) / h = {(t_stop - t_start) / h!r} is not a whole "
+            f"number of steps (t_start {t_start!r}, t_stop {t_stop!r}, h {h!r})"
+        )
     return n
 
 
@@ -114,12 +120,16 @@ def plan_connections(variables: dict, connections, record, coupling="gauss-seide
         if comp not in variables:
             raise ValueError(f"{role} {dotted!r}: no component {comp!r}; components: {names}")
         if var not in variables[comp]:
-            raise ValueError(f"{role} {dotted!r}: component {comp!r} has no variable {var!r}; "
-                             f"has {sorted(variables[comp])}")
+            raise ValueError(
+                f"{role} {dotted!r}: component {comp!r} has no variable {var!r}; "
+                f"has {sorted(variables[comp])}"
+            )
         caus, typ = variables[comp][var]
         if causalities and caus not in causalities:
-            raise ValueError(f"{role} {dotted!r}: variable {var!r} has causality {caus!r}, "
-                             f"needs {' or '.join(causalities)}")
+            raise ValueError(
+                f"{role} {dotted!r}: variable {var!r} has causality {caus!r}, "
+                f"needs {' or '.join(causalities)}"
+            )
         return comp, var, typ
 
     conns, seen = [], {}
@@ -129,8 +139,9 @@ def plan_connections(variables: dict, connections, record, coupling="gauss-seide
         s, sv, st = lookup(c[0], ("output",), "connection source")
         d, dv, dt = lookup(c[1], ("input",), "connection destination")
         if st != "Real" or dt != "Real":
-            raise ValueError(f"connection {c[0]} -> {c[1]}: only Real variables can be connected "
-                             f"({st} -> {dt})")
+            raise ValueError(
+                f"connection {c[0]} -> {c[1]}: only Real variables can be connected ({st} -> {dt})"
+            )
         if (d, dv) in seen:
             raise ValueError(f"input {c[1]!r} is connected twice ({seen[(d, dv)]} and {c[0]})")
         if s == d:
@@ -212,8 +223,10 @@ class _Comp:
 
     def fail(self, what, status, t):
         said = "; ".join(m.strip() for s, m in self.inst.logs[-3:]) or "no log message"
-        return FmiError(f"FMU instance {self.inst.name!r} ({self.inst.path.name}): {what} returned "
-                        f"{STATUS_NAMES.get(status, status)} at t = {t:.9g} s [{said}]")
+        return FmiError(
+            f"FMU instance {self.inst.name!r} ({self.inst.path.name}): {what} returned "
+            f"{STATUS_NAMES.get(status, status)} at t = {t:.9g} s [{said}]"
+        )
 
     def read(self, t):
         if self.n_out:
@@ -247,10 +260,21 @@ def _variables(md) -> dict:
     return {v.name: (v.causality, type_name(v, fmi3)) for v in md.modelVariables}
 
 
-def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: float, record,
-               coupling: str = "gauss-seidel", order=None, *, progress=None,
-               instance_prefix: str = "", fast_loop: bool | None = None,
-               scales: dict | None = None) -> np.ndarray:
+def cosimulate(
+    components: dict,
+    connections,
+    t_start: float,
+    t_stop: float,
+    h: float,
+    record,
+    coupling: str = "gauss-seidel",
+    order=None,
+    *,
+    progress=None,
+    instance_prefix: str = "",
+    fast_loop: bool | None = None,
+    scales: dict | None = None,
+) -> np.ndarray:
     """Co-simulate FMI 2.0 Co-Simulation FMUs at the fixed step ``h``.
 
     Parameters
@@ -308,23 +332,28 @@ def cosimulate(components: dict, connections, t_start: float, t_stop: float, h: 
     order, conns, rec, fresh = plan_connections(variables, connections, record, coupling, order)
     for c, v in rec:
         if variables[c][v][1] not in _DTYPES:
-            raise ValueError(f"record {c}.{v}: type {variables[c][v][1]} cannot be recorded "
-                             f"(Real, Integer, Boolean)")
+            raise ValueError(
+                f"record {c}.{v}: type {variables[c][v][1]} cannot be recorded (Real, Integer, Boolean)"
+            )
 
     insts: dict[str, FmuInstance] = {}
     try:
         for name in components:
-            insts[name] = FmuInstance(paths[name], instance_prefix + name, components[name][1],
-                                      start_time=t_start, stop_time=t_stop)
+            insts[name] = FmuInstance(
+                paths[name], instance_prefix + name, components[name][1], start_time=t_start, stop_time=t_stop
+            )
         comps = {n: _Comp(n, insts[n]) for n in components}
         plan = _plan_io(comps, variables, order, conns, rec, fresh)
         if scales:  # own-FMU hook (issue 26): unit conversions, in the Python loop only
             from .scaled_io import apply_scales
+
             apply_scales(comps, scales)
         lib = _fast_loop_library(insts) if fast_loop is not False and not scales else None
         if fast_loop and lib is None:
-            raise ValueError("fast_loop=True needs native FMUs only and the compiled step loop "
-                             "(libnanopos_loop.so beside them, built by build_fmus.py)")
+            raise ValueError(
+                "fast_loop=True needs native FMUs only and the compiled step loop "
+                "(libnanopos_loop.so beside them, built by build_fmus.py)"
+            )
         if lib is not None:
             rows = _run_loop_c(lib, comps, plan, t_start, h, n_steps, progress, len(rec))
         else:
@@ -351,8 +380,10 @@ def _describe(components: dict) -> tuple[dict, dict]:
         variables[name] = _variables(extracted(path)[0])
         for p in spec[1] or {}:
             if p not in variables[name]:
-                raise ValueError(f"component {name!r} ({path.name}): no variable {p!r} to set; "
-                                 f"has {sorted(variables[name])}")
+                raise ValueError(
+                    f"component {name!r} ({path.name}): no variable {p!r} to set; "
+                    f"has {sorted(variables[name])}"
+                )
     return paths, variables
 
 
@@ -374,8 +405,7 @@ def _plan_io(comps: dict, variables: dict, order, conns, rec, fresh) -> _Plan:
         comps[d].in_names.append(dv)
     for c, v in rec:
         typ = variables[c][v][1]
-        lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names,
-               "Boolean": comps[c].bool_names}[typ]
+        lst = {"Real": comps[c].out_names, "Integer": comps[c].int_names, "Boolean": comps[c].bool_names}[typ]
         if v not in lst:
             lst.append(v)
     for cp in comps.values():
@@ -405,23 +435,53 @@ def _run_loop(comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, 
     rec_plan = plan.rec_plan
 
     def record_row():
-        rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx]
-                     for c, kind, idx in rec_plan])
+        rows.append([cur[c][idx] if kind == 0 else disc[c][kind - 1][idx] for c, kind, idx in rec_plan])
 
     t_arg, h_arg, true_arg = ctypes.c_double(0.0), ctypes.c_double(h), ctypes.c_int(1)
     hot = []
     for name in plan.order:
         cp = comps[name]
-        hot.append((name, cp, cp.c, cp.doStep, cp.getReal, cp.out_vr, cp.n_out_arg, cp.out_val,
-                    cp.n_out, cp.setReal, cp.in_vr, cp.n_in_arg, cp.in_val, plan.inputs[name],
-                    name in plan.has_discrete))
+        hot.append(
+            (
+                name,
+                cp,
+                cp.c,
+                cp.doStep,
+                cp.getReal,
+                cp.out_vr,
+                cp.n_out_arg,
+                cp.out_val,
+                cp.n_out,
+                cp.setReal,
+                cp.in_vr,
+                cp.n_in_arg,
+                cp.in_val,
+                plan.inputs[name],
+                name in plan.has_discrete,
+            )
+        )
     for k in range(n_steps):
         t = t_start + k * h
         t_arg.value = t
         record_row()
         snap = dict(cur)
-        for (name, cp, c, do_step, get_real, out_vr, n_out_arg, out_val, n_out, set_real, in_vr,
-             n_in_arg, in_val, ins, dsc) in hot:
+        for (
+            name,
+            cp,
+            c,
+            do_step,
+            get_real,
+            out_vr,
+            n_out_arg,
+            out_val,
+            n_out,
+            set_real,
+            in_vr,
+            n_in_arg,
+            in_val,
+            ins,
+            dsc,
+        ) in hot:
             if ins:
                 values = [(cur if fr else snap)[s][i] for s, i, fr in ins]
                 in_val[:] = values
@@ -455,13 +515,38 @@ _CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger", "fmi2Get
 
 
 class _LoopComp(ctypes.Structure):
-    _P, _U, _D, _I, _S = (ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_double),
-                          ctypes.POINTER(ctypes.c_int), ctypes.c_size_t)
-    _fields_ = [("c", _P), ("do_step", _P), ("get_real", _P), ("set_real", _P), ("get_integer", _P),
-                ("get_boolean", _P), ("n_out", _S), ("out_vr", _U), ("cur", _D), ("snap", _D),
-                ("n_int", _S), ("int_vr", _U), ("int_val", _I), ("n_bool", _S), ("bool_vr", _U),
-                ("bool_val", _I), ("n_in", _S), ("in_vr", _U), ("in_val", _D), ("in_src", _I),
-                ("in_idx", _I), ("in_fresh", _I), ("fmi_version", ctypes.c_int)]
+    _P, _U, _D, _I, _S = (
+        ctypes.c_void_p,
+        ctypes.POINTER(ctypes.c_uint),
+        ctypes.POINTER(ctypes.c_double),
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.c_size_t,
+    )
+    _fields_ = [
+        ("c", _P),
+        ("do_step", _P),
+        ("get_real", _P),
+        ("set_real", _P),
+        ("get_integer", _P),
+        ("get_boolean", _P),
+        ("n_out", _S),
+        ("out_vr", _U),
+        ("cur", _D),
+        ("snap", _D),
+        ("n_int", _S),
+        ("int_vr", _U),
+        ("int_val", _I),
+        ("n_bool", _S),
+        ("bool_vr", _U),
+        ("bool_val", _I),
+        ("n_in", _S),
+        ("in_vr", _U),
+        ("in_val", _D),
+        ("in_src", _I),
+        ("in_idx", _I),
+        ("in_fresh", _I),
+        ("fmi_version", ctypes.c_int),
+    ]
 
 
 def _fast_loop_library(insts: dict):
@@ -474,16 +559,29 @@ def _fast_loop_library(insts: dict):
     lib = ctypes.CDLL(str(lib_path))
     f = lib.nanopos_run_loop
     f.restype = ctypes.c_int
-    f.argtypes = [ctypes.POINTER(_LoopComp), ctypes.c_int, ctypes.POINTER(ctypes.c_int),
-                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int), ctypes.c_int, ctypes.c_double,
-                  ctypes.c_double, ctypes.c_long, ctypes.c_long, ctypes.c_int,
-                  ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_long),
-                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
+    f.argtypes = [
+        ctypes.POINTER(_LoopComp),
+        ctypes.c_int,
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.c_int,
+        ctypes.c_double,
+        ctypes.c_double,
+        ctypes.c_long,
+        ctypes.c_long,
+        ctypes.c_int,
+        ctypes.POINTER(ctypes.c_double),
+        ctypes.POINTER(ctypes.c_long),
+        ctypes.POINTER(ctypes.c_int),
+        ctypes.POINTER(ctypes.c_int),
+    ]
     return f
 
 
-def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, progress,
-                n_rec: int) -> np.ndarray:
+def _run_loop_c(
+    run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps: int, progress, n_rec: int
+) -> np.ndarray:
     """``_run_loop`` in C (fastloop.c): the same FMI calls in the same order."""
     order = plan.order
     pos = {n: i for i, n in enumerate(order)}
@@ -500,8 +598,13 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
         lc = arr[i]
         fns = ctypes.CDLL(cp.inst.fmu.dll._name)
         lc.c = cp.c.value
-        for field, fn in (("do_step", "fmi2DoStep"), ("get_real", "fmi2GetReal"), ("set_real", "fmi2SetReal"),
-                          ("get_integer", "fmi2GetInteger"), ("get_boolean", "fmi2GetBoolean")):
+        for field, fn in (
+            ("do_step", "fmi2DoStep"),
+            ("get_real", "fmi2GetReal"),
+            ("set_real", "fmi2SetReal"),
+            ("get_integer", "fmi2GetInteger"),
+            ("get_boolean", "fmi2GetBoolean"),
+        ):
             setattr(lc, field, ctypes.cast(getattr(fns, cp.call_name(fn)), ctypes.c_void_p).value)
         lc.fmi_version = 3 if cp.fmi3 else 2
         cur = (ctypes.c_double * max(cp.n_out, 1))(*cp.read(t_start))
@@ -526,8 +629,23 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
     chunk = 1000 if progress is not None else max(n_steps, 1)
     for k0 in range(0, max(n_steps, 1), chunk):
         k1 = min(k0 + chunk, n_steps)
-        st = run(arr, len(order), rec_comp, rec_kind, rec_idx, n_rec, t_start, h, k0, k1, int(k1 == n_steps),
-                 rows_p, ctypes.byref(fail_step), ctypes.byref(fail_comp), ctypes.byref(fail_call))
+        st = run(
+            arr,
+            len(order),
+            rec_comp,
+            rec_kind,
+            rec_idx,
+            n_rec,
+            t_start,
+            h,
+            k0,
+            k1,
+            int(k1 == n_steps),
+            rows_p,
+            ctypes.byref(fail_step),
+            ctypes.byref(fail_comp),
+            ctypes.byref(fail_call),
+        )
         if st:
             cp = comps[order[fail_comp.value]]
             t = t_start + fail_step.value * h
@@ -550,8 +668,7 @@ def _run_loop_c(run, comps: dict, plan: _Plan, t_start: float, h: float, n_steps
 
 def _result_array(rows, rec, variables, t_start, h, n_rows) -> np.ndarray:
     """The recorded rows as a structured array, ``time`` first (fmpy's layout)."""
-    dtype = [("time", np.float64)] + [
-        (f"{c}.{v}", _DTYPES[variables[c][v][1]]) for c, v in rec]
+    dtype = [("time", np.float64)] + [(f"{c}.{v}", _DTYPES[variables[c][v][1]]) for c, v in rec]
     out = np.empty(n_rows, dtype=dtype)
     out["time"] = t_start + np.arange(n_rows) * h
     data = np.array(rows, dtype=np.float64).reshape(n_rows, len(rec))

@@ -66,8 +66,13 @@ _STEPFIN_T = _C.CFUNCTYPE(None, _P, _I)
 
 
 class _Callbacks(_C.Structure):
-    _fields_ = [("logger", _LOGGER_T), ("allocateMemory", _ALLOC_T), ("freeMemory", _FREE_T),
-                ("stepFinished", _STEPFIN_T), ("componentEnvironment", _P)]
+    _fields_ = [
+        ("logger", _LOGGER_T),
+        ("allocateMemory", _ALLOC_T),
+        ("freeMemory", _FREE_T),
+        ("stepFinished", _STEPFIN_T),
+        ("componentEnvironment", _P),
+    ]
 
 
 _LOCK = threading.Lock()
@@ -78,8 +83,9 @@ LOGS: list[tuple[str, int, str]] = []  # (instance, status, message) of this pro
 
 
 def _logger(env, name, status, category, message):
-    LOGS.append(((name or b"").decode("utf-8", "replace"), int(status),
-                 (message or b"").decode("utf-8", "replace")))
+    LOGS.append(
+        ((name or b"").decode("utf-8", "replace"), int(status), (message or b"").decode("utf-8", "replace"))
+    )
 
 
 _LOGGER = _LOGGER_T(_logger)
@@ -92,9 +98,23 @@ class _Loop:
         lib = _C.CDLL(str(path))
         f = lib.nanopos_run_loop
         f.restype = _I
-        f.argtypes = [_C.POINTER(_LoopComp), _I, _C.POINTER(_I), _C.POINTER(_I), _C.POINTER(_I), _I, _D, _D,
-                      _C.c_long, _C.c_long, _I, _C.POINTER(_D), _C.POINTER(_C.c_long), _C.POINTER(_I),
-                      _C.POINTER(_I)]
+        f.argtypes = [
+            _C.POINTER(_LoopComp),
+            _I,
+            _C.POINTER(_I),
+            _C.POINTER(_I),
+            _C.POINTER(_I),
+            _I,
+            _D,
+            _D,
+            _C.c_long,
+            _C.c_long,
+            _I,
+            _C.POINTER(_D),
+            _C.POINTER(_C.c_long),
+            _C.POINTER(_I),
+            _C.POINTER(_I),
+        ]
         self.run = f
         self.counts = lib.nanopos_loop_alloc_counts
         self.counts.restype = None
@@ -146,25 +166,33 @@ class NativeFmu:
         if not self.native:
             return
         lib = _C.CDLL(self.lib_path)
-        sig = {"fmi2Instantiate": (_P, [_C.c_char_p, _I, _C.c_char_p, _C.c_char_p, _C.POINTER(_Callbacks),
-                                        _I, _I]),
-               "fmi2SetupExperiment": (_I, [_P, _I, _D, _D, _I, _D]),
-               "fmi2EnterInitializationMode": (_I, [_P]), "fmi2ExitInitializationMode": (_I, [_P]),
-               "fmi2Terminate": (_I, [_P]), "fmi2FreeInstance": (None, [_P]),
-               "fmi2SetReal": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_D)]),
-               "fmi2SetInteger": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
-               "fmi2SetBoolean": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
-               "fmi2SetString": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_C.c_char_p)]),
-               "fmi2GetReal": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_D)]),
-               "fmi2GetInteger": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
-               "fmi2GetBoolean": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)])}
+        sig = {
+            "fmi2Instantiate": (
+                _P,
+                [_C.c_char_p, _I, _C.c_char_p, _C.c_char_p, _C.POINTER(_Callbacks), _I, _I],
+            ),
+            "fmi2SetupExperiment": (_I, [_P, _I, _D, _D, _I, _D]),
+            "fmi2EnterInitializationMode": (_I, [_P]),
+            "fmi2ExitInitializationMode": (_I, [_P]),
+            "fmi2Terminate": (_I, [_P]),
+            "fmi2FreeInstance": (None, [_P]),
+            "fmi2SetReal": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_D)]),
+            "fmi2SetInteger": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
+            "fmi2SetBoolean": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
+            "fmi2SetString": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_C.c_char_p)]),
+            "fmi2GetReal": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_D)]),
+            "fmi2GetInteger": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
+            "fmi2GetBoolean": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
+        }
         self.fn = {}
         for name, (res, args) in sig.items():
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
             self.fn[name] = f
-        self.ptr = {n: _C.cast(getattr(lib, n), _P).value
-                    for n in ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean")}
+        self.ptr = {
+            n: _C.cast(getattr(lib, n), _P).value
+            for n in ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean")
+        }
         self.lib = lib
 
     @classmethod
@@ -225,15 +253,23 @@ class _LoopPlan:
         self.comps = []
         for n in order:
             f, vr = fmus[n], fmus[n].vrs
-            self.comps.append({
-                "name": n, "fmu": f, "n_out": len(outs[n]), "n_in": len(ins[n]),
-                "n_int": len(ints[n]), "n_bool": len(bools[n]),
-                "out_vr": (_U * max(len(outs[n]), 1))(*[vr[x] for x in outs[n]]),
-                "in_vr": (_U * max(len(ins[n]), 1))(*[vr[x] for x in ins[n]]),
-                "int_vr": (_U * max(len(ints[n]), 1))(*[vr[x] for x in ints[n]]),
-                "bool_vr": (_U * max(len(bools[n]), 1))(*[vr[x] for x in bools[n]]),
-                "in_src": _ints([s for s, _, _ in srcs[n]]), "in_idx": _ints([j for _, j, _ in srcs[n]]),
-                "in_fresh": _ints([fr for _, _, fr in srcs[n]])})
+            self.comps.append(
+                {
+                    "name": n,
+                    "fmu": f,
+                    "n_out": len(outs[n]),
+                    "n_in": len(ins[n]),
+                    "n_int": len(ints[n]),
+                    "n_bool": len(bools[n]),
+                    "out_vr": (_U * max(len(outs[n]), 1))(*[vr[x] for x in outs[n]]),
+                    "in_vr": (_U * max(len(ins[n]), 1))(*[vr[x] for x in ins[n]]),
+                    "int_vr": (_U * max(len(ints[n]), 1))(*[vr[x] for x in ints[n]]),
+                    "bool_vr": (_U * max(len(bools[n]), 1))(*[vr[x] for x in bools[n]]),
+                    "in_src": _ints([s for s, _, _ in srcs[n]]),
+                    "in_idx": _ints([j for _, j, _ in srcs[n]]),
+                    "in_fresh": _ints([fr for _, _, fr in srcs[n]]),
+                }
+            )
         rec_plan = []
         for c, v in rec:
             typ = variables[c][v][1]
@@ -246,8 +282,13 @@ class _LoopPlan:
 
 
 def _plan_for(fmus: dict, connections, record, coupling, order) -> _LoopPlan:
-    key = (tuple((n, str(f.path), id(f)) for n, f in fmus.items()), tuple(map(tuple, connections)),
-           tuple(record), coupling, None if order is None else tuple(order))
+    key = (
+        tuple((n, str(f.path), id(f)) for n, f in fmus.items()),
+        tuple(map(tuple, connections)),
+        tuple(record),
+        coupling,
+        None if order is None else tuple(order),
+    )
     plan = _PLANS.get(key)
     if plan is None:
         with _LOCK:
@@ -316,9 +357,19 @@ class Columns:
         return col if typ == "Real" else col.astype(_DTYPES[typ])
 
 
-def simulate_native(components: dict, connections, t_start: float, t_stop: float, h: float, record,
-                    coupling: str = "gauss-seidel", order=None, *, instance_prefix: str = "",
-                    columns: bool = False):
+def simulate_native(
+    components: dict,
+    connections,
+    t_start: float,
+    t_stop: float,
+    h: float,
+    record,
+    coupling: str = "gauss-seidel",
+    order=None,
+    *,
+    instance_prefix: str = "",
+    columns: bool = False,
+):
     """:func:`~nanopos.cosim.master.cosimulate` for native FMUs (see the module docstring);
     anything but a clean run is re-run through the master for its error.  ``columns``:
     return a :class:`Columns` view instead of the structured array (after a fallback,
@@ -326,15 +377,25 @@ def simulate_native(components: dict, connections, t_start: float, t_stop: float
     from .master import cosimulate
 
     try:
-        return _simulate(components, connections, t_start, t_stop, h, record, coupling, order,
-                         instance_prefix, columns)
+        return _simulate(
+            components, connections, t_start, t_stop, h, record, coupling, order, instance_prefix, columns
+        )
     except _Failed:
         pass
     except (ValueError, KeyError, TypeError, OSError):
         pass
     STATS["fallback"] += 1
-    return cosimulate(components, connections, t_start, t_stop, h, record, coupling=coupling, order=order,
-                      instance_prefix=instance_prefix)
+    return cosimulate(
+        components,
+        connections,
+        t_start,
+        t_stop,
+        h,
+        record,
+        coupling=coupling,
+        order=order,
+        instance_prefix=instance_prefix,
+    )
 
 
 def _simulate(components, connections, t_start, t_stop, h, record, coupling, order, prefix, columns=False):
@@ -385,9 +446,23 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
         a0, f0 = _C.c_ulong(), _C.c_ulong()
         loop.counts(_C.byref(a0), _C.byref(f0))
         t0 = time.perf_counter()
-        st = loop.run(arr, len(plan.order), plan.rec_comp, plan.rec_kind, plan.rec_idx, plan.n_rec,
-                      t_start, h, 0, n_steps, 1, rows.ctypes.data_as(_C.POINTER(_D)), _C.byref(fail_step),
-                      _C.byref(fail_comp), _C.byref(fail_call))
+        st = loop.run(
+            arr,
+            len(plan.order),
+            plan.rec_comp,
+            plan.rec_kind,
+            plan.rec_idx,
+            plan.n_rec,
+            t_start,
+            h,
+            0,
+            n_steps,
+            1,
+            rows.ctypes.data_as(_C.POINTER(_D)),
+            _C.byref(fail_step),
+            _C.byref(fail_comp),
+            _C.byref(fail_call),
+        )
         STATS["loop_s"] += time.perf_counter() - t0
         a1, f1 = _C.c_ulong(), _C.c_ulong()
         loop.counts(_C.byref(a1), _C.byref(f1))
@@ -398,5 +473,5 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
             _free(fmus[name], c)
     STATS["fast"] += 1
     if columns:
-        return Columns(rows[:, :plan.n_rec], plan.rec, plan.variables, t_start, h)
-    return _result_array(rows[:, :plan.n_rec], plan.rec, plan.variables, t_start, h, n_steps + 1)
+        return Columns(rows[:, : plan.n_rec], plan.rec, plan.variables, t_start, h)
+    return _result_array(rows[:, : plan.n_rec], plan.rec, plan.variables, t_start, h, n_steps + 1)

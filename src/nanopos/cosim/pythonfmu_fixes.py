@@ -55,8 +55,12 @@ class SlaveMeta(ABCMeta):
         frame = sys._getframe(1)
         g = frame.f_globals
         old = g.get(name)
-        if (frame.f_locals is not g and isinstance(old, mcls) and old.__module__ == g.get("__name__")
-                and ns.get("__qualname__") == name == old.__qualname__):
+        if (
+            frame.f_locals is not g
+            and isinstance(old, mcls)
+            and old.__module__ == g.get("__name__")
+            and ns.get("__qualname__") == name == old.__qualname__
+        ):
             if any(isinstance(v, type) and issubclass(v, Fmi2Slave) for v in frame.f_locals.values()):
                 # another slave class in the namespace (a script importing e.g. NanoposSlave
                 # by name): findClass takes the one with Fmi2Slave deepest in its MRO, so it
@@ -69,8 +73,9 @@ class SlaveMeta(ABCMeta):
                 return old
             stub = old.__dict__.get("_findclass_stand_in")
             if stub is None:
-                stub = super().__new__(mcls, name, (Fmi2Slave,), {"__module__": old.__module__,
-                                                                 "__qualname__": name})
+                stub = super().__new__(
+                    mcls, name, (Fmi2Slave,), {"__module__": old.__module__, "__qualname__": name}
+                )
                 type.__setattr__(old, "_findclass_stand_in", stub)
             cell = ns.get("__classcell__")  # zero-argument super() in the body: the stand-in
             if cell is not None:

@@ -23,8 +23,10 @@ def apply_scales(comps: dict, scales: dict) -> None:
         cp = comps[name]
         unknown = sorted(set(facs) - set(cp.in_names) - set(cp.out_names))
         if unknown:
-            raise ValueError(f"scales of {name!r}: {unknown} are neither connected inputs nor read "
-                             f"outputs (inputs {cp.in_names}, outputs {cp.out_names})")
+            raise ValueError(
+                f"scales of {name!r}: {unknown} are neither connected inputs nor read "
+                f"outputs (inputs {cp.in_names}, outputs {cp.out_names})"
+            )
         ins = [(i, float(facs[n])) for i, n in enumerate(cp.in_names) if n in facs]
         outs = [(i, float(facs[n])) for i, n in enumerate(cp.out_names) if n in facs]
         if ins:

@@ -218,8 +218,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         for v in variables:
             if isinstance(v, Port):
                 getter = functools.partial(v.getter, self) if v.getter is not None else None
-                self.port(v.name, v.causality, v.start, v.description, v.unit, v.kind, getter,
-                          v.in_core_state)
+                self.port(
+                    v.name, v.causality, v.start, v.description, v.unit, v.kind, getter, v.in_core_state
+                )
             elif isinstance(v, Param):
                 self.param(v.name, v.start, v.description, v.unit, v.check, v.kind)
             else:
@@ -238,8 +239,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 raise KeyError(f"unit {unit!r} is not in UNITS")
             self._units[var.name] = unit
 
-    def port(self, name, causality, start, description, unit=None, kind="real", getter=None,
-             in_core_state=False):
+    def port(
+        self, name, causality, start, description, unit=None, kind="real", getter=None, in_core_state=False
+    ):
         """Declare an input or output (outputs are initial=exact: valid at t0).
 
         ``getter`` (optional, no arguments) reads an output straight from the
@@ -253,11 +255,23 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         if cz == Fmi2Causality.output:
             extra["initial"] = Fmi2Initial.exact
         if kind == "real":
-            var = Real(name, causality=cz, variability=Fmi2Variability.continuous,
-                       description=description, start=start, **extra)
+            var = Real(
+                name,
+                causality=cz,
+                variability=Fmi2Variability.continuous,
+                description=description,
+                start=start,
+                **extra,
+            )
         elif kind == "integer":
-            var = Integer(name, causality=cz, variability=Fmi2Variability.discrete,
-                          description=description, start=start, **extra)
+            var = Integer(
+                name,
+                causality=cz,
+                variability=Fmi2Variability.discrete,
+                description=description,
+                start=start,
+                **extra,
+            )
         else:
             raise ValueError(f"port kind {kind!r}")
         if cz == Fmi2Causality.input:
@@ -280,14 +294,29 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         """Declare a fixed parameter with an optional check(value) -> error text."""
         setattr(self, name, start)
         if kind == "real":
-            var = Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                       description=description, start=start)
+            var = Real(
+                name,
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=description,
+                start=start,
+            )
         elif kind == "integer":
-            var = Integer(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                          description=description, start=start)
+            var = Integer(
+                name,
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=description,
+                start=start,
+            )
         elif kind == "boolean":
-            var = Boolean(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                          description=description, start=start)
+            var = Boolean(
+                name,
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=description,
+                start=start,
+            )
         else:
             raise ValueError(f"param kind {kind!r}")
         self._fixed.add(name)
@@ -312,12 +341,15 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     def _param_setter(self, name, kind):
         def setter(v):
             if self._phase not in SET_PARAMETER:
-                self.fail(f"parameter {name} is fixed: cannot set it to {v!r} in state {self._phase} "
-                          f"(only before fmi2ExitInitializationMode)")
+                self.fail(
+                    f"parameter {name} is fixed: cannot set it to {v!r} in state {self._phase} "
+                    f"(only before fmi2ExitInitializationMode)"
+                )
             msg = self._param_error(name, kind, v)
             if msg:
                 self.fail(msg)
             setattr(self, name, bool(v) if kind == "boolean" else v)
+
         return setter
 
     # ---- errors --------------------------------------------------------------
@@ -357,8 +389,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         raise exc
 
     def _dead(self):
-        self.fail(f"{self._call}: not allowed in state fatal (an earlier call failed: "
-                  f"{self._fatal_reason}); free or reset the instance")
+        self.fail(
+            f"{self._call}: not allowed in state fatal (an earlier call failed: "
+            f"{self._fatal_reason}); free or reset the instance"
+        )
 
     def _keep_alive_through_fatal(self):
         keep_alive_through_fatal(self)  # pythonfmu_fixes
@@ -386,8 +420,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             if not isinstance(var, Real):
                 self.fail(f"fmi2{kind}Real: value reference {vr} ({var.name}) is not a Real variable")
             if kind == "Set" and (var.causality not in settable or var.setter is None):
-                self.fail(f"fmi2SetReal: {var.name} (value reference {vr}) is not settable "
-                          f"(causality {var.causality.name})")
+                self.fail(
+                    f"fmi2SetReal: {var.name} (value reference {vr}) is not settable "
+                    f"(causality {var.causality.name})"
+                )
             vars_.append(var)
         names = tuple(v.name for v in vars_)
         plain = all(n in self._plain for n in names)
@@ -415,6 +451,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             def fn(values):
                 for setter, v in zip(setters, values, strict=True):
                     setter(v)
+
         plan = (allowed or (INIT,), fn, names)
         self._set_plans[key] = plan
         return plan
@@ -425,8 +462,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         allowed, fn, names = self._set_plans.get(key) or self._plan("Set", key)
         if self._phase not in allowed:
             what = ", ".join(f"{n} = {v!r}" for n, v in zip(names, values, strict=False))
-            self.fail(f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
-                      f"{', '.join(allowed)}; a parameter is fixed after initialisation)")
+            self.fail(
+                f"fmi2SetReal({what}): not allowed in state {self._phase} (allowed in: "
+                f"{', '.join(allowed)}; a parameter is fixed after initialisation)"
+            )
         fn(values)
 
     @fmi_entry("fmi2GetReal")
@@ -456,11 +495,15 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             elif var.causality == Fmi2Causality.input:
                 allowed = SET_INPUT
             else:
-                self.fail(f"{call}: {var.name} (value reference {var.value_reference}) is not settable "
-                          f"(causality {var.causality.name})")
+                self.fail(
+                    f"{call}: {var.name} (value reference {var.value_reference}) is not settable "
+                    f"(causality {var.causality.name})"
+                )
             if self._phase not in allowed:
-                self.fail(f"{call}({var.name} = {v!r}): not allowed in state {self._phase} "
-                          f"(allowed in: {', '.join(allowed)})")
+                self.fail(
+                    f"{call}({var.name} = {v!r}): not allowed in state {self._phase} "
+                    f"(allowed in: {', '.join(allowed)})"
+                )
             if var.setter is None:
                 self.fail(f"{call}: {var.name} is not settable")
             var.setter(v)
@@ -539,8 +582,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         if not math.isfinite(start_time):
             self.fail(f"fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
         if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
-            self.fail(f"fmi2SetupExperiment: stopTime = {stop_time!r} s must be finite and >= "
-                      f"startTime = {start_time!r} s")
+            self.fail(
+                f"fmi2SetupExperiment: stopTime = {stop_time!r} s must be finite and >= "
+                f"startTime = {start_time!r} s"
+            )
         if tolerance is not None and not (tolerance > 0.0):
             self.fail(f"fmi2SetupExperiment: tolerance = {tolerance!r} must be > 0")
         self._t_start = float(start_time)
@@ -566,8 +611,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._core_params = self._param_values()
         bad = self._nonfinite_output()
         if bad:
-            self.fail(f"fmi2ExitInitializationMode: output {bad[0]} = {bad[1]!r} at t0 is not finite: "
-                      f"the parameters overflow")
+            self.fail(
+                f"fmi2ExitInitializationMode: output {bad[0]} = {bad[1]!r} at t0 is not finite: "
+                f"the parameters overflow"
+            )
         self._t_next = self._t_start
         self._snap = self.core.get_state()
         self._state_check = None
@@ -582,26 +629,34 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
     def do_step(self, current_time, step_size):
         # the checks first, cheap; messages are built only for a refusal (the hot path)
         if self._phase is not STEP:
-            return self._step_refused(current_time, step_size,
-                                      f"not allowed in state {self._phase} (allowed in: {STEP})")
+            return self._step_refused(
+                current_time, step_size, f"not allowed in state {self._phase} (allowed in: {STEP})"
+            )
         if not current_time - current_time == 0.0:  # nan for inf and nan
-            return self._step_refused(current_time, step_size, f"current communication point t = "
-                                      f"{current_time!r} s is not finite")
+            return self._step_refused(
+                current_time, step_size, f"current communication point t = {current_time!r} s is not finite"
+            )
         if not 0.0 < step_size < math.inf:  # also false for NaN
-            return self._step_refused(current_time, step_size,
-                                      f"step size = {step_size!r} s must be finite and > 0")
+            return self._step_refused(
+                current_time, step_size, f"step size = {step_size!r} s must be finite and > 0"
+            )
         tn = self._t_next
         d = current_time - tn
         if (d if d >= 0.0 else -d) > T_RTOL * (step_size if step_size > abs(tn) else abs(tn)):
-            return self._step_refused(current_time, step_size, f"current communication point t = "
-                                      f"{current_time!r} s must be the end of the last step, {tn!r} s "
-                                      f"(relative tolerance {T_RTOL:g})")
+            return self._step_refused(
+                current_time,
+                step_size,
+                f"current communication point t = "
+                f"{current_time!r} s must be the end of the last step, {tn!r} s "
+                f"(relative tolerance {T_RTOL:g})",
+            )
         d = self.__dict__
         for name in self._inputs:
             v = d[name]
             if not v - v == 0.0:
-                return self._step_refused(current_time, step_size, f"input {name} = {v!r} is not finite "
-                                          f"(t = {current_time!r} s)")
+                return self._step_refused(
+                    current_time, step_size, f"input {name} = {v!r} is not finite (t = {current_time!r} s)"
+                )
         core = self.core
         plain_outs = self._plain_outputs
         outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
@@ -613,8 +668,10 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         except Exception as exc:  # noqa: BLE001 - the error policy decides (fmi_errors)
             why = discard_reason(exc)
             if why is None:  # a divergence guard (the loop diverges) or an internal error
-                self.fail(f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
-                          f"(t = {current_time!r} s)")
+                self.fail(
+                    f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
+                    f"(t = {current_time!r} s)"
+                )
         if why is None:
             for n in self._checked_plain:  # the outputs kept as attributes, then the others
                 v = d[n]
@@ -644,12 +701,15 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             core.set_state(self._snap)
             self._snap = core.get_state()
         except Exception as exc:  # noqa: BLE001
-            self.fail(f"{self._where(current_time, step_size)}: {why}; the state before the step could "
-                      f"not be restored: {type(exc).__name__}: {exc}")
+            self.fail(
+                f"{self._where(current_time, step_size)}: {why}; the state before the step could "
+                f"not be restored: {type(exc).__name__}: {exc}"
+            )
         for n, v in zip(plain_outs, outs, strict=True):
             _setattr(self, n, v)
-        return self._step_refused(current_time, step_size,
-                                  f"{why} (t = {current_time!r} s): step refused, state untouched")
+        return self._step_refused(
+            current_time, step_size, f"{why} (t = {current_time!r} s): step refused, state untouched"
+        )
 
     @staticmethod
     def _where(t, h):
@@ -745,11 +805,13 @@ class ControllerSlave(NanoposSlave):
                 hold(h)  # the PID: the time goes to the next sample interval
             if not self.__dict__.get("_held_warned"):
                 self._held_warned = True
-                self.log(f"[{self.instance_name}] fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s is "
-                         f"shorter than this controller's shortest sample interval {core.h_min:g} s "
-                         f"({core.h_min / core.h_design:g} of its design step {core.h_design!r} s): no "
-                         f"sample, u = {self.u!r} V and the state held (further such steps are not reported)",
-                         Fmi2Status.warning)
+                self.log(
+                    f"[{self.instance_name}] fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s is "
+                    f"shorter than this controller's shortest sample interval {core.h_min:g} s "
+                    f"({core.h_min / core.h_design:g} of its design step {core.h_design!r} s): no "
+                    f"sample, u = {self.u!r} V and the state held (further such steps are not reported)",
+                    Fmi2Status.warning,
+                )
             return
         if h != self._step_checked:
             self._check_step(t, h)
@@ -775,14 +837,15 @@ class ControllerSlave(NanoposSlave):
             return
         warned.append(h)
         if len(warned) > self.MAX_STEP_WARNINGS:
-            msg = ("fmi2DoStep: further step sizes other than the design step "
-                   f"{design!r} s are not reported")
+            msg = f"fmi2DoStep: further step sizes other than the design step {design!r} s are not reported"
         else:
-            msg = (f"fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s ({1.0 / h:.6g} Hz) differs "
-                   f"from this controller's design step {design!r} s ({1.0 / design:.6g} Hz) by "
-                   f"more than {rtol:g} relative; it runs, as a controller sampled every {h!r} s "
-                   f"(gains as designed for {design!r} s), which is not the designed loop. "
-                   f"fmpy.simulate_fmu steps at output_interval: pass output_interval={design!r}")
+            msg = (
+                f"fmi2DoStep(t={t!r}, h={h!r}): step size h = {h!r} s ({1.0 / h:.6g} Hz) differs "
+                f"from this controller's design step {design!r} s ({1.0 / design:.6g} Hz) by "
+                f"more than {rtol:g} relative; it runs, as a controller sampled every {h!r} s "
+                f"(gains as designed for {design!r} s), which is not the designed loop. "
+                f"fmpy.simulate_fmu steps at output_interval: pass output_interval={design!r}"
+            )
         self.log(f"[{self.instance_name}] {msg}", Fmi2Status.warning)
         # pythonfmu's binary passes messages to the importer's logger only when the importer
         # instantiated with loggingOn (fmpy.simulate_fmu does not, unless debug_logging=True):

@@ -53,9 +53,23 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-__all__ = ["CONTROLLERS", "LOOP_CONNECTIONS", "REFERENCE_FMU", "PLANT_FMU", "closed_loop",
-           "fmu_parameters", "write_ssp", "build_closed_loop_ssps", "H", "COUPLING_SETS",
-           "DEFAULT_SET", "parameter_sets_of", "coupling_plant_params", "ssv_name", "OMS_NS"]
+__all__ = [
+    "CONTROLLERS",
+    "LOOP_CONNECTIONS",
+    "REFERENCE_FMU",
+    "PLANT_FMU",
+    "closed_loop",
+    "fmu_parameters",
+    "write_ssp",
+    "build_closed_loop_ssps",
+    "H",
+    "COUPLING_SETS",
+    "DEFAULT_SET",
+    "parameter_sets_of",
+    "coupling_plant_params",
+    "ssv_name",
+    "OMS_NS",
+]
 
 PARAMETER_SET = "nanopos"  # the name of the one set of a package written without parameter_sets
 #: per coupling: parameter values (instance -> {name: value}) over the components' own;
@@ -104,8 +118,15 @@ def fmu_variables(fmu: Path) -> list[dict]:
     out = []
     for sv in _model_description(fmu).find("ModelVariables"):
         typ = sv[0]
-        out.append(dict(name=sv.get("name"), causality=sv.get("causality", "local"),
-                        type=typ.tag, start=typ.get("start"), unit=typ.get("unit")))
+        out.append(
+            dict(
+                name=sv.get("name"),
+                causality=sv.get("causality", "local"),
+                type=typ.tag,
+                start=typ.get("start"),
+                unit=typ.get("unit"),
+            )
+        )
     return out
 
 
@@ -114,8 +135,13 @@ def fmu_parameters(fmu: Path) -> dict[str, tuple[str, str]]:
     return {v["name"]: (v["type"], v["start"]) for v in fmu_variables(fmu) if v["causality"] == "parameter"}
 
 
-def closed_loop(fmu_dir: str | Path, controller: str, ref_params: dict | None = None,
-                ctrl_params: dict | None = None, plant_params: dict | None = None):
+def closed_loop(
+    fmu_dir: str | Path,
+    controller: str,
+    ref_params: dict | None = None,
+    ctrl_params: dict | None = None,
+    plant_params: dict | None = None,
+):
     """(components, connections) of reference + controller + plant, in the master's format:
     ``{"ref": (path, params), "ctrl": ..., "plant": ...}`` and ``[("ref.y_ref", "ctrl.y_ref"), ...]``."""
     d = Path(fmu_dir)
@@ -145,8 +171,11 @@ def parameter_sets_of(ssp_path: str | Path) -> dict[str, dict[str, dict[str, str
     then the unbound ``resources/*.ssv`` sets (names ``instance.parameter``)."""
     with zipfile.ZipFile(ssp_path) as zf:
         root = ET.fromstring(zf.read("SystemStructure.ssd"))
-        ssvs = {n: ET.fromstring(zf.read(n)) for n in sorted(zf.namelist())
-                if n.startswith("resources/") and n.endswith(".ssv")}
+        ssvs = {
+            n: ET.fromstring(zf.read(n))
+            for n in sorted(zf.namelist())
+            if n.startswith("resources/") and n.endswith(".ssv")
+        }
     out: dict = {}
     for comp in root.iter(_q("ssd", "Component")):
         for ps in comp.iter(_q("ssv", "ParameterSet")):
@@ -182,11 +211,18 @@ def _oms_annotation(system: ET.Element, step_size: float) -> None:
     """OMSimulator's annotation of the system: a weakly coupled system (``oms-ma``, its
     fixed-step master algorithm) at ``step_size``; OMSimulator's names and attributes
     as it exports them.  The tolerances are read but unused by a fixed-step master."""
-    ann = ET.SubElement(ET.SubElement(system, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
-                        type="org.openmodelica")
+    ann = ET.SubElement(
+        ET.SubElement(system, _q("ssd", "Annotations")), _q("ssc", "Annotation"), type="org.openmodelica"
+    )
     info = ET.SubElement(ET.SubElement(ann, _q("oms", "Annotations")), _q("oms", "SimulationInformation"))
-    ET.SubElement(info, _q("oms", "FixedStepMaster"), description="oms-ma", stepSize=repr(float(step_size)),
-                  absoluteTolerance="0.0001", relativeTolerance="0.0001")
+    ET.SubElement(
+        info,
+        _q("oms", "FixedStepMaster"),
+        description="oms-ma",
+        stepSize=repr(float(step_size)),
+        absoluteTolerance="0.0001",
+        relativeTolerance="0.0001",
+    )
 
 
 def _fmt(typ: str, value) -> str:
@@ -201,9 +237,16 @@ def _fmt(typ: str, value) -> str:
     return str(value)
 
 
-def write_ssp(path: str | Path, components: dict, connections, name: str = "closed_loop",
-              step_size: float = H, stop_time: float = 0.1, outputs=("plant.y",),
-              parameter_sets: dict | None = None) -> Path:
+def write_ssp(
+    path: str | Path,
+    components: dict,
+    connections,
+    name: str = "closed_loop",
+    step_size: float = H,
+    stop_time: float = 0.1,
+    outputs=("plant.y",),
+    parameter_sets: dict | None = None,
+) -> Path:
     """Write an SSP 1.0 package of ``components`` (instance -> (fmu path, params)) and
     ``connections`` ((out, in) pairs "instance.variable"); ``outputs`` are further output
     connectors ("instance.variable") declared for importers to record.
@@ -235,16 +278,25 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
         used_out[ca].add(va)
         used_in[cb].add(vb)
 
-    root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=name,
-                      generationTool="nanopos-fmu (nanopos.cosim.ssp)")
+    root = ET.Element(
+        _q("ssd", "SystemStructureDescription"),
+        version="1.0",
+        name=name,
+        generationTool="nanopos-fmu (nanopos.cosim.ssp)",
+    )
     desc = f"scan reference + controller + piezo axis, closed loop, fixed step {step_size!r} s"
     if len(parameter_sets) > 1:
         first, *rest = parameter_sets
-        desc += (f"; parameter set {first} bound (the default); not bound: "
-                 + ", ".join(f"{r} ({ssv_name(r)})" for r in rest)
-                 + ("; jacobi: plant tau = 0, for masters that couple in Jacobi order at this step "
-                    "(the coupling's one-step delay is the loop delay)" if "jacobi" in parameter_sets
-                    else ""))
+        desc += (
+            f"; parameter set {first} bound (the default); not bound: "
+            + ", ".join(f"{r} ({ssv_name(r)})" for r in rest)
+            + (
+                "; jacobi: plant tau = 0, for masters that couple in Jacobi order at this step "
+                "(the coupling's one-step delay is the loop delay)"
+                if "jacobi" in parameter_sets
+                else ""
+            )
+        )
     system = ET.SubElement(root, _q("ssd", "System"), name=name, description=desc)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     units = set()
@@ -253,8 +305,13 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
     for inst, (fmu, params) in components.items():
         fmu = Path(fmu)
         variables = {v["name"]: v for v in fmu_variables(fmu)}
-        comp = ET.SubElement(elements, _q("ssd", "Component"), name=inst,
-                             type="application/x-fmu-sharedlibrary", source=f"resources/{fmu.name}")
+        comp = ET.SubElement(
+            elements,
+            _q("ssd", "Component"),
+            name=inst,
+            type="application/x-fmu-sharedlibrary",
+            source=f"resources/{fmu.name}",
+        )
         conns = ET.SubElement(comp, _q("ssd", "Connectors"))
         for kind, names in (("input", sorted(used_in[inst])), ("output", sorted(used_out[inst]))):
             for vname in names:
@@ -282,8 +339,12 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
             svals = set_values[sname][inst]
             pbs = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
             pb = ET.SubElement(pbs, _q("ssd", "ParameterBinding"))
-            ps = ET.SubElement(ET.SubElement(pb, _q("ssd", "ParameterValues")),
-                               _q("ssv", "ParameterSet"), version="1.0", name=sname)
+            ps = ET.SubElement(
+                ET.SubElement(pb, _q("ssd", "ParameterValues")),
+                _q("ssv", "ParameterSet"),
+                version="1.0",
+                name=sname,
+            )
             plist = ET.SubElement(ps, _q("ssv", "Parameters"))
             for k in sorted(svals):
                 v = variables[k]
@@ -294,15 +355,16 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
     for a, b in connections:
         ca, va = a.split(".", 1)
         cb, vb = b.split(".", 1)
-        ET.SubElement(cx, _q("ssd", "Connection"), startElement=ca, startConnector=va,
-                      endElement=cb, endConnector=vb)
+        ET.SubElement(
+            cx, _q("ssd", "Connection"), startElement=ca, startConnector=va, endElement=cb, endConnector=vb
+        )
     _oms_annotation(system, step_size)
     # units of the connectors (SSP 1.0: ssd:Units after ssd:System)
     from_fmu = {}
     for _, (fmu, _) in components.items():
         md = _model_description(Path(fmu))
         ud = md.find("UnitDefinitions")
-        for u in (ud if ud is not None else []):
+        for u in ud if ud is not None else []:
             from_fmu[u.get("name")] = u.find("BaseUnit")
     if units:
         ue = ET.SubElement(root, _q("ssd", "Units"))
@@ -318,16 +380,18 @@ def write_ssp(path: str | Path, components: dict, connections, name: str = "clos
     with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("SystemStructure.ssd", xml)
         for sname in list(parameter_sets)[1:]:
-            zf.writestr(ssv_name(sname), _ssv(sname, {i: v for i, v in set_values[sname].items() if v},
-                                              types))
+            zf.writestr(
+                ssv_name(sname), _ssv(sname, {i: v for i, v in set_values[sname].items() if v}, types)
+            )
         for _, (fmu, _) in components.items():
             zf.write(fmu, f"resources/{Path(fmu).name}")
     os.replace(part, path)
     return path
 
 
-def build_closed_loop_ssps(fmu_dir: str | Path, dest: str | Path | None = None,
-                           quiet: bool = True) -> list[Path]:
+def build_closed_loop_ssps(
+    fmu_dir: str | Path, dest: str | Path | None = None, quiet: bool = True
+) -> list[Path]:
     """One ``<Controller>Loop.ssp`` per controller FMU present in ``fmu_dir``
     (none if the reference or the plant FMU is missing)."""
     fmu_dir = Path(fmu_dir)

@@ -78,8 +78,11 @@ def clean_stale(root: Path, pattern=_STALE) -> list[Path]:
 def _fingerprint(sc, fmus, traces) -> str:
     h = hashlib.sha256()
     h.update(Path(sc.path).read_bytes())
-    h.update(json.dumps({"samples": (sc.montecarlo or {}).get("samples"), "n": len(sc.cases),
-                         "traces": traces}).encode())
+    h.update(
+        json.dumps(
+            {"samples": (sc.montecarlo or {}).get("samples"), "n": len(sc.cases), "traces": traces}
+        ).encode()
+    )
     for m, p in sorted(fmus.items()):
         st = Path(p).stat()
         h.update(f"{m}:{st.st_size}:{st.st_mtime_ns}".encode())
@@ -101,8 +104,10 @@ class Journal:
             lines = (self.dir / "journal.jsonl").read_text().splitlines()
             head = json.loads(lines[0]) if lines else {}
             if head.get("fingerprint") != fingerprint:
-                raise ResumeError(f"{self.dir}: the journal is of another version of the scenario, its "
-                                  "sample count or the FMUs; run without --resume to start again")
+                raise ResumeError(
+                    f"{self.dir}: the journal is of another version of the scenario, its "
+                    "sample count or the FMUs; run without --resume to start again"
+                )
             for ln in lines[1:]:
                 try:
                     rec = json.loads(ln)
@@ -161,9 +166,25 @@ def select_traced(results: list) -> dict:
 _COMPARE = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V", "saturation_count")
 
 
-def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None, traces=None,
-                 resume=False, bar=True, on_executor=None, on_result=None, t_start=None,
-                 report=True, extra_meta=None, security=None, connect_timeout=None):
+def run_scenario(
+    sc,
+    fmus,
+    out_root,
+    *,
+    executor="local",
+    jobs=2,
+    scheduler=None,
+    traces=None,
+    resume=False,
+    bar=True,
+    on_executor=None,
+    on_result=None,
+    t_start=None,
+    report=True,
+    extra_meta=None,
+    security=None,
+    connect_timeout=None,
+):
     """Run ``sc`` into ``out_root/<name>/``; returns ``(folder, results, meta)``.
 
     Each finished case is classified (:func:`.records.classify`: ``"diverged"`` where its
@@ -192,8 +213,11 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
     if journal.discarded:
         import sys
 
-        print(f"note: {journal.discarded} case(s) of an interrupted run in {journal.dir} discarded "
-              "(--resume continues such a run)", file=sys.stderr)
+        print(
+            f"note: {journal.discarded} case(s) of an interrupted run in {journal.dir} discarded "
+            "(--resume continues such a run)",
+            file=sys.stderr,
+        )
     n = len(sc.cases)
     ctx = case_context(sc)
     todo = {i: sc.cases[i] for i in range(n) if i not in journal.done}
@@ -240,8 +264,10 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
             for i, (info, trace) in rerun.items():
                 diff = [k for k in _COMPARE if results[i].get(k) != info.get(k)]
                 if diff:
-                    raise RuntimeError(f"case {results[i]['id']}: its re-run with traces differs in {diff}: "
-                                       "the case is not reproducible")
+                    raise RuntimeError(
+                        f"case {results[i]['id']}: its re-run with traces differs in {diff}: "
+                        "the case is not reproducible"
+                    )
                 write_csv(journal.traces / info["csv"], trace)
                 results[i] = dict(results[i], csv=info["csv"])
         if ex is not None:
@@ -261,17 +287,27 @@ def run_scenario(sc, fmus, out_root, *, executor="local", jobs=2, scheduler=None
             meta["scheduler"] = scheduler
         meta["cases_file"] = "cases.parquet"
         drawn = (sc.montecarlo or {}).get("names", [])
-        write_cases_table(tmp / "cases.parquet", results, drawn,
-                          {"scenario": sc.name, "seed": (sc.montecarlo or {}).get("seed")})
+        write_cases_table(
+            tmp / "cases.parquet",
+            results,
+            drawn,
+            {"scenario": sc.name, "seed": (sc.montecarlo or {}).get("seed")},
+        )
         if mc:
             m = sc.montecarlo
             meta["montecarlo"] = {
-                "samples": m["samples"], "seed": m["seed"], "draw": m["draw"], "names": m["names"],
-                "correlation": m["correlation"], "groups": m["groups"], "cases_file": "cases.parquet",
+                "samples": m["samples"],
+                "seed": m["seed"],
+                "draw": m["draw"],
+                "names": m["names"],
+                "correlation": m["correlation"],
+                "groups": m["groups"],
+                "cases_file": "cases.parquet",
                 "n_cases": n,
                 "n_failed": sum(r["status"] == "failed" for r in results),
                 "n_diverged": sum(r["status"] == "diverged" for r in results),
-                "traced": {cfg: {k: results[i]["id"] for k, i in d.items()} for cfg, d in traced.items()}}
+                "traced": {cfg: {k: results[i]["id"] for k, i in d.items()} for cfg, d in traced.items()},
+            }
             keep_ids = {results[i]["id"] for d in traced.values() for i in d.values()}
             meta["cases"] = [r for r in results if r["id"] in keep_ids or r["status"] != "ok" or r.get("csv")]
         meta["sum_case_wall_time_s"] = sum(r.get("wall_time_s", 0.0) for r in results)

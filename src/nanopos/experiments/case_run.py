@@ -22,18 +22,30 @@ FAST_NATIVE = os.environ.get("NANOPOS_FAST_NATIVE", "1") != "0"
 
 def case_context(sc) -> dict:
     """What every case of ``sc`` shares (small: shipped with each case)."""
-    return {"step": sc.step, "connections": list(sc.connections), "coupling": sc.coupling,
-            "order": list(sc.order), "metrics": dict(sc.metrics),
-            **own_fmu.context(sc)}  # own-FMU hook (issue 26): the user models' ports, units, timeouts
+    return {
+        "step": sc.step,
+        "connections": list(sc.connections),
+        "coupling": sc.coupling,
+        "order": list(sc.order),
+        "metrics": dict(sc.metrics),
+        **own_fmu.context(sc),
+    }  # own-FMU hook (issue 26): the user models' ports, units, timeouts
 
 
 def case_info(case, step) -> dict:
-    info = {"id": case.id, "group": case.group, "vars": case.vars,
-            "models": {n: m for n, (m, _) in case.components.items()},
-            "params": {n: p for n, (_, p) in case.components.items()},
-            "t_stop": case.t_stop, "t_measure": case.t_measure, "period": case.period,
-            "frequency": (1.0 / case.period) if case.period else None,
-            "steps": int(round(case.t_stop / step)), "csv": None}
+    info = {
+        "id": case.id,
+        "group": case.group,
+        "vars": case.vars,
+        "models": {n: m for n, (m, _) in case.components.items()},
+        "params": {n: p for n, (_, p) in case.components.items()},
+        "t_stop": case.t_stop,
+        "t_measure": case.t_measure,
+        "period": case.period,
+        "frequency": (1.0 / case.period) if case.period else None,
+        "steps": int(round(case.t_stop / step)),
+        "csv": None,
+    }
     if case.sample is not None:
         info["sample"] = case.sample
         info["config"] = case.id.split("_", 1)[1] if "_" in case.id else case.group
@@ -65,17 +77,28 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
         if own_fmu.uses_user_model(ctx, case):  # own-FMU hook (issue 26): its names and units
             res = own_fmu.cosimulate_user(ctx, case, fmus)
         else:
-            res = cosimulate(comps, ctx["connections"], 0.0, case.t_stop, ctx["step"], case.record,
-                             coupling=ctx["coupling"], order=ctx["order"], instance_prefix=f"{case.id}.")
+            res = cosimulate(
+                comps,
+                ctx["connections"],
+                0.0,
+                case.t_stop,
+                ctx["step"],
+                case.record,
+                coupling=ctx["coupling"],
+                order=ctx["order"],
+                instance_prefix=f"{case.id}.",
+            )
     except Exception as exc:  # noqa: BLE001 - a failed case is a result, reported as such
-        info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                    wall_time_s=time.perf_counter() - t0)
+        info.update(
+            status="failed", error=f"{type(exc).__name__}: {exc}", wall_time_s=time.perf_counter() - t0
+        )
         return info, None
     wall = time.perf_counter() - t0
     info.update(case_metrics(res, case, ctx["metrics"], ctx["step"]))
     finite = all(math.isfinite(v) for k, v in info.items() if k.endswith(("_um", "_V")))
-    info.update(status="ok" if finite else "failed", wall_time_s=wall,
-                us_per_step=1e6 * wall / max(info["steps"], 1))
+    info.update(
+        status="ok" if finite else "failed", wall_time_s=wall, us_per_step=1e6 * wall / max(info["steps"], 1)
+    )
     if not finite:
         info["error"] = "non-finite metrics (diverged)"
     if traces:

@@ -52,9 +52,22 @@ from .results import read_csv
 from .scenario import FMU_KINDS, CheckSpec, ScenarioError, check_against_fmus, load_scenario
 from .scenario_schema import error_lines
 
-__all__ = ["CheckInputError", "SignalResult", "MetricResult", "CaseResult", "compare_signal",
-           "compare_case", "compare_runs", "resolve_fmus", "run_scenario", "write_reference",
-           "write_junit", "write_check_md", "cmd_check", "FMU_KINDS"]
+__all__ = [
+    "CheckInputError",
+    "SignalResult",
+    "MetricResult",
+    "CaseResult",
+    "compare_signal",
+    "compare_case",
+    "compare_runs",
+    "resolve_fmus",
+    "run_scenario",
+    "write_reference",
+    "write_junit",
+    "write_check_md",
+    "cmd_check",
+    "FMU_KINDS",
+]
 
 REFERENCE_FORMAT = 1
 # time grids of a run and its reference: the same steps, computed the same way; 1e-9 of
@@ -90,13 +103,17 @@ class SignalResult:
         shift = f", best within +/-{self.shift_steps} steps" if self.shift_steps else ""
         at = f" (shifted {self.shift:+d} steps)" if self.shift else ""
         if self.ok:
-            return (f"{self.signal}: holds, worst at t = {self.t:.6g} s: |diff| {abs(self.diff):.3g} "
-                    f"<= tolerance {self.tolerance:.3g}{shift}")
+            return (
+                f"{self.signal}: holds, worst at t = {self.t:.6g} s: |diff| {abs(self.diff):.3g} "
+                f"<= tolerance {self.tolerance:.3g}{shift}"
+            )
         d = _digits(self.reference, self.diff)
-        return (f"{self.signal} at t = {self.t:.6g} s: {self.value:.{d}g} vs reference "
-                f"{self.reference:.{d}g}{at}, diff {self.diff:+.3g} > tolerance {self.tolerance:.3g} "
-                f"(abs {self.abs:g} + rel {self.rel:g} x |reference|{shift}); {self.n_out} of {self.n} "
-                f"samples out, the first at t = {self.t_first:.6g} s")
+        return (
+            f"{self.signal} at t = {self.t:.6g} s: {self.value:.{d}g} vs reference "
+            f"{self.reference:.{d}g}{at}, diff {self.diff:+.3g} > tolerance {self.tolerance:.3g} "
+            f"(abs {self.abs:g} + rel {self.rel:g} x |reference|{shift}); {self.n_out} of {self.n} "
+            f"samples out, the first at t = {self.t_first:.6g} s"
+        )
 
 
 def _digits(ref, diff) -> int:
@@ -118,11 +135,14 @@ class MetricResult:
     def message(self) -> str:
         if self.value is None:
             return f"{self.metric}: missing from the run (reference {self.reference:.6g})"
-        grow = (f"x{abs(self.value) / abs(self.reference):.4g}" if self.reference
-                else f"{self.value:.3g} from 0")
+        grow = (
+            f"x{abs(self.value) / abs(self.reference):.4g}" if self.reference else f"{self.value:.3g} from 0"
+        )
         verdict = "<=" if self.ok else ">"
-        return (f"{self.metric} {self.reference:.6g} -> {self.value:.6g} ({grow} {verdict} allowed "
-                f"x{self.factor:g} + {self.slack:g})")
+        return (
+            f"{self.metric} {self.reference:.6g} -> {self.value:.6g} ({grow} {verdict} allowed "
+            f"x{self.factor:g} + {self.slack:g})"
+        )
 
 
 @dataclass
@@ -142,15 +162,23 @@ class CaseResult:
         return not self.problems and all(s.ok for s in self.signals) and all(m.ok for m in self.metrics)
 
     def failures(self) -> list[str]:
-        return (list(self.problems) + [s.message() for s in self.signals if not s.ok]
-                + [m.message() for m in self.metrics if not m.ok])
+        return (
+            list(self.problems)
+            + [s.message() for s in self.signals if not s.ok]
+            + [m.message() for m in self.metrics if not m.ok]
+        )
 
     def verdict(self) -> str:
         if self.ok:
             worst = max(self.signals, key=lambda s: (s.ratio, abs(s.diff)), default=None)
-            w = ("" if worst is None else "; every sample equals the reference" if worst.diff == 0
-                 else f"; worst {worst.signal} {worst.ratio:.2g} of its tolerance "
-                      f"(diff {worst.diff:+.3g} at t = {worst.t:.6g} s)")
+            w = (
+                ""
+                if worst is None
+                else "; every sample equals the reference"
+                if worst.diff == 0
+                else f"; worst {worst.signal} {worst.ratio:.2g} of its tolerance "
+                f"(diff {worst.diff:+.3g} at t = {worst.t:.6g} s)"
+            )
             d = f" [diverged: {self.diverged}]" if self.diverged else ""
             n = "".join(f" [{x}]" for x in self.notes)
             return f"PASS {self.id}: {len(self.signals)} signals, {len(self.metrics)} metrics{w}{d}{n}"
@@ -175,7 +203,7 @@ def compare_signal(name, t, x, r, tol) -> SignalResult:
         lo, hi = max(0, -s), min(n, n - s)
         if hi <= lo:
             continue
-        d = np.abs(x[lo:hi] - r[lo + s:hi + s]) - bound[lo + s:hi + s]
+        d = np.abs(x[lo:hi] - r[lo + s : hi + s]) - bound[lo + s : hi + s]
         better = d < best[lo:hi]  # NaN never wins: a NaN sample stays out (inf)
         best[lo:hi][better] = d[better]
         best_s[lo:hi][better] = s
@@ -185,15 +213,30 @@ def compare_signal(name, t, x, r, tol) -> SignalResult:
     diff = x - r[j]
     tl = bound[j]
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(tl > 0, np.abs(diff) / np.where(tl > 0, tl, 1.0),
-                         np.where(np.abs(diff) > 0, np.inf, 0.0))
+        ratio = np.where(
+            tl > 0, np.abs(diff) / np.where(tl > 0, tl, 1.0), np.where(np.abs(diff) > 0, np.inf, 0.0)
+        )
     ratio = np.where(np.isnan(ratio) | np.isinf(best), np.inf, ratio)
     # the worst sample: the largest diff / tolerance (failing samples first), then |diff|
     w = int(np.lexsort((np.abs(np.nan_to_num(diff, nan=np.inf)), ratio, out))[-1])
     first = int(np.argmax(out)) if out.any() else None
-    return SignalResult(name, not out.any(), n, int(out.sum()), float(t[w]), float(x[w]), float(r[j[w]]),
-                        float(diff[w]), float(tl[w]), int(best_s[w]), float(ratio[w]),
-                        None if first is None else float(t[first]), tol.abs, tol.rel, tol.shift_steps)
+    return SignalResult(
+        name,
+        not out.any(),
+        n,
+        int(out.sum()),
+        float(t[w]),
+        float(x[w]),
+        float(r[j[w]]),
+        float(diff[w]),
+        float(tl[w]),
+        int(best_s[w]),
+        float(ratio[w]),
+        None if first is None else float(t[first]),
+        tol.abs,
+        tol.rel,
+        tol.shift_steps,
+    )
 
 
 def _metric(name, run_v, ref_v, factor, slack) -> MetricResult:
@@ -203,8 +246,16 @@ def _metric(name, run_v, ref_v, factor, slack) -> MetricResult:
     return MetricResult(name, bool(ok), float(run_v), float(ref_v), factor, slack)
 
 
-def compare_case(case_id, run: dict | None, ref: dict | None, run_dir: Path, ref_dir: Path,
-                 spec: CheckSpec, signals: list, step: float) -> CaseResult:
+def compare_case(
+    case_id,
+    run: dict | None,
+    ref: dict | None,
+    run_dir: Path,
+    ref_dir: Path,
+    spec: CheckSpec,
+    signals: list,
+    step: float,
+) -> CaseResult:
     """One case: ``run`` / ``ref`` are the cases' entries of the two metrics.json files."""
     res = CaseResult(case_id)
     if ref is None:
@@ -230,14 +281,17 @@ def compare_case(case_id, run: dict | None, ref: dict | None, run_dir: Path, ref
         res.problems.append(f"the run's CSV {res.run_csv} is missing")
         return res
     if len(a) != len(b):
-        res.problems.append(f"the run has {len(a)} samples to t = {a['time'][-1]:.6g} s, the reference "
-                            f"{len(b)} to t = {b['time'][-1]:.6g} s")
+        res.problems.append(
+            f"the run has {len(a)} samples to t = {a['time'][-1]:.6g} s, the reference "
+            f"{len(b)} to t = {b['time'][-1]:.6g} s"
+        )
         return res
     dt = np.max(np.abs(a["time"] - b["time"])) if len(a) else 0.0
     if dt > _TIME_TOL_STEPS * step:
         k = int(np.argmax(np.abs(a["time"] - b["time"])))
-        res.problems.append(f"time grids differ: sample {k} at t = {a['time'][k]:.9g} s, reference "
-                            f"{b['time'][k]:.9g} s")
+        res.problems.append(
+            f"time grids differ: sample {k} at t = {a['time'][k]:.9g} s, reference {b['time'][k]:.9g} s"
+        )
         return res
     for s in signals:
         if s not in a.dtype.names:
@@ -258,8 +312,19 @@ def compare_runs(run_dir, ref_dir, spec: CheckSpec, ref_meta: dict, run_meta: di
     refs = {c["id"]: c for c in ref_meta["cases"]}
     ids = list(refs) + [i for i in runs if i not in refs]
     step = float(ref_meta.get("step_s") or run_meta.get("step_s") or 1.0)
-    return [compare_case(i, runs.get(i), refs.get(i), run_dir, ref_dir, spec,
-                         _checked_signals(spec, refs[i], ref_dir) if i in refs else [], step) for i in ids]
+    return [
+        compare_case(
+            i,
+            runs.get(i),
+            refs.get(i),
+            run_dir,
+            ref_dir,
+            spec,
+            _checked_signals(spec, refs[i], ref_dir) if i in refs else [],
+            step,
+        )
+        for i in ids
+    ]
 
 
 def _checked_signals(spec: CheckSpec, ref_case: dict, ref_dir: Path) -> list:
@@ -269,8 +334,10 @@ def _checked_signals(spec: CheckSpec, ref_case: dict, ref_dir: Path) -> list:
         return have
     missing = [s for s in spec.signals if s not in have]
     if missing:
-        raise CheckInputError(f"{ref_dir}: case {ref_case['id']}: the reference has no signal {missing[0]!r} "
-                              f"that [check] signals lists (it has {have}): rerun with --update")
+        raise CheckInputError(
+            f"{ref_dir}: case {ref_case['id']}: the reference has no signal {missing[0]!r} "
+            f"that [check] signals lists (it has {have}): rerun with --update"
+        )
     return list(spec.signals)
 
 
@@ -342,18 +409,27 @@ def _tool_version() -> dict:
 
     from .. import __version__
 
-    v = {"nanopos": __version__, "python": platform.python_version(), "numpy": np.__version__,
-         "fmpy": fmpy.__version__}
+    v = {
+        "nanopos": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "fmpy": fmpy.__version__,
+    }
     try:
         from .runner import repo_root
 
         root = repo_root()
-        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10)
+        rev = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
         if rev.returncode == 0:
             v["git_commit"] = rev.stdout.strip()
-            st = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True, timeout=10)
+            st = subprocess.run(
+                ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            )
             v["git_modified"] = bool(st.stdout.strip())
     except (OSError, RuntimeError, subprocess.SubprocessError):
         pass
@@ -371,8 +447,11 @@ def resolve_fmus(kind: str, models) -> dict:
         return {m: str(p) for m, p in fmu_paths(build=True).items()}
     folder = repo_root() / "build" / "fmus" / kind if kind in ("native", "fmi3") else Path(kind)
     if not folder.is_dir():
-        hint = (f" (build the native FMUs first: they go to build/fmus/{kind})"
-                if kind in ("native", "fmi3") else "")
+        hint = (
+            f" (build the native FMUs first: they go to build/fmus/{kind})"
+            if kind in ("native", "fmi3")
+            else ""
+        )
         raise CheckInputError(f"--fmus {kind}: no folder {folder}{hint}")
     have = {p.stem: str(p) for p in sorted(folder.glob("*.fmu"))}
     missing = sorted(set(models) - set(have))
@@ -430,8 +509,9 @@ def content_sha256(path) -> str | None:
             for name in sorted(z.namelist()):
                 data = z.read(name)
                 if name == "modelDescription.xml":
-                    data = re.sub(rb'(guid|instantiationToken|generationDateAndTime)="[^"]*"', rb'\1=""',
-                                  data)
+                    data = re.sub(
+                        rb'(guid|instantiationToken|generationDateAndTime)="[^"]*"', rb'\1=""', data
+                    )
                 h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
     except (OSError, zipfile.BadZipFile):
         return None
@@ -439,8 +519,15 @@ def content_sha256(path) -> str | None:
 
 
 def _fmu_provenance(fmus: dict, models) -> dict:
-    return {m: {"file": Path(fmus[m]).name, "kind": fmu_kind(fmus[m]), "sha256": sha256(fmus[m]),
-                "content_sha256": content_sha256(fmus[m])} for m in sorted(models)}
+    return {
+        m: {
+            "file": Path(fmus[m]).name,
+            "kind": fmu_kind(fmus[m]),
+            "sha256": sha256(fmus[m]),
+            "content_sha256": content_sha256(fmus[m]),
+        }
+        for m in sorted(models)
+    }
 
 
 def run_scenario(sc, fmus: dict, kind: str, out_root, jobs: int, bar: bool) -> Path:
@@ -449,9 +536,16 @@ def run_scenario(sc, fmus: dict, kind: str, out_root, jobs: int, bar: bool) -> P
     replaces that folder only when complete."""
     from .campaign import run_scenario as run
 
-    final, _, _ = run(sc, fmus, out_root, jobs=jobs, traces=True, bar=bar, report=False,
-                      extra_meta={"fmus": _fmu_provenance(fmus, _models(sc)),
-                                  "scenario_sha256": sha256(sc.path)})
+    final, _, _ = run(
+        sc,
+        fmus,
+        out_root,
+        jobs=jobs,
+        traces=True,
+        bar=bar,
+        report=False,
+        extra_meta={"fmus": _fmu_provenance(fmus, _models(sc)), "scenario_sha256": sha256(sc.path)},
+    )
     return final
 
 
@@ -462,8 +556,14 @@ def _write_signals(path: Path, a, names) -> None:
     import io
 
     buf = io.StringIO()
-    np.savetxt(buf, np.column_stack([a[n] for n in names]), fmt="%.17g", delimiter=",", comments="",
-               header=",".join(f'"{n}"' for n in names))
+    np.savetxt(
+        buf,
+        np.column_stack([a[n] for n in names]),
+        fmt="%.17g",
+        delimiter=",",
+        comments="",
+        header=",".join(f'"{n}"' for n in names),
+    )
     data = buf.getvalue().encode()
     if str(path).endswith(".gz"):
         with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
@@ -495,8 +595,22 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
                 raise CheckInputError(f"{run_dir / c['csv']}: case {c['id']} did not record {missing}")
             csv = f"{c['id']}.{spec.store}"
             _write_signals(tmp / csv, a, ["time", *signals])
-            keep = {k: c[k] for k in ("id", "group", "vars", "models", "t_stop", "t_measure", "period",
-                                      "steps", "status", "diverged") if k in c}
+            keep = {
+                k: c[k]
+                for k in (
+                    "id",
+                    "group",
+                    "vars",
+                    "models",
+                    "t_stop",
+                    "t_measure",
+                    "period",
+                    "steps",
+                    "status",
+                    "diverged",
+                )
+                if k in c
+            }
             keep.update(csv=csv, signals=signals)
             keep["metrics"] = {k: c[k] for k in c if k.endswith(("_um", "_V")) or k.startswith("saturation_")}
             cases.append(keep)
@@ -506,11 +620,20 @@ def write_reference(run_dir, ref_dir, sc, fmus: dict | None, kind: str | None) -
             fmu_block, fmu_note = meta["fmus"], "the FMUs of this run"
         else:
             fmu_block, fmu_note = None, f"unknown: {run_dir} does not record its FMUs"
-        out = {"scenario": sc.name, "file": sc.path.name, "step_s": sc.step, "cases": cases,
-               "reference": {"format": REFERENCE_FORMAT, "scenario_sha256": sha256(sc.path),
-                             "fmus": fmu_block, "fmus_note": fmu_note,
-                             "tool": _tool_version(),
-                             "made_by": f"nanopos check {sc.path} --reference {ref_dir} --update"}}
+        out = {
+            "scenario": sc.name,
+            "file": sc.path.name,
+            "step_s": sc.step,
+            "cases": cases,
+            "reference": {
+                "format": REFERENCE_FORMAT,
+                "scenario_sha256": sha256(sc.path),
+                "fmus": fmu_block,
+                "fmus_note": fmu_note,
+                "tool": _tool_version(),
+                "made_by": f"nanopos check {sc.path} --reference {ref_dir} --update",
+            },
+        }
         (tmp / "metrics.json").write_text(json.dumps(out, indent=1) + "\n")
         publish(tmp, ref_dir)
     return [c["id"] for c in cases]
@@ -522,11 +645,13 @@ def write_junit(results: list, path, suite: str, elapsed: float, notes=()) -> Pa
     failing check, the body every failing check."""
     path = Path(path)
     nfail = sum(not r.ok for r in results)
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             f'<testsuites name="nanopos check" tests="{len(results)}" failures="{nfail}" errors="0" '
-             f'time="{elapsed:.3f}">',
-             f'  <testsuite name={quoteattr(suite)} tests="{len(results)}" failures="{nfail}" errors="0" '
-             f'skipped="0" time="{elapsed:.3f}">']
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<testsuites name="nanopos check" tests="{len(results)}" failures="{nfail}" errors="0" '
+        f'time="{elapsed:.3f}">',
+        f'  <testsuite name={quoteattr(suite)} tests="{len(results)}" failures="{nfail}" errors="0" '
+        f'skipped="0" time="{elapsed:.3f}">',
+    ]
     if notes:
         lines.append("    <properties>")
         lines += [f'      <property name="note" value={quoteattr(n)}/>' for n in notes]
@@ -538,8 +663,10 @@ def write_junit(results: list, path, suite: str, elapsed: float, notes=()) -> Pa
             continue
         f = r.failures()
         lines.append(head + ">")
-        lines.append(f'      <failure type="CheckFailure" message={quoteattr(f[0])}>'
-                     f'{escape(chr(10).join(f))}</failure>')
+        lines.append(
+            f'      <failure type="CheckFailure" message={quoteattr(f[0])}>'
+            f"{escape(chr(10).join(f))}</failure>"
+        )
         lines.append("    </testcase>")
     lines += ["  </testsuite>", "</testsuites>", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -567,9 +694,17 @@ def _plot_case(r: CaseResult, png: Path, ref_name: str) -> Path | None:
         top.set_title(s.signal)
         top.legend(fontsize=8, loc="best")
         bound = s.abs + s.rel * np.abs(b[s.signal])
-        bot.fill_between(t, -bound, bound, color="tab:green", alpha=0.3, lw=0,
-                         label=f"tolerance (abs {s.abs:g}, rel {s.rel:g}"
-                               + (f", shift +/-{s.shift_steps}" if s.shift_steps else "") + ")")
+        bot.fill_between(
+            t,
+            -bound,
+            bound,
+            color="tab:green",
+            alpha=0.3,
+            lw=0,
+            label=f"tolerance (abs {s.abs:g}, rel {s.rel:g}"
+            + (f", shift +/-{s.shift_steps}" if s.shift_steps else "")
+            + ")",
+        )
         bot.plot(t, a[s.signal] - b[s.signal], color="tab:red", lw=0.9, label="run - reference")
         bot.axvline(s.t * 1e3, color="k", lw=0.6, ls=":")
         bot.set_xlabel("t [ms]")
@@ -585,8 +720,14 @@ def _plot_case(r: CaseResult, png: Path, ref_name: str) -> Path | None:
 
 def _diverged_note(results) -> str:
     d = [r.id for r in results if r.diverged]
-    return (f"; {len(d)} diverged (error above the scan amplitude or clamped in > 5 % of the steps: "
-            f"{', '.join(d[:5])}{' ...' if len(d) > 5 else ''})") if d else ""
+    return (
+        (
+            f"; {len(d)} diverged (error above the scan amplitude or clamped in > 5 % of the steps: "
+            f"{', '.join(d[:5])}{' ...' if len(d) > 5 else ''})"
+        )
+        if d
+        else ""
+    )
 
 
 def write_check_md(results: list, run_dir, ref_dir, scenario: str, notes=(), plots: bool = True) -> Path:
@@ -596,37 +737,57 @@ def write_check_md(results: list, run_dir, ref_dir, scenario: str, notes=(), plo
     if pdir.exists():
         shutil.rmtree(pdir)
     nfail = sum(not r.ok for r in results)
-    out = [f"# nanopos check: {scenario}", "",
-           f"Run `{run_dir}` against the reference `{ref_dir}`: "
-           f"**{len(results) - nfail} of {len(results)} cases hold, {nfail} fail.**"
-           + _diverged_note(results), ""]
+    out = [
+        f"# nanopos check: {scenario}",
+        "",
+        f"Run `{run_dir}` against the reference `{ref_dir}`: "
+        f"**{len(results) - nfail} of {len(results)} cases hold, {nfail} fail.**" + _diverged_note(results),
+        "",
+    ]
     out += [f"* {n}" for n in notes]
     if notes:
         out.append("")
     rows = sorted(((r, s) for r in results for s in r.signals), key=lambda rs: (rs[1].ok, -rs[1].ratio))
-    out += ["## Worst deviations", "",
-            "| case | signal | t [s] | value | reference | diff | tolerance | diff / tol. | samples out | |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    out += [
+        "## Worst deviations",
+        "",
+        "| case | signal | t [s] | value | reference | diff | tolerance | diff / tol. | samples out | |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r, s in rows[:_WORST_ROWS]:
         sh = f" ({s.shift:+d} steps)" if s.shift else ""
         d = _digits(s.reference, s.diff)
-        out.append(f"| {r.id} | {s.signal} | {s.t:.6g} | {s.value:.{d}g} | {s.reference:.{d}g}{sh} | "
-                   f"{s.diff:+.3g} | {s.tolerance:.3g} | {s.ratio:.3g} | {s.n_out} / {s.n} | "
-                   f"{'ok' if s.ok else '**FAIL**'} |")
+        out.append(
+            f"| {r.id} | {s.signal} | {s.t:.6g} | {s.value:.{d}g} | {s.reference:.{d}g}{sh} | "
+            f"{s.diff:+.3g} | {s.tolerance:.3g} | {s.ratio:.3g} | {s.n_out} / {s.n} | "
+            f"{'ok' if s.ok else '**FAIL**'} |"
+        )
     mrows = [(r, m) for r in results for m in r.metrics]
     if mrows:
-        out += ["", "## Metrics", "", "| case | metric | reference | run | ratio | allowed | |",
-                "|---|---|---|---|---|---|---|"]
-        listed = [rm for rm in sorted(mrows, key=lambda rm: rm[1].ok)
-                  if not rm[1].ok or len(mrows) <= 4 * _WORST_ROWS]
+        out += [
+            "",
+            "## Metrics",
+            "",
+            "| case | metric | reference | run | ratio | allowed | |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        listed = [
+            rm
+            for rm in sorted(mrows, key=lambda rm: rm[1].ok)
+            if not rm[1].ok or len(mrows) <= 4 * _WORST_ROWS
+        ]
         for r, m in listed:
-            ratio = (f"{abs(m.value) / abs(m.reference):.6g}" if m.value is not None and m.reference else "-")
+            ratio = f"{abs(m.value) / abs(m.reference):.6g}" if m.value is not None and m.reference else "-"
             val = "missing" if m.value is None else f"{m.value:.6g}"
-            out.append(f"| {r.id} | {m.metric} | {m.reference:.6g} | {val} | {ratio} | x{m.factor:g} "
-                       f"+ {m.slack:g} | {'ok' if m.ok else '**FAIL**'} |")
+            out.append(
+                f"| {r.id} | {m.metric} | {m.reference:.6g} | {val} | {ratio} | x{m.factor:g} "
+                f"+ {m.slack:g} | {'ok' if m.ok else '**FAIL**'} |"
+            )
         if len(listed) < len(mrows):
-            out += ["", f"({len(mrows) - len(listed)} more metric checks hold; only the failing ones "
-                    "are listed.)"]
+            out += [
+                "",
+                f"({len(mrows) - len(listed)} more metric checks hold; only the failing ones are listed.)",
+            ]
     out += ["", "## Cases", ""]
     for r in results:
         out.append(f"* `{r.verdict()}`")
@@ -648,13 +809,17 @@ def _notes(ref_meta: dict, run_meta: dict, sc) -> list:
     prov = ref_meta.get("reference", {})
     tool = prov.get("tool", {})
     if tool:
-        notes.append(f"reference made by nanopos {tool.get('nanopos', '?')}"
-                     + (f" at commit {tool['git_commit'][:12]}" if tool.get("git_commit") else "")
-                     + (" with local changes" if tool.get("git_modified") else ""))
+        notes.append(
+            f"reference made by nanopos {tool.get('nanopos', '?')}"
+            + (f" at commit {tool['git_commit'][:12]}" if tool.get("git_commit") else "")
+            + (" with local changes" if tool.get("git_modified") else "")
+        )
     want = prov.get("scenario_sha256")
     if want and want != sha256(sc.path):
-        notes.append(f"the scenario file differs from the one the reference was made from (sha256 "
-                     f"{sha256(sc.path)[:12]} vs {want[:12]})")
+        notes.append(
+            f"the scenario file differs from the one the reference was made from (sha256 "
+            f"{sha256(sc.path)[:12]} vs {want[:12]})"
+        )
     rf, nf = prov.get("fmus") or {}, run_meta.get("fmus") or {}
     # a `nanopos run` folder records only the kind ("pythonfmu"), not per-FMU hashes
     rf, nf = (x if isinstance(x, dict) else {} for x in (rf, nf))
@@ -666,8 +831,10 @@ def _notes(ref_meta: dict, run_meta: dict, sc) -> list:
         elif a.get("content_sha256", a.get("sha256")) != b.get("content_sha256", b.get("sha256")):
             changed.append(m)
     if changed:
-        notes.append(f"built from other sources than the reference's FMUs (content sha256 differs): "
-                     f"{', '.join(changed)}")
+        notes.append(
+            f"built from other sources than the reference's FMUs (content sha256 differs): "
+            f"{', '.join(changed)}"
+        )
     return notes
 
 
@@ -689,8 +856,9 @@ def cmd_check(args) -> int:
         if not args.update:
             ref_meta = _load_meta(ref_dir, "--reference")
             if ref_meta.get("scenario") not in (None, sc.name):
-                raise CheckInputError(f"--reference {ref_dir}: made from scenario {ref_meta['scenario']!r}, "
-                                      f"not {sc.name!r}")
+                raise CheckInputError(
+                    f"--reference {ref_dir}: made from scenario {ref_meta['scenario']!r}, not {sc.name!r}"
+                )
             for c in ref_meta["cases"]:
                 _checked_signals(sc.check, c, ref_dir)
         if args.results is not None:
@@ -709,8 +877,10 @@ def cmd_check(args) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         size = sum(p.stat().st_size for p in ref_dir.iterdir())
-        print(f"{sc.name}: reference of {len(ids)} cases written to {ref_dir} ({size / 1e3:.0f} kB) "
-              f"from {run_dir}")
+        print(
+            f"{sc.name}: reference of {len(ids)} cases written to {ref_dir} ({size / 1e3:.0f} kB) "
+            f"from {run_dir}"
+        )
         return 0
     try:
         results = compare_runs(run_dir, ref_dir, sc.check, ref_meta, run_meta)
@@ -727,7 +897,10 @@ def cmd_check(args) -> int:
     for n in notes:
         print(f"note: {n}")
     nfail = sum(not r.ok for r in results)
-    print(f"{sc.name}: {len(results) - nfail} of {len(results)} cases hold, {nfail} fail"
-          + _diverged_note(results) + " "
-          f"({elapsed:.1f} s) -> {md}" + (f", {args.junit}" if args.junit else ""))
+    print(
+        f"{sc.name}: {len(results) - nfail} of {len(results)} cases hold, {nfail} fail"
+        + _diverged_note(results)
+        + " "
+        f"({elapsed:.1f} s) -> {md}" + (f", {args.junit}" if args.junit else "")
+    )
     return 1 if nfail else 0

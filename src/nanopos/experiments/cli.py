@@ -103,8 +103,10 @@ def _arm_deadline(status: int, what: str):
             if remove is not None:
                 remove()
             if not getattr(_arm_deadline, "said", False):
-                print(f"\n{what}: earlier results kept; `--resume` continues from the journal in {out}",
-                      file=sys.stderr)
+                print(
+                    f"\n{what}: earlier results kept; `--resume` continues from the journal in {out}",
+                    file=sys.stderr,
+                )
             sys.stderr.flush()
         finally:
             os._exit(status)
@@ -158,14 +160,18 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         _end_workers()
         _arm_deadline.said = True
-        print(f"\ninterrupted: earlier results kept; `--resume` continues from the journal in {args.out}",
-              file=sys.stderr)
+        print(
+            f"\ninterrupted: earlier results kept; `--resume` continues from the journal in {args.out}",
+            file=sys.stderr,
+        )
         return 130
     except Terminated:
         _end_workers()
         _arm_deadline.said = True
-        print(f"terminated: earlier results kept; `--resume` continues from the journal in {args.out}",
-              file=sys.stderr)
+        print(
+            f"terminated: earlier results kept; `--resume` continues from the journal in {args.out}",
+            file=sys.stderr,
+        )
         return 143
     finally:
         if prev is not None:
@@ -195,8 +201,9 @@ def _run(args) -> int:
         return 2
     executor = "dask" if args.scheduler else args.executor
     try:
-        security = cluster_security(args.scheduler, executor,
-                                    TlsFiles(args.tls_ca_file, args.tls_cert, args.tls_key))
+        security = cluster_security(
+            args.scheduler, executor, TlsFiles(args.tls_ca_file, args.tls_cert, args.tls_key)
+        )
     except ClusterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CLUSTER
@@ -204,9 +211,19 @@ def _run(args) -> int:
         print(warning, file=sys.stderr)
     try:
         final, results, meta = run_scenario(
-            sc, fmus, Path(args.out), executor=executor, jobs=args.jobs, scheduler=args.scheduler,
-            traces=True if args.traces else None, resume=args.resume, bar=not args.quiet, t_start=_T_START,
-            security=security, connect_timeout=args.scheduler_timeout)
+            sc,
+            fmus,
+            Path(args.out),
+            executor=executor,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            traces=True if args.traces else None,
+            resume=args.resume,
+            bar=not args.quiet,
+            t_start=_T_START,
+            security=security,
+            connect_timeout=args.scheduler_timeout,
+        )
     except ResumeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -214,22 +231,31 @@ def _run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CLUSTER
     except SchedulerLost as exc:
-        print(f"error: {exc}; the finished cases are kept in the journal in {args.out}, "
-              "`--resume` continues", file=sys.stderr)
+        print(
+            f"error: {exc}; the finished cases are kept in the journal in {args.out}, `--resume` continues",
+            file=sys.stderr,
+        )
         return 4
-    print(f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
-          f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md")
+    print(
+        f"{sc.name}: {len(results)} cases on the {sc.fmus} FMUs in {meta['elapsed_s']:.1f} s "
+        f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md"
+    )
     bad = False
-    for status, what in (("failed", "failed"), ("diverged", "diverged (error above the scan amplitude "
-                                                 "or clamped in > 5 % of the measured steps)")):
+    for status, what in (
+        ("failed", "failed"),
+        ("diverged", "diverged (error above the scan amplitude or clamped in > 5 % of the measured steps)"),
+    ):
         ids = [r["id"] for r in results if r["status"] == status]
         if ids:
             bad = True
             shown = ", ".join(ids[:20]) + (f", ... ({len(ids) - 20} more)" if len(ids) > 20 else "")
             print(f"{len(ids)} case(s) {what}: {shown}", file=sys.stderr)
     if final.name.endswith(".failed"):
-        print(f"every case failed: the earlier complete results in {final.parent / sc.name} are kept; "
-              f"this run is in {final}", file=sys.stderr)
+        print(
+            f"every case failed: the earlier complete results in {final.parent / sc.name} are kept; "
+            f"this run is in {final}",
+            file=sys.stderr,
+        )
     return 3 if bad else 0
 
 
@@ -247,9 +273,11 @@ def cmd_validate(args) -> int:
     except ScenarioError as exc:
         print("\n".join(error_lines(exc)), file=sys.stderr)
         return 2
-    print(f"{args.scenario}: valid, {len(sc.cases)} cases, {sc.total_steps} steps "
-          f"(limits: {LIMITS['cases']} cases, {LIMITS['steps_per_case']} steps per case, "
-          f"{LIMITS['total_steps']} steps in all)")
+    print(
+        f"{args.scenario}: valid, {len(sc.cases)} cases, {sc.total_steps} steps "
+        f"(limits: {LIMITS['cases']} cases, {LIMITS['steps_per_case']} steps per case, "
+        f"{LIMITS['total_steps']} steps in all)"
+    )
     return 0
 
 
@@ -271,8 +299,11 @@ def cmd_report(args) -> int:
 
         missing = [c["csv"] for c in meta["cases"] if c.get("csv") and not (d / c["csv"]).is_file()]
         if missing:
-            print(f"error: {d}: {len(missing)} trace CSV(s) of metrics.json missing (first: {missing[0]}): "
-                  "cannot redraw the plots; rerun the scenario", file=sys.stderr)
+            print(
+                f"error: {d}: {len(missing)} trace CSV(s) of metrics.json missing (first: {missing[0]}): "
+                "cannot redraw the plots; rerun the scenario",
+                file=sys.stderr,
+            )
             return 2
         make_plots(d, meta)
     try:
@@ -322,25 +353,51 @@ def _main(argv=None) -> int:
     r.add_argument("--out", default="results", help="results root (default: results)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--samples", type=int,
-                   help="Monte-Carlo: number of samples (overrides montecarlo.samples)")
-    r.add_argument("--executor", choices=["local", "dask"], default="local",
-                   help="local process pool (default) or a Dask LocalCluster of --jobs worker processes")
-    r.add_argument("--scheduler", metavar="ADDRESS",
-                   help="submit to the Dask cluster at ADDRESS (e.g. tls://10.0.0.5:8786, tcp://127.0.0.1:8786)")
-    r.add_argument("--tls-ca-file", metavar="PEM",
-                   help="TLS: the CA certificate of the cluster (as dask scheduler/worker --tls-ca-file)")
+    r.add_argument(
+        "--samples", type=int, help="Monte-Carlo: number of samples (overrides montecarlo.samples)"
+    )
+    r.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="local process pool (default) or a Dask LocalCluster of --jobs worker processes",
+    )
+    r.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="submit to the Dask cluster at ADDRESS (e.g. tls://10.0.0.5:8786, tcp://127.0.0.1:8786)",
+    )
+    r.add_argument(
+        "--tls-ca-file",
+        metavar="PEM",
+        help="TLS: the CA certificate of the cluster (as dask scheduler/worker --tls-ca-file)",
+    )
     r.add_argument("--tls-cert", metavar="PEM", help="TLS: this client's certificate (may hold its key)")
     r.add_argument("--tls-key", metavar="PEM", help="TLS: this client's private key")
-    r.add_argument("--scheduler-timeout", metavar="SECONDS", type=float, default=None,
-                   help="seconds to wait for the scheduler (default: 20)")
-    r.add_argument("--traces", action="store_true",
-                   help="write every case's CSV (default: sweeps all, Monte-Carlo worst and median only)")
-    r.add_argument("--resume", action="store_true",
-                   help="compute only the cases an interrupted run of this scenario did not finish")
+    r.add_argument(
+        "--scheduler-timeout",
+        metavar="SECONDS",
+        type=float,
+        default=None,
+        help="seconds to wait for the scheduler (default: 20)",
+    )
+    r.add_argument(
+        "--traces",
+        action="store_true",
+        help="write every case's CSV (default: sweeps all, Monte-Carlo worst and median only)",
+    )
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="compute only the cases an interrupted run of this scenario did not finish",
+    )
     r.add_argument("--force", action="store_true", help="run a scenario beyond the documented limits")
-    r.add_argument("--fmus", choices=FMU_KINDS, default=None,
-                   help="the kind of FMU to run on (default: the scenario's [run] fmus, else pythonfmu)")
+    r.add_argument(
+        "--fmus",
+        choices=FMU_KINDS,
+        default=None,
+        help="the kind of FMU to run on (default: the scenario's [run] fmus, else pythonfmu)",
+    )
     v = sub.add_parser("validate", help="validate a scenario file (exit 2 if invalid)")
     v.add_argument("scenario")
     v.add_argument("--samples", type=int, help="Monte-Carlo: number of samples")
@@ -349,26 +406,35 @@ def _main(argv=None) -> int:
     p.add_argument("results")
     p.add_argument("--plots", action="store_true", help="also redraw the plots from the CSVs")
     _check_parser(sub)
-    sub.add_parser("tune", help="tune every controller with the same optimiser and budget "
-                   "(nanopos tune --help)")
+    sub.add_parser(
+        "tune", help="tune every controller with the same optimiser and budget (nanopos tune --help)"
+    )
     args = ap.parse_args(argv)
     cmds = {"run": cmd_run, "validate": cmd_validate, "report": cmd_report, "check": cmd_check}
     return cmds[args.cmd](args)
 
 
 def _check_parser(sub):
-    c = sub.add_parser("check", help="compare a scenario's run with a reference run (docs/check.md); "
-                       "exit 0 all hold, 1 a check fails, 2 bad input")
+    c = sub.add_parser(
+        "check",
+        help="compare a scenario's run with a reference run (docs/check.md); "
+        "exit 0 all hold, 1 a check fails, 2 bad input",
+    )
     c.add_argument("scenario")
     c.add_argument("--reference", required=True, metavar="DIR", help="the reference run (--update writes it)")
     c.add_argument("--results", metavar="DIR", help="check this earlier run instead of running the scenario")
     c.add_argument("--update", action="store_true", help="write the reference run into --reference DIR")
     c.add_argument("--junit", metavar="FILE", help="also write a JUnit XML file (one testcase per case)")
-    c.add_argument("--fmus", metavar="KIND",
-                   help="pythonfmu (default), native (build/fmus/native), fmi3 (build/fmus/fmi3) "
-                        "or a folder of FMUs")
-    c.add_argument("--out", default="results/check",
-                   help="results root of the run (default: results/check, beside nanopos run's results)")
+    c.add_argument(
+        "--fmus",
+        metavar="KIND",
+        help="pythonfmu (default), native (build/fmus/native), fmi3 (build/fmus/fmi3) or a folder of FMUs",
+    )
+    c.add_argument(
+        "--out",
+        default="results/check",
+        help="results root of the run (default: results/check, beside nanopos run's results)",
+    )
     c.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     c.add_argument("--no-plots", action="store_true", help="no PNG per failing case")
     c.add_argument("--quiet", action="store_true", help="no progress bar")

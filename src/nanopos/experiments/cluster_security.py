@@ -100,9 +100,11 @@ def plain_tcp_warning(address: str) -> str | None:
     """
     if scheme(address) != "tcp" or is_loopback(address):
         return None
-    return (f"warning: scheduler {address} is plain tcp:// off this machine: anyone who can reach it "
-            "can run code on every worker; use tls:// with --tls-ca-file, --tls-cert, --tls-key "
-            "(docs/master.md#a-study-on-a-shared-cluster)")
+    return (
+        f"warning: scheduler {address} is plain tcp:// off this machine: anyone who can reach it "
+        "can run code on every worker; use tls:// with --tls-ca-file, --tls-cert, --tls-key "
+        "(docs/master.md#a-study-on-a-shared-cluster)"
+    )
 
 
 def _check_file(option: str, path: str) -> str:
@@ -129,15 +131,20 @@ def _from_config() -> TlsFiles:
     import dask.config
 
     get = dask.config.get
-    return TlsFiles(get("distributed.comm.tls.ca-file", None), get("distributed.comm.tls.client.cert", None),
-                    get("distributed.comm.tls.client.key", None))
+    return TlsFiles(
+        get("distributed.comm.tls.ca-file", None),
+        get("distributed.comm.tls.client.cert", None),
+        get("distributed.comm.tls.client.key", None),
+    )
 
 
 def _checked(files: TlsFiles, where: str) -> TlsFiles:
     missing = [opt for opt, v in (("--tls-ca-file", files.ca_file), ("--tls-cert", files.cert)) if not v]
     if missing:
-        raise ClusterError(f"{where}: TLS needs {' and '.join(missing)} "
-                           "(--tls-key too when the certificate file holds no key)")
+        raise ClusterError(
+            f"{where}: TLS needs {' and '.join(missing)} "
+            "(--tls-key too when the certificate file holds no key)"
+        )
     ca = _check_file("--tls-ca-file", files.ca_file)
     cert = _check_file("--tls-cert", files.cert)
     key = _check_file("--tls-key", files.key) if files.key else None
@@ -177,26 +184,36 @@ def cluster_security(scheduler: str | None, executor: str, files: TlsFiles = Tls
     if scheduler:
         proto = scheme(scheduler)
         if proto not in ("tcp", "tls"):
-            raise ClusterError(f"--scheduler {scheduler}: protocol {proto}:// is not supported "
-                               "(tcp:// or tls://)")
+            raise ClusterError(
+                f"--scheduler {scheduler}: protocol {proto}:// is not supported (tcp:// or tls://)"
+            )
         if proto == "tcp":
             if files.given():
                 raise ClusterError(f"--scheduler {scheduler}: the TLS options need a tls:// address")
             return None
         use = _checked(files if files.given() else _from_config(), f"--scheduler {scheduler}")
-        return Security(tls_ca_file=use.ca_file, tls_client_cert=use.cert, tls_client_key=use.key,
-                        require_encryption=True)
+        return Security(
+            tls_ca_file=use.ca_file, tls_client_cert=use.cert, tls_client_key=use.key, require_encryption=True
+        )
     if not files.given():
         return None
     if executor != "dask":
-        raise ClusterError("--tls-ca-file/--tls-cert/--tls-key: they secure a Dask cluster; "
-                           "use --executor dask or --scheduler tls://...")
+        raise ClusterError(
+            "--tls-ca-file/--tls-cert/--tls-key: they secure a Dask cluster; "
+            "use --executor dask or --scheduler tls://..."
+        )
     use = _checked(files, "--executor dask")
     # One certificate for the scheduler, the workers and this client of a LocalCluster.
-    return Security(tls_ca_file=use.ca_file, require_encryption=True,
-                    tls_scheduler_cert=use.cert, tls_scheduler_key=use.key,
-                    tls_worker_cert=use.cert, tls_worker_key=use.key,
-                    tls_client_cert=use.cert, tls_client_key=use.key)
+    return Security(
+        tls_ca_file=use.ca_file,
+        require_encryption=True,
+        tls_scheduler_cert=use.cert,
+        tls_scheduler_key=use.key,
+        tls_worker_cert=use.cert,
+        tls_worker_key=use.key,
+        tls_client_cert=use.cert,
+        tls_client_key=use.key,
+    )
 
 
 def _root_cause(exc: BaseException) -> BaseException:
@@ -232,9 +249,12 @@ def connect(scheduler: str, security=None, timeout: float = CONNECT_TIMEOUT_S):
         root = _root_cause(exc)
         text = " ".join(str(root).split()) or type(root).__name__
         if isinstance(root, ssl.SSLError) or "SSL" in text or "certificate" in text.lower():
-            raise ClusterError(f"scheduler {scheduler}: the TLS handshake failed ({text}); is "
-                               "--tls-ca-file the CA that signed the scheduler's certificate?") from None
+            raise ClusterError(
+                f"scheduler {scheduler}: the TLS handshake failed ({text}); is "
+                "--tls-ca-file the CA that signed the scheduler's certificate?"
+            ) from None
         if isinstance(exc, (OSError, TimeoutError)) or "Timed out" in text:
-            raise ClusterError(f"scheduler {scheduler}: not reachable within {timeout:g} s "
-                               f"({text})") from None
+            raise ClusterError(
+                f"scheduler {scheduler}: not reachable within {timeout:g} s ({text})"
+            ) from None
         raise ClusterError(f"scheduler {scheduler}: {type(root).__name__}: {text}") from None

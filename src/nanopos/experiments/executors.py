@@ -43,8 +43,17 @@ from pathlib import Path
 from .case_run import case_context, case_info, run_batch, run_one
 from .cluster_security import CONNECT_TIMEOUT_S, connect
 
-__all__ = ["case_context", "run_one", "LocalPool", "DaskExecutor", "make_executor", "EXECUTORS", "Batches",
-           "SchedulerLost", "kill_descendants"]
+__all__ = [
+    "case_context",
+    "run_one",
+    "LocalPool",
+    "DaskExecutor",
+    "make_executor",
+    "EXECUTORS",
+    "Batches",
+    "SchedulerLost",
+    "kill_descendants",
+]
 
 EXECUTORS = ("local", "dask")
 
@@ -89,6 +98,7 @@ def kill_descendants(pid: int | None = None, keep=()) -> list[int]:
 # ---- worker processes --------------------------------------------------------------
 def _watch_parent(ppid: int, period: float = 0.5):
     """End this process when its parent ``ppid`` is gone (re-parented)."""
+
     def watch():
         while True:
             time.sleep(period)
@@ -139,8 +149,9 @@ class LocalPool:
     kind = "local"
     RESTARTS = 3  # a pool broken by a lost worker is restarted this often for the cases left
 
-    def __init__(self, fmus: dict, jobs: int = 2, in_process: bool | None = None,
-                 batch_s: float | None = None):
+    def __init__(
+        self, fmus: dict, jobs: int = 2, in_process: bool | None = None, batch_s: float | None = None
+    ):
         self.fmus, self.jobs, self._ex = fmus, jobs, None
         self.batch_s = batch_s  # work per task (s), None: Batches.TARGET_S, 0: one case per task
         self.in_process = (jobs == 1) if in_process is None else in_process
@@ -159,8 +170,12 @@ class LocalPool:
         pending = dict(cases)
         for _attempt in range(self.RESTARTS + 1):
             if self._ex is None:
-                self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
-                                               initializer=_pool_worker_init, initargs=(os.getpid(),))
+                self._ex = ProcessPoolExecutor(
+                    max_workers=self.jobs,
+                    mp_context=get_context("spawn"),
+                    initializer=_pool_worker_init,
+                    initargs=(os.getpid(),),
+                )
             batches = Batches(pending, self.jobs, self.batch_s)
             futs = {}
 
@@ -190,9 +205,11 @@ class LocalPool:
                 self._ex = None
         for i, case in pending.items():  # the pool broke RESTARTS + 1 times on these
             info = case_info(case, ctx["step"])
-            info.update(status="failed", wall_time_s=0.0,
-                        error=f"worker process lost {self.RESTARTS + 1} times: "
-                              f"{type(broken).__name__}: {broken}")
+            info.update(
+                status="failed",
+                wall_time_s=0.0,
+                error=f"worker process lost {self.RESTARTS + 1} times: {type(broken).__name__}: {broken}",
+            )
             on_result(i, info, None)
 
     def worker_pids(self) -> list[int]:
@@ -250,7 +267,7 @@ class Batches:
 
     def next(self) -> list:
         n = self.size()
-        b = self._items[self._pos:self._pos + n]
+        b = self._items[self._pos : self._pos + n]
         self._pos += n
         return b
 
@@ -285,8 +302,16 @@ class DaskExecutor:
 
     kind = "dask"
 
-    def __init__(self, fmus: dict, jobs: int = 2, scheduler: str | None = None, quiet=True,
-                 batch_s: float | None = None, security=None, timeout: float = CONNECT_TIMEOUT_S):
+    def __init__(
+        self,
+        fmus: dict,
+        jobs: int = 2,
+        scheduler: str | None = None,
+        quiet=True,
+        batch_s: float | None = None,
+        security=None,
+        timeout: float = CONNECT_TIMEOUT_S,
+    ):
         import logging
 
         from distributed import Client, LocalCluster
@@ -303,9 +328,15 @@ class DaskExecutor:
             self.client = connect(scheduler, security, timeout)
         else:
             tls = {"protocol": "tls://", "security": security} if security is not None else {}
-            self.cluster = LocalCluster(n_workers=jobs, processes=True, threads_per_worker=1,
-                                        dashboard_address=None, silence_logs=logging.CRITICAL if quiet
-                                        else logging.WARNING, worker_class="distributed.Nanny", **tls)
+            self.cluster = LocalCluster(
+                n_workers=jobs,
+                processes=True,
+                threads_per_worker=1,
+                dashboard_address=None,
+                silence_logs=logging.CRITICAL if quiet else logging.WARNING,
+                worker_class="distributed.Nanny",
+                **tls,
+            )
             self.client = Client(self.cluster, security=security)
         self.address = scheduler or getattr(self.cluster, "scheduler_address", "the local scheduler")
         try:
@@ -332,8 +363,11 @@ class DaskExecutor:
                 for name in ("distributed", "distributed.client", "distributed.utils"):
                     logging.getLogger(name).setLevel(logging.CRITICAL + 1)
                 first = (str(exc).strip().splitlines() or [""])[0]
-                why = ("connection lost" if "connection-lost" in first or self.client.status != "running"
-                       else f"{type(exc).__name__}: {first}")
+                why = (
+                    "connection lost"
+                    if "connection-lost" in first or self.client.status != "running"
+                    else f"{type(exc).__name__}: {first}"
+                )
                 raise SchedulerLost(f"the Dask scheduler {self.address} was lost mid-run ({why})") from None
             raise
 
@@ -414,8 +448,14 @@ class DaskExecutor:
                     pass
 
 
-def make_executor(kind: str, fmus: dict, jobs: int = 2, scheduler: str | None = None, security=None,
-                  timeout: float = CONNECT_TIMEOUT_S):
+def make_executor(
+    kind: str,
+    fmus: dict,
+    jobs: int = 2,
+    scheduler: str | None = None,
+    security=None,
+    timeout: float = CONNECT_TIMEOUT_S,
+):
     if kind == "dask" or scheduler:
         return DaskExecutor(fmus, jobs, scheduler, security=security, timeout=timeout)
     if kind != "local":

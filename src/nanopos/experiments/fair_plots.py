@@ -19,8 +19,7 @@ import numpy as np
 from .records import CaseRecord
 from .results import read_csv
 
-__all__ = ["make_fair_plots", "paper_preset_failure", "fig8_percent", "freqresp_points",
-           "freqresp_plot"]
+__all__ = ["make_fair_plots", "paper_preset_failure", "fig8_percent", "freqresp_points", "freqresp_plot"]
 
 H = 5e-5
 
@@ -49,9 +48,13 @@ def paper_preset_failure(folder, tuned_params: dict | None = None) -> Path:
 
     plt = _plt()
     P = plant_ss(linear_axis())
-    designs = [("published (preset 1)", Gfntsmc(preset=1)),
-               ("tuned" + (" (nanopos tune)" if tuned_params else " (shipped)"),
-                Gfntsmc(**{k: v for k, v in (tuned_params or {}).items() if k != "feedforward"}))]
+    designs = [
+        ("published (preset 1)", Gfntsmc(preset=1)),
+        (
+            "tuned" + (" (nanopos tune)" if tuned_params else " (shipped)"),
+            Gfntsmc(**{k: v for k, v in (tuned_params or {}).items() if k != "feedforward"}),
+        ),
+    ]
     f = np.logspace(0, math.log10(0.49 / H), 1500)
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     zs = []
@@ -61,8 +64,15 @@ def paper_preset_failure(folder, tuned_params: dict | None = None) -> Path:
         ax[0].loglog(f, np.abs(1 + L), color=col, label=lab)
         z = np.linalg.eigvals(closed_loop_matrix(K, P))
         zs.extend(z)
-        ax[1].plot(z.real, z.imag, "x" if col == "C3" else "o", color=col, ms=6, mfc="none",
-                   label=f"{lab}: max|z| = {np.max(np.abs(z)):.6f}")
+        ax[1].plot(
+            z.real,
+            z.imag,
+            "x" if col == "C3" else "o",
+            color=col,
+            ms=6,
+            mfc="none",
+            label=f"{lab}: max|z| = {np.max(np.abs(z)):.6f}",
+        )
     ax[0].axhline(1.0, color="k", lw=0.6)
     ax[0].set_xlabel("f [Hz]")
     ax[0].set_ylabel("|1 + L(e^{j w h})| (disturbance attenuation)")
@@ -111,8 +121,10 @@ def fig8_percent(folder, rows: dict) -> Path | None:
     if not rows:
         return None
     plt = _plt()
-    plants = sorted({pl for _, pl in rows}, key=lambda p: ("exact", "mismatch", "bench").index(p)
-                    if p in ("exact", "mismatch", "bench") else 9)
+    plants = sorted(
+        {pl for _, pl in rows},
+        key=lambda p: ("exact", "mismatch", "bench").index(p) if p in ("exact", "mismatch", "bench") else 9,
+    )
     fig, ax = plt.subplots(2, len(plants), figsize=(5 * len(plants), 6.5), squeeze=False)
     for j, pl in enumerate(plants):
         for (name, p2), pts in sorted(rows.items()):
@@ -155,7 +167,7 @@ def freqresp_points(folder, meta) -> dict:
         E = np.exp(-2j * np.pi * f * t)
         # y(t_k) carries the disturbance held over the step before it, d(t_(k-1)): compare
         # y with d one row earlier (the analysis's output disturbance acts at the same sample)
-        S = np.sum(res["plant.y"][a:-1] * E) / np.sum(res["dist.y_ref"][a - 1:-2] * E)
+        S = np.sum(res["plant.y"][a:-1] * E) / np.sum(res["dist.y_ref"][a - 1 : -2] * E)
         out.setdefault(c["models"]["ctrl"], []).append((f, complex(S)))
     return {m: sorted(v, key=lambda x: x[0]) for m, v in out.items()}
 
@@ -213,17 +225,25 @@ def make_fair_plots(folder, meta) -> list:
                 lin[m] = (fl, linear_S(m, c["params"]["ctrl"], fl))
         out.append(freqresp_plot(folder, meta, pts, lin))
     if "fair" in groups:
-        tuned = next((c["params"]["ctrl"] for c in meta["cases"] if c.get("group") == "fair"
-                      and c["models"].get("ctrl") == "GfntsmcController"), None)
+        tuned = next(
+            (
+                c["params"]["ctrl"]
+                for c in meta["cases"]
+                if c.get("group") == "fair" and c["models"].get("ctrl") == "GfntsmcController"
+            ),
+            None,
+        )
         out.append(paper_preset_failure(folder, tuned))
         rows = {}
         for c in meta["cases"]:
             if c.get("group") not in ("robust", "robust_ki") or c.get("status") != "ok":
                 continue
-            name = c["models"]["ctrl"].replace("Controller", "") + (" + integral" if c["group"] == "robust_ki"
-                                                                      else "")
+            name = c["models"]["ctrl"].replace("Controller", "") + (
+                " + integral" if c["group"] == "robust_ki" else ""
+            )
             pl = CaseRecord.from_dict(c).plant_set
-            rows.setdefault((name, pl), []).append((float(c["params"]["plant"].get("eps", 0.0)),
-                                                    c["max_error_um"], c["rms_error_um"]))
+            rows.setdefault((name, pl), []).append(
+                (float(c["params"]["plant"].get("eps", 0.0)), c["max_error_um"], c["rms_error_um"])
+            )
         out.append(fig8_percent(folder, rows))
     return [p for p in out if p is not None]

@@ -17,11 +17,23 @@ import numpy as np
 from .records import CaseRecord
 from .results import read_csv
 
-__all__ = ["is_fair", "make_fair_report", "CLAIMS", "is_settling", "make_settling_report",
-           "settling_time", "is_freqresp", "make_freqresp_report"]
+__all__ = [
+    "is_fair",
+    "make_fair_report",
+    "CLAIMS",
+    "is_settling",
+    "make_settling_report",
+    "settling_time",
+    "is_freqresp",
+    "make_freqresp_report",
+]
 
-NAMES = {"GfntsmcController": "GFNTSMC", "LhosmcController": "LHOSMC", "PpfiController": "PPF-I",
-         "PidController": "PID"}
+NAMES = {
+    "GfntsmcController": "GFNTSMC",
+    "LhosmcController": "LHOSMC",
+    "PpfiController": "PPF-I",
+    "PidController": "PID",
+}
 ORDER = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
 KI = "GfntsmcController+ki"  # GFNTSMC with the integral action of fair.toml's *_ki groups
 NAMES[KI] = "GFNTSMC + integral action"
@@ -34,23 +46,35 @@ ROBUST_CHANGE = 0.10  # relative change of the errors called "virtually unchange
 
 #: the paper's claims, as the report tests them
 CLAIMS = {
-    "C1": ("Superior tracking (Table 1, Sec. 5): GFNTSMC with its feedforward has the lowest MAX "
-           "and RMS error of all controllers at every frequency 25-200 Hz. Tested against every "
-           "other tuned controller with and without the same feedforward, per plant."),
-    "C2": ("High-frequency margin (Sec. 4.2): at the higher scan frequencies (100, 200 Hz) "
-           "GFNTSMC's errors are less than 50 % of PPF-I's. Tested on RMS against the tuned PPF-I "
-           "without feedforward (the paper's configuration) and with it."),
-    "C3": ("Robustness (Sec. 4.3): with every a_k of Eq. 1 times (1 + eps), eps = 0-20 %, the "
-           "50 Hz errors stay 'virtually unchanged'. Tested: MAX and RMS within 10 % of eps = 0."),
-    "C4": ("Chatter-free (Sec. 1, Remark 2): the control is continuous for triangles. Tested: "
-           "less than 1 % of the energy of u - mean(u) above 5 kHz, at every frequency, with "
-           "feedforward, both plants."),
-    "C5": ("Global fast finite-time convergence (Sec. 3): the fast-terminal terms converge from "
-           "large errors faster than a linear sliding law. Tested by the settling scenario "
-           "(large initial error, step disturbance) where it has been run."),
-    "C6": ("The published parameter set (Sec. 4.1, n = 10) gives the reported closed loop. Tested: "
-           "that set tracks the 50 Hz triangle on the exact plant with an RMS error below 1 um "
-           "(the paper reports 0.57 um)."),
+    "C1": (
+        "Superior tracking (Table 1, Sec. 5): GFNTSMC with its feedforward has the lowest MAX "
+        "and RMS error of all controllers at every frequency 25-200 Hz. Tested against every "
+        "other tuned controller with and without the same feedforward, per plant."
+    ),
+    "C2": (
+        "High-frequency margin (Sec. 4.2): at the higher scan frequencies (100, 200 Hz) "
+        "GFNTSMC's errors are less than 50 % of PPF-I's. Tested on RMS against the tuned PPF-I "
+        "without feedforward (the paper's configuration) and with it."
+    ),
+    "C3": (
+        "Robustness (Sec. 4.3): with every a_k of Eq. 1 times (1 + eps), eps = 0-20 %, the "
+        "50 Hz errors stay 'virtually unchanged'. Tested: MAX and RMS within 10 % of eps = 0."
+    ),
+    "C4": (
+        "Chatter-free (Sec. 1, Remark 2): the control is continuous for triangles. Tested: "
+        "less than 1 % of the energy of u - mean(u) above 5 kHz, at every frequency, with "
+        "feedforward, both plants."
+    ),
+    "C5": (
+        "Global fast finite-time convergence (Sec. 3): the fast-terminal terms converge from "
+        "large errors faster than a linear sliding law. Tested by the settling scenario "
+        "(large initial error, step disturbance) where it has been run."
+    ),
+    "C6": (
+        "The published parameter set (Sec. 4.1, n = 10) gives the reported closed loop. Tested: "
+        "that set tracks the 50 Hz triangle on the exact plant with an RMS error below 1 um "
+        "(the paper reports 0.57 um)."
+    ),
 }
 
 
@@ -59,8 +83,11 @@ def is_settling(meta) -> bool:
 
 
 #: the events of scenarios/settling.toml: (time [s], what, step size [um], end of its window [s])
-SETTLE_EVENTS = ((0.0, "initial error 10 um", 10.0, 0.05), (0.05, "disturbance step +1 um", 1.0, 0.1),
-                 (0.1, "reference step -10 um", 10.0, 0.2))
+SETTLE_EVENTS = (
+    (0.0, "initial error 10 um", 10.0, 0.05),
+    (0.05, "disturbance step +1 um", 1.0, 0.1),
+    (0.1, "reference step -10 um", 10.0, 0.2),
+)
 SETTLE_BAND = 0.02  # share of the step
 
 
@@ -78,13 +105,17 @@ def settling_time(t, e, t0, t1, band):
 
 def make_settling_report(folder, meta, summary: list) -> str:
     lines = list(summary)
-    lines += ["## Settling times", "",
-              f"Time from each event until |e| = |y - y_ref| stays within {100 * SETTLE_BAND:g} % of "
-              "the step (inf: not inside by the next event); peak |e| after the event [um]. "
-              "`linear law` = GFNTSMC with alpha, phi2, phi3 = 1e-9 (fast-terminal and power terms "
-              "off, the same linear reaching gain phi1).", "",
-              "| plant | controller | " + " | ".join(w for _, w, _, _ in SETTLE_EVENTS) + " |",
-              "|---|---|" + "---|" * len(SETTLE_EVENTS)]
+    lines += [
+        "## Settling times",
+        "",
+        f"Time from each event until |e| = |y - y_ref| stays within {100 * SETTLE_BAND:g} % of "
+        "the step (inf: not inside by the next event); peak |e| after the event [um]. "
+        "`linear law` = GFNTSMC with alpha, phi2, phi3 = 1e-9 (fast-terminal and power terms "
+        "off, the same linear reaching gain phi1).",
+        "",
+        "| plant | controller | " + " | ".join(w for _, w, _, _ in SETTLE_EVENTS) + " |",
+        "|---|---|" + "---|" * len(SETTLE_EVENTS),
+    ]
     rows = []
     for c in meta["cases"]:
         name = NAMES.get(_model(c), _model(c)) + (" linear law" if c["group"] == "settle_linear" else "")
@@ -134,14 +165,19 @@ def make_robust_rc_report(folder, meta, summary: list) -> str:
         rms.setdefault(key, {})[e] = c.get("rms_error_um") if ok else math.nan
         mx.setdefault(key, {})[e] = c.get("max_error_um") if ok else math.nan
     eps = sorted({e for d in rms.values() for e in d})
-    lines += ["## Robustness over eps (RMS / MAX error [nm])", "",
-              f"Target (C3's rule, the same as the fair report's): MAX and RMS within {RC_TARGET:.0%} of "
-              f"eps = 0, and the nominal RMS (eps = 0) no more than {RC_TARGET:.0%} above the law's. A "
-              "case that failed or diverged counts as not met. The bench ensemble and the tuned designs: "
-              "`python -m nanopos.experiments.robust_rc`.", "",
-              "| plant | variant | " + " | ".join(f"eps {100 * e:g} %" for e in eps)
-              + " | spread RMS / MAX | nominal vs law | meets |",
-              "|---|---|" + "---|" * len(eps) + "---|---|---|"]
+    lines += [
+        "## Robustness over eps (RMS / MAX error [nm])",
+        "",
+        f"Target (C3's rule, the same as the fair report's): MAX and RMS within {RC_TARGET:.0%} of "
+        f"eps = 0, and the nominal RMS (eps = 0) no more than {RC_TARGET:.0%} above the law's. A "
+        "case that failed or diverged counts as not met. The bench ensemble and the tuned designs: "
+        "`python -m nanopos.experiments.robust_rc`.",
+        "",
+        "| plant | variant | "
+        + " | ".join(f"eps {100 * e:g} %" for e in eps)
+        + " | spread RMS / MAX | nominal vs law | meets |",
+        "|---|---|" + "---|" * len(eps) + "---|---|---|",
+    ]
     for pl in ROBUST_PLANTS:
         for g, name in RC_VARIANTS:
             d, m = rms.get((pl, g)), mx.get((pl, g), {})
@@ -152,10 +188,13 @@ def make_robust_rc_report(folder, meta, summary: list) -> str:
             r0 = d.get(0.0, math.nan)
             nom = r0 / law0 - 1.0 if law0 == law0 and law0 else math.nan
             ok = s_rms <= RC_TARGET and s_max <= RC_TARGET and nom <= RC_TARGET
-            cells = " | ".join(f"{1e3 * d.get(e, math.nan):.1f} / {1e3 * m.get(e, math.nan):.0f}"
-                              for e in eps)
-            lines.append(f"| {pl} | {name} | {cells} | {100 * s_rms:.0f} % / {100 * s_max:.0f} % | "
-                         f"{100 * nom:+.0f} % | {'yes' if ok else 'no'} |")
+            cells = " | ".join(
+                f"{1e3 * d.get(e, math.nan):.1f} / {1e3 * m.get(e, math.nan):.0f}" for e in eps
+            )
+            lines.append(
+                f"| {pl} | {name} | {cells} | {100 * s_rms:.0f} % / {100 * s_max:.0f} % | "
+                f"{100 * nom:+.0f} % | {'yes' if ok else 'no'} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -168,20 +207,29 @@ def make_freqresp_report(folder, meta, summary: list) -> str:
 
     pts = freqresp_points(folder, meta)
     lines = list(summary) + [
-        "## Sensitivity measured through the FMUs beside the linear analysis", "",
+        "## Sensitivity measured through the FMUs beside the linear analysis",
+        "",
         "|S| = |y/d| from a stepped sine d on the output (least squares at f over whole periods), "
         "T = 1 - S; `lin` = the linear analysis of the same controller parameters (nominal plant). "
-        "Figure: `freqresp.png`.", ""]
+        "Figure: `freqresp.png`.",
+        "",
+    ]
     for m, p in sorted(pts.items()):
         params = next(c["params"]["ctrl"] for c in meta["cases"] if c["models"]["ctrl"] == m)
         f = np.array([x[0] for x in p])
         S = np.array([x[1] for x in p])
         Sl = linear_S(m, params, f)
-        lines += [f"### {NAMES.get(m, m)}", "", "| f (Hz) | abs S | abs S lin | abs T | abs T lin | "
-                  "rel. difference of S |", "|---|---|---|---|---|---|"]
+        lines += [
+            f"### {NAMES.get(m, m)}",
+            "",
+            "| f (Hz) | abs S | abs S lin | abs T | abs T lin | rel. difference of S |",
+            "|---|---|---|---|---|---|",
+        ]
         for fi, si, sl in zip(f, S, Sl, strict=True):
-            lines.append(f"| {fi:g} | {abs(si):.4f} | {abs(sl):.4f} | {abs(1 - si):.4f} | "
-                         f"{abs(1 - sl):.4f} | {abs(si - sl) / abs(sl):.2e} |")
+            lines.append(
+                f"| {fi:g} | {abs(si):.4f} | {abs(sl):.4f} | {abs(1 - si):.4f} | "
+                f"{abs(1 - sl):.4f} | {abs(si - sl) / abs(sl):.2e} |"
+            )
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -215,13 +263,15 @@ def _u_figures(folder, c, step):
     res = read_csv(Path(folder) / c["csv"])
     a = int(round(c["t_measure"] / step))
     n = len(res) - 1
-    u = res["ctrl.u"][a + 1:n + 1]
-    out = {"u_rms": float(np.sqrt(np.mean(u * u))),
-           "du_max": float(np.max(np.abs(np.diff(res["ctrl.u"][a:n + 1])))),
-           "chatter": chatter_share(u, step)}
+    u = res["ctrl.u"][a + 1 : n + 1]
+    out = {
+        "u_rms": float(np.sqrt(np.mean(u * u))),
+        "du_max": float(np.max(np.abs(np.diff(res["ctrl.u"][a : n + 1])))),
+        "chatter": chatter_share(u, step),
+    }
     if "plant.limited" in res.dtype.names:
         out["limited"] = int(res["plant.limited"][n] - res["plant.limited"][a])
-        out["i_peak"] = float(np.max(np.abs(res["plant.i_amp"][a + 1:n + 1])))
+        out["i_peak"] = float(np.max(np.abs(res["plant.i_amp"][a + 1 : n + 1])))
     return out
 
 
@@ -281,41 +331,55 @@ def _tuned_dir(scenario_file) -> str:
 
 def _tuning(meta):
     d = Path(meta["file"]).parent / _tuned_dir(meta["file"])
-    lines = ["## Tuning (`nanopos tune`)", "",
-             "Every controller's free parameters by the same optimiser (optuna TPE, seeded), the same "
-             "number of trials, the same objective J = sqrt(P95 RMS at 50 Hz x P95 RMS at 200 Hz) over "
-             "an ensemble of bench plants (feedforward on) and the same constraints (stable on every "
-             "member, gain margins >= 2 / <= 1/2 and phase margin >= 30 deg on the nominal plant, "
-             "chatter < 1 %, the amplifier slew-saturated in <= 1 % of the steps, no saturation); "
-             "see `src/nanopos/experiments/tune.py`.", ""]
+    lines = [
+        "## Tuning (`nanopos tune`)",
+        "",
+        "Every controller's free parameters by the same optimiser (optuna TPE, seeded), the same "
+        "number of trials, the same objective J = sqrt(P95 RMS at 50 Hz x P95 RMS at 200 Hz) over "
+        "an ensemble of bench plants (feedforward on) and the same constraints (stable on every "
+        "member, gain margins >= 2 / <= 1/2 and phase margin >= 30 deg on the nominal plant, "
+        "chatter < 1 %, the amplifier slew-saturated in <= 1 % of the steps, no saturation); "
+        "see `src/nanopos/experiments/tune.py`.",
+        "",
+    ]
     tj = d / "tuning.json"
     if not tj.is_file():
         return lines + [f"(no `{tj}`: the tuned files were not made by a full run)", ""]
     data = json.loads(tj.read_text())
     ct = data["summaries"][0].get("corner_time", 0.0)
-    lines += [f"Budget: {data['summaries'][0]['trials']} trials per controller, ensemble of "
-              f"{data['summaries'][0]['members']} bench plants x {data['summaries'][0]['frequencies']} Hz; "
-              f"{data['wall_s']:.0f} s in all on {data['jobs']} worker processes"
-              + (f"; tuned on triangles with corners rounded over {1e3 * ct:g} ms" if ct else "")
-              + ". Convergence: "
-              f"`{d / 'convergence.png'}`.", "",
-              "| controller | feasible | J [um] | P95 RMS 50 Hz | P95 RMS 200 Hz | closed-loop runs | "
-              "violated constraints of the chosen point | time (s) |", "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        f"Budget: {data['summaries'][0]['trials']} trials per controller, ensemble of "
+        f"{data['summaries'][0]['members']} bench plants x {data['summaries'][0]['frequencies']} Hz; "
+        f"{data['wall_s']:.0f} s in all on {data['jobs']} worker processes"
+        + (f"; tuned on triangles with corners rounded over {1e3 * ct:g} ms" if ct else "")
+        + ". Convergence: "
+        f"`{d / 'convergence.png'}`.",
+        "",
+        "| controller | feasible | J [um] | P95 RMS 50 Hz | P95 RMS 200 Hz | closed-loop runs | "
+        "violated constraints of the chosen point | time (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for s in data["summaries"]:
         b = s["best"]
         viol = ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items() if v > 0) or "none"
         p95 = b.get("p95", {})
-        lines.append(f"| {NAMES[s['model']]} | {'yes' if b['feasible'] else '**no**'} | {b['J']:.4g} | "
-                     f"{_n(p95.get('50.0'))} | {_n(p95.get('200.0'))} | {s['closed_loop_runs']} | {viol} | "
-                     f"{s['wall_s']:.0f} |")
+        lines.append(
+            f"| {NAMES[s['model']]} | {'yes' if b['feasible'] else '**no**'} | {b['J']:.4g} | "
+            f"{_n(p95.get('50.0'))} | {_n(p95.get('200.0'))} | {s['closed_loop_runs']} | {viol} | "
+            f"{s['wall_s']:.0f} |"
+        )
     return lines + [""]
 
 
 def _tracking(idx):
-    lines = ["## Tracking: MAX / RMS error [um]", "",
-             "Tuned parameters for every controller; `ff` = the same inverse Bouc-Wen feedforward.", "",
-             "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
-             "|---|---|---|" + "---|" * len(FREQS)]
+    lines = [
+        "## Tracking: MAX / RMS error [um]",
+        "",
+        "Tuned parameters for every controller; `ff` = the same inverse Bouc-Wen feedforward.",
+        "",
+        "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+        "|---|---|---|" + "---|" * len(FREQS),
+    ]
     for pl in PLANTS:
         for m in ORDER_ALL:
             for ff in (True, False):
@@ -331,12 +395,17 @@ def _tracking(idx):
 def _loops(meta, idx):
     from ..studies.fair_study import loop_figures
 
-    lines = ["## Loop figures (linear feedback, nominal plant)", "",
-             "Closed-loop bandwidth as the lowest frequency where |T| falls below -3 dB and where |S| "
-             "rises above -3 dB; max |S| and the |T| peak with where they are; gain margins as the "
-             "plant-gain factors up / down that destabilise; phase margin.", "",
-             "| controller | -3 dB of T (Hz) | -3 dB of S (Hz) | max abs S | peak abs T | GM up | GM down | "
-             "PM (deg) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Loop figures (linear feedback, nominal plant)",
+        "",
+        "Closed-loop bandwidth as the lowest frequency where |T| falls below -3 dB and where |S| "
+        "rises above -3 dB; max |S| and the |T| peak with where they are; gain margins as the "
+        "plant-gain factors up / down that destabilise; phase margin.",
+        "",
+        "| controller | -3 dB of T (Hz) | -3 dB of S (Hz) | max abs S | peak abs T | GM up | GM down | "
+        "PM (deg) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     figs = {}
     for m in ORDER:
         c = idx.get(("fair", m, "exact", True, 50.0))
@@ -345,18 +414,24 @@ def _loops(meta, idx):
         p = c["params"]["ctrl"]
         r = loop_figures(m, p)
         figs[m] = r
-        lines.append(f"| {NAMES[m]} | {r['bw_T']:.0f} | {r['bw_S']:.0f} | {r['S_max']:.2f} @ "
-                     f"{r['f_S_max']:.0f} Hz | {r['T_peak']:.2f} @ {r['f_T_peak']:.0f} Hz | "
-                     f"{_n(r['gm_up'], 2)} | {_n(r['gm_low'], 2)} | {_n(r['pm'], 1)} |")
+        lines.append(
+            f"| {NAMES[m]} | {r['bw_T']:.0f} | {r['bw_S']:.0f} | {r['S_max']:.2f} @ "
+            f"{r['f_S_max']:.0f} Hz | {r['T_peak']:.2f} @ {r['f_T_peak']:.0f} Hz | "
+            f"{_n(r['gm_up'], 2)} | {_n(r['gm_low'], 2)} | {_n(r['pm'], 1)} |"
+        )
     return lines + [""], figs
 
 
 def _effort(idx):
-    lines = ["## Effort and chatter", "",
-             "Per case: RMS u [V] / max per-step change of u [V] / chatter share (energy of u - mean "
-             "above 5 kHz) / slew-saturated steps of the amplifier (bench) in the measured window.", "",
-             "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
-             "|---|---|---|" + "---|" * len(FREQS)]
+    lines = [
+        "## Effort and chatter",
+        "",
+        "Per case: RMS u [V] / max per-step change of u [V] / chatter share (energy of u - mean "
+        "above 5 kHz) / slew-saturated steps of the amplifier (bench) in the measured window.",
+        "",
+        "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+        "|---|---|---|" + "---|" * len(FREQS),
+    ]
 
     def cell(c):
         if c is None:
@@ -373,8 +448,11 @@ def _effort(idx):
             for ff in (True, False):
                 if not any(("fair", m, pl, ff, f) in idx for f in FREQS):
                     continue
-                lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | "
-                             + " | ".join(cell(idx.get(("fair", m, pl, ff, f))) for f in FREQS) + " |")
+                lines.append(
+                    f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | "
+                    + " | ".join(cell(idx.get(("fair", m, pl, ff, f))) for f in FREQS)
+                    + " |"
+                )
     return lines + [""]
 
 
@@ -383,10 +461,14 @@ def _robust(idx):
     if not keys:
         return [], {}
     epss = sorted({k[3] for k in idx if k[0] == "robust"})
-    lines = ["## Robustness: every a_k x (1 + eps), 50 Hz, feedforward on", "",
-             "MAX / RMS [um] and the change of RMS against eps = 0.", "",
-             "| plant | controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " |",
-             "|---|---|" + "---|" * len(epss)]
+    lines = [
+        "## Robustness: every a_k x (1 + eps), 50 Hz, feedforward on",
+        "",
+        "MAX / RMS [um] and the change of RMS against eps = 0.",
+        "",
+        "| plant | controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " |",
+        "|---|---|" + "---|" * len(epss),
+    ]
     worst = {}
     for m, pl in sorted(keys, key=lambda k: (ROBUST_PLANTS.index(k[1]), ORDER_ALL.index(k[0]))):
         c0 = idx.get(("robust", m, pl, 0.0))
@@ -412,12 +494,16 @@ def _corners(idx):
     if not keys:
         return []
     cts = sorted({k[2] for k in keys})
-    lines = ["## Jerk-limited corners (200 Hz, feedforward on)", "",
-             "MAX / RMS error [um] against the (rounded) reference, max per-step change of u [V], "
-             "chatter share, slew-saturated steps (bench); `corner_time` = the time over which each "
-             "corner is rounded (0: the sharp triangle).", "",
-             "| plant | controller | " + " | ".join(f"corner {1e3 * c:g} ms" for c in cts) + " |",
-             "|---|---|" + "---|" * len(cts)]
+    lines = [
+        "## Jerk-limited corners (200 Hz, feedforward on)",
+        "",
+        "MAX / RMS error [um] against the (rounded) reference, max per-step change of u [V], "
+        "chatter share, slew-saturated steps (bench); `corner_time` = the time over which each "
+        "corner is rounded (0: the sharp triangle).",
+        "",
+        "| plant | controller | " + " | ".join(f"corner {1e3 * c:g} ms" for c in cts) + " |",
+        "|---|---|" + "---|" * len(cts),
+    ]
     for pl in PLANTS:
         for m in ORDER:
             cells = []
@@ -466,15 +552,19 @@ def _verdicts(idx, worst_robust):
                     if ok(o):
                         for key, lab in (("rms_error_um", "RMS"), ("max_error_um", "MAX")):
                             if o[key] < g[key]:
-                                fails.append(f"{f:g} Hz {lab}: {NAMES[m]} ff {'on' if ff else 'off'} "
-                                             f"{o[key]:.3f} < {g[key]:.3f}")
+                                fails.append(
+                                    f"{f:g} Hz {lab}: {NAMES[m]} ff {'on' if ff else 'off'} "
+                                    f"{o[key]:.3f} < {g[key]:.3f}"
+                                )
         best = "GFNTSMC lowest everywhere"
         if not compared:
             lines.append(f"| C1 | {pl} | not run | - |")
         else:
-            lines.append(f"| C1 | {pl} | {'holds' if not fails else '**fails**'} | "
-                         f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or best}"
-                         f"{excluded(div)} |")
+            lines.append(
+                f"| C1 | {pl} | {'holds' if not fails else '**fails**'} | "
+                f"{'; '.join(fails[:6]) + (' ...' if len(fails) > 6 else '') or best}"
+                f"{excluded(div)} |"
+            )
         # C2
         parts, good, div = [], True, []
         for f in (100.0, 200.0):
@@ -492,24 +582,30 @@ def _verdicts(idx, worst_robust):
                 else:
                     good = False
                     parts.append(f"{f:g} Hz: a run failed")
-        lines.append(f"| C2 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
-                     f"{'; '.join(parts) or '-'}{excluded(div)} |")
+        lines.append(
+            f"| C2 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
+            f"{'; '.join(parts) or '-'}{excluded(div)} |"
+        )
         # C3
         w = worst_robust.get(("GfntsmcController", pl))
         if w is None:
             lines.append(f"| C3 | {pl} | not run | - |")
         else:
-            lines.append(f"| C3 | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | largest change "
-                         f"of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |")
+            lines.append(
+                f"| C3 | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | largest change "
+                f"of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |"
+            )
         w = worst_robust.get((KI, pl))
         if w is not None:
             c0 = idx.get(("robust", KI, pl, 0.0))
             g0 = idx.get(("robust", "GfntsmcController", pl, 0.0))
             loss = (c0["rms_error_um"] / g0["rms_error_um"] - 1.0) if ok(c0) and ok(g0) else math.nan
             good = w <= ROBUST_CHANGE and loss <= ROBUST_CHANGE
-            lines.append(f"| C3 with integral action | {pl} | {'holds' if good else '**fails**'} | "
-                         f"largest change over eps 5-20 %: {_n(100 * w, 0)} %; nominal RMS "
-                         f"{_n(100 * loss, 1)} % against GFNTSMC without it (bounds 10 %) |")
+            lines.append(
+                f"| C3 with integral action | {pl} | {'holds' if good else '**fails**'} | "
+                f"largest change over eps 5-20 %: {_n(100 * w, 0)} %; nominal RMS "
+                f"{_n(100 * loss, 1)} % against GFNTSMC without it (bounds 10 %) |"
+            )
         # C4
         parts, good = [], True
         for f in FREQS:
@@ -522,8 +618,10 @@ def _verdicts(idx, worst_robust):
             else:
                 good = False
                 parts.append(f"{f:g} Hz {'diverged' if _diverged(g) else 'failed'}")
-        lines.append(f"| C4 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
-                     f"{', '.join(parts) or '-'} |")
+        lines.append(
+            f"| C4 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
+            f"{', '.join(parts) or '-'} |"
+        )
     lines.append("| C5 | - | not tested in this run | the settling scenario is not part of fair.toml |")
     lines.append(_c6())
     return lines + [""]
@@ -538,10 +636,15 @@ def _c6():
     z = max_abs_pole(Gfntsmc(preset=1), linear_axis())
     r = run_triangle("GfntsmcController", {"preset": 1}, {}, 50.0)
     good = r.get("status") == "ok" and r["rms"] < 1.0
-    what = (f"50 Hz RMS {r['rms']:.3f} um" if r.get("status") == "ok"
-            else f"50 Hz run: {r.get('error', 'failed')}")
-    return (f"| C6 | exact | {'holds' if good else '**fails**'} | the published set on the exact plant "
-            f"(core loop): {what}; its linear loop's largest pole modulus {z:.6f} |")
+    what = (
+        f"50 Hz RMS {r['rms']:.3f} um"
+        if r.get("status") == "ok"
+        else f"50 Hz run: {r.get('error', 'failed')}"
+    )
+    return (
+        f"| C6 | exact | {'holds' if good else '**fails**'} | the published set on the exact plant "
+        f"(core loop): {what}; its linear loop's largest pole modulus {z:.6f} |"
+    )
 
 
 def make_fair_report(folder, meta, summary: list) -> str:
@@ -558,11 +661,18 @@ def make_fair_report(folder, meta, summary: list) -> str:
     lines += _corners(idx)
     lines += _verdicts(idx, worst)
     lines += ["## Figures", ""]
-    for png, what in (("paper_preset_failure.png", "the published GFNTSMC set beside the tuned one: "
-                       "|1 + L|, closed-loop poles, and its sliding variables until the divergence guard"),
-                      ("fig8_percent.png", "Fig. 8 as percentage change of MAX and RMS against eps, per "
-                       "plant (exact, mismatch, bench)"),
-                      ("fig5_tracking.png", "tracking errors (the generic Fig. 5 of every run)")):
+    for png, what in (
+        (
+            "paper_preset_failure.png",
+            "the published GFNTSMC set beside the tuned one: "
+            "|1 + L|, closed-loop poles, and its sliding variables until the divergence guard",
+        ),
+        (
+            "fig8_percent.png",
+            "Fig. 8 as percentage change of MAX and RMS against eps, per plant (exact, mismatch, bench)",
+        ),
+        ("fig5_tracking.png", "tracking errors (the generic Fig. 5 of every run)"),
+    ):
         if (Path(folder) / png).is_file():
             lines.append(f"* `{png}`: {what}")
     return "\n".join(lines) + "\n"

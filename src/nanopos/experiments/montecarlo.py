@@ -18,9 +18,19 @@ import numpy as np
 
 from .records import CaseRecord
 
-__all__ = ["write_report", "make_plots", "config_stats", "bootstrap_ci", "sensitivity", "mc_report",
-           "mc_plots", "load_cases",
-           "BOOTSTRAP", "BOOTSTRAP_SEED", "PERCENTILES"]
+__all__ = [
+    "write_report",
+    "make_plots",
+    "config_stats",
+    "bootstrap_ci",
+    "sensitivity",
+    "mc_report",
+    "mc_plots",
+    "load_cases",
+    "BOOTSTRAP",
+    "BOOTSTRAP_SEED",
+    "PERCENTILES",
+]
 
 BOOTSTRAP = 2000
 BOOTSTRAP_SEED = 12345
@@ -103,9 +113,13 @@ def config_stats(rows) -> dict:
     out = {}
     for cfg, rs in _configs(rows).items():
         ok = [r for r in rs if r["status"] == "ok"]
-        st = {"label": _config_label(rs[0]), "n": len(rs), "n_ok": len(ok),
-              "n_failed": sum(r["status"] == "failed" for r in rs),
-              "n_diverged": sum(r["status"] == "diverged" for r in rs)}
+        st = {
+            "label": _config_label(rs[0]),
+            "n": len(rs),
+            "n_ok": len(ok),
+            "n_failed": sum(r["status"] == "failed" for r in rs),
+            "n_diverged": sum(r["status"] == "diverged" for r in rs),
+        }
         for key, _ in ERRORS:
             x = np.array([r[key] for r in ok if r.get(key) is not None], dtype=float)
             d = {}
@@ -164,66 +178,112 @@ def mc_report(folder, meta) -> str:
     n_ok = sum(r["status"] == "ok" for r in rows)
     n_div = sum(r["status"] == "diverged" for r in rows)
     steps = sum(r.get("steps") or 0 for r in rows)
-    lines = [f"# Monte-Carlo scenario `{meta['scenario']}`", "", meta.get("description", ""), "",
-             f"* file: `{meta['file']}`; {mc['samples']} samples, seed {mc['seed']}; {len(rows)} cases "
-             f"({n_ok} ok, {n_div} diverged, {len(rows) - n_ok - n_div} failed), {steps} co-simulation steps",
-             f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed, "
-             f"{meta.get('executor', 'local')} executor, {meta['jobs']} worker(s); "
-             f"{meta.get('sum_case_wall_time_s', 0.0):.1f} s summed over cases",
-             "* per-case metrics and parameters: `cases.parquet`; traces (CSV) of the worst and the median "
-             "case of each configuration (by MAX error)",
-             "* a case is *diverged* when its MAX error exceeds the scan amplitude or its command is "
-             "clamped in more than 5 % of its measured steps: counted per configuration, never in the "
-             "percentiles (its numbers describe a run away, not the tracking)",
-             f"* percentiles over the configuration's ok cases, with percentile-bootstrap 95 % intervals "
-             f"({BOOTSTRAP} resamples, seed {BOOTSTRAP_SEED}); with n cases the P99 rests on n/100 "
-             "cases in the tail (fewer than 100 cases: it is near the max)", "",
-             "## Drawn parameters", "", "| parameter | distribution |", "|---|---|"]
+    lines = [
+        f"# Monte-Carlo scenario `{meta['scenario']}`",
+        "",
+        meta.get("description", ""),
+        "",
+        f"* file: `{meta['file']}`; {mc['samples']} samples, seed {mc['seed']}; {len(rows)} cases "
+        f"({n_ok} ok, {n_div} diverged, {len(rows) - n_ok - n_div} failed), {steps} co-simulation steps",
+        f"* wall time: {meta.get('elapsed_s', float('nan')):.1f} s elapsed, "
+        f"{meta.get('executor', 'local')} executor, {meta['jobs']} worker(s); "
+        f"{meta.get('sum_case_wall_time_s', 0.0):.1f} s summed over cases",
+        "* per-case metrics and parameters: `cases.parquet`; traces (CSV) of the worst and the median "
+        "case of each configuration (by MAX error)",
+        "* a case is *diverged* when its MAX error exceeds the scan amplitude or its command is "
+        "clamped in more than 5 % of its measured steps: counted per configuration, never in the "
+        "percentiles (its numbers describe a run away, not the tracking)",
+        f"* percentiles over the configuration's ok cases, with percentile-bootstrap 95 % intervals "
+        f"({BOOTSTRAP} resamples, seed {BOOTSTRAP_SEED}); with n cases the P99 rests on n/100 "
+        "cases in the tail (fewer than 100 cases: it is near the max)",
+        "",
+        "## Drawn parameters",
+        "",
+        "| parameter | distribution |",
+        "|---|---|",
+    ]
     for k in mc["names"]:
         lines.append(f"| `{k}` | {_dist_text(mc['draw'][k])} |")
     groups = mc.get("groups", [])
     if groups:
-        lines += ["", "Correlated (their latent standard normals): " + "; ".join(
-            ", ".join(f"`{q}`" for q in g["params"]) + f" with rho = {g['rho']:g}" for g in groups)]
+        lines += [
+            "",
+            "Correlated (their latent standard normals): "
+            + "; ".join(
+                ", ".join(f"`{q}`" for q in g["params"]) + f" with rho = {g['rho']:g}" for g in groups
+            ),
+        ]
     for key, lab in ERRORS:
-        lines += ["", f"## {lab} error [um]", "",
-                  "| controller | feedforward | f (Hz) | ok | diverged | failed | P50 [95 % CI] | "
-                  "P95 [95 % CI] | P99 [95 % CI] | max |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## {lab} error [um]",
+            "",
+            "| controller | feedforward | f (Hz) | ok | diverged | failed | P50 [95 % CI] | "
+            "P95 [95 % CI] | P99 [95 % CI] | max |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for st in sorted(stats.values(), key=lambda st: st["label"]):
             c, ff, f = st["label"]
             d = st[key]
-            lines.append(f"| {c} | {ff} | {f} | {st['n_ok']} | {st['n_diverged']} | {st['n_failed']} | "
-                         f"{_ci(d['p50'])} | {_ci(d['p95'])} | {_ci(d['p99'])} | {_f(d['max'])} |")
+            lines.append(
+                f"| {c} | {ff} | {f} | {st['n_ok']} | {st['n_diverged']} | {st['n_failed']} | "
+                f"{_ci(d['p50'])} | {_ci(d['p95'])} | {_ci(d['p99'])} | {_f(d['max'])} |"
+            )
     lines += ["", "## Worst case of each configuration (MAX error)", ""]
     for st in sorted(stats.values(), key=lambda st: st["label"]):
         w = st["worst"]
         if w is None:
             continue
-        ps = ", ".join(f"{p.split('.', 1)[1]}={w.get('param.' + p):.4g}" for p in drawn
-                       if w.get("param." + p) is not None)
-        lines.append(f"* {' / '.join(st['label'])}: `{w['id']}` MAX {_f(w['max_error_um'])} um, "
-                     f"RMS {_f(w['rms_error_um'])} um; {ps}")
-    lines += ["", "## Sensitivity: Spearman rank correlation of the MAX error with each drawn parameter", "",
-              "| configuration | " + " | ".join(p.split(".", 1)[1] for p in drawn) + " |",
-              "|---|" + "---|" * len(drawn)]
+        ps = ", ".join(
+            f"{p.split('.', 1)[1]}={w.get('param.' + p):.4g}"
+            for p in drawn
+            if w.get("param." + p) is not None
+        )
+        lines.append(
+            f"* {' / '.join(st['label'])}: `{w['id']}` MAX {_f(w['max_error_um'])} um, "
+            f"RMS {_f(w['rms_error_um'])} um; {ps}"
+        )
+    lines += [
+        "",
+        "## Sensitivity: Spearman rank correlation of the MAX error with each drawn parameter",
+        "",
+        "| configuration | " + " | ".join(p.split(".", 1)[1] for p in drawn) + " |",
+        "|---|" + "---|" * len(drawn),
+    ]
     for cfg, st in sorted(stats.items(), key=lambda kv: kv[1]["label"]):
-        lines.append(f"| {' / '.join(st['label'])} | " + " | ".join(
-            (f"**{v:+.2f}**" if abs(v) >= 0.5 else f"{v:+.2f}") if math.isfinite(v) else "-"
-            for v in (sens[cfg][p] for p in drawn)) + " |")
-    lines += ["", "|rho| >= 0.5 in bold.  A rank correlation measures a monotonic dependence of the "
-              "error on one parameter with the others varying; parameters drawn as one (rho = 1) show "
-              "the same value.", ""]
+        lines.append(
+            f"| {' / '.join(st['label'])} | "
+            + " | ".join(
+                (f"**{v:+.2f}**" if abs(v) >= 0.5 else f"{v:+.2f}") if math.isfinite(v) else "-"
+                for v in (sens[cfg][p] for p in drawn)
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "|rho| >= 0.5 in bold.  A rank correlation measures a monotonic dependence of the "
+        "error on one parameter with the others varying; parameters drawn as one (rho = 1) show "
+        "the same value.",
+        "",
+    ]
     failed = [r for r in rows if r["status"] != "ok"]
     lines += ["## Failed cases and diverged cases", ""]
     if not failed:
         lines += ["None.", ""]
     else:
-        lines += [f"{len(failed) - n_div} failed and {n_div} diverged case(s) (all in `cases.parquet`, "
-                  "status, error and diverged columns):", "",
-                  "| case | drawn parameters | message |", "|---|---|---|"]
+        lines += [
+            f"{len(failed) - n_div} failed and {n_div} diverged case(s) (all in `cases.parquet`, "
+            "status, error and diverged columns):",
+            "",
+            "| case | drawn parameters | message |",
+            "|---|---|---|",
+        ]
         for r in failed[:100]:
-            ps = ", ".join(f"{p.split('.', 1)[1]}={r.get('param.' + p):.4g}" for p in drawn
-                           if r.get("param." + p) is not None)
+            ps = ", ".join(
+                f"{p.split('.', 1)[1]}={r.get('param.' + p):.4g}"
+                for p in drawn
+                if r.get("param." + p) is not None
+            )
             why = r.get("error") if r["status"] == "failed" else f"diverged: {r.get('diverged')}"
             msg = " ".join(str(why or "").split())[:300].replace("|", "/")
             lines.append(f"| `{r['id']}` | {ps} | {msg} |")
@@ -273,9 +333,13 @@ def mc_plots(folder, meta) -> list:
         for c in (c for c in cfgs if stats[c]["label"][2] == f):
             x = np.sort(ok_vals(c, "max_error_um"))
             if len(x):
-                ax.step(x, np.arange(1, len(x) + 1) / len(x), where="post",
-                        ls="-" if stats[c]["label"][1] == "on" else "--",
-                        label=f"{stats[c]['label'][0]} ff {stats[c]['label'][1]}")
+                ax.step(
+                    x,
+                    np.arange(1, len(x) + 1) / len(x),
+                    where="post",
+                    ls="-" if stats[c]["label"][1] == "on" else "--",
+                    label=f"{stats[c]['label'][0]} ff {stats[c]['label'][1]}",
+                )
         if ax.lines:
             ax.set_xscale("log")
             ax.legend(fontsize=7)

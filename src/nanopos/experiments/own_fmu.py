@@ -46,13 +46,37 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["UserModel", "PORT_UNITS", "parse_models", "check_models", "variables_view", "declared",
-           "is_user", "check_params", "default_of", "parameter_names", "add_user_fmus", "context",
-           "uses_user_model", "cosimulate_user", "run_isolated", "unit_factor"]
+__all__ = [
+    "UserModel",
+    "PORT_UNITS",
+    "parse_models",
+    "check_models",
+    "variables_view",
+    "declared",
+    "is_user",
+    "check_params",
+    "default_of",
+    "parameter_names",
+    "add_user_fmus",
+    "context",
+    "uses_user_model",
+    "cosimulate_user",
+    "run_isolated",
+    "unit_factor",
+]
 
 #: the unit of each port of the loop, as the built-in FMUs declare it
-PORT_UNITS = {"y_ref": "um", "dy_ref": "um/s", "y_s": "V", "u": "V", "y": "um", "H": "um",
-              "disturbance": "um", "v_amp": "V", "i_amp": "A"}
+PORT_UNITS = {
+    "y_ref": "um",
+    "dy_ref": "um/s",
+    "y_s": "V",
+    "u": "V",
+    "y": "um",
+    "H": "um",
+    "disturbance": "um",
+    "v_amp": "V",
+    "i_amp": "A",
+}
 _KEYS = {"fmu", "ports", "params", "timeout_base_s", "timeout_per_step_s"}
 TIMEOUT_BASE_S = 30.0  # child start (~1-2 s on a loaded machine) and instantiation, with margin
 TIMEOUT_PER_STEP_S = 1e-3  # 20x a pythonfmu loop's ~50 us per step: only a hang reaches it
@@ -80,14 +104,29 @@ class UserModel:
 
     def spec(self) -> dict:
         """What a case needs of it (small, picklable: shipped with every case)."""
-        return {"fmu": self.fmu_name, "ports": dict(self.ports), "params": dict(self.params),
-                "scales": dict(self.scales), "sha256": self.sha256, "timeout_base_s": self.timeout_base_s,
-                "timeout_per_step_s": self.timeout_per_step_s}
+        return {
+            "fmu": self.fmu_name,
+            "ports": dict(self.ports),
+            "params": dict(self.params),
+            "scales": dict(self.scales),
+            "sha256": self.sha256,
+            "timeout_base_s": self.timeout_base_s,
+            "timeout_per_step_s": self.timeout_per_step_s,
+        }
 
 
 # ---- units ------------------------------------------------------------------------
-_PREFIX = {"": 1.0, "k": 1e3, "c": 1e-2, "m": 1e-3, "u": 1e-6, "\u00b5": 1e-6, "\u03bc": 1e-6,
-           "n": 1e-9, "p": 1e-12}
+_PREFIX = {
+    "": 1.0,
+    "k": 1e3,
+    "c": 1e-2,
+    "m": 1e-3,
+    "u": 1e-6,
+    "\u00b5": 1e-6,
+    "\u03bc": 1e-6,
+    "n": 1e-9,
+    "p": 1e-12,
+}
 _BASES = ("m/s", "V", "A", "m", "s")
 
 
@@ -167,8 +206,9 @@ def parse_models(f, raw: dict, path: Path) -> dict:
         if not name or not all(c.isalnum() or c == "_" for c in name):
             raise _err(f, key, name, "model names are letters, digits and _")
         if name in COMPONENTS:
-            raise _err(f, key, name, f"is a built-in model; choose another name (built-in: "
-                       f"{sorted(COMPONENTS)})")
+            raise _err(
+                f, key, name, f"is a built-in model; choose another name (built-in: {sorted(COMPONENTS)})"
+            )
         if not isinstance(spec, dict):
             raise _err(f, key, spec, "must be a table with fmu (and ports, params)")
         for k in spec:
@@ -197,18 +237,24 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
     try:
         md = read_model_description(str(fmu), validate=True)
     except Exception as exc:  # noqa: BLE001 - fmpy raises several kinds for a bad description
-        raise _err(f, f"{key}.fmu", rel, f"its modelDescription.xml is not valid: "
-                   f"{' '.join(str(exc).split())[:300]}") from None
+        raise _err(
+            f, f"{key}.fmu", rel, f"its modelDescription.xml is not valid: {' '.join(str(exc).split())[:300]}"
+        ) from None
     if md.fmiVersion != "2.0":
         raise _err(f, f"{key}.fmu", rel, f"FMI {md.fmiVersion}: the master runs FMI 2.0 Co-Simulation FMUs")
     if md.coSimulation is None:
-        raise _err(f, f"{key}.fmu", rel, "not a Co-Simulation FMU (Model Exchange only): export it for "
-                   "Co-Simulation")
+        raise _err(
+            f, f"{key}.fmu", rel, "not a Co-Simulation FMU (Model Exchange only): export it for Co-Simulation"
+        )
     lib = f"binaries/{platform}/{md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
     if lib not in names:
         have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
-        raise _err(f, f"{key}.fmu", rel, f"no binary for this platform ({lib}); it has binaries for "
-                   f"{have or 'no platform'}")
+        raise _err(
+            f,
+            f"{key}.fmu",
+            rel,
+            f"no binary for this platform ({lib}); it has binaries for {have or 'no platform'}",
+        )
     variables = {v.name: v for v in md.modelVariables}
     ports = spec.get("ports", {})
     if not isinstance(ports, dict) or not all(isinstance(v, str) for v in ports.values()):
@@ -217,8 +263,12 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
         v = variables.get(its)
         if v is None or v.causality not in ("input", "output"):
             known = sorted(n for n, x in variables.items() if x.causality in ("input", "output"))
-            raise _err(f, f"{key}.ports.{ours}", its, f"{fmu.name} has no input or output {its!r}; "
-                       f"its inputs and outputs: {known}")
+            raise _err(
+                f,
+                f"{key}.ports.{ours}",
+                its,
+                f"{fmu.name} has no input or output {its!r}; its inputs and outputs: {known}",
+            )
     scales = {}
     rev = {i: o for o, i in ports.items()}  # its variable -> our port
     for its, v in variables.items():
@@ -233,9 +283,14 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
         fac = unit_factor(loop, unit) if v.causality == "input" else unit_factor(unit, loop)
         if fac is None:
             pk = f"{key}.ports.{ours}" if ours in ports else f"{key}.fmu"
-            raise _err(f, pk, its, f"{fmu.name}'s {v.causality} {its!r} is in {unit!r}, which does not "
-                       f"convert to the loop's {ours!r} in {loop!r} (allowed: the same quantity, "
-                       f"e.g. m/mm/um/nm or V/mV)")
+            raise _err(
+                f,
+                pk,
+                its,
+                f"{fmu.name}'s {v.causality} {its!r} is in {unit!r}, which does not "
+                f"convert to the loop's {ours!r} in {loop!r} (allowed: the same quantity, "
+                f"e.g. m/mm/um/nm or V/mV)",
+            )
         if fac != 1.0:
             scales[its] = fac
     params = spec.get("params", {})
@@ -248,8 +303,19 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
     de = md.defaultExperiment
     step = None if cs.canHandleVariableCommunicationStepSize or de is None else de.stepSize
     digest = hashlib.sha256(fmu.read_bytes()).hexdigest()
-    return UserModel(name, fmu, dict(ports), dict(params), scales, digest, tb, tp, variables,
-                     float(step) if step else None, fmu.name)
+    return UserModel(
+        name,
+        fmu,
+        dict(ports),
+        dict(params),
+        scales,
+        digest,
+        tb,
+        tp,
+        variables,
+        float(step) if step else None,
+        fmu.name,
+    )
 
 
 def _timeout(f, key, v) -> float:
@@ -265,9 +331,13 @@ def _check_values(f, key, model, variables, params, where=""):
             known = sorted(n for n, x in variables.items() if x.causality == "parameter")
             raise _err(f, f"{key}.{p}{where}", v, f"{model} has no parameter {p!r}; parameters: {known}")
         num = isinstance(v, (int, float)) and not isinstance(v, bool)
-        ok = {"Real": num, "Integer": isinstance(v, int) and not isinstance(v, bool) and -2**31 <= v < 2**31,
-              "Boolean": isinstance(v, bool), "String": isinstance(v, str),
-              "Enumeration": isinstance(v, int) and not isinstance(v, bool)}.get(var.type, False)
+        ok = {
+            "Real": num,
+            "Integer": isinstance(v, int) and not isinstance(v, bool) and -(2**31) <= v < 2**31,
+            "Boolean": isinstance(v, bool),
+            "String": isinstance(v, str),
+            "Enumeration": isinstance(v, int) and not isinstance(v, bool),
+        }.get(var.type, False)
         if not ok:
             raise _err(f, f"{key}.{p}{where}", v, f"{model}.{p} is an FMI {var.type}")
 
@@ -317,9 +387,13 @@ def check_models(sc) -> None:
             continue
         n = sc.step / m.step_size
         if round(n) < 1 or abs(n - round(n)) > 1e-9 * n:
-            raise _err(f, f"models.{name}.fmu", m.fmu_name,
-                       f"a fixed-step FMU (canHandleVariableCommunicationStepSize false) with stepSize "
-                       f"{m.step_size!r} s: run.step = {sc.step!r} s must be a whole multiple of it")
+            raise _err(
+                f,
+                f"models.{name}.fmu",
+                m.fmu_name,
+                f"a fixed-step FMU (canHandleVariableCommunicationStepSize false) with stepSize "
+                f"{m.step_size!r} s: run.step = {sc.step!r} s must be a whole multiple of it",
+            )
     for case in sc.cases:
         for i, pair in enumerate(sc.connections):
             for dotted in pair:
@@ -328,8 +402,12 @@ def check_models(sc) -> None:
                 if model in sc.models:
                     v = variables_view(sc.models[model]).get(var)
                     if v is not None and v.type != "Real":
-                        raise _err(f, f"connections[{i}]", dotted, f"{model}'s {v.name!r} is an FMI "
-                                   f"{v.type}: only Real variables are connected")
+                        raise _err(
+                            f,
+                            f"connections[{i}]",
+                            dotted,
+                            f"{model}'s {v.name!r} is an FMI {v.type}: only Real variables are connected",
+                        )
 
 
 # ---- the run ----------------------------------------------------------------------
@@ -346,9 +424,18 @@ def metadata_entry(sc) -> dict:
     if not models:
         return {}
     raw = (getattr(sc, "raw", None) or {}).get("models", {})
-    return {"user_models": {n: {"fmu": raw.get(n, {}).get("fmu", m.fmu_name), "sha256": m.sha256,
-                                "ports": m.ports, "params": m.params, "scales": m.scales}
-                            for n, m in models.items()}}
+    return {
+        "user_models": {
+            n: {
+                "fmu": raw.get(n, {}).get("fmu", m.fmu_name),
+                "sha256": m.sha256,
+                "ports": m.ports,
+                "params": m.params,
+                "scales": m.scales,
+            }
+            for n, m in models.items()
+        }
+    }
 
 
 def context(sc) -> dict:
@@ -441,16 +528,30 @@ def cosimulate_user(ctx, case, fmus):
             _PROGRESS_OUT.write(f"{PROGRESS}{t0 + k * h!r}\n")
             _PROGRESS_OUT.flush()
 
-    res = cosimulate(comps, conns, 0.0, case.t_stop, ctx["step"], record, coupling=ctx["coupling"],
-                     order=ctx["order"], instance_prefix=f"{case.id}.", progress=progress, scales=scales)
+    res = cosimulate(
+        comps,
+        conns,
+        0.0,
+        case.t_stop,
+        ctx["step"],
+        record,
+        coupling=ctx["coupling"],
+        order=ctx["order"],
+        instance_prefix=f"{case.id}.",
+        progress=progress,
+        scales=scales,
+    )
     res.dtype.names = tuple(back.get(n, n) for n in res.dtype.names)
     return res
 
 
 def case_timeout(ctx, case, steps: int) -> float:
     um = ctx["user_models"]
-    return max(um[m]["timeout_base_s"] + um[m]["timeout_per_step_s"] * steps
-               for m, _ in case.components.values() if m in um)
+    return max(
+        um[m]["timeout_base_s"] + um[m]["timeout_per_step_s"] * steps
+        for m, _ in case.components.values()
+        if m in um
+    )
 
 
 class _Sandbox:
@@ -470,12 +571,20 @@ class _Sandbox:
         self.clock.write_bytes(struct.pack("d", -1.0))
         self.err = open(self.dir / "stderr", "ab")  # noqa: SIM115 - the child's stderr, kept
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
-                                             *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
-        self.proc = subprocess.Popen([sys.executable, "-m", "nanopos.experiments.own_fmu_child",
-                                      str(self.dir), str(os.getpid())],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self.err, env=env, start_new_session=True)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [
+                str(Path(__file__).resolve().parents[2]),
+                *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p],
+            ]
+        )
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "nanopos.experiments.own_fmu_child", str(self.dir), str(os.getpid())],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.err,
+            env=env,
+            start_new_session=True,
+        )
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.proc.stdout, selectors.EVENT_READ)
 
@@ -510,7 +619,7 @@ class _Sandbox:
             *lines, buf = buf.split(b"\n")
             for ln in lines:
                 if ln.startswith(PROGRESS.encode()):
-                    reached.append(float(ln[len(PROGRESS):]))
+                    reached.append(float(ln[len(PROGRESS) :]))
                 elif ln == b"nanopos-done" and out.is_file():
                     with open(out, "rb") as fh:
                         return "done", pickle.load(fh)
@@ -573,14 +682,20 @@ def run_isolated(ctx, case, fmus, traces, info):
     t_last = reached[-1] if reached else 0.0
     upto = min(t_last + 1000 * h, n * h)  # progress is reported every 1000 steps
     if t_step >= 0:
-        when = (f"at t = {t_step:.9g} s simulated (in or after its fmi2DoStep(t = {t_step:.9g} s); "
-                f"the case runs to {n * h:.6g} s)")
+        when = (
+            f"at t = {t_step:.9g} s simulated (in or after its fmi2DoStep(t = {t_step:.9g} s); "
+            f"the case runs to {n * h:.6g} s)"
+        )
     else:  # no step of it recorded: in instantiation or initialisation, or the compiled loop
-        when = (f"before t = {upto:.6g} s simulated, with no fmi2DoStep of it recorded (last progress "
-                f"report t = {t_last:.6g} s; the case runs to {n * h:.6g} s)")
+        when = (
+            f"before t = {upto:.6g} s simulated, with no fmi2DoStep of it recorded (last progress "
+            f"report t = {t_last:.6g} s; the case runs to {n * h:.6g} s)"
+        )
     if how == "hung":
-        what = (f"no result within the case's timeout of {timeout:.3g} s wall time (timeout_base_s + "
-                f"timeout_per_step_s x {n} steps): the process was killed; it hung {when}")
+        what = (
+            f"no result within the case's timeout of {timeout:.3g} s wall time (timeout_base_s + "
+            f"timeout_per_step_s x {n} steps): the process was killed; it hung {when}"
+        )
     elif rc is not None and rc < 0:
         try:
             sig = signal.Signals(-rc).name
@@ -589,6 +704,9 @@ def run_isolated(ctx, case, fmus, traces, info):
         what = f"its process was ended by {sig} {when}"
     else:
         what = f"its process exited with code {rc} without a result {when}"
-    info.update(status="failed", wall_time_s=wall,
-                error=f"user FMU {who}: {what}" + (f" [stderr: {tail}]" if tail else ""))
+    info.update(
+        status="failed",
+        wall_time_s=wall,
+        error=f"user FMU {who}: {what}" + (f" [stderr: {tail}]" if tail else ""),
+    )
     return info, None

@@ -29,8 +29,12 @@ from .report import CONTROLLERS, LABEL, PAPER_FEEDFORWARD, _ctrl, _ff, _fkey, _f
 
 __all__ = ["make_plots", "hysteresis_loop"]
 
-COLORS = {"GfntsmcController": "tab:red", "LhosmcController": "tab:purple",
-          "PpfiController": "tab:green", "PidController": "tab:blue"}
+COLORS = {
+    "GfntsmcController": "tab:red",
+    "LhosmcController": "tab:purple",
+    "PpfiController": "tab:green",
+    "PidController": "tab:blue",
+}
 
 
 def _csv(folder, case):
@@ -72,8 +76,9 @@ def fig1b(folder, meta):
     if {} not in variants:
         variants = [{}] + variants
     for p in variants:
-        lin = PiezoAxisPlant.from_params(**{k: v for k, v in p.items()
-                                            if k in PiezoAxisPlant.PARAM_DEFAULTS}).linear
+        lin = PiezoAxisPlant.from_params(
+            **{k: v for k, v in p.items() if k in PiezoAxisPlant.PARAM_DEFAULTS}
+        ).linear
         mag = np.abs(lin.freqresp(f))
         lw = 2.0 if not p else 1.0
         ax.loglog(f, mag, lw=lw, label=_plant_label(p))
@@ -111,8 +116,9 @@ def hysteresis_loop(plant_params=None, freq=1.0, y_amp=10.0, h=5e-5):
         else:
             b = m
     A = 0.5 * (a + b)
-    plant = PiezoAxisPlant.from_params(**{k: v for k, v in plant_params.items()
-                                          if k in PiezoAxisPlant.PARAM_DEFAULTS})
+    plant = PiezoAxisPlant.from_params(
+        **{k: v for k, v in plant_params.items() if k in PiezoAxisPlant.PARAM_DEFAULTS}
+    )
     n = int(round(2.0 / freq / h))
     u = A * np.sin(2 * np.pi * freq * h * np.arange(n))
     y = np.empty(n)
@@ -145,7 +151,7 @@ def _tracking_cases(meta, all_ff=False):
         _, m = _ctrl(c)
         if m is None or c.get("group") in ("eps", "mode") or not _ok(c):
             continue
-        if (_ff(c) if all_ff else _ff(c) == PAPER_FEEDFORWARD[m]):
+        if _ff(c) if all_ff else _ff(c) == PAPER_FEEDFORWARD[m]:
             out.setdefault(_fkey(_freq(c)), {})[m] = c
     return out
 
@@ -178,8 +184,7 @@ def fig5(folder, meta, all_ff=False):
             lab = f"{LABEL[m]}{' +ff' if _ff(c) else ''}"
             z = 10 - CONTROLLERS.index(m)  # GFNTSMC on top: its small error is not hidden
             a1.plot(t, r["plant.y"][sel], color=COLORS[m], lw=0.9, label=lab, zorder=z)
-            a2.plot(t, r["plant.y"][sel] - r["ref.y_ref"][sel], color=COLORS[m], lw=0.9, label=lab,
-                    zorder=z)
+            a2.plot(t, r["plant.y"][sel] - r["ref.y_ref"][sel], color=COLORS[m], lw=0.9, label=lab, zorder=z)
         a1.set_title(f"{f:g} Hz triangle")
         a1.set_ylabel("y (um)")
         # symmetric log scale: the smallest error stays readable beside the largest
@@ -191,10 +196,12 @@ def fig5(folder, meta, all_ff=False):
         if j == 0:
             a1.legend(fontsize=7, loc="lower left")
             a2.legend(fontsize=7, loc="lower left")
-    what = "every controller with inverse Bouc-Wen feedforward" if all_ff else \
-        "paper configuration (GFNTSMC with feedforward, baselines without)"
-    fig.suptitle(f"Fig. 5: tracking (top) and error (bottom), {what}; no offsets between traces",
-                 fontsize=10)
+    what = (
+        "every controller with inverse Bouc-Wen feedforward"
+        if all_ff
+        else "paper configuration (GFNTSMC with feedforward, baselines without)"
+    )
+    fig.suptitle(f"Fig. 5: tracking (top) and error (bottom), {what}; no offsets between traces", fontsize=10)
     fig.tight_layout()
     _save(fig, folder, "fig5_tracking_ff.png" if all_ff else "fig5_tracking.png")
 
@@ -236,16 +243,32 @@ def fig6_7(folder, meta):
     # only; the controller itself never differentiates a measurement)
     s_rec = r[last]
     ds_real = np.gradient(s_rec, r["time"])
-    ax.plot(s_rec[sel], ds_real[sel], lw=0.5, color="tab:blue", marker=".", ms=2,
-            label=f"realised, per 50 us sample (difference of the recorded s_{n - 1})")
-    ax.plot(s_rec[sel], r["ctrl.ds_last"][sel], lw=0.8, color="tab:red", ls="--",
-            label="demanded by the reaching law (Eq. 15)")
+    ax.plot(
+        s_rec[sel],
+        ds_real[sel],
+        lw=0.5,
+        color="tab:blue",
+        marker=".",
+        ms=2,
+        label=f"realised, per 50 us sample (difference of the recorded s_{n - 1})",
+    )
+    ax.plot(
+        s_rec[sel],
+        r["ctrl.ds_last"][sel],
+        lw=0.8,
+        color="tab:red",
+        ls="--",
+        label="demanded by the reaching law (Eq. 15)",
+    )
     ax.plot([0], [0], "ko", ms=4)
     ax.legend(fontsize=7)
     ax.set_xlabel(f"s_{n - 1}")
     ax.set_ylabel(f"ds_{n - 1}/dt (1/s x units of s)")
-    ax.set_title(f"Fig. 6: phase portrait of s_{n - 1}, design order n = {n}\n(the paper's n = 10 "
-                 f"shows s_9); GFNTSMC + ff, {f:g} Hz, last two periods", fontsize=9)
+    ax.set_title(
+        f"Fig. 6: phase portrait of s_{n - 1}, design order n = {n}\n(the paper's n = 10 "
+        f"shows s_9); GFNTSMC + ff, {f:g} Hz, last two periods",
+        fontsize=9,
+    )
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     _save(fig, folder, "fig6_phase.png")
@@ -261,8 +284,9 @@ def fig6_7(folder, meta):
     a1.set_title(f"Fig. 7: {which} (design order n = {n}), GFNTSMC + ff, {f:g} Hz", fontsize=10)
     a2.plot(t, r["ctrl.ds_last"][sel], color="tab:red", lw=0.9)
     a2.set_ylabel(f"demanded ds_{n - 1}/dt")
-    a2.set_title(f"ds_{n - 1}/dt demanded by the reaching law (Eq. 15), not a measured derivative",
-                 fontsize=9)
+    a2.set_title(
+        f"ds_{n - 1}/dt demanded by the reaching law (Eq. 15), not a measured derivative", fontsize=9
+    )
     a2.set_xlabel("time in the last two periods (ms)")
     a2.grid(True, alpha=0.3)
     fig.tight_layout()
@@ -298,23 +322,43 @@ def fig8(folder, meta):
             ax = axes[row, j]
             for i, m in enumerate(ms):
                 vals = [tab[m][v][metric] if v in tab[m] and _ok(tab[m][v]) else np.nan for v in levels]
-                ax.bar(x + (i - (len(ms) - 1) / 2) * w, vals, w, color=COLORS[m],
-                       label=f"{LABEL[m]}{' +ff' if PAPER_FEEDFORWARD[m] else ''}")
+                ax.bar(
+                    x + (i - (len(ms) - 1) / 2) * w,
+                    vals,
+                    w,
+                    color=COLORS[m],
+                    label=f"{LABEL[m]}{' +ff' if PAPER_FEEDFORWARD[m] else ''}",
+                )
             ax.set_xticks(x)
-            ax.set_xticklabels([f"{100 * v:g} %" if g == "eps" else
-                                (f"-{100 * (1 - v / f1n):.0f} %" if v != f1n else "0 %") + f"\n{v:g} Hz"
-                                for v in levels])
+            ax.set_xticklabels(
+                [
+                    f"{100 * v:g} %"
+                    if g == "eps"
+                    else (f"-{100 * (1 - v / f1n):.0f} %" if v != f1n else "0 %") + f"\n{v:g} Hz"
+                    for v in levels
+                ]
+            )
             ax.set_ylabel(f"{lab} error (um)")
             ax.set_yscale("log")
             ax.grid(True, axis="y", alpha=0.3, which="both")
             ax.set_xlabel("a_k x (1 + eps)" if g == "eps" else "first-mode frequency change")
             if row == 0:
-                ax.set_title("Fig. 8: errors vs a_k x (1 + eps), 50 Hz triangle (log scale)"
-                             if g == "eps" else "errors vs first-mode frequency (added mass), 50 Hz",
-                             fontsize=9)
+                ax.set_title(
+                    "Fig. 8: errors vs a_k x (1 + eps), 50 Hz triangle (log scale)"
+                    if g == "eps"
+                    else "errors vs first-mode frequency (added mass), 50 Hz",
+                    fontsize=9,
+                )
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
-               title="paper configuration, controllers unchanged", title_fontsize=8)
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        ncol=len(labels),
+        fontsize=8,
+        title="paper configuration, controllers unchanged",
+        title_fontsize=8,
+    )
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     _save(fig, folder, "fig8_robustness.png")
 

@@ -24,8 +24,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-__all__ = ["CaseRecord", "STATUSES", "DIVERGED_CLAMP_SHARE", "DIVERGED_ERROR_FACTOR", "divergence",
-           "classify", "CONTROLLER_MODELS"]
+__all__ = [
+    "CaseRecord",
+    "STATUSES",
+    "DIVERGED_CLAMP_SHARE",
+    "DIVERGED_ERROR_FACTOR",
+    "divergence",
+    "classify",
+    "CONTROLLER_MODELS",
+]
 
 STATUSES = ("ok", "diverged", "failed")
 #: A case clamped (``saturation_count``: steps with the plant input at +/-u_max) in more
@@ -79,10 +86,30 @@ class CaseRecord:
     extra: dict = field(default_factory=dict)  # keys of the file this record does not know
 
     # ---- reading and writing ----------------------------------------------------------
-    _ALWAYS = ("id", "group", "vars", "models", "params", "t_stop", "t_measure", "period", "frequency",
-               "steps", "csv")
-    _TYPES = {"id": str, "group": str, "models": dict, "params": dict, "vars": dict, "status": str,
-              "csv": (str, type(None)), "error": (str, type(None)), "drawn": (dict, type(None))}
+    _ALWAYS = (
+        "id",
+        "group",
+        "vars",
+        "models",
+        "params",
+        "t_stop",
+        "t_measure",
+        "period",
+        "frequency",
+        "steps",
+        "csv",
+    )
+    _TYPES = {
+        "id": str,
+        "group": str,
+        "models": dict,
+        "params": dict,
+        "vars": dict,
+        "status": str,
+        "csv": (str, type(None)),
+        "error": (str, type(None)),
+        "drawn": (dict, type(None)),
+    }
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "case") -> CaseRecord:
@@ -196,16 +223,25 @@ def divergence(rec: CaseRecord) -> str | None:
     exceeds the scan amplitude, or it is clamped in more than 5 % of its measured steps."""
     why = []
     amp = rec.scan_amplitude_um
-    if amp is not None and rec.max_error_um is not None and math.isfinite(rec.max_error_um) \
-            and rec.max_error_um > DIVERGED_ERROR_FACTOR * abs(amp):
-        what = "the scan amplitude" if DIVERGED_ERROR_FACTOR == 1.0 \
+    if (
+        amp is not None
+        and rec.max_error_um is not None
+        and math.isfinite(rec.max_error_um)
+        and rec.max_error_um > DIVERGED_ERROR_FACTOR * abs(amp)
+    ):
+        what = (
+            "the scan amplitude"
+            if DIVERGED_ERROR_FACTOR == 1.0
             else f"{DIVERGED_ERROR_FACTOR:g} x the scan amplitude"
+        )
         why.append(f"MAX error {rec.max_error_um:.3g} um exceeds {what} {abs(amp):g} um")
     if rec.saturation_count is not None and rec.window_samples:
         share = rec.saturation_count / rec.window_samples
         if share > DIVERGED_CLAMP_SHARE:
-            why.append(f"clamped in {rec.saturation_count} of {rec.window_samples} measured steps "
-                       f"({100 * share:.0f} % > {100 * DIVERGED_CLAMP_SHARE:.0f} %)")
+            why.append(
+                f"clamped in {rec.saturation_count} of {rec.window_samples} measured steps "
+                f"({100 * share:.0f} % > {100 * DIVERGED_CLAMP_SHARE:.0f} %)"
+            )
     return "; ".join(why) or None
 
 

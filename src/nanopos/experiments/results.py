@@ -7,8 +7,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["write_csv", "read_csv", "case_metrics", "write_cases_table", "read_cases_table", "MetricsError",
-           "load_metrics", "METRIC_COLUMNS"]
+__all__ = [
+    "write_csv",
+    "read_csv",
+    "case_metrics",
+    "write_cases_table",
+    "read_cases_table",
+    "MetricsError",
+    "load_metrics",
+    "METRIC_COLUMNS",
+]
 
 
 def write_csv(path, result: np.ndarray) -> None:
@@ -52,7 +60,7 @@ def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
         out["mean_error_um"] = float(np.mean(e))
     if "control" in metrics:
         # row k + 1 holds the command held over [t_k, t_k+1]: the window's commands
-        u = res[metrics["control"]][a + 1:n + 1]
+        u = res[metrics["control"]][a + 1 : n + 1]
         out["u_rms_V"] = float(np.sqrt(np.mean(u * u)))
         out["u_peak_V"] = float(np.max(np.abs(u)))
     if "saturation" in metrics:
@@ -64,8 +72,19 @@ def case_metrics(res: np.ndarray, case, metrics: dict, step: float) -> dict:
 
 # ---- cases.parquet: one row per case, metrics and parameters ------------------------
 #: per-case metric columns of cases.parquet (null where the case has none)
-METRIC_COLUMNS = ("max_error_um", "rms_error_um", "mean_error_um", "u_rms_V", "u_peak_V",
-                  "saturation_count", "saturation_total", "wall_time_s", "steps", "t_stop", "t_measure")
+METRIC_COLUMNS = (
+    "max_error_um",
+    "rms_error_um",
+    "mean_error_um",
+    "u_rms_V",
+    "u_peak_V",
+    "saturation_count",
+    "saturation_total",
+    "wall_time_s",
+    "steps",
+    "t_stop",
+    "t_measure",
+)
 
 
 def _column(values):
@@ -93,11 +112,17 @@ def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict |
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    cols = {"case": list(range(len(cases))), "id": [c["id"] for c in cases],
-            "group": [c.get("group") for c in cases], "sample": [c.get("sample") for c in cases],
-            "status": [c.get("status") for c in cases], "error": [c.get("error") for c in cases],
-            "diverged": [c.get("diverged") for c in cases],
-            "frequency": [c.get("frequency") for c in cases], "csv": [c.get("csv") for c in cases]}
+    cols = {
+        "case": list(range(len(cases))),
+        "id": [c["id"] for c in cases],
+        "group": [c.get("group") for c in cases],
+        "sample": [c.get("sample") for c in cases],
+        "status": [c.get("status") for c in cases],
+        "error": [c.get("error") for c in cases],
+        "diverged": [c.get("diverged") for c in cases],
+        "frequency": [c.get("frequency") for c in cases],
+        "csv": [c.get("csv") for c in cases],
+    }
     comps = sorted({n for c in cases for n in c.get("models", {})})
     for n in comps:
         cols[f"model.{n}"] = [c.get("models", {}).get(n) for c in cases]
@@ -107,8 +132,10 @@ def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict |
     for n, q in pnames:
         cols[f"param.{n}.{q}"] = [c.get("params", {}).get(n, {}).get(q) for c in cases]
     table = pa.table({k: _column(v) for k, v in cols.items()})
-    md = {b"nanopos.drawn": json.dumps(list(drawn or [])).encode(),
-          b"nanopos.meta": json.dumps(meta or {}).encode()}
+    md = {
+        b"nanopos.drawn": json.dumps(list(drawn or [])).encode(),
+        b"nanopos.meta": json.dumps(meta or {}).encode(),
+    }
     pq.write_table(table.replace_schema_metadata(md), str(path))
 
 
@@ -136,8 +163,15 @@ class MetricsError(ValueError):
         super().__init__(f"{file}: {key}: {msg}")
 
 
-_META_KEYS = {"scenario": str, "file": str, "step_s": (int, float), "coupling": str, "order": list,
-              "jobs": int, "cases": list}
+_META_KEYS = {
+    "scenario": str,
+    "file": str,
+    "step_s": (int, float),
+    "coupling": str,
+    "order": list,
+    "jobs": int,
+    "cases": list,
+}
 
 
 def load_metrics(folder) -> dict:
@@ -150,8 +184,9 @@ def load_metrics(folder) -> dict:
     try:
         meta = json.loads(p.read_text())
     except json.JSONDecodeError as exc:
-        raise MetricsError(p, f"(line {exc.lineno}, column {exc.colno})",
-                           f"not valid JSON: {exc.msg}") from None
+        raise MetricsError(
+            p, f"(line {exc.lineno}, column {exc.colno})", f"not valid JSON: {exc.msg}"
+        ) from None
     except UnicodeDecodeError as exc:
         raise MetricsError(p, "(file)", f"not UTF-8 text: {exc}") from None
     if not isinstance(meta, dict):
@@ -174,6 +209,7 @@ def load_metrics(folder) -> dict:
         if not isinstance(mc, dict) or not isinstance(mc.get("cases_file"), str):
             raise MetricsError(p, "montecarlo.cases_file", "missing")
         if not (Path(folder) / mc["cases_file"]).is_file():
-            raise MetricsError(p, "montecarlo.cases_file",
-                               f"{Path(folder) / mc['cases_file']} does not exist")
+            raise MetricsError(
+                p, "montecarlo.cases_file", f"{Path(folder) / mc['cases_file']} does not exist"
+            )
     return meta

@@ -88,9 +88,16 @@ def cases(members: int, root: Path = ROOT, rc: dict | None = None) -> list[tuple
 def _run(case: tuple) -> dict:
     dname, f, variant, pname, ctrl, pl, ref = case
     r = run_triangle("GfntsmcController", ctrl, pl, f, ref_params=ref, transient_periods=TRANSIENT)
-    return {"design": dname, "frequency": f, "variant": variant, "plant": pname,
-            **{k: r.get(k) for k in ("status", "rms", "max", "chatter", "du_max", "limited", "saturated",
-                                       "error")}}
+    return {
+        "design": dname,
+        "frequency": f,
+        "variant": variant,
+        "plant": pname,
+        **{
+            k: r.get(k)
+            for k in ("status", "rms", "max", "chatter", "du_max", "limited", "saturated", "error")
+        },
+    }
 
 
 def _rel(a, b):
@@ -107,8 +114,12 @@ def summarise(rows: list[dict]) -> list[dict]:
         rms = {k: (x["rms"] if x["status"] == "ok" else math.nan) for k, x in g.items()}
         mx = {k: (x["max"] if x["status"] == "ok" else math.nan) for k, x in g.items()}
         law = by[(d, f, "law")]
-        s = {"design": d, "frequency": f, "variant": v,
-             "failed": sorted(k for k, x in g.items() if x["status"] != "ok")}
+        s = {
+            "design": d,
+            "frequency": f,
+            "variant": v,
+            "failed": sorted(k for k, x in g.items() if x["status"] != "ok"),
+        }
         for base in ("exact", "mismatch", "bench"):
             r0 = rms[f"{base}/eps0"]
             s[f"{base}_rms0"] = r0
@@ -134,8 +145,9 @@ def summarise(rows: list[dict]) -> list[dict]:
         checks = [s[f"{b_}_{k}"] for b_ in ("exact", "mismatch", "bench") for k in ("spread", "max_spread")]
         checks += [s["ensemble_dev_max"], s["ensemble_max_dev_max"]]
         loss = [s[f"{b_}_nominal_change"] for b_ in ("exact", "mismatch", "bench")]
-        s["meets_target"] = bool(all(c <= TARGET for c in checks) and all(x <= TARGET for x in loss)
-                                 and not s["failed"])
+        s["meets_target"] = bool(
+            all(c <= TARGET for c in checks) and all(x <= TARGET for x in loss) and not s["failed"]
+        )
         out.append(s)
     return out
 
@@ -149,19 +161,24 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
 
     rcp = {**{k: v for k, v in RC_DEFAULTS.items() if k != "rc_period"}, **(rc or {})}
     opts = "".join(f" --{k.replace('_', '-')} {v}" for k, v in (rc or {}).items())
-    ln = ["# GFNTSMC robustness: the law, integral action, repetitive control", "",
-          f"`python -m nanopos.experiments.robust_rc --members {members}{opts}` ({seconds:.0f} s). "
-          f"Triangles +/-10 um, inverse Bouc-Wen feedforward on, {TRANSIENT} periods of transient "
-          "then 3 measured; every a_k x (1 + eps), eps 0-20 %, on the exact, mismatch and bench "
-          f"plants, and an ensemble of {members} bench plants (member 0 = the bench plant). "
-          f"Target (C3's rule): every spread of RMS and of MAX, every ensemble deviation of RMS and of "
-          f"MAX, and the nominal change within {TARGET:.0%}. Variants: `law`; `ki` "
-          f"(ki_e = 2 pi 100 1/s); `rc` (rc_period = 1/f, "
-          + ", ".join(f"{k} = {v}" for k, v in rcp.items()) + ").", "",
-          "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread RMS / MAX | mismatch spread "
-          "RMS / MAX | bench RMS eps 0 / 20 % [nm] | spread RMS / MAX | ensemble median / max [nm] | max dev "
-          "RMS / MAX | nominal change exact / bench | chatter max | amp-limited steps max | meets |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    ln = [
+        "# GFNTSMC robustness: the law, integral action, repetitive control",
+        "",
+        f"`python -m nanopos.experiments.robust_rc --members {members}{opts}` ({seconds:.0f} s). "
+        f"Triangles +/-10 um, inverse Bouc-Wen feedforward on, {TRANSIENT} periods of transient "
+        "then 3 measured; every a_k x (1 + eps), eps 0-20 %, on the exact, mismatch and bench "
+        f"plants, and an ensemble of {members} bench plants (member 0 = the bench plant). "
+        f"Target (C3's rule): every spread of RMS and of MAX, every ensemble deviation of RMS and of "
+        f"MAX, and the nominal change within {TARGET:.0%}. Variants: `law`; `ki` "
+        f"(ki_e = 2 pi 100 1/s); `rc` (rc_period = 1/f, "
+        + ", ".join(f"{k} = {v}" for k, v in rcp.items())
+        + ").",
+        "",
+        "| design | f [Hz] | variant | exact RMS eps 0 / 20 % [nm] | spread RMS / MAX | mismatch spread "
+        "RMS / MAX | bench RMS eps 0 / 20 % [nm] | spread RMS / MAX | ensemble median / max [nm] | max dev "
+        "RMS / MAX | nominal change exact / bench | chatter max | amp-limited steps max | meets |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for s in summ:
         ln.append(
             f"| {s['design']} | {s['frequency']:g} | {s['variant']} | "
@@ -174,7 +191,9 @@ def report(summ: list[dict], members: int, seconds: float, rc: dict | None = Non
             f"{_pct(s['ensemble_dev_max'])} / {_pct(s['ensemble_max_dev_max'])} | "
             f"{_pct(s['exact_nominal_change'])} / {_pct(s['bench_nominal_change'])} | "
             f"{100 * s['chatter_max']:.2f} % | {s['limited_max']} | {'yes' if s['meets_target'] else 'no'}"
-            + (f" (failed: {', '.join(s['failed'])})" if s["failed"] else "") + " |")
+            + (f" (failed: {', '.join(s['failed'])})" if s["failed"] else "")
+            + " |"
+        )
     return "\n".join(ln) + "\n"
 
 
@@ -184,11 +203,21 @@ def learning_curves(periods: int = 20, rc: dict | None = None) -> dict:
     f = 50.0
     spp = round(1.0 / (f * 5e-5))
     out = {}
-    for pname, pl in (("exact", {}), ("exact eps 20 %", {"eps": 0.2}), ("bench", dict(bench.BENCH)),
-                      ("bench eps 20 %", {**bench.BENCH, "eps": 0.2})):
+    for pname, pl in (
+        ("exact", {}),
+        ("exact eps 20 %", {"eps": 0.2}),
+        ("bench", dict(bench.BENCH)),
+        ("bench eps 20 %", {**bench.BENCH, "eps": 0.2}),
+    ):
         for variant in ("law", "ki", "rc"):
-            r = run_triangle("GfntsmcController", _variant({"feedforward": True}, variant, f, rc), pl, f,
-                             transient_periods=periods - 3, keep=True)
+            r = run_triangle(
+                "GfntsmcController",
+                _variant({"feedforward": True}, variant, f, rc),
+                pl,
+                f,
+                transient_periods=periods - 3,
+                keep=True,
+            )
             e = r["result"]["plant.y"] - r["result"]["ref.y_ref"]
             e = e[: periods * spp].reshape(periods, spp)
             out[(pname, variant)] = np.sqrt(np.mean(e * e, axis=1))
@@ -207,8 +236,14 @@ def plot_learning(curves: dict, path: Path) -> None:
         labels = {"law": "law", "ki": "integral action", "rc": "repetitive control"}
         for variant, style in (("law", "-"), ("ki", "--"), ("rc", "-")):
             y = 1e3 * curves[(pname, variant)]
-            ax.semilogy(np.arange(1, len(y) + 1), y, style, marker="o" if variant == "rc" else None,
-                        ms=3, label=labels[variant])
+            ax.semilogy(
+                np.arange(1, len(y) + 1),
+                y,
+                style,
+                marker="o" if variant == "rc" else None,
+                ms=3,
+                label=labels[variant],
+            )
         ax.axvspan(len(y) - 2.5, len(y) + 0.5, color="0.9", zorder=0)
         ax.set_title(pname, fontsize=10)
         ax.set_xlabel("period (50 Hz)")
@@ -222,8 +257,9 @@ def plot_learning(curves: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m nanopos.experiments.robust_rc",
-                                 description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m nanopos.experiments.robust_rc", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("--members", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "robust_rc_ensemble")
@@ -232,8 +268,11 @@ def main(argv=None) -> int:
     ap.add_argument("--rc-lead", type=int, help="rc_lead of the rc variant")
     ap.add_argument("--rc-order", type=int, help="rc_order of the rc variant")
     a = ap.parse_args(argv)
-    rc = {k: v for k, v in (("rc_gain", a.rc_gain), ("rc_lead", a.rc_lead), ("rc_order", a.rc_order))
-          if v is not None}
+    rc = {
+        k: v
+        for k, v in (("rc_gain", a.rc_gain), ("rc_lead", a.rc_lead), ("rc_order", a.rc_order))
+        if v is not None
+    }
     if a.members < 2:
         ap.error(f"--members {a.members}: needs at least 2 (member 0 is the bench plant)")
     cs = cases(a.members, rc=rc)
@@ -253,9 +292,11 @@ def main(argv=None) -> int:
     text = report(summ, a.members, dt, rc)
     if not a.designs or "shipped" in a.designs:
         plot_learning(learning_curves(TRANSIENT + 3, rc), a.out / "learning.png")
-        text += ("\n![error per period](learning.png)\n\n`learning.png`: RMS error per period of the "
-                 "shipped GFNTSMC, law / integral action / repetitive control, from the start of the scan "
-                 "(the shaded periods are the measured ones).\n")
+        text += (
+            "\n![error per period](learning.png)\n\n`learning.png`: RMS error per period of the "
+            "shipped GFNTSMC, law / integral action / repetitive control, from the start of the scan "
+            "(the shaded periods are the measured ones).\n"
+        )
     (a.out / "report.md").write_text(text)
     print(text)
     print(f"wrote {a.out}/report.md, summary.json, runs.json ({len(rows)} runs, {dt:.0f} s)")

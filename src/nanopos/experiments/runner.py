@@ -98,8 +98,12 @@ def task_pool(jobs: int):
 
     if jobs == 1:
         return _Serial()
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
-                               initializer=_pool_worker_init, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(
+        max_workers=jobs,
+        mp_context=get_context("spawn"),
+        initializer=_pool_worker_init,
+        initargs=(os.getpid(),),
+    )
 
 
 def metadata(sc, results, jobs):
@@ -109,11 +113,16 @@ def metadata(sc, results, jobs):
     from ..physics.plant import PiezoAxisPlant
 
     return {
-        "scenario": sc.name, "file": str(sc.path), "description": sc.description,
+        "scenario": sc.name,
+        "file": str(sc.path),
+        "description": sc.description,
         "fmus": getattr(sc, "fmus", "pythonfmu"),
-        "step_s": sc.step, "coupling": sc.coupling, "order": sc.order,
+        "step_s": sc.step,
+        "coupling": sc.coupling,
+        "order": sc.order,
         "connections": [f"{a} -> {b}" for a, b in sc.connections],
-        "metrics": sc.metrics, "jobs": jobs,
+        "metrics": sc.metrics,
+        "jobs": jobs,
         "plant_defaults": PiezoAxisPlant.PARAM_DEFAULTS,
         "cases": results,
         **_own_fmu_metadata(sc),  # own-FMU hook (issue 26): "user_models", when the scenario has any

@@ -83,9 +83,26 @@ from .scenario_schema import (
     _tuned,
 )
 
-__all__ = ["ScenarioError", "ScenarioErrors", "Scenario", "Case", "load_scenario", "check_against_fmus",
-           "CheckSpec", "SignalTolerance", "CHECK_DEFAULTS", "CHECK_METRICS", "CHECK_STORES",
-           "MAX_SHIFT_STEPS", "LIMITS", "INT32", "DISTRIBUTIONS", "draw_sample", "FMU_KINDS", "RunSpec"]
+__all__ = [
+    "ScenarioError",
+    "ScenarioErrors",
+    "Scenario",
+    "Case",
+    "load_scenario",
+    "check_against_fmus",
+    "CheckSpec",
+    "SignalTolerance",
+    "CHECK_DEFAULTS",
+    "CHECK_METRICS",
+    "CHECK_STORES",
+    "MAX_SHIFT_STEPS",
+    "LIMITS",
+    "INT32",
+    "DISTRIBUTIONS",
+    "draw_sample",
+    "FMU_KINDS",
+    "RunSpec",
+]
 
 
 @dataclass
@@ -192,8 +209,24 @@ def _expand(path, f, raw, samples, force) -> Scenario:
     if mc is not None:
         cases = _mc_cases(f, mc, base, cases, run)
     total = _check_steps(f, run, cases, force)
-    return Scenario(path, name, desc, run.step, run.coupling, list(run.order), conns, record, record_opt,
-                    metrics, cases, raw, check=check, montecarlo=mc, total_steps=total, fmus=run.fmus)
+    return Scenario(
+        path,
+        name,
+        desc,
+        run.step,
+        run.coupling,
+        list(run.order),
+        conns,
+        record,
+        record_opt,
+        metrics,
+        cases,
+        raw,
+        check=check,
+        montecarlo=mc,
+        total_steps=total,
+        fmus=run.fmus,
+    )
 
 
 def _top_keys(f, raw):

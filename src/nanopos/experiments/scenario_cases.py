@@ -51,7 +51,6 @@ class Case:
     drawn: dict = field(default_factory=dict)  # Monte-Carlo: dotted key -> drawn value
 
 
-
 def _sweep_axes(f, skey, sw, base) -> list:
     """One ``[[sweep]]`` table's axes: ``(key, component, what, values)``."""
     names = list(base)
@@ -83,18 +82,24 @@ def _case_times(f, run: RunSpec, cc) -> tuple[float, float, float | None]:
     m, p = cc[pcomp]
     freq = p.get(ppar, _default(m, ppar))
     if not (_is_num(freq) and freq > 0):
-        raise ScenarioError(f, "run.periods_of", run.raw["periods_of"],
-                            f"parameter value {freq!r} is not a positive frequency")
+        raise ScenarioError(
+            f,
+            "run.periods_of",
+            run.raw["periods_of"],
+            f"parameter value {freq!r} is not a positive frequency",
+        )
     period = 1.0 / freq
     spp = period / step
     if abs(spp - round(spp)) > 1e-6 * spp:
-        raise ScenarioError(f, f"components.{pcomp}.params.{ppar}", freq,
-                            f"its period {period!r} s is not a whole number of steps "
-                            f"run.step = {step!r} s ({spp:.6g} steps)")
+        raise ScenarioError(
+            f,
+            f"components.{pcomp}.params.{ppar}",
+            freq,
+            f"its period {period!r} s is not a whole number of steps run.step = {step!r} s ({spp:.6g} steps)",
+        )
     spp = round(spp)
     n_t = max(run.transient_periods, math.ceil(run.min_transient / period - 1e-9))
     return (n_t + run.measure_periods) * spp * step, n_t * spp * step, period
-
 
 
 def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
@@ -136,9 +141,14 @@ def _cases(f, raw, base, run: RunSpec, record, tuned=(None, {})) -> list:
             if cid in ids:
                 raise ScenarioError(f, skey, vars_, f"case {cid!r} appears twice")
             if len(cid.encode()) > MAX_CASE_ID:
-                raise ScenarioError(f, skey, vars_, f"case id {cid[:40]!r}... is {len(cid.encode())} bytes "
-                                    f"long: at most {MAX_CASE_ID} (it names the case's CSV file); "
-                                    "shorten the swept values or the group")
+                raise ScenarioError(
+                    f,
+                    skey,
+                    vars_,
+                    f"case id {cid[:40]!r}... is {len(cid.encode())} bytes "
+                    f"long: at most {MAX_CASE_ID} (it names the case's CSV file); "
+                    "shorten the swept values or the group",
+                )
             ids.add(cid)
             # every case's parameters through the core (same checks as the FMU), once
             # per distinct (component, model, parameters)
@@ -170,8 +180,13 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
         if model not in mds:
             p = fmu_paths.get(model)
             if p is None or not Path(p).is_file():
-                raise ScenarioError(f, key, model, f"no FMU built for this model (built: "
-                                    f"{sorted(m for m, q in fmu_paths.items() if Path(q).is_file())})")
+                raise ScenarioError(
+                    f,
+                    key,
+                    model,
+                    f"no FMU built for this model (built: "
+                    f"{sorted(m for m, q in fmu_paths.items() if Path(q).is_file())})",
+                )
             mds[model] = {v.name: v for v in extracted(p)[0].modelVariables}
         return mds[model]
 
@@ -188,12 +203,24 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
                     known = sorted(n for n, x in vs[comp].items() if x.causality == "parameter")
                     raise ScenarioError(f, key, v, f"{model} has no parameter {p!r}; parameters: {known}")
                 vtype = _fmi2_type(var.type)  # an FMI 3.0 Float64 is a Real, Int32 an Integer
-                if vtype == "Integer" and isinstance(v, int) and not isinstance(v, bool) \
-                        and not INT32[0] <= v <= INT32[1]:
-                    raise ScenarioError(f, key, v, f"{model}.{p} is an FMI Integer (int32): "
-                                        f"must be in [{INT32[0]}, {INT32[1]}]")
-                ok = {"Real": _is_num(v), "Integer": isinstance(v, int) and not isinstance(v, bool),
-                      "Boolean": isinstance(v, bool), "String": isinstance(v, str)}.get(vtype, False)
+                if (
+                    vtype == "Integer"
+                    and isinstance(v, int)
+                    and not isinstance(v, bool)
+                    and not INT32[0] <= v <= INT32[1]
+                ):
+                    raise ScenarioError(
+                        f,
+                        key,
+                        v,
+                        f"{model}.{p} is an FMI Integer (int32): must be in [{INT32[0]}, {INT32[1]}]",
+                    )
+                ok = {
+                    "Real": _is_num(v),
+                    "Integer": isinstance(v, int) and not isinstance(v, bool),
+                    "Boolean": isinstance(v, bool),
+                    "String": isinstance(v, str),
+                }.get(vtype, False)
                 if not ok:
                     raise ScenarioError(f, key, v, f"{model}.{p} is of type {vtype}")
 
@@ -208,7 +235,6 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
             if var in vs[comp] and vs[comp][var].causality == "output" and r not in case.record:
                 case.record.append(r)
         _as_the_master_would(f, sc, case, vs, where, planned)
-
 
 
 def _fmi2_type(t: str) -> str:
@@ -241,11 +267,21 @@ def _as_the_master_would(f, sc, case, vs, where, planned):
         steps_of(0.0, case.t_stop, sc.step)
     except ValueError as exc:
         msg = str(exc)
-        i = next((i for i, (s, d) in enumerate(sc.connections) if f"{s!r}" in msg or f"{d!r}" in msg
-                  or f"{s} -> {d}" in msg), None)
+        i = next(
+            (
+                i
+                for i, (s, d) in enumerate(sc.connections)
+                if f"{s!r}" in msg or f"{d!r}" in msg or f"{s} -> {d}" in msg
+            ),
+            None,
+        )
         k = f"connections[{i}]" if i is not None else ("record" if msg.startswith("record") else "run")
-        raise ScenarioError(f, k + where, sc.raw.get("connections", [None] * (i + 1))[i] if i is not None
-                            else None, f"the co-simulation master refuses it: {msg}") from None
+        raise ScenarioError(
+            f,
+            k + where,
+            sc.raw.get("connections", [None] * (i + 1))[i] if i is not None else None,
+            f"the co-simulation master refuses it: {msg}",
+        ) from None
     planned.add(key)
 
 
@@ -269,7 +305,6 @@ def _normalise(cc):
             p["waveform"] = WAVEFORMS[p["waveform"]]
 
 
-
 def _default(model, param):
     from . import own_fmu  # own-FMU hook (issue 26)
 
@@ -288,13 +323,18 @@ def _check_params(f, comp, model, params, vars_):
     try:
         cls = core_class(model)
     except ImportError as exc:
-        raise ScenarioError(f, f"components.{comp}.model", model,
-                            f"its core is not available in this installation ({exc})") from None
+        raise ScenarioError(
+            f, f"components.{comp}.model", model, f"its core is not available in this installation ({exc})"
+        ) from None
     allowed = getattr(cls, "PARAM_DEFAULTS", None)
     for p, v in params.items():
         if allowed is not None and p not in allowed:
-            raise ScenarioError(f, f"components.{comp}.params.{p}{where}", v,
-                                f"{model} has no parameter {p!r}; parameters: {sorted(allowed)}")
+            raise ScenarioError(
+                f,
+                f"components.{comp}.params.{p}{where}",
+                v,
+                f"{model} has no parameter {p!r}; parameters: {sorted(allowed)}",
+            )
     try:
         cls.from_params(**params)
     except (ValueError, TypeError) as exc:
@@ -302,7 +342,6 @@ def _check_params(f, comp, model, params, vars_):
         key = f"components.{comp}.params" + (f".{bad[0]}" if bad else "")
         val = params[bad[0]] if bad else params
         raise ScenarioError(f, key + where, val, f"rejected by {model}: {exc}") from None
-
 
 
 def _fmt(v):
@@ -314,8 +353,14 @@ def _fmt(v):
     return str(v)
 
 
-_SHORT = {"GfntsmcController": "gfntsmc", "LhosmcController": "lhosmc", "PpfiController": "ppfi",
-          "PidController": "pid", "PiezoAxis": "plant", "ScanReference": "ref"}
+_SHORT = {
+    "GfntsmcController": "gfntsmc",
+    "LhosmcController": "lhosmc",
+    "PpfiController": "ppfi",
+    "PidController": "pid",
+    "PiezoAxis": "plant",
+    "ScanReference": "ref",
+}
 
 
 def _case_id(group, vars_):
@@ -332,7 +377,6 @@ def _case_id(group, vars_):
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in cid)
 
 
-
 def _check_steps(f, run: RunSpec, cases, force) -> int:
     total = 0
     for c in cases:
@@ -341,16 +385,28 @@ def _check_steps(f, run: RunSpec, cases, force) -> int:
             key = "run.duration"
             if run.periods_of:  # the largest of the three contributions names the key
                 per = c.period or 1.0
-                parts = {"run.measure_periods": run.measure_periods, "run.transient_periods":
-                         run.transient_periods, "run.min_transient": run.min_transient / per}
+                parts = {
+                    "run.measure_periods": run.measure_periods,
+                    "run.transient_periods": run.transient_periods,
+                    "run.min_transient": run.min_transient / per,
+                }
                 key = max(parts, key=parts.get)
-            raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
-                                f"case {c.id} has {n} steps, more than the limit "
-                                f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
+            raise ScenarioError(
+                f,
+                key,
+                run.raw.get(key.split(".")[1]),
+                f"case {c.id} has {n} steps, more than the limit "
+                f"{LIMITS['steps_per_case']}; pass --force to run it anyway",
+            )
         total += n
     if total > LIMITS["total_steps"] and not force:
-        raise ScenarioError(f, "run", f"{total} steps", f"{len(cases)} cases of {total} steps in all, more "
-                            f"than the limit {LIMITS['total_steps']}; pass --force to run it anyway")
+        raise ScenarioError(
+            f,
+            "run",
+            f"{total} steps",
+            f"{len(cases)} cases of {total} steps in all, more "
+            f"than the limit {LIMITS['total_steps']}; pass --force to run it anyway",
+        )
     return total
 
 
@@ -359,4 +415,3 @@ def _check_params_once(f, comp, model, params, vars_, seen):
     if key not in seen:
         _check_params(f, comp, model, params, vars_)
         seen.add(key)
-

@@ -24,8 +24,13 @@ class SignalTolerance:
 # thousands of steps to well under 1e-12, while any change of behaviour (a parameter in
 # its 6th digit, one sample of delay, a changed law) moves the signals by more than 1e-6.
 # A metric (MAX / RMS error, ...) may not grow: run <= factor * reference + metric_abs.
-CHECK_DEFAULTS = {"abs": 1e-9, "rel": 1e-9, "shift_steps": 0, "metric_abs": 1e-9,
-                  "metrics": {"max_error_um": 1.0, "rms_error_um": 1.0}}
+CHECK_DEFAULTS = {
+    "abs": 1e-9,
+    "rel": 1e-9,
+    "shift_steps": 0,
+    "metric_abs": 1e-9,
+    "metrics": {"max_error_um": 1.0, "rms_error_um": 1.0},
+}
 CHECK_METRICS = ("max_error_um", "rms_error_um", "u_rms_V", "u_peak_V", "saturation_count")
 _CHECK = {"signals", "abs", "rel", "shift_steps", "metric_abs", "signal", "metrics", "store"}
 CHECK_STORES = ("csv", "csv.gz")
@@ -70,12 +75,18 @@ def _check(f, raw, record, record_opt) -> CheckSpec:
     known = list(record) + [r for r in record_opt if r not in record]
     signals = None
     if "signals" in chk:
-        signals = _names_list(f, {"check.signals": chk["signals"]}, "check.signals",
-                              [s.split(".", 1)[0] for s in known], required=True)
+        signals = _names_list(
+            f,
+            {"check.signals": chk["signals"]},
+            "check.signals",
+            [s.split(".", 1)[0] for s in known],
+            required=True,
+        )
         for i, s in enumerate(signals):
             if s not in known:
-                raise ScenarioError(f, f"check.signals[{i}]", s,
-                                    f"not a recorded signal; record / record_optional: {known}")
+                raise ScenarioError(
+                    f, f"check.signals[{i}]", s, f"not a recorded signal; record / record_optional: {known}"
+                )
 
     def tol(key, tab, base):
         a = _nonneg(f, f"{key}.abs", tab.get("abs", base.abs), "absolute tolerance")
@@ -110,10 +121,13 @@ def _check(f, raw, record, record_opt) -> CheckSpec:
         if m not in CHECK_METRICS:
             raise ScenarioError(f, f"check.metrics.{m}", v, f"unknown metric; one of {list(CHECK_METRICS)}")
         factors[m] = _positive(f, f"check.metrics.{m}", v, "factor: run <= factor x reference")
-    mabs = _nonneg(f, "check.metric_abs", chk.get("metric_abs", CHECK_DEFAULTS["metric_abs"]),
-                   "absolute slack of the metric factors")
+    mabs = _nonneg(
+        f,
+        "check.metric_abs",
+        chk.get("metric_abs", CHECK_DEFAULTS["metric_abs"]),
+        "absolute slack of the metric factors",
+    )
     store = chk.get("store", "csv")
     if store not in CHECK_STORES:
         raise ScenarioError(f, "check.store", store, f"must be one of {list(CHECK_STORES)}")
     return CheckSpec(signals, default, per, factors, mabs, store)
-

@@ -28,7 +28,6 @@ class ScenarioError(ValueError):
         super().__init__(f"{file}: {key} = {_safe_repr(value)}: {msg}")
 
 
-
 class ScenarioErrors(ScenarioError):
     """Every problem of a scenario file (``problems``: the :class:`ScenarioError` s, in the
     order of the file's tables); ``file`` / ``key`` / ``value`` are the first problem's."""
@@ -37,8 +36,10 @@ class ScenarioErrors(ScenarioError):
         self.problems = list(problems)
         first = self.problems[0]
         self.file, self.key, self.value = first.file, first.key, first.value
-        ValueError.__init__(self, f"{first.file}: {len(self.problems)} problems:\n"
-                            + "\n".join(f"  {p}" for p in self.problems))
+        ValueError.__init__(
+            self,
+            f"{first.file}: {len(self.problems)} problems:\n" + "\n".join(f"  {p}" for p in self.problems),
+        )
 
     def lines(self) -> list[str]:
         """One message per problem, in order."""

@@ -40,12 +40,13 @@ def _montecarlo(f, raw, base, samples_override):
     else:
         samples = _count(f, "montecarlo.samples", mc.get("samples"), 1)
     seed = mc.get("seed")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
         raise ScenarioError(f, "montecarlo.seed", seed, "must be an integer in [0, 2**63)")
     draw = mc.get("draw")
     if not isinstance(draw, dict) or not draw:
-        raise ScenarioError(f, "montecarlo.draw", draw,
-                            "missing or empty: a table of \"component.parameter\" = { dist = ... }")
+        raise ScenarioError(
+            f, "montecarlo.draw", draw, 'missing or empty: a table of "component.parameter" = { dist = ... }'
+        )
     dists = {}
     problems = Problems()
     for k, spec in draw.items():
@@ -56,8 +57,9 @@ def _montecarlo(f, raw, base, samples_override):
     corr = [[float(i == j) for j in range(len(names))] for i in range(len(names))]
     groups = mc.get("correlate", [])
     if not isinstance(groups, list):
-        raise ScenarioError(f, "montecarlo.correlate", groups,
-                            "must be an array of tables [[montecarlo.correlate]]")
+        raise ScenarioError(
+            f, "montecarlo.correlate", groups, "must be an array of tables [[montecarlo.correlate]]"
+        )
     for gi, g in enumerate(groups):
         gkey = f"montecarlo.correlate[{gi}]"
         if not isinstance(g, dict) or set(g) - {"params", "rho"} or "params" not in g or "rho" not in g:
@@ -80,9 +82,15 @@ def _montecarlo(f, raw, base, samples_override):
                         raise ScenarioError(f, f"{gkey}.params", ps, f"{a} and {b} already correlated")
                     corr[ia][ib] = float(rho)
     root = _corr_root(f, corr)
-    return {"samples": samples, "seed": seed, "draw": dists, "names": names,
-            "correlation": corr, "root": root,
-            "groups": [{"params": list(g["params"]), "rho": float(g["rho"])} for g in groups]}
+    return {
+        "samples": samples,
+        "seed": seed,
+        "draw": dists,
+        "names": names,
+        "correlation": corr,
+        "root": root,
+        "groups": [{"params": list(g["params"]), "rho": float(g["rho"])} for g in groups],
+    }
 
 
 def _draw(f, k, spec, base) -> dict:
@@ -95,11 +103,15 @@ def _draw(f, k, spec, base) -> dict:
         raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
     from . import own_fmu  # own-FMU hook (issue 26): a user model's parameters from its FMU
 
-    known = own_fmu.parameter_names(base[comp][0]) if own_fmu.is_user(base[comp][0]) else \
-        getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
+    known = (
+        own_fmu.parameter_names(base[comp][0])
+        if own_fmu.is_user(base[comp][0])
+        else getattr(core_class(base[comp][0]), "PARAM_DEFAULTS", None)
+    )
     if known is not None and par not in known:
-        raise ScenarioError(f, key, k, f"{base[comp][0]} has no parameter {par!r}; "
-                            f"parameters: {sorted(known)}")
+        raise ScenarioError(
+            f, key, k, f"{base[comp][0]} has no parameter {par!r}; parameters: {sorted(known)}"
+        )
     return _dist(f, key, spec, _base_value(base, comp, par))
 
 
@@ -110,8 +122,9 @@ def _base_value(base, comp, par):
 
 def _dist(f, key, spec, centre):
     if not isinstance(spec, dict) or "dist" not in spec:
-        raise ScenarioError(f, key, spec,
-                            f"must be a table {{ dist = ... }}; dist one of {sorted(DISTRIBUTIONS)}")
+        raise ScenarioError(
+            f, key, spec, f"must be a table {{ dist = ... }}; dist one of {sorted(DISTRIBUTIONS)}"
+        )
     d = spec["dist"]
     if d not in DISTRIBUTIONS:
         raise ScenarioError(f, f"{key}.dist", d, f"unknown distribution; one of {sorted(DISTRIBUTIONS)}")
@@ -177,8 +190,12 @@ def _corr_root(f, corr):
         return c
     w, v = np.linalg.eigh(c)
     if w.min() < -1e-9:
-        raise ScenarioError(f, "montecarlo.correlate", [list(r) for r in corr],
-                            "the correlations do not form a valid (positive semi-definite) matrix")
+        raise ScenarioError(
+            f,
+            "montecarlo.correlate",
+            [list(r) for r in corr],
+            "the correlations do not form a valid (positive semi-definite) matrix",
+        )
     return v * np.sqrt(np.clip(w, 0.0, None))
 
 
@@ -213,7 +230,7 @@ def draw_sample(mc: dict, i: int) -> dict:
         out[k] = float(x) if x is not None else None
     for k in names:
         if out[k] is None:
-            out[k] = int(rng.integers(0, 2 ** 31 - 1))
+            out[k] = int(rng.integers(0, 2**31 - 1))
     return out
 
 
@@ -223,8 +240,9 @@ def _mc_cases(f, mc, base, sweep_cases, run) -> list:
     swept = {k for c in sweep_cases for k in c.vars}
     for k in mc["draw"]:
         if k in swept:
-            raise ScenarioError(f, f"montecarlo.draw.{k!r}", k,
-                                "also swept in [[sweep]]: draw it or sweep it")
+            raise ScenarioError(
+                f, f"montecarlo.draw.{k!r}", k, "also swept in [[sweep]]: draw it or sweep it"
+            )
     seen, cases = set(), []
     for i in range(mc["samples"]):
         drawn = draw_sample(mc, i)
@@ -239,11 +257,26 @@ def _mc_cases(f, mc, base, sweep_cases, run) -> list:
                         _check_params_once(f, comp, m, p, {}, seen)
                     except ScenarioError as exc:
                         mine = {k: v for k, v in drawn.items() if k.startswith(comp + ".")}
-                        raise ScenarioError(f, f"montecarlo.draw (sample {i})", mine,
-                                            f"drawn parameters rejected: {exc}; narrow or truncate the "
-                                            "distribution") from None
+                        raise ScenarioError(
+                            f,
+                            f"montecarlo.draw (sample {i})",
+                            mine,
+                            f"drawn parameters rejected: {exc}; narrow or truncate the distribution",
+                        ) from None
             t_stop, t_meas, period = _case_times(f, run, cc)
             cid = f"s{i:05d}_{sc.id}"
-            cases.append(Case(cid, sc.group, dict(sc.vars), cc, t_stop, t_meas, period, list(sc.record),
-                              sample=i, drawn=dict(drawn)))
+            cases.append(
+                Case(
+                    cid,
+                    sc.group,
+                    dict(sc.vars),
+                    cc,
+                    t_stop,
+                    t_meas,
+                    period,
+                    list(sc.record),
+                    sample=i,
+                    drawn=dict(drawn),
+                )
+            )
     return cases

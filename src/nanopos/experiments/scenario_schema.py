@@ -23,11 +23,33 @@ from ..cosim.master import COUPLINGS
 from ..cosim.registry import COMPONENTS
 from .scenario_errors import ScenarioError, ScenarioErrors, _safe_repr, error_lines  # noqa: F401
 
-_TOP = {"name", "description", "connections", "record", "record_optional", "run", "components",
-        "metrics", "sweep", "check", "montecarlo", "tuned",
-        "models"}  # own-FMU hook (issue 26): [models.<Name>] tables, own_fmu.py
-_RUN = {"step", "coupling", "order", "periods_of", "transient_periods", "measure_periods",
-        "min_transient", "duration", "transient", "fmus"}
+_TOP = {
+    "name",
+    "description",
+    "connections",
+    "record",
+    "record_optional",
+    "run",
+    "components",
+    "metrics",
+    "sweep",
+    "check",
+    "montecarlo",
+    "tuned",
+    "models",
+}  # own-FMU hook (issue 26): [models.<Name>] tables, own_fmu.py
+_RUN = {
+    "step",
+    "coupling",
+    "order",
+    "periods_of",
+    "transient_periods",
+    "measure_periods",
+    "min_transient",
+    "duration",
+    "transient",
+    "fmus",
+}
 #: the kinds of FMU a scenario can run on (``[run] fmus``; ``nanopos run --fmus``)
 FMU_KINDS = ("pythonfmu", "native", "fmi3")
 _COMP = {"model", "params", "param_set"}
@@ -76,11 +98,9 @@ def _is_num(v):
 
 
 def _split(file, key, value):
-    if not isinstance(value, str) or value.count(".") < 1 or value.startswith(".") \
-            or value.endswith("."):
+    if not isinstance(value, str) or value.count(".") < 1 or value.startswith(".") or value.endswith("."):
         raise ScenarioError(file, key, value, "must be a dotted name 'component.variable'")
     return value.split(".", 1)
-
 
 
 #: the longest scenario name: the results folder and its companions
@@ -95,9 +115,13 @@ MAX_CASE_ID = 236
 def _file_kind(mode) -> str:
     import stat
 
-    for test, what in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device")):
+    for test, what in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+    ):
         if test(mode):
             return what
     return "not a regular file"
@@ -113,8 +137,11 @@ def _read_toml(f, path) -> dict:
     try:
         st = os.stat(path)
     except OSError as exc:
-        why = {errno.ENOENT: "no such file", errno.ELOOP: "a loop of symbolic links",
-               errno.ENAMETOOLONG: "file name too long"}.get(exc.errno, exc.strerror or str(exc))
+        why = {
+            errno.ENOENT: "no such file",
+            errno.ELOOP: "a loop of symbolic links",
+            errno.ENAMETOOLONG: "file name too long",
+        }.get(exc.errno, exc.strerror or str(exc))
         if exc.errno == errno.ENOENT and os.path.islink(path):
             why = "a symbolic link to a file that does not exist"
         raise ScenarioError(f, "(file)", str(path), why) from None
@@ -131,8 +158,12 @@ def _read_toml(f, path) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f, "(syntax)", path.name, f"not valid TOML: {exc}") from None
     except RecursionError:
-        raise ScenarioError(f, "(syntax)", path.name, "arrays or tables nested too deeply to read "
-                            "(a scenario needs at most a few levels)") from None
+        raise ScenarioError(
+            f,
+            "(syntax)",
+            path.name,
+            "arrays or tables nested too deeply to read (a scenario needs at most a few levels)",
+        ) from None
     _check_depth(f, raw)
     return raw
 
@@ -149,8 +180,12 @@ def _check_depth(f, raw):
     while stack:
         v, d, key = stack.pop()
         if d > MAX_DEPTH:
-            raise ScenarioError(f, key or "(top level)", "...", f"nested {MAX_DEPTH}+ levels deep; "
-                                "a scenario's tables and arrays need a few levels")
+            raise ScenarioError(
+                f,
+                key or "(top level)",
+                "...",
+                f"nested {MAX_DEPTH}+ levels deep; a scenario's tables and arrays need a few levels",
+            )
         if isinstance(v, dict):
             stack.extend((x, d + 1, f"{key}.{k}" if key else str(k)) for k, x in v.items())
         elif isinstance(v, list):
@@ -162,9 +197,14 @@ def _header(f, raw, path) -> tuple[str, str]:
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_" for c in name):
         raise ScenarioError(f, "name", name, "must be a non-empty string of letters, digits, - and _")
     if len(name.encode()) > MAX_NAME:
-        raise ScenarioError(f, "name", f"{name[:40]}...", f"{len(name.encode())} bytes long: at most "
-                            f"{MAX_NAME} (it names the results folder)" + (
-                                "; give a shorter name = \"...\"" if "name" not in raw else ""))
+        raise ScenarioError(
+            f,
+            "name",
+            f"{name[:40]}...",
+            f"{len(name.encode())} bytes long: at most "
+            f"{MAX_NAME} (it names the results folder)"
+            + ('; give a shorter name = "..."' if "name" not in raw else ""),
+        )
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f, "description", desc, "must be a string")
@@ -218,8 +258,9 @@ def _preset(f, key, spec) -> dict:
     name, model = spec["param_set"], spec["model"]
     known = PRESETS.get(model, {})
     if not isinstance(name, str) or name not in known:
-        raise ScenarioError(f, f"{key}.param_set", name,
-                            f"unknown parameter set of {model}; known: {sorted(known) or 'none'}")
+        raise ScenarioError(
+            f, f"{key}.param_set", name, f"unknown parameter set of {model}; known: {sorted(known) or 'none'}"
+        )
     return dict(known[name])
 
 
@@ -253,8 +294,13 @@ def _connection(f, i, c, names, into) -> tuple:
     if comps[0] == comps[1]:
         raise ScenarioError(f, key, c, "connects a component to itself (the master refuses it)")
     if dst in into:
-        raise ScenarioError(f, key, c, f"input {dst} is connected twice (connections[{into[dst]}] and "
-                            f"connections[{i}]); an input takes one connection")
+        raise ScenarioError(
+            f,
+            key,
+            c,
+            f"input {dst} is connected twice (connections[{into[dst]}] and "
+            f"connections[{i}]); an input takes one connection",
+        )
     into[dst] = i
     return src, dst
 
@@ -305,8 +351,11 @@ def _run(f, raw, base) -> RunSpec:
             raise ScenarioError(f, "run.coupling", coupling, f"must be one of {list(COUPLINGS)}")
     with p.collect():
         order = run.get("order", names)
-        if not isinstance(order, list) or not all(isinstance(o, str) for o in order) \
-                or sorted(order) != sorted(names):
+        if (
+            not isinstance(order, list)
+            or not all(isinstance(o, str) for o in order)
+            or sorted(order) != sorted(names)
+        ):
             raise ScenarioError(f, "run.order", order, f"must list every component once: {names}")
     with p.collect():
         fmus = run.get("fmus", "pythonfmu")
@@ -316,14 +365,22 @@ def _run(f, raw, base) -> RunSpec:
     if "periods_of" in run:
         with p.collect():
             if "duration" in run or "transient" in run:
-                raise ScenarioError(f, "run.duration", run.get("duration", run.get("transient")),
-                                    "give either periods_of (+ transient_periods, measure_periods) "
-                                    "or duration (+ transient), not both")
+                raise ScenarioError(
+                    f,
+                    "run.duration",
+                    run.get("duration", run.get("transient")),
+                    "give either periods_of (+ transient_periods, measure_periods) "
+                    "or duration (+ transient), not both",
+                )
         with p.collect():
             pcomp, ppar = _split(f, "run.periods_of", run["periods_of"])
             if pcomp not in base:
-                raise ScenarioError(f, "run.periods_of", run["periods_of"],
-                                    f"unknown component {pcomp!r}; components: {names}")
+                raise ScenarioError(
+                    f,
+                    "run.periods_of",
+                    run["periods_of"],
+                    f"unknown component {pcomp!r}; components: {names}",
+                )
             spec.periods_of = (pcomp, ppar)
         with p.collect():
             spec.transient_periods = _count(f, "run.transient_periods", run.get("transient_periods", 1), 0)
@@ -338,8 +395,9 @@ def _run(f, raw, base) -> RunSpec:
             spec.duration = _positive(f, "run.duration", run["duration"], "s")
             spec.transient = _nonneg(f, "run.transient", run.get("transient", 0.0), "s")
             if spec.transient >= spec.duration:
-                raise ScenarioError(f, "run.transient", spec.transient,
-                                    f"must be < run.duration = {spec.duration}")
+                raise ScenarioError(
+                    f, "run.transient", spec.transient, f"must be < run.duration = {spec.duration}"
+                )
     p.raise_all()
     return spec
 
@@ -365,11 +423,10 @@ def _metrics(f, raw, base, record) -> dict:
                 raise ScenarioError(f, f"metrics.{k}", met[k], f"unknown component; components: {names}")
             metrics[k] = met[k]
     for k, v in metrics.items():
-        for s in (v if isinstance(v, list) else [v]):
+        for s in v if isinstance(v, list) else [v]:
             if s not in record:
                 raise ScenarioError(f, f"metrics.{k}", s, "must also be listed in record")
     return metrics
-
 
 
 def _tuned(f, raw, base, path) -> tuple:
@@ -396,17 +453,19 @@ def _tuned(f, raw, base, path) -> tuple:
     return comp, params
 
 
-
 def _check_model(f, key, model):
     from . import own_fmu  # own-FMU hook (issue 26): a [models.X] name is a model too
 
     if own_fmu.is_user(model):
         return
     if not isinstance(model, str) or model not in COMPONENTS:
-        raise ScenarioError(f, key, model, f"unknown model; one of {sorted(COMPONENTS)}"
-                            + (f" or the scenario's [models] {sorted(own_fmu.declared())}"
-                               if own_fmu.declared() else ""))
-
+        raise ScenarioError(
+            f,
+            key,
+            model,
+            f"unknown model; one of {sorted(COMPONENTS)}"
+            + (f" or the scenario's [models] {sorted(own_fmu.declared())}" if own_fmu.declared() else ""),
+        )
 
 
 def _names_list(f, raw, key, names, required):
@@ -440,7 +499,6 @@ def _count(f, key, v, lo):
     return v
 
 
-
 # ---- bounds (documented in docs/master.md) ---------------------------------------
 #: A scenario beyond these is refused (exit 2, naming the key) unless ``--force``:
 #: cases in all (after the Monte-Carlo draws: 10,000 plants x 16 configurations fit;
@@ -450,7 +508,7 @@ def _count(f, key, v, lo):
 #: two workers: past that a file is more likely a typo than a plan.
 LIMITS = {"cases": 200_000, "steps_per_case": 10_000_000, "total_steps": 1_000_000_000}
 #: FMI 2.0 Integer is a 32-bit signed int (fmi2Integer).
-INT32 = (-(2 ** 31), 2 ** 31 - 1)
+INT32 = (-(2**31), 2**31 - 1)
 
 
 def _check_size(f, raw, run: RunSpec, mc, force):
@@ -468,23 +526,41 @@ def _check_size(f, raw, run: RunSpec, mc, force):
     if mc is not None:
         n *= mc["samples"]
         if n > LIMITS["cases"]:
-            raise ScenarioError(f, "montecarlo.samples", mc["samples"],
-                                f"gives {n} cases (samples x sweep cases), more than the limit "
-                                f"{LIMITS['cases']}; pass --force to run it anyway")
+            raise ScenarioError(
+                f,
+                "montecarlo.samples",
+                mc["samples"],
+                f"gives {n} cases (samples x sweep cases), more than the limit "
+                f"{LIMITS['cases']}; pass --force to run it anyway",
+            )
     if n > LIMITS["cases"]:
-        raise ScenarioError(f, "sweep", n, f"the sweeps give {n} cases, more than the limit "
-                            f"{LIMITS['cases']}; pass --force to run it anyway")
+        raise ScenarioError(
+            f,
+            "sweep",
+            n,
+            f"the sweeps give {n} cases, more than the limit "
+            f"{LIMITS['cases']}; pass --force to run it anyway",
+        )
     if run.duration is not None:
         steps = run.duration / run.step
         if steps > LIMITS["steps_per_case"]:
-            raise ScenarioError(f, "run.duration", run.duration,
-                                f"{steps:.3g} steps per case, more than the limit "
-                                f"{LIMITS['steps_per_case']}; pass --force to run it anyway")
-    elif run.periods_of is not None \
-            and run.measure_periods + run.transient_periods > LIMITS["steps_per_case"]:
-        key = "run.measure_periods" if run.measure_periods >= run.transient_periods \
-            else "run.transient_periods"
-        raise ScenarioError(f, key, run.raw.get(key.split(".")[1]),
-                            f"more periods than the limit of {LIMITS['steps_per_case']} steps per case "
-                            "allows; pass --force to run it anyway")
-
+            raise ScenarioError(
+                f,
+                "run.duration",
+                run.duration,
+                f"{steps:.3g} steps per case, more than the limit "
+                f"{LIMITS['steps_per_case']}; pass --force to run it anyway",
+            )
+    elif (
+        run.periods_of is not None and run.measure_periods + run.transient_periods > LIMITS["steps_per_case"]
+    ):
+        key = (
+            "run.measure_periods" if run.measure_periods >= run.transient_periods else "run.transient_periods"
+        )
+        raise ScenarioError(
+            f,
+            key,
+            run.raw.get(key.split(".")[1]),
+            f"more periods than the limit of {LIMITS['steps_per_case']} steps per case "
+            "allows; pass --force to run it anyway",
+        )

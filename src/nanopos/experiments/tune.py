@@ -48,8 +48,16 @@ from ..physics.bench import BENCH, ensemble
 from ..studies.analysis import max_abs_pole
 from ..studies.fair_study import evaluate, loop_figures, member_axis
 
-__all__ = ["SPACES", "controller_params", "tuning_cases", "score", "tune", "main", "write_params",
-           "read_params"]
+__all__ = [
+    "SPACES",
+    "controller_params",
+    "tuning_cases",
+    "score",
+    "tune",
+    "main",
+    "write_params",
+    "read_params",
+]
 
 TUNE_FREQS = (50.0, 200.0)
 #: the amplifier may be slew-saturated (at its current limit for a whole step) in at most
@@ -87,7 +95,7 @@ def _spaces():
             c = max(x0[n], FLOORS.get(n, 0.0))
             lo, hi = c / SPAN, c * SPAN
             if n in FLOORS and x0[n] < FLOORS[n]:
-                lo, hi = FLOORS[n], FLOORS[n] * SPAN ** 2.7  # 1e-6 .. 5e-4 s
+                lo, hi = FLOORS[n], FLOORS[n] * SPAN**2.7  # 1e-6 .. 5e-4 s
             sp[n] = (lo, min(hi, CAPS.get(n, math.inf)), True)
         out[m] = sp
     return out
@@ -134,12 +142,16 @@ def shipped_point(model: str) -> dict:
 SPACES = _spaces()
 
 
-def tuning_cases(model: str, members: int, seed: int, freqs=TUNE_FREQS,
-                 corner_time: float = 0.0) -> list[dict]:
+def tuning_cases(
+    model: str, members: int, seed: int, freqs=TUNE_FREQS, corner_time: float = 0.0
+) -> list[dict]:
     plants = ensemble(members, seed)
     ref = {"corner_time": corner_time} if corner_time > 0.0 else None
-    return [{"model": model, "plant": p, "frequency": f, "member": i, "ref": ref}
-            for i, p in enumerate(plants) for f in freqs]
+    return [
+        {"model": model, "plant": p, "frequency": f, "member": i, "ref": ref}
+        for i, p in enumerate(plants)
+        for f in freqs
+    ]
 
 
 def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[dict]) -> dict:
@@ -164,15 +176,22 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
         "gm": max(0.0, 2.0 - gm_up) + max(0.0, gm_low - 0.5),
         "pm": (30.0 - pm) / 30.0,
         "chatter": (max((r["chatter"] for r in ok), default=1.0) - CHATTER_MAX) / CHATTER_MAX
-        if runs else 1.0,
+        if runs
+        else 1.0,
         "amp": (max((r["limited"] / r["steps"] for r in ok), default=1.0) - AMP_SHARE) / AMP_SHARE
-        if runs else 1.0,
+        if runs
+        else 1.0,
         "sat": max((r["saturated"] / r["steps"] for r in ok), default=1.0) / AMP_SHARE if runs else 1.0,
     }
-    return {"J": J, "p95": p95, "constraints": cons,
-            "feasible": all(v <= 0.0 for v in cons.values()),
-            "worst_rms": {f: max((r["rms"] for r in ok if r["frequency"] == f), default=math.inf)
-                          for f in TUNE_FREQS}}
+    return {
+        "J": J,
+        "p95": p95,
+        "constraints": cons,
+        "feasible": all(v <= 0.0 for v in cons.values()),
+        "worst_rms": {
+            f: max((r["rms"] for r in ok if r["frequency"] == f), default=math.inf) for f in TUNE_FREQS
+        },
+    }
 
 
 def _trial(model, x, cases, plants, pool):
@@ -180,23 +199,38 @@ def _trial(model, x, cases, plants, pool):
     try:
         lin = loop_figures(model, params)
     except (ValueError, np.linalg.LinAlgError) as exc:
-        return params, {"J": 1e3, "constraints": {"stable": 1.0}, "feasible": False,
-                        "error": str(exc), "p95": {}}, 0
+        return (
+            params,
+            {"J": 1e3, "constraints": {"stable": 1.0}, "feasible": False, "error": str(exc), "p95": {}},
+            0,
+        )
     runs = []
     if lin["stable"]:
         runs = list(pool.map(evaluate, [params] * len(cases), cases))
     # an unstable nominal loop is not simulated: its "stable" value grows with max|z| - 1 so
     # that the sampler learns how far from stability it was
-    sc = score(model, params, runs, lin, plants) if runs else {
-        "J": 1e3, "p95": {}, "feasible": False,
-        "constraints": {"stable": 1.0 + 100.0 * (lin["max_abs_z"] - 1.0), "gm": 1.0, "pm": 1.0,
-                        "chatter": 1.0, "amp": 1.0, "sat": 1.0}}
+    sc = (
+        score(model, params, runs, lin, plants)
+        if runs
+        else {
+            "J": 1e3,
+            "p95": {},
+            "feasible": False,
+            "constraints": {
+                "stable": 1.0 + 100.0 * (lin["max_abs_z"] - 1.0),
+                "gm": 1.0,
+                "pm": 1.0,
+                "chatter": 1.0,
+                "amp": 1.0,
+                "sat": 1.0,
+            },
+        }
+    )
     sc["lin"] = {k: v for k, v in lin.items() if isinstance(v, (int, float, bool))}
     return params, sc, len(runs)
 
 
-def tune(model: str, trials: int, members: int, seed: int, pool, log=print,
-         corner_time: float = 0.0) -> dict:
+def tune(model: str, trials: int, members: int, seed: int, pool, log=print, corner_time: float = 0.0) -> dict:
     """One controller's search (module doc); returns the summary written to the files."""
     import warnings
 
@@ -211,8 +245,12 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print,
     def constraints(trial):
         return trial.user_attrs["constraints"]
 
-    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, constraints_func=constraints,
-                                         n_startup_trials=min(10, max(1, trials // 5)))
+    sampler = optuna.samplers.TPESampler(
+        seed=seed,
+        multivariate=True,
+        constraints_func=constraints,
+        n_startup_trials=min(10, max(1, trials // 5)),
+    )
     study = optuna.create_study(direction="minimize", sampler=sampler)
     study.enqueue_trial(shipped_point(model))
     history, n_runs = [], 0
@@ -228,21 +266,35 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print,
         history.append({"trial": k, "x": x, "params": params, **sc})
         best = _best(history)
         if log and (k % 10 == 0 or k == trials - 1):
-            log(f"{model} trial {k + 1}/{trials}: J = {sc['J']:.4g} um "
+            log(
+                f"{model} trial {k + 1}/{trials}: J = {sc['J']:.4g} um "
                 f"({'feasible' if sc['feasible'] else 'infeasible'}); best feasible "
-                f"{best['J']:.4g} um" if best else f"{model} trial {k + 1}/{trials}: none feasible yet")
+                f"{best['J']:.4g} um"
+                if best
+                else f"{model} trial {k + 1}/{trials}: none feasible yet"
+            )
     wall = time.perf_counter() - t0
     best = _best(history)
+
     # no feasible point: the least-violating one among the simulated and stable ones first
     def violation(h):
         c = h["constraints"]
         return (c.get("stable", 1.0) > 0.0, sum(min(max(0.0, v), 10.0) for v in c.values()), h["J"])
 
     chosen = best or min(history, key=violation)
-    return {"model": model, "trials": trials, "members": members, "seed": seed,
-            "corner_time": corner_time,
-            "frequencies": list(TUNE_FREQS), "closed_loop_runs": n_runs, "wall_s": wall,
-            "feasible": best is not None, "best": chosen, "history": history}
+    return {
+        "model": model,
+        "trials": trials,
+        "members": members,
+        "seed": seed,
+        "corner_time": corner_time,
+        "frequencies": list(TUNE_FREQS),
+        "closed_loop_runs": n_runs,
+        "wall_s": wall,
+        "feasible": best is not None,
+        "best": chosen,
+        "history": history,
+    }
 
 
 def _best(history):
@@ -261,20 +313,26 @@ def _toml_value(v):
 def write_params(path: Path, summary: dict) -> None:
     """``<Model>.toml``: ``[params]`` of the chosen trial, with what it scored."""
     b = summary["best"]
-    lines = [f"# {summary['model']} tuned by `nanopos tune` (optuna TPE, seed {summary['seed']}):",
-             f"# {summary['trials']} trials, {summary['closed_loop_runs']} closed-loop runs, "
-             f"ensemble of {summary['members']} bench plants x {summary['frequencies']} Hz, "
-             f"{summary['wall_s']:.0f} s"
-             + (f", triangle corners rounded over {summary['corner_time']:g} s"
-                if summary.get("corner_time") else ""),
-             f"# J = sqrt(P95_50 P95_200) = {b['J']:.5g} um; P95 RMS "
-             + ", ".join(f"{f:g} Hz {v:.4g} um" for f, v in b.get("p95", {}).items()),
-             "# constraints (<= 0 met): " + ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items()),
-             f"# feasible: {'yes' if b['feasible'] else 'NO (best infeasible point: least violation)'}",
-             f"model = {summary['model']!r}".replace("'", '"'),
-             f"feasible = {_toml_value(bool(b['feasible']))}",
-             f"J_um = {b['J']!r}",
-             "", "[params]"]
+    lines = [
+        f"# {summary['model']} tuned by `nanopos tune` (optuna TPE, seed {summary['seed']}):",
+        f"# {summary['trials']} trials, {summary['closed_loop_runs']} closed-loop runs, "
+        f"ensemble of {summary['members']} bench plants x {summary['frequencies']} Hz, "
+        f"{summary['wall_s']:.0f} s"
+        + (
+            f", triangle corners rounded over {summary['corner_time']:g} s"
+            if summary.get("corner_time")
+            else ""
+        ),
+        f"# J = sqrt(P95_50 P95_200) = {b['J']:.5g} um; P95 RMS "
+        + ", ".join(f"{f:g} Hz {v:.4g} um" for f, v in b.get("p95", {}).items()),
+        "# constraints (<= 0 met): " + ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items()),
+        f"# feasible: {'yes' if b['feasible'] else 'NO (best infeasible point: least violation)'}",
+        f"model = {summary['model']!r}".replace("'", '"'),
+        f"feasible = {_toml_value(bool(b['feasible']))}",
+        f"J_um = {b['J']!r}",
+        "",
+        "[params]",
+    ]
     for k, v in b["params"].items():
         lines.append(f"{k} = {_toml_value(v)}")
     path.write_text("\n".join(lines) + "\n")
@@ -308,8 +366,15 @@ def plot_convergence(path: Path, summaries: list[dict]) -> None:
         k = np.arange(1, len(ys) + 1)
         name = s["model"].replace("Controller", "")
         ax.step(k, ys, where="post", color=f"C{i}", label=f"{name}: feasible")
-        ax.step(k, ys_st, where="post", color=f"C{i}", ls=":", lw=1.0,
-                label=f"{name}: stable, other constraints ignored")
+        ax.step(
+            k,
+            ys_st,
+            where="post",
+            color=f"C{i}",
+            ls=":",
+            lw=1.0,
+            label=f"{name}: stable, other constraints ignored",
+        )
     ax.set_yscale("log")
     ax.set_xlabel("trial (closed-loop evaluations of one parameter set)")
     ax.set_ylabel("best J = sqrt(P95 RMS 50 Hz x 200 Hz) [um]")
@@ -329,8 +394,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default="scenarios/tuned")
-    ap.add_argument("--corner-time", type=float, default=0.0,
-                    help="tune on jerk-limited triangles (ScanReference corner_time [s]; default 0: sharp)")
+    ap.add_argument(
+        "--corner-time",
+        type=float,
+        default=0.0,
+        help="tune on jerk-limited triangles (ScanReference corner_time [s]; default 0: sharp)",
+    )
     a = ap.parse_args(argv)
     if a.trials < 1 or a.members < 1 or a.jobs < 1 or not a.corner_time >= 0.0:
         print("error: --trials, --members and --jobs must be >= 1", file=sys.stderr)
@@ -347,13 +416,18 @@ def main(argv=None) -> int:
             write_params(out / f"{m}.toml", s)
             summaries.append(s)
     wall = time.perf_counter() - t0
-    (out / "tuning.json").write_text(json.dumps(
-        {"wall_s": wall, "jobs": a.jobs, "bench": BENCH, "summaries": summaries}, indent=1, default=float))
+    (out / "tuning.json").write_text(
+        json.dumps(
+            {"wall_s": wall, "jobs": a.jobs, "bench": BENCH, "summaries": summaries}, indent=1, default=float
+        )
+    )
     plot_convergence(out / "convergence.png", summaries)
     for s in summaries:
         b = s["best"]
-        print(f"{s['model']}: J = {b['J']:.4g} um ({'feasible' if b['feasible'] else 'INFEASIBLE'}), "
-              f"{s['trials']} trials, {s['closed_loop_runs']} runs, {s['wall_s']:.0f} s")
+        print(
+            f"{s['model']}: J = {b['J']:.4g} um ({'feasible' if b['feasible'] else 'INFEASIBLE'}), "
+            f"{s['trials']} trials, {s['closed_loop_runs']} runs, {s['wall_s']:.0f} s"
+        )
     print(f"total {wall:.0f} s -> {out}")
     return 0
 

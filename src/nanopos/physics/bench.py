@@ -106,34 +106,70 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["BENCH_DEFAULTS", "BENCH", "PRESETS", "quantise", "rate_limit", "amplifier_step",
-           "noise_sigma", "ensemble"]
+__all__ = [
+    "BENCH_DEFAULTS",
+    "BENCH",
+    "PRESETS",
+    "quantise",
+    "rate_limit",
+    "amplifier_step",
+    "noise_sigma",
+    "ensemble",
+]
 
 #: bench parameters of PiezoAxis and their "off" defaults (today's plant)
 BENCH_DEFAULTS = {
-    "dac_bits": 0, "adc_bits": 0, "adc_range": 10.0,
-    "amp_gain": 20.0, "amp_bw": 0.0, "amp_slew": 0.0, "amp_i_max": 0.0, "c_stack": 0.0,
-    "creep_gain": 0.0, "creep_tau": 0.0, "gain_error": 0.0,
-    "sensor_bw": 0.0, "noise_density": 0.0,
+    "dac_bits": 0,
+    "adc_bits": 0,
+    "adc_range": 10.0,
+    "amp_gain": 20.0,
+    "amp_bw": 0.0,
+    "amp_slew": 0.0,
+    "amp_i_max": 0.0,
+    "c_stack": 0.0,
+    "creep_gain": 0.0,
+    "creep_tau": 0.0,
+    "gain_error": 0.0,
+    "sensor_bw": 0.0,
+    "noise_density": 0.0,
 }
 
 #: a typical bench (docs/bench.md says where each number comes from); not fitted to results
 BENCH = {
-    "dac_bits": 16, "adc_bits": 16, "adc_range": 10.0,        # NI multifunction DAQ, +/-10 V, 16 bit
-    "amp_gain": 20.0, "amp_bw": 20e3, "amp_slew": 150e6,      # PiezoDrive linear amplifier class
-    "amp_i_max": 0.3, "c_stack": 1.6e-6,                      # peak current; 10 mm 200 V stack
-    "creep_gain": 0.02, "creep_tau": 0.05,                    # ~1 %/decade over 1-100 ms
-    "gain_error": 0.05,                                       # residual stroke-per-volt error
-    "sensor_bw": 10e3, "noise_density": 2e-5,                 # capacitive gauge: 20 pm/sqrt(Hz)
-    "d": 2.88, "a1": 1.43, "a2": 0.54, "a3": 0.055,           # Bouc-Wen off by 10 % (as mismatch)
-    "f1": 694.52, "zeta1": 0.03,                              # first mode -3 %, damping +50 %
+    "dac_bits": 16,
+    "adc_bits": 16,
+    "adc_range": 10.0,  # NI multifunction DAQ, +/-10 V, 16 bit
+    "amp_gain": 20.0,
+    "amp_bw": 20e3,
+    "amp_slew": 150e6,  # PiezoDrive linear amplifier class
+    "amp_i_max": 0.3,
+    "c_stack": 1.6e-6,  # peak current; 10 mm 200 V stack
+    "creep_gain": 0.02,
+    "creep_tau": 0.05,  # ~1 %/decade over 1-100 ms
+    "gain_error": 0.05,  # residual stroke-per-volt error
+    "sensor_bw": 10e3,
+    "noise_density": 2e-5,  # capacitive gauge: 20 pm/sqrt(Hz)
+    "d": 2.88,
+    "a1": 1.43,
+    "a2": 0.54,
+    "a3": 0.055,  # Bouc-Wen off by 10 % (as mismatch)
+    "f1": 694.52,
+    "zeta1": 0.03,  # first mode -3 %, damping +50 %
     "noise_seed": 1,
 }
 
 #: named parameter sets of a scenario component (``preset = "bench"``)
 #: the model mismatch of scenarios/tracking_mismatch.toml (no bench effects)
-MISMATCH = {"d": 2.88, "a1": 1.43, "a2": 0.54, "a3": 0.055, "f1": 694.52, "zeta1": 0.03,
-            "noise_std": 2e-4, "noise_seed": 1}
+MISMATCH = {
+    "d": 2.88,
+    "a1": 1.43,
+    "a2": 0.54,
+    "a3": 0.055,
+    "f1": 694.52,
+    "zeta1": 0.03,
+    "noise_std": 2e-4,
+    "noise_seed": 1,
+}
 
 #: named parameter sets of a scenario component (``preset = "bench"``); exact: the reference plant
 PRESETS = {"PiezoAxis": {"bench": BENCH, "exact": {}, "mismatch": MISMATCH}}
@@ -190,8 +226,9 @@ def amplifier_step(v0: float, u: float, h: float, w: float, r: float) -> tuple[f
     return v1, m, 0
 
 
-def noise_sigma(noise_std: float, noise_density: float, sensor_bw: float, sensor_gain: float,
-                h: float) -> float:
+def noise_sigma(
+    noise_std: float, noise_density: float, sensor_bw: float, sensor_gain: float, h: float
+) -> float:
     """Standard deviation [V] of the per-step sensor noise draw (B6).
 
     ``noise_std`` [V] white noise plus the noise density ``noise_density``
@@ -206,8 +243,17 @@ def noise_sigma(noise_std: float, noise_density: float, sensor_bw: float, sensor
 
 
 #: relative half-widths of the Monte-Carlo ensemble around BENCH (uniform draws)
-ENSEMBLE_SPREAD = {"d": 0.10, "a1": 0.20, "a2": 0.20, "a3": 0.20, "f1": 0.03, "zeta1": 0.50,
-                   "gain_error": None, "creep_gain": 0.5, "c_stack": 0.2}
+ENSEMBLE_SPREAD = {
+    "d": 0.10,
+    "a1": 0.20,
+    "a2": 0.20,
+    "a3": 0.20,
+    "f1": 0.03,
+    "zeta1": 0.50,
+    "gain_error": None,
+    "creep_gain": 0.5,
+    "c_stack": 0.2,
+}
 
 
 def ensemble(n: int, seed: int = 0, base: dict | None = None) -> list[dict]:

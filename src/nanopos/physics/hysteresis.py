@@ -49,8 +49,7 @@ class BoucWenParams:
             raise ValueError(f"Bouc-Wen parameter a1 = {self.a1!r} must be >= 0")
         if self.a2 + self.a3 <= 0.0:
             raise ValueError(
-                f"Bouc-Wen parameters a2 + a3 = {self.a2 + self.a3!r} must be > 0 "
-                "(otherwise h is unbounded)"
+                f"Bouc-Wen parameters a2 + a3 = {self.a2 + self.a3!r} must be > 0 (otherwise h is unbounded)"
             )
 
     @property
@@ -168,8 +167,6 @@ def bw_inverse(bw: BoucWen, H_target: float, tol: float = 1e-12, max_iter: int =
         s = 1.0 if u >= u0 else -1.0
         slope = p.d - (p.a1 - s * p.a2 * h - p.a3 * abs(h))
         if slope <= 0.0:
-            raise ArithmeticError(
-                f"Bouc-Wen inverse is ill-posed here: dH/du = {slope!r} <= 0 (h = {h!r})"
-            )
+            raise ArithmeticError(f"Bouc-Wen inverse is ill-posed here: dH/du = {slope!r} <= 0 (h = {h!r})")
         u -= r / slope
     return u

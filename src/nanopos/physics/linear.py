@@ -195,8 +195,9 @@ class LinearAxis:
             else:
                 # the partner is the root nearest this root's conjugate (searched before the
                 # pair is put upper-half first: otherwise a close pole of another mode is taken)
-                j = np.argmin(np.abs(sig - sig[i].conjugate()) + done * 1e300
-                              + (np.arange(len(sig)) == i) * 1e300)
+                j = np.argmin(
+                    np.abs(sig - sig[i].conjugate()) + done * 1e300 + (np.arange(len(sig)) == i) * 1e300
+                )
                 if p.imag < 0:
                     p, r = p.conjugate(), r.conjugate()
                 done[i] = done[j] = True

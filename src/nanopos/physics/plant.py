@@ -86,8 +86,16 @@ class PlantParams:
         for k in ("adc_range", "amp_gain"):
             if _finite(k, b[k]) <= 0.0:
                 raise ValueError(f"{k} = {b[k]!r} must be > 0")
-        for k in ("amp_bw", "amp_slew", "amp_i_max", "c_stack", "creep_gain", "creep_tau",
-                  "sensor_bw", "noise_density"):
+        for k in (
+            "amp_bw",
+            "amp_slew",
+            "amp_i_max",
+            "c_stack",
+            "creep_gain",
+            "creep_tau",
+            "sensor_bw",
+            "noise_density",
+        ):
             if _finite(k, b[k]) < 0.0:
                 raise ValueError(f"{k} = {b[k]!r} must be >= 0 (0: off)")
         if _finite("gain_error", b["gain_error"]) <= -1.0:
@@ -109,11 +117,17 @@ class PiezoAxisPlant:
 
     #: FMU parameter names and defaults (PiezoAxis.fmu declares exactly these)
     PARAM_DEFAULTS = {
-        "eps": 0.0, "hysteresis": True, "noise_std": 0.0, "noise_seed": 0, "tau": REFERENCE_DELAY,
+        "eps": 0.0,
+        "hysteresis": True,
+        "noise_std": 0.0,
+        "noise_seed": 0,
+        "tau": REFERENCE_DELAY,
         **{f"f{i}": m.f_hz for i, m in enumerate(REFERENCE_MODES, 1)},
         **{f"zeta{i}": m.zeta for i, m in enumerate(REFERENCE_MODES, 1)},
         **{f"g{i}": m.gain for i, m in enumerate(REFERENCE_MODES, 1)},
-        **BW_DEFAULTS, "sensor_gain": SENSOR_GAIN, "u_max": U_MAX,
+        **BW_DEFAULTS,
+        "sensor_gain": SENSOR_GAIN,
+        "u_max": U_MAX,
         **_bench.BENCH_DEFAULTS,
     }
 
@@ -123,12 +137,20 @@ class PiezoAxisPlant:
         p = merge_params("plant", cls.PARAM_DEFAULTS, kw)
         n = len(REFERENCE_MODES)
         modes = tuple(Mode(p[f"f{i}"], p[f"zeta{i}"], p[f"g{i}"]) for i in range(1, n + 1))
-        return cls(PlantParams(
-            modes=modes, tau=p["tau"], eps=p["eps"],
-            bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
-            hysteresis=bool(p["hysteresis"]), sensor_gain=p["sensor_gain"], u_max=p["u_max"],
-            noise_std=p["noise_std"], noise_seed=int(p["noise_seed"]),
-            bench={k: p[k] for k in _bench.BENCH_DEFAULTS}))
+        return cls(
+            PlantParams(
+                modes=modes,
+                tau=p["tau"],
+                eps=p["eps"],
+                bouc_wen=BoucWenParams(p["d"], p["a1"], p["a2"], p["a3"]),
+                hysteresis=bool(p["hysteresis"]),
+                sensor_gain=p["sensor_gain"],
+                u_max=p["u_max"],
+                noise_std=p["noise_std"],
+                noise_seed=int(p["noise_seed"]),
+                bench={k: p[k] for k in _bench.BENCH_DEFAULTS},
+            )
+        )
 
     def __init__(self, params: PlantParams | None = None):
         self.params = params or PlantParams()
@@ -144,8 +166,9 @@ class PiezoAxisPlant:
         self.i_scale = b["c_stack"] * b["amp_gain"]  # A per (V/s) of input-referred rate
         self.creep_on = b["creep_gain"] > 0.0 and b["creep_tau"] > 0.0
         self.gain = 1.0 + b["gain_error"]
-        self.bench_on = any(b[k] != v for k, v in _bench.BENCH_DEFAULTS.items()
-                            if k not in ("adc_range", "amp_gain"))
+        self.bench_on = any(
+            b[k] != v for k, v in _bench.BENCH_DEFAULTS.items() if k not in ("adc_range", "amp_gain")
+        )
         self._h_cache = None
         self.reset()
 
@@ -225,8 +248,9 @@ class PiezoAxisPlant:
             b = self.params.bench
             a_c = math.exp(-h / b["creep_tau"]) if self.creep_on else 0.0
             a_s = math.exp(-2.0 * math.pi * b["sensor_bw"] * h) if b["sensor_bw"] > 0.0 else 0.0
-            sig = _bench.noise_sigma(self.params.noise_std, b["noise_density"], b["sensor_bw"],
-                                     self.params.sensor_gain, h)
+            sig = _bench.noise_sigma(
+                self.params.noise_std, b["noise_density"], b["sensor_bw"], self.params.sensor_gain, h
+            )
             self._h_cache, self._consts = h, (a_c, a_s, sig)
         return self._consts
 

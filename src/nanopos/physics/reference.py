@@ -56,8 +56,11 @@ __all__ = ["ScanReference", "WAVEFORMS"]
 WAVEFORMS = {"triangle": 0, "sine": 1, "staircase": 2, "ramp": 3}
 #: the parameters together (nanopos.declare; this core and both FMU kinds apply them)
 CONSTRAINTS = [
-    _d.Constraint("corner_time * frequency <= 0.5", "parameter corner_time = {corner_time} s must be <= "
-                  "1/(2 frequency) = {0.5 / frequency} s (corner windows may not overlap)"),
+    _d.Constraint(
+        "corner_time * frequency <= 0.5",
+        "parameter corner_time = {corner_time} s must be <= "
+        "1/(2 frequency) = {0.5 / frequency} s (corner windows may not overlap)",
+    ),
 ]
 
 _SNAP = 1e-9  # cycles: far above rounding of f*t (1e-12 at 1e4 cycles), far below one sample
@@ -94,23 +97,41 @@ class ScanReference:
         at most ``1/(2 frequency)``).
     """
 
-    PARAM_DEFAULTS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0, "offset": 0.0,
-                      "phase": 0.0, "steps": 8, "corner_time": 0.0}
+    PARAM_DEFAULTS = {
+        "waveform": 0,
+        "frequency": 50.0,
+        "amplitude": 10.0,
+        "offset": 0.0,
+        "phase": 0.0,
+        "steps": 8,
+        "corner_time": 0.0,
+    }
 
     @classmethod
     def from_params(cls, **kw) -> "ScanReference":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         return cls(**merge_params("ScanReference", cls.PARAM_DEFAULTS, kw))
 
-    def __init__(self, waveform=0, frequency=50.0, amplitude=10.0, offset=0.0, phase=0.0,
-                 steps=8, t0=0.0, corner_time=0.0):
+    def __init__(
+        self,
+        waveform=0,
+        frequency=50.0,
+        amplitude=10.0,
+        offset=0.0,
+        phase=0.0,
+        steps=8,
+        t0=0.0,
+        corner_time=0.0,
+    ):
         if isinstance(waveform, str):
             if waveform not in WAVEFORMS:
                 raise ValueError(f"waveform = {waveform!r} must be one of {sorted(WAVEFORMS)}")
             waveform = WAVEFORMS[waveform]
         if waveform not in WAVEFORMS.values() or int(waveform) != waveform:
-            raise ValueError(f"waveform = {waveform!r} must be one of "
-                             + ", ".join(f"{v} ({k})" for k, v in WAVEFORMS.items()))
+            raise ValueError(
+                f"waveform = {waveform!r} must be one of "
+                + ", ".join(f"{v} ({k})" for k, v in WAVEFORMS.items())
+            )
         self.waveform = int(waveform)
         self.frequency = _check("frequency", frequency, lambda v: v > 0, "Hz must be finite and > 0")
         self.amplitude = _check("amplitude", amplitude, lambda v: v >= 0, "um must be finite and >= 0")
@@ -119,8 +140,7 @@ class ScanReference:
         if int(steps) != steps or steps < 2:
             raise ValueError(f"steps = {steps!r} must be an integer >= 2")
         self.steps = int(steps)
-        self.corner_time = _check("corner_time", corner_time, lambda v: v >= 0,
-                                  "s must be finite and >= 0")
+        self.corner_time = _check("corner_time", corner_time, lambda v: v >= 0, "s must be finite and >= 0")
         _d.constraint_error(CONSTRAINTS, {"corner_time": self.corner_time, "frequency": self.frequency})
         self._phase_cycles = self.phase / (2.0 * math.pi)
         self.reset(t0)

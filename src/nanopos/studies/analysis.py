@@ -51,8 +51,17 @@ import numpy as np
 from ..physics.linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
 
 __all__ = [
-    "PlantSS", "LoopFigures", "plant_ss", "closed_loop_matrix", "loop_response", "analyse", "max_abs_pole",
-    "standard_plants", "bench_modes", "format_table", "main",
+    "PlantSS",
+    "LoopFigures",
+    "plant_ss",
+    "closed_loop_matrix",
+    "loop_response",
+    "analyse",
+    "max_abs_pole",
+    "standard_plants",
+    "bench_modes",
+    "format_table",
+    "main",
 ]
 
 H_DEFAULT = 5e-5
@@ -70,8 +79,13 @@ class PlantSS:
     h: float
 
 
-def plant_ss(axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
-             sensor_gain: float = SENSOR_GAIN, delay_samples: int = 0) -> PlantSS:
+def plant_ss(
+    axis: LinearAxis,
+    h: float = H_DEFAULT,
+    d: float = D_SLOPE,
+    sensor_gain: float = SENSOR_GAIN,
+    delay_samples: int = 0,
+) -> PlantSS:
     """The plant from amplifier volts to sensor volts, ZOH at step h, from the modal form.
 
     ``delay_samples`` extra whole samples of input delay (1: the loop as a Jacobi-coupled
@@ -88,7 +102,7 @@ def plant_ss(axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
         n = A.shape[0]
         Aa = np.zeros((n + m, n + m))
         Aa[:n, :n] = A
-        Aa[:n, n + m - 1:] = B  # the plant is driven by the oldest delayed sample
+        Aa[:n, n + m - 1 :] = B  # the plant is driven by the oldest delayed sample
         for i in range(1, m):
             Aa[n + i, n + i - 1] = 1.0
         Ba = np.zeros((n + m, 1))
@@ -128,11 +142,24 @@ def loop_response(ctrl_ss, P: PlantSS, f_hz) -> np.ndarray:
     return -_resp_many(Ac, Bc, Cc, Dc, z) * _resp_many(P.A, P.B, P.C, np.zeros((1, 1)), z)
 
 
-def max_abs_pole(ctrl, axis: LinearAxis, h: float = H_DEFAULT, d: float = D_SLOPE,
-                 sensor_gain: float = SENSOR_GAIN, delay_samples: int = 0) -> float:
+def max_abs_pole(
+    ctrl,
+    axis: LinearAxis,
+    h: float = H_DEFAULT,
+    d: float = D_SLOPE,
+    sensor_gain: float = SENSOR_GAIN,
+    delay_samples: int = 0,
+) -> float:
     """Largest closed-loop pole modulus (< 1: stable), without the margins."""
-    return float(np.max(np.abs(np.linalg.eigvals(
-        closed_loop_matrix(_ctrl(ctrl, h), plant_ss(axis, h, d, sensor_gain, delay_samples))))))
+    return float(
+        np.max(
+            np.abs(
+                np.linalg.eigvals(
+                    closed_loop_matrix(_ctrl(ctrl, h), plant_ss(axis, h, d, sensor_gain, delay_samples))
+                )
+            )
+        )
+    )
 
 
 def _max_abs_eig(ctrl_ss, P, k):
@@ -185,9 +212,16 @@ def _dominant(eigs, h, n=2):
     return out
 
 
-def analyse(ctrl, axis: LinearAxis, label: str = "", h: float = H_DEFAULT, d: float = D_SLOPE,
-            sensor_gain: float = SENSOR_GAIN, f_max: float | None = None,
-            delay_samples: int = 0) -> LoopFigures:
+def analyse(
+    ctrl,
+    axis: LinearAxis,
+    label: str = "",
+    h: float = H_DEFAULT,
+    d: float = D_SLOPE,
+    sensor_gain: float = SENSOR_GAIN,
+    f_max: float | None = None,
+    delay_samples: int = 0,
+) -> LoopFigures:
     """Poles, margins and stiffness of ``ctrl`` closed around ``axis`` (see module doc)."""
     P = plant_ss(axis, h, d, sensor_gain, delay_samples)
     K = _ctrl(ctrl, h)
@@ -243,9 +277,11 @@ def analyse(ctrl, axis: LinearAxis, label: str = "", h: float = H_DEFAULT, d: fl
 
 def _refine_phase(phase_at, a, b):
     """Frequency in [a, b] where the (wrapped) phase of L passes through +/-pi."""
+
     # near +/-pi, sin(phase) changes sign while cos(phase) < 0
     def g(x):
         return math.sin(phase_at(x))
+
     ga, gb = g(a), g(b)
     if (ga > 0) == (gb > 0):
         return None
@@ -287,8 +323,10 @@ def _fmt(v, spec):
     return format(v, spec)
 
 
-HEADER = (f"{'controller':<22} {'plant':<11} {'stable':<6} {'max|z|':>8}  {'slowest poles Hz/zeta':<25} "
-          f"{'GM up':>13} {'GM low':>7} {'PM deg':>14} {'|1+L|1Hz':>9} {'|1+L|50Hz':>9}")
+HEADER = (
+    f"{'controller':<22} {'plant':<11} {'stable':<6} {'max|z|':>8}  {'slowest poles Hz/zeta':<25} "
+    f"{'GM up':>13} {'GM low':>7} {'PM deg':>14} {'|1+L|1Hz':>9} {'|1+L|50Hz':>9}"
+)
 
 
 def format_row(name: str, r: LoopFigures) -> str:
@@ -299,9 +337,11 @@ def format_row(name: str, r: LoopFigures) -> str:
         pm = f"{_fmt(r.pm, '.1f')}@{_fmt(r.f_pm, '.0f')}Hz"
     else:
         gmu = gml = pm = "-"
-    return (f"{name:<22} {r.plant:<11} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>8.5f}  {dom:<25} "
-            f"{gmu:>13} {gml:>7} {pm:>14} {_fmt(r.stiff_1hz, '.1f'):>9} "
-            f"{_fmt(r.stiff_50hz, '.2f'):>9}")
+    return (
+        f"{name:<22} {r.plant:<11} {'yes' if r.stable else 'NO':<6} {r.max_abs_z:>8.5f}  {dom:<25} "
+        f"{gmu:>13} {gml:>7} {pm:>14} {_fmt(r.stiff_1hz, '.1f'):>9} "
+        f"{_fmt(r.stiff_50hz, '.2f'):>9}"
+    )
 
 
 def format_table(rows) -> str:
@@ -316,8 +356,10 @@ def controller_table(ctrl, name: str, plants: dict | None = None):
 def main(argv=None) -> int:
     from ..cosim import registry
 
-    print("Linear loop analysis at h = 50 us: plant = d 3.2 um/V x G (modal, ZOH) / 5 um/V; "
-          "GM = plant-gain factor, |1+L| = output-disturbance attenuation")
+    print(
+        "Linear loop analysis at h = 50 us: plant = d 3.2 um/V x G (modal, ZOH) / 5 um/V; "
+        "GM = plant-gain factor, |1+L| = output-disturbance attenuation"
+    )
     print(HEADER)
     for model, target in registry.COMPONENTS.items():
         if not target.startswith("nanopos.control."):

@@ -43,8 +43,16 @@ def bench_plant_params(bw_scale: float = 1.10, noise_std: float = 2e-4, seed: in
     return PlantParams(modes=bench_modes(), bouc_wen=bw, noise_std=noise_std, noise_seed=seed)
 
 
-def run_triangle(ctrl, plant_params: PlantParams, f: float, amplitude: float = 10.0, h: float = H,
-                 settle: float = SETTLE, measure: float = MEASURE, record: bool = False) -> dict:
+def run_triangle(
+    ctrl,
+    plant_params: PlantParams,
+    f: float,
+    amplitude: float = 10.0,
+    h: float = H,
+    settle: float = SETTLE,
+    measure: float = MEASURE,
+    record: bool = False,
+) -> dict:
     """Close ``ctrl`` around a fresh plant on a triangle; errors over [settle, settle + measure]."""
     ref = ScanReference(waveform=0, frequency=f, amplitude=amplitude)
     plant = PiezoAxisPlant(plant_params)
@@ -58,8 +66,13 @@ def run_triangle(ctrl, plant_params: PlantParams, f: float, amplitude: float = 1
         y_ref, dy_ref = ref.value(k * h)
         u = ctrl.step(y_ref, dy_ref, plant.y_s, h)
         if not math.isfinite(u):
-            return {"max": math.inf, "rms": math.inf, "u_peak": math.inf, "saturated": plant.saturated,
-                    "diverged_at": k * h}
+            return {
+                "max": math.inf,
+                "rms": math.inf,
+                "u_peak": math.inf,
+                "saturated": plant.saturated,
+                "diverged_at": k * h,
+            }
         plant.step(u, 0.0, h)
         if record:
             us[k] = u
@@ -67,8 +80,12 @@ def run_triangle(ctrl, plant_params: PlantParams, f: float, amplitude: float = 1
             umax = max(umax, abs(u))
             # the plant's y is at t_{k+1}: compare with the reference there
             err[k - n0] = plant.y - ref.value((k + 1) * h)[0]
-    out = {"max": float(np.max(np.abs(err))), "rms": float(np.sqrt(np.mean(err**2))), "u_peak": umax,
-           "saturated": plant.saturated}
+    out = {
+        "max": float(np.max(np.abs(err))),
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "u_peak": umax,
+        "saturated": plant.saturated,
+    }
     if record:
         out["u"] = us
         out["e"] = err
@@ -96,8 +113,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="50 Hz only")
     args = ap.parse_args(argv)
     freqs = (50.0,) if args.quick else (25.0, 50.0, 100.0, 200.0)
-    plants = [("exact", exact_plant_params()), ("bench", bench_plant_params()),
-              ("bench-", bench_plant_params(bw_scale=0.9))]
+    plants = [
+        ("exact", exact_plant_params()),
+        ("bench", bench_plant_params()),
+        ("bench-", bench_plant_params(bw_scale=0.9)),
+    ]
     print("Triangles +/-10 um, h = 50 us, error y - y_ref [um] over 0.08 s after 0.1 s: MAX / RMS")
     head = f"{'controller':<17} {'plant':<6} " + " ".join(f"{int(f):>4} Hz MAX/RMS " for f in freqs)
     print(head + "  u_peak [V]")
@@ -110,7 +130,7 @@ def main(argv=None) -> int:
                 upk = max(upk, r["u_peak"])
             print(f"{label:<17} {pname:<6} " + " ".join(f"{c:>16}" for c in cells) + f"  {upk:6.2f}")
     print("\nRobustness: every a_k times (1 + eps), 50 Hz, exact Bouc-Wen: MAX/RMS [um]")
-    print(f"{'controller':<17} " + " ".join(f"{'eps ' + format(e, '.2f'):>16}" for e in (0, .05, .1, .2)))
+    print(f"{'controller':<17} " + " ".join(f"{'eps ' + format(e, '.2f'):>16}" for e in (0, 0.05, 0.1, 0.2)))
     for label, make in CONTROLLERS():
         cells = []
         for eps in (0.0, 0.05, 0.10, 0.20):

@@ -26,11 +26,22 @@ from ..cosim.registry import make_core
 from ..physics.linear import REFERENCE_MODES, Mode, linear_axis
 from .analysis import D_SLOPE, H_DEFAULT, analyse, loop_response, max_abs_pole, plant_ss
 
-__all__ = ["CONNECTIONS", "run_triangle", "evaluate", "loop_figures", "chatter_share",
-           "member_axis", "F_CHATTER"]
+__all__ = [
+    "CONNECTIONS",
+    "run_triangle",
+    "evaluate",
+    "loop_figures",
+    "chatter_share",
+    "member_axis",
+    "F_CHATTER",
+]
 
-CONNECTIONS = [("ref.y_ref", "ctrl.y_ref"), ("ref.dy_ref", "ctrl.dy_ref"),
-               ("plant.y_s", "ctrl.y_s"), ("ctrl.u", "plant.u")]
+CONNECTIONS = [
+    ("ref.y_ref", "ctrl.y_ref"),
+    ("ref.dy_ref", "ctrl.dy_ref"),
+    ("plant.y_s", "ctrl.y_s"),
+    ("ctrl.u", "plant.u"),
+]
 F_CHATTER = 5000.0  # Hz
 _REC = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated", "plant.limited", "plant.i_amp"]
 
@@ -50,17 +61,28 @@ def _times(f, h, transient_periods=2, min_transient=0.04, measure_periods=3):
     return (n_t + measure_periods) * spp, n_t * spp
 
 
-def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
-                 amplitude: float = 10.0, h: float = H_DEFAULT, ref_params: dict | None = None,
-                 keep: bool = False, transient_periods: int = 2) -> dict:
+def run_triangle(
+    model: str,
+    ctrl_params: dict,
+    plant_params: dict,
+    f: float,
+    amplitude: float = 10.0,
+    h: float = H_DEFAULT,
+    ref_params: dict | None = None,
+    keep: bool = False,
+    transient_periods: int = 2,
+) -> dict:
     """One closed loop on a triangle; metrics over the measured window (see module doc).
 
     ``status`` is ``"ok"``, or ``"failed"`` with ``error`` (an exception of a core, or a
     non-finite / runaway response: |e| above the amplitude)."""
     n, a = _times(f, h, transient_periods)
     ref = {"waveform": 0, "frequency": f, "amplitude": amplitude, **(ref_params or {})}
-    comps = {"ref": ("ScanReference", ref), "ctrl": (model, dict(ctrl_params)),
-             "plant": ("PiezoAxis", dict(plant_params))}
+    comps = {
+        "ref": ("ScanReference", ref),
+        "ctrl": (model, dict(ctrl_params)),
+        "plant": ("PiezoAxis", dict(plant_params)),
+    }
     out = {"model": model, "frequency": f}
     try:
         res = simulate_cores(comps, CONNECTIONS, 0.0, n * h, h, _REC, order=["ref", "ctrl", "plant"])
@@ -68,15 +90,19 @@ def run_triangle(model: str, ctrl_params: dict, plant_params: dict, f: float,
         out.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         return out
     e = res["plant.y"][a:n] - res["ref.y_ref"][a:n]
-    u = res["ctrl.u"][a + 1:n + 1]  # the commands held over the window's steps
+    u = res["ctrl.u"][a + 1 : n + 1]  # the commands held over the window's steps
     out.update(
-        steps=n - a, rms=float(np.sqrt(np.mean(e * e))), max=float(np.max(np.abs(e))),
-        u_rms=float(np.sqrt(np.mean(u * u))), u_peak=float(np.max(np.abs(u))),
-        du_max=float(np.max(np.abs(np.diff(res["ctrl.u"][a:n + 1])))),
+        steps=n - a,
+        rms=float(np.sqrt(np.mean(e * e))),
+        max=float(np.max(np.abs(e))),
+        u_rms=float(np.sqrt(np.mean(u * u))),
+        u_peak=float(np.max(np.abs(u))),
+        du_max=float(np.max(np.abs(np.diff(res["ctrl.u"][a : n + 1])))),
         chatter=chatter_share(u, h),
         saturated=int(res["plant.saturated"][n] - res["plant.saturated"][a]),
         limited=int(res["plant.limited"][n] - res["plant.limited"][a]),
-        i_peak=float(np.max(np.abs(res["plant.i_amp"][a + 1:n + 1]))))
+        i_peak=float(np.max(np.abs(res["plant.i_amp"][a + 1 : n + 1]))),
+    )
     ok = all(math.isfinite(out[k]) for k in ("rms", "max", "u_rms")) and out["max"] < amplitude
     out["status"] = "ok" if ok else "failed"
     if not ok:
@@ -90,9 +116,15 @@ def evaluate(params: dict, case: dict) -> dict:
     """The tuner's unit of work: ``case = {"model", "plant", "frequency", ["amplitude"], ["ref"],
     ["transient_periods"]}`` (``ref``: further ScanReference parameters, e.g. ``corner_time``;
     ``transient_periods``: periods discarded before the three measured, default 2)."""
-    return run_triangle(case["model"], params, case["plant"], case["frequency"],
-                        case.get("amplitude", 10.0), ref_params=case.get("ref"),
-                        transient_periods=case.get("transient_periods", 2))
+    return run_triangle(
+        case["model"],
+        params,
+        case["plant"],
+        case["frequency"],
+        case.get("amplitude", 10.0),
+        ref_params=case.get("ref"),
+        transient_periods=case.get("transient_periods", 2),
+    )
 
 
 def member_axis(plant_params: dict):
@@ -100,8 +132,9 @@ def member_axis(plant_params: dict):
     and d times (1 + gain_error) (the drive of G seen by a loop whose feedforward inverts
     the nominal model)."""
     m0 = REFERENCE_MODES[0]
-    modes = (Mode(plant_params.get("f1", m0.f_hz), plant_params.get("zeta1", m0.zeta), m0.gain),) \
-        + REFERENCE_MODES[1:]
+    modes = (
+        Mode(plant_params.get("f1", m0.f_hz), plant_params.get("zeta1", m0.zeta), m0.gain),
+    ) + REFERENCE_MODES[1:]
     d = plant_params.get("d", D_SLOPE) * (1.0 + plant_params.get("gain_error", 0.0))
     return linear_axis(modes, eps=plant_params.get("eps", 0.0)), d
 
@@ -119,8 +152,9 @@ def _crossing(f, y, level, above_first: bool):
     return float(f[i - 1] * (f[i] / f[i - 1]) ** t)
 
 
-def loop_figures(model: str, params: dict, h: float = H_DEFAULT, axis=None, d: float = D_SLOPE,
-                 margins: bool = True) -> dict:
+def loop_figures(
+    model: str, params: dict, h: float = H_DEFAULT, axis=None, d: float = D_SLOPE, margins: bool = True
+) -> dict:
     """Linear figures of the controller's feedback on the nominal plant (or ``axis``, ``d``).
 
     ``bw_T``: lowest frequency where |T| falls below 1/sqrt(2); ``bw_S``: lowest where |S|
@@ -132,8 +166,9 @@ def loop_figures(model: str, params: dict, h: float = H_DEFAULT, axis=None, d: f
     out = {}
     if margins:
         r = analyse(ctrl, ax, "nominal", h, d)
-        out.update(stable=r.stable, max_abs_z=r.max_abs_z, gm_up=r.gm_up, gm_low=r.gm_low,
-                   pm=r.pm, f_pm=r.f_pm)
+        out.update(
+            stable=r.stable, max_abs_z=r.max_abs_z, gm_up=r.gm_up, gm_low=r.gm_low, pm=r.pm, f_pm=r.f_pm
+        )
     else:
         out["max_abs_z"] = max_abs_pole(ctrl, ax, h, d)
         out["stable"] = out["max_abs_z"] < 1.0
@@ -145,7 +180,12 @@ def loop_figures(model: str, params: dict, h: float = H_DEFAULT, axis=None, d: f
     S = np.abs(1.0 / (1.0 + L))
     T = np.abs(L / (1.0 + L))
     g = 1.0 / math.sqrt(2.0)
-    out.update(bw_T=_crossing(f, T, g, above_first=False), bw_S=_crossing(f, S, g, above_first=True),
-               S_max=float(S.max()), f_S_max=float(f[S.argmax()]), T_peak=float(T.max()),
-               f_T_peak=float(f[T.argmax()]))
+    out.update(
+        bw_T=_crossing(f, T, g, above_first=False),
+        bw_S=_crossing(f, S, g, above_first=True),
+        S_max=float(S.max()),
+        f_S_max=float(f[S.argmax()]),
+        T_peak=float(T.max()),
+        f_T_peak=float(f[T.argmax()]),
+    )
     return out

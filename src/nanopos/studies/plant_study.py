@@ -38,8 +38,15 @@ def stepper_error(seconds: float = 0.1, seed: int = 7) -> float:
     worst = 0.0
     for k in range(n):
         plant.step(u[k], 0.0, H)
-        sol = solve_ivp(lambda t, z, uk=u[k]: A @ z + B * uk, (0, H), x, method="DOP853",
-                        rtol=1e-11, atol=1e-14, max_step=H / 8)
+        sol = solve_ivp(
+            lambda t, z, uk=u[k]: A @ z + B * uk,
+            (0, H),
+            x,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-14,
+            max_step=H / 8,
+        )
         x = sol.y[:, -1]
         worst = max(worst, abs(plant.y - C @ x))
     return worst
@@ -47,6 +54,7 @@ def stepper_error(seconds: float = 0.1, seed: int = 7) -> float:
 
 def exact_loop(p: BoucWenParams, amplitude_um: float = 10.0):
     """(input amplitude [V], loop width at u = 0 [um]) of the periodic loop, closed form."""
+
     def top(U):
         h_top = brentq(lambda h: bw_move(-h, 2 * U, p) - h, 0.0, p.h_bound)
         return p.d * U - h_top, h_top
@@ -78,13 +86,17 @@ def main() -> int:
         ax = LinearAxis(eps=eps)
         fr = sorted({round(float(abs(p)) / (2 * math.pi), 1) for p in ax.poles})
         print(f"eps {eps:4.2f}: DC gain {ax.dc_gain:.4f}, pole magnitudes [Hz] {fr}")
-    print(f"exact ZOH stepper vs solve_ivp (DOP853, rtol 1e-11), 0.1 s random input: "
-          f"max |dy| = {stepper_error():.2e} um")
+    print(
+        f"exact ZOH stepper vs solve_ivp (DOP853, rtol 1e-11), 0.1 s random input: "
+        f"max |dy| = {stepper_error():.2e} um"
+    )
     U, w_exact = exact_loop(BoucWenParams())
     w_sim = simulated_loop_width(U)
-    print(f"Bouc-Wen, 1 Hz sine for +/-10 um: amplitude {U:.4f} V; loop width at u = 0: "
-          f"exact {w_exact:.4f} um, simulated {w_sim:.4f} um ({(w_sim / w_exact - 1) * 100:+.3f} %), "
-          f"{w_exact / 20.0 * 100:.1f} % of the span; |h| bound {BoucWenParams().h_bound:.3f} um")
+    print(
+        f"Bouc-Wen, 1 Hz sine for +/-10 um: amplitude {U:.4f} V; loop width at u = 0: "
+        f"exact {w_exact:.4f} um, simulated {w_sim:.4f} um ({(w_sim / w_exact - 1) * 100:+.3f} %), "
+        f"{w_exact / 20.0 * 100:.1f} % of the span; |h| bound {BoucWenParams().h_bound:.3f} um"
+    )
     return 0
 
 

@@ -49,13 +49,20 @@ def probe_frequencies(h: float = H_DEFAULT, n: int = 40, f_lo: float = 10.0) -> 
     return f[(f > 0) & (f < 0.5 / h)]
 
 
-def learning_response(ctrl_params: dict, plant_params: dict, freqs, h: float = H_DEFAULT,
-                      amp: float = 0.02) -> np.ndarray:
+def learning_response(
+    ctrl_params: dict, plant_params: dict, freqs, h: float = H_DEFAULT, amp: float = 0.02
+) -> np.ndarray:
     """Complex response from the learning table to y at ``freqs`` [Hz] (see module doc)."""
     N = PROBE_SAMPLES
     plant = {**plant_params, "noise_std": 0.0, "noise_density": 0.0, "dac_bits": 0, "adc_bits": 0}
-    ctrl = {"feedforward": True, **ctrl_params, "rc_period": N * h, "rc_gain": 1e-12,
-            "rc_lead": 0, "rc_order": 0}
+    ctrl = {
+        "feedforward": True,
+        **ctrl_params,
+        "rc_period": N * h,
+        "rc_gain": 1e-12,
+        "rc_lead": 0,
+        "rc_order": 0,
+    }
     k = np.arange(N)
     out = []
     for f in freqs:
@@ -100,17 +107,22 @@ def standard_plant_set(members: int = 6, seed: int = 0) -> dict:
 def main(argv=None) -> int:
     from ..control.gfntsmc import RC_DEFAULTS
 
-    ap = argparse.ArgumentParser(prog="python -m nanopos.studies.rc_study",
-                                 description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m nanopos.studies.rc_study", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("--gain", type=float, default=RC_DEFAULTS["rc_gain"])
     ap.add_argument("--lead", type=int, default=RC_DEFAULTS["rc_lead"])
     ap.add_argument("--order", type=int, default=RC_DEFAULTS["rc_order"])
     ap.add_argument("--members", type=int, default=6)
     ap.add_argument("--points", type=int, default=40)
     ap.add_argument("--search", action="store_true", help="also print the best (lead, gain) per order")
-    ap.add_argument("--params", type=Path, default=None,
-                    help="a tuned parameter file (scenarios/tuned*/GfntsmcController.toml): its [params] "
-                         "are the loop's (default: the shipped GFNTSMC)")
+    ap.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        help="a tuned parameter file (scenarios/tuned*/GfntsmcController.toml): its [params] "
+        "are the loop's (default: the shipped GFNTSMC)",
+    )
     a = ap.parse_args(argv)
     ctrl = {}
     if a.params is not None:
@@ -134,8 +146,13 @@ def main(argv=None) -> int:
         print(f"  {name:18s} max rho {v[i]:.3f} at {f[i]:.0f} Hz")
     if a.search:
         for K in (1, 2, 4, 8, 16, 32):
-            best = min(((max(float(rho(T, f, g, m, K).max()) for T in Ts.values()), m, g)
-                        for m in range(0, 6) for g in (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)))
+            best = min(
+                (
+                    (max(float(rho(T, f, g, m, K).max()) for T in Ts.values()), m, g)
+                    for m in range(0, 6)
+                    for g in (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
+                )
+            )
             print(f"  order {K:2d}: best worst rho {best[0]:.3f} at lead {best[1]}, gain {best[2]}")
     return 0
 

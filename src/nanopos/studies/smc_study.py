@@ -92,24 +92,34 @@ def main(argv=None) -> int:
 
     print("Linear versions (alpha = 0, phi2 = phi3 = 0, sat linearised), reference 0, no feedforward:")
     print(analysis.HEADER)
-    for label, ctrl in (("GFNTSMC tuned", Gfntsmc()), ("LHOSMC", Lhosmc()),
-                        ("GFNTSMC paper", Gfntsmc(preset=1))):
+    for label, ctrl in (
+        ("GFNTSMC tuned", Gfntsmc()),
+        ("LHOSMC", Lhosmc()),
+        ("GFNTSMC paper", Gfntsmc(preset=1)),
+    ):
         for _, r in analysis.controller_table(ctrl, label):
             print(analysis.format_row(label, r))
     pp = Gfntsmc(preset=1)
-    print(f"\npaper preset: n = {pp.n}; linear error polynomial (1 + beta s)^9 (s + phi1) has constant "
-          f"term phi1/beta^9 = {pp.phi[0] / pp.beta ** 9:.3g} 1/s^10 against the plant's a_0 = "
-          f"{linear_axis().a[0]:.3g}; observer poles max|z| = {max(abs(pp.obs.poles())):.6f}")
+    print(
+        f"\npaper preset: n = {pp.n}; linear error polynomial (1 + beta s)^9 (s + phi1) has constant "
+        f"term phi1/beta^9 = {pp.phi[0] / pp.beta**9:.3g} 1/s^10 against the plant's a_0 = "
+        f"{linear_axis().a[0]:.3g}; observer poles max|z| = {max(abs(pp.obs.poles())):.6f}"
+    )
     div = paper_divergence()
     if div:
         k, t, e, msg, s = div
-        print(f"paper preset, 50 Hz triangle, e in um: guard trips at step {k} (t = {t * 1e3:.2f} ms), "
-              f"e = {e:.3f} um: {msg}")
+        print(
+            f"paper preset, 50 Hz triangle, e in um: guard trips at step {k} (t = {t * 1e3:.2f} ms), "
+            f"e = {e:.3f} um: {msg}"
+        )
         print("  sliding variables one step before: " + " ".join(f"{v:.3g}" for v in s))
 
     print("\nTriangles +/-10 um, h = 50 us, error y - y_ref [um] over 0.08 s after 0.1 s: MAX / RMS")
-    plants = [("exact", exact_plant_params()), ("bench", bench_plant_params()),
-              ("bench-", bench_plant_params(bw_scale=0.9))]
+    plants = [
+        ("exact", exact_plant_params()),
+        ("bench", bench_plant_params()),
+        ("bench-", bench_plant_params(bw_scale=0.9)),
+    ]
     print(f"{'controller':<19} {'plant':<6} " + " ".join(f"{int(f):>4} Hz MAX/RMS " for f in freqs))
     for label, make in CONTROLLERS():
         for pname, ppar in plants:
@@ -120,7 +130,7 @@ def main(argv=None) -> int:
             print(f"{label:<19} {pname:<6} " + " ".join(f"{c:>16}" for c in cells))
 
     print("\nRobustness: every a_k times (1 + eps), 50 Hz, exact Bouc-Wen: MAX/RMS [um]")
-    print(f"{'controller':<19} " + " ".join(f"{'eps ' + format(e, '.2f'):>16}" for e in (0, .05, .1, .2)))
+    print(f"{'controller':<19} " + " ".join(f"{'eps ' + format(e, '.2f'):>16}" for e in (0, 0.05, 0.1, 0.2)))
     for label, make in CONTROLLERS()[:3]:
         cells = []
         for eps in (0.0, 0.05, 0.10, 0.20):
@@ -133,17 +143,20 @@ def main(argv=None) -> int:
         cells = []
         for pname, ppar in plants[:2]:
             r = run_triangle(make(), ppar, 50.0, record=True)
-            u = r["u"][int(round(0.1 / H)):]
+            u = r["u"][int(round(0.1 / H)) :]
             E = np.abs(np.fft.rfft(u - u.mean())) ** 2
             fr = np.fft.rfftfreq(len(u), H)
             cells.append(f"{pname} {100 * E[fr > 5000].sum() / E[fr > 0].sum():.2f} %")
         print(f"{label:<19} " + "  ".join(cells))
 
     print("\nCost per step (pure Python, CPU time, best of 3 x 4000 steps):")
-    for label, make in (("GFNTSMC tuned (n=2)", Gfntsmc), ("LHOSMC (n=2)", Lhosmc),
-                        ("GFNTSMC paper (n=10)", lambda: Gfntsmc(preset=1)),
-                        ("GFNTSMC n=10 linear", lambda: Gfntsmc(preset=1)._linear_copy()),
-                        ("GFNTSMC tuned, no ff", lambda: Gfntsmc(feedforward=False))):
+    for label, make in (
+        ("GFNTSMC tuned (n=2)", Gfntsmc),
+        ("LHOSMC (n=2)", Lhosmc),
+        ("GFNTSMC paper (n=10)", lambda: Gfntsmc(preset=1)),
+        ("GFNTSMC n=10 linear", lambda: Gfntsmc(preset=1)._linear_copy()),
+        ("GFNTSMC tuned, no ff", lambda: Gfntsmc(feedforward=False)),
+    ):
         print(f"  {label:<22} {cost_per_step(make):6.1f} us")
     return 0
 

@@ -25,17 +25,34 @@ def _s(j):
 #: the diagnostics are read from the core only when an importer asks for them
 VARIABLES = [
     *_d.controller_ports("higher derivatives taken as 0"),
-    *[_d.Port(f"s{j}", "output", 0.0, f"sliding variable s_{j} of the step (0 if j > n-1)",
-                  unit="1", getter=_s(j), in_core_state=True)
-      for j in range(1, 10)],
-    _d.Port("ds_last", "output", 0.0, "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
-                unit="1/s", getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0,
-                in_core_state=True),
+    *[
+        _d.Port(
+            f"s{j}",
+            "output",
+            0.0,
+            f"sliding variable s_{j} of the step (0 if j > n-1)",
+            unit="1",
+            getter=_s(j),
+            in_core_state=True,
+        )
+        for j in range(1, 10)
+    ],
+    _d.Port(
+        "ds_last",
+        "output",
+        0.0,
+        "ds_{n-1}/dt demanded by the reaching law (Eq. 15)",
+        unit="1/s",
+        getter=lambda slave: slave.core.ds_last if slave.core is not None else 0.0,
+        in_core_state=True,
+    ),
     *_d.params_from_specs(_core.Gfntsmc, _core.PARAM_SPECS, CHECKS),
 ]
 
 #: the model name (the FMU's modelIdentifier) and its modelDescription description
-MODEL = 'GfntsmcController'
-DESCRIPTION = ("GFNTSMC (recursive non-singular fast terminal manifold, double-power reaching law, "
-                   "order n design model, Kalman phase observer, stable inversion of B) with inverse "
-                   "Bouc-Wen feedforward; presets tuned (0, default) and paper (1).")
+MODEL = "GfntsmcController"
+DESCRIPTION = (
+    "GFNTSMC (recursive non-singular fast terminal manifold, double-power reaching law, "
+    "order n design model, Kalman phase observer, stable inversion of B) with inverse "
+    "Bouc-Wen feedforward; presets tuned (0, default) and paper (1)."
+)

@@ -17,11 +17,15 @@ CONSTRAINTS = _core.CONSTRAINTS
 PRESETS = None
 
 #: the ports and parameters, in value-reference order (the native twin is generated from them)
-VARIABLES = [*_d.controller_ports("higher derivatives taken as 0"),
-             *_d.params_from_specs(_core.Lhosmc, _core.PARAM_SPECS, CHECKS)]
+VARIABLES = [
+    *_d.controller_ports("higher derivatives taken as 0"),
+    *_d.params_from_specs(_core.Lhosmc, _core.PARAM_SPECS, CHECKS),
+]
 
 #: the model name (the FMU's modelIdentifier) and its modelDescription description
-MODEL = 'LhosmcController'
-DESCRIPTION = ("LHOSMC: linear high-order sliding surface (1 + beta s)^(n-1) e, equivalent control, "
-                   "boundary-layer switching, Kalman phase observer, stable inversion of B, inverse "
-                   "Bouc-Wen feedforward.")
+MODEL = "LhosmcController"
+DESCRIPTION = (
+    "LHOSMC: linear high-order sliding surface (1 + beta s)^(n-1) e, equivalent control, "
+    "boundary-layer switching, Kalman phase observer, stable inversion of B, inverse "
+    "Bouc-Wen feedforward."
+)

@@ -17,16 +17,28 @@ VARIABLES = [
     _d.Param("KP", _D["KP"], "proportional gain", "V/V", _d.nonneg),
     _d.Param("KI", _D["KI"], "integral gain (backward difference)", "1/s", _d.nonneg),
     _d.Param("KD", _D["KD"], "derivative gain (backward difference)", "s", _d.nonneg),
-    _d.Param("tau_d", _D["tau_d"], "derivative filter time constant, KD*s/(tau_d*s + 1); "
-                 "0 = unfiltered, as published", "s", _d.nonneg),
-    _d.Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
-                 "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)", kind="boolean"),
+    _d.Param(
+        "tau_d",
+        _D["tau_d"],
+        "derivative filter time constant, KD*s/(tau_d*s + 1); 0 = unfiltered, as published",
+        "s",
+        _d.nonneg,
+    ),
+    _d.Param(
+        "feedforward",
+        _D["feedforward"],
+        "exact inverse Bouc-Wen feedforward: command = "
+        "inverse of H* = ff_scale*y_ref + d*u_fb (false: u = u_fb, as published)",
+        kind="boolean",
+    ),
     _d.Param("ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H*", "1"),
     *_d.feedforward_model_params(_D),
 ]
 
 #: the model name (the FMU's modelIdentifier) and its modelDescription description
-MODEL = 'PidController'
-DESCRIPTION = ("PID baseline (paper Sec. 4.2) on the error y_ref/sensor_gain - y_s in sensor volts, "
-                   "backward-difference I and D, optional derivative filter and inverse Bouc-Wen "
-                   "feedforward.")
+MODEL = "PidController"
+DESCRIPTION = (
+    "PID baseline (paper Sec. 4.2) on the error y_ref/sensor_gain - y_s in sensor volts, "
+    "backward-difference I and D, optional derivative filter and inverse Bouc-Wen "
+    "feedforward."
+)

@@ -15,23 +15,35 @@ _D = _core.PpfI.PARAM_DEFAULTS
 VARIABLES = [
     *_d.controller_ports("not used by PPF-I"),
     _d.Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", "1/s2", _d.nonneg),
-    _d.Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s",
-                 _d.positive),
-    _d.Param("ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", "1/s2",
-                 _d.positive),
+    _d.Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s", _d.positive),
+    _d.Param(
+        "ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", "1/s2", _d.positive
+    ),
     _d.Param("KI", _D["KI"], "integral tracking gain (backward difference)", "1/s", _d.nonneg),
-    _d.Param("feedforward", _D["feedforward"], "exact inverse Bouc-Wen feedforward: command = "
-                 "inverse of H* = ff_scale*y_ref + d*u_fb, PPF on y_s - ppf_ref*y_ref/sensor_gain "
-                 "(false: the published law)", kind="boolean"),
-    _d.Param("ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H* "
-                 "(feedforward only)", "1"),
-    _d.Param("ppf_ref", _D["ppf_ref"], "weight of the reference in the PPF input "
-                 "(feedforward only; 1: the PPF damps the error)", "1"),
+    _d.Param(
+        "feedforward",
+        _D["feedforward"],
+        "exact inverse Bouc-Wen feedforward: command = "
+        "inverse of H* = ff_scale*y_ref + d*u_fb, PPF on y_s - ppf_ref*y_ref/sensor_gain "
+        "(false: the published law)",
+        kind="boolean",
+    ),
+    _d.Param(
+        "ff_scale", _D["ff_scale"], "weight of y_ref in the feedforward target H* (feedforward only)", "1"
+    ),
+    _d.Param(
+        "ppf_ref",
+        _D["ppf_ref"],
+        "weight of the reference in the PPF input (feedforward only; 1: the PPF damps the error)",
+        "1",
+    ),
     *_d.feedforward_model_params(_D),
 ]
 
 #: the model name (the FMU's modelIdentifier) and its modelDescription description
-MODEL = 'PpfiController'
-DESCRIPTION = ("PPF-I baseline (paper Sec. 4.2): positive position feedback damping "
-                   "ppf_b0/(s^2 + ppf_a1 s + ppf_a0) (Tustin) plus integral tracking KI/s, on sensor "
-                   "volts; optional inverse Bouc-Wen feedforward.")
+MODEL = "PpfiController"
+DESCRIPTION = (
+    "PPF-I baseline (paper Sec. 4.2): positive position feedback damping "
+    "ppf_b0/(s^2 + ppf_a1 s + ppf_a0) (Tustin) plus integral tracking KI/s, on sensor "
+    "volts; optional inverse Bouc-Wen feedforward."
+)

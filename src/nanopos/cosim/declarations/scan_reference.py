@@ -18,21 +18,44 @@ _D = _ref.ScanReference.PARAM_DEFAULTS
 VARIABLES = [
     _d.Port("y_ref", "output", 0.0, "reference position", "um"),
     _d.Port("dy_ref", "output", 0.0, "reference velocity (slope of the segment starting here)", "um/s"),
-    _d.Param("waveform", _D["waveform"], f"waveform code: {_CODES}",
-                 check=_d.one_of(*WAVEFORMS.values()), kind="integer"),
-    _d.Param("frequency", _D["frequency"], "fundamental frequency (at most 1 MHz)", "Hz",
-                 _d.bounded(0.0, 1e6, lo_open=True)),
-    _d.Param("amplitude", _D["amplitude"], "half the peak-to-peak span (at most 1e6 um)", "um",
-                 _d.bounded(0.0, 1e6)),
-    _d.Param("offset", _D["offset"], "constant added to the waveform (|offset| <= 1e6 um)", "um",
-                 _d.bounded(-1e6, 1e6)),
-    _d.Param("phase", _D["phase"], "phase advance [rad] (|phase| <= 1e6)", "1",
-                 _d.bounded(-1e6, 1e6)),
-    _d.Param("steps", _D["steps"], "number of staircase levels", check=_d.at_least(2),
-                 kind="integer"),
-    _d.Param("corner_time", _D["corner_time"], "triangle only: corners rounded over this time "
-                 "(jerk-limited, acceleration a triangle; 0: sharp; <= 1/(2 frequency))", "s",
-                 _d.nonneg),
+    _d.Param(
+        "waveform",
+        _D["waveform"],
+        f"waveform code: {_CODES}",
+        check=_d.one_of(*WAVEFORMS.values()),
+        kind="integer",
+    ),
+    _d.Param(
+        "frequency",
+        _D["frequency"],
+        "fundamental frequency (at most 1 MHz)",
+        "Hz",
+        _d.bounded(0.0, 1e6, lo_open=True),
+    ),
+    _d.Param(
+        "amplitude",
+        _D["amplitude"],
+        "half the peak-to-peak span (at most 1e6 um)",
+        "um",
+        _d.bounded(0.0, 1e6),
+    ),
+    _d.Param(
+        "offset",
+        _D["offset"],
+        "constant added to the waveform (|offset| <= 1e6 um)",
+        "um",
+        _d.bounded(-1e6, 1e6),
+    ),
+    _d.Param("phase", _D["phase"], "phase advance [rad] (|phase| <= 1e6)", "1", _d.bounded(-1e6, 1e6)),
+    _d.Param("steps", _D["steps"], "number of staircase levels", check=_d.at_least(2), kind="integer"),
+    _d.Param(
+        "corner_time",
+        _D["corner_time"],
+        "triangle only: corners rounded over this time "
+        "(jerk-limited, acceleration a triangle; 0: sharp; <= 1/(2 frequency))",
+        "s",
+        _d.nonneg,
+    ),
 ]
 
 #: the declared constraints of the core (nanopos/physics/reference.py)
@@ -40,5 +63,5 @@ CONSTRAINTS = _ref.CONSTRAINTS
 PRESETS = None
 
 #: the model name (the FMU's modelIdentifier) and its modelDescription description
-MODEL = 'ScanReference'
+MODEL = "ScanReference"
 DESCRIPTION = "Scan reference for a nanopositioner axis: triangle, sine, raster staircase or ramp."
