@@ -38,6 +38,7 @@ from native_helpers import (
     native_fmu,
     python_fmu,
 )
+from san_build import build_sanitized
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[2]
@@ -815,31 +816,7 @@ def san_host(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     libs = {}
     for model in ("ScanReference", "PidController", "PpfiController", "PiezoAxis"):
-        d = tmp / model
-        with zipfile.ZipFile(native_fmu(model)) as z:
-            z.extractall(d)
-        so = d / f"{model}_san.so"
-        src = sorted((d / "sources").glob("*.c"))
-        r = subprocess.run(
-            [
-                "gcc",
-                "-std=c99",
-                "-O1",
-                *SAN,
-                "-fPIC",
-                "-shared",
-                "-I",
-                str(d / "sources"),
-                *map(str, src),
-                "-o",
-                str(so),
-                "-lm",
-            ],
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr
-        libs[model] = so
+        libs[model] = build_sanitized(native_fmu(model), tmp)  # its sources/ under ASan+UBSan
     return exe, libs
 
 

@@ -7,12 +7,12 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
-import zipfile
 from pathlib import Path
 
 import native_helpers as nh
 import numpy as np
 import pytest
+from san_build import build_sanitized
 
 from nanopos.cosim.fmi_host import FmuInstance
 
@@ -114,31 +114,8 @@ LOOP_VRS = [
 
 
 def _san_lib(model: str, tmp: Path) -> Path:
-    d = tmp / model
-    with zipfile.ZipFile(nh.native_fmu(model)) as z:
-        z.extractall(d)
-    so = d / f"{model}_san.so"
-    src = sorted((d / "sources").glob("*.c"))
-    r = subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-O1",
-            *SAN,
-            "-fPIC",
-            "-shared",
-            "-I",
-            str(d / "sources"),
-            *map(str, src),
-            "-o",
-            str(so),
-            "-lm",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
-    return so
+    """The model's native library from its FMU's sources/ under ASan+UBSan (san_build)."""
+    return build_sanitized(nh.native_fmu(model), tmp)
 
 
 @pytest.mark.parametrize("controller", ["PidController"])
