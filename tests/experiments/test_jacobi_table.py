@@ -5,7 +5,7 @@ tau = 0, nanopos.cosim.ssp.COUPLING_SETS), beside our Gauss-Seidel numbers.
   two cells under libcosim and ecos; every cell within 10 % of our Gauss-Seidel master,
   each importer equal to our own Jacobi master with tau = 0 to 1e-9 um, and its
   Gauss-Seidel numbers those of the committed tracking run (tests/data/metrics.json).
-  The whole table (16 cells x 2 importers, ~1.5 min) is the ``slow`` test.
+  The whole table (16 cells x 2 importers, ~1 min) is the ``slow`` tests, one per controller.
 * the report shows the file when it is in the results folder, says when its
   Gauss-Seidel numbers are not the folder's, survives a corrupt file, and runs no
   importer.
@@ -80,13 +80,27 @@ def test_jacobi_table_ci_cells(tmp_path):
 
 @pytest.mark.fmu
 @pytest.mark.slow
-def test_jacobi_table_whole(tmp_path):
+@pytest.mark.parametrize(
+    "controller", ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
+)
+def test_jacobi_table_whole(tmp_path, controller):
+    """The whole table, one controller's row (4 cells x 2 importers) per test, through the
+    script's command line (so that parallel test workers share the table)."""
     out = tmp_path / JACOBI_FILE
     mod = _script()
-    assert mod.main(["--out", str(out)]) == 0
+    assert mod.main(["--out", str(out), "--controllers", controller]) == 0
     data = json.loads(out.read_text())
-    assert len(data["cells"]) == 16
+    assert [(c["controller"], c["frequency"]) for c in data["cells"]] == [
+        (controller, f) for f in (25, 50, 100, 200)
+    ]
     _check(data)
+
+
+def test_jacobi_table_rows_cover_the_script_default():
+    """The four rows above are the script's whole default table."""
+    assert sorted(_script().CONTROLLERS) == sorted(
+        ["GfntsmcController", "LhosmcController", "PpfiController", "PidController"]
+    )
 
 
 # ---- the report -------------------------------------------------------------------------------
