@@ -1,4 +1,4 @@
-"""Workarounds of pythonfmu 0.7.0's binary, in one module: delete it (and its four uses
+"""Workarounds of pythonfmu 0.7.0's binary, in one module: delete it (and its five uses
 in :mod:`nanopos.cosim.slave`) when pythonfmu is fixed.
 
 * :class:`SlaveMeta` - the binary's ``findClass`` leaks a class object per
@@ -8,6 +8,9 @@ in :mod:`nanopos.cosim.slave`) when pythonfmu is fixed.
 * :func:`drop_leaked_path_entry` / :func:`keep_one_resources_entry` - the binary leaks
   the resource folder's string and puts it in front of ``sys.path`` at every
   fmi2Instantiate;
+* :func:`release_interpreter_state_first_at_exit` - the binary releases its global
+  interpreter state twice when the process exits (a heap corruption: exit 134 or 139
+  after a clean run, under any host on Linux);
 * the slave's ``declare`` must be called from the FMU class's own ``__init__`` (the
   binary crashes at the second fmi2Instantiate of a class that inherits the registering
   ``__init__``): a rule for the FMU scripts, nothing here.
@@ -18,6 +21,8 @@ in :mod:`nanopos.cosim.slave`) when pythonfmu is fixed.
 from __future__ import annotations
 
 import ctypes
+import glob
+import os
 import sys
 from abc import ABCMeta
 
@@ -129,3 +134,66 @@ def keep_one_resources_entry(resources) -> None:
     10,000 folders at each later import)."""
     if resources and sys.path[:1] == [resources] and resources in sys.path[1:]:
         drop_leaked_path_entry()
+
+
+#: the FMU binaries (dlopen handles) whose interpreter state is released at exit already,
+#: and the FMU folders looked at (a later fmi2Instantiate from one costs a set lookup)
+_RELEASED_AT_EXIT: set[int] = set()
+_ROOTS_DONE: set[str] = set()
+
+
+def release_interpreter_state_first_at_exit(resources) -> bool:
+    """Make the process exit of pythonfmu 0.7.0's binary release its interpreter state once.
+
+    The binary (``PySlaveInstance.cpp``) keeps a namespace-scope
+    ``std::shared_ptr<PyState> pyState``, whose C++ destructor is registered with
+    ``__cxa_atexit`` when the library is loaded, and has a destructor function
+    (``__attribute__((destructor)) onLibraryUnload``) that calls its exported
+    ``finalizePythonInterpreter()``, i.e. ``pyState = nullptr``.  The library defines
+    ``STB_GNU_UNIQUE`` symbols, so glibc never unloads it (a host's ``dlclose`` does
+    nothing): both run in ``exit()``, the static destructor first (``__run_exit_handlers``:
+    it frees the 128-byte block of the count and the PyState, after ``Py_Finalize`` in
+    the binary's thread when the binary initialised Python), then ``_dl_fini`` runs
+    ``onLibraryUnload``, whose assignment to the destroyed pointer decrements the count
+    in the freed block (valgrind: "Invalid read of size 4 at finalizePythonInterpreter,
+    8 bytes inside a block of size 128 free'd by __run_exit_handlers").  Whether that
+    write aborts depends on what the heap does with the block ("free(): corrupted
+    unsorted chunks" in libgfortran's exit handler, exit 134, or a second ~PyState on
+    freed memory), not on the FMU: every FMU makes the same write (valgrind shows it for
+    the reference too, whose heap happens to survive it).  docs/drop-in.md, "Process exit".
+
+    The cure from here: register the binary's own ``finalizePythonInterpreter`` with
+    ``__cxa_atexit`` at the first fmi2Instantiate.  Exit handlers run last registered
+    first, so it runs before the static destructor: ``pyState = nullptr`` on the live
+    pointer releases the state once (``Py_Finalize`` in the binary's thread, as before),
+    and the two later calls find an empty pointer and do nothing.  A C function pointer,
+    no Python runs at exit (``void f(void)`` where ``__cxa_atexit`` passes one pointer
+    argument: ignored under the x86-64 and AArch64 C calling conventions).  The handle taken here (``RTLD_NOLOAD``: only a binary the
+    host has loaded) is never closed, so the function stays mapped until the process
+    ends.  Once per binary; True when this call registered it.  Linux (glibc) only: the
+    binary's Windows ``DllMain`` runs before the DLL's static destructors."""
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    root = os.path.dirname(os.path.normpath(str(resources)))
+    if root in _ROOTS_DONE:
+        return False
+    for path in sorted(glob.glob(os.path.join(glob.escape(root), "binaries", "*", "*.so"))):
+        try:
+            lib = ctypes.CDLL(path, mode=os.RTLD_NOW | os.RTLD_NOLOAD)
+        except OSError:  # not the binary this process runs (another platform, not loaded)
+            continue
+        _ROOTS_DONE.add(root)
+        if lib._handle in _RELEASED_AT_EXIT:
+            return False
+        try:
+            finalize = lib["finalizePythonInterpreter"]
+            cxa_atexit = ctypes.CDLL(None)["__cxa_atexit"]
+        except AttributeError:  # another binary than pythonfmu 0.7.0's, or no glibc
+            return False
+        cxa_atexit.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+        cxa_atexit.restype = ctypes.c_int
+        if cxa_atexit(ctypes.cast(finalize, ctypes.c_void_p), None, None) != 0:
+            return False
+        _RELEASED_AT_EXIT.add(lib._handle)
+        return True
+    return False

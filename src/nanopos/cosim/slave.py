@@ -82,7 +82,11 @@ from .fmu_state import invalid_state as _invalid_state  # noqa: F401 - re-export
 from .fmu_state import shape as _shape  # noqa: F401 - re-exported
 from .pythonfmu_fixes import SlaveMeta as _SlaveMeta
 from .pythonfmu_fixes import drop_leaked_path_entry as _drop_leaked_path_entry  # noqa: F401
-from .pythonfmu_fixes import keep_alive_through_fatal, keep_one_resources_entry
+from .pythonfmu_fixes import (
+    keep_alive_through_fatal,
+    keep_one_resources_entry,
+    release_interpreter_state_first_at_exit,
+)
 
 _getattr = getattr
 _setattr = setattr
@@ -205,6 +209,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._state_check = None  # the finiteness check of that state (_finite_checker)
         self.core = None
         keep_one_resources_entry(kwargs.get("resources"))  # pythonfmu_fixes
+        release_interpreter_state_first_at_exit(kwargs.get("resources"))  # pythonfmu_fixes
 
     # ---- declarations --------------------------------------------------------
     def declare(self, variables, constraints=(), presets=None):

@@ -18,9 +18,9 @@
  *     Py* symbols undefined (no DT_NEEDED on libpython), they must already be global.
  *  2. PYTHONHOME = the base installation (stdlib), PYTHONPATH = site-packages with
  *     numpy and scipy (the FMU carries the nanopos sources in its resources).
- *  3. Keep the FMU libraries loaded (no dlclose), and leave with _exit() after the
- *     work: pythonfmu 0.7.0's binary destroys its global interpreter state twice in
- *     the exit handlers.
+ *  3. Nothing at exit: the host returns from main (every exit handler runs).  pythonfmu
+ *     0.7.0's binary releases its interpreter state twice there; the FMUs' slave base
+ *     makes the first release the only one (docs/drop-in.md, "Process exit").
  * Value references are looked up by name in modelDescription.xml, never hard-coded.
  */
 #include <dlfcn.h>
@@ -211,7 +211,7 @@ int main(int argc, char **argv) {
     Fmu *all[3] = {&ref, &ctrl, &plant};
     for (int i = 0; i < 3; i++) {
         all[i]->terminate(all[i]->c);
-        all[i]->free_instance(all[i]->c); /* no dlclose: the libraries stay loaded */
+        all[i]->free_instance(all[i]->c);
     }
-    _exit(0); /* 3. skip the exit handlers (pythonfmu 0.7.0 double free there) */
+    return 0; /* 3. exit(): every exit handler runs */
 }
