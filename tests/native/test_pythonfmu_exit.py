@@ -143,5 +143,6 @@ def test_the_release_is_registered_once_per_loaded_binary(fmu_dir, tmp_path):
             zf.extractall(other)  # the same binary, another file: not loaded here
         assert f.release_interpreter_state_first_at_exit(str(other / "resources")) is False
         assert f.release_interpreter_state_first_at_exit(None) is False
+        assert f.release_interpreter_state_first_at_exit("resources") is False  # not a path
     finally:
         s.freeInstance()

@@ -175,7 +175,7 @@ def release_interpreter_state_first_at_exit(resources) -> bool:
     if not sys.platform.startswith("linux") or not resources:
         return False
     root = os.path.dirname(os.path.normpath(str(resources)))
-    if root in _ROOTS_DONE:
+    if root in _ROOTS_DONE or not os.path.isabs(root):  # the binary passes a path
         return False
     for path in sorted(glob.glob(os.path.join(glob.escape(root), "binaries", "*", "*.so"))):
         try:
