@@ -67,7 +67,17 @@ def exit_host(tmp_path_factory, fmu_dir):
         with zipfile.ZipFile(fmu) as zf:
             zf.extractall(d)
         dirs[model] = d
+    for model, fmu in sorted(build_fmus.expected_native_fmus(fmu_dir).items()):
+        if fmu.exists():
+            d = tmp / "native" / model
+            with zipfile.ZipFile(fmu) as zf:
+                zf.extractall(d)
+            dirs[f"native/{model}"] = d
     return exe, lib, dirs
+
+
+def pythonfmu_models(exit_host):
+    return sorted(m for m in exit_host[2] if not m.startswith("native/"))
 
 
 def run(exit_host, model, order):
@@ -84,8 +94,9 @@ def run(exit_host, model, order):
 def test_every_pythonfmu_fmu_exits_cleanly_in_every_call_order(exit_host):
     """6 FMUs x 4 orders, two processes at a time; every failure is listed, not only the
     first."""
-    cases = [(m, o) for m in sorted(exit_host[2]) for o in ORDERS]
-    assert len(exit_host[2]) == 6  # the plant, the reference and the four controllers
+    models = pythonfmu_models(exit_host)
+    cases = [(m, o) for m in models for o in ORDERS]
+    assert len(models) == 6  # the plant, the reference and the four controllers
     with ThreadPoolExecutor(max_workers=2) as pool:
         outs = list(pool.map(lambda c: run(exit_host, *c), cases))
     bad = []
@@ -97,6 +108,37 @@ def test_every_pythonfmu_fmu_exits_cleanly_in_every_call_order(exit_host):
             bad.append(f"{model} {order}: exit {out.returncode}, lifecycle done: {done}: {tail}")
     print(f"\n{len(cases)} runs, {len(bad)} not clean")
     assert not bad, "\n".join(bad)
+
+
+def test_fmipp_terminate_then_destructor_native_answers_error(exit_host):
+    """FMI++'s FMUCoSimulation (FMI 2.0) ``terminate()`` terminates and frees the instance
+    and keeps the pointer; its destructor then terminates and frees it again.  The native
+    FMUs refuse the freed instance without reading it (fmi2Error) and the process ends
+    cleanly; every other order too."""
+    native = sorted(m for m in exit_host[2] if m.startswith("native/"))
+    if not native:
+        pytest.skip("no native FMUs built (no C compiler)")
+    bad = []
+    for model in native:
+        for order in (*ORDERS, "nofree-dlclose", "noterminate", "fmipp"):
+            out = run(exit_host, model, order)
+            crash = [line for line in out.stderr.splitlines() if CRASH.search(line)]
+            if out.returncode != 0 or "lifecycle done" not in out.stdout or crash:
+                bad.append(f"{model} {order}: exit {out.returncode}: {(crash or [''])[-1]}")
+            if order == "fmipp" and "freed instance: status 3" not in out.stdout:
+                bad.append(f"{model} fmipp: the second fmi2Terminate did not answer fmi2Error")
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="pythonfmu 0.7.0's fmi2Terminate reads the freed component (component->slave) "
+    "before any Python runs: a host that terminates a freed instance (FMI++ after an "
+    "explicit terminate()) gets a segmentation fault; docs/drop-in.md 'Process exit'",
+)
+def test_fmipp_terminate_then_destructor_pythonfmu(exit_host):
+    out = run(exit_host, "PidController", "fmipp")
+    assert out.returncode == 0, out.stderr[-300:]
 
 
 def test_the_host_reports_a_refused_call(exit_host):

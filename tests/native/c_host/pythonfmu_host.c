@@ -17,6 +17,11 @@
  *   atexit         fmi2Terminate, fmi2FreeInstance, then dlclose from an atexit handler
  *                  (an importer whose library cache is a static object, as FMI++'s)
  *   noterminate    fmi2FreeInstance without fmi2Terminate, dlclose, exit
+ *   fmipp          fmi2Terminate, fmi2FreeInstance, then both again on the freed instance,
+ *                  exit: FMI++'s FMUCoSimulation (v2) after an explicit terminate(), whose
+ *                  destructor terminates and frees the instance it has already freed (a
+ *                  host error: an FMU that reads the pointer crashes; the statuses of the
+ *                  second pair are printed, not checked)
  * N, H       number of steps and step size [s]
  *
  * Every status above fmi2Warning is reported and ends the host with status 3; a bad
@@ -153,7 +158,7 @@ int main(int argc, char **argv)
     long n_steps = strtol(argv[4], NULL, 10);
     double h = strtod(argv[5], NULL);
     static const char *orders[] = {"fmucheck", "keep", "nofree", "nofree-dlclose", "atexit",
-                                   "noterminate"};
+                                   "noterminate", "fmipp"};
     int known = 0;
     for (size_t i = 0; i < sizeof orders / sizeof orders[0]; i++) known |= strcmp(order, orders[i]) == 0;
     if (!known) die(2, "unknown ORDER", order);
@@ -197,6 +202,11 @@ int main(int argc, char **argv)
         strcmp(order, "noterminate") == 0)
         close_fmu_library();
     if (strcmp(order, "atexit") == 0) atexit(close_fmu_library);
+    if (strcmp(order, "fmipp") == 0) {
+        printf("second fmi2Terminate on the freed instance: status %d\n", (int)terminate(c));
+        fflush(stdout);
+        free_instance(c);
+    }
     printf("lifecycle done: %s, %ld steps, %zu outputs read per step\n", mid, n_steps, nv);
     fflush(stdout);
     return 0; /* exit(): every exit handler runs */
