@@ -103,20 +103,25 @@ def settling_time(t, e, t0, t1, band):
     return float(tt[out[-1] + 1] - t0)
 
 
+#: the settling bands the report gives (shares of the step): C5 is stated over all three
+SETTLE_BANDS = (0.01, 0.02, 0.05)
+
+
 def make_settling_report(folder, meta, summary: list) -> str:
     lines = list(summary)
+    bands = " / ".join(f"{100 * b:g} %" for b in SETTLE_BANDS)
     lines += [
         "## Settling times",
         "",
-        f"Time from each event until |e| = |y - y_ref| stays within {100 * SETTLE_BAND:g} % of "
-        "the step (inf: not inside by the next event); peak |e| after the event [um]. "
-        "`linear law` = GFNTSMC with alpha, phi2, phi3 = 1e-9 (fast-terminal and power terms "
-        "off, the same linear reaching gain phi1).",
+        f"Time from each event until |e| = |y - y_ref| stays within {bands} of the step (inf: not "
+        "inside by the next event); peak |e| after the event [um]. `linear law` = GFNTSMC with "
+        "alpha, phi2, phi3 = 1e-9 (fast-terminal and power terms off, the same linear reaching gain "
+        "phi1). The fastest controller per event and band is named below the table.",
         "",
-        "| plant | controller | " + " | ".join(w for _, w, _, _ in SETTLE_EVENTS) + " |",
+        "| plant | controller | " + " | ".join(f"{w} ({bands})" for _, w, _, _ in SETTLE_EVENTS) + " |",
         "|---|---|" + "---|" * len(SETTLE_EVENTS),
     ]
-    rows = []
+    rows, times = [], {}
     for c in meta["cases"]:
         name = NAMES.get(_model(c), _model(c)) + (" linear law" if c["group"] == "settle_linear" else "")
         if c.get("status") != "ok":
@@ -125,14 +130,29 @@ def make_settling_report(folder, meta, summary: list) -> str:
         res = read_csv(Path(folder) / c["csv"])
         t, e = res["time"], res["plant.y"] - res["ref.y_ref"]
         cells = []
-        for t0, _, step, t1 in SETTLE_EVENTS:
-            ts = settling_time(t, e, t0, t1, SETTLE_BAND * step)
+        for k, (t0, _, step, t1) in enumerate(SETTLE_EVENTS):
+            ts = []
+            for b in SETTLE_BANDS:
+                v = settling_time(t, e, t0, t1, b * step)
+                ts.append(v)
+                times.setdefault((_plant(c), k, b), []).append((v, name))
             w = (t >= t0) & (t < t1)
             pk = float(np.max(np.abs(e[w])))
-            cells.append(f"{'inf' if math.isinf(ts) else f'{1e3 * ts:.2f} ms'} (peak {pk:.3f})")
+            txt = " / ".join("inf" if math.isinf(v) else f"{1e3 * v:.2f}" for v in ts)
+            cells.append(f"{txt} ms (peak {pk:.3f})")
         rows.append((_plant(c), name, cells))
     for pl, name, cells in sorted(rows, key=lambda r: (PLANTS.index(r[0]) if r[0] in PLANTS else 9, r[1])):
         lines.append(f"| {pl} | {name} | " + " | ".join(cells) + " |")
+    if times:
+        lines += ["", "Fastest per event and band (ties within 0.05 ms named together):", ""]
+        for (pl, k, b), lst in sorted(times.items(), key=lambda kv: (str(kv[0][0]), kv[0][1], kv[0][2])):
+            fin = [v for v, _ in lst if math.isfinite(v)]
+            if not fin:
+                who = "none settles"
+            else:
+                best = min(fin)
+                who = ", ".join(n for v, n in lst if math.isfinite(v) and v <= best + 5e-5)
+            lines.append(f"* {pl}, {SETTLE_EVENTS[k][1]}, {100 * b:g} % band: {who}")
     return "\n".join(lines) + "\n"
 
 
@@ -369,6 +389,43 @@ def _tuning(meta):
             f"{s['wall_s']:.0f} |"
         )
     return lines + [""]
+
+
+def _seeds_dir(scenario_file):
+    """The ``[tuned] seeds_dir`` of the scenario file (a ``tune_seeds`` campaign), or None."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:
+        import tomli as tomllib
+    try:
+        d = tomllib.loads(Path(scenario_file).read_text()).get("tuned", {}).get("seeds_dir")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    return Path(scenario_file).parent / d if d else None
+
+
+def _seeds(meta):
+    """The spread over tuning seeds and held-out plants: the tables of the campaign named by
+    ``[tuned] seeds_dir`` (``python -m nanopos.experiments.tune_seeds``), when it is there."""
+    d = _seeds_dir(meta.get("file", ""))
+    if d is None:
+        return []
+    rep = d / "report.md"
+    head = [
+        "## Error bars: over tuning seeds and held-out plants",
+        "",
+        "The tables above are single runs (one design, one plant, one noise seed). The spread "
+        "that decides the verdicts is the campaign's: every controller tuned with several optimiser "
+        f"seeds and judged on held-out bench plants (`{d}`).",
+        "",
+    ]
+    if not rep.is_file():
+        return head + [f"(no `{rep}`: run `python -m nanopos.experiments.tune_seeds --out {d}`)", ""]
+    body = rep.read_text().splitlines()
+    out = []
+    for ln in body[1:]:  # its title is replaced by the heading above
+        out.append("#" + ln if ln.startswith("## ") else ln)
+    return head + out + [""]
 
 
 def _tracking(idx):
@@ -660,6 +717,7 @@ def make_fair_report(folder, meta, summary: list) -> str:
     lines += rob
     lines += _corners(idx)
     lines += _verdicts(idx, worst)
+    lines += _seeds(meta)
     lines += ["## Figures", ""]
     for png, what in (
         (

@@ -436,8 +436,14 @@ def _tuned(f, raw, base, path) -> tuple:
     t = raw.get("tuned")
     if t is None:
         return None, {}
-    if not isinstance(t, dict) or set(t) - {"dir", "component"} or "dir" not in t:
-        raise ScenarioError(f, "tuned", t, "must be a table with dir (and component, default ctrl)")
+    if not isinstance(t, dict) or set(t) - {"dir", "component", "seeds_dir"} or "dir" not in t:
+        raise ScenarioError(
+            f, "tuned", t, "must be a table with dir (and component, default ctrl; seeds_dir, optional)"
+        )
+    if "seeds_dir" in t and not isinstance(t["seeds_dir"], str):
+        raise ScenarioError(
+            f, "tuned.seeds_dir", t["seeds_dir"], "must be a folder name (a tune_seeds campaign)"
+        )
     comp = t.get("component", "ctrl")
     if comp not in base:
         raise ScenarioError(f, "tuned.component", comp, f"unknown component; components: {list(base)}")

@@ -142,6 +142,138 @@ def shipped_point(model: str) -> dict:
 SPACES = _spaces()
 
 
+# ---- the physical search boxes (issue 23 item 3) --------------------------------------
+#: loop gain of the sensor-volt baselines below the modes: d / sensor_gain [V/V]
+G0 = 3.2 / 5.0
+#: the first mode of the reference plant [Hz]
+F_MODE = 716.0
+#: the one range every controller's loop frequency ``f_c`` is searched over [Hz] (log)
+F_C = (20.0, 2000.0)
+#: every controller's physical coordinates: ``f_c`` (its loop frequency: the linear reaching
+#: slope of the SMCs, the integral crossover g0 KI / 2 pi of PID and PPF-I) over the same
+#: range :data:`F_C`, and its shape coordinates as ratios / dimensionless loop gains, each a
+#: decade either side of 1 or of a physically neutral value (see docs/fair.md, "Search boxes")
+PHYSICAL = {
+    "GfntsmcController": {
+        "f_c": (*F_C, True),  # phi1 = 2 pi f_c
+        "r_beta": (0.3, 30.0, True),  # surface corner 1/(2 pi beta) over f_c
+        "alpha": (0.02, 1.0, True),
+        "phi2_rel": (0.0005, 0.05, True),
+        "phi3_rel": (0.005, 0.5, True),
+        "kf_r": (0.003, 0.3, True),
+    },
+    "LhosmcController": {
+        "f_c": (*F_C, True),  # linear slope phi1 + k_sw / bl = 2 pi f_c
+        "r_beta": (0.3, 30.0, True),
+        "sw_share": (0.01, 0.9, True),  # share of that slope from the switching term
+        "bl": (0.1, 10.0, True),
+        "kf_r": (0.003, 0.3, True),
+    },
+    "PidController": {
+        "f_c": (*F_C, True),  # g0 KI = 2 pi f_c
+        "kp": (0.03, 3.0, True),  # g0 KP: the proportional loop gain
+        "kd_mode": (0.1, 10.0, True),  # derivative loop gain at the mode: g0 KD 2 pi F_MODE
+        "r_tau": (1.0, 100.0, True),  # derivative filter corner 1/(2 pi tau_d) over F_MODE
+    },
+    "PpfiController": {
+        "f_c": (*F_C, True),  # g0 KI = 2 pi f_c
+        "r_f": (0.3, 3.0, True),  # PPF filter frequency sqrt(a0) / 2 pi over the 716 Hz mode
+        "zeta_f": (0.1, 2.0, True),  # PPF filter damping a1 / (2 sqrt(a0))
+        "g_ppf": (0.1, 0.99, True),  # damping loop's DC gain g0 b0 / a0 (< 1: positive feedback)
+    },
+}
+
+
+def physical_params(model: str, x: dict) -> dict:
+    """A point of the physical box -> the controller's parameters (feedforward on)."""
+    w = _2PI * x["f_c"]
+    if model == "GfntsmcController":
+        return {
+            "beta": 1.0 / (w * x["r_beta"]),
+            "phi1": w,
+            "alpha": x["alpha"],
+            "phi2": x["phi2_rel"] * w,
+            "phi3": x["phi3_rel"] * w,
+            "kf_r": x["kf_r"],
+            "feedforward": True,
+        }
+    if model == "LhosmcController":
+        return {
+            "beta": 1.0 / (w * x["r_beta"]),
+            "phi1": w * (1.0 - x["sw_share"]),
+            "k_sw": w * x["sw_share"] * x["bl"],
+            "bl": x["bl"],
+            "kf_r": x["kf_r"],
+            "feedforward": True,
+        }
+    if model == "PidController":
+        w1 = _2PI * F_MODE
+        return {
+            "KP": x["kp"] / G0,
+            "KI": w / G0,
+            "KD": x["kd_mode"] / (G0 * w1),
+            "tau_d": 1.0 / (w1 * x["r_tau"]),
+            "feedforward": True,
+        }
+    if model == "PpfiController":
+        wf = _2PI * F_MODE * x["r_f"]
+        return {
+            "ppf_a0": wf * wf,
+            "ppf_a1": 2.0 * x["zeta_f"] * wf,
+            "ppf_b0": x["g_ppf"] * wf * wf / G0,
+            "KI": w / G0,
+            "feedforward": True,
+        }
+    raise ValueError(f"physical_params: model {model!r} not one of {', '.join(MODELS)}")
+
+
+def box_centre(space: dict) -> dict:
+    """The centre of a box: the geometric mean of each log range, the mean of a linear one."""
+    return {k: math.sqrt(lo * hi) if lg else 0.5 * (lo + hi) for k, (lo, hi, lg) in space.items()}
+
+
+def to_params(model: str, x: dict, space: str = "physical") -> dict:
+    """A search point of the named space (``physical`` or ``native``) -> controller parameters."""
+    if space == "physical":
+        return physical_params(model, x)
+    if space == "native":
+        return controller_params(model, x)
+    raise ValueError(f"search space {space!r}: allowed 'physical' or 'native'")
+
+
+def space_of(model: str, space: str = "physical") -> dict:
+    if space not in ("physical", "native"):
+        raise ValueError(f"search space {space!r}: allowed 'physical' or 'native'")
+    return (PHYSICAL if space == "physical" else SPACES)[model]
+
+
+def stable_share(model: str, space: str = "physical", n: int = 200, seed: int = 0, members: int = 0) -> dict:
+    """Share of ``n`` points drawn uniformly (log where the box is log) from the box whose
+    linear loop is stable on the nominal plant (``nominal``), and (``members`` > 0) the share
+    also stable on every member of the tuning ensemble ``ensemble(members, 0)`` (the tuner's
+    ``stable`` constraint before simulation)."""
+    rng = np.random.default_rng(seed)
+    sp = space_of(model, space)
+    plants = [member_axis(p) for p in ensemble(members, 0)] if members else []
+    nominal = every = 0
+    for _ in range(n):
+        x = {
+            k: float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if lg else rng.uniform(lo, hi))
+            for k, (lo, hi, lg) in sp.items()
+        }
+        core = make_core(model, **{**to_params(model, x, space), "feedforward": False})
+        from ..physics.linear import linear_axis
+
+        if max_abs_pole(core, linear_axis()) < 1.0:
+            nominal += 1
+            if all(max_abs_pole(core, ax, d=d) < 1.0 for ax, d in plants):
+                every += 1
+    out = {"model": model, "space": space, "n": n, "seed": seed, "nominal": nominal / n}
+    if members:
+        out.update(members=members, ensemble=every / n)
+    return out
+
+
 def tuning_cases(
     model: str, members: int, seed: int, freqs=TUNE_FREQS, corner_time: float = 0.0
 ) -> list[dict]:
@@ -194,8 +326,8 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
     }
 
 
-def _trial(model, x, cases, plants, pool):
-    params = controller_params(model, x)
+def _trial(model, x, cases, plants, pool, space="native"):
+    params = to_params(model, x, space)
     try:
         lin = loop_figures(model, params)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -230,17 +362,54 @@ def _trial(model, x, cases, plants, pool):
     return params, sc, len(runs)
 
 
-def tune(model: str, trials: int, members: int, seed: int, pool, log=print, corner_time: float = 0.0) -> dict:
-    """One controller's search (module doc); returns the summary written to the files."""
+#: the stopping rule, the same for every controller: after at least 2/3 of the budget, stop
+#: when the best feasible J improved by less than this share over the last third of the budget
+PLATEAU = 0.01
+
+
+def plateau_reached(best_js: list[float], budget: int, rel: float = PLATEAU) -> bool:
+    """The stopping rule on the running best feasible J (inf while none is feasible): at
+    least 2/3 of ``budget`` trials done, a feasible point already a third of the budget ago,
+    and the best J improved by less than ``rel`` since then."""
+    k, w = len(best_js), max(1, budget // 3)
+    if k < budget - w or k <= w:
+        return False
+    then, now = best_js[k - 1 - w], best_js[-1]
+    return math.isfinite(then) and now >= then * (1.0 - rel)
+
+
+def tune(
+    model: str,
+    trials: int,
+    members: int,
+    seed: int,
+    pool,
+    log=print,
+    corner_time: float = 0.0,
+    space: str = "native",
+    start: str = "shipped",
+    ensemble_seed: int | None = None,
+    stop_rule: bool = False,
+) -> dict:
+    """One controller's search (module doc); returns the summary written to the files.
+
+    ``space``: ``native`` (a decade either side of each shipped parameter, the committed
+    runs) or ``physical`` (:data:`PHYSICAL`); ``start``: ``shipped`` (trial 0 = the shipped
+    set) or ``centre`` (trial 0 = the box centre); ``ensemble_seed``: the tuning ensemble's
+    seed (default: ``seed``, as the committed runs); ``stop_rule``: stop early by
+    :func:`plateau_reached`."""
     import warnings
 
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=FutureWarning, module="optuna")
-    cases = tuning_cases(model, members, seed, corner_time=corner_time)
-    plants = ensemble(members, seed)
-    space = SPACES[model]
+    if start not in ("shipped", "centre"):
+        raise ValueError(f"start policy {start!r}: allowed 'shipped' or 'centre'")
+    es = seed if ensemble_seed is None else ensemble_seed
+    cases = tuning_cases(model, members, es, corner_time=corner_time)
+    plants = ensemble(members, es)
+    space_name, space = space, space_of(model, space)
 
     def constraints(trial):
         return trial.user_attrs["constraints"]
@@ -252,19 +421,32 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print, corn
         n_startup_trials=min(10, max(1, trials // 5)),
     )
     study = optuna.create_study(direction="minimize", sampler=sampler)
-    study.enqueue_trial(shipped_point(model))
-    history, n_runs = [], 0
+    if start == "shipped" and space_name == "native":
+        study.enqueue_trial(shipped_point(model))
+    elif start == "centre":
+        study.enqueue_trial(box_centre(space))
+    else:
+        raise ValueError("start policy 'shipped' is defined on the native space only")
+    history, n_runs, best_js, stopped = [], 0, [], None
     t0 = time.perf_counter()
     for k in range(trials):
         tr = study.ask()
         x = {n: tr.suggest_float(n, lo, hi, log=lg) for n, (lo, hi, lg) in space.items()}
-        params, sc, nr = _trial(model, x, cases, plants, pool)
+        params, sc, nr = _trial(model, x, cases, plants, pool, space_name)
         n_runs += nr
         cons = sc["constraints"]
         tr.set_user_attr("constraints", [cons[c] for c in sorted(cons)])
         study.tell(tr, min(sc["J"], 1e3))
         history.append({"trial": k, "x": x, "params": params, **sc})
         best = _best(history)
+        best_js.append(best["J"] if best else math.inf)
+        if stop_rule and plateau_reached(best_js, trials):
+            stopped = k + 1
+            if log:
+                log(
+                    f"{model}: stopped after {k + 1}/{trials} trials (best J moved < 1 % over the last third)"
+                )
+            break
         if log and (k % 10 == 0 or k == trials - 1):
             log(
                 f"{model} trial {k + 1}/{trials}: J = {sc['J']:.4g} um "
@@ -288,6 +470,11 @@ def tune(model: str, trials: int, members: int, seed: int, pool, log=print, corn
         "members": members,
         "seed": seed,
         "corner_time": corner_time,
+        "space": space_name,
+        "start": start,
+        "ensemble_seed": es,
+        "stopped_after": stopped,
+        "trials_run": len(history),
         "frequencies": list(TUNE_FREQS),
         "closed_loop_runs": n_runs,
         "wall_s": wall,

@@ -108,6 +108,8 @@ import math
 
 __all__ = [
     "BENCH_DEFAULTS",
+    "held_out_ensemble",
+    "shared_members",
     "BENCH",
     "PRESETS",
     "quantise",
@@ -278,4 +280,47 @@ def ensemble(n: int, seed: int = 0, base: dict | None = None) -> list[dict]:
                 m[name] = float(base[name] * (1.0 + rng.uniform(-s, s)))
         m["noise_seed"] = int(base.get("noise_seed", 0)) + k
         out.append(m)
+    return out
+
+
+#: the held-out ensembles' noise seeds start here (a tuning ensemble's are 1 .. n - 1)
+HELD_OUT_NOISE_BASE = 1_000_000
+#: the held-out ensembles' draws use this seed plus the caller's (a tuning ensemble's seed is
+#: a small integer)
+HELD_OUT_SEED_BASE = 1_000_003
+
+
+def held_out_ensemble(n: int, seed: int = 0, base: dict | None = None) -> list[dict]:
+    """``n`` bench plants disjoint from every tuning ensemble ``ensemble(k, s)`` with
+    ``0 <= s < HELD_OUT_SEED_BASE`` and ``k < HELD_OUT_NOISE_BASE``: drawn like
+    :func:`ensemble` from the seed ``HELD_OUT_SEED_BASE + seed``, without ``base`` itself
+    (a tuning ensemble's member 0), with noise seeds from :data:`HELD_OUT_NOISE_BASE` on.
+    :func:`shared_members` checks the disjointness of two lists."""
+    if n < 1:
+        raise ValueError(f"held_out_ensemble: n = {n}; allowed n >= 1")
+    out = ensemble(n + 1, HELD_OUT_SEED_BASE + seed, base)[1:]
+    noise0 = int((BENCH if base is None else base).get("noise_seed", 0))
+    for k, m in enumerate(out):
+        m["noise_seed"] = noise0 + HELD_OUT_NOISE_BASE + k
+    return out
+
+
+def shared_members(a: list[dict], b: list[dict]) -> list[str]:
+    """What two plant lists share: equal members, common noise seeds, and drawn
+    parameter values that occur in both (``[]``: disjoint)."""
+    out = []
+    key = [tuple(sorted(m.items())) for m in a]
+    for i, m in enumerate(b):
+        if tuple(sorted(m.items())) in key:
+            out.append(
+                f"member {i} of the second list equals member {key.index(tuple(sorted(m.items())))} of the first"
+            )
+    na, nb = {m.get("noise_seed") for m in a}, {m.get("noise_seed") for m in b}
+    out += [f"noise_seed {s}" for s in sorted(na & nb, key=str)]
+    for name in ENSEMBLE_SPREAD:
+        va = {m[name] for m in a if name in m}
+        vb = {m[name] for m in b if name in m}
+        base_v = BENCH.get(name)
+        common = (va & vb) - {base_v}
+        out += [f"{name} = {v!r}" for v in sorted(common)]
     return out
