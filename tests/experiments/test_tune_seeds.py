@@ -96,6 +96,12 @@ def test_verdicts_of_a_seed_rank_feasible_designs_and_skip_diverged_runs():
     )
     assert v["C1"][0] is False and "PID" in v["C1"][1]
     assert v["C2"][0] is True and v["C3"][0] is True and v["C4"][0] is True
+    # a PPF-I that diverged in every run is no data for C2 either; a GFNTSMC twice as bad fails it
+    ev2 = dict(ev, PpfiController=[dict(r, diverged=not r["ff"]) for r in p])
+    v2 = tune_seeds.verdicts_of_seed(ev2, {m: True for m in ev})
+    assert v2["C2"][0] is True and "diverged (excluded)" in v2["C2"][1]
+    ev2 = dict(ev, PpfiController=[dict(r, rms=0.15) for r in p])
+    assert tune_seeds.verdicts_of_seed(ev2, {m: True for m in ev})["C2"][0] is False
     # PID without a feasible design is not ranked: C1 holds
     v = tune_seeds.verdicts_of_seed(
         ev, {"GfntsmcController": True, "PpfiController": True, "PidController": False}

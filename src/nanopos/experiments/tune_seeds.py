@@ -208,6 +208,11 @@ def verdicts_of_seed(evals: dict, feasible: dict, tag: str = "held") -> dict:
                 pv = _med(evals[p], "rms", tag=tag, ff=ff, eps=0.0, frequency=f)
                 if tag == "tuning" and not ff:
                     continue
+                if pv != pv and any(
+                    r["diverged"] for r in evals[p] if _sel(r, tag, ff, f)
+                ):  # every PPF-I run diverged: no data (as in the fair report), not a failure
+                    parts.append(f"{f:g} Hz ff {'on' if ff else 'off'}: PPF-I diverged (excluded)")
+                    continue
                 r = gv / pv if pv == pv and pv else math.nan
                 good &= r < 0.5
                 parts.append(f"{f:g} Hz ff {'on' if ff else 'off'} {100 * r:.0f} %")
