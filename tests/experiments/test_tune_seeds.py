@@ -196,3 +196,42 @@ def test_the_fair_report_carries_the_campaigns_error_bars(tmp_path):
     f.write_text(f.read_text().replace('seeds_dir = "tuned_seeds_corners"', "seeds_dir = 3"))
     with pytest.raises(ScenarioError, match="tuned.seeds_dir = 3"):
         load_scenario(f)
+
+
+def test_settling_report_gives_the_three_bands_and_the_fastest(tmp_path):
+    import numpy as np
+
+    from nanopos.experiments import fair_report
+
+    t = np.arange(0, 0.3, 5e-5)
+
+    def csv(name, tau):
+        # |e| = 10 um exp(-t / tau) after t = 0 (y_ref = 10): inside a band b of the step from
+        # tau ln(1 / b) on
+        y_ref = np.full_like(t, 10.0)
+        y = y_ref - 10.0 * np.exp(-t / tau)
+        np.savetxt(
+            tmp_path / name, np.c_[t, y_ref, y], delimiter=",", header="time,ref.y_ref,plant.y", comments=""
+        )
+        return name
+
+    cases = [
+        {
+            "id": name,
+            "models": {"ctrl": model, "plant": "PiezoAxis"},
+            "params": {"ctrl": {}},
+            "status": "ok",
+            "group": group,
+            "vars": {"plant.param_set": "exact"},
+            "csv": csv(name + ".csv", tau),
+        }
+        for name, model, group, tau in (
+            ("g", "GfntsmcController", "settle", 1e-3),
+            ("lin", "GfntsmcController", "settle_linear", 0.5e-3),
+        )
+    ]
+    text = fair_report.make_settling_report(tmp_path, {"cases": cases}, [])
+    # 1 / 2 / 5 % of the step: tau ln(100), ln(50), ln(20), on the 50 us grid
+    row = next(ln for ln in text.splitlines() if ln.startswith("| exact | GFNTSMC |"))
+    assert "4.65 / 3.95 / 3.00 ms" in row
+    assert "* exact, initial error 10 um, 2 % band: GFNTSMC linear law" in text
