@@ -399,10 +399,12 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
         Js = [t["best"]["J"] for s, t in rows if t["best"]["feasible"]]
         hJ = []
         ratio = []
+        hJ_seed = {}
         for s, t in rows:
             ev = evals[(s, m)]
             p = {f: _pct95(ev, f) for f in _tune.TUNE_FREQS}
             jh = math.sqrt(p[50.0] * p[200.0])
+            hJ_seed[s] = jh
             if t["best"]["feasible"]:
                 hJ.append(jh)
                 ratio.append(jh / t["best"]["J"])
@@ -417,6 +419,7 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
             "J_per_seed": {s: t["best"]["J"] for s, t in rows},
             "feasible_per_seed": {s: t["best"]["feasible"] for s, t in rows},
             "J_held_out": spread(hJ),
+            "J_held_out_per_seed": hJ_seed,
             "held_over_tuning": spread(ratio),
             "stable_share": spread(stable),
             "trials_run": runs,
@@ -436,6 +439,34 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
             else "Every controller has a feasible design in at least one seed. "
         )
         + "A controller is ranked in a seed only with a feasible design there.",
+        "",
+        "Ranking by J per seed (feasible designs only; tuning plants / held-out plants):",
+        "",
+    ]
+    summary["ranking"] = {}
+    for s in seeds:
+        rk = {}
+        for key in ("J_per_seed", "J_held_out_per_seed"):
+            js = [
+                (summary["controllers"][m][key][s], m)
+                for m in models
+                if summary["controllers"][m]["feasible_per_seed"].get(s)
+                and s in summary["controllers"][m][key]
+            ]
+            rk[key] = [m for _, m in sorted(js)]
+        summary["ranking"][s] = rk
+        lines.append(
+            f"* seed {s}: "
+            + (" < ".join(NAMES[m] for m in rk["J_per_seed"]) or "none feasible")
+            + " / "
+            + (" < ".join(NAMES[m] for m in rk["J_held_out_per_seed"]) or "none feasible")
+        )
+    firsts = [summary["ranking"][s]["J_held_out_per_seed"][:1] for s in seeds]
+    lines += [
+        "",
+        "First place on the held-out plants: "
+        + ", ".join(f"{NAMES[m]} {sum(1 for f in firsts if f == [m])}/{len(seeds)}" for m in models)
+        + ".",
         "",
     ]
     if shares:
