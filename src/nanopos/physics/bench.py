@@ -306,8 +306,8 @@ def held_out_ensemble(n: int, seed: int = 0, base: dict | None = None) -> list[d
 
 
 def shared_members(a: list[dict], b: list[dict]) -> list[str]:
-    """What two plant lists share: equal members, common noise seeds, and drawn
-    parameter values that occur in both (``[]``: disjoint)."""
+    """What the plant lists ``a`` and ``b`` share: equal members, common noise seeds, and
+    drawn parameter values that occur in both (``[]``: disjoint)."""
     out = []
     key = [tuple(sorted(m.items())) for m in a]
     for i, m in enumerate(b):

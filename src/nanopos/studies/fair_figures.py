@@ -7,7 +7,7 @@
 * the bench plant (``physics.bench.BENCH``), 25-200 Hz, feedforward on: each tuned design
   against the feedforward alone (PID with zero gains), RMS and the change in per cent: where
   the feedback adds to the feedforward and where it does not;
-* the settling of ``scenarios/settling*.toml`` (10 um initial error, +1 um output disturbance
+* the settling of ``scenarios/settling.toml`` / ``scenarios/settling_corners.toml`` (10 um initial error, +1 um output disturbance
   step at 50 ms, -10 um reference step at 100 ms) on the core loop, over the 1 / 2 / 5 %
   bands (C5 is stated over all three): GFNTSMC, its linear law (alpha, phi2, phi3 = 1e-9)
   and LHOSMC, exact and bench plant.
