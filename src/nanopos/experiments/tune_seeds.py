@@ -603,6 +603,7 @@ def _pct95(rows, f):
 
 def _plots(out, summary, track, models):
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -637,6 +638,7 @@ def _plots(out, summary, track, models):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xticks(FREQS, [f"{f:g}" for f in FREQS])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("triangle frequency [Hz]")
     ax.set_ylabel("held-out RMS error [um]")
     ax.set_title("median, IQR (bars) and max (triangles) over seeds x plants")
