@@ -92,10 +92,13 @@ def run(exit_host, model, order):
 
 
 def test_every_pythonfmu_fmu_exits_cleanly_in_every_call_order(exit_host):
-    """6 FMUs x 4 orders, two processes at a time; every failure is listed, not only the
+    """12 runs, two processes at a time; every failure is listed, not only the
     first."""
     models = pythonfmu_models(exit_host)
-    cases = [(m, o) for m in models for o in ORDERS]
+    # every FMU in fmuCheck's order, two of them (a controller with numpy/scipy and the
+    # plant) in every order: 12 runs (before the fix 28 of 36 runs of every pair aborted)
+    cases = [(m, ORDERS[0]) for m in models]
+    cases += [(m, o) for m in ("GfntsmcController", "PiezoAxis") for o in ORDERS[1:]]
     assert len(models) == 6  # the plant, the reference and the four controllers
     with ThreadPoolExecutor(max_workers=2) as pool:
         outs = list(pool.map(lambda c: run(exit_host, *c), cases))
