@@ -54,11 +54,13 @@ __all__ = [
     "AUTHOR",
     "LICENSE",
     "VERSION",
+    "FEEDFORWARD_CHECKS",
     "controller_ports",
     "feedforward_model_params",
     "params_from_specs",
     "param_error",
     "check_values",
+    "integer_value",
     "first_violation",
     "constraint_error",
 ]
@@ -243,16 +245,27 @@ def controller_ports(dy_ref_use: str) -> list:
     ]
 
 
+#: the checks of the feedforward's parameters (every core with a feedforward model applies them)
+FEEDFORWARD_CHECKS = {"sensor_gain": positive, "d": positive, "a1": nonneg, "u_max": positive}
+
+
 def feedforward_model_params(d: dict) -> list:
     """The sensor gain, nominal Bouc-Wen model and clamp of the feedforward
-    (defaults from the core's ``PARAM_DEFAULTS`` ``d``)."""
+    (defaults from the core's ``PARAM_DEFAULTS`` ``d``; checks :data:`FEEDFORWARD_CHECKS`)."""
+    c = FEEDFORWARD_CHECKS
     return [
-        Param("sensor_gain", d["sensor_gain"], "sensor sensitivity (y_ref [um] -> volts)", "um/V", positive),
-        Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", positive),
-        Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", nonneg),
+        Param(
+            "sensor_gain",
+            d["sensor_gain"],
+            "sensor sensitivity (y_ref [um] -> volts)",
+            "um/V",
+            c["sensor_gain"],
+        ),
+        Param("d", d["d"], "nominal Bouc-Wen d of the feedforward model", "um/V", c["d"]),
+        Param("a1", d["a1"], "nominal Bouc-Wen alpha_1 of the feedforward model", "um/V", c["a1"]),
         Param("a2", d["a2"], "nominal Bouc-Wen alpha_2 of the feedforward model", "1/V"),
         Param("a3", d["a3"], "nominal Bouc-Wen alpha_3 of the feedforward model", "1/V"),
-        Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V", positive),
+        Param("u_max", d["u_max"], "amplifier clamp followed by the feedforward model", "V", c["u_max"]),
     ]
 
 
@@ -301,6 +314,18 @@ def check_values(checks: dict, values: dict) -> None:
             continue
         if msg:
             raise ValueError(f"parameter {name} = {v!r}: {msg}")
+
+
+def integer_value(name: str, v) -> int:
+    """``int(v)`` for a parameter of kind integer given as any number with an integer value,
+    else a ValueError in the words of :func:`param_error` (the cores' use)."""
+    try:
+        ok = not isinstance(v, bool) and float(v).is_integer()
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"parameter {name} = {v!r} is not an integer")
+    return int(v)
 
 
 # ---- checks of several parameters together -------------------------------------------------

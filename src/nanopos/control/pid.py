@@ -38,11 +38,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import declare as _d
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
 from .stepsize import DESIGN_STEP, MIN_SAMPLE_FRACTION, STEP_RTOL, StepSnap
 
-__all__ = ["Pid"]
+__all__ = ["Pid", "PARAM_CHECKS"]
+
+#: the check of each parameter (nanopos.declare; PidController.fmu declares these, both FMU
+#: kinds apply them where a value is set and this core at construction, in the same words)
+PARAM_CHECKS = {
+    "KP": _d.nonneg,
+    "KI": _d.nonneg,
+    "KD": _d.nonneg,
+    "tau_d": _d.nonneg,
+    **_d.FEEDFORWARD_CHECKS,
+}
 
 
 class Pid:
@@ -85,6 +96,7 @@ class Pid:
     def from_params(cls, **kw) -> "Pid":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("Pid", cls.PARAM_DEFAULTS, kw)
+        _d.check_values(PARAM_CHECKS, p)  # before the Bouc-Wen model is built: the declared words
         return cls(
             KP=p["KP"],
             KI=p["KI"],
@@ -109,15 +121,14 @@ class Pid:
         bouc_wen: BoucWenParams | None = None,
         u_max: float = 10.0,
     ):
-        self.KP = finite("KP", KP, 0.0)
-        self.KI = finite("KI", KI, 0.0)
-        self.KD = finite("KD", KD, 0.0)
-        self.tau_d = finite("tau_d", tau_d, 0.0)
-        self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
-        u_max = finite("u_max", u_max, 0.0, lo_strict=True)
-        self.ff = FeedforwardPart(
-            feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bouc_wen or BoucWenParams(), u_max
-        )
+        bw = bouc_wen or BoucWenParams()
+        given = dict(KP=KP, KI=KI, KD=KD, tau_d=tau_d, sensor_gain=sensor_gain, u_max=u_max)
+        _d.check_values(PARAM_CHECKS, {**given, "d": bw.d, "a1": bw.a1})
+        self.KP, self.KI, self.KD = finite("KP", KP), finite("KI", KI), finite("KD", KD)
+        self.tau_d = finite("tau_d", tau_d)
+        self.sensor_gain = finite("sensor_gain", sensor_gain)
+        u_max = finite("u_max", u_max)
+        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bw, u_max)
         self.h_design = DESIGN_STEP
         self.step_rtol = STEP_RTOL
         self._snap = StepSnap(DESIGN_STEP)  # ulp-level step differences: the known step

@@ -51,11 +51,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import declare as _d
 from ..physics.hysteresis import BoucWenParams
 from ._baseline import BW_DEFAULTS, FeedforwardPart, finite, merge_params
 from .stepsize import DESIGN_STEP, MIN_SAMPLE_FRACTION, STEP_RTOL, StepSnap
 
-__all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE"]
+__all__ = ["PpfI", "tustin_ppf", "PPF_FF_SCALE", "PARAM_CHECKS"]
+
+#: the check of each parameter (nanopos.declare; PpfiController.fmu declares these, both FMU
+#: kinds apply them where a value is set and this core at construction, in the same words);
+#: ppf_a1, ppf_a0 > 0: a stable filter
+PARAM_CHECKS = {
+    "ppf_b0": _d.nonneg,
+    "ppf_a1": _d.positive,
+    "ppf_a0": _d.positive,
+    "KI": _d.nonneg,
+    **_d.FEEDFORWARD_CHECKS,
+}
 
 PPF_B0, PPF_A1, PPF_A0 = 6.320e7, 11740.0, 4.855e7
 #: 1 - (d/sensor_gain)*C_PPF(0) for the published numbers: the DC drive the PPF loop does not supply
@@ -115,6 +127,7 @@ class PpfI:
     def from_params(cls, **kw) -> "PpfI":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("PpfI", cls.PARAM_DEFAULTS, kw)
+        _d.check_values(PARAM_CHECKS, p)  # before the Bouc-Wen model is built: the declared words
         return cls(
             ppf_b0=p["ppf_b0"],
             ppf_a1=p["ppf_a1"],
@@ -141,15 +154,14 @@ class PpfI:
         bouc_wen: BoucWenParams | None = None,
         u_max: float = 10.0,
     ):
-        self.ppf_b0 = finite("ppf_b0", ppf_b0, 0.0)
-        self.ppf_a1 = finite("ppf_a1", ppf_a1, 0.0, lo_strict=True)  # a stable filter
-        self.ppf_a0 = finite("ppf_a0", ppf_a0, 0.0, lo_strict=True)
-        self.KI = finite("KI", KI, 0.0)
-        self.sensor_gain = finite("sensor_gain", sensor_gain, 0.0, lo_strict=True)
-        u_max = finite("u_max", u_max, 0.0, lo_strict=True)
-        self.ff = FeedforwardPart(
-            feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bouc_wen or BoucWenParams(), u_max
-        )
+        bw = bouc_wen or BoucWenParams()
+        given = dict(ppf_b0=ppf_b0, ppf_a1=ppf_a1, ppf_a0=ppf_a0, KI=KI, sensor_gain=sensor_gain, u_max=u_max)
+        _d.check_values(PARAM_CHECKS, {**given, "d": bw.d, "a1": bw.a1})
+        self.ppf_b0, self.ppf_a1 = finite("ppf_b0", ppf_b0), finite("ppf_a1", ppf_a1)
+        self.ppf_a0, self.KI = finite("ppf_a0", ppf_a0), finite("KI", KI)
+        self.sensor_gain = finite("sensor_gain", sensor_gain)
+        u_max = finite("u_max", u_max)
+        self.ff = FeedforwardPart(feedforward, finite("ff_scale", ff_scale), self.sensor_gain, bw, u_max)
         # the PPF's reference weight acts only with the feedforward on (published law otherwise)
         self.ppf_ref = finite("ppf_ref", ppf_ref)
         self._w_ref = self.ppf_ref if self.ff.enabled else 0.0

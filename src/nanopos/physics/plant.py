@@ -20,22 +20,87 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import declare as _d
 from . import bench as _bench
 from .hysteresis import BoucWen, BoucWenParams
 from .linear import REFERENCE_DELAY, REFERENCE_MODES, LinearAxis, Mode, linear_axis
 from .params import BW_DEFAULTS, merge_params
 
-__all__ = ["PlantParams", "PiezoAxisPlant"]
+__all__ = ["PlantParams", "PiezoAxisPlant", "PARAM_CHECKS", "CONSTRAINTS", "H_BOUND"]
 
 SENSOR_GAIN = 5.0  # um/V (the paper's "5 mm/V" can only mean 5 um/V)
 U_MAX = 10.0  # V, amplifier input range (200 V stack, amplifier gain 20)
 
 
-def _finite(name: str, v: float) -> float:
-    v = float(v)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} is not finite")
-    return v
+_b = _d.bounded
+_BITS = _d.in_range(0, 32)  # 0 = off, else the converter's resolution in bits
+#: the largest bound of |h|, a1/(a2 + a3), that the Bouc-Wen constraint accepts [um]
+H_BOUND = 1e6
+#: the check of each parameter under its flat name (nanopos.declare; PiezoAxis.fmu declares
+#: these, both FMU kinds apply them where a value is set and this core at construction, in the
+#: same words).  Finite ranges, chosen so that no valid parameter set overflows the model.
+PARAM_CHECKS = {
+    "eps": _b(-1.0, 1e3, lo_open=True),
+    "noise_std": _b(0.0, 1e3),
+    "noise_seed": _d.at_least(0),
+    "tau": _d.zero_or_in_range(1e-9, 1e-2),
+    **{f"f{i}": _b(0.0, 1e7, lo_open=True) for i in range(1, len(REFERENCE_MODES) + 1)},
+    **{f"zeta{i}": _b(0.0, 1e2, lo_open=True) for i in range(1, len(REFERENCE_MODES) + 1)},
+    **{f"g{i}": _b(-1e3, 1e3) for i in range(1, len(REFERENCE_MODES) + 1)},
+    "d": _b(0.0, 1e3, lo_open=True),
+    "a1": _b(0.0, 1e3),
+    "a2": _b(-1e3, 1e3),
+    "a3": _b(-1e3, 1e3),
+    "sensor_gain": _b(1e-6, 1e6),
+    "u_max": _b(0.0, 1e4, lo_open=True),
+    # the bench effects (physics/bench.py B1-B7); every default is "off"
+    "dac_bits": _BITS,
+    "adc_bits": _BITS,
+    "adc_range": _d.positive,
+    "amp_gain": _d.positive,
+    **{
+        k: _d.nonneg
+        for k in ("amp_bw", "amp_slew", "amp_i_max", "c_stack", "creep_gain", "creep_tau", "sensor_bw")
+    },
+    "gain_error": _d.greater(-1.0),
+    "noise_density": _d.nonneg,
+}
+#: the parameters of kind integer (the others are reals, ``hysteresis`` a boolean)
+INTEGER_PARAMS = ("noise_seed", "dac_bits", "adc_bits")
+
+#: The Bouc-Wen coefficients together.  Per unit of input travel v, dh/dv = s*a1 - k*h
+#: with k = a2 + a3 while the input drives h away from 0 and k = a2 - a3 while it drives h
+#: toward 0 (s = the sign of the move).  With a2 + a3 > 0 (the model's own check, in its own
+#: words: without it these do not apply) and a3 <= a2 both regions contract or hold |h|:
+#: |h| <= a1/(a2 + a3) whatever the input, and that bound must be <= H_BOUND.  With a3 > a2,
+#: |h| grows like exp((a3 - a2) v) on the way back to 0 and overflows.  This core applies
+#: them at construction, both FMU kinds at fmi2ExitInitializationMode (the native twin:
+#: generated model_constraints).
+CONSTRAINTS = [
+    _d.Constraint(
+        "a3 <= a2",
+        "parameter a3 = {a3} must be <= a2 = {a2} (Bouc-Wen: else |h| grows "
+        "exponentially on every move back toward 0 and overflows)",
+        when="a2 + a3 > 0",
+    ),
+    _d.Constraint(
+        f"a1 <= {H_BOUND!r} * (a2 + a3)",
+        "parameter a1 = {a1}: a1/(a2 + a3) = {a1 / (a2 + a3)} um (the bound of |h|) must be "
+        f"<= {H_BOUND!r} um",
+        when="a2 + a3 > 0",
+    ),
+]
+
+
+def check_flat(p: dict) -> None:
+    """Raise ValueError, in the declared words, for the first parameter of the flat set ``p``
+    (names of :attr:`PiezoAxisPlant.PARAM_DEFAULTS`) that :data:`PARAM_CHECKS`, its kind or
+    :data:`CONSTRAINTS` refuse."""
+    _d.check_values(PARAM_CHECKS, p)
+    for k in INTEGER_PARAMS:
+        if k in p:
+            _d.integer_value(k, p[k])
+    _d.constraint_error(CONSTRAINTS, p)
 
 
 @dataclass(frozen=True)
@@ -65,42 +130,31 @@ class PlantParams:
     bench: dict = field(default_factory=lambda: dict(_bench.BENCH_DEFAULTS))
 
     def __post_init__(self):
-        _finite("tau", self.tau)
-        _finite("eps", self.eps)
-        if _finite("sensor_gain", self.sensor_gain) <= 0.0:
-            raise ValueError(f"sensor_gain = {self.sensor_gain!r} um/V must be > 0")
-        if _finite("u_max", self.u_max) <= 0.0:
-            raise ValueError(f"u_max = {self.u_max!r} V must be > 0")
-        if _finite("noise_std", self.noise_std) < 0.0:
-            raise ValueError(f"noise_std = {self.noise_std!r} V must be >= 0")
-        if int(self.noise_seed) != self.noise_seed or self.noise_seed < 0:
-            raise ValueError(f"noise_seed = {self.noise_seed!r} must be an integer >= 0")
         b = {**_bench.BENCH_DEFAULTS, **self.bench}
         unknown = set(b) - set(_bench.BENCH_DEFAULTS)
         if unknown:
             raise ValueError(f"unknown bench parameter(s) {sorted(unknown)}")
-        for k in ("dac_bits", "adc_bits"):
-            v = b[k]
-            if int(v) != v or not 0 <= v <= 32:
-                raise ValueError(f"{k} = {v!r} must be an integer in [0, 32] (0: off)")
-        for k in ("adc_range", "amp_gain"):
-            if _finite(k, b[k]) <= 0.0:
-                raise ValueError(f"{k} = {b[k]!r} must be > 0")
-        for k in (
-            "amp_bw",
-            "amp_slew",
-            "amp_i_max",
-            "c_stack",
-            "creep_gain",
-            "creep_tau",
-            "sensor_bw",
-            "noise_density",
-        ):
-            if _finite(k, b[k]) < 0.0:
-                raise ValueError(f"{k} = {b[k]!r} must be >= 0 (0: off)")
-        if _finite("gain_error", b["gain_error"]) <= -1.0:
-            raise ValueError(f"gain_error = {b['gain_error']!r} must be > -1")
+        check_flat({**self.flat(), **b})
         object.__setattr__(self, "bench", b)
+
+    def flat(self) -> dict:
+        """The parameters under their flat FMU names (without the bench effects)."""
+        bw = self.bouc_wen
+        out = {
+            "eps": self.eps,
+            "noise_std": self.noise_std,
+            "noise_seed": self.noise_seed,
+            "tau": self.tau,
+            "d": bw.d,
+            "a1": bw.a1,
+            "a2": bw.a2,
+            "a3": bw.a3,
+            "sensor_gain": self.sensor_gain,
+            "u_max": self.u_max,
+        }
+        for i, m in enumerate(self.modes, start=1):
+            out.update({f"f{i}": m.f_hz, f"zeta{i}": m.zeta, f"g{i}": m.gain})
+        return out
 
     def with_first_mode(self, df_rel: float = 0.0, dzeta_rel: float = 0.0) -> "PlantParams":
         """Copy with the first mode's frequency and damping scaled by ``1 + df_rel`` and
@@ -135,6 +189,7 @@ class PiezoAxisPlant:
     def from_params(cls, **kw) -> "PiezoAxisPlant":
         """Build from flat FMU-style parameters ``kw`` (names of ``PARAM_DEFAULTS``)."""
         p = merge_params("plant", cls.PARAM_DEFAULTS, kw)
+        check_flat(p)  # before the modes and the Bouc-Wen model are built: the declared words
         n = len(REFERENCE_MODES)
         modes = tuple(Mode(p[f"f{i}"], p[f"zeta{i}"], p[f"g{i}"]) for i in range(1, n + 1))
         return cls(

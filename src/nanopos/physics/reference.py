@@ -48,12 +48,24 @@ from __future__ import annotations
 import math
 
 from .. import declare as _d
-from .params import merge_params
+from .params import finite, merge_params
 
-__all__ = ["ScanReference", "WAVEFORMS"]
+__all__ = ["ScanReference", "WAVEFORMS", "PARAM_CHECKS", "CONSTRAINTS"]
 
 #: waveform name -> integer code of the FMU parameter ``waveform``
 WAVEFORMS = {"triangle": 0, "sine": 1, "staircase": 2, "ramp": 3}
+#: the check of each parameter (nanopos.declare; ScanReference.fmu declares these, both FMU
+#: kinds apply them where a value is set and this core at construction, in the same words).
+#: Finite ranges: no valid set overflows (dy_ref = 4 amplitude frequency <= 4e12 um/s).
+PARAM_CHECKS = {
+    "waveform": _d.one_of(*WAVEFORMS.values()),
+    "frequency": _d.bounded(0.0, 1e6, lo_open=True),
+    "amplitude": _d.bounded(0.0, 1e6),
+    "offset": _d.bounded(-1e6, 1e6),
+    "phase": _d.bounded(-1e6, 1e6),
+    "steps": _d.at_least(2),
+    "corner_time": _d.nonneg,
+}
 #: the parameters together (nanopos.declare; this core and both FMU kinds apply them)
 CONSTRAINTS = [
     _d.Constraint(
@@ -66,13 +78,6 @@ CONSTRAINTS = [
 _SNAP = 1e-9  # cycles: far above rounding of f*t (1e-12 at 1e4 cycles), far below one sample
 
 
-def _check(name, value, ok, what):
-    v = float(value)
-    if not (math.isfinite(v) and ok(v)):
-        raise ValueError(f"{name} = {value!r} {what}")
-    return v
-
-
 class ScanReference:
     """A periodic scan reference ``y_ref(t)`` [um] and its slope ``dy_ref(t)`` [um/s].
 
@@ -81,13 +86,13 @@ class ScanReference:
     waveform : int or str
         0 / "triangle", 1 / "sine", 2 / "staircase", 3 / "ramp".
     frequency : float
-        Fundamental frequency [Hz], > 0.
+        Fundamental frequency [Hz], in (0, 1e6].
     amplitude : float
-        Half the peak-to-peak span [um], >= 0.
+        Half the peak-to-peak span [um], in [0, 1e6].
     offset : float
-        Added constant [um].
+        Added constant [um], in [-1e6, 1e6].
     phase : float
-        Phase [rad]: the waveform is advanced by ``phase/(2 pi)`` cycles.
+        Phase [rad], in [-1e6, 1e6]: the waveform is advanced by ``phase/(2 pi)`` cycles.
     steps : int
         Number of levels of the staircase (>= 2).
     t0 : float
@@ -125,22 +130,28 @@ class ScanReference:
     ):
         if isinstance(waveform, str):
             if waveform not in WAVEFORMS:
-                raise ValueError(f"waveform = {waveform!r} must be one of {sorted(WAVEFORMS)}")
+                names, codes = tuple(WAVEFORMS), tuple(WAVEFORMS.values())
+                raise ValueError(
+                    f"parameter waveform = {waveform!r}: must be one of {names} or a code of {codes}"
+                )
             waveform = WAVEFORMS[waveform]
-        if waveform not in WAVEFORMS.values() or int(waveform) != waveform:
-            raise ValueError(
-                f"waveform = {waveform!r} must be one of "
-                + ", ".join(f"{v} ({k})" for k, v in WAVEFORMS.items())
-            )
-        self.waveform = int(waveform)
-        self.frequency = _check("frequency", frequency, lambda v: v > 0, "Hz must be finite and > 0")
-        self.amplitude = _check("amplitude", amplitude, lambda v: v >= 0, "um must be finite and >= 0")
-        self.offset = _check("offset", offset, lambda v: True, "um must be finite")
-        self.phase = _check("phase", phase, lambda v: True, "rad must be finite")
-        if int(steps) != steps or steps < 2:
-            raise ValueError(f"steps = {steps!r} must be an integer >= 2")
-        self.steps = int(steps)
-        self.corner_time = _check("corner_time", corner_time, lambda v: v >= 0, "s must be finite and >= 0")
+        given = dict(
+            waveform=waveform,
+            frequency=frequency,
+            amplitude=amplitude,
+            offset=offset,
+            phase=phase,
+            steps=steps,
+            corner_time=corner_time,
+        )
+        _d.check_values(PARAM_CHECKS, given)
+        self.waveform = _d.integer_value("waveform", waveform)
+        self.frequency = finite("frequency", frequency)
+        self.amplitude = finite("amplitude", amplitude)
+        self.offset = finite("offset", offset)
+        self.phase = finite("phase", phase)
+        self.steps = _d.integer_value("steps", steps)
+        self.corner_time = finite("corner_time", corner_time)
         _d.constraint_error(CONSTRAINTS, {"corner_time": self.corner_time, "frequency": self.frequency})
         self._phase_cycles = self.phase / (2.0 * math.pi)
         self.reset(t0)

@@ -11,18 +11,21 @@ from ... import declare as _d
 from ...control import pid as _core
 
 _D = _core.Pid.PARAM_DEFAULTS
+#: the declared checks of the core (nanopos/control/pid.py), which the core applies itself
+CHECKS = _core.PARAM_CHECKS
+_C = CHECKS
 #: the ports and parameters, in value-reference order (the native twin is generated from them)
 VARIABLES = [
     *_d.controller_ports("not used by the PID"),
-    _d.Param("KP", _D["KP"], "proportional gain", "V/V", _d.nonneg),
-    _d.Param("KI", _D["KI"], "integral gain (backward difference)", "1/s", _d.nonneg),
-    _d.Param("KD", _D["KD"], "derivative gain (backward difference)", "s", _d.nonneg),
+    _d.Param("KP", _D["KP"], "proportional gain", "V/V", _C["KP"]),
+    _d.Param("KI", _D["KI"], "integral gain (backward difference)", "1/s", _C["KI"]),
+    _d.Param("KD", _D["KD"], "derivative gain (backward difference)", "s", _C["KD"]),
     _d.Param(
         "tau_d",
         _D["tau_d"],
         "derivative filter time constant, KD*s/(tau_d*s + 1); 0 = unfiltered, as published",
         "s",
-        _d.nonneg,
+        _C["tau_d"],
     ),
     _d.Param(
         "feedforward",

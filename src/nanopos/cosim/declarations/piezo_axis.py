@@ -11,19 +11,22 @@ from ... import declare as _d
 from ...physics import bench as _bench
 from ...physics import hysteresis as _hyst
 from ...physics import linear as _linear
+from ...physics import plant as _plant
 
-_b = _d.bounded
-#: the largest bound of |h|, a1/(a2 + a3), that the Bouc-Wen constraint accepts [um]
-H_BOUND = 1e6
+#: the declared checks and constraints of the core (nanopos/physics/plant.py), which the core
+#: applies itself
+CHECKS = _C = _plant.PARAM_CHECKS
+CONSTRAINTS = _plant.CONSTRAINTS
+H_BOUND = _plant.H_BOUND
 
 
 def _modes() -> list:
     out = []
     for i, m in enumerate(_linear.REFERENCE_MODES, start=1):
         out += [
-            _d.Param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", _b(0.0, 1e7, lo_open=True)),
-            _d.Param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", _b(0.0, 1e2, lo_open=True)),
-            _d.Param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1", _b(-1e3, 1e3)),
+            _d.Param(f"f{i}", m.f_hz, f"mode {i} natural frequency", "Hz", _C[f"f{i}"]),
+            _d.Param(f"zeta{i}", m.zeta, f"mode {i} damping ratio", "1", _C[f"zeta{i}"]),
+            _d.Param(f"g{i}", m.gain, f"mode {i} share of the DC gain", "1", _C[f"g{i}"]),
         ]
     return out
 
@@ -31,50 +34,65 @@ def _modes() -> list:
 def _bench_params() -> list:
     """The bench effects (physics/bench.py B1-B7); every default is "off"."""
     d = _bench.BENCH_DEFAULTS
-    bits = _d.in_range(0, 32)  # 0 = off, else the converter's resolution in bits
     return [
         _d.Param(
-            "dac_bits", d["dac_bits"], "DAC resolution over +/-u_max (0: ideal)", check=bits, kind="integer"
+            "dac_bits",
+            d["dac_bits"],
+            "DAC resolution over +/-u_max (0: ideal)",
+            check=_C["dac_bits"],
+            kind="integer",
         ),
         _d.Param(
             "adc_bits",
             d["adc_bits"],
             "ADC resolution over +/-adc_range (0: ideal)",
-            check=bits,
+            check=_C["adc_bits"],
             kind="integer",
         ),
-        _d.Param("adc_range", d["adc_range"], "ADC input range (+/-)", "V", _d.positive),
+        _d.Param("adc_range", d["adc_range"], "ADC input range (+/-)", "V", _C["adc_range"]),
         _d.Param(
-            "amp_gain", d["amp_gain"], "amplifier voltage gain (stack V per input V)", "V/V", _d.positive
+            "amp_gain", d["amp_gain"], "amplifier voltage gain (stack V per input V)", "V/V", _C["amp_gain"]
         ),
         _d.Param(
-            "amp_bw", d["amp_bw"], "amplifier small-signal bandwidth, first order (0: ideal)", "Hz", _d.nonneg
+            "amp_bw",
+            d["amp_bw"],
+            "amplifier small-signal bandwidth, first order (0: ideal)",
+            "Hz",
+            _C["amp_bw"],
         ),
-        _d.Param("amp_slew", d["amp_slew"], "amplifier output slew-rate limit (0: none)", "V/s", _d.nonneg),
-        _d.Param("amp_i_max", d["amp_i_max"], "amplifier output current limit (0: none)", "A", _d.nonneg),
-        _d.Param("c_stack", d["c_stack"], "piezo stack capacitance (current limit, i_amp)", "F", _d.nonneg),
+        _d.Param(
+            "amp_slew", d["amp_slew"], "amplifier output slew-rate limit (0: none)", "V/s", _C["amp_slew"]
+        ),
+        _d.Param(
+            "amp_i_max", d["amp_i_max"], "amplifier output current limit (0: none)", "A", _C["amp_i_max"]
+        ),
+        _d.Param(
+            "c_stack", d["c_stack"], "piezo stack capacitance (current limit, i_amp)", "F", _C["c_stack"]
+        ),
         _d.Param(
             "creep_gain",
             d["creep_gain"],
             "creep: added share of H at t >> creep_tau (0: off)",
             "1",
-            _d.nonneg,
+            _C["creep_gain"],
         ),
-        _d.Param("creep_tau", d["creep_tau"], "creep time constant (0: off)", "s", _d.nonneg),
+        _d.Param("creep_tau", d["creep_tau"], "creep time constant (0: off)", "s", _C["creep_tau"]),
         _d.Param(
             "gain_error",
             d["gain_error"],
             "DC-gain error of the stack: drive of G times (1 + gain_error)",
             "1",
-            _d.greater(-1.0),
+            _C["gain_error"],
         ),
-        _d.Param("sensor_bw", d["sensor_bw"], "sensor bandwidth, first order (0: ideal)", "Hz", _d.nonneg),
+        _d.Param(
+            "sensor_bw", d["sensor_bw"], "sensor bandwidth, first order (0: ideal)", "Hz", _C["sensor_bw"]
+        ),
         _d.Param(
             "noise_density",
             d["noise_density"],
             "sensor noise density [um/sqrt(Hz)] over its bandwidth (0: none; adds to noise_std)",
             "um/sqrt(Hz)",
-            _d.nonneg,
+            _C["noise_density"],
         ),
     ]
 
@@ -119,50 +137,29 @@ VARIABLES = [
         "robustness test: every denominator coefficient a_k times (1 + eps); "
         "must keep the plant stable (reference modes and delay: -0.1456 < eps < 42.39)",
         "1",
-        _b(-1.0, 1e3, lo_open=True),
+        _C["eps"],
     ),
     _d.Param("hysteresis", True, "Bouc-Wen hysteresis on (false: H = d*u)", kind="boolean"),
-    _d.Param("noise_std", 0.0, "white sensor noise standard deviation", "V", _b(0.0, 1e3)),
-    _d.Param("noise_seed", 0, "seed of the sensor noise generator", check=_d.at_least(0), kind="integer"),
+    _d.Param("noise_std", 0.0, "white sensor noise standard deviation", "V", _C["noise_std"]),
+    _d.Param("noise_seed", 0, "seed of the sensor noise generator", check=_C["noise_seed"], kind="integer"),
     _d.Param(
         "tau",
         _linear.REFERENCE_DELAY,
         "delay approximated by a 2/2 Pade factor (0: none, else 1e-9 ... 1e-2 s)",
         "s",
-        _d.zero_or_in_range(1e-9, 1e-2),
+        _C["tau"],
     ),
     *_modes(),
-    _d.Param("d", _BW.d, "Bouc-Wen piezo constant", "um/V", _b(0.0, 1e3, lo_open=True)),
-    _d.Param("a1", _BW.a1, "Bouc-Wen alpha_1", "um/V", _b(0.0, 1e3)),
-    _d.Param("a2", _BW.a2, "Bouc-Wen alpha_2 (>= a3, a2 + a3 > 0)", "1/V", _b(-1e3, 1e3)),
-    _d.Param("a3", _BW.a3, "Bouc-Wen alpha_3", "1/V", _b(-1e3, 1e3)),
-    _d.Param("sensor_gain", 5.0, "sensor sensitivity", "um/V", _b(1e-6, 1e6)),
-    _d.Param("u_max", 10.0, "amplifier input clamp", "V", _b(0.0, 1e4, lo_open=True)),
+    _d.Param("d", _BW.d, "Bouc-Wen piezo constant", "um/V", _C["d"]),
+    _d.Param("a1", _BW.a1, "Bouc-Wen alpha_1", "um/V", _C["a1"]),
+    _d.Param("a2", _BW.a2, "Bouc-Wen alpha_2 (>= a3, a2 + a3 > 0)", "1/V", _C["a2"]),
+    _d.Param("a3", _BW.a3, "Bouc-Wen alpha_3", "1/V", _C["a3"]),
+    _d.Param("sensor_gain", 5.0, "sensor sensitivity", "um/V", _C["sensor_gain"]),
+    _d.Param("u_max", 10.0, "amplifier input clamp", "V", _C["u_max"]),
     *_bench_params(),
 ]
 
 
-#: The Bouc-Wen coefficients together.  Per unit of input travel v, dh/dv = s*a1 - k*h
-#: with k = a2 + a3 while the input drives h away from 0 and k = a2 - a3 while it drives h
-#: toward 0 (s = the sign of the move).  With a2 + a3 > 0 (the model's own check, in its own
-#: words: without it these do not apply) and a3 <= a2 both regions contract or hold |h|:
-#: |h| <= a1/(a2 + a3) whatever the input, and that bound must be <= H_BOUND.  With a3 > a2,
-#: |h| grows like exp((a3 - a2) v) on the way back to 0 and overflows.  Both FMU kinds
-#: apply these at fmi2ExitInitializationMode (the native twin: generated model_constraints).
-CONSTRAINTS = [
-    _d.Constraint(
-        "a3 <= a2",
-        "parameter a3 = {a3} must be <= a2 = {a2} (Bouc-Wen: else |h| grows "
-        "exponentially on every move back toward 0 and overflows)",
-        when="a2 + a3 > 0",
-    ),
-    _d.Constraint(
-        f"a1 <= {H_BOUND!r} * (a2 + a3)",
-        "parameter a1 = {a1}: a1/(a2 + a3) = {a1 / (a2 + a3)} um (the bound of |h|) must be "
-        f"<= {H_BOUND!r} um",
-        when="a2 + a3 > 0",
-    ),
-]
 PRESETS = None
 
 

@@ -11,15 +11,18 @@ from ... import declare as _d
 from ...control import ppfi as _core
 
 _D = _core.PpfI.PARAM_DEFAULTS
+#: the declared checks of the core (nanopos/control/ppfi.py), which the core applies itself
+CHECKS = _core.PARAM_CHECKS
+_C = CHECKS
 #: the ports and parameters, in value-reference order (the native twin is generated from them)
 VARIABLES = [
     *_d.controller_ports("not used by PPF-I"),
-    _d.Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", "1/s2", _d.nonneg),
-    _d.Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s", _d.positive),
+    _d.Param("ppf_b0", _D["ppf_b0"], "PPF numerator b0 [1/s^2] (Eq. 25: 6.320e7)", "1/s2", _C["ppf_b0"]),
+    _d.Param("ppf_a1", _D["ppf_a1"], "PPF denominator s coefficient (Eq. 25: 11740)", "1/s", _C["ppf_a1"]),
     _d.Param(
-        "ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", "1/s2", _d.positive
+        "ppf_a0", _D["ppf_a0"], "PPF denominator constant [1/s^2] (Eq. 25: 4.855e7)", "1/s2", _C["ppf_a0"]
     ),
-    _d.Param("KI", _D["KI"], "integral tracking gain (backward difference)", "1/s", _d.nonneg),
+    _d.Param("KI", _D["KI"], "integral tracking gain (backward difference)", "1/s", _C["KI"]),
     _d.Param(
         "feedforward",
         _D["feedforward"],

@@ -13,8 +13,9 @@ from ...physics import reference as _ref
 WAVEFORMS = _ref.WAVEFORMS
 _CODES = ", ".join(f"{v} {k}" for k, v in WAVEFORMS.items())
 _D = _ref.ScanReference.PARAM_DEFAULTS
-#: the ports and parameters, in value-reference order (the native twin is generated from them).
-#: Finite ranges: no valid set overflows (dy_ref = 4 amplitude frequency <= 4e12 um/s).
+#: the declared checks of the core (nanopos/physics/reference.py), which the core applies itself
+CHECKS = _C = _ref.PARAM_CHECKS
+#: the ports and parameters, in value-reference order (the native twin is generated from them)
 VARIABLES = [
     _d.Port("y_ref", "output", 0.0, "reference position", "um"),
     _d.Port("dy_ref", "output", 0.0, "reference velocity (slope of the segment starting here)", "um/s"),
@@ -22,7 +23,7 @@ VARIABLES = [
         "waveform",
         _D["waveform"],
         f"waveform code: {_CODES}",
-        check=_d.one_of(*WAVEFORMS.values()),
+        check=_C["waveform"],
         kind="integer",
     ),
     _d.Param(
@@ -30,31 +31,31 @@ VARIABLES = [
         _D["frequency"],
         "fundamental frequency (at most 1 MHz)",
         "Hz",
-        _d.bounded(0.0, 1e6, lo_open=True),
+        _C["frequency"],
     ),
     _d.Param(
         "amplitude",
         _D["amplitude"],
         "half the peak-to-peak span (at most 1e6 um)",
         "um",
-        _d.bounded(0.0, 1e6),
+        _C["amplitude"],
     ),
     _d.Param(
         "offset",
         _D["offset"],
         "constant added to the waveform (|offset| <= 1e6 um)",
         "um",
-        _d.bounded(-1e6, 1e6),
+        _C["offset"],
     ),
-    _d.Param("phase", _D["phase"], "phase advance [rad] (|phase| <= 1e6)", "1", _d.bounded(-1e6, 1e6)),
-    _d.Param("steps", _D["steps"], "number of staircase levels", check=_d.at_least(2), kind="integer"),
+    _d.Param("phase", _D["phase"], "phase advance [rad] (|phase| <= 1e6)", "1", _C["phase"]),
+    _d.Param("steps", _D["steps"], "number of staircase levels", check=_C["steps"], kind="integer"),
     _d.Param(
         "corner_time",
         _D["corner_time"],
         "triangle only: corners rounded over this time "
         "(jerk-limited, acceleration a triangle; 0: sharp; <= 1/(2 frequency))",
         "s",
-        _d.nonneg,
+        _C["corner_time"],
     ),
 ]
 
