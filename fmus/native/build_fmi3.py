@@ -166,7 +166,8 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
     script = build_native.fmu_script(model)
     info, variables = codegen.read_declaration(script, model)
     files = source_files(model)
-    token = codegen3.fmi3_token(model, variables, codegen3.digest_of(files + [script]))
+    declared = repr((info["constraints"], info["presets"])).encode()  # the declared checks
+    token = codegen3.fmi3_token(model, variables, codegen3.digest_of(files + [script]) + declared)
     work = tmp / model
     srcdir = work / "sources"
     srcdir.mkdir(parents=True)
@@ -174,7 +175,7 @@ def build_one(model: str, dest: Path, platforms: list[Toolchain], tmp: Path, qui
         if (srcdir / f.name).exists():
             raise ValueError(f"{model}: two source files named {f.name}")
         shutil.copyfile(f, srcdir / f.name)
-    codegen.write(model, variables, srcdir, token)
+    codegen.write(model, variables, srcdir, token, info["constraints"], info["presets"])
     c_files = sorted(p.name for p in srcdir.glob("*.c"))
     (srcdir / "buildDescription.xml").write_bytes(codegen3.build_description(model, c_files))
     for tc in platforms:

@@ -97,10 +97,23 @@ def test_presets_replace_their_parameters_only():
 
 
 # ---- a changed declaration changes both kinds ------------------------------------------------
-EDITS = [  # (old text, new text) in nanopos/cosim/declarations/piezo_axis.py
-    ('"V", _b(0.0, 1e3)),', '"V", _b(0.0, 5e2)),'),  # noise_std's range: [0, 1e3] -> [0, 500]
+EDITS = [  # (old text, new text) in nanopos/physics/plant.py, where PiezoAxis's checks are declared
+    ('"noise_std": _b(0.0, 1e3),', '"noise_std": _b(0.0, 5e2),'),  # its range: [0, 1e3] -> [0, 500]
     ('(Bouc-Wen: else |h| grows "', '(EDITED: else |h| grows "'),  # the a3 <= a2 message
 ]
+EDITED_A3 = (
+    "parameter a3 = 0.9 must be <= a2 = 0.1 "
+    "(EDITED: else |h| grows exponentially on every move back toward 0 and overflows)"
+)
+CORE_PROBE = """
+from nanopos.physics.plant import PiezoAxisPlant
+for kw in ({"noise_std": 600.0}, {"a2": 0.1, "a3": 0.9}):
+    try:
+        PiezoAxisPlant.from_params(**kw)
+        print("accepted")
+    except ValueError as exc:
+        print(exc)
+"""
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +127,7 @@ def edited_piezo_axis(tmp_path_factory):
     )
     shutil.copytree(ROOT / "fmus", tree / "fmus", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(ROOT / "build_fmus.py", tree)
-    decl = tree / "src" / "nanopos" / "cosim" / "declarations" / "piezo_axis.py"
+    decl = tree / "src" / "nanopos" / "physics" / "plant.py"
     text = decl.read_text()
     for old, new in EDITS:
         assert text.count(old) == 1, old
@@ -133,7 +146,24 @@ def edited_piezo_axis(tmp_path_factory):
         timeout=600,
     )
     assert run.returncode == 0, run.stdout + run.stderr
-    return {"python": out / "PiezoAxis.fmu", "native": out / "native" / "PiezoAxis.fmu"}
+    core = subprocess.run(
+        [sys.executable, "-c", CORE_PROBE], cwd=tree, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert core.returncode == 0, core.stderr
+    return {
+        "python": out / "PiezoAxis.fmu",
+        "native": out / "native" / "PiezoAxis.fmu",
+        "core": core.stdout.splitlines(),
+    }
+
+
+def test_an_edited_declaration_changes_the_core(edited_piezo_axis):
+    """The plant core applies the declared checks and constraints itself: the edited range
+    and message are its words too (and the shipped core still accepts noise_std = 600)."""
+    from nanopos.physics.plant import PiezoAxisPlant
+
+    assert edited_piezo_axis["core"] == ["parameter noise_std = 600.0: must be in [0.0, 500.0]", EDITED_A3]
+    PiezoAxisPlant.from_params(noise_std=600.0)
 
 
 @pytest.mark.parametrize("kind", ["python", "native"])
@@ -151,12 +181,100 @@ def test_an_edited_range_changes_both_kinds(edited_piezo_axis, kind):
 def test_an_edited_constraint_message_changes_both_kinds(edited_piezo_axis, kind):
     from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
-    new = (
-        "fmi2ExitInitializationMode: invalid parameters: parameter a3 = 0.9 must be <= a2 = 0.1 "
-        "(EDITED: else |h| grows exponentially on every move back toward 0 and overflows)"
-    )
+    new = f"fmi2ExitInitializationMode: invalid parameters: {EDITED_A3}"
     with pytest.raises(FmiError, match=re.escape(new)):
         FmuInstance(edited_piezo_axis[kind], "edited", params={"a2": 0.1, "a3": 0.9})
+
+
+def _fmu(kind: str, model: str) -> Path:
+    """The pythonfmu FMU, the FMI 2.0 native twin or the FMI 3.0 native twin of ``model``."""
+    import build_fmus
+
+    if kind == "python":
+        return python_fmu(model)
+    native = native_fmu(model)
+    return native if kind == "native" else build_fmus.DEFAULT_DEST / "fmi3" / f"{model}.fmu"
+
+
+KINDS = ["python", "native", "fmi3"]
+
+
+# ---- every core applies its FMU's declared checks, in the same words ---------------------------
+def _cores():
+    from nanopos.control.gfntsmc import Gfntsmc
+    from nanopos.control.lhosmc import Lhosmc
+    from nanopos.control.pid import Pid
+    from nanopos.control.ppfi import PpfI
+    from nanopos.physics.plant import PiezoAxisPlant
+    from nanopos.physics.reference import ScanReference
+
+    return {
+        "PidController": Pid.from_params,
+        "PpfiController": PpfI.from_params,
+        "PiezoAxis": PiezoAxisPlant.from_params,
+        "ScanReference": ScanReference.from_params,
+        "GfntsmcController": Gfntsmc.from_params,
+        "LhosmcController": Lhosmc.from_params,
+    }
+
+
+BAD_VALUES = [  # (model, parameter, a value its declared check refuses)
+    ("PidController", "KP", -1.0),
+    ("PidController", "tau_d", -1e-3),
+    ("PidController", "d", 0.0),
+    ("PidController", "u_max", -10.0),
+    ("PpfiController", "ppf_a1", 0.0),
+    ("PpfiController", "ppf_b0", -1.0),
+    ("PpfiController", "sensor_gain", 0.0),
+    ("PiezoAxis", "tau", 0.5),
+    ("PiezoAxis", "f1", -1.0),
+    ("PiezoAxis", "zeta2", 0.0),
+    ("PiezoAxis", "sensor_gain", 0.0),
+    ("PiezoAxis", "noise_seed", -1),
+    ("PiezoAxis", "dac_bits", 40),
+    ("PiezoAxis", "gain_error", -1.0),
+    ("PiezoAxis", "d", 0.0),
+    ("ScanReference", "frequency", 0.0),
+    ("ScanReference", "waveform", 7),
+    ("ScanReference", "steps", 1),
+    ("ScanReference", "amplitude", 2e6),
+    ("LhosmcController", "k_sw", -1.0),
+    ("GfntsmcController", "lam1", 4),
+]
+
+
+def _declared(model: str) -> dict:
+    import importlib
+
+    import build_fmus
+
+    script = next(s for s in SCRIPTS if build_fmus.model_name(s) == model)
+    m = importlib.import_module(f"nanopos.cosim.declarations.{script.stem.removesuffix('_fmu')}")
+    return {v.name: v for v in m.VARIABLES if isinstance(v, d.Param)}
+
+
+@pytest.mark.parametrize("model,name,value", BAD_VALUES)
+def test_every_core_refuses_in_the_declared_words(model, name, value):
+    """The core's error is the declared check's message (nanopos.declare.param_error), the
+    one both FMU kinds give where the value is set."""
+    p = _declared(model)[name]
+    want = d.param_error(name, value, p.kind, p.check)
+    assert want is not None
+    with pytest.raises(ValueError) as exc:
+        _cores()[model](**{name: value})
+    assert str(exc.value) == want
+
+
+@pytest.mark.parametrize("model,name,value", BAD_VALUES[::4])
+@pytest.mark.parametrize("kind", KINDS)
+def test_both_kinds_refuse_in_the_cores_words(model, name, value, kind):
+    from nanopos.cosim.fmi_host import FmiError, FmuInstance
+
+    with pytest.raises(ValueError) as exc:
+        _cores()[model](**{name: value})
+    fmu = _fmu(kind, model)
+    with pytest.raises(FmiError, match=re.escape(str(exc.value))):
+        FmuInstance(fmu, "bad", params={name: value})
 
 
 # ---- GFNTSMC: constraints and the preset table, declared once in the core's module -----------
@@ -180,17 +298,18 @@ def _core_message(params: dict) -> str:
         {"design_modes": 4, "design_delay": 2, "p0": 13, "q0": 1},  # n = 10 uses p0/q0
     ],
 )
-@pytest.mark.parametrize("kind", ["python", "native"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_gfntsmc_constraints_speak_the_cores_words_in_both_kinds(params, kind):
+    """In both kinds, and in the FMI 3.0 twin, which applies the same generated checks."""
     from nanopos.cosim.fmi_host import FmiError, FmuInstance
 
     why = _core_message(params)
-    fmu = python_fmu(GF) if kind == "python" else native_fmu(GF)
+    fmu = _fmu(kind, GF)
     with pytest.raises(FmiError, match=re.escape(f"invalid parameters: {why}")):
         FmuInstance(fmu, "bad", params=params)
 
 
-@pytest.mark.parametrize("kind", ["python", "native"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_gfntsmc_constraints_see_the_values_after_the_preset(kind):
     """preset 1 replaces lam1/lam2 (and the exponents) by the paper's: the broken values set
     with it are not the ones used, in the core and in both kinds."""
@@ -199,12 +318,33 @@ def test_gfntsmc_constraints_see_the_values_after_the_preset(kind):
 
     params = {"preset": 1, "lam1": 7, "lam2": 5, "p0": 13, "q0": 1}
     assert Gfntsmc(**params).n == 10 and PAPER["lam1"] / PAPER["lam2"] < 1.0
-    fmu = python_fmu(GF) if kind == "python" else native_fmu(GF)
-    f = FmuInstance(fmu, "paper", params=params)
+    f = FmuInstance(_fmu(kind, GF), "paper", params=params)
     try:
         assert math.isfinite(f.get("u"))
     finally:
         f.free()
+
+
+def test_the_fmi3_twin_applies_the_preset_as_the_fmi2_twin():
+    """preset 1 (the paper's set) gives the FMI 2.0 twin's commands in the FMI 3.0 twin, not
+    the tuned design's: the generated preset table is in both builds."""
+    from nanopos.cosim.fmi_host import FmuInstance
+
+    runs = {}
+    for kind, preset in (("native", 1), ("fmi3", 1), ("fmi3", 0)):
+        f = FmuInstance(_fmu(kind, GF), kind, params={"preset": preset})
+        try:
+            out = []
+            for k in range(40):
+                f.set("y_ref", 1.0)
+                f.set("y_s", 0.01 * k)
+                f.do_step(k * 5e-5, 5e-5)
+                out.append(f.get("u"))
+            runs[kind, preset] = out
+        finally:
+            f.free()
+    assert runs["fmi3", 1] == runs["native", 1]
+    assert runs["fmi3", 0] != runs["fmi3", 1]
 
 
 # ---- the constraint language in C and in Python, on the same values ---------------------------
@@ -289,6 +429,7 @@ def test_constraints_in_c_agree_with_python_value_for_value(tmp_path):
             str(tmp_path / "host.c"),
             str(tmp_path / "Fake_vars.c"),
             str(common / "fmi2_glue.c"),
+            str(common / "glue_common.c"),
             str(common / "handles.c"),
             "-lm",
             "-o",

@@ -23,7 +23,9 @@
  *     another model or build, truncated or corrupted is refused, a valid one
  *     restores everything, the lifecycle phase included.
  * Every refusal goes to the importer's logger with the call, the variable and
- * the value.
+ * the value.  What does not depend on the FMI version (the declared checks, the
+ * printing of values, the log filter, the FMU state's header and validation, the
+ * checks and model call of a step) is in glue_common.c, shared with fmi3_glue.c.
  */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
 #include <math.h>
@@ -34,17 +36,12 @@
 #include <string.h>
 
 #include "fmi2.h"
+#include "glue_common.h"
 #include "handles.h"
 #include "model.h"
 #include "vartable.h"
 
 extern const ModelInterface MODEL_INTERFACE;
-
-/* t of fmi2DoStep must equal the end of the last step up to this fraction of
- * max(|t_last|, h): far above the rounding of masters that accumulate t or
- * compute it as t0 + k*h (about 1e-16 relative per step, 1e-10 after 1e6
- * steps), far below one step (1e-9 of h at t = 0). */
-#define TIME_RTOL 1e-9
 
 #define STATE_MAGIC "NPFMUS01"
 
@@ -59,10 +56,6 @@ enum {
     S_ERROR = 1 << 5
 };
 #define S_ANY (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
-
-/* log categories (modelDescription LogCategories) */
-enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL = 1 << 3 };
-#define CAT_ALL (CAT_WARNING | CAT_DISCARD | CAT_ERROR | CAT_FATAL)
 
 typedef struct Instance {
     HandleNode node; /* first: the instance's entry in the handle table */
@@ -92,21 +85,6 @@ typedef struct StateBox {
 
 #define BOX_BYTES(box) ((unsigned char *)(box) + sizeof(StateBox))
 
-/* the header of an FMU state; the model struct's bytes follow it */
-typedef struct StateHeader {
-    char magic[8];
-    char model[48];
-    char guid[48];
-    uint64_t model_size;
-    uint64_t vars_size;
-    uint64_t checksum; /* over the header (this field 0) and the model bytes */
-    int32_t phase;
-    int32_t stop_defined;
-    int32_t last_step_status;
-    int32_t reserved;
-    double t_start, t_stop, t_cur;
-} StateHeader;
-
 /* ---------------------------------------------------------------- helpers */
 
 static const char *state_name(int s)
@@ -132,65 +110,12 @@ static const char *type_name(VarType t)
     }
 }
 
-static const char *causality_name(VarCausality c)
-{
-    switch (c) {
-    case VC_PARAMETER: return "parameter";
-    case VC_CALCULATED_PARAMETER: return "calculatedParameter";
-    case VC_INPUT: return "input";
-    case VC_OUTPUT: return "output";
-    case VC_LOCAL: return "local";
-    default: return "independent";
-    }
-}
-
-/* Python's repr of a double, so both twins' messages read alike: the fewest significant
-   digits that read back to the same double, fixed notation for decimal exponents -4..15
-   (with ".0" on integral values), else d.ddde+XX; "nan", "inf", "-inf" */
-static void fmt_double(char *buf, size_t n, double x)
-{
-    int p, e;
-    char m[40];
-    if (x != x) {
-        snprintf(buf, n, "nan");
-        return;
-    }
-    if (isinf(x)) {
-        snprintf(buf, n, "%s", x > 0 ? "inf" : "-inf");
-        return;
-    }
-    for (p = 1; p < 17; p++) { /* %.16e always reads back */
-        snprintf(m, sizeof m, "%.*e", p - 1, x);
-        if (strtod(m, NULL) == x) break;
-    }
-    snprintf(m, sizeof m, "%.*e", p - 1, x);
-    e = atoi(strchr(m, 'e') + 1);
-    if (x != 0.0 && (e < -4 || e > 15)) {
-        snprintf(buf, n, "%s", m);
-        return;
-    }
-    if (x == 0.0) e = 0;
-    snprintf(buf, n, "%.*f", p - 1 - e > 0 ? p - 1 - e : 0, x);
-    if (strchr(buf, '.') == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
-}
-
 static void vlog(Instance *inst, fmi2Status status, const char *fmt, va_list ap)
 {
     char msg[1024];
-    int cat;
     const char *cat_name;
     if (inst->logger == NULL) return;
-    switch (status) {
-    case fmi2OK: cat = 0; cat_name = "logAll"; break;
-    case fmi2Warning: cat = CAT_WARNING; cat_name = "logStatusWarning"; break;
-    case fmi2Discard: cat = CAT_DISCARD; cat_name = "logStatusDiscard"; break;
-    case fmi2Fatal: cat = CAT_FATAL; cat_name = "logStatusFatal"; break;
-    default: cat = CAT_ERROR; cat_name = "logStatusError"; break;
-    }
-    /* errors and discards always reach the importer (they explain a status);
-       the rest only with debug logging on and its category enabled */
-    if (status < fmi2Discard && !(inst->logging_on && (cat == 0 || (inst->categories & cat))))
-        return;
+    if (!glue_log_wanted((int)status, inst->logging_on, inst->categories, &cat_name)) return;
     vsnprintf(msg, sizeof msg, fmt, ap);
     /* the message is passed as the format (hosts such as fmpy read no variadic
        arguments), every '%' doubled so that printf-style hosts print it as is */
@@ -225,22 +150,8 @@ static void logf_(Instance *inst, fmi2Status status, const char *fmt, ...)
 static void model_write(void *ctx, int level, const char *message)
 {
     Instance *inst = (Instance *)ctx;
-    fmi2Status st = level == MODEL_OK        ? fmi2OK
-                    : level == MODEL_WARNING ? fmi2Warning
-                    : level == MODEL_DISCARD ? fmi2Discard
-                                             : fmi2Error;
+    fmi2Status st = (fmi2Status)glue_status_of_level(level);
     logf_(inst, st, "%s", message);
-}
-
-void model_log(const ModelLog *log, int level, const char *fmt, ...)
-{
-    char msg[1024];
-    va_list ap;
-    if (log == NULL || log->write == NULL) return;
-    va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    log->write(log->ctx, level, msg);
 }
 
 /* the instance behind c if this library handed it out and has not freed it, else
@@ -263,12 +174,8 @@ static int allowed(Instance *inst, const char *fn, int states)
     if (inst == NULL) return fmi2Error;                           \
     if (!allowed(inst, fn, states)) return fmi2Error
 
-static void *field(Instance *inst, const VarInfo *v)
-{
-    return (char *)inst->model + v->offset;
-}
+static void *field(Instance *inst, const VarInfo *v) { return glue_field(inst->model, v); }
 
-/* the table row of value reference vr, or NULL after logging */
 static const VarInfo *lookup(Instance *inst, const char *fn, fmi2ValueReference vr, VarType type)
 {
     const VarInfo *v;
@@ -285,172 +192,13 @@ static const VarInfo *lookup(Instance *inst, const char *fn, fmi2ValueReference 
     return v;
 }
 
-/* the value as the call's argument reads: Real shortest round-trip, Integer, Boolean */
-static void value_text(char *buf, size_t n, VarType type, double x)
-{
-    if (type == VT_REAL)
-        fmt_double(buf, n, x);
-    else if (type == VT_BOOLEAN)
-        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
-    else
-        snprintf(buf, n, "%d", (int)x);
-}
-
-/* the generated constraint messages (vartable.h) */
-void vt_append_text(char *buf, size_t n, const char *text)
-{
-    size_t used = strlen(buf);
-    if (used < n) snprintf(buf + used, n - used, "%s", text);
-}
-
-/* as nanopos.declare prints a message field: an integer value as an integer (a value that is
- * not an int32 as a real), a real as Python's repr of the double, NaN as "nan" whatever its
- * sign bit */
-void vt_append_value(char *buf, size_t n, VarType type, double x)
-{
-    char a[40];
-    if (x != x) {
-        vt_append_text(buf, n, "nan");
-        return;
-    }
-    if (type == VT_INTEGER && !(x >= -2147483648.0 && x <= 2147483647.0)) type = VT_REAL;
-    value_text(a, sizeof a, type, x);
-    vt_append_text(buf, n, a);
-}
-
-void vt_append_format(char *buf, size_t n, const char *format, double x)
-{
-    size_t used = strlen(buf);
-    if (x != x) {
-        vt_append_text(buf, n, "nan");
-        return;
-    }
-    if (used < n) snprintf(buf + used, n - used, format, x);
-}
-
-/* NULL when the check holds, else what the value must be */
-static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
-{
-    int i;
-    char a[40];
-    switch (v->check) {
-    case CHECK_NONE: return NULL;
-    case CHECK_POSITIVE: return x > 0 ? NULL : "must be > 0";
-    case CHECK_NONNEG: return x >= 0 ? NULL : "must be >= 0";
-    case CHECK_ODD:
-        return (x > 0 && x == floor(x) && fmod(x, 2.0) == 1.0) ? NULL : "must be a positive odd integer";
-    case CHECK_ONE_OF: {
-        size_t used;
-        for (i = 0; i < v->n_args; i++)
-            if (x == v->args[i]) return NULL;
-        snprintf(buf, n, "must be one of (");
-        for (i = 0; i < v->n_args; i++) {
-            used = strlen(buf);
-            value_text(a, sizeof a, v->type, v->args[i]);
-            snprintf(buf + used, n - used, "%s%s", i ? ", " : "", a);
-        }
-        used = strlen(buf);
-        snprintf(buf + used, n - used, ")");
-        return buf;
-    }
-    case CHECK_GREATER:
-        if (x > v->args[0]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        snprintf(buf, n, "must be > %s", a);
-        return buf;
-    case CHECK_AT_LEAST:
-        if (x >= v->args[0]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        snprintf(buf, n, "must be >= %s", a);
-        return buf;
-    case CHECK_IN_RANGE: {
-        char b[40];
-        if (x >= v->args[0] && x <= v->args[1]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be in [%s, %s]", a, b);
-        return buf;
-    }
-    case CHECK_INTERVAL: {
-        char b[40];
-        int lo_open = v->args[2] != 0.0, hi_open = v->args[3] != 0.0;
-        if ((lo_open ? x > v->args[0] : x >= v->args[0]) && (hi_open ? x < v->args[1] : x <= v->args[1]))
-            return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be in %c%s, %s%c", lo_open ? '(' : '[', a, b, hi_open ? ')' : ']');
-        return buf;
-    }
-    case CHECK_ZERO_OR_IN_RANGE: {
-        char b[40];
-        if (x == 0.0 || (x >= v->args[0] && x <= v->args[1])) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be 0 or in [%s, %s]", a, b);
-        return buf;
-    }
-    }
-    return "has an unknown check";
-}
-
-/* the value of variable v in the model struct vars, as a double */
-static double var_value(const void *vars, const VarInfo *v)
-{
-    const char *p = (const char *)vars + v->offset;
-    return v->type == VT_REAL ? *(const double *)p : (double)*(const int *)p;
-}
-
-const char *vt_check_parameters(const void *vars, char *buf, size_t n)
-{
-    size_t i;
-    char text[40], what[256];
-    const char *why;
-    for (i = 0; i < MODEL_N_VARS; i++) {
-        const VarInfo *v = &MODEL_VARS[i];
-        double x;
-        if (v->causality != VC_PARAMETER) continue;
-        x = var_value(vars, v);
-        value_text(text, sizeof text, v->type, x);
-        if (v->type == VT_REAL && !isfinite(x)) {
-            snprintf(buf, n, "parameter %s = %s is not finite", v->name, text);
-            return buf;
-        }
-        why = check_value(v, x, what, sizeof what);
-        if (why != NULL) {
-            snprintf(buf, n, "parameter %s = %s: %s", v->name, text, why);
-            return buf;
-        }
-    }
-    return model_constraints(vars, buf, n);
-}
-
-/* may variable v be set to x now?  Logs the refusal (the value formatted only then). */
+/* may variable v be set to x now?  Logs the refusal. */
 static int settable(Instance *inst, const char *fn, const VarInfo *v, double x)
 {
-    char buf[256], text[40];
-    const char *why;
-    if (v->causality == VC_INPUT) return 1; /* non-finite inputs: fmi2Discard at the step */
-    value_text(text, sizeof text, v->type, x);
-    if (v->causality != VC_PARAMETER) {
-        logf_(inst, fmi2Error, "%s: %s (value reference %u) is not settable (causality %s)", fn,
-              v->name, v->vr, causality_name(v->causality));
-        return 0;
-    }
-    if (inst->state == S_STEP_COMPLETE && v->variability != VV_TUNABLE) {
-        logf_(inst, fmi2Error, "%s: parameter %s is fixed: cannot set it to %s after initialisation",
-              fn, v->name, text);
-        return 0;
-    }
-    if (v->type == VT_REAL && !isfinite(x)) {
-        logf_(inst, fmi2Error, "%s: parameter %s = %s is not finite", fn, v->name, text);
-        return 0;
-    }
-    why = check_value(v, x, buf, sizeof buf);
-    if (why != NULL) {
-        logf_(inst, fmi2Error, "%s: parameter %s = %s: %s", fn, v->name, text, why);
-        return 0;
-    }
-    return 1;
+    char why[512];
+    if (glue_set_refusal(v, x, inst->state == S_STEP_COMPLETE, why, sizeof why) == NULL) return 1;
+    logf_(inst, fmi2Error, "%s: %s", fn, why);
+    return 0;
 }
 
 #define GET_STATES (S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
@@ -588,13 +336,13 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     ENTER("fmi2SetupExperiment", S_INSTANTIATED);
     (void)toleranceDefined; /* the models are exact per step: no tolerance */
     (void)tolerance;
-    fmt_double(a, sizeof a, startTime);
+    glue_fmt_double(a, sizeof a, startTime);
     if (!isfinite(startTime)) {
         logf_(inst, fmi2Error, "fmi2SetupExperiment: startTime = %s is not finite", a);
         return fmi2Error;
     }
     if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
-        fmt_double(b, sizeof b, stopTime);
+        glue_fmt_double(b, sizeof b, stopTime);
         logf_(inst, fmi2Error, "fmi2SetupExperiment: stopTime = %s must be finite and >= startTime = %s",
               b, a);
         return fmi2Error;
@@ -613,17 +361,6 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 }
 
 /* the first Real output that is not finite, or NULL */
-static const VarInfo *nonfinite_output(Instance *inst)
-{
-    size_t i;
-    for (i = 0; i < MODEL_N_VARS; i++) {
-        const VarInfo *v = &MODEL_VARS[i];
-        if (v->type == VT_REAL && v->causality == VC_OUTPUT && !isfinite(*(double *)field(inst, v)))
-            return v;
-    }
-    return NULL;
-}
-
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     int rc;
@@ -643,9 +380,9 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
         inst->state = S_ERROR;
         return fmi2Error;
     }
-    bad = nonfinite_output(inst);
+    bad = glue_nonfinite_output(inst->model);
     if (bad != NULL) {
-        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        glue_fmt_double(a, sizeof a, *(double *)field(inst, bad));
         logf_(inst, fmi2Error, "fmi2ExitInitializationMode: output %s = %s is not finite", bad->name, a);
         inst->state = S_ERROR;
         return fmi2Error;
@@ -687,7 +424,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         x = *(const double *)field(inst, v);
         if (v->causality == VC_OUTPUT && !isfinite(x)) { /* never with fmi2OK, whatever the state */
             char a[40];
-            fmt_double(a, sizeof a, x);
+            glue_fmt_double(a, sizeof a, x);
             logf_(inst, fmi2Error, "fmi2GetReal: output %s = %s is not finite (state %s)", v->name, a,
                   state_name(inst->state));
             return fmi2Error;
@@ -794,98 +531,24 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 /* ------------------------------------------------------------ FMU states */
 
-static size_t state_bytes(void) { return sizeof(StateHeader) + MODEL_INTERFACE.size; }
+static size_t state_bytes(void) { return glue_state_bytes(); }
 
-/* 64-bit checksum of n bytes (FNV-1a over 8-byte words, then the tail) */
-static uint64_t checksum(const unsigned char *p, size_t n, uint64_t h)
-{
-    size_t i = 0;
-    for (; i + 8 <= n; i += 8) {
-        uint64_t w;
-        memcpy(&w, p + i, 8);
-        h = (h ^ w) * 0x100000001b3ull;
-        h ^= h >> 29;
-    }
-    for (; i < n; i++) h = (h ^ p[i]) * 0x100000001b3ull;
-    return h;
-}
-
-static uint64_t state_checksum(const unsigned char *bytes)
-{
-    StateHeader hd;
-    memcpy(&hd, bytes, sizeof hd);
-    hd.checksum = 0;
-    return checksum(bytes + sizeof hd, MODEL_INTERFACE.size,
-                    checksum((const unsigned char *)&hd, sizeof hd, 0xcbf29ce484222325ull));
-}
+static const GlueStateKind STATE_KIND = {STATE_MAGIC, "a nanopos native FMU", "GUID", S_ANY};
 
 /* is this a state of this model and structure?  n = its size in bytes */
 static int valid_state(Instance *inst, const char *fn, const unsigned char *bytes, size_t n)
 {
-    StateHeader hd;
-    if (bytes == NULL) {
-        logf_(inst, fmi2Error, "%s: NULL FMU state", fn);
-        return 0;
-    }
-    if (n < sizeof hd) {
-        logf_(inst, fmi2Error, "%s: %lu bytes are too few for an FMU state of %s (%lu bytes)", fn,
-              (unsigned long)n, MODEL_INTERFACE.model_name, (unsigned long)state_bytes());
-        return 0;
-    }
-    memcpy(&hd, bytes, sizeof hd);
-    if (memcmp(hd.magic, STATE_MAGIC, 8) != 0) {
-        logf_(inst, fmi2Error, "%s: not an FMU state of a nanopos native FMU", fn);
-        return 0;
-    }
-    hd.model[sizeof hd.model - 1] = '\0';
-    hd.guid[sizeof hd.guid - 1] = '\0';
-    if (strcmp(hd.model, MODEL_INTERFACE.model_name) != 0) {
-        logf_(inst, fmi2Error, "%s: the FMU state is one of %s, not of %s", fn, hd.model,
-              MODEL_INTERFACE.model_name);
-        return 0;
-    }
-    if (strcmp(hd.guid, MODEL_GUID) != 0 || hd.model_size != MODEL_INTERFACE.size ||
-        hd.vars_size != MODEL_VARS_SIZE) {
-        logf_(inst, fmi2Error, "%s: the FMU state is one of another build of %s (GUID %s, %llu bytes; "
-              "this one: GUID %s, %lu bytes)", fn, hd.model, hd.guid,
-              (unsigned long long)hd.model_size, MODEL_GUID, (unsigned long)MODEL_INTERFACE.size);
-        return 0;
-    }
-    if (n != state_bytes()) {
-        logf_(inst, fmi2Error, "%s: the FMU state has %lu bytes, expected %lu (truncated or padded)",
-              fn, (unsigned long)n, (unsigned long)state_bytes());
-        return 0;
-    }
-    if (state_checksum(bytes) != hd.checksum) {
-        logf_(inst, fmi2Error, "%s: the FMU state's checksum does not match its bytes (corrupted)", fn);
-        return 0;
-    }
-    if (!(hd.phase & S_ANY) || (hd.phase & (hd.phase - 1)) != 0) {
-        logf_(inst, fmi2Error, "%s: the FMU state has no valid lifecycle phase (%d)", fn, (int)hd.phase);
-        return 0;
-    }
-    return 1;
+    char why[512];
+    if (glue_state_refusal(&STATE_KIND, bytes, n, why, sizeof why) == NULL) return 1;
+    logf_(inst, fmi2Error, "%s: %s", fn, why);
+    return 0;
 }
 
 static void fill_state(Instance *inst, unsigned char *bytes)
 {
-    StateHeader hd;
-    memset(&hd, 0, sizeof hd);
-    memcpy(hd.magic, STATE_MAGIC, 8);
-    strncpy(hd.model, MODEL_INTERFACE.model_name, sizeof hd.model - 1);
-    strncpy(hd.guid, MODEL_GUID, sizeof hd.guid - 1);
-    hd.model_size = MODEL_INTERFACE.size;
-    hd.vars_size = MODEL_VARS_SIZE;
-    hd.phase = inst->state;
-    hd.stop_defined = inst->stop_defined;
-    hd.last_step_status = inst->last_step_status;
-    hd.t_start = inst->t_start;
-    hd.t_stop = inst->t_stop;
-    hd.t_cur = inst->t_cur;
-    memcpy(bytes, &hd, sizeof hd);
-    memcpy(bytes + sizeof hd, inst->model, MODEL_INTERFACE.size);
-    hd.checksum = state_checksum(bytes);
-    memcpy(bytes, &hd, sizeof hd);
+    GlueTimes tm = {inst->state, inst->stop_defined, (int)inst->last_step_status,
+                    inst->t_start, inst->t_stop, inst->t_cur};
+    glue_fill_state(&STATE_KIND, &tm, inst->model, bytes);
 }
 
 /* is p, which should be the address of the importer's fmi2FMUstate variable, one of our live
@@ -961,13 +624,13 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
     const StateBox *box;
     const unsigned char *bytes;
-    StateHeader hd;
+    GlueTimes hd;
     ENTER("fmi2SetFMUstate", STATE_STATES);
     box = known_state(inst, "fmi2SetFMUstate", FMUstate);
     if (box == NULL) return fmi2Error;
     bytes = BOX_BYTES(box);
     if (!valid_state(inst, "fmi2SetFMUstate", bytes, state_bytes())) return fmi2Error;
-    memcpy(&hd, bytes, sizeof hd);
+    glue_state_times(bytes, &hd);
     /* FMI 2.0's state machine has no transition for fmi2SetFMUstate: a state restores
        into an instance of its own phase only, except that the running phases restore
        into one another (a state taken before a refused step brings a stepFailed or
@@ -980,7 +643,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
               "another lifecycle phase", state_name(hd.phase), state_name(inst->state));
         return fmi2Error;
     }
-    memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
+    memcpy(inst->model, bytes + sizeof(StateHeader), MODEL_INTERFACE.size);
     inst->state = hd.phase;
     inst->stop_defined = hd.stop_defined;
     inst->last_step_status = (fmi2Status)hd.last_step_status;
@@ -1098,10 +761,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     const double t = currentCommunicationPoint, h = communicationStepSize;
-    char a[40], b[40];
-    size_t i;
+    char why[512];
     int rc;
-    const VarInfo *bad;
     Instance *inst = as_instance(c);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (inst == NULL) return fmi2Error;
@@ -1113,61 +774,13 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
               state_name(inst->state));
         return fmi2Discard;
     }
-    if (!(h > 0.0 && isfinite(h))) {
-        fmt_double(a, sizeof a, h);
-        logf_(inst, fmi2Discard, "fmi2DoStep: communicationStepSize = %s s must be finite and > 0", a);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi2Discard;
-        return fmi2Discard;
-    }
-    if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
-        fmt_double(a, sizeof a, t);
-        fmt_double(b, sizeof b, inst->t_cur);
-        logf_(inst, fmi2Discard, "fmi2DoStep: currentCommunicationPoint = %s s is not the end of the "
-              "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi2Discard;
-        return fmi2Discard;
-    }
-    for (i = 0; i < MODEL_N_VARS; i++) {
-        const VarInfo *v = &MODEL_VARS[i];
-        if (v->type == VT_REAL && v->causality == VC_INPUT) {
-            double x = *(const double *)field(inst, v);
-            if (!isfinite(x)) {
-                fmt_double(a, sizeof a, x);
-                fmt_double(b, sizeof b, t);
-                logf_(inst, fmi2Discard, "fmi2DoStep: input %s = %s is not finite (t = %s s)", v->name,
-                      a, b);
-                inst->state = S_STEP_FAILED;
-                inst->last_step_status = fmi2Discard;
-                return fmi2Discard;
-            }
-        }
-    }
-    rc = MODEL_INTERFACE.do_step(inst->model, t, h, &inst->log);
-    if (rc == MODEL_DISCARD) {
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi2Discard, "fmi2DoStep: step from t = %s s refused, the state is unchanged", b);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi2Discard;
-        return fmi2Discard;
-    }
-    if (rc != MODEL_OK) {
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi2Error, "fmi2DoStep: the step from t = %s s failed", b);
-        inst->state = S_ERROR;
-        inst->last_step_status = fmi2Error;
-        return fmi2Error;
-    }
-    bad = nonfinite_output(inst);
-    if (bad != NULL) { /* a model that breaks its contract: never an fmi2OK with it */
-        fmt_double(a, sizeof a, *(double *)field(inst, bad));
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi2Error, "fmi2DoStep: output %s = %s is not finite after the step from t = %s s",
-              bad->name, a, b);
-        inst->state = S_ERROR;
-        inst->last_step_status = fmi2Error;
-        return fmi2Error;
+    rc = glue_step(inst->model, t, h, inst->t_cur, &inst->log, why, sizeof why);
+    if (rc != GLUE_OK) {
+        fmi2Status st = rc == GLUE_DISCARD ? fmi2Discard : fmi2Error;
+        logf_(inst, st, "fmi2DoStep: %s", why);
+        inst->state = rc == GLUE_DISCARD ? S_STEP_FAILED : S_ERROR;
+        inst->last_step_status = st;
+        return st;
     }
     inst->t_cur = t + h;
     inst->last_step_status = fmi2OK;

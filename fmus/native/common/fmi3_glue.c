@@ -26,7 +26,11 @@
  *   - logging: every refusal through the importer's logMessage callback with the
  *     call, the variable and the value (errors and discards always, the rest with
  *     debug logging on and its category enabled, as the FMI 2.0 twin).
- * The messages are the FMI 2.0 twin's with the fmi3 function names.
+ * The messages are the FMI 2.0 twin's with the fmi3 function names: what does not depend
+ * on the FMI version is written once, in glue_common.c (the declared checks of the
+ * parameters, applied at fmi3ExitInitializationMode as at fmi2ExitInitializationMode;
+ * the printing of values; the log filter; the FMU state's header and validation; the
+ * checks and model call of a step).
  */
 #include "fmu_visibility.h" /* first: only the fmi3* functions (FMI3_EXPORT) are exported */
 #include <math.h>
@@ -37,15 +41,11 @@
 #include <string.h>
 
 #include "fmi3.h"
+#include "glue_common.h"
 #include "model.h"
 #include "vartable.h"
 
 extern const ModelInterface MODEL_INTERFACE;
-
-/* as fmi2_glue.c: t of fmi3DoStep must equal the end of the last step up to this
- * fraction of max(|t_last|, h) (far above a master's rounding of t0 + k*h, far below
- * one step) */
-#define TIME_RTOL 1e-9
 
 #define INSTANCE_MAGIC 0x4e504633u /* "NPF3" */
 #define STATE_MAGIC "NPFMU3S1"
@@ -64,9 +64,6 @@ enum {
 };
 #define S_ANY (S_INSTANTIATED | S_INIT | S_STEP | S_STEP_FAILED | S_TERMINATED | S_ERROR | S_EVENT)
 
-enum { CAT_WARNING = 1 << 0, CAT_DISCARD = 1 << 1, CAT_ERROR = 1 << 2, CAT_FATAL = 1 << 3 };
-#define CAT_ALL (CAT_WARNING | CAT_DISCARD | CAT_ERROR | CAT_FATAL)
-
 typedef struct Instance {
     unsigned int magic;
     int state;
@@ -82,20 +79,6 @@ typedef struct Instance {
     ModelLog log;
     void *model; /* MODEL_INTERFACE.size bytes, starting with the <Model>Vars struct */
 } Instance;
-
-typedef struct StateHeader {
-    char magic[8];
-    char model[48];
-    char guid[48];
-    uint64_t model_size;
-    uint64_t vars_size;
-    uint64_t checksum; /* over the header (this field 0) and the model bytes */
-    int32_t phase;
-    int32_t stop_defined;
-    int32_t last_step_status;
-    int32_t reserved;
-    double t_start, t_stop, t_cur;
-} StateHeader;
 
 /* the value reference of the independent variable time (one past the table) */
 #define VR_TIME ((fmi3ValueReference)MODEL_N_VARS)
@@ -127,44 +110,12 @@ static const char *type_name(VarType t)
     }
 }
 
-static const char *causality_name(VarCausality c)
-{
-    switch (c) {
-    case VC_PARAMETER: return "parameter";
-    case VC_CALCULATED_PARAMETER: return "calculatedParameter";
-    case VC_INPUT: return "input";
-    case VC_OUTPUT: return "output";
-    case VC_LOCAL: return "local";
-    default: return "independent";
-    }
-}
-
-/* as fmi2_glue.c: the shortest "%.*g" that reads back to the same double, Python's repr style */
-static void fmt_double(char *buf, size_t n, double x)
-{
-    int p;
-    for (p = 15; p <= 17; p++) {
-        snprintf(buf, n, "%.*g", p, x);
-        if (strtod(buf, NULL) == x || x != x) break;
-    }
-    if (isfinite(x) && strpbrk(buf, ".e") == NULL && strlen(buf) + 3 <= n) strcat(buf, ".0");
-}
-
 static void vlog(Instance *inst, fmi3Status status, const char *fmt, va_list ap)
 {
     char msg[1024];
-    int cat;
     const char *cat_name;
     if (inst->log_message == NULL) return;
-    switch (status) {
-    case fmi3OK: cat = 0; cat_name = "logAll"; break;
-    case fmi3Warning: cat = CAT_WARNING; cat_name = "logStatusWarning"; break;
-    case fmi3Discard: cat = CAT_DISCARD; cat_name = "logStatusDiscard"; break;
-    case fmi3Fatal: cat = CAT_FATAL; cat_name = "logStatusFatal"; break;
-    default: cat = CAT_ERROR; cat_name = "logStatusError"; break;
-    }
-    if (status < fmi3Discard && !(inst->logging_on && (cat == 0 || (inst->categories & cat))))
-        return;
+    if (!glue_log_wanted((int)status, inst->logging_on, inst->categories, &cat_name)) return;
     vsnprintf(msg, sizeof msg, fmt, ap);
     /* FMI 3.0's logMessage takes the message as it is (no format, no varargs) */
     inst->log_message(inst->env, status, cat_name, msg);
@@ -187,22 +138,8 @@ static void logf_(Instance *inst, fmi3Status status, const char *fmt, ...)
 static void model_write(void *ctx, int level, const char *message)
 {
     Instance *inst = (Instance *)ctx;
-    fmi3Status st = level == MODEL_OK        ? fmi3OK
-                    : level == MODEL_WARNING ? fmi3Warning
-                    : level == MODEL_DISCARD ? fmi3Discard
-                                             : fmi3Error;
+    fmi3Status st = (fmi3Status)glue_status_of_level(level);
     logf_(inst, st, "%s", message);
-}
-
-void model_log(const ModelLog *log, int level, const char *fmt, ...)
-{
-    char msg[1024];
-    va_list ap;
-    if (log == NULL || log->write == NULL) return;
-    va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    log->write(log->ctx, level, msg);
 }
 
 static Instance *as_instance(fmi3Instance c)
@@ -224,10 +161,7 @@ static int allowed(Instance *inst, const char *fn, int states)
     if (inst == NULL) return fmi3Error;                           \
     if (!allowed(inst, fn, states)) return fmi3Error
 
-static void *field(Instance *inst, const VarInfo *v)
-{
-    return (char *)inst->model + v->offset;
-}
+static void *field(Instance *inst, const VarInfo *v) { return glue_field(inst->model, v); }
 
 /* the table row of value reference vr, or NULL after logging (`type`: what the call
  * reads or writes, as an FMI 3.0 type name) */
@@ -256,108 +190,13 @@ static const VarInfo *lookup(Instance *inst, const char *fn, fmi3ValueReference 
     return v;
 }
 
-static void value_text(char *buf, size_t n, VarType type, double x)
-{
-    if (type == VT_REAL)
-        fmt_double(buf, n, x);
-    else if (type == VT_BOOLEAN)
-        snprintf(buf, n, "%s", x != 0.0 ? "true" : "false");
-    else
-        snprintf(buf, n, "%d", (int)x);
-}
-
-/* as fmi2_glue.c: NULL when the declared check holds, else what the value must be */
-static const char *check_value(const VarInfo *v, double x, char *buf, size_t n)
-{
-    int i;
-    char a[40];
-    switch (v->check) {
-    case CHECK_NONE: return NULL;
-    case CHECK_POSITIVE: return x > 0 ? NULL : "must be > 0";
-    case CHECK_NONNEG: return x >= 0 ? NULL : "must be >= 0";
-    case CHECK_ODD:
-        return (x > 0 && x == floor(x) && fmod(x, 2.0) == 1.0) ? NULL : "must be a positive odd integer";
-    case CHECK_ONE_OF: {
-        size_t used;
-        for (i = 0; i < v->n_args; i++)
-            if (x == v->args[i]) return NULL;
-        snprintf(buf, n, "must be one of (");
-        for (i = 0; i < v->n_args; i++) {
-            used = strlen(buf);
-            value_text(a, sizeof a, v->type, v->args[i]);
-            snprintf(buf + used, n - used, "%s%s", i ? ", " : "", a);
-        }
-        used = strlen(buf);
-        snprintf(buf + used, n - used, ")");
-        return buf;
-    }
-    case CHECK_GREATER:
-        if (x > v->args[0]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        snprintf(buf, n, "must be > %s", a);
-        return buf;
-    case CHECK_AT_LEAST:
-        if (x >= v->args[0]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        snprintf(buf, n, "must be >= %s", a);
-        return buf;
-    case CHECK_IN_RANGE: {
-        char b[40];
-        if (x >= v->args[0] && x <= v->args[1]) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be in [%s, %s]", a, b);
-        return buf;
-    }
-    case CHECK_INTERVAL: {
-        char b[40];
-        int lo_open = v->args[2] != 0.0, hi_open = v->args[3] != 0.0;
-        if ((lo_open ? x > v->args[0] : x >= v->args[0]) && (hi_open ? x < v->args[1] : x <= v->args[1]))
-            return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be in %c%s, %s%c", lo_open ? '(' : '[', a, b, hi_open ? ')' : ']');
-        return buf;
-    }
-    case CHECK_ZERO_OR_IN_RANGE: {
-        char b[40];
-        if (x == 0.0 || (x >= v->args[0] && x <= v->args[1])) return NULL;
-        value_text(a, sizeof a, v->type, v->args[0]);
-        value_text(b, sizeof b, v->type, v->args[1]);
-        snprintf(buf, n, "must be 0 or in [%s, %s]", a, b);
-        return buf;
-    }
-    }
-    return "has an unknown check";
-}
-
 /* may variable v be set to x now?  Logs the refusal. */
 static int settable(Instance *inst, const char *fn, const VarInfo *v, double x)
 {
-    char buf[256], text[40];
-    const char *why;
-    if (v->causality == VC_INPUT) return 1; /* non-finite inputs: fmi3Discard at the step */
-    value_text(text, sizeof text, v->type, x);
-    if (v->causality != VC_PARAMETER) {
-        logf_(inst, fmi3Error, "%s: %s (value reference %u) is not settable (causality %s)", fn,
-              v->name, v->vr, causality_name(v->causality));
-        return 0;
-    }
-    if ((inst->state & (S_STEP | S_EVENT)) && v->variability != VV_TUNABLE) {
-        logf_(inst, fmi3Error, "%s: parameter %s is fixed: cannot set it to %s after initialisation",
-              fn, v->name, text);
-        return 0;
-    }
-    if (v->type == VT_REAL && !isfinite(x)) {
-        logf_(inst, fmi3Error, "%s: parameter %s = %s is not finite", fn, v->name, text);
-        return 0;
-    }
-    why = check_value(v, x, buf, sizeof buf);
-    if (why != NULL) {
-        logf_(inst, fmi3Error, "%s: parameter %s = %s: %s", fn, v->name, text, why);
-        return 0;
-    }
-    return 1;
+    char why[512];
+    if (glue_set_refusal(v, x, (inst->state & (S_STEP | S_EVENT)) != 0, why, sizeof why) == NULL) return 1;
+    logf_(inst, fmi3Error, "%s: %s", fn, why);
+    return 0;
 }
 
 #define GET_STATES (S_INIT | S_STEP | S_STEP_FAILED | S_TERMINATED | S_ERROR | S_EVENT)
@@ -378,18 +217,6 @@ static int bad_arrays(Instance *inst, const char *fn, const void *vr, size_t nvr
         return 1;
     }
     return 0;
-}
-
-/* the first Real output that is not finite, or NULL */
-static const VarInfo *nonfinite_output(Instance *inst)
-{
-    size_t i;
-    for (i = 0; i < MODEL_N_VARS; i++) {
-        const VarInfo *v = &MODEL_VARS[i];
-        if (v->type == VT_REAL && v->causality == VC_OUTPUT && !isfinite(*(double *)field(inst, v)))
-            return v;
-    }
-    return NULL;
 }
 
 /* ------------------------------------------------------ common functions */
@@ -551,13 +378,13 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
     ENTER("fmi3EnterInitializationMode", S_INSTANTIATED);
     (void)toleranceDefined; /* the models are exact per step: no tolerance */
     (void)tolerance;
-    fmt_double(a, sizeof a, startTime);
+    glue_fmt_double(a, sizeof a, startTime);
     if (!isfinite(startTime)) {
         logf_(inst, fmi3Error, "fmi3EnterInitializationMode: startTime = %s is not finite", a);
         return fmi3Error;
     }
     if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
-        fmt_double(b, sizeof b, stopTime);
+        glue_fmt_double(b, sizeof b, stopTime);
         logf_(inst, fmi3Error, "fmi3EnterInitializationMode: stopTime = %s must be finite and >= "
               "startTime = %s", b, a);
         return fmi3Error;
@@ -574,7 +401,13 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
     int rc;
     const VarInfo *bad;
     char a[40];
+    char why[512];
     ENTER("fmi3ExitInitializationMode", S_INIT);
+    if (vt_check_parameters(inst->model, why, sizeof why) != NULL) { /* every declared check */
+        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: invalid parameters: %s", why);
+        inst->state = S_ERROR;
+        return fmi3Error;
+    }
     rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
     if (rc != MODEL_OK) {
         logf_(inst, fmi3Error, "fmi3ExitInitializationMode: %s cannot be initialised with these "
@@ -582,9 +415,9 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
         inst->state = S_ERROR;
         return fmi3Error;
     }
-    bad = nonfinite_output(inst);
+    bad = glue_nonfinite_output(inst->model);
     if (bad != NULL) {
-        fmt_double(a, sizeof a, *(double *)field(inst, bad));
+        glue_fmt_double(a, sizeof a, *(double *)field(inst, bad));
         logf_(inst, fmi3Error, "fmi3ExitInitializationMode: output %s = %s is not finite", bad->name, a);
         inst->state = S_ERROR;
         return fmi3Error;
@@ -881,97 +714,24 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 
 /* ------------------------------------------------------------ FMU states */
 
-static size_t state_bytes(void) { return sizeof(StateHeader) + MODEL_INTERFACE.size; }
+static size_t state_bytes(void) { return glue_state_bytes(); }
 
-/* as fmi2_glue.c: 64-bit checksum (FNV-1a over 8-byte words, then the tail) */
-static uint64_t checksum(const unsigned char *p, size_t n, uint64_t h)
-{
-    size_t i = 0;
-    for (; i + 8 <= n; i += 8) {
-        uint64_t w;
-        memcpy(&w, p + i, 8);
-        h = (h ^ w) * 0x100000001b3ull;
-        h ^= h >> 29;
-    }
-    for (; i < n; i++) h = (h ^ p[i]) * 0x100000001b3ull;
-    return h;
-}
+static const GlueStateKind STATE_KIND = {STATE_MAGIC, "a nanopos native FMI 3.0 FMU", "token", S_ANY};
 
-static uint64_t state_checksum(const unsigned char *bytes)
-{
-    StateHeader hd;
-    memcpy(&hd, bytes, sizeof hd);
-    hd.checksum = 0;
-    return checksum(bytes + sizeof hd, MODEL_INTERFACE.size,
-                    checksum((const unsigned char *)&hd, sizeof hd, 0xcbf29ce484222325ull));
-}
-
+/* is this a state of this model and structure?  n = its size in bytes */
 static int valid_state(Instance *inst, const char *fn, const unsigned char *bytes, size_t n)
 {
-    StateHeader hd;
-    if (bytes == NULL) {
-        logf_(inst, fmi3Error, "%s: NULL FMU state", fn);
-        return 0;
-    }
-    if (n < sizeof hd) {
-        logf_(inst, fmi3Error, "%s: %lu bytes are too few for an FMU state of %s (%lu bytes)", fn,
-              (unsigned long)n, MODEL_INTERFACE.model_name, (unsigned long)state_bytes());
-        return 0;
-    }
-    memcpy(&hd, bytes, sizeof hd);
-    if (memcmp(hd.magic, STATE_MAGIC, 8) != 0) {
-        logf_(inst, fmi3Error, "%s: not an FMU state of a nanopos native FMI 3.0 FMU", fn);
-        return 0;
-    }
-    hd.model[sizeof hd.model - 1] = '\0';
-    hd.guid[sizeof hd.guid - 1] = '\0';
-    if (strcmp(hd.model, MODEL_INTERFACE.model_name) != 0) {
-        logf_(inst, fmi3Error, "%s: the FMU state is one of %s, not of %s", fn, hd.model,
-              MODEL_INTERFACE.model_name);
-        return 0;
-    }
-    if (strcmp(hd.guid, MODEL_GUID) != 0 || hd.model_size != MODEL_INTERFACE.size ||
-        hd.vars_size != MODEL_VARS_SIZE) {
-        logf_(inst, fmi3Error, "%s: the FMU state is one of another build of %s (token %s, %llu bytes; "
-              "this one: token %s, %lu bytes)", fn, hd.model, hd.guid,
-              (unsigned long long)hd.model_size, MODEL_GUID, (unsigned long)MODEL_INTERFACE.size);
-        return 0;
-    }
-    if (n != state_bytes()) {
-        logf_(inst, fmi3Error, "%s: the FMU state has %lu bytes, expected %lu (truncated or padded)",
-              fn, (unsigned long)n, (unsigned long)state_bytes());
-        return 0;
-    }
-    if (state_checksum(bytes) != hd.checksum) {
-        logf_(inst, fmi3Error, "%s: the FMU state's checksum does not match its bytes (corrupted)", fn);
-        return 0;
-    }
-    if (!(hd.phase & S_ANY) || (hd.phase & (hd.phase - 1)) != 0) {
-        logf_(inst, fmi3Error, "%s: the FMU state has no valid lifecycle phase (%d)", fn, (int)hd.phase);
-        return 0;
-    }
-    return 1;
+    char why[512];
+    if (glue_state_refusal(&STATE_KIND, bytes, n, why, sizeof why) == NULL) return 1;
+    logf_(inst, fmi3Error, "%s: %s", fn, why);
+    return 0;
 }
 
 static void fill_state(Instance *inst, unsigned char *bytes)
 {
-    StateHeader hd;
-    memset(&hd, 0, sizeof hd);
-    memcpy(hd.magic, STATE_MAGIC, 8);
-    strncpy(hd.model, MODEL_INTERFACE.model_name, sizeof hd.model - 1);
-    strncpy(hd.guid, MODEL_GUID, sizeof hd.guid - 1);
-    hd.model_size = MODEL_INTERFACE.size;
-    hd.vars_size = MODEL_VARS_SIZE;
-    hd.phase = inst->state;
-    hd.stop_defined = inst->stop_defined;
-    hd.last_step_status = inst->last_step_status;
-    hd.t_start = inst->t_start;
-    hd.t_stop = inst->t_stop;
-    hd.t_cur = inst->t_cur;
-    memcpy(bytes, &hd, sizeof hd);
-    memcpy(bytes + sizeof hd, inst->model, MODEL_INTERFACE.size);
-    hd.checksum = state_checksum(bytes);
-    memcpy(bytes, &hd, sizeof hd);
+    GlueTimes tm = {inst->state, inst->stop_defined, (int)inst->last_step_status,
+                    inst->t_start, inst->t_stop, inst->t_cur};
+    glue_fill_state(&STATE_KIND, &tm, inst->model, bytes);
 }
 
 /* does p, which should be the address of the importer's fmi3FMUState variable, point at one
@@ -1026,13 +786,13 @@ fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
 {
     const unsigned char *bytes = (const unsigned char *)FMUState;
-    StateHeader hd;
+    GlueTimes hd;
     ENTER("fmi3SetFMUState", STATE_STATES);
     if (!valid_state(inst, "fmi3SetFMUState", bytes, bytes ? state_bytes() : 0)) return fmi3Error;
-    memcpy(&hd, bytes, sizeof hd);
+    glue_state_times(bytes, &hd);
     /* as the FMI 2.0 twin: the whole FMU state, its lifecycle phase included (event mode
        becomes step mode for an instance created without eventModeUsed) */
-    memcpy(inst->model, bytes + sizeof hd, MODEL_INTERFACE.size);
+    memcpy(inst->model, bytes + sizeof(StateHeader), MODEL_INTERFACE.size);
     inst->state = hd.phase;
     if (inst->state == S_EVENT && !inst->event_mode_used) inst->state = S_STEP;
     inst->stop_defined = hd.stop_defined;
@@ -1118,10 +878,8 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                       fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime)
 {
     const double t = currentCommunicationPoint, h = communicationStepSize;
-    char a[40], b[40];
-    size_t i;
+    char why[512];
     int rc;
-    const VarInfo *bad;
     Instance *inst = as_instance(instance);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (inst == NULL) return fmi3Error;
@@ -1138,61 +896,13 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
               state_name(inst->state));
         return fmi3Discard;
     }
-    if (!(h > 0.0 && isfinite(h))) {
-        fmt_double(a, sizeof a, h);
-        logf_(inst, fmi3Discard, "fmi3DoStep: communicationStepSize = %s s must be finite and > 0", a);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi3Discard;
-        return fmi3Discard;
-    }
-    if (!isfinite(t) || fabs(t - inst->t_cur) > TIME_RTOL * fmax(fabs(inst->t_cur), h)) {
-        fmt_double(a, sizeof a, t);
-        fmt_double(b, sizeof b, inst->t_cur);
-        logf_(inst, fmi3Discard, "fmi3DoStep: currentCommunicationPoint = %s s is not the end of the "
-              "last step, %s s (relative tolerance %g)", a, b, TIME_RTOL);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi3Discard;
-        return fmi3Discard;
-    }
-    for (i = 0; i < MODEL_N_VARS; i++) {
-        const VarInfo *v = &MODEL_VARS[i];
-        if (v->type == VT_REAL && v->causality == VC_INPUT) {
-            double x = *(const double *)field(inst, v);
-            if (!isfinite(x)) {
-                fmt_double(a, sizeof a, x);
-                fmt_double(b, sizeof b, t);
-                logf_(inst, fmi3Discard, "fmi3DoStep: input %s = %s is not finite (t = %s s)", v->name,
-                      a, b);
-                inst->state = S_STEP_FAILED;
-                inst->last_step_status = fmi3Discard;
-                return fmi3Discard;
-            }
-        }
-    }
-    rc = MODEL_INTERFACE.do_step(inst->model, t, h, &inst->log);
-    if (rc == MODEL_DISCARD) {
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi3Discard, "fmi3DoStep: step from t = %s s refused, the state is unchanged", b);
-        inst->state = S_STEP_FAILED;
-        inst->last_step_status = fmi3Discard;
-        return fmi3Discard;
-    }
-    if (rc != MODEL_OK) {
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi3Error, "fmi3DoStep: the step from t = %s s failed", b);
-        inst->state = S_ERROR;
-        inst->last_step_status = fmi3Error;
-        return fmi3Error;
-    }
-    bad = nonfinite_output(inst);
-    if (bad != NULL) { /* a model that breaks its contract: never an fmi3OK with it */
-        fmt_double(a, sizeof a, *(double *)field(inst, bad));
-        fmt_double(b, sizeof b, t);
-        logf_(inst, fmi3Error, "fmi3DoStep: output %s = %s is not finite after the step from t = %s s",
-              bad->name, a, b);
-        inst->state = S_ERROR;
-        inst->last_step_status = fmi3Error;
-        return fmi3Error;
+    rc = glue_step(inst->model, t, h, inst->t_cur, &inst->log, why, sizeof why);
+    if (rc != GLUE_OK) {
+        fmi3Status st = rc == GLUE_DISCARD ? fmi3Discard : fmi3Error;
+        logf_(inst, st, "fmi3DoStep: %s", why);
+        inst->state = rc == GLUE_DISCARD ? S_STEP_FAILED : S_ERROR;
+        inst->last_step_status = st;
+        return st;
     }
     inst->t_cur = t + h;
     inst->last_step_status = fmi3OK;

@@ -1,4 +1,4 @@
-/* The contract between the shared FMI 2.0 glue (fmi2_glue.c) and one native model.
+/* The contract between the shared FMI glue (fmi2_glue.c, fmi3_glue.c) and one native model.
  *
  * A model is a plain struct (no pointers, fixed-size arrays only) whose first
  * member is the generated <Model>Vars struct of its FMI variables; everything the
@@ -27,7 +27,7 @@ typedef struct ModelLog {
     void *ctx;
 } ModelLog;
 
-/* printf-style helper, defined in the glue */
+/* printf-style helper, defined in the glue (glue_common.c) */
 void model_log(const ModelLog *log, int level, const char *fmt, ...)
 #if defined(__MINGW32__) /* mingw-w64's C99 printf (fmu_visibility.h): %zu is checked as C99 */
     __attribute__((format(gnu_printf, 3, 4)))

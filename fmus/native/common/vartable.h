@@ -55,11 +55,11 @@ const char *model_constraints(const void *vars, char *buf, size_t n);
 /* every declared check of the parameters of the model struct vars: each parameter's own
  * (a Real finite, then its VarCheck), then the constraints (model_constraints).  NULL
  * when all hold, else the first message ("parameter NAME = VALUE: ...") in buf.  Defined
- * in the glue, which calls it at fmi2ExitInitializationMode; a host that drives a model
+ * in glue_common.c; both glues call it at fmi2/fmi3ExitInitializationMode; a host that drives a model
  * without the glue's state machine calls it before initialize. */
 const char *vt_check_parameters(const void *vars, char *buf, size_t n);
 
-/* for the generated messages (defined in the glue): append text; x as the glue prints a
+/* for the generated messages (defined in glue_common.c): append text; x as the glue prints a
  * value of that type (a Real as Python's repr of the double); x with a printf format */
 void vt_append_text(char *buf, size_t n, const char *text);
 void vt_append_value(char *buf, size_t n, VarType type, double x);
