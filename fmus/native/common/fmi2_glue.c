@@ -222,33 +222,15 @@ const char *fmi2GetVersion(void) { return "2.0"; }
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[])
 {
-    static const char *const names[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
-                                        "logStatusFatal", "logAll"};
-    static const int bits[] = {CAT_WARNING, CAT_DISCARD, CAT_ERROR, CAT_FATAL, CAT_ALL};
-    size_t i;
-    int j, mask = 0;
+    char why[256];
+    int mask;
     ENTER("fmi2SetDebugLogging", S_ANY);
-    if (nCategories > 0 && categories == NULL) {
-        logf_(inst, fmi2Error, "fmi2SetDebugLogging: NULL categories for %lu categories",
-              (unsigned long)nCategories);
+    if (glue_log_categories(nCategories, categories, &mask, why, sizeof why) != NULL) {
+        logf_(inst, fmi2Error, "fmi2SetDebugLogging: %s", why);
         return fmi2Error;
     }
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (j = 0; j < 5 && categories[i] != NULL; j++)
-            if (strcmp(categories[i], names[j]) == 0) {
-                mask |= bits[j];
-                found = 1;
-            }
-        if (!found) {
-            logf_(inst, fmi2Error, "fmi2SetDebugLogging: unknown log category %s%s%s",
-                  categories[i] ? "\"" : "", categories[i] ? categories[i] : "NULL",
-                  categories[i] ? "\"" : "");
-            return fmi2Error;
-        }
-    }
     inst->logging_on = loggingOn ? 1 : 0;
-    inst->categories = nCategories == 0 ? CAT_ALL : mask;
+    inst->categories = mask;
     return fmi2OK;
 }
 
@@ -360,30 +342,12 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c)
     return fmi2OK;
 }
 
-/* the first Real output that is not finite, or NULL */
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
-    int rc;
-    const VarInfo *bad;
-    char a[40];
     char why[512];
     ENTER("fmi2ExitInitializationMode", S_INIT);
-    if (vt_check_parameters(inst->model, why, sizeof why) != NULL) { /* every declared check */
-        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: invalid parameters: %s", why);
-        inst->state = S_ERROR;
-        return fmi2Error;
-    }
-    rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
-    if (rc != MODEL_OK) {
-        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: %s cannot be initialised with these "
-              "parameters (fmi2Reset to start again)", MODEL_INTERFACE.model_name);
-        inst->state = S_ERROR;
-        return fmi2Error;
-    }
-    bad = glue_nonfinite_output(inst->model);
-    if (bad != NULL) {
-        glue_fmt_double(a, sizeof a, *(double *)field(inst, bad));
-        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: output %s = %s is not finite", bad->name, a);
+    if (glue_initialize(inst->model, inst->t_start, &inst->log, "fmi2Reset", why, sizeof why) != NULL) {
+        logf_(inst, fmi2Error, "fmi2ExitInitializationMode: %s", why);
         inst->state = S_ERROR;
         return fmi2Error;
     }

@@ -226,33 +226,15 @@ const char *fmi3GetVersion(void) { return "3.0"; }
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[])
 {
-    static const char *const names[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
-                                        "logStatusFatal", "logAll"};
-    static const int bits[] = {CAT_WARNING, CAT_DISCARD, CAT_ERROR, CAT_FATAL, CAT_ALL};
-    size_t i;
-    int j, mask = 0;
+    char why[256];
+    int mask;
     ENTER("fmi3SetDebugLogging", S_ANY);
-    if (nCategories > 0 && categories == NULL) {
-        logf_(inst, fmi3Error, "fmi3SetDebugLogging: NULL categories for %lu categories",
-              (unsigned long)nCategories);
+    if (glue_log_categories(nCategories, categories, &mask, why, sizeof why) != NULL) {
+        logf_(inst, fmi3Error, "fmi3SetDebugLogging: %s", why);
         return fmi3Error;
     }
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (j = 0; j < 5 && categories[i] != NULL; j++)
-            if (strcmp(categories[i], names[j]) == 0) {
-                mask |= bits[j];
-                found = 1;
-            }
-        if (!found) {
-            logf_(inst, fmi3Error, "fmi3SetDebugLogging: unknown log category %s%s%s",
-                  categories[i] ? "\"" : "", categories[i] ? categories[i] : "NULL",
-                  categories[i] ? "\"" : "");
-            return fmi3Error;
-        }
-    }
     inst->logging_on = loggingOn ? 1 : 0;
-    inst->categories = nCategories == 0 ? CAT_ALL : mask;
+    inst->categories = mask;
     return fmi3OK;
 }
 
@@ -398,27 +380,10 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
 {
-    int rc;
-    const VarInfo *bad;
-    char a[40];
     char why[512];
     ENTER("fmi3ExitInitializationMode", S_INIT);
-    if (vt_check_parameters(inst->model, why, sizeof why) != NULL) { /* every declared check */
-        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: invalid parameters: %s", why);
-        inst->state = S_ERROR;
-        return fmi3Error;
-    }
-    rc = MODEL_INTERFACE.initialize(inst->model, inst->t_start, &inst->log);
-    if (rc != MODEL_OK) {
-        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: %s cannot be initialised with these "
-              "parameters (fmi3Reset to start again)", MODEL_INTERFACE.model_name);
-        inst->state = S_ERROR;
-        return fmi3Error;
-    }
-    bad = glue_nonfinite_output(inst->model);
-    if (bad != NULL) {
-        glue_fmt_double(a, sizeof a, *(double *)field(inst, bad));
-        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: output %s = %s is not finite", bad->name, a);
+    if (glue_initialize(inst->model, inst->t_start, &inst->log, "fmi3Reset", why, sizeof why) != NULL) {
+        logf_(inst, fmi3Error, "fmi3ExitInitializationMode: %s", why);
         inst->state = S_ERROR;
         return fmi3Error;
     }

@@ -222,6 +222,36 @@ const char *glue_set_refusal(const VarInfo *v, double x, int fixed_now, char *bu
 
 /* ------------------------------------------------------------- logging */
 
+const char *glue_log_categories(size_t n, const char *const categories[], int *mask, char *buf,
+                                size_t len)
+{
+    static const char *const names[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
+                                        "logStatusFatal", "logAll"};
+    static const int bits[] = {CAT_WARNING, CAT_DISCARD, CAT_ERROR, CAT_FATAL, CAT_ALL};
+    size_t i;
+    int j;
+    *mask = 0;
+    if (n > 0 && categories == NULL) {
+        snprintf(buf, len, "NULL categories for %lu categories", (unsigned long)n);
+        return buf;
+    }
+    for (i = 0; i < n; i++) {
+        int found = 0;
+        for (j = 0; j < 5 && categories[i] != NULL; j++)
+            if (strcmp(categories[i], names[j]) == 0) {
+                *mask |= bits[j];
+                found = 1;
+            }
+        if (!found) {
+            snprintf(buf, len, "unknown log category %s%s%s", categories[i] ? "\"" : "",
+                     categories[i] ? categories[i] : "NULL", categories[i] ? "\"" : "");
+            return buf;
+        }
+    }
+    if (n == 0) *mask = CAT_ALL;
+    return NULL;
+}
+
 int glue_log_wanted(int status, int logging_on, int categories, const char **cat_name)
 {
     int cat;
@@ -266,6 +296,29 @@ const VarInfo *glue_nonfinite_output(void *model)
         const VarInfo *v = &MODEL_VARS[i];
         if (v->type == VT_REAL && v->causality == VC_OUTPUT && !isfinite(*(double *)glue_field(model, v)))
             return v;
+    }
+    return NULL;
+}
+
+const char *glue_initialize(void *model, double t0, const ModelLog *log, const char *reset, char *buf,
+                            size_t n)
+{
+    char why[512], a[40];
+    const VarInfo *bad;
+    if (vt_check_parameters(model, why, sizeof why) != NULL) { /* every declared check */
+        snprintf(buf, n, "invalid parameters: %s", why);
+        return buf;
+    }
+    if (MODEL_INTERFACE.initialize(model, t0, log) != MODEL_OK) {
+        snprintf(buf, n, "%s cannot be initialised with these parameters (%s to start again)",
+                 MODEL_INTERFACE.model_name, reset);
+        return buf;
+    }
+    bad = glue_nonfinite_output(model);
+    if (bad != NULL) {
+        glue_fmt_double(a, sizeof a, *(double *)glue_field(model, bad));
+        snprintf(buf, n, "output %s = %s is not finite", bad->name, a);
+        return buf;
     }
     return NULL;
 }

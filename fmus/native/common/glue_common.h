@@ -47,6 +47,10 @@ const char *glue_check_value(const VarInfo *v, double x, char *buf, size_t n);
  * An input may always be set: a non-finite input is refused at the step. */
 const char *glue_set_refusal(const VarInfo *v, double x, int fixed_now, char *buf, size_t n);
 
+/* the log categories of fmiXSetDebugLogging (n names; none: all of them) as a mask of CAT_*:
+ * NULL, or why they are refused */
+const char *glue_log_categories(size_t n, const char *const categories[], int *mask, char *buf,
+                                size_t len);
 /* may a message of this status reach the importer?  Errors and discards always (they explain
  * a status), the rest only with debug logging on and its category enabled.  *cat_name: the
  * message's category. */
@@ -102,6 +106,12 @@ const char *glue_state_refusal(const GlueStateKind *kind, const unsigned char *b
                                char *buf, size_t len);
 /* the times stored in a valid state */
 void glue_state_times(const unsigned char *bytes, GlueTimes *times);
+
+/* fmiXExitInitializationMode's work: every declared check of the parameters, the model's
+ * initialize at t0 and its outputs finite.  NULL, or why not (reset: the name of the call
+ * that starts again, "fmi2Reset") */
+const char *glue_initialize(void *model, double t0, const ModelLog *log, const char *reset, char *buf,
+                            size_t n);
 
 /* One communication step [t, t + h] of the model from t_cur, the end of the last step: the
  * step size, t and the Real inputs are checked (a refusal: GLUE_DISCARD, nothing changed),
