@@ -82,3 +82,40 @@ def test_pythonfmu_fmus_are_not_taken(fmu_dir):
     assert not native_run.native_loop_available([fmus["PidController"], fmus["PiezoAxis"]])
     nat = fmu_paths(kind="native")
     assert native_run.native_loop_available([nat["PidController"], nat["PiezoAxis"]])
+
+
+def test_restored_initial_states_give_the_masters_results(setup, monkeypatch):
+    """The post-initialisation state cache: cases of two drawn plants in an order that
+    mixes restored states (hits), new keys on a fresh instance beside the kept one and
+    the kept instance's own first run; every result is the master's byte for byte, and
+    both paths (cache on and off) were taken."""
+    _, fmus, ctx = setup
+    sc2 = load_scenario(ROOT / "scenarios" / "montecarlo.toml", samples=2)
+    check_against_fmus(sc2, fmus)
+    order = [0, 16, 1, 17, 0, 16, 5, 21, 5, 3, 19, 3]
+    monkeypatch.setattr(native_run, "STATE_CACHE", True)
+    h0, m0 = native_run.STATS["init_hits"], native_run.STATS["init_misses"]
+    for i in order:
+        a, k = _args(sc2.cases[i], fmus, ctx)
+        ref = cosimulate(*a, **k)
+        new = native_run.simulate_native(*a, **k)
+        assert new.tobytes() == ref.tobytes(), (i, sc2.cases[i].id)
+    assert native_run.STATS["init_hits"] > h0 and native_run.STATS["init_misses"] > m0
+    monkeypatch.setattr(native_run, "STATE_CACHE", False)
+    h1 = native_run.STATS["init_hits"]
+    a, k = _args(sc2.cases[0], fmus, ctx)
+    assert native_run.simulate_native(*a, **k).tobytes() == cosimulate(*a, **k).tobytes()
+    assert native_run.STATS["init_hits"] == h1
+
+
+def test_a_failed_case_drops_the_kept_instance(setup):
+    """After a failing case (the master's error), the next good case still gives the
+    master's result (the kept instance whose state is unknown was dropped)."""
+    sc, fmus, ctx = setup
+    a, k = _args(sc.cases[0], fmus, ctx)
+    native_run.simulate_native(*a, **k)
+    comps = dict(a[0])
+    comps["plant"] = (comps["plant"][0], dict(comps["plant"][1], f1=-1.0))
+    with pytest.raises(FmiError):
+        native_run.simulate_native(comps, *a[1:], **k)
+    assert native_run.simulate_native(*a, **k).tobytes() == cosimulate(*a, **k).tobytes()

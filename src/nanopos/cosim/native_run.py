@@ -16,7 +16,18 @@ master's bit for bit.  What it does not repeat per case:
 * the plan: value references, input sources and record indices of a loop are worked
   out once per process for each (FMUs, connections, record, coupling, order);
 * Python callbacks: the FMUs get ``fastloop.c``'s counting calloc/free (no Python in
-  an allocation); only the logger is a Python callback, called when an FMU logs.
+  an allocation); only the logger is a Python callback, called when an FMU logs;
+* the initialisation: each component keeps one live instance per process, and the
+  FMU state right after ``fmi2ExitInitializationMode`` (``fmi2GetFMUstate``) is kept per
+  (component, FMU, start values in order, start and stop time), at most
+  :data:`STATE_CACHE_SIZE` per component.  A case whose key is cached restores that
+  state into the live instance (``fmi2SetFMUstate``: the model's whole struct, phase,
+  times), which is the state a fresh instantiation reaches by the same calls (a
+  native FMU's state is all of its model struct, ``fmus/native/common/fmi2_glue.c``);
+  a new key is initialised as before, on a fresh instance under the case's name, and
+  its state taken.  The plant's initialisation (its discretisation, ~0.6 ms) is then
+  paid once per drawn plant and stop time, a controller's once per configuration.
+  ``STATE_CACHE = False`` initialises every case afresh (the benchmarks compare).
 
 A case that fails in any way (a bad name, an FMI status worse than Warning, a
 diverging step) is run again through :func:`~nanopos.cosim.master.cosimulate`, which
@@ -53,9 +64,23 @@ from .master import (
     steps_of,
 )
 
-__all__ = ["simulate_native", "native_loop_available", "NativeFmu", "Columns", "alloc_counts", "STATS"]
+__all__ = [
+    "simulate_native",
+    "native_loop_available",
+    "NativeFmu",
+    "Columns",
+    "alloc_counts",
+    "STATS",
+    "STATE_CACHE",
+    "STATE_CACHE_SIZE",
+]
 
-STATS = {"fast": 0, "fallback": 0, "loop_allocs": None, "loop_s": 0.0}
+STATS = {"fast": 0, "fallback": 0, "loop_allocs": None, "loop_s": 0.0, "init_hits": 0, "init_misses": 0}
+
+#: restore the cached state after initialisation instead of initialising again (module docstring)
+STATE_CACHE = os.environ.get("NANOPOS_NATIVE_STATE_CACHE", "1") != "0"
+#: cached initialised states per component and FMU (least recently used dropped first)
+STATE_CACHE_SIZE = 64
 
 _C = ctypes
 _P, _U, _D, _I, _S = _C.c_void_p, _C.c_uint, _C.c_double, _C.c_int, _C.c_size_t
@@ -183,6 +208,9 @@ class NativeFmu:
             "fmi2GetReal": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_D)]),
             "fmi2GetInteger": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
             "fmi2GetBoolean": (_I, [_P, _C.POINTER(_U), _S, _C.POINTER(_I)]),
+            "fmi2GetFMUstate": (_I, [_P, _C.POINTER(_P)]),
+            "fmi2SetFMUstate": (_I, [_P, _P]),
+            "fmi2FreeFMUstate": (_I, [_P, _C.POINTER(_P)]),
         }
         self.fn = {}
         for name, (res, args) in sig.items():
@@ -194,6 +222,7 @@ class NativeFmu:
             for n in ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2GetBoolean")
         }
         self.lib = lib
+        self.live = {}  # component name -> _Live: the instance kept and its cached states
 
     @classmethod
     def of(cls, path) -> "NativeFmu":
@@ -336,6 +365,66 @@ def _free(f: NativeFmu, c):
     f.fn["fmi2FreeInstance"](c)
 
 
+class _Live:
+    """One component's instance kept across cases, and the FMU states taken right after
+    its initialisation, by key (least recently used first)."""
+
+    def __init__(self, f: NativeFmu, c):
+        from collections import OrderedDict
+
+        self.f, self.c, self.states = f, c, OrderedDict()
+
+    def drop(self):
+        """Free the cached states and the instance (after a failure: its state is unknown)."""
+        fn = self.f.fn
+        for s in self.states.values():
+            fn["fmi2FreeFMUstate"](self.c, _C.byref(s))
+        self.states.clear()
+        fn["fmi2FreeInstance"](self.c)
+
+
+def _key(params, t_start, t_stop):
+    return (tuple((k, type(v).__name__, v) for k, v in (params or {}).items()), t_start, t_stop)
+
+
+def _take_state(f: NativeFmu, c) -> _P:
+    s = _P()
+    _check(f.fn["fmi2GetFMUstate"](c, _C.byref(s)), "getFMUstate")
+    return s
+
+
+def _prepare(f: NativeFmu, cb, comp: str, name: str, params, t_start, t_stop):
+    """The instance of component ``comp`` initialised for ``params`` from ``t_start`` to
+    ``t_stop``: the kept instance with the cached state restored, else initialised as
+    :func:`_instantiate` does (and its state cached).  Returns ``(instance, owned)``:
+    ``owned`` instances are freed after the case, kept ones are not."""
+    if not STATE_CACHE:
+        return _instantiate(f, cb, name, params, t_start, t_stop), True
+    key = _key(params, t_start, t_stop)
+    live = f.live.get(comp)
+    if live is not None and key in live.states:
+        live.states.move_to_end(key)
+        _check(f.fn["fmi2SetFMUstate"](live.c, live.states[key]), "setFMUstate")
+        STATS["init_hits"] += 1
+        return live.c, False
+    STATS["init_misses"] += 1
+    c = _instantiate(f, cb, name, params, t_start, t_stop)
+    try:
+        state = _take_state(f, c)
+    except BaseException:
+        _free(f, c)
+        raise
+    if live is None:  # the first instance of the component is the one kept
+        live = f.live[comp] = _Live(f, c)
+        live.states[key] = state
+        return c, False
+    live.states[key] = state
+    while len(live.states) > STATE_CACHE_SIZE:
+        _, old = live.states.popitem(last=False)
+        f.fn["fmi2FreeFMUstate"](live.c, _C.byref(old))
+    return c, True  # this case runs on its fresh instance; the next ones on the kept one
+
+
 class Columns:
     """The recorded signals of a run as read-only column views of the loop's rows, by
     dotted name (``"plant.y"``, ``"time"``), with the types of the result array
@@ -412,10 +501,15 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
         raise _Failed("no loop library")
     plan = _plan_for(fmus, connections, record, coupling, order)
     del LOGS[:]
-    live = {}
+    live, owned = {}, set()
+    ok = False
     try:
         for name, (_, params) in components.items():
-            live[name] = _instantiate(fmus[name], loop.callbacks, prefix + name, params, t_start, t_stop)
+            live[name], own = _prepare(
+                fmus[name], loop.callbacks, name, prefix + name, params, t_start, t_stop
+            )
+            if own:
+                owned.add(name)
         arr = (_LoopComp * len(plan.order))()
         keep = []
         for i, pc in enumerate(plan.comps):
@@ -468,9 +562,15 @@ def _simulate(components, connections, t_start, t_stop, h, record, coupling, ord
         loop.counts(_C.byref(a1), _C.byref(f1))
         STATS["loop_allocs"] = (a1.value - a0.value) + (f1.value - f0.value)
         _check(st, "loop")
+        ok = True
     finally:
         for name, c in live.items():
-            _free(fmus[name], c)
+            if name in owned:
+                _free(fmus[name], c)
+            elif not ok:  # a failed case: the kept instance and its states go (the master re-runs it)
+                kept = fmus[name].live.pop(name, None)
+                if kept is not None:
+                    kept.drop()
     STATS["fast"] += 1
     if columns:
         return Columns(rows[:, : plan.n_rec], plan.rec, plan.variables, t_start, h)
