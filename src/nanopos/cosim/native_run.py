@@ -81,6 +81,8 @@ STATS = {"fast": 0, "fallback": 0, "loop_allocs": None, "loop_s": 0.0, "init_hit
 STATE_CACHE = os.environ.get("NANOPOS_NATIVE_STATE_CACHE", "1") != "0"
 #: cached initialised states per component and FMU (least recently used dropped first)
 STATE_CACHE_SIZE = 64
+#: how often (s) NativeFmu.of looks at an FMU file's modification time
+STAT_EVERY_S = 0.25
 
 _C = ctypes
 _P, _U, _D, _I, _S = _C.c_void_p, _C.c_uint, _C.c_double, _C.c_int, _C.c_size_t
@@ -226,13 +228,19 @@ class NativeFmu:
 
     @classmethod
     def of(cls, path) -> "NativeFmu":
-        """The binding of the FMU file ``path``, loaded again when the file changed."""
+        """The binding of the FMU file ``path``, loaded again when the file changed (its
+        modification time is looked at once per :data:`STAT_EVERY_S` at most: a case asks
+        for each of its FMUs twice, and a stat is ~10 us)."""
         key = os.fspath(path)
-        mtime = os.stat(key).st_mtime_ns
         hit = _FMUS.get(key)
+        now = time.monotonic()
+        if hit is not None and now - hit[2] < STAT_EVERY_S:
+            return hit[1]
+        mtime = os.stat(key).st_mtime_ns
         if hit is None or hit[0] != mtime:
             with _LOCK:
-                hit = _FMUS[key] = (mtime, cls(Path(key).resolve()))
+                hit = (mtime, cls(Path(key).resolve()), now)
+        _FMUS[key] = (hit[0], hit[1], now)
         return hit[1]
 
 

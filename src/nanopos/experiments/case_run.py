@@ -53,15 +53,26 @@ def case_info(case, step) -> dict:
     return info
 
 
+_QUIET = []
+
+
+def _quiet_fmi_log():
+    """One NullHandler on the FMUs' logger per process (one per case made the handler
+    list, and every addHandler's membership test, grow with the cases run)."""
+    if not _QUIET:
+        import logging
+
+        logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
+        _QUIET.append(True)
+
+
 def run_one(ctx: dict, case, fmus: dict, traces: bool):
     """Run one case; returns ``(info, trace or None)``.  A case that raises or ends
     with non-finite metrics (a divergence) is ``status = "failed"`` with its message."""
-    import logging
-
     from ..cosim.master import cosimulate
     from .results import case_metrics
 
-    logging.getLogger("nanopos.fmi").addHandler(logging.NullHandler())
+    _quiet_fmi_log()
     if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook (issue 26)
         return own_fmu.run_isolated(ctx, case, fmus, traces, case_info(case, ctx["step"]))  # a child, timed
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}

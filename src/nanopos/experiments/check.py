@@ -470,7 +470,8 @@ def _kind_of(arg, sc) -> str:
 
 
 def _models(sc) -> set:
-    return {m for c in sc.cases for m, _ in c.components.values()}
+    cases = sc.cases.representatives() if hasattr(sc.cases, "representatives") else sc.cases
+    return {m for c in cases for m, _ in c.components.values()}
 
 
 def fmu_kind(path) -> str:

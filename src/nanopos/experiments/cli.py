@@ -241,11 +241,15 @@ def _run(args) -> int:
         f"({meta['jobs']} workers, {meta['executor']}) -> {final}/report.md"
     )
     bad = False
+    if hasattr(results, "column"):  # a Monte-Carlo run's cases, by column (campaign.CaseRows)
+        pairs = list(zip(results.column("id"), results.column("status"), strict=True))
+    else:
+        pairs = [(r["id"], r["status"]) for r in results]
     for status, what in (
         ("failed", "failed"),
         ("diverged", "diverged (error above the scan amplitude or clamped in > 5 % of the measured steps)"),
     ):
-        ids = [r["id"] for r in results if r["status"] == status]
+        ids = [cid for cid, st in pairs if st == status]
         if ids:
             bad = True
             shown = ", ".join(ids[:20]) + (f", ... ({len(ids) - 20} more)" if len(ids) > 20 else "")

@@ -38,6 +38,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from .case_run import case_context, case_info, run_batch, run_one
@@ -51,6 +52,7 @@ __all__ = [
     "make_executor",
     "EXECUTORS",
     "Batches",
+    "CaseSet",
     "SchedulerLost",
     "kill_descendants",
 ]
@@ -167,7 +169,7 @@ class LocalPool:
         from concurrent.futures.process import BrokenProcessPool
         from multiprocessing import get_context
 
-        pending = dict(cases)
+        pending = dict.fromkeys(cases)  # the indices left, in order (the cases made when batched)
         for _attempt in range(self.RESTARTS + 1):
             if self._ex is None:
                 self._ex = ProcessPoolExecutor(
@@ -176,7 +178,7 @@ class LocalPool:
                     initializer=_pool_worker_init,
                     initargs=(os.getpid(),),
                 )
-            batches = Batches(pending, self.jobs, self.batch_s)
+            batches = Batches(CaseSet(cases, list(pending)), self.jobs, self.batch_s)
             futs = {}
 
             def fill(futs=futs, batches=batches):  # two batches in flight per worker
@@ -203,8 +205,8 @@ class LocalPool:
                 broken = exc
                 self._ex.shutdown(wait=False, cancel_futures=True)
                 self._ex = None
-        for i, case in pending.items():  # the pool broke RESTARTS + 1 times on these
-            info = case_info(case, ctx["step"])
+        for i in pending:  # the pool broke RESTARTS + 1 times on these
+            info = case_info(cases[i], ctx["step"])
             info.update(
                 status="failed",
                 wall_time_s=0.0,
@@ -231,6 +233,30 @@ class LocalPool:
 
 
 # ---- batches ----------------------------------------------------------------------
+class CaseSet(Mapping):
+    """The cases ``indices`` of the sequence ``cases``, as a read-only mapping index -> case
+    whose cases are fetched when asked for (a Monte-Carlo study's cases are made on
+    demand: :class:`.scenario_montecarlo.MonteCarloCases`); what the executors take."""
+
+    def __init__(self, cases, indices):
+        self._cases = cases
+        self._idx = list(indices)
+        self._in = None
+
+    def __getitem__(self, i):
+        if self._in is None:
+            self._in = set(self._idx)
+        if i not in self._in:
+            raise KeyError(i)
+        return self._cases[i]
+
+    def __iter__(self):
+        return iter(self._idx)
+
+    def __len__(self):
+        return len(self._idx)
+
+
 class Batches:
     """The cases ``{index: case}`` cut into tasks: :meth:`next` gives the next list of
     ``(index, case)``, sized from the per-case cost measured so far (:meth:`observe`).
@@ -245,8 +271,9 @@ class Batches:
     TARGET_S = 0.5
     MAX_SIZE = 500
 
-    def __init__(self, cases: dict, workers: int, target_s: float | None = None):
-        self._items = list(cases.items())
+    def __init__(self, cases, workers: int, target_s: float | None = None):
+        self._cases = cases  # index -> case (a dict or a CaseSet: cases made when batched)
+        self._keys = list(cases)
         self._pos = 0
         self.workers = max(1, int(workers))
         self.target_s = self.TARGET_S if target_s is None else float(target_s)
@@ -255,7 +282,7 @@ class Batches:
         self._t = 0.0
 
     def left(self) -> int:
-        return len(self._items) - self._pos
+        return len(self._keys) - self._pos
 
     def size(self) -> int:
         left = self.left()
@@ -267,7 +294,7 @@ class Batches:
 
     def next(self) -> list:
         n = self.size()
-        b = self._items[self._pos : self._pos + n]
+        b = [(i, self._cases[i]) for i in self._keys[self._pos : self._pos + n]]
         self._pos += n
         return b
 

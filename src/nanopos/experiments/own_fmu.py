@@ -381,7 +381,9 @@ def check_models(sc) -> None:
     """What needs the expanded scenario ``sc``: a fixed-step user FMU's step divides
     ``run.step``, every connected port of a user model is Real."""
     f = str(sc.path)
-    used = {m for c in sc.cases for m, _ in c.components.values()}
+    # a Monte-Carlo study's cases share their sweep cases' models: one case per sweep case
+    cases = sc.cases.representatives() if hasattr(sc.cases, "representatives") else sc.cases
+    used = {m for c in cases for m, _ in c.components.values()}
     for name, m in sc.models.items():
         if name not in used or m.step_size is None:
             continue
@@ -394,7 +396,7 @@ def check_models(sc) -> None:
                 f"a fixed-step FMU (canHandleVariableCommunicationStepSize false) with stepSize "
                 f"{m.step_size!r} s: run.step = {sc.step!r} s must be a whole multiple of it",
             )
-    for case in sc.cases:
+    for case in cases:
         for i, pair in enumerate(sc.connections):
             for dotted in pair:
                 comp, var = dotted.split(".", 1)

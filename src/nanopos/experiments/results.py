@@ -12,6 +12,8 @@ __all__ = [
     "read_csv",
     "case_metrics",
     "write_cases_table",
+    "cases_table",
+    "merge_cases_tables",
     "read_cases_table",
     "MetricsError",
     "load_metrics",
@@ -102,18 +104,13 @@ def _column(values):
     return pa.array([None if v is None else str(v) for v in values], pa.string())
 
 
-def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict | None = None) -> None:
-    """Write ``cases.parquet`` to ``path``: for each case of ``cases`` (the metrics dicts)
-    its index, id, group, sample, status, error, models,
-    metrics (:data:`METRIC_COLUMNS`) and every component parameter as ``param.<comp>.<name>``;
-    the ``drawn`` parameter names and ``meta`` go into the schema metadata."""
-    import json
-
+def cases_table(cases: list, indices=None):
+    """The ``cases.parquet`` table (no metadata) of the metrics dicts ``cases``, whose case
+    numbers are ``indices`` (default ``0 .. len - 1``): see :func:`write_cases_table`."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     cols = {
-        "case": list(range(len(cases))),
+        "case": list(range(len(cases))) if indices is None else [int(i) for i in indices],
         "id": [c["id"] for c in cases],
         "group": [c.get("group") for c in cases],
         "sample": [c.get("sample") for c in cases],
@@ -131,7 +128,66 @@ def write_cases_table(path, cases: list, drawn: list | None = None, meta: dict |
     pnames = sorted({(n, q) for c in cases for n, p in c.get("params", {}).items() for q in p})
     for n, q in pnames:
         cols[f"param.{n}.{q}"] = [c.get("params", {}).get(n, {}).get(q) for c in cases]
-    table = pa.table({k: _column(v) for k, v in cols.items()})
+    return pa.table({k: _column(v) for k, v in cols.items()})
+
+
+def _column_order(names) -> list:
+    """The columns of :func:`cases_table` in its order: the fixed ones, ``model.*`` sorted,
+    the metrics, ``param.*`` sorted by (component, parameter)."""
+    fixed = ["case", "id", "group", "sample", "status", "error", "diverged", "frequency", "csv"]
+    models = sorted(n for n in names if n.startswith("model."))
+    params = sorted((n for n in names if n.startswith("param.")), key=lambda n: tuple(n[6:].split(".", 1)))
+    return fixed + models + list(METRIC_COLUMNS) + params
+
+
+def merge_cases_tables(tables: list):
+    """One table from parts of :func:`cases_table` (cases in any order, each once): rows
+    sorted by case, every column of any part (null where a part has none), each column
+    typed as :func:`cases_table` types the values of all the parts together, so the
+    result equals ``cases_table`` of all the cases at once."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    names = _column_order({n for t in tables for n in t.column_names})
+    n_rows = sum(t.num_rows for t in tables)
+    cols = {}
+    for name in names:
+        types = {t.schema.field(name).type for t in tables if name in t.column_names}
+        real = {ty for ty in types if ty != pa.null()}
+        if len(real) <= 1:
+            ty = next(iter(real)) if real else pa.null()
+        elif real == {pa.int64(), pa.float64()}:
+            ty = pa.float64()
+        else:  # mixed kinds: typed from the values, as one cases_table would
+            ty = None
+        parts = []
+        for t in tables:
+            if name in t.column_names:
+                col = t.column(name)
+                parts.append(col.cast(ty) if ty is not None and col.type != ty else col)
+            else:
+                parts.append(pa.nulls(t.num_rows, ty if ty is not None else pa.null()))
+        if ty is None:
+            cols[name] = _column([v for p in parts for v in p.to_pylist()])
+        else:
+            cols[name] = pa.chunked_array([c for p in parts for c in getattr(p, "chunks", [p])], type=ty)
+    table = pa.table(cols) if cols else pa.table({})
+    if n_rows and tables:
+        table = table.take(pc.sort_indices(table.column("case")))
+    return table.combine_chunks()
+
+
+def write_cases_table(path, cases, drawn: list | None = None, meta: dict | None = None) -> None:
+    """Write ``cases.parquet`` to ``path``: for each case of ``cases`` (the metrics dicts, or
+    a table of :func:`cases_table` / :func:`merge_cases_tables`) its index, id, group,
+    sample, status, error, models, metrics (:data:`METRIC_COLUMNS`) and every component
+    parameter as ``param.<comp>.<name>``; the ``drawn`` parameter names and ``meta`` go
+    into the schema metadata."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    table = cases if hasattr(cases, "schema") else cases_table(cases)
     md = {
         b"nanopos.drawn": json.dumps(list(drawn or [])).encode(),
         b"nanopos.meta": json.dumps(meta or {}).encode(),

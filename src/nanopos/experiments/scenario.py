@@ -52,7 +52,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .scenario_cases import Case, _case_id, _cases, _check_steps, check_against_fmus  # noqa: F401
+from .scenario_cases import Case, _case_id, _cases, _check_steps, _check_total, check_against_fmus  # noqa: F401
 from .scenario_check import (
     CHECK_DEFAULTS,
     CHECK_METRICS,
@@ -207,8 +207,10 @@ def _expand(path, f, raw, samples, force) -> Scenario:
     p.raise_all()
     cases = _cases(f, raw, base, run, record, tuned)
     if mc is not None:
-        cases = _mc_cases(f, mc, base, cases, run)
-    total = _check_steps(f, run, cases, force)
+        cases = _mc_cases(f, mc, base, cases, run, force)
+        total = _check_total(f, cases, cases.total_steps, force)
+    else:
+        total = _check_steps(f, run, cases, force)
     return Scenario(
         path,
         name,

@@ -191,7 +191,9 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
         return mds[model]
 
     planned = set()
-    for case in sc.cases:
+    lazy = hasattr(sc.cases, "representatives")  # a Monte-Carlo study: one case per sweep case
+    checked = sc.cases.representatives() if lazy else sc.cases
+    for case in checked:
         where = f" (case {case.id})" if len(sc.cases) > 1 else ""
         vs = {}
         for comp, (model, params) in case.components.items():
@@ -235,6 +237,8 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
             if var in vs[comp] and vs[comp][var].causality == "output" and r not in case.record:
                 case.record.append(r)
         _as_the_master_would(f, sc, case, vs, where, planned)
+    if lazy:
+        sc.cases.adopt_records(checked)
 
 
 def _fmi2_type(t: str) -> str:
@@ -378,10 +382,15 @@ def _case_id(group, vars_):
 
 
 def _check_steps(f, run: RunSpec, cases, force) -> int:
+    """The steps of ``cases`` in all, each case and the total within :data:`LIMITS` unless
+    ``force``; ``force = "per-case"``: the per-case limit only (a part of a Monte-Carlo
+    study, whose total :func:`_check_total` checks)."""
+    part = force == "per-case"
+    forced = bool(force) and not part
     total = 0
     for c in cases:
         n = int(round(c.t_stop / run.step))
-        if n > LIMITS["steps_per_case"] and not force:
+        if n > LIMITS["steps_per_case"] and not forced:
             key = "run.duration"
             if run.periods_of:  # the largest of the three contributions names the key
                 per = c.period or 1.0
@@ -399,6 +408,10 @@ def _check_steps(f, run: RunSpec, cases, force) -> int:
                 f"{LIMITS['steps_per_case']}; pass --force to run it anyway",
             )
         total += n
+    return total if part else _check_total(f, cases, total, force)
+
+
+def _check_total(f, cases, total, force) -> int:
     if total > LIMITS["total_steps"] and not force:
         raise ScenarioError(
             f,

@@ -4,9 +4,10 @@ of component parameters, a function of (seed, sample index) alone."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from ..cosim.registry import core_class
-from .scenario_cases import Case, _case_times, _check_params_once, _default
+from .scenario_cases import Case, _case_times, _check_params_once, _check_steps, _default
 from .scenario_schema import Problems, ScenarioError, _count, _is_num, _split, _unknown_keys
 
 #: distribution -> (required keys, optional keys); every location key defaults to the
@@ -234,23 +235,24 @@ def draw_sample(mc: dict, i: int) -> dict:
     return out
 
 
-def _mc_cases(f, mc, base, sweep_cases, run) -> list:
+def _mc_cases(f, mc, base, sweep_cases, run, force=False) -> "MonteCarloCases":
     """Every sweep case for each of ``samples`` draws: case = (sample, sweep case);
-    the drawn parameters override the component parameters."""
+    the drawn parameters override the component parameters.  Every sample is drawn
+    and checked here (the drawn parameters through the core's checks, the steps of
+    each case), but no case is kept: :class:`MonteCarloCases` makes case ``k`` when
+    it is asked for (memory independent of the number of cases)."""
     swept = {k for c in sweep_cases for k in c.vars}
     for k in mc["draw"]:
         if k in swept:
             raise ScenarioError(
                 f, f"montecarlo.draw.{k!r}", k, "also swept in [[sweep]]: draw it or sweep it"
             )
-    seen, cases = set(), []
+    cases = MonteCarloCases(f, mc, sweep_cases, run)
+    seen, light = set(), []
     for i in range(mc["samples"]):
         drawn = draw_sample(mc, i)
         for sc in sweep_cases:
-            cc = {n: (m, dict(p)) for n, (m, p) in sc.components.items()}
-            for k, v in drawn.items():
-                comp, par = k.split(".", 1)
-                cc[comp][1][par] = v
+            cc = _apply(sc, drawn)
             for comp, (m, p) in cc.items():
                 if any(k.startswith(comp + ".") for k in drawn):
                     try:
@@ -263,20 +265,94 @@ def _mc_cases(f, mc, base, sweep_cases, run) -> list:
                             mine,
                             f"drawn parameters rejected: {exc}; narrow or truncate the distribution",
                         ) from None
-            t_stop, t_meas, period = _case_times(f, run, cc)
-            cid = f"s{i:05d}_{sc.id}"
-            cases.append(
-                Case(
-                    cid,
-                    sc.group,
-                    dict(sc.vars),
-                    cc,
-                    t_stop,
-                    t_meas,
-                    period,
-                    list(sc.record),
-                    sample=i,
-                    drawn=dict(drawn),
-                )
-            )
+            t_stop, _, period = _case_times(f, run, cc)
+            light.append(_Steps(f"s{i:05d}_{sc.id}", t_stop, period))
+        if len(light) >= 4096 or i == mc["samples"] - 1:  # per-case limit; the total below
+            cases.total_steps += _check_steps(f, run, light, True if force else "per-case")
+            light.clear()
     return cases
+
+
+class _Steps:
+    """What the step limits read of a case (its id, stop time and period)."""
+
+    __slots__ = ("id", "t_stop", "period")
+
+    def __init__(self, id_, t_stop, period):
+        self.id, self.t_stop, self.period = id_, t_stop, period
+
+
+def _apply(sc, drawn) -> dict:
+    """The components of sweep case ``sc`` with the ``drawn`` values over its parameters."""
+    cc = {n: (m, dict(p)) for n, (m, p) in sc.components.items()}
+    for k, v in drawn.items():
+        comp, par = k.split(".", 1)
+        cc[comp][1][par] = v
+    return cc
+
+
+class MonteCarloCases(Sequence):
+    """The cases of a Monte-Carlo scenario, made on demand: case ``k`` is sweep case
+    ``k % n`` of sample ``k // n`` (``n`` sweep cases), the sample's values drawn again
+    (:func:`draw_sample` is a function of (seed, sample) alone; the last few samples
+    are kept).  A sequence of :class:`Case` like the list it replaces (``len``,
+    indexing, slices, iteration), holding only the sweep cases: a study of 100,000
+    cases costs the submitting process no memory per case."""
+
+    _KEEP = 8  # samples' draws kept (a batch of cases runs sample after sample)
+
+    def __init__(self, f, mc, sweep_cases, run):
+        self._f, self._mc, self._run = f, mc, run
+        self.sweep_cases = list(sweep_cases)
+        self._n = mc["samples"] * len(self.sweep_cases)
+        self._draws: dict = {}
+        self.total_steps = 0  # of every case, counted by _mc_cases
+
+    def __len__(self):
+        return self._n
+
+    def drawn(self, sample: int) -> dict:
+        d = self._draws.get(sample)
+        if d is None:
+            if len(self._draws) >= self._KEEP:
+                self._draws.pop(next(iter(self._draws)))
+            d = self._draws[sample] = draw_sample(self._mc, sample)
+        return d
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[j] for j in range(*k.indices(self._n))]
+        if isinstance(k, bool) or not isinstance(k, int):
+            raise TypeError(f"case index {k!r}: an integer or a slice")
+        if k < 0:
+            k += self._n
+        if not 0 <= k < self._n:
+            raise IndexError(f"case {k}: {self._n} cases")
+        i, j = divmod(k, len(self.sweep_cases))
+        sc = self.sweep_cases[j]
+        drawn = self.drawn(i)
+        cc = _apply(sc, drawn)
+        t_stop, t_meas, period = _case_times(self._f, self._run, cc)
+        return Case(
+            f"s{i:05d}_{sc.id}",
+            sc.group,
+            dict(sc.vars),
+            cc,
+            t_stop,
+            t_meas,
+            period,
+            list(sc.record),
+            sample=i,
+            drawn=dict(drawn),
+        )
+
+    def representatives(self) -> list:
+        """The cases of sample 0: one per sweep case, what the checks against the FMUs
+        look at (every sample has the same models, parameter names and types)."""
+        return self[: len(self.sweep_cases)]
+
+    def adopt_records(self, checked) -> None:
+        """Take the records that :func:`.scenario_cases.check_against_fmus` filled into
+        :meth:`representatives` (record plus the available record_optional) for every case."""
+        for sc, c in zip(self.sweep_cases, checked, strict=True):
+            sc.record = list(c.record)
