@@ -191,6 +191,9 @@ class Journal:
         rows = [CaseRecord.from_dict(classify(r), f"case {i}").to_dict() for i, r in self._buf]
         table = cases_table(rows, [i for i, _ in self._buf])
         name = f"part-{os.getpid()}-{self._n_parts:06d}.parquet"
+        while (self.parts / name).exists():  # a part of an earlier run (a resume) is kept
+            self._n_parts += 1
+            name = f"part-{os.getpid()}-{self._n_parts:06d}.parquet"
         tmp = self.parts / (name + ".tmp")
         pq.write_table(table, str(tmp))
         os.replace(tmp, self.parts / name)

@@ -279,7 +279,7 @@ class LinearAxis:
         return float((self.num_scaled[-1] / self.den_scaled[-1]).real)
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=256)  # bounded: a Monte-Carlo study validates one plant per sample
 def _cached_axis(modes: tuple, tau: float, eps: float) -> LinearAxis:
     return LinearAxis(modes, tau, eps)
 
