@@ -6,7 +6,8 @@
 
 With ``--fmus native`` (issue 24) it first measures, in this process and side by side
 on the same ``--baseline-cases`` cases, the cost of one case on the path of before
-(``nanopos.cosim.master.cosimulate`` through fmpy, ``NANOPOS_FAST_NATIVE=0``) and on
+(``nanopos.cosim.master.cosimulate`` through fmpy, ``NANOPOS_FAST_NATIVE=0``), on the
+native case runner initialising every instance afresh (``STATE_CACHE = False``) and on
 the native case runner (``nanopos.cosim.native_run``): per case the total, the time
 in the stepping loop and the rest (the per-case overhead), and the share of time in
 stepping.  Then the throughput of "today's" executor path (the local pool, 2 workers,
@@ -104,13 +105,15 @@ def timed(ex, ctx, cases):
     return dt, done.count("ok")
 
 
-def in_process(ctx, cases, fmus, fast: bool) -> dict:
+def in_process(ctx, cases, fmus, fast: bool, state_cache: bool = True) -> dict:
     """Per-case cost in this process (CPU time, less disturbed by the other work of a
-    shared machine than wall time): total, in the stepping loop (native runner only)."""
+    shared machine than wall time): total, in the stepping loop (native runner only).
+    ``state_cache=False``: the native runner initialising every instance afresh."""
     from nanopos.cosim import native_run
     from nanopos.experiments.case_run import run_one
 
     case_run.FAST_NATIVE = fast
+    native_run.STATE_CACHE = state_cache
     try:
         run_one(ctx, cases[0], fmus, False)  # bindings, plans, extraction: once per process
         loop0 = native_run.STATS["loop_s"]
@@ -121,6 +124,7 @@ def in_process(ctx, cases, fmus, fast: bool) -> dict:
         loop = native_run.STATS["loop_s"] - loop0
     finally:
         case_run.FAST_NATIVE = True
+        native_run.STATE_CACHE = True
     n = len(cases)
     return {"cpu_ms": 1e3 * cpu / n, "wall_ms": 1e3 * wall / n, "loop_ms": 1e3 * loop / n if fast else None}
 
@@ -128,10 +132,15 @@ def in_process(ctx, cases, fmus, fast: bool) -> dict:
 def baseline(ctx, cases, fmus, sc_step):
     """Side by side, in this process: the case cost before (master through fmpy) and now."""
     old = in_process(ctx, cases, fmus, fast=False)
+    fresh = in_process(ctx, cases, fmus, fast=True, state_cache=False)
     new = in_process(ctx, cases, fmus, fast=True)
     steps = sum(round(c.t_stop / sc_step) for c in cases) / len(cases)
     print(f"\nper case, in this process ({len(cases)} cases, {steps:.0f} steps each on average; CPU time):")
     print(f"  before (master via fmpy):   {old['cpu_ms']:6.2f} ms   (wall {old['wall_ms']:6.2f} ms)")
+    print(
+        f"  native, fresh instances:    {fresh['cpu_ms']:6.2f} ms   (wall {fresh['wall_ms']:6.2f} ms), "
+        f"of which {fresh['loop_ms']:.2f} ms in the stepping loop (wall; every instance initialised)"
+    )
     print(
         f"  native case runner:         {new['cpu_ms']:6.2f} ms   (wall {new['wall_ms']:6.2f} ms), "
         f"of which {new['loop_ms']:.2f} ms in the stepping loop (wall)"
@@ -140,7 +149,8 @@ def baseline(ctx, cases, fmus, sc_step):
     print(
         f"  per-case overhead now: {over:.2f} ms (wall, outside the stepping loop); share of time in "
         f"stepping {100 * new['loop_ms'] / new['wall_ms']:.0f} %; per case "
-        f"{old['cpu_ms'] / new['cpu_ms']:.1f}x less CPU"
+        f"{old['cpu_ms'] / new['cpu_ms']:.1f}x less CPU ({fresh['cpu_ms'] / new['cpu_ms']:.2f}x less than "
+        "with fresh instances: the initialised states restored)"
     )
     return old, new
 
@@ -154,6 +164,11 @@ def main(argv=None):
         help="plants of montecarlo.toml (16 cases each; default 4, with --fmus native 1250)",
     )
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument(
+        "--only-baseline",
+        action="store_true",
+        help="native: stop after the side-by-side comparison with the path of before",
+    )
     ap.add_argument("--fmus", default="pythonfmu", choices=FMU_KINDS, help="FMU kind (default pythonfmu)")
     ap.add_argument(
         "--baseline-cases",
@@ -206,6 +221,8 @@ def main(argv=None):
             f"cases/s ({t_new:.2f} s): {t_old / t_new:.1f}x (target >= 5x)"
         )
 
+    if args.only_baseline:
+        return 0
     configs = [("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
     execs, startup = {}, {}
     for kind, jobs in configs:
