@@ -141,7 +141,7 @@ def _column_order(names) -> list:
 
 
 def merge_cases_tables(tables: list):
-    """One table from parts of :func:`cases_table` (cases in any order, each once): rows
+    """One table from ``tables``, parts of :func:`cases_table` (cases in any order, each once): rows
     sorted by case, every column of any part (null where a part has none), each column
     typed as :func:`cases_table` types the values of all the parts together, so the
     result equals ``cases_table`` of all the cases at once."""
