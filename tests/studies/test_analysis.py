@@ -23,6 +23,16 @@ from nanopos.studies.analysis import (
 from nanopos.studies.baseline_study import exact_plant_params, run_triangle
 
 H = 5e-5
+
+
+def unclamped(**kw) -> PlantParams:
+    """Plant parameters without the amplifier's +/-u_max clamp (u_max = 1e300, beyond the
+    FMUs' declared range, set past the check): an unstable loop must grow unbounded here."""
+    params = PlantParams(**kw)
+    object.__setattr__(params, "u_max", 1e300)
+    return params
+
+
 CONTROLLERS = {"pid": Pid, "ppfi": PpfI}
 
 
@@ -56,7 +66,7 @@ def test_margins_agree_between_frequency_response_and_eigenvalues(name):
 def _pulse_response(ctrl, eps=0.0, n=1600):
     """Core loop, hysteresis off (H = 3.2*u), no amplifier clamp (a linear loop), a 1 um
     output-disturbance pulse at k = 0."""
-    plant = PiezoAxisPlant(PlantParams(eps=eps, hysteresis=False, bouc_wen=BoucWenParams(), u_max=1e300))
+    plant = PiezoAxisPlant(unclamped(eps=eps, hysteresis=False, bouc_wen=BoucWenParams()))
     ctrl.reset()
     y = np.empty(n)
     for k in range(n):
@@ -173,7 +183,7 @@ def test_one_sample_of_extra_delay_is_the_jacobi_loop():
     order grows / decays at the predicted rates."""
     for ctrl, n in ((Pid(), 1500), (PpfI(), 1600)):
         r = analyse(ctrl, linear_axis(), delay_samples=1)
-        plant = PiezoAxisPlant(PlantParams(hysteresis=False, u_max=1e300))
+        plant = PiezoAxisPlant(unclamped(hysteresis=False))
         ctrl.reset()
         u_prev, y = 0.0, np.empty(n)
         for k in range(n):

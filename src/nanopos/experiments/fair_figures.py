@@ -1,6 +1,6 @@
 """The figures docs/fair.md quotes about the committed tuned designs (core loop, no FMI).
 
-    python -m nanopos.studies.fair_figures [--tuned scenarios/tuned scenarios/tuned_corners]
+    python -m nanopos.experiments.fair_figures [--tuned scenarios/tuned scenarios/tuned_corners]
 
 * the closed-loop bandwidths of every design: the -3 dB of T (where |T| falls below 1/sqrt 2)
   and of S (where |S| rises above it), which differ by a factor of 3-4 for these loops;
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from ..cosim.loop import simulate_cores
-from ..experiments.fair_report import SETTLE_BANDS, SETTLE_EVENTS, settling_time
-from ..experiments.tune import MODELS, read_params
 from ..physics.bench import BENCH
-from .fair_study import loop_figures, run_triangle
+from ..studies.fair_study import loop_figures, run_triangle
+from .fair_report import SETTLE_BANDS, SETTLE_EVENTS, settling_time
+from .tune import MODELS, read_params
 
 FREQS = (25.0, 50.0, 100.0, 200.0)
 NAMES = {
@@ -92,7 +92,7 @@ def _ms(v):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m nanopos.studies.fair_figures", description=__doc__.split("\n\n")[0]
+        prog="python -m nanopos.experiments.fair_figures", description=__doc__.split("\n\n")[0]
     )
     ap.add_argument("--tuned", nargs="+", default=["scenarios/tuned", "scenarios/tuned_corners"])
     a = ap.parse_args(argv)
