@@ -38,6 +38,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -103,10 +104,54 @@ DEFAULT_PLATFORMS = tuple(PLATFORMS)
 GLIBC_FLOOR = (2, 17)
 
 
+_ZIG_LIB_LOCK = threading.Lock()
+
+
+def stable_zig_lib_dir() -> Path | None:
+    """A copy of the ziglang wheel's ``lib`` folder at a path fixed per zig version
+    (``$XDG_CACHE_HOME`` or ``~/.cache``, ``nanopos-fmu/zig-<version>-lib``), made once.
+
+    zig keys its global cache of the C runtimes it builds for a target (mingw-w64's CRT
+    for win64 takes ~2.5 min of one core, while every other win64 compile waits for it;
+    glibc 2.17's stubs, compiler-rt) on the path of that folder, which lies inside the
+    virtual environment: every fresh environment rebuilt them all.  Pointing
+    ``ZIG_LIB_DIR`` at this copy keeps them valid across environments of the same zig
+    version (the wheel is pinned in pyproject.toml).  None when it cannot be made: zig
+    then uses the wheel's own folder, as before."""
+    try:
+        import importlib.metadata
+
+        spec = importlib.util.find_spec("ziglang")
+        version = importlib.metadata.version("ziglang")
+        src = Path(spec.origin).parent / "lib"
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "nanopos-fmu"
+        dest = base / f"zig-{version}-lib"
+        with _ZIG_LIB_LOCK:
+            if (dest / ".complete").is_file():
+                return dest
+            base.mkdir(parents=True, exist_ok=True)
+            part = Path(tempfile.mkdtemp(prefix=f"zig-{version}-lib.", dir=base))
+            shutil.copytree(src, part / "lib")
+            (part / "lib" / ".complete").write_text(f"ziglang {version} lib from {src}\n")
+            try:
+                os.rename(part / "lib", dest)  # atomic: a folder is there whole or not at all
+            except OSError:  # another build made it meanwhile
+                pass
+            shutil.rmtree(part, ignore_errors=True)
+            return dest if (dest / ".complete").is_file() else None
+    except (OSError, ImportError, ValueError, AttributeError, TypeError):
+        return None
+
+
 def zig_cc() -> list[str] | None:
-    """The command of zig's C compiler (``python -m ziglang cc``), None without the wheel."""
+    """The command of zig's C compiler (``python -m ziglang cc``), None without the wheel.
+    Sets ``ZIG_LIB_DIR`` to :func:`stable_zig_lib_dir` unless it is set already."""
     if importlib.util.find_spec("ziglang") is None:
         return None
+    if "ZIG_LIB_DIR" not in os.environ:
+        lib = stable_zig_lib_dir()
+        if lib is not None:
+            os.environ["ZIG_LIB_DIR"] = str(lib)
     return [sys.executable, "-m", "ziglang", "cc"]
 
 
