@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Per-step cost distribution of each native controller's doStep, for HIL targets (issue 24.5).
+"""Per-step cost distribution of each native controller's doStep, for HIL targets.
 
     python benchmarks/step_latency.py [--steps 200000] [--warmup 2000]
 

@@ -4,7 +4,7 @@
     python benchmarks/sweep_scaling.py [--samples 4] [--repeats 2] [--fmus pythonfmu|native]
     python benchmarks/sweep_scaling.py --fmus native            # 1,250 samples = 20,000 cases
 
-With ``--fmus native`` (issue 24) it first measures, in this process and side by side
+With ``--fmus native`` it first measures, in this process and side by side
 on the same ``--baseline-cases`` cases, the cost of one case on the path of before
 (``nanopos.cosim.master.cosimulate`` through fmpy, ``NANOPOS_FAST_NATIVE=0``), on the
 native case runner initialising every instance afresh (``STATE_CACHE = False``) and on

@@ -1,4 +1,4 @@
-"""The native case runner (nanopos.cosim.native_run, issue 24.1) against the master it
+"""The native case runner (nanopos.cosim.native_run) against the master it
 replaces for native FMUs: every case of a Monte-Carlo sample (4 controllers x
 feedforward x 2 frequencies) gives the master's result array byte for byte and the
 same metrics; the fast path was taken (not a fallback); a case that fails gets the

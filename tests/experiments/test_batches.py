@@ -1,4 +1,4 @@
-"""Issue 24.3: cases travel in batches sized from the measured per-case cost, and a
+"""Cases travel in batches sized from the measured per-case cost, and a
 Dask worker runs native FMUs on the native case runner (the compiled loop is shipped
 with the FMUs) with the local results, bit for bit."""
 

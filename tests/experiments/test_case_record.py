@@ -1,5 +1,5 @@
 """The typed case record of metrics.json (records.CaseRecord), the one folder-publish
-helper and the one run_scenario (issue 19 item 5)."""
+helper and the one run_scenario."""
 
 import json
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""The command line loses nothing and says one line (issue 22 item 4): a deeply nested
+"""The command line loses nothing and says one line: a deeply nested
 file, an input connected twice, a run whose cases all fail, a name too long for a
 folder, a FIFO, a symlink loop, a full disk and a file size limit."""
 

@@ -1,4 +1,4 @@
-"""Diverged runs flagged (issue 23 item 7): a case whose MAX error exceeds the scan
+"""Diverged runs flagged: a case whose MAX error exceeds the scan
 amplitude, or that is clamped in more than 5 % of its measured steps, is "diverged" in
 metrics.json, cases.parquet, the report, the Monte-Carlo statistics and nanopos check,
 and the verdicts leave it out and say so."""

@@ -1,4 +1,4 @@
-"""The user's own FMUs in a scenario (issue 26, own_fmu.py, docs/own-fmu.md).
+"""The user's own FMUs in a scenario.
 
 Every FMU here is built by the test into a temporary folder (tests/helpers/foreign_fmus.py):
 a pythonfmu PID under other names, a self-contained C PID in other units (m, mV) that can

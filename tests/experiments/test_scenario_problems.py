@@ -1,5 +1,5 @@
 """scenario.py split into schema, cases, [check] and [montecarlo] parts: every problem of
-a file at once, each naming file, key, value and the allowed range (issue 19 item 5)."""
+a file at once, each naming file, key, value and the allowed range."""
 
 from pathlib import Path
 

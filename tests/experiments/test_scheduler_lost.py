@@ -1,4 +1,4 @@
-"""Issue 22 D5: the Dask scheduler dies mid-run.  `nanopos run --scheduler ADDR` exits 4
+"""The Dask scheduler dies mid-run.  `nanopos run --scheduler ADDR` exits 4
 with one line naming the scheduler (no ClosedClientError traceback) and the finished
 cases stay in the journal (what `--resume` continues from: tests/test_executors.py)."""
 

@@ -1,4 +1,4 @@
-"""Issue 22 D6: SIGINT sent to the `nanopos run` pid alone (a supervisor's `kill -INT`,
+"""SIGINT sent to the `nanopos run` pid alone (a supervisor's `kill -INT`,
 not the terminal's process group) ends a local-pool run within 2 s, every time: exit
 130, the --resume message, no process left, no temporary folder, the journal kept.
 Repeated, since the failure it guards against was intermittent (1 run in 5)."""

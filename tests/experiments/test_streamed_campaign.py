@@ -1,4 +1,4 @@
-"""Monte-Carlo at scale (issue 24.4): the cases are made on demand (the submitting
+"""Monte-Carlo at scale: the cases are made on demand (the submitting
 process never holds the case list), the journal streams the rows of cases.parquet in
 parts, the merged table equals the one written from every record at once, an
 interrupted run resumes to the same table, and the native case runner's results

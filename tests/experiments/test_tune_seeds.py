@@ -1,4 +1,4 @@
-"""Tuning decided over seeds (issue 23): the held-out ensemble's disjointness, the physical
+"""Tuning decided over seeds: the held-out ensemble's disjointness, the physical
 search boxes, the stopping rule, the per-seed verdicts, and a tiny campaign with resume."""
 
 import json

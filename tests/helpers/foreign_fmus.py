@@ -1,4 +1,4 @@
-"""FMUs the project did not make, built by the tests into a temporary folder (issue 26).
+"""FMUs the project did not make, built by the tests into a temporary folder.
 
 * :func:`build_pythonfmu_pid`: a pythonfmu controller that implements the published PID
   law itself (no nanopos import) under other variable names (``r``, ``r_dot``, ``meas``,

@@ -1,5 +1,5 @@
 /*
- * Real-time readiness probe of the native nanopos FMUs (issue 24.5): a plain C FMI 2.0
+ * Real-time readiness probe of the native nanopos FMUs: a plain C FMI 2.0
  * host (POSIX dlopen) that runs the closed loop
  *     ScanReference -> controller -> PiezoAxis   (y_s fed back, Gauss-Seidel)
  * and, while it steps, (1) counts every heap allocation of the whole process: malloc,

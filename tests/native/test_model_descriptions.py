@@ -1,4 +1,4 @@
-"""What a tool reads in the modelDescriptions of both kinds (issue 20, item 6):
+"""What a tool reads in the modelDescriptions of both kinds:
 
 * the GUID is a function of the sources and the declaration: two builds of the same
   sources give the same GUID (pythonfmu's own is a new uuid1 every build; build_fmus.py

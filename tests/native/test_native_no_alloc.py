@@ -1,4 +1,4 @@
-"""Issue 24.5, real-time readiness: the native stepping loop allocates nothing.
+"""Real-time readiness: the native stepping loop allocates nothing.
 
 * A C host (tests/native/step_probe.c) interposes the whole malloc family for the
   process (the dlopened FMU libraries included) and counts the FMI memory callbacks:

@@ -19,7 +19,7 @@ error policy", docs/drop-in.md "One error table"):
 * both kinds answer the same: initialisation accepted by both or refused by both, the
   same number of OK steps before the same first status.
 
-This is how D2 of issue 22 was found and is kept fixed: native PiezoAxis with
+This is how an earlier fault was found and is kept fixed: native PiezoAxis with
 ``c_stack = 1e308`` answered fmi2Error with moved outputs and ``i_amp = inf`` read
 back with fmi2OK.
 """

@@ -1,4 +1,4 @@
-"""Clean exits of the pythonfmu FMUs under a C host (issue 22 item 5).
+"""Clean exits of the pythonfmu FMUs under a C host.
 
 tests/native/c_host/pythonfmu_host.c loads libpython with RTLD_GLOBAL, dlopens one FMU's
 binary, runs a lifecycle, ends it in the order of one importer (the FMU Compliance

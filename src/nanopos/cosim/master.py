@@ -344,7 +344,7 @@ def cosimulate(
             )
         comps = {n: _Comp(n, insts[n]) for n in components}
         plan = _plan_io(comps, variables, order, conns, rec, fresh)
-        if scales:  # own-FMU hook (issue 26): unit conversions, in the Python loop only
+        if scales:  # own-FMU hook: unit conversions, in the Python loop only
             from .scaled_io import apply_scales
 
             apply_scales(comps, scales)

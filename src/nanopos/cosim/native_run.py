@@ -1,4 +1,4 @@
-"""One co-simulation of native FMUs with the per-case overhead cut (issue 24).
+"""One co-simulation of native FMUs with the per-case overhead cut.
 
 :func:`simulate_native` has the contract of :func:`nanopos.cosim.master.cosimulate`
 (same arguments, same result array, same errors) for loops whose FMUs are all native

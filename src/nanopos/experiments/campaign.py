@@ -353,7 +353,7 @@ def run_scenario(
     from .own_fmu import add_user_fmus
     from .runner import metadata
 
-    fmus = add_user_fmus(sc, fmus)  # own-FMU hook (issue 26): the user FMUs ride along (Dask ships them)
+    fmus = add_user_fmus(sc, fmus)  # own-FMU hook: the user FMUs ride along (Dask ships them)
     t_start = time.perf_counter() if t_start is None else t_start
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)

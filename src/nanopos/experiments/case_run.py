@@ -29,7 +29,7 @@ def case_context(sc) -> dict:
         "order": list(sc.order),
         "metrics": dict(sc.metrics),
         **own_fmu.context(sc),
-    }  # own-FMU hook (issue 26): the user models' ports, units, timeouts
+    }  # own-FMU hook: the user models' ports, units, timeouts
 
 
 def case_info(case, step) -> dict:
@@ -73,7 +73,7 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
     from .results import case_metrics
 
     _quiet_fmi_log()
-    if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook (issue 26)
+    if own_fmu.uses_user_model(ctx, case) and not ctx.get("in_child"):  # own-FMU hook
         return own_fmu.run_isolated(ctx, case, fmus, traces, case_info(case, ctx["step"]))  # a child, timed
     comps = {n: (fmus[m], p) for n, (m, p) in case.components.items()}
     if FAST_NATIVE:
@@ -85,7 +85,7 @@ def run_one(ctx: dict, case, fmus: dict, traces: bool):
     info = case_info(case, ctx["step"])
     t0 = time.perf_counter()
     try:
-        if own_fmu.uses_user_model(ctx, case):  # own-FMU hook (issue 26): its names and units
+        if own_fmu.uses_user_model(ctx, case):  # own-FMU hook: its names and units
             res = own_fmu.cosimulate_user(ctx, case, fmus)
         else:
             res = cosimulate(

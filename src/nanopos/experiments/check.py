@@ -849,7 +849,7 @@ def cmd_check(args) -> int:
         fmus = kind = None
         if args.results is None:
             kind = _kind_of(args.fmus, sc)
-            fmus = resolve_fmus(kind, _models(sc) - set(sc.models))  # own-FMU hook (issue 26):
+            fmus = resolve_fmus(kind, _models(sc) - set(sc.models))  # own-FMU hook:
             fmus = {**fmus, **{n: str(m.path) for n, m in sc.models.items()}}  # user FMUs as they are
             check_against_fmus(sc, fmus)
         elif args.fmus is not None:

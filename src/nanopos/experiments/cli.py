@@ -75,7 +75,7 @@ def _on_sigint(signum, frame):
 
 
 #: after SIGINT / SIGTERM the run's own cleanup (workers killed, temporary folders removed)
-#: has this long; then a watchdog thread does it the hard way and exits (issue 22 D6)
+#: has this long; then a watchdog thread does it the hard way and exits
 DEADLINE_S = 1.2
 
 

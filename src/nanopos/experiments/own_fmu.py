@@ -1,4 +1,4 @@
-"""The user's own FMUs in a scenario (issue 26): ``[models.<Name>]`` tables.
+"""The user's own FMUs in a scenario: ``[models.<Name>]`` tables.
 
 A scenario may declare FMUs the project did not make and use their names wherever a
 built-in model name goes (``[components.c] model``, sweeps over ``c.model``)::

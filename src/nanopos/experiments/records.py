@@ -36,7 +36,7 @@ __all__ = [
 
 STATUSES = ("ok", "diverged", "failed")
 #: A case clamped (``saturation_count``: steps with the plant input at +/-u_max) in more
-#: than this share of its measured steps is diverged (issue 23 item 7: 5 %).  A
+#: than this share of its measured steps is diverged.  A
 #: loop that tracks a scan within the stroke is not clamped at all (the 25 such cases of
 #: tracking_bench.toml: 0 steps); 6 of its 7 cases that run away are clamped in 74-98 % of
 #: their steps (the 7th, PPF-I at 200 Hz without feedforward, is not clamped but has a

@@ -65,7 +65,7 @@ def run_case(sc, case_index: int, fmus: dict, out_dir: str) -> dict:
     if not hasattr(sc, "cases"):
         sc = load_scenario(sc)
         check_against_fmus(sc, fmus)
-    from .own_fmu import add_user_fmus  # own-FMU hook (issue 26)
+    from .own_fmu import add_user_fmus  # own-FMU hook
 
     info, trace = run_one(case_context(sc), sc.cases[case_index], add_user_fmus(sc, fmus), traces=True)
     if trace is not None:
@@ -125,7 +125,7 @@ def metadata(sc, results, jobs):
         "jobs": jobs,
         "plant_defaults": PiezoAxisPlant.PARAM_DEFAULTS,
         "cases": results,
-        **_own_fmu_metadata(sc),  # own-FMU hook (issue 26): "user_models", when the scenario has any
+        **_own_fmu_metadata(sc),  # own-FMU hook: "user_models", when the scenario has any
     }
 
 

@@ -160,7 +160,7 @@ def load_scenario(path, samples: int | None = None, force: bool = False) -> Scen
     path = Path(path)
     f = str(path)
     raw = _read_toml(f, path)  # unreadable: nothing else can be checked
-    from . import own_fmu  # own-FMU hook (issue 26): [models.X] names usable as models
+    from . import own_fmu  # own-FMU hook: [models.X] names usable as models
 
     models = own_fmu.parse_models(f, raw, path)
     with own_fmu.declaring(models):

@@ -170,7 +170,7 @@ def check_against_fmus(sc, fmu_paths: dict) -> None:
     f = str(sc.path)
     mds = {}
 
-    from . import own_fmu  # own-FMU hook (issue 26): user models, under the scenario's port names
+    from . import own_fmu  # own-FMU hook: user models, under the scenario's port names
 
     fmu_paths = own_fmu.add_user_fmus(sc, fmu_paths)
     for n, m in sc.models.items():
@@ -310,7 +310,7 @@ def _normalise(cc):
 
 
 def _default(model, param):
-    from . import own_fmu  # own-FMU hook (issue 26)
+    from . import own_fmu  # own-FMU hook
 
     if own_fmu.is_user(model):
         return own_fmu.default_of(model, param)
@@ -320,7 +320,7 @@ def _default(model, param):
 
 def _check_params(f, comp, model, params, vars_):
     where = f" (case {vars_})" if vars_ else ""
-    from . import own_fmu  # own-FMU hook (issue 26): checked against its model description
+    from . import own_fmu  # own-FMU hook: checked against its model description
 
     if own_fmu.is_user(model):
         return own_fmu.check_params(f, comp, model, params, vars_)

@@ -102,7 +102,7 @@ def _draw(f, k, spec, base) -> dict:
         raise ScenarioError(f, key, k, f"unknown component {comp!r}; components: {list(base)}")
     if par == "model":
         raise ScenarioError(f, key, k, "a model is not drawn: sweep it in [[sweep]]")
-    from . import own_fmu  # own-FMU hook (issue 26): a user model's parameters from its FMU
+    from . import own_fmu  # own-FMU hook: a user model's parameters from its FMU
 
     known = (
         own_fmu.parameter_names(base[comp][0])

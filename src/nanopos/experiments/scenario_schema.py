@@ -37,7 +37,7 @@ _TOP = {
     "montecarlo",
     "tuned",
     "models",
-}  # own-FMU hook (issue 26): [models.<Name>] tables, own_fmu.py
+}  # own-FMU hook: [models.<Name>] tables, own_fmu.py
 _RUN = {
     "step",
     "coupling",
@@ -460,7 +460,7 @@ def _tuned(f, raw, base, path) -> tuple:
 
 
 def _check_model(f, key, model):
-    from . import own_fmu  # own-FMU hook (issue 26): a [models.X] name is a model too
+    from . import own_fmu  # own-FMU hook: a [models.X] name is a model too
 
     if own_fmu.is_user(model):
         return

@@ -142,7 +142,7 @@ def shipped_point(model: str) -> dict:
 SPACES = _spaces()
 
 
-# ---- the physical search boxes (issue 23 item 3) --------------------------------------
+# ---- the physical search boxes --------------------------------------
 #: loop gain of the sensor-volt baselines below the modes: d / sensor_gain [V/V]
 G0 = 3.2 / 5.0
 #: the first mode of the reference plant [Hz]

@@ -1,4 +1,4 @@
-"""Tuning decided over optimiser seeds, judged on held-out plants (issue 23 items 1-4).
+"""Tuning decided over optimiser seeds, judged on held-out plants.
 
     python -m nanopos.experiments.tune_seeds [--seeds 0 1 2 3 4] [--trials N] [--members K]
         [--held-out M] [--held-out-sub M2] [--corner-time T] [--jobs J] [--out DIR]

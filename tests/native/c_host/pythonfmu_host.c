@@ -1,5 +1,5 @@
 /*
- * A C host for one pythonfmu FMU, to see how the process ends (issue 22 item 5): it loads
+ * A C host for one pythonfmu FMU, to see how the process ends: it loads
  * libpython with RTLD_GLOBAL, dlopens the FMU's binary, instantiates, sets up, steps,
  * reads every Real output after each step, then ends the lifecycle in the order of one
  * importer and leaves through exit() (every exit handler runs, as in a real importer).
