@@ -354,17 +354,20 @@ int glue_step(void *model, double t, double h, double t_cur, const ModelLog *log
         }
     }
     rc = MODEL_INTERFACE.do_step(model, t, h, log);
-    glue_fmt_double(b, sizeof b, t);
+    /* t is printed only for a refused or failed step: never on the step path */
     if (rc == MODEL_DISCARD) {
+        glue_fmt_double(b, sizeof b, t);
         snprintf(buf, n, "step from t = %s s refused, the state is unchanged", b);
         return GLUE_DISCARD;
     }
     if (rc != MODEL_OK) {
+        glue_fmt_double(b, sizeof b, t);
         snprintf(buf, n, "the step from t = %s s failed", b);
         return GLUE_ERROR;
     }
     bad = glue_nonfinite_output(model);
     if (bad != NULL) { /* a model that breaks its contract: never an OK with it */
+        glue_fmt_double(b, sizeof b, t);
         glue_fmt_double(a, sizeof a, *(double *)glue_field(model, bad));
         snprintf(buf, n, "output %s = %s is not finite after the step from t = %s s", bad->name, a, b);
         return GLUE_ERROR;
