@@ -50,6 +50,26 @@ def build_harness(tmp: Path) -> Path:
     return exe
 
 
+def build_host(source: Path, exe: Path) -> Path:
+    """A C host (one source file, dlopen) compiled with the sanitizers into ``exe``."""
+    _cc(
+        [
+            "-std=c99",
+            "-D_POSIX_C_SOURCE=200809L",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *SAN,
+            "-o",
+            str(exe),
+            str(source),
+            "-ldl",
+            "-lm",
+        ]
+    )
+    return Path(exe)
+
+
 def build_sanitized(fmu: Path, tmp: Path, replace: dict[str, str] | None = None) -> Path:
     """The FMU's library compiled from its archive's sources/ with the sanitizers
     (``replace``: file name -> other text, for a check that the harness has teeth)."""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import pytest
@@ -22,10 +21,10 @@ sys.path.insert(0, str(ROOT / "tests" / "helpers"))
 
 import native_helpers as nh  # noqa: E402
 from fmi3_raw import Fmi3Lib  # noqa: E402
+from san_build import build_host, build_sanitized  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 C_HOST = ROOT / "tests" / "native" / "c_host" / "fmi3_loop.c"
-SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
 LOOP_VRS = [
     ("ref", "y_ref"),
     ("ref", "dy_ref"),
@@ -51,53 +50,10 @@ def san_host(tmp_path_factory):
         pytest.skip("no gcc")
     tmp = tmp_path_factory.mktemp("fmi3_c_host")
     exe = tmp / "fmi3_loop"
-    r = subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-D_POSIX_C_SOURCE=200809L",
-            "-O1",
-            *SAN,
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-o",
-            str(exe),
-            str(C_HOST),
-            "-ldl",
-            "-lm",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    build_host(C_HOST, exe)
     libs = {}
     for model in ("ScanReference", "GfntsmcController", "PiezoAxis"):
-        d = tmp / model
-        with zipfile.ZipFile(fmi3_fmu(model)) as z:
-            z.extractall(d)
-        so = d / f"{model}_san.so"
-        src = sorted((d / "sources").glob("*.c"))
-        r = subprocess.run(
-            [
-                "gcc",
-                "-std=c99",
-                "-O1",
-                *SAN,
-                "-fPIC",
-                "-shared",
-                "-I",
-                str(d / "sources"),
-                *map(str, src),
-                "-o",
-                str(so),
-                "-lm",
-            ],
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr
-        libs[model] = so
+        libs[model] = build_sanitized(fmi3_fmu(model), tmp)  # its sources/ under ASan+UBSan
     return exe, libs
 
 

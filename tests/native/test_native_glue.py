@@ -38,7 +38,7 @@ from native_helpers import (
     native_fmu,
     python_fmu,
 )
-from san_build import build_sanitized
+from san_build import build_host, build_sanitized
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[2]
@@ -772,7 +772,6 @@ def test_no_memory_growth_over_10000_instantiate_free_cycles():
 
 # ---- a C host under AddressSanitizer and UndefinedBehaviorSanitizer --------------------
 C_HOST = Path(__file__).parent / "c_host" / "native_loop.c"
-SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
 LOOP_VRS = [
     ("ref", "y_ref"),
     ("ref", "dy_ref"),
@@ -794,26 +793,7 @@ def san_host(tmp_path_factory):
         pytest.skip("no gcc")
     tmp = tmp_path_factory.mktemp("native_c_host")
     exe = tmp / "native_loop"
-    r = subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-D_POSIX_C_SOURCE=200809L",
-            "-O1",
-            *SAN,
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-o",
-            str(exe),
-            str(C_HOST),
-            "-ldl",
-            "-lm",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    build_host(C_HOST, exe)
     libs = {}
     for model in ("ScanReference", "PidController", "PpfiController", "PiezoAxis"):
         libs[model] = build_sanitized(native_fmu(model), tmp)  # its sources/ under ASan+UBSan

@@ -12,7 +12,7 @@ from pathlib import Path
 import native_helpers as nh
 import numpy as np
 import pytest
-from san_build import build_sanitized
+from san_build import build_host, build_sanitized
 
 from nanopos.cosim.fmi_host import FmuInstance
 
@@ -99,7 +99,6 @@ def test_native_round_off_step_is_held(model):
 
 
 C_HOST = Path(__file__).resolve().parent / "c_host" / "native_loop.c"
-SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
 LOOP_VRS = [
     ("ref", "y_ref"),
     ("ref", "dy_ref"),
@@ -129,26 +128,7 @@ def test_held_steps_under_sanitizers(tmp_path, controller):
     if shutil.which("gcc") is None:
         pytest.skip("no gcc")
     exe = tmp_path / "native_loop"
-    r = subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-D_POSIX_C_SOURCE=200809L",
-            "-O1",
-            *SAN,
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-o",
-            str(exe),
-            str(C_HOST),
-            "-ldl",
-            "-lm",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    build_host(C_HOST, exe)
     models = {"ref": "ScanReference", "ctrl": controller, "plant": "PiezoAxis"}
     libs = {k: _san_lib(m, tmp_path) for k, m in models.items()}
     guids = {k: nh.NativeLib(nh.native_fmu(m)).guid for k, m in models.items()}
