@@ -75,6 +75,14 @@ def _native():
     return build_native
 
 
+def _front():
+    """fmus/native/pythonfmu_front.py as a module (the GUID check in front of pythonfmu's binary)."""
+    _native()
+    import pythonfmu_front
+
+    return pythonfmu_front
+
+
 def expected_native_fmus(dest: Path = DEFAULT_DEST) -> dict[str, Path]:
     """The native twins a build puts into ``dest/native`` (none without a C compiler)."""
     bn = _native()
@@ -184,12 +192,14 @@ def settle_model_description(fmu: Path, script: Path, model: str) -> str:
       digits: 471.238898038469 for 471.23889803846896); a start that is not the declared one
       to 1e-14 is an error naming the variable;
     * the GUID (pythonfmu: a new time-based uuid1 every build) derived from the archive:
-      sha256 of the description without its GUID and date and of every other file, so the
-      same sources and declaration give the same GUID.
+      sha256 of the description without its GUID and date, of every other file (a
+      fronted platform's pythonfmu binary under the model identifier, the front left out)
+      and of the front's sources, so the same sources and declaration give the same GUID.
 
     pythonfmu 0.7.0's binary passes ``instance_name``, ``resources`` and ``visible`` to the
     slave at fmi2Instantiate, not the GUID it was given: the slave cannot refuse a wrong
-    one (docs/drop-in.md)."""
+    one.  ``build_all`` then puts the front (``pythonfmu_front.add_front``), which refuses
+    it, before pythonfmu's binary (docs/drop-in.md)."""
     import zipfile
     from xml.etree import ElementTree as ET
 
@@ -227,9 +237,16 @@ def settle_model_description(fmu: Path, script: Path, model: str) -> str:
     root.set("guid", "")
     root.attrib.pop("generationDateAndTime", None)
     h.update(ET.tostring(root))
+    front = _front()
+    fronts = front.split_front([info.filename for info, _ in entries], model)
+    backends = {b: f for f, b in fronts.items()}
     for info, data in sorted(entries, key=lambda e: e[0].filename):
-        if info.filename != "modelDescription.xml":
-            h.update(info.filename.encode() + b"\0" + hashlib.sha256(data).digest())
+        # a fronted platform (add_front) counts as pythonfmu's binary under its own name: the
+        # GUID does not depend on the front, which is built from it
+        if info.filename != "modelDescription.xml" and info.filename not in fronts:
+            name = backends.get(info.filename, info.filename)
+            h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    h.update(b"pythonfmu front\0" + front.source_digest().encode())
     x = h.hexdigest()
     guid = f"{{{x[0:8]}-{x[8:12]}-{x[12:16]}-{x[16:20]}-{x[20:32]}}}"
     root.set("guid", guid)
@@ -352,7 +369,8 @@ def build_all(
                     pkg, staged = stage_fmu_sources(script, stage, digest)
                     tmp_fmu = Path(tmp) / f"{name}.fmu"
                     FmuBuilder.build_FMU(staged, dest=tmp_fmu, project_files=[pkg], **OPTIONS)
-                    settle_model_description(tmp_fmu, script, name)
+                    guid = settle_model_description(tmp_fmu, script, name)
+                    _front().add_front(tmp_fmu, name, guid, quiet=quiet)
                 finally:
                     sys.path.remove(str(stage))
                 out = dest / f"{name}.fmu"
@@ -373,7 +391,7 @@ def build_all(
         build_native(dest, only=only, quiet=quiet)
         build_fmi3(dest, only=only, quiet=quiet)
     if not only and not scripts:
-        (dest / STAMP).write_text(sources_digest() + "\n")
+        (dest / STAMP).write_text(digest + "\n")  # the sources this build started from
     return built
 
 

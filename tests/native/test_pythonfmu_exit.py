@@ -164,7 +164,8 @@ def test_the_release_is_registered_once_per_loaded_binary(fmu_dir, tmp_path):
     fmu = fmu_dir / "PidController.fmu"
     md = read_model_description(str(fmu))
     d = Path(extract(str(fmu), unzipdir=str(tmp_path / "pid")))
-    so = d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    # pythonfmu's binary (the project's front, under the model identifier, loads it)
+    so = d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.pythonfmu.so"
     s = FMU2Slave(
         guid=md.guid,
         unzipDirectory=str(d),

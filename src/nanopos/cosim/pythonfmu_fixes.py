@@ -182,13 +182,16 @@ def release_interpreter_state_first_at_exit(resources) -> bool:
             lib = ctypes.CDLL(path, mode=os.RTLD_NOW | os.RTLD_NOLOAD)
         except OSError:  # not the binary this process runs (another platform, not loaded)
             continue
+        try:
+            finalize = lib["finalizePythonInterpreter"]
+        except AttributeError:  # the project's front (pythonfmu_front.c) or another binary
+            continue
         _ROOTS_DONE.add(root)
         if lib._handle in _RELEASED_AT_EXIT:
             return False
         try:
-            finalize = lib["finalizePythonInterpreter"]
             cxa_atexit = ctypes.CDLL(None)["__cxa_atexit"]
-        except AttributeError:  # another binary than pythonfmu 0.7.0's, or no glibc
+        except AttributeError:  # no glibc
             return False
         cxa_atexit.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
         cxa_atexit.restype = ctypes.c_int
