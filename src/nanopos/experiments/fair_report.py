@@ -260,7 +260,16 @@ def is_fair(meta) -> bool:
 
 # ---- collecting -----------------------------------------------------------------
 def _model(c):
-    return CaseRecord.from_dict(c).controller[1]
+    """The case's controller model: a built-in controller, else a user model (a model the
+    registry does not know: a ``[models.X]`` FMU of the scenario in the controller's place)."""
+    m = CaseRecord.from_dict(c).controller[1]
+    return m if m is not None else _user_model(c)
+
+
+def _user_model(c):
+    from ..cosim.registry import COMPONENTS
+
+    return next((m for m in c.get("models", {}).values() if m not in COMPONENTS), None)
 
 
 def _plant(c):
@@ -269,7 +278,33 @@ def _plant(c):
 
 
 def _ff(c):
-    return bool(CaseRecord.from_dict(c).feedforward)
+    """True / False: our inverse Bouc-Wen feedforward on / off; None for a user controller
+    (its own law: it is given y_ref, dy_ref and y_s and adds what it adds), unless the FMU
+    has a Boolean parameter ``feedforward`` that the case sets."""
+    rec = CaseRecord.from_dict(c)
+    if rec.controller[1] is not None:
+        return bool(rec.feedforward)
+    comp = next((k for k, m in rec.models.items() if m == _user_model(c)), None)
+    v = rec.params.get(comp, {}).get("feedforward")
+    return v if isinstance(v, bool) else None
+
+
+def _ffl(ff):
+    return {True: "on", False: "off"}.get(ff, "its own")
+
+
+def _name(m):
+    """The report's name of a controller model (a user model: its name, marked so)."""
+    return NAMES.get(m, f"{m} (user FMU)")
+
+
+def _users(idx):
+    """The user controllers of the run (every model of the index that is not built in)."""
+    return sorted({k[1] for k in idx if k[0] != "ffonly" and k[1] not in ORDER_ALL and k[1] is not None})
+
+
+def _order(idx):
+    return ORDER_ALL + tuple(_users(idx))
 
 
 def _diverged(c):
@@ -379,16 +414,35 @@ def _tuning(meta):
         "violated constraints of the chosen point | time (s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    s0 = data["summaries"][0]
     for s in data["summaries"]:
         b = s["best"]
         viol = ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items() if v > 0) or "none"
+        viol += _tuning_notes(s, s0)
         p95 = b.get("p95", {})
         lines.append(
-            f"| {NAMES[s['model']]} | {'yes' if b['feasible'] else '**no**'} | {b['J']:.4g} | "
+            f"| {_name(s['model'])} | {'yes' if b['feasible'] else '**no**'} | {b['J']:.4g} | "
             f"{_n(p95.get('50.0'))} | {_n(p95.get('200.0'))} | {s['closed_loop_runs']} | {viol} | "
             f"{s['wall_s']:.0f} |"
         )
     return lines + [""]
+
+
+def _tuning_notes(s, s0) -> str:
+    """What the tuning table says beside a summary: constraints a user FMU could not be held
+    to, and a budget unlike the first controller's (the table's "Budget" line)."""
+    out = ""
+    if s.get("not_evaluated"):
+        out += "; not evaluated (foreign FMU, no linear model): " + ", ".join(s["not_evaluated"])
+    def budget(x):
+        return x.get("trials"), x.get("members"), x.get("frequencies"), x.get("corner_time") or 0.0
+
+    if budget(s) != budget(s0):
+        out += (
+            f"; **other budget**: {s['trials']} trials, {s['members']} plants, "
+            f"{s.get('corner_time', 0.0):g} s corners"
+        )
+    return out
 
 
 def _seeds_dir(scenario_file):
@@ -432,18 +486,19 @@ def _tracking(idx):
     lines = [
         "## Tracking: MAX / RMS error [um]",
         "",
-        "Tuned parameters for every controller; `ff` = the same inverse Bouc-Wen feedforward.",
+        "Tuned parameters for every controller; `ff` = the same inverse Bouc-Wen feedforward "
+        "(`its own`: a user FMU, given y_ref, dy_ref and y_s, with whatever feedforward it has).",
         "",
         "| plant | controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
         "|---|---|---|" + "---|" * len(FREQS),
     ]
     for pl in PLANTS:
-        for m in ORDER_ALL:
-            for ff in (True, False):
+        for m in _order(idx):
+            for ff in (True, False, None):
                 if not any(("fair", m, pl, ff, f) in idx for f in FREQS):
                     continue
                 cells = [_err(idx.get(("fair", m, pl, ff, f))) for f in FREQS]
-                lines.append(f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | " + " | ".join(cells) + " |")
+                lines.append(f"| {pl} | {_name(m)} | {_ffl(ff)} | " + " | ".join(cells) + " |")
         cells = [_err(idx.get(("ffonly", pl, f))) for f in FREQS]
         lines.append(f"| {pl} | feedforward only (no feedback) | on | " + " | ".join(cells) + " |")
     return lines + [""]
@@ -476,7 +531,18 @@ def _loops(meta, idx):
             f"{r['f_S_max']:.0f} Hz | {r['T_peak']:.2f} @ {r['f_T_peak']:.0f} Hz | "
             f"{_n(r['gm_up'], 2)} | {_n(r['gm_low'], 2)} | {_n(r['pm'], 1)} |"
         )
+    lines += _loops_users(idx)
     return lines + [""], figs
+
+
+def _loops_users(idx):
+    """The user controllers' rows of the loop table: the figures come from our cores'
+    linearisation, which a foreign FMU does not have."""
+    rows = []
+    for m in _users(idx):
+        if any(k[0] == "fair" and k[1] == m for k in idx):
+            rows.append(f"| {_name(m)} | n/a: foreign FMU, no linear model |" + " n/a |" * 6)
+    return rows
 
 
 def _effort(idx):
@@ -501,12 +567,12 @@ def _effort(idx):
         return s
 
     for pl in PLANTS:
-        for m in ORDER_ALL:
-            for ff in (True, False):
+        for m in _order(idx):
+            for ff in (True, False, None):
                 if not any(("fair", m, pl, ff, f) in idx for f in FREQS):
                     continue
                 lines.append(
-                    f"| {pl} | {NAMES[m]} | {'on' if ff else 'off'} | "
+                    f"| {pl} | {_name(m)} | {_ffl(ff)} | "
                     + " | ".join(cell(idx.get(("fair", m, pl, ff, f))) for f in FREQS)
                     + " |"
                 )
@@ -527,7 +593,8 @@ def _robust(idx):
         "|---|---|" + "---|" * len(epss),
     ]
     worst = {}
-    for m, pl in sorted(keys, key=lambda k: (ROBUST_PLANTS.index(k[1]), ORDER_ALL.index(k[0]))):
+    order = _order(idx)
+    for m, pl in sorted(keys, key=lambda k: (ROBUST_PLANTS.index(k[1]), order.index(k[0]))):
         c0 = idx.get(("robust", m, pl, 0.0))
         cells, w = [], 0.0
         for e in epss:
@@ -542,7 +609,7 @@ def _robust(idx):
                 w = math.inf
             cells.append(s)
         worst[(m, pl)] = w
-        lines.append(f"| {pl} | {NAMES[m]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {pl} | {_name(m)} | " + " | ".join(cells) + " |")
     return lines + [""], worst
 
 
@@ -562,7 +629,7 @@ def _corners(idx):
         "|---|---|" + "---|" * len(cts),
     ]
     for pl in PLANTS:
-        for m in ORDER:
+        for m in ORDER + tuple(_users(idx)):
             cells = []
             for ct in cts:
                 c = idx.get(("corners", m, pl, ct))
@@ -574,7 +641,7 @@ def _corners(idx):
                     s += f"; sat. {c.get('limited', 0)}"
                 cells.append(s)
             if any(cl != "n/a" for cl in cells):
-                lines.append(f"| {pl} | {NAMES[m]} | " + " | ".join(cells) + " |")
+                lines.append(f"| {pl} | {_name(m)} | " + " | ".join(cells) + " |")
     return lines + [""]
 
 
@@ -704,6 +771,116 @@ def _c6():
     )
 
 
+def _user_verdicts(idx, worst_robust):
+    """The user controllers put to the claims' tests (none: no lines).  C1-C6 above are the
+    paper's claims as it states them (GFNTSMC against LHOSMC, PPF-I and PID): a user
+    controller does not change those verdicts; here each user controller takes the place of
+    the others in the comparative claims (C1, C2) and is held to the properties (C3, C4)."""
+    users = _users(idx)
+    if not users:
+        return []
+    lines = [
+        "### The user controllers against the claims",
+        "",
+        "The verdicts above test the paper's claims as it states them: GFNTSMC against LHOSMC, "
+        "PPF-I and PID. Each user controller (a foreign FMU) is put to the same tests here, with the "
+        "same rules: in C1 and C2 it takes the place of the other controllers (C1: does GFNTSMC with "
+        "its feedforward, the paper's configuration, have lower MAX and RMS at every frequency; "
+        "`C1, GFNTSMC ff off` is the like-for-like comparison with a user controller that has no "
+        "feedforward of ours; C2: is GFNTSMC's RMS below 50 % of the user controller's at 100 and "
+        "200 Hz), and C3 and C4 are asked of its own runs. C5 and C6 are statements about "
+        "GFNTSMC's law and its published parameter set: nothing a user controller is compared on. "
+        "A diverged user run is excluded as not data (named); a failed one fails the row.",
+        "",
+        "| claim | plant | verdict | the numbers |",
+        "|---|---|---|---|",
+    ]
+
+    def ok(c):
+        return c is not None and c.get("status") == "ok"
+
+    def bad(c):
+        return "diverged" if _diverged(c) else "failed"
+
+    for m in users:
+        nm = _name(m)
+        ffs = [ff for ff in (True, False, None) if any(k[:2] == ("fair", m) and k[3] is ff for k in idx)]
+        for pl in ROBUST_PLANTS:
+            for gff in (True, False):  # C1 against GFNTSMC with / without its feedforward
+                fails, comp, div = [], 0, []
+                for f in FREQS:
+                    g = idx.get(("fair", "GfntsmcController", pl, gff, f))
+                    for ff in ffs:
+                        o = idx.get(("fair", m, pl, ff, f))
+                        if g is None or o is None:
+                            continue
+                        comp += 1
+                        if not ok(g):
+                            fails.append(f"{f:g} Hz: GFNTSMC {bad(g)}")
+                        elif _diverged(o):
+                            div.append(o["id"])
+                        elif not ok(o):
+                            fails.append(f"{f:g} Hz: {nm} failed")
+                        else:
+                            for key, lab in (("rms_error_um", "RMS"), ("max_error_um", "MAX")):
+                                if o[key] < g[key]:
+                                    fails.append(f"{f:g} Hz {lab}: {nm} {o[key]:.3f} < {g[key]:.3f}")
+                if comp:
+                    what = "; ".join(fails[:6]) + (" ..." if len(fails) > 6 else "")
+                    lines.append(
+                        f"| C1, GFNTSMC ff {'on' if gff else 'off'} vs {nm} | {pl} | "
+                        f"{'holds' if not fails else '**fails**'} | "
+                        f"{what or f'GFNTSMC lower than {nm} everywhere'}"
+                        + (f"; excluded as diverged (not data): {', '.join(sorted(div))}" if div else "")
+                        + " |"
+                    )
+            parts, good = [], True
+            for f in (100.0, 200.0):
+                g = idx.get(("fair", "GfntsmcController", pl, True, f))
+                for ff in ffs:
+                    o = idx.get(("fair", m, pl, ff, f))
+                    if g is None or o is None:
+                        continue
+                    if ok(g) and ok(o):
+                        r = g["rms_error_um"] / o["rms_error_um"]
+                        good &= r < 0.5
+                        parts.append(f"{f:g} Hz: {100 * r:.0f} % of {nm}'s RMS")
+                    elif ok(g) and _diverged(o):
+                        parts.append(f"{f:g} Hz: {nm} diverged (excluded, not data)")
+                    else:
+                        good = False
+                        parts.append(f"{f:g} Hz: a run failed")
+            if parts:
+                lines.append(
+                    f"| C2, GFNTSMC vs {nm} | {pl} | {'holds' if good else '**fails**'} | "
+                    f"{'; '.join(parts)} |"
+                )
+            w = worst_robust.get((m, pl))
+            if w is not None:
+                lines.append(
+                    f"| C3 for {nm} | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | "
+                    f"largest change of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |"
+                )
+            parts, good = [], True
+            for f in FREQS:
+                for ff in ffs:
+                    o = idx.get(("fair", m, pl, ff, f))
+                    if o is None:
+                        continue
+                    if ok(o):
+                        good &= o["chatter"] < CHATTER_MAX
+                        parts.append(f"{f:g} Hz {100 * o['chatter']:.2f} %")
+                    else:
+                        good = False
+                        parts.append(f"{f:g} Hz {bad(o)}")
+            if parts:
+                lines.append(
+                    f"| C4 for {nm} | {pl} | {'holds' if good else '**fails**'} | {', '.join(parts)} |"
+                )
+        lines.append(f"| C5, C6 for {nm} | - | n/a | claims about GFNTSMC's law and its published set |")
+    return lines + [""]
+
+
 def make_fair_report(folder, meta, summary: list) -> str:
     """The report text; ``summary``: the header lines of ``report.make_report``."""
     idx = _index(folder, meta)
@@ -717,6 +894,7 @@ def make_fair_report(folder, meta, summary: list) -> str:
     lines += rob
     lines += _corners(idx)
     lines += _verdicts(idx, worst)
+    lines += _user_verdicts(idx, worst)
     lines += _seeds(meta)
     lines += ["## Figures", ""]
     for png, what in (

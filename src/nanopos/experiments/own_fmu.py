@@ -9,6 +9,7 @@ built-in model name goes (``[components.c] model``, sweeps over ``c.model``)::
     params = { kp = 2.0 }              # start values of its parameters (optional)
     timeout_base_s = 30.0              # a case ends as failed after base + per_step * steps
     timeout_per_step_s = 1e-3          #   seconds of wall time (optional, these defaults)
+    tune = { kp = [0.1, 10.0, "log"] } # what `nanopos tune --models MyCtrl` may search (optional)
 
 What is checked before anything runs (:func:`parse_models` while the file is loaded,
 :func:`check_models` once the cases are expanded, :func:`variables_view` for the
@@ -77,7 +78,7 @@ PORT_UNITS = {
     "v_amp": "V",
     "i_amp": "A",
 }
-_KEYS = {"fmu", "ports", "params", "timeout_base_s", "timeout_per_step_s"}
+_KEYS = {"fmu", "ports", "params", "timeout_base_s", "timeout_per_step_s", "tune"}
 TIMEOUT_BASE_S = 30.0  # child start (~1-2 s on a loaded machine) and instantiation, with margin
 TIMEOUT_PER_STEP_S = 1e-3  # 20x a pythonfmu loop's ~50 us per step: only a hang reaches it
 PROGRESS = "nanopos-progress "  # the child's progress lines on stdout
@@ -101,6 +102,7 @@ class UserModel:
     variables: dict = field(default_factory=dict, repr=False)  # its name -> fmpy ScalarVariable
     step_size: float | None = None  # defaultExperiment stepSize when it cannot vary the step
     fmu_name: str = ""
+    tune: dict = field(default_factory=dict)  # its parameter -> (low, high, log): `nanopos tune`'s box
 
     def spec(self) -> dict:
         """What a case needs of it (small, picklable: shipped with every case)."""
@@ -303,6 +305,7 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
     de = md.defaultExperiment
     step = None if cs.canHandleVariableCommunicationStepSize or de is None else de.stepSize
     digest = hashlib.sha256(fmu.read_bytes()).hexdigest()
+    box = _parse_tune(f, f"{key}.tune", name, variables, spec.get("tune", {}))
     return UserModel(
         name,
         fmu,
@@ -315,7 +318,48 @@ def _parse_one(f, key, name, spec, path) -> UserModel:
         variables,
         float(step) if step else None,
         fmu.name,
+        box,
     )
+
+
+def _parse_tune(f, key, model, variables, tab) -> dict:
+    """``tune = { p = [low, high] or [low, high, "log" | "linear"] }``: the box `nanopos tune`
+    searches (default scale linear): Real parameters of the FMU that may be set before
+    initialisation (variability tunable or fixed), low < high, both finite, low > 0 on a log
+    scale."""
+    if not isinstance(tab, dict):
+        raise _err(f, key, tab, 'must be a table of parameter = [low, high] or [low, high, "log"]')
+    out = {}
+    for p, v in tab.items():
+        pk = f"{key}.{p}"
+        var = variables.get(p)
+        if var is None or var.causality != "parameter":
+            known = sorted(n for n, x in variables.items() if x.causality == "parameter")
+            raise _err(f, pk, v, f"{model} has no parameter {p!r}; parameters: {known}")
+        if var.type != "Real" or var.variability not in ("tunable", "fixed"):
+            raise _err(
+                f,
+                pk,
+                v,
+                f"{model}.{p} is an FMI {var.type} of variability {var.variability}: only Real "
+                "parameters of variability tunable or fixed are tuned",
+            )
+        if not isinstance(v, list) or len(v) not in (2, 3):
+            raise _err(f, pk, v, 'must be [low, high] or [low, high, "log" | "linear"]')
+        lo, hi, *scale = v
+        if not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (lo, hi)
+        ):
+            raise _err(f, pk, v, "low and high must be finite numbers")
+        if scale and scale[0] not in ("log", "linear"):
+            raise _err(f, pk, scale[0], 'the scale must be "log" or "linear"')
+        log = bool(scale) and scale[0] == "log"
+        if not lo < hi:
+            raise _err(f, pk, v, f"low {lo!r} must be below high {hi!r}")
+        if log and lo <= 0:
+            raise _err(f, pk, v, f"a log range needs low > 0 (low = {lo!r})")
+        out[p] = (float(lo), float(hi), log)
+    return out
 
 
 def _timeout(f, key, v) -> float:

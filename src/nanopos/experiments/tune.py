@@ -3,6 +3,7 @@ objective and constraints.
 
     nanopos tune [--models M ...] [--trials N] [--members K] [--seed S] [--jobs J] [--out DIR]
                  [--corner-time T]   # tune on triangles with jerk-limited corners (T [s])
+                 [--scenario FILE]   # with --models X: a user FMU [models.X] of FILE (below)
 
 Optimiser: optuna's TPE sampler (seeded, multivariate, with constraints), N trials per
 controller; trial 0 is the controller's shipped / published parameter set, so each
@@ -30,6 +31,18 @@ it still counts as one trial of the budget.  Runs go through
 Output in DIR (default ``scenarios/tuned``): ``<Model>.toml`` (the best feasible
 parameters, or the best infeasible one marked so, with J, the constraints, the budget),
 ``tuning.json`` (every trial), ``convergence.png`` (best feasible J against trials).
+``tuning.json`` keeps the summaries of the models it holds that this run does not tune.
+
+**A user's own controller FMU** (docs/own-fmu.md) is tuned when it is asked for by name
+(``--models X --scenario FILE``) and FILE's ``[models.X]`` has a ``tune`` box of its own
+parameters (``tune = { Kp = [0.15, 15.0, "log"] }``).  The same optimiser, budget,
+objective, ensemble and stopping rule; trial 0 = its start values (``params``, else the
+FMU's); each run is the FMU in our loop (ScanReference and PiezoAxis FMUs of the scenario's
+``fmus`` kind, through the per-case child process of :mod:`.own_fmu`), measured by the same
+:func:`nanopos.studies.fair_study.window_metrics`.  The constraints that need the
+controller's linear model -- ``gm``, ``pm`` and the linear-loop part of ``stable`` -- cannot
+be evaluated for a foreign FMU: they are left out of its feasibility and named in its
+files (``not_evaluated``); ``stable`` counts its failed or diverged runs.
 """
 
 from __future__ import annotations
@@ -46,7 +59,15 @@ import numpy as np
 from ..cosim.registry import core_class, make_core
 from ..physics.bench import BENCH, ensemble
 from ..studies.analysis import max_abs_pole
-from ..studies.fair_study import evaluate, loop_figures, member_axis
+from ..studies.fair_study import (
+    _REC,
+    CONNECTIONS,
+    _times,
+    evaluate,
+    loop_figures,
+    member_axis,
+    window_metrics,
+)
 
 __all__ = [
     "SPACES",
@@ -57,6 +78,10 @@ __all__ = [
     "main",
     "write_params",
     "read_params",
+    "evaluate_user",
+    "score_user",
+    "user_target",
+    "NOT_EVALUATED",
 ]
 
 TUNE_FREQS = (50.0, 200.0)
@@ -286,27 +311,16 @@ def tuning_cases(
     ]
 
 
-def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[dict]) -> dict:
-    """Objective and constraint values of one trial (module doc)."""
+def _run_figures(runs: list[dict]):
+    """What a trial's closed-loop runs give, for built-in and user controllers alike: the
+    successful runs, the number failed, P95 per frequency, J and the run constraints."""
     ok = [r for r in runs if r.get("status") == "ok"]
-    failed = len(runs) - len(ok)
-    member_unstable = 0
-    for p in plants:
-        ax, d = member_axis(p)
-        if max_abs_pole(make_core(model, **{**params, "feedforward": False}), ax, d=d) >= 1.0:
-            member_unstable += 1
     p95 = {}
     for f in TUNE_FREQS:
         v = [r["rms"] if r.get("status") == "ok" else 100.0 for r in runs if r["frequency"] == f]
         p95[f] = float(np.percentile(v, 95)) if v else 100.0
     J = math.sqrt(p95[TUNE_FREQS[0]] * p95[TUNE_FREQS[1]])
-    gm_up, gm_low, pm = lin.get("gm_up", 0.0), lin.get("gm_low", 1.0), lin.get("pm", -180.0)
-    if not math.isfinite(pm):
-        pm = -180.0 if not lin.get("stable") else 90.0  # no gain crossover: |L| < 1 everywhere
     cons = {
-        "stable": float(failed + member_unstable + (0 if lin.get("stable") else 1)),
-        "gm": max(0.0, 2.0 - gm_up) + max(0.0, gm_low - 0.5),
-        "pm": (30.0 - pm) / 30.0,
         "chatter": (max((r["chatter"] for r in ok), default=1.0) - CHATTER_MAX) / CHATTER_MAX
         if runs
         else 1.0,
@@ -314,6 +328,26 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
         if runs
         else 1.0,
         "sat": max((r["saturated"] / r["steps"] for r in ok), default=1.0) / AMP_SHARE if runs else 1.0,
+    }
+    return ok, len(runs) - len(ok), p95, J, cons
+
+
+def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[dict]) -> dict:
+    """Objective and constraint values of one trial (module doc)."""
+    ok, failed, p95, J, run_cons = _run_figures(runs)
+    member_unstable = 0
+    for p in plants:
+        ax, d = member_axis(p)
+        if max_abs_pole(make_core(model, **{**params, "feedforward": False}), ax, d=d) >= 1.0:
+            member_unstable += 1
+    gm_up, gm_low, pm = lin.get("gm_up", 0.0), lin.get("gm_low", 1.0), lin.get("pm", -180.0)
+    if not math.isfinite(pm):
+        pm = -180.0 if not lin.get("stable") else 90.0  # no gain crossover: |L| < 1 everywhere
+    cons = {
+        "stable": float(failed + member_unstable + (0 if lin.get("stable") else 1)),
+        "gm": max(0.0, 2.0 - gm_up) + max(0.0, gm_low - 0.5),
+        "pm": (30.0 - pm) / 30.0,
+        **run_cons,
     }
     return {
         "J": J,
@@ -324,6 +358,141 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
             f: max((r["rms"] for r in ok if r["frequency"] == f), default=math.inf) for f in TUNE_FREQS
         },
     }
+
+
+#: the constraints a user FMU cannot be held to: they need the controller's linear model
+NOT_EVALUATED = ("gm", "pm", "stable (linear loops)")
+
+
+def score_user(runs: list[dict]) -> dict:
+    """:func:`score` for a user FMU: the same J and run constraints; ``stable`` counts its
+    failed or diverged runs (:data:`NOT_EVALUATED`: no linear model to check)."""
+    ok, failed, p95, J, run_cons = _run_figures(runs)
+    cons = {"stable": float(failed), **run_cons}
+    return {
+        "J": J,
+        "p95": p95,
+        "constraints": cons,
+        "feasible": all(v <= 0.0 for v in cons.values()),
+        "worst_rms": {
+            f: max((r["rms"] for r in ok if r["frequency"] == f), default=math.inf) for f in TUNE_FREQS
+        },
+    }
+
+
+def evaluate_user(job: dict, params: dict, case: dict) -> dict:
+    """:func:`nanopos.studies.fair_study.evaluate` for a user FMU (``job`` from
+    :func:`user_target`): the same triangle, plant and window, run through the FMUs in the
+    per-case child process; a crash, hang or FMI error of the FMU is a failed run."""
+    from .case_run import run_one
+    from .scenario_cases import Case
+
+    h, f = job["step"], case["frequency"]
+    amp = case.get("amplitude", 10.0)
+    n, a = _times(f, h, case.get("transient_periods", 2))
+    ref = {"waveform": 0, "frequency": f, "amplitude": amp, **(case.get("ref") or {})}
+    comps = {
+        "ref": ("ScanReference", ref),
+        "ctrl": (job["model"], dict(params)),
+        "plant": ("PiezoAxis", dict(case["plant"])),
+    }
+    cid = f"tune_{job['model']}_m{case.get('member', 0)}_f{f:g}"
+    c = Case(cid, "tune", {}, comps, n * h, a * h, 1.0 / f, list(_REC))
+    info, res = run_one(job["ctx"], c, job["fmus"], traces=True)
+    out = {"model": job["model"], "frequency": f}
+    if res is None or info.get("status") != "ok":
+        out.update(status="failed", error=info.get("error", "failed"))
+        return out
+    out.update(window_metrics(res, n, a, amp, h))
+    return out
+
+
+def user_target(scenario, model: str, fmus: dict | None = None) -> dict:
+    """What tuning the user model ``model`` of the scenario file ``scenario`` needs: its
+    box, trial 0 (its start values, clipped into the box) and the job of
+    :func:`evaluate_user`.  A model that cannot be tuned is a one-line
+    :class:`~.scenario_errors.ScenarioError` (file, key, value, what is allowed)."""
+    from ..studies.analysis import H_DEFAULT
+    from . import own_fmu
+    from .scenario import load_scenario
+    from .scenario_errors import ScenarioError
+
+    sc = load_scenario(scenario)
+    f = str(sc.path)
+    if model not in sc.models:
+        raise ScenarioError(
+            f,
+            "models",
+            model,
+            f"no [models.{model}] table; the scenario's user models: {sorted(sc.models)}, "
+            f"built-in controllers: {list(MODELS)}",
+        )
+    um = sc.models[model]
+    if not um.tune:
+        raise ScenarioError(
+            f,
+            f"models.{model}.tune",
+            None,
+            'missing: the box to search, e.g. tune = { Kp = [0.1, 10.0, "log"] } (its own parameters)',
+        )
+    view = own_fmu.variables_view(um)
+    for port, caus in (("y_ref", "input"), ("dy_ref", "input"), ("y_s", "input"), ("u", "output")):
+        v = view.get(port)
+        if v is None or v.causality != caus or v.type != "Real":
+            raise ScenarioError(
+                f,
+                f"models.{model}.ports.{port}",
+                um.ports.get(port, port),
+                f"a tuned controller needs a Real {caus} for the loop's {port!r} "
+                "(the loop of docs/own-fmu.md: y_ref, dy_ref, y_s in, u out)",
+            )
+    if um.step_size is not None:
+        k = H_DEFAULT / um.step_size
+        if round(k) < 1 or abs(k - round(k)) > 1e-9 * k:
+            raise ScenarioError(
+                f,
+                f"models.{model}.fmu",
+                um.fmu_name,
+                f"a fixed-step FMU with stepSize {um.step_size!r} s: the tuning step "
+                f"{H_DEFAULT!r} s must be a whole multiple of it",
+            )
+    if fmus is None:
+        from .runner import fmu_paths
+
+        fmus = {m: str(p) for m, p in fmu_paths(build=True, kind=sc.fmus).items()}
+    start = {}
+    for p, (lo, hi, lg) in um.tune.items():
+        v = um.params.get(p, um.variables[p].start)
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            v = math.sqrt(lo * hi) if lg else 0.5 * (lo + hi)
+        start[p] = min(max(v, lo), hi)
+    ctx = {
+        "step": H_DEFAULT,
+        "connections": [tuple(c) for c in CONNECTIONS],
+        "coupling": "gauss-seidel",
+        "order": ["ref", "ctrl", "plant"],
+        "metrics": {"error": ["plant.y", "ref.y_ref"], "control": "ctrl.u", "saturation": "plant.saturated"},
+        **own_fmu.context(sc),
+    }
+    job = {"model": model, "step": H_DEFAULT, "ctx": ctx, "fmus": own_fmu.add_user_fmus(sc, dict(fmus))}
+    return {
+        "space": dict(um.tune),
+        "start": start,
+        "job": job,
+        "fmu": str((getattr(sc, "raw", None) or {}).get("models", {}).get(model, {}).get("fmu", um.fmu_name)),
+        "sha256": um.sha256,
+        "scenario": f,
+    }
+
+
+def _trial_user(x, cases, pool, job):
+    params = dict(x)
+    runs = list(pool.map(evaluate_user, [job] * len(cases), [params] * len(cases), cases))
+    sc = score_user(runs)
+    sc["lin"] = {}
+    return params, sc, len(runs)
 
 
 def _trial(model, x, cases, plants, pool, space="native"):
@@ -390,6 +559,7 @@ def tune(
     start: str = "shipped",
     ensemble_seed: int | None = None,
     stop_rule: bool = False,
+    user: dict | None = None,
 ) -> dict:
     """One controller's search (module doc); returns the summary written to the files.
 
@@ -397,19 +567,23 @@ def tune(
     runs) or ``physical`` (:data:`PHYSICAL`); ``start``: ``shipped`` (trial 0 = the shipped
     set) or ``centre`` (trial 0 = the box centre); ``ensemble_seed``: the tuning ensemble's
     seed (default: ``seed``, as the committed runs); ``stop_rule``: stop early by
-    :func:`plateau_reached`."""
+    :func:`plateau_reached`; ``user``: a user FMU's target (:func:`user_target`): its box,
+    trial 0 = its start values, its runs through the FMUs."""
     import warnings
 
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=FutureWarning, module="optuna")
-    if start not in ("shipped", "centre"):
+    if start not in ("shipped", "centre") and user is None:
         raise ValueError(f"start policy {start!r}: allowed 'shipped' or 'centre'")
     es = seed if ensemble_seed is None else ensemble_seed
     cases = tuning_cases(model, members, es, corner_time=corner_time)
     plants = ensemble(members, es)
-    space_name, space = space, space_of(model, space)
+    if user is not None:
+        space_name, space, start = "user", user["space"], "start values"
+    else:
+        space_name, space = space, space_of(model, space)
 
     def constraints(trial):
         return trial.user_attrs["constraints"]
@@ -421,7 +595,9 @@ def tune(
         n_startup_trials=min(10, max(1, trials // 5)),
     )
     study = optuna.create_study(direction="minimize", sampler=sampler)
-    if start == "shipped" and space_name == "native":
+    if user is not None:
+        study.enqueue_trial(user["start"])
+    elif start == "shipped" and space_name == "native":
         study.enqueue_trial(shipped_point(model))
     elif start == "centre":
         study.enqueue_trial(box_centre(space))
@@ -432,7 +608,10 @@ def tune(
     for k in range(trials):
         tr = study.ask()
         x = {n: tr.suggest_float(n, lo, hi, log=lg) for n, (lo, hi, lg) in space.items()}
-        params, sc, nr = _trial(model, x, cases, plants, pool, space_name)
+        if user is not None:
+            params, sc, nr = _trial_user(x, cases, pool, user["job"])
+        else:
+            params, sc, nr = _trial(model, x, cases, plants, pool, space_name)
         n_runs += nr
         cons = sc["constraints"]
         tr.set_user_attr("constraints", [cons[c] for c in sorted(cons)])
@@ -464,6 +643,15 @@ def tune(
         return (c.get("stable", 1.0) > 0.0, sum(min(max(0.0, v), 10.0) for v in c.values()), h["J"])
 
     chosen = best or min(history, key=violation)
+    extra = {}
+    if user is not None:
+        extra = {
+            "not_evaluated": list(NOT_EVALUATED),
+            "fmu": user["fmu"],
+            "sha256": user["sha256"],
+            "scenario": user["scenario"],
+            "box": {k: list(v) for k, v in user["space"].items()},
+        }
     return {
         "model": model,
         "trials": trials,
@@ -481,6 +669,7 @@ def tune(
         "feasible": best is not None,
         "best": chosen,
         "history": history,
+        **extra,
     }
 
 
@@ -514,6 +703,17 @@ def write_params(path: Path, summary: dict) -> None:
         + ", ".join(f"{f:g} Hz {v:.4g} um" for f, v in b.get("p95", {}).items()),
         "# constraints (<= 0 met): " + ", ".join(f"{k} {v:.3g}" for k, v in b["constraints"].items()),
         f"# feasible: {'yes' if b['feasible'] else 'NO (best infeasible point: least violation)'}",
+        *(
+            [
+                f"# a user FMU ({summary['fmu']}, sha256 {summary['sha256'][:16]}...), box "
+                + ", ".join(
+                    f"{k} {lo:g}..{hi:g}{' log' if lg else ''}" for k, (lo, hi, lg) in summary["box"].items()
+                ),
+                "# not evaluated (foreign FMU, no linear model): " + ", ".join(summary["not_evaluated"]),
+            ]
+            if summary.get("not_evaluated")
+            else []
+        ),
         f"model = {summary['model']!r}".replace("'", '"'),
         f"feasible = {_toml_value(bool(b['feasible']))}",
         f"J_um = {b['J']!r}",
@@ -573,9 +773,37 @@ def plot_convergence(path: Path, summaries: list[dict]) -> None:
     plt.close(fig)
 
 
+def _merge_previous(path: Path, summaries: list, wall: float):
+    """This run's summaries after those of ``path`` (an earlier tuning.json) for the models
+    this run did not tune, so that tuning one more model into a folder keeps the others;
+    the wall time is then the sum of the summaries' own."""
+    try:
+        old = json.loads(path.read_text())["summaries"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return summaries, wall
+    now = {s["model"] for s in summaries}
+    kept = [s for s in old if isinstance(s, dict) and s.get("model") not in now]
+    if not kept:
+        return summaries, wall
+    merged = kept + summaries
+    return merged, float(sum(s.get("wall_s", 0.0) for s in merged))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="nanopos tune", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    ap.add_argument(
+        "--models",
+        nargs="+",
+        default=list(MODELS),
+        metavar="MODEL",
+        help=f"built-in controllers ({', '.join(MODELS)}; default all) or, with --scenario, "
+        "user models [models.X] of that file that have a tune table",
+    )
+    ap.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="the scenario file that declares the user models named in --models",
+    )
     ap.add_argument("--trials", type=int, default=150)
     ap.add_argument("--members", type=int, default=6)
     ap.add_argument("--seed", type=int, default=0)
@@ -592,17 +820,35 @@ def main(argv=None) -> int:
         print("error: --trials, --members and --jobs must be >= 1", file=sys.stderr)
         return 2
     from .runner import task_pool
+    from .scenario_errors import ScenarioError
 
+    targets = {}
+    for m in a.models:
+        if m in MODELS:
+            continue
+        if a.scenario is None:
+            print(
+                f"error: --models {m}: not a built-in controller (allowed: {', '.join(MODELS)}); a user "
+                f"model is tuned with --scenario FILE whose [models.{m}] has a tune table",
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            targets[m] = user_target(a.scenario, m)
+        except ScenarioError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     summaries = []
     t0 = time.perf_counter()
     with task_pool(a.jobs) as pool:
         for m in a.models:
-            s = tune(m, a.trials, a.members, a.seed, pool, corner_time=a.corner_time)
+            s = tune(m, a.trials, a.members, a.seed, pool, corner_time=a.corner_time, user=targets.get(m))
             write_params(out / f"{m}.toml", s)
             summaries.append(s)
     wall = time.perf_counter() - t0
+    summaries, wall = _merge_previous(out / "tuning.json", summaries, wall)
     (out / "tuning.json").write_text(
         json.dumps(
             {"wall_s": wall, "jobs": a.jobs, "bench": BENCH, "summaries": summaries}, indent=1, default=float

@@ -33,6 +33,7 @@ __all__ = [
     "loop_figures",
     "chatter_share",
     "member_axis",
+    "window_metrics",
     "F_CHATTER",
 ]
 
@@ -89,9 +90,21 @@ def run_triangle(
     except (ValueError, ArithmeticError, FloatingPointError) as exc:
         out.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         return out
+    out.update(window_metrics(res, n, a, amplitude, h))
+    if keep:
+        out["result"] = res
+    return out
+
+
+def window_metrics(res, n: int, a: int, amplitude: float, h: float = H_DEFAULT) -> dict:
+    """The tuner's figures of a run's result ``res`` (rows ``t_0 .. t_n``, the signals of
+    ``_REC``) over the measured window of steps ``a .. n``, and ``status`` (``"failed"`` with
+    ``error`` when non-finite or |e| reaches the amplitude).  The in-process loop
+    (:func:`run_triangle`) and the FMU runs of a user controller (``tune.evaluate_user``)
+    both go through it."""
     e = res["plant.y"][a:n] - res["ref.y_ref"][a:n]
     u = res["ctrl.u"][a + 1 : n + 1]  # the commands held over the window's steps
-    out.update(
+    out = dict(
         steps=n - a,
         rms=float(np.sqrt(np.mean(e * e))),
         max=float(np.max(np.abs(e))),
@@ -107,8 +120,6 @@ def run_triangle(
     out["status"] = "ok" if ok else "failed"
     if not ok:
         out["error"] = "diverged (|e| >= amplitude or non-finite)"
-    if keep:
-        out["result"] = res
     return out
 
 
