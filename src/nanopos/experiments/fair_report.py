@@ -434,6 +434,7 @@ def _tuning_notes(s, s0) -> str:
     out = ""
     if s.get("not_evaluated"):
         out += "; not evaluated (foreign FMU, no linear model): " + ", ".join(s["not_evaluated"])
+
     def budget(x):
         return x.get("trials"), x.get("members"), x.get("frequencies"), x.get("corner_time") or 0.0
 
