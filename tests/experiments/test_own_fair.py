@@ -112,6 +112,8 @@ def test_small_fair_run_with_a_user_controller(tmp_path, fmu_dir):
     track = rep[rep.index("## Tracking") : rep.index("## Loop figures")]
     row = _row(track, "| exact | CPid (user FMU) | its own | n/a | n/a |")
     assert row.endswith(f"| {_cells(user[100])} | {_cells(user[200])} |"), row
+    # tuning: no tuning.json here, and the user controller's parameters said where from
+    assert "* CPid (user FMU): its parameters from `CPid.toml` of the tuned folder" in rep
     # loop figures: said why there are none
     assert "| CPid (user FMU) | n/a: foreign FMU, no linear model |" in rep
     # effort and chatter, robustness: one row each

@@ -98,8 +98,16 @@ def test_tiny_budget_tune_of_a_user_pid(foreign_py, tmp_path, fmu_dir):
     for k, v in ref["constraints"].items():
         assert h0["constraints"][k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
     assert (out / "convergence.png").stat().st_size > 1000
-    # the tuned file is a [tuned] file of the fair scenario: it applies under its own names
-    assert load_scenario(sc).models["ForeignPid"].tune["Kd"] == (5e-5, 5e-3, True)
+    # the fair report's tuning table: its row, and the constraints it was not held to
+    from nanopos.experiments import fair_report
+
+    fair = tmp_path / "fair.toml"
+    fair.write_text('[tuned]\ndir = "tuned"\n')
+    table = "\n".join(fair_report._tuning({"file": str(fair), "cases": []}))
+    row = next(ln for ln in table.splitlines() if ln.startswith("| ForeignPid (user FMU) |"))
+    assert "not evaluated (foreign FMU, no linear model): gm, pm, stable (linear loops)" in row, row
+    assert "other budget" not in row and f"| {s['best']['J']:.4g} |" in row, row
+    assert "| PID |" in table
 
 
 def test_user_runs_fail_as_runs(foreign_c, tmp_path, fmu_dir):

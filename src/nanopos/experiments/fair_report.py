@@ -1,6 +1,9 @@
 """The report of ``scenarios/fair.toml``: the tuned controllers side by side, their loop
 figures, effort and chatter, the robustness runs and the verdicts C1-C6 on the paper's
 claims, every number computed here from the run's CSVs and the controllers' parameters.
+A user's controller FMU (a ``[models.X]`` of the scenario) is one more row of every table
+(``n/a`` where our linearisation is needed) and has verdict rows of its own
+(:func:`_user_verdicts`; docs/own-fmu.md).
 
 :func:`is_fair` tells a fair run (a case of group ``fair``) from the others;
 :func:`make_fair_report` writes the whole report (``report.make_report`` hands it over).
@@ -399,7 +402,11 @@ def _tuning(meta):
     ]
     tj = d / "tuning.json"
     if not tj.is_file():
-        return lines + [f"(no `{tj}`: the tuned files were not made by a full run)", ""]
+        return lines + [
+            f"(no `{tj}`: the tuned files were not made by a full run)",
+            *_untuned_users(meta, d, []),
+            "",
+        ]
     data = json.loads(tj.read_text())
     ct = data["summaries"][0].get("corner_time", 0.0)
     lines += [
@@ -425,7 +432,31 @@ def _tuning(meta):
             f"{_n(p95.get('50.0'))} | {_n(p95.get('200.0'))} | {s['closed_loop_runs']} | {viol} | "
             f"{s['wall_s']:.0f} |"
         )
+    lines += _untuned_users(meta, d, data["summaries"], row=True)
     return lines + [""]
+
+
+def _untuned_users(meta, d, summaries, row=False) -> list:
+    """A line (a table row with ``row``) for each user controller of the fair runs that the
+    tuning file has no summary of: it ran with the ``<X>.toml`` of the tuned folder ``d``
+    if there is one, else with its start values and the scenario's parameters."""
+    tuned = {s.get("model") for s in summaries}
+    users = sorted({_model(c) for c in meta.get("cases", []) if c.get("group") == "fair"} - set(ORDER_ALL))
+    out = []
+    for m in users:
+        if m is None or m in tuned:
+            continue
+        if (Path(d) / f"{m}.toml").is_file():
+            what = (
+                f"its parameters from `{m}.toml` of the tuned folder; no summary of its tuning in tuning.json"
+            )
+        else:
+            what = (
+                "not tuned by `nanopos tune`: it ran with its start values and the scenario's "
+                f"parameters (docs/own-fmu.md: a `tune` box and `nanopos tune --models {m}`)"
+            )
+        out.append(f"| {_name(m)} | {what} |" + " - |" * 6 if row else f"* {_name(m)}: {what}.")
+    return out
 
 
 def _tuning_notes(s, s0) -> str:
