@@ -349,6 +349,12 @@ def score(model: str, params: dict, runs: list[dict], lin: dict, plants: list[di
         "pm": (30.0 - pm) / 30.0,
         **run_cons,
     }
+    return _scored(J, p95, cons, ok)
+
+
+def _scored(J, p95, cons: dict, ok: list[dict]) -> dict:
+    """What :func:`score` and :func:`score_user` return: J, the P95s, the constraints, whether
+    all hold and the worst RMS per tuning frequency of the runs ``ok``."""
     return {
         "J": J,
         "p95": p95,
@@ -368,16 +374,7 @@ def score_user(runs: list[dict]) -> dict:
     """:func:`score` for a user FMU: the same J and run constraints; ``stable`` counts its
     failed or diverged runs (:data:`NOT_EVALUATED`: no linear model to check)."""
     ok, failed, p95, J, run_cons = _run_figures(runs)
-    cons = {"stable": float(failed), **run_cons}
-    return {
-        "J": J,
-        "p95": p95,
-        "constraints": cons,
-        "feasible": all(v <= 0.0 for v in cons.values()),
-        "worst_rms": {
-            f: max((r["rms"] for r in ok if r["frequency"] == f), default=math.inf) for f in TUNE_FREQS
-        },
-    }
+    return _scored(J, p95, {"stable": float(failed), **run_cons}, ok)
 
 
 def evaluate_user(job: dict, params: dict, case: dict) -> dict:
