@@ -26,8 +26,11 @@ def test_tuned_params_lie_under_the_sweep_and_presets_resolve(tmp_path):
     f = tmp_path / "fair.toml"
     f.write_text((ROOT / "scenarios" / "fair.toml").read_text())
     sc = load_scenario(f)
-    assert len(sc.cases) == 4 * 2 * 4 * 2 + 2 * 4 + 4 * 3 * 4 + 3 * 4 + 2 * 4 + 4 * 2 * 3
+    noise = 9 * (4 * 4 * 2 + 4 + 4 * 4 + 4 * 3)  # the *_noise groups: bench, nine more noise seeds
+    assert len(sc.cases) == 4 * 2 * 4 * 2 + 2 * 4 + 4 * 3 * 4 + 3 * 4 + 2 * 4 + 4 * 2 * 3 + noise
     by = {c.id: c for c in sc.cases}
+    nz = by["fair_noise_pid_param_setbench_noise_seed7_frequency50_feedforward1"].components["plant"][1]
+    assert nz == {**BENCH, "noise_seed": 7}
     c = by["fair_pid_param_setbench_frequency50_feedforward0"]
     ctrl, plant = c.components["ctrl"][1], c.components["plant"][1]
     assert ctrl["KP"] == 1.2 and ctrl["feedforward"] is False  # the sweep wins over the file

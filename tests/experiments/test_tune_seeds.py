@@ -3,10 +3,12 @@ search boxes, the stopping rule, the per-seed verdicts, and a tiny campaign with
 
 import json
 import math
+import re
 
+import numpy as np
 import pytest
 
-from nanopos.experiments import tune, tune_seeds
+from nanopos.experiments import fair_report, tune, tune_seeds
 from nanopos.physics.bench import BENCH, ensemble, held_out_ensemble, shared_members
 from nanopos.studies import fair_study
 
@@ -148,13 +150,33 @@ def test_tiny_campaign_writes_spreads_and_verdict_shares_and_resumes(tmp_path, m
             held = [r for r in rows if r["tag"] == "held" and r["ff"] and not r["eps"]]
             assert len(held) == 2 * 2 + 1 * 2  # 50, 200 Hz on both members; 25, 100 Hz on the first
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["verdicts"]) == {"C1", "C2", "C3", "C4"}
+    assert set(summary["verdicts"]) == {"C1", "C2", "C3", "C4", "C5", "C6"}
+    # C5 per seed: the settling runs of GFNTSMC and its linear law on every member, judged by
+    # the settling report's rule on the median member
+    c6 = list(fair_report.c6_verdict())
+    for s in (0, 1):
+        st = json.loads((out / "settle" / f"seed{s}.json").read_text())
+        rows = st["rows"]
+        assert len(rows) == (2 + 1) * 2  # (held-out + tuning members) x (design, linear law)
+        g = json.loads((out / f"seed{s}" / "GfntsmcController.json").read_text())["summary"]["best"]
+        assert st["settings"]["params"] == g["params"]
+        med = {
+            law: np.median([r["times"] for r in rows if r["tag"] == "held" and r["law"] == law], axis=0)
+            for law in ("design", "linear")
+        }
+        want = fair_report.c5_verdict(med["design"], med["linear"])[0] and g["feasible"]
+        assert summary["verdicts"]["C5"]["per_seed"][str(s)]["held"][0] == want
+        assert summary["verdicts"]["C6"]["per_seed"][str(s)]["held"] == c6  # one run for all seeds
+    assert set(summary["verdicts"]["C5"]["held_out_per_band"]) == {"0.01", "0.02", "0.05"}
     assert summary["verdicts"]["C1"]["held_out"].endswith("/2")
     j = summary["controllers"]["GfntsmcController"]["J"]
     if j["n"]:
         assert j["min"] <= j["median"] <= j["max"]
     rep = (out / "report.md").read_text()
     assert "held-out" in rep and "median [IQR]" in rep
+    assert re.search(r"^\| C5 \| .* \| \d/2 \| \d/2 \|$", rep, re.M)
+    assert re.search(r"^\| C6 \| .* \| [02]/2 \| [02]/2 \|$", rep, re.M)
+    assert "C5 per band on the held-out plants" in rep
     assert (out / "j_spread.png").stat().st_size > 1000 and (out / "heldout_rms.png").stat().st_size > 1000
 
     # resume: nothing finished is redone ...
@@ -162,6 +184,7 @@ def test_tiny_campaign_writes_spreads_and_verdict_shares_and_resumes(tmp_path, m
         raise AssertionError("a finished design was tuned again")
 
     monkeypatch.setattr(tune, "tune", boom)
+    monkeypatch.setattr(tune_seeds, "settle_design", boom)
     assert tune_seeds.main(args) == 0
     # ... and an interrupted one (its file cut short) restarts cleanly
     monkeypatch.undo()

@@ -24,17 +24,17 @@ import numpy as np
 from ..cosim.loop import simulate_cores
 from ..physics.bench import BENCH
 from ..studies.fair_study import loop_figures, run_triangle
-from .fair_report import SETTLE_BANDS, SETTLE_EVENTS, settling_time
+from .fair_report import (
+    FREQS,
+    LINEAR_LAW_NAME,
+    NAMES,
+    SETTLE_BANDS,
+    SETTLE_EVENTS,
+    c5_verdict,
+    fmt_ms,
+    settling_time,
+)
 from .tune import MODELS, read_params
-
-FREQS = (25.0, 50.0, 100.0, 200.0)
-NAMES = {
-    "GfntsmcController": "GFNTSMC",
-    "LhosmcController": "LHOSMC",
-    "PidController": "PID",
-    "PpfiController": "PPF-I",
-}
-
 
 SETTLE_COMPONENTS = {
     "ref": (
@@ -86,10 +86,6 @@ def settling(model: str, params: dict, plant: dict, h: float = 5e-5) -> list[lis
     ]
 
 
-def _ms(v):
-    return "inf" if math.isinf(v) else f"{1e3 * v:.2f}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m nanopos.experiments.fair_figures", description=__doc__.split("\n\n")[0]
@@ -137,21 +133,26 @@ def main(argv=None) -> int:
             g = designs["GfntsmcController"]
             rows = {
                 "GFNTSMC": ("GfntsmcController", g),
-                "GFNTSMC linear law": ("GfntsmcController", {**g, **LINEAR_LAW}),
+                LINEAR_LAW_NAME: ("GfntsmcController", {**g, **LINEAR_LAW}),
                 "LHOSMC": ("LhosmcController", designs["LhosmcController"]),
             }
             bands = " / ".join(f"{100 * b:g} %" for b in SETTLE_BANDS)
             print(f"\nsettling times [ms] over the {bands} bands (core loop):")
             print("| plant | controller | " + " | ".join(w for _, w, _, _ in SETTLE_EVENTS) + " |")
             print("|---|---|" + "---|" * len(SETTLE_EVENTS))
+            c5 = []
             for pl_name, pl in (("exact", {}), ("bench", dict(BENCH))):
+                ts = {}
                 for name, (m, p) in rows.items():
-                    ts = settling(m, p, pl)
+                    ts[name] = settling(m, p, pl)
                     print(
                         f"| {pl_name} | {name} | "
-                        + " | ".join(" / ".join(_ms(v) for v in ev) for ev in ts)
+                        + " | ".join(" / ".join(fmt_ms(v) for v in ev) for ev in ts[name])
                         + " |"
                     )
+                ok, _, txt = c5_verdict(ts["GFNTSMC"], ts[LINEAR_LAW_NAME])
+                c5.append(f"C5 {pl_name}: {'holds' if ok else 'fails'} ({txt})")
+            print("\n" + "\n".join(c5))
         print()
     return 0
 

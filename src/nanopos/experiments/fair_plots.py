@@ -5,6 +5,8 @@
   variables s_j of the published set on a 50 Hz triangle until the divergence guard stops it.
 * ``fig8_percent.png``: Fig. 8 as the paper plots it -- MAX and RMS error change [%] against
   eps -- per controller on each plant of the run's robustness groups.
+* ``tracking_errorbars.png``: the bench RMS error over the scan frequency per controller with
+  min-max bars over the sensor noise seeds of the run's ``*_noise`` groups.
 * ``freqresp.png``: |S| and |T| = |1 - S| measured through the FMUs (stepped sine on the
   output disturbance) beside the linear analysis.
 """
@@ -19,7 +21,14 @@ import numpy as np
 from .records import CaseRecord
 from .results import read_csv
 
-__all__ = ["make_fair_plots", "paper_preset_failure", "fig8_percent", "freqresp_points", "freqresp_plot"]
+__all__ = [
+    "make_fair_plots",
+    "paper_preset_failure",
+    "fig8_percent",
+    "freqresp_points",
+    "freqresp_plot",
+    "tracking_errorbars",
+]
 
 H = 5e-5
 
@@ -211,6 +220,93 @@ def linear_S(model: str, params: dict, f):
     return 1.0 / (1.0 + loop_response(K, plant_ss(linear_axis()), f))
 
 
+def tracking_errorbars(folder, meta) -> Path | None:
+    """``tracking_errorbars.png``: the bench RMS error over the scan frequency per controller,
+    feedforward on and off, the median with min-max bars over the noise seeds of the run's
+    ``*_noise`` groups (``fair_report.noise_runs``); None without such groups."""
+    from .fair_report import FREQS, NAMES, ORDER, noise_runs
+
+    noise = noise_runs(folder, meta)
+    keys = [k for k in noise if k[0] == "fair"]
+    if not keys:
+        return None
+    plt = _plt()
+    seeds = sorted({s for k in keys for s in noise[k]})
+    held = _held_out_rms(meta)
+    panels = [(True, "noise"), (False, "noise")] + ([(True, "seeds")] if held else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), sharey=True)
+    widest = 0.0
+    for ax, (ff, what) in zip(axes, panels, strict=True):
+        for i, m in enumerate(ORDER):
+            pts = []
+            for f in FREQS:
+                if what == "noise":
+                    runs = noise.get(("fair", m, "bench", ff, f), {})
+                    v = [c["rms_error_um"] for c in runs.values() if c.get("status") == "ok"]
+                else:
+                    v = held.get((m, f), [])
+                if v:
+                    pts.append((f, float(np.median(v)), min(v), max(v)))
+                    if what == "noise":
+                        widest = max(widest, (max(v) - min(v)) / float(np.median(v)))
+            if not pts:
+                continue
+            f, med, lo, hi = (np.array(x) for x in zip(*pts, strict=True))
+            fx = f * (1.0 + 0.03 * (i - 1.5))  # side by side, not on top of each other
+            ax.errorbar(
+                fx, med, yerr=[med - lo, hi - med], fmt="o-", capsize=3, label=NAMES[m], color=f"C{i}"
+            )
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(FREQS, [f"{f:g}" for f in FREQS])
+        ax.minorticks_off()
+        ax.set_xlabel("triangle frequency [Hz]")
+        ax.set_title(
+            f"bench, feedforward {'on' if ff else 'off'}: {len(seeds)} noise seeds"
+            if what == "noise"
+            else "feedforward on: tuning seeds x held-out plants (tune_seeds)",
+            fontsize=9,
+        )
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("RMS error [um]")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(
+        "tracking RMS, median and min-max bars; the noise seeds move it by at most "
+        f"{100 * widest:.1f} % of the median",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    p = Path(folder) / "tracking_errorbars.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def _held_out_rms(meta) -> dict:
+    """``{(controller, f): [RMS]}`` of the held-out runs (feedforward on, not diverged) of the
+    ``[tuned] seeds_dir`` campaign over its seeds and plants; empty without one."""
+    import json
+
+    from .fair_report import ORDER, _seeds_dir
+
+    d = _seeds_dir(meta.get("file", ""))
+    out = {}
+    if d is None:
+        return out
+    for f in sorted((d / "eval").glob("seed*_*.json")):
+        m = f.stem.split("_", 1)[1]
+        if m not in ORDER:
+            continue
+        try:
+            rows = json.loads(f.read_text())["rows"]
+        except (OSError, ValueError, KeyError):
+            continue
+        for r in rows:
+            if r["tag"] == "held" and r["ff"] and not r["eps"] and not r["diverged"]:
+                out.setdefault((m, float(r["frequency"])), []).append(r["rms"])
+    return out
+
+
 def make_fair_plots(folder, meta) -> list:
     """The figures the run's groups allow (called by ``plots.make_plots``)."""
     groups = {c.get("group") for c in meta.get("cases", [])}
@@ -246,4 +342,5 @@ def make_fair_plots(folder, meta) -> list:
                 (float(c["params"]["plant"].get("eps", 0.0)), c["max_error_um"], c["rms_error_um"])
             )
         out.append(fig8_percent(folder, rows))
+        out.append(tracking_errorbars(folder, meta))
     return [p for p in out if p is not None]

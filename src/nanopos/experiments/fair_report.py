@@ -8,6 +8,7 @@ claims, every number computed here from the run's CSVs and the controllers' para
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -24,6 +25,11 @@ __all__ = [
     "is_settling",
     "make_settling_report",
     "settling_time",
+    "c5_verdict",
+    "c6_verdict",
+    "noise_runs",
+    "noise_verdicts",
+    "spread_cell",
     "is_freqresp",
     "make_freqresp_report",
 ]
@@ -105,6 +111,33 @@ def settling_time(t, e, t0, t1, band):
 
 #: the settling bands the report gives (shares of the step): C5 is stated over all three
 SETTLE_BANDS = (0.01, 0.02, 0.05)
+#: C5 is decided on the events with a large error (the 10 um initial error, the -10 um step)
+C5_EVENTS = tuple(k for k, ev in enumerate(SETTLE_EVENTS) if ev[2] >= 10.0)
+SETTLE_TIE = 5e-5  # s: settling times this close are a tie (one communication step)
+LINEAR_LAW_NAME = "GFNTSMC linear law"
+
+
+def fmt_ms(v):
+    return "inf" if math.isinf(v) else f"{1e3 * v:.2f}"
+
+
+def c5_verdict(gf, lin):
+    """C5 from settling times [s] of GFNTSMC (``gf[k][j]``: event k of :data:`SETTLE_EVENTS`,
+    band j of :data:`SETTLE_BANDS`) and of its own linear law (``lin``, the same layout).
+
+    It holds in a band when GFNTSMC settles sooner than its linear law, by more than a tie
+    (:data:`SETTLE_TIE`), after every large-error event (:data:`C5_EVENTS`); C5 holds when it
+    holds in every band.  Returns ``(holds, {band: holds}, the numbers)``."""
+    per, parts = {}, []
+    for j, b in enumerate(SETTLE_BANDS):
+        good, cells = True, []
+        for k in C5_EVENTS:
+            g, n = gf[k][j], lin[k][j]
+            good &= bool(g < n - SETTLE_TIE)
+            cells.append(f"{fmt_ms(g)} vs {fmt_ms(n)}")
+        per[b] = good
+        parts.append(f"{100 * b:g} %: {', '.join(cells)} ms ({'faster' if good else 'not faster'})")
+    return all(per.values()), per, "; ".join(parts)
 
 
 def make_settling_report(folder, meta, summary: list) -> str:
@@ -121,15 +154,16 @@ def make_settling_report(folder, meta, summary: list) -> str:
         "| plant | controller | " + " | ".join(f"{w} ({bands})" for _, w, _, _ in SETTLE_EVENTS) + " |",
         "|---|---|" + "---|" * len(SETTLE_EVENTS),
     ]
-    rows, times = [], {}
+    rows, times, mats = [], {}, {}
     for c in meta["cases"]:
-        name = NAMES.get(_model(c), _model(c)) + (" linear law" if c["group"] == "settle_linear" else "")
+        name = LINEAR_LAW_NAME if c["group"] == "settle_linear" else NAMES.get(_model(c), _model(c))
         if c.get("status") != "ok":
             rows.append((_plant(c), name, ["failed"] * len(SETTLE_EVENTS)))
             continue
         res = read_csv(Path(folder) / c["csv"])
         t, e = res["time"], res["plant.y"] - res["ref.y_ref"]
-        cells = []
+        cells, mat = [], []
+        mats[(_plant(c), name)] = mat
         for k, (t0, _, step, t1) in enumerate(SETTLE_EVENTS):
             ts = []
             for b in SETTLE_BANDS:
@@ -138,8 +172,9 @@ def make_settling_report(folder, meta, summary: list) -> str:
                 times.setdefault((_plant(c), k, b), []).append((v, name))
             w = (t >= t0) & (t < t1)
             pk = float(np.max(np.abs(e[w])))
-            txt = " / ".join("inf" if math.isinf(v) else f"{1e3 * v:.2f}" for v in ts)
+            txt = " / ".join(fmt_ms(v) for v in ts)
             cells.append(f"{txt} ms (peak {pk:.3f})")
+            mat.append(ts)
         rows.append((_plant(c), name, cells))
     for pl, name, cells in sorted(rows, key=lambda r: (PLANTS.index(r[0]) if r[0] in PLANTS else 9, r[1])):
         lines.append(f"| {pl} | {name} | " + " | ".join(cells) + " |")
@@ -151,9 +186,32 @@ def make_settling_report(folder, meta, summary: list) -> str:
                 who = "none settles"
             else:
                 best = min(fin)
-                who = ", ".join(n for v, n in lst if math.isfinite(v) and v <= best + 5e-5)
+                who = ", ".join(n for v, n in lst if math.isfinite(v) and v <= best + SETTLE_TIE)
             lines.append(f"* {pl}, {SETTLE_EVENTS[k][1]}, {100 * b:g} % band: {who}")
+    lines += _c5_section(mats)
     return "\n".join(lines) + "\n"
+
+
+def _c5_section(mats) -> list:
+    """The C5 verdict per plant from ``mats[(plant, name)]`` = settling times per event and band."""
+    pls = sorted({pl for pl, n in mats if n == LINEAR_LAW_NAME and (pl, "GFNTSMC") in mats})
+    if not pls:
+        return []
+    lines = [
+        "",
+        "## C5",
+        "",
+        "C5 holds in a band when GFNTSMC settles sooner than its own linear law (by more than "
+        f"{1e3 * SETTLE_TIE:g} ms) after the initial error and after the reference step (the large "
+        "errors); it holds when it holds in every band. Numbers: GFNTSMC vs its linear law.",
+        "",
+        "| plant | verdict | the numbers |",
+        "|---|---|---|",
+    ]
+    for pl in pls:
+        ok, _, txt = c5_verdict(mats[(pl, "GFNTSMC")], mats[(pl, LINEAR_LAW_NAME)])
+        lines.append(f"| {pl} | {'holds' if ok else '**fails**'} | {txt} |")
+    return lines
 
 
 def is_robust_rc(meta) -> bool:
@@ -578,6 +636,283 @@ def _corners(idx):
     return lines + [""]
 
 
+# ---- error bars over noise seeds ------------------------------------------------
+NOISE = "_noise"  # suffix of a group that repeats another group on the bench over noise seeds
+
+
+def _noise_seed(c) -> int:
+    return int(c["params"]["plant"].get("noise_seed", 0))
+
+
+def noise_runs(folder, meta, idx=None) -> dict:
+    """``{key of _index: {noise seed: case}}`` for every case a ``<group>_noise`` group repeats
+    with other ``plant.noise_seed`` values: the main group's case under its own seed beside
+    the repeats under theirs (a repeat of the main case's seed is the same run: counted once).
+    Empty when the run has no such group."""
+    by_seed = {}
+    for c in meta["cases"]:
+        g = c.get("group", "")
+        if g.endswith(NOISE):
+            by_seed.setdefault(_noise_seed(c), []).append({**c, "group": g[: -len(NOISE)]})
+    if not by_seed:
+        return {}
+    idx = _index(folder, meta) if idx is None else idx
+    out = {}
+    for s, cs in sorted(by_seed.items()):
+        for key, c in _index(folder, {**meta, "cases": cs}).items():
+            runs = out.setdefault(key, {})
+            if not runs and idx.get(key) is not None:
+                runs[_noise_seed(idx[key])] = idx[key]
+            runs.setdefault(s, c)
+    return out
+
+
+def spread_cell(values, nd=3) -> str:
+    """``median [min-max]`` of the finite values (``-`` when there is none)."""
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return "-"
+    return f"{np.median(v):.{nd}f} [{min(v):.{nd}f}-{max(v):.{nd}f}]"
+
+
+def _noisy(runs, fn, nd=3) -> str:
+    """A spread cell of ``fn(case)`` over the runs that are ok; the others counted."""
+    if not runs:
+        return "n/a"
+    ok = [c for c in runs.values() if c.get("status") == "ok"]
+    bad = len(runs) - len(ok)
+    cell = spread_cell([fn(c) for c in ok], nd) if ok else "-"
+    return cell + (f" ({bad} diverged or failed)" if bad else "")
+
+
+def _seed_list(noise) -> str:
+    seeds = sorted({s for r in noise.values() for s in r})
+    return f"{len(seeds)} noise seeds ({', '.join(map(str, seeds))})"
+
+
+def _noise_head(noise, what) -> list:
+    base = sorted({_noise_seed(next(iter(r.values()))) for r in noise.values()})
+    return [
+        f"Error bars of the table above: {what} on the bench plant, median [min-max] over the "
+        f"{_seed_list(noise)} of its sensor (`plant.noise_seed`; the table above: seed "
+        f"{', '.join(map(str, base))}): the spread covers the sensor noise only, on one design and "
+        "one plant.",
+        "",
+    ]
+
+
+def _noise_tracking(noise) -> list:
+    keys = [k for k in noise if k[0] in ("fair", "ffonly")]
+    if not keys:
+        return []
+    lines = _noise_head(noise, "MAX / RMS error [um]") + [
+        "| controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+        "|---|---|" + "---|" * len(FREQS),
+    ]
+    rows = [(m, ff, ("fair", m, "bench", ff)) for m in ORDER_ALL for ff in (True, False)]
+    rows.append(("ffonly", True, ("ffonly", "bench")))
+    for m, ff, k in rows:
+        if not any(k + (f,) in noise for f in FREQS):
+            continue
+        cells = [
+            _noisy(noise.get(k + (f,)), lambda c: c["max_error_um"])
+            + " / "
+            + _noisy(noise.get(k + (f,)), lambda c: c["rms_error_um"])
+            for f in FREQS
+        ]
+        name = "feedforward only (no feedback)" if m == "ffonly" else NAMES[m]
+        lines.append(f"| {name} | {'on' if ff else 'off'} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _noise_effort(noise) -> list:
+    if not any(k[0] == "fair" for k in noise):
+        return []
+    lines = _noise_head(
+        noise, "RMS u [V] / max per-step change of u [V] / chatter [%] / slew-saturated steps"
+    ) + [
+        "| controller | ff | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
+        "|---|---|" + "---|" * len(FREQS),
+    ]
+    for m in ORDER_ALL:
+        for ff in (True, False):
+            if not any(("fair", m, "bench", ff, f) in noise for f in FREQS):
+                continue
+            cells = []
+            for f in FREQS:
+                r = noise.get(("fair", m, "bench", ff, f))
+                cells.append(
+                    " / ".join(
+                        (
+                            _noisy(r, lambda c: c["u_rms"], 2),
+                            _noisy(r, lambda c: c["du_max"]),
+                            _noisy(r, lambda c: 100 * c["chatter"], 2),
+                            _noisy(r, lambda c: float(c.get("limited", 0)), 0),
+                        )
+                    )
+                )
+            lines.append(f"| {NAMES[m]} | {'on' if ff else 'off'} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _per_seed(noise, prefix) -> dict:
+    """``{noise seed: an _index of that seed's runs}`` for the keys of group ``prefix``."""
+    out = {}
+    for k, runs in noise.items():
+        if k[0] == prefix:
+            for s, c in runs.items():
+                out.setdefault(s, {})[k] = c
+    return out
+
+
+def _noise_robust(noise) -> list:
+    keys = sorted({(k[1], k[2]) for k in noise if k[0] == "robust"}, key=lambda k: ORDER_ALL.index(k[0]))
+    if not keys:
+        return []
+    epss = sorted({k[3] for k in noise if k[0] == "robust"})
+    worst = {s: _robust(ix)[1] for s, ix in _per_seed(noise, "robust").items()}
+    lines = _noise_head(noise, "MAX / RMS error [um]; the largest change of MAX or RMS over eps per seed") + [
+        "| controller | " + " | ".join(f"eps {100 * e:g} %" for e in epss) + " | largest change [%] |",
+        "|---|" + "---|" * (len(epss) + 1),
+    ]
+    for m, pl in keys:
+        cells = [
+            _noisy(noise.get(("robust", m, pl, e)), lambda c: c["max_error_um"])
+            + " / "
+            + _noisy(noise.get(("robust", m, pl, e)), lambda c: c["rms_error_um"])
+            for e in epss
+        ]
+        w = [100 * worst[s][(m, pl)] for s in worst if (m, pl) in worst[s]]
+        lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + f" | {spread_cell(w, 0)} |")
+    return lines + [""]
+
+
+def _noise_corners(noise) -> list:
+    keys = sorted({k[1:3] for k in noise if k[0] == "corners"}, key=lambda k: ORDER.index(k[0]))
+    if not keys:
+        return []
+    cts = sorted({k[3] for k in noise if k[0] == "corners"})
+    lines = _noise_head(noise, "MAX / RMS error [um]") + [
+        "| controller | " + " | ".join(f"corner {1e3 * c:g} ms" for c in cts) + " |",
+        "|---|" + "---|" * len(cts),
+    ]
+    for m, pl in keys:
+        cells = [
+            _noisy(noise.get(("corners", m, pl, ct)), lambda c: c["max_error_um"])
+            + " / "
+            + _noisy(noise.get(("corners", m, pl, ct)), lambda c: c["rms_error_um"])
+            for ct in cts
+        ]
+        lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def verdict_cells(lines) -> dict:
+    """``{(claim, plant): "holds" | "fails" | ...}`` from the rows of the verdicts table."""
+    out = {}
+    for ln in lines:
+        parts = [p.strip() for p in ln.split("|")]
+        if len(parts) > 4 and parts[1].startswith("C") and parts[2] in ROBUST_PLANTS:
+            out[(parts[1], parts[2])] = parts[3].strip("*")
+    return out
+
+
+def noise_verdicts(noise) -> dict:
+    """``{noise seed: {(claim, "bench"): verdict}}``: the verdicts table's bench rows, computed
+    by :func:`_verdicts` from each noise seed's runs alone."""
+    per = {}
+    for s in sorted({s for r in noise.values() for s in r}):
+        ix = {k: r[s] for k, r in noise.items() if s in r}
+        cells = verdict_cells(_verdicts(ix, _robust(ix)[1]))
+        per[s] = {k: v for k, v in cells.items() if k[1] == "bench" and v in ("holds", "fails")}
+    return per
+
+
+def _noise_verdict_table(noise) -> list:
+    if not noise:
+        return []
+    per = noise_verdicts(noise)
+    claims = sorted({k for v in per.values() for k in v})
+    if not claims:
+        return []
+    lines = [
+        "Error bars of the verdicts: each bench verdict computed from one noise seed's runs at a "
+        f"time, over the {_seed_list(noise)}; the share of seeds for which it holds. The spread "
+        "covers the sensor noise only (one design per controller, the bench plant).",
+        "",
+        "| claim | plant | holds for | fails for the seeds |",
+        "|---|---|---|---|",
+    ]
+    for k in claims:
+        vs = {s: v[k] for s, v in per.items() if k in v}
+        fails = [str(s) for s, v in vs.items() if v != "holds"]
+        n = sum(1 for v in vs.values() if v == "holds")
+        lines.append(f"| {k[0]} | {k[1]} | {n}/{len(vs)} seeds | {', '.join(fails) or 'none'} |")
+    return lines + [""]
+
+
+def _loops_over_seeds(meta) -> list:
+    """The loop figures of every design of the ``[tuned] seeds_dir`` campaign, median
+    [min-max] over its tuning seeds (no noise in a linear analysis: the spread there is the
+    tuning seeds')."""
+    d = _seeds_dir(meta.get("file", ""))
+    if d is None or not d.is_dir():
+        return []
+    from ..studies.fair_study import loop_figures
+
+    figs = {}
+    for f in sorted(d.glob("seed*/*.json")):
+        try:
+            doc = json.loads(f.read_text())
+            m, params = f.stem, doc["summary"]["best"]["params"]
+        except (OSError, ValueError, KeyError):
+            continue
+        if m in ORDER:
+            figs.setdefault(m, []).append(loop_figures(m, params))
+    if not figs:
+        return []
+    n = max(len(v) for v in figs.values())
+    cols = (("bw_T", 0), ("bw_S", 0), ("S_max", 2), ("gm_up", 2), ("pm", 1))
+    lines = [
+        f"Error bars of the table above: the same figures of the designs tuned with {n} optimiser "
+        f"seeds (`{d}`), median [min-max] over the seeds: the spread covers the tuning seed (a "
+        "linear analysis on the nominal plant has no noise).",
+        "",
+        "| controller | seeds | -3 dB of T (Hz) | -3 dB of S (Hz) | max abs S | GM up | PM (deg) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in ORDER:
+        if m in figs:
+            cells = [spread_cell([r[k] for r in figs[m]], nd) for k, nd in cols]
+            lines.append(f"| {NAMES[m]} | {len(figs[m])} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _tuning_over_seeds(meta) -> list:
+    """The best J of the ``[tuned] seeds_dir`` campaign, median [min-max] over its seeds."""
+    d = _seeds_dir(meta.get("file", ""))
+    summ = d / "summary.json" if d is not None else None
+    if summ is None or not summ.is_file():
+        return []
+    try:
+        ctl = json.loads(summ.read_text())["controllers"]
+    except (OSError, ValueError, KeyError):
+        return []
+    cells = []
+    for m in ORDER:
+        if m in ctl:
+            c = ctl[m]
+            js = [v for s, v in c["J_per_seed"].items() if c["feasible_per_seed"].get(s)]
+            cells.append(f"{NAMES[m]} {spread_cell(js)} ({len(js)}/{len(c['J_per_seed'])} feasible)")
+    return [
+        "Error bars of the table above: the best feasible J [um] of the campaign of "
+        f"`{d}` (smaller budget, its own tuning plants), median [min-max] over its optimiser "
+        "seeds: " + "; ".join(cells) + ". The spread covers the optimiser seed; the table above is "
+        "one seed.",
+        "",
+    ]
+
+
 def _verdicts(idx, worst_robust):
     lines = ["## Verdicts on the paper's claims", ""]
     for k, v in CLAIMS.items():
@@ -685,6 +1020,14 @@ def _verdicts(idx, worst_robust):
 
 
 def _c6():
+    good, what = c6_verdict()
+    return f"| C6 | exact | {'holds' if good else '**fails**'} | {what} |"
+
+
+@functools.cache
+def c6_verdict():
+    """C6 from its own run: ``(holds, the numbers)``.  The published set is not tuned, so the
+    verdict depends on no tuning seed (nor on a noise seed: the exact plant has no noise)."""
     from ..control.gfntsmc import Gfntsmc
     from ..physics.linear import linear_axis
     from ..studies.analysis import max_abs_pole
@@ -698,25 +1041,33 @@ def _c6():
         if r.get("status") == "ok"
         else f"50 Hz run: {r.get('error', 'failed')}"
     )
-    return (
-        f"| C6 | exact | {'holds' if good else '**fails**'} | the published set on the exact plant "
-        f"(core loop): {what}; its linear loop's largest pole modulus {z:.6f} |"
+    return good, (
+        f"the published set on the exact plant (core loop): {what}; its linear loop's largest pole "
+        f"modulus {z:.6f}"
     )
 
 
 def make_fair_report(folder, meta, summary: list) -> str:
     """The report text; ``summary``: the header lines of ``report.make_report``."""
     idx = _index(folder, meta)
+    noise = noise_runs(folder, meta, idx)
     lines = list(summary)
     lines += _tuning(meta)
+    lines += _tuning_over_seeds(meta)
     lines += _tracking(idx)
+    lines += _noise_tracking(noise)
     loops, _ = _loops(meta, idx)
     lines += loops
+    lines += _loops_over_seeds(meta)
     lines += _effort(idx)
+    lines += _noise_effort(noise)
     rob, worst = _robust(idx)
     lines += rob
+    lines += _noise_robust(noise)
     lines += _corners(idx)
+    lines += _noise_corners(noise)
     lines += _verdicts(idx, worst)
+    lines += _noise_verdict_table(noise)
     lines += _seeds(meta)
     lines += ["## Figures", ""]
     for png, what in (
@@ -728,6 +1079,10 @@ def make_fair_report(folder, meta, summary: list) -> str:
         (
             "fig8_percent.png",
             "Fig. 8 as percentage change of MAX and RMS against eps, per plant (exact, mismatch, bench)",
+        ),
+        (
+            "tracking_errorbars.png",
+            "bench RMS error over the scan frequency per controller, min-max bars over the noise seeds",
         ),
         ("fig5_tracking.png", "tracking errors (the generic Fig. 5 of every run)"),
     ):

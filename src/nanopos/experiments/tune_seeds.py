@@ -16,17 +16,23 @@ only).  Then every chosen design is evaluated
   tests): feedforward on at 50 and 200 Hz (the tuning's frequencies) on all M members; on the
   first ``M2`` of them (the compute budget) also 25 and 100 Hz, GFNTSMC at eps 5, 10, 20 %
   (50 Hz) and the other controllers with feedforward off;
-* on the tuning ensemble (feedforward on), for the figure beside it.
+* on the tuning ensemble (feedforward on), for the figure beside it;
+* GFNTSMC's design and its own linear law (alpha, phi2, phi3 = 1e-9) through the settling
+  scenario (``fair_figures.settling``: 10 um initial error, +1 um disturbance step, -10 um
+  reference step) on every held-out and tuning member, for C5.
 
-The verdicts C1-C4 are computed **per seed** from the held-out runs (statistic: the median
-over the members; C4: the largest chatter share of any member) and stated with the share of
-seeds for which they hold; C6 does not depend on the tuning (the published set).  A run whose
+The verdicts C1-C5 are computed **per seed** from the held-out runs (statistic: the median
+over the members; C4: the largest chatter share of any member; C5: ``fair_report.c5_verdict``
+on the median settling times, per band of 1 / 2 / 5 %) and stated with the share of seeds for
+which they hold; C6 (``fair_report.c6_verdict``, the published set) is one run for every seed:
+that set is not tuned.  A run whose
 error exceeds the scan amplitude or whose command is clamped in more than 5 % of its measured
 steps is *diverged* (``records.DIVERGED_CLAMP_SHARE``) and excluded, and counted.  A controller
 without a feasible design in a seed is not ranked in that seed (the report says so).
 
 Resume: each finished (seed, controller) tuning is ``seed<S>/<Model>.json`` (written whole
-via a temporary file and a rename) and each finished evaluation ``eval/seed<S>_<Model>.json``;
+via a temporary file and a rename), each finished evaluation ``eval/seed<S>_<Model>.json``
+and each seed's settling runs ``settle/seed<S>.json`` (redone when the design changed);
 a rerun with the same settings skips them, and an interrupted one restarts cleanly (nothing
 partial is ever read).  Output beside them: ``summary.json``, ``report.md``,
 ``j_spread.png`` (J per controller over the seeds, box plots), ``heldout_rms.png`` (held-out
@@ -48,24 +54,34 @@ import numpy as np
 from ..physics.bench import ensemble, held_out_ensemble, shared_members
 from ..studies.fair_study import evaluate
 from . import tune as _tune
+from .fair_figures import LINEAR_LAW, settling
+from .fair_report import (
+    CHATTER_MAX,
+    FREQS,
+    NAMES,
+    ORDER,
+    ROBUST_CHANGE,
+    SETTLE_BANDS,
+    SETTLE_EVENTS,
+    c5_verdict,
+    c6_verdict,
+)
 from .records import DIVERGED_CLAMP_SHARE
 
-__all__ = ["main", "run_campaign", "evaluate_design", "verdicts_of_seed", "spread", "make_report"]
-
-NAMES = {
-    "GfntsmcController": "GFNTSMC",
-    "LhosmcController": "LHOSMC",
-    "PpfiController": "PPF-I",
-    "PidController": "PID",
-}
-ORDER = ("GfntsmcController", "LhosmcController", "PpfiController", "PidController")
-FREQS = (25.0, 50.0, 100.0, 200.0)
+__all__ = [
+    "main",
+    "run_campaign",
+    "evaluate_design",
+    "settle_design",
+    "verdicts_of_seed",
+    "c5_of_seed",
+    "spread",
+    "make_report",
+]
 #: the frequencies run on every held-out member (the tuning's); the others, the eps runs and
 #: feedforward off on the first ``--held-out-sub`` members only (the compute budget)
 FULL_FREQS = (50.0, 200.0)
 EPS = (0.05, 0.10, 0.20)
-ROBUST_CHANGE = 0.10
-CHATTER_MAX = 0.01
 TUNING_ENSEMBLE_SEED = 0
 HELD_OUT_SEED = 0
 
@@ -144,6 +160,48 @@ def evaluate_design(model, params, held, held_off, tuning, corner_time, pool) ->
         row["diverged"] = diverged(r)
         rows.append(row)
     return rows
+
+
+def _settle(model, params, plant) -> list[list[float]]:
+    """``fair_figures.settling``, a run that fails (divergence guard) never settles: inf."""
+    try:
+        return settling(model, params, plant)
+    except (ArithmeticError, ValueError):
+        return [[math.inf] * len(SETTLE_BANDS) for _ in SETTLE_EVENTS]
+
+
+def settle_design(params, held, tuning, pool) -> list[dict]:
+    """C5's runs of one GFNTSMC design: the settling scenario of ``fair_figures.settling``
+    (10 um initial error, +1 um disturbance step, -10 um reference step; feedforward on) on
+    every held-out and tuning member, for the design and for its own linear law (alpha,
+    phi2, phi3 = 1e-9).  Each row: tag, member, law (``design`` / ``linear``), times [s] per
+    event and band."""
+    cases = [
+        (tag, i, law, plant)
+        for tag, plants in (("held", held), ("tuning", tuning))
+        for i, plant in enumerate(plants)
+        for law in ("design", "linear")
+    ]
+    ps = [{**params, **LINEAR_LAW} if law == "linear" else dict(params) for _, _, law, _ in cases]
+    times = pool.map(_settle, ["GfntsmcController"] * len(cases), ps, [c[3] for c in cases])
+    return [
+        {"tag": tag, "member": i, "law": law, "times": t}
+        for (tag, i, law, _), t in zip(cases, times, strict=True)
+    ]
+
+
+def c5_of_seed(rows, feasible: bool, tag: str = "held"):
+    """C5 of one seed (``fair_report.c5_verdict``) on the median settling time over the
+    members of ``tag``, per event and band.  Returns ``(holds, {band: holds}, the numbers)``."""
+    med = {}
+    for law in ("design", "linear"):
+        t = np.array([r["times"] for r in rows if r["tag"] == tag and r["law"] == law], float)
+        if not len(t):
+            return None, {}, "no settling runs"
+        med[law] = np.median(t, axis=0).tolist()
+    ok, per, txt = c5_verdict(med["design"], med["linear"])
+    note = "" if feasible else " (GFNTSMC has no feasible design in this seed)"
+    return ok and feasible, per, f"median member, GFNTSMC vs its linear law: {txt}{note}"
 
 
 def _med(rows, key, **sel):
@@ -295,6 +353,7 @@ def run_campaign(a, log=print) -> dict:
     from .runner import task_pool
 
     todo = [(s, m) for s in a.seeds for m in a.models]
+    done = {"tune": 0, "eval": 0, "settle": 0}
     t0 = time.perf_counter()
     with task_pool(a.jobs) as pool:
         bar = tqdm(todo, desc="tune", unit="design", disable=a.quiet, file=sys.stderr)
@@ -305,6 +364,7 @@ def run_campaign(a, log=print) -> dict:
             f = d / f"{m}.json"
             doc = _read_json(f)
             if not _settings_match(doc, settings):
+                done["tune"] += 1
                 sm = _tune.tune(
                     m,
                     a.trials,
@@ -327,6 +387,15 @@ def run_campaign(a, log=print) -> dict:
             if not _settings_match(edoc, ev_settings):
                 rows = evaluate_design(m, sm["best"]["params"], held, held_off, tuning, a.corner_time, pool)
                 _write_json(e, {"settings": ev_settings, "rows": rows}, indent=None)
+                done["eval"] += 1
+            if m == "GfntsmcController":
+                (out / "settle").mkdir(exist_ok=True)
+                st = out / "settle" / f"seed{s}.json"
+                st_settings = {**ev_settings, "params": sm["best"]["params"]}
+                if not _settings_match(_read_json(st), st_settings):
+                    rows = settle_design(sm["best"]["params"], held, tuning, pool)
+                    _write_json(st, {"settings": st_settings, "rows": rows}, indent=None)
+                    done["settle"] += 1
             if log and not a.quiet:
                 b = sm["best"]
                 tqdm.write(
@@ -334,11 +403,11 @@ def run_campaign(a, log=print) -> dict:
                     f"{sm['trials_run']}/{sm['trials']} trials, {sm['wall_s']:.0f} s",
                     file=sys.stderr,
                 )
-    return {"wall_s": time.perf_counter() - t0, "settings": ev_settings}
+    return {"wall_s": time.perf_counter() - t0, "settings": ev_settings, "computed": done}
 
 
 def _load(out: Path, seeds, models):
-    tuned, evals = {}, {}
+    tuned, evals, settles = {}, {}, {}
     for s in seeds:
         for m in models:
             doc = _read_json(out / f"seed{s}" / f"{m}.json")
@@ -346,7 +415,11 @@ def _load(out: Path, seeds, models):
             if doc and ev:
                 tuned[(s, m)] = doc["summary"]
                 evals[(s, m)] = ev["rows"]
-    return tuned, evals
+        st = _read_json(out / "settle" / f"seed{s}.json")
+        g = tuned.get((s, "GfntsmcController"))
+        if st and g and st["settings"].get("params") == g["best"]["params"]:
+            settles[s] = st["rows"]
+    return tuned, evals, settles
 
 
 def _fmt(st, nd=3):
@@ -360,7 +433,7 @@ def _fmt(st, nd=3):
 def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
     """``summary.json``, ``report.md`` and the plots from the files of a campaign."""
     out = Path(out)
-    tuned, evals = _load(out, seeds, models)
+    tuned, evals, settles = _load(out, seeds, models)
     seeds = [s for s in seeds if any((s, m) in tuned for m in models)]
     models = [m for m in ORDER if m in models and any((s, m) in tuned for s in seeds)]
     if not seeds:
@@ -538,8 +611,11 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
         "## Verdicts per seed (held-out ensemble; tuning ensemble beside)",
         "",
         "C1-C4 as in `scenarios/fair.toml`'s report, with the median over the held-out members as the "
-        "statistic (C4: every member). C5 (settling) and C6 (the published set, independent of the "
-        "tuning) are not computed here.",
+        "statistic (C4: every member). C5 as in the settling report (`fair_report.c5_verdict`: GFNTSMC "
+        "settles sooner than its own linear law after the 10 um initial error and the -10 um reference "
+        f"step, in each of the {' / '.join(f'{100 * b:g} %' for b in SETTLE_BANDS)} bands) on the median "
+        "settling time over the members, every held-out member. C6 (the published set) is one run "
+        "for all seeds: that set is not tuned.",
         "",
         "| claim | "
         + " | ".join(f"seed {s}" for s in seeds)
@@ -552,13 +628,25 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
         fe = {m: tuned[(s, m)]["best"]["feasible"] for m in models if (s, m) in tuned}
         per[s] = (verdicts_of_seed(ev, fe, "held"), verdicts_of_seed(ev, fe, "tuning"))
     summary["verdicts"] = {}
-    for c in ("C1", "C2", "C3", "C4"):
+    for s in seeds:
+        fe = (
+            tuned[(s, "GfntsmcController")]["best"]["feasible"]
+            if (s, "GfntsmcController") in tuned
+            else False
+        )
+        for i, tag in enumerate(("held", "tuning")):
+            per[s][i]["C5"] = c5_of_seed(settles[s], fe, tag)[::2] if s in settles else (None, "not run")
+            per[s][i]["C6"] = c6_verdict()
+    for c in ("C1", "C2", "C3", "C4", "C5", "C6"):
         held = [per[s][0][c][0] for s in seeds]
         tun = [per[s][1][c][0] for s in seeds]
         n_h = sum(1 for v in held if v)
         n_t = sum(1 for v in tun if v)
         word = {True: "holds", False: "**fails**", None: "n/a"}
-        cells = [f"{word[per[s][0][c][0]]}: {per[s][0][c][1]}" for s in seeds]
+        cells = [
+            f"{word[per[s][0][c][0]]}: " + ("one run for all seeds (below)" if c == "C6" else per[s][0][c][1])
+            for s in seeds
+        ]
         na = sum(1 for v in held if v is None)
         lines.append(
             f"| {c} | "
@@ -570,7 +658,21 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
             "tuning": f"{n_t}/{len(seeds)}",
             "per_seed": {s: {"held": per[s][0][c], "tuning": per[s][1][c]} for s in seeds},
         }
-    lines += [""]
+    bands = {
+        b: sum(1 for s in seeds if s in settles and c5_of_seed(settles[s], True, "held")[1].get(b))
+        for b in SETTLE_BANDS
+    }
+    summary["verdicts"]["C5"]["held_out_per_band"] = {b: f"{n}/{len(seeds)}" for b, n in bands.items()}
+    lines += [
+        "",
+        "C5 per band on the held-out plants (GFNTSMC faster than its linear law after both large "
+        "errors, median member): "
+        + ", ".join(f"{100 * b:g} % band {n}/{len(seeds)} seeds" for b, n in bands.items())
+        + ". C6 is the same run for every seed (the published set, exact plant, no tuning and no noise): "
+        + c6_verdict()[1]
+        + ".",
+        "",
+    ]
     lines += ["## Tuned designs per seed", ""]
     for m in models:
         lines.append(f"* {NAMES[m]}:")
@@ -689,7 +791,11 @@ def main(argv=None) -> int:
     out = Path(a.out)
     wall = None
     if not a.report_only:
-        wall = run_campaign(a)["wall_s"]
+        r = run_campaign(a)
+        wall = r["wall_s"]
+        prev = _read_json(out / "summary.json")
+        if not r["computed"]["tune"] and not r["computed"]["eval"] and prev and prev.get("wall_s"):
+            wall += prev["wall_s"]  # a finished campaign resumed (e.g. C5's runs added): its total
     shares = None
     sf = out / "stable_shares.json"
     if a.shares:
