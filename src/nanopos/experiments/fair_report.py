@@ -472,9 +472,10 @@ def _seeds(meta):
     head = [
         "## Error bars: over tuning seeds and held-out plants",
         "",
-        "The tables above are single runs (one design, one plant, one noise seed). The spread "
-        "that decides the verdicts is the campaign's: every controller tuned with several optimiser "
-        f"seeds and judged on held-out bench plants (`{d}`).",
+        "The tables above are one design per controller on one plant each (their bench cells with "
+        "the spread over the sensor's noise seeds beside them, where the run has the `*_noise` "
+        "groups). The spread that decides the verdicts is the campaign's: every controller tuned "
+        f"with several optimiser seeds and judged on held-out bench plants (`{d}`).",
         "",
     ]
     if not rep.is_file():
