@@ -117,6 +117,32 @@ group = "fair_noise"
 "plant.noise_seed" = [2, 3]
 "ref.frequency" = [100.0]
 "ctrl.feedforward" = [true]
+[[sweep]]
+group = "robust"
+"ctrl.model" = ["GfntsmcController"]
+"plant.param_set" = ["bench"]
+"plant.eps" = [0.0, 0.2]
+"ref.frequency" = [50.0]
+[[sweep]]
+group = "robust_noise"
+"ctrl.model" = ["GfntsmcController"]
+"plant.param_set" = ["bench"]
+"plant.noise_seed" = [2, 3]
+"plant.eps" = [0.0, 0.2]
+"ref.frequency" = [50.0]
+[[sweep]]
+group = "corners"
+"ctrl.model" = ["PidController"]
+"plant.param_set" = ["bench"]
+"ref.frequency" = [100.0]
+"ref.corner_time" = [0.0, 0.0005]
+[[sweep]]
+group = "corners_noise"
+"ctrl.model" = ["PidController"]
+"plant.param_set" = ["bench"]
+"plant.noise_seed" = [2, 3]
+"ref.frequency" = [100.0]
+"ref.corner_time" = [0.0, 0.0005]
 """
 
 
@@ -153,10 +179,39 @@ def test_noise_error_bars_are_the_spread_of_the_runs_and_zero_without_noise(tmp_
     n = sum(v[("C1", "bench")] == "holds" for v in per.values())
     assert re.search(rf"^\| C1 \| bench \| {n}/3 seeds \|", rep, re.M)
     assert (d / "tracking_errorbars.png").stat().st_size > 1000
+    # robustness: the cells over the three seeds and the largest change over eps per seed
+    rob = {
+        (c["params"]["plant"]["noise_seed"], c["params"]["plant"]["eps"]): c
+        for c in meta["cases"]
+        if c["group"] in ("robust", "robust_noise")
+    }
+    change = [
+        100 * max(abs(rob[(s, 0.2)][k] / rob[(s, 0.0)][k] - 1) for k in ("rms_error_um", "max_error_um"))
+        for s in (1, 2, 3)
+    ]
+    row = next(
+        ln for ln in rep.split("largest change [%] |", 1)[1].splitlines() if ln.startswith("| GFNTSMC |")
+    )
+    assert row.endswith(f"| {fair_report.spread_cell(change, 0)} |")
+    r20 = [rob[(s, 0.2)]["rms_error_um"] for s in (1, 2, 3)]
+    assert f"/ {fair_report.spread_cell(r20)} |" in row
+    # corners: PID's cells over the three seeds
+    cor = [
+        c["rms_error_um"]
+        for c in meta["cases"]
+        if c["group"].startswith("corners") and c["params"]["ref"].get("corner_time") == 0.0005
+    ]
+    head = rep.index("\n| controller | corner 0 ms | corner 0.5 ms |")  # the error bars' table
+    row = rep[head:].splitlines()[3]
+    assert row.startswith("| PID |") and row.endswith(f"/ {fair_report.spread_cell(cor)} |")
 
     # the same runs with the sensor noise off: the seeds change nothing, the spread is zero
     rep0, meta0, _ = _run(tmp_path, "quiet", "params = { noise_std = 0.0, noise_density = 0.0 }")
     m = re.search(r"(\S+) \[(\S+)-(\S+)\] / (\S+) \[(\S+)-(\S+)\]", _rms_row(rep0, "GFNTSMC"))
     assert m and m.group(5) == m.group(6) and m.group(2) == m.group(3)
-    rms0 = {c["rms_error_um"] for c in meta0["cases"] if c["models"]["ctrl"] == "GfntsmcController"}
+    rms0 = {
+        c["rms_error_um"]
+        for c in meta0["cases"]
+        if c["models"]["ctrl"] == "GfntsmcController" and c["group"] in ("fair", "fair_noise")
+    }
     assert len(rms0) == 1
