@@ -4,6 +4,12 @@ claims, every number computed here from the run's CSVs and the controllers' para
 
 :func:`is_fair` tells a fair run (a case of group ``fair``) from the others;
 :func:`make_fair_report` writes the whole report (``report.make_report`` hands it over).
+Error bars: a group ``<group>_noise`` repeats ``<group>``'s bench cases with other
+``plant.noise_seed`` values (:func:`noise_runs`); under each table the report gives its bench
+cells as median [min-max] over the seeds and the bench verdicts per seed
+(:func:`noise_verdicts`), and the loop figures and J over the tuning seeds of
+``[tuned] seeds_dir``.  C5 and C6 have one rule each (:func:`c5_verdict`,
+:func:`c6_verdict`), shared with ``tune_seeds``.
 """
 
 from __future__ import annotations
