@@ -64,6 +64,8 @@ def _cases():
     for name in SCENARIOS:
         sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
         for i, c in enumerate(sc.cases):
+            if c.group.endswith("_noise"):
+                continue  # fair.toml's error-bar repeats: the bench cases with another noise seed
             cid = f"{name}-{c.id}"
             marks = (
                 [pytest.mark.xfail(strict=True, reason=KNOWN_OVER_BAR[cid])] if cid in KNOWN_OVER_BAR else []
