@@ -59,6 +59,7 @@ LOOP = [
 RECORD = ["plant.y", "ref.y_ref", "ctrl.u"]
 REF_PARAMS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0}  # 0 = triangle
 FLOOR_DIR = ROOT / "build" / "bench_fmus"
+TARGET_RATIO = 1.5  # the GFNTSMC loop with every check against the FMI floor (docs/speed.md)
 
 
 def floor_fmus() -> dict[str, Path]:
@@ -224,6 +225,11 @@ def main(argv=None) -> int:
     print(f"{'configuration':34s} {'us/step':>9s} {'RTF':>7s} {'/floor':>7s}")
     for k, v in med.items():
         print(f"{k:34s} {v / steps * 1e6:9.1f} {v / args.seconds:7.3f} {v / floor_t:7.2f}")
+    g = med["GfntsmcController (FMI)"] / floor_t
+    print(
+        f"\nGFNTSMC loop / FMI floor: {g:.2f} (target <= {TARGET_RATIO}: "
+        f"{'met' if g <= TARGET_RATIO else 'not met'}; setup included, see the marginal ratio below)"
+    )
 
     if native:
         print("\npythonfmu FMUs / native FMUs under our master, per step (issue target: >= 10x)")
@@ -244,20 +250,26 @@ def main(argv=None) -> int:
             "no instantiation or setup, which the table above includes, and no waiting for the "
             "shared cores), median of the repeats"
         )
-        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s}")
+        print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'/floor':>7s}")
+        cpu = time.thread_time
+        loops = {"floor": (floor_comps, None)}
         for c in ("PidController", "GfntsmcController"):
-            marg = {}
-            for kind, f, fast in (("py", fmus, None), ("nat", native, True)):
-                cpu = time.thread_time
-                comps = components_fmi(f, c)
-                d = [
-                    run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu)
-                    for _ in range(args.repeats)
-                ]
-                marg[kind] = statistics.median(d) / round(2.0 / H)
-            print(
-                f"{c:22s} {marg['py'] * 1e6:10.2f} {marg['nat'] * 1e6:10.3f} {marg['py'] / marg['nat']:7.1f}"
-            )
+            loops[(c, "py")] = (components_fmi(fmus, c), None)
+            loops[(c, "nat")] = (components_fmi(native, c), True)
+        d = {k: [] for k in loops}
+        for _ in range(args.repeats):  # interleaved, like the table above
+            for k, (comps, fast) in loops.items():
+                d[k].append(run_fmi(comps, 3.0, fast, cpu) - run_fmi(comps, 1.0, fast, cpu))
+        marg = {k: statistics.median(v) / round(2.0 / H) for k, v in d.items()}
+        print(f"{'FMI floor':22s} {marg['floor'] * 1e6:10.2f}")
+        for c in ("PidController", "GfntsmcController"):
+            py, nat = marg[(c, "py")], marg[(c, "nat")]
+            print(f"{c:22s} {py * 1e6:10.2f} {nat * 1e6:10.3f} {py / nat:7.1f} {py / marg['floor']:7.2f}")
+        g = marg[("GfntsmcController", "py")] / marg["floor"]
+        print(
+            f"GFNTSMC loop / FMI floor, marginal: {g:.2f} (target <= {TARGET_RATIO}: "
+            f"{'met' if g <= TARGET_RATIO else 'not met'})"
+        )
     if native and args.importers:
         print(
             "\nunder other importers (us/step, the importer stepping the loop by itself in one call: "

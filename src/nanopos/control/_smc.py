@@ -369,6 +369,29 @@ class SmcBase:
             "h": self.h,
         }
 
+    def step_state(self) -> tuple:
+        """What a step changes of :meth:`get_state`, read after every step of the FMU (the
+        state a refused step restores, :meth:`set_step_state`): one flat tuple of numbers
+        (its sum checks their finiteness), the step size, the scalars, the lengths of the
+        observer and filter states, then those states and the sliding variables."""
+        bw = self.ibw.bw
+        xi, xf = self.xi, self.xf
+        return (self.h, self.ds_last, self.u, bw.u, bw.h, len(xi), len(xf), *xi, *xf, *self.s)
+
+    def _step_state_len(self, st: tuple) -> int:
+        """How many leading entries of ``st`` :meth:`SmcBase.step_state` wrote."""
+        return 7 + st[5] + st[6] + len(self.s)
+
+    def set_step_state(self, st: tuple) -> None:
+        """Restore ``st`` read by :meth:`step_state`."""
+        if st[0] != self.h:
+            self._use_step(st[0])
+        bw = self.ibw.bw
+        self.ds_last, self.u, bw.u, bw.h = st[1:5]
+        i = 7 + st[5]
+        j = i + st[6]
+        self.xi, self.xf, self.s = list(st[7:i]), list(st[i:j]), list(st[j : j + len(self.s)])
+
     def set_state(self, st: dict) -> None:
         """Restore the internal state ``st`` read by :meth:`get_state`."""
         if st["h"] != self.h:

@@ -521,6 +521,45 @@ class Gfntsmc(SmcBase):
             }
         return st
 
+    def step_state(self) -> tuple:
+        """:meth:`SmcBase.step_state` and the integrators, then the learning table's
+        state when repetitive control is on (what a step changes of :meth:`get_state`),
+        one flat tuple of numbers."""
+        st = SmcBase.step_state(self) + (self.x_i, self.x_2)
+        if self._rc:
+            return (
+                *st,
+                self._rc_n,
+                *self.rc_c,
+                *self.rc_r,
+                *self.rc_y,
+                self.rc_p,
+                self.rc_k,
+                self.rc_q,
+                self.rc_np,
+                self.rc_acc,
+                self.rc_base,
+                self.rc_off,
+            )
+        return st
+
+    def set_step_state(self, st: tuple) -> None:
+        """Restore ``st`` read by :meth:`step_state`."""
+        i = self._step_state_len(st)
+        SmcBase.set_step_state(self, st[:i])
+        self.x_i, self.x_2 = st[i], st[i + 1]
+        if self._rc:
+            n = self._rc_n = st[i + 2]
+            j = i + 3
+            self.rc_c, self.rc_r, self.rc_y = (
+                list(st[j : j + n]),
+                list(st[j + n : j + 2 * n]),
+                list(st[j + 2 * n : j + 3 * n]),
+            )
+            self.rc_p, self.rc_k, self.rc_q, self.rc_np, self.rc_acc, self.rc_base, self.rc_off = st[
+                j + 3 * n :
+            ]
+
     def set_state(self, st: dict) -> None:
         """Restore the internal state ``st`` read by :meth:`get_state`."""
         super().set_state(st)

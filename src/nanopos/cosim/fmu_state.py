@@ -131,8 +131,7 @@ def restore(slave, state) -> None:
                     "core built from its parameters"
                 )
         slave.set_core_state(copy.deepcopy(state["__core__"]))
-        slave._snap = slave.core.get_state()
-        slave._state_check = None
+        slave._bind_kept_state()
     for name, v in vals.items():  # outputs readable at once, as they were
         setattr(slave, name, v)
     slave._t_start, slave._t_next = float(state["__time__"][0]), float(state["__time__"][1])

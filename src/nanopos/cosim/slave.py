@@ -106,7 +106,7 @@ class StatelessCore:
 
 def _all_finite(x) -> bool:
     """Every float in a (JSON-like) core state is finite (plain loops: it runs every step)."""
-    if isinstance(x, float):
+    if isinstance(x, (float, complex)):
         return x - x == 0.0  # nan for inf and nan
     if isinstance(x, dict):
         x = x.values()
@@ -114,7 +114,7 @@ def _all_finite(x) -> bool:
         return True  # integers, strings, booleans, None
     isfinite = math.isfinite
     for v in x:
-        if isinstance(v, float):
+        if isinstance(v, (float, complex)):
             if v - v != 0.0:
                 return False
         elif isinstance(v, (list, tuple)):
@@ -139,6 +139,18 @@ def _all_finite(x) -> bool:
 
 
 _CHECKERS: dict = {}
+_NUMBERS = (float, complex, int)  # bool is an int: a flag in a kept state adds 0 or 1
+_INEXACT = (float, complex)
+
+
+def _flat_numbers(st) -> bool:
+    """``st`` is a tuple or list of numbers with a float (or complex) among them: the sum of
+    it is finite when every number in it is (and overflows or is not finite otherwise)."""
+    return (
+        isinstance(st, (tuple, list))
+        and all(isinstance(v, _NUMBERS) for v in st)
+        and any(isinstance(v, _INEXACT) for v in st)
+    )
 
 
 def _finite_checker(st):
@@ -149,14 +161,14 @@ def _finite_checker(st):
     terms = []
 
     def walk(x, expr):
-        if isinstance(x, float):
+        if isinstance(x, (float, complex)):
             terms.append(expr)
         elif isinstance(x, dict):
             for k, v in x.items():
                 walk(v, f"{expr}[{k!r}]")
         elif isinstance(x, (list, tuple)):
-            if all(isinstance(v, float) for v in x):
-                terms.append(f"sum({expr})")
+            if _flat_numbers(x):
+                terms.append(f"sum({expr})")  # floats (complex: modal states), counters beside them
             elif all(isinstance(v, (list, tuple)) and all(isinstance(w, float) for w in v) for v in x):
                 terms.append(f"sum(_chain({expr}))")
             else:
@@ -207,6 +219,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
         self._core_params: dict | None = None  # the parameters the core was built from
         self._snap = None  # the core's state after the last step (what a refused step restores)
         self._state_check = None  # the finiteness check of that state (_finite_checker)
+        self._keep = self._put = None  # read / restore that state (_bind_kept_state)
         self.core = None
         keep_one_resources_entry(kwargs.get("resources"))  # pythonfmu_fixes
         release_interpreter_state_first_at_exit(kwargs.get("resources"))  # pythonfmu_fixes
@@ -251,8 +264,9 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
 
         ``getter`` (optional, no arguments) reads an output straight from the
         core instead of from an attribute copied at each step.  ``in_core_state``:
-        the value is part of the core's ``get_state()``, whose finiteness every step
-        checks anyway (the output is then not read again for that check).
+        the value is part of the core's kept state (``step_state()``, else ``get_state()``:
+        :meth:`_bind_kept_state`), whose finiteness every step checks anyway (the output
+        is then not read again for that check).
         """
         setattr(self, name, start)
         cz = Fmi2Causality.input if causality == "input" else Fmi2Causality.output
@@ -621,9 +635,26 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 f"the parameters overflow"
             )
         self._t_next = self._t_start
-        self._snap = self.core.get_state()
-        self._state_check = None
+        self._bind_kept_state()
         self._phase = STEP
+
+    def _bind_kept_state(self):
+        """Choose how a step keeps the core's state for the next refused step, and keep it.
+
+        A core whose class defines ``step_state()`` (a tuple of every value a step can
+        change: cheap, read after every step) and ``set_step_state(st)`` beside its
+        ``get_state`` is kept through them; any other core through ``get_state`` /
+        ``set_state`` (a subclass that adds to ``get_state`` without its own
+        ``step_state`` too).  Called when the core is (re)built or its state restored."""
+        core = self.core
+        cls = type(core)
+        own = next((c for c in cls.__mro__ if "get_state" in c.__dict__), None)
+        if own is not None and "step_state" in own.__dict__ and "set_step_state" in own.__dict__:
+            self._keep, self._put = core.step_state, core.set_step_state
+        else:
+            self._keep, self._put = core.get_state, core.set_state
+        self._snap = self._keep()
+        self._state_check = None
 
     @fmi_entry("fmi2Terminate")
     def terminate(self):
@@ -662,7 +693,6 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 return self._step_refused(
                     current_time, step_size, f"input {name} = {v!r} is not finite (t = {current_time!r} s)"
                 )
-        core = self.core
         plain_outs = self._plain_outputs
         outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
         why = None
@@ -686,12 +716,16 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             else:
                 bad = self._nonfinite_output() if self._checked_getters else None
             if bad is None:
-                new = core.get_state()
+                new = self._keep()
                 chk = self._state_check
                 if chk is None:
-                    chk = self._state_check = _finite_checker(new)
+                    chk = self._state_check = sum if _flat_numbers(new) else _finite_checker(new)
                 try:
-                    ok = chk(new)
+                    if chk is sum:  # a flat tuple of numbers (a core's step_state): its sum
+                        t = sum(new)
+                        ok = t - t == 0.0
+                    else:
+                        ok = chk(new)
                 except Exception:  # noqa: BLE001 - another layout: look again, term by term
                     ok = False
                     self._state_check = None
@@ -703,8 +737,8 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             else:
                 why = f"output {bad[0]} would be {bad[1]!r}"
         try:
-            core.set_state(self._snap)
-            self._snap = core.get_state()
+            self._put(self._snap)
+            self._snap = self._keep()
         except Exception as exc:  # noqa: BLE001
             self.fail(
                 f"{self._where(current_time, step_size)}: {why}; the state before the step could "

@@ -225,6 +225,8 @@ class PiezoAxisPlant:
             b[k] != v for k, v in _bench.BENCH_DEFAULTS.items() if k not in ("adc_range", "amp_gain")
         )
         self._h_cache = None
+        # the noise generator moves in a step only with noise (B6: noise_std or noise_density)
+        self._rng_moves = p.noise_std > 0.0 or b["noise_density"] > 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -350,7 +352,7 @@ class PiezoAxisPlant:
         return {
             "z": [[zi.real, zi.imag] for zi in self.z],
             "bw": list(self.bw.get_state()),
-            "rng": self.rng.bit_generator.state if self.params.noise_std > 0.0 else self._rng_still,
+            "rng": self.rng.bit_generator.state if self._rng_moves else self._rng_still,
             "u_applied": self.u_applied,
             "H": self.H,
             "disturbance": self.disturbance,
@@ -359,6 +361,56 @@ class PiezoAxisPlant:
             "y_s": self.y_s,
             "bench": [self.v_amp, self.i_amp, self.limited, self.creep, self.y_f],
         }
+
+    def step_state(self) -> tuple:
+        """What a step changes of :meth:`get_state`, as one flat tuple read after every
+        step of the FMU (the state a refused step restores, :meth:`set_step_state`): the
+        Bouc-Wen state, the outputs and counters, the bench states, the complex modal
+        states (last among the numbers: their sum is the slow part of the finiteness
+        check), and the noise generator's state when it moves."""
+        bw = self.bw
+        st = (
+            bw.u,
+            bw.h,
+            self.u_applied,
+            self.H,
+            self.disturbance,
+            self.saturated,
+            self.y,
+            self.y_s,
+            self.v_amp,
+            self.i_amp,
+            self.limited,
+            self.creep,
+            self.y_f,
+            *self.z,
+        )
+        if self._rng_moves:
+            return (*st, self.rng.bit_generator.state)
+        return st
+
+    def set_step_state(self, st: tuple) -> None:
+        """Restore ``st`` read by :meth:`step_state`."""
+        bw = self.bw
+        (
+            bw.u,
+            bw.h,
+            self.u_applied,
+            self.H,
+            self.disturbance,
+            self.saturated,
+            self.y,
+            self.y_s,
+            self.v_amp,
+            self.i_amp,
+            self.limited,
+            self.creep,
+            self.y_f,
+        ) = st[:13]
+        n = 13 + len(self.z)
+        self.z = list(st[13:n])
+        if self._rng_moves:
+            self.rng.bit_generator.state = st[n]
 
     def set_state(self, st: dict) -> None:
         """Restore the internal state ``st`` read by :meth:`get_state`."""
