@@ -290,7 +290,7 @@ def is_freqresp(meta) -> bool:
 
 
 def make_freqresp_report(folder, meta, summary: list) -> str:
-    from .fair_plots import freqresp_points, linear_S
+    from .fair_freqresp import freqresp_points, linear_S
 
     pts = freqresp_points(folder, meta)
     lines = list(summary) + [
