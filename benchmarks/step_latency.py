@@ -2,6 +2,7 @@
 """Per-step cost distribution of each native controller's doStep, for HIL targets.
 
     python benchmarks/step_latency.py [--steps 200000] [--warmup 2000]
+    python benchmarks/step_latency.py --steps 50000 --against OTHER_NATIVE_DIR [--rounds 3]
 
 For each native controller (GFNTSMC, LHOSMC, PPF-I, PID) a plain C host
 (tests/native/step_probe.c, compiled here with gcc -O2) runs the closed loop
@@ -105,8 +106,18 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=200_000, help="timed steps per controller (default 200,000)")
     ap.add_argument("--warmup", type=int, default=2000, help="untimed steps first")
+    ap.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="a folder of other native FMUs (e.g. an older build): each controller is timed on "
+        "both, alternately, ROUNDS times, and the p50 of both and their ratio are printed instead",
+    )
+    ap.add_argument("--rounds", type=int, default=3, help="with --against: alternations per controller")
     args = ap.parse_args(argv)
     fmus = {m: str(p) for m, p in fmu_paths(kind="native").items()}
+    if args.against is not None:
+        return compare(fmus, args.against, args.steps, args.warmup, args.rounds)
     load0 = os.getloadavg()
     print(
         f"native doStep cost, {args.steps} steps at 20 kHz after {args.warmup} warm-up steps, "
@@ -132,6 +143,40 @@ def main(argv=None):
         f"load average after: {load1[0]:.2f} (the tail percentiles include what other work on the "
         "machine takes from the core)"
     )
+    return 0
+
+
+def compare(fmus: dict, other_dir: Path, steps: int, warmup: int, rounds: int) -> int:
+    """p50 of every controller's and the plant's doStep on this build and on ``other_dir``,
+    run alternately (this, other, this, ...) so that both see the same machine; the median
+    over the rounds of each."""
+    import statistics
+    import tempfile
+
+    other = {m: str(Path(other_dir) / f"{m}.fmu") for m in fmus}
+    missing = [p for p in other.values() if not Path(p).is_file()]
+    if missing:
+        print(f"--against {other_dir}: missing {missing}", file=sys.stderr)
+        return 2
+    print(
+        f"doStep p50 [ns], this build vs {other_dir}, {steps} steps after {warmup}, median of {rounds} "
+        f"alternating rounds, load average {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"{'controller':18s} {'this':>6s} {'other':>6s} {'ratio':>6s}   plant: {'this':>5s} {'other':>6s} {'ratio':>6s}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = build_probe(Path(tmp))
+        for c in CONTROLLERS:
+            got = {"this": ([], []), "other": ([], [])}
+            for _ in range(rounds):
+                for name, paths in (("this", fmus), ("other", other)):
+                    r = probe(exe, paths, c, steps, warmup)
+                    got[name][0].append(r["ctrl_doStep_ns"][0])
+                    got[name][1].append(r["plant_doStep_ns"][0])
+            a, b = (statistics.median(got["this"][0]), statistics.median(got["other"][0]))
+            pa, pb = (statistics.median(got["this"][1]), statistics.median(got["other"][1]))
+            print(f"{c:18s} {a:6.0f} {b:6.0f} {a / b:6.2f}          {pa:5.0f} {pb:6.0f} {pa / pb:6.2f}")
     return 0
 
 

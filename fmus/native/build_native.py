@@ -50,7 +50,16 @@ COMMON = HERE / "common"
 sys.path.insert(0, str(HERE))
 import codegen  # noqa: E402
 
-CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-fvisibility=hidden"]
+CFLAGS = [
+    "-std=c99",
+    "-Wall",
+    "-Wextra",
+    "-Werror",
+    "-O2",
+    "-fPIC",
+    "-fvisibility=hidden",
+    "-ffp-contract=off",
+]
 # the cross builds: no fused multiply-add anywhere (aarch64 has it and clang would contract
 # a*b + c by default), so that every platform computes the same IEEE operations
 CROSS_CFLAGS = [
@@ -181,7 +190,15 @@ def missing_toolchain(platform: str) -> str | None:
     return None
 
 
-def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str], out: Path, cc: str) -> None:
+def compile_platform(
+    platform: str,
+    model: str,
+    srcdir: Path,
+    c_files: list[str],
+    out: Path,
+    cc: str,
+    defines: tuple[str, ...] = (),
+) -> None:
     """``out`` = the library of ``model`` for ``platform`` from ``srcdir``; a failure names the
     platform and the zig target (RuntimeError)."""
     plat = PLATFORMS[platform]
@@ -193,6 +210,7 @@ def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str]
             [
                 cc,
                 *CFLAGS,
+                *defines,
                 "-shared",
                 "-I",
                 str(srcdir),
@@ -216,6 +234,7 @@ def compile_platform(platform: str, model: str, srcdir: Path, c_files: list[str]
                     "-target",
                     target,
                     *CROSS_CFLAGS,
+                    *defines,
                     "-shared",
                     "-I",
                     str(srcdir),
@@ -320,6 +339,7 @@ def build_one(
     quiet: bool = False,
     platforms: tuple[str, ...] = ("linux64",),
     skipped: dict | None = None,
+    defines: tuple[str, ...] = (),
 ) -> Path:
     """One native FMU with a binary for each of ``platforms`` (linux64 first and required);
     a cross-build that fails is named in ``skipped[platform]`` and left out of this FMU."""
@@ -342,7 +362,7 @@ def build_one(
     c_files = sorted(p.name for p in srcdir.glob("*.c"))
 
     lib = work / "binaries" / "linux64" / f"{model}.so"
-    compile_platform("linux64", model, srcdir, c_files, lib, cc)
+    compile_platform("linux64", model, srcdir, c_files, lib, cc, defines)
     check_symbols(lib)
     if zig_cc() is not None:
         check_glibc(lib)
@@ -351,7 +371,7 @@ def build_one(
             continue
         out = work / "binaries" / platform / f"{model}{PLATFORMS[platform].suffix}"
         try:
-            compile_platform(platform, model, srcdir, c_files, out, cc)
+            compile_platform(platform, model, srcdir, c_files, out, cc, defines)
         except RuntimeError as exc:  # this platform only: the FMU keeps the others
             shutil.rmtree(out.parent, ignore_errors=True)
             if skipped is not None:
@@ -378,6 +398,7 @@ def build_all(
     only: list[str] | None = None,
     quiet: bool = False,
     platforms: tuple[str, ...] | None = None,
+    defines: tuple[str, ...] = (),
 ) -> list[Path]:
     """Build every native FMU (or ``only``) into ``dest`` (``src``, the pythonfmu build folder, is
     not read: the variables come from the FMU scripts) with binaries for ``platforms`` (default
@@ -412,7 +433,15 @@ def build_all(
     ):  # compilers run in parallel
         jobs = {
             m: pool.submit(
-                build_one, m, Path(dest), cc, Path(tmp), quiet, ("linux64", *cross), skipped.setdefault(m, {})
+                build_one,
+                m,
+                Path(dest),
+                cc,
+                Path(tmp),
+                quiet,
+                ("linux64", *cross),
+                skipped.setdefault(m, {}),
+                defines,
             )
             for m in todo
         }
@@ -474,9 +503,23 @@ def main(argv=None) -> int:
         default=list(DEFAULT_PLATFORMS),
         help="binaries/ folders to build (default: all; linux64 is always built)",
     )
+    ap.add_argument(
+        "--system-libm",
+        action="store_true",
+        help="a test build: exp, log, pow, sin, ... from the C library instead of common/detmath.c "
+        "(-DNANOPOS_SYSTEM_LIBM, as the Python twins call them; the tests that compare the twins "
+        "bit for bit build so); never shipped",
+    )
     args = ap.parse_args(argv)
+    defines = ("-DNANOPOS_SYSTEM_LIBM",) if args.system_libm else ()
     try:
-        build_all(args.src, args.dest or args.src / "native", args.only, platforms=tuple(args.platforms))
+        build_all(
+            args.src,
+            args.dest or args.src / "native",
+            args.only,
+            platforms=tuple(args.platforms),
+            defines=defines,
+        )
     except RuntimeError as exc:
         print(exc, file=sys.stderr)
         return 1

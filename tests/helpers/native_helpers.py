@@ -340,10 +340,49 @@ def run_twin(
     return outs, np.array(rows, dtype=float)
 
 
-def compare_twins(model: str, params: dict, n: int, **kw) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """(outputs, python rows, native rows) of both twins on the same inputs."""
+_SYSTEM_LIBM: dict[str, Path] = {}
+
+
+def native_fmu_system_libm(model: str) -> Path:
+    """The native twin of ``model`` built with the C library's exp, log, pow, sin, cos, hypot,
+    log1p instead of the FMUs' own (``build_native.py --system-libm``, linux64 only; every
+    model once per test process): the Python twins call the C library's (``math.exp``,
+    ``x ** y``, ...), so a test that compares the twins bit for bit (the same operations in
+    the same order) compares this build.  The shipped FMUs (:func:`native_fmu`) compute those
+    functions themselves (``common/detmath.c``: the same bits on every platform, correctly
+    rounded where glibc's are not always) and agree with the Python twins within the bounds
+    of tests/native/test_native_agreement.py."""
+    if not _built():
+        pytest.skip("no C compiler: native FMUs are not built")
+    if not _SYSTEM_LIBM:
+        import atexit
+        import shutil
+        import subprocess
+        import sys
+        import tempfile
+
+        dest = Path(tempfile.mkdtemp(prefix="nanopos_native_libm_"))
+        atexit.register(shutil.rmtree, dest, ignore_errors=True)
+        script = build_fmus.ROOT / "fmus" / "native" / "build_native.py"
+        r = subprocess.run(
+            [sys.executable, str(script), "--dest", str(dest), "--platforms", "linux64", "--system-libm"],
+            capture_output=True,
+            text=True,
+        )
+        if r.returncode != 0:
+            pytest.fail(f"build_native.py --system-libm failed:\n{r.stdout}{r.stderr}")
+        _SYSTEM_LIBM.update({p.stem: p for p in dest.glob("*.fmu")})
+    return _SYSTEM_LIBM[model]
+
+
+def compare_twins(
+    model: str, params: dict, n: int, system_libm: bool = False, **kw
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """(outputs, python rows, native rows) of both twins on the same inputs; ``system_libm``:
+    the native twin built with the C library's elementary functions
+    (:func:`native_fmu_system_libm`), else the shipped one."""
     outs_p, a = run_twin(python_fmu(model), params, n, **kw)
-    outs_n, b = run_twin(native_fmu(model), params, n, **kw)
+    outs_n, b = run_twin(native_fmu_system_libm(model) if system_libm else native_fmu(model), params, n, **kw)
     assert outs_p == outs_n
     return outs_p, a, b
 

@@ -4,8 +4,11 @@ output after initialisation and after every step.
 
 Tolerance: none (bit-identical).  The C models perform the Python cores' IEEE
 operations in the same order (C99 double, no -ffast-math; x86-64 SSE2, no
-extended precision) and call the same libm (sin, cos, exp, floor), so any
-difference is a bug, not rounding.
+extended precision); the native twins compared here are built with the C library's
+sin, cos, exp, pow (``native_helpers.native_fmu_system_libm``), which the Python
+twins call too, so any difference is a bug, not rounding.  (The shipped FMUs compute
+those functions themselves, correctly rounded where glibc's are not always, the same
+bits on every platform: tests/native/test_detmath.py, test_platforms.py.)
 """
 
 from __future__ import annotations
@@ -42,12 +45,14 @@ def _same(outs, a, b):
     ids=["defaults", "triangle", "sine", "staircase", "ramp", "zero-amplitude"],
 )
 def test_scan_reference_matches_its_twin(params):
-    _same(*compare_twins("ScanReference", params, N))
+    _same(*compare_twins("ScanReference", params, N, system_libm=True))
 
 
 def test_scan_reference_start_time_is_honoured():
     # outputs at initialisation are the values at the startTime of fmi2SetupExperiment
-    outs, a, b = compare_twins("ScanReference", dict(waveform=1, frequency=50.0), 200, t0=0.0123)
+    outs, a, b = compare_twins(
+        "ScanReference", dict(waveform=1, frequency=50.0), 200, system_libm=True, t0=0.0123
+    )
     _same(outs, a, b)
     assert a[0, 0] == pytest.approx(10.0 * math.sin(2 * math.pi * 50.0 * 0.0123), abs=1e-12)
 
@@ -65,7 +70,7 @@ def test_scan_reference_start_time_is_honoured():
     ids=["published", "gains", "filtered-D", "feedforward", "feedforward-model", "zero-gains"],
 )
 def test_pid_matches_its_twin(params):
-    _same(*compare_twins("PidController", params, N))
+    _same(*compare_twins("PidController", params, N, system_libm=True))
 
 
 @pytest.mark.parametrize(
@@ -80,14 +85,22 @@ def test_pid_matches_its_twin(params):
     ids=["published", "gains", "feedforward", "feedforward-ppf-on-y_s", "feedforward-clamp"],
 )
 def test_ppfi_matches_its_twin(params):
-    _same(*compare_twins("PpfiController", params, N))
+    _same(*compare_twins("PpfiController", params, N, system_libm=True))
 
 
 @pytest.mark.parametrize("model", ["PidController", "PpfiController", "ScanReference"])
 def test_variable_step_sizes_match(model):
     # the step size changes every few steps (PPF-I rediscretises, PID divides by h)
     hs = [H, H, 2.5e-5, 2.5e-5, 1e-4, H * (1 + 2e-16)] * 100
-    _same(*compare_twins(model, dict(feedforward=True) if model != "ScanReference" else {}, len(hs), hs=hs))
+    _same(
+        *compare_twins(
+            model,
+            dict(feedforward=True) if model != "ScanReference" else {},
+            len(hs),
+            system_libm=True,
+            hs=hs,
+        )
+    )
 
 
 @pytest.mark.parametrize(
@@ -104,7 +117,7 @@ def test_variable_step_sizes_match(model):
 def test_scan_reference_rounded_corners_match_the_twin(params):
     """corner_time (physics/reference.py): bit-identical, samples inside and on the edges
     of the corner windows (5 periods at 20 kHz)."""
-    outs, a, b = compare_twins("ScanReference", params, N)
+    outs, a, b = compare_twins("ScanReference", params, N, system_libm=True)
     _same(outs, a, b)
     if params.get("waveform", 0) == 0:  # the rounding is really on: no corner reaches +/-A
         A = params.get("amplitude", 10.0) + params.get("offset", 0.0)

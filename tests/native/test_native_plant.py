@@ -84,11 +84,13 @@ DP = C.POINTER(C.c_double)
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
-    """numerics.c, boucwen.c and feedforward.c as one shared library (the FMU's flags)."""
+    """numerics.c, boucwen.c and feedforward.c as one shared library (the FMU's flags), with the
+    C library's exp, log, hypot, sin, cos (-DNANOPOS_SYSTEM_LIBM, detmath.h), which the Python
+    cores call too: the bit-for-bit comparisons below are of the same operations."""
     if shutil.which("gcc") is None:
         pytest.skip("no C compiler (gcc) on this machine")
     out = tmp_path_factory.mktemp("native_common") / "libcommon.so"
-    src = [str(COMMON / f) for f in ("numerics.c", "boucwen.c", "feedforward.c")]
+    src = [str(COMMON / f) for f in ("numerics.c", "boucwen.c", "feedforward.c", "detmath.c")]
     subprocess.run(
         [
             "gcc",
@@ -100,6 +102,7 @@ def lib(tmp_path_factory):
             "-fPIC",
             "-shared",
             "-DNANOPOS_EXPORT_ALL",
+            "-DNANOPOS_SYSTEM_LIBM",  # exp, log, hypot: the C library's, as the Python cores'
             "-o",
             str(out),
             *src,
@@ -456,7 +459,9 @@ def test_feedforward_ill_posed_is_reported(lib):
 # ---- the native PiezoAxis FMU ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def native_plant(fmu_dir, tmp_path_factory):
-    """native PiezoAxis.fmu built from the current sources (next to the pythonfmu one)."""
+    """native PiezoAxis.fmu built from the current sources (next to the pythonfmu one), with the
+    C library's elementary functions (build_native.py --system-libm), as the Python twin calls
+    them; the shipped one is compared in tests/native/test_native_agreement.py."""
     if shutil.which("gcc") is None:
         pytest.skip("no C compiler (gcc) on this machine")
     dest = tmp_path_factory.mktemp("native_fmus")
@@ -472,6 +477,7 @@ def native_plant(fmu_dir, tmp_path_factory):
             "PiezoAxis",
             "--platforms",
             "linux64",
+            "--system-libm",  # the C library's exp, ...: the Python twin's (H is compared bit for bit)
         ],
         capture_output=True,
         text=True,
@@ -811,6 +817,7 @@ def noise_lib(tmp_path_factory):
             "-o",
             str(out),
             str(COMMON / "noise.c"),
+            str(COMMON / "detmath.c"),
             "-lm",
         ],
         check=True,
@@ -831,7 +838,7 @@ def noise_lib(tmp_path_factory):
 def test_noise_generator_is_numpys(noise_lib, seed):
     """SeedSequence + PCG64: state, increment and raw 64-bit outputs bit for bit;
     standard normals: every draw within 5e-14 relative of numpy's (the ziggurat
-    tables are computed here in long double; measured 1.7e-14) and no draw
+    tables are computed here in double-double; measured 1.7e-14) and no draw
     taking another branch (a different accept/reject decision would shift every
     later draw and show as an O(1) difference)."""
     g = NoisePcg()

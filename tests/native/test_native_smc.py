@@ -70,6 +70,7 @@ def cjets(tmp_path_factory):
             "-shared",
             "-DNANOPOS_EXPORT_ALL",
             str(COMMON / "jets.c"),
+            str(COMMON / "detmath.c"),
             "-o",
             str(so),
             "-lm",
@@ -555,6 +556,7 @@ def _build_law_lib(native_dir, model, tmp_path):
             "-Wextra",
             "-Werror",
             "-O2",
+            "-DNANOPOS_SYSTEM_LIBM",  # pow, exp: the C library's, as law_ref's (detmath.h)
             "-fPIC",
             "-shared",
             f"-DLAW={law}",

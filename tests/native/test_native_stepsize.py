@@ -5,7 +5,9 @@ used is that step, exactly; any other step is another rate, discretised once and
 step is warned about through the logger (fmi2Warning, the step still OK), as the
 pythonfmu twins do (nanopos.cosim.slave.ControllerSlave).
 
-Tolerances: none where the arithmetic is the same (PID, PPF-I: bit-identical twins;
+Tolerances: none where the arithmetic is the same (PID, PPF-I: bit-identical twins when
+the native one is built with the C library's exp, log, ... as the Python one calls them,
+native_helpers.native_fmu_system_libm;
 any controller against itself: a snapped step *is* the known step); the sliding-mode
 twins against each other at the bar of tests/native/test_native_smc.py (1e-9 um on y, 1e-9
 relative on the outputs: the observer's DARE and matrix exponentials are not computed
@@ -56,7 +58,8 @@ def test_near_steps_are_the_known_step_bit_for_bit(model):
 
 @pytest.mark.parametrize("model", BASELINES)
 def test_baselines_follow_the_rule_with_many_rates(model):
-    outs, a, b = compare_twins(model, dict(feedforward=True), 1500, hs=_schedule(1500))
+    # the native twins with the C library's exp, ... (the Python twins'): the same operations
+    outs, a, b = compare_twins(model, dict(feedforward=True), 1500, system_libm=True, hs=_schedule(1500))
     for j, name in enumerate(outs):
         assert np.array_equal(a[:, j], b[:, j]), (name, np.max(np.abs(a[:, j] - b[:, j])))
 

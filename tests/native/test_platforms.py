@@ -4,8 +4,8 @@ docs/drop-in.md, "Platforms"):
 * linux64: no glibc symbol version newer than 2.17 (``objdump -T``);
 * win64: the DLL exports exactly the fmi2 functions and needs only the Windows system
   libraries; tests/native/c_host/native_loop.c, cross-compiled for Windows, runs every FMU under
-  wine and prints what the Linux host prints with the linux64 binaries: t and y_ref bit
-  for bit, u and y to a few ulp (the C runtimes' libm differ; WINE_ABS says how much);
+  wine and prints what the Linux host prints with the linux64 binaries, bit for bit (the
+  FMUs compute exp, log, pow, sin, ... themselves: common/detmath.c);
 * darwin64: a universal Mach-O library (x86_64 + arm64) exporting exactly the fmi2
   functions: built and inspected here, never run (no macOS);
 * the shipped sources: built with plain ``cc -shared -fPIC`` (no flag of ours), every
@@ -298,15 +298,11 @@ def windows_host(tmp_path_factory):
     return exe
 
 
-# u and y (V, um) of the win64 DLLs under wine against linux64: not bit for bit.  The
-# arithmetic is the same (-ffp-contract=off, IEEE double everywhere; t and y_ref, which go
-# through the reference's sin/cos, agree exactly), but the DLLs call the Windows C
-# runtime's libm (wine's ucrtbase here), the .so files glibc's, and the two round some of
-# exp/pow/hypot/log1p/... differently in the last bit: the plant's y first differs after
-# 3-95 steps.  Measured over the 2000 steps: at most 4.2e-14 (GFNTSMC's u; y 2.8e-14 um),
-# a few ulp of signals of 20 um and 8 V, not growing along the run.  The bound is 25 times
-# that: a real difference of the models (a wrong branch, a lost state) is far above it.
-WINE_ABS = 1e-12
+# The win64 DLLs under wine against linux64: bit for bit.  The arithmetic is the same
+# (-ffp-contract=off, IEEE double with SSE2 everywhere) and the elementary functions are
+# the FMUs' own (common/detmath.c: exp, log, log1p, pow, sin, cos, hypot), not the C
+# runtimes' (wine's ucrtbase and glibc round some of them differently in the last bit,
+# which made u differ by up to 4.2e-14 V before).
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
@@ -332,11 +328,8 @@ def test_win64_dlls_under_wine_match_linux64(wine, windows_host, linux_host, nat
         for row in run_linux(linux_host, native, extracted, controller).splitlines()
     ]
     assert len(linux) == len(windows) == N
-    assert [r[:2] for r in windows] == [r[:2] for r in linux]  # t, y_ref: bit for bit
-    worst = max(
-        abs(a - b) for rw, rl in zip(windows, linux, strict=True) for a, b in zip(rw[2:], rl[2:], strict=True)
-    )
-    assert worst <= WINE_ABS, worst
+    differ = [(k, rw, rl) for k, (rw, rl) in enumerate(zip(windows, linux, strict=True)) if rw != rl]
+    assert not differ, f"{len(differ)} of {N} steps differ, the first: {differ[0]}"  # t y_ref u y
     assert max(abs(r[3]) for r in linux) > 1.0  # the plant moved
 
 

@@ -1,5 +1,6 @@
 /* See bench.h; the equations are written out in src/nanopos/physics/bench.py. */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "bench.h"
 
 #include <math.h>
@@ -49,7 +50,7 @@ void bench_amplifier_step(double v0, double u, double h, double w, double r, dou
     }
     b = r / w;
     if (ae <= b) {
-        const double E = exp(-w * h);
+        const double E = det_exp(-w * h);
         *v1 = u - e0 * E;
         *m = u - e0 * (1.0 - E) / (w * h);
         return;
@@ -62,7 +63,7 @@ void bench_amplifier_step(double v0, double u, double h, double w, double r, dou
         return;
     }
     T2 = h - t1;
-    E2 = exp(-w * T2);
+    E2 = det_exp(-w * T2);
     *v1 = u - sg * b * E2;
     *m = (t1 * (v0 + sg * r * t1 / 2.0) + T2 * u - sg * b * (1.0 - E2) / w) / h;
 }

@@ -55,6 +55,7 @@
  * last h exactly, as the Python does.
  */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -194,10 +195,10 @@ static int scaled_polynomials(const PiezoAxisVars *v, double *num, int *nnum, do
         double pn[3], pd[3];
         pn[0] = 1.0;
         pn[1] = -6.0 / tt;
-        pn[2] = 12.0 / pow(tt, 2.0);
+        pn[2] = 12.0 / det_pow(tt, 2.0);
         pd[0] = 1.0;
         pd[1] = 6.0 / tt;
-        pd[2] = 12.0 / pow(tt, 2.0);
+        pd[2] = 12.0 / det_pow(tt, 2.0);
         nn = poly_mul(num, nn, pn, 3, t1);
         memcpy(num, t1, sizeof(double) * (size_t)nn);
         nd = poly_mul(den, nd, pd, 3, t1);
@@ -461,8 +462,8 @@ static int do_step_bench(PiezoAxis *m, double t, double h, const ModelLog *log)
     NoisePcg rng = m->rng;  /* everything advances copies: a discarded step keeps the state */
     Cplx z[PA_MAXORD];
     if (m->bench_h != h) {  /* PiezoAxisPlant._bench_consts (kept only with the step) */
-        a_c = m->creep_on ? exp(-h / v->creep_tau) : 0.0;
-        a_s = v->sensor_bw > 0.0 ? exp(-2.0 * 3.141592653589793 * v->sensor_bw * h) : 0.0;
+        a_c = m->creep_on ? det_exp(-h / v->creep_tau) : 0.0;
+        a_s = v->sensor_bw > 0.0 ? det_exp(-2.0 * 3.141592653589793 * v->sensor_bw * h) : 0.0;
         sig = bench_noise_sigma(v->noise_std, v->noise_density, v->sensor_bw, v->sensor_gain, h);
     }
     if (m->dac_q > 0.0) u = bench_quantise(u, m->dac_q);  /* B1 */

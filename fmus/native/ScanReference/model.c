@@ -24,6 +24,7 @@
  * libm's pow, as Python's ** on floats.
  */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include <math.h>
 #include <string.h>
 
@@ -79,11 +80,11 @@ static void value(const ScanReference *m, double t, double *y_out, double *dy_ou
                 const double dv = -2.0 * v1;
                 double R, dR;
                 if (tau <= 0.0) {
-                    R = pow(tau + wt, 3.0) / (6.0 * wt * wt);
-                    dR = pow(tau + wt, 2.0) / (2.0 * wt * wt);
+                    R = det_pow(tau + wt, 3.0) / (6.0 * wt * wt);
+                    dR = det_pow(tau + wt, 2.0) / (2.0 * wt * wt);
                 } else {
-                    R = tau + pow(wt - tau, 3.0) / (6.0 * wt * wt);
-                    dR = 1.0 - pow(wt - tau, 2.0) / (2.0 * wt * wt);
+                    R = tau + det_pow(wt - tau, 3.0) / (6.0 * wt * wt);
+                    dR = 1.0 - det_pow(wt - tau, 2.0) / (2.0 * wt * wt);
                 }
                 *y_out = m->v.offset + yc + v1 * tau + dv * R;
                 *dy_out = v1 + dv * dR;
@@ -106,8 +107,8 @@ static void value(const ScanReference *m, double t, double *y_out, double *dy_ou
         break;
     case 1: {
         const double a = 2.0 * PI * c;
-        y = A * sin(a);
-        dy = 2.0 * PI * f * A * cos(a);
+        y = A * det_sin(a);
+        dy = 2.0 * PI * f * A * det_cos(a);
         break;
     }
     case 2: {

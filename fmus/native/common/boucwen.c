@@ -1,5 +1,6 @@
 /* Bouc-Wen hysteresis (paper Eq. 2), exact move along one input jump: see boucwen.h. */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "boucwen.h"
 #include "numerics.h"
 
@@ -70,21 +71,21 @@ double bw_move(double h0, double du, const BwModel *m)
     if (t->k == 0.0)
         h_end = h + dir->sa1 * v;
     else
-        h_end = t->h_inf + (h - t->h_inf) * exp(t->nk * v);
+        h_end = t->h_inf + (h - t->h_inf) * det_exp(t->nk * v);
     if (h == 0.0 || (h_end > 0.0) == (h > 0.0) || h_end == 0.0)
         return h_end;
     /* crossed zero inside the move: distance to the crossing, then the other region */
     if (t->k == 0.0)
         v_star = -h / dir->sa1;  /* a2 == a3 on this side: a straight line in u */
     else
-        v_star = -log(t->h_inf / (t->h_inf - h)) / t->k;
+        v_star = -det_log(t->h_inf / (t->h_inf - h)) / t->k;
     v_rest = v - v_star;
     if (v_rest <= 0.0)
         return h_end;
     t2 = &dir->t[2];
     if (t2->k == 0.0)
         return 0.0 + dir->sa1 * v_rest;
-    return t2->h_inf + (0.0 - t2->h_inf) * exp(t2->nk * v_rest);
+    return t2->h_inf + (0.0 - t2->h_inf) * det_exp(t2->nk * v_rest);
 }
 
 double bw_apply(BwState *s, const BwModel *m, double u)

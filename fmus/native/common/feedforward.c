@@ -2,6 +2,7 @@
  * operations are those of InverseBoucWen.command_apply in
  * src/nanopos/control/feedforward.py, in the same order. */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "feedforward.h"
 
 #include <math.h>
@@ -54,7 +55,7 @@ static int newton(const InverseBw *f, double H_target, double *u_out, double *h_
             if (kp == 0.0)
                 h = bw_move(h0, du, m);
             else {
-                h = hip + ep * exp(nkp * du);
+                h = hip + ep * det_exp(nkp * du);
                 if (!zero0 && (h > 0.0) != pos0 && h != 0.0)
                     h = bw_move(h0, du, m); /* crossed h = 0 */
             }
@@ -66,7 +67,7 @@ static int newton(const InverseBw *f, double H_target, double *u_out, double *h_
             if (km == 0.0)
                 h = bw_move(h0, du, m);
             else {
-                h = him + em * exp(nkm * -du);
+                h = him + em * det_exp(nkm * -du);
                 if (!zero0 && (h > 0.0) != pos0 && h != 0.0)
                     h = bw_move(h0, du, m);
             }

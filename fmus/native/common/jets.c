@@ -1,13 +1,14 @@
 /* Truncated Taylor series arithmetic: see jets.h (twin of src/nanopos/control/jets.py). */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "jets.h"
 
 #include <math.h>
 
 double jet_signed_pow(double x, double r)
 {
-    if (x > 0.0) return pow(x, r);
-    if (x < 0.0) return -pow(-x, r);
+    if (x > 0.0) return det_pow(x, r);
+    if (x < 0.0) return -det_pow(-x, r);
     return 0.0;
 }
 

@@ -1,5 +1,6 @@
 /* numpy-compatible Gaussian noise: see noise.h. */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "noise.h"
 
 #include <math.h>
@@ -82,31 +83,49 @@ double noise_next_double(NoisePcg *g)
 #define ZIG_R 3.6541528853610088       /* start of the tail */
 #define ZIG_M 4503599627370496.0       /* 2^52 */
 
+/* exp(-x^2/2) in double-double */
+static DetDD zig_f(DetDD x)
+{
+    DetDD h = det_dd_mul(x, x);
+    h.hi *= -0.5;
+    h.lo *= -0.5;
+    return det_dd_exp(h);
+}
+
+/* floor(x * 2^52) of a double-double x in [0, 1) (the long double code truncated so) */
+static uint64_t zig_k(DetDD x)
+{
+    double hi = x.hi * ZIG_M, lo = x.lo * ZIG_M, k = floor(hi);
+    if (k == hi && lo < 0.0)
+        k -= 1.0;
+    return (uint64_t)k;
+}
+
 void noise_tables(NoiseTables *g)
 {
     /* the layer edges x_i from the tail start r down, every layer of area
      * v = r f(r) + int_r^inf f (f(x) = exp(-x^2/2)):
      *   x_{i-1} = sqrt(-2 ln(v / x_i + f(x_i))),
-     * computed in long double (where wider than double) and rounded once */
-    const long double r = ZIG_R;
-    const long double v = r * expl(-0.5L * r * r)
-                          + 1.253314137315500251207882642405522627L * erfcl(r / 1.414213562373095048801688724209698079L);
-    const long double m = ZIG_M;
-    long double dn = r, tn = r;
-    long double q = v / expl(-0.5L * dn * dn);
+     * computed in double-double (detmath.h: the same bits on every platform, no long
+     * double) and rounded once */
+    const DetDD v = det_ziggurat_area();
+    DetDD dn = det_dd(ZIG_R), tn = dn, q = det_dd_div(v, zig_f(dn));
     int i;
-    g->ki[0] = (uint64_t)((dn / q) * m);
+    g->ki[0] = zig_k(det_dd_div(dn, q));
     g->ki[1] = 0;
-    g->wi[0] = (double)(q / m);
-    g->wi[255] = (double)(dn / m);
+    g->wi[0] = q.hi / ZIG_M;
+    g->wi[255] = dn.hi / ZIG_M;
     g->fi[0] = 1.0;
-    g->fi[255] = (double)expl(-0.5L * dn * dn);
+    g->fi[255] = zig_f(dn).hi;
     for (i = 254; i >= 1; i--) {
-        dn = sqrtl(-2.0L * logl(v / dn + expl(-0.5L * dn * dn)));
-        g->ki[i + 1] = (uint64_t)((dn / tn) * m);
+        DetDD a = det_dd_log(det_dd_add(det_dd_div(v, dn), zig_f(dn)));
+        a.hi *= -2.0;
+        a.lo *= -2.0;
+        dn = det_dd_sqrt(a);
+        g->ki[i + 1] = zig_k(det_dd_div(dn, tn));
         tn = dn;
-        g->fi[i] = (double)expl(-0.5L * dn * dn);
-        g->wi[i] = (double)(dn / m);
+        g->fi[i] = zig_f(dn).hi;
+        g->wi[i] = dn.hi / ZIG_M;
     }
 }
 
@@ -173,12 +192,12 @@ double noise_normal(NoisePcg *g, const NoiseTables *t)
         if (idx == 0) {
             /* the tail beyond r */
             for (;;) {
-                double xx = -(1.0 / ZIG_R) * log1p(-noise_next_double(g));
-                double yy = -log1p(-noise_next_double(g));
+                double xx = -(1.0 / ZIG_R) * det_log1p(-noise_next_double(g));
+                double yy = -det_log1p(-noise_next_double(g));
                 if (yy + yy > xx * xx)
                     return ((rabs >> 8) & 0x1) ? -(ZIG_R + xx) : ZIG_R + xx;
             }
-        } else if ((t->fi[idx - 1] - t->fi[idx]) * noise_next_double(g) + t->fi[idx] < exp(-0.5 * x * x)) {
+        } else if ((t->fi[idx - 1] - t->fi[idx]) * noise_next_double(g) + t->fi[idx] < det_exp(-0.5 * x * x)) {
             return x;
         }
     }

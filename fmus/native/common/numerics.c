@@ -1,5 +1,6 @@
 /* Small dense numerics for the native models: see numerics.h. */
 #include "fmu_visibility.h" /* first: only the fmi2* functions are exported */
+#include "detmath.h" /* exp, log, pow, sin, ...: the same bits on every platform */
 #include "numerics.h"
 
 #include <math.h>
@@ -19,7 +20,7 @@ Cplx cplx(double re, double im)
 Cplx cplx_add(Cplx a, Cplx b) { return cplx(a.re + b.re, a.im + b.im); }
 Cplx cplx_sub(Cplx a, Cplx b) { return cplx(a.re - b.re, a.im - b.im); }
 Cplx cplx_conj(Cplx a) { return cplx(a.re, -a.im); }
-double cplx_abs(Cplx a) { return hypot(a.re, a.im); }
+double cplx_abs(Cplx a) { return det_hypot(a.re, a.im); }
 
 Cplx cplx_mul(Cplx a, Cplx b)
 {
@@ -68,8 +69,8 @@ Cplx cplx_div_np(Cplx a, Cplx b)
 
 Cplx cplx_exp(Cplx a)
 {
-    double l = exp(a.re);
-    return cplx(l * cos(a.im), l * sin(a.im));
+    double l = det_exp(a.re);
+    return cplx(l * det_cos(a.im), l * det_sin(a.im));
 }
 
 /* ---- Python's repr of a float ------------------------------------------- */
@@ -182,32 +183,40 @@ int poly_der(const double *p, int np, double *out)
     return np - 1;
 }
 
-/* long double complex helpers for the polishing step */
-typedef struct { long double re, im; } LCplx;
+/* double-double complex helpers for the polishing step (detmath.h: no long double, whose
+ * width and x87 precision differ between platforms and host processes) */
+typedef struct {
+    DetDD re, im;
+} DCplx;
 
-static LCplx lc_mul(LCplx a, LCplx b)
+static DCplx dc_mul(DCplx a, DCplx b)
 {
-    LCplx r;
-    r.re = a.re * b.re - a.im * b.im;
-    r.im = a.re * b.im + a.im * b.re;
+    DCplx r;
+    r.re = det_dd_sub(det_dd_mul(a.re, b.re), det_dd_mul(a.im, b.im));
+    r.im = det_dd_add(det_dd_mul(a.re, b.im), det_dd_mul(a.im, b.re));
     return r;
 }
 
-static LCplx lc_div(LCplx a, LCplx b)
+/* Smith's division, as cplx_div */
+static DCplx dc_div(DCplx a, DCplx b)
 {
-    LCplx r;
-    long double abr = fabsl(b.re), abi = fabsl(b.im);
-    if (abr >= abi) {
-        long double t = b.im / b.re, den = b.re + b.im * t;
-        r.re = (a.re + a.im * t) / den;
-        r.im = (a.im - a.re * t) / den;
+    DCplx r;
+    if (fabs(b.re.hi) >= fabs(b.im.hi)) {
+        DetDD t = det_dd_div(b.im, b.re), den = det_dd_add(b.re, det_dd_mul(b.im, t));
+        r.re = det_dd_div(det_dd_add(a.re, det_dd_mul(a.im, t)), den);
+        r.im = det_dd_div(det_dd_sub(a.im, det_dd_mul(a.re, t)), den);
     } else {
-        long double t = b.re / b.im, den = b.re * t + b.im;
-        r.re = (a.re * t + a.im) / den;
-        r.im = (a.im * t - a.re) / den;
+        DetDD t = det_dd_div(b.re, b.im), den = det_dd_add(det_dd_mul(b.re, t), b.im);
+        r.re = det_dd_div(det_dd_add(det_dd_mul(a.re, t), a.im), den);
+        r.im = det_dd_div(det_dd_sub(det_dd_mul(a.im, t), a.re), den);
     }
     return r;
 }
+
+static int dc_is_zero(DCplx a) { return a.re.hi == 0.0 && a.im.hi == 0.0; }
+
+/* |a| from the leading parts (enough for the step tests below) */
+static double dc_abs(DCplx a) { return det_hypot(a.re.hi, a.im.hi); }
 
 /* p(x) and p'(x) by Horner */
 static void horner2(const double *a, int np, Cplx x, Cplx *f, Cplx *df)
@@ -223,19 +232,19 @@ static void horner2(const double *a, int np, Cplx x, Cplx *f, Cplx *df)
     *df = dy;
 }
 
-static void horner2l(const double *a, int np, LCplx x, LCplx *f, LCplx *df)
+static void horner2dd(const double *a, int np, DCplx x, DCplx *f, DCplx *df)
 {
-    LCplx y, dy;
+    DCplx y, dy;
     int k;
-    y.re = a[0];
-    y.im = 0.0L;
-    dy.re = dy.im = 0.0L;
+    y.re = det_dd(a[0]);
+    y.im = det_dd(0.0);
+    dy.re = dy.im = det_dd(0.0);
     for (k = 1; k < np; k++) {
-        dy = lc_mul(dy, x);
-        dy.re += y.re;
-        dy.im += y.im;
-        y = lc_mul(y, x);
-        y.re += a[k];
+        dy = dc_mul(dy, x);
+        dy.re = det_dd_add(dy.re, y.re);
+        dy.im = det_dd_add(dy.im, y.im);
+        y = dc_mul(y, x);
+        y.re = det_dd_add(y.re, det_dd(a[k]));
     }
     *f = y;
     *df = dy;
@@ -263,7 +272,7 @@ int poly_roots(const double *p, int np, Cplx *roots)
     /* start on a circle: radius the largest |a_k|^(1/k) (bounds every root by 2x) */
     r = 0.0;
     for (k = 1; k <= n; k++) {
-        double t = pow(fabs(a[k]), 1.0 / k);
+        double t = det_pow(fabs(a[k]), 1.0 / k);
         if (t > r)
             r = t;
     }
@@ -274,7 +283,7 @@ int poly_roots(const double *p, int np, Cplx *roots)
     }
     for (i = 0; i < n; i++) {
         double ang = 2.0 * 3.14159265358979323846 * i / n + 0.4;
-        z[i] = cplx(r * cos(ang), r * sin(ang));
+        z[i] = cplx(r * det_cos(ang), r * det_sin(ang));
     }
     for (it = 0; it < 500; it++) {
         int done = 1;
@@ -308,34 +317,35 @@ int poly_roots(const double *p, int np, Cplx *roots)
     }
     if (it == 500)
         return NUM_ENOCONV;
-    /* Newton polishing in long double on the original coefficients */
+    /* Newton polishing in double-double on the original coefficients */
     for (i = 0; i < n; i++) {
-        LCplx x, f, df, w;
-        double sep = INFINITY;
+        DCplx x, f, df, w;
+        double sep = INFINITY, aw;
         for (j = 0; j < n; j++)
             if (j != i) {
                 double d = cplx_abs(cplx_sub(z[i], z[j]));
                 if (d < sep)
                     sep = d;
             }
-        x.re = z[i].re;
-        x.im = z[i].im;
+        x.re = det_dd(z[i].re);
+        x.im = det_dd(z[i].im);
         for (it = 0; it < 6; it++) {
-            horner2l(p, np, x, &f, &df);
-            if (f.re == 0.0L && f.im == 0.0L)
+            horner2dd(p, np, x, &f, &df);
+            if (dc_is_zero(f))
                 break;
-            if (df.re == 0.0L && df.im == 0.0L)
+            if (dc_is_zero(df))
                 break;
-            w = lc_div(f, df);
+            w = dc_div(f, df);
+            aw = dc_abs(w);
             /* a step that would leave the root's neighbourhood is not a polish */
-            if (!(sqrtl(w.re * w.re + w.im * w.im) < 0.25L * sep))
+            if (!(aw < 0.25 * sep))
                 break;
-            x.re -= w.re;
-            x.im -= w.im;
-            if (sqrtl(w.re * w.re + w.im * w.im) <= 1e-19L * sqrtl(x.re * x.re + x.im * x.im))
+            x.re = det_dd_sub(x.re, w.re);
+            x.im = det_dd_sub(x.im, w.im);
+            if (aw <= 1e-19 * dc_abs(x))
                 break;
         }
-        roots[i] = cplx((double)x.re, (double)x.im);
+        roots[i] = cplx(x.re.hi, x.im.hi);
         if (!(isfinite(roots[i].re) && isfinite(roots[i].im)))
             return NUM_ENONFINITE;
     }
@@ -519,7 +529,14 @@ int mat_expm(int n, const double *A, double *E)
             break;
         }
     if (m == 13 && nrm > 5.371920351148152e0) {
-        s = (int)ceil(log2(nrm / 5.371920351148152e0));
+        /* s = ceil(log2(q)) exactly, from q's binary exponent (no libm log2, whose last bit
+         * differs between C runtimes): q = f 2^e, f in [1/2, 1) */
+        double q = nrm / 5.371920351148152e0, f;
+        int e;
+        if (!isfinite(q))
+            return NUM_ENONFINITE;
+        f = frexp(q, &e);
+        s = f == 0.5 ? e - 1 : e;
         if (s < 0)
             s = 0;
         if (s > 1000)
