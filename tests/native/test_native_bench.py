@@ -5,8 +5,8 @@ scenarios/tracking_bench.toml), with sensor noise, over long random inputs with 
 step sizes.
 
 Tolerances: the amplifier chain (v_amp, i_amp, limited), the clamp count and H are
-computed from u and h alone with the same operations in the same order (libm's exp):
-bit-identical.  y and y_s carry the plant's pole/residue rounding (the C roots vs
+computed from u and h alone with the same operations in the same order (libm's exp, the
+native twin built with it: native_helpers.native_fmu_system_libm): bit-identical.  y and y_s carry the plant's pole/residue rounding (the C roots vs
 LAPACK's eigenvalues): the budget of tests/native/test_native_plant.py (2e-13 relative to
 max |y|, and the issue's 1e-9 um).  The noise draws agree to ~2e-14 relative
 (common/noise.c), far inside that budget; with the ADC on, y_s lands on the same
@@ -16,7 +16,7 @@ quantisation level unless y sits within ~1e-13 of a level boundary (not met here
 from __future__ import annotations
 
 import pytest
-from native_helpers import native_fmu, python_fmu
+from native_helpers import native_fmu, native_fmu_system_libm, python_fmu
 from test_native_plant import ISSUE_BAR, REL_BUDGET, _inputs
 
 from nanopos.cosim.fmi_host import FmiError, FmuInstance
@@ -64,7 +64,8 @@ def test_bench_effects_match_the_twin(name):
     params = CASES[name]
     rows = _inputs(3000, seed=len(name))
     a = _run(python_fmu("PiezoAxis"), params, rows)
-    b = _run(native_fmu("PiezoAxis"), params, rows)
+    # built with the C library's exp, as the Python twin calls it (H is compared bit for bit)
+    b = _run(native_fmu_system_libm("PiezoAxis"), params, rows)
     off = _run(native_fmu("PiezoAxis"), {}, rows)
     worst = ybig = 0.0
     for k, (ra, rb) in enumerate(zip(a, b, strict=True)):

@@ -23,14 +23,14 @@
 
 typedef DetDD DD;
 
-static uint64_t bits_of(double x)
+static inline uint64_t bits_of(double x)
 {
     uint64_t u;
     memcpy(&u, &x, sizeof u);
     return u;
 }
 
-static double of_bits(uint64_t u)
+static inline double of_bits(uint64_t u)
 {
     double x;
     memcpy(&x, &u, sizeof x);
@@ -38,10 +38,10 @@ static double of_bits(uint64_t u)
 }
 
 /* 2^n, -1022 <= n <= 1023 */
-static double pow2i(int n) { return of_bits((uint64_t)(n + 1023) << 52); }
+static inline double pow2i(int n) { return of_bits((uint64_t)(n + 1023) << 52); }
 
 /* s + e == a + b exactly */
-static DD two_sum(double a, double b)
+static inline DD two_sum(double a, double b)
 {
     DD r;
     double bb;
@@ -52,7 +52,7 @@ static DD two_sum(double a, double b)
 }
 
 /* the same when |a| >= |b| (or a == 0) */
-static DD fast_two_sum(double a, double b)
+static inline DD fast_two_sum(double a, double b)
 {
     DD r;
     r.hi = a + b;
@@ -61,7 +61,7 @@ static DD fast_two_sum(double a, double b)
 }
 
 /* p + e == a * b exactly (|a|, |b| < 2^996, no underflow) */
-static DD two_prod(double a, double b)
+static inline DD two_prod(double a, double b)
 {
     DD r;
     double c, ah, al, bh, bl;
@@ -76,25 +76,25 @@ static DD two_prod(double a, double b)
     return r;
 }
 
-static DD dd_add(DD a, DD b)
+static inline DD dd_add(DD a, DD b)
 {
     DD s = two_sum(a.hi, b.hi);
     return fast_two_sum(s.hi, s.lo + (a.lo + b.lo));
 }
 
-static DD dd_mul(DD a, DD b)
+static inline DD dd_mul(DD a, DD b)
 {
     DD p = two_prod(a.hi, b.hi);
     return fast_two_sum(p.hi, p.lo + (a.hi * b.lo + a.lo * b.hi));
 }
 
-static DD dd_mul_d(DD a, double b)
+static inline DD dd_mul_d(DD a, double b)
 {
     DD p = two_prod(a.hi, b);
     return fast_two_sum(p.hi, p.lo + a.lo * b);
 }
 
-static DD dd_const(const double *t, int i)
+static inline DD dd_const(const double *t, int i)
 {
     DD r;
     r.hi = t[2 * i];
