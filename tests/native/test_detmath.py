@@ -8,10 +8,10 @@
 * special values (C99 Annex F): nan, +-inf, +-0, pow's cases, subnormal and overflowing
   results;
 * the constants: common/detmath_tables.h is what fmus/native/detmath_tables.py writes;
-* no fused multiply-add is needed: the file compiled by Clang (zig) for a CPU with FMA with
-  Clang's default contraction (``-ffp-contract=on``, which the file's pragma turns off),
-  and by gcc with ``-mfma -ffp-contract=fast`` (which fuses), gives the bits of the shipped
-  flags (``-ffp-contract=off``) on every sampled argument;
+* no fused multiply-add, whoever compiles the file: by Clang (zig) for a CPU with FMA with
+  Clang's default contraction (``-ffp-contract=on``) and by gcc with ``-mfma
+  -ffp-contract=fast`` it gives the bits of the shipped flags (``-ffp-contract=off``) on
+  every sampled argument (its pragmas turn contraction off for both compilers);
 * nothing of the C library: the compiled object calls none of the seven functions.
 """
 
@@ -373,14 +373,19 @@ def test_clang_with_fma_and_its_default_contraction_gives_the_shipped_bits(lib, 
 
 @pytest.mark.skipif(not _fma_cpu(), reason="this CPU has no FMA: contraction cannot change a bit here")
 def test_gcc_contracting_across_statements_with_fma_gives_the_shipped_bits(lib, tmp_path):
-    """gcc -mfma -ffp-contract=fast fuses 76 multiply-adds in this file; the exact
-    transformations stay exact when fused (Dekker's partial products are exact) and the
-    fused polynomial tails lie far below the last bit, so the results are the same."""
+    """gcc -mfma -ffp-contract=fast would fuse multiply-adds in this file (266, and 1,026 of
+    these 48,000 results would differ, without its ``#pragma GCC optimize("fp-contract=off")``):
+    the file keeps contraction off for itself, so the results are the shipped ones, and
+    the object holds no fused multiply-add at all."""
     gcc = shutil.which("gcc")
     if gcc is None:
         pytest.skip("no gcc")
-    fused = load(compile_lib(tmp_path / "fused.so", [gcc], ["-std=gnu99", "-mfma", "-ffp-contract=fast"]))
-    assert _outputs(fused) == _outputs(lib)
+    so = compile_lib(tmp_path / "fused.so", [gcc], ["-std=gnu99", "-mfma", "-ffp-contract=fast"])
+    dis = subprocess.run(["objdump", "-d", str(so)], capture_output=True, text=True, check=True).stdout
+    assert not [
+        line for line in dis.splitlines() if "vfmadd" in line or "vfnmadd" in line or "vfmsub" in line
+    ]
+    assert _outputs(load(so)) == _outputs(lib)
 
 
 # ---- double-double: the ziggurat's tables, no long double anywhere ------------------------------

@@ -14,11 +14,16 @@
 
 #include "detmath_tables.h"
 
-/* Clang contracts a*b + c into a fused multiply-add where the target has one (arm64)
- * unless told not to; the build says -ffp-contract=off, this says it to whoever compiles
- * the shipped sources.  GCC in ISO C mode (-std=c99) does not contract. */
+/* Compilers contract a*b + c into a fused multiply-add where the target has one (arm64;
+ * x86-64 with -mfma) unless told not to, and a fused product breaks the exact
+ * transformations below (two_prod's split, two_sum).  The build says -ffp-contract=off;
+ * this says it to whoever compiles the shipped sources: Clang honours the standard pragma,
+ * GCC (which ignores that pragma, and contracts across statements in its GNU modes) its
+ * own optimize pragma (tests/native/test_detmath.py builds with -mfma -ffp-contract=fast). */
 #if defined(__clang__)
 #pragma STDC FP_CONTRACT OFF
+#elif defined(__GNUC__)
+#pragma GCC optimize("fp-contract=off")
 #endif
 
 typedef DetDD DD;
