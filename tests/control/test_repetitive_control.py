@@ -216,9 +216,10 @@ def test_convergence_factor_predicts_learning_and_divergence():
 
 def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_not():
     # exact plant, 50 Hz, 10 periods to learn then 3 measured (experiments/robust_rc.py):
-    # measured RMS law 28 / 132 nm, ki 28 / 72 nm, rc 12.9 / 12.8 nm at eps 0 / 20 %.
-    # Bounds: rc within 10 % over eps and below half the law's nominal error; the
-    # integral action still more than 2x apart (what it cannot reach).
+    # measured RMS law 28.2 / 132 nm, ki 28 / 72 nm, rc 14.1 / 13.5 nm at eps 0 / 20 %
+    # (rc_lead 3; rc_lead 2 gave 12.9 / 12.8 nm but diverges on the bench at 150 Hz, below).
+    # Bounds: rc within 10 % over eps and below 0.55 of the law's nominal error (measured
+    # 0.50); the integral action still more than 2x apart (what it cannot reach).
     def rms(eps, **ctrl):
         r = run_triangle(
             "GfntsmcController", {"feedforward": True, **ctrl}, {"eps": eps}, F, transient_periods=10
@@ -228,7 +229,7 @@ def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_n
 
     law0 = rms(0.0)
     rc0, rc20 = rms(0.0, **RC), rms(0.2, **RC)
-    assert abs(rc20 / rc0 - 1.0) < 0.10 and rc0 < 0.5 * law0
+    assert abs(rc20 / rc0 - 1.0) < 0.10 and rc0 < 0.55 * law0
     assert rms(0.2, ki_e=2 * math.pi * 100) > 2.0 * rms(0.0, ki_e=2 * math.pi * 100)
 
 
@@ -236,3 +237,46 @@ def test_learning_holds_the_error_over_eps_where_the_law_and_the_integrator_do_n
 def test_fmu_bit_for_bit_with_the_core(fmu_dir):
     params = {**RC, "rc_order": 3}
     assert_fmu_equals_core(fmu_dir / "GfntsmcController.fmu", Gfntsmc.from_params(**params), params, 1000, F)
+
+
+N150 = 133  # 150.376 Hz at 20 kHz (150 Hz itself is 133.33 samples and refused)
+
+
+def bench_150_error(step, seed: int, periods: int = 8) -> np.ndarray:
+    """e = y_ref - y over ``periods`` periods of a 10 um, 150.376 Hz triangle on the bench plant
+    (quantisation, amplifier limits, sensor noise seed ``seed``); ``step(y_ref, dy_ref, y_s)``
+    returns the command."""
+    from test_gfntsmc import triangle
+
+    from nanopos.physics import bench
+    from nanopos.physics.plant import PiezoAxisPlant
+
+    f = 1.0 / (N150 * H)
+    plant = PiezoAxisPlant.from_params(**{**bench.BENCH, "noise_seed": seed})
+    e = []
+    for k in range(periods * N150):
+        yr, dyr = triangle(k * H, f)
+        e.append(yr - plant.y)
+        plant.step(step(yr, dyr, plant.y_s), 0.0, H)
+    return np.array(e)
+
+
+def rms_last(e: np.ndarray, periods: int = 3) -> float:
+    return float(np.sqrt(np.mean(e[-periods * N150 :] ** 2)))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_bench_at_150_hz_stays_bounded(seed):
+    # the law alone: 1.36 um RMS there.  With rc_lead 2 the learning did not converge on this
+    # loop (the amplifier's bandwidth and current limit add lag) and the first table played
+    # already kicked the law out of its small basin: 60 um RMS by the fifth period, before any
+    # watch on e could see it.  The default (rc_lead 3) converges there: 0.14-0.15 um.
+    def run(**rc):
+        c = Gfntsmc(**rc)
+        return rms_last(bench_150_error(lambda yr, dyr, ys: c.step(yr, dyr, ys, H), seed))
+
+    law = run()
+    rc = run(rc_period=N150 * H)
+    assert 1.2 < law < 1.5
+    assert rc < 0.25 * law
+    assert run(rc_period=N150 * H, rc_lead=2) > 10.0 * law  # what the default no longer does

@@ -179,8 +179,8 @@ LO_DEFAULT = RC_DEFAULTS["rc_lead"] + 2 * RC_DEFAULTS["rc_order"] + 2  # shortes
     "params,samples,lo",
     [
         ({"rc_period": 1.0}, 20000, LO_DEFAULT),  # too long for the table
-        ({"rc_period": 1.0 / 200.0, "rc_order": 128}, 100, 260),  # too short for the filter
-        ({"rc_period": 259 * H, "rc_order": 128}, 259, 260),  # one sample short
+        ({"rc_period": 1.0 / 200.0, "rc_order": 128, "rc_lead": 2}, 100, 260),  # too short for the filter
+        ({"rc_period": 259 * H, "rc_order": 128, "rc_lead": 2}, 259, 260),  # one sample short
         ({"rc_period": (RC_MAX + 1) * H}, RC_MAX + 1, LO_DEFAULT),  # one sample long
     ],
     ids=["1s", "K=128@200Hz", "lo-1", "max+1"],
@@ -604,3 +604,28 @@ def test_rc_loops_under_valgrind(host_plain):
     )
     _check_loops(run)
     assert run.stderr == "", run.stderr
+
+
+# ---- the bench at 150 Hz ----------------------------------------------------------------------
+def test_bench_at_150_hz_stays_bounded_in_the_native_twin():
+    """The case of tests/control/test_repetitive_control.py (law 1.36 um RMS; the default
+    learning converges to 0.14-0.15 um, rc_lead 2 ran away to 60 um), run by the native FMU."""
+    from test_repetitive_control import N150, bench_150_error, rms_last
+
+    def run(**params):
+        with FmuInstance(native_fmu(GF), "bench150", params) as fmu:
+            k = [0]
+
+            def step(yr, dyr, ys):
+                for name, v in (("y_ref", yr), ("dy_ref", dyr), ("y_s", ys)):
+                    fmu.set(name, v)
+                fmu.do_step(k[0] * H, H)
+                k[0] += 1
+                return fmu.get("u")
+
+            return rms_last(bench_150_error(step, 1))
+
+    law = run(rc_period=0.0)
+    assert 1.2 < law < 1.5
+    assert run(rc_period=N150 * H) < 0.25 * law
+    assert run(rc_period=N150 * H, rc_lead=2) > 10.0 * law

@@ -104,7 +104,7 @@ PRESETS = {0: TUNED, 1: PAPER}
 RC_DEFAULTS = {
     "rc_period": 0.0,
     "rc_gain": 0.7,
-    "rc_lead": 2,
+    "rc_lead": 3,
     "rc_order": 8,
     "rc_e_max": 5.0,
     "rc_ref_tol": 0.01,
