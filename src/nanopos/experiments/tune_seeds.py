@@ -430,6 +430,19 @@ def _fmt(st, nd=3):
     )
 
 
+def _freq_rows(models, seeds, evals, tag: str, key: str) -> list[str]:
+    """One table row per controller: ``key`` (rms, max) of its feedforward-on runs on the
+    ``tag`` plants (held, tuning) over the seeds, a cell per scan frequency."""
+    out = []
+    for m in models:
+        cells = []
+        for f in FREQS:
+            rows = [r for s in seeds if (s, m) in evals for r in evals[(s, m)] if _sel(r, tag, True, f)]
+            cells.append(_fmt(_stats(rows, key)))
+        out.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
+    return out
+
+
 def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
     """``summary.json``, ``report.md`` and the plots from the files of a campaign."""
     out = Path(out)
@@ -586,12 +599,7 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
         "| controller | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
         "|---|" + "---|" * len(FREQS),
     ]
-    for m in models:
-        cells = []
-        for f in FREQS:
-            rows = [r for s in seeds if (s, m) in evals for r in evals[(s, m)] if _sel(r, "tuning", True, f)]
-            cells.append(_fmt(_stats(rows, "rms")))
-        lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
+    lines += _freq_rows(models, seeds, evals, "tuning", "rms")
     lines += [
         "",
         "## Held-out MAX error [um], feedforward on",
@@ -599,12 +607,7 @@ def make_report(out: Path, seeds, models, wall_s=None, shares=None) -> dict:
         "| controller | " + " | ".join(f"{f:g} Hz" for f in FREQS) + " |",
         "|---|" + "---|" * len(FREQS),
     ]
-    for m in models:
-        cells = []
-        for f in FREQS:
-            rows = [r for s in seeds if (s, m) in evals for r in evals[(s, m)] if _sel(r, "held", True, f)]
-            cells.append(_fmt(_stats(rows, "max")))
-        lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
+    lines += _freq_rows(models, seeds, evals, "held", "max")
     # verdicts per seed
     lines += [
         "",

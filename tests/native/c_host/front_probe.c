@@ -13,6 +13,9 @@
 #include <stdio.h>
 #include <string.h>
 
+/* the FMI 2.0 types: the header the native FMUs are built with */
+#include "../../../fmus/native/common/fmi2.h"
+
 #if defined(_WIN32)
 #include <windows.h>
 static void *open_lib(const char *path) { return (void *)LoadLibraryA(path); }
@@ -29,45 +32,36 @@ static void *open_lib(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LO
 static void *find(void *lib, const char *name) { return dlsym(lib, name); }
 #endif
 
-typedef struct {
-    void (*logger)(void *, const char *, int, const char *, const char *, ...);
-    void *(*alloc)(size_t, size_t);
-    void (*release)(void *);
-    void *step_finished;
-    void *env;
-} Callbacks;
-
-static void logger(void *env, const char *inst, int status, const char *cat, const char *fmt, ...)
+static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status status, fmi2String cat,
+                   fmi2String fmt, ...)
 {
     va_list ap;
     (void)env;
     (void)inst;
     (void)cat;
-    printf("log %d ", status);
+    printf("log %d ", (int)status);
     va_start(ap, fmt);
     vprintf(fmt, ap);
     va_end(ap);
     printf("\n");
 }
 
+static const fmi2CallbackFunctions CB = {logger, NULL, NULL, NULL, NULL};
+
 int main(int argc, char **argv)
 {
-    void *lib, *c;
+    void *lib;
+    fmi2Component c;
     const char *(*version)(void);
     const char *(*types)(void);
-    int (*do_step)(void *, double, double, int);
-    void (*free_instance)(void *);
-    void *(*instantiate)(const char *, int, const char *, const char *, const Callbacks *, int, int);
-    Callbacks cb;
+    fmi2Status (*do_step)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
+    void (*free_instance)(fmi2Component);
+    fmi2Component (*instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
+                                 fmi2Boolean, fmi2Boolean);
     if (argc != 4) {
         fprintf(stderr, "usage: front_probe LIBRARY GUID RESOURCE_URI\n");
         return 2;
     }
-    cb.logger = logger;
-    cb.alloc = NULL;
-    cb.release = NULL;
-    cb.step_finished = NULL;
-    cb.env = NULL;
     lib = open_lib(argv[1]);
     if (lib == NULL) {
         printf("cannot load %s\n", argv[1]);
@@ -87,7 +81,7 @@ int main(int argc, char **argv)
     printf("doStep before instantiate %d\n", do_step(NULL, 0.0, 5e-5, 1));
     free_instance(NULL);
     printf("freeInstance before instantiate returned\n");
-    c = instantiate("probe", 1, strcmp(argv[2], "NULL") == 0 ? NULL : argv[2], argv[3], &cb, 0, 0);
+    c = instantiate("probe", fmi2CoSimulation, strcmp(argv[2], "NULL") == 0 ? NULL : argv[2], argv[3], &CB, 0, 0);
     printf("instance %s\n", c ? "ok" : "NULL");
     fflush(stdout);
     return 0;
