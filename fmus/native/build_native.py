@@ -198,9 +198,11 @@ def compile_platform(
     out: Path,
     cc: str,
     defines: tuple[str, ...] = (),
+    libs: tuple[str, ...] = (),
 ) -> None:
-    """``out`` = the library of ``model`` for ``platform`` from ``srcdir``; a failure names the
-    platform and the zig target (RuntimeError)."""
+    """``out`` = the library of ``model`` for ``platform`` from ``srcdir``; ``defines`` go
+    before the sources, ``libs`` (``-l...``) after everything; a failure names the platform
+    and the zig target (RuntimeError)."""
     plat = PLATFORMS[platform]
     sources = [str(srcdir / c) for c in c_files]
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -219,6 +221,7 @@ def compile_platform(
                 str(out),
                 "-Wl,--no-undefined",
                 "-lm",
+                *libs,
             ],
             f"compiling {model} ({platform}, {cc})",
         )
@@ -240,6 +243,7 @@ def compile_platform(
                     str(srcdir),
                     *sources,
                     *plat.flags,
+                    *libs,
                     "-o",
                     str(lib),
                 ],

@@ -17,7 +17,6 @@ the universal binary of ``build_native.PLATFORMS``.
 from __future__ import annotations
 
 import hashlib
-import shutil
 import sys
 import tempfile
 import zipfile
@@ -64,54 +63,27 @@ def _c_string(text: str) -> str:
 def build_front(platform: str, model: str, guid: str, out: Path) -> None:
     """``out`` = the front of ``model`` (GUID ``guid``) for ``platform``; RuntimeError names
     the platform and the target on failure, or the missing toolchain."""
-    plat = build_native.PLATFORMS[platform]
     defines = [
         f"-DFRONT_MODEL={_c_string(model)}",
         f"-DFRONT_GUID={_c_string(guid)}",
         f"-DFRONT_BACKEND={_c_string(model + BACKEND_TAG)}",
     ]
-    common = ["-I", str(HERE / "common"), *defines, str(SOURCE)]  # fmi2.h
     why = build_native.missing_toolchain(platform)
     if why:
         raise RuntimeError(f"{platform}: {why}")
-    zig = build_native.zig_cc()
-    if zig is None:  # linux64 with the system compiler
-        cc = build_native.find_cc()
-        if cc is None:
-            raise RuntimeError(f"{platform}: no C compiler (gcc or cc)")
-        build_native._run(
-            [cc, *build_native.CFLAGS, "-shared", *common, "-o", str(out), *PLATFORM_LIBS[platform]],
-            f"compiling the pythonfmu front of {model} ({platform}, {cc})",
-        )
-        return
-    with tempfile.TemporaryDirectory(prefix=f"front_{model}_{platform}_") as scratch:
-        slices = []
-        for target in plat.targets:
-            lib = Path(scratch) / target / out.name
-            lib.parent.mkdir()
-            build_native._run(
-                [
-                    *zig,
-                    "-target",
-                    target,
-                    *build_native.CROSS_CFLAGS,
-                    "-shared",
-                    *common,
-                    *[f for f in plat.flags if f != "-lm"],
-                    *PLATFORM_LIBS[platform],
-                    "-o",
-                    str(lib),
-                ],
-                f"compiling the pythonfmu front of {model} ({platform}, zig target {target})",
-            )
-            slices.append(lib)
-        if len(slices) > 1:
-            build_native._run(
-                [build_native.find_lipo(), "-create", *map(str, slices), "-output", str(out)],
-                f"joining the pythonfmu front of {model} ({platform}) with llvm-lipo",
-            )
-        else:
-            shutil.copyfile(slices[0], out)
+    cc = build_native.find_cc()
+    if build_native.zig_cc() is None and cc is None:  # linux64 without zig: the system compiler
+        raise RuntimeError(f"{platform}: no C compiler (gcc or cc)")
+    build_native.compile_platform(
+        platform,
+        f"the pythonfmu front of {model}",
+        SOURCE.parent,
+        [SOURCE.name],
+        out,
+        cc,
+        defines=(*defines, "-I", str(HERE / "common")),  # fmi2.h
+        libs=tuple(PLATFORM_LIBS[platform]),
+    )
 
 
 def add_front(fmu: Path, model: str, guid: str, quiet: bool = False) -> list[str]:
