@@ -93,12 +93,13 @@ def add_front(fmu: Path, model: str, guid: str, quiet: bool = False) -> list[str
     with zipfile.ZipFile(fmu) as z:
         entries = [(info, z.read(info)) for info in z.infolist()]
     names = {info.filename for info, _ in entries}
-    replace: dict[str, bytes] = {}
+    replace: dict[str, tuple[str, bytes]] = {}  # member: (pythonfmu's binary's new name, the front)
     fronted = []
     with tempfile.TemporaryDirectory(prefix=f"front_{model}_") as tmp:
         for plat in build_native.PLATFORMS.values():
             member = f"binaries/{plat.name}/{model}{plat.suffix}"
-            if member not in names or f"binaries/{plat.name}/{backend_name(model, plat.suffix)}" in names:
+            back = f"binaries/{plat.name}/{backend_name(model, plat.suffix)}"
+            if member not in names or back in names:
                 continue
             out = Path(tmp) / plat.name / f"{model}{plat.suffix}"
             out.parent.mkdir()
@@ -109,7 +110,7 @@ def add_front(fmu: Path, model: str, guid: str, quiet: bool = False) -> list[str
                     first = str(exc).splitlines()[0]
                     print(f"{fmu.name}: {plat.name} keeps pythonfmu's binary without the GUID check: {first}")
                 continue
-            replace[member] = out.read_bytes()
+            replace[member] = (back, out.read_bytes())
             fronted.append(plat.name)
     if not fronted:
         return []
@@ -117,13 +118,9 @@ def add_front(fmu: Path, model: str, guid: str, quiet: bool = False) -> list[str
     with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries:
             if info.filename in replace:
-                back = (
-                    info.filename[: -len(Path(info.filename).suffix)]
-                    + BACKEND_TAG
-                    + Path(info.filename).suffix
-                )
+                back, front = replace[info.filename]
                 z.writestr(zipfile.ZipInfo(back, info.date_time), data, zipfile.ZIP_DEFLATED)
-                z.writestr(info, replace[info.filename])
+                z.writestr(info, front)
             else:
                 z.writestr(info, data)
     part.replace(fmu)
