@@ -1,8 +1,8 @@
 """The state a refused step keeps (nanopos.cosim.slave ``_bind_kept_state``).
 
 After every step the slave keeps the core's state for a step that may be refused next: a
-core with ``step_state`` / ``set_step_state`` (the plant, GFNTSMC, LHOSMC) is kept through
-that flat tuple of what a step changes, every other through ``get_state`` / ``set_state``.
+core with ``step_state`` / ``set_step_state`` (every core of ours) is kept through that flat
+tuple of what a step changes, any other through ``get_state`` / ``set_state``.
 What must hold either way, for every FMU and for the variants whose steps move more state
 (noise, bench effects, integral action, repetitive control):
 
@@ -40,7 +40,7 @@ SCRIPTS = {
 }
 # (model, parameters, kept through step_state)
 CASES = [
-    ("ScanReference", {"frequency": 50.0, "amplitude": 10.0}, False),
+    ("ScanReference", {"frequency": 50.0, "amplitude": 10.0}, True),
     ("PiezoAxis", {}, True),
     ("PiezoAxis", {"noise_std": 2e-3, "noise_seed": 3}, True),
     ("PiezoAxis", {"noise_density": 1e-3, "amp_bw": 5e3, "creep_gain": 0.05, "dac_bits": 16}, True),
@@ -48,8 +48,8 @@ CASES = [
     ("GfntsmcController", {"ki_e": 200.0, "ki2_e": 1e4}, True),
     ("GfntsmcController", {"rc_period": 0.01, "rc_gain": 0.5}, True),
     ("LhosmcController", {}, True),
-    ("PidController", {}, False),
-    ("PpfiController", {}, False),
+    ("PidController", {}, True),
+    ("PpfiController", {}, True),
 ]
 
 
@@ -150,10 +150,16 @@ def _nan_in_kept_state(model):
         return lambda core: core.z.__setitem__(2, complex(math.nan, 0.0))  # a complex modal state
     if model in ("GfntsmcController", "LhosmcController"):
         return lambda core: core.xi.__setitem__(1, math.nan)  # an observer state
+    if model == "PidController":
+        return lambda core: setattr(core, "e_prev", math.nan)
+    if model == "PpfiController":
+        return lambda core: setattr(core, "s2", math.inf)
     raise KeyError(model)
 
 
-@pytest.mark.parametrize("model", ["PiezoAxis", "GfntsmcController", "LhosmcController"])
+@pytest.mark.parametrize(
+    "model", ["PiezoAxis", "GfntsmcController", "LhosmcController", "PidController", "PpfiController"]
+)
 def test_a_non_finite_kept_value_refuses_the_step(model):
     s = make(model, {})
     for k in range(50):

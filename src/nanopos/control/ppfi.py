@@ -219,6 +219,18 @@ class PpfI:
         self.I = float(st["I"])
         self.ff.set_state(st["ff"])
 
+    def step_state(self) -> tuple:
+        """What a step changes of :meth:`get_state`, as one flat tuple of numbers read
+        after every step of the FMU (the state a refused step restores,
+        :meth:`set_step_state`)."""
+        bw = self.ff.inv.bw
+        return (self.s1, self.s2, self.I, bw.u, bw.h)
+
+    def set_step_state(self, st: tuple) -> None:
+        """Restore ``st`` read by :meth:`step_state`."""
+        bw = self.ff.inv.bw
+        self.s1, self.s2, self.I, bw.u, bw.h = st
+
     # ---- linear analysis ----------------------------------------------------
     def linear_feedback_ss(self, h: float):
         """``x+ = A x + B y_s``, ``u = C x + D y_s`` at the step ``h`` with y_ref = 0,

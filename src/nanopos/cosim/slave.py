@@ -103,6 +103,12 @@ class StatelessCore:
     def set_state(self, st):
         pass
 
+    def step_state(self):
+        return ()
+
+    def set_step_state(self, st):
+        pass
+
 
 def _all_finite(x) -> bool:
     """Every float in a (JSON-like) core state is finite (plain loops: it runs every step)."""
@@ -153,6 +159,11 @@ def _flat_numbers(st) -> bool:
     )
 
 
+def _summable(st) -> bool:
+    """``st`` is checked through its sum: the empty tuple (nothing kept) or flat numbers."""
+    return st == () or _flat_numbers(st)
+
+
 def _finite_checker(st):
     """A function ``check(s) -> bool`` for states laid out like ``st``: True when the sum
     of every float in it is finite (then every float is).  One generated expression
@@ -183,6 +194,67 @@ def _finite_checker(st):
         ns = {"_chain": _chain}
         exec(compile(src, "<nanopos state check>", "exec"), ns)  # noqa: S102 - our own source
         fn = _CHECKERS[src] = ns["check"]
+    return fn
+
+
+#: the doStep of a slave whose outputs checked at a step are plain attributes and whose
+#: kept state is a flat tuple of numbers (a core's ``step_state``): the same checks, order
+#: and answers as :meth:`NanoposSlave.do_step`, with the inputs, the outputs and the state
+#: each checked through one sum (finite when every term is) instead of a loop, and any
+#: anomaly (or a sum that overflows) handed to the general path, which looks term by term
+#: and words the refusal.  Compiled once per layout of ports (:func:`_fast_step`).
+_FAST_STEP = """
+def do_step(self, current_time, step_size):
+    d = self.__dict__
+    tn = self._t_next
+    x = current_time - tn
+    a = tn if tn >= 0.0 else -tn
+    s = {inputs}
+    if (
+        self._phase is not STEP
+        or not 0.0 < step_size < inf
+        or not (x if x >= 0.0 else -x) <= T_RTOL * (step_size if step_size > a else a)
+        or not s - s == 0.0
+    ):
+        refused = self._step_refusal(current_time, step_size)
+        if refused is not None:
+            return refused
+    outs = ({outs})
+    try:
+        self.step_core(current_time, step_size)
+    except FmuFatal:
+        raise
+    except Exception as exc:
+        return self._after_step(current_time, step_size, outs, exc)
+    new = self._keep()
+    if self._state_check is sum:
+        try:
+            s = {checked}sum(new)
+        except Exception:
+            s = nan
+        if s - s == 0.0:
+            self._snap = new
+            self._t_next = current_time + step_size
+            return True
+    return self._after_step(current_time, step_size, outs, None, new)
+"""
+_FAST_STEPS: dict = {}
+
+
+def _fast_step(inputs, plain_outputs, checked_plain):
+    """The generated doStep (``_FAST_STEP``) for these port names, guarded by
+    :func:`fmi_entry` (cached: one per layout)."""
+    key = (tuple(inputs), tuple(plain_outputs), tuple(checked_plain))
+    fn = _FAST_STEPS.get(key)
+    if fn is None:
+        src = _FAST_STEP.format(
+            inputs=" + ".join(f"d[{n!r}]" for n in inputs) or "0.0",
+            outs="".join(f"d[{n!r}], " for n in plain_outputs),
+            checked="".join(f"d[{n!r}] + " for n in checked_plain),
+        )
+        ns = {"STEP": STEP, "T_RTOL": T_RTOL, "inf": math.inf, "nan": math.nan, "FmuFatal": FmuFatal}
+        exec(compile(src, "<nanopos fast doStep>", "exec"), ns)  # noqa: S102 - our own source
+        fn = _FAST_STEPS[key] = fmi_entry("fmi2DoStep")(ns["do_step"])
     return fn
 
 
@@ -655,6 +727,24 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             self._keep, self._put = core.get_state, core.set_state
         self._snap = self._keep()
         self._state_check = None
+        self._bind_fast_step()
+
+    def _bind_fast_step(self):
+        """Serve fmi2DoStep through the generated path (:func:`_fast_step`) when every
+        output a step checks is a plain attribute and the kept state is a flat tuple of
+        numbers; else through :meth:`do_step`.  The generated path is this instance's own
+        attribute: the binary looks ``do_step`` up at every call."""
+        fast = (
+            not self._checked_getters
+            and type(self._snap) is tuple
+            and _summable(self._snap)
+            and type(self).do_step is NanoposSlave.do_step
+        )
+        if fast:
+            fn = _fast_step(self._inputs, self._plain_outputs, self._checked_plain)
+            self.do_step = fn.__get__(self)
+        else:
+            self.__dict__.pop("do_step", None)
 
     @fmi_entry("fmi2Terminate")
     def terminate(self):
@@ -663,7 +753,24 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
 
     @fmi_entry("fmi2DoStep")
     def do_step(self, current_time, step_size):
-        # the checks first, cheap; messages are built only for a refusal (the hot path)
+        # the general path (a slave whose ports or kept state the generated one does not
+        # cover: _bind_fast_step); messages are built only for a refusal
+        refused = self._step_refusal(current_time, step_size)
+        if refused is not None:
+            return refused
+        d = self.__dict__
+        outs = tuple([d[n] for n in self._plain_outputs])  # outputs kept as attributes, restored if refused
+        try:
+            self.step_core(current_time, step_size)
+        except FmuFatal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the error policy decides (fmi_errors)
+            return self._after_step(current_time, step_size, outs, exc)
+        return self._after_step(current_time, step_size, outs)
+
+    def _step_refusal(self, current_time, step_size):
+        """The checks before a step, in order (state, t, h, t against the last step, the
+        inputs): the refusal (fmi2Discard) of the first that fails, else None."""
         if self._phase is not STEP:
             return self._step_refused(
                 current_time, step_size, f"not allowed in state {self._phase} (allowed in: {STEP})"
@@ -693,20 +800,21 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 return self._step_refused(
                     current_time, step_size, f"input {name} = {v!r} is not finite (t = {current_time!r} s)"
                 )
-        plain_outs = self._plain_outputs
-        outs = [d[n] for n in plain_outs]  # outputs kept as attributes, restored if refused
+        return None
+
+    def _after_step(self, current_time, step_size, outs, exc=None, new=None):
+        """After the core's step (``exc``: what it raised): the outputs and the kept state
+        (``new``: already read) checked term by term; the step accepted (True), or the
+        state and the outputs ``outs`` from before it restored and the step refused."""
         why = None
-        try:
-            self.step_core(current_time, step_size)
-        except FmuFatal:
-            raise
-        except Exception as exc:  # noqa: BLE001 - the error policy decides (fmi_errors)
+        if exc is not None:
             why = discard_reason(exc)
             if why is None:  # a divergence guard (the loop diverges) or an internal error
                 self.fail(
                     f"{self._where(current_time, step_size)}: {type(exc).__name__}: {exc} "
                     f"(t = {current_time!r} s)"
                 )
+        d = self.__dict__
         if why is None:
             for n in self._checked_plain:  # the outputs kept as attributes, then the others
                 v = d[n]
@@ -716,10 +824,11 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             else:
                 bad = self._nonfinite_output() if self._checked_getters else None
             if bad is None:
-                new = self._keep()
+                if new is None:
+                    new = self._keep()
                 chk = self._state_check
                 if chk is None:
-                    chk = self._state_check = sum if _flat_numbers(new) else _finite_checker(new)
+                    chk = self._state_check = sum if _summable(new) else _finite_checker(new)
                 try:
                     if chk is sum:  # a flat tuple of numbers (a core's step_state): its sum
                         t = sum(new)
@@ -744,7 +853,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 f"{self._where(current_time, step_size)}: {why}; the state before the step could "
                 f"not be restored: {type(exc).__name__}: {exc}"
             )
-        for n, v in zip(plain_outs, outs, strict=True):
+        for n, v in zip(self._plain_outputs, outs, strict=True):
             _setattr(self, n, v)
         return self._step_refused(
             current_time, step_size, f"{why} (t = {current_time!r} s): step refused, state untouched"

@@ -173,6 +173,15 @@ class ScanReference:
         """Restore the outputs ``st`` read by :meth:`get_state`."""
         self.y_ref, self.dy_ref = float(st[0]), float(st[1])
 
+    def step_state(self) -> tuple:
+        """What a step changes (the outputs), as the flat tuple an FMU keeps after every
+        step for a refused one (:meth:`set_step_state`)."""
+        return (self.y_ref, self.dy_ref)
+
+    def set_step_state(self, st: tuple) -> None:
+        """Restore ``st`` read by :meth:`step_state`."""
+        self.y_ref, self.dy_ref = st
+
     # ---- the waveform ----------------------------------------------------------
     def cycle_position(self, t: float) -> float:
         """Position in the cycle at the time ``t`` [s], c in [0, 1), snapped onto corners
