@@ -9,6 +9,9 @@ in the same order), medians over the repeats:
 * **FMI floor**: three pass-through FMUs with the ports of reference,
   controller and plant (``benchmarks/fmus``, same pythonfmu, same base class)
   connected like the closed loop, under our master, 20 kHz;
+* the GFNTSMC loop with **no checks**: the ``bare_*`` stand-ins of ``benchmarks/fmus`` (the
+  same ports, cores and step glue; fmi2DoStep runs the step and nothing else: not valid
+  FMUs), what the loop would cost if every check of the slave base were free;
 * each closed loop (ScanReference + controller + PiezoAxis; 50 Hz +/-10 um
   triangle) under our master, and as the in-process loop of the same core
   objects without FMI (``nanopos.cosim.loop.simulate_cores``).
@@ -59,6 +62,7 @@ LOOP = [
 RECORD = ["plant.y", "ref.y_ref", "ctrl.u"]
 REF_PARAMS = {"waveform": 0, "frequency": 50.0, "amplitude": 10.0}  # 0 = triangle
 FLOOR_DIR = ROOT / "build" / "bench_fmus"
+BARE = "GfntsmcController (FMI, no checks)"
 TARGET_RATIO = 1.5  # the GFNTSMC loop with every check against the FMI floor (docs/speed.md)
 
 
@@ -198,8 +202,13 @@ def main(argv=None) -> int:
         "ctrl": (floor["FloorController"], {}),
         "plant": (floor["FloorPlant"], {}),
     }
+    bare_comps = {
+        "ref": (floor["BareReference"], dict(REF_PARAMS)),
+        "ctrl": (floor["BareGfntsmc"], {}),
+        "plant": (floor["BarePlant"], {}),
+    }
     steps = round(args.seconds / H)
-    wall: dict[str, list[float]] = {"FMI floor": []}
+    wall: dict[str, list[float]] = {"FMI floor": [], BARE: []}
     for c in CONTROLLERS:
         wall[f"{c} (FMI)"] = []
         wall[f"{c} (cores)"] = []
@@ -208,6 +217,7 @@ def main(argv=None) -> int:
             wall[f"{c} (native, Python loop)"] = []
     for _ in range(args.repeats):  # interleaved repeats
         wall["FMI floor"].append(run_fmi(floor_comps, args.seconds))
+        wall[BARE].append(run_fmi(bare_comps, args.seconds))
         for c in CONTROLLERS:
             wall[f"{c} (FMI)"].append(run_fmi(components_fmi(fmus, c), args.seconds))
             wall[f"{c} (cores)"].append(run_cores(c, args.seconds))
@@ -229,6 +239,10 @@ def main(argv=None) -> int:
     print(
         f"\nGFNTSMC loop / FMI floor: {g:.2f} (target <= {TARGET_RATIO}: "
         f"{'met' if g <= TARGET_RATIO else 'not met'}; setup included, see the marginal ratio below)"
+    )
+    print(
+        f"the same loop with no checks / FMI floor: {med[BARE] / floor_t:.2f} (every check free); "
+        f"the checks: {(med['GfntsmcController (FMI)'] - med[BARE]) / steps * 1e6:.1f} us/step"
     )
 
     if native:
@@ -252,7 +266,7 @@ def main(argv=None) -> int:
         )
         print(f"{'loop':22s} {'pythonfmu':>10s} {'native C':>10s} {'ratio':>7s} {'/floor':>7s}")
         cpu = time.thread_time
-        loops = {"floor": (floor_comps, None)}
+        loops = {"floor": (floor_comps, None), "bare": (bare_comps, None)}
         for c in ("PidController", "GfntsmcController"):
             loops[(c, "py")] = (components_fmi(fmus, c), None)
             loops[(c, "nat")] = (components_fmi(native, c), True)
@@ -265,10 +279,15 @@ def main(argv=None) -> int:
         for c in ("PidController", "GfntsmcController"):
             py, nat = marg[(c, "py")], marg[(c, "nat")]
             print(f"{c:22s} {py * 1e6:10.2f} {nat * 1e6:10.3f} {py / nat:7.1f} {py / marg['floor']:7.2f}")
+        print(
+            f"{'GFNTSMC, no checks':22s} {marg['bare'] * 1e6:10.2f} {'':>10s} {'':>7s} {marg['bare'] / marg['floor']:7.2f}"
+        )
         g = marg[("GfntsmcController", "py")] / marg["floor"]
         print(
             f"GFNTSMC loop / FMI floor, marginal: {g:.2f} (target <= {TARGET_RATIO}: "
-            f"{'met' if g <= TARGET_RATIO else 'not met'})"
+            f"{'met' if g <= TARGET_RATIO else 'not met'}); with no checks: "
+            f"{marg['bare'] / marg['floor']:.2f}; the checks: "
+            f"{(marg[('GfntsmcController', 'py')] - marg['bare']) * 1e6:.2f} us/step"
         )
     if native and args.importers:
         print(

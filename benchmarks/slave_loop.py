@@ -11,11 +11,15 @@ measured is the slave base and the cores, not the binary's C-to-Python calls (th
 every FMU).  Configurations, interleaved over the repeats, medians printed:
 
 * ``floor``: the three pass-through slaves of the FMI floor;
-* ``loop``: the three slaves of the loop, as built;
-* ``loop, state via get_state``: the same, the state a refused step restores kept through
-  the cores' ``get_state`` / ``set_state`` (the path before ``step_state``);
-* ``loop, no kept state``: the same, nothing kept and no state checked (what the kept
-  state costs; not a valid FMU);
+* ``loop``: the three slaves of the loop, as built (fmi2DoStep through the generated path,
+  ``nanopos.cosim.slave._fast_step``);
+* ``loop, general doStep``: the same slaves served by ``NanoposSlave.do_step`` (the path
+  of a slave the generated one does not cover);
+* ``loop, general, via get_state``: that, with the state a refused step restores kept
+  through the cores' ``get_state`` / ``set_state`` (the path before ``step_state``);
+* ``loop, no checks``: the ``bare_*`` stand-ins of benchmarks/fmus: the same ports, cores
+  and step glue, fmi2DoStep with no check, no kept state and no guard (not valid FMUs:
+  what the loop would cost if every check were free);
 * ``cores``: the three cores stepped in the same order, no slave.
 
 Microseconds of CPU time per step (the machine is shared and noisy: read the differences
@@ -48,7 +52,10 @@ SCRIPTS = {
     "fref": ("benchmarks/fmus/floor_reference_fmu.py", "FloorReference"),
     "fctrl": ("benchmarks/fmus/floor_controller_fmu.py", "FloorController"),
     "fplant": ("benchmarks/fmus/floor_plant_fmu.py", "FloorPlant"),
+    "bref": ("benchmarks/fmus/bare_reference_fmu.py", "BareReference"),
+    "bplant": ("benchmarks/fmus/bare_plant_fmu.py", "BarePlant"),
 }
+BARE_CONTROLLERS = {"gfntsmc": ("benchmarks/fmus/bare_gfntsmc_fmu.py", "BareGfntsmc")}
 CONTROLLERS = {
     "gfntsmc": "GfntsmcController",
     "lhosmc": "LhosmcController",
@@ -85,22 +92,29 @@ def _vr(s, *names):
     return [s.vars_by_name[n].value_reference for n in names]
 
 
+def _general(slaves):
+    for s in slaves:
+        s.__dict__.pop("do_step", None)  # the class's do_step: the general path
+
+
 def _via_get_state(slaves):
+    _general(slaves)
     for s in slaves:
         s._keep, s._put = s.core.get_state, s.core.set_state
         s._snap, s._state_check = s._keep(), None
 
 
-def _nothing_kept(slaves):
-    for s in slaves:
-        s._keep, s._snap, s._state_check = (lambda: None), None, None
-
-
 def make_loops(classes):
-    def loop(floor: bool, patch=None):
+    def loop(floor: bool, patch=None, bare=False):
         def run(n: int, clock) -> float:
             if floor:
                 r, c, p = (_slave(classes[k], {}) for k in ("fref", "fctrl", "fplant"))
+            elif bare:
+                r, c, p = (
+                    _slave(classes["bref"], REF),
+                    _slave(classes["bctrl"], {}),
+                    _slave(classes["bplant"], {}),
+                )
             else:
                 r, c, p = (
                     _slave(classes["ref"], REF),
@@ -150,13 +164,33 @@ def make_loops(classes):
             ys = cp.y_s
         return clock() - t0
 
-    return {
+    out = {
         "floor": loop(True),
         "loop": loop(False),
-        "loop, state via get_state": loop(False, _via_get_state),
-        "loop, no kept state": loop(False, _nothing_kept),
-        "cores": cores,
+        "loop, general doStep": loop(False, _general),
+        "loop, general, via get_state": loop(False, _via_get_state),
     }
+    if "bctrl" in classes:
+        out["loop, no checks"] = loop(False, bare=True)
+    out["cores"] = cores
+    return out
+
+
+def summary(res: dict, unit: str) -> str:
+    """What the checks, the generated doStep and the kept state cost, side by side."""
+    lines = [
+        f"\ngeneral doStep - generated: {res['loop, general doStep'] - res['loop']:.2f}{unit}; "
+        f"state via get_state - via step_state (general doStep): "
+        f"{res['loop, general, via get_state'] - res['loop, general doStep']:.2f}{unit}"
+    ]
+    if "loop, no checks" in res:
+        bare = res["loop, no checks"]
+        lines.append(
+            f"every check (loop - no checks): {res['loop'] - bare:.2f}{unit}; the glue and the caches "
+            f"(no checks - floor - cores): {bare - res['floor'] - res['cores']:.2f}{unit}; with every "
+            f"check free the loop would be {bare / res['floor']:.2f} x floor"
+        )
+    return "\n".join(lines)
 
 
 def instructions(args) -> int:
@@ -197,11 +231,7 @@ def instructions(args) -> int:
         res = dict(zip(names, counts, strict=True))
         for k, v in res.items():
             print(f"{k:28s} {v:10.0f}  {v / res['floor']:5.2f} x floor")
-        print(
-            f"\nkept state {res['loop'] - res['loop, no kept state']:.0f} (via get_state: "
-            f"{res['loop, state via get_state'] - res['loop, no kept state']:.0f}); loop - floor - cores "
-            f"{res['loop'] - res['floor'] - res['cores']:.0f}"
-        )
+        print(summary(res, ""))
     return 0
 
 
@@ -219,6 +249,8 @@ def main(argv=None) -> int:
         return instructions(args)
     classes = {k: _class(*v) for k, v in SCRIPTS.items()}
     classes["ctrl"] = _class(f"fmus/controller/{args.controller}_fmu.py", CONTROLLERS[args.controller])
+    if args.controller in BARE_CONTROLLERS:
+        classes["bctrl"] = _class(*BARE_CONTROLLERS[args.controller])
     loops = make_loops(classes)
     for f in loops.values():
         f(50, time.thread_time)  # warm: the checks' layouts, the interpreter's specialisation
@@ -246,11 +278,7 @@ def main(argv=None) -> int:
     )
     for k, v in med.items():
         print(f"{k:28s} {v:8.2f}  {v / med['floor']:5.2f} x floor")
-    print(
-        f"\nkept state {med['loop'] - med['loop, no kept state']:.2f} us (via get_state: "
-        f"{med['loop, state via get_state'] - med['loop, no kept state']:.2f}); loop - floor - cores "
-        f"{med['loop'] - med['floor'] - med['cores']:.2f} us"
-    )
+    print(summary(med, " us"))
     return 0
 
 
