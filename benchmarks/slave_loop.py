@@ -186,8 +186,8 @@ def summary(res: dict, unit: str) -> str:
     if "loop, no checks" in res:
         bare = res["loop, no checks"]
         lines.append(
-            f"every check (loop - no checks): {res['loop'] - bare:.2f}{unit}; the glue and the caches "
-            f"(no checks - floor - cores): {bare - res['floor'] - res['cores']:.2f}{unit}; with every "
+            f"every check (loop - no checks): {res['loop'] - bare:.2f}{unit}; the slaves without "
+            f"checks beyond their cores (no checks - cores): {bare - res['cores']:.2f}{unit}; with every "
             f"check free the loop would be {bare / res['floor']:.2f} x floor"
         )
     return "\n".join(lines)
