@@ -9,9 +9,10 @@ in the same order), medians over the repeats:
 * **FMI floor**: three pass-through FMUs with the ports of reference,
   controller and plant (``benchmarks/fmus``, same pythonfmu, same base class)
   connected like the closed loop, under our master, 20 kHz;
-* the GFNTSMC loop with **no checks**: the ``bare_*`` stand-ins of ``benchmarks/fmus`` (the
-  same ports, cores and step glue; fmi2DoStep runs the step and nothing else: not valid
-  FMUs), what the loop would cost if every check of the slave base were free;
+* the GFNTSMC loop with **no checks**: copies of the three FMU scripts (:func:`bare_scripts`:
+  the same ports, cores and step glue; fmi2DoStep runs the slave's ``step_core`` and
+  nothing else: not valid FMUs), what the loop would cost if every check of the slave
+  base were free;
 * each closed loop (ScanReference + controller + PiezoAxis; 50 Hz +/-10 um
   triangle) under our master, and as the in-process loop of the same core
   objects without FMI (``nanopos.cosim.loop.simulate_cores``).
@@ -36,6 +37,7 @@ The machine is shared and noisy: read the ratios, not the absolute seconds.
 from __future__ import annotations
 
 import argparse
+import re
 import statistics
 import sys
 import time
@@ -66,11 +68,65 @@ BARE = "GfntsmcController (FMI, no checks)"
 TARGET_RATIO = 1.5  # the GFNTSMC loop with every check against the FMI floor (docs/speed.md)
 
 
+#: the FMU scripts of the loop with no checks, and what is appended to each copy
+BARE_OF = {
+    "ref": "fmus/reference/scan_reference_fmu.py",
+    "ctrl": "fmus/controller/gfntsmc_fmu.py",
+    "plant": "fmus/plant/piezo_axis_fmu.py",
+}
+_NO_CHECKS = """
+
+
+def _step_with_no_checks(self, current_time, step_size):
+    # benchmark only: the slave's step glue and nothing else (no state machine, no time,
+    # input, output or state check, nothing kept for a refused step, no guard)
+    self.step_core(current_time, step_size)
+    return True
+
+
+{cls}.do_step = _step_with_no_checks
+"""
+
+
+def bare_scripts(dest: Path) -> dict[str, Path]:
+    """``{component: script}``: copies of the loop's FMU scripts (``BARE_OF``) written to
+    ``dest``, the class renamed ``Bare<model>`` and its fmi2DoStep replaced by one that
+    runs ``step_core`` only: the same ports, parameters, cores and step glue, no checks."""
+    dest.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for comp, rel in BARE_OF.items():
+        src = ROOT / rel
+        model = build_fmus.model_name(src)
+        text, n = re.subn(rf"^class {model}\(", f"class Bare{model}(", src.read_text(), count=1, flags=re.M)
+        if n != 1:
+            raise ValueError(f"{rel}: no line 'class {model}(' to rename")
+        script = dest / f"bare_{src.name}"
+        script.write_text(
+            f"# benchmark only: {rel} with no checks at fmi2DoStep (benchmarks/cosim_speed.py)\n"
+            + text
+            + _NO_CHECKS.format(cls=f"Bare{model}")
+        )
+        out[comp] = script
+    return out
+
+
 def floor_fmus() -> dict[str, Path]:
+    """Build the FMI floor's FMUs (``benchmarks/fmus``) and the loop with no checks
+    (:func:`bare_scripts`) into ``build/bench_fmus``: ``{model: fmu}``."""
     scripts = sorted((ROOT / "benchmarks" / "fmus").glob("*_fmu.py"))
+    scripts += list(bare_scripts(FLOOR_DIR / "bare_src").values())
     FLOOR_DIR.mkdir(parents=True, exist_ok=True)
     build_fmus.build_all(FLOOR_DIR, scripts=scripts, quiet=True)
     return {build_fmus.model_name(s): FLOOR_DIR / f"{build_fmus.model_name(s)}.fmu" for s in scripts}
+
+
+def bare_components(bench: dict) -> dict:
+    """The loop with no checks, as ``cosimulate`` components (``bench``: ``floor_fmus()``)."""
+    return {
+        "ref": (bench["BareScanReference"], dict(REF_PARAMS)),
+        "ctrl": (bench["BareGfntsmcController"], {}),
+        "plant": (bench["BarePiezoAxis"], {}),
+    }
 
 
 def components_fmi(fmus: dict, ctrl: str) -> dict:
@@ -202,11 +258,7 @@ def main(argv=None) -> int:
         "ctrl": (floor["FloorController"], {}),
         "plant": (floor["FloorPlant"], {}),
     }
-    bare_comps = {
-        "ref": (floor["BareReference"], dict(REF_PARAMS)),
-        "ctrl": (floor["BareGfntsmc"], {}),
-        "plant": (floor["BarePlant"], {}),
-    }
+    bare_comps = bare_components(floor)
     steps = round(args.seconds / H)
     wall: dict[str, list[float]] = {"FMI floor": [], BARE: []}
     for c in CONTROLLERS:

@@ -6,7 +6,7 @@
 
 The loops of ``cosim_speed.py`` (ScanReference + controller + PiezoAxis, 50 Hz triangle,
 20 kHz, our Gauss-Seidel master, fmpy, pythonfmu's binary: the whole path an FMI call
-takes) and its FMI floor and GFNTSMC loop with no checks (``benchmarks/fmus``), each run
+takes), its FMI floor and its GFNTSMC loop with no checks (``cosim_speed.floor_fmus``), each run
 for 3000 steps under valgrind's callgrind with collection on only from step 1000 to step
 2000 (the master's progress callback): the cost of a step, setup and first steps
 excluded.  Instruction counts do not depend on the load of a shared machine the way
@@ -20,22 +20,15 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import glob
-import re
-import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
-CALLGRIND_C = """#include <valgrind/callgrind.h>
-void on(void) { CALLGRIND_ZERO_STATS; CALLGRIND_TOGGLE_COLLECT; }
-void off(void) { CALLGRIND_TOGGLE_COLLECT; CALLGRIND_DUMP_STATS; }
-"""
+from slave_loop import under_callgrind  # noqa: E402
+
 H = 5e-5  # the loop's step [s]
 
 
@@ -56,12 +49,8 @@ def configurations(fmus_dir: Path | None, bench_dir: Path | None, controllers) -
             "plant": (bench["FloorPlant"], {}),
         }
     }
-    if "BareGfntsmc" in bench:
-        out["GfntsmcController, no checks"] = {
-            "ref": (bench["BareReference"], dict(cs.REF_PARAMS)),
-            "ctrl": (bench["BareGfntsmc"], {}),
-            "plant": (bench["BarePlant"], {}),
-        }
+    if "BareGfntsmcController" in bench:
+        out["GfntsmcController, no checks"] = cs.bare_components(bench)
     for c in controllers:
         out[c] = cs.components_fmi(fmus, c)
     return out
@@ -102,35 +91,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.callgrind_lib:
         return worker(args)
-    if shutil.which("valgrind") is None or shutil.which("cc") is None:
-        print("needs valgrind and a C compiler")
-        return 1
     configurations(args.fmus, args.bench_fmus, args.controllers)  # built before valgrind starts
-    with tempfile.TemporaryDirectory() as tmp:
-        src, lib = Path(tmp) / "cg.c", Path(tmp) / "libcg.so"
-        src.write_text(CALLGRIND_C)
-        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
-        out = Path(tmp) / "cg.out"
-        cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--callgrind-out-file={out}"]
-        cmd += [sys.executable, __file__, "--callgrind-lib", str(lib)]
-        cmd += ["--controllers", *args.controllers]
-        if args.fmus:
-            cmd += ["--fmus", str(args.fmus)]
-        if args.bench_fmus:
-            cmd += ["--bench-fmus", str(args.bench_fmus)]
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        if p.returncode != 0:
-            print(p.stderr[-3000:])
-            return 1
-        names = p.stdout.split("\n")[0].split("|")
-        dumps = sorted(glob.glob(f"{out}.*"), key=lambda f: int(f.rsplit(".", 1)[1]))
-        counts = []
-        for f in dumps:
-            m = re.search(r"^(?:totals|summary):\s+(\d+)", Path(f).read_text(), re.M)
-            counts.append(int(m.group(1)))
-    if len(counts) != len(names):
-        print(f"expected {len(names)} callgrind dumps, got {len(counts)}")
+    import cosim_speed as cs
+
+    argv = ["--controllers", *args.controllers, "--bench-fmus", str(args.bench_fmus or cs.FLOOR_DIR)]
+    if args.fmus:
+        argv += ["--fmus", str(args.fmus)]
+    got = under_callgrind(__file__, argv)
+    if isinstance(got, str):
+        print(got)
         return 1
+    names, counts = got
     per = {n: counts[i] / 1000 for i, n in enumerate(names)}
     print(
         "instructions per 50 us step under our master through pythonfmu's binary (callgrind, "

@@ -17,9 +17,10 @@ every FMU).  Configurations, interleaved over the repeats, medians printed:
   of a slave the generated one does not cover);
 * ``loop, general, via get_state``: that, with the state a refused step restores kept
   through the cores' ``get_state`` / ``set_state`` (the path before ``step_state``);
-* ``loop, no checks``: the ``bare_*`` stand-ins of benchmarks/fmus: the same ports, cores
-  and step glue, fmi2DoStep with no check, no kept state and no guard (not valid FMUs:
-  what the loop would cost if every check were free);
+* ``loop, no checks`` (GFNTSMC only): the copies of the three FMU scripts that
+  ``cosim_speed.bare_scripts`` writes: the same ports, cores and step glue, fmi2DoStep with
+  no check, no kept state and no guard (not valid FMUs: what the loop would cost if every
+  check were free);
 * ``cores``: the three cores stepped in the same order, no slave.
 
 Microseconds of CPU time per step (the machine is shared and noisy: read the differences
@@ -52,10 +53,7 @@ SCRIPTS = {
     "fref": ("benchmarks/fmus/floor_reference_fmu.py", "FloorReference"),
     "fctrl": ("benchmarks/fmus/floor_controller_fmu.py", "FloorController"),
     "fplant": ("benchmarks/fmus/floor_plant_fmu.py", "FloorPlant"),
-    "bref": ("benchmarks/fmus/bare_reference_fmu.py", "BareReference"),
-    "bplant": ("benchmarks/fmus/bare_plant_fmu.py", "BarePlant"),
 }
-BARE_CONTROLLERS = {"gfntsmc": ("benchmarks/fmus/bare_gfntsmc_fmu.py", "BareGfntsmc")}
 CONTROLLERS = {
     "gfntsmc": "GfntsmcController",
     "lhosmc": "LhosmcController",
@@ -193,45 +191,47 @@ def summary(res: dict, unit: str) -> str:
     return "\n".join(lines)
 
 
-def instructions(args) -> int:
-    """Re-run this script under callgrind, collecting only the timed loops; print the counts."""
+def under_callgrind(script: str, argv: list[str]) -> tuple[list[str], list[int]] | str:
+    """Run ``script argv --callgrind-lib LIB`` under valgrind's callgrind with collection
+    off at the start; the script prints the names of what it measures on its first line,
+    ``|``-separated, and switches collection on and off around each through LIB's ``on`` /
+    ``off`` (one dump each).  Returns (names, instructions of each dump), or why not."""
     if shutil.which("valgrind") is None or shutil.which("cc") is None:
-        print("--instructions needs valgrind and a C compiler")
-        return 1
+        return "needs valgrind and a C compiler"
     with tempfile.TemporaryDirectory() as tmp:
         src, lib = Path(tmp) / "cg.c", Path(tmp) / "libcg.so"
         src.write_text(CALLGRIND_C)
         subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
         out = Path(tmp) / "cg.out"
-        cmd = [
-            "valgrind",
-            "--tool=callgrind",
-            "--collect-atstart=no",
-            f"--callgrind-out-file={out}",
-            sys.executable,
-            __file__,
-            "--controller",
-            args.controller,
-            "--steps",
-            str(args.steps),
-            "--callgrind-lib",
-            str(lib),
-        ]
-        p = subprocess.run(cmd, capture_output=True, text=True)
+        cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--callgrind-out-file={out}"]
+        p = subprocess.run(
+            [*cmd, sys.executable, script, *argv, "--callgrind-lib", str(lib)], capture_output=True, text=True
+        )
         if p.returncode != 0:
-            print(p.stderr[-2000:])
-            return 1
+            return p.stderr[-3000:]
         names = p.stdout.split("\n")[0].split("|")
         dumps = sorted(glob.glob(f"{out}.*"), key=lambda f: int(f.rsplit(".", 1)[1]))
         counts = []
         for f in dumps:
             m = re.search(r"^(?:totals|summary):\s+(\d+)", Path(f).read_text(), re.M)
-            counts.append(int(m.group(1)) / args.steps)
-        print(f"{args.steps} steps, {CONTROLLERS[args.controller]} loop, instructions per step (callgrind)\n")
-        res = dict(zip(names, counts, strict=True))
-        for k, v in res.items():
-            print(f"{k:28s} {v:10.0f}  {v / res['floor']:5.2f} x floor")
-        print(summary(res, ""))
+            counts.append(int(m.group(1)))
+    if len(counts) != len(names):
+        return f"expected {len(names)} callgrind dumps, got {len(counts)}"
+    return names, counts
+
+
+def instructions(args) -> int:
+    """Re-run this script under callgrind, collecting only the timed loops; print the counts."""
+    got = under_callgrind(__file__, ["--controller", args.controller, "--steps", str(args.steps)])
+    if isinstance(got, str):
+        print(got)
+        return 1
+    names, counts = got
+    print(f"{args.steps} steps, {CONTROLLERS[args.controller]} loop, instructions per step (callgrind)\n")
+    res = {k: v / args.steps for k, v in zip(names, counts, strict=True)}
+    for k, v in res.items():
+        print(f"{k:28s} {v:10.0f}  {v / res['floor']:5.2f} x floor")
+    print(summary(res, ""))
     return 0
 
 
@@ -249,8 +249,14 @@ def main(argv=None) -> int:
         return instructions(args)
     classes = {k: _class(*v) for k, v in SCRIPTS.items()}
     classes["ctrl"] = _class(f"fmus/controller/{args.controller}_fmu.py", CONTROLLERS[args.controller])
-    if args.controller in BARE_CONTROLLERS:
-        classes["bctrl"] = _class(*BARE_CONTROLLERS[args.controller])
+    if args.controller == "gfntsmc":  # the loop with no checks (cosim_speed.bare_scripts)
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        import cosim_speed
+
+        with tempfile.TemporaryDirectory(prefix="slave_loop_") as tmp:
+            bare = cosim_speed.bare_scripts(Path(tmp))
+            for comp, key in (("ref", "bref"), ("ctrl", "bctrl"), ("plant", "bplant")):
+                classes[key] = _class(str(bare[comp]), cosim_speed.build_fmus.model_name(bare[comp]))
     loops = make_loops(classes)
     for f in loops.values():
         f(50, time.thread_time)  # warm: the checks' layouts, the interpreter's specialisation

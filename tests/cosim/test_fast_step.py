@@ -12,53 +12,19 @@ whole state must be equal.  The slaves are called in this process (no binary).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
+from slaves import SCRIPTS, make_slave
 
 from nanopos.cosim import slave as slave_mod
 from nanopos.cosim.fmi_states import STEP
 
-ROOT = Path(__file__).resolve().parents[2]
 H = 5e-5
-SCRIPTS = {
-    "ScanReference": "fmus/reference/scan_reference_fmu.py",
-    "PiezoAxis": "fmus/plant/piezo_axis_fmu.py",
-    "GfntsmcController": "fmus/controller/gfntsmc_fmu.py",
-    "LhosmcController": "fmus/controller/lhosmc_fmu.py",
-    "PidController": "fmus/controller/pid_fmu.py",
-    "PpfiController": "fmus/controller/ppfi_fmu.py",
-    "FloorReference": "benchmarks/fmus/floor_reference_fmu.py",
-    "FloorController": "benchmarks/fmus/floor_controller_fmu.py",
-    "FloorPlant": "benchmarks/fmus/floor_plant_fmu.py",
-}
-_CLASSES: dict = {}
 
 
-def make(model, params=None):
-    cls = _CLASSES.get(model)
-    if cls is None:
-        spec = importlib.util.spec_from_file_location(f"fast_step_{model}", ROOT / SCRIPTS[model])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = mod
-        spec.loader.exec_module(mod)
-        cls = _CLASSES[model] = getattr(mod, model)
-    s = cls(instance_name=f"fast-{model}", resources=None, visible=False, logger=None)
-    by_name = {v.name: v for v in s.vars.values()}
-    s.setup_experiment(0.0, None, None)
-    s.enter_initialization_mode()
-    for k, v in (params or {}).items():
-        var = by_name[k]
-        if type(var).__name__ == "Integer":
-            s.set_integer([var.value_reference], [v])
-        else:
-            s.set_real([var.value_reference], [float(v)])
-    s.exit_initialization_mode()
-    return s
+make = make_slave
 
 
 def uses_fast_path(s) -> bool:
@@ -203,6 +169,17 @@ def test_the_generated_path_answers_like_the_general_one(model):
     assert refused >= 10 + 3 * len(fast._inputs)
 
 
+def stepped_pair(model, n=10):
+    """Two instances of ``model``, on the generated and on the general path, after the same
+    ``n`` good steps."""
+    fast, slow = make(model), general(make(model))
+    for k in range(n):
+        for s_ in (fast, slow):
+            set_inputs(s_, nominal(s_, k))
+            assert s_.do_step(k * H, H) is True
+    return fast, slow
+
+
 def _core_failures(model):
     """(what, function of the slave run after the core's step) for this model."""
     out = [("the core raises OverflowError", lambda s: (_ for _ in ()).throw(OverflowError("forced")))]
@@ -228,11 +205,7 @@ def _core_failures(model):
 @pytest.mark.parametrize("model", [m for m in SCRIPTS if not m.startswith("Floor")])
 def test_a_failing_core_is_answered_alike(model):
     for what, how in _core_failures(model):
-        fast, slow = make(model), general(make(model))
-        for k in range(10):
-            for s_ in (fast, slow):
-                set_inputs(s_, nominal(s_, k))
-                assert s_.do_step(k * H, H) is True
+        fast, slow = stepped_pair(model)
         for s_ in (fast, slow):
             real, bad = poisoned(s_, how)
             s_.core.step = bad
@@ -249,11 +222,7 @@ def test_a_non_finite_output_is_answered_alike(model):
     finite): refused alike, and the outputs from before restored."""
     probe = make(model)
     for i, name in enumerate(probe._checked_plain):
-        fast, slow = make(model), general(make(model))
-        for k in range(10):
-            for s_ in (fast, slow):
-                set_inputs(s_, nominal(s_, k))
-                assert s_.do_step(k * H, H) is True
+        fast, slow = stepped_pair(model)
         for s_ in (fast, slow):
             real = s_.step_core
 

@@ -18,26 +18,15 @@ Python the binary calls.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
+from slaves import make_slave
 
 from nanopos.cosim.fmi_states import STEP, STEP_FAILED
 
-ROOT = Path(__file__).resolve().parents[2]
 H = 5e-5
-SCRIPTS = {
-    "ScanReference": "fmus/reference/scan_reference_fmu.py",
-    "PiezoAxis": "fmus/plant/piezo_axis_fmu.py",
-    "GfntsmcController": "fmus/controller/gfntsmc_fmu.py",
-    "LhosmcController": "fmus/controller/lhosmc_fmu.py",
-    "PidController": "fmus/controller/pid_fmu.py",
-    "PpfiController": "fmus/controller/ppfi_fmu.py",
-}
 # (model, parameters, kept through step_state)
 CASES = [
     ("ScanReference", {"frequency": 50.0, "amplitude": 10.0}, True),
@@ -58,30 +47,7 @@ def _id(case):
     return model + "".join(f"-{k}={v}" for k, v in params.items())
 
 
-def _class(model):
-    spec = importlib.util.spec_from_file_location(f"kept_state_{model}", ROOT / SCRIPTS[model])
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return getattr(mod, model)
-
-
-_CLASSES: dict = {}
-
-
-def make(model, params):
-    cls = _CLASSES.get(model) or _CLASSES.setdefault(model, _class(model))
-    s = cls(instance_name=f"kept-{model}", resources=None, visible=False, logger=None)
-    by_name = {v.name: v for v in s.vars.values()}
-    s.setup_experiment(0.0, None, None)
-    s.enter_initialization_mode()
-    for k, v in params.items():
-        var = by_name[k]
-        kind = type(var).__name__
-        setter = {"Real": s.set_real, "Integer": s.set_integer, "Boolean": s.set_boolean}[kind]
-        setter([var.value_reference], [float(v) if kind == "Real" else v])
-    s.exit_initialization_mode()
-    return s
+make = make_slave
 
 
 def inputs(s, k):
