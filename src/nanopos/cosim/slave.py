@@ -209,12 +209,11 @@ def do_step(self, current_time, step_size):
     tn = self._t_next
     x = current_time - tn
     a = tn if tn >= 0.0 else -tn
-    s = {inputs}
     if (
         self._phase is not STEP
         or not 0.0 < step_size < inf
         or not (x if x >= 0.0 else -x) <= T_RTOL * (step_size if step_size > a else a)
-        or not s - s == 0.0
+        or not (s := {inputs}) - s == 0.0
     ):
         refused = self._step_refusal(current_time, step_size)
         if refused is not None:
@@ -239,6 +238,7 @@ def do_step(self, current_time, step_size):
     return self._after_step(current_time, step_size, outs, None, new)
 """
 _FAST_STEPS: dict = {}
+_UNREAD = object()  # the kept state not read yet (NanoposSlave._after_step)
 
 
 def _fast_step(inputs, plain_outputs, checked_plain):
@@ -802,7 +802,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
                 )
         return None
 
-    def _after_step(self, current_time, step_size, outs, exc=None, new=None):
+    def _after_step(self, current_time, step_size, outs, exc=None, new=_UNREAD):
         """After the core's step (``exc``: what it raised): the outputs and the kept state
         (``new``: already read) checked term by term; the step accepted (True), or the
         state and the outputs ``outs`` from before it restored and the step refused."""
@@ -824,7 +824,7 @@ class NanoposSlave(Fmi2Slave, metaclass=_SlaveMeta):
             else:
                 bad = self._nonfinite_output() if self._checked_getters else None
             if bad is None:
-                if new is None:
+                if new is _UNREAD:
                     new = self._keep()
                 chk = self._state_check
                 if chk is None:
