@@ -68,7 +68,7 @@ BARE = "GfntsmcController (FMI, no checks)"
 TARGET_RATIO = 1.5  # the GFNTSMC loop with every check against the FMI floor (docs/speed.md)
 
 
-#: the FMU scripts of the loop with no checks, and what is appended to each copy
+#: the FMU scripts that bare_scripts copies for the loop with no checks, and what each copy ends with
 BARE_OF = {
     "ref": "fmus/reference/scan_reference_fmu.py",
     "ctrl": "fmus/controller/gfntsmc_fmu.py",
