@@ -5,6 +5,7 @@ import re
 from pathlib import Path
 
 import pytest
+from loop_scenarios import fair_loop
 
 from nanopos.experiments.cli import main
 from nanopos.experiments.scenario import ScenarioError, load_scenario
@@ -51,32 +52,9 @@ def test_bad_tuned_table_is_named(tmp_path):
         load_scenario(f)
 
 
-REDUCED = """
-name = "fair"
-connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
-               "ctrl.u -> plant.u"]
-record = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated", "plant.v_amp", "plant.i_amp",
-          "plant.limited"]
-[tuned]
-dir = "tuned"
-[run]
-step = 5e-5
-order = ["ref", "ctrl", "plant"]
-periods_of = "ref.frequency"
-transient_periods = 2
-min_transient = 0.04
-measure_periods = 3
-[components.ref]
-model = "ScanReference"
-params = { waveform = "triangle", amplitude = 10.0 }
-[components.ctrl]
-model = "PidController"
-[components.plant]
-model = "PiezoAxis"
-[metrics]
-error = ["plant.y", "ref.y_ref"]
-control = "ctrl.u"
-saturation = "plant.saturated"
+REDUCED = (
+    fair_loop("fair", tables='[tuned]\ndir = "tuned"')
+    + """
 [[sweep]]
 group = "fair"
 "ctrl.model" = ["GfntsmcController", "PidController"]
@@ -91,6 +69,7 @@ group = "robust"
 "plant.eps" = [0.0, 0.2]
 "ref.frequency" = [50.0]
 """
+)
 
 
 @pytest.mark.fmu

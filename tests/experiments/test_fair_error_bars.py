@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 import pytest
+from loop_scenarios import fair_loop
 
 from nanopos.experiments import fair_report
 from nanopos.experiments.cli import main
@@ -78,32 +79,7 @@ def test_c6_row_is_the_verdict_of_its_one_run():
     assert "largest pole modulus" in txt
 
 
-REDUCED = """
-name = "fairnoise"
-connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
-               "ctrl.u -> plant.u"]
-record = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated", "plant.v_amp", "plant.i_amp",
-          "plant.limited"]
-[run]
-step = 5e-5
-order = ["ref", "ctrl", "plant"]
-periods_of = "ref.frequency"
-transient_periods = 2
-min_transient = 0.04
-measure_periods = 3
-[components.ref]
-model = "ScanReference"
-params = { waveform = "triangle", amplitude = 10.0 }
-[components.ctrl]
-model = "PidController"
-params = { feedforward = true }
-[components.plant]
-model = "PiezoAxis"
-PLANT_PARAMS
-[metrics]
-error = ["plant.y", "ref.y_ref"]
-control = "ctrl.u"
-saturation = "plant.saturated"
+SWEEPS = """
 [[sweep]]
 group = "fair"
 "ctrl.model" = ["GfntsmcController", "PidController"]
@@ -148,7 +124,7 @@ group = "corners_noise"
 
 def _run(tmp_path, name, plant_params=""):
     f = tmp_path / f"{name}.toml"
-    f.write_text(REDUCED.replace("fairnoise", name).replace("PLANT_PARAMS", plant_params))
+    f.write_text(fair_loop(name, ctrl="params = { feedforward = true }", plant=plant_params) + SWEEPS)
     out = tmp_path / "results"
     assert main(["run", str(f), "--out", str(out), "--jobs", "1", "--quiet", "--fmus", "native"]) == 0
     d = out / name

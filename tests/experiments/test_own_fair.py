@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from foreign_fmus import build_c_pid
+from loop_scenarios import fair_loop
 
 from nanopos.experiments import fair_report
 from nanopos.experiments.cli import main
@@ -19,37 +20,20 @@ from nanopos.experiments.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
-SMALL = """
-name = "fair_small"
-connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
-               "ctrl.u -> plant.u"]
-record = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated", "plant.v_amp", "plant.i_amp",
-          "plant.limited"]
+SMALL = (
+    fair_loop(
+        "fair_small",
+        tables="""
 [tuned]
 dir = "tuned"
 [models.CPid]
 fmu = "CPid.fmu"
 ports = { y_ref = "r", dy_ref = "r_dot", y_s = "meas", u = "cmd" }
 params = { Kp = 1.5, Ki = 6500.0, Kd = 0.0005, sens = 5.0 }
-[run]
-step = 5e-5
-order = ["ref", "ctrl", "plant"]
-periods_of = "ref.frequency"
-transient_periods = 1
-min_transient = 0.0
-measure_periods = 1
-fmus = "native"
-[components.ref]
-model = "ScanReference"
-params = { waveform = "triangle", amplitude = 10.0 }
-[components.ctrl]
-model = "PidController"
-[components.plant]
-model = "PiezoAxis"
-[metrics]
-error = ["plant.y", "ref.y_ref"]
-control = "ctrl.u"
-saturation = "plant.saturated"
+""",
+        run='periods_of = "ref.frequency"\ntransient_periods = 1\nmin_transient = 0.0\nmeasure_periods = 1\nfmus = "native"',
+    )
+    + """
 [[sweep]]
 group = "fair"
 "ctrl.model" = ["GfntsmcController", "PidController"]
@@ -68,6 +52,7 @@ group = "robust"
 "plant.eps" = [0.0, 0.2]
 "ref.frequency" = [100.0]
 """
+)
 
 
 def _tuned(d: Path):

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from foreign_fmus import build_c_pid, build_pythonfmu_pid
+from loop_scenarios import loop_toml
 
 from nanopos.experiments import tune
 from nanopos.experiments.scenario import ScenarioError, load_scenario
@@ -22,29 +23,20 @@ BOX = '{ Kp = [0.15, 15.0, "log"], Ki = [650.0, 65000.0, "log"], Kd = [5e-5, 5e-
 
 
 def _scenario(d: Path, fmu: str, tune_line: str, name: str = "ForeignPid") -> Path:
-    text = f'''
-name = "tune_own"
-connections = ["ref.y_ref -> ctrl.y_ref", "ref.dy_ref -> ctrl.dy_ref", "plant.y_s -> ctrl.y_s",
-               "ctrl.u -> plant.u"]
-record = ["ref.y_ref", "plant.y", "ctrl.u", "plant.saturated"]
-[run]
-step = 5e-5
-order = ["ref", "ctrl", "plant"]
-duration = 0.01
-fmus = "native"
+    model = f"""
 [models.{name}]
 fmu = "{fmu}"
 ports = {PORTS}
 params = {{ Kp = 1.5, Ki = 6500.0, Kd = 0.0005, sens = 5.0 }}
 {tune_line}
-[components.ref]
-model = "ScanReference"
-params = {{ waveform = "triangle", amplitude = 10.0, frequency = 100.0 }}
-[components.ctrl]
-model = "PidController"
-[components.plant]
-model = "PiezoAxis"
-'''
+"""
+    text = loop_toml(
+        "tune_own",
+        run='duration = 0.01\nfmus = "native"',
+        tables=model,
+        ref='params = { waveform = "triangle", amplitude = 10.0, frequency = 100.0 }',
+        metrics=False,
+    )
     p = d / "tune_own.toml"
     p.write_text(text)
     return p
