@@ -10,6 +10,8 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
+import shutil
+import subprocess
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -402,3 +404,20 @@ def open_loop(f, k0: int, steps: int, freq: float, sensor, outputs, h: float = H
         f.do_step(k * h, h)
         rows.append([f.get(n) for n in outputs])
     return rows
+
+
+def common_test_lib(out: Path, files, *defines: str) -> Path:
+    """Files of fmus/native/common (names) as one shared library for ctypes, compiled with the
+    native FMUs' flags (``build_native.CFLAGS``) and every function exported
+    (``-DNANOPOS_EXPORT_ALL``, so not ``-fvisibility=hidden``), plus ``defines``; skips the
+    test when there is no C compiler."""
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        pytest.skip("no C compiler (gcc) on this machine")
+    flags = [f for f in build_fmus._native().CFLAGS if f != "-fvisibility=hidden"]
+    common = build_fmus.NATIVE / "common"
+    cmd = [cc, *flags, "-shared", "-DNANOPOS_EXPORT_ALL", *defines, "-o", str(out)]
+    subprocess.run(
+        [*cmd, *(str(common / f) for f in files), "-lm"], check=True, capture_output=True, text=True
+    )
+    return out

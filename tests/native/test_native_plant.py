@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 from fmpy.fmi1 import FMICallException
+from native_helpers import common_test_lib
 
 from nanopos.control.feedforward import InverseBoucWen
 from nanopos.control.observer import DesignModel, PhaseObserver
@@ -87,30 +88,10 @@ def lib(tmp_path_factory):
     """numerics.c, boucwen.c and feedforward.c as one shared library (the FMU's flags), with the
     C library's exp, log, hypot, sin, cos (-DNANOPOS_SYSTEM_LIBM, detmath.h), which the Python
     cores call too: the bit-for-bit comparisons below are of the same operations."""
-    if shutil.which("gcc") is None:
-        pytest.skip("no C compiler (gcc) on this machine")
-    out = tmp_path_factory.mktemp("native_common") / "libcommon.so"
-    src = [str(COMMON / f) for f in ("numerics.c", "boucwen.c", "feedforward.c", "detmath.c")]
-    subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-O2",
-            "-fPIC",
-            "-shared",
-            "-DNANOPOS_EXPORT_ALL",
-            "-DNANOPOS_SYSTEM_LIBM",  # exp, log, hypot: the C library's, as the Python cores'
-            "-o",
-            str(out),
-            *src,
-            "-lm",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
+    out = common_test_lib(
+        tmp_path_factory.mktemp("native_common") / "libcommon.so",
+        ("numerics.c", "boucwen.c", "feedforward.c", "detmath.c"),
+        "-DNANOPOS_SYSTEM_LIBM",  # exp, log, hypot: the C library's, as the Python cores'
     )
     L = C.CDLL(str(out))
     for name in ("cplx_mul", "cplx_div", "cplx_div_np", "cplx_exp"):
@@ -800,30 +781,7 @@ class NoiseTables(C.Structure):
 
 @pytest.fixture(scope="module")
 def noise_lib(tmp_path_factory):
-    if shutil.which("gcc") is None:
-        pytest.skip("no C compiler (gcc) on this machine")
-    out = tmp_path_factory.mktemp("native_noise") / "libnoise.so"
-    subprocess.run(
-        [
-            "gcc",
-            "-std=c99",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-O2",
-            "-fPIC",
-            "-shared",
-            "-DNANOPOS_EXPORT_ALL",
-            "-o",
-            str(out),
-            str(COMMON / "noise.c"),
-            str(COMMON / "detmath.c"),
-            "-lm",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
+    out = common_test_lib(tmp_path_factory.mktemp("native_noise") / "libnoise.so", ("noise.c", "detmath.c"))
     L = C.CDLL(str(out))
     L.noise_seed.argtypes = [C.POINTER(NoisePcg), C.c_uint64]
     L.noise_tables.argtypes = [C.POINTER(NoiseTables)]

@@ -34,7 +34,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from native_helpers import open_loop
+from native_helpers import common_test_lib, open_loop
 from test_gfntsmc import H, triangle
 
 from nanopos.control import jets
@@ -54,29 +54,7 @@ REL_TOL = 1e-9  # controller outputs, relative to 1 + |value| (see the module do
 # ---- jets.c against jets.py -----------------------------------------------------------------
 @pytest.fixture(scope="module")
 def cjets(tmp_path_factory):
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    so = tmp_path_factory.mktemp("jets") / "libjets.so"
-    subprocess.run(
-        [
-            cc,
-            "-std=c99",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-O2",
-            "-fPIC",
-            "-shared",
-            "-DNANOPOS_EXPORT_ALL",
-            str(COMMON / "jets.c"),
-            str(COMMON / "detmath.c"),
-            "-o",
-            str(so),
-            "-lm",
-        ],
-        check=True,
-    )
+    so = common_test_lib(tmp_path_factory.mktemp("jets") / "libjets.so", ("jets.c", "detmath.c"))
     lib = ctypes.CDLL(str(so))
     D = ctypes.POINTER(ctypes.c_double)
     lib.jet_spow.argtypes = [D, ctypes.c_double, D, ctypes.c_int, ctypes.c_int]
