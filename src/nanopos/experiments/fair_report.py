@@ -1019,6 +1019,23 @@ def _tuning_over_seeds(meta) -> list:
     ]
 
 
+def _c4_parts(runs) -> tuple[list[str], bool]:
+    """C4 over ``runs`` ((frequency, run or None) in table order, absent runs skipped): the
+    chatter per run as the verdict table writes it, and whether every run is below
+    ``CHATTER_MAX`` (a failed or diverged run fails it)."""
+    parts, good = [], True
+    for f, o in runs:
+        if o is None:
+            continue
+        if o.get("status") == "ok":
+            good &= o["chatter"] < CHATTER_MAX
+            parts.append(f"{f:g} Hz {100 * o['chatter']:.2f} %")
+        else:
+            good = False
+            parts.append(f"{f:g} Hz {'diverged' if _diverged(o) else 'failed'}")
+    return parts, good
+
+
 def _verdicts(idx, worst_robust):
     lines = ["## Verdicts on the paper's claims", ""]
     for k, v in CLAIMS.items():
@@ -1105,17 +1122,7 @@ def _verdicts(idx, worst_robust):
                 f"{_n(100 * loss, 1)} % against GFNTSMC without it (bounds 10 %) |"
             )
         # C4
-        parts, good = [], True
-        for f in FREQS:
-            g = idx.get(("fair", "GfntsmcController", pl, True, f))
-            if g is None:
-                continue
-            if ok(g):
-                good &= g["chatter"] < CHATTER_MAX
-                parts.append(f"{f:g} Hz {100 * g['chatter']:.2f} %")
-            else:
-                good = False
-                parts.append(f"{f:g} Hz {'diverged' if _diverged(g) else 'failed'}")
+        parts, good = _c4_parts([(f, idx.get(("fair", "GfntsmcController", pl, True, f))) for f in FREQS])
         lines.append(
             f"| C4 | {pl} | {('holds' if good else '**fails**') if parts else 'not run'} | "
             f"{', '.join(parts) or '-'} |"
@@ -1243,18 +1250,7 @@ def _user_verdicts(idx, worst_robust):
                     f"| C3 for {nm} | {pl} | {'holds' if w <= ROBUST_CHANGE else '**fails**'} | "
                     f"largest change of MAX or RMS over eps 5-20 %: {_n(100 * w, 0)} % (bound 10 %) |"
                 )
-            parts, good = [], True
-            for f in FREQS:
-                for ff in ffs:
-                    o = idx.get(("fair", m, pl, ff, f))
-                    if o is None:
-                        continue
-                    if ok(o):
-                        good &= o["chatter"] < CHATTER_MAX
-                        parts.append(f"{f:g} Hz {100 * o['chatter']:.2f} %")
-                    else:
-                        good = False
-                        parts.append(f"{f:g} Hz {bad(o)}")
+            parts, good = _c4_parts([(f, idx.get(("fair", m, pl, ff, f))) for f in FREQS for ff in ffs])
             if parts:
                 lines.append(
                     f"| C4 for {nm} | {pl} | {'holds' if good else '**fails**'} | {', '.join(parts)} |"

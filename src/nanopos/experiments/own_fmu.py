@@ -421,6 +421,12 @@ def variables_view(m: UserModel) -> dict:
     return view
 
 
+def whole_multiple(step: float, fmu_step: float) -> bool:
+    """``step`` is a whole multiple (>= 1, relative 1e-9) of a fixed-step FMU's ``fmu_step``."""
+    k = step / fmu_step
+    return round(k) >= 1 and abs(k - round(k)) <= 1e-9 * k
+
+
 def check_models(sc) -> None:
     """What needs the expanded scenario ``sc``: a fixed-step user FMU's step divides
     ``run.step``, every connected port of a user model is Real."""
@@ -431,8 +437,7 @@ def check_models(sc) -> None:
     for name, m in sc.models.items():
         if name not in used or m.step_size is None:
             continue
-        n = sc.step / m.step_size
-        if round(n) < 1 or abs(n - round(n)) > 1e-9 * n:
+        if not whole_multiple(sc.step, m.step_size):
             raise _err(
                 f,
                 f"models.{name}.fmu",

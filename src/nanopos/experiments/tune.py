@@ -443,16 +443,14 @@ def user_target(scenario, model: str, fmus: dict | None = None) -> dict:
                 f"a tuned controller needs a Real {caus} for the loop's {port!r} "
                 "(the loop of docs/own-fmu.md: y_ref, dy_ref, y_s in, u out)",
             )
-    if um.step_size is not None:
-        k = H_DEFAULT / um.step_size
-        if round(k) < 1 or abs(k - round(k)) > 1e-9 * k:
-            raise ScenarioError(
-                f,
-                f"models.{model}.fmu",
-                um.fmu_name,
-                f"a fixed-step FMU with stepSize {um.step_size!r} s: the tuning step "
-                f"{H_DEFAULT!r} s must be a whole multiple of it",
-            )
+    if um.step_size is not None and not own_fmu.whole_multiple(H_DEFAULT, um.step_size):
+        raise ScenarioError(
+            f,
+            f"models.{model}.fmu",
+            um.fmu_name,
+            f"a fixed-step FMU with stepSize {um.step_size!r} s: the tuning step "
+            f"{H_DEFAULT!r} s must be a whole multiple of it",
+        )
     if fmus is None:
         from .runner import fmu_paths
 
