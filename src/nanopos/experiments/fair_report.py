@@ -882,15 +882,15 @@ def _noise_robust(noise) -> list:
         "|---|" + "---|" * (len(epss) + 1),
     ]
     for m, pl in keys:
-        cells = [
-            _noisy(noise.get(("robust", m, pl, e)), lambda c: c["max_error_um"])
-            + " / "
-            + _noisy(noise.get(("robust", m, pl, e)), lambda c: c["rms_error_um"])
-            for e in epss
-        ]
+        cells = [_noisy_max_rms(noise.get(("robust", m, pl, e))) for e in epss]
         w = [100 * worst[s][(m, pl)] for s in worst if (m, pl) in worst[s]]
         lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + f" | {spread_cell(w, 0)} |")
     return lines + [""]
+
+
+def _noisy_max_rms(runs) -> str:
+    """``MAX / RMS`` of one case over its noise seeds, each as :func:`_noisy` writes it."""
+    return _noisy(runs, lambda c: c["max_error_um"]) + " / " + _noisy(runs, lambda c: c["rms_error_um"])
 
 
 def _noise_corners(noise) -> list:
@@ -903,12 +903,7 @@ def _noise_corners(noise) -> list:
         "|---|" + "---|" * len(cts),
     ]
     for m, pl in keys:
-        cells = [
-            _noisy(noise.get(("corners", m, pl, ct)), lambda c: c["max_error_um"])
-            + " / "
-            + _noisy(noise.get(("corners", m, pl, ct)), lambda c: c["rms_error_um"])
-            for ct in cts
-        ]
+        cells = [_noisy_max_rms(noise.get(("corners", m, pl, ct))) for ct in cts]
         lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
     return lines + [""]
 
